@@ -1,0 +1,3 @@
+"""RGame: crowdsourced, interactive robot learning from demonstration."""
+
+__version__ = "0.1.0"

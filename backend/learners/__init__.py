@@ -1,0 +1,20 @@
+"""Online learners behind one interface: SOGP, ROGER (default) and LWPR."""
+
+from backend.learners.base import (
+    Learner,
+    LearnerConfig,
+    LearnerFormatError,
+    LearnerInputError,
+    confidence_from_variance,
+)
+from backend.learners.registry import kinds, learner_class
+
+__all__ = [
+    "Learner",
+    "LearnerConfig",
+    "LearnerFormatError",
+    "LearnerInputError",
+    "confidence_from_variance",
+    "kinds",
+    "learner_class",
+]
