@@ -1,0 +1,12 @@
+# Production image: the FastAPI service with the built frontend.
+FROM python:3.11-slim
+WORKDIR /app
+ENV PYTHONDONTWRITEBYTECODE=1 PYTHONUNBUFFERED=1
+COPY pyproject.toml README.md ./
+COPY backend ./backend
+COPY bench ./bench
+RUN pip install --no-cache-dir .
+COPY migrations ./migrations
+COPY alembic.ini ./
+EXPOSE 8000
+CMD ["sh", "-c", "alembic upgrade head && python -m backend"]
