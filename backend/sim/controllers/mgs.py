@@ -1,0 +1,89 @@
+"""Multimap goal scorer (MGS), thesis §5.2, Figures 5.2b and 5.4.
+
+A finite state machine over four subtasks: seek (= BA: find the ball and walk straight to
+it, ignoring the goal), trap (TR: scoop the ball under the chin; the whole motion runs before
+anything else happens), aim (turn with the ball held until the goal is centred) and kick.
+Holding the ball while aiming is what makes it better than the unimap scorer, which has to
+walk round a free ball; the price is perceptual aliasing: the same perception (ball under the
+chin, head down) is met in seek, trap and aim with different commanded actions, so the policy
+is a multimap and unimap regression averages it into nonsense (§5.2, §5.3).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar
+
+import numpy as np
+
+from backend.sim.controllers.base import KICK, Controller, HeadPose, Percept, command
+from backend.sim.controllers.subtasks import MOUTH_SHUT, BallApproach, Trap
+
+
+class MultimapGoalScorer(Controller):
+    """Figure 5.4: seek → trap → aim → kick → seek.
+
+    Transitions: seek → trap when the ball is under the nose; trap → aim when the trap's
+    mouth check finds the ball locked, trap → seek when it does not; aim → kick when the goal
+    is centred in view, aim → seek if the ball slips out; kick → seek when the kick motion
+    has played.
+    """
+
+    name: ClassVar[str] = "mgs"
+    states: ClassVar[tuple[str, ...]] = ("seek", "trap", "aim", "kick")
+
+    # While aiming the head is raised just enough to see the goal over the held ball.
+    aim_head: ClassVar[HeadPose] = HeadPose(math.radians(-30), 0.0, math.radians(10), MOUTH_SHUT)
+    aim_turn: ClassVar[float] = 0.8  # rad/s; slow, or the ball is flung out of the trap
+    aim_tol: ClassVar[float] = math.radians(4)
+    kick_ticks: ClassVar[int] = 20
+    max_aim_ticks: ClassVar[int] = 300
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.seek = BallApproach()
+        self.trap = Trap()
+        self._t = 0
+
+    def reset(self) -> None:
+        super().reset()
+        self.seek.reset()
+        self.trap.reset()
+        self._t = 0
+
+    def _enter(self, state: str) -> None:
+        self.state, self._t = state, 0
+        if state == "trap":
+            self.trap.restart()
+
+    def decide(self, p: Percept) -> np.ndarray:
+        if self.state == "seek":
+            if not self.seek.at_ball(p):
+                return self.seek.decide(p)
+            self._enter("trap")
+        if self.state == "trap":
+            out = self.trap.decide(p)
+            if self.trap.done:
+                self._enter("aim")
+            elif self.trap.just_failed:
+                self._enter("seek")
+            return out
+        self._t += 1
+        if self.state == "aim":
+            goal = p.goal
+            if goal.visible and abs(p.bearing(goal)) < self.aim_tol:
+                self._enter("kick")
+            elif self._t > self.max_aim_ticks:
+                self._enter("seek")
+            else:
+                # Turn towards the goal if it is in view, else keep turning one way.
+                turn = self.aim_turn
+                if goal.visible:
+                    turn = float(np.clip(2.0 * p.bearing(goal), -self.aim_turn, self.aim_turn))
+                return command(self.aim_head, turn=turn)
+        if self.state == "kick":
+            if self._t > self.kick_ticks:
+                self._enter("seek")
+                return self.seek.decide(p)
+            return command(self.aim_head, kick=KICK if self._t == 1 else 0.0)
+        return self.seek.decide(p)
