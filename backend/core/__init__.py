@@ -1,0 +1,1 @@
+"""Service-wide plumbing with no game logic: settings, database engine, security."""

@@ -1,0 +1,100 @@
+"""Service settings: one :class:`Settings` object read from the environment.
+
+Every field can be set by an environment variable named ``RGAME_<FIELD>`` (case-insensitive,
+e.g. ``RGAME_TICK_HZ=30``); the four deployment-level ones also answer to the bare names
+used by ``docker-compose.yml`` and the Makefile: ``DATABASE_URL``, ``SECRET_KEY``, ``HOST``
+and ``PORT``. Structured fields (``learner_params``) take JSON.
+
+Use :func:`get_settings` everywhere (it is cached); tests that change the environment call
+``get_settings.cache_clear()``.
+"""
+
+from __future__ import annotations
+
+import secrets
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from pydantic import AliasChoices, Field, SecretStr, field_validator
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+REPO_ROOT = Path(__file__).resolve().parents[2]
+DEFAULT_SQLITE_PATH = REPO_ROOT / "var" / "rgame.db"
+
+
+def _alias(name: str) -> AliasChoices:
+    return AliasChoices(name, f"RGAME_{name}")
+
+
+class Settings(BaseSettings):
+    """All tunables of the service.
+
+    Attributes
+    ----------
+    database_url
+        SQLAlchemy URL. Default: embedded SQLite at ``<repo>/var/rgame.db`` (the directory is
+        created when the engine is made). PostgreSQL: ``postgresql+psycopg://user:pw@host/db``.
+    secret_key
+        Signs session tokens. The default is random per process, so tokens do not survive a
+        restart: set it in any real deployment.
+    tick_hz, tau
+        Loop rate and the default controller's fixed confidence (thesis Table 3.1, τ = 0.1).
+    learner_kind, learner_params
+        Default learner for new sessions and its hyper-parameters as the learner's ``Config``
+        fields; empty means the learner's own defaults, which are the thesis settings.
+    learn_from_default
+        Default of the per-session option to learn from the default controller (§3.3.2).
+    max_message_bytes, max_messages_per_second, reconnect_grace_seconds
+        Per-connection limits of the websocket protocol.
+    write_batch_size, write_interval_seconds
+        The sample writer flushes when this many rows are pending or this much time passed.
+    admin_username, admin_password
+        If both are set, an admin account with these credentials is created at start-up when
+        no admin exists yet.
+    """
+
+    model_config = SettingsConfigDict(
+        env_prefix="RGAME_",
+        case_sensitive=False,
+        populate_by_name=True,
+        extra="ignore",
+    )
+
+    database_url: str = Field(
+        default=f"sqlite:///{DEFAULT_SQLITE_PATH}", validation_alias=_alias("DATABASE_URL")
+    )
+    secret_key: SecretStr = Field(
+        default_factory=lambda: SecretStr(secrets.token_urlsafe(32)),
+        validation_alias=_alias("SECRET_KEY"),
+    )
+    host: str = Field(default="127.0.0.1", validation_alias=_alias("HOST"))
+    port: int = Field(default=8000, ge=1, le=65535, validation_alias=_alias("PORT"))
+
+    tick_hz: int = Field(default=30, ge=1, le=240)
+    tau: float = Field(default=0.1, ge=0.0, le=1.0)
+    learner_kind: str = "roger"
+    learner_params: dict[str, Any] = Field(default_factory=dict)
+    learn_from_default: bool = False
+
+    max_message_bytes: int = Field(default=16_384, ge=256)
+    max_messages_per_second: float = Field(default=120.0, gt=0)
+    reconnect_grace_seconds: float = Field(default=30.0, ge=0)
+    write_batch_size: int = Field(default=256, ge=1)
+    write_interval_seconds: float = Field(default=1.0, gt=0)
+
+    admin_username: str | None = None
+    admin_password: SecretStr | None = None
+
+    @field_validator("database_url")
+    @classmethod
+    def _url_not_empty(cls, v: str) -> str:
+        if not v.strip():
+            raise ValueError("DATABASE_URL must not be empty")
+        return v.strip()
+
+
+@lru_cache
+def get_settings() -> Settings:
+    """The process-wide settings (cached; ``get_settings.cache_clear()`` re-reads the env)."""
+    return Settings()

@@ -1,0 +1,35 @@
+"""The Dogged Learning loop (thesis Algorithm 3.1) as plain objects: arbitration by confidence
+(Table 3.1), the demonstrator adapters, the default controller and :class:`DoggedLoop`."""
+
+from backend.loop.arbitration import Arbitration, arbitrate
+from backend.loop.default import DefaultController, ZeroController, platform_default
+from backend.loop.demonstrator import (
+    ControllerDemonstrator,
+    Demonstration,
+    Demonstrator,
+    HumanDemonstrator,
+    HumanGatedController,
+    NullDemonstrator,
+)
+from backend.loop.dogged import Decision, DoggedLoop, Prediction, Sample
+from backend.protocol import ControlMode, Source
+
+__all__ = [
+    "Arbitration",
+    "ControlMode",
+    "ControllerDemonstrator",
+    "Decision",
+    "DefaultController",
+    "Demonstration",
+    "Demonstrator",
+    "DoggedLoop",
+    "HumanDemonstrator",
+    "HumanGatedController",
+    "NullDemonstrator",
+    "Prediction",
+    "Sample",
+    "Source",
+    "ZeroController",
+    "arbitrate",
+    "platform_default",
+]

@@ -1,0 +1,372 @@
+"""The websocket wire protocol between a session and its clients (browser, bots), version 1.
+
+Every message is one JSON object with a ``type`` field that selects its model (a pydantic
+discriminated union). Client → server: ``hello``, ``action``, ``ping``, ``episode_start``,
+``episode_end``. Server → client: ``welcome``, ``frame``, ``ack``, ``pong``, ``error``.
+Unknown fields are rejected, numbers must be finite (NaN/inf are errors), vectors are
+bounded in length here and checked against the session's space one layer up with
+:func:`check_action`. :func:`parse_client_message` turns raw text into a model or raises
+:class:`ProtocolError` with an :class:`ErrorCode` the server sends back in an ``error``.
+
+``python -m backend.protocol --schema`` prints the JSON schema of every message; the
+reference with that schema is ``docs/protocol.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+from enum import StrEnum
+from typing import Annotated, Any, Literal, Protocol
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, TypeAdapter, ValidationError
+
+PROTOCOL_VERSION = 1
+DEFAULT_MAX_MESSAGE_BYTES = 16_384
+MAX_VECTOR_LEN = 64  # no platform has more dimensions; bounds the work done on junk
+MAX_TEXT = 4096
+
+
+class ControlMode(StrEnum):
+    """Mixed initiative (thesis §2.4.3): ``hold`` = the user demonstrates, their latest action
+    is applied; ``release`` = the user watches and the learner (or default) acts."""
+
+    HOLD = "hold"
+    RELEASE = "release"
+
+
+class Source(StrEnum):
+    """Who produced the action applied at a tick (result of arbitration, Table 3.1)."""
+
+    DEMONSTRATOR = "demonstrator"
+    LEARNER = "learner"
+    DEFAULT = "default"
+
+
+class ErrorCode(StrEnum):
+    """Machine-readable reason in an ``error`` message."""
+
+    MALFORMED = "malformed"  # not JSON, not an object, missing/extra/wrong-typed fields
+    UNKNOWN_TYPE = "unknown_type"  # "type" names no message of this protocol
+    UNSUPPORTED_VERSION = "unsupported_version"  # hello with another protocol version
+    INVALID_NUMBER = "invalid_number"  # NaN or ±inf anywhere
+    WRONG_DIMENSION = "wrong_dimension"  # action length differs from the actuation space
+    OUT_OF_RANGE = "out_of_range"  # action value outside its dimension's [low, high]
+    BAD_FRAME = "bad_frame"  # answered a frame the server has not sent yet
+    TOO_LARGE = "too_large"  # message longer than the size limit
+    RATE_LIMITED = "rate_limited"  # more messages per second than allowed
+    NOT_JOINED = "not_joined"  # anything but hello before the hello was accepted
+    UNAUTHORIZED = "unauthorized"  # missing, invalid or expired token
+    FORBIDDEN = "forbidden"  # valid token but no right to this session
+    SESSION_NOT_FOUND = "session_not_found"
+    SESSION_ENDED = "session_ended"
+    INTERNAL = "internal"  # server fault; the message says nothing more
+
+
+class ProtocolError(ValueError):
+    """A client message the server refuses; ``code`` and ``message`` go into an ``error``."""
+
+    def __init__(self, code: ErrorCode, message: str) -> None:
+        super().__init__(f"{code.value}: {message}")
+        self.code = code
+        self.message = message
+
+    def to_message(self, seq: int | None = None, fatal: bool = False) -> ErrorMessage:
+        return ErrorMessage(code=self.code, message=self.message, seq=seq, fatal=fatal)
+
+
+class _Message(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+
+Vector = Annotated[list[float], Field(min_length=1, max_length=MAX_VECTOR_LEN)]
+Seq = Annotated[int | None, Field(default=None, ge=0, description="client sequence number")]
+FrameId = Annotated[int, Field(ge=0, description="tick / frame id")]
+
+
+# -- client → server ----------------------------------------------------------------------
+class Hello(_Message):
+    """First message on a connection: authenticate and join (or re-join) a session."""
+
+    type: Literal["hello"] = "hello"
+    version: int = Field(description="protocol version the client speaks")
+    token: str = Field(min_length=1, max_length=MAX_TEXT)
+    session_id: str | None = Field(
+        default=None, max_length=64, description="session to join; null = the token's own"
+    )
+    client: str | None = Field(default=None, max_length=128, description="client name/version")
+
+
+class Action(_Message):
+    """The demonstrator's command, paired with the frame the user was looking at.
+
+    ``action`` null means "no input this tick" (ς_D = 0). ``mode`` holds or releases control.
+    ``hgc`` switches the human-gated hand-coded controller on/off (null = unchanged); it is
+    a state, not a toggle, so a resent message does no harm.
+    """
+
+    type: Literal["action"] = "action"
+    frame: FrameId
+    action: Vector | None = None
+    mode: ControlMode = ControlMode.HOLD
+    hgc: bool | None = None
+    seq: Seq = None
+
+
+class Ping(_Message):
+    type: Literal["ping"] = "ping"
+    t: float = Field(description="client clock, echoed in the pong")
+    seq: Seq = None
+
+
+class EpisodeStart(_Message):
+    """Start a new trial: the platform is reset (``start`` = field location index)."""
+
+    type: Literal["episode_start"] = "episode_start"
+    start: int | None = Field(default=None, ge=0)
+    seed: int | None = Field(default=None, ge=0, lt=2**63)
+    seq: Seq = None
+
+
+class EpisodeEnd(_Message):
+    """End the current trial; ``success`` is the user's verdict when the game has none."""
+
+    type: Literal["episode_end"] = "episode_end"
+    success: bool | None = None
+    reason: str | None = Field(default=None, max_length=256)
+    seq: Seq = None
+
+
+ClientMessage = Annotated[
+    Hello | Action | Ping | EpisodeStart | EpisodeEnd, Field(discriminator="type")
+]
+
+
+# -- server → client ----------------------------------------------------------------------
+class DimInfo(_Message):
+    name: str
+    low: float
+    high: float
+    kind: Literal["continuous", "discrete"]
+    unit: str = ""
+    doc: str = ""
+
+
+class Spaces(_Message):
+    perception: list[DimInfo]
+    actuation: list[DimInfo]
+
+
+class SessionInfo(_Message):
+    session_id: str
+    platform: str
+    task: str | None = None
+    learner_kind: str
+    tau: float = Field(ge=0, le=1)
+    tick_hz: int = Field(ge=1)
+    learn_from_default: bool = False
+    demonstrator: str = Field(description="human, hgc, hcc or none")
+
+
+class Welcome(_Message):
+    type: Literal["welcome"] = "welcome"
+    version: int = PROTOCOL_VERSION
+    session: SessionInfo
+    spaces: Spaces
+    frame: FrameId = Field(description="the frame the next 'frame' message will carry")
+
+
+class Frame(_Message):
+    """One tick: the perception to show (frame id ``frame``) and the secondary feedback of
+    the arbitration at the previous tick."""
+
+    type: Literal["frame"] = "frame"
+    frame: FrameId
+    t: float = Field(ge=0, description="nominal time, frame / tick_hz seconds")
+    perception: Vector
+    source: Source
+    confidence: float = Field(ge=0, le=1, description="arbitration winner's confidence")
+    learner_confidence: float = Field(ge=0, le=1)
+    demonstration_requested: bool
+    intervention: bool = False
+    episode: int | None = None
+    events: list[str] = Field(default_factory=list)
+    score: dict[str, int] = Field(default_factory=dict)
+
+
+class Ack(_Message):
+    type: Literal["ack"] = "ack"
+    seq: int = Field(ge=0)
+    tick: FrameId = Field(description="server tick when the message was taken in")
+
+
+class Pong(_Message):
+    type: Literal["pong"] = "pong"
+    t: float
+    server_time: float
+    seq: Seq = None
+
+
+class ErrorMessage(_Message):
+    type: Literal["error"] = "error"
+    code: ErrorCode
+    message: str = Field(max_length=MAX_TEXT)
+    seq: Seq = None
+    fatal: bool = Field(default=False, description="the server closes the connection after it")
+
+
+ServerMessage = Annotated[Welcome | Frame | Ack | Pong | ErrorMessage, Field(discriminator="type")]
+
+CLIENT_ADAPTER: TypeAdapter[Any] = TypeAdapter(ClientMessage)
+SERVER_ADAPTER: TypeAdapter[Any] = TypeAdapter(ServerMessage)
+CLIENT_TYPES = frozenset(
+    m.model_fields["type"].default for m in (Hello, Action, Ping, EpisodeStart, EpisodeEnd)
+)
+SERVER_TYPES = frozenset(
+    m.model_fields["type"].default for m in (Welcome, Frame, Ack, Pong, ErrorMessage)
+)
+
+
+# -- parsing and checks -------------------------------------------------------------------
+def _validate(
+    adapter: TypeAdapter[Any], types: frozenset[str], raw: str | bytes, max_bytes: int
+) -> Any:
+    size = len(raw.encode() if isinstance(raw, str) else raw)
+    if size > max_bytes:
+        raise ProtocolError(ErrorCode.TOO_LARGE, f"message of {size} bytes exceeds {max_bytes}")
+    try:
+        data = json.loads(raw)
+    except (ValueError, RecursionError) as exc:
+        raise ProtocolError(ErrorCode.MALFORMED, f"not valid JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise ProtocolError(ErrorCode.MALFORMED, "a message must be a JSON object")
+    kind = data.get("type")
+    if not isinstance(kind, str):
+        raise ProtocolError(ErrorCode.MALFORMED, "missing string field 'type'")
+    if kind not in types:
+        raise ProtocolError(ErrorCode.UNKNOWN_TYPE, f"unknown message type {kind[:64]!r}")
+    try:
+        return adapter.validate_python(data)
+    except ValidationError as exc:
+        errors = exc.errors(include_url=False, include_input=False)
+        if any(e["type"] == "finite_number" for e in errors):
+            raise ProtocolError(ErrorCode.INVALID_NUMBER, "numbers must be finite") from None
+        first = errors[0]
+        where = ".".join(str(p) for p in first["loc"][1:]) or "message"
+        raise ProtocolError(ErrorCode.MALFORMED, f"{kind}: {where}: {first['msg']}") from None
+
+
+def parse_client_message(
+    raw: str | bytes, max_bytes: int = DEFAULT_MAX_MESSAGE_BYTES
+) -> Hello | Action | Ping | EpisodeStart | EpisodeEnd:
+    """Parse and validate one client message.
+
+    Parameters
+    ----------
+    raw
+        The websocket text (or bytes) as received.
+    max_bytes
+        Size limit, checked before any parsing.
+
+    Raises
+    ------
+    ProtocolError
+        With ``TOO_LARGE``, ``MALFORMED``, ``UNKNOWN_TYPE``, ``INVALID_NUMBER`` or
+        ``UNSUPPORTED_VERSION`` (a ``hello`` for another protocol version).
+
+    Examples
+    --------
+    >>> parse_client_message('{"type": "action", "frame": 3, "action": null}').frame
+    3
+    """
+    msg = _validate(CLIENT_ADAPTER, CLIENT_TYPES, raw, max_bytes)
+    if isinstance(msg, Hello) and msg.version != PROTOCOL_VERSION:
+        raise ProtocolError(
+            ErrorCode.UNSUPPORTED_VERSION,
+            f"server speaks protocol version {PROTOCOL_VERSION}, client sent {msg.version}",
+        )
+    return msg
+
+
+def parse_server_message(
+    raw: str | bytes, max_bytes: int = 1 << 20
+) -> Welcome | Frame | Ack | Pong | ErrorMessage:
+    """Parse one server message (for bots and tests); same errors as the client side."""
+    return _validate(SERVER_ADAPTER, SERVER_TYPES, raw, max_bytes)
+
+
+def encode(msg: BaseModel) -> str:
+    """Serialise a message to the JSON text sent on the wire."""
+    return msg.model_dump_json()
+
+
+class BoundedSpace(Protocol):
+    """What :func:`check_action` needs of a space (``backend.sim.spaces.Space`` fits)."""
+
+    names: Sequence[str]
+    low: np.ndarray
+    high: np.ndarray
+
+
+def check_action(msg: Action, space: BoundedSpace, tol: float = 1e-9) -> np.ndarray | None:
+    """The action of ``msg`` as a vector of the session's actuation space, or None.
+
+    Raises
+    ------
+    ProtocolError
+        ``WRONG_DIMENSION`` if the length differs from the space, ``OUT_OF_RANGE`` if a value
+        is outside its dimension's bounds (the message names the dimensions).
+    """
+    if msg.action is None:
+        return None
+    a = np.asarray(msg.action, dtype=float)
+    n = len(space.names)
+    if a.shape != (n,):
+        raise ProtocolError(
+            ErrorCode.WRONG_DIMENSION, f"action has {a.size} values, the space has {n}"
+        )
+    if not np.all(np.isfinite(a)):  # models reject these already; kept for direct callers
+        raise ProtocolError(ErrorCode.INVALID_NUMBER, "numbers must be finite")
+    bad = np.flatnonzero((a < space.low - tol) | (a > space.high + tol))
+    if bad.size:
+        names = ", ".join(
+            f"{space.names[i]}={a[i]:g} not in [{space.low[i]:g}, {space.high[i]:g}]"
+            for i in bad[:5]
+        )
+        raise ProtocolError(ErrorCode.OUT_OF_RANGE, names)
+    return a
+
+
+def check_frame(frame: int, newest_sent: int) -> int:
+    """``frame`` if the server has sent it (``frame <= newest_sent``), else ``BAD_FRAME``."""
+    if frame > newest_sent:
+        raise ProtocolError(
+            ErrorCode.BAD_FRAME, f"frame {frame} has not been sent yet (newest {newest_sent})"
+        )
+    return frame
+
+
+def json_schema() -> dict[str, Any]:
+    """JSON schema of both directions plus the error codes (printed by ``--schema``)."""
+    return {
+        "protocol_version": PROTOCOL_VERSION,
+        "client_to_server": CLIENT_ADAPTER.json_schema(),
+        "server_to_client": SERVER_ADAPTER.json_schema(),
+        "error_codes": [c.value for c in ErrorCode],
+    }
+
+
+def main(argv: Sequence[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(prog="python -m backend.protocol", description=__doc__)
+    parser.add_argument("--schema", action="store_true", help="print the JSON schema")
+    args = parser.parse_args(argv)
+    if args.schema:
+        print(json.dumps(json_schema(), indent=2))
+    else:
+        parser.print_help()
+
+
+if __name__ == "__main__":
+    main()
