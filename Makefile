@@ -16,11 +16,13 @@ $(STAMP): pyproject.toml
 install: $(STAMP)
 
 run: install
+	$(PY) -m alembic upgrade head
 	HOST=$(HOST) PORT=$(PORT) $(PY) -m backend
 
 # pytest exits 5 when it collects nothing; that is not a failure of the suite.
 test: install
 	$(PY) -m ruff check backend bench tests
+	scripts/ensure_postgres.sh
 	$(PY) -m pytest -q || [ $$? -eq 5 ]
 
 lint: install

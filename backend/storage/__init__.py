@@ -1,0 +1,1 @@
+"""Persistence: the schema (``models``), the batched per-tick sample writer (``writer``)."""

@@ -1,0 +1,161 @@
+"""Test databases: a temporary SQLite file, and a throw-away PostgreSQL server.
+
+The PostgreSQL server is Debian's ``postgresql`` package run from a temp directory on
+loopback (``initdb`` + ``pg_ctl`` from ``/usr/lib/postgresql/*/bin``), started once per test
+run and removed afterwards. Nothing is installed here: ``scripts/ensure_postgres.sh`` (run by
+``make test``) installs the package when the binaries are missing. Set
+``RGAME_TEST_POSTGRES_URL`` to use an existing server instead.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import glob
+import itertools
+import os
+import shutil
+import socket
+import subprocess
+import tempfile
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from sqlalchemy import create_engine, text
+from sqlalchemy.engine import make_url
+
+PG_GLOB = "/usr/lib/postgresql/*/bin"
+_counter = itertools.count()
+
+
+def postgres_bindir() -> Path | None:
+    """The newest installed PostgreSQL's bin directory (with initdb and pg_ctl), or None."""
+    found = [Path(p) for p in glob.glob(PG_GLOB) if (Path(p) / "initdb").exists()]
+    if not found:
+        return None
+    return max(found, key=lambda p: int(p.parent.name) if p.parent.name.isdigit() else 0)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@dataclass
+class PostgresServer:
+    """A running throw-away server; ``url`` points at its ``postgres`` database."""
+
+    url: str
+    bindir: Path | None = None
+    root: Path | None = None
+
+    def create_database(self, prefix: str = "rgame_test") -> str:
+        """A new, empty database; returns its URL."""
+        name = f"{prefix}_{os.getpid()}_{next(_counter)}"
+        engine = create_engine(self.url, isolation_level="AUTOCOMMIT")
+        try:
+            with engine.connect() as conn:
+                conn.execute(text(f'CREATE DATABASE "{name}"'))
+        finally:
+            engine.dispose()
+        return make_url(self.url).set(database=name).render_as_string(hide_password=False)
+
+    def stop(self) -> None:
+        if self.bindir is None or self.root is None:
+            return
+        with contextlib.suppress(subprocess.SubprocessError, OSError):
+            subprocess.run(
+                [
+                    *_as_postgres(),
+                    str(self.bindir / "pg_ctl"),
+                    "-D",
+                    str(self.root / "data"),
+                    "-m",
+                    "immediate",
+                    "-w",
+                    "stop",
+                ],
+                check=False,
+                capture_output=True,
+                timeout=60,
+            )
+        shutil.rmtree(self.root, ignore_errors=True)
+
+
+def _as_postgres() -> list[str]:
+    # PostgreSQL refuses to run as root; Debian's package provides the postgres user.
+    if hasattr(os, "geteuid") and os.geteuid() == 0:
+        return ["runuser", "-u", "postgres", "--"]
+    return []
+
+
+def start_postgres() -> PostgresServer:
+    """Start a server (or use ``RGAME_TEST_POSTGRES_URL``). Raises RuntimeError when no
+    PostgreSQL is installed, with the command that installs it."""
+    external = os.environ.get("RGAME_TEST_POSTGRES_URL")
+    if external:
+        return PostgresServer(url=external)
+    bindir = postgres_bindir()
+    if bindir is None:
+        raise RuntimeError(
+            f"no PostgreSQL binaries under {PG_GLOB}: run scripts/ensure_postgres.sh "
+            "(make test does) or set RGAME_TEST_POSTGRES_URL"
+        )
+    root = Path(tempfile.mkdtemp(prefix="rgame-pg-"))
+    if _as_postgres():
+        shutil.chown(root, "postgres", "postgres")
+    data, log = root / "data", root / "server.log"
+    run = [*_as_postgres()]
+
+    def sh(*args: str) -> None:
+        r = subprocess.run([*run, *args], capture_output=True, text=True, timeout=180)
+        if r.returncode:
+            detail = log.read_text() if log.exists() else ""
+            raise RuntimeError(f"{args[0]} failed: {r.stdout}{r.stderr}{detail}")
+
+    sh(
+        str(bindir / "initdb"),
+        "-D",
+        str(data),
+        "-U",
+        "postgres",
+        "--auth=trust",
+        "-E",
+        "UTF8",
+        "--no-sync",
+    )
+    port = _free_port()
+    opts = (
+        f"-p {port} -k {root} -c listen_addresses=127.0.0.1 -c fsync=off "
+        "-c synchronous_commit=off -c full_page_writes=off"
+    )
+    try:
+        sh(
+            str(bindir / "pg_ctl"),
+            "-D",
+            str(data),
+            "-l",
+            str(log),
+            "-o",
+            opts,
+            "-w",
+            "-t",
+            "60",
+            "start",
+        )
+    except Exception:
+        shutil.rmtree(root, ignore_errors=True)
+        raise
+    return PostgresServer(
+        url=f"postgresql+psycopg://postgres@127.0.0.1:{port}/postgres", bindir=bindir, root=root
+    )
+
+
+@contextlib.contextmanager
+def running_postgres() -> Iterator[PostgresServer]:
+    server = start_postgres()
+    try:
+        yield server
+    finally:
+        server.stop()
