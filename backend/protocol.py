@@ -8,8 +8,8 @@ bounded in length here and checked against the session's space one layer up with
 :func:`check_action`. :func:`parse_client_message` turns raw text into a model or raises
 :class:`ProtocolError` with an :class:`ErrorCode` the server sends back in an ``error``.
 
-``python -m backend.protocol --schema`` prints the JSON schema of every message; the
-reference with that schema is ``docs/protocol.md``.
+``python -m backend.protocol --schema`` prints the JSON schema of every message;
+``--write-doc docs/protocol.md`` refreshes the copy embedded in that reference.
 """
 
 from __future__ import annotations
@@ -358,11 +358,31 @@ def json_schema() -> dict[str, Any]:
     }
 
 
+SCHEMA_BEGIN = "<!-- schema:begin (python -m backend.protocol --write-doc docs/protocol.md) -->"
+SCHEMA_END = "<!-- schema:end -->"
+
+
+def write_doc(path: str) -> None:
+    """Replace the schema block of a Markdown file (between the markers) by the current one."""
+    with open(path, encoding="utf-8") as f:
+        text = f.read()
+    head, sep, rest = text.partition(SCHEMA_BEGIN)
+    _, sep2, tail = rest.partition(SCHEMA_END)
+    if not (sep and sep2):
+        raise SystemExit(f"{path}: schema markers not found")
+    block = f"\n```json\n{json.dumps(json_schema(), indent=2)}\n```\n"
+    with open(path, "w", encoding="utf-8") as f:
+        f.write(head + SCHEMA_BEGIN + block + SCHEMA_END + tail)
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m backend.protocol", description=__doc__)
     parser.add_argument("--schema", action="store_true", help="print the JSON schema")
+    parser.add_argument("--write-doc", metavar="PATH", help="update the schema block of a doc")
     args = parser.parse_args(argv)
-    if args.schema:
+    if args.write_doc:
+        write_doc(args.write_doc)
+    elif args.schema:
         print(json.dumps(json_schema(), indent=2))
     else:
         parser.print_help()
