@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import io
 import json
+import zipfile
 from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any, ClassVar, Self
@@ -154,21 +155,28 @@ class Learner(ABC):
             with np.load(Path(path), allow_pickle=False) as npz:
                 header = json.loads(bytes(npz["__header__"]).decode())
                 arrays = {k: npz[k] for k in npz.files if k != "__header__"}
-        except (OSError, ValueError, KeyError) as exc:
+        except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as exc:
             raise LearnerFormatError(f"not a learner file: {exc}") from exc
-        if header.get("format") != "rgame-learner":
+        if not isinstance(header, dict) or header.get("format") != "rgame-learner":
             raise LearnerFormatError("not a learner file")
         if header.get("version") != FORMAT_VERSION:
             raise LearnerFormatError(f"unsupported learner format version {header.get('version')}")
         from backend.learners.registry import learner_class
 
-        klass = learner_class(header["kind"])
-        if cls is not Learner and klass is not cls:
-            raise LearnerFormatError(f"file holds a {header['kind']} learner, not {cls.kind}")
-        p = header["params"]
-        learner = klass(p["in_dim"], p["out_dim"], klass.Config(**p["config"]), p["seed"])
-        learner._set_state(header["state"], arrays)
-        learner.n_seen_ = int(header["n_seen"])
+        # A tampered header or state (unknown kind, bad config, missing or misshapen arrays)
+        # surfaces as one error type, whatever part of the reconstruction trips on it.
+        try:
+            klass = learner_class(header["kind"])
+            if cls is not Learner and klass is not cls:
+                raise LearnerFormatError(f"file holds a {header['kind']} learner, not {cls.kind}")
+            p = header["params"]
+            learner = klass(p["in_dim"], p["out_dim"], klass.Config(**p["config"]), p["seed"])
+            learner._set_state(header["state"], arrays)
+            learner.n_seen_ = int(header["n_seen"])
+        except LearnerFormatError:
+            raise
+        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
+            raise LearnerFormatError(f"bad learner file: {exc}") from exc
         return learner
 
     # -- for subclasses ------------------------------------------------------------------
@@ -197,7 +205,10 @@ class Learner(ABC):
     # -- validation ----------------------------------------------------------------------
     @staticmethod
     def _check(v: np.ndarray, dim: int, what: str) -> np.ndarray:
-        a = np.array(v, dtype=float, copy=True).reshape(-1) if np.ndim(v) <= 1 else None
+        try:
+            a = np.array(v, dtype=float, copy=True).reshape(-1) if np.ndim(v) <= 1 else None
+        except (TypeError, ValueError) as exc:
+            raise LearnerInputError(f"{what} is not numeric: {exc}") from exc
         if a is None or a.shape != (dim,):
             raise LearnerInputError(f"{what} must have {dim} values, got shape {np.shape(v)}")
         if not np.all(np.isfinite(a)):
@@ -206,7 +217,10 @@ class Learner(ABC):
 
     @staticmethod
     def _check_batch(M: np.ndarray, dim: int, what: str) -> np.ndarray:
-        a = np.array(M, dtype=float, copy=True)
+        try:
+            a = np.array(M, dtype=float, copy=True)
+        except (TypeError, ValueError) as exc:
+            raise LearnerInputError(f"{what} is not numeric: {exc}") from exc
         if a.ndim == 1 and dim == 1:
             a = a.reshape(-1, 1)
         if a.ndim != 2 or a.shape[1] != dim:
