@@ -432,3 +432,29 @@ def test_headless_run_never_waits_on_a_clock(monkeypatch):
     assert samples[-1].nominal_time == pytest.approx(899 / 30)
     # the chaser drove the point to its goal
     assert abs(samples[-1].perception[0] - 0.5) < 0.1
+
+
+def test_sogp_taught_in_the_loop_takes_over_and_does_what_it_was_shown():
+    """Integration with a real learner: SOGP (thesis settings) learns the chaser's policy
+    through the loop, then drives alone, with confidence, to the same place."""
+    # AIBO-free on purpose: LinePlatform keeps this about the loop, not the simulator.
+    from backend.learners.sogp import SOGP
+
+    learner = SOGP(1, 2)
+    hgc = HumanGatedController(Chaser(), enabled=True)
+    loop = make_loop(learner, hgc, start=-1.5)
+    for start in (-1.5, 1.5, -0.5):
+        loop.reset(seed=4, start=start)
+        loop.run(120)
+    taught = learner.n_seen_
+    assert taught == 360
+    hgc.set_enabled(False)
+    loop.reset(seed=5, start=-1.2)
+    alone = loop.run(150)
+    share = np.mean([s.source is Source.LEARNER for s in alone])
+    assert share > 0.9 and learner.n_seen_ == taught
+    assert abs(alone[-1].perception[0] - 0.5) < 0.15
+    # far from anything it was shown it is unsure, and asks for a demonstration
+    loop.reset(seed=6, start=-1.95)
+    s = loop.tick()
+    assert s.source is Source.DEFAULT and s.demonstration_requested
