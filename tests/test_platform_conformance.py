@@ -11,7 +11,9 @@ import pytest
 from backend.sim.aibo import AiboConfig, AiboSoccer
 from backend.sim.field import Start
 from backend.sim.platform import Platform
+from backend.sim.smurv import SmurvConfig, SmurvSoccer
 from backend.sim.spaces import SpaceError
+from backend.sim.virtual import VirtualPlatform
 
 NOISY = AiboConfig(
     perception_noise=0.03,
@@ -36,6 +38,17 @@ PLATFORMS: dict[str, tuple[Callable[[], Platform], object]] = {
     "aibo": (AiboSoccer, None),
     "aibo_noisy": (lambda: AiboSoccer(NOISY), Start(robot_x=-0.4, ball_x=0.0)),
     "aibo_two_robots": (lambda: AiboSoccer(NOISY), DUEL),
+    "aibo_corner": (
+        lambda: AiboSoccer(NOISY),
+        Start(robot_x=2.6, robot_y=1.6, robot_heading=0.6, ball_x=2.85, ball_y=1.8),
+    ),
+    "smurv": (SmurvSoccer, Start(robot_x=-0.6, ball_x=0.0)),
+    "smurv_noisy": (
+        lambda: SmurvSoccer(SmurvConfig(perception_noise=0.02, placement_noise=0.1)),
+        Start(robot_x=2.5, robot_y=1.5, ball_x=2.8, ball_y=1.7),
+    ),
+    "virtual": (VirtualPlatform, None),
+    "virtual_sweep": (lambda: VirtualPlatform(mode="sweep", low=0.0, period_ticks=40), None),
 }
 
 
@@ -86,7 +99,7 @@ def test_seed_determinism(make):
     c.reset(seed=6, start=start)
     # A different seed gives a different run on noisy platforms; equal runs are allowed on
     # noise-free ones only.
-    if getattr(c, "config", None) is not None and c.config.placement_noise > 0:
+    if getattr(c.config, "placement_noise", 0) > 0 or getattr(c.config, "mode", "") == "uniform":
         assert not np.array_equal(_drive(c, 2, 50), _drive(a, 2, 50))
 
 

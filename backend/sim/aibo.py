@@ -5,8 +5,9 @@ walks with speed and acceleration limits (a legged gait's feel), tracks its 6 mo
 with a rate-limited position controller, and plays two pre-recorded, time-extended motions:
 
 * **kick** (actuation ``kick`` > 0.5): the robot stands still for ``KICK_TICKS``; at tick
-  ``KICK_STRIKE_TICK`` a ball whose centre lies in the *chin zone* is shot along the
-  robot's heading at ``KICK_SPEED``; a ball anywhere else is not touched.
+  ``KICK_STRIKE_TICK`` a ball whose centre lies in the *kick zone* (the chin zone, reaching
+  ``KICK_X[1]`` forward) is shot along the robot's heading at ``KICK_SPEED``; a ball
+  anywhere else is not touched.
 * **block** (``kick`` < -0.5): for ``BLOCK_TICKS`` the robot stands and spreads its front
   legs, a ``BLOCK_WIDTH`` wide bar across its chest (a goalie's save).
 
@@ -58,6 +59,7 @@ from backend.sim.camera import (
     oriented_box_points,
 )
 from backend.sim.platform import Platform
+from backend.sim.rng_state import dump_rng, load_rng
 from backend.sim.world import Collision, DrivenBody, World
 
 # -- body -------------------------------------------------------------------------------
@@ -84,6 +86,9 @@ MOTOR_REST = np.array([-0.3, 0.0, 0.0, 0.0, 0.3, 0.0])  # pose at reset
 CHIN_X = (BODY_LENGTH / 2, BODY_LENGTH / 2 + 2 * fld.BALL_RADIUS + 0.04)  # ball centre, body x
 CHIN_HALF_Y = 0.07
 CHIN_ANCHOR = (BODY_LENGTH / 2 + fld.BALL_RADIUS + 0.005, 0.0)
+# The kick lunges a little: it reaches a ball slightly farther out than the chin zone.
+KICK_X = (BODY_LENGTH / 2, BODY_LENGTH / 2 + 2 * fld.BALL_RADIUS + 0.10)
+KICK_HALF_Y = 0.09
 TRAP_NECK_MAX = math.radians(-45)
 TRAP_MOUTH_MIN = math.radians(-25)
 MOUTH_BALL_STOP = math.radians(-18)
@@ -226,6 +231,10 @@ class AiboBody:
         lx, ly = self.ball_local()
         return CHIN_X[0] <= lx <= CHIN_X[1] and abs(ly) <= CHIN_HALF_Y
 
+    def ball_in_kick_zone(self) -> bool:
+        lx, ly = self.ball_local()
+        return KICK_X[0] <= lx <= KICK_X[1] and abs(ly) <= KICK_HALF_Y
+
     def head_down(self) -> bool:
         return self.motors[0] <= TRAP_NECK_MAX
 
@@ -278,7 +287,7 @@ class AiboBody:
         if self.motion is not None:
             t = self.motion_tick
             if self.motion == "kick" and t == KICK_STRIKE_TICK:
-                self._strike(in_zone, rng, cfg, events)
+                self._strike(self.ball_in_kick_zone(), rng, cfg, events)
             elif self.motion == "block":
                 if t == BLOCK_ACTIVE[0]:
                     self.body.active.add("block")
@@ -292,6 +301,7 @@ class AiboBody:
 
     def _start(self, motion: str, events: list[str]) -> None:
         self.motion = motion
+        self.walk[:] = 0.0  # the motion takes the legs over from the gait at once
         self.motion_tick = 0
         events.append(motion)
 
@@ -628,7 +638,7 @@ class AiboSoccer(Platform):
         """World truth for the field test and the renderer (never shown to demonstrators).
 
         ``robot`` / ``other``: x, y, heading, vx, vy, w, camera yaw and pitch, motors,
-        motion, ball_in_chin_zone; ``ball``: x, y, vx, vy.
+        motion, blocking, ball_in_chin_zone, ball_in_kick_zone; ``ball``: x, y, vx, vy.
         """
 
         def robot(r: AiboBody) -> dict[str, Any]:
@@ -649,6 +659,7 @@ class AiboSoccer(Platform):
                 "motion": r.motion,
                 "blocking": "block" in r.body.active,
                 "ball_in_chin_zone": r.ball_in_chin_zone(),
+                "ball_in_kick_zone": r.ball_in_kick_zone(),
             }
 
         b = self.world.ball
@@ -664,12 +675,11 @@ class AiboSoccer(Platform):
         }
 
     def snapshot(self) -> dict[str, Any]:
-        rng_state = self.np_random.bit_generator.state
         return {
             "platform": self.name,
             "version": self.version,
             "tick": self.tick,
-            "rng": _stringify(rng_state),
+            "rng": dump_rng(self.np_random),
             "start": self.start.to_dict(),
             "world": self.world.state(),
             "bodies": [b.state() for b in self.bodies],
@@ -689,8 +699,7 @@ class AiboSoccer(Platform):
         bodies = state["bodies"]
         if len(bodies) != (2 if start.has_other else 1):
             raise ValueError("snapshot bodies do not match its start")
-        rng = np.random.default_rng()
-        rng.bit_generator.state = _unstringify(state["rng"])
+        rng = load_rng(state["rng"])
         self.start = start
         self._build(has_other=start.has_other)
         self.world.set_state(state["world"])
@@ -716,25 +725,6 @@ class AiboSoccer(Platform):
         new._last = None
         new.restore(self.snapshot())
         return new
-
-
-def _stringify(d: Any) -> Any:
-    """Big ints of the RNG state as strings, so the snapshot survives any JSON parser."""
-    if isinstance(d, dict):
-        return {k: _stringify(v) for k, v in d.items()}
-    if isinstance(d, bool):
-        return d
-    if isinstance(d, int):
-        return {"int": str(d)}
-    return d
-
-
-def _unstringify(d: Any) -> Any:
-    if isinstance(d, dict):
-        if set(d) == {"int"}:
-            return int(d["int"])
-        return {k: _unstringify(v) for k, v in d.items()}
-    return d
 
 
 def _config_dict(cfg: AiboConfig) -> dict[str, Any]:

@@ -8,10 +8,12 @@ both with ``max_bias = 0`` and a ``max_force`` standing in for the feet's grip, 
 pushes the ball, is stopped by walls and slides when it collides.
 
 Exact replay. Chipmunk warm-starts contacts and joints from impulses cached in the previous
-step, state that cannot be written into a JSON snapshot. So at the start of every tick
-:meth:`World.begin_tick` drops that cache (removes and re-adds the dynamic shapes in a fixed
-order, and builds fresh joints): the state at a tick boundary is then exactly the bodies'
-positions and velocities, and a world rebuilt from a snapshot steps identically.
+step, and carries contact position corrections into the next step as a hidden
+pseudo-velocity: state that cannot be written into a JSON snapshot. So at the start of every
+tick :meth:`World.begin_tick` drops the cache (removes and re-adds the dynamic shapes in a
+fixed order, and builds fresh joints), and the last substep of a tick runs without position
+correction: the state at a tick boundary is then exactly the bodies' positions and
+velocities, and a world rebuilt from a snapshot steps identically.
 """
 
 from __future__ import annotations
@@ -151,9 +153,13 @@ class World:
         # pymunk's default slop (0.1) assumes pixels; in metres it would let the ball sink
         # 10 cm into a wall or a blocking goalie.
         self.space.collision_slop = COLLISION_SLOP
+        self._bias = self.space.collision_bias
         self.robots: list[DrivenBody] = []
         self.hold: BallHold | None = None
-        self.contacts: set[tuple[int, int]] = set()  # robot index / -1 pairs seen this tick
+        # Robot contacts seen this tick: (robot index, other robot index or -collision type),
+        # and the contact points in each robot's body frame (for bumpers).
+        self.contacts: set[tuple[int, int]] = set()
+        self.touches: dict[int, list[tuple[float, float]]] = {}
         self._constraints: list[pymunk.Constraint] = []
         self._dynamic: list[pymunk.Shape] = []
         self._add_walls()
@@ -218,6 +224,10 @@ class World:
         ct = b.collision_type
         other = getattr(b, "robot_index", -1) if ct in (Collision.ROBOT, Collision.BLOCK) else -ct
         self.contacts.add((ia, other))
+        pts = arbiter.contact_point_set.points
+        if pts:
+            local = a.body.world_to_local(pts[0].point_a)
+            self.touches.setdefault(ia, []).append((local.x, local.y))
 
     # -- stepping -----------------------------------------------------------------------
     def begin_tick(self) -> None:
@@ -245,6 +255,7 @@ class World:
     def step(self) -> None:
         """Advance one tick: ball rolling resistance, then ``substeps`` pymunk steps."""
         self.contacts.clear()
+        self.touches.clear()
         self.ball_wall_contact = False
         self.begin_tick()
         if self.hold is None:
@@ -256,8 +267,14 @@ class World:
                 self.ball.velocity = (v.x * k, v.y * k)
         self.ball.angular_velocity = 0.0
         h = self.dt / self.substeps
-        for _ in range(self.substeps):
-            self.space.step(h)
+        space = self.space
+        for k in range(self.substeps):
+            # Contacts push overlapping bodies apart through a pseudo-velocity (v_bias)
+            # that chipmunk keeps for the *next* step and pymunk cannot read. Without
+            # position correction in the last substep it is zero at every tick boundary,
+            # so a snapshot holds the whole state.
+            space.collision_bias = self._bias if k < self.substeps - 1 else 1.0
+            space.step(h)
 
     # -- state --------------------------------------------------------------------------
     def state(self) -> dict[str, Any]:
