@@ -13,7 +13,13 @@ from backend.core.db import make_engine
 from backend.storage.models import Base
 
 config = context.config
-if config.config_file_name is not None and config.attributes.get("configure_logger", True):
+# Logging comes from alembic.ini on the command line only: a caller that hands over its own
+# connection (the app, pytest-alembic) or sets configure_logger=False keeps its logging.
+if (
+    config.config_file_name is not None
+    and config.attributes.get("connection") is None
+    and config.attributes.get("configure_logger", True)
+):
     fileConfig(config.config_file_name, disable_existing_loggers=False)
 
 target_metadata = Base.metadata

@@ -1,4 +1,4 @@
-"""Test databases: a temporary SQLite file, and a throw-away PostgreSQL server.
+"""Test database servers: a throw-away PostgreSQL server (SQLite needs none).
 
 The PostgreSQL server is Debian's ``postgresql`` package run from a temp directory on
 loopback (``initdb`` + ``pg_ctl`` from ``/usr/lib/postgresql/*/bin``), started once per test

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from alembic import command
 from alembic.config import Config
-from databases import PostgresServer, running_postgres
+from db_servers import PostgresServer, running_postgres
 from pytest_alembic.tests import (
     test_model_definitions_match_ddl,
     test_single_head_revision,
@@ -65,6 +65,7 @@ def _fresh_url(backend: str, tmp: Path, request: pytest.FixtureRequest) -> str:
 
 def _alembic_cfg(url: str) -> Config:
     cfg = Config(str(REPO / "alembic.ini"))
+    cfg.attributes["configure_logger"] = False  # leave pytest's logging alone
     cfg.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
     return cfg
 
