@@ -458,3 +458,27 @@ def test_sogp_taught_in_the_loop_takes_over_and_does_what_it_was_shown():
     loop.reset(seed=6, start=-1.95)
     s = loop.tick()
     assert s.source is Source.DEFAULT and s.demonstration_requested
+
+
+def test_virtual_platform_function_taught_through_the_loop():
+    """The thesis' virtual 1-D platform (§3.4.1): a scripted teacher answers sin(πx) for
+    300 ticks, then SOGP answers alone, close to the function it was taught."""
+    from backend.learners.sogp import SOGP
+    from backend.sim.virtual import VirtualPlatform
+
+    class Sine:
+        def reset(self) -> None:
+            pass
+
+        def act(self, perception: np.ndarray) -> np.ndarray:
+            return np.array([math.sin(math.pi * perception[0])])
+
+    loop = DoggedLoop(VirtualPlatform(), SOGP(1, 1), ControllerDemonstrator(Sine()), tau=TAU)
+    loop.reset(seed=0)
+    loop.run(300)
+    loop.demonstrator = NullDemonstrator()
+    alone = loop.run(200)
+    assert np.mean([s.source is Source.LEARNER for s in alone]) > 0.95
+    err = [abs(s.applied_action[0] - math.sin(math.pi * s.perception[0])) for s in alone]
+    assert float(np.mean(err)) < 0.05
+    assert loop.learner.n_seen_ == 300
