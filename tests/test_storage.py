@@ -31,12 +31,12 @@ from backend.storage.models import (
     PlaySession,
     Policy,
     Role,
+    SampleRecord,
     User,
     UserKind,
     decode_vector,
     encode_vector,
 )
-from backend.storage.models import Sample as SampleRow
 from backend.storage.writer import SampleWriter, WriterClosedError
 
 REPO = Path(__file__).resolve().parents[1]
@@ -135,16 +135,18 @@ def make_samples(n: int, seed: int = 0, start_tick: int = 0) -> list[Sample]:
     return out
 
 
-def read_rows(engine: Engine, session_id: int) -> list[SampleRow]:
+def read_rows(engine: Engine, session_id: int) -> list[SampleRecord]:
     with Session(engine) as db:
         return list(
             db.scalars(
-                select(SampleRow).where(SampleRow.session_id == session_id).order_by(SampleRow.tick)
+                select(SampleRecord)
+                .where(SampleRecord.session_id == session_id)
+                .order_by(SampleRecord.tick)
             )
         )
 
 
-def assert_stored(rows: list[SampleRow], samples: list[Sample]) -> None:
+def assert_stored(rows: list[SampleRecord], samples: list[Sample]) -> None:
     assert [r.tick for r in rows] == [s.tick for s in samples]
     f32 = np.float32
     for r, s in zip(rows, samples, strict=True):
@@ -314,7 +316,7 @@ def test_schema_relations_cascades_and_lineage(engine: Engine, session_id: int):
         w.add(s, session_id=session_id, episode_id=episode_id)
     w.close()
     with Session(engine) as db:
-        assert db.scalar(select(func.count()).where(SampleRow.episode_id == episode_id)) == 5
+        assert db.scalar(select(func.count()).where(SampleRecord.episode_id == episode_id)) == 5
         with pytest.raises(IntegrityError):  # (session, episode number) is unique
             db.add(Episode(session_id=session_id, number=0, start_tick=9))
             db.flush()
@@ -334,7 +336,7 @@ def test_schema_relations_cascades_and_lineage(engine: Engine, session_id: int):
         db.delete(play)
         db.commit()
         # samples and episodes go with their session; policies keep existing, unlinked
-        assert db.scalar(select(func.count()).where(SampleRow.session_id == session_id)) == 0
+        assert db.scalar(select(func.count()).where(SampleRecord.session_id == session_id)) == 0
         assert db.scalar(select(func.count()).where(Episode.session_id == session_id)) == 0
         db.refresh(parent)
         assert parent.session_id is None

@@ -218,7 +218,7 @@ class Episode(Base):
     session: Mapped[PlaySession] = relationship(back_populates="episodes")
 
 
-class Sample(Base):
+class SampleRecord(Base):
     """One tick of the Dogged Learning loop (SPEC §7). Unique per (session, tick).
 
     ``frame_answered`` is the frame id the demonstrator's action answered (null when there

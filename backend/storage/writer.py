@@ -27,8 +27,7 @@ import numpy as np
 from sqlalchemy import Engine, Insert, insert
 from sqlalchemy.dialects import postgresql, sqlite
 
-from backend.storage.models import Sample as SampleRow
-from backend.storage.models import encode_vector
+from backend.storage.models import SampleRecord, encode_vector
 
 
 class LoggedTick(Protocol):
@@ -69,7 +68,9 @@ def _jsonable(x: Mapping[str, Any] | None) -> dict[str, Any] | None:
     return json.loads(json.dumps(x, default=_np_default, allow_nan=False))
 
 
-def sample_row(sample: LoggedTick, session_id: int, episode_id: int | None = None) -> dict:
+def sample_row(
+    sample: LoggedTick, session_id: int, episode_id: int | None = None
+) -> dict[str, Any]:
     """The ``samples`` row for one tick (vectors encoded as float32 bytes).
 
     Raises
@@ -148,7 +149,7 @@ class SampleWriter:
         self.batch_size = int(batch_size)
         self.flush_interval = float(flush_interval)
         self._clock = clock
-        self._rows: list[dict] = []
+        self._rows: list[dict[str, Any]] = []
         self._lock = threading.Lock()  # guards _rows and _closed
         self._flush_lock = threading.Lock()  # one flush at a time keeps rows in order
         self._last_flush = clock()
@@ -157,7 +158,7 @@ class SampleWriter:
         self._stmt = self._insert()
 
     def _insert(self) -> Insert:
-        table = SampleRow.__table__
+        table = SampleRecord.__table__
         name = self.engine.dialect.name
         if name == "postgresql":
             return postgresql.insert(table).on_conflict_do_nothing(
