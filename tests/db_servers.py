@@ -9,6 +9,7 @@ run and removed afterwards. Nothing is installed here: ``scripts/ensure_postgres
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import glob
 import itertools
@@ -62,7 +63,7 @@ class PostgresServer:
         return make_url(self.url).set(database=name).render_as_string(hide_password=False)
 
     def stop(self) -> None:
-        if self.bindir is None or self.root is None:
+        if self.bindir is None or self.root is None or not self.root.exists():
             return
         with contextlib.suppress(subprocess.SubprocessError, OSError):
             subprocess.run(
@@ -147,9 +148,12 @@ def start_postgres() -> PostgresServer:
     except Exception:
         shutil.rmtree(root, ignore_errors=True)
         raise
-    return PostgresServer(
+    server = PostgresServer(
         url=f"postgresql+psycopg://postgres@127.0.0.1:{port}/postgres", bindir=bindir, root=root
     )
+    # Backstop for an interrupted run that skips fixture teardown; stop() is idempotent.
+    atexit.register(server.stop)
+    return server
 
 
 @contextlib.contextmanager
