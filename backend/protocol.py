@@ -192,8 +192,10 @@ class Frame(_Message):
     demonstration_requested: bool
     intervention: bool = False
     episode: int | None = None
-    events: list[str] = Field(default_factory=list)
-    score: dict[str, int] = Field(default_factory=dict)
+    events: list[Annotated[str, Field(max_length=64)]] = Field(
+        default_factory=list, max_length=64, description="platform events of the last tick"
+    )
+    score: int = Field(default=0, ge=0, description="goals in this episode")
 
 
 class Ack(_Message):

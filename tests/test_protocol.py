@@ -94,7 +94,7 @@ SERVER_MESSAGES = [
         learner_confidence=0.0,
         demonstration_requested=True,
         events=["goal"],
-        score={"goals": 1},
+        score=1,
     ),
     Ack(seq=4, tick=32),
     Pong(t=123.5, server_time=1.7e9),
