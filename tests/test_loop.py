@@ -482,3 +482,18 @@ def test_virtual_platform_function_taught_through_the_loop():
     err = [abs(s.applied_action[0] - math.sin(math.pi * s.perception[0])) for s in alone]
     assert float(np.mean(err)) < 0.05
     assert loop.learner.n_seen_ == 300
+
+
+def test_samples_own_their_vectors_even_if_the_platform_reuses_a_buffer():
+    class Reusing(LinePlatform):
+        buf = np.zeros(1)
+
+        def _perceive(self) -> np.ndarray:
+            self.buf[0] = self.x  # the same array object every tick
+            return self.buf
+
+    loop = DoggedLoop(Reusing(), FixedLearner(1, 2), ControllerDemonstrator(Chaser()))
+    loop.reset(seed=0, start=-1.0)
+    samples = loop.run(5)
+    xs = [s.perception[0] for s in samples]
+    assert len(set(xs)) == 5 and xs == sorted(xs)  # distinct, increasing towards 0.5

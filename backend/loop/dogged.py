@@ -200,7 +200,8 @@ class DoggedLoop:
         whose learning is lifelong). Returns the first perception, frame :attr:`frame`."""
         if self._pending is not None:
             raise RuntimeError("a decided tick has not been applied yet")
-        p = self.platform.perception_space.check(self.platform.reset(seed=seed, start=start))
+        # Copies: a platform or controller may reuse its output buffer, a Sample must not.
+        p = self.platform.perception_space.check(self.platform.reset(seed=seed, start=start)).copy()
         self.demonstrator.reset()
         self.perception = p
         self.episode += 1
@@ -237,7 +238,7 @@ class DoggedLoop:
         space_a = self.platform.actuation_space
         demo = self.demonstrator.action(prediction.perception, self.frame)
         if demo is not None:
-            demo = Demonstration(space_a.check(demo.action), demo.frame)
+            demo = Demonstration(space_a.check(demo.action).copy(), demo.frame)
         arb = arbitrate(demo is not None, prediction.confidence, self.tau)
         if arb.source is Source.DEMONSTRATOR:
             assert demo is not None
@@ -280,7 +281,7 @@ class DoggedLoop:
         snap = None
         if self.snapshot_every and decision.frame % self.snapshot_every == 0:
             snap = self.platform.snapshot()
-        nxt = self.platform.perception_space.check(self.platform.step(decision.action))
+        nxt = self.platform.perception_space.check(self.platform.step(decision.action)).copy()
         demo, arb, pred = decision.demonstration, decision.arbitration, decision.prediction
         sample = Sample(
             tick=decision.frame,
