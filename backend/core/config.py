@@ -45,6 +45,10 @@ class Settings(BaseSettings):
         fields; empty means the learner's own defaults, which are the thesis settings.
     learn_from_default
         Default of the per-session option to learn from the default controller (§3.3.2).
+    hold_max_age_ticks
+        A held human action older than this many ticks stops being applied (a stalled
+        client must not steer the robot); None holds it indefinitely
+        (``HumanDemonstrator(max_age=...)``).
     max_message_bytes, max_messages_per_second, reconnect_grace_seconds
         Per-connection limits of the websocket protocol.
     write_batch_size, write_interval_seconds
@@ -77,6 +81,7 @@ class Settings(BaseSettings):
     learner_params: dict[str, Any] = Field(default_factory=dict)
     learn_from_default: bool = False
 
+    hold_max_age_ticks: int | None = Field(default=30, ge=0)
     max_message_bytes: int = Field(default=16_384, ge=256)
     max_messages_per_second: float = Field(default=120.0, gt=0)
     reconnect_grace_seconds: float = Field(default=30.0, ge=0)
