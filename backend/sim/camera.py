@@ -12,9 +12,9 @@ so the image spans X, Y ∈ [-1, 1] (left → right, bottom → top). An object'
 bounding box of its projected points, clipped to the image; the blob reports the box centre
 and the visible share of the image area (times a fill factor: π/4 for the round ball).
 
-Occlusion: an object's box is reduced by the part covered by the boxes of objects whose
-centres are nearer the camera; when less than ``min_visible`` of it is left, it is not seen.
-Everything is vectorised over all objects at once (one call ≈ tens of µs).
+Occlusion: an object's box is reduced by the part covered by the boxes of objects that are
+nearer the camera (mean forward distance of their points); when less than ``min_visible`` of
+it is left, it is not seen. The projection is vectorised over all objects at once.
 """
 
 from __future__ import annotations
@@ -25,6 +25,10 @@ from dataclasses import dataclass
 import numpy as np
 
 POINTS_PER_OBJECT = 8
+# ufunc reductions skip the Python-level wrappers of ndarray.min/max/mean (µs each).
+_min = np.minimum.reduce
+_max = np.maximum.reduce
+_sum = np.add.reduce
 
 
 @dataclass(frozen=True, slots=True)
@@ -96,9 +100,15 @@ class Camera:
     """
 
     def __init__(self, points: np.ndarray, fill: np.ndarray, model: CameraModel | None = None):
-        self.points = np.array(points, dtype=float)
-        if self.points.ndim != 3 or self.points.shape[1:] != (POINTS_PER_OBJECT, 3):
+        pts = np.asarray(points, dtype=float)
+        if pts.ndim != 3 or pts.shape[1:] != (POINTS_PER_OBJECT, 3):
             raise ValueError("points must have shape (n, 8, 3)")
+        self._n = len(pts)
+        # Stored coordinate-major (3, n·8) so the projection is one 3×3 matmul and contiguous
+        # per-object reductions; ``points`` is an (n, 8, 3) view of the same memory.
+        self._pt = np.ascontiguousarray(pts.reshape(-1, 3).T)
+        self.points = self._pt.T.reshape(self._n, POINTS_PER_OBJECT, 3)
+        assert np.shares_memory(self.points, self._pt)
         self.fill = np.asarray(fill, dtype=float)
         self.model = model or CameraModel()
         self._tx = 1.0 / math.tan(self.model.hfov / 2)
@@ -118,25 +128,38 @@ class Camera:
         seen : ndarray (n,) bool
             Whether any part of the object is in front of the camera and inside the image.
         depth : ndarray (n,)
-            Distance from the camera to the object's centroid.
+            Mean forward distance of the object's points (orders objects for occlusion).
         """
         cy, sy = math.cos(yaw), math.sin(yaw)
         cp, sp = math.cos(pitch), math.sin(pitch)
-        # Rows: forward, left, up axes of the camera in world coordinates.
-        R = np.array([[cp * cy, cp * sy, sp], [-sy, cy, 0.0], [-sp * cy, -sp * sy, cp]])
-        d = self.points - np.asarray(cam)
-        q = d @ R.T  # (n, 8, 3)
-        f = q[..., 0]
-        in_front = f > self.model.near
-        any_front = in_front.any(axis=1)
-        f = np.maximum(f, self.model.near)
-        X = -q[..., 1] / f * self._tx
-        Y = q[..., 2] / f * self._ty
-        boxes = np.stack([X.min(axis=1), Y.min(axis=1), X.max(axis=1), Y.max(axis=1)], axis=1)
-        np.clip(boxes, -1.0, 1.0, out=boxes)
-        seen = any_front & (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
-        depth = np.sqrt((d.mean(axis=1) ** 2).sum(axis=1))
-        return boxes, seen, depth
+        tx, ty = self._tx, self._ty
+        n, k = self._n, POINTS_PER_OBJECT
+        # Rows: the camera's forward axis, then its left and up axes pre-scaled so that
+        # dividing by the forward distance gives image X and Y directly.
+        R = np.array(
+            [
+                [cp * cy, cp * sy, sp],
+                [sy * tx, -cy * tx, 0.0],
+                [-sp * cy * ty, -sp * sy * ty, cp * ty],
+            ]
+        )
+        q = R @ (self._pt - np.array(cam)[:, None])  # (3, n·8)
+        f = q[0]
+        near = self.model.near
+        front = (f > near).reshape(n, k).any(axis=1)
+        np.maximum(f, near, out=f)
+        xy = (q[1:] / f).reshape(2, n, k)
+        lo = _min(xy, axis=2)
+        hi = _max(xy, axis=2)
+        np.maximum(lo, -1.0, out=lo)
+        np.minimum(lo, 1.0, out=lo)
+        np.maximum(hi, -1.0, out=hi)
+        np.minimum(hi, 1.0, out=hi)
+        seen = front & (hi[0] > lo[0]) & (hi[1] > lo[1])
+        boxes = np.empty((n, 4))
+        boxes[:, :2] = lo.T
+        boxes[:, 2:] = hi.T
+        return boxes, seen, _sum(f.reshape(n, k), axis=1) / k
 
     def blobs(
         self, cam: tuple[float, float, float], yaw: float, pitch: float
@@ -152,26 +175,31 @@ class Camera:
         seen : ndarray (n,) bool
         """
         boxes, seen, depth = self.project(cam, yaw, pitch)
-        w = boxes[:, 2] - boxes[:, 0]
-        h = boxes[:, 3] - boxes[:, 1]
-        area = np.where(seen, w * h, 0.0)
-        # Pairwise overlaps of boxes; row i occludes column j when i is nearer.
-        ox = np.minimum(boxes[:, None, 2], boxes[None, :, 2]) - np.maximum(
-            boxes[:, None, 0], boxes[None, :, 0]
-        )
-        oy = np.minimum(boxes[:, None, 3], boxes[None, :, 3]) - np.maximum(
-            boxes[:, None, 1], boxes[None, :, 1]
-        )
-        overlap = np.maximum(ox, 0.0) * np.maximum(oy, 0.0)
-        nearer = (depth[:, None] < depth[None, :]) & seen[:, None]
-        covered = (overlap * nearer).sum(axis=0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            visible = np.where(
-                area > 0, 1.0 - np.minimum(covered / np.where(area > 0, area, 1.0), 1.0), 0.0
-            )
-        seen = seen & (visible >= self.model.min_visible)
-        size = np.where(seen, 0.25 * area * visible * self.fill, 0.0)
-        centre = np.column_stack(
-            [(boxes[:, 0] + boxes[:, 2]) * 0.5, (boxes[:, 1] + boxes[:, 3]) * 0.5]
-        )
+        n = len(boxes)
+        size = np.zeros(n)
+        idx = np.flatnonzero(seen).tolist()
+        if idx:
+            # Few objects are in view at once: the pairwise occlusion test is cheaper in
+            # plain Python over the seen ones than as n × n array operations.
+            b = boxes.tolist()
+            dep = depth.tolist()
+            min_vis = self.model.min_visible
+            fill = self.fill
+            for j in idx:
+                x0, y0, x1, y1 = b[j]
+                area = (x1 - x0) * (y1 - y0)
+                covered = 0.0
+                for i in idx:
+                    if dep[i] < dep[j]:
+                        u0, v0, u1, v1 = b[i]
+                        ox = min(x1, u1) - max(x0, u0)
+                        oy = min(y1, v1) - max(y0, v0)
+                        if ox > 0 and oy > 0:
+                            covered += ox * oy
+                visible = 1.0 - min(covered / area, 1.0)
+                if visible < min_vis:
+                    seen[j] = False
+                else:
+                    size[j] = 0.25 * area * visible * fill[j]
+        centre = (boxes[:, :2] + boxes[:, 2:]) * 0.5
         return centre, size, boxes, seen
