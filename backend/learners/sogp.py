@@ -38,7 +38,7 @@ _LOG_2PI = math.log(2.0 * math.pi)
 _TINY = 1e-300
 # Rounding makes C and Q drift from symmetry by an ulp per rank-one update; re-symmetrise
 # the used block every this many updates (amortised, far below one update's cost).
-_SYMMETRISE_EVERY = 64
+_SYMMETRISE_EVERY = 256
 _MIN_CAP = 8
 # Safety factor times machine epsilon in the γ rounding bound (see SOGP._gamma_rounding).
 _GAMMA_ROUNDING = 16 * np.finfo(float).eps
