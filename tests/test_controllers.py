@@ -53,8 +53,8 @@ def blocks(a: np.ndarray) -> bool:
 
 
 def ball_under_nose() -> np.ndarray:
-    # Head fully down, ball low in the image: line of sight about -75° - 15° below.
-    return percept(ball=(0.0, -0.5, 0.2), neck=NECK_MIN, tilt=0.0)
+    # Head well down, ball a little below the image centre: line of sight about -48°.
+    return percept(ball=(0.0, -0.2, 0.2), neck=math.radians(-44), tilt=0.0)
 
 
 # --- interface ------------------------------------------------------------------------------
@@ -211,13 +211,13 @@ def test_mgs_answers_one_perception_with_different_actions_in_different_states()
     """The perceptual aliasing of §5.2 in miniature: seek's last tick vs trap's first."""
     c = make_controller("mgs")
     # Seek, just short of the stop line: the head is told to look down.
-    p_seek = percept(ball=(0.0, -0.2, 0.2), neck=math.radians(-56), tilt=0.0)
+    p_seek = percept(ball=(0.0, -0.1, 0.2), neck=math.radians(-42), tilt=0.0)
     a_seek = c.act(p_seek)
     assert c.state == "seek"
     a_trap = c.act(ball_under_nose())
     assert c.state == "trap"
-    assert np.linalg.norm(p_seek - ball_under_nose()) < 0.5
-    assert abs(a_seek[NECK] - a_trap[NECK]) > 0.8
+    assert np.linalg.norm(p_seek - ball_under_nose()) < 0.15
+    assert abs(a_seek[NECK] - a_trap[NECK]) > 0.6
 
 
 # --- subtasks -------------------------------------------------------------------------------

@@ -33,7 +33,9 @@ class MultimapGoalScorer(Controller):
     states: ClassVar[tuple[str, ...]] = ("seek", "trap", "aim", "kick")
 
     # While aiming the head is raised just enough to see the goal over the held ball.
-    aim_head: ClassVar[HeadPose] = HeadPose(math.radians(-30), 0.0, math.radians(10), MOUTH_SHUT)
+    # Neck still down (so the chin keeps the ball) and the upper tilt up: the camera looks
+    # 5° down, over the ball, at the goal.
+    aim_head: ClassVar[HeadPose] = HeadPose(math.radians(-50), 0.0, math.radians(45), MOUTH_SHUT)
     aim_turn: ClassVar[float] = 0.8  # rad/s; slow, or the ball is flung out of the trap
     aim_tol: ClassVar[float] = math.radians(4)
     kick_ticks: ClassVar[int] = 20
@@ -71,6 +73,10 @@ class MultimapGoalScorer(Controller):
         self._t += 1
         if self.state == "aim":
             goal = p.goal
+            if not self.trap.is_locked(p):
+                # The mouth closed all the way: the ball slipped out. Fetch it again.
+                self._enter("seek")
+                return self.seek.decide(p)
             if goal.visible and abs(p.bearing(goal)) < self.aim_tol:
                 self._enter("kick")
             elif self._t > self.max_aim_ticks:

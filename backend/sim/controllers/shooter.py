@@ -1,9 +1,11 @@
 """A scripted shooter: the second robot that takes the shots in goalie trials (thesis §5.4).
 
 The thesis' shots were kicked by a person "from each location towards the center of the
-goal, attempting to maintain constant velocity"; here a robot, started behind the ball and
-facing the goal, walks straight through the ball keeping ball and goal lined up and kicks
-once. After its one shot it stands still, so every goalie trial is one shot.
+goal, attempting to maintain constant velocity". Here a robot, started behind the ball and
+facing the goal, dribbles the ball towards the goal (walking through it, keeping ball and
+goal lined up) until the goal looks big enough — about 2.4 m away, so every shot reaches the
+goal at a similar speed — and then kicks once. After its one shot it stands still, so every
+goalie trial is exactly one shot.
 """
 
 from __future__ import annotations
@@ -14,24 +16,46 @@ from typing import ClassVar
 import numpy as np
 
 from backend.sim.controllers.base import KICK, Controller, HeadPose, Percept, command
+from backend.sim.controllers.subtasks import MOUTH_OPEN
 
 
 class Shooter(Controller):
-    """Approach the ball lined up with the goal, kick once, then stand still."""
+    """Find the ball, dribble it lined up with the goal into range, kick once, stand still.
+
+    States: ``approach`` (turn until the ball is seen, walk at it), ``push`` (the ball has
+    been seen low in the image, so when it drops out of view it is against the chest) and
+    ``shot``.
+    """
 
     name: ClassVar[str] = "shooter"
-    states: ClassVar[tuple[str, ...]] = ("approach", "shot")
+    states: ClassVar[tuple[str, ...]] = ("approach", "push", "shot")
 
-    head: ClassVar[HeadPose] = HeadPose(math.radians(-25), 0.0, math.radians(5), 0.0)
+    # The unimap scorer's head pose: goal and ball both in view down to the kick zone.
+    head: ClassVar[HeadPose] = HeadPose(math.radians(-60), 0.0, math.radians(45), MOUTH_OPEN)
     speed: ClassVar[float] = 0.2
-    kick_y: ClassVar[float] = -0.55
-    kick_size: ClassVar[float] = 0.06
+    kick_y: ClassVar[float] = -0.45
+    kick_size: ClassVar[float] = 0.01
+    range_size: ClassVar[float] = 0.06  # goal blob size at ~2.4 m: close enough to shoot
+    lineup_tol: ClassVar[float] = 0.08
 
     def decide(self, p: Percept) -> np.ndarray:
         ball, goal = p.ball, p.goal
-        if self.state == "shot" or not ball.visible:
+        if self.state == "shot":
             return command(self.head)
-        if ball.y < self.kick_y and ball.size > self.kick_size and abs(ball.x) < 0.2:
+        in_range = goal.visible and goal.size > self.range_size
+        if not ball.visible:
+            if self.state == "approach":
+                return command(self.head, turn=0.8)
+            # Against the chest, below the image: shoot if in range, else keep pushing.
+            if in_range and abs(goal.x) < self.lineup_tol:
+                self.state = "shot"
+                return command(self.head, kick=KICK)
+            return command(self.head, forward=0.12, turn=-0.5 * goal.x if goal.visible else 0.0)
+        low = ball.y < self.kick_y and ball.size > self.kick_size and abs(ball.x) < 0.25
+        if low:
+            self.state = "push"
+        lined_up = goal.visible and abs(goal.x - ball.x) < self.lineup_tol
+        if low and in_range and lined_up:
             self.state = "shot"
             return command(self.head, kick=KICK)
         sideways = 0.0

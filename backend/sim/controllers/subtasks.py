@@ -137,14 +137,17 @@ class BallApproach(Controller):
     speed: ClassVar[float] = 0.24
     turn_gain: ClassVar[float] = 2.0
     # "Under the nose": line of sight to the ball steeper than this, ball near centre.
-    stop_elevation: ClassVar[float] = math.radians(-62)
-    slow_elevation: ClassVar[float] = math.radians(-35)
+    stop_elevation: ClassVar[float] = math.radians(-45)
+    slow_elevation: ClassVar[float] = math.radians(-25)
+    stop_bearing: ClassVar[float] = math.radians(10)
 
     def decide(self, p: Percept) -> np.ndarray:
         ball = p.ball
         if not ball.visible:
             return command(LOOK_AHEAD, turn=self.spin_speed)
-        head = track_head(p)
+        # Mouth open while approaching: a lowered head with a shut mouth would trap the ball
+        # by accident, and the trap is a separate subtask.
+        head = track_head(p, mouth=MOUTH_OPEN)
         bearing = p.bearing(ball)
         if self.at_ball(p):
             return command(head)
@@ -166,7 +169,7 @@ class BallApproach(Controller):
         return (
             ball.visible
             and p.elevation(ball) < self.stop_elevation
-            and abs(p.bearing(ball)) < math.radians(12)
+            and abs(p.bearing(ball)) < self.stop_bearing
         )
 
 
@@ -189,10 +192,12 @@ class Trap(Controller):
 
     name: ClassVar[str] = "tr"
     states: ClassVar[tuple[str, ...]] = ("lift", "scoop", "check", "locked")
-    lift: ClassVar[Keyframe] = Keyframe(8, HeadPose(NECK_MAX, 0.0, TILT_MAX, MOUTH_OPEN), 0.08)
-    scoop: ClassVar[Keyframe] = Keyframe(10, HeadPose(NECK_MIN, 0.0, TILT_MIN, MOUTH_OPEN), 0.05)
-    check: ClassVar[Keyframe] = Keyframe(6, HeadPose(NECK_MIN, 0.0, TILT_MIN, MOUTH_SHUT))
-    hold: ClassVar[HeadPose] = HeadPose(NECK_MIN, 0.0, TILT_MIN, MOUTH_SHUT)
+    lift: ClassVar[Keyframe] = Keyframe(6, HeadPose(NECK_MAX, 0.0, TILT_MAX, MOUTH_OPEN))
+    scoop: ClassVar[Keyframe] = Keyframe(
+        10, HeadPose(math.radians(-60), 0.0, 0.0, MOUTH_OPEN), forward=0.08
+    )
+    check: ClassVar[Keyframe] = Keyframe(8, HeadPose(math.radians(-60), 0.0, 0.0, MOUTH_SHUT))
+    hold: ClassVar[HeadPose] = HeadPose(math.radians(-60), 0.0, 0.0, MOUTH_SHUT)
     # A ball under the chin stops the mouth closing: it stays this far open.
     locked_mouth: ClassVar[float] = math.radians(-12)
 

@@ -19,6 +19,7 @@ from typing import ClassVar
 import numpy as np
 
 from backend.sim.controllers.base import KICK, Controller, HeadPose, Percept, command
+from backend.sim.controllers.subtasks import MOUTH_OPEN
 
 
 class UnimapGoalScorer(Controller):
@@ -34,24 +35,25 @@ class UnimapGoalScorer(Controller):
 
     name: ClassVar[str] = "ugs"
 
-    # Head held slightly down so the ball stays in view up to kicking range while a goal
-    # across the field still shows near the top of the image.
-    head: ClassVar[HeadPose] = HeadPose(math.radians(-25), 0.0, math.radians(5), 0.0)
+    # Lower neck fully forward-down, upper tilt up: the camera looks 15° down from low on
+    # the chest, so the goal stays in view at every distance and the ball until it is in
+    # the kick zone. The mouth is kept open so the chin never traps the ball.
+    head: ClassVar[HeadPose] = HeadPose(math.radians(-60), 0.0, math.radians(45), MOUTH_OPEN)
     spin_speed: ClassVar[float] = 1.0  # rad/s, counter-clockwise while nothing is seen
     # Lined up: ball centred and goal straight behind it (image X units).
-    lineup_tol: ClassVar[float] = 0.12
-    centre_tol: ClassVar[float] = 0.25
-    # Kickable: ball low in the image and large, i.e. under the chin.
-    kick_y: ClassVar[float] = -0.55
-    kick_size: ClassVar[float] = 0.06
-    kick_centre: ClassVar[float] = 0.2
-    # Circling keeps this blob size (the ball's distance) while stepping right.
-    circle_size: ClassVar[float] = 0.02
+    lineup_tol: ClassVar[float] = 0.1
+    centre_tol: ClassVar[float] = 0.2
+    # Kickable: ball low in the image (within ~0.3 m of the body centre) and centred.
+    kick_y: ClassVar[float] = -0.45
+    kick_size: ClassVar[float] = 0.01
+    kick_centre: ClassVar[float] = 0.25
+    # Circling keeps the ball at this image height (about 0.55 m away) while stepping right.
+    circle_y: ClassVar[float] = 0.1
     turn_gain: ClassVar[float] = 1.6
     approach_speed: ClassVar[float] = 0.22
     sidestep_gain: ClassVar[float] = 0.5
     circle_sideways: ClassVar[float] = -0.16
-    circle_forward_gain: ClassVar[float] = 3.0
+    distance_gain: ClassVar[float] = 0.8
 
     def decide(self, p: Percept) -> np.ndarray:
         ball, goal = p.ball, p.goal
@@ -75,7 +77,7 @@ class UnimapGoalScorer(Controller):
             # (parallax: the near ball shifts more than the far goal), keeping the ball centred.
             return command(
                 self.head,
-                forward=self._hold_distance(ball.size) * 0.5,
+                forward=self._hold_distance(ball.y),
                 sideways=float(np.clip(self.sidestep_gain * (goal.x - ball.x), -0.2, 0.2)),
                 turn=-self.turn_gain * ball.x,
             )
@@ -83,13 +85,12 @@ class UnimapGoalScorer(Controller):
             # Circle to the right around the ball at roughly constant distance.
             return command(
                 self.head,
-                forward=self._hold_distance(ball.size),
+                forward=self._hold_distance(ball.y),
                 sideways=self.circle_sideways,
                 turn=-self.turn_gain * ball.x,
             )
         return command(self.head, turn=self.spin_speed)
 
-    def _hold_distance(self, size: float) -> float:
-        # Blob size falls with distance squared; compare square roots so the gain is even.
-        err = math.sqrt(self.circle_size) - math.sqrt(max(size, 0.0))
-        return float(np.clip(self.circle_forward_gain * err, -0.15, 0.25))
+    def _hold_distance(self, y: float) -> float:
+        # Image height grows with distance for a camera looking down at the floor.
+        return float(np.clip(self.distance_gain * (y - self.circle_y), -0.12, 0.22))
