@@ -64,21 +64,41 @@ def _rotated_box(
     return out
 
 
+def _draw_fov(
+    overlay: ImageDraw.ImageDraw,
+    r: dict[str, Any],
+    platform: Any,
+    fov_rgba: tuple[int, int, int, int],
+) -> None:
+    """Translucent floor footprint of the camera's view, and the AIBO's chin zone."""
+    from backend.sim import aibo
+    from backend.sim.aibo import AiboSoccer
+
+    model = platform.config.camera
+    fp = _ground_footprint(r["camera"], r["yaw"], r["pitch"], model.hfov, model.vfov)
+    if fp is not None:
+        overlay.polygon(fp, fill=fov_rgba, outline=(*fov_rgba[:3], 170))
+    if isinstance(platform, AiboSoccer):
+        x, y, a = r["x"], r["y"], r["heading"]
+        cz = (aibo.CHIN_X[0] + aibo.CHIN_X[1]) / 2
+        zx, zy = x + cz * math.cos(a), y + cz * math.sin(a)
+        zl = aibo.CHIN_X[1] - aibo.CHIN_X[0]
+        overlay.polygon(
+            _rotated_box(zx, zy, a, zl, 2 * aibo.CHIN_HALF_Y), outline=(255, 0, 255, 220)
+        )
+
+
 def _draw_robot(
     draw: ImageDraw.ImageDraw,
-    overlay: ImageDraw.ImageDraw,
     r: dict[str, Any],
     platform: Any,
     colour: tuple[int, int, int],
 ) -> None:
+    """Body (box or disc), the goalie's block bar, heading (black) and gaze (red)."""
     from backend.sim import aibo
     from backend.sim.aibo import AiboSoccer
 
     x, y, a = r["x"], r["y"], r["heading"]
-    model = platform.config.camera
-    fp = _ground_footprint(r["camera"], r["yaw"], r["pitch"], model.hfov, model.vfov)
-    if fp is not None:
-        overlay.polygon(fp, fill=(255, 255, 255, 60), outline=(255, 255, 255, 160))
     if isinstance(platform, AiboSoccer):
         draw.polygon(
             _rotated_box(x, y, a, aibo.BODY_LENGTH, aibo.BODY_WIDTH), fill=colour, outline=(0, 0, 0)
@@ -91,12 +111,6 @@ def _draw_robot(
                 fill=colour,
                 outline=(0, 0, 0),
             )
-        cz = (aibo.CHIN_X[0] + aibo.CHIN_X[1]) / 2
-        zx, zy = x + cz * math.cos(a), y + cz * math.sin(a)
-        zl = aibo.CHIN_X[1] - aibo.CHIN_X[0]
-        overlay.polygon(
-            _rotated_box(zx, zy, a, zl, 2 * aibo.CHIN_HALF_Y), outline=(255, 0, 255, 200)
-        )
     else:
         rad = r.get("radius", 0.17)
         (px, py) = _px(x, y)
@@ -152,11 +166,14 @@ def render_image(platform: Any) -> Image.Image:
 
     overlay_img = Image.new("RGBA", img.size, (0, 0, 0, 0))
     overlay = ImageDraw.Draw(overlay_img)
-    _draw_robot(draw, overlay, ts["robot"], platform, (200, 200, 210))
     if ts.get("other") is not None:
-        _draw_robot(draw, overlay, ts["other"], platform, (90, 90, 110))
+        _draw_fov(overlay, ts["other"], platform, (120, 160, 255, 60))
+    _draw_fov(overlay, ts["robot"], platform, (255, 255, 255, 70))
     img = Image.alpha_composite(img.convert("RGBA"), overlay_img).convert("RGB")
     draw = ImageDraw.Draw(img)
+    if ts.get("other") is not None:
+        _draw_robot(draw, ts["other"], platform, (90, 90, 110))
+    _draw_robot(draw, ts["robot"], platform, (200, 200, 210))
     b = ts["ball"]
     px, py = _px(b["x"], b["y"])
     r = fld.BALL_RADIUS * SCALE
