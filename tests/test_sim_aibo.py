@@ -190,6 +190,11 @@ def test_trap_holds_the_ball_while_turning_and_mouth_reports_it():
     ts = p.true_state()
     assert ts["robot"]["heading"] > 1.5
     assert ts["robot"]["ball_in_chin_zone"] and p.info()["ball_held"]
+    # A head lowered onto the ball with the mouth shut all along does not trap it.
+    p.reset(seed=0, start=Start(robot_x=0.0, ball_x=CHIN + 0.02))
+    s, events = run(p, act(neck=-1.3, mouth=0.0), 40)
+    assert "trap" not in events and not p.info()["ball_held"]
+    assert s[21] == pytest.approx(aibo.MOUTH_BALL_STOP)  # but the ball still stops the chin
     # Without the trap pose the same turn leaves the ball behind.
     p.reset(seed=0, start=Start(robot_x=0.0, ball_x=CHIN + 0.02))
     run(p, act(neck=0.0), 20)

@@ -11,10 +11,11 @@ with a rate-limited position controller, and plays two pre-recorded, time-extend
 * **block** (``kick`` < -0.5): for ``BLOCK_TICKS`` the robot stands and spreads its front
   legs, a ``BLOCK_WIDTH`` wide bar across its chest (a goalie's save).
 
-A **trap** is not a motion but a pose: with the ball in the chin zone, the neck lowered to
-``TRAP_NECK_MAX`` or below and the mouth closed to ``TRAP_MOUTH_MIN`` or above, the chin
-holds the ball against the chest (a force-limited pin) while the robot turns or walks
-slowly (chassis speed ≤ ``TRAP_MAX_SPEED``). A ball in the chin zone under a lowered head
+A **trap** is not a motion but a pose: with the ball in the chin zone and the neck lowered to
+``TRAP_NECK_MAX`` or below, a mouth opened to ``TRAP_MOUTH_OPEN`` and then closed to
+``TRAP_MOUTH_MIN`` or above scoops the ball: the chin holds it against the chest (a
+force-limited pin) while the robot turns or walks slowly (chassis speed ≤
+``TRAP_MAX_SPEED``). A ball in the chin zone under a lowered head
 also stops a closing mouth at ``MOUTH_BALL_STOP``, so the mouth angle tells the robot that
 the ball is locked (thesis Table 5.2, TR).
 
@@ -91,6 +92,7 @@ KICK_X = (BODY_LENGTH / 2, BODY_LENGTH / 2 + 2 * fld.BALL_RADIUS + 0.10)
 KICK_HALF_Y = 0.09
 TRAP_NECK_MAX = math.radians(-45)
 TRAP_MOUTH_MIN = math.radians(-25)
+TRAP_MOUTH_OPEN = math.radians(-35)  # the chin must have been this open over the ball
 MOUTH_BALL_STOP = math.radians(-18)
 TRAP_MAX_SPEED = 0.15  # m/s
 TRAP_FORCE = 2.0  # N
@@ -221,6 +223,9 @@ class AiboBody:
         self.motion: str | None = None
         self.motion_tick = 0
         self.action = np.zeros(len(AIBO_ACTUATION))
+        # Set while the ball is in the chin zone under a lowered head with the mouth open:
+        # closing the mouth then traps it (a scoop, not an accident of a shut mouth).
+        self.scoop_ready = False
 
     # -- geometry -----------------------------------------------------------------------
     def ball_local(self) -> tuple[float, float]:
@@ -281,8 +286,13 @@ class AiboBody:
         self.motors += np.clip(self.targets - self.motors, -rate, rate)
         np.clip(self.motors, MOTOR_LOW, MOTOR_HIGH, out=self.motors)
         in_zone = self.ball_in_chin_zone()
-        if in_zone and self.head_down() and self.motors[3] > MOUTH_BALL_STOP:
+        over_ball = in_zone and self.head_down()
+        if over_ball and self.motors[3] > MOUTH_BALL_STOP:
             self.motors[3] = MOUTH_BALL_STOP  # the ball is in the way of the closing chin
+        if not over_ball:
+            self.scoop_ready = False
+        elif self.motors[3] <= TRAP_MOUTH_OPEN:
+            self.scoop_ready = True
 
         if self.motion is not None:
             t = self.motion_tick
@@ -321,10 +331,14 @@ class AiboBody:
         events.append("kick_hit")
 
     def trapping(self) -> bool:
-        """The trap pose with the ball in the chin zone and the body slow enough."""
+        """The trap pose with the ball in the chin zone and the body slow enough: the mouth
+        closed over the ball after being open over it (or already holding it)."""
         if self.motion is not None or not self.ball_in_chin_zone() or not self.head_down():
             return False
         if self.motors[3] < TRAP_MOUTH_MIN:
+            return False
+        hold = self.world.hold
+        if not self.scoop_ready and (hold is None or hold.robot is not self.body):
             return False
         v = self.body.chassis.velocity
         return math.hypot(v.x, v.y) <= TRAP_MAX_SPEED
@@ -375,6 +389,7 @@ class AiboBody:
             "motion": self.motion,
             "motion_tick": self.motion_tick,
             "action": self.action.tolist(),
+            "scoop_ready": self.scoop_ready,
         }
 
     def set_state(self, d: dict[str, Any]) -> None:
@@ -384,6 +399,7 @@ class AiboBody:
         self.motion = d["motion"]
         self.motion_tick = int(d["motion_tick"])
         self.action = np.array(d["action"], dtype=float)
+        self.scoop_ready = bool(d["scoop_ready"])
 
 
 class AiboSoccer(Platform):
