@@ -190,6 +190,16 @@ def test_trap_holds_the_ball_while_turning_and_mouth_reports_it():
     ts = p.true_state()
     assert ts["robot"]["heading"] > 1.5
     assert ts["robot"]["ball_in_chin_zone"] and p.info()["ball_held"]
+    # Kicking straight out of a full-speed turn still strikes the trapped ball.
+    ticks = []
+    for k in range(aibo.KICK_TICKS):
+        p.step(act(turn=1.5, neck=-1.3, kick=1.0 if k == 0 else 0.0))
+        ticks.append(p.info()["events"])
+    # The ball stays pinned through the wind-up and is released by the strike itself.
+    assert [e for e in ticks if "release" in e] == [["release", "kick_hit"]]
+    assert ticks.index(["release", "kick_hit"]) == aibo.KICK_STRIKE_TICK
+    assert not p.info()["ball_held"]
+    assert math.hypot(p.true_state()["ball"]["vx"], p.true_state()["ball"]["vy"]) > 1.5
     # A head lowered onto the ball with the mouth shut all along does not trap it.
     p.reset(seed=0, start=Start(robot_x=0.0, ball_x=CHIN + 0.02))
     s, events = run(p, act(neck=-1.3, mouth=0.0), 40)

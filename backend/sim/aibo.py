@@ -333,12 +333,16 @@ class AiboBody:
     def trapping(self) -> bool:
         """The trap pose with the ball in the chin zone and the body slow enough: the mouth
         closed over the ball after being open over it (or already holding it)."""
-        if self.motion is not None or not self.ball_in_chin_zone() or not self.head_down():
+        hold = self.world.hold
+        holding = hold is not None and hold.robot is self.body
+        # A kick keeps a trapped ball pinned through its wind-up; the strike releases it.
+        if self.motion is not None and not (self.motion == "kick" and holding):
+            return False
+        if not self.ball_in_chin_zone() or not self.head_down():
             return False
         if self.motors[3] < TRAP_MOUTH_MIN:
             return False
-        hold = self.world.hold
-        if not self.scoop_ready and (hold is None or hold.robot is not self.body):
+        if not self.scoop_ready and not holding:
             return False
         v = self.body.chassis.velocity
         return math.hypot(v.x, v.y) <= TRAP_MAX_SPEED
