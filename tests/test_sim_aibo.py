@@ -299,3 +299,29 @@ def test_invalid_start_rejected():
     with pytest.raises(ValueError):
         p.reset(start={"robot_x": 0.0, "nonsense": 1})
     assert BALL_RADIUS > 0
+
+
+def test_respawn_after_goal_puts_the_ball_back():
+    x0 = GOAL_LINE_X - 1.0
+    st = Start(robot_x=x0, ball_x=x0 + CHIN)
+    p = AiboSoccer(respawn_after_goal=1.0)
+    p.reset(seed=0, start=st)
+    run(p, act(neck=-1.3, kick=1.0), 1)
+    _, events = run(p, act(neck=-1.3), 90)
+    assert events.count("goal") == 1 and "respawn" in events
+    b = p.true_state()["ball"]
+    assert (b["x"], b["y"]) == pytest.approx((st.ball_x, st.ball_y), abs=0.05)
+    assert p.info()["score"] == 1 and not p.info()["ball_in_goal"]
+
+
+def test_other_perception_does_not_change_the_run():
+    st = Start(robot_x=-1.0, other_x=1.0, other_y=0.0, other_heading=math.pi)
+    cfg = AiboConfig(perception_noise=0.05, miss_rate=0.1)
+    a, b = AiboSoccer(cfg), AiboSoccer(cfg)
+    a.reset(seed=3, start=st)
+    b.reset(seed=3, start=st)
+    for _ in range(20):
+        seen = a.other_perception()
+        sa, sb = a.step(act(fwd=0.2)), b.step(act(fwd=0.2))
+        np.testing.assert_array_equal(sa, sb)
+    assert seen[blob_slice("orange")][2] > 0  # the other robot faces the ball
