@@ -354,16 +354,23 @@ def collect_demonstrations(
 
 
 def render_starts(outdir: Path) -> list[Path]:
-    """Draw each location's scorer start (robot and ball) to ``outdir/start_NN.png``."""
-    from backend.sim.render import render
+    """Draw each location's scorer start (robot, ball, camera footprint) without placement
+    noise to ``outdir/start_NN.png``; returns the paths written."""
+    from PIL import ImageDraw
+
+    from backend.sim.render import render_image
 
     outdir.mkdir(parents=True, exist_ok=True)
     paths = []
     for loc in load_locations():
         env = AiboSoccer()
         env.reset(seed=0, start=loc.start)
+        img = render_image(env)
+        draw = ImageDraw.Draw(img)
+        draw.rectangle([0, 0, img.width, 16], fill=(40, 40, 40))
+        draw.text((6, 3), f"location {loc.index}: {loc.name}", fill=(255, 255, 255))
         path = outdir / f"start_{loc.index:02d}.png"
-        render(env, title=f"{loc.index}: {loc.name}").save(path)
+        img.save(path)
         paths.append(path)
     return paths
 

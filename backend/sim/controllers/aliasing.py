@@ -2,9 +2,13 @@
 
 A policy is aliased where (nearly) the same perception was met with clearly different
 actions. We measure it the way a unimap regressor would suffer it: scale perceptions and
-actions to [-1, 1] (what the learners see), pair every point with its nearest neighbour in
-perception, and count the pairs that lie within ``radius`` in perception yet more than
-``action_gap`` apart in action.
+actions to [-1, 1] (what the learners see) and count the points that have a neighbour within
+``radius`` in perception whose action is more than ``action_gap`` away.
+
+A reactive controller's data is a function of perception: such pairs occur only where its
+policy is discontinuous (a decision boundary, the discrete kick), a set that shrinks with the
+radius. A state machine's data also has them wherever one perception is met in two FSM
+states — the multimap of thesis §5.2.
 """
 
 from __future__ import annotations
@@ -22,14 +26,15 @@ class AliasingReport:
     """Nearest-neighbour aliasing statistics of one data set."""
 
     n_points: int
-    close_pairs: int  # points whose nearest neighbour is within ``radius``
-    aliased_pairs: int  # … and whose actions are more than ``action_gap`` apart
+    close_pairs: int  # points with at least one other point within ``radius``
+    aliased_pairs: int  # points with a neighbour within ``radius`` acting ``action_gap`` apart
     radius: float
     action_gap: float
+    cross_state: int = 0  # aliased points with a conflicting neighbour in another FSM state
 
     @property
     def aliased_fraction(self) -> float:
-        """Share of all points that have an aliased nearest neighbour."""
+        """Share of all points that have an aliased neighbour."""
         return self.aliased_pairs / self.n_points if self.n_points else 0.0
 
 
@@ -38,9 +43,10 @@ def aliasing(
     actions: np.ndarray,
     *,
     radius: float = 0.05,
-    action_gap: float = 0.5,
+    action_gap: float = 1.0,
+    states: np.ndarray | None = None,
 ) -> AliasingReport:
-    """Count nearest-neighbour pairs with near-identical perception and different action.
+    """Count points with a near-identical perception elsewhere that was answered differently.
 
     Parameters
     ----------
@@ -54,9 +60,15 @@ def aliasing(
     action_gap
         Euclidean distance in [-1, 1]-scaled action above which two actions count as
         different.
+    states
+        Optional (n,) FSM state index per point (the demonstrator's hidden state); then
+        ``cross_state`` counts the aliased points whose conflict comes from another state.
 
-    Exact duplicate perceptions are paired with each other (distance 0), so a controller
-    that answers one perception two ways is caught even when it does so repeatedly.
+    Examples
+    --------
+    >>> X = np.zeros((2, 24)); Y = np.zeros((2, 10)); Y[1, 2] = 1.5  # same view, two turns
+    >>> aliasing(X, Y).aliased_pairs
+    2
     """
     X = np.asarray(perceptions, dtype=float)
     Y = np.asarray(actions, dtype=float)
@@ -64,6 +76,9 @@ def aliasing(
         raise ValueError(f"perceptions must be (n, {len(AIBO_PERCEPTION)}), got {X.shape}")
     if Y.shape != (X.shape[0], len(AIBO_ACTUATION)):
         raise ValueError(f"actions must be ({X.shape[0]}, {len(AIBO_ACTUATION)}), got {Y.shape}")
+    S = None if states is None else np.asarray(states)
+    if S is not None and S.shape != (X.shape[0],):
+        raise ValueError(f"states must be ({X.shape[0]},), got {S.shape}")
     if radius <= 0 or action_gap <= 0:
         raise ValueError("radius and action_gap must be positive")
     n = X.shape[0]
@@ -71,12 +86,15 @@ def aliasing(
         return AliasingReport(n, 0, 0, radius, action_gap)
     Xu = AIBO_PERCEPTION.to_unit(np.clip(X, AIBO_PERCEPTION.low, AIBO_PERCEPTION.high))
     Yu = AIBO_ACTUATION.to_unit(np.clip(Y, AIBO_ACTUATION.low, AIBO_ACTUATION.high))
-    dist, idx = cKDTree(Xu).query(Xu, k=2)
-    # Column 0 is the point itself unless it has an exact duplicate; take the other one.
-    self_first = idx[:, 0] == np.arange(n)
-    nn = np.where(self_first, idx[:, 1], idx[:, 0])
-    d = np.where(self_first, dist[:, 1], dist[:, 0])
-    close = d < radius
-    gap = np.linalg.norm(Yu - Yu[nn], axis=1)
-    aliased = close & (gap > action_gap)
-    return AliasingReport(n, int(close.sum()), int(aliased.sum()), radius, action_gap)
+    neighbours = cKDTree(Xu).query_ball_point(Xu, radius)
+    close = aliased = cross = 0
+    for i, js in enumerate(neighbours):
+        others = np.asarray([j for j in js if j != i], dtype=int)
+        if others.size == 0:
+            continue
+        close += 1
+        conflict = others[np.linalg.norm(Yu[others] - Yu[i], axis=1) > action_gap]
+        if conflict.size:
+            aliased += 1
+            cross += bool(S is not None and (S[conflict] != S[i]).any())
+    return AliasingReport(n, close, aliased, radius, action_gap, cross)

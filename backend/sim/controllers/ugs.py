@@ -57,28 +57,27 @@ class UnimapGoalScorer(Controller):
 
     def decide(self, p: Percept) -> np.ndarray:
         ball, goal = p.ball, p.goal
-        lined_up = (
-            ball.visible
-            and goal.visible
-            and abs(goal.x - ball.x) < self.lineup_tol
-            and abs(ball.x) < self.centre_tol
-        )
-        if lined_up:
-            if (
+        if ball.visible and goal.visible:
+            err = goal.x - ball.x
+            lined_up = abs(err) < self.lineup_tol and abs(ball.x) < self.centre_tol
+            kickable = (
                 ball.y < self.kick_y
                 and ball.size > self.kick_size
                 and abs(ball.x) < self.kick_centre
-            ):
+            )
+            if lined_up and kickable:
                 return command(self.head, kick=KICK)
-            # Approach: walk at the ball, steering to keep it (and so the goal) centred.
-            return command(self.head, forward=self.approach_speed, turn=-self.turn_gain * ball.x)
-        if ball.visible and goal.visible:
-            # Sidestep: step towards the side that moves the ball over the goal in the image
-            # (parallax: the near ball shifts more than the far goal), keeping the ball centred.
+            # Approach when lined up, sidestep when not: stepping sideways towards the goal's
+            # side moves the near ball over the far goal in the image (parallax) while the
+            # turn keeps the ball centred. The two blend over one tolerance width, so that
+            # near-identical perceptions get near-identical actions, the property unimap
+            # regression relies on (§5.1).
+            w = float(np.clip(2.0 - abs(err) / self.lineup_tol, 0.0, 1.0))
+            forward = w * self.approach_speed + (1 - w) * self._hold_distance(ball.y)
             return command(
                 self.head,
-                forward=self._hold_distance(ball.y),
-                sideways=float(np.clip(self.sidestep_gain * (goal.x - ball.x), -0.2, 0.2)),
+                forward=forward,
+                sideways=float(np.clip(self.sidestep_gain * err, -0.2, 0.2)),
                 turn=-self.turn_gain * ball.x,
             )
         if ball.visible:
