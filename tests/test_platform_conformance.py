@@ -147,3 +147,21 @@ def test_bad_actions_rejected_and_out_of_range_clipped(make):
     q.reset(seed=0, start=start)
     big = p.actuation_space.high * 10
     np.testing.assert_array_equal(p.step(big), q.step(p.actuation_space.high))
+
+
+def test_malformed_snapshot_rejected_without_change(make):
+    factory, start = make
+    p = factory()
+    p.reset(seed=0, start=start)
+    _drive(p, 8, 20)
+    before = p.snapshot()
+    good = json.loads(json.dumps(before))
+    for bad in (
+        {**good, "platform": "elsewhere"},
+        {k: v for k, v in good.items() if k != "rng"},
+        {**good, "rng": {"bit_generator": "MT19937", "state": {}}},
+        {**good, "tick": "soon"},
+    ):
+        with pytest.raises((ValueError, KeyError, TypeError)):
+            p.restore(bad)
+        assert p.snapshot() == before

@@ -61,7 +61,7 @@ from backend.sim.camera import (
 )
 from backend.sim.platform import Platform
 from backend.sim.rng_state import dump_rng, load_rng
-from backend.sim.world import Collision, DrivenBody, World
+from backend.sim.world import BallHold, Collision, DrivenBody, World
 
 # -- body -------------------------------------------------------------------------------
 BODY_LENGTH = 0.30
@@ -558,8 +558,6 @@ class AiboSoccer(Platform):
             w.hold = None
             events.append(prefix + "release")
         if holder is not None and w.hold is None:
-            from backend.sim.world import BallHold
-
             w.hold = BallHold(holder[1].body, CHIN_ANCHOR, TRAP_FORCE)
             events.append(("" if holder[0] == 0 else "other_") + "trap")
 
@@ -709,16 +707,37 @@ class AiboSoccer(Platform):
             "goal_tick": self.goal_tick,
             "stuck_ticks": self.stuck_ticks,
             "perception": None if self._last is None else self._last.tolist(),
-            "config": _config_dict(self.config),
+            "config": asdict(self.config),  # for reference; restore keeps its own
         }
 
     def restore(self, state: dict[str, Any]) -> None:
+        """Return to a :meth:`snapshot`. A malformed snapshot raises ``ValueError`` (or
+        ``KeyError`` / ``TypeError``) and leaves the platform unchanged; the platform keeps
+        its own config (the snapshot's ``config`` is informational)."""
+        tmp = self._blank()
+        tmp._load(state)
+        self.__dict__.update(tmp.__dict__)
+
+    def _blank(self) -> AiboSoccer:
+        new = AiboSoccer.__new__(AiboSoccer)
+        Platform.__init__(new)
+        new.config = self.config
+        new.start = self.start
+        new.score = 0
+        new.events = []
+        new._last = None
+        return new
+
+    def _load(self, state: dict[str, Any]) -> None:
         if state.get("platform") != self.name:
             raise ValueError(f"not a {self.name} snapshot")
         start = fld.Start.from_dict(state["start"])
         bodies = state["bodies"]
         if len(bodies) != (2 if start.has_other else 1):
             raise ValueError("snapshot bodies do not match its start")
+        perception = np.array(state["perception"], dtype=float)
+        if perception.shape != self.perception_space.shape:
+            raise ValueError("snapshot perception has the wrong shape")
         rng = load_rng(state["rng"])
         self.start = start
         self._build(has_other=start.has_other)
@@ -732,21 +751,10 @@ class AiboSoccer(Platform):
         self.ball_in_goal = bool(state["ball_in_goal"])
         self.goal_tick = state["goal_tick"]
         self.stuck_ticks = int(state["stuck_ticks"])
-        self._last = np.array(state["perception"], dtype=float)
+        self._last = perception
 
     def copy(self) -> AiboSoccer:
         """An independent platform in the same state (built from :meth:`snapshot`)."""
-        new = AiboSoccer.__new__(AiboSoccer)
-        Platform.__init__(new)
-        new.config = self.config
-        new.start = self.start
-        new.score = 0
-        new.events = []
-        new._last = None
-        new.restore(self.snapshot())
+        new = self._blank()
+        new._load(self.snapshot())
         return new
-
-
-def _config_dict(cfg: AiboConfig) -> dict[str, Any]:
-    d = asdict(cfg)
-    return d

@@ -239,16 +239,29 @@ class SmurvSoccer(Platform):
         }
 
     def restore(self, state: dict[str, Any]) -> None:
+        """Return to a :meth:`snapshot`; a malformed one raises and changes nothing."""
         if state.get("platform") != self.name:
             raise ValueError(f"not a {self.name} snapshot")
         start = fld.Start.from_dict(state["start"])
         rng = load_rng(state["rng"])
+        drive = np.array(state["drive"], dtype=float)
+        bumpers = np.array(state["bumpers"], dtype=float)
+        perception = np.array(state["perception"], dtype=float)
+        if drive.shape != (2,) or bumpers.shape != (2,) or perception.shape != (26,):
+            raise ValueError("malformed smurv snapshot")
+        tick = int(state["tick"])
+        events = list(state["events"])
+        saved = self.world, self.robot, self.drive, self.bumpers, self.start
+        try:
+            self._build()
+            self.world.set_state(state["world"])
+        except Exception:
+            self.world, self.robot, self.drive, self.bumpers, self.start = saved
+            raise
         self.start = start
-        self._build()
-        self.world.set_state(state["world"])
-        self.drive = np.array(state["drive"], dtype=float)
-        self.bumpers = np.array(state["bumpers"], dtype=float)
+        self.drive = drive
+        self.bumpers = bumpers
         self.np_random = rng
-        self.tick = int(state["tick"])
-        self.events = list(state["events"])
-        self._last = np.array(state["perception"], dtype=float)
+        self.tick = tick
+        self.events = events
+        self._last = perception

@@ -148,8 +148,10 @@ class VirtualPlatform(Platform):
     def restore(self, state: dict[str, Any]) -> None:
         if state.get("platform") != self.name:
             raise ValueError(f"not a {self.name} snapshot")
-        self.np_random = load_rng(state["rng"])
-        self.tick = int(state["tick"])
-        self.x = float(state["x"])
-        self.answer = state["answer"]
-        self.answered_x = state["answered_x"]
+        rng = load_rng(state["rng"])
+        tick, x = int(state["tick"]), float(state["x"])
+        answer, answered_x = state["answer"], state["answered_x"]
+        if not -1.0 <= x <= 1.0:
+            raise ValueError("snapshot x outside [-1, 1]")
+        self.np_random, self.tick, self.x = rng, tick, x
+        self.answer, self.answered_x = answer, answered_x
