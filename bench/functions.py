@@ -1,0 +1,364 @@
+"""Function-learning benchmark (thesis Table 4.2 and §4.3.1): LWPR, SOGP, ROGER and an exact GP.
+
+Run ``python -m bench.functions [--json] [--quick]``. It prints a table of MSE per data set
+and learner, the thesis' figures beside ours, ratios against the exact batch GP measured in the
+same run (the accuracy ceiling of a unimap learner with the same kernel), and with ``--json``
+one JSON object as the last line::
+
+    {"boston": {"lwpr": mse, "sogp": mse, "roger": mse, "gp": mse}, "cross": {...},
+     "synthetic": {...}, "sqrt": {...}, "sqrt_roger_experts": n}
+
+A learner whose module is not present yet is reported as ``null``.
+
+Protocol
+--------
+* Inputs are min-max scaled to [-1, 1] and targets to [-1, 1] with the *training* split's
+  minimum and maximum (learners expect unit-scaled data; see ``backend.learners.base``).
+  Predictions are mapped back and every MSE is in the data set's original target units.
+* Multimap MSE (synthetic, sqrt) is the squared distance to the nearest branch that exists
+  at the test input (thesis §4.3.3); for unimap data it is the ordinary squared error.
+* Online learners see every training pair once, in a fixed random order, except LWPR on
+  Cross, which follows the LWPR authors' own example (``test_lwpr_2D.m``: 20 epochs over the
+  500 points, init_D = 25 I, init_alpha = 250, meta learning at rate 250, full metric).
+  The thesis ran LWPR single-pass ("we choose not to run in this fashion"); the other data
+  sets do the same.
+* The exact GP is fitted in batch on the same scaled training split with the same kernel
+  ``exp(-|x - x'|² / (2 w² d))`` and noise as SOGP/ROGER.
+* Hyper-parameters are per data set (table ``SETTINGS`` below, also in docs/learners.md).
+  They were set by hand on this benchmark, as the thesis does not give its own; the thesis
+  defaults (w = 0.1, σ0² = 0.1, β = 300, α = 0.5, P = 10) are kept wherever they work.
+
+Data sets
+---------
+boston
+    ``$RGAME_SHARED/data/boston_housing.csv`` (506 rows, 13 inputs, last column the median
+    house value in $1000s); 10-fold cross-validation with a fixed permutation (seed 0); the
+    MSE pools the 506 held-out predictions.
+cross
+    ``y = max(e^(−10 x1²), e^(−50 x2²), 1.25 e^(−5 (x1² + x2²)))`` + N(0, 0.1²), 500 points
+    uniform in [−1, 1]²; tested noise-free on the 41 × 41 grid of [−1, 1]².
+synthetic
+    In the style of Meeds & Osindero (2006, Fig. 2), whose generator is not published: x
+    uniform in [0, 10] except a gap (7, 8.5) with no data; everywhere the main branch
+    ``f0(x) = 15 sin(0.7 x) + 0.8 x``; on the overlap region [3, 5.5] each point comes with
+    probability ½ from a second branch ``f1(x) = f0(x) − 35``; noise N(0, 1). 400 training
+    points; tested on 201 evenly spaced x in [0, 10] (gap included: the truth there is f0).
+    The output scale (tens) and the overlap make a unimap learner that averages the two
+    branches pay about (35/2)² on a quarter of the test inputs, ≈ 80, which is the size of
+    the thesis' LWPR figure (92.9); a multimap learner that keeps the branches apart pays only
+    for the gap and the edges of the overlap.
+sqrt
+    ``y = ±√x + N(0, 0.05²)`` with a random sign, x uniform in [0, 1] (§4.3.1 draws x in
+    [−1, 1]; √x is real only on [0, 1]); 300 training points, tested on 101 evenly spaced x.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from backend.learners.base import Learner
+
+LEARNERS = ("lwpr", "sogp", "roger", "gp")
+THESIS = {  # Table 4.2: (LWPR, ROGER) MSE
+    "boston": (73.1, 68.5),
+    "cross": (0.017, 0.004),
+    "synthetic": (92.9, 22.2),
+}
+
+
+# -- settings -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class Settings:
+    """Hyper-parameters of every learner on one data set (scaled units)."""
+
+    w: float = 0.1
+    noise: float = 0.1
+    capacity: int = 300
+    alpha: float = 0.5
+    particles: int = 10
+    lwpr: dict[str, Any] = field(default_factory=dict)
+    lwpr_epochs: int = 1
+    roger: dict[str, Any] = field(default_factory=dict)
+    roger_seeds: int = 5
+    """ROGER samples the predicting expert (and resamples particles): its MSE is averaged over
+    this many seeds, the thesis' "average mean squared error". 1 on Boston, where one ROGER
+    run over the 10 folds takes minutes, and on Cross, where ROGER keeps a single expert (it
+    collapses to SOGP, thesis §4.3.3) so that there is nothing to sample."""
+
+
+SETTINGS: dict[str, Settings] = {
+    "boston": Settings(w=0.4, noise=0.01, lwpr={"init_D": 4.0}, roger_seeds=1),
+    "cross": Settings(
+        w=0.14,
+        noise=0.05,
+        lwpr={"init_D": 25.0, "init_alpha": 250.0, "meta": True, "diag_only": False},
+        lwpr_epochs=20,
+        roger_seeds=1,
+    ),
+    "synthetic": Settings(w=0.15, noise=0.02, lwpr={"init_D": 100.0}),
+    "sqrt": Settings(w=0.5, noise=0.01, lwpr={"init_D": 25.0}),
+}
+
+
+# -- data -----------------------------------------------------------------------------------
+@dataclass
+class Split:
+    """One train/test split in original units; ``branches`` (n_test, B) are the noise-free
+    outputs that exist at each test input (NaN where a branch does not exist)."""
+
+    X: np.ndarray
+    Y: np.ndarray
+    Xt: np.ndarray
+    branches: np.ndarray
+
+
+def shared_dir() -> Path:
+    root = Path(__file__).resolve().parent.parent
+    return Path(os.environ.get("RGAME_SHARED", root.parent / "shared"))
+
+
+def boston_splits(folds: int = 10, seed: int = 0) -> Iterator[Split]:
+    data = np.loadtxt(shared_dir() / "data" / "boston_housing.csv", delimiter=",")
+    X, y = data[:, :-1], data[:, -1]
+    perm = np.random.default_rng(seed).permutation(len(X))
+    for part in np.array_split(perm, folds):
+        train = np.setdiff1d(perm, part)
+        train = perm[np.isin(perm, train)]  # keep the permuted (random) presentation order
+        yield Split(X[train], y[train, None], X[part], y[part, None])
+
+
+def cross_fn(X: np.ndarray) -> np.ndarray:
+    return np.max(
+        np.stack(
+            [
+                np.exp(-10 * X[:, 0] ** 2),
+                np.exp(-50 * X[:, 1] ** 2),
+                1.25 * np.exp(-5 * (X[:, 0] ** 2 + X[:, 1] ** 2)),
+            ]
+        ),
+        axis=0,
+    )
+
+
+def cross_splits(n: int = 500, seed: int = 0) -> Iterator[Split]:
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-1, 1, (n, 2))
+    y = cross_fn(X) + rng.normal(0, 0.1, n)
+    g = np.linspace(-1, 1, 41)
+    a, b = np.meshgrid(g, g, indexing="ij")
+    Xt = np.column_stack([a.ravel(), b.ravel()])
+    yield Split(X, y[:, None], Xt, cross_fn(Xt)[:, None])
+
+
+SYN_OVERLAP = (3.0, 5.5)
+SYN_GAP = (7.0, 8.5)
+SYN_OFFSET = 35.0
+
+
+def synthetic_f0(x: np.ndarray) -> np.ndarray:
+    return 15.0 * np.sin(0.7 * x) + 0.8 * x
+
+
+def synthetic_splits(n: int = 400, seed: int = 0) -> Iterator[Split]:
+    rng = np.random.default_rng(seed)
+    x = np.empty(0)
+    while len(x) < n:  # uniform on [0, 10] minus the gap
+        c = rng.uniform(0, 10, n)
+        x = np.concatenate([x, c[(c <= SYN_GAP[0]) | (c >= SYN_GAP[1])]])
+    x = x[:n]
+    lo, hi = SYN_OVERLAP
+    second = (x >= lo) & (x <= hi) & (rng.uniform(size=n) < 0.5)
+    y = synthetic_f0(x) - SYN_OFFSET * second + rng.normal(0, 1.0, n)
+    xt = np.linspace(0, 10, 201)
+    f1 = np.where((xt >= lo) & (xt <= hi), synthetic_f0(xt) - SYN_OFFSET, np.nan)
+    yield Split(x[:, None], y[:, None], xt[:, None], np.column_stack([synthetic_f0(xt), f1]))
+
+
+def sqrt_splits(n: int = 300, seed: int = 0, noise: float = 0.05) -> Iterator[Split]:
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(0, 1, n)
+    y = np.sign(rng.uniform(-1, 1, n)) * np.sqrt(x) + rng.normal(0, noise, n)
+    xt = np.linspace(0, 1, 101)
+    yield Split(x[:, None], y[:, None], xt[:, None], np.column_stack([np.sqrt(xt), -np.sqrt(xt)]))
+
+
+DATASETS: dict[str, Callable[..., Iterator[Split]]] = {
+    "boston": boston_splits,
+    "cross": cross_splits,
+    "synthetic": synthetic_splits,
+    "sqrt": sqrt_splits,
+}
+
+
+# -- scoring --------------------------------------------------------------------------------
+class UnitScaler:
+    """Min-max map of the training data onto [-1, 1] (constant columns map to 0)."""
+
+    def __init__(self, A: np.ndarray) -> None:
+        self.mid = (A.max(0) + A.min(0)) / 2
+        half = (A.max(0) - A.min(0)) / 2
+        self.half = np.where(half > 0, half, 1.0)
+
+    def to_unit(self, A: np.ndarray) -> np.ndarray:
+        return (A - self.mid) / self.half
+
+    def from_unit(self, U: np.ndarray) -> np.ndarray:
+        return U * self.half + self.mid
+
+
+def multimap_se(pred: np.ndarray, branches: np.ndarray) -> np.ndarray:
+    """Squared distance of each (1-D output) prediction to its nearest existing branch."""
+    d2 = (branches - pred.reshape(-1, 1)) ** 2
+    return np.nanmin(d2, axis=1)
+
+
+def available(kind: str) -> type[Learner] | None:
+    from backend.learners.registry import learner_class
+
+    try:
+        return learner_class(kind)
+    except ValueError:
+        return None
+
+
+def make_online(kind: str, s: Settings, in_dim: int, seed: int) -> Learner | None:
+    klass = available(kind)
+    if klass is None:
+        return None
+    if kind == "lwpr":
+        cfg = klass.Config(**s.lwpr)
+    elif kind == "sogp":
+        cfg = klass.Config(w=s.w, noise=s.noise, capacity=s.capacity)
+    else:
+        cfg = klass.Config(
+            w=s.w,
+            noise=s.noise,
+            capacity=s.capacity,
+            alpha=s.alpha,
+            particles=s.particles,
+            **s.roger,
+        )
+    return klass(in_dim, 1, cfg, seed=seed)
+
+
+@dataclass
+class Result:
+    mse: dict[str, float | None]
+    roger_experts: int | None = None
+    seconds: dict[str, float] = field(default_factory=dict)
+    roger_experts_per_seed: list[int] = field(default_factory=list)
+
+
+def fit_predict(kind: str, s: Settings, X: np.ndarray, Y: np.ndarray, Xt: np.ndarray, seed: int):
+    """Unit-scaled predictions at ``Xt`` and the learner (None for the batch GP or a learner
+    that is not available)."""
+    if kind == "gp":
+        from backend.learners.gp import ExactGP
+
+        return ExactGP(X.shape[1], w=s.w, noise=s.noise).fit(X, Y).predict(Xt)[0], None
+    m = make_online(kind, s, X.shape[1], seed)
+    if m is None:
+        return None, None
+    epochs = s.lwpr_epochs if kind == "lwpr" else 1
+    rng = np.random.default_rng(seed + 1)
+    for e in range(epochs):
+        order = np.arange(len(X)) if e == 0 else rng.permutation(len(X))
+        m.update_many(X[order], Y[order])
+    return m.predict_many(Xt)[0], m
+
+
+def run_dataset(
+    name: str, splits: list[Split], s: Settings, roger_seeds: int | None = None
+) -> Result:
+    """MSE of every learner on the splits (pooled over splits, averaged over ROGER seeds)."""
+    se: dict[str, list[np.ndarray]] = {k: [] for k in LEARNERS}
+    seconds = dict.fromkeys(LEARNERS, 0.0)
+    experts: list[int] = []
+    roger_seeds = s.roger_seeds if roger_seeds is None else roger_seeds
+    for split in splits:
+        xs, ys = UnitScaler(split.X), UnitScaler(split.Y)
+        X, Y, Xt = xs.to_unit(split.X), ys.to_unit(split.Y), xs.to_unit(split.Xt)
+        for kind in LEARNERS:
+            for seed in range(roger_seeds if kind == "roger" else 1):
+                t0 = time.perf_counter()
+                pred_u, m = fit_predict(kind, s, X, Y, Xt, seed)
+                seconds[kind] += time.perf_counter() - t0
+                if pred_u is None:
+                    continue
+                se[kind].append(multimap_se(ys.from_unit(pred_u)[:, 0], split.branches))
+                if kind == "roger":
+                    info = m.introspect()
+                    experts.append(int(info["experts_per_particle"][info["best_particle"]]))
+    mse = {k: (float(np.mean(np.concatenate(v))) if v else None) for k, v in se.items()}
+    n_exp = int(np.median(experts)) if experts else None
+    return Result(mse, n_exp, seconds, experts)
+
+
+def run(quick: bool = False, only: list[str] | None = None) -> dict[str, Result]:
+    """All data sets (``quick``: the two 1-D multimaps only, with fewer points)."""
+    names = only or (["synthetic", "sqrt"] if quick else list(DATASETS))
+    out = {}
+    for name in names:
+        kwargs = {"n": 150} if quick and name in ("synthetic", "sqrt") else {}
+        splits = list(DATASETS[name](**kwargs))
+        out[name] = run_dataset(name, splits, SETTINGS[name])
+    return out
+
+
+def fmt(v: float | None) -> str:
+    return "     -" if v is None else f"{v:8.4g}"
+
+
+def report(results: dict[str, Result]) -> dict[str, Any]:
+    print(
+        f"{'data set':10s} {'LWPR':>8s} {'SOGP':>8s} {'ROGER':>8s} {'GP':>8s} |"
+        f" {'thesis LWPR':>11s} {'thesis ROGER':>12s} | ROGER/GP ROGER/SOGP  seconds"
+    )
+    summary: dict[str, Any] = {}
+    for name, r in results.items():
+        m = r.mse
+        th = THESIS.get(name)
+        ratios = [
+            (m["roger"] / m[b]) if m["roger"] is not None and m[b] else None for b in ("gp", "sogp")
+        ]
+        print(
+            f"{name:10s} {fmt(m['lwpr'])} {fmt(m['sogp'])} {fmt(m['roger'])} {fmt(m['gp'])} |"
+            f" {fmt(th[0]) if th else '     -':>11s} {fmt(th[1]) if th else '     -':>12s} |"
+            f" {fmt(ratios[0])} {fmt(ratios[1]):>10s}  "
+            + " ".join(f"{k}={v:.1f}" for k, v in r.seconds.items())
+        )
+        summary[name] = m
+    if "sqrt" in results:
+        summary["sqrt_roger_experts"] = results["sqrt"].roger_experts
+        r = results["sqrt"]
+        print(
+            f"ROGER experts on the square root: {r.roger_experts} (median; per seed"
+            f" {r.roger_experts_per_seed})"
+        )
+    return summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
+    ap.add_argument("--quick", action="store_true", help="only the 1-D multimaps, small data")
+    ap.add_argument("--only", nargs="*", choices=list(DATASETS), help="data sets to run")
+    args = ap.parse_args(argv)
+    summary = report(run(args.quick, args.only))
+    if args.json:
+        print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
