@@ -68,7 +68,9 @@ import numpy as np
 
 from backend.learners.base import Learner
 
-LEARNERS = ("lwpr", "sogp", "roger", "gp")
+ALL_LEARNERS = ("lwpr", "sogp", "roger", "gp")
+LEARNERS = ALL_LEARNERS
+"""The learners run (a subset for tests); the others are reported as None."""
 THESIS = {  # Table 4.2: (LWPR, ROGER) MSE
     "boston": (73.1, 68.5),
     "cross": (0.017, 0.004),
@@ -281,7 +283,7 @@ def run_dataset(
     name: str, splits: list[Split], s: Settings, roger_seeds: int | None = None
 ) -> Result:
     """MSE of every learner on the splits (pooled over splits, averaged over ROGER seeds)."""
-    se: dict[str, list[np.ndarray]] = {k: [] for k in LEARNERS}
+    se: dict[str, list[np.ndarray]] = {k: [] for k in ALL_LEARNERS}
     seconds = dict.fromkeys(LEARNERS, 0.0)
     experts: list[int] = []
     roger_seeds = s.roger_seeds if roger_seeds is None else roger_seeds
@@ -304,14 +306,17 @@ def run_dataset(
     return Result(mse, n_exp, seconds, experts)
 
 
-def run(quick: bool = False, only: list[str] | None = None) -> dict[str, Result]:
-    """All data sets (``quick``: the two 1-D multimaps only, with fewer points)."""
+def run(
+    quick: bool = False, only: list[str] | None = None, roger_seeds: int | None = None
+) -> dict[str, Result]:
+    """All data sets, or ``only`` some; ``quick``: the two 1-D multimaps only (unless ``only``
+    says otherwise) with 150 training points each."""
     names = only or (["synthetic", "sqrt"] if quick else list(DATASETS))
     out = {}
     for name in names:
         kwargs = {"n": 150} if quick and name in ("synthetic", "sqrt") else {}
         splits = list(DATASETS[name](**kwargs))
-        out[name] = run_dataset(name, splits, SETTINGS[name])
+        out[name] = run_dataset(name, splits, SETTINGS[name], roger_seeds)
     return out
 
 
@@ -353,8 +358,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     ap.add_argument("--quick", action="store_true", help="only the 1-D multimaps, small data")
     ap.add_argument("--only", nargs="*", choices=list(DATASETS), help="data sets to run")
+    ap.add_argument("--roger-seeds", type=int, help="override the per-data-set ROGER seeds")
     args = ap.parse_args(argv)
-    summary = report(run(args.quick, args.only))
+    summary = report(run(args.quick, args.only, args.roger_seeds))
     if args.json:
         print(json.dumps(summary))
     return 0
