@@ -1,17 +1,63 @@
-"""App factory. For now it serves the platforms' spaces and the learner kinds; the session
-service (websockets, storage, accounts) builds on this."""
+"""App factory and lifespan.
+
+The lifespan creates the database engine, the shared sample writer and the session
+registry, and bootstraps an admin account when none exists; on shutdown the registry ends
+every live session and the writer flushes every buffered tick. The schema must be migrated
+first (``make run`` runs ``alembic upgrade head``).
+"""
 
 from __future__ import annotations
 
+import logging
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
 from fastapi import FastAPI
+from sqlalchemy.orm import sessionmaker
 
 from backend import __version__
+from backend.api.accounts import ensure_admin
+from backend.api.main import api_router
+from backend.core.config import Settings, get_settings
+from backend.core.db import make_engine
 from backend.learners import kinds
+from backend.sessions.registry import SessionRegistry
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
+from backend.storage.writer import SampleWriter
+
+log = logging.getLogger(__name__)
 
 
-def create_app() -> FastAPI:
-    app = FastAPI(title="RGame", version=__version__)
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The RGame app; ``settings`` default to :func:`get_settings` (the environment)."""
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        cfg = settings or get_settings()
+        engine = make_engine(cfg.database_url)
+        writer = SampleWriter(
+            engine, batch_size=cfg.write_batch_size, flush_interval=cfg.write_interval_seconds
+        )
+        registry = SessionRegistry(
+            engine,
+            writer,
+            tick_hz=cfg.tick_hz,
+            grace_seconds=cfg.reconnect_grace_seconds,
+        )
+        app.state.settings = cfg
+        app.state.engine = engine
+        app.state.sessionmaker = sessionmaker(engine, expire_on_commit=False)
+        app.state.registry = registry
+        with app.state.sessionmaker() as db:
+            ensure_admin(db, cfg)
+        await registry.start()
+        try:
+            yield
+        finally:
+            await registry.shutdown()
+            engine.dispose()
+
+    app = FastAPI(title="RGame", version=__version__, lifespan=lifespan)
 
     @app.get("/api/health")
     def health() -> dict[str, str]:
@@ -28,6 +74,7 @@ def create_app() -> FastAPI:
     def learner_kinds() -> list[str]:
         return kinds()
 
+    app.include_router(api_router)
     return app
 
 

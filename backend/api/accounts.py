@@ -1,0 +1,112 @@
+"""Account operations shared by the auth routes, the websocket and start-up: guests,
+registration, login, token issue/verification, and the bootstrap admin."""
+
+from __future__ import annotations
+
+import logging
+import os
+import secrets
+import sys
+from datetime import UTC, datetime
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from backend.core.config import Settings
+from backend.core.security import (
+    TokenClaims,
+    TokenError,
+    create_token,
+    decode_token,
+    generate_password,
+    hash_password,
+    verify_password,
+)
+from backend.storage.models import Role, User, UserKind
+
+log = logging.getLogger(__name__)
+
+
+def issue_token(user: User, settings: Settings) -> str:
+    return create_token(
+        user.id, user.role.value, user.kind.value, settings.secret_key.get_secret_value()
+    )
+
+
+def user_for_token(db: Session, token: str, settings: Settings) -> User:
+    """The user a valid token names.
+
+    Raises
+    ------
+    TokenError
+        Bad or expired token, or its user no longer exists.
+    """
+    claims: TokenClaims = decode_token(token, settings.secret_key.get_secret_value())
+    user = db.get(User, claims.user_id)
+    if user is None:
+        raise TokenError("token names no user")
+    return user
+
+
+def create_guest(db: Session) -> User:
+    user = User(username=f"guest-{secrets.token_hex(6)}", kind=UserKind.GUEST)
+    db.add(user)
+    db.commit()
+    return user
+
+
+class UsernameTakenError(ValueError):
+    pass
+
+
+def register(db: Session, username: str, password: str) -> User:
+    if db.scalar(select(User.id).where(User.username == username)) is not None:
+        raise UsernameTakenError(f"username {username!r} is taken")
+    user = User(username=username, kind=UserKind.REGISTERED, password_hash=hash_password(password))
+    db.add(user)
+    db.commit()
+    return user
+
+
+def authenticate(db: Session, username: str, password: str) -> User | None:
+    """The user if the password matches (argon2 verify), else None."""
+    user = db.scalar(select(User).where(User.username == username))
+    if user is None or not verify_password(password, user.password_hash):
+        return None
+    user.last_seen_at = datetime.now(UTC)
+    db.commit()
+    return user
+
+
+def ensure_admin(db: Session, settings: Settings) -> str | None:
+    """Create an admin when none exists; returns its username if one was created.
+
+    Credentials: settings ``admin_username`` / ``admin_password`` (``RGAME_ADMIN_USERNAME``,
+    ``RGAME_ADMIN_PASSWORD``; ``RGAME_ADMIN_USER`` also names the user). Without a password
+    one is generated and printed once to stderr.
+    """
+    if db.scalar(select(User.id).where(User.role == Role.ADMIN).limit(1)) is not None:
+        return None
+    name = settings.admin_username or os.environ.get("RGAME_ADMIN_USER") or "admin"
+    given = settings.admin_password.get_secret_value() if settings.admin_password else None
+    password = given or generate_password()
+    if db.scalar(select(User.id).where(User.username == name)) is not None:
+        name = f"{name}-{secrets.token_hex(3)}"  # never promote an existing account
+    db.add(
+        User(
+            username=name,
+            kind=UserKind.REGISTERED,
+            role=Role.ADMIN,
+            password_hash=hash_password(password),
+        )
+    )
+    db.commit()
+    if given is None:
+        print(
+            f"RGame: created admin {name!r} with password {password!r} (shown once; set "
+            "RGAME_ADMIN_USER / RGAME_ADMIN_PASSWORD to choose)",
+            file=sys.stderr,
+            flush=True,
+        )
+    log.info("created admin account %r", name)
+    return name

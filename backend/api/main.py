@@ -1,0 +1,12 @@
+"""All routers of the API, gathered for the app factory."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+
+from backend.api import ws
+from backend.api.routes import admin, auth, policies, samples, sessions, users
+
+api_router = APIRouter()
+for module in (auth, users, sessions, samples, policies, admin, ws):
+    api_router.include_router(module.router)

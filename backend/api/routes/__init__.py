@@ -1,0 +1,1 @@
+"""REST routes, one topic per module, each with its own ``router``."""

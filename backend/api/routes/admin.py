@@ -1,0 +1,57 @@
+"""Admin-only views: every user and session, per-user reaction lag (403 to others)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, Query, status
+from sqlalchemy import func, select
+
+from backend.api.deps import AdminUser, RegistryDep, SessionDep
+from backend.api.routes.sessions import SessionOut, session_out
+from backend.api.routes.users import UserOut
+from backend.storage.lag import user_lag
+from backend.storage.models import PlaySession, SampleRecord, User
+
+router = APIRouter(prefix="/api/admin", tags=["admin"])
+
+
+@router.get("/users")
+def users(
+    _: AdminUser, db: SessionDep, limit: int = Query(200, ge=1, le=1000), offset: int = 0
+) -> list[UserOut]:
+    rows = db.scalars(select(User).order_by(User.id).limit(limit).offset(offset))
+    return [UserOut.of(u) for u in rows]
+
+
+@router.get("/users/{user_id}/lag")
+def lag_of_user(user_id: int, _: AdminUser, db: SessionDep) -> dict[str, Any]:
+    if db.get(User, user_id) is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "no such user")
+    return user_lag(db, user_id)
+
+
+@router.get("/sessions")
+def sessions(
+    _: AdminUser,
+    db: SessionDep,
+    registry: RegistryDep,
+    limit: int = Query(200, ge=1, le=1000),
+    offset: int = 0,
+) -> list[SessionOut]:
+    rows = db.scalars(
+        select(PlaySession).order_by(PlaySession.id.desc()).limit(limit).offset(offset)
+    )
+    return [session_out(r, registry) for r in rows]
+
+
+@router.get("/stats")
+def stats(_: AdminUser, db: SessionDep, registry: RegistryDep) -> dict[str, Any]:
+    return {
+        "users": db.scalar(select(func.count(User.id))),
+        "sessions": db.scalar(select(func.count(PlaySession.id))),
+        "live_sessions": len(registry),
+        "samples": db.scalar(select(func.count(SampleRecord.id))),
+        "samples_pending": registry.writer.pending,
+        "flush_errors": registry.flush_errors,
+    }

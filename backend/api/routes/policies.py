@@ -1,0 +1,120 @@
+"""Saved policies (learners): save one from a live session, list, inspect its internals
+(``learner.introspect()``), delete. Demonstrators see the policies of their own sessions;
+admins see all."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, Response, status
+from pydantic import BaseModel, Field
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from backend.api.deps import CurrentUser, RegistryDep, SessionDep, owned_session
+from backend.sessions.factory import learner_from_bytes
+from backend.storage.models import PlaySession, Policy, Role, SessionState, User
+
+router = APIRouter(prefix="/api/policies", tags=["policies"])
+
+
+class PolicySave(BaseModel):
+    session_id: str = Field(max_length=64)
+    name: str | None = Field(None, max_length=128)
+
+
+class PolicyOut(BaseModel):
+    id: int
+    name: str | None
+    kind: str
+    params: dict[str, Any]
+    points_seen: int
+    session_id: str | None
+    parent_id: int | None
+    created_at: datetime | None
+    meta: dict[str, Any]
+    size_bytes: int
+
+
+def _out(p: Policy, db: Session) -> PolicyOut:
+    sess = None if p.session_id is None else db.get(PlaySession, p.session_id)
+    return PolicyOut(
+        id=p.id,
+        name=p.name,
+        kind=p.kind,
+        params=p.params or {},
+        points_seen=p.points_seen,
+        session_id=None if sess is None else sess.public_id,
+        parent_id=p.parent_id,
+        created_at=p.created_at,
+        meta=p.meta or {},
+        size_bytes=len(p.snapshot),
+    )
+
+
+def _visible(db: Session, user: User, policy_id: int) -> Policy:
+    p = db.get(Policy, policy_id)
+    if p is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "no such policy")
+    if user.role is not Role.ADMIN:
+        sess = None if p.session_id is None else db.get(PlaySession, p.session_id)
+        if sess is None or sess.user_id != user.id:
+            raise HTTPException(status.HTTP_403_FORBIDDEN, "not your policy")
+    return p
+
+
+@router.post("", status_code=status.HTTP_201_CREATED)
+async def save_policy(
+    body: PolicySave, user: CurrentUser, db: SessionDep, registry: RegistryDep
+) -> PolicyOut:
+    """Snapshot the learner of a live session (taken between two updates)."""
+    row = owned_session(db, user, body.session_id)
+    live = registry.get(body.session_id)
+    if live is None or live.state is SessionState.ENDED:
+        raise HTTPException(status.HTTP_409_CONFLICT, "the session is not live")
+    data = await live.learner_snapshot()
+    learner = live.loop.learner
+    p = Policy(
+        name=body.name,
+        kind=learner.kind,
+        params=learner.config.model_dump(mode="json"),
+        snapshot=data,
+        points_seen=learner.n_seen_,
+        session_id=row.id,
+        meta={
+            "platform": live.spec.platform,
+            "task": live.spec.task,
+            "tick": live.loop.frame,
+            "updates": live.loop.updates,
+        },
+    )
+    db.add(p)
+    db.commit()
+    return _out(p, db)
+
+
+@router.get("")
+def list_policies(user: CurrentUser, db: SessionDep) -> list[PolicyOut]:
+    q = select(Policy).order_by(Policy.id.desc())
+    if user.role is not Role.ADMIN:
+        q = q.join(PlaySession, Policy.session_id == PlaySession.id).where(
+            PlaySession.user_id == user.id
+        )
+    return [_out(p, db) for p in db.scalars(q)]
+
+
+@router.get("/{policy_id}")
+def get_policy(policy_id: int, user: CurrentUser, db: SessionDep) -> dict[str, Any]:
+    """The policy and its learner's internals (``introspect()``)."""
+    p = _visible(db, user, policy_id)
+    learner = learner_from_bytes(p.snapshot)
+    return {**_out(p, db).model_dump(mode="json"), "internals": learner.introspect()}
+
+
+@router.delete("/{policy_id}", status_code=status.HTTP_204_NO_CONTENT)
+def delete_policy(policy_id: int, user: CurrentUser, db: SessionDep) -> Response:
+    p = _visible(db, user, policy_id)
+    db.delete(p)
+    db.commit()
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -1,0 +1,200 @@
+"""Play sessions: create (platform, task, learner, start, optional policy to start from),
+list my own, inspect, pause / resume / end, reaction lag, live learner internals."""
+
+from __future__ import annotations
+
+import secrets
+from datetime import datetime
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, status
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from sqlalchemy import select
+
+from backend.api.deps import CurrentUser, RegistryDep, SessionDep, SettingsDep, owned_session
+from backend.learners.base import LearnerFormatError
+from backend.sessions.factory import SessionSpec
+from backend.sessions.registry import SessionRegistry
+from backend.storage.lag import session_lag
+from backend.storage.models import PlaySession, Policy, Role, SessionState
+
+router = APIRouter(prefix="/api/sessions", tags=["sessions"])
+
+
+class SessionCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    platform: str = Field("aibo", pattern="^(aibo|virtual)$")
+    task: str | None = Field("ugs", pattern="^(ugs|mgs|goalie)$")
+    demonstrator: str = Field("human", pattern="^(human|hgc|hcc|none)$")
+    learner_kind: str | None = Field(None, description="sogp, roger or lwpr; default: settings")
+    learner_params: dict[str, Any] | None = None
+    tau: float | None = Field(None, ge=0, le=1)
+    learn_from_default: bool | None = None
+    seed: int | None = Field(None, ge=0, lt=2**62)
+    start: int | None = Field(None, ge=0, description="start-location index (aibo)")
+    policy_id: int | None = Field(None, description="start from this saved policy")
+
+
+class SessionOut(BaseModel):
+    id: str
+    platform: str
+    task: str | None
+    demonstrator: str
+    learner_kind: str
+    learner_params: dict[str, Any]
+    tau: float
+    learn_from_default: bool
+    seed: int | None
+    state: str
+    created_at: datetime | None
+    ended_at: datetime | None
+    user_id: int | None
+    live: dict[str, Any] | None = None
+    websocket: str
+
+
+def session_out(row: PlaySession, registry: SessionRegistry) -> SessionOut:
+    live = registry.get(row.public_id)
+    return SessionOut(
+        id=row.public_id,
+        platform=row.platform,
+        task=row.task,
+        demonstrator=row.demonstrator,
+        learner_kind=row.learner_kind,
+        learner_params=row.learner_params or {},
+        tau=row.tau,
+        learn_from_default=row.learn_from_default,
+        seed=row.seed,
+        state=(live.state if live is not None else row.state).value,
+        created_at=row.created_at,
+        ended_at=row.ended_at,
+        user_id=row.user_id,
+        live=None if live is None else live.status(),
+        websocket=f"/ws/sessions/{row.public_id}",
+    )
+
+
+@router.post("", status_code=status.HTTP_201_CREATED)
+async def create_session(
+    body: SessionCreate,
+    user: CurrentUser,
+    db: SessionDep,
+    registry: RegistryDep,
+    settings: SettingsDep,
+) -> SessionOut:
+    snapshot = None
+    kind = body.learner_kind or settings.learner_kind
+    params = body.learner_params if body.learner_params is not None else settings.learner_params
+    if body.policy_id is not None:
+        policy = db.get(Policy, body.policy_id)
+        if policy is None:
+            raise HTTPException(status.HTTP_404_NOT_FOUND, "no such policy")
+        owner = None if policy.session_id is None else db.get(PlaySession, policy.session_id)
+        if user.role is not Role.ADMIN and (owner is None or owner.user_id != user.id):
+            raise HTTPException(status.HTTP_403_FORBIDDEN, "not your policy")
+        snapshot, kind, params = policy.snapshot, policy.kind, dict(policy.params)
+    spec = SessionSpec(
+        platform=body.platform,
+        task=body.task if body.platform == "aibo" else None,
+        demonstrator=body.demonstrator,
+        learner_kind=kind,
+        learner_params=params,
+        tau=settings.tau if body.tau is None else body.tau,
+        learn_from_default=(
+            settings.learn_from_default
+            if body.learn_from_default is None
+            else body.learn_from_default
+        ),
+        seed=secrets.randbelow(2**31) if body.seed is None else body.seed,
+        start=body.start,
+        hold_max_age=settings.hold_max_age_ticks,
+    )
+    try:
+        spec.check()
+        live = await registry.create(spec, user.id, snapshot)
+    except (ValueError, ValidationError, LearnerFormatError) as exc:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
+    except RuntimeError as exc:
+        raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(exc)) from None
+    row = db.get(PlaySession, live.db_id)
+    assert row is not None
+    return session_out(row, registry)
+
+
+@router.get("")
+def list_sessions(user: CurrentUser, db: SessionDep, registry: RegistryDep) -> list[SessionOut]:
+    """My sessions, newest first."""
+    rows = db.scalars(
+        select(PlaySession).where(PlaySession.user_id == user.id).order_by(PlaySession.id.desc())
+    )
+    return [session_out(r, registry) for r in rows]
+
+
+@router.get("/{session_id}")
+def get_session(
+    session_id: str, user: CurrentUser, db: SessionDep, registry: RegistryDep
+) -> SessionOut:
+    return session_out(owned_session(db, user, session_id), registry)
+
+
+async def _live(session_id: str, user: CurrentUser, db: SessionDep, registry: RegistryDep):
+    row = owned_session(db, user, session_id)
+    live = registry.get(session_id)
+    if live is None or live.state is SessionState.ENDED:
+        raise HTTPException(status.HTTP_409_CONFLICT, "the session has ended")
+    return row, live
+
+
+@router.post("/{session_id}/pause")
+async def pause(
+    session_id: str, user: CurrentUser, db: SessionDep, registry: RegistryDep
+) -> SessionOut:
+    row, live = await _live(session_id, user, db, registry)
+    await live.pause()
+    return session_out(row, registry)
+
+
+@router.post("/{session_id}/resume")
+async def resume(
+    session_id: str, user: CurrentUser, db: SessionDep, registry: RegistryDep
+) -> SessionOut:
+    row, live = await _live(session_id, user, db, registry)
+    await live.resume()
+    return session_out(row, registry)
+
+
+@router.post("/{session_id}/end")
+async def end(
+    session_id: str, user: CurrentUser, db: SessionDep, registry: RegistryDep
+) -> SessionOut:
+    row = owned_session(db, user, session_id)
+    await registry.end(session_id)
+    db.refresh(row)
+    return session_out(row, registry)
+
+
+@router.get("/{session_id}/lag")
+async def lag(
+    session_id: str, user: CurrentUser, db: SessionDep, registry: RegistryDep
+) -> dict[str, Any]:
+    """Reaction lag in frames: ``stored`` from the logged ticks (flushed first), ``live``
+    from the running session's own count (includes ticks not yet flushed)."""
+    row = owned_session(db, user, session_id)
+    live = registry.get(session_id)
+    if live is not None:
+        await registry.flush()
+    return {
+        "session": session_id,
+        "stored": session_lag(db, row.id),
+        "live": None if live is None else live.lag_stats(),
+    }
+
+
+@router.get("/{session_id}/learner")
+async def learner_internals(
+    session_id: str, user: CurrentUser, db: SessionDep, registry: RegistryDep
+) -> dict[str, Any]:
+    """The live learner's ``introspect()`` figures."""
+    _, live = await _live(session_id, user, db, registry)
+    return {"kind": live.spec.learner_kind, **(await live.learner_introspect())}

@@ -1,0 +1,530 @@
+"""A live play session: one Dogged Learning loop ticked at 30 Hz by an asyncio task.
+
+Schedule. Tick k is due at ``t0 + k·dt`` on the event loop's monotonic clock; the task
+sleeps until the next deadline, so time spent in a tick never accumulates as drift. A tick
+that overruns by more than :data:`MAX_BEHIND` periods re-anchors the schedule instead of
+bursting to catch up (the robot would "fast-forward"); ``overruns`` counts them.
+
+Work placement. The learner's two halves (``predict``, ``learn``) and the platform step
+(``apply``) run in the registry's thread pool, so a slow learner stalls only its own
+session; demonstrator input and arbitration (``decide``) stay on the event loop, where the
+websocket handler also feeds the :class:`~backend.loop.HumanDemonstrator`, so they never
+race. ``learn`` runs alongside ``apply`` and is awaited before the next ``predict``. A lock
+keeps policy snapshots from reading the learner while it is being written.
+
+States: ``created`` (built, not ticking) → ``running`` ⇄ ``paused`` → ``ended``. The first
+client to join starts the session.
+
+Disconnects. When the last client drops, the user's held action is released (the learner or
+the default controller acts: mixed initiative, the user "let go") and the session **keeps
+running** for the reconnect grace period; a client that rejoins within it (any valid token
+of the same user) carries on in the same session, same tick counter and learner. If nobody
+rejoins in time the session **pauses**; a later join resumes it.
+
+Logging. Every tick's :class:`~backend.loop.Sample` goes to the shared
+:class:`~backend.storage.writer.SampleWriter` (flushed by the registry in a worker thread).
+Reaction lag: the first tick at which a newly received action is applied, minus the frame it
+answered; actions applied after the tick they answered are *late* and logged with their lag
+in frames.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import threading
+from collections import deque
+from collections.abc import Awaitable, Callable
+from datetime import UTC, datetime
+from typing import Any, Protocol
+
+import numpy as np
+from sqlalchemy import update
+from sqlalchemy.orm import Session, sessionmaker
+
+from backend.loop import (
+    ControlMode,
+    Decision,
+    DoggedLoop,
+    HumanDemonstrator,
+    HumanGatedController,
+    Sample,
+    Source,
+)
+from backend.protocol import (
+    Action,
+    DimInfo,
+    ErrorCode,
+    Frame,
+    ProtocolError,
+    SessionInfo,
+    Spaces,
+    Welcome,
+    check_action,
+    check_frame,
+    encode,
+)
+from backend.sessions.factory import (
+    SessionSpec,
+    episode_start,
+    learner_to_bytes,
+)
+from backend.sim.spaces import Space, SpaceError
+from backend.storage.lag import lag_summary
+from backend.storage.models import Episode, PlaySession, SessionState
+from backend.storage.writer import SampleWriter, WriterClosedError
+
+log = logging.getLogger(__name__)
+
+MAX_BEHIND = 3  # periods a tick may overrun before the schedule re-anchors
+LAG_WINDOW = 100_000  # reaction lags kept in memory per session
+
+
+class Subscriber(Protocol):
+    """A connected client as the session sees it (implemented by the websocket layer)."""
+
+    def push_frame(self, text: str) -> None:
+        """Queue an encoded ``frame`` message (must not block)."""
+
+    def session_closed(self, code: ErrorCode, message: str) -> None:
+        """The session ended: tell the client and close."""
+
+
+def _dims(space: Space) -> list[DimInfo]:
+    return [DimInfo(**d) for d in space.describe()]  # type: ignore[arg-type]
+
+
+class LiveSession:
+    """One running play session (see module docstring).
+
+    Parameters
+    ----------
+    db_id, public_id, user_id
+        The ``sessions`` row's key, its wire id, and the owner.
+    spec
+        The configuration the loop was built from.
+    loop, human, hgc
+        From :func:`backend.sessions.factory.build_loop`.
+    writer
+        Shared sample writer.
+    db
+        Session factory for the few rows a session writes itself (episodes, its state).
+    run_learner, run_db
+        Run a callable in the learner pool / the database thread and await the result.
+    tick_hz, grace_seconds
+        Tick rate and reconnect grace period.
+    """
+
+    def __init__(
+        self,
+        *,
+        db_id: int,
+        public_id: str,
+        user_id: int | None,
+        spec: SessionSpec,
+        loop: DoggedLoop,
+        human: HumanDemonstrator | None,
+        hgc: HumanGatedController | None,
+        writer: SampleWriter,
+        db: sessionmaker[Session],
+        run_learner: Callable[..., Awaitable[Any]],
+        run_db: Callable[..., Awaitable[Any]],
+        tick_hz: int = 30,
+        grace_seconds: float = 30.0,
+    ) -> None:
+        self.db_id = db_id
+        self.public_id = public_id
+        self.user_id = user_id
+        self.spec = spec
+        self.loop = loop
+        self.human = human
+        self.hgc = hgc
+        self.writer = writer
+        self._db = db
+        self._run_learner = run_learner
+        self._run_db = run_db
+        self.dt = 1.0 / tick_hz
+        self.tick_hz = tick_hz
+        self.grace_seconds = grace_seconds
+
+        self.state = SessionState.CREATED
+        self.error: str | None = None
+        self.ticks = 0
+        self.overruns = 0
+        self.late_actions = 0
+        self.lags: deque[int] = deque(maxlen=LAG_WINDOW)
+        self.actions_received = 0
+        self._lag_frame = -1  # frame of the last action whose lag was recorded
+        self._learner_lock = threading.Lock()
+        self._subscribers: set[Subscriber] = set()
+        self._running = asyncio.Event()
+        self._stop = False
+        self._task: asyncio.Task[None] | None = None
+        self._grace: asyncio.TimerHandle | None = None
+        self._paused_by_disconnect = False
+        self._commands: list[tuple[str, dict[str, Any]]] = []
+        self._episode_db_id: int | None = None
+        self._episode_seed = spec.seed
+        self._ended = asyncio.Event()
+        self.newest_frame = loop.frame
+        self._frame_text = encode(
+            self._frame_message(None, loop.frame, loop.perception)  # type: ignore[arg-type]
+        )
+
+    # -- description ---------------------------------------------------------------------
+    @property
+    def perception_space(self) -> Space:
+        return self.loop.platform.perception_space
+
+    @property
+    def actuation_space(self) -> Space:
+        return self.loop.platform.actuation_space
+
+    def welcome(self) -> Welcome:
+        return Welcome(
+            session=SessionInfo(
+                session_id=self.public_id,
+                platform=self.spec.platform,
+                task=self.spec.task,
+                learner_kind=self.spec.learner_kind,
+                tau=self.spec.tau,
+                tick_hz=self.tick_hz,
+                learn_from_default=self.spec.learn_from_default,
+                demonstrator=self.spec.demonstrator,
+            ),
+            spaces=Spaces(
+                perception=_dims(self.perception_space), actuation=_dims(self.actuation_space)
+            ),
+            frame=self.newest_frame,
+        )
+
+    @property
+    def last_frame(self) -> str:
+        """The encoded ``frame`` message of the newest perception."""
+        return self._frame_text
+
+    def lag_stats(self) -> dict[str, Any]:
+        """Reaction lag (frames) of the actions applied so far, flushed or not."""
+        return lag_summary(self.lags)
+
+    def status(self) -> dict[str, Any]:
+        return {
+            "state": self.state.value,
+            "tick": self.loop.frame,
+            "episode": self.loop.episode,
+            "ticks": self.ticks,
+            "overruns": self.overruns,
+            "clients": len(self._subscribers),
+            "actions_received": self.actions_received,
+            "late_actions": self.late_actions,
+            "learner_updates": self.loop.updates,
+            "error": self.error,
+        }
+
+    # -- lifecycle -----------------------------------------------------------------------
+    async def start(self) -> None:
+        """Open episode 0 and start ticking (idempotent)."""
+        if self._task is not None or self.state is SessionState.ENDED:
+            return
+        self._episode_db_id = await self._run_db(self._insert_episode, None)
+        self._task = asyncio.create_task(self._run(), name=f"session-{self.public_id}")
+        self._running.set()
+        await self._set_state(SessionState.RUNNING)
+
+    async def pause(self) -> None:
+        if self.state is SessionState.RUNNING:
+            self._running.clear()
+            await self._set_state(SessionState.PAUSED)
+
+    async def resume(self) -> None:
+        if self.state is SessionState.CREATED:
+            await self.start()
+        elif self.state is SessionState.PAUSED:
+            self._paused_by_disconnect = False
+            self._running.set()
+            await self._set_state(SessionState.RUNNING)
+
+    async def end(self, reason: str = "ended") -> None:
+        """Stop ticking, close the episode, mark the row ended and tell the clients."""
+        if self.state is SessionState.ENDED:
+            await self._ended.wait()
+            return
+        self.state = SessionState.ENDED  # refuses input from here on
+        self._stop = True
+        self._running.set()
+        if self._grace is not None:
+            self._grace.cancel()
+        if self._task is not None:
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._task
+        try:
+            if self._episode_db_id is not None:
+                await self._run_db(self._close_episode, self._episode_db_id, None)
+            await self._run_db(self._write_state, SessionState.ENDED)
+        finally:
+            for sub in list(self._subscribers):
+                sub.session_closed(ErrorCode.SESSION_ENDED, f"session {reason}")
+            self._subscribers.clear()
+            self._ended.set()
+
+    # -- clients -------------------------------------------------------------------------
+    async def attach(self, sub: Subscriber) -> None:
+        """A client joined: cancel the grace timer; start or resume as needed."""
+        if self.state is SessionState.ENDED:
+            raise ProtocolError(ErrorCode.SESSION_ENDED, "the session has ended")
+        self._subscribers.add(sub)
+        if self._grace is not None:
+            self._grace.cancel()
+            self._grace = None
+        if self.state is SessionState.CREATED:
+            await self.start()
+        elif self.state is SessionState.PAUSED and self._paused_by_disconnect:
+            await self.resume()
+
+    def detach(self, sub: Subscriber) -> None:
+        """A client left; with nobody left, release control and start the grace timer."""
+        self._subscribers.discard(sub)
+        if self._subscribers or self.state is SessionState.ENDED:
+            return
+        if self.human is not None:
+            self.human.release()
+        loop = asyncio.get_running_loop()
+        self._grace = loop.call_later(
+            self.grace_seconds, lambda: asyncio.ensure_future(self._grace_expired())
+        )
+
+    async def _grace_expired(self) -> None:
+        self._grace = None
+        if not self._subscribers and self.state is SessionState.RUNNING:
+            log.info(
+                "session %s: no client within %.0f s, pausing", self.public_id, self.grace_seconds
+            )
+            await self.pause()
+            self._paused_by_disconnect = True
+
+    @property
+    def clients(self) -> int:
+        return len(self._subscribers)
+
+    # -- input from clients --------------------------------------------------------------
+    def submit_action(self, msg: Action) -> int:
+        """Take in an ``action`` message; returns the server tick (for the ``ack``).
+
+        Raises
+        ------
+        ProtocolError
+            ``session_ended``, ``bad_frame``, ``wrong_dimension``, ``out_of_range``;
+            nothing changes then.
+        """
+        if self.state is SessionState.ENDED:
+            raise ProtocolError(ErrorCode.SESSION_ENDED, "the session has ended")
+        check_frame(msg.frame, self.newest_frame)
+        a = check_action(msg, self.actuation_space)
+        if self.human is not None:
+            try:
+                self.human.submit(a, msg.frame, ControlMode(msg.mode))
+            except SpaceError as exc:
+                raise ProtocolError(ErrorCode.OUT_OF_RANGE, str(exc)) from None
+        if self.hgc is not None and msg.hgc is not None:
+            self.hgc.set_enabled(msg.hgc)
+        self.actions_received += 1
+        return self.loop.frame
+
+    def request_episode(self, start: int | None, seed: int | None, success: bool | None) -> None:
+        """End the current episode (verdict ``success``) and begin the next one at the
+        top of the next tick, from ``start`` (index) with ``seed``.
+
+        Raises
+        ------
+        ProtocolError
+            ``session_ended``, or ``malformed`` for a start index the platform lacks.
+        """
+        if self.state is SessionState.ENDED:
+            raise ProtocolError(ErrorCode.SESSION_ENDED, "the session has ended")
+        try:
+            episode_start(self.spec, self.loop.episode + 1, start, 0)
+        except ValueError as exc:
+            raise ProtocolError(ErrorCode.MALFORMED, str(exc)) from None
+        self._commands.append(("episode", {"start": start, "seed": seed, "success": success}))
+
+    # -- learner access (policies) -------------------------------------------------------
+    async def learner_snapshot(self) -> bytes:
+        """The learner's ``save`` bytes, taken between updates."""
+        return await self._run_learner(self._locked, learner_to_bytes, self.loop.learner)
+
+    async def learner_introspect(self) -> dict[str, Any]:
+        return await self._run_learner(self._locked, lambda: self.loop.learner.introspect())
+
+    def _locked(self, fn: Callable[..., Any], *args: Any) -> Any:
+        with self._learner_lock:
+            return fn(*args)
+
+    # -- the tick task -------------------------------------------------------------------
+    async def _run(self) -> None:
+        clock = asyncio.get_running_loop().time
+        # Tick k is due at t0 + k·dt; the first one a period after the start, so a client
+        # that has just joined sees frame 0 before it is acted on.
+        t0, k = clock() + self.dt, 0
+        try:
+            while not self._stop:
+                if not self._running.is_set():
+                    await self._running.wait()
+                    t0, k = clock() + self.dt, 0  # a pause is not lag: a fresh schedule
+                    continue
+                await asyncio.sleep(max(0.0, t0 + k * self.dt - clock()))
+                if self._stop or not self._running.is_set():
+                    continue
+                await self._commands_due()
+                await self._step()
+                k += 1
+                now = clock()
+                if now - (t0 + k * self.dt) > MAX_BEHIND * self.dt:
+                    self.overruns += 1
+                    t0, k = now, 0
+        except asyncio.CancelledError:
+            raise
+        except Exception as exc:
+            # A broken learner or platform ends this session, never the server.
+            log.exception("session %s failed at tick %d", self.public_id, self.loop.frame)
+            self.error = f"{type(exc).__name__}: {exc}"
+            asyncio.get_running_loop().create_task(self.end("failed"))
+
+    async def _commands_due(self) -> None:
+        while self._commands:
+            kind, args = self._commands.pop(0)
+            if kind == "episode":
+                await self._next_episode(**args)
+
+    async def _next_episode(
+        self, start: int | None, seed: int | None, success: bool | None
+    ) -> None:
+        if self._episode_db_id is not None:
+            await self._run_db(self._close_episode, self._episode_db_id, success)
+        n = self.loop.episode + 1
+        self._episode_seed = seed if seed is not None else self.spec.seed + n
+        cfg = episode_start(self.spec, n, start, self._episode_seed)
+        await self._run_learner(self.loop.reset, self._episode_seed, cfg)
+        self._episode_db_id = await self._run_db(self._insert_episode, start)
+        self._publish(None)
+
+    def _predict(self) -> Any:
+        with self._learner_lock:
+            return self.loop.predict()
+
+    def _learn(self, decision: Decision) -> None:
+        try:
+            with self._learner_lock:
+                self.loop.learn(decision)
+        except Exception:
+            # The update is dropped (the loop keeps ticking); the tick is still logged.
+            log.exception(
+                "session %s: learner update failed at tick %d", self.public_id, decision.frame
+            )
+
+    async def _step(self) -> None:
+        pred = await self._run_learner(self._predict)
+        decision = self.loop.decide(pred)
+        self._record_lag(decision)
+        learning = self._run_learner(self._learn, decision) if decision.learn else None
+        try:
+            sample: Sample = await self._run_learner(self.loop.apply, decision)
+        finally:
+            if learning is not None:
+                await learning
+        self.ticks += 1
+        try:
+            self.writer.add(sample, session_id=self.db_id, episode_id=self._episode_db_id)
+        except WriterClosedError:
+            self._stop = True  # shutting down: the registry ends us next
+        self._publish(sample)
+
+    def _record_lag(self, decision: Decision) -> None:
+        d = decision.demonstration
+        if self.human is None or d is None or d.frame == self._lag_frame:
+            return
+        self._lag_frame = d.frame
+        lag = decision.frame - d.frame
+        self.lags.append(lag)
+        if lag > 0:
+            self.late_actions += 1
+            log.debug(
+                "session %s: action for frame %d applied at tick %d (%d frames late)",
+                self.public_id,
+                d.frame,
+                decision.frame,
+                lag,
+            )
+
+    def _frame_message(self, sample: Sample | None, frame: int, perception: np.ndarray) -> Frame:
+        if sample is None:  # no arbitration yet in this episode
+            source, conf, lconf, req, interv, info = (
+                Source.DEFAULT,
+                self.spec.tau,
+                0.0,
+                True,
+                False,
+                {},
+            )
+        else:
+            source, conf, lconf = sample.source, sample.confidence, sample.learner_confidence
+            req, interv, info = sample.demonstration_requested, sample.intervention, sample.info
+        events = [str(e)[:64] for e in (info.get("events") or [])][:64]
+        return Frame(
+            frame=frame,
+            t=frame * self.dt,
+            perception=[float(v) for v in perception],
+            source=source,
+            confidence=min(max(float(conf), 0.0), 1.0),
+            learner_confidence=min(max(float(lconf), 0.0), 1.0) if math.isfinite(lconf) else 0.0,
+            demonstration_requested=bool(req),
+            intervention=bool(interv),
+            episode=self.loop.episode,
+            events=events,
+            score=max(int(info.get("score", 0) or 0), 0),
+        )
+
+    def _publish(self, sample: Sample | None) -> None:
+        assert self.loop.perception is not None
+        self._frame_text = encode(
+            self._frame_message(sample, self.loop.frame, self.loop.perception)
+        )
+        self.newest_frame = self.loop.frame
+        for sub in list(self._subscribers):
+            sub.push_frame(self._frame_text)
+
+    # -- rows this session writes itself (run in the database thread) --------------------
+    def _insert_episode(self, start: int | None) -> int:
+        start_cfg = {"seed": self._episode_seed, "start": start}
+        with self._db() as db, db.begin():
+            ep = Episode(
+                session_id=self.db_id,
+                number=self.loop.episode,
+                start_tick=self.loop.frame,
+                start=start_cfg,
+            )
+            db.add(ep)
+            db.flush()
+            return ep.id
+
+    def _close_episode(self, episode_id: int, success: bool | None) -> None:
+        if success is None and self.spec.platform == "aibo" and self.spec.task in ("ugs", "mgs"):
+            success = int(self.loop.platform.info().get("score", 0) or 0) > 0
+        with self._db() as db, db.begin():
+            db.execute(
+                update(Episode)
+                .where(Episode.id == episode_id)
+                .values(end_tick=self.loop.frame - 1, success=success, ended_at=datetime.now(UTC))
+            )
+
+    def _write_state(self, state: SessionState) -> None:
+        values: dict[str, Any] = {"state": state}
+        if state is SessionState.ENDED:
+            values["ended_at"] = datetime.now(UTC)
+        with self._db() as db, db.begin():
+            db.execute(update(PlaySession).where(PlaySession.id == self.db_id).values(**values))
+
+    async def _set_state(self, state: SessionState) -> None:
+        self.state = state
+        await self._run_db(self._write_state, state)

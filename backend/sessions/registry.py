@@ -1,0 +1,206 @@
+"""The registry of live sessions, created in the app's lifespan.
+
+It owns the thread pools (learner/platform work of every session; one database thread for
+the sample writer's flushes and the sessions' own rows, so writes stay in order), the
+periodic flush of the shared :class:`~backend.storage.writer.SampleWriter`, and shutdown:
+every session is ended (episode closed, row marked ended), then the writer is closed, which
+flushes every buffered tick before the process exits.
+
+Sessions live in memory only (a learner is not persisted between ticks), so at start-up
+rows left ``created``/``running``/``paused`` by a previous process are marked ``ended``.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import functools
+import logging
+import os
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from datetime import UTC, datetime
+from typing import Any
+
+from sqlalchemy import Engine, update
+from sqlalchemy.orm import Session, sessionmaker
+
+from backend.sessions.factory import SessionSpec, build_loop
+from backend.sessions.live import LiveSession
+from backend.storage.models import PlaySession, SessionState
+from backend.storage.writer import SampleWriter
+
+log = logging.getLogger(__name__)
+
+
+class SessionRegistry:
+    """Live sessions by public id.
+
+    Parameters
+    ----------
+    engine
+        Database (migrated to head).
+    writer
+        The shared sample writer; the registry flushes and finally closes it.
+    tick_hz, grace_seconds, hold_max_age
+        Passed to every session.
+    workers
+        Threads for learner and platform work (default: cores + 2, at least 4).
+    flush_poll
+        How often the writer is asked whether a flush is due (seconds).
+    """
+
+    def __init__(
+        self,
+        engine: Engine,
+        writer: SampleWriter,
+        *,
+        tick_hz: int = 30,
+        grace_seconds: float = 30.0,
+        workers: int | None = None,
+        flush_poll: float = 0.1,
+    ) -> None:
+        self.engine = engine
+        self.writer = writer
+        self.db = sessionmaker(engine, expire_on_commit=False)
+        self.tick_hz = tick_hz
+        self.grace_seconds = grace_seconds
+        self.flush_poll = flush_poll
+        n = workers or max(4, (os.cpu_count() or 2) + 2)
+        self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="rgame-learner")
+        self._db_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rgame-db")
+        self._sessions: dict[str, LiveSession] = {}
+        self._flusher: asyncio.Task[None] | None = None
+        self.flush_errors = 0
+        self._closing = False
+
+    # -- running work off the event loop -------------------------------------------------
+    async def run_learner(self, fn: Callable[..., Any], *args: Any) -> Any:
+        return await asyncio.get_running_loop().run_in_executor(
+            self._pool, functools.partial(fn, *args)
+        )
+
+    async def run_db(self, fn: Callable[..., Any], *args: Any) -> Any:
+        return await asyncio.get_running_loop().run_in_executor(
+            self._db_thread, functools.partial(fn, *args)
+        )
+
+    # -- lifecycle -----------------------------------------------------------------------
+    async def start(self) -> None:
+        await self.run_db(self._end_stale_rows)
+        self._flusher = asyncio.create_task(self._flush_loop(), name="rgame-writer-flush")
+
+    def _end_stale_rows(self) -> None:
+        with Session(self.engine) as db, db.begin():
+            db.execute(
+                update(PlaySession)
+                .where(PlaySession.state != SessionState.ENDED)
+                .values(state=SessionState.ENDED, ended_at=datetime.now(UTC))
+            )
+
+    async def _flush_loop(self) -> None:
+        while True:
+            await asyncio.sleep(self.flush_poll)
+            if self.writer.due():
+                await self.flush()
+
+    async def flush(self) -> int:
+        """Flush the writer in the database thread; failures are logged and retried later
+        (the writer keeps the rows)."""
+        try:
+            return await self.run_db(self.writer.flush)
+        except Exception:
+            self.flush_errors += 1
+            log.exception("sample flush failed; rows kept for the next attempt")
+            return 0
+
+    async def shutdown(self) -> None:
+        """End every session, stop flushing, close the writer (flushing what is pending)."""
+        self._closing = True
+        await asyncio.gather(
+            *(s.end("shutdown") for s in list(self._sessions.values())), return_exceptions=True
+        )
+        if self._flusher is not None:
+            self._flusher.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await self._flusher
+        for attempt in range(3):
+            try:
+                await self.run_db(self.writer.close)
+                break
+            except Exception:
+                log.exception("closing the sample writer failed (attempt %d)", attempt + 1)
+                await asyncio.sleep(0.5)
+        self._pool.shutdown(wait=True)
+        self._db_thread.shutdown(wait=True)
+
+    # -- sessions ------------------------------------------------------------------------
+    async def create(
+        self, spec: SessionSpec, user_id: int | None, snapshot: bytes | None = None
+    ) -> LiveSession:
+        """Build a session (its loop reset to episode 0) and its database row.
+
+        Raises
+        ------
+        ValueError
+            Bad spec, or a policy snapshot that does not fit it.
+        RuntimeError
+            The registry is shutting down.
+        """
+        if self._closing:
+            raise RuntimeError("the server is shutting down")
+        loop, human, hgc = await self.run_learner(build_loop, spec, snapshot)
+        db_id, public_id = await self.run_db(self._insert_row, spec, user_id)
+        live = LiveSession(
+            db_id=db_id,
+            public_id=public_id,
+            user_id=user_id,
+            spec=spec,
+            loop=loop,
+            human=human,
+            hgc=hgc,
+            writer=self.writer,
+            db=self.db,
+            run_learner=self.run_learner,
+            run_db=self.run_db,
+            tick_hz=self.tick_hz,
+            grace_seconds=self.grace_seconds,
+        )
+        self._sessions[public_id] = live
+        return live
+
+    def _insert_row(self, spec: SessionSpec, user_id: int | None) -> tuple[int, str]:
+        with self.db() as db, db.begin():
+            row = PlaySession(
+                user_id=user_id,
+                platform=spec.platform,
+                task=spec.task,
+                demonstrator=spec.demonstrator,
+                learner_kind=spec.learner_kind,
+                learner_params=dict(spec.learner_params),
+                tau=spec.tau,
+                learn_from_default=spec.learn_from_default,
+                seed=spec.seed,
+                state=SessionState.CREATED,
+            )
+            db.add(row)
+            db.flush()
+            return row.id, row.public_id
+
+    def get(self, public_id: str) -> LiveSession | None:
+        return self._sessions.get(public_id)
+
+    def __len__(self) -> int:
+        return len(self._sessions)
+
+    def live(self) -> list[LiveSession]:
+        return list(self._sessions.values())
+
+    async def end(self, public_id: str) -> None:
+        """End a session and drop it from memory (its rows stay)."""
+        live = self._sessions.get(public_id)
+        if live is None:
+            return
+        await live.end()
+        await self.flush()
+        self._sessions.pop(public_id, None)
