@@ -300,19 +300,74 @@ def test_goalie_turns_to_the_ball_blocks_when_close_and_clears_when_very_close()
 
 
 def test_aliasing_counts_same_perception_different_action_only():
-    rng = np.random.default_rng(2)
-    X = np.repeat(
-        np.stack([percept(ball=(rng.uniform(-1, 1), 0.0, 0.05)) for _ in range(20)]), 2, 0
-    )
+    X = np.repeat(np.stack([percept(ball=(x, 0.0, 0.05)) for x in np.linspace(-1, 1, 20)]), 2, 0)
     Y = np.zeros((40, 10))
     rep = aliasing(X, Y)
     assert rep.close_pairs == 40 and rep.aliased_pairs == 0
-    Y[1::2, TURN] = 1.4  # every duplicate pair now disagrees on the turn
-    rep = aliasing(X, Y)
-    assert rep.aliased_pairs == 40 and rep.aliased_fraction == 1.0
+    Y[0::2, TURN], Y[1::2, TURN] = -1.0, 1.0  # every duplicate pair now disagrees on the turn
+    rep = aliasing(X, Y, states=np.tile([0, 1], 20))
+    assert rep.aliased_pairs == 40 and rep.aliased_fraction == 1.0 and rep.cross_state == 40
+    # Far-apart perceptions never conflict, however different their actions.
+    assert aliasing(X[::2], Y[::2] * np.arange(20)[:, None]).aliased_pairs == 0
     with pytest.raises(ValueError):
         aliasing(X[:, :20], Y)
+    with pytest.raises(ValueError):
+        aliasing(X, Y, radius=0)
 
 
 def test_camera_constant_is_sane():
     assert 0 < CAMERA_VFOV < math.pi / 2
+
+
+# --- subtasks in the simulator --------------------------------------------------------------
+
+
+def run_in_sim(name, start, ticks):
+    from backend.sim.aibo import AiboSoccer
+
+    env = AiboSoccer()
+    p = env.reset(seed=0, start=start)
+    c = make_controller(name)
+    events = []
+    for _ in range(ticks):
+        p = env.step(c.act(p))
+        events += env.info()["events"]
+    return env, c, p, events
+
+
+def test_in_sim_ba_finds_and_reaches_the_ball_and_aq_traps_it():
+    from backend.sim.field import Start
+
+    start = Start(robot_x=-1, robot_y=0.5, robot_heading=2.0, ball_x=0.3, ball_y=-0.4)
+    env, c, p, events = run_in_sim("ba", start, 600)
+    lx, ly = env.robot.ball_local()
+    assert 0.15 < lx < 0.33 and abs(ly) < 0.05  # right under the nose
+    assert c.act(p)[FWD] == 0  # and it knows: stopped
+    assert "trap" not in events  # BA approaches with the mouth open: it never traps
+    for name in ("aq", "aq+"):
+        env, c, _, events = run_in_sim(name, start, 900)
+        assert c.state == "hold" and env.info()["ball_held"] and "trap" in events
+
+
+def test_in_sim_tr_locks_a_ball_in_front_and_senses_it_with_the_mouth():
+    from backend.sim.field import Start
+
+    env, c, p, _ = run_in_sim("tr", Start(robot_x=-1, ball_x=-0.75), 200)
+    assert c.state == "locked" and env.info()["ball_held"]
+    assert p[MOTOR_OFFSET + 3] < c.locked_mouth  # the ball holds the mouth open
+
+
+def test_in_sim_gc_stops_in_front_of_the_goal_bt_centres_the_ball_ht_mirrors():
+    from backend.sim.field import Start
+
+    env, c, p, _ = run_in_sim("gc", Start(robot_x=-1, robot_y=0.5, robot_heading=2.5), 1500)
+    r = env.true_state()["robot"]
+    assert r["x"] > 1.5 and abs(r["y"]) < 0.4 and p[blob_slice("yellow")][2] > c.stop_size
+    env, c, p, _ = run_in_sim("bt", Start(robot_x=-1, robot_heading=0.4), 60)
+    bx, by, bs = p[blob_slice("orange")]
+    assert bs > 0 and abs(bx) < 0.05 and abs(by) < 0.05
+    assert env.true_state()["robot"]["heading"] == pytest.approx(0.4, abs=0.02)  # head only
+    env, c, p, _ = run_in_sim("ht", Start(), 100)
+    neck, pan, _, _, tail_tilt, tail_pan = p[MOTOR_OFFSET:]
+    assert np.sign(pan) == np.sign(tail_pan) and abs(pan) > 0.5
+    assert neck > -0.3 and tail_tilt > 0.7  # tail up → head up
