@@ -325,3 +325,33 @@ def test_other_perception_does_not_change_the_run():
         sa, sb = a.step(act(fwd=0.2)), b.step(act(fwd=0.2))
         np.testing.assert_array_equal(sa, sb)
     assert seen[blob_slice("orange")][2] > 0  # the other robot faces the ball
+
+
+def test_snapshot_while_trapped_turning_and_blocking_replays_exactly():
+    import json
+
+    p = AiboSoccer(AiboConfig(perception_noise=0.02, walk_noise=0.1))
+    p.reset(seed=5, start=Start(robot_x=0.0, ball_x=CHIN + 0.02))
+    run(p, act(neck=-1.3, mouth=-0.9), 20)
+    run(p, act(neck=-1.3, mouth=0.0), 20)
+    run(p, act(turn=1.0, neck=-1.3), 10)
+    assert p.info()["ball_held"]
+    script = (
+        [act(turn=1.2, fwd=0.1, neck=-1.3)] * 20
+        + [act(neck=-1.3, kick=1.0)]
+        + [act()] * 20
+        + [act(kick=-1.0)]
+        + [act(fwd=0.3)] * 40
+    )
+    for cut in (0, 5, 25, 45):
+        q = AiboSoccer(p.config)
+        q.restore(json.loads(json.dumps(p.snapshot())))
+        ref = p.copy()
+        for a in script[:cut]:
+            q.step(a)
+            ref.step(a)
+        r = AiboSoccer(p.config)
+        r.restore(json.loads(json.dumps(q.snapshot())))
+        for a in script[cut:]:
+            np.testing.assert_array_equal(r.step(a), ref.step(a))
+        assert r.true_state() == ref.true_state()

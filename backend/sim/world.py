@@ -10,10 +10,11 @@ pushes the ball, is stopped by walls and slides when it collides.
 Exact replay. Chipmunk warm-starts contacts and joints from impulses cached in the previous
 step, and carries contact position corrections into the next step as a hidden
 pseudo-velocity: state that cannot be written into a JSON snapshot. So at the start of every
-tick :meth:`World.begin_tick` drops the cache (removes and re-adds the dynamic shapes in a
-fixed order, and builds fresh joints), and the last substep of a tick runs without position
-correction: the state at a tick boundary is then exactly the bodies' positions and
-velocities, and a world rebuilt from a snapshot steps identically.
+tick :meth:`World.begin_tick` drops the contact cache (removes and re-adds the dynamic shapes
+in a fixed order), and the last substep of a tick runs without contact position correction
+and with the joints' force limits at zero (which clamps their accumulated impulses to zero):
+the state at a tick boundary is then exactly the bodies' positions and velocities, and a
+world rebuilt from a snapshot steps identically.
 """
 
 from __future__ import annotations
@@ -67,6 +68,7 @@ class DrivenBody:
     max_force: float = 10.0
     max_torque: float = 1.0
     command: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    joints: list[pymunk.Constraint] = field(default_factory=list)
 
     def current_shapes(self) -> list[pymunk.Shape]:
         return self.shapes + [
@@ -160,7 +162,10 @@ class World:
         # and the contact points in each robot's body frame (for bumpers).
         self.contacts: set[tuple[int, int]] = set()
         self.touches: dict[int, list[tuple[float, float]]] = {}
-        self._constraints: list[pymunk.Constraint] = []
+        # Joints with their max_force, zeroed for the last substep (see step()).
+        self._joints: list[tuple[pymunk.Constraint, float]] = []
+        self._hold_joint: pymunk.Constraint | None = None
+        self._hold_key: tuple[int, tuple[float, float], float] | None = None
         self._dynamic: list[pymunk.Shape] = []
         self._add_walls()
         self.ball = pymunk.Body(
@@ -211,6 +216,9 @@ class World:
         robot = DrivenBody(
             chassis, control, shapes, opt, max_force=max_force, max_torque=max_torque
         )
+        robot.joints = robot.make_joints()
+        self.space.add(*robot.joints)
+        self._joints.extend((j, j.max_force) for j in robot.joints)
         self.robots.append(robot)
         return robot
 
@@ -231,26 +239,30 @@ class World:
 
     # -- stepping -----------------------------------------------------------------------
     def begin_tick(self) -> None:
-        """Drop pymunk's cached impulses (see module docstring) and rebuild the joints."""
+        """Drop pymunk's cached contact impulses (see module docstring), pass the robots'
+        commands to their control bodies and (un)pin a trapped ball."""
         space = self.space
         if self._dynamic:
             space.remove(*self._dynamic)
-        if self._constraints:
-            space.remove(*self._constraints)
         shapes: list[pymunk.Shape] = [self.ball_shape]
-        constraints: list[pymunk.Constraint] = []
         for r in self.robots:
             shapes.extend(r.current_shapes())
-            constraints.extend(r.make_joints())
             r.apply_command()
-        if self.hold is not None:
-            j = pymunk.PivotJoint(self.hold.robot.chassis, self.ball, self.hold.anchor, (0, 0))
-            j.max_force = self.hold.max_force
-            j.max_bias = 2.0
-            constraints.append(j)
-        space.add(*shapes, *constraints)
+        space.add(*shapes)
         self._dynamic = shapes
-        self._constraints = constraints
+        h = self.hold
+        key = None if h is None else (self.robots.index(h.robot), h.anchor, h.max_force)
+        if key != self._hold_key:
+            if self._hold_joint is not None:
+                space.remove(self._hold_joint)
+                self._hold_joint = None
+            if h is not None:
+                j = pymunk.PivotJoint(h.robot.chassis, self.ball, h.anchor, (0, 0))
+                j.max_force = h.max_force
+                j.max_bias = 2.0
+                space.add(j)
+                self._hold_joint = j
+            self._hold_key = key
 
     def step(self) -> None:
         """Advance one tick: ball rolling resistance, then ``substeps`` pymunk steps."""
@@ -268,13 +280,23 @@ class World:
         self.ball.angular_velocity = 0.0
         h = self.dt / self.substeps
         space = self.space
+        joints = self._joints
+        if self._hold_joint is not None:
+            joints = [*joints, (self._hold_joint, self.hold.max_force)]  # type: ignore[union-attr]
+        last = self.substeps - 1
         for k in range(self.substeps):
-            # Contacts push overlapping bodies apart through a pseudo-velocity (v_bias)
-            # that chipmunk keeps for the *next* step and pymunk cannot read. Without
-            # position correction in the last substep it is zero at every tick boundary,
-            # so a snapshot holds the whole state.
-            space.collision_bias = self._bias if k < self.substeps - 1 else 1.0
+            if k == last:
+                # Hidden solver state must be zero at the tick boundary (module docstring):
+                # contacts carry position corrections into the next step as a pseudo-velocity
+                # unless the bias is off, and joints warm-start from their accumulated
+                # impulse, which a zero force limit clamps to zero.
+                space.collision_bias = 1.0
+                for j, _ in joints:
+                    j.max_force = 0.0
             space.step(h)
+        space.collision_bias = self._bias
+        for j, f in joints:
+            j.max_force = f
 
     # -- state --------------------------------------------------------------------------
     def state(self) -> dict[str, Any]:
