@@ -60,3 +60,18 @@ def test_head_direction_drawn_and_two_robots_and_smurv():
     assert render_png(s)[:4] == b"\x89PNG"
     with pytest.raises(TypeError):
         render_png(VirtualPlatform())
+
+
+def test_render_snapshot_reproduces_the_live_render():
+    import json
+
+    from backend.sim.render import render_snapshot
+
+    p = AiboSoccer()
+    p.reset(seed=0, start=Start(robot_x=-1.0, ball_x=0.0, ball_y=0.5))
+    for _ in range(20):
+        p.step(np.array([0.2, 0, 0.5, -0.5, 0.3, 0, 0, 0, 0, 0], dtype=float))
+    snap = json.loads(json.dumps(p.snapshot()))
+    assert render_snapshot(snap) == render_png(p)
+    with pytest.raises(ValueError):
+        render_snapshot(VirtualPlatform().snapshot())

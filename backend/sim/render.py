@@ -194,3 +194,18 @@ def render_png(platform: Any, path: str | Path | None = None) -> bytes:
     if path is not None:
         Path(path).write_bytes(data)
     return data
+
+
+def render_snapshot(state: dict[str, Any], path: str | Path | None = None) -> bytes:
+    """Re-render a logged tick: restore ``state`` (a platform :meth:`snapshot`) into a fresh
+    platform of the kind it names and draw it."""
+    from backend.sim.aibo import AiboSoccer
+    from backend.sim.smurv import SmurvSoccer
+
+    kinds: dict[str, type] = {AiboSoccer.name: AiboSoccer, SmurvSoccer.name: SmurvSoccer}
+    kind = kinds.get(state.get("platform", ""))
+    if kind is None:
+        raise ValueError(f"cannot render a {state.get('platform')!r} snapshot")
+    platform = kind()
+    platform.restore(state)
+    return render_png(platform, path)
