@@ -31,6 +31,14 @@ def test_spaces_are_table_3_3():
     assert p.actuation_space is AIBO_ACTUATION and len(p.actuation_space) == 10
     s = p.reset(seed=0)
     assert s.shape == (24,) and AIBO_PERCEPTION.contains(s)
+    # Bounds: blobs (x, y, size) in [-2, 1] × [-2, 1] × [0, 1]; motors at their joint limits.
+    np.testing.assert_array_equal(AIBO_PERCEPTION.low[:18], [-2.0, -2.0, 0.0] * 6)
+    np.testing.assert_array_equal(AIBO_PERCEPTION.high[:18], [1.0] * 18)
+    np.testing.assert_array_equal(AIBO_PERCEPTION.low[18:], [d.low for d in MOTORS])
+    np.testing.assert_array_equal(AIBO_PERCEPTION.high[18:], [d.high for d in MOTORS])
+    np.testing.assert_allclose(AIBO_ACTUATION.high[:3], [0.3, 0.2, 1.5])
+    np.testing.assert_array_equal(AIBO_ACTUATION.low[3:9], [d.low for d in MOTORS])
+    assert (AIBO_ACTUATION.low[9], AIBO_ACTUATION.high[9]) == (-1.0, 1.0)
 
 
 def test_ball_ahead_is_seen_and_behind_is_absent():

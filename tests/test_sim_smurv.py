@@ -13,6 +13,10 @@ def box(s, i):
 def test_spaces_are_table_3_3():
     assert len(SMURV_PERCEPTION) == 26 and len(SMURV_ACTUATION) == 2
     assert SMURV_PERCEPTION.names[-2:] == ("bumper_left", "bumper_right")
+    np.testing.assert_array_equal(SMURV_PERCEPTION.low, [-2.0] * 24 + [0.0, 0.0])
+    np.testing.assert_array_equal(SMURV_PERCEPTION.high, [1.0] * 26)
+    np.testing.assert_array_equal(SMURV_ACTUATION.low, [-0.5, -2.0])
+    np.testing.assert_array_equal(SMURV_ACTUATION.high, [0.5, 2.0])
 
 
 def test_ball_box_seen_ahead_and_absent_behind():
