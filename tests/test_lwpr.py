@@ -267,3 +267,20 @@ def test_introspect_reports_structure():
     assert info["receptive_fields"] == sum(m.num_rfs()) > 2
     assert info["memory_bytes"] > 0
     assert info["mean_projections"] == 2.0
+
+
+def test_young_rfs_predict_their_mean_target_with_low_confidence():
+    m = LWPR(3, 1)  # init_D = 100: in 3-D every point below starts its own RF
+    pts = np.array([[0.0, 0.0, 0.0], [0.5, 0.5, 0.5]])
+    m.update_many(pts, np.array([[0.8], [-0.4]]))
+    assert m.num_rfs() == [2] and not m.subs_[0].rf.trustworthy.any()
+    y, conf = m.predict(pts[1])
+    assert y[0] == pytest.approx(-0.4) and conf == pytest.approx(0.5)
+    x = np.array([0.05, 0.0, 0.0])
+    y, conf = m.predict(x)
+    w = np.exp(-0.5 * 100 * 0.05**2)
+    assert y[0] == pytest.approx(0.8) and conf == pytest.approx(0.5 * w)
+    library = LWPR(3, 1, LWPRConfig(untrusted_fallback=False))
+    library.update_many(pts, np.array([[0.8], [-0.4]]))
+    y, conf = library.predict(pts[1])
+    assert y[0] == 0.0 and conf == 0.0

@@ -31,9 +31,16 @@ Then a new RF is centred on ``x`` if no RF activates above ``w_gen``, and of two
 activate above ``w_prune`` the narrower (larger trace D) is removed.
 
 Prediction blends the trustworthy RFs' local predictions weighted by activation, or returns
-the most active RF's prediction (winner-take-all). The predictive variance is the paper's
-combination (eq. 4.18 there) of the spread of the local predictions around the blend and the
-RFs' own predictive variances, ``(Σ w_k (ŷ − ŷ_k)² + Σ w_k σ_k²) / (Σ w_k)²``.
+the most active RF's prediction (winner-take-all). An RF predicts only once it is
+trustworthy (has seen 2d points). The predictive variance is the paper's confidence bound:
+the spread of the local predictions around the blend combined with the RFs' own predictive
+variances, ``(Σ w_k (ŷ − ŷ_k)² + Σ w_k σ_k²) / (Σ w_k)²``, where
+``σ_k² = (Σ w e_cv² / (Σ w − SSp)) (1 + w_k Σ_r s_r² / SSs2_r)`` (winner: the winner's
+``σ_k²``). The confidence is ``confidence_from_variance(var, var_floor, var_prior)`` of the
+least certain output: 1 at the noise floor ``var_floor`` (0.1² in unit-scaled targets), 0 at
+the prior ``var_prior`` (1, the spread of an unknown [-1, 1] target) and wherever no RF is
+active. Where RFs are active but none is trustworthy yet, the young RFs' weighted mean target
+is returned with confidence ``½ max w`` (``untrusted_fallback``; the library returns 0).
 
 Multi-output: one independent LWPR model per output dimension, sharing nothing, as in
 Klanke's library (each output grows its own RFs).
@@ -112,6 +119,10 @@ class LWPRConfig(LearnerConfig):
     """Blend all trustworthy RFs, or use only the most active one."""
     cutoff: float = Field(0.001, ge=0.0, lt=1.0)
     """RFs activating at or below this are ignored in prediction (speed)."""
+    untrusted_fallback: bool = True
+    """Where no trustworthy RF (one that has seen 2d points) is active, predict the weighted
+    mean target of the young active RFs with confidence ½ max w, instead of the library's 0
+    with no confidence. Off reproduces the library."""
     var_floor: float = Field(0.01, gt=0.0)
     """Predictive variance mapped to confidence 1: the noise level of [-1, 1]-scaled targets
     that a demonstration can be expected to have (0.1²)."""
@@ -515,11 +526,26 @@ class _SubModel:
         var = _last(f.sum_e_cv2, f.n_reg) / dof * (1.0 + w * np.sum(s**2 / f.SSs2, axis=1))
         return w, yk, var
 
+    def _untrusted(self, x: np.ndarray) -> tuple[float, float]:
+        """Fallback where no trustworthy RF is active (Klanke's library returns 0 there): the
+        activation-weighted mean target ``beta0`` of the young RFs that are active, i.e. what
+        was demonstrated nearby, with a variance that maps to confidence ``½ max w``. Nothing
+        active: 0 with infinite variance."""
+        cfg = self.cfg
+        if not cfg.untrusted_fallback or len(self.rf) == 0:
+            return 0.0, np.inf
+        w = self.activations(x)
+        sel = w > cfg.cutoff
+        if not np.any(sel):
+            return 0.0, np.inf
+        yp = float(np.sum(w[sel] * self.rf.beta0[sel]) / np.sum(w[sel]))
+        return yp, float(cfg.var_prior - 0.5 * np.max(w) * (cfg.var_prior - cfg.var_floor))
+
     def predict(self, x: np.ndarray, winner: bool) -> tuple[float, float]:
         """Prediction and predictive variance (inf where no trustworthy RF is active)."""
         w, yk, var = self.local(x)
         if len(w) == 0:
-            return 0.0, np.inf
+            return self._untrusted(x)
         if winner:
             j = int(np.argmax(w))
             return float(yk[j]), float(var[j])
