@@ -23,7 +23,6 @@ chamfered so a ball cannot come to rest in a right-angled corner.
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
 from typing import Any
@@ -176,14 +175,6 @@ def goalie_start(ball_x: float, ball_y: float, ball_speed: float = 1.2) -> Start
         ball_vx=ball_speed * dx / n,
         ball_vy=ball_speed * dy / n,
     )
-
-
-def shared_dir() -> Path:
-    """``$RGAME_SHARED`` or ``<repo root>/../shared``."""
-    env = os.environ.get("RGAME_SHARED")
-    if env:
-        return Path(env)
-    return Path(__file__).resolve().parents[2].parent / "shared"
 
 
 START_LOCATIONS_PATH = Path(__file__).with_name("data") / "start_locations.json"
