@@ -1,0 +1,105 @@
+"""Helpers for the API and websocket tests: an app on a migrated database, guest accounts,
+and reading server messages until one matches."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from alembic import command
+from alembic.config import Config
+from db_servers import PostgresServer, running_postgres
+from fastapi.testclient import TestClient
+
+from backend.core.config import Settings
+from backend.main import create_app
+from backend.protocol import parse_server_message
+
+TEST_SECRET = "test-secret-key-0123456789abcdef"
+ADMIN = ("admin", "admin-password-1")
+REPO = Path(__file__).resolve().parents[1]
+
+
+def migrate(url: str) -> str:
+    """Upgrade the database at ``url`` to head (``alembic.command.upgrade``)."""
+    cfg = Config(str(REPO / "alembic.ini"))
+    cfg.attributes["configure_logger"] = False
+    cfg.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
+    command.upgrade(cfg, "head")
+    return url
+
+
+# Fixtures: test modules import them by name (a tests/conftest.py would capture
+# pytest-alembic's built-in tests, which test_storage.py runs itself).
+@pytest.fixture(scope="session")
+def pg_server() -> Iterator[PostgresServer]:
+    with running_postgres() as server:
+        yield server
+
+
+@pytest.fixture(scope="module")
+def sqlite_url(tmp_path_factory: pytest.TempPathFactory) -> str:
+    """A migrated SQLite file shared by a module's tests (each test makes its own users)."""
+    return migrate(f"sqlite:///{tmp_path_factory.mktemp('db') / 'rgame.db'}")
+
+
+def settings_for(url: str, **overrides: Any) -> Settings:
+    base: dict[str, Any] = {
+        "database_url": url,
+        "secret_key": TEST_SECRET,
+        "admin_username": ADMIN[0],
+        "admin_password": ADMIN[1],
+        "learner_kind": "sogp",
+    }
+    return Settings(**{**base, **overrides})
+
+
+def open_client(url: str, **overrides: Any) -> TestClient:
+    """A started TestClient (lifespan run); the caller must ``__exit__`` it."""
+    c = TestClient(create_app(settings_for(url, **overrides)))
+    c.__enter__()
+    return c
+
+
+def guest(c: TestClient) -> tuple[str, dict[str, str]]:
+    r = c.post("/api/auth/guest")
+    assert r.status_code == 201, r.text
+    tok = r.json()["access_token"]
+    return tok, {"Authorization": f"Bearer {tok}"}
+
+
+def admin_headers(c: TestClient) -> dict[str, str]:
+    r = c.post("/api/auth/login", json={"username": ADMIN[0], "password": ADMIN[1]})
+    assert r.status_code == 200, r.text
+    return {"Authorization": f"Bearer {r.json()['access_token']}"}
+
+
+def new_session(c: TestClient, headers: dict[str, str], **body: Any) -> str:
+    spec = {"platform": "virtual", "learner_kind": "sogp", "seed": 1, **body}
+    r = c.post("/api/sessions", json=spec, headers=headers)
+    assert r.status_code == 201, r.text
+    return r.json()["id"]
+
+
+def hello(token: str, **extra: Any) -> str:
+    return json.dumps({"type": "hello", "version": 1, "token": token, **extra})
+
+
+def recv_until(ws: Any, pred: Callable[[Any], bool], limit: int = 300) -> Any:
+    """Read server messages until ``pred(msg)``; fail after ``limit`` messages."""
+    for _ in range(limit):
+        msg = parse_server_message(ws.receive_text())
+        if pred(msg):
+            return msg
+    raise AssertionError(f"no matching message within {limit} messages")
+
+
+def is_type(kind: str) -> Callable[[Any], bool]:
+    return lambda m: m.type == kind
+
+
+def is_error(code: str) -> Callable[[Any], bool]:
+    return lambda m: m.type == "error" and m.code.value == code
