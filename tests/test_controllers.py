@@ -276,13 +276,15 @@ def test_aq_plus_exposes_the_state_the_aq_perception_hides():
 
 def test_goalie_sweeps_its_head_both_ways_until_it_sees_the_ball():
     c = make_controller("goalie")
-    pan, pans = 0.0, []
+    pan, neck, pans, necks = 0.0, 0.0, [], []
     for _ in range(80):
-        a = c.act(percept(pan=pan, neck=c.sweep_neck, tilt=0.0))
+        a = c.act(percept(pan=pan, neck=neck, tilt=0.0))
         assert a[FWD] == 0 and a[TURN] == 0
-        pan = a[PAN]  # an ideal head reaches its target
+        pan, neck = a[PAN], a[NECK]  # an ideal head reaches its target
         pans.append(pan)
+        necks.append(neck)
     assert max(pans) > math.radians(70) and min(pans) < -math.radians(70)
+    assert max(necks) - min(necks) > math.radians(20)  # looks far one way, near the other
     assert c.state == "sweep"
 
 

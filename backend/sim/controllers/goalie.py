@@ -27,13 +27,16 @@ class Goalie(Controller):
     name: ClassVar[str] = "goalie"
     states: ClassVar[tuple[str, ...]] = ("sweep", "track")
 
-    sweep_neck: ClassVar[float] = math.radians(-15)
+    # Sweeping left the head looks far (shots on their way), sweeping right it looks down
+    # at the goal mouth (a ball resting at the goalie's feet).
+    sweep_neck_far: ClassVar[float] = math.radians(-12)
+    sweep_neck_near: ClassVar[float] = math.radians(-45)
     sweep_limit: ClassVar[float] = math.radians(80)
     sweep_step: ClassVar[float] = math.radians(9)  # per-tick target lead over the head
     turn_gain: ClassVar[float] = 1.8
     block_size: ClassVar[float] = 0.03
-    clear_size: ClassVar[float] = 0.12
-    clear_elevation: ClassVar[float] = math.radians(-50)
+    clear_size: ClassVar[float] = 0.08
+    clear_elevation: ClassVar[float] = math.radians(-34)  # about 0.3 m: in kicking reach
 
     def __init__(self) -> None:
         super().__init__()
@@ -58,7 +61,8 @@ class Goalie(Controller):
                     self.sweep_limit,
                 )
             )
-            return command(HeadPose(self.sweep_neck, pan, 0.0, MOUTH_SHUT))
+            neck = self.sweep_neck_far if self.direction > 0 else self.sweep_neck_near
+            return command(HeadPose(neck, pan, 0.0, MOUTH_SHUT))
         self.state = "track"
         head = track_head(p)
         bearing = p.bearing(ball)
@@ -66,7 +70,7 @@ class Goalie(Controller):
         if (
             ball.size > self.clear_size
             and p.elevation(ball) < self.clear_elevation
-            and abs(bearing) < math.radians(15)
+            and abs(bearing) < math.radians(10)
         ):
             return command(head, turn=turn, kick=KICK)
         if ball.size > self.block_size:
