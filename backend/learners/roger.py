@@ -614,10 +614,15 @@ class ROGER(Learner):
         if win_X.shape != (W, D) or win_Y.shape != (W, self.out_dim) or win_t.shape != (W,):
             raise ValueError("window arrays have the wrong shape")
         uids = arrays["expert_uid"]
+        if uids.ndim != 1 or uids.dtype.kind != "i" or len(set(uids.tolist())) != len(uids):
+            raise ValueError("expert ids must be distinct integers")
         E = uids.shape[0]
+        lineage = arrays["expert_lineage"]
         mu, chol, n = arrays["gate_mu"], arrays["gate_chol"], arrays["gate_n"]
         if mu.shape != (E, D) or chol.shape != (E, D, D) or n.shape != (E,) or np.any(n < 0):
             raise ValueError("gate arrays have the wrong shape")
+        if lineage.shape != (E,) or lineage.dtype.kind != "i" or n.dtype.kind != "i":
+            raise ValueError("expert arrays have the wrong shape or type")
         for a in (win_X, win_Y, mu, chol):
             if not np.all(np.isfinite(a)):
                 raise ValueError("non-finite values in the state")
@@ -639,9 +644,7 @@ class ROGER(Learner):
                 gp_meta[j],
                 {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)},
             )
-            experts[int(uids[j])] = _Expert(
-                int(uids[j]), int(arrays["expert_lineage"][j]), gate, gp
-            )
+            experts[int(uids[j])] = _Expert(int(uids[j]), int(lineage[j]), gate, gp)
         log_w = arrays["particle_log_w"]
         sizes = arrays["particle_sizes"]
         flat = arrays["particle_experts"]
@@ -650,8 +653,15 @@ class ROGER(Learner):
         P = log_w.shape[0]
         if not 1 <= P <= self.config.particles or sizes.shape != (P,) or z_all.shape != (P, W):
             raise ValueError("particle arrays have the wrong shape")
-        if int(sizes.sum()) != flat.shape[0] or not np.all(np.isfinite(log_w)):
+        if last.shape != (P,) or flat.ndim != 1 or int(sizes.sum()) != flat.shape[0]:
             raise ValueError("particle arrays are inconsistent")
+        if not np.all(np.isfinite(log_w)) or abs(float(np.exp(log_w).sum()) - 1.0) > 1e-6:
+            raise ValueError("particle weights must be finite and sum to 1")
+        for a in (sizes, flat, z_all, last, win_t):
+            if a.dtype.kind != "i":
+                raise ValueError("index arrays must be integers")
+        if not set(z_all.ravel().tolist()) <= set(uids.tolist()) | {-1}:
+            raise ValueError("window labels name unknown experts")
         offsets = np.concatenate([[0], np.cumsum(sizes)])
         particles = [
             _Particle(
