@@ -131,6 +131,8 @@ def episode_start(spec: SessionSpec, episode: int, start: int | None, seed: int)
     """Start configuration for ``platform.reset``: goalie trials shoot the ball from a
     seeded random spot; otherwise a start-location index (the session's default if None)."""
     if spec.platform != "aibo":
+        if start is not None:
+            raise ValueError(f"the {spec.platform} platform has no start locations")
         return None
     if spec.task == "goalie" and start is None:
         rng = np.random.default_rng([seed, episode])

@@ -1,0 +1,328 @@
+"""The session websocket through TestClient: join, frames, actions and acks; ownership;
+every kind of bad input gets its error while the session keeps ticking; floods; reconnect
+within the grace period resumes the same session; grace expiry pauses it."""
+
+from __future__ import annotations
+
+import itertools
+import json
+import time
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from service_client import (
+    guest,
+    hello,
+    is_error,
+    is_type,
+    new_session,
+    open_client,
+    recv_until,
+    sqlite_url,
+)
+from sqlalchemy import create_engine, select
+from sqlalchemy.orm import Session
+from starlette.websockets import WebSocketDisconnect
+
+from backend.protocol import Frame
+from backend.storage.models import Episode, PlaySession, SampleRecord
+
+__all__ = ["sqlite_url"]  # fixture
+
+
+@pytest.fixture
+def client(sqlite_url: str) -> Iterator[TestClient]:
+    c = open_client(sqlite_url, max_messages_per_second=40.0, reconnect_grace_seconds=0.6)
+    yield c
+    c.__exit__(None, None, None)
+
+
+def _frames(ws, n: int) -> list[Frame]:
+    return [recv_until(ws, is_type("frame")) for _ in range(n)]
+
+
+def test_join_frames_actions_and_acks(client: TestClient, sqlite_url: str):
+    tok, h = guest(client)
+    sid = new_session(client, h)
+    with client.websocket_connect(f"/ws/sessions/{sid}?token={tok}") as ws:
+        ws.send_text(hello(tok, client="test"))
+        welcome = recv_until(ws, lambda m: True, limit=1)
+        assert welcome.type == "welcome" and welcome.frame == 0
+        assert welcome.session.session_id == sid and welcome.session.platform == "virtual"
+        assert [d.name for d in welcome.spaces.actuation] == ["y"]
+        assert welcome.session.tick_hz == 30
+        sent: dict[int, float] = {}
+        seen: dict[int, float] = {}
+        for _ in range(20):
+            f = recv_until(ws, is_type("frame"))
+            seen[f.frame] = f.perception[0]
+            sent[f.frame] = -0.5 * f.perception[0]
+            ws.send_text(
+                json.dumps(
+                    {"type": "action", "frame": f.frame, "action": [sent[f.frame]], "seq": f.frame}
+                )
+            )
+            ack = recv_until(ws, is_type("ack"))
+            assert ack.seq == f.frame and ack.tick >= f.frame
+        frames = sorted(seen)
+        assert frames == list(range(frames[0], frames[0] + len(frames)))  # one per tick
+        ws.send_text(json.dumps({"type": "ping", "t": 12.5, "seq": 999}))
+        pong = recv_until(ws, is_type("pong"))
+        assert pong.t == 12.5 and pong.seq == 999
+    r = client.post(f"/api/sessions/{sid}/end", headers=h)
+    assert r.json()["state"] == "ended"
+    engine = create_engine(sqlite_url)
+    with Session(engine) as db:
+        sess = db.scalar(select(PlaySession).where(PlaySession.public_id == sid))
+        rows = db.scalars(
+            select(SampleRecord)
+            .where(SampleRecord.session_id == sess.id)
+            .order_by(SampleRecord.tick)
+        ).all()
+    engine.dispose()
+    ticks = [r.tick for r in rows]
+    assert ticks == list(range(len(ticks))) and len(ticks) >= max(seen)
+    for r in rows:
+        if r.tick in seen:  # the perception logged for tick t is the one sent as frame t
+            assert r.perception[0] == pytest.approx(seen[r.tick], abs=1e-6)
+        if r.frame_answered is not None:  # paired with the action that answered it
+            assert r.demonstrator_action[0] == pytest.approx(sent[r.frame_answered], abs=1e-6)
+            assert r.tick >= r.frame_answered
+    answered = [r for r in rows if r.tick in sent and r.source.value == "demonstrator"]
+    assert len(answered) >= 15
+    lag = client.get(f"/api/sessions/{sid}/lag", headers=h).json()["stored"]
+    assert lag["n"] >= 15 and 0 <= lag["p50"] <= lag["p99"]
+
+
+def test_cannot_join_another_users_session(client: TestClient):
+    tok_a, h_a = guest(client)
+    tok_b, _ = guest(client)
+    sid = new_session(client, h_a)
+    with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
+        ws.send_text(hello(tok_b))
+        err = recv_until(ws, lambda m: True, limit=1)
+        assert err.type == "error" and err.code.value == "forbidden" and err.fatal
+        with pytest.raises(WebSocketDisconnect):
+            ws.receive_text()
+    # a query token of one user and a hello token of another is refused too
+    with client.websocket_connect(f"/ws/sessions/{sid}?token={tok_a}") as ws:
+        ws.send_text(hello(tok_b))
+        assert recv_until(ws, lambda m: True, limit=1).code.value == "unauthorized"
+    # the session was never started by these attempts
+    assert client.get(f"/api/sessions/{sid}", headers=h_a).json()["state"] == "created"
+
+
+@pytest.mark.parametrize(
+    ("first", "code"),
+    [
+        (None, "unauthorized"),  # bad token in hello
+        ("query", "unauthorized"),  # bad token in the query string
+        ("missing", "session_not_found"),
+    ],
+)
+def test_join_refusals(client: TestClient, first: str | None, code: str):
+    tok, h = guest(client)
+    sid = new_session(client, h)
+    if first == "query":
+        url, msg = f"/ws/sessions/{sid}?token=forged.token", hello(tok)
+    elif first == "missing":
+        url, msg = "/ws/sessions/0123456789abcdef", hello(tok)
+    else:
+        url, msg = f"/ws/sessions/{sid}", hello("forged.token")
+    with client.websocket_connect(url) as ws:
+        if first != "query":
+            ws.send_text(msg)
+        err = recv_until(ws, lambda m: True, limit=1)
+        assert err.type == "error" and err.code.value == code and err.fatal
+
+
+def test_messages_before_hello_and_wrong_version(client: TestClient):
+    tok, h = guest(client)
+    sid = new_session(client, h)
+    with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
+        ws.send_text(json.dumps({"type": "action", "frame": 0, "action": [0.0], "seq": 3}))
+        err = recv_until(ws, lambda m: True, limit=1)
+        assert err.code.value == "not_joined" and err.seq == 3 and not err.fatal
+        ws.send_text(json.dumps({"type": "hello", "version": 99, "token": tok}))
+        assert recv_until(ws, lambda m: True, limit=1).code.value == "unsupported_version"
+        ws.send_text(hello(tok))
+        assert recv_until(ws, lambda m: True, limit=1).type == "welcome"
+
+
+BAD_INPUTS = [  # (raw text, error code, seq the error names)
+    ("{not json", "malformed", None),
+    ("[1, 2, 3]", "malformed", None),
+    (json.dumps({"type": "teleport", "seq": 1}), "unknown_type", 1),
+    (
+        json.dumps({"type": "action", "frame": 0, "action": [0.1, 0.2], "seq": 2}),
+        "wrong_dimension",
+        2,
+    ),
+    ('{"type": "action", "frame": 0, "action": [NaN], "seq": 3}', "invalid_number", 3),
+    ('{"type": "action", "frame": 0, "action": [1e999], "seq": 4}', "invalid_number", 4),
+    (json.dumps({"type": "action", "frame": 0, "action": [7.0], "seq": 5}), "out_of_range", 5),
+    (json.dumps({"type": "action", "frame": 10**9, "action": [0.0], "seq": 6}), "bad_frame", 6),
+    (json.dumps({"type": "action", "frame": 0, "action": [0.0], "extra": 1}), "malformed", None),
+    (json.dumps({"type": "action", "frame": -1, "action": [0.0]}), "malformed", None),
+    (json.dumps({"type": "episode_start", "start": 3, "seq": 7}), "malformed", 7),  # virtual
+    (json.dumps({"type": "hello", "version": 1, "token": "x"}), "malformed", None),  # joined
+    (json.dumps({"type": "ping", "t": 0, "pad": "x" * 20000}), "too_large", None),
+]
+
+
+def test_bad_input_gets_errors_and_the_session_goes_on(client: TestClient):
+    tok, h = guest(client)
+    sid = new_session(client, h)
+    with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
+        ws.send_text(hello(tok))
+        recv_until(ws, is_type("welcome"))
+        before = recv_until(ws, is_type("frame")).frame
+        for raw, code, seq in BAD_INPUTS:
+            ws.send_text(raw)
+            err = recv_until(ws, is_type("error"))
+            assert (err.code.value, err.seq, err.fatal) == (code, seq, False), raw[:60]
+        ws.send_bytes(b"\xff\xfe binary junk")
+        assert recv_until(ws, is_type("error")).code.value == "malformed"
+        # still ticking, and a valid action is still taken in
+        f = recv_until(ws, lambda m: m.type == "frame" and m.frame > before + 3)
+        ws.send_text(json.dumps({"type": "action", "frame": f.frame, "action": [0.25], "seq": 100}))
+        assert recv_until(ws, is_type("ack")).seq == 100
+        g = recv_until(ws, lambda m: m.type == "frame" and m.frame > f.frame + 1)
+        assert g.source.value == "demonstrator"
+    state = client.get(f"/api/sessions/{sid}", headers=h).json()
+    assert state["state"] == "running" and state["live"]["error"] is None
+
+
+def test_flood_is_rate_limited_then_disconnected_but_the_session_survives(client: TestClient):
+    tok, h = guest(client)
+    sid = new_session(client, h)
+    with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
+        ws.send_text(hello(tok))
+        recv_until(ws, is_type("welcome"))
+        ping = json.dumps({"type": "ping", "t": 1.0})
+        for _ in range(80):  # 2x the 40/s limit within a moment
+            ws.send_text(ping)
+        err = recv_until(ws, is_error("rate_limited"))
+        assert not err.fatal
+        recv_until(ws, is_type("frame"))  # connection still open, frames still coming
+    with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
+        ws.send_text(hello(tok))
+        recv_until(ws, is_type("welcome"))
+        for _ in range(400):  # far beyond 4x the limit: fatal
+            ws.send_text(ping)
+        fatal = recv_until(ws, lambda m: m.type == "error" and m.fatal, limit=2000)
+        assert fatal.code.value == "rate_limited"
+    t0 = client.get(f"/api/sessions/{sid}", headers=h).json()["live"]["tick"]
+    time.sleep(0.2)
+    after = client.get(f"/api/sessions/{sid}", headers=h).json()
+    assert after["state"] == "running" and after["live"]["tick"] > t0
+
+
+def test_reconnect_within_grace_resumes_the_same_session(client: TestClient):
+    tok, h = guest(client)
+    sid = new_session(client, h)
+    with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
+        ws.send_text(hello(tok))
+        recv_until(ws, is_type("welcome"))
+        for _ in range(10):
+            f = recv_until(ws, is_type("frame"))
+            ws.send_text(json.dumps({"type": "action", "frame": f.frame, "action": [0.3]}))
+        last = recv_until(ws, lambda m: m.type == "frame" and m.source.value == "demonstrator")
+        last = last.frame
+    time.sleep(0.2)  # inside the 0.6 s grace: still running, learner in control or default
+    live = client.get(f"/api/sessions/{sid}", headers=h).json()
+    assert live["state"] == "running" and live["live"]["clients"] == 0
+    with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
+        ws.send_text(hello(tok))
+        welcome = recv_until(ws, is_type("welcome"))
+        assert welcome.session.session_id == sid and welcome.frame > last
+        f = recv_until(ws, is_type("frame"))
+        assert f.frame >= welcome.frame
+        # released on disconnect: nobody demonstrated meanwhile
+        assert f.source.value != "demonstrator"
+    status = client.get(f"/api/sessions/{sid}", headers=h).json()["live"]
+    assert status["learner_updates"] >= 5
+
+
+def test_grace_expiry_pauses_and_a_join_resumes(client: TestClient):
+    tok, h = guest(client)
+    sid = new_session(client, h)
+    with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
+        ws.send_text(hello(tok))
+        recv_until(ws, is_type("frame"))
+    deadline = time.monotonic() + 10
+    while client.get(f"/api/sessions/{sid}", headers=h).json()["state"] != "paused":
+        assert time.monotonic() < deadline, "never paused after the grace period"
+        time.sleep(0.1)
+    tick = client.get(f"/api/sessions/{sid}", headers=h).json()["live"]["tick"]
+    time.sleep(0.2)
+    assert client.get(f"/api/sessions/{sid}", headers=h).json()["live"]["tick"] == tick
+    with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
+        ws.send_text(hello(tok))
+        assert recv_until(ws, is_type("welcome")).frame == tick
+        f = recv_until(ws, lambda m: m.type == "frame" and m.frame > tick + 2)
+        assert f.frame > tick
+    assert client.get(f"/api/sessions/{sid}", headers=h).json()["state"] == "running"
+
+
+def test_pause_resume_and_end_over_rest(client: TestClient):
+    tok, h = guest(client)
+    sid = new_session(client, h)
+    with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
+        ws.send_text(hello(tok))
+        recv_until(ws, is_type("frame"))
+        assert client.post(f"/api/sessions/{sid}/pause", headers=h).json()["state"] == "paused"
+        t = client.get(f"/api/sessions/{sid}", headers=h).json()["live"]["tick"]
+        time.sleep(0.15)
+        assert client.get(f"/api/sessions/{sid}", headers=h).json()["live"]["tick"] == t
+        assert client.post(f"/api/sessions/{sid}/resume", headers=h).json()["state"] == "running"
+        recv_until(ws, lambda m: m.type == "frame" and m.frame > t + 1)
+        assert client.post(f"/api/sessions/{sid}/end", headers=h).json()["state"] == "ended"
+        err = recv_until(ws, is_error("session_ended"))
+        assert err.fatal
+    with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
+        ws.send_text(hello(tok))
+        assert recv_until(ws, lambda m: True, limit=1).code.value == "session_ended"
+    assert client.post(f"/api/sessions/{sid}/pause", headers=h).status_code == 409
+
+
+def test_episodes_are_logged_with_their_ticks(client: TestClient, sqlite_url: str):
+    tok, h = guest(client)
+    sid = new_session(client, h, platform="aibo", task="ugs")
+    with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
+        ws.send_text(hello(tok))
+        recv_until(ws, is_type("welcome"))
+        _frames(ws, 5)
+        ws.send_text(json.dumps({"type": "episode_end", "success": True, "seq": 1}))
+        recv_until(ws, is_type("ack"))
+        f = recv_until(ws, lambda m: m.type == "frame" and m.episode == 1)
+        ws.send_text(json.dumps({"type": "episode_start", "start": 2, "seed": 5, "seq": 2}))
+        recv_until(ws, is_type("ack"))
+        g = recv_until(ws, lambda m: m.type == "frame" and m.episode == 2)
+        assert len(g.perception) == 24 and g.frame > f.frame
+        _frames(ws, 3)
+    client.post(f"/api/sessions/{sid}/end", headers=h)
+    engine = create_engine(sqlite_url)
+    with Session(engine) as db:
+        sess = db.scalar(select(PlaySession).where(PlaySession.public_id == sid))
+        eps = db.scalars(
+            select(Episode).where(Episode.session_id == sess.id).order_by(Episode.number)
+        ).all()
+        rows = db.execute(
+            select(SampleRecord.tick, SampleRecord.episode_id)
+            .where(SampleRecord.session_id == sess.id)
+            .order_by(SampleRecord.tick)
+        ).all()
+    engine.dispose()
+    assert [e.number for e in eps] == [0, 1, 2]
+    assert eps[0].success is True and eps[2].start == {"seed": 5, "start": 2}
+    assert all(e.end_tick is not None for e in eps)
+    for a, b in itertools.pairwise(eps):
+        assert b.start_tick == a.end_tick + 1
+    by_ep = {e.id: e for e in eps}
+    for tick, ep_id in rows:  # every tick belongs to the episode whose range holds it
+        e = by_ep[ep_id]
+        assert e.start_tick <= tick <= e.end_tick
+    assert np.unique([t for t, _ in rows]).size == len(rows)
