@@ -54,11 +54,12 @@ def iter_csv(
     w.writerow(csv_header(perception, actuation))
     empty = [""] * len(actuation)
     with Session(engine) as db:
-        numbers = dict(
-            db.execute(select(Episode.id, Episode.number).where(Episode.session_id == session_id))
-            .tuples()
-            .all()
-        )
+        numbers = {
+            ep_id: n
+            for ep_id, n in db.execute(
+                select(Episode.id, Episode.number).where(Episode.session_id == session_id)
+            )
+        }
         rows = db.scalars(
             select(SampleRecord)
             .where(SampleRecord.session_id == session_id)

@@ -1,0 +1,178 @@
+"""End to end: a real uvicorn server on 127.0.0.1 (free port, bounded lifetime) and the
+headless bots driving 2–3 sessions over REST + websocket for a few seconds, on SQLite and
+PostgreSQL. Afterwards every tick is in the database exactly once, its perception is the
+one the bot was sent for that frame, its demonstrator action is the one the bot sent in
+answer to the frame it names, and the lag is consistent."""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+from service_client import REPO, TEST_SECRET, migrate, pg_server
+from sqlalchemy import create_engine, select
+from sqlalchemy.orm import Session
+
+from backend.bots import BotConfig, run_bots
+from backend.storage.models import PlaySession, SampleRecord, SessionState
+
+__all__ = ["pg_server"]  # fixture
+
+SERVER_LIFETIME_S = 120  # the server stops by itself even if the test is killed
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _database(backend: str, tmp: Path, request: pytest.FixtureRequest) -> str:
+    if backend == "sqlite":
+        return migrate(f"sqlite:///{tmp / 'e2e.db'}")
+    return migrate(request.getfixturevalue("pg_server").create_database("rgame_e2e"))
+
+
+def _serve(url: str, tmp: Path) -> Iterator[str]:
+    port = _free_port()
+    env = {
+        **os.environ,
+        "DATABASE_URL": url,
+        "SECRET_KEY": TEST_SECRET,
+        "RGAME_ADMIN_USERNAME": "admin",
+        "RGAME_ADMIN_PASSWORD": "admin-password-1",
+        "RGAME_LEARNER_KIND": "sogp",
+    }
+    log = open(tmp / "server.log", "w")  # noqa: SIM115 - closed in the finally below
+    cmd = [
+        "timeout", str(SERVER_LIFETIME_S),
+        sys.executable, "-m", "uvicorn", "backend.main:app",
+        "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning",
+    ]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                with urllib.request.urlopen(f"{base}/api/health", timeout=2) as r:
+                    if r.status == 200:
+                        break
+            except OSError:
+                pass
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"server did not start: {(tmp / 'server.log').read_text()}")
+            time.sleep(0.2)
+        yield base
+    finally:
+        proc.terminate()  # graceful: the lifespan ends sessions and flushes the writer
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+        log.close()
+
+
+CASES = [
+    # backend, controller (platform), learner, sessions, noise, lag ms, dropout
+    pytest.param("sqlite", "identity", "sogp", 3, 0.0, 0.0, 0.0, id="sqlite-virtual-sogp"),
+    pytest.param("postgresql", "identity", "sogp", 3, 0.0, 0.0, 0.0, id="pg-virtual-sogp"),
+    pytest.param("sqlite", "ugs", "sogp", 2, 0.05, 20.0, 0.1, id="sqlite-aibo-sogp-crowd"),
+    pytest.param("postgresql", "ugs", "roger", 2, 0.0, 0.0, 0.0, id="pg-aibo-roger"),
+]
+
+
+@pytest.mark.parametrize(("backend", "controller", "learner", "n", "noise", "lag", "drop"), CASES)
+def test_bots_drive_sessions_and_every_tick_is_stored_once(
+    backend: str,
+    controller: str,
+    learner: str,
+    n: int,
+    noise: float,
+    lag: float,
+    drop: float,
+    tmp_path: Path,
+    request: pytest.FixtureRequest,
+):
+    url = _database(backend, tmp_path, request)
+    server = _serve(url, tmp_path)
+    base = next(server)
+    try:
+        cfg = BotConfig(
+            url=base,
+            controller=controller,
+            seconds=3.0,
+            noise=noise,
+            lag_ms=lag,
+            dropout=drop,
+            learner=learner,
+            seed=7,
+            record=True,
+        )
+        summary = asyncio.run(run_bots(cfg, n))
+    finally:
+        server.close()  # stops the server: shutdown must flush everything
+
+    assert summary.sessions == n and summary.errors == 0, summary.error_codes
+    assert summary.ticks >= n * 30  # at least a second of frames per session
+    assert summary.actions_acked >= summary.actions_sent - 2 * n  # in flight at the stop
+    assert summary.lag_p50_ms is not None and summary.lag_p50_ms <= summary.lag_p99_ms
+    if drop == 0:
+        assert summary.actions_sent == summary.ticks
+
+    engine = create_engine(url)
+    try:
+        with Session(engine) as db:
+            for res in summary.results:
+                sess = db.scalar(select(PlaySession).where(PlaySession.public_id == res.session_id))
+                assert sess is not None and sess.state is SessionState.ENDED
+                rows = db.scalars(
+                    select(SampleRecord)
+                    .where(SampleRecord.session_id == sess.id)
+                    .order_by(SampleRecord.tick)
+                ).all()
+                _check_session(rows, res, drop, lag)
+    finally:
+        engine.dispose()
+
+
+def _check_session(rows, res, drop: float, lag_ms: float) -> None:
+    ticks = np.array([r.tick for r in rows])
+    # exactly once: contiguous from 0, no gaps, no duplicates
+    assert ticks.size and np.array_equal(ticks, np.arange(ticks.size))
+    # every frame the bot saw up to the last stored tick was ticked and stored
+    assert max(res.perceptions) <= ticks.size
+    seen = [f for f in res.perceptions if f < ticks.size]
+    assert len(seen) >= 0.9 * min(ticks.size, max(res.perceptions))
+    first_application: dict[int, int] = {}
+    for r in rows:
+        if r.tick in res.perceptions:  # perception t is what the bot was shown as frame t
+            np.testing.assert_allclose(r.perception, res.perceptions[r.tick], rtol=1e-6, atol=1e-6)
+        if r.frame_answered is None:
+            assert r.demonstrator_action is None and r.source.value != "demonstrator"
+            continue
+        f = r.frame_answered
+        assert f <= r.tick and f in res.actions  # answers a frame the bot was sent
+        np.testing.assert_allclose(r.demonstrator_action, res.actions[f], rtol=1e-6, atol=1e-6)
+        if r.source.value == "demonstrator":
+            np.testing.assert_allclose(r.applied_action, r.demonstrator_action, atol=1e-6)
+        first_application.setdefault(f, r.tick)
+    lags = np.array([t - f for f, t in first_application.items()])
+    assert lags.size >= 0.5 * ticks.size
+    # a bot on loopback answers within the tick it was sent (well under 33 ms); under load
+    # or with the configured delay a frame or two more.
+    assert np.median(lags) <= (2 if lag_ms else 1)
+    assert np.all(lags >= 0)
+    answered = len(first_application)
+    if drop == 0:  # no answer lost: nearly every frame's action was applied
+        assert answered >= 0.8 * ticks.size
