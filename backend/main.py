@@ -2,8 +2,10 @@
 
 The lifespan creates the database engine, the shared sample writer and the session
 registry, and bootstraps an admin account when none exists; on shutdown the registry ends
-every live session and the writer flushes every buffered tick. The schema must be migrated
-first (``make run`` runs ``alembic upgrade head``).
+every live session and the writer flushes every buffered tick. ``make run`` migrates with
+``alembic upgrade head``; a database found behind the head revision at start-up (a fresh
+checkout, the default SQLite file) is upgraded here too, so the app never runs on a stale
+schema.
 """
 
 from __future__ import annotations
@@ -12,13 +14,18 @@ import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
+from alembic import command
+from alembic.config import Config
+from alembic.runtime.migration import MigrationContext
+from alembic.script import ScriptDirectory
 from fastapi import FastAPI
+from sqlalchemy import Engine
 from sqlalchemy.orm import sessionmaker
 
 from backend import __version__
 from backend.api.accounts import ensure_admin
 from backend.api.main import api_router
-from backend.core.config import Settings, get_settings
+from backend.core.config import REPO_ROOT, Settings, get_settings
 from backend.core.db import make_engine
 from backend.learners import kinds
 from backend.sessions.registry import SessionRegistry
@@ -26,6 +33,25 @@ from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
 from backend.storage.writer import SampleWriter
 
 log = logging.getLogger(__name__)
+ALEMBIC_INI = REPO_ROOT / "alembic.ini"
+
+
+def migrate_if_behind(engine: Engine) -> bool:
+    """Upgrade the schema to head if it is behind; returns whether it ran."""
+    if not ALEMBIC_INI.exists():
+        return False
+    cfg = Config(str(ALEMBIC_INI))
+    cfg.attributes["configure_logger"] = False
+    head = ScriptDirectory.from_config(cfg).get_current_head()
+    with engine.connect() as conn:
+        current = MigrationContext.configure(conn).get_current_revision()
+    if current == head:
+        return False
+    log.warning("database at revision %s, upgrading to %s", current, head)
+    with engine.begin() as conn:
+        cfg.attributes["connection"] = conn
+        command.upgrade(cfg, "head")
+    return True
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -35,6 +61,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         cfg = settings or get_settings()
         engine = make_engine(cfg.database_url)
+        migrate_if_behind(engine)
         writer = SampleWriter(
             engine, batch_size=cfg.write_batch_size, flush_interval=cfg.write_interval_seconds
         )
