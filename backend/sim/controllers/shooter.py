@@ -45,7 +45,8 @@ class Shooter(Controller):
         in_range = goal.visible and goal.size > self.range_size
         if not ball.visible:
             if self.state == "approach":
-                return command(self.head, turn=0.8)
+                # Backing off while turning also brings a ball hidden under the chest into view.
+                return command(self.head, forward=-0.08, turn=0.8)
             # Against the chest, below the image: shoot if in range, else keep pushing.
             if in_range and abs(goal.x) < self.lineup_tol:
                 self.state = "shot"
