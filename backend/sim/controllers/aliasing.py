@@ -66,7 +66,7 @@ def aliasing(
 
     Examples
     --------
-    >>> X = np.zeros((2, 24)); Y = np.zeros((2, 10)); Y[1, 2] = 1.5  # same view, two turns
+    >>> X = np.zeros((2, 24)); Y = np.zeros((2, 10)); Y[:, 2] = -1.5, 1.5  # one view, two turns
     >>> aliasing(X, Y).aliased_pairs
     2
     """

@@ -29,7 +29,7 @@ class UnimapGoalScorer(Controller):
     --------
     >>> from backend.sim.aibo_spaces import ABSENT
     >>> p = np.zeros(24); p[0:18] = ABSENT * 6
-    >>> UnimapGoalScorer().act(p)[2] > 0  # nothing in view: spin
+    >>> bool(UnimapGoalScorer().act(p)[2] > 0)  # nothing in view: spin
     True
     """
 
