@@ -107,7 +107,7 @@ SETTINGS: dict[str, Settings] = {
         lwpr_epochs=20,
         roger_seeds=1,
     ),
-    "synthetic": Settings(w=0.15, noise=0.02, lwpr={"init_D": 100.0}),
+    "synthetic": Settings(w=0.15, noise=0.02, lwpr={"init_D": 100.0}, roger={"lambda0": 0.003}),
     "sqrt": Settings(w=0.5, noise=0.01, lwpr={"init_D": 25.0}),
 }
 
