@@ -326,3 +326,19 @@ def test_episodes_are_logged_with_their_ticks(client: TestClient, sqlite_url: st
         e = by_ep[ep_id]
         assert e.start_tick <= tick <= e.end_tick
     assert np.unique([t for t, _ in rows]).size == len(rows)
+
+
+def test_a_client_that_never_says_hello_is_disconnected(client: TestClient):
+    tok, h = guest(client)
+    sid = new_session(client, h)
+    with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
+        for _ in range(25):
+            ws.send_text(json.dumps({"type": "ping", "t": 0.0}))
+        codes = []
+        while not codes or not codes[-1][1]:
+            m = recv_until(ws, is_type("error"))
+            codes.append((m.code.value, m.fatal))
+        assert codes[-1] == ("not_joined", True) and len(codes) == 21
+        with pytest.raises(WebSocketDisconnect):
+            ws.receive_text()
+    assert client.get(f"/api/sessions/{sid}", headers=h).json()["state"] == "created"

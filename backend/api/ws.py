@@ -5,6 +5,9 @@ version 1) with a valid token; a token in the query string, if given, must name 
 user. Only the session's owner (or an admin) may join. The reply is ``welcome`` (spaces,
 next frame id) followed by the newest ``frame``; from then on one ``frame`` per tick.
 
+A client that sends :data:`MAX_BEFORE_HELLO` messages without a valid ``hello``, or none
+within :data:`HELLO_TIMEOUT` seconds, is disconnected.
+
 Input: every message is size-checked and parsed with :func:`backend.protocol.
 parse_client_message`, actions are checked against the session's actuation space; each
 refusal is an ``error`` with its code and the session goes on. A per-connection token bucket
@@ -58,6 +61,7 @@ router = APIRouter(tags=["websocket"])
 MAX_QUEUED_FRAMES = 16
 FLOOD_FACTOR = 4.0
 HELLO_TIMEOUT = 10.0
+MAX_BEFORE_HELLO = 20  # messages refused before a hello until the connection is closed
 POLICY_VIOLATION = 1008
 
 
@@ -165,7 +169,10 @@ async def _join(
         except TokenError as exc:
             await _refuse(ws, ErrorCode.UNAUTHORIZED, str(exc))
             return None
-    while True:
+    for attempt in range(MAX_BEFORE_HELLO + 1):
+        if attempt == MAX_BEFORE_HELLO:
+            await _refuse(ws, ErrorCode.NOT_JOINED, "too many messages without a hello")
+            return None
         raw = await asyncio.wait_for(_raw(ws), HELLO_TIMEOUT)
         try:
             msg = parse_client_message(raw or "", settings.max_message_bytes)

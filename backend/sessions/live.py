@@ -406,6 +406,9 @@ class LiveSession:
         self._episode_seed = seed if seed is not None else self.spec.seed + n
         cfg = episode_start(self.spec, n, start, self._episode_seed)
         await self._run_learner(self.loop.reset, self._episode_seed, cfg)
+        # Again on the event loop, where input arrives: nothing submitted while the reset
+        # ran (answering the old episode's frames) carries over.
+        self.loop.demonstrator.reset()
         self._episode_db_id = await self._run_db(self._insert_episode, start)
         self._publish(None)
 

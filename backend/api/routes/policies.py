@@ -11,6 +11,7 @@ from fastapi import APIRouter, HTTPException, Response, status
 from pydantic import BaseModel, Field
 from sqlalchemy import select
 from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
 from backend.api.deps import CurrentUser, RegistryDep, SessionDep, owned_session
 from backend.sessions.factory import learner_from_bytes
@@ -89,9 +90,13 @@ async def save_policy(
             "updates": live.loop.updates,
         },
     )
+    await run_in_threadpool(_store, db, p)  # a write: keep it off the event loop
+    return _out(p, db)
+
+
+def _store(db: Session, p: Policy) -> None:
     db.add(p)
     db.commit()
-    return _out(p, db)
 
 
 @router.get("")
