@@ -329,7 +329,7 @@ def test_episodes_are_logged_with_their_ticks(client: TestClient, sqlite_url: st
 
 
 def test_a_client_that_never_says_hello_is_disconnected(client: TestClient):
-    tok, h = guest(client)
+    _, h = guest(client)
     sid = new_session(client, h)
     with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
         for _ in range(25):
