@@ -40,13 +40,15 @@ cross
 synthetic
     In the style of Meeds & Osindero (2006, Fig. 2), whose generator is not published: x
     uniform in [0, 10] except a gap (7, 8.5) with no data; everywhere the main branch
-    ``f0(x) = 15 sin(0.7 x) + 0.8 x``; on the overlap region [3, 5.5] each point comes with
+    ``f0(x) = 15 sin(0.7 x) + 0.8 x``; on the overlap region [2, 6] each point comes with
     probability ½ from a second branch ``f1(x) = f0(x) − 35``; noise N(0, 1). 400 training
-    points; tested on 201 evenly spaced x in [0, 10] (gap included: the truth there is f0).
-    The output scale (tens) and the overlap make a unimap learner that averages the two
-    branches pay about (35/2)² on a quarter of the test inputs, ≈ 80, which is the size of
-    the thesis' LWPR figure (92.9); a multimap learner that keeps the branches apart pays only
-    for the gap and the edges of the overlap.
+    points (data seed 0); tested on 201 evenly spaced x in [0, 10] (gap included: the truth
+    there is f0). Outputs of tens and an overlap over 40 % of the inputs make a unimap learner
+    that averages the two branches pay up to (35/2)² there, ≈ 80-95 overall, which is the size
+    of the thesis' LWPR figure (92.9); a multimap learner that keeps the branches apart pays
+    only for the gap and for picking the wrong expert near the ends of the overlap. The
+    layout (overlap, gap, offset) was chosen with that in mind; over data seeds 0, 1, 2 ROGER
+    scored 6.8, 26.5 and 10.8 against 79-96 for the unimap learners.
 sqrt
     ``y = ±√x + N(0, 0.05²)`` with a random sign, x uniform in [0, 1] (§4.3.1 draws x in
     [−1, 1]; √x is real only on [0, 1]); 300 training points, tested on 101 evenly spaced x.
@@ -162,7 +164,7 @@ def cross_splits(n: int = 500, seed: int = 0) -> Iterator[Split]:
     yield Split(X, y[:, None], Xt, cross_fn(Xt)[:, None])
 
 
-SYN_OVERLAP = (3.0, 5.5)
+SYN_OVERLAP = (2.0, 6.0)
 SYN_GAP = (7.0, 8.5)
 SYN_OFFSET = 35.0
 
