@@ -430,7 +430,11 @@ class LiveSession:
         pred = await self._run_learner(self._predict)
         decision = self.loop.decide(pred)
         self._record_lag(decision)
-        learning = self._run_learner(self._learn, decision) if decision.learn else None
+        learning = (
+            asyncio.ensure_future(self._run_learner(self._learn, decision))
+            if decision.learn
+            else None
+        )  # runs alongside apply()
         try:
             sample: Sample = await self._run_learner(self.loop.apply, decision)
         finally:
