@@ -199,11 +199,12 @@ def test_mgs_aims_with_the_ball_then_kicks_when_the_goal_is_centred():
     a = c.act(percept(ball=(0.0, -0.9, 0.25), goal=(-0.6, 0.5, 0.01), **held))
     assert c.state == "aim" and a[TURN] > 0 and a[FWD] == 0 and not kicks(a)
     a = c.act(percept(ball=(0.0, -0.9, 0.25), goal=(0.0, 0.5, 0.01), **held))
-    assert c.state == "kick"
-    kicked = [kicks(c.act(percept(ball=(0.0, -0.9, 0.25), **held))) for _ in range(c.kick_ticks)]
-    assert sum(kicked) == 1
-    for _ in range(5):
-        c.act(percept())
+    assert c.state == "kick" and kicks(a)
+    # One kick command, then stand still while the kick motion plays, then seek again.
+    after = [c.act(percept(ball=(0.0, -0.9, 0.25), **held)) for _ in range(c.kick_ticks - 1)]
+    assert c.state == "kick" and not any(kicks(x) for x in after)
+    assert all(np.all(x[:3] == 0) for x in after)
+    c.act(percept())
     assert c.state == "seek"
 
 

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 from typing import TextIO
 
 from backend.sim.controllers import make_controller
-from backend.sim.field_test import TASKS, run_field_test
+from backend.sim.field_test import run_field_test
 
 TASK_OF = {"ugs": "score", "mgs": "score", "goalie": "goalie"}
 THESIS_HCC = {"ugs": 46, "mgs": 69, "goalie": 69}  # Table 5.1, % success of the HCCs
@@ -63,7 +63,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.trials < 1:
         ap.error("--trials must be >= 1")
     task = TASK_OF[args.controller]
-    assert task in TASKS
     t0 = time.monotonic()
     try:
         result = run_field_test(

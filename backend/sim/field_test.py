@@ -26,6 +26,7 @@ the simulator's true state; the controllers never do — they get the perception
 from __future__ import annotations
 
 import argparse
+import json
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field, replace
@@ -84,8 +85,6 @@ class Location:
 
 def load_locations(path: Path | None = None) -> list[Location]:
     """The 13 field-test locations, in file order (index 1 … 13)."""
-    import json
-
     p = path or fld.START_LOCATIONS_PATH
     data = json.loads(Path(p).read_text())
     rows = data["locations"] if isinstance(data, dict) else data

@@ -32,11 +32,10 @@ class MultimapGoalScorer(Controller):
     name: ClassVar[str] = "mgs"
     states: ClassVar[tuple[str, ...]] = ("seek", "trap", "aim", "kick")
 
-    # While aiming the head is raised just enough to see the goal over the held ball.
-    # Neck still down (so the chin keeps the ball) and the upper tilt up: the camera looks
-    # 5° down, over the ball, at the goal.
+    # While aiming the neck stays down (so the chin keeps the ball) and the upper tilt goes
+    # up: the camera looks 5° down, over the held ball, at the goal.
     aim_head: ClassVar[HeadPose] = HeadPose(math.radians(-50), 0.0, math.radians(45), MOUTH_SHUT)
-    aim_turn: ClassVar[float] = 0.8  # rad/s; slow, or the ball is flung out of the trap
+    aim_turn: ClassVar[float] = 0.8  # rad/s = 1.5° a tick: cannot skip over aim_tol
     aim_tol: ClassVar[float] = math.radians(4)
     kick_ticks: ClassVar[int] = 20
     max_aim_ticks: ClassVar[int] = 300
@@ -79,17 +78,17 @@ class MultimapGoalScorer(Controller):
                 return self.seek.decide(p)
             if goal.visible and abs(p.bearing(goal)) < self.aim_tol:
                 self._enter("kick")
-            elif self._t > self.max_aim_ticks:
-                self._enter("seek")
-            else:
-                # Turn towards the goal if it is in view, else keep turning one way.
-                turn = self.aim_turn
-                if goal.visible:
-                    turn = float(np.clip(2.0 * p.bearing(goal), -self.aim_turn, self.aim_turn))
-                return command(self.aim_head, turn=turn)
-        if self.state == "kick":
-            if self._t > self.kick_ticks:
+                return command(self.aim_head, kick=KICK)
+            if self._t > self.max_aim_ticks:
                 self._enter("seek")
                 return self.seek.decide(p)
-            return command(self.aim_head, kick=KICK if self._t == 1 else 0.0)
-        return self.seek.decide(p)
+            # Turn towards the goal if it is in view, else keep turning one way.
+            turn = self.aim_turn
+            if goal.visible:
+                turn = float(np.clip(2.0 * p.bearing(goal), -self.aim_turn, self.aim_turn))
+            return command(self.aim_head, turn=turn)
+        # kick: stand while the platform plays the kick motion, then fetch the ball again.
+        if self._t >= self.kick_ticks:
+            self._enter("seek")
+            return self.seek.decide(p)
+        return command(self.aim_head)

@@ -25,6 +25,7 @@ from backend.sim.controllers.base import (
     TailPose,
     command,
 )
+from backend.sim.spaces import Dim
 
 NECK_MIN, NECK_MAX = HEAD_MOTORS[0].low, HEAD_MOTORS[0].high
 PAN_MIN, PAN_MAX = HEAD_MOTORS[1].low, HEAD_MOTORS[1].high
@@ -100,11 +101,11 @@ class HeadTail(Controller):
         return command(head, tail=tail)
 
 
-def _to_unit(v: float, d) -> float:
+def _to_unit(v: float, d: Dim) -> float:
     return float(np.clip((2 * v - d.high - d.low) / (d.high - d.low), -1.0, 1.0))
 
 
-def _from_unit(u: float, d) -> float:
+def _from_unit(u: float, d: Dim) -> float:
     return 0.5 * (d.high + d.low) + 0.5 * u * (d.high - d.low)
 
 
