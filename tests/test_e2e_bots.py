@@ -7,6 +7,7 @@ answer to the frame it names, and the lag is consistent."""
 from __future__ import annotations
 
 import asyncio
+import json
 import os
 import socket
 import subprocess
@@ -120,6 +121,7 @@ def test_bots_drive_sessions_and_every_tick_is_stored_once(
             record=True,
         )
         summary = asyncio.run(run_bots(cfg, n))
+        served = {r.session_id: _served_figures(base, r) for r in summary.results}
     finally:
         server.close()  # stops the server: shutdown must flush everything
 
@@ -141,12 +143,31 @@ def test_bots_drive_sessions_and_every_tick_is_stored_once(
                     .where(SampleRecord.session_id == sess.id)
                     .order_by(SampleRecord.tick)
                 ).all()
-                _check_session(rows, res, drop, lag)
+                lags = _check_session(rows, res, drop, lag)
+                # the API's lag figures and exports agree with the log (on both backends)
+                stored, csv_rows = served[res.session_id]
+                assert stored["n"] == lags.size and stored["max"] == lags.max()
+                assert stored["p50"] == pytest.approx(float(np.percentile(lags, 50)))
+                assert csv_rows == len(rows)
     finally:
         engine.dispose()
 
 
-def _check_session(rows, res, drop: float, lag_ms: float) -> None:
+def _served_figures(base: str, res) -> tuple[dict, int]:
+    """The session's stored lag summary and the number of CSV rows, over REST."""
+
+    def get(path: str) -> bytes:
+        req = urllib.request.Request(base + path)
+        req.add_header("Authorization", f"Bearer {res.token}")
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return r.read()
+
+    lag = json.loads(get(f"/api/sessions/{res.session_id}/lag"))["stored"]
+    csv_text = get(f"/api/sessions/{res.session_id}/samples.csv").decode()
+    return lag, len(csv_text.strip().splitlines()) - 1
+
+
+def _check_session(rows, res, drop: float, lag_ms: float) -> np.ndarray:
     ticks = np.array([r.tick for r in rows])
     # exactly once: contiguous from 0, no gaps, no duplicates
     assert ticks.size and np.array_equal(ticks, np.arange(ticks.size))
@@ -176,3 +197,4 @@ def _check_session(rows, res, drop: float, lag_ms: float) -> None:
     answered = len(first_application)
     if drop == 0:  # no answer lost: nearly every frame's action was applied
         assert answered >= 0.8 * ticks.size
+    return lags
