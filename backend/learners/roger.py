@@ -443,37 +443,54 @@ class ROGER(Learner):
         live: list[SOGP | None] = [None] * len(keys)  # SOGPs of experts opened here
         col = {u: i for i, u in enumerate(keys)}
         assign = np.array([col[int(u)] for u in start], dtype=np.int64)
-        y_fixed = np.empty((len(slots), len(keys)))
-        for k, u in enumerate(keys):
-            gp = by_uid[u].gp
-            for i in range(len(slots)):
-                mean, var = gp.predict_mean_var(X[i])
-                if assign[i] == k:
-                    mean, var = self._cavity(Y[i], mean, var)
-                y_fixed[i, k] = self._gauss_loglik(Y[i], mean, var)
+        orig = assign.copy()
+        n_orig = len(keys)
+        y_cache: dict[tuple[int, int], float] = {}
         new_gate_lp = student_t_logpdf(X[:, None, :], [self.empty_gate_])[:, 0]
         zero = np.zeros(self.out_dim)
         new_y_lp = np.array([self._gauss_loglik(yv, zero, self.prior_var_) for yv in Y])
         log_alpha = math.log(self.config.alpha)
+        y_bound = -0.5 * self.out_dim * (_LOG_2PI + math.log(self.noise_))
+
+        def y_term(i: int, k: int) -> float:
+            """log N(y_i | SOGP_k(x_i)): fixed SOGPs (with the cavity for the expert that
+            held the point) for the original experts, live ones for experts opened here."""
+            if k >= n_orig:
+                gp = live[k]
+                assert gp is not None
+                return self._gauss_loglik(Y[i], *gp.predict_mean_var(X[i]))
+            hit = y_cache.get((i, k))
+            if hit is None:
+                mean, var = by_uid[keys[k]].gp.predict_mean_var(X[i])
+                if k == orig[i]:
+                    mean, var = self._cavity(Y[i], mean, var)
+                hit = self._gauss_loglik(Y[i], mean, var)
+                y_cache[(i, k)] = hit
+            return hit
 
         for _ in range(sweeps):
             for i in rng.permutation(len(slots)):
-                gates[assign[i]].remove(X[i])
+                try:
+                    gates[assign[i]].remove(X[i])
+                except ValueError:  # rounding broke the downdate: leave this point alone
+                    continue
                 counts = np.array([g.n for g in gates], dtype=float)
                 alive = np.flatnonzero(counts > 0)
                 lp = np.log(counts[alive]) + student_t_logpdf(X[i], [gates[k] for k in alive])
-                for j, k in enumerate(alive):
-                    if k < y_fixed.shape[1]:
-                        lp[j] += y_fixed[i, k]
-                    else:
-                        gp = live[k]
-                        assert gp is not None
-                        lp[j] += self._gauss_loglik(Y[i], *gp.predict_mean_var(X[i]))
-                lp = np.append(lp, log_alpha + new_gate_lp[i] + new_y_lp[i])
+                new_lp = log_alpha + new_gate_lp[i] + new_y_lp[i]
+                # As in inference: skip SOGP terms that cannot bring a candidate near the best.
+                best = new_lp
+                exact = np.full(len(alive), -np.inf)
+                for j in np.argsort(-lp, kind="stable"):
+                    if lp[j] + y_bound < best - self.config.prune:
+                        break
+                    exact[j] = lp[j] + y_term(int(i), int(alive[j]))
+                    best = max(best, exact[j])
+                lp = np.append(exact, new_lp)
                 prob = np.exp(lp - lp.max())
                 pick = int(rng.choice(len(prob), p=prob / prob.sum()))
                 if pick == len(alive):
-                    empty = [k for k in range(len(gates)) if counts[k] == 0 and k >= len(keys)]
+                    empty = [k for k in range(n_orig, len(gates)) if counts[k] == 0]
                     if empty:
                         k = empty[0]
                         gates[k] = NIWGate(self.prior_)
@@ -485,14 +502,13 @@ class ROGER(Learner):
                 else:
                     k = int(alive[pick])
                 gates[k].add(X[i])
-                if k >= len(keys):
+                if k >= n_orig:
                     gp = live[k]
                     assert gp is not None
                     gp._update(X[i], Y[i])
                 assign[i] = k
 
         # Rebuild what changed and relabel the particle.
-        orig = np.array([col[int(u)] for u in start], dtype=np.int64)
         moved = int(np.sum(assign != orig))
         if moved == 0:
             return 0

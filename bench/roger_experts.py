@@ -1,0 +1,165 @@
+"""ROGER tick time and memory with many experts: the service's worst case (24-D → 10-D, P = 10,
+β = 300, up to 100 experts).
+
+Run ``python -m bench.roger_experts [--clusters 100] [--points 12000] [--json]``.
+
+Data. ``--clusters`` input regions in [-1, 1]^24 (centres uniform in [-0.8, 0.8]^24, spread
+0.08 per coordinate), each with its own smooth map to [-1, 1]^10 (``tanh`` of a random linear
+map plus an offset) and noise 0.05. The stream dwells in one region for 20-80 ticks (a
+demonstrator repeating a subtask), then jumps to a random other one, as a robot's perception
+does between subtasks.
+
+Learner. ROGER at its defaults (α = 0.5, P = 10, κ0 = 0.1, β = 300, w = 0.1, σ0² = 0.1)
+except ``lambda0`` (``--lambda0``, default 0.02): with the thesis' Λ0 = I the gates of this
+stream merge regions and only a handful of experts form; a tighter prior lets each region get
+its own expert, which is the load this benchmark is about.
+
+Measurement. A tick is ``predict(x)`` then ``update(x, y)`` through the public interface. The
+stream is fed to ``--points``; at each of 1k and ``--points`` the next 500 ticks are timed by
+the CPU time of this thread (one BLAS thread), and memory is the learner's own figure
+(``introspect()['memory_bytes']``, every shared expert counted once) and the process peak
+RSS. Baseline in the same run: one SOGP (thesis settings) on the same stream, the cost of a
+single expert; the ratio says what the mixture costs on top.
+
+Targets: ROGER p99 ≤ 10 ms and memory ≤ 200 MB at ~100 experts. With ``--json`` the last
+line is one JSON object: ``roger_p99_ms``, ``roger_median_ms``, ``roger_mem_mb``,
+``rss_mb``, ``experts`` (best particle), ``distinct_experts``, ``max_basis_vectors``,
+``sogp_p99_ms``, ``p99_over_sogp``, ``points``.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ[_var] = "1"
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import resource  # noqa: E402
+import time  # noqa: E402
+from typing import Any  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from backend.learners.base import Learner  # noqa: E402
+from backend.learners.roger import ROGER, ROGERConfig  # noqa: E402
+from backend.learners.sogp import SOGP  # noqa: E402
+
+IN_DIM, OUT_DIM = 24, 10
+WINDOW = 500
+
+
+def stream(n: int, clusters: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Inputs and targets of the region-dwelling stream described in the module docstring."""
+    rng = np.random.default_rng(seed)
+    centres = rng.uniform(-0.8, 0.8, (clusters, IN_DIM))
+    maps = rng.normal(size=(clusters, IN_DIM, OUT_DIM)) * 0.5
+    offsets = rng.uniform(-0.5, 0.5, (clusters, OUT_DIM))
+    labels = np.empty(n, dtype=int)
+    i, k = 0, 0
+    while i < n:
+        run = int(rng.integers(20, 81))
+        labels[i : i + run] = k
+        i += run
+        k = int((k + rng.integers(1, clusters)) % clusters) if clusters > 1 else 0
+    X = centres[labels] + 0.08 * rng.normal(size=(n, IN_DIM))
+    local = np.einsum("nd,ndo->no", X - centres[labels], maps[labels])
+    Y = np.tanh(local) * 0.5 + offsets[labels] + 0.05 * rng.normal(size=(n, OUT_DIM))
+    return X, np.clip(Y, -1.0, 1.0)
+
+
+def time_ticks(learner: Learner, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    ms = np.empty(len(X))
+    for i in range(len(X)):
+        t0 = time.thread_time_ns()
+        learner.predict(X[i])
+        learner.update(X[i], Y[i])
+        ms[i] = (time.thread_time_ns() - t0) * 1e-6
+    return ms
+
+
+def measure(points: int, clusters: int, lambda0: float, seed: int = 0) -> dict[str, Any]:
+    X, Y = stream(points + WINDOW, clusters, seed)
+    sizes = sorted({min(1000, points), points})
+    roger = ROGER(IN_DIM, OUT_DIM, ROGERConfig(lambda0=lambda0), seed=seed)
+    sogp = SOGP(IN_DIM, OUT_DIM, seed=seed)
+    rows: list[dict[str, Any]] = []
+    done = 0
+    t_start = time.perf_counter()
+    for size in sizes:
+        for learner in (roger, sogp):
+            time_ticks(learner, X[done:size], Y[done:size])  # getting there: not timed
+        r_ms = time_ticks(roger, X[size : size + WINDOW], Y[size : size + WINDOW])
+        s_ms = time_ticks(sogp, X[size : size + WINDOW], Y[size : size + WINDOW])
+        # Both learners have now seen size + WINDOW points; the next size continues from there.
+        done = size + WINDOW
+        info = roger.introspect()
+        rows.append(
+            {
+                "points": size,
+                "roger_median_ms": float(np.median(r_ms)),
+                "roger_p99_ms": float(np.percentile(r_ms, 99)),
+                "roger_max_ms": float(r_ms.max()),
+                "sogp_median_ms": float(np.median(s_ms)),
+                "sogp_p99_ms": float(np.percentile(s_ms, 99)),
+                "roger_mem_mb": info["memory_bytes"] / 1e6,
+                "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                "experts": len(info["points_per_expert"]),
+                "experts_per_particle_max": max(info["experts_per_particle"]),
+                "distinct_experts": info["distinct_experts"],
+                "max_basis_vectors": max(info["basis_vectors"]),
+                "mean_basis_vectors": float(np.mean(info["basis_vectors"])),
+            }
+        )
+    return {"rows": rows, "seconds": time.perf_counter() - t_start}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--clusters", type=int, default=100, help="input regions in the stream")
+    ap.add_argument("--points", type=int, default=12000, help="stream length before timing")
+    ap.add_argument("--lambda0", type=float, default=0.02, help="ROGER NIW prior scale")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
+    args = ap.parse_args(argv)
+    if args.points < 1 or args.clusters < 1 or not args.lambda0 > 0:
+        ap.error("--points and --clusters must be positive, --lambda0 > 0")
+    result = measure(args.points, args.clusters, args.lambda0, args.seed)
+    print(f"ROGER (P = 10, β = 300, Λ0 = {args.lambda0} I) vs one SOGP, {args.clusters} regions;")
+    print("tick = predict + update, CPU ms of this thread")
+    head = (
+        f"{'points':>7} {'median':>7} {'p99':>7} {'max':>7} {'SOGP p99':>9} {'x SOGP':>7} "
+        f"{'mem MB':>7} {'RSS MB':>7} {'experts':>8} {'distinct':>9} {'BV max/mean':>12}"
+    )
+    print(head)
+    for r in result["rows"]:
+        print(
+            f"{r['points']:>7} {r['roger_median_ms']:>7.2f} {r['roger_p99_ms']:>7.2f} "
+            f"{r['roger_max_ms']:>7.2f} {r['sogp_p99_ms']:>9.3f} "
+            f"{r['roger_p99_ms'] / r['sogp_p99_ms']:>7.1f} {r['roger_mem_mb']:>7.1f} "
+            f"{r['rss_mb']:>7.0f} {r['experts']:>8} {r['distinct_experts']:>9} "
+            f"{r['max_basis_vectors']:>6}/{r['mean_basis_vectors']:<5.0f}"
+        )
+    print(f"total {result['seconds']:.0f} s")
+    top = result["rows"][-1]
+    if args.json:
+        summary = {
+            "points": top["points"],
+            "roger_p99_ms": top["roger_p99_ms"],
+            "roger_median_ms": top["roger_median_ms"],
+            "roger_mem_mb": top["roger_mem_mb"],
+            "rss_mb": top["rss_mb"],
+            "experts": top["experts"],
+            "distinct_experts": top["distinct_experts"],
+            "max_basis_vectors": top["max_basis_vectors"],
+            "sogp_p99_ms": top["sogp_p99_ms"],
+            "p99_over_sogp": top["roger_p99_ms"] / top["sogp_p99_ms"],
+        }
+        print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
