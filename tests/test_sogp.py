@@ -156,6 +156,20 @@ def test_memory_and_size_bounded_by_capacity() -> None:
     assert s.introspect()["points_seen"] == 400
 
 
+def test_updates_at_capacity_work_in_place_on_the_buffers() -> None:
+    rng = np.random.default_rng(13)
+    X, Y = rng.uniform(-1, 1, (400, 6)), rng.uniform(-1, 1, (400, 2))
+    s = SOGP(6, 2, SOGP.Config(w=0.2, capacity=50))
+    s.update_many(X[:200], Y[:200])
+    assert s.size == 50 and s.C_.shape == (51, 51)
+    buffers = [b.__array_interface__["data"][0] for b in (s.C_, s.Q_, s.alpha_, s.BV_)]
+    deletions = s.deletions_
+    s.update_many(X[200:], Y[200:])
+    assert s.deletions_ > deletions  # appends and deletions happened
+    assert [b.__array_interface__["data"][0] for b in (s.C_, s.Q_, s.alpha_, s.BV_)] == buffers
+    assert s.C_.flags.f_contiguous and s.Q_.flags.f_contiguous
+
+
 def test_padding_outside_the_used_block_stays_zero() -> None:
     rng = np.random.default_rng(6)
     X, Y = _data(rng, 300)
