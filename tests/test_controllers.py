@@ -286,7 +286,7 @@ def test_goalie_sweeps_its_head_both_ways_until_it_sees_the_ball():
         necks.append(neck)
     assert max(pans) > math.radians(70) and min(pans) < -math.radians(70)
     assert max(necks) - min(necks) > math.radians(20)  # looks far one way, near the other
-    assert c.state == "sweep"
+    assert c.state in ("sweep_left", "sweep_right")
 
 
 def test_goalie_turns_to_the_ball_blocks_when_close_and_clears_when_very_close():

@@ -5,9 +5,10 @@ Stands in the goal; sweeps its head side to side until it sees the ball, then lo
 close (blob larger than ``block_size``) it plays the block motion; when it is very close and
 in front (under the chin) it kicks it away instead.
 
-The sweep direction is the controller's one piece of state (``states`` ``sweep``/``track``
-plus the direction). The thesis notes the same ambiguity for its human-demonstrated goalie:
-with no ball in view the demonstrator sometimes swept left and sometimes right (§5.4.1).
+Its explicit FSM state is ``sweep_left``, ``sweep_right`` or ``track``: the sweep direction
+is the only thing it remembers (when it loses the ball it sweeps towards the side the head
+last pointed to). The thesis notes the same ambiguity for its human-demonstrated goalie: with
+no ball in view the demonstrator sometimes swept left and sometimes right (§5.4.1).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ class Goalie(Controller):
     """Sweep → track (turn towards the ball) → block when close / kick when very close."""
 
     name: ClassVar[str] = "goalie"
-    states: ClassVar[tuple[str, ...]] = ("sweep", "track")
+    states: ClassVar[tuple[str, ...]] = ("sweep_left", "sweep_right", "track")
 
     # Sweeping left the head looks far (shots on their way), sweeping right it looks down
     # at the goal mouth (a ball resting at the goalie's feet).
@@ -38,30 +39,19 @@ class Goalie(Controller):
     clear_size: ClassVar[float] = 0.08
     clear_elevation: ClassVar[float] = math.radians(-34)  # about 0.3 m: in kicking reach
 
-    def __init__(self) -> None:
-        super().__init__()
-        self.direction = 1.0  # +1 sweeps left, -1 right
-
-    def reset(self) -> None:
-        super().reset()
-        self.direction = 1.0
-
     def decide(self, p: Percept) -> np.ndarray:
         ball = p.ball
         if not ball.visible:
-            self.state = "sweep"
+            if self.state == "track":
+                self.state = "sweep_left" if p.head_pan >= 0 else "sweep_right"
             if p.head_pan > self.sweep_limit - math.radians(5):
-                self.direction = -1.0
+                self.state = "sweep_right"
             elif p.head_pan < -self.sweep_limit + math.radians(5):
-                self.direction = 1.0
-            pan = float(
-                np.clip(
-                    p.head_pan + self.direction * self.sweep_step,
-                    -self.sweep_limit,
-                    self.sweep_limit,
-                )
-            )
-            neck = self.sweep_neck_far if self.direction > 0 else self.sweep_neck_near
+                self.state = "sweep_left"
+            left = self.state == "sweep_left"
+            step = self.sweep_step if left else -self.sweep_step
+            pan = float(np.clip(p.head_pan + step, -self.sweep_limit, self.sweep_limit))
+            neck = self.sweep_neck_far if left else self.sweep_neck_near
             return command(HeadPose(neck, pan, 0.0, MOUTH_SHUT))
         self.state = "track"
         head = track_head(p)
