@@ -220,7 +220,15 @@ def test_flood_is_rate_limited_then_disconnected_but_the_session_survives(client
     assert after["state"] == "running" and after["live"]["tick"] > t0
 
 
-def test_reconnect_within_grace_resumes_the_same_session(client: TestClient):
+def test_reconnect_within_grace_resumes_the_same_session(sqlite_url: str):
+    client = open_client(sqlite_url, reconnect_grace_seconds=5.0)
+    try:
+        _reconnect_within_grace(client)
+    finally:
+        client.__exit__(None, None, None)
+
+
+def _reconnect_within_grace(client: TestClient) -> None:
     tok, h = guest(client)
     sid = new_session(client, h)
     with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
@@ -231,7 +239,7 @@ def test_reconnect_within_grace_resumes_the_same_session(client: TestClient):
             ws.send_text(json.dumps({"type": "action", "frame": f.frame, "action": [0.3]}))
         last = recv_until(ws, lambda m: m.type == "frame" and m.source.value == "demonstrator")
         last = last.frame
-    time.sleep(0.2)  # inside the 0.6 s grace: still running, learner in control or default
+    time.sleep(0.3)  # inside the 5 s grace: still running, learner in control or default
     live = client.get(f"/api/sessions/{sid}", headers=h).json()
     assert live["state"] == "running" and live["live"]["clients"] == 0
     with client.websocket_connect(f"/ws/sessions/{sid}") as ws:

@@ -168,6 +168,7 @@ class LiveSession:
         self._episode_db_id: int | None = None
         self._episode_seed = spec.seed
         self._ended = asyncio.Event()
+        self._tick_lock = asyncio.Lock()  # held for the duration of one tick
         self.newest_frame = loop.frame
         self._frame_text = encode(
             self._frame_message(None, loop.frame, loop.perception)  # type: ignore[arg-type]
@@ -234,8 +235,10 @@ class LiveSession:
         await self._set_state(SessionState.RUNNING)
 
     async def pause(self) -> None:
+        """Stop ticking; returns once no tick is in flight (the tick counter is final)."""
         if self.state is SessionState.RUNNING:
-            self._running.clear()
+            async with self._tick_lock:
+                self._running.clear()
             await self._set_state(SessionState.PAUSED)
 
     async def resume(self) -> None:
@@ -374,10 +377,11 @@ class LiveSession:
                     t0, k = clock() + self.dt, 0  # a pause is not lag: a fresh schedule
                     continue
                 await asyncio.sleep(max(0.0, t0 + k * self.dt - clock()))
-                if self._stop or not self._running.is_set():
-                    continue
-                await self._commands_due()
-                await self._step()
+                async with self._tick_lock:
+                    if self._stop or not self._running.is_set():
+                        continue
+                    await self._commands_due()
+                    await self._step()
                 k += 1
                 now = clock()
                 if now - (t0 + k * self.dt) > MAX_BEHIND * self.dt:
