@@ -19,7 +19,13 @@ from backend.sim.aibo_spaces import (
 from backend.sim.controllers import CONTROLLERS, make_controller
 from backend.sim.controllers.aliasing import aliasing
 from backend.sim.controllers.base import CAMERA_VFOV
-from backend.sim.controllers.subtasks import MOUTH_OPEN, MOUTH_SHUT, NECK_MIN
+from backend.sim.controllers.subtasks import (
+    AQ_PLUS_ACTUATION,
+    AQ_PLUS_PERCEPTION,
+    MOUTH_OPEN,
+    MOUTH_SHUT,
+    NECK_MIN,
+)
 
 FWD, SIDE, TURN = 0, 1, 2
 NECK, PAN, TILT, MOUTH = 3, 4, 5, 6
@@ -270,6 +276,8 @@ def test_aq_plus_exposes_the_state_the_aq_perception_hides():
     np.testing.assert_array_equal(before[:24], after[:24])
     assert before[24] != after[24]  # seek (0) vs trap (1)
     assert c.augment_action(np.zeros(10))[10] == c.state_index == 1
+    assert AQ_PLUS_PERCEPTION.contains(after) and len(AQ_PLUS_ACTUATION) == 11
+    assert AQ_PLUS_ACTUATION.contains(c.augment_action(c.act(p)))
 
 
 # --- goalie (§5.4) --------------------------------------------------------------------------

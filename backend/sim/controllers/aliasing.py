@@ -19,6 +19,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
+from backend.sim.spaces import Space
 
 
 @dataclass(frozen=True, slots=True)
@@ -45,15 +46,17 @@ def aliasing(
     radius: float = 0.05,
     action_gap: float = 1.0,
     states: np.ndarray | None = None,
+    perception_space: Space = AIBO_PERCEPTION,
+    actuation_space: Space = AIBO_ACTUATION,
 ) -> AliasingReport:
     """Count points with a near-identical perception elsewhere that was answered differently.
 
     Parameters
     ----------
     perceptions
-        (n, 24) physical perceptions.
+        (n, 24) physical perceptions (or (n, d) of ``perception_space``).
     actions
-        (n, 10) physical actions, row i answering perception i.
+        (n, 10) physical actions, row i answering perception i (or of ``actuation_space``).
     radius
         Euclidean distance in [-1, 1]-scaled perception below which two perceptions count as
         the same.
@@ -63,6 +66,8 @@ def aliasing(
     states
         Optional (n,) FSM state index per point (the demonstrator's hidden state); then
         ``cross_state`` counts the aliased points whose conflict comes from another state.
+    perception_space, actuation_space
+        The spaces that scale the data; e.g. AQ+'s perception with its state dimension.
 
     Examples
     --------
@@ -72,10 +77,11 @@ def aliasing(
     """
     X = np.asarray(perceptions, dtype=float)
     Y = np.asarray(actions, dtype=float)
-    if X.ndim != 2 or X.shape[1] != len(AIBO_PERCEPTION):
-        raise ValueError(f"perceptions must be (n, {len(AIBO_PERCEPTION)}), got {X.shape}")
-    if Y.shape != (X.shape[0], len(AIBO_ACTUATION)):
-        raise ValueError(f"actions must be ({X.shape[0]}, {len(AIBO_ACTUATION)}), got {Y.shape}")
+    P, A = perception_space, actuation_space
+    if X.ndim != 2 or X.shape[1] != len(P):
+        raise ValueError(f"perceptions must be (n, {len(P)}), got {X.shape}")
+    if Y.shape != (X.shape[0], len(A)):
+        raise ValueError(f"actions must be ({X.shape[0]}, {len(A)}), got {Y.shape}")
     S = None if states is None else np.asarray(states)
     if S is not None and S.shape != (X.shape[0],):
         raise ValueError(f"states must be ({X.shape[0]},), got {S.shape}")
@@ -84,8 +90,8 @@ def aliasing(
     n = X.shape[0]
     if n < 2:
         return AliasingReport(n, 0, 0, radius, action_gap)
-    Xu = AIBO_PERCEPTION.to_unit(np.clip(X, AIBO_PERCEPTION.low, AIBO_PERCEPTION.high))
-    Yu = AIBO_ACTUATION.to_unit(np.clip(Y, AIBO_ACTUATION.low, AIBO_ACTUATION.high))
+    Xu = P.to_unit(np.clip(X, P.low, P.high))
+    Yu = A.to_unit(np.clip(Y, A.low, A.high))
     neighbours = cKDTree(Xu).query_ball_point(Xu, radius)
     close = aliased = cross = 0
     for i, js in enumerate(neighbours):

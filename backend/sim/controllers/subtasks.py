@@ -15,7 +15,7 @@ from typing import ClassVar
 
 import numpy as np
 
-from backend.sim.aibo_spaces import HEAD_MOTORS, TAIL_MOTORS
+from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION, HEAD_MOTORS, TAIL_MOTORS
 from backend.sim.controllers.base import (
     CAMERA_HFOV,
     CAMERA_VFOV,
@@ -25,7 +25,7 @@ from backend.sim.controllers.base import (
     TailPose,
     command,
 )
-from backend.sim.spaces import Dim
+from backend.sim.spaces import Dim, Kind, Space
 
 NECK_MIN, NECK_MAX = HEAD_MOTORS[0].low, HEAD_MOTORS[0].high
 PAN_MIN, PAN_MAX = HEAD_MOTORS[1].low, HEAD_MOTORS[1].high
@@ -280,11 +280,20 @@ class Acquire(Controller):
         return out
 
 
+AQ_PLUS_PERCEPTION = Space(
+    [*AIBO_PERCEPTION.dims, Dim("subtask", 0, 2, kind=Kind.DISCRETE, doc="0 seek, 1 trap, 2 hold")]
+)
+AQ_PLUS_ACTUATION = Space(
+    [*AIBO_ACTUATION.dims, Dim("subtask", 0, 2, kind=Kind.DISCRETE, doc="0 seek, 1 trap, 2 hold")]
+)
+
+
 class AcquirePlus(Acquire):
     """AQ+: AQ with its FSM state as an explicit discrete dimension (thesis §5.2.4).
 
     The platform's perception and actuation are each extended by one dimension holding
-    :attr:`state_index` (0 seek, 1 trap, 2 hold): :meth:`augment` appends the state the
+    :attr:`state_index` (0 seek, 1 trap, 2 hold; spaces ``AQ_PLUS_PERCEPTION`` and
+    ``AQ_PLUS_ACTUATION``): :meth:`augment` appends the state the
     controller is in to a perception, :meth:`augment_action` appends the state it moved to
     to its action. With it, the seek/trap aliasing of AQ disappears: inputs on the two sides
     of a transition differ in the state dimension.
