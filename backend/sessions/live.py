@@ -35,6 +35,7 @@ import contextlib
 import logging
 import math
 import threading
+import time
 from collections import deque
 from collections.abc import Awaitable, Callable
 from datetime import UTC, datetime
@@ -169,6 +170,7 @@ class LiveSession:
         self._episode_seed = spec.seed
         self._ended = asyncio.Event()
         self._tick_lock = asyncio.Lock()  # held for the duration of one tick
+        self.paused_since: float | None = None  # monotonic time of the last pause
         self.newest_frame = loop.frame
         self._frame_text = encode(
             self._frame_message(None, loop.frame, loop.perception)  # type: ignore[arg-type]
@@ -239,6 +241,7 @@ class LiveSession:
         if self.state is SessionState.RUNNING:
             async with self._tick_lock:
                 self._running.clear()
+            self.paused_since = time.monotonic()
             await self._set_state(SessionState.PAUSED)
 
     async def resume(self) -> None:
@@ -246,6 +249,7 @@ class LiveSession:
             await self.start()
         elif self.state is SessionState.PAUSED:
             self._paused_by_disconnect = False
+            self.paused_since = None
             self._running.set()
             await self._set_state(SessionState.RUNNING)
 

@@ -17,6 +17,7 @@ import contextlib
 import functools
 import logging
 import os
+import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
@@ -48,6 +49,9 @@ class SessionRegistry:
         Threads for learner and platform work (default: cores + 2, at least 4).
     flush_poll
         How often the writer is asked whether a flush is due (seconds).
+    idle_end_seconds
+        A session paused with no client for this long is ended and dropped from memory
+        (its rows stay); checked every ``flush_poll`` × 50.
     """
 
     def __init__(
@@ -59,6 +63,7 @@ class SessionRegistry:
         grace_seconds: float = 30.0,
         workers: int | None = None,
         flush_poll: float = 0.1,
+        idle_end_seconds: float = 3600.0,
     ) -> None:
         self.engine = engine
         self.writer = writer
@@ -66,6 +71,7 @@ class SessionRegistry:
         self.tick_hz = tick_hz
         self.grace_seconds = grace_seconds
         self.flush_poll = flush_poll
+        self.idle_end_seconds = idle_end_seconds
         n = workers or max(4, (os.cpu_count() or 2) + 2)
         self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="rgame-learner")
         self._db_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rgame-db")
@@ -99,10 +105,32 @@ class SessionRegistry:
             )
 
     async def _flush_loop(self) -> None:
+        polls = 0
         while True:
             await asyncio.sleep(self.flush_poll)
             if self.writer.due():
                 await self.flush()
+            polls += 1
+            if polls % 50 == 0:
+                await self.end_idle()
+
+    async def end_idle(self) -> list[str]:
+        """End sessions paused without a client for ``idle_end_seconds``; their ids."""
+        now = time.monotonic()
+        idle = [
+            s.public_id
+            for s in self._sessions.values()
+            if s.clients == 0
+            and s.paused_since is not None
+            and now - s.paused_since >= self.idle_end_seconds
+        ]
+        for public_id in idle:
+            log.info("session %s idle: ending it", public_id)
+            await self.end(public_id)
+        ended = [k for k, s in self._sessions.items() if s.state is SessionState.ENDED]
+        for public_id in ended:  # failed sessions end themselves; forget them too
+            self._sessions.pop(public_id, None)
+        return idle
 
     async def flush(self) -> int:
         """Flush the writer in the database thread; failures are logged and retried later
