@@ -73,9 +73,9 @@ def test_new_rf_only_where_every_activation_is_below_w_gen():
     # exp(-0.5 * 100 * 0.25²) = 0.044 < w_gen: a new RF centred on the point.
     m.update(np.array([0.25]), np.array([1.0]))
     assert m.num_rfs() == [2]
-    np.testing.assert_allclose(m.subs_[0].rf.c[:, 0], [0.0, 0.25])
-    np.testing.assert_allclose(m.subs_[0].rf.D[1], [[100.0]])
-    w = m.subs_[0].activations(np.array([0.25]))
+    np.testing.assert_allclose(m.rf_.c[:, 0], [0.0, 0.25])
+    np.testing.assert_allclose(m.rf_.D[1], [[100.0]])
+    w = m.activations(np.array([0.25]))
     np.testing.assert_allclose(w, [np.exp(-0.5 * 100 * 0.25**2), 1.0])
 
 
@@ -126,14 +126,14 @@ def test_metric_adapts_to_feature_width(target, init_D, grows):
     Y = target(X) + rng.normal(0, 0.05, X.shape)
     m = LWPR(1, 1, LWPRConfig(init_D=init_D, meta=True, init_alpha=250.0))
     train_epochs(m, X, Y, 8, seed=4)
-    d_median = np.median(m.subs_[0].rf.D[:, 0, 0])
+    d_median = np.median(m.rf_.D[:, 0, 0])
     if grows:
         assert d_median > 20 * init_D
     else:
         assert d_median < 0.6 * init_D
     fixed = LWPR(1, 1, LWPRConfig(init_D=init_D, update_D=False))
     train_epochs(fixed, X, Y, 1, seed=4)
-    np.testing.assert_allclose(fixed.subs_[0].rf.D[:, 0, 0], init_D)
+    np.testing.assert_allclose(fixed.rf_.D[:, 0, 0], init_D)
 
 
 def test_winner_and_blend_differ_sensibly():
@@ -147,7 +147,7 @@ def test_winner_and_blend_differ_sensibly():
     for i, x in enumerate(Xt):
         yb[i] = m.predict_with(x, "blend")[0][0]
         yw[i] = m.predict_with(x, "winner")[0][0]
-        w, yk, _ = m.subs_[0].local(x)
+        w, yk, _ = m.local(x)
         assert yw[i] == pytest.approx(yk[np.argmax(w)])
         assert yk.min() - 1e-12 <= yb[i] <= yk.max() + 1e-12
     truth = np.sin(3 * Xt[:, 0])
@@ -159,7 +159,7 @@ def test_winner_and_blend_differ_sensibly():
     assert np.max(np.abs(np.diff(yw))) > 2 * np.max(np.abs(np.diff(yb)))
     assert 1e-3 < np.mean(np.abs(yb - yw)) < 0.05
     winner = LWPR(1, 1, m.config.model_copy(update={"prediction": "winner"}))
-    winner.subs_ = m.subs_
+    winner.rf_ = m.rf_
     assert winner.predict(Xt[7])[0][0] == pytest.approx(m.predict_with(Xt[7], "winner")[0][0])
     with pytest.raises(ValueError):
         m.predict_with(Xt[0], "average")
@@ -193,11 +193,11 @@ def test_pruning_removes_the_narrower_of_two_overlapping_rfs():
     assert m.num_rfs() == [2]
     # Widen both (as metric adaptation would) so that they overlap: at 0.1 they activate
     # 0.96 (D = 9) and 0.98 (D = 4), both above w_prune.
-    m.subs_[0].rf.M[:] = [[[3.0]], [[2.0]]]
-    m.subs_[0].rf.D[:] = [[[9.0]], [[4.0]]]
+    m.rf_.M[:] = [[[3.0]], [[2.0]]]
+    m.rf_.D[:] = [[[9.0]], [[4.0]]]
     m.update(np.array([0.1]), np.array([0.0]))
     assert m.num_rfs() == [1]
-    assert m.subs_[0].rf.D[0, 0, 0] == 4.0  # the wider one survives
+    assert m.rf_.D[0, 0, 0] == 4.0  # the wider one survives
     assert m.introspect()["pruned"] == 1
 
 
@@ -273,7 +273,7 @@ def test_young_rfs_predict_their_mean_target_with_low_confidence():
     m = LWPR(3, 1)  # init_D = 100: in 3-D every point below starts its own RF
     pts = np.array([[0.0, 0.0, 0.0], [0.5, 0.5, 0.5]])
     m.update_many(pts, np.array([[0.8], [-0.4]]))
-    assert m.num_rfs() == [2] and not m.subs_[0].rf.trustworthy.any()
+    assert m.num_rfs() == [2] and not m.rf_.trustworthy.any()
     y, conf = m.predict(pts[1])
     assert y[0] == pytest.approx(-0.4) and conf == pytest.approx(0.5)
     x = np.array([0.05, 0.0, 0.0])

@@ -43,12 +43,15 @@ active. Where RFs are active but none is trustworthy yet, the young RFs' weighte
 is returned with confidence ``½ max w`` (``untrusted_fallback``; the library returns 0).
 
 Multi-output: one independent LWPR model per output dimension, sharing nothing, as in
-Klanke's library (each output grows its own RFs).
+Klanke's library (each output grows, adapts and prunes its own RFs). The RFs of all outputs
+are kept in one stack, each tagged with its output, so that one vectorised pass serves every
+output (10 actuators cost about as much as one).
 
 Storage: every RF keeps ``d`` projection slots (``d`` = ``in_dim``, the most PLS can use);
 slots at or beyond the RF's ``n_reg`` hold their initial values and are masked out. This
 padding makes all RFs the same shape, so the update and prediction are vectorised over RFs
-and the state saves as plain padded numeric arrays.
+and the state saves as plain padded numeric arrays, one per field, one row per RF. The stack
+lives in buffers whose capacity doubles, so creating an RF does not copy the others.
 
 Examples
 --------
@@ -133,11 +136,13 @@ class LWPRConfig(LearnerConfig):
 
 @dataclass
 class _Fields:
-    """Receptive fields of one output dimension, stacked along axis 0 (one row per RF).
+    """Receptive fields of all output dimensions, stacked along axis 0 (one row per RF);
+    ``out`` says which output's model an RF belongs to.
 
     ``d`` is the input dimension; ``[:, i, r]`` indexes input ``i`` of projection ``r``.
     """
 
+    out: np.ndarray  # (K,) output dimension the RF belongs to
     c: np.ndarray  # (K, d) centres
     M: np.ndarray  # (K, d, d) upper-triangular Cholesky factor of D
     D: np.ndarray  # (K, d, d) distance metric
@@ -173,6 +178,7 @@ class _Fields:
             3: (0, d, d),
         }
         ndim = {
+            "out": 1,
             "c": 2,
             "M": 3,
             "D": 3,
@@ -216,13 +222,21 @@ class _Fields:
         for n in self.names():
             getattr(self, n)[idx] = getattr(sub, n)
 
-    def append(self, new: _Fields) -> None:
-        for n in self.names():
-            setattr(self, n, np.concatenate([getattr(self, n), getattr(new, n)]))
+    def head(self, k: int) -> _Fields:
+        """Views of the first ``k`` rows (writes go through to this stack)."""
+        return _Fields(**{n: getattr(self, n)[:k] for n in self.names()})
 
-    def delete(self, k: int) -> None:
-        for n in self.names():
-            setattr(self, n, np.delete(getattr(self, n), k, axis=0))
+    @staticmethod
+    def stack(parts: list[_Fields], capacity: int) -> _Fields:
+        """The rows of ``parts`` in order, in new arrays with room for ``capacity`` rows."""
+        out = {}
+        for n in _FIELD_NAMES:
+            arrs = [getattr(p, n) for p in parts]
+            k = sum(len(a) for a in arrs)
+            buf = np.zeros((max(capacity, k), *arrs[0].shape[1:]))
+            buf[:k] = np.concatenate(arrs)
+            out[n] = buf
+        return _Fields(**out)
 
     def nbytes(self) -> int:
         return sum(getattr(self, n).nbytes for n in self.names())
@@ -251,18 +265,17 @@ def _last(a: np.ndarray, n_reg: np.ndarray) -> np.ndarray:
     return a[np.arange(len(a)), n_reg.astype(int) - 1]
 
 
-class _SubModel:
-    """LWPR for one output dimension."""
+class _Rules:
+    """The LWPR update rules, applied to a stack of receptive fields (vectorised over RFs)."""
 
     def __init__(self, d: int, cfg: LWPRConfig) -> None:
         self.d = d
         self.cfg = cfg
-        self.rf = _Fields.empty(d)
-        self.n_pruned = 0
         self._triu = np.eye(d) if cfg.diag_only else np.triu(np.ones((d, d)))
 
-    # -- receptive field life cycle --------------------------------------------------------
-    def _new_rf(self, x: np.ndarray, y: float, template: int | None) -> _Fields:
+    def new_rf(self, x: np.ndarray, y: float, out: int, template: _Fields | None) -> _Fields:
+        """A new RF centred on ``x`` with offset ``y``; it copies the metric of ``template``
+        (a one-row stack) when one is given."""
         d, cfg = self.d, self.cfg
         n_reg = 2 if d > 1 else 1
         init_cols = (np.arange(d) < n_reg).astype(float)
@@ -271,10 +284,11 @@ class _SubModel:
             alpha = np.full((d, d), cfg.init_alpha)
         else:
             # A neighbour that already adapted its metric is a better start than init_D.
-            M = self.rf.M[template].copy()
-            alpha = self.rf.alpha[template].copy()
+            M = template.M[0].copy()
+            alpha = template.alpha[0].copy()
         eye = np.eye(d)
         rf = {
+            "out": float(out),
             "c": x,
             "M": M,
             "D": M.T @ M,
@@ -304,36 +318,9 @@ class _SubModel:
         }
         return _Fields(**{n: np.asarray(v, dtype=float)[None] for n, v in rf.items()})
 
-    def activations(self, x: np.ndarray) -> np.ndarray:
-        dx = x - self.rf.c
-        q = np.einsum("ki,kij,kj->k", dx, self.rf.D, dx)
-        return np.exp(-0.5 * q)
-
-    # -- update ----------------------------------------------------------------------------
-    def update(self, x: np.ndarray, y: float) -> None:
-        cfg = self.cfg
-        if len(self.rf) == 0:
-            self.rf.append(self._new_rf(x, y, None))
-            return
-        w_all = self.activations(x)
-        idx = np.flatnonzero(w_all > _ACTIVE_W)
-        if len(idx):
-            sub = self.rf.take(idx)
-            self._update_fields(sub, x, y, w_all[idx])
-            self.rf.put(idx, sub)
-
-        order = np.argsort(w_all)
-        best = int(order[-1])
-        if w_all[best] <= cfg.w_gen:
-            trusted = w_all[best] > 0.1 * cfg.w_gen and self.rf.trustworthy[best] > 0
-            self.rf.append(self._new_rf(x, y, best if trusted else None))
-        if len(order) > 1 and w_all[order[-2]] > cfg.w_prune:
-            a, b = int(order[-1]), int(order[-2])
-            tr = np.trace(self.rf.D[[a, b]], axis1=1, axis2=2)
-            self.rf.delete(a if tr[0] > tr[1] else b)
-            self.n_pruned += 1
-
-    def _update_fields(self, f: _Fields, x: np.ndarray, y: float, w: np.ndarray) -> None:
+    def update_fields(self, f: _Fields, x: np.ndarray, y: np.ndarray, w: np.ndarray) -> None:
+        """Steps 1-5 of the module docstring for the active RFs ``f`` (any outputs; ``y`` is
+        each RF's own target)."""
         cfg, d = self.cfg, self.d
         mask = np.arange(d)[None, :] < f.n_reg[:, None]
         wc = w[:, None]
@@ -507,57 +494,25 @@ class _SubModel:
             f.n_reg = np.where(grow, f.n_reg + 1, f.n_reg)
             f.SSp = np.where(grow, 0.0, f.SSp)
 
-    # -- prediction ------------------------------------------------------------------------
-    def local(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Activations, local predictions and local predictive variances of the trustworthy
-        RFs that activate above the cutoff."""
-        if len(self.rf) == 0:
-            z = np.zeros(0)
-            return z, z, z
-        w = self.activations(x)
-        sel = np.flatnonzero((w > self.cfg.cutoff) & (self.rf.trustworthy > 0))
-        f = self.rf.take(sel)
-        w = w[sel]
+    def local(self, f: _Fields, x: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Local predictions and predictive variances of the (trustworthy) RFs ``f`` at
+        ``x``, which activate them with ``w``."""
         mask = np.arange(self.d)[None, :] < f.n_reg[:, None]
         s, _ = _project(x - f.mean_x, f.U, f.P, mask)
         self._mute_young_projection(f, s)
         yk = np.sum(f.beta * s, axis=1) + f.beta0
         dof = np.maximum(_last(f.sum_w, f.n_reg) - f.SSp, 1e-10)
         var = _last(f.sum_e_cv2, f.n_reg) / dof * (1.0 + w * np.sum(s**2 / f.SSs2, axis=1))
-        return w, yk, var
-
-    def _untrusted(self, x: np.ndarray) -> tuple[float, float]:
-        """Fallback where no trustworthy RF is active (Klanke's library returns 0 there): the
-        activation-weighted mean target ``beta0`` of the young RFs that are active, i.e. what
-        was demonstrated nearby, with a variance that maps to confidence ``½ max w``. Nothing
-        active: 0 with infinite variance."""
-        cfg = self.cfg
-        if not cfg.untrusted_fallback or len(self.rf) == 0:
-            return 0.0, np.inf
-        w = self.activations(x)
-        sel = w > cfg.cutoff
-        if not np.any(sel):
-            return 0.0, np.inf
-        yp = float(np.sum(w[sel] * self.rf.beta0[sel]) / np.sum(w[sel]))
-        return yp, float(cfg.var_prior - 0.5 * np.max(w) * (cfg.var_prior - cfg.var_floor))
-
-    def predict(self, x: np.ndarray, winner: bool) -> tuple[float, float]:
-        """Prediction and predictive variance (inf where no trustworthy RF is active)."""
-        w, yk, var = self.local(x)
-        if len(w) == 0:
-            return self._untrusted(x)
-        if winner:
-            j = int(np.argmax(w))
-            return float(yk[j]), float(var[j])
-        sw = np.sum(w)
-        yp = float(np.sum(w * yk) / sw)
-        spread = np.sum(w * var) + np.sum(w * yk**2) - sw * yp**2
-        return yp, float(abs(spread) / sw**2)
+        return yk, var
 
 
 @register
 class LWPR(Learner):
     """Locally weighted projection regression, one independent model per output.
+
+    The RFs of all outputs live in one stack (``rf_``, with each RF's output in ``rf_.out``)
+    so that one vectorised pass updates or queries every output's model; an RF only ever
+    sees and predicts its own output, so the models share nothing.
 
     Parameters
     ----------
@@ -574,20 +529,145 @@ class LWPR(Learner):
     config: LWPRConfig
 
     def reset(self) -> None:
-        self.subs_ = [_SubModel(self.in_dim, self.config) for _ in range(self.out_dim)]
+        self.rules_ = _Rules(self.in_dim, self.config)
+        self.rf_ = _Fields.empty(self.in_dim)
+        self.n_pruned_ = [0] * self.out_dim
         self.n_seen_ = 0
 
-    def _update(self, x: np.ndarray, y: np.ndarray) -> None:
-        for sub, yj in zip(self.subs_, y, strict=True):
-            sub.update(x, float(yj))
+    # The RF stack lives in buffers with spare rows (capacity doubles when full), so that
+    # creating an RF, which in high dimensions happens on most updates, does not copy every
+    # RF; ``rf_`` is a view of the used rows.
+    @property
+    def rf_(self) -> _Fields:
+        """All receptive fields (views into the buffers)."""
+        return self._view
 
+    @rf_.setter
+    def rf_(self, fields_: _Fields) -> None:
+        self._buf = fields_
+        self._k = len(fields_)
+        self._view = fields_.head(self._k)
+
+    def _append_rfs(self, new: list[_Fields]) -> None:
+        k, m = self._k, len(new)
+        if k + m > len(self._buf):
+            self._buf = _Fields.stack([self._view], max(2 * len(self._buf), k + m, 8))
+        for i, f in enumerate(new):
+            self._buf.put(np.array([k + i]), f)
+        self._k = k + m
+        self._view = self._buf.head(self._k)
+
+    def _delete_rfs(self, idx: list[int]) -> None:
+        keep = np.ones(self._k, dtype=bool)
+        keep[idx] = False
+        kept = self._view.take(np.flatnonzero(keep))
+        self._buf = _Fields.stack([kept], len(self._buf))
+        self._k = len(kept)
+        self._view = self._buf.head(self._k)
+
+    # -- update ----------------------------------------------------------------------------
+    def activations(self, x: np.ndarray) -> np.ndarray:
+        """Activation of every RF (all outputs) at ``x``."""
+        dx = x - self.rf_.c
+        return np.exp(-0.5 * np.einsum("ki,kij,kj->k", dx, self.rf_.D, dx))
+
+    def _update(self, x: np.ndarray, y: np.ndarray) -> None:
+        cfg, rf = self.config, self.rf_
+        w_all = self.activations(x)
+        out = rf.out.astype(int)
+        idx = np.flatnonzero(w_all > _ACTIVE_W)
+        if len(idx):
+            sub = rf.take(idx)
+            self.rules_.update_fields(sub, x, y[out[idx]], w_all[idx])
+            rf.put(idx, sub)
+
+        new: list[_Fields] = []
+        prune: list[int] = []
+        for j in range(self.out_dim):
+            mine = np.flatnonzero(out == j)
+            if len(mine) == 0:  # the first point of output j only creates its first RF
+                new.append(self.rules_.new_rf(x, float(y[j]), j, None))
+                continue
+            order = mine[np.argsort(w_all[mine])]
+            best = int(order[-1])
+            if w_all[best] <= cfg.w_gen:
+                trusted = w_all[best] > 0.1 * cfg.w_gen and rf.trustworthy[best] > 0
+                template = rf.take(np.array([best])) if trusted else None
+                new.append(self.rules_.new_rf(x, float(y[j]), j, template))
+            if len(order) > 1 and w_all[order[-2]] > cfg.w_prune:
+                a, b = int(order[-1]), int(order[-2])
+                prune.append(a if np.trace(rf.D[a]) > np.trace(rf.D[b]) else b)
+                self.n_pruned_[j] += 1
+        if new:
+            self._append_rfs(new)
+        if prune:
+            self._delete_rfs(prune)
+
+    # -- prediction ------------------------------------------------------------------------
     def _predict(self, x: np.ndarray) -> tuple[np.ndarray, float]:
         y, var = self._predict_var(x, self.config.prediction == "winner")
         return y, self._confidence(var)
 
+    def local(self, x: np.ndarray, j: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Activations, local predictions and local predictive variances of output ``j``'s
+        trustworthy RFs that activate above the cutoff at ``x``."""
+        xv = self._check(x, self.in_dim, "x")
+        w = self.activations(xv)
+        sel = np.flatnonzero(
+            (w > self.config.cutoff) & (self.rf_.trustworthy > 0) & (self.rf_.out == j)
+        )
+        yk, var = self.rules_.local(self.rf_.take(sel), xv, w[sel])
+        return w[sel], yk, var
+
     def _predict_var(self, x: np.ndarray, winner: bool) -> tuple[np.ndarray, np.ndarray]:
-        out = [sub.predict(x, winner) for sub in self.subs_]
-        return np.array([o[0] for o in out]), np.array([o[1] for o in out])
+        """Prediction and predictive variance per output (inf where no RF is active)."""
+        cfg, rf = self.config, self.rf_
+        y = np.zeros(self.out_dim)
+        var = np.full(self.out_dim, np.inf)
+        if len(rf) == 0:
+            return y, var
+        w_all = self.activations(x)
+        active = w_all > cfg.cutoff
+        sel = np.flatnonzero(active & (rf.trustworthy > 0))
+        w = w_all[sel]
+        out = rf.out[sel].astype(int)
+        yk, vk = self.rules_.local(rf.take(sel), x, w)
+        n = self.out_dim
+        if winner:
+            # Per output, the most active trustworthy RF: sort by (output, activation).
+            order = np.lexsort((w, out))
+            last = np.flatnonzero(np.r_[out[order][1:] != out[order][:-1], True])
+            win = order[last]
+            y[out[win]] = yk[win]
+            var[out[win]] = vk[win]
+        else:
+            sw = np.bincount(out, weights=w, minlength=n)
+            has = sw > 0
+            y[has] = np.bincount(out, weights=w * yk, minlength=n)[has] / sw[has]
+            spread = (
+                np.bincount(out, weights=w * vk, minlength=n)
+                + np.bincount(out, weights=w * yk**2, minlength=n)
+                - sw * y**2
+            )
+            var[has] = np.abs(spread[has]) / sw[has] ** 2
+        if cfg.untrusted_fallback:
+            self._untrusted(w_all, active, y, var)
+        return y, var
+
+    def _untrusted(self, w_all: np.ndarray, active: np.ndarray, y: np.ndarray, var: np.ndarray):
+        """Fallback for outputs with no trustworthy RF active (Klanke's library returns 0
+        there): the activation-weighted mean target ``beta0`` of that output's active young
+        RFs, i.e. what was demonstrated nearby, with a variance that maps to confidence
+        ``½ max w``. No RF active at all: 0 with infinite variance."""
+        cfg, rf = self.config, self.rf_
+        lost = np.flatnonzero(~np.isfinite(var))
+        for j in lost:
+            mine = active & (rf.out == j)
+            if not np.any(mine):
+                continue
+            w = w_all[mine]
+            y[j] = np.sum(w * rf.beta0[mine]) / np.sum(w)
+            var[j] = cfg.var_prior - 0.5 * np.max(w) * (cfg.var_prior - cfg.var_floor)
 
     def _confidence(self, var: np.ndarray) -> float:
         # The least certain output decides: a controller is only as good as its worst dim.
@@ -605,51 +685,52 @@ class LWPR(Learner):
         y, var = self._predict_var(xv, mode == "winner")
         return y, self._confidence(var), var
 
+    # -- structure -------------------------------------------------------------------------
+    def rfs(self, j: int = 0) -> _Fields:
+        """A copy of output ``j``'s receptive fields (for inspection)."""
+        return self.rf_.take(np.flatnonzero(self.rf_.out == j))
+
     def num_rfs(self) -> list[int]:
         """Number of receptive fields per output dimension."""
-        return [len(s.rf) for s in self.subs_]
+        return np.bincount(self.rf_.out.astype(int), minlength=self.out_dim).tolist()
 
     def num_projections(self) -> list[np.ndarray]:
         """Projections in use by each RF, per output dimension."""
-        return [s.rf.n_reg.astype(int) for s in self.subs_]
+        return [self.rf_.n_reg[self.rf_.out == j].astype(int) for j in range(self.out_dim)]
 
     # -- persistence -----------------------------------------------------------------------
     def _state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
-        arrays: dict[str, np.ndarray] = {}
-        for j, sub in enumerate(self.subs_):
-            for n in _Fields.names():
-                arrays[f"o{j}_{n}"] = getattr(sub.rf, n)
-        meta = {"n_pruned": [s.n_pruned for s in self.subs_]}
-        return meta, arrays
+        arrays = {n: getattr(self.rf_, n) for n in _Fields.names()}
+        return {"n_pruned": list(self.n_pruned_)}, arrays
 
     def _set_state(self, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
-        d = self.in_dim
-        subs = []
-        for j in range(self.out_dim):
-            sub = _SubModel(d, self.config)
-            try:
-                vals = {n: np.asarray(arrays[f"o{j}_{n}"], dtype=float) for n in _Fields.names()}
-            except KeyError as exc:
-                raise LearnerFormatError(f"LWPR state lacks {exc}") from exc
-            empty = _Fields.empty(d)
-            K = len(vals["beta0"])
-            for n, v in vals.items():
-                if v.shape != (K, *getattr(empty, n).shape[1:]):
-                    raise LearnerFormatError(f"LWPR state array o{j}_{n} has shape {v.shape}")
-            sub.rf = _Fields(**vals)
-            sub.n_pruned = int(meta.get("n_pruned", [0] * self.out_dim)[j])
-            subs.append(sub)
-        self.subs_ = subs
+        try:
+            vals = {n: np.asarray(arrays[n], dtype=float) for n in _Fields.names()}
+        except KeyError as exc:
+            raise LearnerFormatError(f"LWPR state lacks {exc}") from exc
+        empty = _Fields.empty(self.in_dim)
+        K = len(vals["beta0"])
+        for n, v in vals.items():
+            if v.shape != (K, *getattr(empty, n).shape[1:]) or not np.all(np.isfinite(v)):
+                raise LearnerFormatError(f"LWPR state array {n} has shape {v.shape}")
+        out, n_reg = vals["out"], vals["n_reg"]
+        if np.any((out < 0) | (out >= self.out_dim) | (out != np.round(out))):
+            raise LearnerFormatError("LWPR state has RFs of unknown outputs")
+        if np.any((n_reg < 1) | (n_reg > self.in_dim) | (n_reg != np.round(n_reg))):
+            raise LearnerFormatError("LWPR state has impossible projection counts")
+        pruned = meta.get("n_pruned", [0] * self.out_dim)
+        if not isinstance(pruned, list) or len(pruned) != self.out_dim:
+            raise LearnerFormatError("LWPR state has a bad pruning count")
+        self.rf_ = _Fields(**vals)
+        self.n_pruned_ = [int(p) for p in pruned]
 
     def introspect(self) -> dict[str, Any]:
         rfs = self.num_rfs()
         return {
             "points_seen": self.n_seen_,
-            "memory_bytes": sum(s.rf.nbytes() for s in self.subs_),
+            "memory_bytes": self.rf_.nbytes(),  # learned state; buffers hold up to 2x
             "receptive_fields": int(sum(rfs)),
             "receptive_fields_per_output": rfs,
-            "mean_projections": float(np.mean(np.concatenate(self.num_projections())))
-            if sum(rfs)
-            else 0.0,
-            "pruned": sum(s.n_pruned for s in self.subs_),
+            "mean_projections": float(np.mean(self.rf_.n_reg)) if len(self.rf_) else 0.0,
+            "pruned": int(sum(self.n_pruned_)),
         }
