@@ -70,6 +70,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             writer,
             tick_hz=cfg.tick_hz,
             grace_seconds=cfg.reconnect_grace_seconds,
+            process_kinds=cfg.learner_process_kinds,
         )
         app.state.settings = cfg
         app.state.engine = engine

@@ -45,6 +45,9 @@ class Settings(BaseSettings):
         fields; empty means the learner's own defaults, which are the thesis settings.
     learn_from_default
         Default of the per-session option to learn from the default controller (§3.3.2).
+    learner_process_kinds
+        Learner kinds whose sessions run the learner in a worker process of its own (heavy
+        learners then use other cores instead of sharing the GIL); JSON list, ``[]`` = none.
     hold_max_age_ticks
         A held human action older than this many ticks stops being applied (a stalled
         client must not steer the robot); None holds it indefinitely
@@ -80,6 +83,7 @@ class Settings(BaseSettings):
     learner_kind: str = "roger"
     learner_params: dict[str, Any] = Field(default_factory=dict)
     learn_from_default: bool = False
+    learner_process_kinds: list[str] = Field(default_factory=lambda: ["roger"])
 
     hold_max_age_ticks: int | None = Field(default=30, ge=0)
     max_message_bytes: int = Field(default=16_384, ge=256)

@@ -10,9 +10,7 @@ first episode); :func:`episode_start` gives the start configuration of each epis
 
 from __future__ import annotations
 
-import tempfile
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -27,6 +25,8 @@ from backend.loop import (
     HumanGatedController,
     NullDemonstrator,
 )
+from backend.sessions.learner_process import ProcessLearner
+from backend.sessions.snapshot import learner_from_bytes
 from backend.sim.aibo import AiboSoccer
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
 from backend.sim.controllers import make_controller
@@ -94,22 +94,6 @@ def build_learner(spec: SessionSpec, platform: Platform, snapshot: bytes | None 
     return learner
 
 
-def learner_to_bytes(learner: Learner) -> bytes:
-    """``Learner.save`` output as bytes (it writes files; a temp file bridges)."""
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "learner.npz"
-        learner.save(path)
-        return path.read_bytes()
-
-
-def learner_from_bytes(data: bytes) -> Learner:
-    """Inverse of :func:`learner_to_bytes` (``LearnerFormatError`` on anything else)."""
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "learner.npz"
-        path.write_bytes(data)
-        return Learner.load(path)
-
-
 def build_demonstrator(
     spec: SessionSpec, platform: Platform
 ) -> tuple[Demonstrator, HumanDemonstrator | None, HumanGatedController | None]:
@@ -147,12 +131,15 @@ def episode_start(spec: SessionSpec, episode: int, start: int | None, seed: int)
 
 
 def build_loop(
-    spec: SessionSpec, snapshot: bytes | None = None
+    spec: SessionSpec, snapshot: bytes | None = None, *, own_process: bool = False
 ) -> tuple[DoggedLoop, HumanDemonstrator | None, HumanGatedController | None]:
-    """A loop for ``spec`` (learner from ``snapshot`` if given), reset to episode 0."""
+    """A loop for ``spec`` (learner from ``snapshot`` if given), reset to episode 0;
+    with ``own_process`` the learner runs in a worker process (:class:`ProcessLearner`)."""
     spec.check()
     platform = build_platform(spec)
-    learner = build_learner(spec, platform, snapshot)
+    learner: Any = build_learner(spec, platform, snapshot)
+    if own_process:
+        learner = ProcessLearner(learner)
     demo, human, hgc = build_demonstrator(spec, platform)
     loop = DoggedLoop(
         platform,

@@ -67,11 +67,8 @@ from backend.protocol import (
     check_frame,
     encode,
 )
-from backend.sessions.factory import (
-    SessionSpec,
-    episode_start,
-    learner_to_bytes,
-)
+from backend.sessions.factory import SessionSpec, episode_start
+from backend.sessions.snapshot import learner_to_bytes
 from backend.sim.spaces import Space, SpaceError
 from backend.storage.lag import lag_summary
 from backend.storage.models import Episode, PlaySession, SessionState
@@ -266,6 +263,12 @@ class LiveSession:
         if self._task is not None:
             with contextlib.suppress(asyncio.CancelledError):
                 await self._task
+        close = getattr(self.loop.learner, "close", None)  # a learner in its own process
+        if close is not None:
+            try:
+                await self._run_learner(close)
+            except Exception:
+                log.exception("session %s: stopping the learner process failed", self.public_id)
         try:
             if self._episode_db_id is not None:
                 await self._run_db(self._close_episode, self._episode_db_id, None)

@@ -18,7 +18,7 @@ import functools
 import logging
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Collection
 from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
 from typing import Any
@@ -49,6 +49,10 @@ class SessionRegistry:
         Threads for learner and platform work (default: cores + 2, at least 4).
     flush_poll
         How often the writer is asked whether a flush is due (seconds).
+    process_kinds
+        Learner kinds that run in a worker process of their own
+        (:class:`~backend.sessions.learner_process.ProcessLearner`), so heavy learners use
+        other cores instead of sharing the GIL.
     idle_end_seconds
         A session paused with no client for this long is ended and dropped from memory
         (its rows stay); checked every ``flush_poll`` × 50.
@@ -64,6 +68,7 @@ class SessionRegistry:
         workers: int | None = None,
         flush_poll: float = 0.1,
         idle_end_seconds: float = 3600.0,
+        process_kinds: Collection[str] = (),
     ) -> None:
         self.engine = engine
         self.writer = writer
@@ -72,6 +77,7 @@ class SessionRegistry:
         self.grace_seconds = grace_seconds
         self.flush_poll = flush_poll
         self.idle_end_seconds = idle_end_seconds
+        self.process_kinds = frozenset(process_kinds)
         n = workers or max(4, (os.cpu_count() or 2) + 2)
         self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="rgame-learner")
         self._db_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rgame-db")
@@ -177,7 +183,10 @@ class SessionRegistry:
         """
         if self._closing:
             raise RuntimeError("the server is shutting down")
-        loop, human, hgc = await self.run_learner(build_loop, spec, snapshot)
+        own = spec.learner_kind in self.process_kinds
+        loop, human, hgc = await self.run_learner(
+            functools.partial(build_loop, spec, snapshot, own_process=own)
+        )
         db_id, public_id = await self.run_db(self._insert_row, spec, user_id)
         live = LiveSession(
             db_id=db_id,

@@ -14,7 +14,7 @@ from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
 from backend.api.deps import CurrentUser, RegistryDep, SessionDep, owned_session
-from backend.sessions.factory import learner_from_bytes
+from backend.sessions.snapshot import learner_from_bytes
 from backend.storage.models import PlaySession, Policy, Role, SessionState, User
 
 router = APIRouter(prefix="/api/policies", tags=["policies"])

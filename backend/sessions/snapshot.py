@@ -1,0 +1,25 @@
+"""A learner as bytes: ``Learner.save`` output (an ``.npz`` with a JSON header, no pickle),
+for policies in the database and for moving a learner into a worker process."""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+
+from backend.learners.base import Learner
+
+
+def learner_to_bytes(learner: Learner) -> bytes:
+    """``learner.save`` output as bytes (it writes files; a temp file bridges)."""
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "learner.npz"
+        learner.save(path)
+        return path.read_bytes()
+
+
+def learner_from_bytes(data: bytes) -> Learner:
+    """Inverse of :func:`learner_to_bytes` (``LearnerFormatError`` on anything else)."""
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "learner.npz"
+        path.write_bytes(data)
+        return Learner.load(path)
