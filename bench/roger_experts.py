@@ -65,7 +65,10 @@ def stream(n: int, clusters: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray
         i += run
         k = int((k + rng.integers(1, clusters)) % clusters) if clusters > 1 else 0
     X = centres[labels] + 0.08 * rng.normal(size=(n, IN_DIM))
-    local = np.einsum("nd,ndo->no", X - centres[labels], maps[labels])
+    local = np.empty((n, OUT_DIM))
+    for k in np.unique(labels):  # per region: no (n, 24, 10) temporary inflating the RSS
+        rows = labels == k
+        local[rows] = (X[rows] - centres[k]) @ maps[k]
     Y = np.tanh(local) * 0.5 + offsets[labels] + 0.05 * rng.normal(size=(n, OUT_DIM))
     return X, np.clip(Y, -1.0, 1.0)
 
