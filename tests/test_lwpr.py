@@ -284,3 +284,20 @@ def test_young_rfs_predict_their_mean_target_with_low_confidence():
     library.update_many(pts, np.array([[0.8], [-0.4]]))
     y, conf = library.predict(pts[1])
     assert y[0] == 0.0 and conf == 0.0
+
+
+def test_pruning_and_growth_stay_within_one_output():
+    m = LWPR(1, 2, LWPRConfig(init_D=100.0, w_gen=0.2, w_prune=0.7, update_D=False))
+    m.update(np.array([0.0]), np.array([0.0, 1.0]))
+    m.update(np.array([0.2]), np.array([0.0, 1.0]))
+    assert m.num_rfs() == [2, 2]
+    # Widen output 0's two RFs so that they overlap; output 1's stay narrow.
+    rows = np.flatnonzero(m.rf_.out == 0)
+    m.rf_.M[rows] = [[[3.0]], [[2.0]]]
+    m.rf_.D[rows] = [[[9.0]], [[4.0]]]
+    m.update(np.array([0.1]), np.array([0.0, 1.0]))
+    assert m.num_rfs()[0] == 1 and m.n_pruned_ == [1, 0]
+    assert m.rfs(0).D[0, 0, 0] == 4.0
+    # Output 1: activations at 0.1 are 0.61 for both RFs (> w_gen, < w_prune): no change.
+    assert m.num_rfs()[1] == 2
+    np.testing.assert_allclose(m.rfs(1).c[:, 0], [0.0, 0.2])
