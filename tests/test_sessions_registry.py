@@ -93,8 +93,9 @@ def test_idle_paused_sessions_are_ended(sqlite_url: str):
         await _until(lambda: live.ticks >= 2)
         await live.pause()
         assert await reg.end_idle() == []  # not idle long enough yet
+        never = await reg.create(SessionSpec(platform="virtual", task=None), None)
         await asyncio.sleep(0.3)
-        assert await reg.end_idle() == [live.public_id]
+        assert sorted(await reg.end_idle()) == sorted([live.public_id, never.public_id])
         assert reg.get(live.public_id) is None and reg.get(busy.public_id) is busy
         assert busy.state is SessionState.RUNNING
         await reg.shutdown()

@@ -168,6 +168,7 @@ class LiveSession:
         self._ended = asyncio.Event()
         self._tick_lock = asyncio.Lock()  # held for the duration of one tick
         self.paused_since: float | None = None  # monotonic time of the last pause
+        self.created_mono = time.monotonic()
         self.newest_frame = loop.frame
         self._frame_text = encode(
             self._frame_message(None, loop.frame, loop.perception)  # type: ignore[arg-type]
@@ -233,9 +234,11 @@ class LiveSession:
         self._running.set()
         await self._set_state(SessionState.RUNNING)
 
-    async def pause(self) -> None:
-        """Stop ticking; returns once no tick is in flight (the tick counter is final)."""
+    async def pause(self, *, by_disconnect: bool = False) -> None:
+        """Stop ticking; returns once no tick is in flight (the tick counter is final).
+        A pause ``by_disconnect`` (grace period over) is undone by the next join."""
         if self.state is SessionState.RUNNING:
+            self._paused_by_disconnect = by_disconnect
             async with self._tick_lock:
                 self._running.clear()
             self.paused_since = time.monotonic()
@@ -311,8 +314,7 @@ class LiveSession:
             log.info(
                 "session %s: no client within %.0f s, pausing", self.public_id, self.grace_seconds
             )
-            await self.pause()
-            self._paused_by_disconnect = True
+            await self.pause(by_disconnect=True)
 
     @property
     def clients(self) -> int:

@@ -54,8 +54,8 @@ class SessionRegistry:
         (:class:`~backend.sessions.learner_process.ProcessLearner`), so heavy learners use
         other cores instead of sharing the GIL.
     idle_end_seconds
-        A session paused with no client for this long is ended and dropped from memory
-        (its rows stay); checked every ``flush_poll`` × 50.
+        A session paused (or never joined) with no client for this long is ended and
+        dropped from memory (its rows stay); checked every ``flush_poll`` × 50.
     """
 
     def __init__(
@@ -127,8 +127,17 @@ class SessionRegistry:
             s.public_id
             for s in self._sessions.values()
             if s.clients == 0
-            and s.paused_since is not None
-            and now - s.paused_since >= self.idle_end_seconds
+            and (
+                (
+                    s.state is SessionState.PAUSED
+                    and s.paused_since is not None
+                    and now - s.paused_since >= self.idle_end_seconds
+                )
+                or (
+                    s.state is SessionState.CREATED
+                    and now - s.created_mono >= self.idle_end_seconds
+                )
+            )
         ]
         for public_id in idle:
             log.info("session %s idle: ending it", public_id)
