@@ -350,3 +350,32 @@ def test_a_client_that_never_says_hello_is_disconnected(client: TestClient):
         with pytest.raises(WebSocketDisconnect):
             ws.receive_text()
     assert client.get(f"/api/sessions/{sid}", headers=h).json()["state"] == "created"
+
+
+def test_human_gated_controller_is_switched_by_the_client(client: TestClient):
+    tok, h = guest(client)
+    sid = new_session(client, h, platform="aibo", task="ugs", demonstrator="hgc")
+    with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
+        ws.send_text(hello(tok))
+        assert recv_until(ws, is_type("welcome")).session.demonstrator == "hgc"
+        f = recv_until(ws, is_type("frame"))
+        assert f.source.value != "demonstrator"  # off until switched on
+        ws.send_text(json.dumps({"type": "action", "frame": f.frame, "hgc": True, "seq": 1}))
+        on = recv_until(ws, is_type("ack")).tick
+        g = recv_until(ws, lambda m: m.type == "frame" and m.frame > on + 1)
+        assert g.source.value == "demonstrator"
+        ws.send_text(json.dumps({"type": "action", "frame": g.frame, "hgc": False, "seq": 2}))
+        off = recv_until(ws, is_type("ack")).tick
+        k = recv_until(ws, lambda m: m.type == "frame" and m.frame > off + 1)
+        assert k.source.value != "demonstrator"
+    assert client.get(f"/api/sessions/{sid}", headers=h).json()["live"]["learner_updates"] > 0
+
+
+def test_a_hand_coded_demonstrator_session_runs_without_a_client(client: TestClient):
+    _, h = guest(client)
+    sid = new_session(client, h, platform="aibo", task="ugs", demonstrator="hcc")
+    assert client.post(f"/api/sessions/{sid}/resume", headers=h).json()["state"] == "running"
+    deadline = time.monotonic() + 10
+    while client.get(f"/api/sessions/{sid}", headers=h).json()["live"]["learner_updates"] < 5:
+        assert time.monotonic() < deadline
+        time.sleep(0.05)
