@@ -446,6 +446,7 @@ class ROGER(Learner):
         orig = assign.copy()
         n_orig = len(keys)
         y_cache: dict[tuple[int, int], float] = {}
+        absorbed: dict[int, set[int]] = {}  # points each live SOGP (experts opened here) holds
         new_gate_lp = student_t_logpdf(X[:, None, :], [self.empty_gate_])[:, 0]
         zero = np.zeros(self.out_dim)
         new_y_lp = np.array([self._gauss_loglik(yv, zero, self.prior_var_) for yv in Y])
@@ -458,7 +459,10 @@ class ROGER(Learner):
             if k >= n_orig:
                 gp = live[k]
                 assert gp is not None
-                return self._gauss_loglik(Y[i], *gp.predict_mean_var(X[i]))
+                mean, var = gp.predict_mean_var(X[i])
+                if i in absorbed[k]:  # the live SOGP has seen this point: divide it out
+                    mean, var = self._cavity(Y[i], mean, var)
+                return self._gauss_loglik(Y[i], mean, var)
             hit = y_cache.get((i, k))
             if hit is None:
                 mean, var = by_uid[keys[k]].gp.predict_mean_var(X[i])
@@ -499,13 +503,15 @@ class ROGER(Learner):
                         gates.append(NIWGate(self.prior_))
                         live.append(None)
                     live[k] = SOGP(self.in_dim, self.out_dim, self.gp_config_, seed=None)
+                    absorbed[k] = set()
                 else:
                     k = int(alive[pick])
                 gates[k].add(X[i])
-                if k >= n_orig:
+                if k >= n_orig and int(i) not in absorbed[k]:
                     gp = live[k]
                     assert gp is not None
                     gp._update(X[i], Y[i])
+                    absorbed[k].add(int(i))
                 assign[i] = k
 
         # Rebuild what changed and relabel the particle.
