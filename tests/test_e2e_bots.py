@@ -85,15 +85,18 @@ def _serve(url: str, tmp: Path) -> Iterator[str]:
 
 
 CASES = [
-    # backend, controller (platform), learner, sessions, noise, lag ms, dropout
-    pytest.param("sqlite", "identity", "sogp", 3, 0.0, 0.0, 0.0, id="sqlite-virtual-sogp"),
-    pytest.param("postgresql", "identity", "sogp", 3, 0.0, 0.0, 0.0, id="pg-virtual-sogp"),
-    pytest.param("sqlite", "ugs", "sogp", 2, 0.05, 20.0, 0.1, id="sqlite-aibo-sogp-crowd"),
-    pytest.param("postgresql", "ugs", "roger", 2, 0.0, 0.0, 0.0, id="pg-aibo-roger"),
+    # backend, controller (platform), learner, sessions, noise, lag ms, dropout, and whether
+    # the bots leave their sessions running (the server's shutdown must end and flush them)
+    pytest.param("sqlite", "identity", "sogp", 3, 0.0, 0.0, 0.0, True, id="sqlite-virtual-sogp"),
+    pytest.param("postgresql", "identity", "sogp", 3, 0, 0, 0, False, id="pg-virtual-sogp"),
+    pytest.param("sqlite", "ugs", "sogp", 2, 0.05, 20.0, 0.1, False, id="sqlite-aibo-sogp-crowd"),
+    pytest.param("postgresql", "ugs", "roger", 2, 0.0, 0.0, 0.0, True, id="pg-aibo-roger"),
 ]
 
 
-@pytest.mark.parametrize(("backend", "controller", "learner", "n", "noise", "lag", "drop"), CASES)
+@pytest.mark.parametrize(
+    ("backend", "controller", "learner", "n", "noise", "lag", "drop", "keep"), CASES
+)
 def test_bots_drive_sessions_and_every_tick_is_stored_once(
     backend: str,
     controller: str,
@@ -102,6 +105,7 @@ def test_bots_drive_sessions_and_every_tick_is_stored_once(
     noise: float,
     lag: float,
     drop: float,
+    keep: bool,
     tmp_path: Path,
     request: pytest.FixtureRequest,
 ):
@@ -119,6 +123,7 @@ def test_bots_drive_sessions_and_every_tick_is_stored_once(
             learner=learner,
             seed=7,
             record=True,
+            end_sessions=not keep,
         )
         summary = asyncio.run(run_bots(cfg, n))
         served = {r.session_id: _served_figures(base, r) for r in summary.results}
@@ -146,9 +151,12 @@ def test_bots_drive_sessions_and_every_tick_is_stored_once(
                 lags = _check_session(rows, res, drop, lag)
                 # the API's lag figures and exports agree with the log (on both backends)
                 stored, csv_rows = served[res.session_id]
-                assert stored["n"] == lags.size and stored["max"] == lags.max()
-                assert stored["p50"] == pytest.approx(float(np.percentile(lags, 50)))
-                assert csv_rows == len(rows)
+                if keep:  # still ticking when asked; shutdown stored the rest
+                    assert 0 < stored["n"] <= lags.size and 0 < csv_rows <= len(rows)
+                else:
+                    assert stored["n"] == lags.size and stored["max"] == lags.max()
+                    assert stored["p50"] == pytest.approx(float(np.percentile(lags, 50)))
+                    assert csv_rows == len(rows)
     finally:
         engine.dispose()
 
