@@ -122,7 +122,9 @@ def test_missing_bad_and_expired_tokens_are_401(client: TestClient):
 
 def test_admin_routes_are_admin_only(client: TestClient):
     _, h = guest(client)
-    for path in ("/api/admin/users", "/api/admin/sessions", "/api/admin/stats"):
+    uid = client.get("/api/users/me", headers=h).json()["id"]
+    admin_only = ("/api/admin/users", "/api/admin/sessions", "/api/admin/stats", "/api/users")
+    for path in (*admin_only, f"/api/users/{uid}", f"/api/admin/users/{uid}/lag"):
         assert client.get(path, headers=h).status_code == 403, path
         assert client.get(path).status_code == 401, path
     ah = admin_headers(client)
@@ -130,6 +132,9 @@ def test_admin_routes_are_admin_only(client: TestClient):
     assert users.status_code == 200
     assert ADMIN[0] in {u["username"] for u in users.json()}
     assert client.get("/api/admin/sessions", headers=ah).status_code == 200
+    assert client.get(f"/api/users/{uid}", headers=ah).json()["id"] == uid
+    assert client.get("/api/users/999999", headers=ah).status_code == 404
+    assert uid in {u["id"] for u in client.get("/api/users", headers=ah).json()}
     stats = client.get("/api/admin/stats", headers=ah).json()
     assert stats["users"] >= 2 and stats["live_sessions"] == 0
 

@@ -29,6 +29,7 @@ import json
 import logging
 import time
 from collections import deque
+from collections.abc import Callable
 
 from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
 from pydantic import BaseModel
@@ -110,7 +111,7 @@ class Outbox:
 class RateLimiter:
     """Token bucket: ``rate`` messages per second, a burst of one second's worth."""
 
-    def __init__(self, rate: float, clock=time.monotonic) -> None:
+    def __init__(self, rate: float, clock: Callable[[], float] = time.monotonic) -> None:
         self.rate = rate
         self.tokens = rate
         self._clock = clock

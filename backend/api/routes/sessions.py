@@ -14,6 +14,7 @@ from sqlalchemy import select
 from backend.api.deps import CurrentUser, RegistryDep, SessionDep, SettingsDep, owned_session
 from backend.learners.base import LearnerFormatError
 from backend.sessions.factory import SessionSpec
+from backend.sessions.live import LiveSession
 from backend.sessions.registry import SessionRegistry
 from backend.storage.lag import session_lag
 from backend.storage.models import PlaySession, Policy, Role, SessionState
@@ -138,7 +139,9 @@ def get_session(
     return session_out(owned_session(db, user, session_id), registry)
 
 
-async def _live(session_id: str, user: CurrentUser, db: SessionDep, registry: RegistryDep):
+async def _live(
+    session_id: str, user: CurrentUser, db: SessionDep, registry: RegistryDep
+) -> tuple[PlaySession, LiveSession]:
     row = owned_session(db, user, session_id)
     live = registry.get(session_id)
     if live is None or live.state is SessionState.ENDED:

@@ -1,14 +1,16 @@
-"""The current user: profile and reaction-lag figures over their sessions."""
+"""Users: my profile and reaction-lag figures over my sessions; the list of all users and
+one user's profile for admins (403 to others)."""
 
 from __future__ import annotations
 
 from datetime import datetime
 from typing import Any
 
-from fastapi import APIRouter
+from fastapi import APIRouter, HTTPException, Query, status
 from pydantic import BaseModel
+from sqlalchemy import select
 
-from backend.api.deps import CurrentUser, SessionDep
+from backend.api.deps import AdminUser, CurrentUser, SessionDep
 from backend.storage.lag import user_lag
 from backend.storage.models import User
 
@@ -42,3 +44,22 @@ def me(user: CurrentUser) -> UserOut:
 def my_lag(user: CurrentUser, db: SessionDep) -> dict[str, Any]:
     """Reaction lag (frames) over all of my sessions: n, late, p50/p95/p99, mean, max."""
     return user_lag(db, user.id)
+
+
+@router.get("")
+def list_users(
+    _: AdminUser, db: SessionDep, limit: int = Query(200, ge=1, le=1000), offset: int = 0
+) -> list[UserOut]:
+    """Every user, oldest first (admin only)."""
+    return [
+        UserOut.of(u)
+        for u in db.scalars(select(User).order_by(User.id).limit(limit).offset(offset))
+    ]
+
+
+@router.get("/{user_id}")
+def get_user(user_id: int, _: AdminUser, db: SessionDep) -> UserOut:
+    user = db.get(User, user_id)
+    if user is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "no such user")
+    return UserOut.of(user)
