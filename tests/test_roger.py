@@ -10,7 +10,7 @@ import pytest
 from backend.learners.base import LearnerFormatError, LearnerInputError
 from backend.learners.niw import NIWGate
 from backend.learners.registry import learner_class
-from backend.learners.roger import ROGER, ROGERConfig
+from backend.learners.roger import ROGER, ROGERConfig, _Expert
 from backend.learners.sogp import SOGP, SOGPConfig
 
 # The thesis' w = 0.1 is ambiguous (eq. 4.11 writes a width σ_k², our kernel a length scale);
@@ -376,3 +376,57 @@ def test_gibbs_leaves_experts_older_than_the_window_alone() -> None:
     no_window = ROGER(1, 1, LINES_CFG.model_copy(update={"window": 0}), seed=15)
     no_window.update_many(X[:20], Y[:20])
     assert no_window.gibbs_refine(5) == 0
+
+
+def _pure_two_line_model(seed: int) -> tuple[ROGER, np.ndarray, np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    label = rng.integers(0, 2, 200)
+    X = rng.uniform(-1.0, 1.0, (200, 1))
+    Y = 0.5 * X + np.where(label[:, None] == 1, 0.25, -0.25) + 0.02 * rng.normal(size=(200, 1))
+    model = ROGER(1, 1, ROGERConfig(w=1.0, noise=0.01), seed=seed)
+    model.update_many(X, Y)
+    return model, X, Y, label
+
+
+def test_gibbs_leaves_a_correct_partition_alone() -> None:
+    model, _, _, label = _pure_two_line_model(20)
+    t, z = best_assignment(model)
+    assert len(np.unique(z)) == 2
+    for u in np.unique(z):
+        assert len(np.unique(label[t[z == u]])) == 1  # precondition: pure experts
+    assert model.gibbs_refine(5) <= 2
+    t, z = best_assignment(model)
+    assert all(label[t[z == u]].mean() in (0.0, 1.0) for u in np.unique(z) if np.sum(z == u) > 2)
+
+
+def test_gibbs_returns_misassigned_points() -> None:
+    """Move 6 points of one line into the other line's expert (rebuilding both experts exactly
+    as if the filter had made those mistakes); Gibbs puts them back."""
+    model, X, Y, label = _pure_two_line_model(21)
+    p = model.particles_[model.best_particle()]
+    t, z = best_assignment(model)
+    a, b = p.experts[0], p.experts[1]
+    rows_a, rows_b = t[z == a.uid], t[z == b.uid]
+    assert len(np.unique(label[rows_a])) == 1 and len(np.unique(label[rows_b])) == 1
+    moved = rows_a[:6]
+    corrupted = []
+    for e, rows in ((a, np.setdiff1d(rows_a, moved)), (b, np.union1d(rows_b, moved))):
+        # new objects: the other particles keep sharing the true experts
+        c = _Expert(
+            model._new_uid(), e.lineage, NIWGate(model.prior_), SOGP(1, 1, model.gp_config_)
+        )
+        for r in rows:  # arrival order
+            c.gate.add(X[r])
+            c.gp._update(X[r], Y[r])
+        p.z[np.isin(model.win_t_, rows)] = c.uid
+        corrupted.append(c)
+    p.experts = corrupted + p.experts[2:]
+    model.version_ += 1
+    check_bookkeeping(model)
+    assert model.gibbs_refine(3, rng=np.random.default_rng(0)) >= 6
+    check_bookkeeping(model)
+    t, z = best_assignment(model)
+    for u in np.unique(z):
+        assert len(np.unique(label[t[z == u]])) == 1
+    assert len({int(v) for v in z[np.isin(t, moved)]}) == 1
+    assert label[moved[0]] == label[rows_a[-1]]
