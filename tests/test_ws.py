@@ -379,3 +379,29 @@ def test_a_hand_coded_demonstrator_session_runs_without_a_client(client: TestCli
     while client.get(f"/api/sessions/{sid}", headers=h).json()["live"]["learner_updates"] < 5:
         assert time.monotonic() < deadline
         time.sleep(0.05)
+
+
+def test_outbox_drops_old_frames_and_gives_up_on_a_client_that_does_not_read():
+    import asyncio
+
+    from backend.api.ws import MAX_QUEUED_CONTROL, MAX_QUEUED_FRAMES, Outbox
+    from backend.protocol import Pong, parse_server_message
+
+    async def main() -> None:
+        out = Outbox()
+        for i in range(MAX_QUEUED_FRAMES + 5):
+            out.push_frame(f"frame-{i}")
+        assert out.frames_dropped == 5
+        out.send(Pong(t=1.0, server_time=2.0))
+        assert parse_server_message(await out.get()).type == "pong"  # replies go first
+        assert await out.get() == "frame-5"  # the oldest frames were dropped
+        for _ in range(MAX_QUEUED_CONTROL + 1):
+            out.send(Pong(t=1.0, server_time=2.0))
+        texts = []
+        while (t := await out.get()) is not None:
+            texts.append(t)
+        last = parse_server_message(texts[-1])
+        assert last.type == "error" and last.fatal and last.code.value == "rate_limited"
+        assert len(texts) == MAX_QUEUED_CONTROL + 1
+
+    asyncio.run(main())

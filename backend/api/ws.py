@@ -18,7 +18,8 @@ refusal is an ``error`` with its code and the session goes on. A per-connection 
 Output goes through one :class:`Outbox` per connection drained by one sender task, so a
 slow client never blocks the session's tick: control replies (ack, pong, error) are never
 dropped; frames beyond :data:`MAX_QUEUED_FRAMES` drop the oldest (a client that cannot keep
-up sees the newest perception, and its actions name the frame it saw).
+up sees the newest perception, and its actions name the frame it saw). A client with
+:data:`MAX_QUEUED_CONTROL` unsent replies is not reading and is disconnected.
 """
 
 from __future__ import annotations
@@ -60,6 +61,7 @@ log = logging.getLogger(__name__)
 router = APIRouter(tags=["websocket"])
 
 MAX_QUEUED_FRAMES = 16
+MAX_QUEUED_CONTROL = 1024  # unsent replies before a client that does not read is dropped
 FLOOD_FACTOR = 4.0
 HELLO_TIMEOUT = 10.0
 MAX_BEFORE_HELLO = 20  # messages refused before a hello until the connection is closed
@@ -77,6 +79,16 @@ class Outbox:
         self.frames_dropped = 0
 
     def send(self, msg: BaseModel) -> None:
+        if self._closing:
+            return
+        if len(self._control) >= MAX_QUEUED_CONTROL:
+            # The client sends but does not read: stop queueing replies for it.
+            self.close(
+                ErrorMessage(
+                    code=ErrorCode.RATE_LIMITED, message="replies are not being read", fatal=True
+                )
+            )
+            return
         self._control.append(encode(msg))
         self._wake.set()
 
