@@ -126,6 +126,8 @@ def test_policy_save_inspect_start_from_and_delete(client: TestClient):
         ws.send_text(hello(tok))
         f = recv_until(ws, lambda m: m.type == "frame" and m.frame >= 3)
         assert f.source.value == "learner" and f.learner_confidence > 0.1
+    child = client.post("/api/policies", json={"session_id": sid2}, headers=h).json()
+    assert child["parent_id"] == pol["id"]  # lineage
     assert client.delete(f"/api/policies/{pol['id']}", headers=other).status_code == 403
     assert client.delete(f"/api/policies/{pol['id']}", headers=h).status_code == 204
     assert client.get(f"/api/policies/{pol['id']}", headers=h).status_code == 404

@@ -169,6 +169,7 @@ class LiveSession:
         self._tick_lock = asyncio.Lock()  # held for the duration of one tick
         self.paused_since: float | None = None  # monotonic time of the last pause
         self.created_mono = time.monotonic()
+        self.policy_id: int | None = None  # saved policy the learner started from
         self.newest_frame = loop.frame
         self._frame_text = encode(
             self._frame_message(None, loop.frame, loop.perception)  # type: ignore[arg-type]

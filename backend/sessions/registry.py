@@ -179,9 +179,14 @@ class SessionRegistry:
 
     # -- sessions ------------------------------------------------------------------------
     async def create(
-        self, spec: SessionSpec, user_id: int | None, snapshot: bytes | None = None
+        self,
+        spec: SessionSpec,
+        user_id: int | None,
+        snapshot: bytes | None = None,
+        policy_id: int | None = None,
     ) -> LiveSession:
-        """Build a session (its loop reset to episode 0) and its database row.
+        """Build a session (its loop reset to episode 0) and its database row; with
+        ``snapshot`` its learner starts as the saved policy ``policy_id``.
 
         Raises
         ------
@@ -212,6 +217,7 @@ class SessionRegistry:
             tick_hz=self.tick_hz,
             grace_seconds=self.grace_seconds,
         )
+        live.policy_id = policy_id  # the saved policy it started from (lineage)
         self._sessions[public_id] = live
         return live
 

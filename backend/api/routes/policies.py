@@ -83,6 +83,7 @@ async def save_policy(
         snapshot=data,
         points_seen=learner.n_seen_,
         session_id=row.id,
+        parent_id=live.policy_id,
         meta={
             "platform": live.spec.platform,
             "task": live.spec.task,

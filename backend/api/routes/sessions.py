@@ -113,7 +113,7 @@ async def create_session(
     )
     try:
         spec.check()
-        live = await registry.create(spec, user.id, snapshot)
+        live = await registry.create(spec, user.id, snapshot, body.policy_id)
     except (ValueError, ValidationError, LearnerFormatError) as exc:
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
     except RuntimeError as exc:
