@@ -120,6 +120,7 @@ def test_cannot_join_another_users_session(client: TestClient):
         (None, "unauthorized"),  # bad token in hello
         ("query", "unauthorized"),  # bad token in the query string
         ("missing", "session_not_found"),
+        ("mismatch", "forbidden"),  # hello names another session than the URL
     ],
 )
 def test_join_refusals(client: TestClient, first: str | None, code: str):
@@ -129,6 +130,8 @@ def test_join_refusals(client: TestClient, first: str | None, code: str):
         url, msg = f"/ws/sessions/{sid}?token=forged.token", hello(tok)
     elif first == "missing":
         url, msg = "/ws/sessions/0123456789abcdef", hello(tok)
+    elif first == "mismatch":
+        url, msg = f"/ws/sessions/{sid}", hello(tok, session_id=new_session(client, h))
     else:
         url, msg = f"/ws/sessions/{sid}", hello("forged.token")
     with client.websocket_connect(url) as ws:
