@@ -430,3 +430,23 @@ def test_gibbs_returns_misassigned_points() -> None:
         assert len(np.unique(label[t[z == u]])) == 1
     assert len({int(v) for v in z[np.isin(t, moved)]}) == 1
     assert label[moved[0]] == label[rows_a[-1]]
+
+
+def test_max_experts_caps_every_particle() -> None:
+    """Eight far-apart input clusters would each get an expert; a cap of 3 truncates the CRP."""
+    rng = np.random.default_rng(30)
+    centres = np.array([[i % 4 * 2.0 - 3.0, i // 4 * 4.0 - 2.0] for i in range(8)])
+    k = rng.integers(0, 8, 240)
+    X = centres[k] + 0.05 * rng.normal(size=(240, 2))
+    Y = (k / 8.0 - 0.5)[:, None] + 0.02 * rng.normal(size=(240, 1))
+    free = ROGER(2, 1, ROGERConfig(w=0.3, lambda0=0.01, max_experts=None), seed=30)
+    capped = ROGER(2, 1, ROGERConfig(w=0.3, lambda0=0.01, max_experts=3), seed=30)
+    free.update_many(X, Y)
+    capped.update_many(X, Y)
+    assert max(free.introspect()["experts_per_particle"]) >= 8
+    assert max(capped.introspect()["experts_per_particle"]) == 3
+    check_bookkeeping(capped)
+    capped.gibbs_refine(2, all_particles=True)
+    assert max(capped.introspect()["experts_per_particle"]) <= 3
+    check_bookkeeping(capped)
+    assert ROGERConfig().max_experts == 100

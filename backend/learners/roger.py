@@ -87,6 +87,11 @@ class ROGERConfig(LearnerConfig):
     prune : float
         Putative particles whose eq. 4.15 log weight is bounded ``prune`` nats below the best
         one are dropped without evaluating their SOGP (weight < e^-prune of the best).
+    max_experts : int or None
+        A particle holding this many experts stops proposing a new one (a truncated CRP), so
+        memory and tick time stay bounded on streams that keep entering unexplored input
+        space (each full expert is ~1.5 MB at β = 300). Not in the thesis, whose robot runs
+        had few experts; ``None`` removes the cap.
     """
 
     alpha: float = Field(0.5, gt=0)
@@ -101,6 +106,7 @@ class ROGERConfig(LearnerConfig):
     sticky: float = Field(0.0, ge=0)
     window: int = Field(1000, ge=0)
     prune: float = Field(30.0, gt=0)
+    max_experts: int | None = Field(100, ge=1)
 
 
 class _Expert:
@@ -260,12 +266,15 @@ class ROGER(Learner):
         cand_parent: list[int] = []
         cand_expert: list[int] = []  # index into ``distinct``, or _NEW
         partial: list[np.ndarray] = []
+        cap = self.config.max_experts
         for pi, p in enumerate(particles):
             crp = self._crp_log(p, p.last)
             idx = [index[e.uid] for e in p.experts]
             part = p.log_w + crp
             part[:-1] += gate_lp[idx]
             part[-1] += new_gate_lp + new_y_lp
+            if cap is not None and len(idx) >= cap:
+                part[-1] = -np.inf
             partial.append(part)
             cand_parent.extend([pi] * (len(idx) + 1))
             cand_expert.extend([*idx, _NEW])
@@ -452,6 +461,7 @@ class ROGER(Learner):
         new_y_lp = np.array([self._gauss_loglik(yv, zero, self.prior_var_) for yv in Y])
         log_alpha = math.log(self.config.alpha)
         y_bound = -0.5 * self.out_dim * (_LOG_2PI + math.log(self.noise_))
+        cap = self.config.max_experts
 
         def y_term(i: int, k: int) -> float:
             """log N(y_i | SOGP_k(x_i)): fixed SOGPs (with the cavity for the expert that
@@ -482,6 +492,8 @@ class ROGER(Learner):
                 alive = np.flatnonzero(counts > 0)
                 lp = np.log(counts[alive]) + student_t_logpdf(X[i], [gates[k] for k in alive])
                 new_lp = log_alpha + new_gate_lp[i] + new_y_lp[i]
+                if cap is not None and len(alive) >= cap:
+                    new_lp = -np.inf
                 # As in inference: skip SOGP terms that cannot bring a candidate near the best.
                 best = new_lp
                 exact = np.full(len(alive), -np.inf)
