@@ -56,9 +56,15 @@ sqrt
 
 from __future__ import annotations
 
+import os
+
+# One core, as documented: OpenBLAS threads only spin on matrices this small (SOGP on Boston
+# took 7x the CPU time with them). Effective only if numpy is not imported yet (``-m`` runs).
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
 import argparse
 import json
-import os
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -95,13 +101,12 @@ class Settings:
     roger: dict[str, Any] = field(default_factory=dict)
     roger_seeds: int = 5
     """ROGER samples the predicting expert (and resamples particles): its MSE is averaged over
-    this many seeds, the thesis' "average mean squared error". 1 on Boston, where one ROGER
-    run over the 10 folds takes minutes, and on Cross, where ROGER keeps a single expert (it
-    collapses to SOGP, thesis §4.3.3) so that there is nothing to sample."""
+    this many seeds, the thesis' "average mean squared error". 1 on Cross, where ROGER keeps a
+    single expert (it collapses to SOGP, thesis §4.3.3) so that there is nothing to sample."""
 
 
 SETTINGS: dict[str, Settings] = {
-    "boston": Settings(w=0.4, noise=0.01, lwpr={"init_D": 4.0}, roger_seeds=1),
+    "boston": Settings(w=0.4, noise=0.01, lwpr={"init_D": 4.0}),
     "cross": Settings(
         w=0.14,
         noise=0.05,
