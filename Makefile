@@ -5,7 +5,13 @@ STAMP   := $(VENV)/.installed
 HOST    ?= 127.0.0.1
 PORT    ?= 8000
 
-.PHONY: install run test lint bench clean
+FRONTEND     := frontend
+NODE_STAMP   := $(FRONTEND)/node_modules/.installed
+FRONTEND_SRC := $(shell find $(FRONTEND)/src -type f 2>/dev/null) \
+	$(FRONTEND)/index.html $(FRONTEND)/vite.config.ts $(FRONTEND)/tsconfig.json
+DIST         := $(FRONTEND)/dist/index.html
+
+.PHONY: install run test lint bench clean frontend screenshots
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -15,14 +21,26 @@ $(STAMP): pyproject.toml
 
 install: $(STAMP)
 
-run: install
+# npm ci whenever the lock file is newer than the installed node_modules.
+$(NODE_STAMP): $(FRONTEND)/package.json $(FRONTEND)/package-lock.json
+	cd $(FRONTEND) && npm ci --no-audit --no-fund
+	touch $@
+
+$(DIST): $(NODE_STAMP) $(FRONTEND_SRC)
+	cd $(FRONTEND) && npm run build
+
+frontend: $(DIST)
+
+run: install frontend
 	$(PY) -m alembic upgrade head
 	HOST=$(HOST) PORT=$(PORT) $(PY) -m backend
 
 # pytest exits 5 when it collects nothing; that is not a failure of the suite.
-test: install
+test: install frontend
 	$(PY) -m ruff check backend bench tests
 	scripts/ensure_postgres.sh
+	scripts/ensure_chromium.sh
+	cd $(FRONTEND) && npm test
 	$(PY) -m pytest -q || [ $$? -eq 5 ]
 
 lint: install
@@ -33,6 +51,11 @@ bench: install
 	$(PY) -m bench.sim_speed
 	$(PY) -m bench.learners
 	$(PY) -m bench.functions
+
+# docs/img/play.png and docs/img/dashboard.png, taken by the browser tests in real Chromium.
+screenshots: install frontend
+	scripts/ensure_chromium.sh
+	RGAME_SCREENSHOTS=docs/img $(PY) -m pytest -q tests/test_browser.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -19,8 +19,12 @@ from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
 from fastapi import FastAPI
+from fastapi.staticfiles import StaticFiles
 from sqlalchemy import Engine
 from sqlalchemy.orm import sessionmaker
+from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.responses import Response
+from starlette.types import Scope
 
 from backend import __version__
 from backend.api.accounts import ensure_admin
@@ -34,6 +38,20 @@ from backend.storage.writer import SampleWriter
 
 log = logging.getLogger(__name__)
 ALEMBIC_INI = REPO_ROOT / "alembic.ini"
+FRONTEND_DIST = REPO_ROOT / "frontend" / "dist"
+
+
+class SpaStaticFiles(StaticFiles):
+    """The built frontend; a path that is no file gets ``index.html`` (client-side routes),
+    except under ``/api`` and ``/ws``, whose unknown paths stay 404."""
+
+    async def get_response(self, path: str, scope: Scope) -> Response:
+        try:
+            return await super().get_response(path, scope)
+        except StarletteHTTPException as exc:
+            if exc.status_code != 404 or path.split("/", 1)[0] in ("api", "ws"):
+                raise
+            return await super().get_response("index.html", scope)
 
 
 def migrate_if_behind(engine: Engine) -> bool:
@@ -103,6 +121,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         return kinds()
 
     app.include_router(api_router)
+    # Mounted last so every API and websocket route matches first (make run builds dist/).
+    if (FRONTEND_DIST / "index.html").is_file():
+        app.mount("/", SpaStaticFiles(directory=FRONTEND_DIST, html=True), name="frontend")
     return app
 
 

@@ -1,0 +1,43 @@
+// Hash routes: #/ (log in, new session), #/play/<session id>, #/admin.
+
+import "./style.css";
+import { mountDashboard } from "./admin/dashboard.ts";
+import { mountPlay } from "./game/play.ts";
+import { mountHome } from "./home.ts";
+import { loadAuth } from "./net/api.ts";
+import { el } from "./ui/dom.ts";
+
+const root = document.getElementById("app") as HTMLElement;
+const nav = document.getElementById("nav") as HTMLElement;
+let cleanup: () => void = () => undefined;
+
+function renderNav(): void {
+  const auth = loadAuth();
+  nav.replaceChildren(
+    el("a", { href: "#/" }, "Play"),
+    ...(auth?.user.role === "admin" ? [el("a", { href: "#/admin", id: "nav-admin" }, "Dashboard")] : []),
+    el("span", { class: "who" }, auth === null ? "not logged in" : auth.user.username),
+  );
+}
+
+async function route(): Promise<void> {
+  cleanup();
+  cleanup = () => undefined;
+  renderNav();
+  const hash = location.hash.replace(/^#/, "") || "/";
+  try {
+    if (hash.startsWith("/play/")) {
+      const h = await mountPlay(root, decodeURIComponent(hash.slice("/play/".length)));
+      cleanup = () => h.stop();
+    } else if (hash === "/admin") {
+      cleanup = await mountDashboard(root);
+    } else {
+      await mountHome(root, () => void route());
+    }
+  } catch (e) {
+    root.replaceChildren(el("p", { role: "alert", class: "card" }, `Could not open this page: ${String(e)}`));
+  }
+}
+
+window.addEventListener("hashchange", () => void route());
+void route();

@@ -1,0 +1,84 @@
+// REST client: bearer token kept in localStorage so a guest can rejoin their sessions.
+
+export interface User {
+  id: number;
+  username: string;
+  role: string;
+  [k: string]: unknown;
+}
+
+export interface Auth {
+  token: string;
+  user: User;
+}
+
+const AUTH_KEY = "rgame.auth";
+
+export class ApiError extends Error {
+  constructor(
+    readonly status: number,
+    message: string,
+  ) {
+    super(message);
+  }
+}
+
+export function loadAuth(): Auth | null {
+  try {
+    const raw = localStorage.getItem(AUTH_KEY);
+    return raw === null ? null : (JSON.parse(raw) as Auth);
+  } catch {
+    return null;
+  }
+}
+
+export function saveAuth(a: Auth | null): void {
+  if (a === null) localStorage.removeItem(AUTH_KEY);
+  else localStorage.setItem(AUTH_KEY, JSON.stringify(a));
+}
+
+export async function api<T>(path: string, init: RequestInit = {}, auth: Auth | null = loadAuth()): Promise<T> {
+  const headers = new Headers(init.headers);
+  if (auth !== null) headers.set("Authorization", `Bearer ${auth.token}`);
+  if (init.body !== undefined && !headers.has("Content-Type")) headers.set("Content-Type", "application/json");
+  const r = await fetch(path, { ...init, headers });
+  if (!r.ok) {
+    let detail = r.statusText;
+    try {
+      const body = (await r.json()) as { detail?: unknown };
+      if (body.detail !== undefined) detail = typeof body.detail === "string" ? body.detail : JSON.stringify(body.detail);
+    } catch {
+      // not JSON
+    }
+    throw new ApiError(r.status, detail);
+  }
+  return (await r.json()) as T;
+}
+
+interface TokenOut {
+  access_token: string;
+  user: User;
+}
+
+export async function loginGuest(): Promise<Auth> {
+  const t = await api<TokenOut>("/api/auth/guest", { method: "POST" }, null);
+  const a = { token: t.access_token, user: t.user };
+  saveAuth(a);
+  return a;
+}
+
+export async function login(username: string, password: string, register = false): Promise<Auth> {
+  const t = await api<TokenOut>(
+    register ? "/api/auth/register" : "/api/auth/login",
+    { method: "POST", body: JSON.stringify({ username, password }) },
+    null,
+  );
+  const a = { token: t.access_token, user: t.user };
+  saveAuth(a);
+  return a;
+}
+
+export function wsUrl(path: string): string {
+  const proto = location.protocol === "https:" ? "wss:" : "ws:";
+  return `${proto}//${location.host}${path}`;
+}

@@ -1,0 +1,14 @@
+/// <reference types="vitest/config" />
+import { defineConfig } from "vite";
+
+// The FastAPI app serves dist/ at /; `npm run dev` proxies the API to a local server.
+export default defineConfig({
+  build: { outDir: "dist", emptyOutDir: true },
+  server: {
+    proxy: {
+      "/api": "http://127.0.0.1:8000",
+      "/ws": { target: "ws://127.0.0.1:8000", ws: true },
+    },
+  },
+  test: { include: ["tests/**/*.test.ts"], environment: "node" },
+});
