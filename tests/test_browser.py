@@ -1,0 +1,286 @@
+"""Browser tests: the built frontend (frontend/dist) in real Chromium (Debian's
+/usr/bin/chromium driven by Playwright, no browser download) against a real uvicorn server
+on a free loopback port. A guest logs in, starts a session, drives the robot with keyboard
+events and with a fake gamepad, sees the control indicator change on release, and the
+samples read back through the API hold the actions sent; a non-admin cannot open the
+dashboard, an admin can; a socket the server drops is reconnected and the session resumes.
+
+``RGAME_SCREENSHOTS=<dir>`` (``make screenshots``) saves play.png and dashboard.png there.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+from playwright.sync_api import Browser, Page, expect, sync_playwright
+from service_client import ADMIN, REPO, TEST_SECRET, migrate
+
+CHROMIUM = os.environ.get("RGAME_CHROMIUM", "/usr/bin/chromium")
+CHROMIUM_ARGS = [
+    "--headless",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+]
+SERVER_LIFETIME_S = 300  # the server stops by itself even if the test run is killed
+SHOTS = os.environ.get("RGAME_SCREENSHOTS")
+
+# A standard-mapping pad whose state the test sets through window.__fakePad; installed
+# before any page script runs, so the app only ever sees this navigator.getGamepads.
+FAKE_GAMEPAD = """
+(() => {
+  const pad = {
+    id: "Fake standard gamepad", index: 0, connected: true, mapping: "standard",
+    timestamp: 0, axes: [0, 0, 0, 0],
+    buttons: Array.from({length: 17}, () => ({pressed: false, touched: false, value: 0})),
+  };
+  window.__fakePad = {
+    set(axes, pressed) {
+      pad.axes = axes.slice();
+      pad.buttons = pad.buttons.map((_, i) => {
+        const on = pressed.includes(i);
+        return {pressed: on, touched: on, value: on ? 1 : 0};
+      });
+      pad.timestamp += 1;
+    },
+  };
+  Object.defineProperty(navigator, "getGamepads", {value: () => [pad, null, null, null]});
+})();
+"""
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    dist = REPO / "frontend" / "dist" / "index.html"
+    assert dist.is_file(), "frontend not built: run `make frontend` (make test does)"
+    tmp = tmp_path_factory.mktemp("browser")
+    url = migrate(f"sqlite:///{tmp / 'browser.db'}")
+    port = _free_port()
+    env = {
+        **os.environ,
+        "DATABASE_URL": url,
+        "SECRET_KEY": TEST_SECRET,
+        "RGAME_ADMIN_USERNAME": ADMIN[0],
+        "RGAME_ADMIN_PASSWORD": ADMIN[1],
+        "RGAME_LEARNER_KIND": "sogp",
+    }
+    log = open(tmp / "server.log", "w")  # noqa: SIM115 - closed in the finally below
+    cmd = [
+        "timeout", str(SERVER_LIFETIME_S),
+        sys.executable, "-m", "uvicorn", "backend.main:app",
+        "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning",
+    ]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
+    base = f"http://127.0.0.1:{port}"
+    try:
+        deadline = time.monotonic() + 60
+        while True:
+            try:
+                with urllib.request.urlopen(f"{base}/api/health", timeout=2) as r:
+                    if r.status == 200:
+                        break
+            except OSError:
+                pass
+            if proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"server did not start: {(tmp / 'server.log').read_text()}")
+            time.sleep(0.2)
+        yield base
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+        log.close()
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[Browser]:
+    # launch() gives the browser a fresh temporary user-data-dir of its own
+    with sync_playwright() as pw:
+        b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+@pytest.fixture
+def page(browser: Browser) -> Iterator[Page]:
+    ctx = browser.new_context(viewport={"width": 1280, "height": 860})
+    ctx.add_init_script(FAKE_GAMEPAD)
+    p = ctx.new_page()
+    p.set_default_timeout(20_000)
+    try:
+        yield p
+    finally:
+        ctx.close()
+
+
+def _api(base: str, path: str, token: str) -> tuple[int, bytes]:
+    req = urllib.request.Request(base + path, headers={"Authorization": f"Bearer {token}"})
+    try:
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return r.status, r.read()
+    except urllib.error.HTTPError as e:
+        return e.code, e.read()
+
+
+def _token(page: Page) -> str:
+    return json.loads(page.evaluate("localStorage.getItem('rgame.auth')"))["token"]
+
+
+def _start_session(page: Page, base: str, task: str = "ugs") -> str:
+    page.goto(base + "/")
+    page.click("#guest")
+    page.select_option("#task", task)
+    page.select_option("#learner", "sogp")
+    page.click("#start-session")
+    page.wait_for_url("**/#/play/*")
+    expect(page.locator("#conn-state")).to_have_attribute("data-state", "open")
+    page.wait_for_function("window.__rgame && window.__rgame.framesSeen > 5")
+    return page.url.rsplit("/", 1)[1]
+
+
+def _sent_after(page: Page, n: int) -> None:
+    page.wait_for_function(f"window.__rgame.actionsSent >= {n}")
+
+
+def _samples(base: str, token: str, sid: str) -> list[dict[str, Any]]:
+    # the CSV route flushes nothing itself; the lag route flushes the writer first
+    assert _api(base, f"/api/sessions/{sid}/lag", token)[0] == 200
+    status, body = _api(base, f"/api/sessions/{sid}/samples.csv", token)
+    assert status == 200, body
+    return list(csv.DictReader(io.StringIO(body.decode())))
+
+
+def test_keyboard_drives_the_robot_and_release_hands_control_back(page: Page, server: str):
+    sid = _start_session(page, server)
+    # Nobody has demonstrated yet: the untrained learner is not confident, so the default
+    # controller holds the robot and a demonstration is requested.
+    expect(page.locator("#control-source")).to_have_attribute("data-source", "default")
+    expect(page.locator("#demo-request")).to_be_visible()
+    expect(page.locator("#bindings")).to_contain_text("Walk forward")
+
+    page.keyboard.down("w")
+    page.keyboard.down("a")
+    expect(page.locator("#control-source")).to_have_attribute("data-source", "demonstrator")
+    expect(page.locator("#mode")).to_have_attribute("data-mode", "hold")
+    start = page.evaluate("window.__rgame.actionsSent")
+    _sent_after(page, start + 30)
+    page.keyboard.up("a")
+    page.keyboard.up("w")
+    expect(page.locator("#mode")).to_have_attribute("data-mode", "release")
+    expect(page.locator("#control-source")).not_to_have_attribute("data-source", "demonstrator")
+    if SHOTS:
+        Path(SHOTS).mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(Path(SHOTS) / "play.png"), full_page=True)
+
+    rows = _samples(server, _token(page), sid)
+    demo = [r for r in rows if r["source"] == "demonstrator"]
+    driven = [
+        r
+        for r in demo
+        if abs(float(r["demonstrator_action.walk_forward"]) - 0.3) < 1e-6
+        and abs(float(r["demonstrator_action.walk_turn"]) - 1.5) < 1e-6
+    ]
+    assert len(driven) >= 25, f"{len(driven)} of {len(rows)} ticks hold the W+A action"
+    for r in driven:
+        assert float(r["action.walk_forward"]) == pytest.approx(0.3)
+        assert float(r["action.walk_sideways"]) == 0.0
+        assert int(r["frame_answered"]) <= int(r["tick"])
+    # after the release the robot is driven by the learner or the default controller again
+    last_demo = max(int(r["tick"]) for r in demo)
+    after = [r for r in rows if int(r["tick"]) > last_demo]
+    assert after and {r["source"] for r in after} <= {"learner", "default"}
+
+
+def test_fake_gamepad_drives_the_robot(page: Page, server: str):
+    sid = _start_session(page, server)
+    expect(page.locator("#gamepad-state")).to_have_text("Fake standard gamepad")
+    # left stick fully up (forward), A held (kick), right bumper (step right)
+    page.evaluate("window.__fakePad.set([0, -1, 0, 0], [0, 5])")
+    expect(page.locator("#control-source")).to_have_attribute("data-source", "demonstrator")
+    start = page.evaluate("window.__rgame.actionsSent")
+    _sent_after(page, start + 20)
+    page.evaluate("window.__fakePad.set([0.05, 0.05, 0, 0], [])")  # inside the dead-zone
+    expect(page.locator("#mode")).to_have_attribute("data-mode", "release")
+    expect(page.locator("#control-source")).not_to_have_attribute("data-source", "demonstrator")
+    rows = _samples(server, _token(page), sid)
+    padded = [
+        r
+        for r in rows
+        if r["source"] == "demonstrator"
+        and float(r["demonstrator_action.walk_forward"]) == pytest.approx(0.3)
+        and float(r["demonstrator_action.walk_sideways"]) == pytest.approx(-0.2)
+        and float(r["demonstrator_action.kick"]) == 1.0
+    ]
+    assert len(padded) >= 15, f"{len(padded)} of {len(rows)} ticks hold the gamepad action"
+    assert all(float(r["demonstrator_action.walk_turn"]) == 0.0 for r in padded)
+
+
+def test_server_dropping_the_socket_is_reconnected_and_the_session_resumes(page: Page, server: str):
+    sid = _start_session(page, server)
+    before = page.evaluate("window.__rgame.lastFrame.frame")
+    # Flood the socket: the server answers with a fatal rate_limited and closes it.
+    page.evaluate(
+        "for (let i = 0; i < 1500; i++) window.__rgame.client.sendRaw("
+        "JSON.stringify({type: 'ping', t: 0, seq: i}))"
+    )
+    page.wait_for_function("window.__rgame.client.joins >= 2", timeout=30_000)
+    expect(page.locator("#conn-state")).to_have_attribute("data-state", "open")
+    page.wait_for_function(f"window.__rgame.lastFrame.frame > {before + 10}")
+    assert page.evaluate("window.__rgame.welcomes") >= 2
+    # same session, same tick counter: driving still works after the reconnect
+    page.keyboard.down("w")
+    expect(page.locator("#control-source")).to_have_attribute("data-source", "demonstrator")
+    page.keyboard.up("w")
+    status, body = _api(server, f"/api/sessions/{sid}", _token(page))
+    assert status == 200
+    live = json.loads(body)["live"]
+    assert json.loads(body)["state"] == "running" and live["tick"] > before
+
+
+def test_dashboard_is_for_admins_only(page: Page, server: str):
+    _start_session(page, server)
+    page.goto(server + "/#/admin")
+    expect(page.locator("#forbidden")).to_be_visible()
+    assert page.locator("#sessions-table").count() == 0
+    status, _ = _api(server, "/api/admin/stats", _token(page))
+    assert status == 403
+
+    page.evaluate("localStorage.clear()")
+    page.goto(server + "/#/")
+    page.fill("#username", ADMIN[0])
+    page.fill("#password", ADMIN[1])
+    page.click("#login")
+    expect(page.locator("#nav-admin")).to_be_visible()
+    page.click("#nav-admin")
+    table = page.locator("#sessions-table")
+    expect(table).to_be_visible()
+    expect(table.locator("tbody tr").first).to_be_visible()
+    expect(page.locator("#demonstrators-table")).to_contain_text("guest-")
+    if SHOTS:
+        page.screenshot(path=str(Path(SHOTS) / "dashboard.png"), full_page=True)
