@@ -1,0 +1,278 @@
+"""Human-Gated tutelage (thesis §3.2.2, §5.4): a scripted gate switches the HCC on and off.
+
+The learner is trained online through the headless :class:`~backend.loop.dogged.DoggedLoop`
+with a :class:`~backend.loop.demonstrator.HumanGatedController` around the task's HCC. A
+scripted :class:`ConfidenceGate` stands in for the person at the switch: it turns the HCC on
+when the learner's confidence drops below ``on_below`` (the learner does not know this
+situation) and off again once the confidence has stayed at or above ``off_above`` for
+``hold`` ticks (the person is satisfied and lets the robot act). While it is off the learner
+acts on its own (or the default controller, below τ) and nothing is learned.
+
+Training runs in rounds: one episode from each field-test location per round (placement
+noise under a tutelage seed distinct from every evaluation seed), each ending on success or
+after ``episode_ticks``. It stops after the first round in which the HCC demonstrated on
+fewer than ``stop_share`` of the ticks, or after ``max_rounds``. Reported: demonstration
+ticks used (the thesis' "4000 datapoints, or only 2 minutes of interaction" for the goalie),
+ticks in total, gate switches.
+
+``python -m backend.study.train_hgc --task ugs|mgs|goalie --learner sogp|roger|lwpr
+[--seed S] [--locations 1,2,..] [--rounds N] [--episode-ticks T] [--evaluate] [--json]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from backend.learners.base import Learner
+from backend.loop.demonstrator import HumanGatedController
+from backend.loop.dogged import DoggedLoop
+from backend.sim.aibo import AiboSoccer
+from backend.sim.controllers import make_controller
+from backend.sim.controllers.shooter import Shooter
+from backend.sim.field_test import (
+    FIELD_TEST_CONFIG,
+    GOALIE_TEST_CONFIG,
+    REST_SPEED,
+    REST_TICKS,
+    goalie_start,
+    load_locations,
+    trial_seed,
+)
+from backend.study.tasks import LEARNERS, TASKS, get_task
+from backend.study.train_batch import _locations, learner_facts, make_learner
+
+HGC_SEED_OFFSET = 3000
+"""Tutelage episodes for evaluation seed ``s`` use seed ``s + 3000``."""
+
+
+@dataclass
+class ConfidenceGate:
+    """The scripted person at the HGC switch (hysteresis on the learner's confidence).
+
+    Parameters
+    ----------
+    on_below
+        Switch the HCC on when the learner's confidence falls below this.
+    off_above
+        Switch it off once the confidence has been at least this for ``hold`` ticks.
+    hold
+        Ticks of high confidence needed before letting the learner act.
+    """
+
+    on_below: float = 0.5
+    off_above: float = 0.9
+    hold: int = 30
+    _streak: int = field(default=0, init=False)
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.on_below <= self.off_above <= 1.0):
+            raise ValueError("need 0 <= on_below <= off_above <= 1")
+        if self.hold < 1:
+            raise ValueError("hold must be >= 1")
+
+    def reset(self) -> None:
+        self._streak = 0
+
+    def want_on(self, enabled: bool, confidence: float) -> bool:
+        """Whether the HCC should be on for this tick, given its state and the confidence."""
+        c = confidence if math.isfinite(confidence) else 0.0
+        self._streak = self._streak + 1 if c >= self.off_above else 0
+        if enabled:
+            return self._streak < self.hold
+        return c < self.on_below
+
+
+@dataclass
+class HGCResult:
+    """What tutelage produced and cost."""
+
+    task: str
+    kind: str
+    seed: int
+    learner: Learner
+    rounds: list[dict[str, int]]
+    seconds: float
+
+    @property
+    def demonstration_ticks(self) -> int:
+        return sum(r["demonstration_ticks"] for r in self.rounds)
+
+    @property
+    def ticks(self) -> int:
+        return sum(r["ticks"] for r in self.rounds)
+
+    def summary(self) -> dict[str, Any]:
+        d: dict[str, Any] = {
+            "protocol": "hgc",
+            "task": self.task,
+            "learner": self.kind,
+            "seed": self.seed,
+            "demonstration_ticks": self.demonstration_ticks,
+            "ticks": self.ticks,
+            "demonstration_seconds": round(self.demonstration_ticks / 30, 1),
+            "rounds": self.rounds,
+            "seconds": round(self.seconds, 1),
+        }
+        d.update(learner_facts(self.learner))
+        return d
+
+
+def _episode(
+    loop: DoggedLoop,
+    gate: ConfidenceGate,
+    hgc: HumanGatedController,
+    task: str,
+    start: Any,
+    seed: int,
+    max_ticks: int,
+) -> dict[str, int]:
+    """One tutelage episode; returns its tick counts and whether it succeeded."""
+    env = loop.platform
+    assert isinstance(env, AiboSoccer)
+    loop.reset(seed=seed, start=start)
+    gate.reset()
+    hgc.set_enabled(False)
+    shooter = Shooter() if task == "goalie" else None
+    shot, rest = False, 0
+    demo = switches = 0
+    success = 0
+    for _ in range(max_ticks):
+        pred = loop.predict()
+        on = gate.want_on(hgc.enabled, pred.confidence)
+        if on != hgc.enabled:
+            hgc.set_enabled(on)
+            switches += 1
+        if shooter is not None:
+            env.set_other_action(shooter.act(env.other_perception()))
+        decision = loop.decide(pred)
+        demo += loop.learn(decision)
+        sample = loop.apply(decision)
+        events = sample.info.get("events", ())
+        if "goal" in events:
+            success = int(task == "score")
+            break
+        if shooter is None:
+            continue
+        shot = shot or "other_kick_hit" in events
+        if shot:
+            b = env.true_state()["ball"]
+            rest = rest + 1 if math.hypot(b["vx"], b["vy"]) < REST_SPEED else 0
+            if rest >= REST_TICKS:
+                success = 1
+                break
+    else:
+        success = int(shooter is not None and shot)
+    return {"demonstration_ticks": demo, "switches": switches, "success": success}
+
+
+def train_hgc(
+    task: str,
+    kind: str,
+    seed: int = 0,
+    *,
+    locations: Sequence[int] | None = None,
+    max_rounds: int = 4,
+    episode_ticks: int = 1800,
+    stop_share: float = 0.05,
+    gate: ConfidenceGate | None = None,
+) -> HGCResult:
+    """Tutelage of a fresh learner by the task's HCC through a scripted gate."""
+    t = get_task(task)
+    if max_rounds < 1 or episode_ticks < 1:
+        raise ValueError("max_rounds and episode_ticks must be >= 1")
+    locs = load_locations()
+    by_index = {loc.index: loc for loc in locs}
+    chosen = list(by_index) if locations is None else list(locations)
+    unknown = [i for i in chosen if i not in by_index]
+    if unknown or not chosen:
+        raise ValueError(f"unknown locations {unknown}; known 1..{len(locs)}")
+    config = GOALIE_TEST_CONFIG if t.field_task == "goalie" else FIELD_TEST_CONFIG
+    env = AiboSoccer(config)
+    learner = make_learner(task, kind, seed)
+    hgc = HumanGatedController(make_controller(t.controller))
+    loop = DoggedLoop(env, learner, hgc)
+    gate = gate or ConfidenceGate()
+    rounds: list[dict[str, int]] = []
+    t0 = time.perf_counter()
+    for r in range(max_rounds):
+        tally = {"round": r + 1, "ticks": 0, "demonstration_ticks": 0, "switches": 0, "wins": 0}
+        for i in chosen:
+            loc = by_index[i]
+            start = goalie_start(loc) if t.field_task == "goalie" else loc.start
+            f0 = loop.frame
+            ep = _episode(
+                loop,
+                gate,
+                hgc,
+                t.field_task,
+                start,
+                trial_seed(seed + HGC_SEED_OFFSET, i, r),
+                episode_ticks,
+            )
+            tally["ticks"] += loop.frame - f0
+            tally["demonstration_ticks"] += ep["demonstration_ticks"]
+            tally["switches"] += ep["switches"]
+            tally["wins"] += ep["success"]
+        rounds.append(tally)
+        if tally["demonstration_ticks"] < stop_share * tally["ticks"]:
+            break
+    return HGCResult(task, kind, seed, learner, rounds, time.perf_counter() - t0)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m backend.study.train_hgc", description=__doc__)
+    ap.add_argument("--task", required=True, choices=sorted(TASKS))
+    ap.add_argument("--learner", required=True, choices=list(LEARNERS))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--locations", type=_locations, default=None, help="e.g. 1,2,5 (default all)")
+    ap.add_argument("--rounds", type=int, default=4, help="at most this many rounds")
+    ap.add_argument("--episode-ticks", type=int, default=1800, help="ticks per episode at most")
+    ap.add_argument("--save", default=None, help="write the trained learner to this .npz")
+    ap.add_argument("--evaluate", action="store_true", help="then run the field test")
+    ap.add_argument("--trials", type=int, default=None, help="trials per location (evaluate)")
+    ap.add_argument("--json", action="store_true", help="print one JSON object last")
+    args = ap.parse_args(argv)
+    try:
+        res = train_hgc(
+            args.task,
+            args.learner,
+            args.seed,
+            locations=args.locations,
+            max_rounds=args.rounds,
+            episode_ticks=args.episode_ticks,
+        )
+    except ValueError as exc:
+        ap.error(str(exc))
+    out = res.summary()
+    for r in res.rounds:
+        print(
+            f"round {r['round']}: {r['demonstration_ticks']}/{r['ticks']} ticks demonstrated, "
+            f"{r['switches']} switches, {r['wins']} successes"
+        )
+    print(
+        f"{args.learner} on {args.task}: {res.demonstration_ticks} demonstration ticks "
+        f"({res.demonstration_ticks / 30:.0f} s) of {res.ticks}, {res.seconds:.1f} s wall"
+    )
+    if args.save:
+        res.learner.save(args.save)
+        out["saved"] = args.save
+    if args.evaluate:
+        from backend.study.evaluate_policy import field_test_policy
+
+        ft = field_test_policy(res.learner, args.task, args.seed, args.trials, args.locations)
+        print(ft.table())
+        out["success_rate"] = ft.success_rate
+        out["per_location"] = [r.successes for r in ft.per_location]
+    if args.json:
+        print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
