@@ -1,0 +1,79 @@
+"""Admin: field evaluations of saved policies (start, poll progress, read the table)."""
+
+from __future__ import annotations
+
+import threading
+from typing import Any
+
+from fastapi import APIRouter, HTTPException, Request, status
+from pydantic import BaseModel, ConfigDict, Field
+
+from backend.api.deps import AdminUser, SessionDep
+from backend.api.evaluations import EvaluationRunner
+from backend.storage.models import Policy
+
+router = APIRouter(prefix="/api/admin/evaluations", tags=["admin"])
+_runner_lock = threading.Lock()
+
+
+def _runner(request: Request) -> EvaluationRunner:
+    with _runner_lock:
+        runner = getattr(request.app.state, "evaluations", None)
+        if runner is None:
+            runner = request.app.state.evaluations = EvaluationRunner()
+        return runner
+
+
+class EvaluationCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    policy_id: int
+    task: str | None = Field(
+        None, pattern="^(score|goalie)$", description="default: from the policy's session task"
+    )
+    trials_per_location: int = Field(1, ge=1, le=5)
+    locations: list[int] | None = Field(None, min_length=1, max_length=13)
+    max_ticks: int = Field(900, ge=1, le=4500, description="per trial (30 Hz)")
+    seed: int = Field(0, ge=0, lt=2**31)
+
+
+@router.post("", status_code=status.HTTP_202_ACCEPTED)
+def start_evaluation(
+    body: EvaluationCreate, request: Request, _: AdminUser, db: SessionDep
+) -> dict[str, Any]:
+    policy = db.get(Policy, body.policy_id)
+    if policy is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "no such policy")
+    task = body.task
+    if task is None:
+        task = "goalie" if (policy.meta or {}).get("task") == "goalie" else "score"
+    if body.locations is not None and not all(1 <= i <= 13 for i in body.locations):
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, "locations are 1..13")
+    try:
+        job = _runner(request).start(
+            policy.id,
+            policy.snapshot,
+            task,
+            trials_per_location=body.trials_per_location,
+            locations=body.locations,
+            max_ticks=body.max_ticks,
+            seed=body.seed,
+        )
+    except ValueError as exc:
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
+    except RuntimeError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    return job.to_dict()
+
+
+@router.get("")
+def list_evaluations(request: Request, _: AdminUser) -> list[dict[str, Any]]:
+    return _runner(request).list()
+
+
+@router.get("/{job_id}")
+def get_evaluation(job_id: int, request: Request, _: AdminUser) -> dict[str, Any]:
+    job = _runner(request).get(job_id)
+    if job is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "no such evaluation")
+    return job
