@@ -263,13 +263,33 @@ def test_server_dropping_the_socket_is_reconnected_and_the_session_resumes(page:
     assert json.loads(body)["state"] == "running" and live["tick"] > before
 
 
-def test_dashboard_is_for_admins_only(page: Page, server: str):
-    _start_session(page, server)
+def _post(base: str, path: str, token: str, body: dict[str, Any]) -> tuple[int, Any]:
+    req = urllib.request.Request(
+        base + path,
+        data=json.dumps(body).encode(),
+        headers={"Authorization": f"Bearer {token}", "Content-Type": "application/json"},
+    )
+    try:
+        with urllib.request.urlopen(req, timeout=30) as r:
+            return r.status, json.loads(r.read())
+    except urllib.error.HTTPError as e:
+        return e.code, e.read()
+
+
+def test_dashboard_is_admin_only_and_runs_an_evaluation(page: Page, server: str):
+    sid = _start_session(page, server)
+    page.keyboard.down("w")
+    _sent_after(page, page.evaluate("window.__rgame.actionsSent") + 20)
+    page.keyboard.up("w")
+    guest_token = _token(page)
+    status, pol = _post(server, "/api/policies", guest_token, {"session_id": sid, "name": "walker"})
+    assert status == 201, pol
+
     page.goto(server + "/#/admin")
     expect(page.locator("#forbidden")).to_be_visible()
     assert page.locator("#sessions-table").count() == 0
-    status, _ = _api(server, "/api/admin/stats", _token(page))
-    assert status == 403
+    assert _api(server, "/api/admin/stats", guest_token)[0] == 403
+    assert _post(server, "/api/admin/evaluations", guest_token, {"policy_id": pol["id"]})[0] == 403
 
     page.evaluate("localStorage.clear()")
     page.goto(server + "/#/")
@@ -278,9 +298,23 @@ def test_dashboard_is_for_admins_only(page: Page, server: str):
     page.click("#login")
     expect(page.locator("#nav-admin")).to_be_visible()
     page.click("#nav-admin")
-    table = page.locator("#sessions-table")
-    expect(table).to_be_visible()
-    expect(table.locator("tbody tr").first).to_be_visible()
+    expect(page.locator("#sessions-table tbody tr").first).to_be_visible()
     expect(page.locator("#demonstrators-table")).to_contain_text("guest-")
+    page.click(f"[data-session='{sid}']")
+    expect(page.locator("#session-learner-table")).to_contain_text("points_seen")
+    page.click(f"[data-policy='{pol['id']}']")
+    expect(page.locator("#internals-table")).to_contain_text("points_seen")
+
+    page.select_option("#eval-policy", str(pol["id"]))
+    page.fill("#eval-locations", "1, 7")
+    page.fill("#eval-ticks", "30")
+    page.click("#eval-start")
+    expect(page.locator("#eval-state")).to_have_attribute("data-state", "done", timeout=60_000)
+    assert page.locator("#eval-progress").evaluate("p => p.value") == 1
+    rows = page.locator("#eval-table tbody tr")
+    expect(rows).to_have_count(2)
+    expect(rows.nth(0).locator("td").first).to_have_text("1")
+    expect(rows.nth(1).locator("td").first).to_have_text("7")
+    expect(rows.nth(1).locator("td").nth(2)).to_have_text("0/1")  # 30 ticks: no goal
     if SHOTS:
         page.screenshot(path=str(Path(SHOTS) / "dashboard.png"), full_page=True)

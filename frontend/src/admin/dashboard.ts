@@ -1,9 +1,11 @@
 // Admin dashboard: live sessions, demonstrators with sample counts and lag, policies and
-// their learner internals. The server refuses these routes to non-admins (403); the page
-// refuses to render for them too.
+// their learner internals, a session's plots, exports, and field evaluations of a policy.
+// The server refuses these routes to non-admins (403); the page refuses to render too.
 
-import { api, loadAuth, ApiError } from "../net/api.ts";
+import { api, download, fetchText, loadAuth, ApiError } from "../net/api.ts";
+import { lineChart, shareBar } from "../ui/chart.ts";
 import { el } from "../ui/dom.ts";
+import { parseCsv, summarise } from "./samples.ts";
 
 interface SessionRow {
   id: string;
@@ -12,7 +14,6 @@ interface SessionRow {
   learner_kind: string;
   state: string;
   user_id: number | null;
-  created_at: string | null;
   live: Record<string, unknown> | null;
 }
 
@@ -32,6 +33,27 @@ interface PolicyRow {
   size_bytes: number;
 }
 
+interface LocationRow {
+  location: number;
+  name: string;
+  successes: number;
+  trials: number;
+}
+
+interface EvaluationJob {
+  id: number;
+  policy_id: number;
+  task: string;
+  state: string;
+  done: number;
+  total: number;
+  progress: number;
+  error: string | null;
+  result: { success_rate: number; successes: number; attempts: number; per_location: LocationRow[] } | null;
+}
+
+const COLOURS = { demonstrator: "#66bb6a", learner: "#4fc3f7", default: "#ffb74d" };
+
 function table(id: string, head: string[], rows: (string | number | Node)[][]): HTMLTableElement {
   return el("table", { id, class: "data" },
     el("thead", {}, el("tr", {}, ...head.map((h) => el("th", { scope: "col" }, h)))),
@@ -42,8 +64,22 @@ function table(id: string, head: string[], rows: (string | number | Node)[][]): 
 function fmt(v: unknown): string {
   if (typeof v === "number") return Number.isInteger(v) ? String(v) : v.toFixed(3);
   if (v === null || v === undefined) return "—";
+  if (Array.isArray(v)) {
+    const nums = v.filter((x): x is number => typeof x === "number");
+    if (nums.length === v.length && v.length > 6) {
+      const sum = nums.reduce((a, b) => a + b, 0);
+      return `${v.length} values, sum ${fmt(sum)}, max ${fmt(Math.max(...nums))}`;
+    }
+    return v.map(fmt).join(", ");
+  }
   if (typeof v === "object") return JSON.stringify(v).slice(0, 120);
   return String(v);
+}
+
+function button(label: string, attrs: Record<string, string>, onClick: () => void): HTMLButtonElement {
+  const b = el("button", { type: "button", ...attrs }, label);
+  b.addEventListener("click", onClick);
+  return b;
 }
 
 export async function mountDashboard(root: HTMLElement): Promise<() => void> {
@@ -53,26 +89,144 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
       el("h2", {}, "Admins only"), el("p", {}, "The dashboard is for researchers with the admin role.")));
     return () => undefined;
   }
-  const stats = el("div", { id: "stats", class: "stats" });
-  const sessions = el("div", { id: "sessions" });
-  const users = el("div", { id: "demonstrators" });
-  const policies = el("div", { id: "policies" });
-  const internals = el("div", { id: "policy-internals" });
+  const timers: ReturnType<typeof setInterval>[] = [];
   const status = el("p", { role: "status", id: "dash-status" });
+  const report = (e: unknown): void => {
+    status.textContent = e instanceof ApiError ? `${e.status}: ${e.message}` : String(e);
+  };
+  const stats = el("div", { id: "stats", class: "stats" });
+  const sessions = el("div", { id: "sessions", class: "scroll" });
+  const users = el("div", { id: "demonstrators", class: "scroll" });
+  const policies = el("div", { id: "policies", class: "scroll" });
+  const inspect = el("div", { id: "session-inspect" });
+  const internals = el("div", { id: "policy-internals" });
+
+  // --- evaluation form -------------------------------------------------------------
+  const evalPolicy = el("select", { id: "eval-policy", "aria-label": "policy to evaluate" });
+  const evalTask = el("select", { id: "eval-task" }, el("option", { value: "" }, "task of its session"),
+    el("option", { value: "score" }, "score"), el("option", { value: "goalie" }, "goalie"));
+  const evalTrials = el("input", { id: "eval-trials", type: "number", min: "1", max: "5", value: "1" });
+  const evalTicks = el("input", { id: "eval-ticks", type: "number", min: "1", max: "4500", value: "900" });
+  const evalLocations = el("input", { id: "eval-locations", placeholder: "all (1–13), or e.g. 1,5,9" });
+  const evalProgress = el("progress", { id: "eval-progress", max: "1", value: "0" });
+  const evalState = el("output", { id: "eval-state" }, "idle");
+  const evalResult = el("div", { id: "eval-result", class: "scroll" });
+  const evalStart = button("Start evaluation", { id: "eval-start", class: "primary" }, () => void startEvaluation());
+  const evaluation = el("form", { class: "card wide", id: "evaluation", "aria-label": "field evaluation" },
+    el("h3", {}, "Field evaluation"),
+    el("label", { for: "eval-policy" }, "Policy"), evalPolicy,
+    el("label", { for: "eval-task" }, "Task"), evalTask,
+    el("label", { for: "eval-trials" }, "Trials per location"), evalTrials,
+    el("label", { for: "eval-ticks" }, "Max ticks per trial"), evalTicks,
+    el("label", { for: "eval-locations" }, "Locations"), evalLocations,
+    el("div", { class: "row" }, evalStart, evalProgress, evalState),
+    evalResult,
+  );
+  evaluation.addEventListener("submit", (e) => e.preventDefault());
+
   root.replaceChildren(
     el("section", { class: "dashboard" },
       el("h2", {}, "Dashboard"), stats, status,
-      el("h3", {}, "Sessions"), sessions,
+      el("h3", {}, "Sessions"), sessions, inspect,
       el("h3", {}, "Demonstrators"), users,
       el("h3", {}, "Policies"), policies, internals,
+      evaluation,
     ),
   );
 
+  async function startEvaluation(): Promise<void> {
+    const locs = evalLocations.value.trim();
+    const body: Record<string, unknown> = {
+      policy_id: Number(evalPolicy.value),
+      trials_per_location: Number(evalTrials.value),
+      max_ticks: Number(evalTicks.value),
+    };
+    if (evalTask.value !== "") body.task = evalTask.value;
+    if (locs !== "") body.locations = locs.split(/[\s,]+/).filter((s) => s !== "").map(Number);
+    try {
+      evalStart.setAttribute("disabled", "");
+      const job = await api<EvaluationJob>("/api/admin/evaluations", { method: "POST", body: JSON.stringify(body) });
+      showJob(job);
+      const poll = setInterval(() => {
+        void api<EvaluationJob>(`/api/admin/evaluations/${job.id}`).then((j) => {
+          showJob(j);
+          if (j.state !== "running") {
+            clearInterval(poll);
+            evalStart.removeAttribute("disabled");
+          }
+        }, report);
+      }, 400);
+      timers.push(poll);
+    } catch (e) {
+      evalStart.removeAttribute("disabled");
+      report(e);
+    }
+  }
+
+  function showJob(j: EvaluationJob): void {
+    evalProgress.value = j.progress;
+    evalState.textContent = `${j.state}: ${j.done}/${j.total}${j.error !== null ? ` — ${j.error}` : ""}`;
+    evalState.dataset.state = j.state;
+    if (j.result !== null) {
+      const r = j.result;
+      evalResult.replaceChildren(
+        el("p", {}, `Policy ${j.policy_id}, ${j.task}: ${r.successes}/${r.attempts} (${Math.round(100 * r.success_rate)}%)`),
+        table("eval-table", ["location", "name", "successes"],
+          r.per_location.map((l) => [l.location, l.name, `${l.successes}/${l.trials}`])),
+      );
+    }
+  }
+
+  const experts: { t: number; points: number; experts: number }[] = [];
+  let inspected: string | null = null;
+  const showSession = async (sid: string): Promise<void> => {
+    if (inspected !== sid) experts.length = 0;
+    inspected = sid;
+    const conf = el("canvas", { id: "plot-confidence", width: "480", height: "140", "aria-label": "learner confidence over time" });
+    const share = el("canvas", { id: "plot-share", width: "480", height: "28", "aria-label": "share of control by source" });
+    const exp = el("canvas", { id: "plot-experts", width: "480", height: "140", "aria-label": "experts and points over time" });
+    const live = el("div", { id: "session-learner" });
+    inspect.replaceChildren(el("h4", {}, `Session ${sid}`),
+      el("div", { class: "row" },
+        button("CSV", { "data-export": "csv" }, () => void download(`/api/sessions/${sid}/samples.csv`, `${sid}.csv`).catch(report)),
+        button("Parquet", { "data-export": "parquet" }, () => void download(`/api/sessions/${sid}/samples.parquet`, `${sid}.parquet`).catch(report)),
+        button("LeRobot", { "data-export": "lerobot" }, () => void download(`/api/sessions/${sid}/lerobot.zip`, `${sid}-lerobot.zip`).catch(report))),
+      el("p", {}, "Learner confidence over time"), conf,
+      el("p", {}, "Share of control"), share,
+      el("p", {}, "Experts / basis vectors over time (live)"), exp, live);
+    try {
+      await api(`/api/sessions/${sid}/lag`); // flushes the writer so the CSV is current
+      const s = summarise(parseCsv(await fetchText(`/api/sessions/${sid}/samples.csv`)));
+      lineChart(conf, [{ label: "learner confidence", colour: COLOURS.learner, xs: s.ticks, ys: s.learnerConfidence }], 1);
+      shareBar(share, (["demonstrator", "learner", "default"] as const).map((k) => ({ label: k, colour: COLOURS[k], value: s.share[k] ?? 0 })));
+    } catch (e) {
+      report(e);
+    }
+    try {
+      const li = await api<Record<string, unknown>>(`/api/sessions/${sid}/learner`);
+      const ex = li.experts_per_particle;
+      const bv = li.basis_vectors;
+      // ROGER: experts of the busiest particle; SOGP: its basis vectors (a count).
+      const count = Array.isArray(ex) ? Math.max(...(ex as number[])) : Array.isArray(bv) ? bv.length : Number(bv ?? 0);
+      experts.push({ t: Date.now() / 1000, points: Number(li.points_seen ?? 0), experts: count });
+      lineChart(exp, [
+        { label: Array.isArray(ex) ? "experts (max per particle)" : "basis vectors", colour: "#ce93d8", xs: experts.map((e) => e.t - experts[0].t), ys: experts.map((e) => e.experts) },
+      ]);
+      live.replaceChildren(table("session-learner-table", ["figure", "value"], Object.entries(li).map(([k, v]) => [k, fmt(v)])));
+    } catch (e) {
+      live.replaceChildren(el("p", {}, `learner: ${e instanceof ApiError ? e.message : String(e)}`));
+    }
+  };
+
   const showPolicy = async (id: number): Promise<void> => {
-    const p = await api<Record<string, unknown>>(`/api/policies/${id}`);
-    const inside = (p.internals ?? {}) as Record<string, unknown>;
-    internals.replaceChildren(el("h4", {}, `Policy ${id} internals`),
-      table("internals-table", ["figure", "value"], Object.entries(inside).map(([k, v]) => [k, fmt(v)])));
+    try {
+      const p = await api<Record<string, unknown>>(`/api/policies/${id}`);
+      const inside = (p.internals ?? {}) as Record<string, unknown>;
+      internals.replaceChildren(el("h4", {}, `Policy ${id} internals`),
+        table("internals-table", ["figure", "value"], Object.entries(inside).map(([k, v]) => [k, fmt(v)])));
+    } catch (e) {
+      report(e);
+    }
   };
 
   const refresh = async (): Promise<void> => {
@@ -84,32 +238,38 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
         api<PolicyRow[]>("/api/policies"),
       ]);
       stats.replaceChildren(...Object.entries(st).map(([k, v]) => el("span", { class: "stat" }, el("b", {}, fmt(v)), ` ${k.replace(/_/g, " ")}`)));
-      sessions.replaceChildren(table("sessions-table", ["id", "user", "task", "demonstrator", "learner", "state", "tick", "clients", "actions", "late", "export"],
+      sessions.replaceChildren(table("sessions-table", ["id", "user", "task", "demonstrator", "learner", "state", "tick", "clients", "actions", "late", ""],
         ss.map((s) => [
-          s.id, fmt(s.user_id), fmt(s.task), s.demonstrator, s.learner_kind, s.state,
+          s.id.slice(0, 12), fmt(s.user_id), fmt(s.task), s.demonstrator, s.learner_kind, s.state,
           fmt(s.live?.tick), fmt(s.live?.clients), fmt(s.live?.actions_received), fmt(s.live?.late_actions),
-          el("span", { class: "row" },
-            el("a", { href: `/api/sessions/${s.id}/samples.csv`, "data-export": "csv" }, "CSV"),
-            el("a", { href: `/api/sessions/${s.id}/samples.parquet`, "data-export": "parquet" }, "Parquet"),
-            el("a", { href: `/api/sessions/${s.id}/lerobot.zip`, "data-export": "lerobot" }, "LeRobot")),
+          button("inspect", { "data-session": s.id }, () => void showSession(s.id)),
         ])));
       const demonstrators = us.filter((u) => u.role !== "admin").slice(0, 30);
       const lags = await Promise.all(demonstrators.map((u) =>
         api<Record<string, unknown>>(`/api/admin/users/${u.id}/lag`).catch(() => ({}) as Record<string, unknown>)));
-      users.replaceChildren(table("demonstrators-table", ["user", "kind", "samples", "late", "lag p50", "lag p95"],
-        demonstrators.map((u, i) => [u.username, u.kind, fmt(lags[i].n), fmt(lags[i].late), fmt(lags[i].p50), fmt(lags[i].p95)])));
-      policies.replaceChildren(table("policies-table", ["id", "name", "kind", "points seen", "session", "size", ""],
-        ps.map((p) => {
-          const b = el("button", { type: "button" }, "internals");
-          b.addEventListener("click", () => void showPolicy(p.id));
-          return [p.id, fmt(p.name), p.kind, p.points_seen, fmt(p.session_id), `${Math.round(p.size_bytes / 1024)} kB`, b];
+      users.replaceChildren(table("demonstrators-table", ["user", "kind", "actions logged", "late", "late %", "lag p50", "lag p95"],
+        demonstrators.map((u, i) => {
+          const n = Number(lags[i].n ?? 0);
+          const late = Number(lags[i].late ?? 0);
+          return [u.username, u.kind, fmt(lags[i].n), fmt(lags[i].late), n > 0 ? `${Math.round((100 * late) / n)}%` : "—", fmt(lags[i].p50), fmt(lags[i].p95)];
         })));
+      policies.replaceChildren(table("policies-table", ["id", "name", "kind", "points seen", "session", "size", ""],
+        ps.map((p) => [p.id, fmt(p.name), p.kind, p.points_seen, fmt(p.session_id?.slice(0, 12)), `${Math.round(p.size_bytes / 1024)} kB`,
+          button("internals", { "data-policy": String(p.id) }, () => void showPolicy(p.id))])));
+      const chosen = evalPolicy.value;
+      evalPolicy.replaceChildren(...ps.map((p) => el("option", { value: String(p.id) }, `${p.id} · ${p.name ?? p.kind} (${p.points_seen} points)`)));
+      if (ps.some((p) => String(p.id) === chosen)) evalPolicy.value = chosen;
+      if (ps.length === 0) evalStart.setAttribute("disabled", "");
+      else if (evalState.dataset.state !== "running") evalStart.removeAttribute("disabled");
       status.textContent = `updated ${new Date().toLocaleTimeString()}`;
     } catch (e) {
-      status.textContent = e instanceof ApiError ? `${e.status}: ${e.message}` : String(e);
+      report(e);
     }
   };
   await refresh();
-  const timer = setInterval(() => void refresh(), 3000);
-  return () => clearInterval(timer);
+  timers.push(setInterval(() => void refresh(), 4000));
+  timers.push(setInterval(() => {
+    if (inspected !== null) void showSession(inspected);
+  }, 4000));
+  return () => timers.forEach((t) => clearInterval(t));
 }

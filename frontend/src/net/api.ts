@@ -82,3 +82,25 @@ export function wsUrl(path: string): string {
   const proto = location.protocol === "https:" ? "wss:" : "ws:";
   return `${proto}//${location.host}${path}`;
 }
+
+/** Download an authorised file (bearer header, so a plain link would not do). */
+export async function download(path: string, filename: string): Promise<void> {
+  const auth = loadAuth();
+  const r = await fetch(path, { headers: auth === null ? {} : { Authorization: `Bearer ${auth.token}` } });
+  if (!r.ok) throw new ApiError(r.status, r.statusText);
+  const url = URL.createObjectURL(await r.blob());
+  const a = document.createElement("a");
+  a.href = url;
+  a.download = filename;
+  document.body.append(a);
+  a.click();
+  a.remove();
+  setTimeout(() => URL.revokeObjectURL(url), 10_000);
+}
+
+export async function fetchText(path: string): Promise<string> {
+  const auth = loadAuth();
+  const r = await fetch(path, { headers: auth === null ? {} : { Authorization: `Bearer ${auth.token}` } });
+  if (!r.ok) throw new ApiError(r.status, r.statusText);
+  return r.text();
+}
