@@ -24,3 +24,20 @@ describe("sample summaries", () => {
     expect(parseCsv("")).toEqual([]);
   });
 });
+
+describe("replay", () => {
+  it("rebuilds perception and applied action vectors of every logged tick in column order", async () => {
+    const { replayTicks } = await import("../src/admin/replay.ts");
+    const csv = [
+      "tick,episode,source,perception.a,perception.b,demonstrator_action.u,action.u,action.v",
+      "0,0,default,0.5,-2,,0,0",
+      "1,0,demonstrator,0.25,1,0.3,0.3,-1",
+    ].join("\n");
+    const t = replayTicks(parseCsv(csv));
+    expect(t).toEqual([
+      { tick: 0, episode: 0, source: "default", perception: [0.5, -2], action: [0, 0] },
+      { tick: 1, episode: 0, source: "demonstrator", perception: [0.25, 1], action: [0.3, -1] },
+    ]);
+    expect(replayTicks([])).toEqual([]);
+  });
+});

@@ -5,6 +5,7 @@
 import { api, download, fetchText, loadAuth, ApiError } from "../net/api.ts";
 import { lineChart, shareBar } from "../ui/chart.ts";
 import { el } from "../ui/dom.ts";
+import { mountReplay, replayTicks } from "./replay.ts";
 import { parseCsv, summarise } from "./samples.ts";
 
 interface SessionRow {
@@ -100,6 +101,7 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
   const policies = el("div", { id: "policies", class: "scroll" });
   const inspect = el("div", { id: "session-inspect" });
   const internals = el("div", { id: "policy-internals" });
+  const replay = el("div", { id: "replay" });
 
   // --- evaluation form -------------------------------------------------------------
   const evalPolicy = el("select", { id: "eval-policy", "aria-label": "policy to evaluate" });
@@ -127,7 +129,7 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
   root.replaceChildren(
     el("section", { class: "dashboard" },
       el("h2", {}, "Dashboard"), stats, status,
-      el("h3", {}, "Sessions"), sessions, inspect,
+      el("h3", {}, "Sessions"), sessions, inspect, replay,
       el("h3", {}, "Demonstrators"), users,
       el("h3", {}, "Policies"), policies, internals,
       evaluation,
@@ -190,7 +192,8 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
       el("div", { class: "row" },
         button("CSV", { "data-export": "csv" }, () => void download(`/api/sessions/${sid}/samples.csv`, `${sid}.csv`).catch(report)),
         button("Parquet", { "data-export": "parquet" }, () => void download(`/api/sessions/${sid}/samples.parquet`, `${sid}.parquet`).catch(report)),
-        button("LeRobot", { "data-export": "lerobot" }, () => void download(`/api/sessions/${sid}/lerobot.zip`, `${sid}-lerobot.zip`).catch(report))),
+        button("LeRobot", { "data-export": "lerobot" }, () => void download(`/api/sessions/${sid}/lerobot.zip`, `${sid}-lerobot.zip`).catch(report)),
+        button("Replay", { id: "replay-open" }, () => void openReplay(sid))),
       el("p", {}, "Learner confidence over time"), conf,
       el("p", {}, "Share of control"), share,
       el("p", {}, "Experts / basis vectors over time (live)"), exp, live);
@@ -215,6 +218,19 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
       live.replaceChildren(table("session-learner-table", ["figure", "value"], Object.entries(li).map(([k, v]) => [k, fmt(v)])));
     } catch (e) {
       live.replaceChildren(el("p", {}, `learner: ${e instanceof ApiError ? e.message : String(e)}`));
+    }
+  };
+
+  let stopReplay: () => void = () => undefined;
+  const openReplay = async (sid: string): Promise<void> => {
+    stopReplay();
+    inspected = null; // keep the panel still while replaying
+    try {
+      await api(`/api/sessions/${sid}/lag`);
+      const ticks = replayTicks(parseCsv(await fetchText(`/api/sessions/${sid}/samples.csv`)));
+      stopReplay = mountReplay(replay, ticks);
+    } catch (e) {
+      report(e);
     }
   };
 
@@ -271,5 +287,8 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
   timers.push(setInterval(() => {
     if (inspected !== null) void showSession(inspected);
   }, 4000));
-  return () => timers.forEach((t) => clearInterval(t));
+  return () => {
+    stopReplay();
+    timers.forEach((t) => clearInterval(t));
+  };
 }
