@@ -5,8 +5,17 @@ from __future__ import annotations
 from fastapi import APIRouter
 
 from backend.api import ws
-from backend.api.routes import admin, auth, evaluations, policies, samples, sessions, users
+from backend.api.routes import (
+    admin,
+    auth,
+    evaluations,
+    policies,
+    samples,
+    sessions,
+    users,
+    watch,
+)
 
 api_router = APIRouter()
-for module in (auth, users, sessions, samples, policies, admin, evaluations, ws):
+for module in (auth, users, sessions, samples, policies, admin, evaluations, watch, ws):
     api_router.include_router(module.router)

@@ -1,0 +1,111 @@
+"""Watching a saved policy play, for the admin dashboard: a stepped episode in memory.
+
+Each watch holds its own :class:`~backend.sim.aibo.AiboSoccer` on the field-test
+configuration, started from a field-test location, and the policy as a
+:class:`~backend.study.policy.LearnedPolicy`. ``step(n)`` advances ``n`` ticks and returns
+what the robot perceived (the player's view) next to the true-world debug render
+(:func:`backend.sim.render.render_png`), which only admins ever see. At most
+``max_watches`` are kept; starting another forgets the oldest.
+"""
+
+from __future__ import annotations
+
+import base64
+import itertools
+import threading
+from collections import OrderedDict
+from typing import Any
+
+import numpy as np
+
+from backend.sessions.snapshot import learner_from_bytes
+from backend.sim.aibo import AiboSoccer
+from backend.sim.controllers.shooter import Shooter
+from backend.sim.field_test import (
+    FIELD_TEST_CONFIG,
+    GOALIE_TEST_CONFIG,
+    TASKS,
+    goalie_start,
+    load_locations,
+)
+from backend.sim.render import render_png
+from backend.study.policy import LearnedPolicy
+
+
+class Watch:
+    """One episode of a policy from a start location (not thread-safe; the runner locks)."""
+
+    def __init__(self, watch_id: int, policy_id: int, snapshot: bytes, task: str, location: int,
+                 seed: int) -> None:  # fmt: skip
+        if task not in TASKS:
+            raise ValueError(f"task must be one of {TASKS}, got {task!r}")
+        by_index = {loc.index: loc for loc in load_locations()}
+        if location not in by_index:
+            raise ValueError(f"unknown location {location}; known 1..{len(by_index)}")
+        loc = by_index[location]
+        self.id = watch_id
+        self.policy_id = policy_id
+        self.task = task
+        self.location = location
+        self.policy = LearnedPolicy(learner_from_bytes(snapshot), name=f"policy {policy_id}")
+        self.env = AiboSoccer(GOALIE_TEST_CONFIG if task == "goalie" else FIELD_TEST_CONFIG)
+        start = goalie_start(loc) if task == "goalie" else loc.start
+        self.perception = np.asarray(self.env.reset(seed=seed, start=start), dtype=float)
+        self.shooter = Shooter() if task == "goalie" else None
+        self.action = np.zeros(10)
+        self.tick = 0
+        self.events: list[str] = []
+        self.goals = 0
+
+    def step(self, n: int) -> None:
+        for _ in range(n):
+            self.action = np.asarray(self.policy.act(self.perception), dtype=float)
+            if self.shooter is not None:
+                self.env.set_other_action(self.shooter.act(self.env.other_perception()))
+            self.perception = np.asarray(self.env.step(self.action), dtype=float)
+            self.tick += 1
+            self.events = list(self.env.info()["events"])
+            self.goals += "goal" in self.events
+
+    def view(self) -> dict[str, Any]:
+        png = base64.b64encode(render_png(self.env)).decode()
+        return {
+            "id": self.id,
+            "policy_id": self.policy_id,
+            "task": self.task,
+            "location": self.location,
+            "tick": self.tick,
+            "perception": self.perception.tolist(),
+            "action": self.action.tolist(),
+            "confidence": float(self.policy.last_confidence),
+            "events": self.events,
+            "goals": self.goals,
+            "world_png": f"data:image/png;base64,{png}",
+        }
+
+
+class WatchRunner:
+    """The admin's open watches, newest last (thread-safe)."""
+
+    def __init__(self, max_watches: int = 4) -> None:
+        self.max_watches = max_watches
+        self._watches: OrderedDict[int, Watch] = OrderedDict()
+        self._ids = itertools.count(1)
+        self._lock = threading.Lock()
+
+    def start(self, policy_id: int, snapshot: bytes, task: str, location: int,
+              seed: int) -> dict[str, Any]:  # fmt: skip
+        w = Watch(next(self._ids), policy_id, snapshot, task, location, seed)
+        with self._lock:
+            self._watches[w.id] = w
+            while len(self._watches) > self.max_watches:
+                self._watches.popitem(last=False)
+            return w.view()
+
+    def step(self, watch_id: int, n: int) -> dict[str, Any] | None:
+        with self._lock:
+            w = self._watches.get(watch_id)
+            if w is None:
+                return None
+            w.step(n)
+            return w.view()
