@@ -302,8 +302,18 @@ def test_dashboard_is_admin_only_and_runs_an_evaluation(page: Page, server: str)
     expect(page.locator("#demonstrators-table")).to_contain_text("guest-")
     page.click(f"[data-session='{sid}']")
     expect(page.locator("#session-learner-table")).to_contain_text("points_seen")
+    page.click("#replay-open")
+    expect(page.locator("#replay-tick")).to_contain_text("tick 0")
+    page.locator("#replay-slider").fill("20")
+    expect(page.locator("#replay-tick")).to_contain_text("tick 20")
     page.click(f"[data-policy='{pol['id']}']")
     expect(page.locator("#internals-table")).to_contain_text("points_seen")
+
+    page.click(f"[data-watch='{pol['id']}']")
+    page.click("#watch-play")
+    page.wait_for_function("Number(document.querySelector('#watch-info').dataset.tick) >= 9")
+    assert page.locator("#watch-world").get_attribute("src").startswith("data:image/png;base64,")
+    page.click("#watch-play")  # pause
 
     page.select_option("#eval-policy", str(pol["id"]))
     page.fill("#eval-locations", "1, 7")

@@ -6,6 +6,7 @@ import { api, download, fetchText, loadAuth, ApiError } from "../net/api.ts";
 import { lineChart, shareBar } from "../ui/chart.ts";
 import { el } from "../ui/dom.ts";
 import { mountReplay, replayTicks } from "./replay.ts";
+import { mountWatch } from "./watch.ts";
 import { parseCsv, summarise } from "./samples.ts";
 
 interface SessionRow {
@@ -102,6 +103,8 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
   const inspect = el("div", { id: "session-inspect" });
   const internals = el("div", { id: "policy-internals" });
   const replay = el("div", { id: "replay" });
+  const watch = el("div", { id: "watch" });
+  let stopWatch: () => void = () => undefined;
 
   // --- evaluation form -------------------------------------------------------------
   const evalPolicy = el("select", { id: "eval-policy", "aria-label": "policy to evaluate" });
@@ -131,7 +134,7 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
       el("h2", {}, "Dashboard"), stats, status,
       el("h3", {}, "Sessions"), sessions, inspect, replay,
       el("h3", {}, "Demonstrators"), users,
-      el("h3", {}, "Policies"), policies, internals,
+      el("h3", {}, "Policies"), policies, internals, watch,
       evaluation,
     ),
   );
@@ -271,7 +274,12 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
         })));
       policies.replaceChildren(table("policies-table", ["id", "name", "kind", "points seen", "session", "size", ""],
         ps.map((p) => [p.id, fmt(p.name), p.kind, p.points_seen, fmt(p.session_id?.slice(0, 12)), `${Math.round(p.size_bytes / 1024)} kB`,
-          button("internals", { "data-policy": String(p.id) }, () => void showPolicy(p.id))])));
+          el("span", { class: "row" },
+            button("internals", { "data-policy": String(p.id) }, () => void showPolicy(p.id)),
+            button("watch", { "data-watch": String(p.id) }, () => {
+              stopWatch();
+              stopWatch = mountWatch(watch, p.id, report);
+            }))])));
       const chosen = evalPolicy.value;
       evalPolicy.replaceChildren(...ps.map((p) => el("option", { value: String(p.id) }, `${p.id} · ${p.name ?? p.kind} (${p.points_seen} points)`)));
       if (ps.some((p) => String(p.id) === chosen)) evalPolicy.value = chosen;
@@ -289,6 +297,7 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
   }, 4000));
   return () => {
     stopReplay();
+    stopWatch();
     timers.forEach((t) => clearInterval(t));
   };
 }
