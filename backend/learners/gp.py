@@ -11,6 +11,8 @@ mean ``k(x, X) (K + σ0² I)⁻¹ Y``, variance ``σ0² + k* − k(x, X) (K + σ
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 from scipy.linalg import cho_factor, cho_solve, solve_triangular
 
@@ -24,8 +26,9 @@ class ExactGP:
     ----------
     in_dim : int
         Input dimension (it scales the kernel exponent).
-    w : float
-        RBF length scale, as in :class:`backend.learners.sogp.SOGPConfig`.
+    w : float or sequence of float
+        RBF length scale, or one per input dimension (ARD), as in
+        :class:`backend.learners.sogp.SOGPConfig`.
     noise : float
         Observation noise variance σ0².
 
@@ -39,7 +42,9 @@ class ExactGP:
     True
     """
 
-    def __init__(self, in_dim: int, w: float = 0.1, noise: float = 0.1) -> None:
+    def __init__(
+        self, in_dim: int, w: float | Sequence[float] | np.ndarray = 0.1, noise: float = 0.1
+    ) -> None:
         if not noise > 0:
             raise ValueError("noise must be positive")
         self.kernel = RBF(w, in_dim)

@@ -45,6 +45,7 @@ from backend.learners.base import (
     LearnerFormatError,
     confidence_from_variance,
 )
+from backend.learners.kernels import RBF, Width
 from backend.learners.niw import NIWGate, NIWPrior, add_point, student_t_logpdf
 from backend.learners.registry import register
 from backend.learners.resampling import resample
@@ -74,7 +75,8 @@ class ROGERConfig(LearnerConfig):
     mu0 : float
         NIW prior mean (every coordinate); 0 is the centre of the unit-scaled input space.
     w, noise, capacity : float, float, int
-        SOGP settings of every expert: RBF length scale, σ0², β (see :class:`SOGPConfig`).
+        SOGP settings of every expert: RBF length scale (a float, or one per input dimension
+        for the ARD kernel), σ0², β (see :class:`SOGPConfig`).
     sticky : float
         Sticky CRP (eq. 6.1, in the sticky-HMM form the thesis cites): the expert that
         absorbed the previous point gets ``sticky`` extra pseudo-counts, and in prediction the
@@ -100,7 +102,7 @@ class ROGERConfig(LearnerConfig):
     lambda0: float = Field(1.0, gt=0)
     nu0: float | None = None
     mu0: float = 0.0
-    w: float = Field(0.1, gt=0)
+    w: Width = 0.1
     noise: float = Field(0.1, gt=0)
     capacity: int = Field(300, ge=1)
     sticky: float = Field(0.0, ge=0)
@@ -171,6 +173,7 @@ class ROGER(Learner):
         if not nu0 > D - 1:
             raise ValueError(f"nu0 must exceed in_dim - 1 = {D - 1}, got {nu0}")
         self.prior_ = NIWPrior(D, cfg.kappa0, nu0, cfg.lambda0, np.full(D, cfg.mu0))
+        RBF(cfg.w, D)  # rejects an ARD width of the wrong length now, not at the first expert
         self.gp_config_ = SOGPConfig(w=cfg.w, noise=cfg.noise, capacity=cfg.capacity)
         self.noise_ = float(cfg.noise)
         self.prior_var_ = 1.0 + self.noise_  # k* + σ0² of the RBF kernel (k* = 1)

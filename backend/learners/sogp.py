@@ -31,7 +31,7 @@ from backend.learners.base import (
     LearnerFormatError,
     confidence_from_variance,
 )
-from backend.learners.kernels import RBF
+from backend.learners.kernels import RBF, Width
 from backend.learners.registry import register
 
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -49,9 +49,11 @@ class SOGPConfig(LearnerConfig):
 
     Attributes
     ----------
-    w : float
+    w : float or tuple of float
         RBF length scale; the kernel is ``exp(-|x - x'|² / (2 w² d))``
-        (see :mod:`backend.learners.kernels`).
+        (see :mod:`backend.learners.kernels`). A sequence of ``in_dim`` length scales gives
+        the ARD kernel ``exp(-Σ_j (x_j - x'_j)² / (2 w_j² d))`` (its length is checked when
+        the learner is built); :func:`backend.learners.hyperparams.fit_kernel` fits either.
     noise : float
         Observation noise variance σ0².
     capacity : int
@@ -61,7 +63,7 @@ class SOGPConfig(LearnerConfig):
         ``tolerance · k*`` updates the posterior without becoming a basis vector.
     """
 
-    w: float = Field(0.1, gt=0)
+    w: Width = 0.1
     noise: float = Field(0.1, gt=0)
     capacity: int = Field(300, ge=1)
     tolerance: float = Field(1e-6, gt=0, lt=1)
