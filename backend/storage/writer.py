@@ -1,11 +1,14 @@
 """Batched writer of the per-tick log (``samples`` table).
 
-The session's event loop calls :meth:`SampleWriter.add` once per tick (cheap: the sample is
-encoded to a row and appended to a buffer under a lock); a worker thread calls
+The session's event loop calls :meth:`SampleWriter.add` once per tick (cheap, ≈ 10 µs: the
+sample is encoded to a plain tuple — vectors to float32 bytes in one numpy pass, JSON fields
+to text — and appended to a buffer under a lock); a worker thread calls
 :meth:`SampleWriter.flush` when :meth:`SampleWriter.due` says so (``batch_size`` rows
 pending or ``flush_interval`` seconds since the last flush), and :meth:`SampleWriter.close`
-at disconnect or shutdown. A flush is one transaction with one executemany INSERT
-(SQLAlchemy Core).
+at disconnect or shutdown. A flush is one transaction: on SQLite one prepared INSERT run by
+the driver's ``executemany``; on PostgreSQL (psycopg 3) a ``COPY`` into a per-connection
+temporary staging table and one ``INSERT … SELECT … ORDER BY`` (tick order kept); elsewhere
+SQLAlchemy Core executemany (``method="core"``, also the benchmarks' baseline).
 
 Durability: a row is *acknowledged* when the flush that carried it returns. A flush that
 fails puts its rows back at the head of the buffer, in order, and re-raises, so nothing is
@@ -24,10 +27,10 @@ from collections.abc import Callable, Mapping
 from typing import Any, Protocol
 
 import numpy as np
-from sqlalchemy import Engine, Insert, insert
+from sqlalchemy import Connection, Engine, Insert, insert
 from sqlalchemy.dialects import postgresql, sqlite
 
-from backend.storage.models import SampleRecord, encode_vector
+from backend.storage.models import VECTOR_DTYPE, SampleRecord
 
 
 class LoggedTick(Protocol):
@@ -60,55 +63,155 @@ def _np_default(o: Any) -> Any:
     raise TypeError(f"{type(o).__name__} is not JSON serialisable")
 
 
-def _jsonable(x: Mapping[str, Any] | None) -> dict[str, Any] | None:
-    # Round trip now: the buffered row becomes an immutable copy, and a value that cannot
-    # be stored fails here, in add(), instead of poisoning a whole batch at flush time.
-    if x is None:
-        return None
-    return json.loads(json.dumps(x, default=_np_default, allow_nan=False))
+# One encoder for every row (``json.dumps`` with options builds a new one per call).
+_JSON = json.JSONEncoder(default=_np_default, allow_nan=False, separators=(",", ":"))
 
 
-def sample_row(
-    sample: LoggedTick, session_id: int, episode_id: int | None = None
-) -> dict[str, Any]:
-    """The ``samples`` row for one tick (vectors encoded as float32 bytes).
+def _json_text(x: Mapping[str, Any] | None) -> str | None:
+    # Serialised now: the buffered row holds an immutable copy, and a value that cannot be
+    # stored fails here, in add(), instead of poisoning a whole batch at flush time.
+    return None if x is None else _JSON.encode(x)
+
+
+def _vector(v: Any) -> bytes:
+    a = np.asarray(v, dtype=VECTOR_DTYPE)
+    if a.ndim != 1:
+        raise ValueError(f"a vector must be 1-D, got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError("vector contains NaN or inf")
+    return a.tobytes()
+
+
+def _vectors(
+    perception: Any, learner: Any, applied: Any, demo: Any | None
+) -> tuple[bytes, bytes, bytes, bytes | None]:
+    """The four vectors of a tick as float32 bytes (``demo`` may be None).
+
+    Fast path: one concatenation, one cast, one finiteness check (in float32, so a value
+    that overflows float32 is refused too) and slices of one bytes object. Anything odd
+    (not 1-D, NaN/inf) takes the per-vector path, which says what is wrong.
+    """
+    parts = (perception, learner, applied) if demo is None else (perception, learner, applied, demo)
+    try:
+        c = np.concatenate(parts).astype(VECTOR_DTYPE)
+        ok = c.ndim == 1 and bool(np.isfinite(c).all())
+    except (ValueError, TypeError):
+        ok = False
+    if ok:
+        buf = c.tobytes()
+        i = 4 * len(perception)
+        j = i + 4 * len(learner)
+        k = j + 4 * len(applied)
+        return buf[:i], buf[i:j], buf[j:k], None if demo is None else buf[k:]
+    la = np.asarray(learner, dtype=VECTOR_DTYPE)
+    if la.ndim == 1 and not np.isfinite(la).all():
+        # A broken learner's NaN output is logged as 0 (it never had control: its
+        # confidence counted as 0) rather than refusing the whole tick.
+        la = np.nan_to_num(la, nan=0.0, posinf=0.0, neginf=0.0)
+    return (
+        _vector(perception),
+        _vector(la),
+        _vector(applied),
+        None if demo is None else _vector(demo),
+    )
+
+
+# Column order of an encoded row (:func:`encode_row`); ``JSON_COLUMNS`` hold JSON text.
+COLUMNS: tuple[str, ...] = (
+    "session_id",
+    "episode_id",
+    "tick",
+    "frame_answered",
+    "nominal_time",
+    "wall_time",
+    "perception",
+    "demonstrator_action",
+    "learner_action",
+    "learner_confidence",
+    "source",
+    "confidence",
+    "intervention",
+    "applied_action",
+    "demonstration_requested",
+    "learned",
+    "sim_state",
+    "sim_version",
+    "info",
+)
+JSON_COLUMNS = ("sim_state", "info")
+_JSON_INDEX = tuple(COLUMNS.index(c) for c in JSON_COLUMNS)
+
+Row = tuple[Any, ...]
+
+
+def encode_row(sample: LoggedTick, session_id: int, episode_id: int | None = None) -> Row:
+    """One tick as a ``samples`` row in :data:`COLUMNS` order: vectors as float32 bytes,
+    ``sim_state`` / ``info`` as JSON text (what the database stores), plain Python scalars.
 
     Raises
     ------
     ValueError
         If a vector is not finite or 1-D, or the JSON fields are not serialisable.
     """
-    demo = sample.demonstrator_action
+    frame = sample.demonstrator_frame
     try:
-        return {
-            "session_id": int(session_id),
-            "episode_id": None if episode_id is None else int(episode_id),
-            "tick": int(sample.tick),
-            "frame_answered": (
-                None if sample.demonstrator_frame is None else int(sample.demonstrator_frame)
-            ),
-            "nominal_time": float(sample.nominal_time),
-            "wall_time": float(sample.wall_time),
-            "perception": encode_vector(sample.perception),
-            "demonstrator_action": None if demo is None else encode_vector(demo),
-            # A broken learner's NaN output is logged as 0 (it never had control: its
-            # confidence counted as 0) rather than refusing the whole tick.
-            "learner_action": encode_vector(
-                np.nan_to_num(sample.learner_action, nan=0.0, posinf=0.0, neginf=0.0)
-            ),
-            "learner_confidence": float(sample.learner_confidence),
-            "source": str(getattr(sample.source, "value", sample.source)),
-            "confidence": float(sample.confidence),
-            "intervention": bool(sample.intervention),
-            "applied_action": encode_vector(sample.applied_action),
-            "demonstration_requested": bool(sample.demonstration_requested),
-            "learned": bool(sample.learned),
-            "sim_state": _jsonable(sample.sim_state),
-            "sim_version": str(sample.sim_version),
-            "info": _jsonable(sample.info),
-        }
+        perception, learner, applied, demo = _vectors(
+            sample.perception,
+            sample.learner_action,
+            sample.applied_action,
+            sample.demonstrator_action,
+        )
+        source = sample.source
+        return (
+            int(session_id),
+            None if episode_id is None else int(episode_id),
+            int(sample.tick),
+            None if frame is None else int(frame),
+            float(sample.nominal_time),
+            float(sample.wall_time),
+            perception,
+            demo,
+            learner,
+            float(sample.learner_confidence),
+            str(getattr(source, "value", source)),
+            float(sample.confidence),
+            bool(sample.intervention),
+            applied,
+            bool(sample.demonstration_requested),
+            bool(sample.learned),
+            _json_text(sample.sim_state),
+            str(sample.sim_version),
+            _json_text(sample.info),
+        )
     except TypeError as exc:
         raise ValueError(f"tick {sample.tick}: {exc}") from exc
+
+
+def _row_dict(row: Row) -> dict[str, Any]:
+    # For SQLAlchemy Core: its JSON type serialises Python objects itself.
+    d = dict(zip(COLUMNS, row, strict=True))
+    for c in JSON_COLUMNS:
+        if d[c] is not None:
+            d[c] = json.loads(d[c])
+    return d
+
+
+def sample_row(
+    sample: LoggedTick, session_id: int, episode_id: int | None = None
+) -> dict[str, Any]:
+    """The ``samples`` row for one tick as a dict (vectors encoded as float32 bytes, JSON
+    fields as Python objects), for SQLAlchemy Core.
+
+    Raises
+    ------
+    ValueError
+        If a vector is not finite or 1-D, or the JSON fields are not serialisable.
+    """
+    return _row_dict(encode_row(sample, session_id, episode_id))
+
+
+METHODS = ("auto", "sqlite", "copy", "core")
+_STAGE = "rgame_samples_stage"
 
 
 class WriterClosedError(RuntimeError):
@@ -128,6 +231,12 @@ class SampleWriter:
         ... or when this many seconds passed since the last flush with rows pending.
     clock
         Monotonic clock in seconds (injectable for tests).
+    method
+        How a flush writes (see :data:`METHODS`): ``"auto"`` picks the fastest for the
+        database — ``"sqlite"`` (one prepared INSERT run by the driver's ``executemany``),
+        ``"copy"`` (PostgreSQL with psycopg 3: ``COPY`` into a temporary staging table, then
+        one ``INSERT … SELECT … ON CONFLICT DO NOTHING`` in tick order) or ``"core"``
+        (SQLAlchemy Core executemany of dicts; any database, and the benchmarks' baseline).
 
     Examples
     --------
@@ -139,23 +248,56 @@ class SampleWriter:
         self,
         engine: Engine,
         *,
-        batch_size: int = 256,
+        batch_size: int = 1024,
         flush_interval: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
+        method: str = "auto",
     ) -> None:
         if batch_size < 1 or flush_interval <= 0:
             raise ValueError("batch_size must be >= 1 and flush_interval > 0")
+        if method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         self.engine = engine
         self.batch_size = int(batch_size)
         self.flush_interval = float(flush_interval)
         self._clock = clock
-        self._rows: list[dict[str, Any]] = []
+        self._rows: list[Row] = []
         self._lock = threading.Lock()  # guards _rows and _closed
         self._flush_lock = threading.Lock()  # one flush at a time keeps rows in order
         self._last_flush = clock()
         self._closed = False
         self.written = 0
+        self.method = self._pick(method)
         self._stmt = self._insert()
+        cols = ", ".join(COLUMNS)
+        conflict = "ON CONFLICT (session_id, tick) DO NOTHING"
+        marks = ", ".join("?" * len(COLUMNS))
+        self._sqlite_sql = f"INSERT INTO samples ({cols}) VALUES ({marks}) {conflict}"
+        table = SampleRecord.__table__
+        types = ", ".join(f"{c} {table.c[c].type.compile(dialect=engine.dialect)}" for c in COLUMNS)
+        # Per connection, emptied by every commit (and gone with a rollback).
+        self._stage_ddl = (
+            f"CREATE TEMPORARY TABLE IF NOT EXISTS {_STAGE} (n integer, {types}) "
+            "ON COMMIT DELETE ROWS"
+        )
+        self._copy_sql = f"COPY {_STAGE} (n, {cols}) FROM STDIN"
+        self._stage_insert = (
+            f"INSERT INTO samples ({cols}) SELECT {cols} FROM {_STAGE} ORDER BY n {conflict}"
+        )
+
+    def _pick(self, method: str) -> str:
+        d = self.engine.dialect
+        if method == "auto":
+            if d.name == "sqlite":
+                return "sqlite"
+            if d.name == "postgresql" and d.driver == "psycopg":
+                return "copy"
+            return "core"
+        if method == "sqlite" and d.name != "sqlite":
+            raise ValueError("method 'sqlite' needs an SQLite engine")
+        if method == "copy" and (d.name, d.driver) != ("postgresql", "psycopg"):
+            raise ValueError("method 'copy' needs PostgreSQL with psycopg 3")
+        return method
 
     def _insert(self) -> Insert:
         table = SampleRecord.__table__
@@ -189,12 +331,15 @@ class SampleWriter:
         WriterClosedError
             After :meth:`close`.
         """
-        row = sample_row(sample, session_id, episode_id)
+        row = encode_row(sample, session_id, episode_id)
         with self._lock:
             if self._closed:
                 raise WriterClosedError("the writer is closed")
             self._rows.append(row)
-        return self.due()
+            n = len(self._rows)
+        if n >= self.batch_size:
+            return True
+        return self._clock() - self._last_flush >= self.flush_interval
 
     def due(self) -> bool:
         """True when ``batch_size`` rows are pending or the interval has passed."""
@@ -203,6 +348,22 @@ class SampleWriter:
         if n >= self.batch_size:
             return True
         return n > 0 and self._clock() - self._last_flush >= self.flush_interval
+
+    def _write(self, conn: Connection, batch: list[Row]) -> None:
+        if self.method == "sqlite":
+            conn.exec_driver_sql(self._sqlite_sql, batch)
+        elif self.method == "copy":
+            raw = conn.connection.driver_connection
+            with raw.cursor() as cur:  # type: ignore[union-attr]
+                if not conn.info.get(_STAGE):
+                    cur.execute(self._stage_ddl)
+                with cur.copy(self._copy_sql) as copy:
+                    for i, row in enumerate(batch):
+                        copy.write_row((i, *row))
+            # Through SQLAlchemy, so errors are wrapped (IntegrityError, ...) as for "core".
+            conn.exec_driver_sql(self._stage_insert)
+        else:
+            conn.execute(self._stmt, [_row_dict(r) for r in batch])
 
     def flush(self) -> int:
         """Write every pending row in one transaction; returns how many rows were sent.
@@ -218,7 +379,12 @@ class SampleWriter:
                 return 0
             try:
                 with self.engine.begin() as conn:
-                    conn.execute(self._stmt, batch)
+                    self._write(conn, batch)
+                    info = conn.info  # the pooled DBAPI connection's, outlives this block
+                if self.method == "copy":
+                    # Committed, so the staging table exists on this connection from now on
+                    # (a rollback would have removed it with everything else).
+                    info[_STAGE] = True
             except BaseException:
                 with self._lock:
                     self._rows[:0] = batch
