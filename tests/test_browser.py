@@ -328,3 +328,48 @@ def test_dashboard_is_admin_only_and_runs_an_evaluation(page: Page, server: str)
     expect(rows.nth(1).locator("td").nth(2)).to_have_text("0/1")  # 30 ticks: no goal
     if SHOTS:
         page.screenshot(path=str(Path(SHOTS) / "dashboard.png"), full_page=True)
+
+
+def _tab_to(page: Page, element_id: str, limit: int = 25) -> None:
+    for _ in range(limit):
+        page.keyboard.press("Tab")
+        if page.evaluate("document.activeElement && document.activeElement.id") == element_id:
+            return
+    raise AssertionError(f"#{element_id} is not reachable with Tab")
+
+
+def test_keyboard_alone_at_phone_width(browser: Browser, server: str):
+    ctx = browser.new_context(viewport={"width": 390, "height": 844})
+    try:
+        page = ctx.new_page()
+        page.set_default_timeout(20_000)
+        page.goto(server + "/")
+        _tab_to(page, "guest")
+        page.keyboard.press("Enter")
+        expect(page.locator("#start-session")).to_be_enabled()
+        _tab_to(page, "start-session")
+        page.keyboard.press("Enter")
+        page.wait_for_url("**/#/play/*")
+        page.wait_for_function("window.__rgame && window.__rgame.framesSeen > 5")
+        page.keyboard.down("w")
+        expect(page.locator("#control-source")).to_have_attribute("data-source", "demonstrator")
+        page.keyboard.up("w")
+        # nothing wider than the phone's screen: no sideways scrolling
+        overflow = page.evaluate(
+            "document.documentElement.scrollWidth - document.documentElement.clientWidth"
+        )
+        assert overflow <= 0
+        assert page.locator("#camera").bounding_box()["width"] <= 390
+        if SHOTS:
+            page.screenshot(path=str(Path(SHOTS) / "play_phone.png"))
+        # remapping with the keyboard: Enter on a key button, then press the new key
+        page.focus("[data-action='kick']")
+        page.keyboard.press("Enter")
+        expect(page.locator("[data-action='kick']")).to_have_text("press a key…")
+        page.keyboard.press("k")
+        expect(page.locator("[data-action='kick']")).to_have_text("K")
+        page.reload()
+        page.wait_for_function("window.__rgame && window.__rgame.framesSeen > 0")
+        expect(page.locator("[data-action='kick']")).to_have_text("K")  # saved per user
+    finally:
+        ctx.close()

@@ -57,7 +57,8 @@ export async function mountHome(root: HTMLElement, onAuth: () => void): Promise<
   );
   const start = el("select", { id: "start" }, el("option", { value: "" }, "random"));
   for (let i = 0; i < 13; i++) start.append(el("option", { value: String(i) }, `location ${i + 1}`));
-  const go = el("button", { id: "start-session", type: "submit", class: "primary" }, "Start session");
+  // enabled once the learner list is in, so a quick Enter cannot send an empty learner
+  const go = el("button", { id: "start-session", type: "submit", class: "primary", disabled: "" }, "Start session");
   const logout = el("button", { id: "logout", type: "button" }, "Log out");
   const form = el("form", { class: "card", "aria-label": "new session" },
     el("h2", {}, "New session"),
@@ -82,6 +83,7 @@ export async function mountHome(root: HTMLElement, onAuth: () => void): Promise<
     const kinds = await api<string[]>("/api/learners");
     for (const k of kinds) learner.append(el("option", { value: k }, k));
     if (kinds.includes("roger")) learner.value = "roger";
+    go.removeAttribute("disabled");
   } catch (e) {
     status.textContent = String(e);
   }
