@@ -12,9 +12,12 @@ Controllers: ``ugs``, ``mgs``, ``goalie`` drive the AIBO platform (task = contro
 ``identity`` and ``sine`` answer the virtual 1-D platform (y = x, y = sin πx).
 
 Progress goes to stderr; the summary gives frames received (ticks), actions sent and
-acknowledged, frame→ack round trip p50/p99 and errors; with ``--json`` the last line is
+acknowledged, the round trip from a frame's arrival to the ack of the action answering it
+(p50/p99; acks are paired with frames by ``Ack.frame``, or by ``seq`` with a server that does
+not send it, which then times from the action's send), the p99 of ``ack.tick - ack.frame``
+(frames the answer took to reach the server) and errors; with ``--json`` the last line is
 ``{"sessions", "ticks", "actions_sent", "actions_acked", "lag_p50_ms", "lag_p99_ms",
-"errors"}``.
+"ack_lag_frames_p99", "errors"}``.
 """
 
 from __future__ import annotations
@@ -84,6 +87,7 @@ class BotResult:
     actions_sent: int = 0
     actions_acked: int = 0
     lags_ms: list[float] = field(default_factory=list)
+    ack_lag_frames: list[int] = field(default_factory=list)
     errors: Counter[str] = field(default_factory=Counter)
     perceptions: dict[int, list[float]] = field(default_factory=dict)
     actions: dict[int, list[float]] = field(default_factory=dict)
@@ -160,7 +164,8 @@ async def run_bot(index: int, cfg: BotConfig, stop_at: float, result: BotResult)
         body["learner_params"] = cfg.learner_params
     sess = await rest(f"{api}/api/sessions", "POST", body, token)
     result.session_id = sid = sess["id"]
-    sent_at: dict[int, float] = {}
+    sent_at: dict[int, float] = {}  # by seq: acks from servers without Ack.frame
+    frame_at: dict[int, float] = {}  # by frame id: when that frame arrived
     seq = 0
     pending: set[asyncio.Task[None]] = set()
 
@@ -199,7 +204,10 @@ async def run_bot(index: int, cfg: BotConfig, stop_at: float, result: BotResult)
                     continue
                 action = teacher.act(msg)
                 seq += 1
-                sent_at[seq] = now
+                sent_at[seq] = frame_at[msg.frame] = now
+                for pending_at in (frame_at, sent_at):  # unacked (refused): drop the oldest
+                    if len(pending_at) > 256:
+                        pending_at.pop(next(iter(pending_at)))
                 if cfg.record:
                     result.actions[msg.frame] = action
                 text = json.dumps(
@@ -220,6 +228,9 @@ async def run_bot(index: int, cfg: BotConfig, stop_at: float, result: BotResult)
                     await ws.send(text)
             elif isinstance(msg, Ack):
                 t = sent_at.pop(msg.seq, None)
+                if msg.frame is not None:  # the server names the frame the action answered
+                    t = frame_at.pop(msg.frame, t)
+                    result.ack_lag_frames.append(msg.tick - msg.frame)
                 if t is not None:
                     result.actions_acked += 1
                     result.lags_ms.append((now - t) * 1000)
@@ -242,6 +253,7 @@ class Summary:
     actions_acked: int
     lag_p50_ms: float | None
     lag_p99_ms: float | None
+    ack_lag_frames_p99: float | None
     errors: int
     error_codes: dict[str, int]
     results: list[BotResult]
@@ -254,6 +266,7 @@ class Summary:
             "actions_acked": self.actions_acked,
             "lag_p50_ms": self.lag_p50_ms,
             "lag_p99_ms": self.lag_p99_ms,
+            "ack_lag_frames_p99": self.ack_lag_frames_p99,
             "errors": self.errors,
         }
 
@@ -291,6 +304,7 @@ async def run_bots(
             if progress is not None:
                 progress(f"bot error: {type(out).__name__}: {out}")
     lags = np.array([x for r in results for x in r.lags_ms])
+    frames = np.array([x for r in results for x in r.ack_lag_frames])
     codes: Counter[str] = Counter()
     for r in results:
         codes.update(r.errors)
@@ -301,6 +315,7 @@ async def run_bots(
         actions_acked=sum(r.actions_acked for r in results),
         lag_p50_ms=round(float(np.percentile(lags, 50)), 3) if lags.size else None,
         lag_p99_ms=round(float(np.percentile(lags, 99)), 3) if lags.size else None,
+        ack_lag_frames_p99=float(np.percentile(frames, 99)) if frames.size else None,
         errors=sum(codes.values()),
         error_codes=dict(codes),
         results=results,

@@ -199,9 +199,17 @@ class Frame(_Message):
 
 
 class Ack(_Message):
+    """A message with ``seq`` was taken in. For an ``action``, ``frame`` echoes the frame id
+    it answered, so a client can pair acks with frames (``tick - frame``: frames the answer
+    took to reach the server) without keeping its own ``seq`` table; null for other messages
+    and from servers older than this field."""
+
     type: Literal["ack"] = "ack"
     seq: int = Field(ge=0)
     tick: FrameId = Field(description="server tick when the message was taken in")
+    frame: FrameId | None = Field(
+        default=None, description="for an action: the frame id it answered; otherwise null"
+    )
 
 
 class Pong(_Message):

@@ -78,6 +78,16 @@ log = logging.getLogger(__name__)
 
 MAX_BEHIND = 3  # periods a tick may overrun before the schedule re-anchors
 LAG_WINDOW = 100_000  # reaction lags kept in memory per session
+TIMING_WINDOW = 150  # ticks (5 s at 30 Hz) over which status() reports lateness and RTT
+SENT_FRAMES_KEPT = 64  # frames whose publish time is kept for the round trip
+
+
+def _percentiles(xs: deque[float]) -> dict[str, float | int | None]:
+    if not xs:
+        return {"n": 0, "p50": None, "p99": None, "max": None}
+    a = np.fromiter(xs, dtype=float, count=len(xs))
+    p50, p99 = np.percentile(a, [50, 99])
+    return {"n": a.size, "p50": round(p50, 3), "p99": round(p99, 3), "max": round(a.max(), 3)}
 
 
 class Subscriber(Protocol):
@@ -153,6 +163,11 @@ class LiveSession:
         self.overruns = 0
         self.late_actions = 0
         self.lags: deque[int] = deque(maxlen=LAG_WINDOW)
+        # Milliseconds: how late each tick started against its deadline on the schedule,
+        # and frame published -> first action answering it received (the client's loop).
+        self.lateness_ms: deque[float] = deque(maxlen=TIMING_WINDOW)
+        self.rtt_ms: deque[float] = deque(maxlen=TIMING_WINDOW)
+        self._sent_at: dict[int, float] = {}
         self.actions_received = 0
         self._lag_frame = -1  # frame of the last action whose lag was recorded
         self._learner_lock = threading.Lock()
@@ -223,6 +238,8 @@ class LiveSession:
             "late_actions": self.late_actions,
             "learner_updates": self.loop.updates,
             "error": self.error,
+            "tick_lateness_ms": _percentiles(self.lateness_ms),
+            "frame_rtt_ms": _percentiles(self.rtt_ms),
         }
 
     # -- lifecycle -----------------------------------------------------------------------
@@ -335,6 +352,9 @@ class LiveSession:
             raise ProtocolError(ErrorCode.SESSION_ENDED, "the session has ended")
         check_frame(msg.frame, self.newest_frame)
         a = check_action(msg, self.actuation_space)
+        sent = self._sent_at.pop(msg.frame, None)  # first answer to that frame only
+        if sent is not None:
+            self.rtt_ms.append((time.monotonic() - sent) * 1000)
         if self.human is not None:
             try:
                 self.human.submit(a, msg.frame, ControlMode(msg.mode))
@@ -390,6 +410,7 @@ class LiveSession:
                 async with self._tick_lock:
                     if self._stop or not self._running.is_set():
                         continue
+                    self.lateness_ms.append((clock() - (t0 + k * self.dt)) * 1000)
                     await self._commands_due()
                     await self._step()
                 k += 1
@@ -511,7 +532,11 @@ class LiveSession:
         self._frame_text = encode(
             self._frame_message(sample, self.loop.frame, self.loop.perception)
         )
-        self.newest_frame = self.loop.frame
+        self.newest_frame = frame = self.loop.frame
+        if self._subscribers:
+            self._sent_at[frame] = time.monotonic()
+            if len(self._sent_at) > SENT_FRAMES_KEPT:  # unanswered frames: drop the oldest
+                self._sent_at.pop(next(iter(self._sent_at)))
         for sub in list(self._subscribers):
             sub.push_frame(self._frame_text)
 
