@@ -1,12 +1,14 @@
 """Function-learning benchmark (thesis Table 4.2 and §4.3.1): LWPR, SOGP, ROGER and an exact GP.
 
-Run ``python -m bench.functions [--json] [--quick]``. It prints a table of MSE per data set
-and learner, the thesis' figures beside ours, ratios against the exact batch GP measured in the
-same run (the accuracy ceiling of a unimap learner with the same kernel), and with ``--json``
-one JSON object as the last line::
+Run ``python -m bench.functions [--json] [--quick] [--hand-tuned] [--cross-seeds K]``. It
+prints a table of MSE per data set and learner, the thesis' figures beside ours, ratios
+against the exact batch GP measured in the same run (the accuracy ceiling of a unimap learner
+with the same kernel), and with ``--json`` one JSON object as the last line::
 
     {"boston": {"lwpr": mse, "sogp": mse, "roger": mse, "gp": mse}, "cross": {...},
-     "synthetic": {...}, "sqrt": {...}, "sqrt_roger_experts": n}
+     "synthetic": {...}, "sqrt": {...}, "sqrt_roger_experts": n,
+     "kernel_settings": "ml2" | "hand_tuned", "kernels": {data set: {learner: [{w, noise}]}},
+     "cross_seeds": {learner: {"mean", "sd", "per_seed"}}}   # the last with --cross-seeds
 
 A learner whose module is not present yet is reported as ``null``.
 
@@ -23,8 +25,15 @@ Protocol
   The thesis ran LWPR single-pass ("we choose not to run in this fashion"); the other data
   sets do the same.
 * The exact GP is fitted in batch on the same scaled training split with the same kernel
-  ``exp(-|x - x'|² / (2 w² d))`` and noise as SOGP/ROGER.
-* Hyper-parameters are per data set (table ``SETTINGS`` below, also in docs/learners.md).
+  ``exp(-Σ_j (x_j - x'_j)² / (2 w_j² d))`` and noise as SOGP/ROGER.
+* Kernel (default): for the GP family (exact GP, SOGP, ROGER's experts) ``w`` and σ0² are
+  fitted by ML-II (:func:`backend.learners.hyperparams.fit_kernel`, ARD where the input has
+  more than one dimension) on each split's unit-scaled *training* data only — per fold on
+  Boston, never on test inputs. Exception: ROGER keeps the hand-set kernel on the two 1-D
+  multimaps (``Settings.ml2_roger``), where ML-II explains the second branch as noise.
+  ``--hand-tuned`` uses the hand-set kernel of ``SETTINGS`` for every learner (the settings
+  of the figures before ML-II).
+* Other hyper-parameters are per data set (table ``SETTINGS`` below, also in docs/learners.md).
   They were set by hand on this benchmark, as the thesis does not give its own; the thesis
   defaults (w = 0.1, σ0² = 0.1, β = 300, α = 0.5, P = 10) are kept wherever they work.
 
@@ -68,7 +77,7 @@ import json
 import sys
 import time
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -77,6 +86,8 @@ import numpy as np
 from backend.learners.base import Learner
 
 ALL_LEARNERS = ("lwpr", "sogp", "roger", "gp")
+GP_FAMILY = ("sogp", "roger", "gp")
+"""The learners whose kernel width and noise ML-II sets (all share the RBF kernel)."""
 LEARNERS = ALL_LEARNERS
 """The learners run (a subset for tests); the others are reported as None."""
 THESIS = {  # Table 4.2: (LWPR, ROGER) MSE
@@ -91,7 +102,7 @@ THESIS = {  # Table 4.2: (LWPR, ROGER) MSE
 class Settings:
     """Hyper-parameters of every learner on one data set (scaled units)."""
 
-    w: float = 0.1
+    w: float | tuple[float, ...] = 0.1
     noise: float = 0.1
     capacity: int = 300
     alpha: float = 0.5
@@ -103,6 +114,11 @@ class Settings:
     """ROGER samples the predicting expert (and resamples particles): its MSE is averaged over
     this many seeds, the thesis' "average mean squared error". 1 on Cross, where ROGER keeps a
     single expert (it collapses to SOGP, thesis §4.3.3) so that there is nothing to sample."""
+    ml2_roger: bool = True
+    """Whether ROGER's experts take the ML-II kernel (unless ``--hand-tuned``). Off on the 1-D
+    multimaps: ML-II on the mixed branches explains the second branch as noise (σ0² ≈ 1 on
+    unit-scaled targets, widths of the whole input range), which ruins ROGER's branch
+    separation, so ROGER keeps the hand-set ``w`` and ``noise`` there."""
 
 
 SETTINGS: dict[str, Settings] = {
@@ -114,8 +130,14 @@ SETTINGS: dict[str, Settings] = {
         lwpr_epochs=20,
         roger_seeds=1,
     ),
-    "synthetic": Settings(w=0.15, noise=0.02, lwpr={"init_D": 100.0}, roger={"lambda0": 0.003}),
-    "sqrt": Settings(w=0.5, noise=0.01, lwpr={"init_D": 25.0}),
+    "synthetic": Settings(
+        w=0.15,
+        noise=0.02,
+        lwpr={"init_D": 100.0},
+        roger={"lambda0": 0.003},
+        ml2_roger=False,
+    ),
+    "sqrt": Settings(w=0.5, noise=0.01, lwpr={"init_D": 25.0}, ml2_roger=False),
 }
 
 
@@ -266,6 +288,8 @@ class Result:
     roger_experts: int | None = None
     seconds: dict[str, float] = field(default_factory=dict)
     roger_experts_per_seed: list[int] = field(default_factory=list)
+    kernels: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
+    """Per GP-family learner, the ``w`` and ``noise`` it used on each split."""
 
 
 def fit_predict(kind: str, s: Settings, X: np.ndarray, Y: np.ndarray, Xt: np.ndarray, seed: int):
@@ -286,21 +310,54 @@ def fit_predict(kind: str, s: Settings, X: np.ndarray, Y: np.ndarray, Xt: np.nda
     return m.predict_many(Xt)[0], m
 
 
+def ml2_settings(s: Settings, X: np.ndarray, Y: np.ndarray) -> Settings:
+    """``s`` with ``w`` and ``noise`` fitted by ML-II on the (unit-scaled) *training* data
+    ``X``, ``Y`` of one split: ARD where the input has more than one dimension."""
+    from backend.learners.hyperparams import fit_kernel
+
+    fit = fit_kernel(X, Y, ard=X.shape[1] > 1, seed=0)
+    return replace(s, **fit.config_kwargs())
+
+
+def learner_settings(kind: str, s: Settings, fitted: Settings | None) -> Settings:
+    """The settings ``kind`` runs with: the ML-II ones for the GP family if fitted (ROGER
+    only where ``s.ml2_roger``), else the hand-set ``s``."""
+    if fitted is None or kind not in GP_FAMILY or (kind == "roger" and not s.ml2_roger):
+        return s
+    return fitted
+
+
 def run_dataset(
-    name: str, splits: list[Split], s: Settings, roger_seeds: int | None = None
+    name: str,
+    splits: list[Split],
+    s: Settings,
+    roger_seeds: int | None = None,
+    hand_tuned: bool = False,
 ) -> Result:
-    """MSE of every learner on the splits (pooled over splits, averaged over ROGER seeds)."""
+    """MSE of every learner on the splits (pooled over splits, averaged over ROGER seeds).
+    Unless ``hand_tuned``, the GP family's kernel comes from ML-II on each training split."""
     se: dict[str, list[np.ndarray]] = {k: [] for k in ALL_LEARNERS}
     seconds = dict.fromkeys(LEARNERS, 0.0)
+    if not hand_tuned:
+        seconds["ml2"] = 0.0
+    kernels: dict[str, list[dict[str, Any]]] = {k: [] for k in GP_FAMILY if k in LEARNERS}
     experts: list[int] = []
     roger_seeds = s.roger_seeds if roger_seeds is None else roger_seeds
     for split in splits:
         xs, ys = UnitScaler(split.X), UnitScaler(split.Y)
         X, Y, Xt = xs.to_unit(split.X), ys.to_unit(split.Y), xs.to_unit(split.Xt)
+        fitted = None
+        if not hand_tuned and any(k in GP_FAMILY for k in LEARNERS):
+            t0 = time.perf_counter()
+            fitted = ml2_settings(s, X, Y)  # training split only: never the test inputs
+            seconds["ml2"] += time.perf_counter() - t0
         for kind in LEARNERS:
+            ks = learner_settings(kind, s, fitted)
+            if kind in kernels:
+                kernels[kind].append({"w": ks.w, "noise": ks.noise})
             for seed in range(roger_seeds if kind == "roger" else 1):
                 t0 = time.perf_counter()
-                pred_u, m = fit_predict(kind, s, X, Y, Xt, seed)
+                pred_u, m = fit_predict(kind, ks, X, Y, Xt, seed)
                 seconds[kind] += time.perf_counter() - t0
                 if pred_u is None:
                     continue
@@ -310,28 +367,57 @@ def run_dataset(
                     experts.append(int(info["experts_per_particle"][info["best_particle"]]))
     mse = {k: (float(np.mean(np.concatenate(v))) if v else None) for k, v in se.items()}
     n_exp = int(np.median(experts)) if experts else None
-    return Result(mse, n_exp, seconds, experts)
+    return Result(mse, n_exp, seconds, experts, kernels)
 
 
 def run(
-    quick: bool = False, only: list[str] | None = None, roger_seeds: int | None = None
+    quick: bool = False,
+    only: list[str] | None = None,
+    roger_seeds: int | None = None,
+    hand_tuned: bool = False,
 ) -> dict[str, Result]:
     """All data sets, or ``only`` some; ``quick``: the two 1-D multimaps only (unless ``only``
-    says otherwise) with 150 training points each."""
+    says otherwise) with 150 training points each; ``hand_tuned``: the hand-set kernel of
+    ``SETTINGS`` for every learner instead of ML-II."""
     names = only or (["synthetic", "sqrt"] if quick else list(DATASETS))
     out = {}
     for name in names:
         kwargs = {"n": 150} if quick and name in ("synthetic", "sqrt") else {}
         splits = list(DATASETS[name](**kwargs))
-        out[name] = run_dataset(name, splits, SETTINGS[name], roger_seeds)
+        out[name] = run_dataset(name, splits, SETTINGS[name], roger_seeds, hand_tuned)
     return out
+
+
+def cross_over_seeds(seeds: int, hand_tuned: bool = False) -> dict[str, dict[str, Any]]:
+    """Cross MSE of every learner on data seeds ``0 .. seeds-1``: mean, sd and per seed."""
+    per: dict[str, list[float]] = {k: [] for k in ALL_LEARNERS}
+    for seed in range(seeds):
+        r = run_dataset("cross", list(cross_splits(seed=seed)), SETTINGS["cross"], None, hand_tuned)
+        for k, v in r.mse.items():
+            if v is not None:
+                per[k].append(v)
+    return {
+        k: {
+            "mean": float(np.mean(v)),
+            "sd": float(np.std(v, ddof=1)) if len(v) > 1 else 0.0,
+            "per_seed": v,
+        }
+        for k, v in per.items()
+        if v
+    }
 
 
 def fmt(v: float | None) -> str:
     return "     -" if v is None else f"{v:8.4g}"
 
 
-def report(results: dict[str, Result]) -> dict[str, Any]:
+def _round_kernel(k: dict[str, Any]) -> dict[str, Any]:
+    w = k["w"]
+    w = [float(f"{a:.4g}") for a in w] if isinstance(w, tuple) else float(f"{w:.4g}")
+    return {"w": w, "noise": float(f"{k['noise']:.4g}")}
+
+
+def report(results: dict[str, Result], hand_tuned: bool = False) -> dict[str, Any]:
     print(
         f"{'data set':10s} {'LWPR':>8s} {'SOGP':>8s} {'ROGER':>8s} {'GP':>8s} |"
         f" {'thesis LWPR':>11s} {'thesis ROGER':>12s} | ROGER/GP ROGER/SOGP  seconds"
@@ -357,7 +443,25 @@ def report(results: dict[str, Result]) -> dict[str, Any]:
             f"ROGER experts on the square root: {r.roger_experts} (median; per seed"
             f" {r.roger_experts_per_seed})"
         )
+    summary["kernel_settings"] = "hand_tuned" if hand_tuned else "ml2"
+    kernels: dict[str, Any] = {}
+    print(
+        "kernel (w, σ0²) per data set"
+        + (" (hand-tuned)" if hand_tuned else " (ML-II on each training split; first split shown)")
+    )
+    for name, r in results.items():
+        kernels[name] = {k: [_round_kernel(x) for x in v] for k, v in r.kernels.items()}
+        for k, v in kernels[name].items():
+            print(f"  {name:10s} {k:6s} w={v[0]['w']} σ0²={v[0]['noise']}")
+    summary["kernels"] = kernels
     return summary
+
+
+def report_cross_seeds(cs: dict[str, dict[str, Any]]) -> None:
+    print("Cross over data seeds 0.." + str(len(next(iter(cs.values()))["per_seed"]) - 1) + ":")
+    for k, v in cs.items():
+        per = ", ".join(f"{a:.5f}" for a in v["per_seed"])
+        print(f"  {k:6s} {v['mean']:.5f} ± {v['sd']:.5f}  ({per})")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -366,8 +470,24 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="only the 1-D multimaps, small data")
     ap.add_argument("--only", nargs="*", choices=list(DATASETS), help="data sets to run")
     ap.add_argument("--roger-seeds", type=int, help="override the per-data-set ROGER seeds")
+    ap.add_argument(
+        "--hand-tuned",
+        action="store_true",
+        help="the hand-set kernel widths and noise of SETTINGS instead of ML-II",
+    )
+    ap.add_argument(
+        "--cross-seeds",
+        type=int,
+        default=0,
+        metavar="K",
+        help="also run Cross on data seeds 0..K-1 and report mean ± sd",
+    )
     args = ap.parse_args(argv)
-    summary = report(run(args.quick, args.only, args.roger_seeds))
+    summary = report(run(args.quick, args.only, args.roger_seeds, args.hand_tuned), args.hand_tuned)
+    if args.cross_seeds > 0:
+        cs = cross_over_seeds(args.cross_seeds, args.hand_tuned)
+        report_cross_seeds(cs)
+        summary["cross_seeds"] = cs
     if args.json:
         print(json.dumps(summary))
     return 0

@@ -63,3 +63,23 @@ def test_cli_prints_one_json_object_last(capsys, monkeypatch):
     assert set(summary["sqrt"]) == {"lwpr", "sogp", "roger", "gp"}
     assert summary["sqrt"]["roger"] is None and summary["sqrt_roger_experts"] is None
     assert summary["sqrt"]["lwpr"] > 0.1  # LWPR averages the two branches
+
+
+def test_ml2_kernel_is_fitted_on_training_data_only(monkeypatch):
+    monkeypatch.setattr(fb, "LEARNERS", ("sogp", "gp"))
+    (split,) = fb.cross_splits(n=120)
+    other = fb.Split(split.X, split.Y, split.Xt[::7], split.branches[::7])
+    a = fb.run_dataset("cross", [split], fb.SETTINGS["cross"])
+    b = fb.run_dataset("cross", [other], fb.SETTINGS["cross"])
+    assert a.kernels == b.kernels  # the test inputs do not enter the fit
+    (k,) = a.kernels["gp"]
+    assert isinstance(k["w"], tuple) and len(k["w"]) == 2  # ARD on the 2-D input
+    assert a.kernels["sogp"] == a.kernels["gp"]
+    hand = fb.run_dataset("cross", [split], fb.SETTINGS["cross"], hand_tuned=True)
+    assert hand.kernels["gp"] == [{"w": 0.14, "noise": 0.05}]
+    # ROGER keeps the hand-set kernel on the 1-D multimaps.
+    s = fb.SETTINGS["sqrt"]
+    fitted = fb.replace(s, w=0.01, noise=5.0)
+    assert fb.learner_settings("roger", s, fitted) is s
+    assert fb.learner_settings("sogp", s, fitted) is fitted
+    assert fb.learner_settings("lwpr", s, fitted) is s
