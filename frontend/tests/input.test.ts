@@ -1,6 +1,6 @@
 import { describe, expect, it } from "vitest";
 import { ActionBuilder, isActive, mergeControls, neutralControl } from "../src/input/control.ts";
-import { Axis, Button, GamepadInput, applyDeadZone, type PadLike } from "../src/input/gamepad.ts";
+import { Button, GamepadInput, applyDeadZone, type PadLike } from "../src/input/gamepad.ts";
 import {
   DEFAULT_BINDINGS,
   KeyboardInput,
@@ -122,7 +122,6 @@ describe("gamepad mapping", () => {
     expect(r3.control.headPan).toBeCloseTo(-1); // stick right = pan right = negative
     expect(r3.control.sideways).toBe(-1);
     expect(r3.pressedNow).toEqual([Button.RightBumper]);
-    void Axis;
   });
 
   it("hot-plug: no pad reads neutral, a pad plugged in later is used", () => {
