@@ -152,11 +152,12 @@ def _token(page: Page) -> str:
     return json.loads(page.evaluate("localStorage.getItem('rgame.auth')"))["token"]
 
 
-def _start_session(page: Page, base: str, task: str = "ugs") -> str:
+def _start_session(page: Page, base: str, task: str = "ugs", start: str = "") -> str:
     page.goto(base + "/")
     page.click("#guest")
     page.select_option("#task", task)
     page.select_option("#learner", "sogp")
+    page.select_option("#start", start)
     page.click("#start-session")
     page.wait_for_url("**/#/play/*")
     expect(page.locator("#conn-state")).to_have_attribute("data-state", "open")
@@ -194,9 +195,6 @@ def test_keyboard_drives_the_robot_and_release_hands_control_back(page: Page, se
     page.keyboard.up("w")
     expect(page.locator("#mode")).to_have_attribute("data-mode", "release")
     expect(page.locator("#control-source")).not_to_have_attribute("data-source", "demonstrator")
-    if SHOTS:
-        Path(SHOTS).mkdir(parents=True, exist_ok=True)
-        page.screenshot(path=str(Path(SHOTS) / "play.png"), full_page=True)
 
     rows = _samples(server, _token(page), sid)
     demo = [r for r in rows if r["source"] == "demonstrator"]
@@ -218,13 +216,17 @@ def test_keyboard_drives_the_robot_and_release_hands_control_back(page: Page, se
 
 
 def test_fake_gamepad_drives_the_robot(page: Page, server: str):
-    sid = _start_session(page, server)
+    sid = _start_session(page, server, start="3")  # location 4: ball and goal in view
     expect(page.locator("#gamepad-state")).to_have_text("Fake standard gamepad")
+    expect(page.locator("#start-location")).to_have_text("location 4")
     # left stick fully up (forward), A held (kick), right bumper (step right)
     page.evaluate("window.__fakePad.set([0, -1, 0, 0], [0, 5])")
     expect(page.locator("#control-source")).to_have_attribute("data-source", "demonstrator")
     start = page.evaluate("window.__rgame.actionsSent")
     _sent_after(page, start + 20)
+    if SHOTS:
+        Path(SHOTS).mkdir(parents=True, exist_ok=True)
+        page.screenshot(path=str(Path(SHOTS) / "play.png"), full_page=True)
     page.evaluate("window.__fakePad.set([0.05, 0.05, 0, 0], [])")  # inside the dead-zone
     expect(page.locator("#mode")).to_have_attribute("data-mode", "release")
     expect(page.locator("#control-source")).not_to_have_attribute("data-source", "demonstrator")

@@ -102,6 +102,8 @@ export async function mountHome(root: HTMLElement, onAuth: () => void): Promise<
             start: start.value === "" ? null : Number(start.value),
           }),
         });
+        // the session's start location, for the game context (the REST view has no field)
+        if (start.value !== "") localStorage.setItem(`rgame.start.${s.id}`, start.value);
         location.hash = `#/play/${s.id}`;
       } catch (err) {
         if (err instanceof ApiError && err.status === 401) {

@@ -83,7 +83,8 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
   const score = el("output", { id: "score" }, "0");
   const timeLeft = el("output", { id: "time-left" }, `${TRIAL_SECONDS}s`);
   const trial = el("output", { id: "trial" }, "—");
-  const startLoc = el("output", { id: "start-location" }, "random");
+  const firstStart = localStorage.getItem(`rgame.start.${sessionId}`);
+  const startLoc = el("output", { id: "start-location" }, firstStart === null ? "random" : `location ${Number(firstStart) + 1}`);
   const mode = el("output", { id: "mode", "data-mode": "release" }, "watching");
   const pad = el("output", { id: "gamepad-state" }, "no gamepad");
   const hgc = el("button", { id: "hgc", type: "button", "aria-pressed": "false" }, "Hand-coded controller: off");
@@ -92,6 +93,7 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
   const startSel = el("select", { id: "trial-start", "aria-label": "start location of the next trial" });
   startSel.append(el("option", { value: "" }, "random start"));
   for (let i = 0; i < 13; i++) startSel.append(el("option", { value: String(i) }, `location ${i + 1}`));
+  if (firstStart !== null) startSel.value = firstStart;
   const bindingsTable = el("table", { id: "bindings", class: "bindings" });
 
   root.replaceChildren(
