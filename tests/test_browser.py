@@ -152,12 +152,15 @@ def _token(page: Page) -> str:
     return json.loads(page.evaluate("localStorage.getItem('rgame.auth')"))["token"]
 
 
-def _start_session(page: Page, base: str, task: str = "ugs", start: str = "") -> str:
+def _start_session(
+    page: Page, base: str, task: str = "ugs", start: str = "", demonstrator: str = "human"
+) -> str:
     page.goto(base + "/")
     page.click("#guest")
     page.select_option("#task", task)
     page.select_option("#learner", "sogp")
     page.select_option("#start", start)
+    page.select_option("#demonstrator", demonstrator)
     page.click("#start-session")
     page.wait_for_url("**/#/play/*")
     expect(page.locator("#conn-state")).to_have_attribute("data-state", "open")
@@ -241,6 +244,23 @@ def test_fake_gamepad_drives_the_robot(page: Page, server: str):
     ]
     assert len(padded) >= 15, f"{len(padded)} of {len(rows)} ticks hold the gamepad action"
     assert all(float(r["demonstrator_action.walk_turn"]) == 0.0 for r in padded)
+
+
+def test_human_gated_controller_toggle(page: Page, server: str):
+    sid = _start_session(page, server, task="goalie", demonstrator="hgc")
+    hgc = page.locator("#hgc")
+    expect(hgc).to_have_attribute("aria-pressed", "false")
+    expect(page.locator("#control-source")).to_have_attribute("data-source", "default")
+    page.keyboard.press("h")  # the hand-coded goalie becomes the demonstrator
+    expect(hgc).to_have_attribute("aria-pressed", "true")
+    expect(page.locator("#control-source")).to_have_attribute("data-source", "demonstrator")
+    page.wait_for_function("window.__rgame.framesSeen > 40")
+    hgc.click()  # and off again, with the mouse this time
+    expect(hgc).to_have_attribute("aria-pressed", "false")
+    expect(page.locator("#control-source")).not_to_have_attribute("data-source", "demonstrator")
+    assert page.evaluate("window.__rgame.actionsSent") == 0  # no driving input was sent
+    rows = _samples(server, _token(page), sid)
+    assert sum(r["source"] == "demonstrator" for r in rows) >= 10
 
 
 def test_server_dropping_the_socket_is_reconnected_and_the_session_resumes(page: Page, server: str):
