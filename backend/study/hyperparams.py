@@ -31,15 +31,15 @@ class TrainingSettings:
 
 
 _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
-    ("ugs", "sogp"): TrainingSettings({"w": 0.2}, 8000),
-    ("mgs", "sogp"): TrainingSettings({"w": 0.2}, 1000),
+    ("ugs", "sogp"): TrainingSettings({"w": 0.2}, 3000),
+    ("mgs", "sogp"): TrainingSettings({"w": 0.2}, 4000),
     ("goalie", "sogp"): TrainingSettings({"w": 0.2}, 2000),
-    ("ugs", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0}, 1500),
-    ("mgs", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0}, 300),
-    ("goalie", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0}, 500),
+    ("ugs", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0}, 6000),
+    ("mgs", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0}, 4000),
+    ("goalie", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0}, 2000),
     ("ugs", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1500),
-    ("mgs", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 300),
-    ("goalie", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 500),
+    ("mgs", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1000),
+    ("goalie", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1000),
 }
 
 

@@ -1,0 +1,109 @@
+"""Soccer study benchmark (thesis Table 5.1): HCC, SOGP, ROGER and LWPR on three tasks.
+
+Run ``python -m bench.soccer [--quick] [--seeds 0 1 2] [--json]``.
+
+For each task (unimap scorer ``ugs``, multimap scorer ``mgs``, ``goalie``) and seed, the HCC
+is field-tested and each learner is trained by the batch protocol (one HCC demonstration per
+start location, :mod:`backend.study.train_batch`) and field-tested with fresh noise
+(:mod:`backend.study.evaluate_policy`). The baseline measured in the same run is the HCC:
+the benchmark prints each learner's rate and its ratio learned / HCC. Full mode: 13
+locations, 3 trials per location (goalie 5), 3 seeds. ``--quick``: locations 2, 5, 7, 10,
+one trial each, one seed, trials capped at 1800 ticks (a minute of play).
+
+With ``--json`` the last line is one JSON object::
+
+    {"ugs": {"hcc": r, "sogp": r, "roger": r, "lwpr": r, "ratios": {...}, "std": {...}},
+     "mgs": {...}, "goalie": {...}, "mgs_roger_experts": n, "mse": {...}, "wall_seconds": s}
+
+rates (mean over seeds) in [0, 1].
+"""
+
+from __future__ import annotations
+
+import os
+
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+from typing import Any  # noqa: E402
+
+from backend.sim.field_test import TRIAL_TICKS  # noqa: E402
+from backend.study.evaluate_policy import ROWS, evaluate_task, table  # noqa: E402
+from backend.study.tasks import TARGET_RATIO, TASKS  # noqa: E402
+
+QUICK_LOCATIONS = (2, 5, 7, 10)
+QUICK_TICKS = 1800
+
+
+def run(
+    *,
+    quick: bool = False,
+    seeds: Sequence[int] = (0, 1, 2),
+    tasks: Sequence[str] = tuple(TASKS),
+    rows: Sequence[str] = ROWS,
+    log: bool = True,
+) -> tuple[dict[str, Any], list[str]]:
+    """Evaluate; returns (the JSON summary, the printed tables)."""
+    locations = list(QUICK_LOCATIONS) if quick else None
+    trials = 1 if quick else None
+    max_ticks = QUICK_TICKS if quick else TRIAL_TICKS
+    seeds = list(seeds)[:1] if quick else list(seeds)
+    out: dict[str, Any] = {}
+    mse: dict[str, dict[str, float]] = {}
+    tables = []
+    t0 = time.perf_counter()
+    for task in tasks:
+        res = evaluate_task(
+            task,
+            rows,
+            seeds,
+            trials=trials,
+            locations=locations,
+            max_ticks=max_ticks,
+            log=(lambda m: print(m, file=sys.stderr, flush=True)) if log else None,
+        )
+        tables.append(table(task, res))
+        d = {name: row.to_dict() for name, row in res.items()}
+        entry: dict[str, Any] = {name: v["mean"] for name, v in d.items()}
+        entry["std"] = {name: v["std"] for name, v in d.items()}
+        hcc = entry.get("hcc")
+        if hcc:
+            entry["ratios"] = {k: round(entry[k] / hcc, 3) for k in d if k != "hcc"}
+        entry["target_ratio"] = TARGET_RATIO[task]
+        mse[task] = {name: v["mse"] for name, v in d.items() if "mse" in v}
+        if task == "mgs" and "roger" in d:
+            out["mgs_roger_experts"] = d["roger"]["experts"][0]
+        out[task] = entry
+    out["mse"] = mse
+    out["seeds"] = seeds
+    out["quick"] = quick
+    out["wall_seconds"] = round(time.perf_counter() - t0, 1)
+    return out, tables
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m bench.soccer", description=__doc__)
+    ap.add_argument("--quick", action="store_true", help="4 locations, 1 trial, 1 seed")
+    ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
+    ap.add_argument("--task", nargs="+", default=list(TASKS), choices=sorted(TASKS))
+    ap.add_argument("--json", action="store_true", help="print one JSON object last")
+    args = ap.parse_args(argv)
+    summary, tables = run(quick=args.quick, seeds=args.seeds, tasks=args.task)
+    for t in tables:
+        print(t)
+    for task in args.task:
+        e = summary[task]
+        ratios = ", ".join(f"{k}/hcc = {v:.2f}" for k, v in e.get("ratios", {}).items())
+        print(f"{task}: hcc {e['hcc']:.2f}; {ratios} (target {e['target_ratio']})")
+    if args.json:
+        print(json.dumps(summary))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
