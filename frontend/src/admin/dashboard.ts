@@ -276,6 +276,7 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
         ps.map((p) => [p.id, fmt(p.name), p.kind, p.points_seen, fmt(p.session_id?.slice(0, 12)), `${Math.round(p.size_bytes / 1024)} kB`,
           el("span", { class: "row" },
             button("internals", { "data-policy": String(p.id) }, () => void showPolicy(p.id)),
+            ...(p.session_id === null ? [] : [button("session plots", { "data-policy-session": String(p.id) }, () => void showSession(p.session_id as string))]),
             button("watch", { "data-watch": String(p.id) }, () => {
               stopWatch();
               stopWatch = mountWatch(watch, p.id, report);

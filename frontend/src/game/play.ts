@@ -314,7 +314,9 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
       timeLeft.textContent = `${Math.ceil(left)}s`;
       if (left <= 0 && !trialEnding && client.state === "open") {
         trialEnding = true;
-        client.send({ type: "episode_end", success: false, reason: "time", seq: nextSeq() });
+        // out of time: a scorer failed; a goalie that conceded nothing held out
+        const success = info.task === "goalie" ? f.score === 0 : false;
+        client.send({ type: "episode_end", success, reason: "time", seq: nextSeq() });
       }
       if (cctx !== null) drawCamera(cctx, camera.width, camera.height, f.perception);
       if (rctx !== null) drawRobot(rctx, robot.width, robot.height, motorsOf(f.perception));
