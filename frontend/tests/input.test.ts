@@ -131,6 +131,8 @@ describe("gamepad mapping", () => {
     pads = [pad([-1, 0, 0, 0])];
     expect(g.poll().control.turn).toBeCloseTo(1);
     expect(new GamepadInput(null).poll().pad).toBeNull();
+    pads = [{ ...pad([0, 0, 0, 0]), mapping: "" }];
+    expect(g.poll().pad).toBe("fake pad (non-standard mapping)");
   });
 });
 

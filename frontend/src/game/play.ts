@@ -170,7 +170,7 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
   const nextSeq = (): number => ++seq;
 
   client.onState((s) => {
-    conn.textContent = s === "open" ? "connected" : s;
+    conn.textContent = s === "open" ? "connected" : s === "failed" ? `failed: ${client.lastError ?? "closed"}` : s;
     conn.dataset.state = s;
   });
   client.onMessage((m: ServerMessage) => {

@@ -119,6 +119,7 @@ export class GamepadInput {
       if (d && !this.previous[i]) pressedNow.push(i as Button);
     });
     this.previous = now;
-    return { control, pressedNow, pad: p.id };
+    // Layouts other than "standard" put buttons elsewhere; say so rather than guess.
+    return { control, pressedNow, pad: p.mapping === "standard" ? p.id : `${p.id} (non-standard mapping)` };
   }
 }
