@@ -8,6 +8,7 @@ from backend.api import ws
 from backend.api.routes import (
     admin,
     auth,
+    demonstrators,
     evaluations,
     policies,
     samples,
@@ -17,5 +18,16 @@ from backend.api.routes import (
 )
 
 api_router = APIRouter()
-for module in (auth, users, sessions, samples, policies, admin, evaluations, watch, ws):
+for module in (
+    auth,
+    users,
+    sessions,
+    samples,
+    policies,
+    admin,
+    demonstrators,
+    evaluations,
+    watch,
+    ws,
+):
     api_router.include_router(module.router)

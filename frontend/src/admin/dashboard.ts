@@ -19,11 +19,16 @@ interface SessionRow {
   live: Record<string, unknown> | null;
 }
 
-interface UserRow {
-  id: number;
+interface DemonstratorRow {
+  user_id: number;
   username: string;
   kind: string;
-  role: string;
+  sessions: number;
+  samples: number;
+  demonstrated: number;
+  interventions: number;
+  lag: { n: number; late: number; p50: number | null; p95: number | null };
+  reliability: number | null;
 }
 
 interface PolicyRow {
@@ -250,10 +255,10 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
 
   const refresh = async (): Promise<void> => {
     try {
-      const [st, ss, us, ps] = await Promise.all([
+      const [st, ss, ds, ps] = await Promise.all([
         api<Record<string, unknown>>("/api/admin/stats"),
         api<SessionRow[]>("/api/admin/sessions?limit=50"),
-        api<UserRow[]>("/api/admin/users?limit=100"),
+        api<DemonstratorRow[]>("/api/admin/demonstrators?limit=50"),
         api<PolicyRow[]>("/api/policies"),
       ]);
       stats.replaceChildren(...Object.entries(st).map(([k, v]) => el("span", { class: "stat" }, el("b", {}, fmt(v)), ` ${k.replace(/_/g, " ")}`)));
@@ -263,15 +268,9 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
           fmt(s.live?.tick), fmt(s.live?.clients), fmt(s.live?.actions_received), fmt(s.live?.late_actions),
           button("inspect", { "data-session": s.id }, () => void showSession(s.id)),
         ])));
-      const demonstrators = us.filter((u) => u.role !== "admin").slice(0, 30);
-      const lags = await Promise.all(demonstrators.map((u) =>
-        api<Record<string, unknown>>(`/api/admin/users/${u.id}/lag`).catch(() => ({}) as Record<string, unknown>)));
-      users.replaceChildren(table("demonstrators-table", ["user", "kind", "actions logged", "late", "late %", "lag p50", "lag p95"],
-        demonstrators.map((u, i) => {
-          const n = Number(lags[i].n ?? 0);
-          const late = Number(lags[i].late ?? 0);
-          return [u.username, u.kind, fmt(lags[i].n), fmt(lags[i].late), n > 0 ? `${Math.round((100 * late) / n)}%` : "—", fmt(lags[i].p50), fmt(lags[i].p95)];
-        })));
+      users.replaceChildren(table("demonstrators-table", ["user", "kind", "sessions", "samples", "demonstrated", "interventions", "lag p50", "lag p95", "reliability (on time)"],
+        ds.map((d) => [d.username, d.kind, d.sessions, d.samples, d.demonstrated, d.interventions, fmt(d.lag.p50), fmt(d.lag.p95),
+          d.reliability === null ? "—" : `${Math.round(100 * d.reliability)}%`])));
       policies.replaceChildren(table("policies-table", ["id", "name", "kind", "points seen", "session", "size", ""],
         ps.map((p) => [p.id, fmt(p.name), p.kind, p.points_seen, fmt(p.session_id?.slice(0, 12)), `${Math.round(p.size_bytes / 1024)} kB`,
           el("span", { class: "row" },
