@@ -112,8 +112,9 @@ class Settings:
     roger: dict[str, Any] = field(default_factory=dict)
     roger_seeds: int = 5
     """ROGER samples the predicting expert (and resamples particles): its MSE is averaged over
-    this many seeds, the thesis' "average mean squared error". 1 on Cross, where ROGER keeps a
-    single expert (it collapses to SOGP, thesis §4.3.3) so that there is nothing to sample."""
+    this many seeds, the thesis' "average mean squared error". On Cross ROGER usually keeps a
+    single expert (it collapses to SOGP, thesis §4.3.3), but with the ML-II kernel some seeds
+    split the data between two, so Cross is averaged over 5 seeds too."""
     ml2_roger: bool = True
     """Whether ROGER's experts take the ML-II kernel (unless ``--hand-tuned``). Off on the 1-D
     multimaps: ML-II on the mixed branches explains the second branch as noise (σ0² ≈ 1 on
@@ -128,7 +129,6 @@ SETTINGS: dict[str, Settings] = {
         noise=0.05,
         lwpr={"init_D": 25.0, "init_alpha": 250.0, "meta": True, "diag_only": False},
         lwpr_epochs=20,
-        roger_seeds=1,
     ),
     "synthetic": Settings(
         w=0.15,
