@@ -272,13 +272,20 @@ class Summary:
 
 
 async def run_bots(
-    cfg: BotConfig, n_sessions: int, progress: Callable[[str], None] | None = None
+    cfg: BotConfig,
+    n_sessions: int,
+    progress: Callable[[str], None] | None = None,
+    results: list[BotResult] | None = None,
 ) -> Summary:
     """Run ``n_sessions`` bots concurrently for ``cfg.seconds``; errors are counted, not
-    raised (a bot that fails to connect counts one ``connect`` error)."""
+    raised (a bot that fails to connect counts one ``connect`` error). ``results``, when
+    given (empty), receives the bots' live :class:`BotResult` objects at once, so a caller
+    can watch the sessions (``session_id``, ``token``) while they run."""
     if n_sessions < 1:
         raise ValueError("need at least one session")
-    results = [BotResult() for _ in range(n_sessions)]
+    if results is None:
+        results = []
+    results[:] = [BotResult() for _ in range(n_sessions)]
     stop_at = time.monotonic() + cfg.seconds
     tasks = [asyncio.create_task(run_bot(i, cfg, stop_at, r)) for i, r in enumerate(results)]
 

@@ -10,7 +10,19 @@ Work placement. The learner's two halves (``predict``, ``learn``) and the platfo
 session; demonstrator input and arbitration (``decide``) stay on the event loop, where the
 websocket handler also feeds the :class:`~backend.loop.HumanDemonstrator`, so they never
 race. ``learn`` runs alongside ``apply`` and is awaited before the next ``predict``. A lock
-keeps policy snapshots from reading the learner while it is being written.
+keeps policy snapshots from reading the learner while it is being written. Small work
+runs inline instead: while a moving average of a tick's learner + platform CPU time is
+under :data:`INLINE_MAX_S` (entering at half of it), the whole tick runs on the event loop,
+because three thread-pool hops and their GIL hand-offs cost more than the ≈ 0.4–0.8 ms of
+SOGP + AIBO work and delay every other session's tick. A learner in its own process
+(``ProcessLearner``) always runs off the loop; a learner that grows slow moves back to the
+pool by itself.
+
+Timing. ``lateness_ms`` holds how late each of the last :data:`TIMING_WINDOW` ticks started
+against its deadline, ``rtt_ms`` the time from a frame being published to the first action
+answering it arriving; ``status()`` reports both (p50, p99, max; for lateness also how many
+ticks were later than :data:`LATENESS_BUDGET_MS`, so a pooled p99 over sessions can be
+checked against it).
 
 States: ``created`` (built, not ticking) → ``running`` ⇄ ``paused`` → ``ended``. The first
 client to join starts the session.
@@ -78,16 +90,26 @@ log = logging.getLogger(__name__)
 
 MAX_BEHIND = 3  # periods a tick may overrun before the schedule re-anchors
 LAG_WINDOW = 100_000  # reaction lags kept in memory per session
-TIMING_WINDOW = 150  # ticks (5 s at 30 Hz) over which status() reports lateness and RTT
+TIMING_WINDOW = 90  # ticks (3 s at 30 Hz) over which status() reports lateness and RTT
 SENT_FRAMES_KEPT = 64  # frames whose publish time is kept for the round trip
+INLINE_MAX_S = 0.003  # a tick's learner + platform work below this runs on the event loop
+LATENESS_BUDGET_MS = 5.0  # status() counts the ticks that started later than this
+WORK_EMA_ALPHA = 0.1
 
 
-def _percentiles(xs: deque[float]) -> dict[str, float | int | None]:
+def _percentiles(xs: deque[float], budget: float | None = None) -> dict[str, Any]:
+    out: dict[str, Any] = {"n": len(xs), "p50": None, "p99": None, "max": None}
+    if budget is not None:
+        out["budget"] = budget
+        out["over_budget"] = 0
     if not xs:
-        return {"n": 0, "p50": None, "p99": None, "max": None}
+        return out
     a = np.fromiter(xs, dtype=float, count=len(xs))
     p50, p99 = np.percentile(a, [50, 99])
-    return {"n": a.size, "p50": round(p50, 3), "p99": round(p99, 3), "max": round(a.max(), 3)}
+    out.update(p50=round(p50, 3), p99=round(p99, 3), max=round(a.max(), 3))
+    if budget is not None:
+        out["over_budget"] = int(np.count_nonzero(a > budget))
+    return out
 
 
 class Subscriber(Protocol):
@@ -168,6 +190,10 @@ class LiveSession:
         self.lateness_ms: deque[float] = deque(maxlen=TIMING_WINDOW)
         self.rtt_ms: deque[float] = deque(maxlen=TIMING_WINDOW)
         self._sent_at: dict[int, float] = {}
+        # Learner + platform seconds per tick (moving average) decide where they run.
+        self._work_ema = INLINE_MAX_S  # start in the pool until measured
+        self._inline = False
+        self._in_process = hasattr(loop.learner, "close")  # a ProcessLearner: always off-loop
         self.actions_received = 0
         self._lag_frame = -1  # frame of the last action whose lag was recorded
         self._learner_lock = threading.Lock()
@@ -238,7 +264,9 @@ class LiveSession:
             "late_actions": self.late_actions,
             "learner_updates": self.loop.updates,
             "error": self.error,
-            "tick_lateness_ms": _percentiles(self.lateness_ms),
+            "inline": self._inline,
+            "work_ms": round(self._work_ema * 1000, 3),
+            "tick_lateness_ms": _percentiles(self.lateness_ms, LATENESS_BUDGET_MS),
             "frame_rtt_ms": _percentiles(self.rtt_ms),
         }
 
@@ -396,7 +424,9 @@ class LiveSession:
 
     # -- the tick task -------------------------------------------------------------------
     async def _run(self) -> None:
-        clock = asyncio.get_running_loop().time
+        # time.monotonic, not the loop's clock: uvloop's is cached per loop iteration with
+        # millisecond resolution, which would hide (and quantise) the lateness measured here.
+        clock = time.monotonic
         # Tick k is due at t0 + k·dt; the first one a period after the start, so a client
         # that has just joined sees frame 0 before it is acted on.
         t0, k = clock() + self.dt, 0
@@ -461,26 +491,64 @@ class LiveSession:
                 "session %s: learner update failed at tick %d", self.public_id, decision.frame
             )
 
-    async def _step(self) -> None:
-        pred = await self._run_learner(self._predict)
-        decision = self.loop.decide(pred)
+    def _inline_now(self) -> bool:
+        # Small work runs on the event loop: three thread-pool hops a tick cost more than
+        # the work itself (and the GIL hand-offs delay every other session's tick).
+        return (
+            self._work_ema < (INLINE_MAX_S if self._inline else INLINE_MAX_S / 2)
+            and not self._in_process
+            and not self._learner_lock.locked()  # a policy snapshot is reading it
+        )
+
+    def _step_inline(self) -> Sample:
+        t = time.thread_time()
+        decision = self.loop.decide(self._predict())
         self._record_lag(decision)
-        learning = (
-            asyncio.ensure_future(self._run_learner(self._learn, decision))
-            if decision.learn
-            else None
-        )  # runs alongside apply()
-        try:
-            sample: Sample = await self._run_learner(self.loop.apply, decision)
-        finally:
-            if learning is not None:
-                await learning
+        if decision.learn:
+            self._learn(decision)
+        sample = self.loop.apply(decision)
+        self._work(time.thread_time() - t)
+        return sample
+
+    def _timed(self, fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
+        # CPU time of this thread: waiting for the GIL or for a core is not work.
+        t = time.thread_time()
+        out = fn(*args)
+        return out, time.thread_time() - t
+
+    def _work(self, seconds: float) -> None:
+        self._work_ema += WORK_EMA_ALPHA * (seconds - self._work_ema)
+
+    async def _step(self) -> None:
+        self._inline = self._inline_now()
+        if self._inline:
+            sample = self._step_inline()
+        else:
+            sample = await self._step_in_pool()
         self.ticks += 1
         try:
             self.writer.add(sample, session_id=self.db_id, episode_id=self._episode_db_id)
         except WriterClosedError:
             self._stop = True  # shutting down: the registry ends us next
         self._publish(sample)
+
+    async def _step_in_pool(self) -> Sample:
+        pred, t_pred = await self._run_learner(self._timed, self._predict)
+        decision = self.loop.decide(pred)
+        self._record_lag(decision)
+        learning = (
+            asyncio.ensure_future(self._run_learner(self._timed, self._learn, decision))
+            if decision.learn
+            else None
+        )  # runs alongside apply()
+        t_learn = 0.0
+        try:
+            sample, t_apply = await self._run_learner(self._timed, self.loop.apply, decision)
+        finally:
+            if learning is not None:
+                _, t_learn = await learning
+        self._work(t_pred + t_learn + t_apply)
+        return sample
 
     def _record_lag(self, decision: Decision) -> None:
         d = decision.demonstration

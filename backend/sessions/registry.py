@@ -17,6 +17,7 @@ import contextlib
 import functools
 import logging
 import os
+import sys
 import time
 from collections.abc import Callable, Collection
 from concurrent.futures import ThreadPoolExecutor
@@ -56,6 +57,10 @@ class SessionRegistry:
     idle_end_seconds
         A session paused (or never joined) with no client for this long is ended and
         dropped from memory (its rows stay); checked every ``flush_poll`` × 50.
+    switch_interval
+        The interpreter's GIL switch interval set by :meth:`start` (None: leave it). The
+        default 5 ms lets a database flush or a learner thread hold the GIL for up to 5 ms
+        while a session's tick is due on the event loop; 1 ms bounds that wait.
     """
 
     def __init__(
@@ -69,6 +74,7 @@ class SessionRegistry:
         flush_poll: float = 0.1,
         idle_end_seconds: float = 3600.0,
         process_kinds: Collection[str] = (),
+        switch_interval: float | None = 0.001,
     ) -> None:
         self.engine = engine
         self.writer = writer
@@ -78,6 +84,7 @@ class SessionRegistry:
         self.flush_poll = flush_poll
         self.idle_end_seconds = idle_end_seconds
         self.process_kinds = frozenset(process_kinds)
+        self.switch_interval = switch_interval
         n = workers or max(4, (os.cpu_count() or 2) + 2)
         self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="rgame-learner")
         self._db_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rgame-db")
@@ -99,6 +106,8 @@ class SessionRegistry:
 
     # -- lifecycle -----------------------------------------------------------------------
     async def start(self) -> None:
+        if self.switch_interval is not None:
+            sys.setswitchinterval(self.switch_interval)
         await self.run_db(self._end_stale_rows)
         self._flusher = asyncio.create_task(self._flush_loop(), name="rgame-writer-flush")
 
