@@ -40,6 +40,13 @@ class ExactGP:
     >>> mean, var = gp.predict(np.array([[0.5]]))
     >>> bool(abs(mean[0, 0] - np.sin(1.5)) < 0.05)
     True
+
+    ARD widths, one per input dimension (here the second input barely matters):
+
+    >>> X2 = np.c_[X, X[::-1]]
+    >>> gp2 = ExactGP(2, w=(0.3, 10.0), noise=0.01).fit(X2, np.sin(3 * X))
+    >>> bool(abs(gp2.predict(X2[10:11])[0][0, 0] - np.sin(3 * X[10, 0])) < 0.05)
+    True
     """
 
     def __init__(
