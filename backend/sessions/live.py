@@ -1,6 +1,6 @@
 """A live play session: one Dogged Learning loop ticked at 30 Hz by an asyncio task.
 
-Schedule. Tick k is due at ``t0 + k·dt`` on the event loop's monotonic clock; the task
+Schedule. Tick k is due at ``t0 + k·dt`` on the monotonic clock; the task
 sleeps until the next deadline, so time spent in a tick never accumulates as drift. A tick
 that overruns by more than :data:`MAX_BEHIND` periods re-anchors the schedule instead of
 bursting to catch up (the robot would "fast-forward"); ``overruns`` counts them.
@@ -145,6 +145,11 @@ class LiveSession:
         Run a callable in the learner pool / the database thread and await the result.
     tick_hz, grace_seconds
         Tick rate and reconnect grace period.
+    phase
+        Where in the tick period this session's ticks fall, as a fraction of it on the
+        shared monotonic clock (None: wherever the session starts). The registry spreads
+        sessions over the period so their ticks do not queue behind each other on the
+        event loop.
     """
 
     def __init__(
@@ -163,6 +168,7 @@ class LiveSession:
         run_db: Callable[..., Awaitable[Any]],
         tick_hz: int = 30,
         grace_seconds: float = 30.0,
+        phase: float | None = None,
     ) -> None:
         self.db_id = db_id
         self.public_id = public_id
@@ -178,6 +184,9 @@ class LiveSession:
         self.dt = 1.0 / tick_hz
         self.tick_hz = tick_hz
         self.grace_seconds = grace_seconds
+        if phase is not None and not 0.0 <= phase < 1.0:
+            raise ValueError(f"phase must be in [0, 1), got {phase}")
+        self.phase = phase
 
         self.state = SessionState.CREATED
         self.error: str | None = None
@@ -429,12 +438,12 @@ class LiveSession:
         clock = time.monotonic
         # Tick k is due at t0 + k·dt; the first one a period after the start, so a client
         # that has just joined sees frame 0 before it is acted on.
-        t0, k = clock() + self.dt, 0
+        t0, k = self._aligned(clock() + self.dt), 0
         try:
             while not self._stop:
                 if not self._running.is_set():
                     await self._running.wait()
-                    t0, k = clock() + self.dt, 0  # a pause is not lag: a fresh schedule
+                    t0, k = self._aligned(clock() + self.dt), 0  # a pause is not lag
                     continue
                 await asyncio.sleep(max(0.0, t0 + k * self.dt - clock()))
                 async with self._tick_lock:
@@ -447,7 +456,7 @@ class LiveSession:
                 now = clock()
                 if now - (t0 + k * self.dt) > MAX_BEHIND * self.dt:
                     self.overruns += 1
-                    t0, k = now, 0
+                    t0, k = self._aligned(now), 0
         except asyncio.CancelledError:
             raise
         except Exception as exc:
@@ -490,6 +499,13 @@ class LiveSession:
             log.exception(
                 "session %s: learner update failed at tick %d", self.public_id, decision.frame
             )
+
+    def _aligned(self, t: float) -> float:
+        """The first time ≥ ``t`` at this session's phase of the tick grid."""
+        if self.phase is None:
+            return t
+        offset = self.phase * self.dt
+        return math.ceil((t - offset) / self.dt) * self.dt + offset
 
     def _inline_now(self) -> bool:
         # Small work runs on the event loop: three thread-pool hops a tick cost more than

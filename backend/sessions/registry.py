@@ -19,6 +19,7 @@ import logging
 import os
 import sys
 import time
+from collections import Counter
 from collections.abc import Callable, Collection
 from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
@@ -33,6 +34,16 @@ from backend.storage.models import PlaySession, SessionState
 from backend.storage.writer import SampleWriter
 
 log = logging.getLogger(__name__)
+
+PHASE_SLOTS = 16  # tick-period slots the sessions are spread over
+
+
+def _bit_reversed(n_bits: int) -> list[int]:
+    # 0, 8, 4, 12, 2, 10, ...: each new slot lands in the middle of the largest gap.
+    return [int(f"{i:0{n_bits}b}"[::-1], 2) for i in range(1 << n_bits)]
+
+
+_SLOT_ORDER = _bit_reversed(PHASE_SLOTS.bit_length() - 1)
 
 
 class SessionRegistry:
@@ -89,6 +100,7 @@ class SessionRegistry:
         self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="rgame-learner")
         self._db_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rgame-db")
         self._sessions: dict[str, LiveSession] = {}
+        self._slots: dict[str, int] = {}  # phase slot of each live session
         self._flusher: asyncio.Task[None] | None = None
         self.flush_errors = 0
         self._closing = False
@@ -154,6 +166,7 @@ class SessionRegistry:
         ended = [k for k, s in self._sessions.items() if s.state is SessionState.ENDED]
         for public_id in ended:  # failed sessions end themselves; forget them too
             self._sessions.pop(public_id, None)
+            self._slots.pop(public_id, None)
         return idle
 
     async def flush(self) -> int:
@@ -225,10 +238,22 @@ class SessionRegistry:
             run_db=self.run_db,
             tick_hz=self.tick_hz,
             grace_seconds=self.grace_seconds,
+            phase=self._free_slot(public_id) / PHASE_SLOTS,
         )
         live.policy_id = policy_id  # the saved policy it started from (lineage)
         self._sessions[public_id] = live
         return live
+
+    def _free_slot(self, public_id: str) -> int:
+        """The least used phase slot (live sessions only), spread in bit-reversed order."""
+        used = Counter(
+            slot
+            for p, slot in self._slots.items()
+            if (s := self._sessions.get(p)) is not None and s.state is not SessionState.ENDED
+        )
+        slot = min(_SLOT_ORDER, key=lambda x: used[x])  # first of the least used
+        self._slots[public_id] = slot
+        return slot
 
     def _insert_row(self, spec: SessionSpec, user_id: int | None) -> tuple[int, str]:
         with self.db() as db, db.begin():
@@ -265,3 +290,4 @@ class SessionRegistry:
         await live.end()
         await self.flush()
         self._sessions.pop(public_id, None)
+        self._slots.pop(public_id, None)
