@@ -177,3 +177,22 @@ def test_live_status_reports_tick_lateness_and_round_trip(client):
     assert 0 < rtt["n"] <= 60 and 0 < rtt["p50"] <= rtt["max"]
     # the virtual platform + SOGP is tiny work: the session moved onto the event loop
     assert live["inline"] is True and 0 < live["work_ms"] < 1.5
+
+
+def test_registry_spreads_session_phases_over_the_period(client):
+    _, headers = guest(client)
+    ids = [new_session(client, headers, seed=i) for i in range(5)]
+    registry = client.app.state.registry
+    sessions = [registry.get(i) for i in ids]
+    phases = [s.phase for s in sessions]
+    assert phases == [0.0, 0.5, 0.25, 0.75, 0.125]  # each new one in the largest gap
+    live = sessions[3]
+    for t in (0.0, 12.3456, 1e5 + 0.01):
+        due = live._aligned(t)
+        assert t <= due < t + live.dt + 1e-9
+        off = (due / live.dt - live.phase) % 1.0
+        assert min(off, 1.0 - off) < 1e-6  # on this session's phase of the grid
+    client.post(f"/api/sessions/{ids[1]}/end", headers=headers)
+    assert registry.get(ids[1]) is None or registry.get(ids[1]).state.value == "ended"
+    nxt = registry.get(new_session(client, headers, seed=9))
+    assert nxt.phase == 0.5  # the ended session's slot is free again
