@@ -35,7 +35,7 @@ from backend.storage.writer import SampleWriter
 
 log = logging.getLogger(__name__)
 
-PHASE_SLOTS = 16  # tick-period slots the sessions are spread over
+PHASE_SLOTS = 32  # tick-period slots (≈ 1 ms each at 30 Hz) the sessions are spread over
 
 
 def _bit_reversed(n_bits: int) -> list[int]:
