@@ -65,7 +65,7 @@ def test_join_frames_actions_and_acks(client: TestClient, sqlite_url: str):
                 )
             )
             ack = recv_until(ws, is_type("ack"))
-            assert ack.seq == f.frame and ack.tick >= f.frame
+            assert ack.seq == f.frame and ack.frame == f.frame and ack.tick >= f.frame
         frames = sorted(seen)
         assert frames == list(range(frames[0], frames[0] + len(frames)))  # one per tick
         ws.send_text(json.dumps({"type": "ping", "t": 12.5, "seq": 999}))

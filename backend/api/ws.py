@@ -249,7 +249,8 @@ def _handle(live: LiveSession, msg: object, out: Outbox) -> None:
         out.send(exc.to_message(seq=seq))
         return
     if seq is not None:
-        out.send(Ack(seq=seq, tick=tick))
+        frame = msg.frame if isinstance(msg, Action) else None
+        out.send(Ack(seq=seq, tick=tick, frame=frame))
 
 
 async def _receive_loop(ws: WebSocket, live: LiveSession, out: Outbox, settings: Settings) -> None:
