@@ -1,7 +1,9 @@
 """The thesis' Table 5.1 pattern on a small field test (seeded, few locations and trials).
 
 SOGP, batch-trained on one UGS demonstration per location, scores within reach of the UGS
-HCC; on the multimap scorer ROGER beats SOGP (which averages the aliased subtasks).
+HCC; on the multimap scorer SOGP fails (it averages the aliased subtasks). The other half of
+the thesis' pattern, ROGER succeeding on the multimap scorer, does not hold yet in this
+simulation (ROGER also scores 0 %, see docs/results.md), so it is not asserted here.
 """
 
 from __future__ import annotations
@@ -21,3 +23,12 @@ def test_sogp_within_reach_of_hcc_on_unimap_scorer() -> None:
     assert hcc >= 0.5
     assert sogp >= hcc - 0.25
     assert res["sogp"].mse[0] < 0.02
+
+
+@pytest.mark.slow
+def test_sogp_fails_the_multimap_scorer() -> None:
+    """Thesis §5.2: unimap regression averages the aliased subtasks of the MGS; its HCC
+    scores from every one of these locations, the SOGP policy from none."""
+    res = evaluate_task("mgs", ["hcc", "sogp"], [0], trials=1, locations=LOCATIONS, max_ticks=TICKS)
+    assert res["hcc"].rates[0] >= 0.75
+    assert res["sogp"].rates[0] <= 0.25
