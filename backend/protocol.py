@@ -196,6 +196,12 @@ class Frame(_Message):
         default_factory=list, max_length=64, description="platform events of the last tick"
     )
     score: int = Field(default=0, ge=0, description="goals in this episode")
+    time_left: float | None = Field(
+        default=None,
+        ge=0,
+        description="seconds left in this trial on the server's clock (null: no trial clock, "
+        "or a server older than this field); at 0 the episode ends with a 'time_up' event",
+    )
 
 
 class Ack(_Message):

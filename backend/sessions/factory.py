@@ -38,6 +38,9 @@ from backend.sim.virtual import VIRTUAL_ACTUATION, VIRTUAL_PERCEPTION, VirtualPl
 PLATFORMS = ("aibo", "virtual")
 TASKS = ("ugs", "mgs", "goalie")
 DEMONSTRATORS = ("human", "hgc", "hcc", "none")
+# The thesis' trials last 2.5 minutes; the server's clock ends each one (LiveSession).
+DEFAULT_TRIAL_SECONDS = 150.0
+TRIAL_SECONDS_RANGE = (1.0, 3600.0)
 
 
 @dataclass(frozen=True)
@@ -55,6 +58,7 @@ class SessionSpec:
     start: int | None = None
     hold_max_age: int | None = 30
     snapshot_every: int = 30
+    trial_seconds: float = DEFAULT_TRIAL_SECONDS
 
     def check(self) -> None:
         """Raise ValueError naming the first bad field."""
@@ -68,6 +72,9 @@ class SessionSpec:
             raise ValueError("hand-coded demonstrators need the aibo platform")
         if not 0.0 <= self.tau <= 1.0:
             raise ValueError("tau must be in [0, 1]")
+        lo, hi = TRIAL_SECONDS_RANGE
+        if not lo <= self.trial_seconds <= hi:  # also refuses NaN
+            raise ValueError(f"trial_seconds must be in [{lo:g}, {hi:g}], got {self.trial_seconds}")
         if self.start is not None:
             n = len(load_start_locations())
             if self.platform != "aibo" or not 0 <= self.start < n:

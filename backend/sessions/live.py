@@ -33,6 +33,17 @@ running** for the reconnect grace period; a client that rejoins within it (any v
 of the same user) carries on in the same session, same tick counter and learner. If nobody
 rejoins in time the session **pauses**; a later join resumes it.
 
+Trial clock. Each episode lasts ``spec.trial_seconds`` of ticks (the clock stops while the
+session is paused). The frame of the tick that uses the last of it carries a ``time_up``
+event and ``time_left`` 0; at the top of the next tick the episode is closed with the game's
+verdict (a goalie that conceded nothing held out, anything else failed) and the next one
+starts. Every frame carries ``time_left``, so clients show the server's clock.
+
+Learner history. Once a second (every ``tick_hz`` ticks) the thread that runs the
+prediction also takes the learner's ``introspect()`` (for a learner in its own process that
+is one pipe call a second) and the session keeps a few figures of it in a ring buffer of
+:data:`HISTORY_LEN` entries (:meth:`LiveSession.learner_history`).
+
 Logging. Every tick's :class:`~backend.loop.Sample` goes to the shared
 :class:`~backend.storage.writer.SampleWriter` (flushed by the registry in a worker thread).
 Reaction lag: the first tick at which a newly received action is applied, minus the frame it
@@ -95,6 +106,20 @@ SENT_FRAMES_KEPT = 64  # frames whose publish time is kept for the round trip
 INLINE_MAX_S = 0.003  # a tick's learner + platform work below this runs on the event loop
 LATENESS_BUDGET_MS = 5.0  # status() counts the ticks that started later than this
 WORK_EMA_ALPHA = 0.1
+HISTORY_LEN = 3600  # learner-history entries kept (an hour at one a second)
+TIME_UP_EVENT = "time_up"
+
+
+def _experts(info: dict[str, Any]) -> int | None:
+    """The "how big is the model" count of an ``introspect()`` result: ROGER's experts in
+    its best particle, SOGP's basis vectors, LWPR's receptive fields."""
+    if "points_per_expert" in info:
+        return len(info["points_per_expert"])
+    for key in ("basis_vectors", "receptive_fields"):
+        v = info.get(key)
+        if isinstance(v, int | float):
+            return int(v)
+    return None
 
 
 def _percentiles(xs: deque[float], budget: float | None = None) -> dict[str, Any]:
@@ -215,6 +240,11 @@ class LiveSession:
         self._commands: list[tuple[str, dict[str, Any]]] = []
         self._episode_db_id: int | None = None
         self._episode_seed = spec.seed
+        self.trial_ticks = max(1, round(spec.trial_seconds * tick_hz))
+        self._episode_start_frame = loop.frame
+        self._time_up = False  # this episode's time ran out; the next tick starts a new one
+        self.history_every_seconds = 1.0
+        self._history: deque[dict[str, Any]] = deque(maxlen=HISTORY_LEN)
         self._ended = asyncio.Event()
         self._tick_lock = asyncio.Lock()  # held for the duration of one tick
         self.paused_since: float | None = None  # monotonic time of the last pause
@@ -257,6 +287,17 @@ class LiveSession:
         """The encoded ``frame`` message of the newest perception."""
         return self._frame_text
 
+    @property
+    def time_left(self) -> float:
+        """Seconds left in the current trial (ticks, so a pause stops the clock)."""
+        left = self.trial_ticks - (self.loop.frame - self._episode_start_frame)
+        return max(left, 0) / self.tick_hz
+
+    def learner_history(self) -> list[dict[str, Any]]:
+        """The recorded learner figures, oldest first: ``tick``, ``t`` (seconds),
+        ``episode``, ``points_seen``, ``experts`` (see :func:`_experts`), ``memory_bytes``."""
+        return list(self._history)
+
     def lag_stats(self) -> dict[str, Any]:
         """Reaction lag (frames) of the actions applied so far, flushed or not."""
         return lag_summary(self.lags)
@@ -277,6 +318,9 @@ class LiveSession:
             "work_ms": round(self._work_ema * 1000, 3),
             "tick_lateness_ms": _percentiles(self.lateness_ms, LATENESS_BUDGET_MS),
             "frame_rtt_ms": _percentiles(self.rtt_ms),
+            "trial_seconds": self.spec.trial_seconds,
+            "time_left": self.time_left,
+            "learner_history_entries": len(self._history),
         }
 
     # -- lifecycle -----------------------------------------------------------------------
@@ -480,15 +524,28 @@ class LiveSession:
         self._episode_seed = seed if seed is not None else self.spec.seed + n
         cfg = episode_start(self.spec, n, start, self._episode_seed)
         await self._run_learner(self.loop.reset, self._episode_seed, cfg)
+        self._episode_start_frame = self.loop.frame
+        self._time_up = False
         # Again on the event loop, where input arrives: nothing submitted while the reset
         # ran (answering the old episode's frames) carries over.
         self.loop.demonstrator.reset()
         self._episode_db_id = await self._run_db(self._insert_episode, start)
         self._publish(None)
 
-    def _predict(self) -> Any:
+    def _predict(self, introspect: bool = False) -> tuple[Any, dict[str, Any] | None, float]:
+        """The prediction, plus (when asked) the learner's introspection and the CPU
+        seconds it took, which the caller keeps out of the tick's work figure."""
         with self._learner_lock:
-            return self.loop.predict()
+            pred = self.loop.predict()
+            if not introspect:
+                return pred, None, 0.0
+            t = time.thread_time()
+            try:
+                info: dict[str, Any] | None = self.loop.learner.introspect()
+            except Exception:
+                log.exception("session %s: learner introspection failed", self.public_id)
+                info = None
+            return pred, info, time.thread_time() - t
 
     def _learn(self, decision: Decision) -> None:
         try:
@@ -516,15 +573,16 @@ class LiveSession:
             and not self._learner_lock.locked()  # a policy snapshot is reading it
         )
 
-    def _step_inline(self) -> Sample:
+    def _step_inline(self, introspect: bool) -> tuple[Sample, dict[str, Any] | None]:
         t = time.thread_time()
-        decision = self.loop.decide(self._predict())
+        pred, info, t_info = self._predict(introspect)
+        decision = self.loop.decide(pred)
         self._record_lag(decision)
         if decision.learn:
             self._learn(decision)
         sample = self.loop.apply(decision)
-        self._work(time.thread_time() - t)
-        return sample
+        self._work(time.thread_time() - t - t_info)
+        return sample, info
 
     def _timed(self, fn: Callable[..., Any], *args: Any) -> tuple[Any, float]:
         # CPU time of this thread: waiting for the GIL or for a core is not work.
@@ -537,19 +595,49 @@ class LiveSession:
 
     async def _step(self) -> None:
         self._inline = self._inline_now()
+        introspect = self.ticks % self.tick_hz == 0  # once a second
         if self._inline:
-            sample = self._step_inline()
+            sample, info = self._step_inline(introspect)
         else:
-            sample = await self._step_in_pool()
+            sample, info = await self._step_in_pool(introspect)
         self.ticks += 1
+        if info is not None:
+            self._record_history(info)
         try:
             self.writer.add(sample, session_id=self.db_id, episode_id=self._episode_db_id)
         except WriterClosedError:
             self._stop = True  # shutting down: the registry ends us next
-        self._publish(sample)
+        if not self._time_up and self.time_left <= 0:
+            self._time_up = True
+            # Out of time: a scorer failed; a goalie that conceded nothing held out.
+            conceded = int(sample.info.get("score", 0) or 0)
+            success = self.spec.task == "goalie" and conceded == 0
+            if not any(kind == "episode" for kind, _ in self._commands):
+                self._commands.append(
+                    ("episode", {"start": None, "seed": None, "success": success})
+                )
+            self._publish(sample, extra_events=(TIME_UP_EVENT,))
+        else:
+            self._publish(sample)
 
-    async def _step_in_pool(self) -> Sample:
-        pred, t_pred = await self._run_learner(self._timed, self._predict)
+    def _record_history(self, info: dict[str, Any]) -> None:
+        mem = info.get("memory_bytes")
+        self._history.append(
+            {
+                "tick": self.loop.frame,
+                "t": round(self.loop.frame * self.dt, 3),
+                "episode": self.loop.episode,
+                "points_seen": int(info.get("points_seen", 0) or 0),
+                "experts": _experts(info),
+                "memory_bytes": None if mem is None else int(mem),
+            }
+        )
+
+    async def _step_in_pool(self, introspect: bool) -> tuple[Sample, dict[str, Any] | None]:
+        (pred, info, t_info), t_pred = await self._run_learner(
+            self._timed, self._predict, introspect
+        )
+        t_pred -= t_info
         decision = self.loop.decide(pred)
         self._record_lag(decision)
         learning = (
@@ -564,7 +652,7 @@ class LiveSession:
             if learning is not None:
                 _, t_learn = await learning
         self._work(t_pred + t_learn + t_apply)
-        return sample
+        return sample, info
 
     def _record_lag(self, decision: Decision) -> None:
         d = decision.demonstration
@@ -583,7 +671,13 @@ class LiveSession:
                 lag,
             )
 
-    def _frame_message(self, sample: Sample | None, frame: int, perception: np.ndarray) -> Frame:
+    def _frame_message(
+        self,
+        sample: Sample | None,
+        frame: int,
+        perception: np.ndarray,
+        extra_events: tuple[str, ...] = (),
+    ) -> Frame:
         if sample is None:  # no arbitration yet in this episode
             source, conf, lconf, req, interv, info = (
                 Source.DEFAULT,
@@ -596,7 +690,8 @@ class LiveSession:
         else:
             source, conf, lconf = sample.source, sample.confidence, sample.learner_confidence
             req, interv, info = sample.demonstration_requested, sample.intervention, sample.info
-        events = [str(e)[:64] for e in (info.get("events") or [])][:64]
+        events = [str(e)[:64] for e in (info.get("events") or [])][: 64 - len(extra_events)]
+        events.extend(extra_events)
         return Frame(
             frame=frame,
             t=frame * self.dt,
@@ -609,12 +704,13 @@ class LiveSession:
             episode=self.loop.episode,
             events=events,
             score=max(int(info.get("score", 0) or 0), 0),
+            time_left=self.time_left,
         )
 
-    def _publish(self, sample: Sample | None) -> None:
+    def _publish(self, sample: Sample | None, extra_events: tuple[str, ...] = ()) -> None:
         assert self.loop.perception is not None
         self._frame_text = encode(
-            self._frame_message(sample, self.loop.frame, self.loop.perception)
+            self._frame_message(sample, self.loop.frame, self.loop.perception, extra_events)
         )
         self.newest_frame = frame = self.loop.frame
         if self._subscribers:

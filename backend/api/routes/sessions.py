@@ -13,7 +13,7 @@ from sqlalchemy import select
 
 from backend.api.deps import CurrentUser, RegistryDep, SessionDep, SettingsDep, owned_session
 from backend.learners.base import LearnerFormatError
-from backend.sessions.factory import SessionSpec
+from backend.sessions.factory import DEFAULT_TRIAL_SECONDS, TRIAL_SECONDS_RANGE, SessionSpec
 from backend.sessions.live import LiveSession
 from backend.sessions.registry import SessionRegistry
 from backend.storage.lag import session_lag
@@ -35,6 +35,12 @@ class SessionCreate(BaseModel):
     seed: int | None = Field(None, ge=0, lt=2**62)
     start: int | None = Field(None, ge=0, description="start-location index (aibo)")
     policy_id: int | None = Field(None, description="start from this saved policy")
+    trial_seconds: float = Field(
+        DEFAULT_TRIAL_SECONDS,
+        ge=TRIAL_SECONDS_RANGE[0],
+        le=TRIAL_SECONDS_RANGE[1],
+        description="length of a trial on the server's clock; at its end the episode ends",
+    )
 
 
 class SessionOut(BaseModel):
@@ -110,6 +116,7 @@ async def create_session(
         seed=secrets.randbelow(2**31) if body.seed is None else body.seed,
         start=body.start,
         hold_max_age=settings.hold_max_age_ticks,
+        trial_seconds=body.trial_seconds,
     )
     try:
         spec.check()
@@ -201,3 +208,21 @@ async def learner_internals(
     """The live learner's ``introspect()`` figures."""
     _, live = await _live(session_id, user, db, registry)
     return {"kind": live.spec.learner_kind, **(await live.learner_introspect())}
+
+
+@router.get("/{session_id}/learner/history")
+def learner_history(
+    session_id: str, user: CurrentUser, db: SessionDep, registry: RegistryDep
+) -> dict[str, Any]:
+    """The live session's learner figures, one entry a second (oldest first, bounded):
+    ``tick``, ``t`` (seconds), ``points_seen``, ``experts`` (ROGER: experts in the best
+    particle; SOGP: basis vectors; LWPR: receptive fields), ``memory_bytes``."""
+    owned_session(db, user, session_id)
+    live = registry.get(session_id)
+    if live is None:
+        raise HTTPException(status.HTTP_409_CONFLICT, "the session is not live")
+    return {
+        "kind": live.spec.learner_kind,
+        "every_seconds": live.history_every_seconds,
+        "entries": live.learner_history(),
+    }
