@@ -14,6 +14,7 @@ import csv
 import io
 import json
 import os
+import re
 import socket
 import subprocess
 import sys
@@ -187,6 +188,8 @@ def test_keyboard_drives_the_robot_and_release_hands_control_back(page: Page, se
     expect(page.locator("#control-source")).to_have_attribute("data-source", "default")
     expect(page.locator("#demo-request")).to_be_visible()
     expect(page.locator("#bindings")).to_contain_text("Walk forward")
+    # the server's trial clock (150 s trials) counts down on the page
+    expect(page.locator("#time-left")).to_have_text(re.compile(r"^1[34]\ds$"))
 
     page.keyboard.down("w")
     page.keyboard.down("a")

@@ -59,6 +59,18 @@ interface EvaluationJob {
   result: { success_rate: number; successes: number; attempts: number; per_location: LocationRow[] } | null;
 }
 
+interface LearnerHistory {
+  kind: string;
+  every_seconds: number;
+  entries: { tick: number; t: number; episode: number; points_seen: number; experts: number | null; memory_bytes: number | null }[];
+}
+
+const EXPERTS_LABEL: Record<string, string> = {
+  roger: "experts (best particle)",
+  sogp: "basis vectors",
+  lwpr: "receptive fields",
+};
+
 const COLOURS = { demonstrator: "#66bb6a", learner: "#4fc3f7", default: "#ffb74d" };
 
 function table(id: string, head: string[], rows: (string | number | Node)[][]): HTMLTableElement {
@@ -187,10 +199,8 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
     }
   }
 
-  const experts: { t: number; points: number; experts: number }[] = [];
   let inspected: string | null = null;
   const showSession = async (sid: string): Promise<void> => {
-    if (inspected !== sid) experts.length = 0;
     inspected = sid;
     const conf = el("canvas", { id: "plot-confidence", width: "480", height: "140", "aria-label": "learner confidence over time" });
     const share = el("canvas", { id: "plot-share", width: "480", height: "28", "aria-label": "share of control by source" });
@@ -204,7 +214,7 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
         button("Replay", { id: "replay-open" }, () => void openReplay(sid))),
       el("p", {}, "Learner confidence over time"), conf,
       el("p", {}, "Share of control"), share,
-      el("p", {}, "Experts / basis vectors over time (live)"), exp, live);
+      el("p", {}, "Experts / basis vectors over time (recorded by the server once a second)"), exp, live);
     try {
       await api(`/api/sessions/${sid}/lag`); // flushes the writer so the CSV is current
       const s = summarise(parseCsv(await fetchText(`/api/sessions/${sid}/samples.csv`)));
@@ -214,14 +224,13 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
       report(e);
     }
     try {
-      const li = await api<Record<string, unknown>>(`/api/sessions/${sid}/learner`);
-      const ex = li.experts_per_particle;
-      const bv = li.basis_vectors;
-      // ROGER: experts of the busiest particle; SOGP: its basis vectors (a count).
-      const count = Array.isArray(ex) ? Math.max(...(ex as number[])) : Array.isArray(bv) ? bv.length : Number(bv ?? 0);
-      experts.push({ t: Date.now() / 1000, points: Number(li.points_seen ?? 0), experts: count });
+      const [li, hist] = await Promise.all([
+        api<Record<string, unknown>>(`/api/sessions/${sid}/learner`),
+        api<LearnerHistory>(`/api/sessions/${sid}/learner/history`),
+      ]);
+      const rows = hist.entries.filter((e) => e.experts !== null);
       lineChart(exp, [
-        { label: Array.isArray(ex) ? "experts (max per particle)" : "basis vectors", colour: "#ce93d8", xs: experts.map((e) => e.t - experts[0].t), ys: experts.map((e) => e.experts) },
+        { label: EXPERTS_LABEL[hist.kind] ?? "model size", colour: "#ce93d8", xs: rows.map((e) => e.t), ys: rows.map((e) => e.experts as number) },
       ]);
       live.replaceChildren(table("session-learner-table", ["figure", "value"], Object.entries(li).map(([k, v]) => [k, fmt(v)])));
     } catch (e) {

@@ -19,7 +19,6 @@ import { ReconnectingClient } from "../net/reconnecting.ts";
 import { drawCamera, drawHistory, drawRobot, motorsOf } from "./view.ts";
 import { el } from "../ui/dom.ts";
 
-export const TRIAL_SECONDS = 60;
 const HISTORY = 150; // 5 s at 30 Hz
 const PING_EVERY_MS = 1000;
 
@@ -81,7 +80,7 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
   const conn = el("output", { id: "conn-state", "data-state": "connecting" }, "connecting");
   const lag = el("output", { id: "lag" }, "—");
   const score = el("output", { id: "score" }, "0");
-  const timeLeft = el("output", { id: "time-left" }, `${TRIAL_SECONDS}s`);
+  const timeLeft = el("output", { id: "time-left" }, "—");
   const trial = el("output", { id: "trial" }, "—");
   const firstStart = localStorage.getItem(`rgame.start.${sessionId}`);
   const startLoc = el("output", { id: "start-location" }, firstStart === null ? "random" : `location ${Number(firstStart) + 1}`);
@@ -159,9 +158,6 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
   let lastSentFrame = -1;
   let active = false;
   let hgcOn = false;
-  let trialStart: number | null = null;
-  let trialEpisode: number | null = null;
-  let trialEnding = false;
   let rttMs: number | null = null;
   let reactionFrames: number | null = null;
   const sentAt = new Map<number, number>();
@@ -187,11 +183,6 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
         debug.framesSeen += 1;
         confHistory.push(m.learner_confidence);
         if (confHistory.length > HISTORY) confHistory.shift();
-        if (m.episode !== trialEpisode) {
-          trialEpisode = m.episode;
-          trialStart = m.t;
-          trialEnding = false;
-        }
         break;
       case "ack": {
         const frame = sentAt.get(m.seq);
@@ -309,15 +300,8 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
       demo.hidden = !f.demonstration_requested;
       score.textContent = String(f.score);
       trial.textContent = f.episode === null ? "—" : String(f.episode + 1);
-      const elapsed = trialStart === null ? 0 : f.t - trialStart;
-      const left = Math.max(0, TRIAL_SECONDS - elapsed);
-      timeLeft.textContent = `${Math.ceil(left)}s`;
-      if (left <= 0 && !trialEnding && client.state === "open") {
-        trialEnding = true;
-        // out of time: a scorer failed; a goalie that conceded nothing held out
-        const success = info.task === "goalie" ? f.score === 0 : false;
-        client.send({ type: "episode_end", success, reason: "time", seq: nextSeq() });
-      }
+      // The server keeps the trial clock and ends the trial when it runs out.
+      timeLeft.textContent = f.time_left == null ? "—" : `${Math.ceil(f.time_left)}s`;
       if (cctx !== null) drawCamera(cctx, camera.width, camera.height, f.perception);
       if (rctx !== null) drawRobot(rctx, robot.width, robot.height, motorsOf(f.perception));
     }

@@ -46,6 +46,8 @@ export interface Frame {
   episode: number | null;
   events: string[];
   score: number;
+  /** Seconds left in the trial on the server's clock (absent from older servers). */
+  time_left?: number | null;
 }
 
 export interface Ack {
