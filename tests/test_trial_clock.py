@@ -107,9 +107,10 @@ def test_trial_seconds_bounds(client: TestClient):
     assert live["trial_seconds"] == 150.0  # the thesis' 2.5-minute trials
 
 
-def test_learner_history_grows(client: TestClient):
+@pytest.mark.parametrize("kind", ["sogp", "roger"])  # roger: a learner in its own process
+def test_learner_history_grows(client: TestClient, kind: str):
     tok, h = guest(client)
-    sid = new_session(client, h, demonstrator="none", learn_from_default=True)
+    sid = new_session(client, h, demonstrator="none", learn_from_default=True, learner_kind=kind)
     url = f"/api/sessions/{sid}/learner/history"
     with client.websocket_connect(f"/ws/sessions/{sid}?token={tok}") as ws:
         ws.send_text(hello(tok))
@@ -117,7 +118,7 @@ def test_learner_history_grows(client: TestClient):
         first = client.get(url, headers=h).json()
         recv_until(ws, lambda m: m.type == "frame" and m.frame >= 100)
         second = client.get(url, headers=admin_headers(client)).json()  # admins see it too
-    assert first["kind"] == "sogp" and first["every_seconds"] == 1.0
+    assert first["kind"] == kind and first["every_seconds"] == 1.0
     a, b = first["entries"], second["entries"]
     assert len(a) >= 1 and len(b) > len(a)
     assert b[: len(a)] == a  # appended to, oldest first
@@ -126,6 +127,7 @@ def test_learner_history_grows(client: TestClient):
     points = [e["points_seen"] for e in b]
     assert points == sorted(points) and points[-1] > points[0]  # learning from the default
     assert all(e["experts"] is not None and e["memory_bytes"] > 0 for e in b[1:])
+    assert b[-1]["experts"] >= 1
     _, other = guest(client)
     assert client.get(url, headers=other).status_code == 403
     client.post(f"/api/sessions/{sid}/end", headers=h)
