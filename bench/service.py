@@ -35,12 +35,9 @@ import asyncio
 import importlib.util
 import json
 import os
-import socket
-import subprocess
 import sys
 import tempfile
 import time
-import urllib.request
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -51,6 +48,7 @@ from alembic import command
 from alembic.config import Config
 
 from backend.bots import BotConfig, BotResult, rest, run_bots
+from bench.local_server import local_server
 from bench.sample_writer import measure as measure_writer
 
 REPO = Path(__file__).resolve().parents[1]
@@ -59,12 +57,6 @@ MIN_TICK_HZ = 28.5  # the rate between probes carries ±0.5 Hz of HTTP probe jit
 SERVER_LIFETIME_S = 600  # the server stops by itself even if this process is killed
 SOGP_STEPS = (1, 4, 8, 12, 16, 20, 24, 28, 32)
 ROGER_STEPS = (1, 2, 3, 4, 5, 6, 8)
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _migrate(url: str) -> None:
@@ -80,44 +72,16 @@ def serve(tmp: Path, deflate: bool = True) -> Iterator[tuple[str, int]]:
     ``timeout`` wrapper (whose descendants are the server and its learner processes)."""
     url = f"sqlite:///{tmp / 'service.db'}"
     _migrate(url)
-    port = _free_port()
     env = {
-        **os.environ,
-        "DATABASE_URL": url,
         "SECRET_KEY": "bench-service-secret-0123456789abcdef",
         "RGAME_ADMIN_USERNAME": "admin",
         "RGAME_ADMIN_PASSWORD": "bench-admin-password",
     }
-    log_path = tmp / "server.log"
-    cmd = [
-        "timeout", str(SERVER_LIFETIME_S),
-        sys.executable, "-m", "uvicorn", "backend.main:app",
-        "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning",
-        *([] if deflate else ["--ws-per-message-deflate", "false"]),
-    ]  # fmt: skip
-    with open(log_path, "w") as log:
-        proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
-        base = f"http://127.0.0.1:{port}"
-        try:
-            deadline = time.monotonic() + 60
-            while True:
-                try:
-                    with urllib.request.urlopen(f"{base}/api/health", timeout=2) as r:
-                        if r.status == 200:
-                            break
-                except OSError:
-                    pass
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError(f"server did not start: {log_path.read_text()}")
-                time.sleep(0.2)
-            yield base, proc.pid
-        finally:
-            proc.terminate()  # graceful: sessions end, the writer flushes
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait()
+    args = [] if deflate else ["--ws-per-message-deflate", "false"]
+    with local_server(
+        url, tmp / "server.log", env=env, lifetime_s=SERVER_LIFETIME_S, uvicorn_args=args
+    ) as server:
+        yield server.base, server.pid
 
 
 async def _live_status(base: str, r: BotResult) -> dict[str, Any] | None:

@@ -8,33 +8,23 @@ from __future__ import annotations
 
 import asyncio
 import json
-import os
-import socket
-import subprocess
-import sys
-import time
 import urllib.request
-from collections.abc import Iterator
+from contextlib import AbstractContextManager
 from pathlib import Path
 
 import numpy as np
 import pytest
-from service_client import REPO, TEST_SECRET, migrate, pg_server
+from service_client import TEST_SECRET, migrate, pg_server
 from sqlalchemy import create_engine, select
 from sqlalchemy.orm import Session
 
 from backend.bots import BotConfig, run_bots
 from backend.storage.models import PlaySession, SampleRecord, SessionState
+from bench.local_server import LocalServer, local_server
 
 __all__ = ["pg_server"]  # fixture
 
 SERVER_LIFETIME_S = 120  # the server stops by itself even if the test is killed
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def _database(backend: str, tmp: Path, request: pytest.FixtureRequest) -> str:
@@ -43,45 +33,14 @@ def _database(backend: str, tmp: Path, request: pytest.FixtureRequest) -> str:
     return migrate(request.getfixturevalue("pg_server").create_database("rgame_e2e"))
 
 
-def _serve(url: str, tmp: Path) -> Iterator[str]:
-    port = _free_port()
+def _serve(url: str, tmp: Path) -> AbstractContextManager[LocalServer]:
     env = {
-        **os.environ,
-        "DATABASE_URL": url,
         "SECRET_KEY": TEST_SECRET,
         "RGAME_ADMIN_USERNAME": "admin",
         "RGAME_ADMIN_PASSWORD": "admin-password-1",
         "RGAME_LEARNER_KIND": "sogp",
     }
-    log = open(tmp / "server.log", "w")  # noqa: SIM115 - closed in the finally below
-    cmd = [
-        "timeout", str(SERVER_LIFETIME_S),
-        sys.executable, "-m", "uvicorn", "backend.main:app",
-        "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning",
-    ]  # fmt: skip
-    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
-    base = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                with urllib.request.urlopen(f"{base}/api/health", timeout=2) as r:
-                    if r.status == 200:
-                        break
-            except OSError:
-                pass
-            if proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"server did not start: {(tmp / 'server.log').read_text()}")
-            time.sleep(0.2)
-        yield base
-    finally:
-        proc.terminate()  # graceful: the lifespan ends sessions and flushes the writer
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
-        log.close()
+    return local_server(url, tmp / "server.log", env=env, lifetime_s=SERVER_LIFETIME_S)
 
 
 CASES = [
@@ -110,9 +69,9 @@ def test_bots_drive_sessions_and_every_tick_is_stored_once(
     request: pytest.FixtureRequest,
 ):
     url = _database(backend, tmp_path, request)
-    server = _serve(url, tmp_path)
-    base = next(server)
-    try:
+    # leaving the block stops the server: its shutdown must flush everything
+    with _serve(url, tmp_path) as server:
+        base = server.base
         cfg = BotConfig(
             url=base,
             controller=controller,
@@ -127,8 +86,6 @@ def test_bots_drive_sessions_and_every_tick_is_stored_once(
         )
         summary = asyncio.run(run_bots(cfg, n))
         served = {r.session_id: _served_figures(base, r) for r in summary.results}
-    finally:
-        server.close()  # stops the server: shutdown must flush everything
 
     assert summary.sessions == n and summary.errors == 0, summary.error_codes
     assert summary.ticks >= n * 30  # at least a second of frames per session
