@@ -15,10 +15,6 @@ import io
 import json
 import os
 import re
-import socket
-import subprocess
-import sys
-import time
 import urllib.request
 from collections.abc import Iterator
 from pathlib import Path
@@ -27,6 +23,8 @@ from typing import Any
 import pytest
 from playwright.sync_api import Browser, Page, expect, sync_playwright
 from service_client import ADMIN, REPO, TEST_SECRET, migrate
+
+from bench.local_server import local_server
 
 CHROMIUM = os.environ.get("RGAME_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = [
@@ -65,56 +63,20 @@ FAKE_GAMEPAD = """
 """
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
     dist = REPO / "frontend" / "dist" / "index.html"
     assert dist.is_file(), "frontend not built: run `make frontend` (make test does)"
     tmp = tmp_path_factory.mktemp("browser")
     url = migrate(f"sqlite:///{tmp / 'browser.db'}")
-    port = _free_port()
     env = {
-        **os.environ,
-        "DATABASE_URL": url,
         "SECRET_KEY": TEST_SECRET,
         "RGAME_ADMIN_USERNAME": ADMIN[0],
         "RGAME_ADMIN_PASSWORD": ADMIN[1],
         "RGAME_LEARNER_KIND": "sogp",
     }
-    log = open(tmp / "server.log", "w")  # noqa: SIM115 - closed in the finally below
-    cmd = [
-        "timeout", str(SERVER_LIFETIME_S),
-        sys.executable, "-m", "uvicorn", "backend.main:app",
-        "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning",
-    ]  # fmt: skip
-    proc = subprocess.Popen(cmd, cwd=REPO, env=env, stdout=log, stderr=subprocess.STDOUT)
-    base = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 60
-        while True:
-            try:
-                with urllib.request.urlopen(f"{base}/api/health", timeout=2) as r:
-                    if r.status == 200:
-                        break
-            except OSError:
-                pass
-            if proc.poll() is not None or time.monotonic() > deadline:
-                raise RuntimeError(f"server did not start: {(tmp / 'server.log').read_text()}")
-            time.sleep(0.2)
-        yield base
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=30)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
-        log.close()
+    with local_server(url, tmp / "server.log", env=env, lifetime_s=SERVER_LIFETIME_S) as srv:
+        yield srv.base
 
 
 @pytest.fixture(scope="module")
