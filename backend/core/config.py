@@ -11,6 +11,7 @@ Use :func:`get_settings` everywhere (it is cached); tests that change the enviro
 
 from __future__ import annotations
 
+import os
 import secrets
 from functools import lru_cache
 from pathlib import Path
@@ -21,6 +22,25 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_SQLITE_PATH = REPO_ROOT / "var" / "rgame.db"
+LOCAL_SECRET_PATH = REPO_ROOT / "var" / "secret_key"
+
+
+def _local_secret() -> SecretStr:
+    """The secret of a local install: made once and kept in ``var/secret_key`` (mode 0600)
+    so that tokens, and with them guests' sessions, survive a restart of ``make run``."""
+    try:
+        return SecretStr(LOCAL_SECRET_PATH.read_text().strip())
+    except FileNotFoundError:
+        pass
+    LOCAL_SECRET_PATH.parent.mkdir(parents=True, exist_ok=True)
+    key = secrets.token_urlsafe(32)
+    try:
+        fd = os.open(LOCAL_SECRET_PATH, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:  # another process made it first: use theirs
+        return SecretStr(LOCAL_SECRET_PATH.read_text().strip())
+    with os.fdopen(fd, "w") as f:
+        f.write(key)
+    return SecretStr(key)
 
 
 def _alias(name: str) -> AliasChoices:
@@ -36,8 +56,8 @@ class Settings(BaseSettings):
         SQLAlchemy URL. Default: embedded SQLite at ``<repo>/var/rgame.db`` (the directory is
         created when the engine is made). PostgreSQL: ``postgresql+psycopg://user:pw@host/db``.
     secret_key
-        Signs session tokens. The default is random per process, so tokens do not survive a
-        restart: set it in any real deployment.
+        Signs session tokens. The default is a random key made once per install and kept in
+        ``var/secret_key``, so tokens survive a restart; set it in any real deployment.
     tick_hz, tau
         Loop rate and the default controller's fixed confidence (thesis Table 3.1, τ = 0.1).
     learner_kind, learner_params
@@ -72,7 +92,7 @@ class Settings(BaseSettings):
         default=f"sqlite:///{DEFAULT_SQLITE_PATH}", validation_alias=_alias("DATABASE_URL")
     )
     secret_key: SecretStr = Field(
-        default_factory=lambda: SecretStr(secrets.token_urlsafe(32)),
+        default_factory=_local_secret,
         validation_alias=_alias("SECRET_KEY"),
     )
     host: str = Field(default="127.0.0.1", validation_alias=_alias("HOST"))
