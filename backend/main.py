@@ -26,6 +26,7 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
 from starlette.types import Scope
 
+import backend.blas_threads  # noqa: F401 - before anything loads numpy
 from backend import __version__
 from backend.api.accounts import ensure_admin
 from backend.api.main import api_router
