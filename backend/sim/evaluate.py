@@ -24,7 +24,8 @@ TASK_OF = {"ugs": "score", "mgs": "score", "goalie": "goalie"}
 THESIS_HCC = {"ugs": 46, "mgs": 69, "goalie": 69}  # Table 5.1, % success of the HCCs
 
 
-def _locations(text: str | None) -> list[int] | None:
+def parse_locations(text: str | None) -> list[int] | None:
+    """``--locations`` of the field-test commands: ``"1,2,5"`` → ``[1, 2, 5]``; None = all."""
     if text is None:
         return None
     try:
@@ -56,7 +57,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         "--trials", type=int, default=3, help="trials per location (thesis: 3; 5 goalie)"
     )
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--locations", type=_locations, default=None, help="e.g. 1,2,5 (default all)")
+    ap.add_argument(
+        "--locations", type=parse_locations, default=None, help="e.g. 1,2,5 (default all)"
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object last")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)

@@ -25,6 +25,7 @@ import numpy as np
 
 from backend.learners.base import Learner
 from backend.sim.controllers import make_controller
+from backend.sim.evaluate import parse_locations
 from backend.sim.field_test import TRIAL_TICKS, FieldTestResult, run_field_test
 from backend.study.policy import LearnedPolicy
 from backend.study.tasks import LEARNERS, TASKS, THESIS_PERCENT, get_task
@@ -32,7 +33,6 @@ from backend.study.train_batch import (
     DEMO_SEED_OFFSET,
     HELDOUT_SEED_OFFSET,
     Demonstrations,
-    _locations,
     learner_facts,
     record_demonstrations,
     train_on,
@@ -221,7 +221,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--learners", nargs="+", default=list(ROWS), choices=list(ROWS))
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--trials", type=int, default=None, help="per location (default 3; goalie 5)")
-    ap.add_argument("--locations", type=_locations, default=None, help="e.g. 1,2,5 (default all)")
+    ap.add_argument(
+        "--locations", type=parse_locations, default=None, help="e.g. 1,2,5 (default all)"
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object last")
     args = ap.parse_args(argv)
     if args.trials is not None and args.trials < 1:

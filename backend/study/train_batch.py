@@ -14,8 +14,6 @@ per pair — the online learner sees the stream it would have seen live.
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -29,7 +27,8 @@ from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
 from backend.sim.controllers import make_controller
 from backend.sim.field_test import TRIAL_TICKS, collect_demonstrations
 from backend.study.hyperparams import training_settings
-from backend.study.tasks import LEARNERS, TASKS, get_task
+from backend.study.tasks import get_task
+from backend.study.training_cli import add_output_args, finish, training_parser
 
 DEMO_SEED_OFFSET = 1000
 """Demonstrations for evaluation seed ``s`` are recorded under seed ``s + 1000``."""
@@ -184,25 +183,9 @@ def train_batch(
     return BatchResult(task, kind, seed, learner, len(demos), n, demos.seconds, secs)
 
 
-def _locations(text: str | None) -> list[int] | None:
-    if text is None:
-        return None
-    try:
-        return [int(t) for t in text.split(",") if t.strip()]
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--locations takes e.g. 1,2,5; got {text!r}") from None
-
-
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m backend.study.train_batch", description=__doc__)
-    ap.add_argument("--task", required=True, choices=sorted(TASKS))
-    ap.add_argument("--learner", required=True, choices=list(LEARNERS))
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--locations", type=_locations, default=None, help="e.g. 1,2,5 (default all)")
-    ap.add_argument("--save", default=None, help="write the trained learner to this .npz")
-    ap.add_argument("--evaluate", action="store_true", help="then run the field test")
-    ap.add_argument("--trials", type=int, default=None, help="trials per location (evaluate)")
-    ap.add_argument("--json", action="store_true", help="print one JSON object last")
+    ap = training_parser("python -m backend.study.train_batch", __doc__)
+    add_output_args(ap)
     args = ap.parse_args(argv)
     try:
         res = train_batch(args.task, args.learner, args.seed, locations=args.locations)
@@ -214,19 +197,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"({res.record_seconds:.1f} s), trained on {res.training_points} in "
         f"{res.train_seconds:.1f} s; {learner_facts(res.learner)}"
     )
-    if args.save:
-        res.learner.save(args.save)
-        out["saved"] = args.save
-    if args.evaluate:
-        from backend.study.evaluate_policy import field_test_policy
-
-        ft = field_test_policy(res.learner, args.task, args.seed, args.trials, args.locations)
-        print(ft.table())
-        out["success_rate"] = ft.success_rate
-        out["per_location"] = [r.successes for r in ft.per_location]
-    if args.json:
-        print(json.dumps(out))
-    return 0
+    return finish(args, res.learner, out)
 
 
 if __name__ == "__main__":

@@ -21,8 +21,6 @@ ticks in total, gate switches.
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import time
 from collections.abc import Sequence
@@ -44,8 +42,9 @@ from backend.sim.field_test import (
     load_locations,
     trial_seed,
 )
-from backend.study.tasks import LEARNERS, TASKS, get_task
-from backend.study.train_batch import _locations, learner_facts, make_learner
+from backend.study.tasks import get_task
+from backend.study.train_batch import learner_facts, make_learner
+from backend.study.training_cli import add_output_args, finish, training_parser
 
 HGC_SEED_OFFSET = 3000
 """Tutelage episodes for evaluation seed ``s`` use seed ``s + 3000``."""
@@ -226,17 +225,10 @@ def train_hgc(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m backend.study.train_hgc", description=__doc__)
-    ap.add_argument("--task", required=True, choices=sorted(TASKS))
-    ap.add_argument("--learner", required=True, choices=list(LEARNERS))
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--locations", type=_locations, default=None, help="e.g. 1,2,5 (default all)")
+    ap = training_parser("python -m backend.study.train_hgc", __doc__)
     ap.add_argument("--rounds", type=int, default=4, help="at most this many rounds")
     ap.add_argument("--episode-ticks", type=int, default=1800, help="ticks per episode at most")
-    ap.add_argument("--save", default=None, help="write the trained learner to this .npz")
-    ap.add_argument("--evaluate", action="store_true", help="then run the field test")
-    ap.add_argument("--trials", type=int, default=None, help="trials per location (evaluate)")
-    ap.add_argument("--json", action="store_true", help="print one JSON object last")
+    add_output_args(ap)
     args = ap.parse_args(argv)
     try:
         res = train_hgc(
@@ -259,19 +251,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         f"{args.learner} on {args.task}: {res.demonstration_ticks} demonstration ticks "
         f"({res.demonstration_ticks / 30:.0f} s) of {res.ticks}, {res.seconds:.1f} s wall"
     )
-    if args.save:
-        res.learner.save(args.save)
-        out["saved"] = args.save
-    if args.evaluate:
-        from backend.study.evaluate_policy import field_test_policy
-
-        ft = field_test_policy(res.learner, args.task, args.seed, args.trials, args.locations)
-        print(ft.table())
-        out["success_rate"] = ft.success_rate
-        out["per_location"] = [r.successes for r in ft.per_location]
-    if args.json:
-        print(json.dumps(out))
-    return 0
+    return finish(args, res.learner, out)
 
 
 if __name__ == "__main__":
