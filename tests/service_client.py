@@ -64,6 +64,14 @@ def open_client(url: str, **overrides: Any) -> TestClient:
     return c
 
 
+@pytest.fixture
+def client(sqlite_url: str) -> Iterator[TestClient]:
+    """A started app on the module's SQLite database, closed after the test."""
+    c = open_client(sqlite_url)
+    yield c
+    c.__exit__(None, None, None)
+
+
 def guest(c: TestClient) -> tuple[str, dict[str, str]]:
     r = c.post("/api/auth/guest")
     assert r.status_code == 201, r.text

@@ -3,14 +3,13 @@ admin-only API (403 to demonstrators)."""
 
 from __future__ import annotations
 
-from collections.abc import Iterator
-
 import pytest
 from fastapi.testclient import TestClient
 from service_client import (
     ADMIN,
     TEST_SECRET,
     admin_headers,
+    client,
     guest,
     migrate,
     open_client,
@@ -28,14 +27,7 @@ from backend.core.security import (
 )
 from backend.storage.models import Role, User
 
-__all__ = ["sqlite_url"]  # fixture
-
-
-@pytest.fixture
-def client(sqlite_url: str) -> Iterator[TestClient]:
-    c = open_client(sqlite_url)
-    yield c
-    c.__exit__(None, None, None)
+__all__ = ["client", "sqlite_url"]  # fixtures
 
 
 # -- security primitives ------------------------------------------------------------------

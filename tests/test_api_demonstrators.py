@@ -4,29 +4,21 @@ from the log; admin-only."""
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
 
 import pytest
 from fastapi.testclient import TestClient
 from service_client import (
     admin_headers,
+    client,
     guest,
     hello,
     is_type,
     new_session,
-    open_client,
     recv_until,
     sqlite_url,
 )
 
-__all__ = ["sqlite_url"]  # fixture
-
-
-@pytest.fixture
-def client(sqlite_url: str) -> Iterator[TestClient]:
-    c = open_client(sqlite_url)
-    yield c
-    c.__exit__(None, None, None)
+__all__ = ["client", "sqlite_url"]  # fixtures
 
 
 def _demonstrate(client: TestClient, tok: str, sid: str, n: int) -> None:

@@ -4,20 +4,11 @@ to completion, the per-location table read back; admin-only; bad requests refuse
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
 
-import pytest
 from fastapi.testclient import TestClient
-from service_client import admin_headers, guest, new_session, open_client, sqlite_url
+from service_client import admin_headers, client, guest, new_session, sqlite_url
 
-__all__ = ["sqlite_url"]  # fixture
-
-
-@pytest.fixture
-def client(sqlite_url: str) -> Iterator[TestClient]:
-    c = open_client(sqlite_url)
-    yield c
-    c.__exit__(None, None, None)
+__all__ = ["client", "sqlite_url"]  # fixtures
 
 
 def _policy(client: TestClient, headers: dict[str, str]) -> int:

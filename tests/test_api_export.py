@@ -7,22 +7,22 @@ from __future__ import annotations
 import io
 import json
 import zipfile
-from collections.abc import Iterator
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from fastapi.testclient import TestClient
-from service_client import guest, hello, is_type, new_session, open_client, recv_until, sqlite_url
+from service_client import (
+    client,
+    guest,
+    hello,
+    is_type,
+    new_session,
+    recv_until,
+    sqlite_url,
+)
 
-__all__ = ["sqlite_url"]  # fixture
-
-
-@pytest.fixture
-def client(sqlite_url: str) -> Iterator[TestClient]:
-    c = open_client(sqlite_url)
-    yield c
-    c.__exit__(None, None, None)
+__all__ = ["client", "sqlite_url"]  # fixtures
 
 
 def _play(client: TestClient, tok: str, sid: str) -> dict[int, list[float]]:
