@@ -29,7 +29,9 @@ from starlette.types import Scope
 import backend.blas_threads  # noqa: F401 - before anything loads numpy
 from backend import __version__
 from backend.api.accounts import ensure_admin
+from backend.api.evaluations import EvaluationRunner
 from backend.api.main import api_router
+from backend.api.watch import WatchRunner
 from backend.core.config import REPO_ROOT, Settings, get_settings
 from backend.core.db import make_engine
 from backend.learners import kinds
@@ -95,6 +97,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.engine = engine
         app.state.sessionmaker = sessionmaker(engine, expire_on_commit=False)
         app.state.registry = registry
+        app.state.evaluations = EvaluationRunner()
+        app.state.watches = WatchRunner()
         with app.state.sessionmaker() as db:
             ensure_admin(db, cfg)
         await registry.start()

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request, status
@@ -13,15 +12,10 @@ from backend.api.evaluations import EvaluationRunner
 from backend.storage.models import Policy
 
 router = APIRouter(prefix="/api/admin/evaluations", tags=["admin"])
-_runner_lock = threading.Lock()
 
 
 def _runner(request: Request) -> EvaluationRunner:
-    with _runner_lock:
-        runner = getattr(request.app.state, "evaluations", None)
-        if runner is None:
-            runner = request.app.state.evaluations = EvaluationRunner()
-        return runner
+    return request.app.state.evaluations  # made by the app's lifespan
 
 
 class EvaluationCreate(BaseModel):

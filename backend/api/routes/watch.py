@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import threading
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Request, status
@@ -14,15 +13,10 @@ from backend.api.watch import WatchRunner
 from backend.storage.models import Policy
 
 router = APIRouter(prefix="/api/admin/watch", tags=["admin"])
-_runner_lock = threading.Lock()
 
 
 def _runner(request: Request) -> WatchRunner:
-    with _runner_lock:
-        runner = getattr(request.app.state, "watches", None)
-        if runner is None:
-            runner = request.app.state.watches = WatchRunner()
-        return runner
+    return request.app.state.watches  # made by the app's lifespan
 
 
 class WatchCreate(BaseModel):
