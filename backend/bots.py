@@ -68,6 +68,7 @@ class BotConfig:
     dropout: float = 0.0
     learner: str | None = None
     learner_params: dict[str, Any] | None = None
+    learning: bool = True  # False: the sessions' learners never update (HCC-only load)
     seed: int = 0
     end_sessions: bool = True
     record: bool = False
@@ -162,6 +163,8 @@ async def run_bot(index: int, cfg: BotConfig, stop_at: float, result: BotResult)
         body["learner_kind"] = cfg.learner
     if cfg.learner_params is not None:
         body["learner_params"] = cfg.learner_params
+    if not cfg.learning:
+        body["learning"] = False
     sess = await rest(f"{api}/api/sessions", "POST", body, token)
     result.session_id = sid = sess["id"]
     sent_at: dict[int, float] = {}  # by seq: acks from servers without Ack.frame

@@ -32,167 +32,29 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import importlib.util
 import json
 import os
-import sys
 import tempfile
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-from alembic import command
-from alembic.config import Config
-
-from backend.bots import BotConfig, BotResult, rest, run_bots
-from bench.local_server import local_server
 from bench.sample_writer import measure as measure_writer
+from bench.session_ramp import (
+    LATENESS_P99_MS,
+    postgres_available,
+    ramp,
+    serve,
+    throwaway_postgres,
+)
+from bench.session_ramp import last_held as _last_ok
 
-REPO = Path(__file__).resolve().parents[1]
-LATENESS_P99_MS = 5.0  # a step passes when every session's tick lateness p99 is within this
-MIN_TICK_HZ = 28.5  # the rate between probes carries ±0.5 Hz of HTTP probe jitter
-SERVER_LIFETIME_S = 600  # the server stops by itself even if this process is killed
 SOGP_STEPS = (1, 4, 8, 12, 16, 20, 24, 28, 32)
 ROGER_STEPS = (1, 2, 3, 4, 5, 6, 8)
 
 
-def _migrate(url: str) -> None:
-    cfg = Config(str(REPO / "alembic.ini"))
-    cfg.attributes["configure_logger"] = False
-    cfg.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
-    command.upgrade(cfg, "head")
-
-
-@contextmanager
-def serve(tmp: Path, deflate: bool = True) -> Iterator[tuple[str, int]]:
-    """A uvicorn server on a fresh SQLite database; yields its base URL and the pid of its
-    ``timeout`` wrapper (whose descendants are the server and its learner processes)."""
-    url = f"sqlite:///{tmp / 'service.db'}"
-    _migrate(url)
-    env = {
-        "SECRET_KEY": "bench-service-secret-0123456789abcdef",
-        "RGAME_ADMIN_USERNAME": "admin",
-        "RGAME_ADMIN_PASSWORD": "bench-admin-password",
-    }
-    args = [] if deflate else ["--ws-per-message-deflate", "false"]
-    with local_server(
-        url, tmp / "server.log", env=env, lifetime_s=SERVER_LIFETIME_S, uvicorn_args=args
-    ) as server:
-        yield server.base, server.pid
-
-
-async def _live_status(base: str, r: BotResult) -> dict[str, Any] | None:
-    if r.session_id is None or r.token is None:
-        return None
-    try:
-        out = await rest(f"{base}/api/sessions/{r.session_id}", token=r.token)
-    except OSError:
-        return None
-    return out.get("live")
-
-
-def _descendants(pid: int) -> list[int]:
-    out, todo = [], [pid]
-    while todo:
-        p = todo.pop()
-        try:
-            kids = Path(f"/proc/{p}/task/{p}/children").read_text().split()
-        except OSError:
-            continue
-        out.extend(int(k) for k in kids)
-        todo.extend(int(k) for k in kids)
-    return out
-
-
-def server_cpu_seconds(pid: int) -> float | None:
-    """CPU seconds (user + system) used so far by ``pid``'s descendants: the server and its
-    learner processes (Linux ``/proc``; None elsewhere)."""
-    tick = os.sysconf("SC_CLK_TCK")
-    total, seen = 0.0, False
-    for p in _descendants(pid):
-        try:
-            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        total += (int(fields[11]) + int(fields[12])) / tick  # utime, stime
-        seen = True
-    return total if seen else None
-
-
-def _pool(statuses: list[dict[str, Any]], key: str, stat: str) -> list[float]:
-    return [s[key][stat] for s in statuses if s[key]["n"]]
-
-
-async def _step(
-    base: str, pid: int, learner: str, n: int, seconds: float, seed: int
-) -> dict[str, Any]:
-    """Run ``n`` bots for ``seconds``; read every session's live status near the end (its
-    timing window then covers the steady part of the step, after all bots joined)."""
-    cfg = BotConfig(url=base, controller="ugs", seconds=seconds, learner=learner, seed=seed)
-    bots: list[BotResult] = []
-    task = asyncio.create_task(run_bots(cfg, n, results=bots))
-    # Two probes 2 s apart near the end: the tick rate from the tick counters, and the
-    # timing window (last 3 s) after every bot has joined.
-    await asyncio.sleep(seconds - 2.6)
-    t1, cpu1 = time.monotonic(), server_cpu_seconds(pid)
-    before = await asyncio.gather(*(_live_status(base, r) for r in bots))
-    await asyncio.sleep(max(0.0, t1 + 2.0 - time.monotonic()))
-    t2, cpu2 = time.monotonic(), server_cpu_seconds(pid)
-    found = await asyncio.gather(*(_live_status(base, r) for r in bots))
-    summary = await task
-    statuses = [s for s in found if s]
-    rates = [
-        (b["ticks"] - a["ticks"]) / (t2 - t1)
-        for a, b in zip(before, found, strict=True)
-        if a is not None and b is not None
-    ]
-    late_p50 = _pool(statuses, "tick_lateness_ms", "p50")
-    late_p99 = _pool(statuses, "tick_lateness_ms", "p99")
-    rtt_p50 = _pool(statuses, "frame_rtt_ms", "p50")
-    rtt_p99 = _pool(statuses, "frame_rtt_ms", "p99")
-    ticks_between = sum(
-        b["ticks"] - a["ticks"] for a, b in zip(before, found, strict=True) if a and b
-    )
-    cpu_ms_per_tick = (
-        1000 * (cpu2 - cpu1) / ticks_between
-        if cpu1 is not None and cpu2 is not None and ticks_between
-        else None
-    )
-    ticks = sum(s["tick_lateness_ms"]["n"] for s in statuses)
-    late = sum(s["tick_lateness_ms"]["over_budget"] for s in statuses)
-    ok = (
-        len(late_p99) == n == len(rates)
-        and late <= 0.01 * ticks  # pooled p99 of every session's ticks within the budget
-        and min(rates) >= MIN_TICK_HZ
-        and summary.errors == 0
-    )
-    return {
-        "learner": learner,
-        "sessions": n,
-        "ok": ok,
-        "ticks_over_5ms_pct": round(100 * late / ticks, 2) if ticks else None,
-        "lateness_p50_ms": float(np.median(late_p50)) if late_p50 else None,
-        "lateness_p99_ms_worst": max(late_p99) if late_p99 else None,
-        "lateness_p99_ms_median": float(np.median(late_p99)) if late_p99 else None,
-        "rtt_p50_ms": float(np.median(rtt_p50)) if rtt_p50 else None,
-        "rtt_p99_ms": max(rtt_p99) if rtt_p99 else None,
-        "client_frame_to_ack_p50_ms": summary.lag_p50_ms,
-        "client_frame_to_ack_p99_ms": summary.lag_p99_ms,
-        "min_ticks_per_s": round(min(rates), 2) if rates else None,
-        "overruns": sum(s["overruns"] for s in statuses),
-        "server_cpu_ms_per_tick": None if cpu_ms_per_tick is None else round(cpu_ms_per_tick, 3),
-        "inline_sessions": sum(bool(s.get("inline")) for s in statuses),
-        "work_ms_median": (
-            float(np.median([s["work_ms"] for s in statuses])) if statuses else None
-        ),
-        "errors": summary.errors,
-    }
-
-
-def _print_step(r: dict[str, Any], base_p99: float | None) -> None:
+def _print_step(r: dict[str, Any], baseline: dict[str, Any] | None) -> None:
+    base_p99 = None if baseline is None else baseline["lateness_p99_ms_worst"]
     ratio = (
         f"{r['lateness_p99_ms_worst'] / base_p99:5.1f}x"
         if base_p99 and r["lateness_p99_ms_worst"] is not None
@@ -216,36 +78,11 @@ def _ms(x: float | None) -> str:
     return "   -  " if x is None else f"{x:6.2f}"
 
 
-async def ramp(
-    base: str, pid: int, learner: str, steps: tuple[int, ...], seconds: float
-) -> list[dict[str, Any]]:
-    """Steps of growing session counts until one fails (or the list ends)."""
-    out: list[dict[str, Any]] = []
-    for i, n in enumerate(steps):
-        for attempt in range(2):  # one retry: other work on the machine causes spikes
-            r = await _step(base, pid, learner, n, seconds, seed=100 * i + attempt)
-            r["attempt"] = attempt + 1
-            baseline = next((x["lateness_p99_ms_worst"] for x in out if x["ok"]), None)
-            _print_step(r, baseline)
-            out.append(r)
-            if r["ok"]:
-                break
-        if not r["ok"]:
-            break
-        await asyncio.sleep(1.0)  # let the ended sessions' learners and rows settle
-    return out
-
-
 def _postgres_rate(rows: int) -> float | None:
-    spec = importlib.util.spec_from_file_location("db_servers", REPO / "tests" / "db_servers.py")
-    assert spec is not None and spec.loader is not None
-    db_servers = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = db_servers  # its dataclasses look their module up
-    spec.loader.exec_module(db_servers)
-    if db_servers.postgres_bindir() is None and not os.environ.get("RGAME_TEST_POSTGRES_URL"):
+    if not postgres_available():
         print("postgres: not installed (scripts/ensure_postgres.sh), skipped")
         return None
-    with db_servers.running_postgres() as server:
+    with throwaway_postgres() as server:
         r = measure_writer(server.create_database("rgame_bench"), rows)
     _print_writer(r)
     return r["sustained_rows_per_s"]
@@ -259,11 +96,6 @@ def _print_writer(r: dict[str, Any]) -> None:
         f"({r['batched_vs_unbatched']:.1f}x)",
         flush=True,
     )
-
-
-def _last_ok(steps: list[dict[str, Any]]) -> int:
-    ok = [s["sessions"] for s in steps if s["ok"]]
-    return max(ok) if ok else 0
 
 
 def main() -> None:
@@ -285,10 +117,14 @@ def main() -> None:
     t0 = time.monotonic()
     with tempfile.TemporaryDirectory() as tmp:
         print(f"sessions at 30 Hz, tick lateness p99 <= {LATENESS_P99_MS} ms (AIBO, UGS bots)")
-        with serve(Path(tmp), deflate=not args.no_deflate) as (base, pid):
-            s = args.step_seconds
-            sogp_steps = asyncio.run(ramp(base, pid, "sogp", sogp, s)) if sogp else []
-            roger_steps = asyncio.run(ramp(base, pid, "roger", roger, s)) if roger else []
+        with serve(Path(tmp), deflate=not args.no_deflate) as server:
+            base, pid, s = server.base, server.pid, args.step_seconds
+            sogp_steps = (
+                asyncio.run(ramp(base, pid, "sogp", sogp, s, show=_print_step)) if sogp else []
+            )
+            roger_steps = (
+                asyncio.run(ramp(base, pid, "roger", roger, s, show=_print_step)) if roger else []
+            )
         print("logging throughput (bench.sample_writer)")
         r = measure_writer(f"sqlite:///{Path(tmp) / 'writer.db'}", args.rows)
         _print_writer(r)

@@ -151,6 +151,10 @@ class DoggedLoop:
         Also learn from default-controller ticks (§3.3.2; off by default).
     snapshot_every
         Put a platform snapshot in every n-th sample (0: never).
+    learning
+        Update the learner (default). Off, the learner only predicts (a saved policy
+        played as it is, or a session that only records demonstrations); arbitration and
+        the log are unchanged, every sample has ``learned`` False.
 
     Examples
     --------
@@ -169,6 +173,7 @@ class DoggedLoop:
         tau: float = DEFAULT_TAU,
         learn_from_default: bool = False,
         snapshot_every: int = 0,
+        learning: bool = True,
     ) -> None:
         n_in, n_out = len(platform.perception_space), len(platform.actuation_space)
         if (learner.in_dim, learner.out_dim) != (n_in, n_out):
@@ -187,6 +192,7 @@ class DoggedLoop:
         self.tau = float(tau)
         self.learn_from_default = bool(learn_from_default)
         self.snapshot_every = int(snapshot_every)
+        self.learning = bool(learning)
         self.frame = 0
         self.episode = -1
         self.updates = 0
@@ -247,8 +253,9 @@ class DoggedLoop:
             action = prediction.action
         else:
             action = space_a.clip(space_a.check(self.default.action(prediction.perception)))
-        learn = arb.source is Source.DEMONSTRATOR or (
-            arb.source is Source.DEFAULT and self.learn_from_default
+        learn = self.learning and (
+            arb.source is Source.DEMONSTRATOR
+            or (arb.source is Source.DEFAULT and self.learn_from_default)
         )
         decision = Decision(prediction, demo, arb, action, learn)
         self._pending = decision

@@ -3,7 +3,8 @@
 A :class:`SessionSpec` names the platform (``aibo`` or ``virtual``), the task (the hand-coded
 controller the task is about: ``ugs``, ``mgs``, ``goalie``; it also drives the HGC/HCC
 demonstrators and picks the start configurations), the demonstrator kind, the learner kind
-and hyper-parameters, τ, learn-from-default, the seed and the default start location.
+and hyper-parameters, whether it learns at all, τ, learn-from-default, the seed and the
+default start location.
 :func:`build_loop` turns it into a ready :class:`~backend.loop.DoggedLoop` (reset to the
 first episode); :func:`episode_start` gives the start configuration of each episode.
 """
@@ -59,6 +60,7 @@ class SessionSpec:
     hold_max_age: int | None = 30
     snapshot_every: int = 30
     trial_seconds: float = DEFAULT_TRIAL_SECONDS
+    learning: bool = True  # off: the learner only predicts (DoggedLoop ``learning``)
 
     def check(self) -> None:
         """Raise ValueError naming the first bad field."""
@@ -155,6 +157,7 @@ def build_loop(
         tau=spec.tau,
         learn_from_default=spec.learn_from_default,
         snapshot_every=spec.snapshot_every,
+        learning=spec.learning,
     )
     loop.reset(seed=spec.seed, start=episode_start(spec, 0, None, spec.seed))
     return loop, human, hgc

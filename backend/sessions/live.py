@@ -48,7 +48,12 @@ Logging. Every tick's :class:`~backend.loop.Sample` goes to the shared
 :class:`~backend.storage.writer.SampleWriter` (flushed by the registry in a worker thread).
 Reaction lag: the first tick at which a newly received action is applied, minus the frame it
 answered; actions applied after the tick they answered are *late* and logged with their lag
-in frames.
+in frames. Action ids: the client ``seq`` of every action taken in (acknowledged) since the
+previous tick's arbitration is logged in that tick's ``info["action_seqs"]`` (arrival order),
+and the ``seq`` of the action the demonstrator gave the arbitration in
+``info["demonstrator_seq"]``, so the log tells for each acknowledged action at which tick
+it was seen and whether it was applied or superseded (a newer answer came in first, an
+episode reset or a released control dropped it).
 """
 
 from __future__ import annotations
@@ -229,6 +234,9 @@ class LiveSession:
         self._inline = False
         self._in_process = hasattr(loop.learner, "close")  # a ProcessLearner: always off-loop
         self.actions_received = 0
+        self._seqs_in: list[int] = []  # seqs taken in since the last arbitration
+        self._demo_seq: int | None = None  # seq of the human's latest accepted action
+        self._action_ids: dict[str, Any] = {}  # this tick's, for its sample's info
         self._lag_frame = -1  # frame of the last action whose lag was recorded
         self._learner_lock = threading.Lock()
         self._subscribers: set[Subscriber] = set()
@@ -438,12 +446,15 @@ class LiveSession:
             self.rtt_ms.append((time.monotonic() - sent) * 1000)
         if self.human is not None:
             try:
-                self.human.submit(a, msg.frame, ControlMode(msg.mode))
+                if self.human.submit(a, msg.frame, ControlMode(msg.mode)):
+                    self._demo_seq = msg.seq
             except SpaceError as exc:
                 raise ProtocolError(ErrorCode.OUT_OF_RANGE, str(exc)) from None
         if self.hgc is not None and msg.hgc is not None:
             self.hgc.set_enabled(msg.hgc)
         self.actions_received += 1
+        if msg.seq is not None:
+            self._seqs_in.append(msg.seq)
         return self.loop.frame
 
     def request_episode(self, start: int | None, seed: int | None, success: bool | None) -> None:
@@ -578,6 +589,7 @@ class LiveSession:
         pred, info, t_info = self._predict(introspect)
         decision = self.loop.decide(pred)
         self._record_lag(decision)
+        self._take_action_ids(decision)
         if decision.learn:
             self._learn(decision)
         sample = self.loop.apply(decision)
@@ -603,6 +615,8 @@ class LiveSession:
         self.ticks += 1
         if info is not None:
             self._record_history(info)
+        if self._action_ids:
+            sample.info.update(self._action_ids)
         try:
             self.writer.add(sample, session_id=self.db_id, episode_id=self._episode_db_id)
         except WriterClosedError:
@@ -640,6 +654,7 @@ class LiveSession:
         t_pred -= t_info
         decision = self.loop.decide(pred)
         self._record_lag(decision)
+        self._take_action_ids(decision)
         learning = (
             asyncio.ensure_future(self._run_learner(self._timed, self._learn, decision))
             if decision.learn
@@ -653,6 +668,17 @@ class LiveSession:
                 _, t_learn = await learning
         self._work(t_pred + t_learn + t_apply)
         return sample, info
+
+    def _take_action_ids(self, decision: Decision) -> None:
+        # Taken at arbitration, on the event loop: an action arriving while the platform
+        # steps in the pool belongs to the next tick's list, so each seq is logged once.
+        ids: dict[str, Any] = {}
+        if self._seqs_in:
+            ids["action_seqs"], self._seqs_in = self._seqs_in, []
+        human_demo = self.human is not None and decision.demonstration is not None
+        if human_demo and self._demo_seq is not None:
+            ids["demonstrator_seq"] = self._demo_seq
+        self._action_ids = ids
 
     def _record_lag(self, decision: Decision) -> None:
         d = decision.demonstration

@@ -32,6 +32,9 @@ class SessionCreate(BaseModel):
     learner_params: dict[str, Any] | None = None
     tau: float | None = Field(None, ge=0, le=1)
     learn_from_default: bool | None = None
+    learning: bool = Field(
+        True, description="false: the learner only predicts, never updates (nothing is learned)"
+    )
     seed: int | None = Field(None, ge=0, lt=2**62)
     start: int | None = Field(None, ge=0, description="start-location index (aibo)")
     policy_id: int | None = Field(None, description="start from this saved policy")
@@ -117,6 +120,7 @@ async def create_session(
         start=body.start,
         hold_max_age=settings.hold_max_age_ticks,
         trial_seconds=body.trial_seconds,
+        learning=body.learning,
     )
     try:
         spec.check()

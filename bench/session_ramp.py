@@ -1,0 +1,310 @@
+"""Ramps of live bot sessions against a real server, shared by ``bench.service`` and
+``bench.load``.
+
+:func:`serve` starts ``uvicorn backend.main:app`` in a subprocess (``bench.local_server``)
+on a migrated database: a fresh SQLite file, or any URL (a throw-away PostgreSQL database
+from :func:`throwaway_postgres`). :func:`run_step` runs ``n`` headless bots
+(:mod:`backend.bots`, public protocol only, in this process) for a few seconds and reads,
+near the end, every session's live status twice (``GET /api/sessions/{id}``), the server
+process tree's CPU time and memory (:mod:`bench.process_tree`) and, with a
+:class:`SampleCounter`, the ``samples`` rows committed between the two probes. A step
+*holds* when the pooled tick lateness of all its sessions' last 90 ticks has p99 ≤ 5 ms
+(at most 1 % later), every session ticked at ≥ 28.5 Hz between the probes and no bot saw
+an error. :func:`ramp` runs steps of growing size until one fails twice.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import importlib.util
+import os
+import sys
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from types import ModuleType
+from typing import Any
+
+import numpy as np
+from alembic import command
+from alembic.config import Config
+from sqlalchemy import Engine, create_engine, func, select
+
+from backend.bots import BotConfig, BotResult, rest, run_bots
+from backend.storage.models import SampleRecord
+from bench.local_server import LocalServer, local_server
+from bench.process_tree import cpu_seconds, descendants, tree_cpu_seconds, tree_memory
+
+REPO = Path(__file__).resolve().parents[1]
+LATENESS_P99_MS = 5.0  # a step holds when the pooled tick lateness p99 is within this
+MIN_TICK_HZ = 28.5  # the rate between probes carries ±0.5 Hz of HTTP probe jitter
+SERVER_LIFETIME_S = 600  # the server stops by itself even if this process is killed
+SERVER_ENV = {
+    "SECRET_KEY": "bench-service-secret-0123456789abcdef",
+    "RGAME_ADMIN_USERNAME": "admin",
+    "RGAME_ADMIN_PASSWORD": "bench-admin-password",
+}
+PROBE_END_S = 0.6  # the second probe this long before the bots stop
+
+
+def migrate(url: str) -> str:
+    """Upgrade the database at ``url`` to head; returns ``url``."""
+    cfg = Config(str(REPO / "alembic.ini"))
+    cfg.attributes["configure_logger"] = False
+    cfg.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
+    command.upgrade(cfg, "head")
+    return url
+
+
+@contextmanager
+def serve(
+    tmp: Path,
+    database_url: str | None = None,
+    *,
+    deflate: bool = True,
+    env: dict[str, str] | None = None,
+    lifetime_s: float = SERVER_LIFETIME_S,
+) -> Iterator[LocalServer]:
+    """A uvicorn server on ``database_url`` (default: a fresh SQLite file in ``tmp``),
+    migrated here; ``env`` adds settings to :data:`SERVER_ENV`."""
+    url = migrate(database_url or f"sqlite:///{tmp / 'service.db'}")
+    args = [] if deflate else ["--ws-per-message-deflate", "false"]
+    with local_server(
+        url,
+        tmp / f"server-{time.monotonic_ns()}.log",
+        env={**SERVER_ENV, **(env or {})},
+        lifetime_s=lifetime_s,
+        uvicorn_args=args,
+    ) as server:
+        yield server
+
+
+def db_servers() -> ModuleType:
+    """``tests/db_servers.py`` (throw-away PostgreSQL servers), loaded by path: the tests
+    directory is not a package."""
+    if "db_servers" in sys.modules:
+        return sys.modules["db_servers"]
+    spec = importlib.util.spec_from_file_location("db_servers", REPO / "tests" / "db_servers.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = mod  # its dataclasses look their module up
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def postgres_available() -> bool:
+    mod = db_servers()
+    return mod.postgres_bindir() is not None or bool(os.environ.get("RGAME_TEST_POSTGRES_URL"))
+
+
+@contextmanager
+def throwaway_postgres() -> Iterator[Any]:
+    """A loopback PostgreSQL server for the run (``tests/db_servers.running_postgres``);
+    its ``create_database(prefix)`` gives a fresh database URL."""
+    with db_servers().running_postgres() as server:
+        yield server
+
+
+def postgres_pids(server: Any) -> list[int]:
+    """The postmaster and its backends of a server :func:`throwaway_postgres` started
+    (empty for an external one), for CPU and memory accounting."""
+    root = getattr(server, "root", None)
+    if root is None:
+        return []
+    try:
+        pid = int((Path(root) / "data" / "postmaster.pid").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return []
+    return [pid, *descendants(pid)]
+
+
+class SampleCounter:
+    """Counts the ``samples`` rows of the server's database (committed rows only)."""
+
+    def __init__(self, url: str) -> None:
+        self.engine: Engine = create_engine(url)
+
+    def count(self) -> int:
+        with self.engine.connect() as conn:
+            return int(conn.scalar(select(func.count()).select_from(SampleRecord)) or 0)
+
+    def logged_between(self, wall0: float, wall1: float) -> int:
+        """Rows whose tick was applied between the two Unix times."""
+        with self.engine.connect() as conn:
+            q = select(func.count()).where(
+                SampleRecord.wall_time >= wall0, SampleRecord.wall_time < wall1
+            )
+            return int(conn.scalar(q) or 0)
+
+    def close(self) -> None:
+        self.engine.dispose()
+
+
+async def live_status(base: str, r: BotResult) -> dict[str, Any] | None:
+    """A bot's session's ``live`` status, or None (not created yet, or gone)."""
+    if r.session_id is None or r.token is None:
+        return None
+    try:
+        out = await rest(f"{base}/api/sessions/{r.session_id}", token=r.token)
+    except OSError:
+        return None
+    return out.get("live")
+
+
+def _pool(statuses: list[dict[str, Any]], key: str, stat: str) -> list[float]:
+    return [s[key][stat] for s in statuses if s[key]["n"]]
+
+
+def _median(xs: list[float]) -> float | None:
+    return float(np.median(xs)) if xs else None
+
+
+async def run_step(
+    base: str,
+    pid: int,
+    learner: str,
+    n: int,
+    seconds: float,
+    seed: int,
+    *,
+    learning: bool = True,
+    window_s: float = 2.0,
+    counter: SampleCounter | None = None,
+    extra_pids: Callable[[], list[int]] | None = None,
+) -> dict[str, Any]:
+    """Run ``n`` bots for ``seconds``; probe twice, ``window_s`` apart, the second probe
+    :data:`PROBE_END_S` before the bots stop (the timing window of the statuses then
+    covers the steady part of the step, after all bots joined).
+
+    ``pid`` is the server's ``timeout`` wrapper; ``extra_pids`` (e.g. the database
+    server's processes) are measured separately as ``db_*``.
+    """
+    if seconds - window_s - PROBE_END_S < 2.0:
+        raise ValueError("a step needs at least 2 s before its first probe")
+    cfg = BotConfig(
+        url=base, controller="ugs", seconds=seconds, learner=learner, seed=seed, learning=learning
+    )
+    bots: list[BotResult] = []
+    task = asyncio.create_task(run_bots(cfg, n, results=bots))
+    await asyncio.sleep(seconds - window_s - PROBE_END_S)
+    db_pids = extra_pids() if extra_pids else []
+    rows1 = await asyncio.to_thread(counter.count) if counter else None
+    t1, wall1, cpu1 = time.monotonic(), time.time(), tree_cpu_seconds(pid)
+    db_cpu1 = _cpu(db_pids)
+    before = await asyncio.gather(*(live_status(base, r) for r in bots))
+    await asyncio.sleep(max(0.0, t1 + window_s - time.monotonic()))
+    t2, wall2, cpu2 = time.monotonic(), time.time(), tree_cpu_seconds(pid)
+    db_cpu2 = _cpu(db_pids)
+    mem = tree_memory(pid)
+    rows2 = await asyncio.to_thread(counter.count) if counter else None
+    found = await asyncio.gather(*(live_status(base, r) for r in bots))
+    summary = await task
+    statuses = [s for s in found if s]
+    dt = t2 - t1
+    pairs = [(a, b) for a, b in zip(before, found, strict=True) if a is not None and b is not None]
+    rates = [(b["ticks"] - a["ticks"]) / dt for a, b in pairs]
+    ticks_between = sum(b["ticks"] - a["ticks"] for a, b in pairs)
+    late_p99 = _pool(statuses, "tick_lateness_ms", "p99")
+    ticks = sum(s["tick_lateness_ms"]["n"] for s in statuses)
+    late = sum(s["tick_lateness_ms"]["over_budget"] for s in statuses)
+    cpu = None if cpu1 is None or cpu2 is None else cpu2 - cpu1
+    db_cpu = None if db_cpu1 is None or db_cpu2 is None else db_cpu2 - db_cpu1
+    ok = (
+        len(late_p99) == n == len(rates)
+        and late <= 0.01 * ticks  # pooled p99 of every session's ticks within the budget
+        and min(rates) >= MIN_TICK_HZ
+        and summary.errors == 0
+    )
+    out: dict[str, Any] = {
+        "learner": learner,
+        "learning": learning,
+        "sessions": n,
+        "ok": ok,
+        "ticks_over_5ms_pct": round(100 * late / ticks, 2) if ticks else None,
+        "lateness_p50_ms": _median(_pool(statuses, "tick_lateness_ms", "p50")),
+        "lateness_p99_ms_worst": max(late_p99, default=None),
+        "lateness_p99_ms_median": _median(late_p99),
+        "rtt_p50_ms": _median(_pool(statuses, "frame_rtt_ms", "p50")),
+        "rtt_p99_ms": max(_pool(statuses, "frame_rtt_ms", "p99"), default=None),
+        "client_frame_to_ack_p50_ms": summary.lag_p50_ms,
+        "client_frame_to_ack_p99_ms": summary.lag_p99_ms,
+        "min_ticks_per_s": round(min(rates), 2) if rates else None,
+        "ticks_per_s": round(ticks_between / dt, 1),
+        "overruns": sum(s["overruns"] for s in statuses),
+        "server_cpu_ms_per_tick": (
+            round(1000 * cpu / ticks_between, 3) if cpu is not None and ticks_between else None
+        ),
+        "server_cpu_cores": None if cpu is None else round(cpu / dt, 3),
+        "cpu_core_pct_per_session": None if cpu is None else round(100 * cpu / dt / n, 2),
+        "db_cpu_cores": None if db_cpu is None else round(db_cpu / dt, 3),
+        "server_processes": mem.processes,
+        "server_rss_mb": round(mem.rss_mb, 1),
+        "server_pss_mb": None if mem.pss_mb is None else round(mem.pss_mb, 1),
+        "learner_updates": sum(s["learner_updates"] for s in statuses),
+        "inline_sessions": sum(bool(s.get("inline")) for s in statuses),
+        "work_ms_median": _median([s["work_ms"] for s in statuses]),
+        "errors": summary.errors,
+        "window_s": round(dt, 2),
+        "probe_wall": (wall1, wall2),
+    }
+    if rows1 is not None and rows2 is not None:
+        out["samples_committed_per_s"] = round((rows2 - rows1) / dt, 1)
+    return out
+
+
+def _cpu(pids: list[int]) -> float | None:
+    return cpu_seconds(pids) if pids else None
+
+
+async def ramp(
+    base: str,
+    pid: int,
+    learner: str,
+    steps: tuple[int, ...],
+    seconds: float,
+    *,
+    show: Callable[[dict[str, Any], dict[str, Any] | None], None],
+    learning: bool = True,
+    window_s: float = 2.0,
+    counter: SampleCounter | None = None,
+    extra_pids: Callable[[], list[int]] | None = None,
+    settle_s: float = 1.0,
+    stop_on_failure: bool = True,
+) -> list[dict[str, Any]]:
+    """Steps of growing session counts until one fails twice (or the list ends; with
+    ``stop_on_failure`` off, every step runs); ``show`` gets each step and the first step
+    that held (the baseline)."""
+    out: list[dict[str, Any]] = []
+    for i, n in enumerate(steps):
+        for attempt in range(2):  # one retry: other work on the machine causes spikes
+            r = await run_step(
+                base,
+                pid,
+                learner,
+                n,
+                seconds,
+                seed=100 * i + attempt,
+                learning=learning,
+                window_s=window_s,
+                counter=counter,
+                extra_pids=extra_pids,
+            )
+            r["attempt"] = attempt + 1
+            # Let the ended sessions' learners and rows settle (and be counted).
+            await asyncio.sleep(settle_s)
+            if counter is not None:
+                logged = await asyncio.to_thread(counter.logged_between, *r["probe_wall"])
+                r["samples_logged_per_s"] = round(logged / r["window_s"], 1)
+            show(r, next((x for x in out if x["ok"]), None))
+            out.append(r)
+            if r["ok"]:
+                break
+        if not r["ok"] and stop_on_failure:
+            break
+    return out
+
+
+def last_held(steps: list[dict[str, Any]]) -> int:
+    """The largest session count of a step that held (0 if none)."""
+    return max((s["sessions"] for s in steps if s["ok"]), default=0)
