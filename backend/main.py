@@ -13,14 +13,17 @@ from __future__ import annotations
 import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
+from typing import Any
 
 from alembic import command
 from alembic.config import Config
 from alembic.runtime.migration import MigrationContext
 from alembic.script import ScriptDirectory
-from fastapi import FastAPI
+from fastapi import FastAPI, Request
+from fastapi.responses import JSONResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy import Engine
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import sessionmaker
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.responses import Response
@@ -37,7 +40,7 @@ from backend.core.db import make_engine
 from backend.learners import kinds
 from backend.sessions.registry import SessionRegistry
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
-from backend.storage.writer import SampleWriter
+from backend.storage.writer import SampleWriter, is_transient
 
 log = logging.getLogger(__name__)
 ALEMBIC_INI = REPO_ROOT / "alembic.ini"
@@ -84,7 +87,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         engine = make_engine(cfg.database_url)
         migrate_if_behind(engine)
         writer = SampleWriter(
-            engine, batch_size=cfg.write_batch_size, flush_interval=cfg.write_interval_seconds
+            engine,
+            batch_size=cfg.write_batch_size,
+            flush_interval=cfg.write_interval_seconds,
+            max_pending=cfg.write_max_pending_rows,
+            max_backlog_seconds=cfg.write_max_backlog_seconds,
         )
         registry = SessionRegistry(
             engine,
@@ -111,8 +118,25 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="RGame", version=__version__, lifespan=lifespan)
 
     @app.get("/api/health")
-    def health() -> dict[str, str]:
-        return {"status": "ok", "version": __version__}
+    def health() -> dict[str, Any]:
+        """``status`` "ok", or "degraded" while database writes fail (``storage``: the
+        registry's storage status). Always HTTP 200: the process serves either way."""
+        registry: SessionRegistry | None = getattr(app.state, "registry", None)
+        storage = None if registry is None else registry.storage_status()
+        ok = storage is None or storage["ok"]
+        return {"status": "ok" if ok else "degraded", "version": __version__, "storage": storage}
+
+    @app.exception_handler(SQLAlchemyError)
+    async def database_error(request: Request, exc: SQLAlchemyError) -> JSONResponse:
+        # An outage is the client's to retry (503); anything else stays a server error.
+        if not is_transient(exc):
+            raise exc
+        log.warning("%s %s: database unavailable: %s", request.method, request.url.path, exc)
+        return JSONResponse(
+            {"detail": "the database is unavailable; try again shortly"},
+            status_code=503,
+            headers={"Retry-After": "1"},
+        )
 
     @app.get("/api/platforms/aibo")
     def aibo_spaces() -> dict[str, object]:

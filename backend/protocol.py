@@ -62,6 +62,10 @@ class ErrorCode(StrEnum):
     FORBIDDEN = "forbidden"  # valid token but no right to this session
     SESSION_NOT_FOUND = "session_not_found"
     SESSION_ENDED = "session_ended"
+    # The database refuses writes (down, read-only, disk full): non-fatal while a session is
+    # held for it (no frames until a frame with a "storage_resumed" event), fatal on a join
+    # that needs the database. Nothing taken in is lost; retry later.
+    STORAGE_UNAVAILABLE = "storage_unavailable"
     INTERNAL = "internal"  # server fault; the message says nothing more
 
 
@@ -193,7 +197,11 @@ class Frame(_Message):
     intervention: bool = False
     episode: int | None = None
     events: list[Annotated[str, Field(max_length=64)]] = Field(
-        default_factory=list, max_length=64, description="platform events of the last tick"
+        default_factory=list,
+        max_length=64,
+        description="platform events of the last tick, plus the session's own: 'time_up' "
+        "(the trial's time ran out), 'storage_resumed' (first frame after a hold for "
+        "storage, see error code 'storage_unavailable')",
     )
     score: int = Field(default=0, ge=0, description="goals in this episode")
     time_left: float | None = Field(

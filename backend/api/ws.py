@@ -35,6 +35,7 @@ from collections.abc import Callable
 from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
 from pydantic import BaseModel
 from sqlalchemy import select
+from sqlalchemy.exc import SQLAlchemyError
 
 from backend.api.accounts import user_for_token
 from backend.core.config import Settings
@@ -101,6 +102,9 @@ class Outbox:
     def session_closed(self, code: ErrorCode, message: str) -> None:
         self.close(ErrorMessage(code=code, message=message, fatal=True))
 
+    def session_notice(self, code: ErrorCode, message: str) -> None:
+        self.send(ErrorMessage(code=code, message=message))
+
     def close(self, last: BaseModel | None = None) -> None:
         if last is not None:
             self._control.append(encode(last))
@@ -158,6 +162,13 @@ async def _refuse(ws: WebSocket, code: ErrorCode, message: str) -> None:
     with contextlib.suppress(Exception):
         await ws.send_text(encode(ErrorMessage(code=code, message=message, fatal=True)))
         await ws.close(code=POLICY_VIOLATION)
+
+
+async def _refuse_storage(ws: WebSocket, exc: SQLAlchemyError) -> None:
+    log.warning("websocket join refused, database unavailable: %s", type(exc).__name__)
+    await _refuse(
+        ws, ErrorCode.STORAGE_UNAVAILABLE, "the database is unavailable; try again shortly"
+    )
 
 
 async def _raw(ws: WebSocket) -> str | bytes | None:
@@ -310,6 +321,9 @@ async def session_socket(
         with contextlib.suppress(Exception):
             await websocket.close(code=POLICY_VIOLATION)
         return
+    except SQLAlchemyError as exc:
+        await _refuse_storage(websocket, exc)
+        return
     if joined is None:
         return
     live, _hello = joined
@@ -318,6 +332,10 @@ async def session_socket(
         await live.attach(out)
     except ProtocolError as exc:
         await _refuse(websocket, exc.code, exc.message)
+        return
+    except SQLAlchemyError as exc:
+        live.detach(out)
+        await _refuse_storage(websocket, exc)
         return
     out.send(live.welcome())
     out.push_frame(live.last_frame)

@@ -76,6 +76,14 @@ class Settings(BaseSettings):
         Per-connection limits of the websocket protocol.
     write_batch_size, write_interval_seconds
         The sample writer flushes when this many rows are pending or this much time passed.
+        They also bound what a killed server (SIGKILL, power loss) loses: the rows of at
+        most the last batch (docs/storage.md).
+    write_max_pending_rows, write_max_backlog_seconds
+        The write buffer's bound while the database refuses writes: once this many rows are
+        waiting, or flushes have been failing for this long, every live session is held
+        (stops ticking, clients get a ``storage_unavailable`` error) until a flush succeeds
+        and the backlog is below half the row bound; nothing taken in is dropped and the
+        buffer's memory stays bounded (≈ 0.6 kB a row).
     admin_username, admin_password
         If both are set, an admin account with these credentials is created at start-up when
         no admin exists yet.
@@ -111,6 +119,8 @@ class Settings(BaseSettings):
     reconnect_grace_seconds: float = Field(default=30.0, ge=0)
     write_batch_size: int = Field(default=256, ge=1)
     write_interval_seconds: float = Field(default=1.0, gt=0)
+    write_max_pending_rows: int = Field(default=50_000, ge=1)
+    write_max_backlog_seconds: float = Field(default=30.0, gt=0)
 
     admin_username: str | None = None
     admin_password: SecretStr | None = None

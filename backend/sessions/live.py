@@ -44,6 +44,16 @@ prediction also takes the learner's ``introspect()`` (for a learner in its own p
 is one pipe call a second) and the session keeps a few figures of it in a ring buffer of
 :data:`HISTORY_LEN` entries (:meth:`LiveSession.learner_history`).
 
+Storage faults. A session never drops a tick's row and never dies of an outage: while the
+shared writer is :attr:`~backend.storage.writer.SampleWriter.held` (its buffer at the bound
+because the database refuses writes) the session **holds**: it stops ticking (no new
+samples; the trial clock stops), each client gets one non-fatal ``error`` with code
+``storage_unavailable``, and once a flush succeeds it carries on by itself, the first frame
+after carrying a ``storage_resumed`` event (actions sent meanwhile are taken in and acted on
+then). A new episode's row, whose id the samples need, is retried until the database takes
+it, the session holding meanwhile; its state and an episode's end go through the registry's
+kept-and-retried row writes, so a refused one neither raises nor is lost.
+
 Logging. Every tick's :class:`~backend.loop.Sample` goes to the shared
 :class:`~backend.storage.writer.SampleWriter` (flushed by the registry in a worker thread).
 Reaction lag: the first tick at which a newly received action is applied, minus the frame it
@@ -60,6 +70,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import logging
 import math
 import threading
@@ -71,6 +82,7 @@ from typing import Any, Protocol
 
 import numpy as np
 from sqlalchemy import update
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.loop import (
@@ -100,7 +112,7 @@ from backend.sessions.snapshot import learner_to_bytes
 from backend.sim.spaces import Space, SpaceError
 from backend.storage.lag import lag_summary
 from backend.storage.models import Episode, PlaySession, SessionState
-from backend.storage.writer import SampleWriter, WriterClosedError
+from backend.storage.writer import SampleWriter, WriterClosedError, is_transient
 
 log = logging.getLogger(__name__)
 
@@ -113,6 +125,9 @@ LATENESS_BUDGET_MS = 5.0  # status() counts the ticks that started later than th
 WORK_EMA_ALPHA = 0.1
 HISTORY_LEN = 3600  # learner-history entries kept (an hour at one a second)
 TIME_UP_EVENT = "time_up"
+STORAGE_RESUMED_EVENT = "storage_resumed"
+STORAGE_POLL_S = 0.05  # how often a held session looks whether the writer recovered
+RETRY_MAX_S = 1.0  # longest wait between attempts at a refused episode row
 
 
 def _experts(info: dict[str, Any]) -> int | None:
@@ -151,6 +166,9 @@ class Subscriber(Protocol):
     def session_closed(self, code: ErrorCode, message: str) -> None:
         """The session ended: tell the client and close."""
 
+    def session_notice(self, code: ErrorCode, message: str) -> None:
+        """Tell the client something (a non-fatal ``error``); the session goes on."""
+
 
 def _dims(space: Space) -> list[DimInfo]:
     return [DimInfo(**d) for d in space.describe()]  # type: ignore[arg-type]
@@ -173,6 +191,11 @@ class LiveSession:
         Session factory for the few rows a session writes itself (episodes, its state).
     run_learner, run_db
         Run a callable in the learner pool / the database thread and await the result.
+    write_row
+        ``write_row(key, fn)`` runs the idempotent row write ``fn`` (key: what it updates)
+        and keeps it for retry if the database refuses it
+        (:meth:`~backend.sessions.registry.SessionRegistry.write_row`); default: run it
+        with ``run_db`` (errors propagate).
     tick_hz, grace_seconds
         Tick rate and reconnect grace period.
     phase
@@ -196,6 +219,7 @@ class LiveSession:
         db: sessionmaker[Session],
         run_learner: Callable[..., Awaitable[Any]],
         run_db: Callable[..., Awaitable[Any]],
+        write_row: Callable[[tuple[str, int], Callable[[], None]], Awaitable[bool]] | None = None,
         tick_hz: int = 30,
         grace_seconds: float = 30.0,
         phase: float | None = None,
@@ -211,6 +235,7 @@ class LiveSession:
         self._db = db
         self._run_learner = run_learner
         self._run_db = run_db
+        self._write_row = write_row or self._write_row_now
         self.dt = 1.0 / tick_hz
         self.tick_hz = tick_hz
         self.grace_seconds = grace_seconds
@@ -258,6 +283,10 @@ class LiveSession:
         self.paused_since: float | None = None  # monotonic time of the last pause
         self.created_mono = time.monotonic()
         self.policy_id: int | None = None  # saved policy the learner started from
+        self.storage_held = False  # not ticking because the database refuses writes
+        self.storage_holds = 0
+        self.storage_held_seconds = 0.0
+        self._storage_resumed = False  # the next frame carries STORAGE_RESUMED_EVENT
         self.newest_frame = loop.frame
         self._frame_text = encode(
             self._frame_message(None, loop.frame, loop.perception)  # type: ignore[arg-type]
@@ -329,6 +358,9 @@ class LiveSession:
             "trial_seconds": self.spec.trial_seconds,
             "time_left": self.time_left,
             "learner_history_entries": len(self._history),
+            "storage_held": self.storage_held,
+            "storage_holds": self.storage_holds,
+            "storage_held_seconds": round(self.storage_held_seconds, 3),
         }
 
     # -- lifecycle -----------------------------------------------------------------------
@@ -381,8 +413,11 @@ class LiveSession:
                 log.exception("session %s: stopping the learner process failed", self.public_id)
         try:
             if self._episode_db_id is not None:
-                await self._run_db(self._close_episode, self._episode_db_id, None)
-            await self._run_db(self._write_state, SessionState.ENDED)
+                await self._end_episode(self._episode_db_id, None)
+            await self._write_row(
+                ("session_state", self.db_id),
+                functools.partial(self._write_state, SessionState.ENDED, datetime.now(UTC)),
+            )
         finally:
             for sub in list(self._subscribers):
                 sub.session_closed(ErrorCode.SESSION_ENDED, f"session {reason}")
@@ -500,6 +535,10 @@ class LiveSession:
                     await self._running.wait()
                     t0, k = self._aligned(clock() + self.dt), 0  # a pause is not lag
                     continue
+                if self.writer.held:
+                    await self._hold_for_storage()
+                    t0, k = self._aligned(clock() + self.dt), 0  # nor is a hold
+                    continue
                 await asyncio.sleep(max(0.0, t0 + k * self.dt - clock()))
                 async with self._tick_lock:
                     if self._stop or not self._running.is_set():
@@ -526,11 +565,77 @@ class LiveSession:
             if kind == "episode":
                 await self._next_episode(**args)
 
+    # -- storage faults ------------------------------------------------------------------
+    def _storage_hold_begin(self, reason: str) -> float:
+        if not self.storage_held:
+            self.storage_held = True
+            self.storage_holds += 1
+            log.warning(
+                "session %s: holding, the database refuses writes (%s)", self.public_id, reason
+            )
+            for sub in list(self._subscribers):
+                sub.session_notice(
+                    ErrorCode.STORAGE_UNAVAILABLE,
+                    "the database is refusing writes: the session is paused and resumes by "
+                    "itself once they succeed again; nothing recorded is lost",
+                )
+        return time.monotonic()
+
+    def _storage_hold_end(self, since: float) -> None:
+        self.storage_held_seconds += time.monotonic() - since
+        if self.storage_held:
+            self.storage_held = False
+            self._storage_resumed = True
+            log.info("session %s: storage recovered, ticking again", self.public_id)
+
+    async def _hold_for_storage(self) -> None:
+        """Wait (not ticking) while the writer is held, the session runs and is not ending."""
+        since = self._storage_hold_begin(self.writer.last_error or "write buffer full")
+        try:
+            while self.writer.held and self._running.is_set() and not self._stop:
+                await asyncio.sleep(STORAGE_POLL_S)
+        finally:
+            self._storage_hold_end(since)
+
+    async def _write_row_now(self, key: tuple[str, int], fn: Callable[[], None]) -> bool:
+        await self._run_db(fn)
+        return True
+
+    async def _insert_episode_retrying(self, start: int | None) -> int:
+        """The new episode's row id; while the database refuses the insert, retried with
+        back-off, the session holding (the samples of the episode need the id)."""
+        delay, since = STORAGE_POLL_S, None
+        try:
+            while True:
+                try:
+                    return await self._run_db(self._insert_episode, start)
+                except SQLAlchemyError as exc:
+                    if not is_transient(exc) or self._stop:
+                        raise
+                    if since is None:
+                        since = self._storage_hold_begin(type(exc).__name__)
+                await asyncio.sleep(delay)
+                delay = min(2 * delay, RETRY_MAX_S)
+        finally:
+            if since is not None:
+                self._storage_hold_end(since)
+
+    async def _end_episode(self, episode_id: int, success: bool | None) -> None:
+        # The row's values are taken now, on the event loop; writing them may wait.
+        if success is None and self.spec.platform == "aibo" and self.spec.task in ("ugs", "mgs"):
+            success = int(self.loop.platform.info().get("score", 0) or 0) > 0
+        await self._write_row(
+            ("episode_end", episode_id),
+            functools.partial(
+                self._close_episode, episode_id, self.loop.frame - 1, success, datetime.now(UTC)
+            ),
+        )
+
     async def _next_episode(
         self, start: int | None, seed: int | None, success: bool | None
     ) -> None:
         if self._episode_db_id is not None:
-            await self._run_db(self._close_episode, self._episode_db_id, success)
+            await self._end_episode(self._episode_db_id, success)
         n = self.loop.episode + 1
         self._episode_seed = seed if seed is not None else self.spec.seed + n
         cfg = episode_start(self.spec, n, start, self._episode_seed)
@@ -540,7 +645,7 @@ class LiveSession:
         # Again on the event loop, where input arrives: nothing submitted while the reset
         # ran (answering the old episode's frames) carries over.
         self.loop.demonstrator.reset()
-        self._episode_db_id = await self._run_db(self._insert_episode, start)
+        self._episode_db_id = await self._insert_episode_retrying(start)
         self._publish(None)
 
     def _predict(self, introspect: bool = False) -> tuple[Any, dict[str, Any] | None, float]:
@@ -716,6 +821,9 @@ class LiveSession:
         else:
             source, conf, lconf = sample.source, sample.confidence, sample.learner_confidence
             req, interv, info = sample.demonstration_requested, sample.intervention, sample.info
+        if self._storage_resumed:
+            self._storage_resumed = False
+            extra_events = (*extra_events, STORAGE_RESUMED_EVENT)
         events = [str(e)[:64] for e in (info.get("events") or [])][: 64 - len(extra_events)]
         events.extend(extra_events)
         return Frame(
@@ -760,23 +868,25 @@ class LiveSession:
             db.flush()
             return ep.id
 
-    def _close_episode(self, episode_id: int, success: bool | None) -> None:
-        if success is None and self.spec.platform == "aibo" and self.spec.task in ("ugs", "mgs"):
-            success = int(self.loop.platform.info().get("score", 0) or 0) > 0
+    def _close_episode(
+        self, episode_id: int, end_tick: int, success: bool | None, ended_at: datetime
+    ) -> None:
         with self._db() as db, db.begin():
             db.execute(
                 update(Episode)
                 .where(Episode.id == episode_id)
-                .values(end_tick=self.loop.frame - 1, success=success, ended_at=datetime.now(UTC))
+                .values(end_tick=end_tick, success=success, ended_at=ended_at)
             )
 
-    def _write_state(self, state: SessionState) -> None:
+    def _write_state(self, state: SessionState, ended_at: datetime | None = None) -> None:
         values: dict[str, Any] = {"state": state}
-        if state is SessionState.ENDED:
-            values["ended_at"] = datetime.now(UTC)
+        if ended_at is not None:
+            values["ended_at"] = ended_at
         with self._db() as db, db.begin():
             db.execute(update(PlaySession).where(PlaySession.id == self.db_id).values(**values))
 
     async def _set_state(self, state: SessionState) -> None:
         self.state = state
-        await self._run_db(self._write_state, state)
+        await self._write_row(
+            ("session_state", self.db_id), functools.partial(self._write_state, state)
+        )

@@ -8,6 +8,13 @@ flushes every buffered tick before the process exits.
 
 Sessions live in memory only (a learner is not persisted between ticks), so at start-up
 rows left ``created``/``running``/``paused`` by a previous process are marked ``ended``.
+
+Storage faults. A failed sample flush is retried with back-off (the writer keeps its rows);
+a failed row write of a session (its state, an episode's end) is kept, keyed by what it
+updates so a newer write of the same row replaces an older one, and retried in order by the
+flush loop (:meth:`SessionRegistry.write_row`). While the writer is :attr:`~backend.storage.
+writer.SampleWriter.held` the sessions hold themselves; :meth:`SessionRegistry.storage_status`
+is what ``/api/health`` reports.
 """
 
 from __future__ import annotations
@@ -26,12 +33,13 @@ from datetime import UTC, datetime
 from typing import Any
 
 from sqlalchemy import Engine, update
+from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
 from backend.sessions.factory import SessionSpec, build_loop
 from backend.sessions.live import LiveSession
 from backend.storage.models import PlaySession, SessionState
-from backend.storage.writer import SampleWriter
+from backend.storage.writer import SampleWriter, is_transient
 
 log = logging.getLogger(__name__)
 
@@ -104,6 +112,11 @@ class SessionRegistry:
         self._flusher: asyncio.Task[None] | None = None
         self.flush_errors = 0
         self._closing = False
+        # Row writes the database refused, oldest first, by what they update.
+        self._row_writes: dict[tuple[str, int], Callable[[], None]] = {}
+        self._row_retry_at = 0.0
+        self._row_failures = 0
+        self.row_write_errors = 0
 
     # -- running work off the event loop -------------------------------------------------
     async def run_learner(self, fn: Callable[..., Any], *args: Any) -> Any:
@@ -135,11 +148,16 @@ class SessionRegistry:
         polls = 0
         while True:
             await asyncio.sleep(self.flush_poll)
-            if self.writer.due():
-                await self.flush()
-            polls += 1
-            if polls % 50 == 0:
-                await self.end_idle()
+            try:
+                if self.writer.due():
+                    await self.flush()
+                if self._row_writes and time.monotonic() >= self._row_retry_at:
+                    await self.retry_row_writes()
+                polls += 1
+                if polls % 50 == 0:
+                    await self.end_idle()
+            except Exception:  # this loop must outlive any one failure
+                log.exception("writer flush loop: unexpected error")
 
     async def end_idle(self) -> list[str]:
         """End sessions paused without a client for ``idle_end_seconds``; their ids."""
@@ -176,8 +194,73 @@ class SessionRegistry:
             return await self.run_db(self.writer.flush)
         except Exception:
             self.flush_errors += 1
-            log.exception("sample flush failed; rows kept for the next attempt")
+            if self.writer.failures == 1:  # the first of a streak with its traceback
+                log.exception("sample flush failed; rows kept for the next attempt")
+            else:
+                log.warning(
+                    "sample flush failed again (%d in a row, %d rows waiting): %s",
+                    self.writer.failures,
+                    self.writer.pending,
+                    self.writer.last_error,
+                )
             return 0
+
+    # -- the sessions' own rows ----------------------------------------------------------
+    async def write_row(self, key: tuple[str, int], fn: Callable[[], None]) -> bool:
+        """Run the row write ``fn`` (idempotent: an UPDATE of the row ``key`` names) in the
+        database thread; if the database refuses it, keep it for the flush loop to retry
+        (a newer write of the same key replaces it). Never raises; returns whether it is
+        written. Writes wait behind earlier refused ones, so they reach the database in
+        order."""
+        if self._row_writes:
+            self._row_writes[key] = fn
+            return False
+        try:
+            await self.run_db(fn)
+            return True
+        except SQLAlchemyError as exc:
+            if not is_transient(exc):
+                raise
+            log.warning("row write %s refused, kept for retry: %s", key, exc.__class__.__name__)
+            self._row_writes[key] = fn
+            self._row_failed()
+            return False
+
+    def _row_failed(self) -> None:
+        self.row_write_errors += 1
+        self._row_failures += 1
+        delay = min(1.0, self.flush_poll * 2 ** min(self._row_failures - 1, 30))
+        self._row_retry_at = time.monotonic() + delay
+
+    async def retry_row_writes(self) -> int:
+        """Write the kept row writes in order until one fails; returns how many were
+        written. A write failing for a non-transient reason (a bug, not an outage) is
+        logged and dropped, since retrying cannot make it succeed."""
+        done = 0
+        while self._row_writes:
+            key, fn = next(iter(self._row_writes.items()))
+            try:
+                await self.run_db(fn)
+            except SQLAlchemyError as exc:
+                if is_transient(exc):
+                    self._row_failed()
+                    return done
+                log.exception("row write %s cannot be written; dropped", key)
+            if self._row_writes.get(key) is fn:  # not replaced while it was being written
+                del self._row_writes[key]
+            done += 1
+        self._row_failures = 0
+        return done
+
+    def storage_status(self) -> dict[str, Any]:
+        """The writer's :meth:`~backend.storage.writer.SampleWriter.status` plus the kept
+        row writes (``row_writes_pending``) and how many live sessions are holding for
+        storage (``sessions_held``); ``ok`` only when nothing is failing or waiting."""
+        st = self.writer.status()
+        st["row_writes_pending"] = len(self._row_writes)
+        st["sessions_held"] = sum(s.storage_held for s in self._sessions.values())
+        st["ok"] = bool(st["ok"] and not self._row_writes)
+        return st
 
     async def shutdown(self) -> None:
         """End every session, stop flushing, close the writer (flushing what is pending)."""
@@ -196,6 +279,14 @@ class SessionRegistry:
             except Exception:
                 log.exception("closing the sample writer failed (attempt %d)", attempt + 1)
                 await asyncio.sleep(0.5)
+        for _ in range(3):
+            await self.retry_row_writes()
+            if not self._row_writes:
+                break
+            await asyncio.sleep(0.5)
+        if self._row_writes:
+            # The next start marks the sessions ended anyway (_end_stale_rows).
+            log.error("%d session/episode row writes lost at shutdown", len(self._row_writes))
         self._pool.shutdown(wait=True)
         self._db_thread.shutdown(wait=True)
 
@@ -236,6 +327,7 @@ class SessionRegistry:
             db=self.db,
             run_learner=self.run_learner,
             run_db=self.run_db,
+            write_row=self.write_row,
             tick_hz=self.tick_hz,
             grace_seconds=self.grace_seconds,
             phase=self._free_slot(public_id) / PHASE_SLOTS,

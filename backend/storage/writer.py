@@ -15,7 +15,18 @@ fails puts its rows back at the head of the buffer, in order, and re-raises, so 
 dropped and the next flush retries them. Retries are idempotent: rows are inserted with
 ``ON CONFLICT (session_id, tick) DO NOTHING`` (SQLite and PostgreSQL), so a batch whose
 commit reached the database before the error was reported is not written twice — each tick
-is stored exactly once.
+is stored exactly once. A process killed outright loses what is buffered: at most
+``batch_size`` rows, or ``flush_interval`` seconds of them, plus the flush in flight.
+
+Storage faults. While flushes fail (the database is down, read-only, or the disk is full),
+:meth:`SampleWriter.due` backs off exponentially (from ``retry_base`` seconds up to
+``retry_max``) instead of hammering the database, and :meth:`SampleWriter.status` says since
+when and why. The buffer is bounded by the callers, not by dropping rows: :attr:`held` turns
+true once ``max_pending`` rows wait or flushes have failed for ``max_backlog_seconds``, and
+the live sessions stop ticking while it is (``backend.sessions.live``); the next successful
+flush writes the whole backlog and clears it. A broken pooled connection is replaced on the
+next flush (the engine's ``pool_pre_ping``), and a new connection gets its own COPY staging
+table (the pool clears ``conn.info`` when it reconnects, which is where the flag lives).
 """
 
 from __future__ import annotations
@@ -28,6 +39,7 @@ from typing import Any, Protocol
 
 import numpy as np
 from sqlalchemy import Connection, Engine, Insert, insert
+from sqlalchemy import exc as sa_exc
 from sqlalchemy.dialects import postgresql, sqlite
 
 from backend.storage.models import VECTOR_DTYPE, SampleRecord
@@ -210,6 +222,16 @@ def sample_row(
     return _row_dict(encode_row(sample, session_id, episode_id))
 
 
+def is_transient(exc: BaseException) -> bool:
+    """Whether a retry may cure ``exc``: the database unreachable or restarting, a broken
+    connection, a read-only file or a full disk, a lock or pool timeout (SQLAlchemy's
+    ``OperationalError`` / ``InterfaceError`` / ``TimeoutError``, or any error on a
+    connection it invalidated). Integrity and programming errors are not."""
+    if isinstance(exc, sa_exc.OperationalError | sa_exc.InterfaceError | sa_exc.TimeoutError):
+        return True
+    return isinstance(exc, sa_exc.DBAPIError) and exc.connection_invalidated
+
+
 METHODS = ("auto", "sqlite", "copy", "core")
 _STAGE = "rgame_samples_stage"
 
@@ -237,6 +259,11 @@ class SampleWriter:
         ``"copy"`` (PostgreSQL with psycopg 3: ``COPY`` into a temporary staging table, then
         one ``INSERT … SELECT … ON CONFLICT DO NOTHING`` in tick order) or ``"core"``
         (SQLAlchemy Core executemany of dicts; any database, and the benchmarks' baseline).
+    max_pending, max_backlog_seconds
+        The bound of :attr:`held`: this many rows waiting, or flushes failing for this long.
+    retry_base, retry_max
+        Back-off after a failed flush: the n-th consecutive failure makes :meth:`due` wait
+        ``min(retry_max, retry_base · 2**(n-1))`` seconds.
 
     Examples
     --------
@@ -252,9 +279,15 @@ class SampleWriter:
         flush_interval: float = 1.0,
         clock: Callable[[], float] = time.monotonic,
         method: str = "auto",
+        max_pending: int = 50_000,
+        max_backlog_seconds: float = 30.0,
+        retry_base: float = 0.1,
+        retry_max: float = 1.0,
     ) -> None:
         if batch_size < 1 or flush_interval <= 0:
             raise ValueError("batch_size must be >= 1 and flush_interval > 0")
+        if max_pending < 1 or max_backlog_seconds <= 0 or retry_base <= 0 or retry_max <= 0:
+            raise ValueError("max_pending, max_backlog_seconds and the retry delays must be > 0")
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         self.engine = engine
@@ -267,6 +300,15 @@ class SampleWriter:
         self._last_flush = clock()
         self._closed = False
         self.written = 0
+        self.max_pending = int(max_pending)
+        self.max_backlog_seconds = float(max_backlog_seconds)
+        self.retry_base = float(retry_base)
+        self.retry_max = float(retry_max)
+        self.failing_since: float | None = None  # clock() of the first failure of a streak
+        self.failures = 0  # consecutive failed flushes
+        self.failed_flushes = 0  # all failed flushes so far
+        self.last_error: str | None = None
+        self._retry_at = 0.0
         self.method = self._pick(method)
         self._stmt = self._insert()
         cols = ", ".join(COLUMNS)
@@ -321,6 +363,40 @@ class SampleWriter:
     def closed(self) -> bool:
         return self._closed
 
+    @property
+    def failing(self) -> bool:
+        """The last flush failed (and none has succeeded since)."""
+        return self.failing_since is not None
+
+    @property
+    def held(self) -> bool:
+        """The buffer is at its bound: ``max_pending`` rows wait, or flushes have failed for
+        ``max_backlog_seconds``. Producers should stop adding until it clears (the next
+        successful flush clears it). Cheap: read once per session tick."""
+        if len(self._rows) >= self.max_pending:  # len() of a list is atomic under the GIL
+            return True
+        since = self.failing_since
+        return since is not None and self._clock() - since >= self.max_backlog_seconds
+
+    def status(self) -> dict[str, Any]:
+        """Health of the write path: ``ok`` (no failure since the last success),
+        ``held``, ``pending`` rows, ``written``, ``failing_seconds`` (None when ok),
+        ``failures`` (consecutive), ``failed_flushes`` (total), ``last_error``, and the
+        bound (``max_pending``, ``max_backlog_seconds``)."""
+        since = self.failing_since
+        return {
+            "ok": since is None,
+            "held": self.held,
+            "pending": self.pending,
+            "written": self.written,
+            "failing_seconds": None if since is None else round(self._clock() - since, 3),
+            "failures": self.failures,
+            "failed_flushes": self.failed_flushes,
+            "last_error": self.last_error,
+            "max_pending": self.max_pending,
+            "max_backlog_seconds": self.max_backlog_seconds,
+        }
+
     def add(self, sample: LoggedTick, *, session_id: int, episode_id: int | None = None) -> bool:
         """Buffer one tick. Returns :meth:`due` (whether the caller should flush now).
 
@@ -342,12 +418,14 @@ class SampleWriter:
         return self._clock() - self._last_flush >= self.flush_interval
 
     def due(self) -> bool:
-        """True when ``batch_size`` rows are pending or the interval has passed."""
+        """True when ``batch_size`` rows are pending or the interval has passed; after a
+        failed flush, not before its back-off delay is over."""
         with self._lock:
             n = len(self._rows)
-        if n >= self.batch_size:
-            return True
-        return n > 0 and self._clock() - self._last_flush >= self.flush_interval
+        now = self._clock()
+        if n == 0 or (self.failing_since is not None and now < self._retry_at):
+            return False
+        return n >= self.batch_size or now - self._last_flush >= self.flush_interval
 
     def _write(self, conn: Connection, batch: list[Row]) -> None:
         if self.method == "sqlite":
@@ -385,13 +463,27 @@ class SampleWriter:
                     # Committed, so the staging table exists on this connection from now on
                     # (a rollback would have removed it with everything else).
                     info[_STAGE] = True
-            except BaseException:
+            except BaseException as exc:
                 with self._lock:
                     self._rows[:0] = batch
+                self._failed(exc)
                 raise
             self.written += len(batch)
             self._last_flush = self._clock()
+            self.failing_since, self.failures = None, 0
             return len(batch)
+
+    def _failed(self, exc: BaseException) -> None:
+        now = self._clock()
+        if self.failing_since is None:
+            self.failing_since = now
+        self.failures += 1
+        self.failed_flushes += 1
+        self.last_error = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}"[
+            :500
+        ]
+        delay = min(self.retry_max, self.retry_base * 2 ** min(self.failures - 1, 30))
+        self._retry_at = now + delay
 
     def close(self) -> None:
         """Refuse further rows and flush what is pending. If that flush fails, the writer
