@@ -72,6 +72,7 @@ class BotConfig:
     seed: int = 0
     end_sessions: bool = True
     record: bool = False
+    record_acks: bool = False  # keep (seq, tick, frame) of every ack in BotResult.acks
 
     @property
     def platform(self) -> str:
@@ -80,7 +81,10 @@ class BotConfig:
 
 @dataclass
 class BotResult:
-    """One bot's run; ``perceptions`` / ``actions`` by frame id when recording."""
+    """One bot's run; ``perceptions`` / ``actions`` by frame id when recording;
+    ``last_frame`` is the newest frame id received (the server logged ticks 0 ..
+    last_frame - 1 before sending it); ``acks`` holds (seq, tick, frame) with
+    ``record_acks``."""
 
     session_id: str | None = None
     token: str | None = None
@@ -92,6 +96,8 @@ class BotResult:
     errors: Counter[str] = field(default_factory=Counter)
     perceptions: dict[int, list[float]] = field(default_factory=dict)
     actions: dict[int, list[float]] = field(default_factory=dict)
+    last_frame: int = -1
+    acks: list[tuple[int, int, int | None]] = field(default_factory=list)
 
 
 # -- REST (standard library, run in a thread) -----------------------------------------------
@@ -201,6 +207,7 @@ async def run_bot(index: int, cfg: BotConfig, stop_at: float, result: BotResult)
             now = time.monotonic()
             if isinstance(msg, Frame):
                 result.ticks += 1
+                result.last_frame = max(result.last_frame, msg.frame)
                 if cfg.record:
                     result.perceptions[msg.frame] = list(msg.perception)
                 if cfg.dropout > 0 and rng.random() < cfg.dropout:
@@ -230,6 +237,8 @@ async def run_bot(index: int, cfg: BotConfig, stop_at: float, result: BotResult)
                 else:
                     await ws.send(text)
             elif isinstance(msg, Ack):
+                if cfg.record_acks:
+                    result.acks.append((msg.seq, msg.tick, msg.frame))
                 t = sent_at.pop(msg.seq, None)
                 if msg.frame is not None:  # the server names the frame the action answered
                     t = frame_at.pop(msg.frame, t)

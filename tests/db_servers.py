@@ -50,6 +50,27 @@ class PostgresServer:
     url: str
     bindir: Path | None = None
     root: Path | None = None
+    opts: str = ""  # the postgres options it was started with (port, socket dir, ...)
+
+    def _pg_ctl(self, *args: str) -> None:
+        if self.bindir is None or self.root is None:
+            raise RuntimeError("not a server started here (RGAME_TEST_POSTGRES_URL?)")
+        cmd = [*_as_postgres(), str(self.bindir / "pg_ctl"), "-D", str(self.root / "data")]
+        r = subprocess.run([*cmd, *args], capture_output=True, text=True, timeout=120)
+        if r.returncode:
+            raise RuntimeError(f"pg_ctl {' '.join(args)} failed: {r.stdout}{r.stderr}")
+
+    def halt(self, mode: str = "fast") -> None:
+        """Stop the server but keep its data (``pg_ctl stop -m mode``), for fault tests;
+        :meth:`restart` brings it back on the same port."""
+        self._pg_ctl("-m", mode, "-w", "-t", "60", "stop")
+
+    def restart(self) -> None:
+        """Start a server stopped by :meth:`halt` again, same data, same port."""
+        assert self.root is not None
+        self._pg_ctl(
+            "-l", str(self.root / "server.log"), "-o", self.opts, "-w", "-t", "60", "start"
+        )
 
     def create_database(self, prefix: str = "rgame_test") -> str:
         """A new, empty database; returns its URL."""
@@ -149,7 +170,10 @@ def start_postgres() -> PostgresServer:
         shutil.rmtree(root, ignore_errors=True)
         raise
     server = PostgresServer(
-        url=f"postgresql+psycopg://postgres@127.0.0.1:{port}/postgres", bindir=bindir, root=root
+        url=f"postgresql+psycopg://postgres@127.0.0.1:{port}/postgres",
+        bindir=bindir,
+        root=root,
+        opts=opts,
     )
     # Backstop for an interrupted run that skips fixture teardown; stop() is idempotent.
     atexit.register(server.stop)
