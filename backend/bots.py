@@ -1,12 +1,20 @@
 """Headless demonstrator bots: ``python -m backend.bots --url http://127.0.0.1:8000
---sessions N --controller ugs --seconds S [--noise σ] [--lag-ms L] [--dropout p] [--json]``.
+--sessions N --controller ugs --seconds S [--noise σ] [--lag-ms L] [--dropout p]
+[--unreliable p] [--json]``.
 
 Each bot logs in as a guest, creates a session and joins it over the public protocol only
 (REST with the standard library, the websocket with ``websockets``; nothing of the server is
 imported). It demonstrates with a hand-coded controller (HCC) computed from the perception
 it receives, like a crowd of demonstrators of varied skill (§3.5.1): Gaussian ``noise``
 (σ in units of each dimension's half-range, continuous dimensions only), a reaction ``lag``
-before each action is sent, and ``dropout`` (probability of not answering a frame).
+before each action is sent, ``dropout`` (probability of not answering a frame) and
+``unreliable``: the probability that a *segment* of ``segment_frames`` frames (3 s by default)
+is demonstrated wrongly — one action drawn uniformly from the actuation space (discrete
+dimensions rounded) and held for the whole segment, as a person pressing the wrong keys, or
+playing another game, would; noise makes a demonstrator imprecise, this makes them wrong.
+A bot given ``starts`` (field start-location indices; None: the session's default, a random
+shot for the goalie) plays trials: it asks for the next start in the cycle
+(``episode_start``) after each goal or after ``episode_frames`` frames.
 
 Controllers: ``ugs``, ``mgs``, ``goalie`` drive the AIBO platform (task = controller);
 ``identity`` and ``sine`` answer the virtual 1-D platform (y = x, y = sin πx).
@@ -73,6 +81,10 @@ class BotConfig:
     end_sessions: bool = True
     record: bool = False
     record_acks: bool = False  # keep (seq, tick, frame) of every ack in BotResult.acks
+    unreliable: float = 0.0
+    segment_frames: int = 90
+    starts: tuple[int | None, ...] = ()
+    episode_frames: int = 900
 
     @property
     def platform(self) -> str:
@@ -81,7 +93,8 @@ class BotConfig:
 
 @dataclass
 class BotResult:
-    """One bot's run; ``perceptions`` / ``actions`` by frame id when recording;
+    """One bot's run; ``perceptions`` / ``actions`` by frame id when recording, and
+    ``clean_actions``: what the noise-free, reliable demonstrator would have sent;
     ``last_frame`` is the newest frame id received (the server logged ticks 0 ..
     last_frame - 1 before sending it); ``acks`` holds (seq, tick, frame) with
     ``record_acks``."""
@@ -98,6 +111,7 @@ class BotResult:
     actions: dict[int, list[float]] = field(default_factory=dict)
     last_frame: int = -1
     acks: list[tuple[int, int, int | None]] = field(default_factory=list)
+    clean_actions: dict[int, list[float]] = field(default_factory=dict)
 
 
 # -- REST (standard library, run in a thread) -----------------------------------------------
@@ -134,6 +148,11 @@ class Teacher:
         self.high = np.array([d.high for d in act])
         self.continuous = np.array([d.kind == "continuous" for d in act])
         self.noise = cfg.noise
+        self.unreliable = cfg.unreliable
+        self.segment_frames = max(1, cfg.segment_frames)
+        self.segment: int | None = None
+        self.wrong: np.ndarray | None = None  # this segment's wrong action, if any
+        self.last_clean: list[float] = []
         self.rng = rng
         self.target = VIRTUAL_TARGETS.get(cfg.controller)
         self.hcc = None if self.target else make_controller(cfg.controller)
@@ -150,6 +169,16 @@ class Teacher:
         else:
             assert self.hcc is not None
             a = np.asarray(self.hcc.act(p), dtype=float)
+        self.last_clean = [float(v) for v in np.clip(a, self.low, self.high)]
+        segment = frame.frame // self.segment_frames
+        if segment != self.segment:
+            self.segment = segment
+            self.wrong = None
+            if self.unreliable > 0 and self.rng.random() < self.unreliable:
+                w = self.rng.uniform(self.low, self.high)
+                self.wrong = np.where(self.continuous, w, np.round(w))
+        if self.wrong is not None:
+            return [float(v) for v in self.wrong]
         if self.noise > 0:
             half = 0.5 * (self.high - self.low)
             a = a + self.continuous * self.noise * half * self.rng.standard_normal(a.shape)
@@ -171,12 +200,20 @@ async def run_bot(index: int, cfg: BotConfig, stop_at: float, result: BotResult)
         body["learner_params"] = cfg.learner_params
     if not cfg.learning:
         body["learning"] = False
+    if cfg.starts:
+        if cfg.starts[0] is not None:
+            body["start"] = cfg.starts[0]
+        # the bot ends its trials itself; the server's trial clock must not cut one short
+        body["trial_seconds"] = min(3600.0, max(150.0, 2 * cfg.episode_frames / 30))
     sess = await rest(f"{api}/api/sessions", "POST", body, token)
     result.session_id = sid = sess["id"]
     sent_at: dict[int, float] = {}  # by seq: acks from servers without Ack.frame
     frame_at: dict[int, float] = {}  # by frame id: when that frame arrived
     seq = 0
     pending: set[asyncio.Task[None]] = set()
+    trial = 0  # index into cfg.starts
+    episode: tuple[int, int] | None = None  # (episode number, its first frame seen)
+    asked = False  # the next trial was requested and has not begun yet
 
     async with websockets.connect(ws_url(api, f"/ws/sessions/{sid}")) as ws:
         await ws.send(
@@ -208,6 +245,18 @@ async def run_bot(index: int, cfg: BotConfig, stop_at: float, result: BotResult)
             if isinstance(msg, Frame):
                 result.ticks += 1
                 result.last_frame = max(result.last_frame, msg.frame)
+                if episode is None or msg.episode != episode[0]:
+                    episode, asked = (msg.episode, msg.frame), False
+                if (
+                    cfg.starts
+                    and not asked
+                    and ("goal" in msg.events or msg.frame - episode[1] >= cfg.episode_frames)
+                ):
+                    trial += 1
+                    seq += 1
+                    asked = True
+                    start = cfg.starts[trial % len(cfg.starts)]
+                    await ws.send(json.dumps({"type": "episode_start", "start": start, "seq": seq}))
                 if cfg.record:
                     result.perceptions[msg.frame] = list(msg.perception)
                 if cfg.dropout > 0 and rng.random() < cfg.dropout:
@@ -220,6 +269,7 @@ async def run_bot(index: int, cfg: BotConfig, stop_at: float, result: BotResult)
                         pending_at.pop(next(iter(pending_at)))
                 if cfg.record:
                     result.actions[msg.frame] = action
+                    result.clean_actions[msg.frame] = teacher.last_clean
                 text = json.dumps(
                     {
                         "type": "action",
@@ -375,6 +425,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--noise", type=_non_negative, default=0.0, help="σ, in half-ranges")
     ap.add_argument("--lag-ms", type=_non_negative, default=0.0, help="reaction delay")
     ap.add_argument("--dropout", type=_probability, default=0.0, help="P(no answer)")
+    ap.add_argument(
+        "--unreliable", type=_probability, default=0.0, help="P(a segment is demonstrated wrongly)"
+    )
+    ap.add_argument("--segment-frames", type=int, default=90, help="frames per segment")
     ap.add_argument("--learner", default=None, help="learner kind (default: server's)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--keep-sessions", action="store_true", help="do not end the sessions")
@@ -382,6 +436,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.sessions < 1:
         ap.error("--sessions must be >= 1")
+    if args.segment_frames < 1:
+        ap.error("--segment-frames must be >= 1")
     cfg = BotConfig(
         url=args.url,
         controller=args.controller,
@@ -389,6 +445,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         noise=args.noise,
         lag_ms=args.lag_ms,
         dropout=args.dropout,
+        unreliable=args.unreliable,
+        segment_frames=args.segment_frames,
         learner=args.learner,
         seed=args.seed,
         end_sessions=not args.keep_sessions,
