@@ -24,8 +24,12 @@ the number of samples.
 
 ``σ_j²`` is the demonstrator's disagreement with the crowd's consensus policy: it includes
 what the consensus cannot predict (states only ``j`` visited, the model's own error), which
-is common to all and acts as a floor. **Reliability** is the precision relative to the best
-demonstrator, ``r_j = min_k σ_k² / σ_j²`` in (0, 1]: the weight of ``j``'s samples.
+is common to all and acts as a floor. **Reliability** is the precision relative to a typical
+demonstrator, ``r_j = min(1, median_k σ_k² / σ_j²)`` in (0, 1]: 1 for the better half of
+the crowd (which is assumed reliable, as crowdsourcing must), ``1/4`` for one whose
+actions are twice as far off (in RMS) as the median's. It is the weight of ``j``'s samples
+when training (:func:`resample_by_weight`); filtering drops demonstrators below a
+threshold.
 
 Actions and perceptions are expected scaled to [-1, 1] (what the learners see). Pure numpy:
 no web, database or asyncio.
@@ -55,7 +59,7 @@ class ReliabilityEstimate:
     noise_var : ndarray
         ``(k,)`` estimated ``σ_j²`` (squared action error per dimension, [-1, 1] units).
     reliability : ndarray
-        ``(k,)`` ``min σ² / σ_j²`` in (0, 1].
+        ``(k,)`` ``min(1, median σ² / σ_j²)`` in (0, 1].
     samples : ndarray
         ``(k,)`` samples of each demonstrator the estimate used.
     iterations : int
@@ -167,9 +171,10 @@ def estimate_reliability(
     groups = [_thin(np.flatnonzero(who == d), max_per_demonstrator) for d in ids]
     used = np.concatenate(groups)
     rng = np.random.default_rng(seed)
-    C = X[rng.choice(used, size=min(centers, len(used)), replace=False)]
+    C = np.unique(X[rng.choice(used, size=min(centers, len(used)), replace=False)], axis=0)
     m, d_out = len(C), Y.shape[1]
-    Kmm = _rbf(C, C, width) + 1e-8 * np.eye(m)
+    # jitter: near-duplicate centres (a low-dimensional perception) make K_mm singular
+    Kmm = _rbf(C, C, width) + 1e-6 * np.eye(m)
     G = np.empty((len(ids), m, m))
     B = np.empty((len(ids), m, d_out))
     yy = np.empty(len(ids))

@@ -5,21 +5,83 @@ Per user with sessions: sessions, logged ticks, ticks their demonstration was ap
 confident learner), reaction lag (:mod:`backend.storage.lag`) and ``reliability`` — the
 share of their actions that arrived in time for the tick of the frame they answered
 (lag 0). It measures the demonstrator's link and reaction, not the quality of their play.
+
+``demonstration_reliability`` judges the play itself, from the logged demonstrations alone
+(:mod:`backend.study.reliability`): per platform and task, each demonstrator's actions are
+compared with what a model of everybody else's demonstrations does in the same
+perceptions, re-aligned to the frames they answered (:mod:`backend.storage.demonstrations`).
+``value`` is in (0, 1] (1: as consistent with the crowd as its better half), ``noise_var``
+the estimated squared action error per dimension ([-1, 1] units), ``task`` the group it was
+judged in (the one with most of the user's demonstrations). It is null for a user with fewer
+than :data:`MIN_PAIRS` demonstrated frames, or alone in their task. To stay cheap only the
+newest :data:`PAIRS_PER_SESSION` frames of each session are read.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 from fastapi import APIRouter, Query
 from sqlalchemy import case, func, select
+from sqlalchemy.orm import Session
 
 from backend.api.deps import AdminUser, SessionDep
 from backend.protocol import Source
+from backend.sessions.factory import platform_spaces
+from backend.storage.demonstrations import load_demonstrations
 from backend.storage.lag import lag_summary, reaction_lags
 from backend.storage.models import PlaySession, SampleRecord, User
+from backend.study.reliability import estimate_reliability
 
 router = APIRouter(prefix="/api/admin/demonstrators", tags=["admin"])
+
+MIN_PAIRS = 30
+"""Fewest demonstrated frames for a data-based reliability estimate (about a second)."""
+PAIRS_PER_SESSION = 600
+"""Newest demonstrated frames read per session for the estimate (20 s of play)."""
+
+
+def demonstration_reliability(db: Session) -> dict[int, dict[str, Any]]:
+    """The data-based reliability of each user who can be judged (see module docstring)."""
+    groups = db.execute(
+        select(PlaySession.platform, PlaySession.task).where(PlaySession.user_id.is_not(None))
+    ).all()
+    best: dict[int, dict[str, Any]] = {}
+    for platform, task in sorted(set(groups), key=str):
+        log = load_demonstrations(
+            db.get_bind(),
+            platform=platform,
+            task=task,
+            max_pairs_per_session=PAIRS_PER_SESSION,
+        )
+        if log is None:
+            continue
+        counts = log.counts()
+        keep = np.isin(log.users, [u for u, n in counts.items() if n >= MIN_PAIRS and u >= 0])
+        if len(np.unique(log.users[keep])) < 2:
+            continue
+        perception, actuation = platform_spaces(platform)
+        est = estimate_reliability(
+            perception.to_unit(log.perceptions[keep]),
+            actuation.to_unit(log.actions[keep]),
+            log.users[keep],
+            centers=100,
+            max_per_demonstrator=1000,
+        )
+        name = platform if task is None else f"{platform}/{task}"
+        for uid, v, r, n in zip(
+            est.demonstrators, est.noise_var, est.reliability, est.samples, strict=True
+        ):
+            if int(uid) in best and best[int(uid)]["samples"] >= n:
+                continue
+            best[int(uid)] = {
+                "value": round(float(r), 4),
+                "noise_var": round(float(v), 6),
+                "task": name,
+                "samples": int(n),
+            }
+    return best
 
 
 @router.get("")
@@ -41,6 +103,7 @@ def demonstrators(
     for sid, uid in db.execute(select(PlaySession.id, PlaySession.user_id)):
         if uid is not None:
             sessions.setdefault(uid, []).append(sid)
+    judged = demonstration_reliability(db)
     out = []
     for user in db.scalars(select(User).where(User.id.in_(list(sessions)))):
         n, d, i = counts.get(user.id, (0, 0, 0))
@@ -57,6 +120,7 @@ def demonstrators(
                 "interventions": i,
                 "lag": lag,
                 "reliability": None if lag["n"] == 0 else 1 - lag["late"] / lag["n"],
+                "demonstration_reliability": judged.get(user.id),
             }
         )
     out.sort(key=lambda r: (-r["demonstrated"], r["user_id"]))

@@ -29,6 +29,7 @@ interface DemonstratorRow {
   interventions: number;
   lag: { n: number; late: number; p50: number | null; p95: number | null };
   reliability: number | null;
+  demonstration_reliability: { value: number; noise_var: number; task: string; samples: number } | null;
 }
 
 interface PolicyRow {
@@ -78,6 +79,14 @@ function table(id: string, head: string[], rows: (string | number | Node)[][]): 
     el("thead", {}, el("tr", {}, ...head.map((h) => el("th", { scope: "col" }, h)))),
     el("tbody", {}, ...rows.map((r) => el("tr", {}, ...r.map((c) => el("td", {}, c))))),
   );
+}
+
+// Consistency of a demonstrator's actions with the rest of the crowd's (server-side estimate
+// from the logged demonstrations); the tooltip says what it was judged on.
+function dataReliability(r: DemonstratorRow["demonstration_reliability"]): string | Node {
+  if (r === null) return "—";
+  return el("span", { class: "data-reliability", title: `${r.task}: σ² ${r.noise_var.toFixed(4)} over ${r.samples} frames` },
+    `${Math.round(100 * r.value)}%`);
 }
 
 function fmt(v: unknown): string {
@@ -277,9 +286,10 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
           fmt(s.live?.tick), fmt(s.live?.clients), fmt(s.live?.actions_received), fmt(s.live?.late_actions),
           button("inspect", { "data-session": s.id }, () => void showSession(s.id)),
         ])));
-      users.replaceChildren(table("demonstrators-table", ["user", "kind", "sessions", "samples", "demonstrated", "interventions", "lag p50", "lag p95", "reliability (on time)"],
+      users.replaceChildren(table("demonstrators-table", ["user", "kind", "sessions", "samples", "demonstrated", "interventions", "lag p50", "lag p95", "reliability (on time)", "reliability (data)"],
         ds.map((d) => [d.username, d.kind, d.sessions, d.samples, d.demonstrated, d.interventions, fmt(d.lag.p50), fmt(d.lag.p95),
-          d.reliability === null ? "—" : `${Math.round(100 * d.reliability)}%`])));
+          d.reliability === null ? "—" : `${Math.round(100 * d.reliability)}%`,
+          dataReliability(d.demonstration_reliability)])));
       policies.replaceChildren(table("policies-table", ["id", "name", "kind", "points seen", "session", "size", ""],
         ps.map((p) => [p.id, fmt(p.name), p.kind, p.points_seen, fmt(p.session_id?.slice(0, 12)), `${Math.round(p.size_bytes / 1024)} kB`,
           el("span", { class: "row" },
