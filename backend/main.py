@@ -34,6 +34,7 @@ from backend import __version__
 from backend.api.accounts import ensure_admin
 from backend.api.evaluations import EvaluationRunner
 from backend.api.main import api_router
+from backend.api.rate_limits import AuthRateLimits
 from backend.api.watch import WatchRunner
 from backend.core.config import REPO_ROOT, Settings, get_settings
 from backend.core.db import make_engine
@@ -106,6 +107,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.registry = registry
         app.state.evaluations = EvaluationRunner()
         app.state.watches = WatchRunner()
+        app.state.rate_limits = AuthRateLimits.from_settings(cfg)
         with app.state.sessionmaker() as db:
             ensure_admin(db, cfg)
         await registry.start()

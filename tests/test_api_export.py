@@ -65,7 +65,7 @@ def test_parquet_export_holds_every_tick(client: TestClient):
     assert set(t.column("episode").to_pylist()) == {0, 1}
     assert json.loads(t.schema.metadata[b"rgame.actuation_names"]) == ["y"]
     _, other = guest(client)
-    assert client.get(f"/api/sessions/{sid}/samples.parquet", headers=other).status_code == 403
+    assert client.get(f"/api/sessions/{sid}/samples.parquet", headers=other).status_code == 404
 
 
 def test_lerobot_v3_layout(client: TestClient):

@@ -1,5 +1,6 @@
-"""Session, policy, sample-export and lag routes: creation and validation, ownership (403),
-policies saved from a live session and used to start another, streamed CSV."""
+"""Session, policy, sample-export and lag routes: creation and validation, ownership
+(another user's is 404), policies saved from a live session and used to start another,
+streamed CSV."""
 
 from __future__ import annotations
 
@@ -58,7 +59,7 @@ def test_create_list_get_and_ownership(client: TestClient):
         ("get", f"/api/sessions/{sid}/samples.csv"),
         ("get", f"/api/sessions/{sid}/learner"),
     ]:
-        assert getattr(client, method)(path, headers=other).status_code == 403, path
+        assert getattr(client, method)(path, headers=other).status_code == 404, path
     assert client.get("/api/sessions/nope", headers=h).status_code == 404
     assert client.get(f"/api/sessions/{sid}").status_code == 401
     # admins see every session
@@ -101,14 +102,14 @@ def test_policy_save_inspect_start_from_and_delete(client: TestClient):
     assert pol["kind"] == "sogp" and pol["points_seen"] >= 20 and pol["session_id"] == sid
     assert [p["id"] for p in client.get("/api/policies", headers=h).json()] == [pol["id"]]
     assert client.get("/api/policies", headers=other).json() == []
-    assert client.get(f"/api/policies/{pol['id']}", headers=other).status_code == 403
+    assert client.get(f"/api/policies/{pol['id']}", headers=other).status_code == 404
     detail = client.get(f"/api/policies/{pol['id']}", headers=h).json()
     assert detail["internals"]["points_seen"] == pol["points_seen"]
     # a new session started from the policy: its learner is confident at once
     r = client.post(
         "/api/sessions", json={"platform": "virtual", "policy_id": pol["id"]}, headers=other
     )
-    assert r.status_code == 403
+    assert r.status_code == 404
     sid2 = new_session(client, h, policy_id=pol["id"])
     assert (
         client.get(f"/api/sessions/{sid2}/learner", headers=h).json()["points_seen"]
@@ -120,7 +121,7 @@ def test_policy_save_inspect_start_from_and_delete(client: TestClient):
         assert f.source.value == "learner" and f.learner_confidence > 0.1
     child = client.post("/api/policies", json={"session_id": sid2}, headers=h).json()
     assert child["parent_id"] == pol["id"]  # lineage
-    assert client.delete(f"/api/policies/{pol['id']}", headers=other).status_code == 403
+    assert client.delete(f"/api/policies/{pol['id']}", headers=other).status_code == 404
     assert client.delete(f"/api/policies/{pol['id']}", headers=h).status_code == 204
     assert client.get(f"/api/policies/{pol['id']}", headers=h).status_code == 404
     ended = client.post(f"/api/sessions/{sid}/end", headers=h)

@@ -129,6 +129,6 @@ def test_learner_history_grows(client: TestClient, kind: str):
     assert all(e["experts"] is not None and e["memory_bytes"] > 0 for e in b[1:])
     assert b[-1]["experts"] >= 1
     _, other = guest(client)
-    assert client.get(url, headers=other).status_code == 403
+    assert client.get(url, headers=other).status_code == 404
     client.post(f"/api/sessions/{sid}/end", headers=h)
     assert client.get(url, headers=h).status_code == 409

@@ -103,7 +103,7 @@ def test_cannot_join_another_users_session(client: TestClient):
     with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
         ws.send_text(hello(tok_b))
         err = recv_until(ws, lambda m: True, limit=1)
-        assert err.type == "error" and err.code.value == "forbidden" and err.fatal
+        assert err.type == "error" and err.code.value == "session_not_found" and err.fatal
         with pytest.raises(WebSocketDisconnect):
             ws.receive_text()
     # a query token of one user and a hello token of another is refused too

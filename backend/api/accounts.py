@@ -1,5 +1,13 @@
 """Account operations shared by the auth routes, the websocket and start-up: guests,
-registration, login, token issue/verification, and the bootstrap admin."""
+registration, login, token issue/verification and revocation, password change, and the
+bootstrap admin.
+
+Revocation: every token carries its user's ``token_version`` (claim ``ver``);
+:func:`revoke_tokens` (logout, password change) bumps the column, and :func:`user_for_token`
+refuses a token whose version is not the row's current one. So a token used after its
+user logged out or changed the password is refused everywhere (REST and websocket), with
+no denylist to grow; the cost is that logout ends every device's login, not just one.
+"""
 
 from __future__ import annotations
 
@@ -9,7 +17,7 @@ import secrets
 import sys
 from datetime import UTC, datetime
 
-from sqlalchemy import select
+from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
 from backend.core.config import Settings
@@ -20,6 +28,8 @@ from backend.core.security import (
     decode_token,
     generate_password,
     hash_password,
+    needs_rehash,
+    verify_dummy,
     verify_password,
 )
 from backend.storage.models import Role, User, UserKind
@@ -29,23 +39,57 @@ log = logging.getLogger(__name__)
 
 def issue_token(user: User, settings: Settings) -> str:
     return create_token(
-        user.id, user.role.value, user.kind.value, settings.secret_key.get_secret_value()
+        user.id,
+        user.role.value,
+        user.kind.value,
+        settings.secret_key.get_secret_value(),
+        version=user.token_version,
     )
 
 
 def user_for_token(db: Session, token: str, settings: Settings) -> User:
-    """The user a valid token names.
+    """The user a valid, unrevoked token names.
 
     Raises
     ------
     TokenError
-        Bad or expired token, or its user no longer exists.
+        Bad or expired token, its user no longer exists, or the token was revoked (issued
+        before the user's last logout or password change).
     """
     claims: TokenClaims = decode_token(token, settings.secret_key.get_secret_value())
     user = db.get(User, claims.user_id)
     if user is None:
         raise TokenError("token names no user")
+    if claims.version != user.token_version:
+        raise TokenError("token revoked (logged out or password changed)")
     return user
+
+
+def revoke_tokens(db: Session, user: User) -> None:
+    """Refuse every token ``user`` holds now (logout everywhere)."""
+    # one UPDATE, so two concurrent logouts both count and no bump is lost
+    db.execute(update(User).where(User.id == user.id).values(token_version=User.token_version + 1))
+    db.commit()
+    db.refresh(user)
+
+
+class WrongPasswordError(ValueError):
+    pass
+
+
+def change_password(db: Session, user: User, current: str, new: str) -> None:
+    """Set a new password after checking the current one; revokes every older token.
+
+    Raises
+    ------
+    WrongPasswordError
+        ``current`` is not the user's password (guests have none).
+    """
+    if not verify_password(current, user.password_hash):
+        raise WrongPasswordError("the current password is wrong")
+    user.password_hash = hash_password(new)
+    db.commit()
+    revoke_tokens(db, user)
 
 
 def create_guest(db: Session) -> User:
@@ -69,10 +113,20 @@ def register(db: Session, username: str, password: str) -> User:
 
 
 def authenticate(db: Session, username: str, password: str) -> User | None:
-    """The user if the password matches (argon2 verify), else None."""
+    """The user if the password matches (argon2 verify), else None.
+
+    A name that does not exist, or a guest (no password), costs one argon2 verification of
+    a dummy hash, as a real account does: the answer's timing does not reveal which names
+    exist. A hash made with older parameters is replaced on a successful login.
+    """
     user = db.scalar(select(User).where(User.username == username))
-    if user is None or not verify_password(password, user.password_hash):
+    if user is None or not user.password_hash:
+        verify_dummy(password)
         return None
+    if not verify_password(password, user.password_hash):
+        return None
+    if needs_rehash(user.password_hash):
+        user.password_hash = hash_password(password)
     user.last_seen_at = datetime.now(UTC)
     db.commit()
     return user

@@ -1,5 +1,12 @@
 """FastAPI dependencies as ``Annotated`` aliases: the database session, settings, the
-session registry, the current user (bearer token) and the admin gate."""
+session registry, the current user (bearer token), the admin gate, the client address, and
+the ownership checks of sessions and policies.
+
+Authorisation, everywhere: no token or a bad, expired or revoked one is 401; a valid token
+without the admin role on an admin route is 403; another user's session or policy is 404,
+the same answer as one that does not exist. The role comes from the database row, never from
+the token. ``tests/test_security_matrix.py`` checks every route against these rules.
+"""
 
 from __future__ import annotations
 
@@ -15,7 +22,7 @@ from backend.api.accounts import user_for_token
 from backend.core.config import Settings
 from backend.core.security import TokenError
 from backend.sessions.registry import SessionRegistry
-from backend.storage.models import PlaySession, Role, User
+from backend.storage.models import PlaySession, Policy, Role, User
 
 _bearer = HTTPBearer(auto_error=False)
 
@@ -67,11 +74,36 @@ def get_admin(user: CurrentUser) -> User:
 AdminUser = Annotated[User, Depends(get_admin)]
 
 
+def client_address(request: Request) -> str:
+    """The client's IP address as the server sees it (behind a reverse proxy, run uvicorn
+    with ``--forwarded-allow-ips`` so that this is the client's, not the proxy's)."""
+    return request.client.host if request.client is not None else "unknown"
+
+
+ClientAddress = Annotated[str, Depends(client_address)]
+
+
 def owned_session(db: Session, user: User, public_id: str) -> PlaySession:
-    """The session row if ``user`` owns it (or is an admin); 404 / 403 otherwise."""
+    """The session row if ``user`` owns it (or is an admin); 404 otherwise.
+
+    Another user's session is "no such session" too, not 403: the answer must not tell
+    which ids exist.
+    """
     row = db.scalar(select(PlaySession).where(PlaySession.public_id == public_id))
-    if row is None:
+    if row is None or (row.user_id != user.id and user.role is not Role.ADMIN):
         raise HTTPException(status.HTTP_404_NOT_FOUND, "no such session")
-    if row.user_id != user.id and user.role is not Role.ADMIN:
-        raise HTTPException(status.HTTP_403_FORBIDDEN, "not your session")
     return row
+
+
+def visible_policy(db: Session, user: User, policy_id: int) -> Policy:
+    """The saved policy if it came from one of ``user``'s sessions (or ``user`` is an
+    admin); 404 otherwise, also for another user's (policy ids are sequential: a 403 would
+    tell how many there are)."""
+    p = db.get(Policy, policy_id)
+    if p is not None and user.role is not Role.ADMIN:
+        sess = None if p.session_id is None else db.get(PlaySession, p.session_id)
+        if sess is None or sess.user_id != user.id:
+            p = None
+    if p is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "no such policy")
+    return p

@@ -1,9 +1,16 @@
 """The session websocket, ``/ws/sessions/{id}?token=…`` (protocol: ``docs/protocol.md``).
 
+Origin: an upgrade whose ``Origin`` header is another site's (:mod:`backend.core.origins`,
+setting ``allowed_origins``) is accepted only to be refused at once: a fatal ``forbidden``
+error, then close code 1008 with the reason :data:`ORIGIN_REFUSED` — before any message is
+read or any session or account looked up. A request without ``Origin`` (bots) is allowed.
+
 Join: the connection is accepted, then the first message must be ``hello`` (protocol
-version 1) with a valid token; a token in the query string, if given, must name the same
-user. Only the session's owner (or an admin) may join. The reply is ``welcome`` (spaces,
-next frame id) followed by the newest ``frame``; from then on one ``frame`` per tick.
+version 1) with a valid, unrevoked token; a token in the query string, if given, must name
+the same user. Only the session's owner (or an admin) may join; another user's session is
+refused exactly as one that does not exist (``session_not_found``), so a refusal does not
+tell which session ids exist. The reply is ``welcome`` (spaces, next frame id) followed by
+the newest ``frame``; from then on one ``frame`` per tick.
 
 A client that sends :data:`MAX_BEFORE_HELLO` messages without a valid ``hello``, or none
 within :data:`HELLO_TIMEOUT` seconds, is disconnected.
@@ -39,7 +46,8 @@ from sqlalchemy.exc import SQLAlchemyError
 
 from backend.api.accounts import user_for_token
 from backend.core.config import Settings
-from backend.core.security import TokenError
+from backend.core.origins import origin_allowed
+from backend.core.security import MAX_TOKEN_LENGTH, TokenError
 from backend.protocol import (
     Ack,
     Action,
@@ -67,6 +75,7 @@ FLOOD_FACTOR = 4.0
 HELLO_TIMEOUT = 10.0
 MAX_BEFORE_HELLO = 20  # messages refused before a hello until the connection is closed
 POLICY_VIOLATION = 1008
+ORIGIN_REFUSED = "cross-site origin not allowed"  # close reason (<= 123 bytes)
 
 
 class Outbox:
@@ -158,10 +167,10 @@ def _seq_of(raw: str | bytes | None) -> int | None:
     return seq if isinstance(seq, int) and not isinstance(seq, bool) and seq >= 0 else None
 
 
-async def _refuse(ws: WebSocket, code: ErrorCode, message: str) -> None:
+async def _refuse(ws: WebSocket, code: ErrorCode, message: str, reason: str | None = None) -> None:
     with contextlib.suppress(Exception):
         await ws.send_text(encode(ErrorMessage(code=code, message=message, fatal=True)))
-        await ws.close(code=POLICY_VIOLATION)
+        await ws.close(code=POLICY_VIOLATION, reason=reason)
 
 
 async def _refuse_storage(ws: WebSocket, exc: SQLAlchemyError) -> None:
@@ -225,11 +234,9 @@ async def _join(
     if msg.session_id is not None and msg.session_id != session_id:
         await _refuse(ws, ErrorCode.FORBIDDEN, "hello names another session than the URL")
         return None
-    if row is None:
+    if row is None or (row.user_id != user.id and user.role is not Role.ADMIN):
+        # another user's session answers as a missing one: no oracle of session ids
         await _refuse(ws, ErrorCode.SESSION_NOT_FOUND, f"no session {session_id[:64]!r}")
-        return None
-    if row.user_id != user.id and user.role is not Role.ADMIN:
-        await _refuse(ws, ErrorCode.FORBIDDEN, "this session belongs to another user")
         return None
     live = registry.get(session_id)
     if live is None or live.state is SessionState.ENDED:
@@ -311,9 +318,23 @@ async def _send_loop(ws: WebSocket, out: Outbox) -> None:
 
 @router.websocket("/ws/sessions/{session_id}")
 async def session_socket(
-    websocket: WebSocket, session_id: str, token: str | None = Query(None, max_length=4096)
+    websocket: WebSocket,
+    session_id: str,
+    token: str | None = Query(None, max_length=MAX_TOKEN_LENGTH),
 ) -> None:
     settings: Settings = websocket.app.state.settings
+    origin = websocket.headers.get("origin")
+    if not origin_allowed(origin, websocket.headers.get("host"), settings.allowed_origins):
+        # Accepted only to say why: a refused handshake reaches a page as a bare 1006.
+        await websocket.accept()
+        assert origin is not None
+        await _refuse(
+            websocket,
+            ErrorCode.FORBIDDEN,
+            f"origin {origin[:200]!r} may not open this websocket",
+            reason=ORIGIN_REFUSED,
+        )
+        return
     await websocket.accept()
     try:
         joined = await _join(websocket, session_id, token, settings)

@@ -17,7 +17,7 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
-from pydantic import AliasChoices, Field, SecretStr, field_validator
+from pydantic import AliasChoices, BaseModel, ConfigDict, Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 REPO_ROOT = Path(__file__).resolve().parents[2]
@@ -41,6 +41,16 @@ def _local_secret() -> SecretStr:
     with os.fdopen(fd, "w") as f:
         f.write(key)
     return SecretStr(key)
+
+
+class RateLimit(BaseModel):
+    """A token bucket: ``burst`` attempts at once, refilled at ``per_minute``
+    (env: JSON, e.g. ``RGAME_RATE_LIMIT_GUEST_IP='{"burst": 1000, "per_minute": 600}'``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+    burst: int = Field(ge=1)
+    per_minute: float = Field(gt=0)
 
 
 def _alias(name: str) -> AliasChoices:
@@ -87,6 +97,18 @@ class Settings(BaseSettings):
     admin_username, admin_password
         If both are set, an admin account with these credentials is created at start-up when
         no admin exists yet.
+    allowed_origins
+        Origins (``scheme://host[:port]``) whose pages may open the session websocket besides
+        the service's own (the ``Host`` the request came to); ``["*"]`` allows any. A
+        request with no ``Origin`` header (bots, CLI clients: only browsers send one) is
+        allowed. JSON list.
+    rate_limit_login_ip, rate_limit_login_account, rate_limit_register_ip, rate_limit_guest_ip
+        Per-process token buckets of the account routes (``backend/api/rate_limits.py``):
+        failed logins per client address, failed logins per username from addresses not
+        trusted for it, registrations and guest accounts per client address.
+    login_trust_seconds
+        How long an address that logged in to an account stays exempt from that account's
+        failed-login limit.
     """
 
     model_config = SettingsConfigDict(
@@ -124,6 +146,23 @@ class Settings(BaseSettings):
 
     admin_username: str | None = None
     admin_password: SecretStr | None = None
+
+    allowed_origins: list[str] = Field(default_factory=list)
+    rate_limit_login_ip: RateLimit = RateLimit(burst=10, per_minute=10)
+    rate_limit_login_account: RateLimit = RateLimit(burst=10, per_minute=2)
+    rate_limit_register_ip: RateLimit = RateLimit(burst=10, per_minute=5)
+    rate_limit_guest_ip: RateLimit = RateLimit(burst=300, per_minute=60)
+    login_trust_seconds: float = Field(default=30 * 24 * 3600, ge=0)
+
+    @field_validator("allowed_origins")
+    @classmethod
+    def _origins_well_formed(cls, v: list[str]) -> list[str]:
+        from backend.core.origins import normalize_origin  # the one parser of origins
+
+        for origin in v:
+            if origin != "*" and normalize_origin(origin) is None:
+                raise ValueError(f"not an origin (scheme://host[:port]): {origin!r}")
+        return v
 
     @field_validator("database_url")
     @classmethod

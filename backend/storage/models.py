@@ -163,6 +163,12 @@ class User(Base):
         DateTime(timezone=True), default=utcnow, server_default=func.now()
     )
     last_seen_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    token_version: Mapped[int] = mapped_column(
+        Integer,
+        default=0,
+        server_default="0",
+        doc="tokens carry it; logout and password change bump it, revoking older tokens",
+    )
 
     sessions: Mapped[list[PlaySession]] = relationship(back_populates="user")
 

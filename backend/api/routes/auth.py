@@ -1,20 +1,37 @@
-"""Accounts: guest tokens, registration and login (JSON bodies, bearer tokens back)."""
+"""Accounts: guest tokens, registration, login, logout and password change (JSON bodies,
+bearer tokens back).
+
+Login, registration and guest creation are rate-limited per client address (login also per
+account, counting failures only; ``backend/api/rate_limits.py``): over the limit the answer
+is 429 with ``Retry-After`` (seconds) and a ``detail`` saying which limit and how long to
+wait. Logout and password change revoke every token the user holds
+(``backend/api/accounts.py``).
+"""
 
 from __future__ import annotations
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter, HTTPException, Request, Response, status
 from pydantic import BaseModel, Field
 
 from backend.api import accounts
-from backend.api.deps import SessionDep, SettingsDep
+from backend.api.deps import ClientAddress, CurrentUser, SessionDep, SettingsDep
+from backend.api.rate_limits import AuthRateLimits, Refusal
 from backend.api.routes.users import UserOut
+from backend.storage.models import UserKind
 
 router = APIRouter(prefix="/api/auth", tags=["auth"])
+
+Password = Field(min_length=8, max_length=256)
 
 
 class Credentials(BaseModel):
     username: str = Field(min_length=3, max_length=64, pattern=r"^[A-Za-z0-9_.@-]+$")
-    password: str = Field(min_length=8, max_length=256)
+    password: str = Password
+
+
+class PasswordChange(BaseModel):
+    current_password: str = Field(min_length=1, max_length=256)
+    new_password: str = Password
 
 
 class TokenOut(BaseModel):
@@ -23,17 +40,35 @@ class TokenOut(BaseModel):
     user: UserOut
 
 
+def _limits(request: Request) -> AuthRateLimits:
+    return request.app.state.rate_limits  # made by the app's lifespan
+
+
+def _too_many(refusal: Refusal) -> HTTPException:
+    return HTTPException(
+        status.HTTP_429_TOO_MANY_REQUESTS,
+        refusal.message,
+        {"Retry-After": str(refusal.retry_after)},
+    )
+
+
 @router.post("/guest", status_code=status.HTTP_201_CREATED)
-def guest(db: SessionDep, settings: SettingsDep) -> TokenOut:
+def guest(request: Request, ip: ClientAddress, db: SessionDep, settings: SettingsDep) -> TokenOut:
     """A new guest account and its token (keep it to rejoin your sessions)."""
+    if (refusal := _limits(request).guest(ip)) is not None:
+        raise _too_many(refusal)
     user = accounts.create_guest(db)
     return TokenOut(access_token=accounts.issue_token(user, settings), user=UserOut.of(user))
 
 
 @router.post("/register", status_code=status.HTTP_201_CREATED)
-def register(body: Credentials, db: SessionDep, settings: SettingsDep) -> TokenOut:
+def register(
+    body: Credentials, request: Request, ip: ClientAddress, db: SessionDep, settings: SettingsDep
+) -> TokenOut:
     if body.username.startswith("guest-"):
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, "'guest-' names are reserved")
+    if (refusal := _limits(request).register(ip)) is not None:
+        raise _too_many(refusal)
     try:
         user = accounts.register(db, body.username, body.password)
     except accounts.UsernameTakenError as exc:
@@ -42,8 +77,49 @@ def register(body: Credentials, db: SessionDep, settings: SettingsDep) -> TokenO
 
 
 @router.post("/login")
-def login(body: Credentials, db: SessionDep, settings: SettingsDep) -> TokenOut:
+def login(
+    body: Credentials, request: Request, ip: ClientAddress, db: SessionDep, settings: SettingsDep
+) -> TokenOut:
+    limits = _limits(request)
+    attempt = limits.begin_login(ip, body.username)
+    if isinstance(attempt, Refusal):
+        raise _too_many(attempt)
     user = accounts.authenticate(db, body.username, body.password)
     if user is None:
         raise HTTPException(status.HTTP_401_UNAUTHORIZED, "wrong username or password")
+    limits.login_succeeded(attempt)
+    return TokenOut(access_token=accounts.issue_token(user, settings), user=UserOut.of(user))
+
+
+@router.post("/logout", status_code=status.HTTP_204_NO_CONTENT)
+def logout(user: CurrentUser, db: SessionDep) -> Response:
+    """Revoke every token of the caller (all devices). A guest who logs out cannot come
+    back: the token was the only key to the guest account."""
+    accounts.revoke_tokens(db, user)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
+
+
+@router.post("/password")
+def change_password(
+    body: PasswordChange,
+    request: Request,
+    ip: ClientAddress,
+    user: CurrentUser,
+    db: SessionDep,
+    settings: SettingsDep,
+) -> TokenOut:
+    """Set a new password (the current one is required, under the login limits: a stolen
+    token must not become a password oracle); every older token is revoked and a new one
+    comes back. Guests have no password (409)."""
+    if user.kind is UserKind.GUEST:
+        raise HTTPException(status.HTTP_409_CONFLICT, "guests have no password; register")
+    limits = _limits(request)
+    attempt = limits.begin_login(ip, user.username)
+    if isinstance(attempt, Refusal):
+        raise _too_many(attempt)
+    try:
+        accounts.change_password(db, user, body.current_password, body.new_password)
+    except accounts.WrongPasswordError as exc:
+        raise HTTPException(status.HTTP_403_FORBIDDEN, str(exc)) from None
+    limits.login_succeeded(attempt)
     return TokenOut(access_token=accounts.issue_token(user, settings), user=UserOut.of(user))

@@ -1,6 +1,6 @@
 """Saved policies (learners): save one from a live session, list, inspect its internals
-(``learner.introspect()``), delete. Demonstrators see the policies of their own sessions;
-admins see all."""
+(``learner.introspect()``), delete. Demonstrators see the policies of their own sessions
+(another user's is 404, as a missing one); admins see all."""
 
 from __future__ import annotations
 
@@ -13,9 +13,15 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
-from backend.api.deps import CurrentUser, RegistryDep, SessionDep, owned_session
+from backend.api.deps import (
+    CurrentUser,
+    RegistryDep,
+    SessionDep,
+    owned_session,
+    visible_policy,
+)
 from backend.sessions.snapshot import learner_from_bytes
-from backend.storage.models import PlaySession, Policy, Role, SessionState, User
+from backend.storage.models import PlaySession, Policy, Role, SessionState
 
 router = APIRouter(prefix="/api/policies", tags=["policies"])
 
@@ -52,17 +58,6 @@ def _out(p: Policy, db: Session) -> PolicyOut:
         meta=p.meta or {},
         size_bytes=len(p.snapshot),
     )
-
-
-def _visible(db: Session, user: User, policy_id: int) -> Policy:
-    p = db.get(Policy, policy_id)
-    if p is None:
-        raise HTTPException(status.HTTP_404_NOT_FOUND, "no such policy")
-    if user.role is not Role.ADMIN:
-        sess = None if p.session_id is None else db.get(PlaySession, p.session_id)
-        if sess is None or sess.user_id != user.id:
-            raise HTTPException(status.HTTP_403_FORBIDDEN, "not your policy")
-    return p
 
 
 @router.post("", status_code=status.HTTP_201_CREATED)
@@ -113,14 +108,14 @@ def list_policies(user: CurrentUser, db: SessionDep) -> list[PolicyOut]:
 @router.get("/{policy_id}")
 def get_policy(policy_id: int, user: CurrentUser, db: SessionDep) -> dict[str, Any]:
     """The policy and its learner's internals (``introspect()``)."""
-    p = _visible(db, user, policy_id)
+    p = visible_policy(db, user, policy_id)
     learner = learner_from_bytes(p.snapshot)
     return {**_out(p, db).model_dump(mode="json"), "internals": learner.introspect()}
 
 
 @router.delete("/{policy_id}", status_code=status.HTTP_204_NO_CONTENT)
 def delete_policy(policy_id: int, user: CurrentUser, db: SessionDep) -> Response:
-    p = _visible(db, user, policy_id)
+    p = visible_policy(db, user, policy_id)
     db.delete(p)
     db.commit()
     return Response(status_code=status.HTTP_204_NO_CONTENT)

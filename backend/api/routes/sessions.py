@@ -11,13 +11,20 @@ from fastapi import APIRouter, HTTPException, status
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from sqlalchemy import select
 
-from backend.api.deps import CurrentUser, RegistryDep, SessionDep, SettingsDep, owned_session
+from backend.api.deps import (
+    CurrentUser,
+    RegistryDep,
+    SessionDep,
+    SettingsDep,
+    owned_session,
+    visible_policy,
+)
 from backend.learners.base import LearnerFormatError
 from backend.sessions.factory import DEFAULT_TRIAL_SECONDS, TRIAL_SECONDS_RANGE, SessionSpec
 from backend.sessions.live import LiveSession
 from backend.sessions.registry import SessionRegistry
 from backend.storage.lag import session_lag
-from backend.storage.models import PlaySession, Policy, Role, SessionState
+from backend.storage.models import PlaySession, SessionState
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 
@@ -97,12 +104,7 @@ async def create_session(
     kind = body.learner_kind or settings.learner_kind
     params = body.learner_params if body.learner_params is not None else settings.learner_params
     if body.policy_id is not None:
-        policy = db.get(Policy, body.policy_id)
-        if policy is None:
-            raise HTTPException(status.HTTP_404_NOT_FOUND, "no such policy")
-        owner = None if policy.session_id is None else db.get(PlaySession, policy.session_id)
-        if user.role is not Role.ADMIN and (owner is None or owner.user_id != user.id):
-            raise HTTPException(status.HTTP_403_FORBIDDEN, "not your policy")
+        policy = visible_policy(db, user, body.policy_id)
         snapshot, kind, params = policy.snapshot, policy.kind, dict(policy.params)
     spec = SessionSpec(
         platform=body.platform,
