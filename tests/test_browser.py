@@ -366,3 +366,22 @@ def test_keyboard_alone_at_phone_width(browser: Browser, server: str):
         expect(page.locator("[data-action='kick']")).to_have_text("K")  # saved per user
     finally:
         ctx.close()
+
+
+def test_logout_revokes_the_token_on_the_server(page: Page, server: str):
+    page.goto(server + "/")
+    page.fill("#username", "browser-logout")
+    page.fill("#password", "browser-logout-pw")
+    page.click("#register")
+    expect(page.locator("#whoami")).to_contain_text("browser-logout")
+    token = _token(page)
+    assert _api(server, "/api/users/me", token)[0] == 200
+    page.click("#logout")
+    expect(page.locator("#guest")).to_be_visible()
+    assert page.evaluate("localStorage.getItem('rgame.auth')") is None
+    status, body = _api(server, "/api/users/me", token)  # a copy left behind is refused
+    assert status == 401 and b"revoked" in body
+    page.fill("#username", "browser-logout")
+    page.fill("#password", "browser-logout-pw")
+    page.click("#login")
+    expect(page.locator("#whoami")).to_contain_text("browser-logout")

@@ -1,6 +1,6 @@
 // Home: log in (guest in one click, or a user) and pick a task and a learner.
 
-import { api, loadAuth, login, loginGuest, saveAuth, ApiError } from "./net/api.ts";
+import { api, loadAuth, login, loginGuest, logout as logoutEverywhere, saveAuth, ApiError } from "./net/api.ts";
 import { el } from "./ui/dom.ts";
 
 const TASKS: [string, string][] = [
@@ -76,8 +76,8 @@ export async function mountHome(root: HTMLElement, onAuth: () => void): Promise<
     ),
   );
   logout.addEventListener("click", () => {
-    saveAuth(null);
-    onAuth();
+    logout.setAttribute("disabled", "");
+    void logoutEverywhere(auth).then(onAuth);
   });
   try {
     const kinds = await api<string[]>("/api/learners");

@@ -67,6 +67,18 @@ export async function loginGuest(): Promise<Auth> {
   return a;
 }
 
+/** Log out on the server too: it revokes every token of the user (all devices), so a copy
+ * of this one left behind (another tab, a shared machine) stops working. A network error
+ * does not keep the user logged in: the local copy is forgotten either way. */
+export async function logout(auth: Auth): Promise<void> {
+  try {
+    await fetch("/api/auth/logout", { method: "POST", headers: { Authorization: `Bearer ${auth.token}` } });
+  } catch {
+    // offline: forgetting the token locally is all that can be done
+  }
+  saveAuth(null);
+}
+
 export async function login(username: string, password: string, register = false): Promise<Auth> {
   const t = await api<TokenOut>(
     register ? "/api/auth/register" : "/api/auth/login",
