@@ -10,10 +10,11 @@ ack. After each case the database is read back:
   0 .. frame-1 before sending it), summed; ``ticks_found``: those ticks found in
   ``samples``; ``ticks_lost`` = seen - found; ``gaps``: sessions whose stored ticks are not
   a gap-free prefix 0..n-1.
-- ``actions_acked``: actions acknowledged to the bots; ``actions_found``: those whose frame
-  appears as ``frame_answered`` of a stored tick (an action superseded by a newer one before
-  the next tick is never applied, so this can be short even without any fault: the
-  ``baseline`` case measures that).
+- ``actions_acked``: actions acknowledged to the bots at a tick the bot then saw logged
+  (ack ``tick`` < the newest frame; the rest, ``actions_in_flight``, were taken in just
+  before the bots stopped or the server died); ``actions_found``: those whose ``seq`` is in
+  the ``action_seqs`` of a stored tick (every action taken in is listed there, applied or
+  superseded: ``backend/sessions/live.py``); ``actions_duplicated``: listed more than once.
 
 Cases:
 
@@ -116,6 +117,8 @@ def count_found(database_url: str, results: list[BotResult]) -> dict[str, Any]:
         "gaps": 0,
         "actions_acked": 0,
         "actions_found": 0,
+        "actions_duplicated": 0,
+        "actions_in_flight": 0,
         "per_session": [],
     }
     try:
@@ -127,22 +130,30 @@ def count_found(database_url: str, results: list[BotResult]) -> dict[str, Any]:
                     select(PlaySession.id).where(PlaySession.public_id == r.session_id)
                 )
                 rows = db.execute(
-                    select(SampleRecord.tick, SampleRecord.frame_answered)
+                    select(SampleRecord.tick, SampleRecord.frame_answered, SampleRecord.info)
                     .where(SampleRecord.session_id == db_id)
                     .order_by(SampleRecord.tick)
                 ).all()
-                ticks = [t for t, _ in rows]
+                ticks = [t for t, _, _ in rows]
                 seen = max(r.last_frame, 0)
                 found = sum(t < seen for t in ticks)
-                answered = {f for _, f in rows if f is not None}
-                acked = {f for _, _, f in r.acks if f is not None}
+                # Each acked action's seq is logged in the action_seqs of the tick whose
+                # arbitration first saw it: the tick the ack names, logged before frame
+                # tick + 1 went out. Acks of ticks no client saw logged are in flight.
+                logged: dict[int, int] = {}
+                for _, _, info in rows:
+                    for q in (info or {}).get("action_seqs", ()):
+                        logged[q] = logged.get(q, 0) + 1
+                acked = {q for q, tick, _ in r.acks if tick < seen}
+                out["actions_in_flight"] += len({q for q, _, _ in r.acks}) - len(acked)
                 out["sessions"] += 1
                 out["ticks_seen"] += seen
                 out["ticks_found"] += found
                 out["ticks_lost"] += seen - found
                 out["gaps"] += int(ticks != list(range(len(ticks))))
                 out["actions_acked"] += len(acked)
-                out["actions_found"] += len(acked & answered)
+                out["actions_found"] += sum(q in logged for q in acked)
+                out["actions_duplicated"] += sum(logged.get(q, 0) > 1 for q in acked)
                 out["per_session"].append([seen, found])
     finally:
         engine.dispose()
@@ -380,6 +391,7 @@ def case_sigkill(
         "ticks_lost_max_s": round(max(lost) / rate, 3),
         "gaps": sum(r["gaps"] for r in runs),
         "actions_lost_max": max(r["actions_acked"] - r["actions_found"] for r in runs),
+        "actions_duplicated": sum(r["actions_duplicated"] for r in runs),
         "runs": runs,
     }
 

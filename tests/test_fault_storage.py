@@ -297,6 +297,8 @@ def test_sigkill_loses_at_most_about_one_batch(tmp_path: Path):
     # in flight; generous, the machine is shared
     assert 0 <= found["ticks_lost"] <= 2 * batch
     assert found["ticks_found"] == found["ticks_seen"] - found["ticks_lost"]
+    assert found["actions_acked"] > 2 * 30 and found["actions_duplicated"] == 0
+    assert 0 <= found["actions_acked"] - found["actions_found"] <= 2 * batch
     with Session(e := make_engine(run["database_url"])) as db:
         assert db.scalar(select(func.count()).select_from(SampleRecord)) >= found["ticks_found"]
     e.dispose()
