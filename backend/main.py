@@ -120,9 +120,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app = FastAPI(title="RGame", version=__version__, lifespan=lifespan)
 
     @app.get("/api/health")
-    def health() -> dict[str, Any]:
+    async def health() -> dict[str, Any]:
         """``status`` "ok", or "degraded" while database writes fail (``storage``: the
-        registry's storage status). Always HTTP 200: the process serves either way."""
+        registry's storage status). Always HTTP 200: the process serves either way. On the
+        event loop, where the registry's sessions change, so it reads them consistently."""
         registry: SessionRegistry | None = getattr(app.state, "registry", None)
         storage = None if registry is None else registry.storage_status()
         ok = storage is None or storage["ok"]

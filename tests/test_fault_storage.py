@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import multiprocessing
 import time
 from pathlib import Path
 from typing import Any
@@ -266,8 +267,13 @@ def test_clients_see_the_hold_health_degrades_and_rest_writes_get_503(tmp_path: 
             health = c.get("/api/health").json()
             assert health["status"] == "degraded"
             assert health["storage"]["sessions_held"] == 1 and not health["storage"]["ok"]
-            r = c.post("/api/sessions", json={"platform": "virtual"}, headers=headers)
+            # ROGER runs in a process of its own (the default RGAME_LEARNER_PROCESS_KINDS):
+            # a session whose row the database refuses must not leave it behind
+            body = {"platform": "virtual", "learner_kind": "roger"}
+            r = c.post("/api/sessions", json=body, headers=headers)
             assert r.status_code == 503 and "database" in r.json()["detail"]
+            assert r.headers["retry-after"] == "1"
+            assert multiprocessing.active_children() == []
             full.on = False
             resumed = recv(ws, lambda m: m.type == "frame" and STORAGE_RESUMED_EVENT in m.events)
             recv(ws, lambda m: m.type == "frame" and m.frame >= resumed.frame + 10)

@@ -314,7 +314,16 @@ class SessionRegistry:
         loop, human, hgc = await self.run_learner(
             functools.partial(build_loop, spec, snapshot, own_process=own)
         )
-        db_id, public_id = await self.run_db(self._insert_row, spec, user_id)
+        try:
+            db_id, public_id = await self.run_db(self._insert_row, spec, user_id)
+        except BaseException:
+            # The database refused the row (an outage: the API answers 503): a learner in
+            # its own process must not outlive the session that never was.
+            close = getattr(loop.learner, "close", None)
+            if close is not None:
+                with contextlib.suppress(Exception):
+                    await self.run_learner(close)
+            raise
         live = LiveSession(
             db_id=db_id,
             public_id=public_id,
