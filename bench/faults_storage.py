@@ -105,6 +105,26 @@ def health(base: str) -> dict[str, Any]:
         return json.loads(r.read())
 
 
+def lateness_p99_ms(base: str, results: list[BotResult]) -> float | None:
+    """The worst of the sessions' tick-lateness p99 over their last 90 ticks (3 s), from
+    ``GET /api/sessions/{id}`` (``live.tick_lateness_ms``)."""
+    worst = None
+    for r in results:
+        if r.session_id is None or r.token is None:
+            continue
+        req = urllib.request.Request(f"{base}/api/sessions/{r.session_id}")
+        req.add_header("Authorization", f"Bearer {r.token}")
+        try:
+            with urllib.request.urlopen(req, timeout=5) as resp:
+                live = json.loads(resp.read()).get("live") or {}
+        except OSError:
+            continue  # the database is down: the REST side answers 503
+        p99 = (live.get("tick_lateness_ms") or {}).get("p99")
+        if p99 is not None:
+            worst = p99 if worst is None else max(worst, p99)
+    return worst
+
+
 def count_found(database_url: str, results: list[BotResult]) -> dict[str, Any]:
     """Acknowledged (what the bots saw) against what the database holds; see the module
     docstring for the fields. ``per_session`` lists ``[seen, found]`` per session."""
@@ -225,13 +245,23 @@ def _server(
 
 def case_baseline(pg: Any, workdir: Path, sessions: int, seconds: float) -> dict[str, Any]:
     url = migrate(pg.create_database("rgame_faults"))
+    lateness: dict[str, Any] = {}
     with _server(url, workdir, "baseline") as srv:
 
         async def nothing(results: list[BotResult]) -> None:
             await _until_all_joined(results)
+            await asyncio.sleep(seconds / 2)
+            lateness["tick_lateness_p99_ms"] = await asyncio.to_thread(
+                lateness_p99_ms, srv.base, results
+            )
 
         results = asyncio.run(_drive(_bots(srv.base, seconds), sessions, nothing))
-    return {**count_found(url, results), "errors": _errors(results), "seconds": seconds}
+    return {
+        **count_found(url, results),
+        **lateness,
+        "errors": _errors(results),
+        "seconds": seconds,
+    }
 
 
 def case_pg_restart(
@@ -251,6 +281,10 @@ def case_pg_restart(
             during = _frames(results) - before
             timeline["degraded_during_outage"] = health(srv.base)["status"] == "degraded"
             await asyncio.to_thread(pg.restart)
+            # the sessions' last 90 ticks: the end of the outage (REST needs the database)
+            timeline["tick_lateness_p99_ms_outage"] = await asyncio.to_thread(
+                lateness_p99_ms, srv.base, results
+            )
             timeline["outage_s"] = round(time.monotonic() - t0, 2)
             timeline["ticks_during_outage"] = during
             timeline["ticks_expected_during_outage"] = round(down * TICK_HZ * sessions)
