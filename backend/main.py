@@ -6,13 +6,27 @@ every live session and the writer flushes every buffered tick. ``make run`` migr
 ``alembic upgrade head``; a database found behind the head revision at start-up (a fresh
 checkout, the default SQLite file) is upgraded here too, so the app never runs on a stale
 schema.
+
+Graceful drain. uvicorn, on SIGTERM or SIGINT, first closes every websocket (code 1012)
+and only then runs the lifespan shutdown, so clients would never hear why. Under uvicorn
+(the app's lifespan runs in the main thread) :class:`DrainOnSignal` therefore wraps
+uvicorn's signal handlers: the first signal starts :meth:`SessionRegistry.drain` while
+uvicorn still serves (sessions end, learners are saved as policies, clients get a
+``server_shutting_down`` error, new sessions and joins are refused), and when it is done
+— within ``shutdown_drain_seconds`` — the signal is handed to uvicorn, which stops as
+usual; its lifespan shutdown then closes the writer. A second signal during the drain is
+handed on at once (uvicorn's own "press Ctrl-C again" force quit).
 """
 
 from __future__ import annotations
 
+import asyncio
 import logging
-from collections.abc import AsyncIterator
+import signal
+import threading
+from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
+from types import FrameType
 from typing import Any
 
 from alembic import command
@@ -79,6 +93,64 @@ def migrate_if_behind(engine: Engine) -> bool:
     return True
 
 
+DRAIN_SIGNALS = (signal.SIGTERM, signal.SIGINT)
+
+
+class DrainOnSignal:
+    """Drain the registry on SIGTERM/SIGINT before the server's own handler runs (module
+    docstring). :meth:`install` does nothing outside the main thread or when the signals
+    have no Python handler to hand on to (then the lifespan shutdown still drains)."""
+
+    def __init__(self, registry: SessionRegistry) -> None:
+        self.registry = registry
+        self._prev: dict[int, Callable[[int, FrameType | None], Any]] = {}
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._task: asyncio.Task[None] | None = None
+        self.signalled = False
+
+    def install(self) -> bool:
+        if threading.current_thread() is not threading.main_thread():
+            return False
+        self._loop = asyncio.get_running_loop()
+        for sig in DRAIN_SIGNALS:
+            prev = signal.getsignal(sig)
+            if callable(prev):
+                self._prev[sig] = prev
+                signal.signal(sig, self._handle)
+        return bool(self._prev)
+
+    def uninstall(self) -> None:
+        for sig, prev in self._prev.items():
+            if signal.getsignal(sig) == self._handle:
+                signal.signal(sig, prev)
+        self._prev.clear()
+
+    def _handle(self, sig: int, frame: FrameType | None) -> None:
+        if self.signalled:  # a second signal: stop now
+            self._forward(sig, frame)
+            return
+        self.signalled = True
+        log.warning("signal %s: draining before shutdown", signal.Signals(sig).name)
+        assert self._loop is not None
+        self._loop.call_soon_threadsafe(self._start, sig)
+
+    def _start(self, sig: int) -> None:
+        self._task = asyncio.get_running_loop().create_task(self._drain_then_forward(sig))
+
+    async def _drain_then_forward(self, sig: int) -> None:
+        try:
+            await self.registry.drain()
+        except Exception:
+            log.exception("the drain failed; shutting down anyway")
+        finally:
+            self._forward(sig, None)
+
+    def _forward(self, sig: int, frame: FrameType | None) -> None:
+        prev = self._prev.get(sig)
+        if prev is not None:
+            prev(sig, frame)
+
+
 def create_app(settings: Settings | None = None) -> FastAPI:
     """The RGame app; ``settings`` default to :func:`get_settings` (the environment)."""
 
@@ -100,6 +172,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             tick_hz=cfg.tick_hz,
             grace_seconds=cfg.reconnect_grace_seconds,
             process_kinds=cfg.learner_process_kinds,
+            idle_end_seconds=cfg.idle_end_seconds,
+            drain_seconds=cfg.shutdown_drain_seconds,
         )
         app.state.settings = cfg
         app.state.engine = engine
@@ -111,9 +185,12 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         with app.state.sessionmaker() as db:
             ensure_admin(db, cfg)
         await registry.start()
+        drain = DrainOnSignal(registry)
+        drain.install()
         try:
             yield
         finally:
+            drain.uninstall()
             await registry.shutdown()
             engine.dispose()
 

@@ -66,6 +66,8 @@ class ErrorCode(StrEnum):
     # held for it (no frames until a frame with a "storage_resumed" event), fatal on a join
     # that needs the database. Nothing taken in is lost; retry later.
     STORAGE_UNAVAILABLE = "storage_unavailable"
+    LEARNER_FAILED = "learner_failed"  # the session's learner raised or its process died
+    SERVER_SHUTTING_DOWN = "server_shutting_down"  # the server is draining: sessions end
     INTERNAL = "internal"  # server fault; the message says nothing more
 
 

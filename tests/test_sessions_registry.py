@@ -84,7 +84,8 @@ def test_idle_paused_sessions_are_ended(sqlite_url: str):
     writer = SampleWriter(engine)
 
     async def main() -> int:
-        reg = SessionRegistry(engine, writer, idle_end_seconds=0.2)
+        # the periodic check is off: end_idle is called here
+        reg = SessionRegistry(engine, writer, idle_end_seconds=0.2, idle_check_seconds=3600)
         await reg.start()
         live = await reg.create(SessionSpec(platform="virtual", task=None), None)
         busy = await reg.create(SessionSpec(platform="virtual", task=None), None)

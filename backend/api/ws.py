@@ -238,6 +238,9 @@ async def _join(
         # another user's session answers as a missing one: no oracle of session ids
         await _refuse(ws, ErrorCode.SESSION_NOT_FOUND, f"no session {session_id[:64]!r}")
         return None
+    if registry.closing:
+        await _refuse(ws, ErrorCode.SERVER_SHUTTING_DOWN, "the server is shutting down")
+        return None
     live = registry.get(session_id)
     if live is None or live.state is SessionState.ENDED:
         await _refuse(ws, ErrorCode.SESSION_ENDED, "the session has ended")

@@ -94,6 +94,14 @@ class Settings(BaseSettings):
         (stops ticking, clients get a ``storage_unavailable`` error) until a flush succeeds
         and the backlog is below half the row bound; nothing taken in is dropped and the
         buffer's memory stays bounded (≈ 0.6 kB a row).
+    idle_end_seconds
+        A session paused by the grace period (or never joined) with no client for this long
+        is ended; its learner is saved as a policy and its rows stay.
+    shutdown_drain_seconds
+        Bound on the graceful drain at SIGTERM/SIGINT (and lifespan shutdown): ending the
+        sessions and saving their learners as policies. The final flush of buffered ticks
+        comes after it and is not cut short. Keep it below the supervisor's kill timeout
+        (``docker stop`` waits 10 s).
     admin_username, admin_password
         If both are set, an admin account with these credentials is created at start-up when
         no admin exists yet.
@@ -143,6 +151,8 @@ class Settings(BaseSettings):
     write_interval_seconds: float = Field(default=1.0, gt=0)
     write_max_pending_rows: int = Field(default=50_000, ge=1)
     write_max_backlog_seconds: float = Field(default=30.0, gt=0)
+    idle_end_seconds: float = Field(default=3600.0, gt=0)
+    shutdown_drain_seconds: float = Field(default=8.0, gt=0)
 
     admin_username: str | None = None
     admin_password: SecretStr | None = None

@@ -7,20 +7,36 @@ mostly-Python work per tick) share one core between them and slow each other dow
 calls the loop makes over a pipe, so sessions run on separate cores.
 
 Protocol (pickled tuples over a :func:`multiprocessing.Pipe`): ``("predict", x)`` →
-``("ok", (y, conf))``; ``("update", x, y)`` has no reply (the pipe keeps the order, so the
-next ``predict`` sees the update; an update that fails is logged by the child and counted
-in ``update_errors`` at the next reply); ``("save",)`` → the ``Learner.save`` bytes;
-``("introspect",)`` → the dict; ``("stop",)`` ends the child. The learner travels to the
+``("ok", (y, conf), errors, last_error)``; ``("update", x, y)`` has no reply (the pipe
+keeps the order, so the next ``predict`` sees the update); ``("save",)`` → the
+``Learner.save`` bytes; ``("introspect",)`` → the dict; ``("stop",)`` ends the child. Every
+reply carries the number of failed updates and the last failure's text: an update that
+raised makes the next ``predict`` (or ``introspect``) raise :class:`LearnerUpdateError` in
+the parent, so a broken learner ends its session instead of silently learning nothing;
+``save`` still answers (the state as the failed update left it). The learner travels to the
 child as ``Learner.save`` bytes (no pickled learner objects). The child is started with the
-``spawn`` method: the server process has threads, which ``fork`` must not copy.
+``spawn`` method (:data:`START_METHOD`): the server process has threads, which ``fork``
+must not copy.
+
+Signals. The worker ignores SIGINT and SIGTERM. A signal meant for the server reaches every
+process of its group or cgroup (Ctrl-C in a terminal, ``timeout``, systemd), and the worker
+must outlive it: the server's graceful drain snapshots the learner through this pipe before
+it stops the worker. The worker ends on ``stop``, when its pipe closes (the server exited or
+died: the next ``recv`` sees end-of-file), or by SIGKILL, which :meth:`ProcessLearner.close`
+uses when ``stop`` is not answered in time. At interpreter exit the parent closes the pipes
+of workers still open (before :mod:`multiprocessing` joins its children), so none is left
+waiting.
 """
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import logging
 import multiprocessing as mp
+import signal
 import threading
+import weakref
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
@@ -32,15 +48,26 @@ from backend.sessions.snapshot import learner_from_bytes, learner_to_bytes
 
 log = logging.getLogger(__name__)
 STOP_TIMEOUT = 5.0
+START_METHOD = "spawn"  # multiprocessing start method of the workers (see module docstring)
+_OPEN: weakref.WeakSet[ProcessLearner] = weakref.WeakSet()  # workers whose pipe is open
+_atexit_registered = False
 
 
 class LearnerProcessError(RuntimeError):
     """The worker process died or answered with an error."""
 
 
+class LearnerUpdateError(LearnerProcessError):
+    """An update failed inside the worker (reported at the next ``predict``)."""
+
+
 def _serve(conn: Connection, snapshot: bytes) -> None:  # pragma: no cover - child process
+    # Signals for the server's process group are not for us (module docstring).
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)
     learner = learner_from_bytes(snapshot)
     update_errors = 0
+    last_error: str | None = None
     while True:
         try:
             msg = conn.recv()
@@ -51,24 +78,35 @@ def _serve(conn: Connection, snapshot: bytes) -> None:  # pragma: no cover - chi
             if op == "update":
                 try:
                     learner.update(msg[1], msg[2])
-                except Exception:
+                except Exception as exc:
                     update_errors += 1
+                    last_error = f"{type(exc).__name__}: {exc}"
                     logging.getLogger(__name__).exception("learner update failed")
                 continue
             if op == "predict":
                 y, conf = learner.predict(msg[1])
-                conn.send(("ok", (np.asarray(y), float(conf)), update_errors))
+                reply: Any = (np.asarray(y), float(conf))
             elif op == "save":
-                conn.send(("ok", learner_to_bytes(learner), update_errors))
+                reply = learner_to_bytes(learner)
             elif op == "introspect":
-                conn.send(("ok", learner.introspect(), update_errors))
+                reply = learner.introspect()
             elif op == "stop":
-                conn.send(("ok", None, update_errors))
+                conn.send(("ok", None, update_errors, last_error))
                 return
             else:
-                conn.send(("error", f"unknown operation {op!r}", update_errors))
+                conn.send(("error", f"unknown operation {op!r}", update_errors, last_error))
+                continue
+            conn.send(("ok", reply, update_errors, last_error))
         except Exception as exc:
-            conn.send(("error", f"{type(exc).__name__}: {exc}", update_errors))
+            conn.send(("error", f"{type(exc).__name__}: {exc}", update_errors, last_error))
+
+
+def _close_open_pipes() -> None:
+    # Runs before multiprocessing's own exit handler (atexit is LIFO), which would
+    # otherwise join workers that ignore its SIGTERM and wait on a pipe still open.
+    for learner in list(_OPEN):
+        with contextlib.suppress(Exception):
+            learner._conn.close()
 
 
 class ProcessLearner:
@@ -94,8 +132,9 @@ class ProcessLearner:
         self.out_dim = learner.out_dim
         self.n_seen_ = learner.n_seen_
         self.update_errors = 0
+        self.last_update_error: str | None = None
         self._lock = threading.Lock()
-        ctx = mp.get_context("spawn")
+        ctx = mp.get_context(START_METHOD)
         self._conn, child = ctx.Pipe()
         self._proc = ctx.Process(
             target=_serve,
@@ -105,26 +144,47 @@ class ProcessLearner:
         )
         self._proc.start()
         child.close()
+        global _atexit_registered
+        if not _atexit_registered:  # after multiprocessing registered its own handler
+            atexit.register(_close_open_pipes)
+            _atexit_registered = True
+        _OPEN.add(self)
 
     @property
     def alive(self) -> bool:
         return self._proc.is_alive()
 
-    def _call(self, *msg: Any) -> Any:
+    @property
+    def pid(self) -> int | None:
+        return self._proc.pid
+
+    @property
+    def exitcode(self) -> int | None:
+        """The worker's exit code once it has ended (negative: killed by that signal)."""
+        return self._proc.exitcode
+
+    def _gone(self, exc: BaseException) -> LearnerProcessError:
+        self._proc.join(1.0)  # reap it, so the exit code is known
+        return LearnerProcessError(f"learner process is gone (exit code {self._proc.exitcode})")
+
+    def _call(self, *msg: Any, report_update_errors: bool = False) -> Any:
         with self._lock:
             try:
                 self._conn.send(msg)
-                status, value, errors = self._conn.recv()
+                status, value, errors, last_error = self._conn.recv()
             except (EOFError, OSError, BrokenPipeError) as exc:
-                raise LearnerProcessError(f"learner process is gone: {exc}") from exc
-        self.update_errors = errors
+                raise self._gone(exc) from exc
+        failed = errors > self.update_errors
+        self.update_errors, self.last_update_error = errors, last_error
         if status != "ok":
             raise LearnerProcessError(value)
+        if failed and report_update_errors:
+            raise LearnerUpdateError(f"learner update failed: {last_error}")
         return value
 
     def predict(self, x: np.ndarray) -> tuple[np.ndarray, float]:
         xv = Learner._check(x, self.in_dim, "x")  # same validation, before anything is sent
-        y, conf = self._call("predict", xv)
+        y, conf = self._call("predict", xv, report_update_errors=True)
         return y, conf
 
     def update(self, x: np.ndarray, y: np.ndarray) -> None:
@@ -134,7 +194,7 @@ class ProcessLearner:
             try:
                 self._conn.send(("update", xv, yv))
             except (OSError, BrokenPipeError) as exc:
-                raise LearnerProcessError(f"learner process is gone: {exc}") from exc
+                raise self._gone(exc) from exc
         self.n_seen_ += 1
 
     def snapshot(self) -> bytes:
@@ -145,15 +205,22 @@ class ProcessLearner:
         Path(path).write_bytes(self.snapshot())
 
     def introspect(self) -> dict[str, Any]:
-        return self._call("introspect")
+        return self._call("introspect", report_update_errors=True)
+
+    def kill(self) -> None:
+        """SIGKILL the worker at once (a call blocked on it then fails); ``close`` after."""
+        with contextlib.suppress(Exception):
+            self._proc.kill()
+        self._proc.join(STOP_TIMEOUT)
 
     def close(self) -> None:
-        """Stop the child (politely, then by force)."""
+        """Stop the child: ``stop``, then SIGKILL (it ignores SIGTERM) if it does not end."""
         if self._proc.is_alive():
             with contextlib.suppress(LearnerProcessError):
                 self._call("stop")
             self._proc.join(STOP_TIMEOUT)
             if self._proc.is_alive():
-                self._proc.terminate()
+                self._proc.kill()
                 self._proc.join(STOP_TIMEOUT)
         self._conn.close()
+        _OPEN.discard(self)

@@ -54,6 +54,23 @@ then). A new episode's row, whose id the samples need, is retried until the data
 it, the session holding meanwhile; its state and an episode's end go through the registry's
 kept-and-retried row writes, so a refused one neither raises nor is lost.
 
+Ending. :meth:`LiveSession.end` stops the tick task (no update in flight), optionally saves
+the learner as a policy (``save_policy``: its ``Learner.save`` bytes in the ``policies``
+table, lineage to the policy it started from, ``meta.saved_by`` = the reason), then stops a
+learner process, closes the episode, marks the row ended and sends every client a fatal
+``error`` with the code it was given. The server ends sessions itself, saving the learner,
+in three cases: shutdown (``server_shutting_down``), idle end (no client for the registry's
+idle period) and a failed learner (``learner_failed``).
+
+Failures. An exception from the learner (``predict``, ``update``; in the event loop, the
+thread pool or a worker process, where a failed update is reported at the next
+``predict``) or the platform ends only this session: ``error`` in its status, the clients
+get ``learner_failed`` with the reason, and the learner's state is saved as a policy if it
+can still be read — the state at the failure, i.e. after the last completed update plus
+whatever the failing call changed before it raised. A worker process that died has no
+state left to read: no policy then, and the message says so. Every tick that ran before the
+failure is logged and flushed; the failing tick is not.
+
 Logging. Every tick's :class:`~backend.loop.Sample` goes to the shared
 :class:`~backend.storage.writer.SampleWriter` (flushed by the registry in a worker thread).
 Reaction lag: the first tick at which a newly received action is applied, minus the frame it
@@ -111,7 +128,7 @@ from backend.sessions.factory import SessionSpec, episode_start
 from backend.sessions.snapshot import learner_to_bytes
 from backend.sim.spaces import Space, SpaceError
 from backend.storage.lag import lag_summary
-from backend.storage.models import Episode, PlaySession, SessionState
+from backend.storage.models import Episode, PlaySession, Policy, SessionState
 from backend.storage.writer import SampleWriter, WriterClosedError, is_transient
 
 log = logging.getLogger(__name__)
@@ -128,6 +145,7 @@ TIME_UP_EVENT = "time_up"
 STORAGE_RESUMED_EVENT = "storage_resumed"
 STORAGE_POLL_S = 0.05  # how often a held session looks whether the writer recovered
 RETRY_MAX_S = 1.0  # longest wait between attempts at a refused episode row
+SNAPSHOT_TIMEOUT_S = 10.0  # a learner that does not answer a snapshot in time is given up
 
 
 def _experts(info: dict[str, Any]) -> int | None:
@@ -268,6 +286,7 @@ class LiveSession:
         self._running = asyncio.Event()
         self._stop = False
         self._task: asyncio.Task[None] | None = None
+        self._failing: asyncio.Task[None] | None = None  # the end after a failure
         self._grace: asyncio.TimerHandle | None = None
         self._paused_by_disconnect = False
         self._commands: list[tuple[str, dict[str, Any]]] = []
@@ -287,6 +306,9 @@ class LiveSession:
         self.storage_holds = 0
         self.storage_held_seconds = 0.0
         self._storage_resumed = False  # the next frame carries STORAGE_RESUMED_EVENT
+        self.saved_policy_id: int | None = None  # policy saved when the session ended
+        self.end_reason: str | None = None
+        self.snapshot_error: str | None = None  # why no policy could be saved at the end
         self.newest_frame = loop.frame
         self._frame_text = encode(
             self._frame_message(None, loop.frame, loop.perception)  # type: ignore[arg-type]
@@ -351,6 +373,8 @@ class LiveSession:
             "late_actions": self.late_actions,
             "learner_updates": self.loop.updates,
             "error": self.error,
+            "end_reason": self.end_reason,
+            "saved_policy_id": self.saved_policy_id,
             "inline": self._inline,
             "work_ms": round(self._work_ema * 1000, 3),
             "tick_lateness_ms": _percentiles(self.lateness_ms, LATENESS_BUDGET_MS),
@@ -392,26 +416,43 @@ class LiveSession:
             self._running.set()
             await self._set_state(SessionState.RUNNING)
 
-    async def end(self, reason: str = "ended") -> None:
-        """Stop ticking, close the episode, mark the row ended and tell the clients."""
+    async def end(
+        self,
+        reason: str = "ended",
+        *,
+        code: ErrorCode = ErrorCode.SESSION_ENDED,
+        message: str | None = None,
+        save_policy: bool = False,
+        snapshot_timeout: float = SNAPSHOT_TIMEOUT_S,
+    ) -> None:
+        """Stop ticking, optionally save the learner as a policy, close the episode, mark
+        the row ended and tell the clients (a fatal ``error`` with ``code``; ``message``,
+        default "session <reason>", gets what happened to the learner appended).
+
+        Ending an ended session waits for the first ``end`` to finish and does nothing else.
+        """
         if self.state is SessionState.ENDED:
             await self._ended.wait()
             return
         self.state = SessionState.ENDED  # refuses input from here on
+        self.end_reason = reason
         self._stop = True
         self._running.set()
         if self._grace is not None:
             self._grace.cancel()
-        if self._task is not None:
-            with contextlib.suppress(asyncio.CancelledError):
-                await self._task
-        close = getattr(self.loop.learner, "close", None)  # a learner in its own process
-        if close is not None:
-            try:
-                await self._run_learner(close)
-            except Exception:
-                log.exception("session %s: stopping the learner process failed", self.public_id)
+        text = message or f"session {reason}"
         try:
+            if self._task is not None:
+                with contextlib.suppress(asyncio.CancelledError):
+                    await self._task
+            if save_policy:
+                text += "; " + await self._save_policy(reason, snapshot_timeout)
+            close = getattr(self.loop.learner, "close", None)  # a learner in its own process
+            if close is not None:
+                try:
+                    await self._run_learner(close)
+                except Exception:
+                    log.exception("session %s: stopping the learner process failed", self.public_id)
             if self._episode_db_id is not None:
                 await self._end_episode(self._episode_db_id, None)
             await self._write_row(
@@ -420,9 +461,86 @@ class LiveSession:
             )
         finally:
             for sub in list(self._subscribers):
-                sub.session_closed(ErrorCode.SESSION_ENDED, f"session {reason}")
+                sub.session_closed(code, text[:4000])
             self._subscribers.clear()
             self._ended.set()
+
+    async def _save_policy(self, reason: str, timeout: float) -> str:
+        """Snapshot the learner into a ``policies`` row; what happened, for the clients."""
+        learner = self.loop.learner
+        if getattr(learner, "alive", True) is False:
+            code = getattr(learner, "exitcode", None)
+            self.snapshot_error = f"the learner process died (exit code {code})"
+            return f"{self.snapshot_error}: its state is lost, no policy was saved"
+        try:
+            data = await asyncio.wait_for(self.learner_snapshot(), max(timeout, 0.1))
+        except Exception as exc:
+            if isinstance(exc, TimeoutError):
+                kill = getattr(learner, "kill", None)
+                if kill is not None:  # unblocks the pool thread waiting on its pipe
+                    kill()
+            self.snapshot_error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+            log.warning("session %s: learner not saved: %s", self.public_id, self.snapshot_error)
+            return f"the learner could not be saved ({self.snapshot_error})"
+        meta = {"saved_by": reason}
+        if self.error is not None:
+            meta["error"] = self.error[:1000]
+        row = self.policy_row(data, name=f"{reason} snapshot", meta=meta)
+        try:
+            self.saved_policy_id = await self._run_db(self._insert_policy, row)
+        except Exception as exc:
+            self.snapshot_error = f"{type(exc).__name__}: {exc}"
+            log.exception("session %s: storing the learner snapshot failed", self.public_id)
+            return f"the learner could not be stored ({type(exc).__name__})"
+        log.info(
+            "session %s: learner saved as policy %d (%s)",
+            self.public_id,
+            self.saved_policy_id,
+            reason,
+        )
+        return f"its learner was saved as policy {self.saved_policy_id}"
+
+    def policy_row(
+        self, data: bytes, *, name: str | None = None, meta: dict[str, Any] | None = None
+    ) -> Policy:
+        """A ``policies`` row for learner ``data`` (from :meth:`learner_snapshot`) with this
+        session's lineage (the policy it started from) and where the snapshot was taken."""
+        learner = self.loop.learner
+        return Policy(
+            name=name,
+            kind=learner.kind,
+            params=learner.config.model_dump(mode="json"),
+            snapshot=data,
+            points_seen=learner.n_seen_,
+            session_id=self.db_id,
+            parent_id=self.policy_id,
+            meta={
+                "platform": self.spec.platform,
+                "task": self.spec.task,
+                "tick": self.loop.frame,
+                "updates": self.loop.updates,
+                **(meta or {}),
+            },
+        )
+
+    def _insert_policy(self, row: Policy) -> int:
+        with self._db() as db, db.begin():
+            db.add(row)
+            db.flush()
+            return row.id
+
+    async def _fail(self) -> None:
+        """End after a learner or platform exception: save what can be saved, flush."""
+        await self.end(
+            "failed",
+            code=ErrorCode.LEARNER_FAILED,
+            message=f"the session failed ({self.error}) and has ended",
+            save_policy=True,
+        )
+        try:
+            await self._run_db(self.writer.flush)
+        except Exception:  # the registry's periodic flush retries (the writer keeps rows)
+            log.exception("session %s: flush after the failure failed", self.public_id)
 
     # -- clients -------------------------------------------------------------------------
     async def attach(self, sub: Subscriber) -> None:
@@ -557,7 +675,7 @@ class LiveSession:
             # A broken learner or platform ends this session, never the server.
             log.exception("session %s failed at tick %d", self.public_id, self.loop.frame)
             self.error = f"{type(exc).__name__}: {exc}"
-            asyncio.get_running_loop().create_task(self.end("failed"))
+            self._failing = asyncio.get_running_loop().create_task(self._fail())
 
     async def _commands_due(self) -> None:
         while self._commands:
@@ -664,14 +782,10 @@ class LiveSession:
             return pred, info, time.thread_time() - t
 
     def _learn(self, decision: Decision) -> None:
-        try:
-            with self._learner_lock:
-                self.loop.learn(decision)
-        except Exception:
-            # The update is dropped (the loop keeps ticking); the tick is still logged.
-            log.exception(
-                "session %s: learner update failed at tick %d", self.public_id, decision.frame
-            )
+        # An update that raises ends the session (module docstring: Failures): a learner
+        # left half-updated must not go on acting, nor silently stop learning.
+        with self._learner_lock:
+            self.loop.learn(decision)
 
     def _aligned(self, t: float) -> float:
         """The first time ≥ ``t`` at this session's phase of the tick grid."""

@@ -2,9 +2,19 @@
 
 It owns the thread pools (learner/platform work of every session; one database thread for
 the sample writer's flushes and the sessions' own rows, so writes stay in order), the
-periodic flush of the shared :class:`~backend.storage.writer.SampleWriter`, and shutdown:
-every session is ended (episode closed, row marked ended), then the writer is closed, which
-flushes every buffered tick before the process exits.
+periodic flush of the shared :class:`~backend.storage.writer.SampleWriter`, the idle end
+and shutdown.
+
+Drain (:meth:`SessionRegistry.drain`, run at SIGTERM/SIGINT by the app before uvicorn
+closes the connections, and by :meth:`SessionRegistry.shutdown` if it has not run): from
+its first instant new sessions are refused (``create`` raises, the websocket refuses joins
+with ``server_shutting_down``); every live session is ended at once, concurrently — its
+tick task stopped, its learner saved as a policy (a ROGER worker process is asked for its
+snapshot before it is stopped), its episode closed, its clients sent a fatal
+``server_shutting_down`` error naming the policy — and then the writer is flushed. Ending
+the sessions is bounded by ``drain_seconds`` (snapshots not taken by then are given up,
+sessions not ended by then are reported in :attr:`drain_report`); the final flush is not:
+:meth:`shutdown` closes the writer, retrying, so every acknowledged tick is written.
 
 Sessions live in memory only (a learner is not persisted between ticks), so at start-up
 rows left ``created``/``running``/``paused`` by a previous process are marked ``ended``.
@@ -36,6 +46,7 @@ from sqlalchemy import Engine, update
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
+from backend.protocol import ErrorCode
 from backend.sessions.factory import SessionSpec, build_loop
 from backend.sessions.live import LiveSession
 from backend.storage.models import PlaySession, SessionState
@@ -75,11 +86,16 @@ class SessionRegistry:
         other cores instead of sharing the GIL.
     idle_end_seconds
         A session paused (or never joined) with no client for this long is ended and
-        dropped from memory (its rows stay); checked every ``flush_poll`` × 50.
+        dropped from memory (its rows stay; its learner is saved as a policy).
+    idle_check_seconds
+        How often that is checked (default: a quarter of ``idle_end_seconds``, between 1 s
+        and 5 s).
     switch_interval
         The interpreter's GIL switch interval set by :meth:`start` (None: leave it). The
         default 5 ms lets a database flush or a learner thread hold the GIL for up to 5 ms
         while a session's tick is due on the event loop; 1 ms bounds that wait.
+    drain_seconds
+        Bound on ending the sessions (and saving their learners) in :meth:`drain`.
     """
 
     def __init__(
@@ -94,6 +110,8 @@ class SessionRegistry:
         idle_end_seconds: float = 3600.0,
         process_kinds: Collection[str] = (),
         switch_interval: float | None = 0.001,
+        drain_seconds: float = 8.0,
+        idle_check_seconds: float | None = None,
     ) -> None:
         self.engine = engine
         self.writer = writer
@@ -104,6 +122,10 @@ class SessionRegistry:
         self.idle_end_seconds = idle_end_seconds
         self.process_kinds = frozenset(process_kinds)
         self.switch_interval = switch_interval
+        self.drain_seconds = drain_seconds
+        if idle_check_seconds is None:
+            idle_check_seconds = min(5.0, max(1.0, idle_end_seconds / 4))
+        self._idle_every = max(1, round(idle_check_seconds / flush_poll))
         n = workers or max(4, (os.cpu_count() or 2) + 2)
         self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="rgame-learner")
         self._db_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rgame-db")
@@ -117,6 +139,8 @@ class SessionRegistry:
         self._row_retry_at = 0.0
         self._row_failures = 0
         self.row_write_errors = 0
+        self._drain: asyncio.Future[dict[str, Any]] | None = None
+        self.drain_report: dict[str, Any] | None = None
 
     # -- running work off the event loop -------------------------------------------------
     async def run_learner(self, fn: Callable[..., Any], *args: Any) -> Any:
@@ -154,7 +178,7 @@ class SessionRegistry:
                 if self._row_writes and time.monotonic() >= self._row_retry_at:
                     await self.retry_row_writes()
                 polls += 1
-                if polls % 50 == 0:
+                if polls % self._idle_every == 0 and not self._closing:
                     await self.end_idle()
             except Exception:  # this loop must outlive any one failure
                 log.exception("writer flush loop: unexpected error")
@@ -179,8 +203,8 @@ class SessionRegistry:
             )
         ]
         for public_id in idle:
-            log.info("session %s idle: ending it", public_id)
-            await self.end(public_id)
+            log.info("session %s idle: ending it, learner saved", public_id)
+            await self.end(public_id, reason="idle", save_policy=True)
         ended = [k for k, s in self._sessions.items() if s.state is SessionState.ENDED]
         for public_id in ended:  # failed sessions end themselves; forget them too
             self._sessions.pop(public_id, None)
@@ -262,17 +286,70 @@ class SessionRegistry:
         st["ok"] = bool(st["ok"] and not self._row_writes)
         return st
 
-    async def shutdown(self) -> None:
-        """End every session, stop flushing, close the writer (flushing what is pending)."""
+    @property
+    def closing(self) -> bool:
+        """True from the start of the drain / shutdown: new sessions and joins are refused."""
+        return self._closing
+
+    async def drain(self) -> dict[str, Any]:
+        """End every live session, saving its learner as a policy, then flush (module
+        docstring: Drain). Idempotent: a second call waits for the first. Returns
+        :attr:`drain_report`: ``sessions``, ``policies_saved``, ``not_saved`` (public id →
+        why), ``not_ended`` (ids still ending at the bound), ``rows_flushed``, ``seconds``."""
+        if self._drain is None:
+            self._drain = asyncio.ensure_future(self._run_drain())
+        return await asyncio.shield(self._drain)
+
+    async def _run_drain(self) -> dict[str, Any]:
+        t0 = time.monotonic()
         self._closing = True
-        await asyncio.gather(
-            *(s.end("shutdown") for s in list(self._sessions.values())), return_exceptions=True
-        )
+        sessions = [s for s in self._sessions.values() if s.state is not SessionState.ENDED]
+        budget = self.drain_seconds
+        log.warning("draining %d live session(s) (bound %.1f s)", len(sessions), budget)
+        tasks = {
+            asyncio.ensure_future(
+                s.end(
+                    "shutdown",
+                    code=ErrorCode.SERVER_SHUTTING_DOWN,
+                    message="the server is shutting down; the session has ended",
+                    save_policy=True,
+                    # leaves time to stop the worker and write the rows within the bound
+                    snapshot_timeout=0.75 * budget,
+                )
+            ): s
+            for s in sessions
+        }
+        pending: set[asyncio.Future[None]] = set()
+        if tasks:
+            _, pending = await asyncio.wait(tasks, timeout=budget)
+        ended_in = time.monotonic() - t0
+        rows = await self.flush()
+        report = {
+            "sessions": len(sessions),
+            "policies_saved": sum(s.saved_policy_id is not None for s in sessions),
+            "not_saved": {
+                s.public_id: s.snapshot_error or "not ended in time"
+                for s in sessions
+                if s.saved_policy_id is None
+            },
+            "not_ended": sorted(tasks[t].public_id for t in pending),
+            "rows_flushed": rows,
+            "end_seconds": round(ended_in, 3),
+            "seconds": round(time.monotonic() - t0, 3),
+        }
+        self.drain_report = report
+        log.warning("drain done: %s", report)
+        return report
+
+    async def shutdown(self) -> None:
+        """Drain (if not done yet), stop flushing, close the writer (flushing what is
+        pending; retried, so the acknowledged ticks are written), stop the pools."""
+        report = await self.drain()
         if self._flusher is not None:
             self._flusher.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._flusher
-        for attempt in range(3):
+        for attempt in range(5):
             try:
                 await self.run_db(self.writer.close)
                 break
@@ -287,7 +364,9 @@ class SessionRegistry:
         if self._row_writes:
             # The next start marks the sessions ended anyway (_end_stale_rows).
             log.error("%d session/episode row writes lost at shutdown", len(self._row_writes))
-        self._pool.shutdown(wait=True)
+        # A session still ending at the bound may hold a pool thread: do not wait for it.
+        stuck = bool(report["not_ended"])
+        self._pool.shutdown(wait=not stuck, cancel_futures=stuck)
         self._db_thread.shutdown(wait=True)
 
     # -- sessions ------------------------------------------------------------------------
@@ -342,6 +421,9 @@ class SessionRegistry:
             phase=self._free_slot(public_id) / PHASE_SLOTS,
         )
         live.policy_id = policy_id  # the saved policy it started from (lineage)
+        if self._closing:  # the drain began while this one was being built
+            await live.end("refused: the server is shutting down")
+            raise RuntimeError("the server is shutting down")
         self._sessions[public_id] = live
         return live
 
@@ -383,12 +465,13 @@ class SessionRegistry:
     def live(self) -> list[LiveSession]:
         return list(self._sessions.values())
 
-    async def end(self, public_id: str) -> None:
-        """End a session and drop it from memory (its rows stay)."""
+    async def end(self, public_id: str, reason: str = "ended", save_policy: bool = False) -> None:
+        """End a session and drop it from memory (its rows stay); ``save_policy`` saves
+        its learner first (see :meth:`LiveSession.end`)."""
         live = self._sessions.get(public_id)
         if live is None:
             return
-        await live.end()
+        await live.end(reason, save_policy=save_policy)
         await self.flush()
         self._sessions.pop(public_id, None)
         self._slots.pop(public_id, None)

@@ -65,27 +65,12 @@ async def save_policy(
     body: PolicySave, user: CurrentUser, db: SessionDep, registry: RegistryDep
 ) -> PolicyOut:
     """Snapshot the learner of a live session (taken between two updates)."""
-    row = owned_session(db, user, body.session_id)
+    owned_session(db, user, body.session_id)
     live = registry.get(body.session_id)
     if live is None or live.state is SessionState.ENDED:
         raise HTTPException(status.HTTP_409_CONFLICT, "the session is not live")
     data = await live.learner_snapshot()
-    learner = live.loop.learner
-    p = Policy(
-        name=body.name,
-        kind=learner.kind,
-        params=learner.config.model_dump(mode="json"),
-        snapshot=data,
-        points_seen=learner.n_seen_,
-        session_id=row.id,
-        parent_id=live.policy_id,
-        meta={
-            "platform": live.spec.platform,
-            "task": live.spec.task,
-            "tick": live.loop.frame,
-            "updates": live.loop.updates,
-        },
-    )
+    p = live.policy_row(data, name=body.name)
     await run_in_threadpool(_store, db, p)  # a write: keep it off the event loop
     return _out(p, db)
 
