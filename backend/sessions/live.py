@@ -373,6 +373,7 @@ class LiveSession:
             "late_actions": self.late_actions,
             "learner_updates": self.loop.updates,
             "error": self.error,
+            "learner_pid": getattr(self.loop.learner, "pid", None),  # its worker process
             "end_reason": self.end_reason,
             "saved_policy_id": self.saved_policy_id,
             "inline": self._inline,

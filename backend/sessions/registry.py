@@ -32,6 +32,7 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import functools
+import json
 import logging
 import os
 import sys
@@ -338,7 +339,7 @@ class SessionRegistry:
             "seconds": round(time.monotonic() - t0, 3),
         }
         self.drain_report = report
-        log.warning("drain done: %s", report)
+        log.warning("drain done: %s", json.dumps(report))  # one line, machine-readable
         return report
 
     async def shutdown(self) -> None:
