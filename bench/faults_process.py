@@ -10,13 +10,17 @@ bots do, :class:`backend.bots.Teacher`) and records every ``ack``. Afterwards
 ``found``
     a stored tick carries it (``frame_answered`` = the frame it answered, the same action);
 ``superseded``
-    a newer acknowledged action was taken in before the same tick (the server applies the
-    newest action of a tick, by design);
+    a newer acknowledged action was taken in before the tick that would have applied it
+    (the server applies the newest action at each tick, by design). An ack's ``tick`` is
+    the tick counter when the action arrived; one that arrives while tick t is being
+    stepped is applied at t + 1, so acks of ticks t and t + 1 compete;
 ``released``
-    acknowledged on a connection that was dropped, at or after the last frame that
-    connection received: the disconnect released control before that tick ran (by design);
+    acknowledged on a connection the client dropped or closed, at or after the last frame
+    that connection received: the disconnect released control before that tick ran (by
+    design: a client that leaves lets go);
 ``after_last_tick``
-    the session stopped (shutdown, failure) before the tick that would have applied it ran;
+    the session stopped (shutdown, failure, end) before the tick that would have applied
+    it ran (ack tick ≥ the last stored tick);
 ``stale``
     older than the hold limit (``RGAME_HOLD_MAX_AGE_TICKS``) when taken in;
 ``missing``
@@ -40,11 +44,12 @@ Cases:
     ``server_shutting_down`` and to the server's exit, the server's own drain report,
     policies saved per session (ROGER included), acked vs found.
 ``learner``
-    8 SOGP sessions; after a baseline window, a ninth session's learner fails (a ROGER
-    session whose worker process is killed with SIGKILL, and an update that the worker
-    rejects is exercised in the tests); reported: the failing session's error code and
-    message, whether its samples are stored, and the others' tick lateness p99 before and
-    after (the ratio is the "no lateness spike" figure).
+    8 sessions: 7 SOGP and one ROGER whose worker process is killed (SIGKILL, found by the
+    session's ``learner_pid`` status) after a warm-up (learner exceptions in the event
+    loop, the thread pool and the worker are exercised by ``tests/test_fault_process.py``);
+    reported: the victim's error code and message, its stored samples, and the others'
+    worst tick-lateness p99 over 3 s windows before and after (ratio: the "no lateness
+    spike" figure; on a loaded machine both are dominated by the load).
 
 With ``--json`` the last line is one JSON object with one entry per case.
 """
@@ -98,6 +103,7 @@ class Connection:
     last_frame: int = -1
     frames: int = 0
     aborted: bool = False
+    left: bool = False  # the client ended it (abort or close): control was released
     closed_by: str | None = None  # the fatal error code that ended it, if any
 
 
@@ -110,7 +116,7 @@ class AckRecord:
     conn: int
 
 
-@dataclass
+@dataclass(eq=False)  # identity: clients go in sets
 class FaultClient:
     """A guest with one session; :meth:`connect`, :meth:`play`, :meth:`abort`."""
 
@@ -148,28 +154,30 @@ class FaultClient:
 
     async def connect(self) -> Welcome:
         assert self.session_id is not None
-        self._ws = await websockets.connect(ws_url(self.base, f"/ws/sessions/{self.session_id}"))
+        ws = await websockets.connect(ws_url(self.base, f"/ws/sessions/{self.session_id}"))
         hello = {"type": "hello", "version": PROTOCOL_VERSION, "token": self.token}
-        await self._ws.send(json.dumps(hello))
-        welcome = parse_server_message(await self._ws.recv())
+        await ws.send(json.dumps(hello))
+        welcome = parse_server_message(await ws.recv())
         if not isinstance(welcome, Welcome):
             raise RuntimeError(f"join refused: {welcome!r}")
         cfg = BotConfig(controller=self.controller)
         rng = np.random.default_rng([self.seed, len(self.conns)])
         self._teacher = Teacher(cfg, welcome, rng)
         self.conns.append(Connection(len(self.conns)))
+        self._ws = ws  # only now: a player loop may pick it up at once
         return welcome
 
     def abort(self) -> None:
         """Drop the TCP connection without a websocket close (a killed client)."""
         if self._ws is not None:
-            self.conns[-1].aborted = True
+            self.conns[-1].aborted = self.conns[-1].left = True
             self._ws.transport.abort()
             self._ws = None
 
     async def close(self) -> None:
         if self._ws is not None:
             ws, self._ws = self._ws, None
+            self.conns[-1].left = True
             with contextlib.suppress(Exception):
                 await ws.close()
 
@@ -271,20 +279,32 @@ def audit(database_url: str, client: FaultClient, hold_max_age: int = HOLD_MAX_A
     out = dict.fromkeys(
         ("found", "superseded", "released", "after_last_tick", "stale", "missing"), 0
     )
+    missing: list[dict] = []
     for a in client.acks:
         cands = stored.get(a.frame, ())
         if any(np.allclose(c, a.action, atol=1e-5) for c in cands):
             out["found"] += 1
-        elif newest_at_tick[a.tick] > a.frame:
+        elif max(newest_at_tick[a.tick], newest_at_tick.get(a.tick + 1, -1)) > a.frame:
             out["superseded"] += 1
-        elif a.tick > last_tick:
+        elif a.tick >= last_tick:
             out["after_last_tick"] += 1
-        elif client.conns[a.conn].aborted and a.tick >= client.conns[a.conn].last_frame:
+        elif client.conns[a.conn].left and a.tick >= client.conns[a.conn].last_frame - 1:
             out["released"] += 1
         elif a.tick - a.frame > hold_max_age:
             out["stale"] += 1
         else:
             out["missing"] += 1
+            if len(missing) < 5:
+                c = client.conns[a.conn]
+                missing.append(
+                    {
+                        "seq": a.seq,
+                        "tick": a.tick,
+                        "frame": a.frame,
+                        "conn": a.conn,
+                        "conn_last_frame": c.last_frame,
+                    }
+                )
     frames_uncovered = sum(1 for f in set(client.frame_ids) if f > 0 and f - 1 > last_tick)
     return {
         "session": client.session_id,
@@ -296,6 +316,7 @@ def audit(database_url: str, client: FaultClient, hold_max_age: int = HOLD_MAX_A
         "duplicates": duplicates,
         "frames_uncovered": frames_uncovered,
         "connections": len(client.conns),
+        "missing_examples": missing,
         "policies": [
             {"id": p.id, "kind": p.kind, "points_seen": p.points_seen, **(p.meta or {})}
             for p in policies
@@ -382,6 +403,7 @@ async def _kill_case(server: LocalServer, url: str, args: argparse.Namespace) ->
     stop = time.monotonic() + args.seconds
     kills = reconnects = abandoned = 0
     abandoned_clients: list[FaultClient] = []
+    abandoned_at: dict[FaultClient, float] = {}
 
     async def player(c: FaultClient) -> None:
         while time.monotonic() < stop and c in active:
@@ -407,6 +429,7 @@ async def _kill_case(server: LocalServer, url: str, args: argparse.Namespace) ->
             else:  # gone for good: its session must pause, then end (idle)
                 active.discard(c)
                 abandoned_clients.append(c)
+                abandoned_at[c] = time.monotonic()
                 abandoned += 1
 
     active = set(clients)
@@ -414,10 +437,12 @@ async def _kill_case(server: LocalServer, url: str, args: argparse.Namespace) ->
     for c in clients:
         await c.close()
     # The abandoned sessions pause after the grace period and end after the idle period.
-    ended_after = [
-        await wait_state(server.base, c, "ended", args.grace + args.idle + 10)
-        for c in abandoned_clients
-    ]
+    # Seconds from the drop to the end as first seen here (an upper bound when the end
+    # came before this check began).
+    ended_after = []
+    for c in abandoned_clients:
+        waited = await wait_state(server.base, c, "ended", args.grace + args.idle + 10)
+        ended_after.append(None if waited is None else round(time.monotonic() - abandoned_at[c], 2))
     for c in clients:
         if c not in abandoned_clients:
             await rest(f"{server.base}/api/sessions/{c.session_id}/end", "POST", {}, c.token)
@@ -431,8 +456,8 @@ async def _kill_case(server: LocalServer, url: str, args: argparse.Namespace) ->
         "reconnects": reconnects,
         "abandoned": abandoned,
         "abandoned_ended_after_s": ended_after,
-        "abandoned_policies": [
-            len(a["policies"])
+        "abandoned_saved_by": [
+            [p.get("saved_by") for p in a["policies"]]
             for a, c in zip(audits, clients, strict=True)
             if c in abandoned_clients
         ],

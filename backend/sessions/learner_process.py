@@ -175,6 +175,7 @@ class ProcessLearner:
             except (EOFError, OSError, BrokenPipeError) as exc:
                 raise self._gone(exc) from exc
         failed = errors > self.update_errors
+        self.n_seen_ -= errors - self.update_errors  # counted when sent; they did not take
         self.update_errors, self.last_update_error = errors, last_error
         if status != "ok":
             raise LearnerProcessError(value)

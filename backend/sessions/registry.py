@@ -297,6 +297,7 @@ class SessionRegistry:
         docstring: Drain). Idempotent: a second call waits for the first. Returns
         :attr:`drain_report`: ``sessions``, ``policies_saved``, ``not_saved`` (public id →
         why), ``not_ended`` (ids still ending at the bound), ``rows_flushed``, ``seconds``."""
+        self._closing = True  # at once, not when the drain task first runs
         if self._drain is None:
             self._drain = asyncio.ensure_future(self._run_drain())
         return await asyncio.shield(self._drain)
