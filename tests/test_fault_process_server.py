@@ -29,7 +29,6 @@ SERVER_LIFETIME_S = 120  # the server stops by itself even if the test is killed
 
 
 def _no_loss(a: dict) -> None:
-    print("AUDIT", a)
     assert a["acked"] > 0 and a["missing"] == 0, a
     assert a["gaps"] == 0 and a["duplicates"] == 0 and a["frames_uncovered"] == 0, a
     assert a["found"] >= 0.8 * a["acked"], a
