@@ -14,8 +14,9 @@ uvicorn's signal handlers: the first signal starts :meth:`SessionRegistry.drain`
 uvicorn still serves (sessions end, learners are saved as policies, clients get a
 ``server_shutting_down`` error, new sessions and joins are refused), and when it is done
 — within ``shutdown_drain_seconds`` — the signal is handed to uvicorn, which stops as
-usual; its lifespan shutdown then closes the writer. A second signal during the drain is
-handed on at once (uvicorn's own "press Ctrl-C again" force quit).
+usual; its lifespan shutdown then closes the writer. A second SIGINT during the drain is
+handed on at once (uvicorn's own "press Ctrl-C again" force quit); a repeated SIGTERM is
+ignored (``timeout`` sends it to the process, then to its whole group).
 """
 
 from __future__ import annotations
@@ -126,8 +127,11 @@ class DrainOnSignal:
         self._prev.clear()
 
     def _handle(self, sig: int, frame: FrameType | None) -> None:
-        if self.signalled:  # a second signal: stop now
-            self._forward(sig, frame)
+        if self.signalled:
+            # Ctrl-C again: stop now. A repeated SIGTERM is not a second request: `timeout`
+            # and other supervisors signal the process and then its whole group.
+            if sig == signal.SIGINT:
+                self._forward(sig, frame)
             return
         self.signalled = True
         log.warning("signal %s: draining before shutdown", signal.Signals(sig).name)
