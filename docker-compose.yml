@@ -1,5 +1,35 @@
 # Real deployment: PostgreSQL plus the RGame app. (No Docker engine on the dev machines; the
-# test suite runs the same code against SQLite and a loopback PostgreSQL instead.)
+# test suite runs the same code against SQLite and a loopback PostgreSQL instead, and
+# tests/test_scaleout.py runs the "scale" profile's nginx config in front of two replicas.)
+#
+#   docker compose up                   one app process on :8000
+#   docker compose --profile scale up   + replicas app2, app3 and nginx on :8080, which
+#                                       routes each session to its replica (docs/scaling.md)
+#
+# Every app process is a replica with its own RGAME_REPLICA_ID (session ids start with it;
+# deploy/nginx.conf routes by it). To add one: copy app3 with a new id and service name and
+# add it to COMPOSE_REPLICAS in bench/nginx_proxy.py, then
+# `python -m bench.nginx_proxy > deploy/nginx-replicas.conf`.
+
+x-app: &app
+  build: .
+  environment: &app-env
+    DATABASE_URL: postgresql+psycopg://rgame:${POSTGRES_PASSWORD:-rgame}@db:5432/rgame
+    SECRET_KEY: ${SECRET_KEY:?set SECRET_KEY}
+    HOST: 0.0.0.0
+    PORT: "8000"
+  # Migrate, make sure the samples partitions of the coming months exist, serve.
+  command: >-
+    sh -c "alembic upgrade head && python -m backend.storage.partitions --months-ahead 3
+    && python -m backend"
+  healthcheck:
+    test: ["CMD", "python", "-c",
+           "import urllib.request as u; u.urlopen('http://127.0.0.1:8000/api/health', timeout=3)"]
+    interval: 5s
+    timeout: 4s
+    retries: 30
+  restart: unless-stopped
+
 services:
   db:
     image: postgres:16
@@ -17,17 +47,57 @@ services:
     restart: unless-stopped
 
   app:
-    build: .
+    <<: *app
     depends_on:
       db:
         condition: service_healthy
     environment:
-      DATABASE_URL: postgresql+psycopg://rgame:${POSTGRES_PASSWORD:-rgame}@db:5432/rgame
-      SECRET_KEY: ${SECRET_KEY:?set SECRET_KEY}
-      HOST: 0.0.0.0
-      PORT: "8000"
+      <<: *app-env
+      RGAME_REPLICA_ID: r1
     ports:
       - "8000:8000"
+
+  # -- profile "scale": more replicas behind nginx -------------------------------------
+  # They start once app has migrated the database (no two migrations at once).
+  app2:
+    <<: *app
+    profiles: [scale]
+    depends_on:
+      app:
+        condition: service_healthy
+    environment:
+      <<: *app-env
+      RGAME_REPLICA_ID: r2
+
+  app3:
+    <<: *app
+    profiles: [scale]
+    depends_on:
+      app:
+        condition: service_healthy
+    environment:
+      <<: *app-env
+      RGAME_REPLICA_ID: r3
+
+  proxy:
+    image: nginx:1.27
+    profiles: [scale]
+    # deploy/nginx.conf unchanged; its two includes are the compose ones (same directory).
+    command: ["nginx", "-p", "/etc/nginx/", "-c", "/etc/nginx/rgame/nginx.conf",
+              "-g", "daemon off;"]
+    volumes:
+      - ./deploy/nginx.conf:/etc/nginx/rgame/nginx.conf:ro
+      - ./deploy/nginx-replicas.conf:/etc/nginx/rgame/nginx-replicas.conf:ro
+      - ./deploy/nginx-listen.conf:/etc/nginx/rgame/nginx-listen.conf:ro
+    depends_on:
+      app:
+        condition: service_healthy
+      app2:
+        condition: service_healthy
+      app3:
+        condition: service_healthy
+    ports:
+      - "8080:8080"
     restart: unless-stopped
 
 volumes:

@@ -178,6 +178,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             process_kinds=cfg.learner_process_kinds,
             idle_end_seconds=cfg.idle_end_seconds,
             drain_seconds=cfg.shutdown_drain_seconds,
+            replica_id=cfg.replica_id,
         )
         app.state.settings = cfg
         app.state.engine = engine
@@ -208,7 +209,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         registry: SessionRegistry | None = getattr(app.state, "registry", None)
         storage = None if registry is None else registry.storage_status()
         ok = storage is None or storage["ok"]
-        return {"status": "ok" if ok else "degraded", "version": __version__, "storage": storage}
+        return {
+            "status": "ok" if ok else "degraded",
+            "version": __version__,
+            "storage": storage,
+            # which process answered (several replicas behind a proxy: docs/scaling.md)
+            "replica": app.state.settings.replica_id if hasattr(app.state, "settings") else "",
+        }
 
     @app.exception_handler(SQLAlchemyError)
     async def database_error(request: Request, exc: SQLAlchemyError) -> JSONResponse:

@@ -117,6 +117,11 @@ class Settings(BaseSettings):
     login_trust_seconds
         How long an address that logged in to an account stays exempt from that account's
         failed-login limit.
+    replica_id
+        This process's name among several app replicas sharing one database (``""``: the
+        only one). Session ids then start with ``<replica_id>-``, which the proxy routes
+        by (``deploy/nginx.conf``), and at start-up only this replica's stale sessions are
+        ended. Lower-case letters and digits, at most 8; distinct per replica.
     """
 
     model_config = SettingsConfigDict(
@@ -173,6 +178,8 @@ class Settings(BaseSettings):
             if origin != "*" and normalize_origin(origin) is None:
                 raise ValueError(f"not an origin (scheme://host[:port]): {origin!r}")
         return v
+
+    replica_id: str = Field(default="", pattern=r"^[a-z0-9]{0,8}$")
 
     @field_validator("database_url")
     @classmethod

@@ -50,7 +50,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from backend.protocol import ErrorCode
 from backend.sessions.factory import SessionSpec, build_loop
 from backend.sessions.live import LiveSession
-from backend.storage.models import PlaySession, SessionState
+from backend.storage.models import PlaySession, SessionState, new_public_id
 from backend.storage.writer import SampleWriter, is_transient
 
 log = logging.getLogger(__name__)
@@ -97,6 +97,10 @@ class SessionRegistry:
         while a session's tick is due on the event loop; 1 ms bounds that wait.
     drain_seconds
         Bound on ending the sessions (and saving their learners) in :meth:`drain`.
+    replica_id
+        This process among replicas sharing the database (``""``: the only one): new
+        session ids start with ``<replica_id>-`` and :meth:`start` ends only the stale rows
+        of this replica, not the live sessions of the others.
     """
 
     def __init__(
@@ -113,6 +117,7 @@ class SessionRegistry:
         switch_interval: float | None = 0.001,
         drain_seconds: float = 8.0,
         idle_check_seconds: float | None = None,
+        replica_id: str = "",
     ) -> None:
         self.engine = engine
         self.writer = writer
@@ -127,6 +132,7 @@ class SessionRegistry:
         if idle_check_seconds is None:
             idle_check_seconds = min(5.0, max(1.0, idle_end_seconds / 4))
         self._idle_every = max(1, round(idle_check_seconds / flush_poll))
+        self.replica_id = replica_id
         n = workers or max(4, (os.cpu_count() or 2) + 2)
         self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="rgame-learner")
         self._db_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rgame-db")
@@ -162,12 +168,11 @@ class SessionRegistry:
         self._flusher = asyncio.create_task(self._flush_loop(), name="rgame-writer-flush")
 
     def _end_stale_rows(self) -> None:
+        stale = update(PlaySession).where(PlaySession.state != SessionState.ENDED)
+        if self.replica_id:
+            stale = stale.where(PlaySession.public_id.startswith(f"{self.replica_id}-"))
         with Session(self.engine) as db, db.begin():
-            db.execute(
-                update(PlaySession)
-                .where(PlaySession.state != SessionState.ENDED)
-                .values(state=SessionState.ENDED, ended_at=datetime.now(UTC))
-            )
+            db.execute(stale.values(state=SessionState.ENDED, ended_at=datetime.now(UTC)))
 
     async def _flush_loop(self) -> None:
         polls = 0
@@ -443,6 +448,7 @@ class SessionRegistry:
     def _insert_row(self, spec: SessionSpec, user_id: int | None) -> tuple[int, str]:
         with self.db() as db, db.begin():
             row = PlaySession(
+                public_id=new_public_id(self.replica_id),
                 user_id=user_id,
                 platform=spec.platform,
                 task=spec.task,

@@ -104,8 +104,12 @@ def utcnow() -> datetime:
     return datetime.now(UTC)
 
 
-def new_public_id() -> str:
-    return uuid.uuid4().hex
+def new_public_id(replica_id: str = "") -> str:
+    """A random session id (32 characters); with ``replica_id`` it is
+    ``<replica_id>-<hex>``, so a proxy can route the session's requests to its replica."""
+    if not replica_id:
+        return uuid.uuid4().hex
+    return f"{replica_id}-{uuid.uuid4().hex[: 31 - len(replica_id)]}"
 
 
 class UserKind(StrEnum):

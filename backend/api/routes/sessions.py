@@ -7,7 +7,7 @@ import secrets
 from datetime import datetime
 from typing import Any
 
-from fastapi import APIRouter, HTTPException, status
+from fastapi import APIRouter, HTTPException, Response, status
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from sqlalchemy import select
 
@@ -27,6 +27,11 @@ from backend.storage.lag import session_lag
 from backend.storage.models import PlaySession, SessionState
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
+
+# Set at creation when the app runs as one of several replicas: a proxy sends the requests
+# that name no session (e.g. POST /api/policies, whose session is in the body) to the
+# replica of the client's newest session (deploy/nginx.conf).
+REPLICA_COOKIE = "rgame_replica"
 
 
 class SessionCreate(BaseModel):
@@ -95,6 +100,7 @@ def session_out(row: PlaySession, registry: SessionRegistry) -> SessionOut:
 @router.post("", status_code=status.HTTP_201_CREATED)
 async def create_session(
     body: SessionCreate,
+    response: Response,
     user: CurrentUser,
     db: SessionDep,
     registry: RegistryDep,
@@ -133,6 +139,10 @@ async def create_session(
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(exc)) from None
     row = db.get(PlaySession, live.db_id)
     assert row is not None
+    if settings.replica_id:
+        response.set_cookie(
+            REPLICA_COOKIE, settings.replica_id, max_age=86_400, httponly=True, samesite="lax"
+        )
     return session_out(row, registry)
 
 
