@@ -39,6 +39,7 @@ run: install frontend
 test: install frontend
 	$(PY) -m ruff check backend bench tests
 	scripts/ensure_postgres.sh
+	scripts/ensure_proxy.sh
 	scripts/ensure_chromium.sh
 	cd $(FRONTEND) && npm test
 	$(PY) -m pytest -q || [ $$? -eq 5 ]

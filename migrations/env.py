@@ -10,7 +10,8 @@ from alembic import context
 from sqlalchemy import Connection, Engine
 
 from backend.core.db import make_engine
-from backend.storage.models import Base
+from backend.storage.models import Base, created_on
+from backend.storage.partitions import is_partition
 
 config = context.config
 # Logging comes from alembic.ini on the command line only: a caller that hands over its own
@@ -31,10 +32,26 @@ def _url() -> str:
     return config.get_main_option("sqlalchemy.url") or get_settings().database_url
 
 
+def _include_name(name: str | None, type_: str, parent_names: object) -> bool:
+    # The partitions of samples (PostgreSQL) are storage, not tables of the models.
+    return not (type_ == "table" and name is not None and is_partition(name))
+
+
+def _include_object(
+    obj: object, name: str | None, type_: str, reflected: bool, compare_to: object
+) -> bool:
+    # A constraint the models create on some databases only (ddl_if) is compared there only.
+    if reflected or type_ not in ("unique_constraint", "index"):
+        return True
+    return created_on(obj, context.get_context().dialect)
+
+
 def _configure(connection: Connection) -> None:
     context.configure(
         connection=connection,
         target_metadata=target_metadata,
+        include_name=_include_name,
+        include_object=_include_object,
         # SQLite cannot ALTER most things; batch mode recreates the table instead.
         render_as_batch=True,
         compare_type=True,

@@ -228,6 +228,37 @@ class Episode(Base):
     session: Mapped[PlaySession] = relationship(back_populates="episodes")
 
 
+def _not_postgresql(ddl: Any, target: Any, bind: Any, **kw: Any) -> bool:
+    return kw["dialect"].name != "postgresql"
+
+
+# The key rows of the per-tick log are unique by. On PostgreSQL ``samples`` is partitioned
+# by ``wall_time`` (migration 7b1f0c2d9e3a, backend/storage/partitions.py), and a unique
+# constraint of a partitioned table must contain the partition key; ``wall_time`` is
+# fixed when a tick is buffered, so a retried row carries the same one and the writer's
+# ``ON CONFLICT … DO NOTHING`` still stores each tick once.
+SAMPLE_KEY: tuple[str, ...] = ("session_id", "tick")
+SAMPLE_KEY_POSTGRESQL: tuple[str, ...] = ("session_id", "tick", "wall_time")
+
+
+def sample_key(dialect_name: str) -> tuple[str, ...]:
+    """The columns of the ``samples`` unique constraint on this database."""
+    return SAMPLE_KEY_POSTGRESQL if dialect_name == "postgresql" else SAMPLE_KEY
+
+
+def created_on(item: Any, dialect: Dialect) -> bool:
+    """Whether the models create ``item`` (a constraint or index) on ``dialect``: its
+    ``ddl_if`` condition, as ``CREATE TABLE`` and the migrations' model comparison see it."""
+    cond = getattr(item, "_ddl_if", None)
+    if cond is None:
+        return True
+    if isinstance(cond.dialect, str) and cond.dialect != dialect.name:
+        return False
+    if cond.callable_ is None:
+        return True
+    return bool(cond.callable_(None, item, None, state=cond.state, dialect=dialect))
+
+
 class SampleRecord(Base):
     """One tick of the Dogged Learning loop (SPEC §7). Unique per (session, tick).
 
@@ -235,11 +266,16 @@ class SampleRecord(Base):
     was no demonstration); ``tick - frame_answered`` is the reaction lag. ``wall_time`` is
     Unix seconds. ``sim_state`` is the platform snapshot before the step, present every
     n-th tick (replay restores the nearest one and re-applies the logged actions).
+
+    On PostgreSQL the table is range-partitioned by ``wall_time`` (a partition per UTC
+    month and a default one), its primary key is ``(id, wall_time)`` and its unique key
+    :data:`SAMPLE_KEY_POSTGRESQL`; elsewhere a plain table unique by :data:`SAMPLE_KEY`.
     """
 
     __tablename__ = "samples"
     __table_args__ = (
-        UniqueConstraint("session_id", "tick"),
+        UniqueConstraint(*SAMPLE_KEY).ddl_if(callable_=_not_postgresql),
+        UniqueConstraint(*SAMPLE_KEY_POSTGRESQL).ddl_if(dialect="postgresql"),
         Index("ix_samples_episode_id", "episode_id"),
     )
 

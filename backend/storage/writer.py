@@ -13,7 +13,9 @@ SQLAlchemy Core executemany (``method="core"``, also the benchmarks' baseline).
 Durability: a row is *acknowledged* when the flush that carried it returns. A flush that
 fails puts its rows back at the head of the buffer, in order, and re-raises, so nothing is
 dropped and the next flush retries them. Retries are idempotent: rows are inserted with
-``ON CONFLICT (session_id, tick) DO NOTHING`` (SQLite and PostgreSQL), so a batch whose
+``ON CONFLICT (session_id, tick) DO NOTHING`` (SQLite; on PostgreSQL, whose ``samples``
+is partitioned by ``wall_time``, ``(session_id, tick, wall_time)``: a buffered row keeps
+its ``wall_time``, so a retry carries the same one), so a batch whose
 commit reached the database before the error was reported is not written twice — each tick
 is stored exactly once. A process killed outright loses what is buffered: at most
 ``batch_size`` rows, or ``flush_interval`` seconds of them, plus the flush in flight.
@@ -42,7 +44,7 @@ from sqlalchemy import Connection, Engine, Insert, insert
 from sqlalchemy import exc as sa_exc
 from sqlalchemy.dialects import postgresql, sqlite
 
-from backend.storage.models import VECTOR_DTYPE, SampleRecord
+from backend.storage.models import VECTOR_DTYPE, SampleRecord, sample_key
 
 
 class LoggedTick(Protocol):
@@ -312,7 +314,7 @@ class SampleWriter:
         self.method = self._pick(method)
         self._stmt = self._insert()
         cols = ", ".join(COLUMNS)
-        conflict = "ON CONFLICT (session_id, tick) DO NOTHING"
+        conflict = f"ON CONFLICT ({', '.join(sample_key(engine.dialect.name))}) DO NOTHING"
         marks = ", ".join("?" * len(COLUMNS))
         self._sqlite_sql = f"INSERT INTO samples ({cols}) VALUES ({marks}) {conflict}"
         table = SampleRecord.__table__
@@ -346,11 +348,11 @@ class SampleWriter:
         name = self.engine.dialect.name
         if name == "postgresql":
             return postgresql.insert(table).on_conflict_do_nothing(
-                index_elements=["session_id", "tick"]
+                index_elements=list(sample_key(name))
             )
         if name == "sqlite":
             return sqlite.insert(table).on_conflict_do_nothing(
-                index_elements=["session_id", "tick"]
+                index_elements=list(sample_key(name))
             )
         return insert(table)
 
