@@ -11,13 +11,15 @@ over the replicas and how many session requests nginx sent elsewhere than the se
 replica (its access log: ``misrouted``, must be 0). Last, the stored per-tick log: the
 bots' rows are copied (ticks shifted) up to ``--grow-to`` rows, then bytes per row on disk
 (``pg_total_relation_size`` of every partition — heap, TOAST, indexes — over the row
-count, after VACUUM) and heap bytes per row (``avg(pg_column_size)``).
+count, after VACUUM), heap bytes per row (``avg(pg_column_size)``) and the Parquet export's
+bytes per row (``GET /api/sessions/{id}/samples.parquet`` of the proxied sessions, through
+the proxy: what an archived month would take).
 
 The bots, the replicas, nginx and PostgreSQL share the machine, so the proxied run has the
 same cores as the direct one: the ratio is the proxy's overhead, not a speed-up.
 With ``--json`` the last line is one object: ``{"sessions", "seconds", "direct",
 "proxied", "ratio_fps", "ratio_lag_p50", "per_replica", "misrouted", "played_rows", "rows",
-"bytes_per_row", "heap_bytes_per_row", "load"}``.
+"bytes_per_row", "heap_bytes_per_row", "parquet_bytes_per_row", "load"}``.
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ import re
 import sys
 import tempfile
 import time
+import urllib.request
 from pathlib import Path
 from typing import Any
 
@@ -73,7 +76,19 @@ def _run(url: str, cfg: BotConfig, n: int) -> dict[str, Any]:
         "frames_per_s": round(s.ticks / cfg.seconds, 1),
         "wall_s": round(wall, 1),
         "session_ids": [r.session_id for r in s.results],
+        "tokens": [r.token for r in s.results],
     }
+
+
+def _parquet_bytes(base: str, sids: list[str], tokens: list[str]) -> int:
+    """Bytes of the sessions' Parquet exports (GET /api/sessions/{id}/samples.parquet)."""
+    total = 0
+    for sid, tok in zip(sids, tokens, strict=True):
+        req = urllib.request.Request(f"{base}/api/sessions/{sid}/samples.parquet")
+        req.add_header("Authorization", f"Bearer {tok}")
+        with urllib.request.urlopen(req, timeout=60) as r:
+            total += len(r.read())
+    return total
 
 
 def _misrouted(access_log: str, addr: dict[str, str], sids: list[str]) -> int:
@@ -127,6 +142,22 @@ def _storage(url: str, grow_to: int) -> dict[str, Any]:
     }
 
 
+def _per_row(url: str, sids: list[str], nbytes: int) -> float | None:
+    eng = create_engine(url)
+    try:
+        with eng.connect() as c:
+            n = c.execute(
+                text(
+                    "SELECT count(*) FROM samples s JOIN sessions p ON p.id = s.session_id "
+                    "WHERE p.public_id = ANY(:ids) AND s.tick < :lim"
+                ),
+                {"ids": sids, "lim": 10**9},
+            ).scalar_one()
+    finally:
+        eng.dispose()
+    return round(nbytes / n, 1) if n else None
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(prog="python -m bench.scaleout", description=__doc__)
     ap.add_argument("--sessions", type=int, default=8)
@@ -146,7 +177,8 @@ def main() -> None:
         url = _migrate(pg.create_database("rgame_scaleout"))
         with local_server(url, tmp / "direct.log", env={**env, "RGAME_REPLICA_ID": "r1"}) as one:
             direct = _run(url, BotConfig(url=one.base, **bots), args.sessions)
-        print(f"direct   {json.dumps({k: v for k, v in direct.items() if k != 'session_ids'})}")
+        shown = {k: v for k, v in direct.items() if k not in ("session_ids", "tokens")}
+        print(f"direct   {json.dumps(shown)}")
         with (
             local_server(url, tmp / "r1.log", env={**env, "RGAME_REPLICA_ID": "r1"}) as r1,
             local_server(url, tmp / "r2.log", env={**env, "RGAME_REPLICA_ID": "r2"}) as r2,
@@ -154,12 +186,18 @@ def main() -> None:
             addr = {"r1": r1.base.removeprefix("http://"), "r2": r2.base.removeprefix("http://")}
             with nginx_proxy(list(addr.items()), tmp / "nginx") as proxy:
                 proxied = _run(url, BotConfig(url=proxy.base, **bots), args.sessions)
+                # through the proxy too: the export is routed to the session's replica
+                parquet = _parquet_bytes(proxy.base, proxied["session_ids"], proxied["tokens"])
             log = proxy.log.read_text()
-        print(f"proxied  {json.dumps({k: v for k, v in proxied.items() if k != 'session_ids'})}")
+        shown = {k: v for k, v in proxied.items() if k not in ("session_ids", "tokens")}
+        print(f"proxied  {json.dumps(shown)}")
         sids = proxied.pop("session_ids")
+        for run in (direct, proxied):
+            run.pop("tokens")
         direct.pop("session_ids")
         per_replica = {r: sum(1 for s in sids if s and s.startswith(f"{r}-")) for r in addr}
         store = _storage(url, args.grow_to)
+        store["parquet_bytes_per_row"] = _per_row(url, sids, parquet)
     out = {
         "sessions": args.sessions,
         "seconds": args.seconds,
@@ -182,7 +220,8 @@ def main() -> None:
         f"sessions per replica {per_replica}; misrouted {out['misrouted']}; "
         f"{store['played_rows']} rows played, {store['rows']} rows: "
         f"{store['bytes_per_row']} B/row on disk, "
-        f"{store['heap_bytes_per_row']} B/row heap; load {out['load']}"
+        f"{store['heap_bytes_per_row']} B/row heap, {store['parquet_bytes_per_row']} B/row "
+        f"as Parquet; load {out['load']}"
     )
     if args.json:
         print(json.dumps(out))
