@@ -87,20 +87,27 @@ def test_sessions_reach_their_replica_through_nginx(pg_server, tmp_path: Path):
         proxy = all_servers.enter_context(
             nginx_proxy(list(addr.items()), tmp_path / "nginx", lifetime_s=LIFETIME_S)
         )
+        for server in servers.values():  # warm up: the first session imports the learners
+            _, login, _ = _call(server.base, "/api/auth/guest", "POST", {})
+            _, first, _ = _call(
+                server.base, "/api/sessions", "POST", {"platform": "virtual"}, login["access_token"]
+            )
+            _call(
+                server.base, f"/api/sessions/{first['id']}/end", "POST", {}, login["access_token"]
+            )
         # Requests that name no session are balanced over both replicas.
         answered = {_call(proxy.base, "/api/health")[1]["replica"] for _ in range(6)}
         assert answered == {"r1", "r2"}
 
         cfg = BotConfig(
-            url=proxy.base, controller="identity", seconds=4.0, learner="sogp", record=True
+            url=proxy.base, controller="identity", seconds=5.0, learner="sogp", record=True
         )
         summary = asyncio.run(run_bots(cfg, N_BOTS))
         assert summary.sessions == N_BOTS and summary.errors == 0, summary.error_codes
         sids = [r.session_id for r in summary.results]
         # No error means every bot's hello got a welcome: its session's replica answered
-        # (another replica refuses with session_ended). Frames: under heavy machine load a
-        # bot may spend its seconds on login and creation, so only the total is checked.
-        assert summary.ticks > 0
+        # (another replica refuses with session_ended).
+        assert all(r.ticks > 0 for r in summary.results), [r.ticks for r in summary.results]
         assert {s.split("-")[0] for s in sids} == {"r1", "r2"}  # both replicas got sessions
 
         # The cookie set at creation routes a request that names no session in its URL
@@ -161,9 +168,9 @@ def test_sessions_reach_their_replica_through_nginx(pg_server, tmp_path: Path):
                 ).all()
                 # exactly once: contiguous from 0, and every frame the bot was sent is stored
                 seen = summary.results[sids.index(sid)].perceptions
-                assert ticks == list(range(len(ticks))) and max(seen, default=0) <= len(ticks)
+                assert ticks == list(range(len(ticks))) and max(seen) <= len(ticks)
             n = db.scalar(select(func.count()).select_from(PlaySession))
-            assert n == N_BOTS + 1
+            assert n == N_BOTS + 3  # + the warm-up and cookie sessions
     finally:
         engine.dispose()
 
