@@ -25,7 +25,7 @@ from backend.storage.writer import SampleWriter, sample_row
 
 __all__ = ["pg_server"]  # fixture
 
-INITIAL = "e52f7f828de7"  # the revision before partitioning
+INITIAL = "5ec0a7c1d2b4"  # the revision before partitioning
 
 
 def _epoch(year: int, month: int, day: int = 1, hour: int = 0) -> float:

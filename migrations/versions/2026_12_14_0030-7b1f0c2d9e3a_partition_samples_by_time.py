@@ -16,7 +16,7 @@ Downgrade: back to one plain table (rows copied; should two rows share a
 ``(session_id, tick)`` with different ``wall_time``, the first is kept).
 
 Revision ID: 7b1f0c2d9e3a
-Revises: e52f7f828de7
+Revises: 5ec0a7c1d2b4
 Create Date: 2026-12-14 00:30:00+00:00
 """
 
@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from alembic import op
 
 revision: str = "7b1f0c2d9e3a"
-down_revision: str | Sequence[str] | None = "e52f7f828de7"
+down_revision: str | Sequence[str] | None = "5ec0a7c1d2b4"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
