@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from collections.abc import Sequence
 from enum import StrEnum
 from typing import Annotated, Any, Literal, Protocol
@@ -256,16 +257,48 @@ SERVER_TYPES = frozenset(
 
 
 # -- parsing and checks -------------------------------------------------------------------
+def _non_finite(token: str) -> float:
+    # JSON parsers accept NaN / Infinity / -Infinity tokens anywhere; the protocol does not.
+    raise ProtocolError(ErrorCode.INVALID_NUMBER, f"numbers must be finite, got {token}")
+
+
+def _finite_float(text: str) -> float:
+    x = float(text)
+    if not math.isfinite(x):  # 1e999 overflows to inf
+        raise ProtocolError(ErrorCode.INVALID_NUMBER, f"numbers must be finite, got {text[:32]}")
+    return x
+
+
+def _has_surrogate(value: Any, depth: int = 0) -> bool:
+    """Whether a parsed JSON value holds a lone surrogate in any string (keys included)."""
+    if isinstance(value, str):
+        return not value.isascii() and any("\ud800" <= c <= "\udfff" for c in value)
+    if depth > 64:  # deeper than any message; the model refuses it as malformed anyway
+        return False
+    if isinstance(value, dict):
+        return any(_has_surrogate(k) or _has_surrogate(v, depth + 1) for k, v in value.items())
+    if isinstance(value, list):
+        return any(_has_surrogate(v, depth + 1) for v in value)
+    return False
+
+
 def _validate(
     adapter: TypeAdapter[Any], types: frozenset[str], raw: str | bytes, max_bytes: int
 ) -> Any:
-    size = len(raw.encode() if isinstance(raw, str) else raw)
+    # surrogatepass: a str that came from an in-process caller may hold lone surrogates
+    # (a real websocket frame cannot); they are counted here and refused by the parser.
+    size = len(raw.encode("utf-8", "surrogatepass") if isinstance(raw, str) else raw)
     if size > max_bytes:
         raise ProtocolError(ErrorCode.TOO_LARGE, f"message of {size} bytes exceeds {max_bytes}")
     try:
-        data = json.loads(raw)
+        data = json.loads(raw, parse_constant=_non_finite, parse_float=_finite_float)
+    except ProtocolError:
+        raise
     except (ValueError, RecursionError) as exc:
         raise ProtocolError(ErrorCode.MALFORMED, f"not valid JSON: {exc}") from None
+    if _has_surrogate(data):
+        # "\ud800" escapes decode to lone surrogates, which no database or encoder takes.
+        raise ProtocolError(ErrorCode.MALFORMED, "strings must be valid Unicode (lone surrogate)")
     if not isinstance(data, dict):
         raise ProtocolError(ErrorCode.MALFORMED, "a message must be a JSON object")
     kind = data.get("type")
