@@ -16,6 +16,7 @@ from pydantic import BaseModel, Field
 from backend.api import accounts
 from backend.api.deps import ClientAddress, CurrentUser, SessionDep, SettingsDep
 from backend.api.rate_limits import AuthRateLimits, Refusal
+from backend.api.errors import unprocessable
 from backend.api.routes.users import UserOut
 from backend.storage.models import UserKind
 
@@ -66,7 +67,7 @@ def register(
     body: Credentials, request: Request, ip: ClientAddress, db: SessionDep, settings: SettingsDep
 ) -> TokenOut:
     if body.username.startswith("guest-"):
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, "'guest-' names are reserved")
+        raise unprocessable("'guest-' names are reserved", "username")
     if (refusal := _limits(request).register(ip)) is not None:
         raise _too_many(refusal)
     try:

@@ -8,6 +8,7 @@ from fastapi import APIRouter, HTTPException, Request, status
 from pydantic import BaseModel, ConfigDict, Field
 
 from backend.api.deps import AdminUser, SessionDep
+from backend.api.errors import unprocessable
 from backend.api.evaluations import EvaluationRunner
 from backend.storage.models import Policy
 
@@ -42,7 +43,7 @@ def start_evaluation(
     if task is None:
         task = "goalie" if (policy.meta or {}).get("task") == "goalie" else "score"
     if body.locations is not None and not all(1 <= i <= 13 for i in body.locations):
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, "locations are 1..13")
+        raise unprocessable("locations are 1..13", "locations")
     try:
         job = _runner(request).start(
             policy.id,
@@ -54,7 +55,7 @@ def start_evaluation(
             seed=body.seed,
         )
     except ValueError as exc:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
+        raise unprocessable(str(exc)) from None
     except RuntimeError as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
     return job.to_dict()

@@ -4,7 +4,6 @@
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Response, status
@@ -20,6 +19,7 @@ from backend.api.deps import (
     owned_session,
     visible_policy,
 )
+from backend.api.timestamps import UtcDateTime
 from backend.sessions.snapshot import learner_from_bytes
 from backend.storage.models import PlaySession, Policy, Role, SessionState
 
@@ -39,7 +39,7 @@ class PolicyOut(BaseModel):
     points_seen: int
     session_id: str | None
     parent_id: int | None
-    created_at: datetime | None
+    created_at: UtcDateTime | None
     meta: dict[str, Any]
     size_bytes: int
 

@@ -4,7 +4,6 @@ list my own, inspect, pause / resume / end, reaction lag, live learner internals
 from __future__ import annotations
 
 import secrets
-from datetime import datetime
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Response, status
@@ -19,6 +18,8 @@ from backend.api.deps import (
     owned_session,
     visible_policy,
 )
+from backend.api.errors import unprocessable
+from backend.api.timestamps import UtcDateTime
 from backend.learners.base import LearnerFormatError
 from backend.sessions.factory import DEFAULT_TRIAL_SECONDS, TRIAL_SECONDS_RANGE, SessionSpec
 from backend.sessions.live import LiveSession
@@ -69,8 +70,8 @@ class SessionOut(BaseModel):
     learn_from_default: bool
     seed: int | None
     state: str
-    created_at: datetime | None
-    ended_at: datetime | None
+    created_at: UtcDateTime | None
+    ended_at: UtcDateTime | None
     user_id: int | None
     live: dict[str, Any] | None = None
     websocket: str
@@ -134,7 +135,7 @@ async def create_session(
         spec.check()
         live = await registry.create(spec, user.id, snapshot, body.policy_id)
     except (ValueError, ValidationError, LearnerFormatError) as exc:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
+        raise unprocessable(str(exc)) from None
     except RuntimeError as exc:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(exc)) from None
     row = db.get(PlaySession, live.db_id)

@@ -3,7 +3,6 @@ one user's profile for admins (403 to others)."""
 
 from __future__ import annotations
 
-from datetime import datetime
 from typing import Any
 
 from fastapi import APIRouter, HTTPException, Query, status
@@ -11,6 +10,7 @@ from pydantic import BaseModel
 from sqlalchemy import select
 
 from backend.api.deps import AdminUser, CurrentUser, SessionDep
+from backend.api.timestamps import UtcDateTime
 from backend.storage.lag import user_lag
 from backend.storage.models import User
 
@@ -22,7 +22,7 @@ class UserOut(BaseModel):
     username: str
     kind: str
     role: str
-    created_at: datetime | None = None
+    created_at: UtcDateTime | None = None
 
     @classmethod
     def of(cls, u: User) -> UserOut:

@@ -9,6 +9,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from starlette.concurrency import run_in_threadpool
 
 from backend.api.deps import AdminUser, SessionDep
+from backend.api.errors import unprocessable
 from backend.api.watch import WatchRunner
 from backend.storage.models import Policy
 
@@ -48,7 +49,7 @@ async def start_watch(
             runner.start, policy.id, policy.snapshot, task, body.location, body.seed
         )
     except ValueError as exc:
-        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, str(exc)) from None
+        raise unprocessable(str(exc)) from None
 
 
 @router.post("/{watch_id}/step")

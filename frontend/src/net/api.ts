@@ -37,6 +37,15 @@ export function saveAuth(a: Auth | null): void {
   else localStorage.setItem(AUTH_KEY, JSON.stringify(a));
 }
 
+/** An error body's ``detail``: a string, or (every 422) a list of ``{loc, msg, type}``. */
+function describeDetail(detail: unknown): string {
+  if (typeof detail === "string") return detail;
+  if (Array.isArray(detail) && detail.every((d) => typeof (d as { msg?: unknown })?.msg === "string")) {
+    return detail.map((d) => (d as { msg: string }).msg).join("; ");
+  }
+  return JSON.stringify(detail);
+}
+
 export async function api<T>(path: string, init: RequestInit = {}, auth: Auth | null = loadAuth()): Promise<T> {
   const headers = new Headers(init.headers);
   if (auth !== null) headers.set("Authorization", `Bearer ${auth.token}`);
@@ -46,7 +55,7 @@ export async function api<T>(path: string, init: RequestInit = {}, auth: Auth | 
     let detail = r.statusText;
     try {
       const body = (await r.json()) as { detail?: unknown };
-      if (body.detail !== undefined) detail = typeof body.detail === "string" ? body.detail : JSON.stringify(body.detail);
+      if (body.detail !== undefined) detail = describeDetail(body.detail);
     } catch {
       // not JSON
     }

@@ -1,0 +1,20 @@
+"""Timestamps in API responses: always timezone-aware UTC.
+
+The columns are ``DateTime(timezone=True)``, but SQLite hands them back naive; a naive
+ISO string is no RFC 3339 ``date-time`` (what the OpenAPI declares) and a browser reads it
+as local time. Naive values are UTC by construction (``backend.storage.models.utcnow``).
+"""
+
+from __future__ import annotations
+
+from datetime import UTC, datetime
+from typing import Annotated
+
+from pydantic import AfterValidator
+
+
+def as_utc(value: datetime) -> datetime:
+    return value.replace(tzinfo=UTC) if value.tzinfo is None else value
+
+
+UtcDateTime = Annotated[datetime, AfterValidator(as_utc)]
