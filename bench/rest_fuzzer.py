@@ -93,9 +93,11 @@ def fuzz_rest(
     modes: tuple[str, ...] = ("positive", "negative"),
     seed: int | None = None,
     fail_fast: bool = True,
+    only: str | None = None,
     log: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """Fuzz every operation of ``app`` (not started yet: schemathesis runs its lifespan).
+    """Fuzz every operation of ``app`` (not started yet: schemathesis runs its lifespan),
+    or those whose path starts with ``only``.
 
     Returns ``operations``, ``inputs`` (requests sent), ``errors_5xx``,
     ``schema_violations``, per-status counts, per-operation inputs and the first failures.
@@ -122,6 +124,7 @@ def fuzz_rest(
         with asgi.get_client(app) as client:
             seeded = _seed(client, admin)
         operations = [r.ok() for r in schema.get_all_operations()]
+        operations = [op for op in operations if only is None or op.path.startswith(only)]
         for op in operations:
             label = f"{op.method.upper()} {op.path}"
             for mode in modes:

@@ -8,6 +8,7 @@ from fastapi import APIRouter, HTTPException, Query, status
 from sqlalchemy import func, select
 
 from backend.api.deps import AdminUser, RegistryDep, SessionDep
+from backend.api.ids import Offset, PathRowId
 from backend.api.routes.sessions import SessionOut, session_out
 from backend.api.routes.users import UserOut
 from backend.storage.lag import user_lag
@@ -18,14 +19,14 @@ router = APIRouter(prefix="/api/admin", tags=["admin"])
 
 @router.get("/users")
 def users(
-    _: AdminUser, db: SessionDep, limit: int = Query(200, ge=1, le=1000), offset: int = 0
+    _: AdminUser, db: SessionDep, limit: int = Query(200, ge=1, le=1000), offset: Offset = 0
 ) -> list[UserOut]:
     rows = db.scalars(select(User).order_by(User.id).limit(limit).offset(offset))
     return [UserOut.of(u) for u in rows]
 
 
 @router.get("/users/{user_id}/lag")
-def lag_of_user(user_id: int, _: AdminUser, db: SessionDep) -> dict[str, Any]:
+def lag_of_user(user_id: PathRowId, _: AdminUser, db: SessionDep) -> dict[str, Any]:
     if db.get(User, user_id) is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, "no such user")
     return user_lag(db, user_id)
@@ -37,7 +38,7 @@ def sessions(
     db: SessionDep,
     registry: RegistryDep,
     limit: int = Query(200, ge=1, le=1000),
-    offset: int = 0,
+    offset: Offset = 0,
 ) -> list[SessionOut]:
     rows = db.scalars(
         select(PlaySession).order_by(PlaySession.id.desc()).limit(limit).offset(offset)

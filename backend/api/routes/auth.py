@@ -15,8 +15,8 @@ from pydantic import BaseModel, Field
 
 from backend.api import accounts
 from backend.api.deps import ClientAddress, CurrentUser, SessionDep, SettingsDep
-from backend.api.rate_limits import AuthRateLimits, Refusal
 from backend.api.errors import unprocessable
+from backend.api.rate_limits import AuthRateLimits, Refusal
 from backend.api.routes.users import UserOut
 from backend.storage.models import UserKind
 

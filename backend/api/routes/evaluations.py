@@ -10,6 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from backend.api.deps import AdminUser, SessionDep
 from backend.api.errors import unprocessable
 from backend.api.evaluations import EvaluationRunner
+from backend.api.ids import RowId
 from backend.storage.models import Policy
 
 router = APIRouter(prefix="/api/admin/evaluations", tags=["admin"])
@@ -22,7 +23,7 @@ def _runner(request: Request) -> EvaluationRunner:
 class EvaluationCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    policy_id: int
+    policy_id: RowId
     task: str | None = Field(
         None, pattern="^(score|goalie)$", description="default: from the policy's session task"
     )

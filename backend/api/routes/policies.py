@@ -19,6 +19,7 @@ from backend.api.deps import (
     owned_session,
     visible_policy,
 )
+from backend.api.ids import PathRowId
 from backend.api.timestamps import UtcDateTime
 from backend.sessions.snapshot import learner_from_bytes
 from backend.storage.models import PlaySession, Policy, Role, SessionState
@@ -91,7 +92,7 @@ def list_policies(user: CurrentUser, db: SessionDep) -> list[PolicyOut]:
 
 
 @router.get("/{policy_id}")
-def get_policy(policy_id: int, user: CurrentUser, db: SessionDep) -> dict[str, Any]:
+def get_policy(policy_id: PathRowId, user: CurrentUser, db: SessionDep) -> dict[str, Any]:
     """The policy and its learner's internals (``introspect()``)."""
     p = visible_policy(db, user, policy_id)
     learner = learner_from_bytes(p.snapshot)
@@ -99,7 +100,7 @@ def get_policy(policy_id: int, user: CurrentUser, db: SessionDep) -> dict[str, A
 
 
 @router.delete("/{policy_id}", status_code=status.HTTP_204_NO_CONTENT)
-def delete_policy(policy_id: int, user: CurrentUser, db: SessionDep) -> Response:
+def delete_policy(policy_id: PathRowId, user: CurrentUser, db: SessionDep) -> Response:
     p = visible_policy(db, user, policy_id)
     db.delete(p)
     db.commit()

@@ -19,6 +19,7 @@ from backend.api.deps import (
     visible_policy,
 )
 from backend.api.errors import unprocessable
+from backend.api.ids import RowId
 from backend.api.timestamps import UtcDateTime
 from backend.learners.base import LearnerFormatError
 from backend.sessions.factory import DEFAULT_TRIAL_SECONDS, TRIAL_SECONDS_RANGE, SessionSpec
@@ -50,7 +51,7 @@ class SessionCreate(BaseModel):
     )
     seed: int | None = Field(None, ge=0, lt=2**62)
     start: int | None = Field(None, ge=0, description="start-location index (aibo)")
-    policy_id: int | None = Field(None, description="start from this saved policy")
+    policy_id: RowId | None = Field(None, description="start from this saved policy")
     trial_seconds: float = Field(
         DEFAULT_TRIAL_SECONDS,
         ge=TRIAL_SECONDS_RANGE[0],

@@ -10,6 +10,7 @@ from pydantic import BaseModel
 from sqlalchemy import select
 
 from backend.api.deps import AdminUser, CurrentUser, SessionDep
+from backend.api.ids import Offset, PathRowId
 from backend.api.timestamps import UtcDateTime
 from backend.storage.lag import user_lag
 from backend.storage.models import User
@@ -48,7 +49,7 @@ def my_lag(user: CurrentUser, db: SessionDep) -> dict[str, Any]:
 
 @router.get("")
 def list_users(
-    _: AdminUser, db: SessionDep, limit: int = Query(200, ge=1, le=1000), offset: int = 0
+    _: AdminUser, db: SessionDep, limit: int = Query(200, ge=1, le=1000), offset: Offset = 0
 ) -> list[UserOut]:
     """Every user, oldest first (admin only)."""
     return [
@@ -58,7 +59,7 @@ def list_users(
 
 
 @router.get("/{user_id}")
-def get_user(user_id: int, _: AdminUser, db: SessionDep) -> UserOut:
+def get_user(user_id: PathRowId, _: AdminUser, db: SessionDep) -> UserOut:
     user = db.get(User, user_id)
     if user is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, "no such user")

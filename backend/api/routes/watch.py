@@ -10,6 +10,7 @@ from starlette.concurrency import run_in_threadpool
 
 from backend.api.deps import AdminUser, SessionDep
 from backend.api.errors import unprocessable
+from backend.api.ids import RowId
 from backend.api.watch import WatchRunner
 from backend.storage.models import Policy
 
@@ -23,7 +24,7 @@ def _runner(request: Request) -> WatchRunner:
 class WatchCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    policy_id: int
+    policy_id: RowId
     task: str | None = Field(None, pattern="^(score|goalie)$")
     location: int = Field(1, ge=1, le=13)
     seed: int = Field(0, ge=0, lt=2**31)
