@@ -99,7 +99,8 @@ def fuzz_rest(
     """Fuzz every operation of ``app`` (not started yet: schemathesis runs its lifespan),
     or those whose path starts with ``only``.
 
-    Returns ``operations``, ``inputs`` (requests sent), ``errors_5xx``,
+    ``examples`` is per operation, generation mode and caller. Returns ``operations``,
+    ``inputs`` (requests sent), ``errors_5xx``,
     ``schema_violations``, per-status counts, per-operation inputs and the first failures.
     With ``fail_fast`` the first 5xx or violation raises (hypothesis shrinks it first);
     ``seed`` None runs derandomised.
@@ -131,14 +132,16 @@ def fuzz_rest(
                 gen_mode = (
                     GenerationMode.POSITIVE if mode == "positive" else GenerationMode.NEGATIVE
                 )
-                run = _runner(
-                    op, label, gen_mode, seeded, stats, per_op, note, examples, seed, fail_fast,
-                    response_schema_conformance,
-                )  # fmt: skip
-                try:
-                    run()
-                except Unsatisfiable:  # nothing to violate (no parameters): negative mode
-                    stats["modes_without_inputs"] += 1
+                for role in ROLES:  # each caller alike (a drawn one would mostly be the first)
+                    run = _runner(
+                        op, label, gen_mode, role, seeded, stats, per_op, note, examples, seed,
+                        fail_fast, response_schema_conformance,
+                    )  # fmt: skip
+                    try:
+                        run()
+                    except Unsatisfiable:  # nothing to violate (no parameters): negative mode
+                        stats["modes_without_inputs"] += 1
+                        break
     finally:
         asgi.shutdown_lifespans()
     return {
@@ -149,6 +152,7 @@ def fuzz_rest(
         "not_sent": stats["not_sent"],
         "modes_without_inputs": stats["modes_without_inputs"],
         "statuses": {k[7:]: v for k, v in sorted(stats.items()) if k.startswith("status:")},
+        "by_role": {k[5:]: v for k, v in sorted(stats.items()) if k.startswith("role:")},
         "per_operation": dict(per_op),
         "first_failures": first,
     }
@@ -158,6 +162,7 @@ def _runner(
     op: Any,
     label: str,
     mode: Any,
+    role: str,
     seeded: Seeded,
     stats: Counter[str],
     per_op: Counter[str],
@@ -179,12 +184,11 @@ def _runner(
     )
     @given(
         case=op.as_strategy(generation_mode=mode),
-        role=st.sampled_from(ROLES),
         real=st.booleans(),
         pick=st.integers(0, 7),
         junk=JUNK_TOKENS,
     )
-    def run(case: Any, role: str, real: bool, pick: int, junk: str) -> None:
+    def run(case: Any, real: bool, pick: int, junk: str) -> None:
         if real and case.path_parameters:
             for name in list(case.path_parameters):
                 values = seeded.ids.get(name)
@@ -213,6 +217,7 @@ def _runner(
         stats["inputs"] += 1
         per_op[label] += 1
         stats[f"status:{response.status_code}"] += 1
+        stats[f"role:{role}:{response.status_code}"] += 1
         if response.status_code >= 500:
             stats["errors_5xx"] += 1
             failure = f"{where}: {response.status_code} {response.text[:300]} for {case!r}"[:900]

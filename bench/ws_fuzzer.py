@@ -661,6 +661,7 @@ class WsFuzzer:
             replies = self._replies_until_sentinel(sentinel)
         except Exception as exc:  # the connection died: the worst kind of violation
             self.stats["crashes"] += 1
+            self.stats["connection_lost"] += 1
             v = Violation(probe, f"connection lost: {type(exc).__name__}: {exc}")
             self._report(v)
             return [v]
@@ -946,6 +947,8 @@ def fuzz_app(
         "crashes": stats["crashes"],
         "violations": stats["violations"],
         "accepted": stats["accepted"],
+        # the websocket's 5xx: an internal error, or the connection dropped by an exception
+        "errors_5xx": stats["code:internal"] + stats["connection_lost"],
         "codes": {k[5:]: v for k, v in sorted(stats.items()) if k.startswith("code:")},
         "kinds": {k[5:]: v for k, v in sorted(stats.items()) if k.startswith("kind:")},
         "server_errors_logged": handler.records[:10],
@@ -990,6 +993,7 @@ def _check_join(client: Any, path_id: str, jp: JoinProbe, stats: Counter[str]) -
             return None
     except Exception as exc:  # an exception out of the app, or a close without an error
         stats["crashes"] += 1
+        stats["connection_lost"] += 1
         return f"connection lost: {type(exc).__name__}: {exc}"[:400]
 
 
