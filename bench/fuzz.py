@@ -87,11 +87,14 @@ def run_ws(examples: int, seed: int | None, log: Any) -> dict[str, Any]:
     from fastapi.testclient import TestClient
 
     from backend.main import create_app
+    from bench.rest_fuzzer import FUZZ_SETTINGS
     from bench.ws_fuzzer import fuzz_app
 
     with tempfile.TemporaryDirectory() as d:
         url = _migrated(Path(d), "ws.db")
-        with TestClient(create_app(_settings(url, max_messages_per_second=1e6))) as client:
+        with TestClient(
+            create_app(_settings(url, max_messages_per_second=1e6, **FUZZ_SETTINGS))
+        ) as client:
             baseline = _valid_round_trips(client, 300)
             t0 = time.perf_counter()
             reports = [
@@ -134,10 +137,10 @@ def run_rest(examples: int, seed: int | None, log: Any) -> dict[str, Any]:
     from schemathesis.python import asgi
 
     from backend.main import create_app
-    from bench.rest_fuzzer import fuzz_rest
+    from bench.rest_fuzzer import FUZZ_SETTINGS, fuzz_rest
 
     with tempfile.TemporaryDirectory() as d:
-        app = create_app(_settings(_migrated(Path(d), "rest.db")))
+        app = create_app(_settings(_migrated(Path(d), "rest.db"), **FUZZ_SETTINGS))
         with asgi.get_client(app) as client:  # baseline on the same in-process transport
             t0 = time.perf_counter()
             for _ in range(200):

@@ -27,6 +27,14 @@ from hypothesis import strategies as st
 from hypothesis.errors import Unsatisfiable
 
 ROLES = ("none", "guest", "user", "admin", "junk")
+# Settings for a fuzzed app: the account routes' rate limits out of the way, so every
+# example reaches its handler (a 429 is not what is under test here).
+UNLIMITED = {"burst": 10**6, "per_minute": 10**6}
+FUZZ_SETTINGS = {
+    f"rate_limit_{name}": UNLIMITED
+    for name in ("login_ip", "login_account", "register_ip", "guest_ip")
+}
+REVOKING = ("/api/auth/logout", "/api/auth/password")  # a success revokes the caller's tokens
 # Header-safe junk tokens: latin-1 (what HTTP headers carry), no control characters.
 JUNK_TOKENS = st.text(
     alphabet=st.characters(min_codepoint=0x20, max_codepoint=0xFF, exclude_characters="\x7f"),
@@ -42,6 +50,19 @@ class Seeded:
 
     headers: dict[str, dict[str, str]]  # role -> Authorization header
     ids: dict[str, list[Any]]  # path parameter name -> real values
+    logins: dict[str, tuple[str, str]]  # role -> (username, password), to log in again
+
+    def reissue(self, client: Any, role: str) -> None:
+        """A fresh token for ``role`` after an example revoked its tokens (logout)."""
+        if role == "guest":
+            r = client.post("/api/auth/guest")
+        elif role in self.logins:
+            name, password = self.logins[role]
+            r = client.post("/api/auth/login", json={"username": name, "password": password})
+        else:
+            return
+        if r.status_code < 300:
+            self.headers[role] = {"Authorization": f"Bearer {r.json()['access_token']}"}
 
 
 def _seed(client: Any, admin: tuple[str, str]) -> Seeded:
@@ -78,6 +99,7 @@ def _seed(client: Any, admin: tuple[str, str]) -> Seeded:
             "job_id": [1],
             "watch_id": [1],
         },
+        logins={"user": (name, "fuzz-pass-1"), "admin": admin},
     )
 
 
@@ -173,6 +195,7 @@ def _runner(
     schema_check: Any,
 ) -> Callable[[], None]:
     import requests
+    from schemathesis.python import asgi
 
     @settings(
         max_examples=examples,
@@ -234,6 +257,9 @@ def _runner(
         ):
             sid = response.json().get("id")
             with_client_end(case, sid, headers)
+        if response.status_code < 300 and op.path in REVOKING:
+            with asgi.get_client(case.operation.app) as client:
+                seeded.reissue(client, role)
         if failure is not None:
             note(failure)
             if fail_fast:

@@ -12,19 +12,19 @@ from pydantic import BaseModel
 from service_client import ADMIN, settings_for, sqlite_url
 
 from backend.main import create_app
-from bench.rest_fuzzer import fuzz_rest
+from bench.rest_fuzzer import FUZZ_SETTINGS, fuzz_rest
 
 __all__ = ["sqlite_url"]  # fixture
 
 
 def test_fuzz_every_rest_operation(sqlite_url: str):
-    app = create_app(settings_for(sqlite_url))
-    report = fuzz_rest(app, admin=ADMIN, examples=4)
+    app = create_app(settings_for(sqlite_url, **FUZZ_SETTINGS))
+    report = fuzz_rest(app, admin=ADMIN, examples=2)
     assert report["errors_5xx"] == 0 and report["schema_violations"] == 0, report["first_failures"]
     ops = app.openapi()["paths"]
     n_ops = sum(len(v) for v in ops.values())
     assert report["operations"] == n_ops == len(report["per_operation"])
-    assert all(n >= 4 for n in report["per_operation"].values()), report["per_operation"]
+    assert all(n >= 10 for n in report["per_operation"].values()), report["per_operation"]
     # reached past authentication and into the handlers, not only refused at the door
     statuses = report["statuses"]
     assert statuses.get("200", 0) > 0 and statuses.get("401", 0) > 0
@@ -38,7 +38,7 @@ class _Stamp(BaseModel):
 def test_the_fuzzer_reports_server_errors_and_schema_violations(sqlite_url: str):
     """The checks are live: an operation that answers 500 for odd ids and a naive
     timestamp (what SQLite hands back, no RFC 3339 date-time) otherwise is reported."""
-    app = create_app(settings_for(sqlite_url))
+    app = create_app(settings_for(sqlite_url, **FUZZ_SETTINGS))
 
     @app.get("/api/fuzz-probe/{n}")
     def probe(n: int) -> _Stamp:

@@ -18,6 +18,7 @@ from hypothesis import HealthCheck, given, settings
 from service_client import open_client, sqlite_url
 
 from backend.protocol import DimInfo, Pong, encode
+from bench.rest_fuzzer import FUZZ_SETTINGS
 from bench.ws_fuzzer import FIELD_KINDS, MODELS, Target, WsFuzzer, fuzz_app, probes
 
 __all__ = ["sqlite_url"]  # fixture
@@ -26,7 +27,7 @@ __all__ = ["sqlite_url"]  # fixture
 @pytest.fixture(scope="module")
 def client(sqlite_url: str) -> Iterator[TestClient]:
     # No rate limit in the way: the fuzzer sends as fast as the server answers.
-    c = open_client(sqlite_url, max_messages_per_second=1e6)
+    c = open_client(sqlite_url, max_messages_per_second=1e6, **FUZZ_SETTINGS)
     yield c
     c.__exit__(None, None, None)
 
