@@ -202,6 +202,40 @@ def test_disk_full_holds_sessions_then_flushes_backlog_and_resumes(tmp_path: Pat
     engine.dispose()
 
 
+def test_a_session_ended_while_holding_for_its_episode_row_ends_cleanly(tmp_path: Path):
+    url = migrate(f"sqlite:///{tmp_path / 'ro.db'}")
+    engine = make_engine(url)
+    readonly = DiskFull(engine, readonly=True)
+    writer = SampleWriter(engine, batch_size=8, flush_interval=0.05)
+    spec = SessionSpec(platform="virtual", task=None, learner_kind="sogp", seed=9)
+
+    async def main() -> tuple[int, int, int]:
+        reg = SessionRegistry(engine, writer, flush_poll=0.02)
+        await reg.start()
+        s = await reg.create(spec, None)
+        await s.start()
+        await _until(lambda: writer.written >= 8)
+        readonly.on = True
+        s.request_episode(None, None, False)
+        await _until(lambda: s.storage_held)
+        boundary = s.loop.frame
+        await reg.end(s.public_id)  # not a failure: it ends, its last rows wait
+        assert s.state is SessionState.ENDED and s.error is None and not s.storage_held
+        assert reg.storage_status()["row_writes_pending"] == 2  # episode end, ended state
+        readonly.on = False
+        await _until(lambda: reg.storage_status()["ok"] and writer.pending == 0)
+        await reg.shutdown()
+        return s.db_id, s.ticks, boundary
+
+    db_id, n, boundary = asyncio.run(main())
+    assert _ticks(engine, db_id) == list(range(n)) and n == boundary
+    with Session(engine) as db:
+        assert db.get(PlaySession, db_id).state is SessionState.ENDED
+        (ep,) = db.scalars(select(Episode).where(Episode.session_id == db_id)).all()
+        assert ep.end_tick == boundary - 1 and ep.success is False
+    engine.dispose()
+
+
 def test_writer_bound_and_back_off_on_an_injected_clock(tmp_path: Path):
     engine = make_engine(migrate(f"sqlite:///{tmp_path / 'w.db'}"))
     full = DiskFull(engine)

@@ -664,6 +664,8 @@ class LiveSession:
                         continue
                     self.lateness_ms.append((clock() - (t0 + k * self.dt)) * 1000)
                     await self._commands_due()
+                    if self._stop:  # ended while a command waited for the database
+                        continue
                     await self._step()
                 k += 1
                 now = clock()
@@ -720,17 +722,20 @@ class LiveSession:
         await self._run_db(fn)
         return True
 
-    async def _insert_episode_retrying(self, start: int | None) -> int:
+    async def _insert_episode_retrying(self, start: int | None) -> int | None:
         """The new episode's row id; while the database refuses the insert, retried with
-        back-off, the session holding (the samples of the episode need the id)."""
+        back-off, the session holding (the samples of the episode need the id). None if
+        the session is ended meanwhile (it logs no more ticks, so needs no row)."""
         delay, since = STORAGE_POLL_S, None
         try:
             while True:
                 try:
                     return await self._run_db(self._insert_episode, start)
                 except SQLAlchemyError as exc:
-                    if not is_transient(exc) or self._stop:
+                    if not is_transient(exc):
                         raise
+                    if self._stop:
+                        return None
                     if since is None:
                         since = self._storage_hold_begin(type(exc).__name__)
                 await asyncio.sleep(delay)
@@ -765,7 +770,8 @@ class LiveSession:
         # ran (answering the old episode's frames) carries over.
         self.loop.demonstrator.reset()
         self._episode_db_id = await self._insert_episode_retrying(start)
-        self._publish(None)
+        if self._episode_db_id is not None:
+            self._publish(None)
 
     def _predict(self, introspect: bool = False) -> tuple[Any, dict[str, Any] | None, float]:
         """The prediction, plus (when asked) the learner's introspection and the CPU
