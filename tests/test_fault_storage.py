@@ -22,11 +22,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+import psycopg.errors as pg
 import pytest
 from db_servers import running_postgres
 from service_client import guest, hello, is_error, is_type, migrate, new_session, open_client
 from service_client import recv_until as recv
-from sqlalchemy import Engine, event, func, select
+from sqlalchemy import Engine, event, exc, func, select
 from sqlalchemy.orm import Session
 from test_writer_paths import _samples  # the writer tests' realistic ticks
 
@@ -36,7 +37,7 @@ from backend.sessions.factory import SessionSpec
 from backend.sessions.live import STORAGE_RESUMED_EVENT
 from backend.sessions.registry import SessionRegistry
 from backend.storage.models import Episode, PlaySession, SampleRecord, SessionState
-from backend.storage.writer import SampleWriter
+from backend.storage.writer import SampleWriter, is_transient
 from bench.faults_storage import count_found, sigkill_run
 
 
@@ -342,3 +343,18 @@ def test_sigkill_loses_at_most_about_one_batch(tmp_path: Path):
     with Session(e := make_engine(run["database_url"])) as db:
         assert db.scalar(select(func.count()).select_from(SampleRecord)) >= found["ticks_found"]
     e.dispose()
+
+
+def test_transient_errors_are_told_from_bugs():
+    def wrapped(cls: type[exc.DBAPIError], orig: Exception) -> exc.DBAPIError:
+        return cls("INSERT INTO samples ...", {}, orig)
+
+    # outages: retried (the writer keeps its rows, row writes are kept)
+    assert is_transient(wrapped(exc.OperationalError, pg.AdminShutdown("terminating")))
+    assert is_transient(wrapped(exc.InternalError, pg.ReadOnlySqlTransaction("read-only")))
+    assert is_transient(wrapped(exc.OperationalError, pg.DiskFull("no space left")))
+    assert is_transient(exc.TimeoutError("QueuePool limit reached"))
+    # bugs: not retried
+    assert not is_transient(wrapped(exc.IntegrityError, pg.UniqueViolation("duplicate")))
+    assert not is_transient(wrapped(exc.ProgrammingError, pg.UndefinedTable("no table")))
+    assert not is_transient(ValueError("not a database error"))

@@ -224,14 +224,26 @@ def sample_row(
     return _row_dict(encode_row(sample, session_id, episode_id))
 
 
+# PostgreSQL SQLSTATEs a retry may cure whatever class the driver maps them to: connection
+# exceptions (08), insufficient resources such as a full disk (53), operator intervention
+# such as a shutdown (57P), a read-only transaction (25006), serialization and deadlock.
+_TRANSIENT_SQLSTATE_PREFIXES = ("08", "53", "57P", "25006", "40001", "40P01")
+
+
 def is_transient(exc: BaseException) -> bool:
     """Whether a retry may cure ``exc``: the database unreachable or restarting, a broken
-    connection, a read-only file or a full disk, a lock or pool timeout (SQLAlchemy's
-    ``OperationalError`` / ``InterfaceError`` / ``TimeoutError``, or any error on a
-    connection it invalidated). Integrity and programming errors are not."""
+    connection, a read-only database or a full disk, a lock or pool timeout (SQLAlchemy's
+    ``OperationalError`` / ``InterfaceError`` / ``TimeoutError``, an error on a connection
+    it invalidated, or a PostgreSQL SQLSTATE of those kinds). Integrity and programming
+    errors are not."""
     if isinstance(exc, sa_exc.OperationalError | sa_exc.InterfaceError | sa_exc.TimeoutError):
         return True
-    return isinstance(exc, sa_exc.DBAPIError) and exc.connection_invalidated
+    if not isinstance(exc, sa_exc.DBAPIError):
+        return False
+    state = getattr(exc.orig, "sqlstate", None)
+    return exc.connection_invalidated or (
+        isinstance(state, str) and state.startswith(_TRANSIENT_SQLSTATE_PREFIXES)
+    )
 
 
 METHODS = ("auto", "sqlite", "copy", "core")
