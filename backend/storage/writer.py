@@ -27,12 +27,15 @@ when and why. The buffer is bounded by the callers, not by dropping rows: :attr:
 true once ``max_pending`` rows wait or flushes have failed for ``max_backlog_seconds``, and
 the live sessions stop ticking while it is (``backend.sessions.live``); the next successful
 flush writes the whole backlog and clears it. A broken pooled connection is replaced on the
-next flush (the engine's ``pool_pre_ping``), and a new connection gets its own COPY staging
-table (the pool clears ``conn.info`` when it reconnects, which is where the flag lives).
+next flush (the engine's ``pool_pre_ping``); a connection a flush (or any statement on the
+engine) failed on with a transient error is discarded (:func:`discard_connections_on_outage`),
+and a new connection gets its own COPY staging table (the pool clears ``conn.info`` when it
+reconnects, which is where the flag lives).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import threading
 import time
@@ -40,9 +43,10 @@ from collections.abc import Callable, Mapping
 from typing import Any, Protocol
 
 import numpy as np
-from sqlalchemy import Connection, Engine, Insert, insert
+from sqlalchemy import Connection, Engine, Insert, event, insert
 from sqlalchemy import exc as sa_exc
 from sqlalchemy.dialects import postgresql, sqlite
+from sqlalchemy.engine import ExceptionContext
 
 from backend.storage.models import VECTOR_DTYPE, SampleRecord, sample_key
 
@@ -246,6 +250,24 @@ def is_transient(exc: BaseException) -> bool:
     )
 
 
+def _discard_connection_on_outage(ctx: ExceptionContext) -> None:
+    """``handle_error`` hook: a transient error discards the connection it happened on (as
+    if it were a disconnect, but only that one, not the whole pool), so what the connection
+    carries cannot make every retry fail: PostgreSQL applies ``default_transaction_read_
+    only`` at connect, so a session opened while the database was read-only stays so."""
+    err = ctx.sqlalchemy_exception
+    if err is not None and not ctx.is_disconnect and is_transient(err):
+        ctx.is_disconnect = True
+        ctx.invalidate_pool_on_disconnect = False
+
+
+def discard_connections_on_outage(engine: Engine) -> None:
+    """Install :func:`_discard_connection_on_outage` on ``engine`` (idempotent); every
+    :class:`SampleWriter` does it for its engine, which the sessions' rows and the API share."""
+    if not event.contains(engine, "handle_error", _discard_connection_on_outage):
+        event.listen(engine, "handle_error", _discard_connection_on_outage)
+
+
 METHODS = ("auto", "sqlite", "copy", "core")
 _STAGE = "rgame_samples_stage"
 
@@ -305,6 +327,7 @@ class SampleWriter:
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         self.engine = engine
+        discard_connections_on_outage(engine)
         self.batch_size = int(batch_size)
         self.flush_interval = float(flush_interval)
         self._clock = clock
@@ -469,19 +492,30 @@ class SampleWriter:
             if not batch:
                 self._last_flush = self._clock()
                 return 0
+            conn: Connection | None = None
             try:
-                with self.engine.begin() as conn:
+                conn = self.engine.connect()
+                with conn.begin():
                     self._write(conn, batch)
-                    info = conn.info  # the pooled DBAPI connection's, outlives this block
                 if self.method == "copy":
                     # Committed, so the staging table exists on this connection from now on
-                    # (a rollback would have removed it with everything else).
-                    info[_STAGE] = True
+                    # (a rollback would have removed it with everything else). conn.info is
+                    # the pooled DBAPI connection's: it outlives this checkout.
+                    conn.info[_STAGE] = True
             except BaseException as exc:
                 with self._lock:
                     self._rows[:0] = batch
                 self._failed(exc)
+                if conn is not None:
+                    # The next attempt gets a fresh connection: whatever this one carries
+                    # (a session made read-only, a half-done COPY, a dead socket the
+                    # driver has not noticed) cannot make every retry fail.
+                    with contextlib.suppress(Exception):
+                        conn.invalidate()
                 raise
+            finally:
+                if conn is not None:
+                    conn.close()
             self.written += len(batch)
             self._last_flush = self._clock()
             self.failing_since, self.failures = None, 0
