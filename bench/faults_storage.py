@@ -1,5 +1,6 @@
 """Storage faults against a real server: ``python -m bench.faults_storage [--quick]
-[--cases baseline,pg_restart,pg_down_long,sigkill] [--sessions 4] [--kills 5] [--json]``.
+[--cases baseline,pg_restart,pg_down_long,pg_readonly,sigkill] [--sessions 4] [--kills 5]
+[--json]``.
 
 A real server (``bench/local_server.py``, uvicorn in a subprocess) on a throw-away
 PostgreSQL server (``tests/db_servers.py``), driven by bots (``backend.bots``, virtual
@@ -29,6 +30,11 @@ Cases:
     SECONDS``): sessions hold (``/api/health`` polled: ``degraded``, ``sessions_held``,
     ``pending`` rows ≤ the bound's rows), clients get ``storage_unavailable``, then resume
     after the restart and nothing is lost.
+``pg_readonly``
+    As ``pg_down_long`` but PostgreSQL stays up and refuses writes
+    (``default_transaction_read_only``, SQLSTATE 25006; reads and REST keep working), then
+    takes them again: the server must not stay stuck on the read-only connections it opened
+    meanwhile.
 ``sigkill``
     The server process killed with SIGKILL ``--kills`` times at random moments mid-session
     (default write settings: batch 256 rows, 1 s interval): what is lost per kill against
@@ -58,7 +64,8 @@ from typing import Any
 import numpy as np
 from alembic import command
 from alembic.config import Config
-from sqlalchemy import select
+from sqlalchemy import create_engine, select, text
+from sqlalchemy.engine import make_url
 
 from backend.bots import BotConfig, BotResult, run_bots
 from backend.core.db import make_engine
@@ -69,7 +76,7 @@ REPO = Path(__file__).resolve().parents[1]
 SECRET = "bench-faults-storage-secret-0123456789"
 TICK_HZ = 30
 FLUSH_POLL_S = 0.1  # SessionRegistry's default flush_poll
-CASES = ("baseline", "pg_restart", "pg_down_long", "sigkill")
+CASES = ("baseline", "pg_restart", "pg_down_long", "pg_readonly", "sigkill")
 
 
 def migrate(url: str) -> str:
@@ -90,6 +97,30 @@ def _db_servers() -> Any:
     sys.modules[spec.name] = mod  # its dataclasses look their module up
     spec.loader.exec_module(mod)
     return mod
+
+
+def set_read_only(admin_url: str, url: str, on: bool) -> None:
+    """Make the PostgreSQL database at ``url`` read-only for new connections
+    (``default_transaction_read_only``; writes then fail with SQLSTATE 25006) and drop its
+    current connections so the server's next ones see it, or writable again (``on`` False;
+    connections opened meanwhile stay read-only: the server must discard them)."""
+    name = make_url(url).database
+    admin = create_engine(admin_url, isolation_level="AUTOCOMMIT")
+    try:
+        with admin.connect() as c:
+            if on:
+                c.execute(text(f'ALTER DATABASE "{name}" SET default_transaction_read_only = on'))
+                c.execute(
+                    text(
+                        "SELECT pg_terminate_backend(pid) FROM pg_stat_activity "
+                        "WHERE datname = :d AND pid <> pg_backend_pid()"
+                    ),
+                    {"d": name},
+                )
+            else:
+                c.execute(text(f'ALTER DATABASE "{name}" RESET default_transaction_read_only'))
+    finally:
+        admin.dispose()
 
 
 def server_process(server: LocalServer) -> int:
@@ -300,18 +331,34 @@ def case_pg_restart(
 
 
 def case_pg_down_long(
-    pg: Any, workdir: Path, sessions: int, seconds: float, down: float, bound_s: float
+    pg: Any,
+    workdir: Path,
+    sessions: int,
+    seconds: float,
+    down: float,
+    bound_s: float,
+    read_only: bool = False,
 ) -> dict[str, Any]:
+    """PostgreSQL stopped (or, ``read_only``, refusing writes while up) for ``down``
+    seconds, beyond a write bound of ``bound_s``."""
     url = migrate(pg.create_database("rgame_faults"))
     timeline: dict[str, Any] = {}
     env = {"RGAME_WRITE_MAX_BACKLOG_SECONDS": str(bound_s)}
-    with _server(url, workdir, "pg_down_long", env) as srv:
+
+    def fault_on() -> None:
+        set_read_only(pg.url, url, True) if read_only else pg.halt("fast")
+
+    def fault_off() -> None:
+        set_read_only(pg.url, url, False) if read_only else pg.restart()
+
+    name = "pg_readonly" if read_only else "pg_down_long"
+    with _server(url, workdir, name, env) as srv:
 
         async def outage(results: list[BotResult]) -> None:
             await _until_all_joined(results)
             await asyncio.sleep(2.0)
             before = _frames(results)
-            await asyncio.to_thread(pg.halt, "fast")
+            await asyncio.to_thread(fault_on)
             t0 = time.monotonic()
             held_at = None
             max_pending = 0
@@ -329,7 +376,8 @@ def case_pg_down_long(
             )
             timeline["max_pending_rows"] = max_pending
             timeline["health_while_held"] = health(srv.base)["status"]
-            await asyncio.to_thread(pg.restart)
+            timeline["last_error"] = health(srv.base)["storage"]["last_error"]
+            await asyncio.to_thread(fault_off)
             t1 = time.monotonic()
             frozen = _frames(results)
             end = t1 + 30
@@ -472,10 +520,16 @@ def main(argv: list[str] | None = None) -> int:
                 r = case_pg_restart(
                     pg, workdir, args.sessions, max(args.seconds, args.down + 6), args.down
                 )
-            elif case == "pg_down_long":
+            elif case in ("pg_down_long", "pg_readonly"):
                 down = max(args.down, 2 * args.bound_seconds + 2)
                 r = case_pg_down_long(
-                    pg, workdir, args.sessions, down + 10, down, args.bound_seconds
+                    pg,
+                    workdir,
+                    args.sessions,
+                    down + 10,
+                    down,
+                    args.bound_seconds,
+                    read_only=case == "pg_readonly",
                 )
             else:
                 r = case_sigkill(pg, workdir, args.sessions, args.kills, min(args.seconds, 6.0))
@@ -488,7 +542,7 @@ def main(argv: list[str] | None = None) -> int:
         out["baseline_actions_found_ratio"] = round(
             base["actions_found"] / base["actions_acked"], 4
         )
-    for case in ("pg_restart", "pg_down_long"):
+    for case in ("pg_restart", "pg_down_long", "pg_readonly"):
         r = out.get(case)
         if r and r["actions_acked"]:
             r["actions_found_ratio"] = round(r["actions_found"] / r["actions_acked"], 4)

@@ -27,8 +27,7 @@ import pytest
 from db_servers import running_postgres
 from service_client import guest, hello, is_error, is_type, migrate, new_session, open_client
 from service_client import recv_until as recv
-from sqlalchemy import Engine, create_engine, event, exc, func, select, text
-from sqlalchemy.engine import make_url
+from sqlalchemy import Engine, event, exc, func, select
 from sqlalchemy.orm import Session
 from test_writer_paths import _samples  # the writer tests' realistic ticks
 
@@ -39,7 +38,7 @@ from backend.sessions.live import STORAGE_RESUMED_EVENT
 from backend.sessions.registry import SessionRegistry
 from backend.storage.models import Episode, PlaySession, SampleRecord, SessionState
 from backend.storage.writer import SampleWriter, is_transient
-from bench.faults_storage import count_found, sigkill_run
+from bench.faults_storage import count_found, set_read_only, sigkill_run
 
 
 class Observer:
@@ -100,28 +99,6 @@ class DiskFull:
         cur.close()
 
 
-def _read_only(admin_url: str, url: str, on: bool) -> None:
-    """Make the database at ``url`` read-only for new connections (and drop the current
-    ones, so the server's next connections see it), or writable again."""
-    name = make_url(url).database
-    admin = create_engine(admin_url, isolation_level="AUTOCOMMIT")
-    try:
-        with admin.connect() as c:
-            if on:
-                c.execute(text(f'ALTER DATABASE "{name}" SET default_transaction_read_only = on'))
-                c.execute(
-                    text(
-                        "SELECT pg_terminate_backend(pid) FROM pg_stat_activity "
-                        "WHERE datname = :d AND pid <> pg_backend_pid()"
-                    ),
-                    {"d": name},
-                )
-            else:
-                c.execute(text(f'ALTER DATABASE "{name}" RESET default_transaction_read_only'))
-    finally:
-        admin.dispose()
-
-
 def test_postgres_restart_mid_session_loses_nothing():
     spec = SessionSpec(platform="virtual", task=None, learner_kind="sogp", seed=5)
     with running_postgres() as server:
@@ -164,9 +141,9 @@ def test_postgres_restart_mid_session_loses_nothing():
             # Then the database turns read-only (SQLSTATE 25006 on every write of a new
             # connection); once it is writable again, retries must not stay stuck on the
             # connections opened meanwhile, which PostgreSQL keeps read-only.
-            await asyncio.to_thread(_read_only, server.url, url, True)
+            await asyncio.to_thread(set_read_only, server.url, url, True)
             await _until(lambda: "read-only" in (writer.last_error or ""))
-            await asyncio.to_thread(_read_only, server.url, url, False)
+            await asyncio.to_thread(set_read_only, server.url, url, False)
             await _until(lambda: not writer.failing and writer.pending < 16)
             await reg.shutdown()
             return {"a": (a.db_id, a.ticks), "b": (b.db_id, b.ticks), "b_episode_tick": held_at}
