@@ -178,6 +178,10 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
         lastSentFrame = -1;
         break;
       case "frame":
+        if (m.events.includes("storage_resumed") && conn.dataset.state === "storage") {
+          conn.textContent = "connected";
+          conn.dataset.state = "open";
+        }
         latest = m;
         debug.lastFrame = m;
         debug.framesSeen += 1;
@@ -197,6 +201,12 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
         break;
       case "error":
         if (m.fatal) conn.textContent = `error: ${m.code}`;
+        else if (m.code === "storage_unavailable") {
+          // The server holds the session until its database takes writes again; it resumes
+          // by itself (the first frame after carries a "storage_resumed" event).
+          conn.textContent = "paused: the server cannot save right now, resuming by itself";
+          conn.dataset.state = "storage";
+        }
         break;
     }
   });
