@@ -30,8 +30,10 @@ tick, any applied row names another frame, and whether any session's ticks have 
 Memory. Every ``--sample-seconds`` (default 10) the RSS and PSS of the server process tree
 (:mod:`bench.process_tree`) is recorded; a least-squares line over the samples after the
 warm-up (the first fifth of the run, at most 2 min) gives the slope in MB/min with its
-standard error. The criterion: memory is **flat** when ``|slope| ≤ 2·SE`` (no trend
-distinguishable from the noise of sessions coming and going).
+standard error, and a second line over the second half of the run. The criterion: memory
+is **flat** when ``|slope| ≤ 2·SE`` (no trend distinguishable from the noise of sessions
+coming and going); a server that warms up slowly (caches, allocator arenas) is flat over
+the second half only, a leak over neither.
 
 With ``--json`` the last line is one object ``{"acked", "found_once", "missing",
 "duplicated", "memory": {...}, ...}``; the exit status is 1 if anything is missing or
@@ -354,6 +356,14 @@ def memory_trend(
         out[f"{name}_slope_se"] = None if se is None else round(se, 4)
     s, e = out["rss_slope_mb_per_min"], out["rss_slope_se"]
     out["flat"] = None if s is None or e is None else abs(s) <= 2 * e
+    # The same over the second half of the run: a server that only warms up slowly (caches,
+    # allocator arenas) is flat there, a leak is not.
+    if samples:
+        half = samples[-1][0] / 2
+        slope, se = _fit([(t, rss) for t, rss, _, _ in samples if t >= max(half, warmup_s)])
+        out["second_half_rss_slope_mb_per_min"] = None if slope is None else round(slope, 4)
+        out["second_half_rss_slope_se"] = None if se is None else round(se, 4)
+        out["second_half_flat"] = None if slope is None or se is None else abs(slope) <= 2 * se
     return out
 
 
@@ -436,6 +446,10 @@ def main() -> int:
     result = {
         **counts,
         "memory": memory,
+        "memory_samples": [
+            [round(t, 1), round(rss, 1), None if pss is None else round(pss, 1)]
+            for t, rss, pss, _ in run.memory
+        ],
         "sessions_created": len(run.sessions),
         "sessions_ended": run.sessions_ended,
         "connects": run.connects,
@@ -467,7 +481,10 @@ def main() -> int:
         f"memory RSS {memory['rss_mb_after_warmup']} -> {memory['rss_mb_last']} MB (max "
         f"{memory['rss_mb_max']}), slope {memory['rss_slope_mb_per_min']} ± "
         f"{memory['rss_slope_se']} MB/min after {memory['warmup_s']} s: "
-        f"{'flat' if memory['flat'] else 'NOT flat'} (|slope| <= 2 SE); load "
+        f"{'flat' if memory['flat'] else 'NOT flat'} (|slope| <= 2 SE); second half "
+        f"{memory.get('second_half_rss_slope_mb_per_min')} ± "
+        f"{memory.get('second_half_rss_slope_se')} MB/min: "
+        f"{'flat' if memory.get('second_half_flat') else 'NOT flat'}; load "
         f"{load0[0]:.2f} -> {load1[0]:.2f}"
     )
     if args.json:

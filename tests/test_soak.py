@@ -115,6 +115,11 @@ def test_memory_trend_tells_a_leak_from_noise() -> None:
     grown = memory_trend(leak, warmup_s=0)
     assert grown["flat"] is False
     assert grown["rss_slope_mb_per_min"] == pytest.approx(1.0, abs=0.1)
+    assert grown["second_half_flat"] is False
+    # A server that warms up slowly, then plateaus, is flat over the second half only.
+    plateau = [(t, mb + min(t, 300.0) / 10.0, None, 1) for t, mb, _, _ in noise]
+    warm = memory_trend(plateau, warmup_s=0)
+    assert warm["flat"] is False and warm["second_half_flat"] is True
     # the warm-up is left out of the fit
     assert memory_trend(leak, warmup_s=300)["samples"] == 30
     assert json.dumps(grown)  # JSON-able as the benchmark prints it
