@@ -37,7 +37,8 @@ Cases:
     meanwhile.
 ``sigkill``
     The server process killed with SIGKILL ``--kills`` times at random moments mid-session
-    (default write settings: batch 256 rows, 1 s interval): what is lost per kill against
+    (write settings ``--batch-size`` 256 rows, ``--interval`` 1 s: the server's defaults):
+    what is lost per kill against
     the bound that follows from the settings (ticks produced within one flush interval plus
     one flush poll, capped by about two batches).
 
@@ -430,11 +431,17 @@ def sigkill_run(
 
 
 def case_sigkill(
-    pg: Any, workdir: Path, sessions: int, kills: int, seconds: float, seed: int = 0
+    pg: Any,
+    workdir: Path,
+    sessions: int,
+    kills: int,
+    seconds: float,
+    seed: int = 0,
+    batch: int = 256,
+    interval: float = 1.0,
 ) -> dict[str, Any]:
     url = migrate(pg.create_database("rgame_faults"))
     rng = np.random.default_rng(seed)
-    batch, interval = 256, 1.0
     runs = []
     for i in range(kills):
         t = float(rng.uniform(0.5 * seconds, 1.5 * seconds))
@@ -497,6 +504,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--down", type=float, default=10.0, help="pg_restart outage (s)")
     ap.add_argument("--bound-seconds", type=float, default=3.0, help="pg_down_long bound (s)")
     ap.add_argument("--kills", type=int, default=5)
+    ap.add_argument("--batch-size", type=int, default=256, help="sigkill: write batch")
+    ap.add_argument("--interval", type=float, default=1.0, help="sigkill: write interval (s)")
     ap.add_argument("--quick", action="store_true", help="short runs (development)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
@@ -532,7 +541,15 @@ def main(argv: list[str] | None = None) -> int:
                     read_only=case == "pg_readonly",
                 )
             else:
-                r = case_sigkill(pg, workdir, args.sessions, args.kills, min(args.seconds, 6.0))
+                r = case_sigkill(
+                    pg,
+                    workdir,
+                    args.sessions,
+                    args.kills,
+                    min(args.seconds, 6.0),
+                    batch=args.batch_size,
+                    interval=args.interval,
+                )
             r["wall_s"] = round(time.monotonic() - t0, 1)
             _print(case, r)
             r.pop("per_session", None)
