@@ -29,6 +29,7 @@ from service_client import guest, hello, is_error, is_type, migrate, new_session
 from service_client import recv_until as recv
 from sqlalchemy import Engine, event, exc, func, select
 from sqlalchemy.orm import Session
+from sqlalchemy.pool import StaticPool
 from test_writer_paths import _samples  # the writer tests' realistic ticks
 
 from backend.core.db import make_engine
@@ -36,7 +37,7 @@ from backend.protocol import Action, ErrorCode
 from backend.sessions.factory import SessionSpec
 from backend.sessions.live import STORAGE_RESUMED_EVENT
 from backend.sessions.registry import SessionRegistry
-from backend.storage.models import Episode, PlaySession, SampleRecord, SessionState
+from backend.storage.models import Base, Episode, PlaySession, SampleRecord, SessionState
 from backend.storage.writer import SampleWriter, is_transient
 from bench.faults_storage import count_found, set_read_only, sigkill_run
 
@@ -365,3 +366,29 @@ def test_transient_errors_are_told_from_bugs():
     assert not is_transient(wrapped(exc.IntegrityError, pg.UniqueViolation("duplicate")))
     assert not is_transient(wrapped(exc.ProgrammingError, pg.UndefinedTable("no table")))
     assert not is_transient(ValueError("not a database error"))
+
+
+def test_a_failed_flush_keeps_an_in_memory_database():
+    # Discarding the connection a flush failed on would delete an in-memory database.
+    engine = make_engine("sqlite://", poolclass=StaticPool)
+    Base.metadata.create_all(engine)
+    with Session(engine) as db:
+        s = PlaySession(platform="virtual", learner_kind="sogp")
+        db.add(s)
+        db.commit()
+        sid = s.id
+    fail = [True]
+
+    @event.listens_for(engine, "before_cursor_execute")
+    def refuse(conn, cursor, statement, params, context, executemany):
+        if fail[0] and statement.lstrip().upper().startswith("INSERT INTO SAMPLES"):
+            fail[0] = False
+            raise exc.OperationalError(statement, params, RuntimeError("disk I/O error"))
+
+    w = SampleWriter(engine, batch_size=10)
+    for sample in _samples(20, seed=4):
+        w.add(sample, session_id=sid)
+    with pytest.raises(exc.OperationalError):
+        w.flush()
+    assert w.flush() == 20 and _ticks(engine, sid) == list(range(20))
+    engine.dispose()

@@ -261,9 +261,20 @@ def _discard_connection_on_outage(ctx: ExceptionContext) -> None:
         ctx.invalidate_pool_on_disconnect = False
 
 
+def _in_memory(engine: Engine) -> bool:
+    # An in-memory SQLite database lives and dies with its one connection.
+    db = engine.url.database or ""
+    return engine.dialect.name == "sqlite" and (
+        db in ("", ":memory:") or "mode=memory" in db or "mode=memory" in str(engine.url)
+    )
+
+
 def discard_connections_on_outage(engine: Engine) -> None:
-    """Install :func:`_discard_connection_on_outage` on ``engine`` (idempotent); every
+    """Install :func:`_discard_connection_on_outage` on ``engine`` (idempotent; not for an
+    in-memory SQLite database, which discarding its connection would delete); every
     :class:`SampleWriter` does it for its engine, which the sessions' rows and the API share."""
+    if _in_memory(engine):
+        return
     if not event.contains(engine, "handle_error", _discard_connection_on_outage):
         event.listen(engine, "handle_error", _discard_connection_on_outage)
 
@@ -327,6 +338,7 @@ class SampleWriter:
         if method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}, got {method!r}")
         self.engine = engine
+        self._in_memory = _in_memory(engine)
         discard_connections_on_outage(engine)
         self.batch_size = int(batch_size)
         self.flush_interval = float(flush_interval)
@@ -506,7 +518,7 @@ class SampleWriter:
                 with self._lock:
                     self._rows[:0] = batch
                 self._failed(exc)
-                if conn is not None:
+                if conn is not None and not self._in_memory:
                     # The next attempt gets a fresh connection: whatever this one carries
                     # (a session made read-only, a half-done COPY, a dead socket the
                     # driver has not noticed) cannot make every retry fail.
