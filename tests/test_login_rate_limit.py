@@ -231,3 +231,10 @@ def test_password_change_is_under_the_login_limits(make_client: Any):
         403,
     ]
     _assert_429(c.post("/api/auth/password", json=wrong, headers=h), "this address")
+
+
+def test_the_429_is_in_the_openapi_schema(make_client: Any):
+    paths = make_client().get("/openapi.json").json()["paths"]
+    for path in ("/api/auth/guest", "/api/auth/register", "/api/auth/login", "/api/auth/password"):
+        answer = paths[path]["post"]["responses"]["429"]
+        assert "Retry-After" in answer["headers"]

@@ -10,6 +10,8 @@ wait. Logout and password change revoke every token the user holds
 
 from __future__ import annotations
 
+from typing import Any
+
 from fastapi import APIRouter, HTTPException, Request, Response, status
 from pydantic import BaseModel, Field
 
@@ -41,6 +43,15 @@ class TokenOut(BaseModel):
     user: UserOut
 
 
+# In the OpenAPI schema, so clients (and schema-driven fuzzers) know the answer exists.
+RATE_LIMITED: dict[int | str, dict[str, Any]] = {
+    429: {
+        "description": "Over a rate limit: wait the `Retry-After` seconds",
+        "headers": {"Retry-After": {"schema": {"type": "integer"}}},
+    }
+}
+
+
 def _limits(request: Request) -> AuthRateLimits:
     return request.app.state.rate_limits  # made by the app's lifespan
 
@@ -53,7 +64,7 @@ def _too_many(refusal: Refusal) -> HTTPException:
     )
 
 
-@router.post("/guest", status_code=status.HTTP_201_CREATED)
+@router.post("/guest", status_code=status.HTTP_201_CREATED, responses=RATE_LIMITED)
 def guest(request: Request, ip: ClientAddress, db: SessionDep, settings: SettingsDep) -> TokenOut:
     """A new guest account and its token (keep it to rejoin your sessions)."""
     if (refusal := _limits(request).guest(ip)) is not None:
@@ -62,7 +73,7 @@ def guest(request: Request, ip: ClientAddress, db: SessionDep, settings: Setting
     return TokenOut(access_token=accounts.issue_token(user, settings), user=UserOut.of(user))
 
 
-@router.post("/register", status_code=status.HTTP_201_CREATED)
+@router.post("/register", status_code=status.HTTP_201_CREATED, responses=RATE_LIMITED)
 def register(
     body: Credentials, request: Request, ip: ClientAddress, db: SessionDep, settings: SettingsDep
 ) -> TokenOut:
@@ -77,7 +88,7 @@ def register(
     return TokenOut(access_token=accounts.issue_token(user, settings), user=UserOut.of(user))
 
 
-@router.post("/login")
+@router.post("/login", responses=RATE_LIMITED)
 def login(
     body: Credentials, request: Request, ip: ClientAddress, db: SessionDep, settings: SettingsDep
 ) -> TokenOut:
@@ -100,7 +111,7 @@ def logout(user: CurrentUser, db: SessionDep) -> Response:
     return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
-@router.post("/password")
+@router.post("/password", responses=RATE_LIMITED)
 def change_password(
     body: PasswordChange,
     request: Request,
