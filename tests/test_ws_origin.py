@@ -6,6 +6,7 @@ the hello is read; bots keep working against a real server."""
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import json
 from pathlib import Path
 
@@ -143,7 +144,9 @@ def test_real_server_bots_work_and_cross_site_is_closed_with_a_reason(tmp_path: 
             async with websockets.connect(
                 ws_url(srv.base, f"/ws/sessions/{sid}"), origin="https://evil.example"
             ) as ws:
-                await ws.send(hello(login["access_token"]))
+                # the refusal may already be on its way: a send after the close is fine
+                with contextlib.suppress(websockets.ConnectionClosed):
+                    await ws.send(hello(login["access_token"]))
                 first = json.loads(await ws.recv())
                 with pytest.raises(websockets.ConnectionClosed):
                     await ws.recv()

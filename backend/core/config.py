@@ -20,6 +20,8 @@ from typing import Any
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
+from backend.core.origins import normalize_origin
+
 REPO_ROOT = Path(__file__).resolve().parents[2]
 DEFAULT_SQLITE_PATH = REPO_ROOT / "var" / "rgame.db"
 LOCAL_SECRET_PATH = REPO_ROOT / "var" / "secret_key"
@@ -172,8 +174,6 @@ class Settings(BaseSettings):
     @field_validator("allowed_origins")
     @classmethod
     def _origins_well_formed(cls, v: list[str]) -> list[str]:
-        from backend.core.origins import normalize_origin  # the one parser of origins
-
         for origin in v:
             if origin != "*" and normalize_origin(origin) is None:
                 raise ValueError(f"not an origin (scheme://host[:port]): {origin!r}")
