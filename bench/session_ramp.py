@@ -44,6 +44,9 @@ SERVER_ENV = {
     "SECRET_KEY": "bench-service-secret-0123456789abcdef",
     "RGAME_ADMIN_USERNAME": "admin",
     "RGAME_ADMIN_PASSWORD": "bench-admin-password",
+    # every bot's guest account comes from this one address: a capacity ramp must not be
+    # held up by the per-address sign-up limit (backend/api/rate_limits.py)
+    "RGAME_RATE_LIMIT_GUEST_IP": '{"burst": 100000, "per_minute": 100000}',
 }
 PROBE_END_S = 0.6  # the second probe this long before the bots stop
 

@@ -48,6 +48,8 @@ __all__ = ["client", "sqlite_url"]  # fixtures
         ("HTTPS://RGame.Example", "rgame.example", [], True),
         ("http://[::1]:8000", "[::1]:8000", [], True),
         ("http://127.0.0.1:5173", "127.0.0.1:8000", [], False),  # other port, other origin
+        ("http://localhost:8080", "localhost", [], True),  # nginx's $host drops the port
+        ("http://evil.example:8080", "localhost", [], False),
         ("https://evil.example", "rgame.example", [], False),
         ("https://rgame.example.evil.example", "rgame.example", [], False),
         ("null", "rgame.example", [], False),  # sandboxed frame, file: page
@@ -96,7 +98,7 @@ def _joins(c: TestClient, sid: str, token: str, headers: dict[str, str]) -> None
 def test_cross_site_origin_is_refused_before_the_session_is_touched(client: TestClient):
     tok, h = guest(client)
     sid = new_session(client, h)
-    for origin in ("https://evil.example", "null", "http://testserver:8080"):
+    for origin in ("https://evil.example", "null", "http://testserver.evil.example"):
         _refused(client, sid, origin, tok)
     # the hello sent with them was never read: the session was not started
     assert client.get(f"/api/sessions/{sid}", headers=h).json()["state"] == "created"

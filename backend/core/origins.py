@@ -8,7 +8,10 @@ with a token it got hold of (cross-site websocket hijacking). Allowed:
   header it likes anyway, so refusing it would protect nothing and break the bots;
 * the service's own origin: the ``Origin``'s host and port equal the ``Host`` the request
   was sent to (the scheme is not compared: behind a TLS-terminating proxy the page is
-  ``https`` while the server sees plain ``http``);
+  ``https`` while the server sees plain ``http``). A ``Host`` without a port is compared by
+  name only: proxies that pass nginx's ``$host`` drop the port the browser used (the page
+  at ``http://localhost:8080`` arrives as ``Host: localhost``), and a page on another port
+  of the same name is the same site to a browser's cookie rules anyway;
 * an origin in the ``allowed_origins`` setting (exact scheme, host and port), or any origin
   if the list holds ``"*"``.
 
@@ -46,7 +49,8 @@ def normalize_origin(origin: str) -> tuple[str, str, int] | None:
     return scheme, parts.hostname.lower(), port if port is not None else DEFAULT_PORTS[scheme]
 
 
-def _host_port(host: str, scheme: str) -> tuple[str, int] | None:
+def _host_port(host: str) -> tuple[str, int | None] | None:
+    """Name and port (None if absent) of a ``Host`` header."""
     try:
         parts = urlsplit(f"//{host.strip()}")
         port = parts.port
@@ -54,7 +58,7 @@ def _host_port(host: str, scheme: str) -> tuple[str, int] | None:
         return None
     if not parts.hostname:
         return None
-    return parts.hostname.lower(), port if port is not None else DEFAULT_PORTS[scheme]
+    return parts.hostname.lower(), port
 
 
 def origin_allowed(origin: str | None, host: str | None, allowed: Sequence[str] = ()) -> bool:
@@ -78,7 +82,8 @@ def origin_allowed(origin: str | None, host: str | None, allowed: Sequence[str] 
     parsed = normalize_origin(origin)
     if parsed is None:
         return False
-    scheme, o_host, o_port = parsed
-    if host is not None and _host_port(host, scheme) == (o_host, o_port):
+    _, o_host, o_port = parsed
+    own = None if host is None else _host_port(host)
+    if own is not None and own[0] == o_host and own[1] in (None, o_port):
         return True
     return any(normalize_origin(a) == parsed for a in allowed)
