@@ -9,4 +9,6 @@ RUN pip install --no-cache-dir .
 COPY migrations ./migrations
 COPY alembic.ini ./
 EXPOSE 8000
-CMD ["sh", "-c", "alembic upgrade head && python -m backend"]
+# exec: the server must be PID 1 to receive docker stop's SIGTERM (a shell does not pass it
+# on), so it drains (sessions end, learners saved as policies, every tick flushed).
+CMD ["sh", "-c", "alembic upgrade head && exec python -m backend"]

@@ -18,10 +18,13 @@ x-app: &app
     SECRET_KEY: ${SECRET_KEY:?set SECRET_KEY}
     HOST: 0.0.0.0
     PORT: "8000"
-  # Migrate, make sure the samples partitions of the coming months exist, serve.
+  # Migrate, make sure the samples partitions of the coming months exist, serve. `exec`:
+  # the server must be PID 1 to get docker stop's SIGTERM (the shell would not pass it on).
   command: >-
     sh -c "alembic upgrade head && python -m backend.storage.partitions --months-ahead 3
-    && python -m backend"
+    && exec python -m backend"
+  # SIGTERM drains within RGAME_SHUTDOWN_DRAIN_SECONDS (8 s), then the final flush
+  stop_grace_period: 20s
   healthcheck:
     test: ["CMD", "python", "-c",
            "import urllib.request as u; u.urlopen('http://127.0.0.1:8000/api/health', timeout=3)"]
