@@ -403,7 +403,18 @@ async def _kill_case(server: LocalServer, url: str, args: argparse.Namespace) ->
     stop = time.monotonic() + args.seconds
     kills = reconnects = abandoned = 0
     abandoned_clients: list[FaultClient] = []
-    abandoned_at: dict[FaultClient, float] = {}
+    watchers: list[asyncio.Future[dict[str, float | None]]] = []
+
+    async def watch(c: FaultClient, t0: float) -> dict[str, float | None]:
+        """Seconds from the drop until the session was first seen paused, then ended."""
+        seen: dict[str, float | None] = {"paused": None, "ended": None}
+        limit = args.grace + args.idle + 30
+        while seen["ended"] is None and time.monotonic() - t0 < limit:
+            out = await rest(f"{server.base}/api/sessions/{c.session_id}", token=c.token)
+            if out["state"] in seen and seen[out["state"]] is None:
+                seen[out["state"]] = round(time.monotonic() - t0, 2)
+            await asyncio.sleep(0.2)
+        return seen
 
     async def player(c: FaultClient) -> None:
         while time.monotonic() < stop and c in active:
@@ -429,20 +440,14 @@ async def _kill_case(server: LocalServer, url: str, args: argparse.Namespace) ->
             else:  # gone for good: its session must pause, then end (idle)
                 active.discard(c)
                 abandoned_clients.append(c)
-                abandoned_at[c] = time.monotonic()
+                watchers.append(asyncio.ensure_future(watch(c, time.monotonic())))
                 abandoned += 1
 
     active = set(clients)
     await asyncio.gather(chaos(), *(player(c) for c in clients))
-    for c in clients:
-        await c.close()
+    await asyncio.gather(*(c.close() for c in clients))
     # The abandoned sessions pause after the grace period and end after the idle period.
-    # Seconds from the drop to the end as first seen here (an upper bound when the end
-    # came before this check began).
-    ended_after = []
-    for c in abandoned_clients:
-        waited = await wait_state(server.base, c, "ended", args.grace + args.idle + 10)
-        ended_after.append(None if waited is None else round(time.monotonic() - abandoned_at[c], 2))
+    abandoned_times = list(await asyncio.gather(*watchers))
     for c in clients:
         if c not in abandoned_clients:
             await rest(f"{server.base}/api/sessions/{c.session_id}/end", "POST", {}, c.token)
@@ -455,7 +460,7 @@ async def _kill_case(server: LocalServer, url: str, args: argparse.Namespace) ->
         "kills": kills,
         "reconnects": reconnects,
         "abandoned": abandoned,
-        "abandoned_ended_after_s": ended_after,
+        "abandoned_paused_ended_after_s": abandoned_times,
         "abandoned_saved_by": [
             [p.get("saved_by") for p in a["policies"]]
             for a, c in zip(audits, clients, strict=True)

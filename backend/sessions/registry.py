@@ -87,7 +87,8 @@ class SessionRegistry:
         other cores instead of sharing the GIL.
     idle_end_seconds
         A session paused (or never joined) with no client for this long is ended and
-        dropped from memory (its rows stay; its learner is saved as a policy).
+        dropped from memory (its rows stay; its learner, if it learned anything, is saved
+        as a policy).
     idle_check_seconds
         How often that is checked (default: a quarter of ``idle_end_seconds``, between 1 s
         and 5 s).
@@ -209,8 +210,11 @@ class SessionRegistry:
             )
         ]
         for public_id in idle:
-            log.info("session %s idle: ending it, learner saved", public_id)
-            await self.end(public_id, reason="idle", save_policy=True)
+            # A learner that has learned something is saved (its teacher is gone); an
+            # untouched one would only clutter the policies.
+            learned = self._sessions[public_id].loop.learner.n_seen_ > 0
+            log.info("session %s idle: ending it (learner saved: %s)", public_id, learned)
+            await self.end(public_id, reason="idle", save_policy=learned)
         ended = [k for k, s in self._sessions.items() if s.state is SessionState.ENDED]
         for public_id in ended:  # failed sessions end themselves; forget them too
             self._sessions.pop(public_id, None)
