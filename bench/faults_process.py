@@ -553,7 +553,7 @@ async def _learner_case(server: LocalServer, url: str, args: argparse.Namespace)
     va = audit(url, victim)
     err = next((e for e in victim.errors if e.fatal), None)
     audits = [audit(url, c) for c in others]
-    base = float(np.median([b for b in before if b is not None])) if any(before) else None
+    base = round(float(np.median([b for b in before if b is not None])), 3) if any(before) else None
     worst = max((a for a in after if a is not None), default=None)
     return {
         "case": "learner",

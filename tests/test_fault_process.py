@@ -359,3 +359,19 @@ def test_over_the_wire_failure_and_drain_messages(sqlite_url: str, test_kinds: N
             assert recv_until(ws, lambda m: True, limit=1).code.value == "server_shutting_down"
     finally:
         client.__exit__(None, None, None)
+
+
+def test_a_worker_outlives_the_servers_signals_and_still_stops():
+    remote = learner_process.ProcessLearner(learner_registry.learner_class("sogp")(1, 1))
+    try:
+        # at once: the child may still be starting (blocked signals wait, then are dropped)
+        for sig in (signal.SIGTERM, signal.SIGINT):  # what a group-wide signal delivers
+            os.kill(remote.pid, sig)
+        remote.update(np.array([0.5]), np.array([0.25]))
+        os.kill(remote.pid, signal.SIGTERM)  # and once it is serving
+        y, _ = remote.predict(np.array([0.5]))  # answered after both signals
+        assert remote.alive and np.isfinite(y).all()
+        assert learner_from_bytes(remote.snapshot()).n_seen_ == 1
+    finally:
+        remote.close()
+    assert not remote.alive and remote.exitcode == 0  # stopped by "stop", not by a signal

@@ -18,7 +18,8 @@ child as ``Learner.save`` bytes (no pickled learner objects). The child is start
 ``spawn`` method (:data:`START_METHOD`): the server process has threads, which ``fork``
 must not copy.
 
-Signals. The worker ignores SIGINT and SIGTERM. A signal meant for the server reaches every
+Signals. The worker ignores SIGINT and SIGTERM (blocked while it starts, so one sent during
+its start-up waits and is then discarded). A signal meant for the server reaches every
 process of its group or cgroup (Ctrl-C in a terminal, ``timeout``, systemd), and the worker
 must outlive it: the server's graceful drain snapshots the learner through this pipe before
 it stops the worker. The worker ends on ``stop``, when its pipe closes (the server exited or
@@ -37,6 +38,7 @@ import multiprocessing as mp
 import signal
 import threading
 import weakref
+from multiprocessing import resource_tracker
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
@@ -49,6 +51,7 @@ from backend.sessions.snapshot import learner_from_bytes, learner_to_bytes
 log = logging.getLogger(__name__)
 STOP_TIMEOUT = 5.0
 START_METHOD = "spawn"  # multiprocessing start method of the workers (see module docstring)
+_IGNORED_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 _OPEN: weakref.WeakSet[ProcessLearner] = weakref.WeakSet()  # workers whose pipe is open
 _atexit_registered = False
 
@@ -62,9 +65,11 @@ class LearnerUpdateError(LearnerProcessError):
 
 
 def _serve(conn: Connection, snapshot: bytes) -> None:  # pragma: no cover - child process
-    # Signals for the server's process group are not for us (module docstring).
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    # Signals for the server's process group are not for us (module docstring). They were
+    # blocked from the start (inherited mask); now ignored, then unblocked.
+    for sig in _IGNORED_SIGNALS:
+        signal.signal(sig, signal.SIG_IGN)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, _IGNORED_SIGNALS)
     learner = learner_from_bytes(snapshot)
     update_errors = 0
     last_error: str | None = None
@@ -142,7 +147,15 @@ class ProcessLearner:
             name=f"rgame-learner-{learner.kind}",
             daemon=True,
         )
-        self._proc.start()
+        # Blocked in this thread while the child starts: it inherits the mask, so a signal
+        # sent to the group before it could ignore it waits instead of killing it.
+        # (The resource tracker first: starting it unblocks these signals in this thread.)
+        resource_tracker.ensure_running()
+        mask = signal.pthread_sigmask(signal.SIG_BLOCK, _IGNORED_SIGNALS)
+        try:
+            self._proc.start()
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         child.close()
         global _atexit_registered
         if not _atexit_registered:  # after multiprocessing registered its own handler
