@@ -29,9 +29,20 @@ SERVER_LIFETIME_S = 120  # the server stops by itself even if the test is killed
 
 
 def _no_loss(a: dict) -> None:
-    assert a["acked"] > 0 and a["missing"] == 0, a
+    # (how many acks were applied rather than superseded depends on the machine's load)
+    assert a["acked"] > 0 and a["found"] > 0 and a["missing"] == 0, a
     assert a["gaps"] == 0 and a["duplicates"] == 0 and a["frames_uncovered"] == 0, a
-    assert a["found"] >= 0.8 * a["acked"], a
+
+
+async def _play_until(c: FaultClient, acks: int, frames: int = 0, limit: float = 30) -> None:
+    """Play until ``acks`` more actions are acknowledged and ``frames`` more frames came on
+    this connection (bounded: a loaded machine ticks slowly, a ROGER worker starts slowly)."""
+    want_acks, want_frames = len(c.acks) + acks, c.conns[-1].frames + frames
+    end = time.monotonic() + limit
+    while (len(c.acks) < want_acks or c.conns[-1].frames < want_frames) and (
+        time.monotonic() < end
+    ):
+        assert await c.play(0.2), "the connection ended"
 
 
 def test_killed_and_reconnecting_clients_lose_nothing(tmp_path: Path):
@@ -43,13 +54,13 @@ def test_killed_and_reconnecting_clients_lose_nothing(tmp_path: Path):
         for c in (back, gone):
             await c.create()
             await c.connect()
-        await asyncio.gather(back.play(1.5), gone.play(1.5))
+        await asyncio.gather(_play_until(back, 20, 21), _play_until(gone, 20, 21))
         back.abort()
         gone.abort()  # never returns
         await asyncio.sleep(0.3)  # well inside the grace period
         welcome = await back.connect()
         first_after = welcome.frame
-        await back.play(1.5)
+        await _play_until(back, 20, 21)
 
         async def watch_gone() -> dict:
             return {
@@ -95,7 +106,7 @@ def test_sigterm_drains_roger_and_sogp_sessions(tmp_path: Path):
         for c in clients:
             await c.create()
             await c.connect()
-        await asyncio.gather(*(c.play(2.0) for c in clients))
+        await asyncio.gather(*(_play_until(c, 15) for c in clients))
         players = [asyncio.ensure_future(c.play_until_closed(40)) for c in clients]
         os.kill(pid, signal.SIGTERM)  # `timeout` hands it to its whole process group
         closed = await asyncio.gather(*players)
