@@ -212,7 +212,10 @@ class SessionRegistry:
         for public_id in idle:
             # A learner that has learned something is saved (its teacher is gone); an
             # untouched one would only clutter the policies.
-            learned = self._sessions[public_id].loop.learner.n_seen_ > 0
+            live = self._sessions.get(public_id)
+            if live is None:  # ended meanwhile (over REST) while an earlier one was ending
+                continue
+            learned = live.loop.learner.n_seen_ > 0
             log.info("session %s idle: ending it (learner saved: %s)", public_id, learned)
             await self.end(public_id, reason="idle", save_policy=learned)
         ended = [k for k, s in self._sessions.items() if s.state is SessionState.ENDED]
