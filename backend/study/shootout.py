@@ -1,0 +1,343 @@
+"""Shootout (thesis §5.4.2; SPEC §8): a scorer against a goalie, two robots on one field.
+
+From each of the 13 field-test locations the scorer (our robot) starts at the location's
+robot pose with the ball at the location's ball spot, and the goalie (the second robot)
+stands centred in front of the goal facing the field, exactly where the goalie field test
+(:func:`backend.sim.field_test.goalie_start`) puts it. Each trial runs for at most
+``max_ticks`` and ends on a goal; a trial without a goal is a save. Either side may be the
+hand-coded controller of its task (``ugs`` / ``mgs`` scorer, ``goalie``) or a learned
+policy (:class:`~backend.study.policy.LearnedPolicy`, trained by the batch protocol or loaded
+from a saved ``.npz``); :func:`run_shootout` plays every pairing of the given scorers and
+goalies from the same seeded starts, so the pairings differ only in who plays.
+
+Perception of the goalie. The second robot's perception
+(:meth:`~backend.sim.aibo.AiboSoccer.other_perception`) is rendered from its own camera pose,
+with our robot as the occluder, so it is egocentric like our robot's: a goalie policy trained
+as "our" robot in the goalie field test sees the same 24-D world from the same spot as the
+second robot here, with no mirroring to do (the field has one goal, which it faces away
+from in both cases). ``tests/test_shootout.py`` checks this equality with the two robots'
+poses swapped. One difference is left: the second robot's perception is noise-free (the
+simulator draws no random numbers for it), while the field test's goalie sees with sensing
+noise.
+
+``python -m backend.study.shootout [--scorer ugs|mgs] [--learner sogp] [--scorer-model
+F.npz] [--goalie-model F.npz] [--trials N] [--locations 1,2,..] [--max-ticks T]
+[--seed S] [--json]``
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from backend.learners.base import Learner
+from backend.sim import field as fld
+from backend.sim.aibo import AiboConfig, AiboSoccer
+from backend.sim.controllers import make_controller
+from backend.sim.evaluate import parse_locations
+from backend.sim.field_test import (
+    FIELD_TEST_CONFIG,
+    GOALIE_X,
+    Location,
+    Policy,
+    load_locations,
+    trial_seed,
+)
+from backend.study.policy import LearnedPolicy
+
+SHOOTOUT_TICKS = 900
+"""Default trial length: 30 s at 30 Hz (the admin field evaluation's default)."""
+SCORER_CONTROLLERS = ("ugs", "mgs")
+
+
+@dataclass(frozen=True)
+class Player:
+    """One side of a pairing: a label, whether it is learned, and a factory of fresh
+    policies (called once per trial so that no controller state leaks between trials)."""
+
+    name: str
+    learned: bool
+    make: Callable[[], Policy] = field(repr=False, compare=False)
+
+    @classmethod
+    def hcc(cls, controller: str) -> Player:
+        """The hand-coded controller ``controller`` (``ugs``, ``mgs`` or ``goalie``)."""
+        make_controller(controller)  # unknown names fail here, not in the first trial
+        return cls(f"hcc {controller}", False, lambda: make_controller(controller))
+
+    @classmethod
+    def of_learner(cls, learner: Learner, name: str | None = None) -> Player:
+        """A trained learner as a policy (predicting never changes it, so trials share it)."""
+        label = name or f"learned {getattr(learner, 'kind', 'policy')}"
+        return cls(label, True, lambda: LearnedPolicy(learner, name=label))
+
+
+def shootout_start(loc: Location) -> fld.Start:
+    """The shootout at ``loc``: scorer and ball as in the score field test, the goalie in
+    its goal facing the field as in the goalie field test."""
+    s = loc.start
+    return fld.Start(
+        robot_x=s.robot_x,
+        robot_y=s.robot_y,
+        robot_heading=s.robot_heading,
+        ball_x=s.ball_x,
+        ball_y=s.ball_y,
+        other_x=GOALIE_X,
+        other_y=0.0,
+        other_heading=math.pi,
+        other_role="goalie",
+    )
+
+
+@dataclass(frozen=True, slots=True)
+class ShotResult:
+    """One trial: where, which, seed, outcome (``goal`` / ``saved``), ticks used, and how
+    often the goalie blocked or kicked the ball away."""
+
+    location: int
+    trial: int
+    seed: int
+    goal: bool
+    outcome: str
+    ticks: int
+    goalie_blocks: int
+    goalie_clears: int
+
+
+def run_shot(
+    scorer: Policy,
+    goalie: Policy,
+    start: fld.Start,
+    seed: int,
+    *,
+    max_ticks: int = SHOOTOUT_TICKS,
+    config: AiboConfig | None = None,
+) -> tuple[bool, int, int, int]:
+    """One shootout trial; returns (goal, ticks used, goalie blocks, goalie clears).
+
+    The referee reads the simulator's true state; both policies get perceptions only.
+    """
+    if not start.has_other:
+        raise ValueError("a shootout start needs the goalie as the second robot")
+    env = AiboSoccer(config or FIELD_TEST_CONFIG)
+    p = env.reset(seed=seed, start=start)
+    for pol in (scorer, goalie):
+        if hasattr(pol, "reset"):
+            pol.reset()
+    blocks = clears = 0
+    for t in range(1, max_ticks + 1):
+        # Both robots act on what they see at the same instant, then the world steps once.
+        env.set_other_action(np.asarray(goalie.act(env.other_perception()), dtype=float))
+        p = env.step(np.asarray(scorer.act(p), dtype=float))
+        events = env.info()["events"]
+        blocks += "other_block" in events
+        clears += "other_kick_hit" in events
+        if "goal" in events:
+            return True, t, blocks, clears
+    return False, max_ticks, blocks, clears
+
+
+@dataclass(frozen=True)
+class PairingResult:
+    """All trials of one scorer against one goalie."""
+
+    scorer: str
+    goalie: str
+    scorer_learned: bool
+    goalie_learned: bool
+    trials: list[ShotResult] = field(repr=False)
+
+    @property
+    def goals(self) -> int:
+        return sum(t.goal for t in self.trials)
+
+    @property
+    def attempts(self) -> int:
+        return len(self.trials)
+
+    @property
+    def saves(self) -> int:
+        return self.attempts - self.goals
+
+    def per_location(self) -> dict[int, int]:
+        """Goals per location index."""
+        out: dict[int, int] = {}
+        for t in self.trials:
+            out[t.location] = out.get(t.location, 0) + t.goal
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "scorer": self.scorer,
+            "goalie": self.goalie,
+            "scorer_learned": self.scorer_learned,
+            "goalie_learned": self.goalie_learned,
+            "goals": self.goals,
+            "attempts": self.attempts,
+            "saves": self.saves,
+            "per_location": {str(k): v for k, v in self.per_location().items()},
+            "trials": [asdict(t) for t in self.trials],
+        }
+
+
+@dataclass(frozen=True)
+class ShootoutResult:
+    """Every pairing, from the same locations and seeds."""
+
+    seed: int
+    trials_per_location: int
+    locations: list[int]
+    max_ticks: int
+    pairings: list[PairingResult]
+    seconds: float = 0.0
+
+    def pairing(self, scorer: str, goalie: str) -> PairingResult:
+        for r in self.pairings:
+            if (r.scorer, r.goalie) == (scorer, goalie):
+                return r
+        raise KeyError(f"no pairing {scorer!r} vs {goalie!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "seed": self.seed,
+            "trials_per_location": self.trials_per_location,
+            "locations": self.locations,
+            "max_ticks": self.max_ticks,
+            "seconds": round(self.seconds, 2),
+            "pairings": [r.to_dict() for r in self.pairings],
+        }
+
+    def table(self) -> str:
+        """One row per pairing: goals / attempts and goals per location."""
+        w = max(len(f"{r.scorer} vs {r.goalie}") for r in self.pairings) + 2
+        head = "PAIRING".ljust(w) + "".join(f"{i:>4}" for i in self.locations) + "   GOALS"
+        rows = [head]
+        for r in self.pairings:
+            per = r.per_location()
+            rows.append(
+                f"{r.scorer} vs {r.goalie}".ljust(w)
+                + "".join(f"{per.get(i, 0):>4}" for i in self.locations)
+                + f"   {r.goals}/{r.attempts}"
+            )
+        return "\n".join(rows)
+
+
+def run_shootout(
+    scorers: Sequence[Player],
+    goalies: Sequence[Player],
+    trials_per_location: int = 1,
+    seed: int = 0,
+    *,
+    locations: Sequence[int] | None = None,
+    max_ticks: int = SHOOTOUT_TICKS,
+    config: AiboConfig | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> ShootoutResult:
+    """Every scorer against every goalie, ``trials_per_location`` trials per location.
+
+    Trial ``k`` at location ``i`` has seed ``trial_seed(seed, i, k)`` in every pairing, so
+    placement and noise are the same for all pairings and only the players differ.
+
+    Raises
+    ------
+    ValueError
+        No players, unknown locations, or ``trials_per_location`` / ``max_ticks`` < 1.
+    """
+    if not scorers or not goalies:
+        raise ValueError("give at least one scorer and one goalie")
+    if trials_per_location < 1 or max_ticks < 1:
+        raise ValueError("trials_per_location and max_ticks must be >= 1")
+    by_index = {loc.index: loc for loc in load_locations()}
+    chosen = list(by_index) if locations is None else list(locations)
+    unknown = [i for i in chosen if i not in by_index]
+    if unknown or not chosen:
+        raise ValueError(f"unknown locations {unknown}; known 1..{len(by_index)}")
+    t0 = time.perf_counter()
+    total = len(scorers) * len(goalies) * len(chosen) * trials_per_location
+    done = 0
+    pairings = []
+    for sc in scorers:
+        for gk in goalies:
+            shots = []
+            for i in chosen:
+                start = shootout_start(by_index[i])
+                for k in range(trials_per_location):
+                    s = trial_seed(seed, i, k)
+                    goal, ticks, blocks, clears = run_shot(
+                        sc.make(), gk.make(), start, s, max_ticks=max_ticks, config=config
+                    )
+                    outcome = "goal" if goal else "saved"
+                    shots.append(ShotResult(i, k, s, goal, outcome, ticks, blocks, clears))
+                    done += 1
+                    if progress is not None:
+                        progress(done, total)
+            pairings.append(PairingResult(sc.name, gk.name, sc.learned, gk.learned, shots))
+    return ShootoutResult(
+        seed,
+        trials_per_location,
+        chosen,
+        max_ticks,
+        pairings,
+        time.perf_counter() - t0,
+    )
+
+
+def _learned(task: str, kind: str, model: str | None, seed: int) -> tuple[Player, dict]:
+    """A learned player: loaded from ``model``, or trained now by the batch protocol."""
+    if model is not None:
+        learner = Learner.load(model)
+        return Player.of_learner(learner, f"learned {task}"), {"model": model}
+    from backend.study.train_batch import train_batch
+
+    res = train_batch(task, kind, seed)
+    info = {"trained": res.summary()}
+    return Player.of_learner(res.learner, f"learned {task}"), info
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="python -m backend.study.shootout", description=__doc__.splitlines()[0]
+    )
+    ap.add_argument("--scorer", choices=SCORER_CONTROLLERS, default="ugs", help="HCC / task")
+    ap.add_argument("--learner", choices=("sogp", "roger", "lwpr"), default="sogp")
+    ap.add_argument("--scorer-model", default=None, help="saved .npz scorer (else train)")
+    ap.add_argument("--goalie-model", default=None, help="saved .npz goalie (else train)")
+    ap.add_argument("--trials", type=int, default=1, help="trials per location")
+    ap.add_argument("--locations", type=parse_locations, default=None, help="e.g. 1,2,5")
+    ap.add_argument("--max-ticks", type=int, default=SHOOTOUT_TICKS, help="per trial, 30 Hz")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", action="store_true", help="print one JSON object last")
+    args = ap.parse_args(argv)
+    t0 = time.perf_counter()
+    try:
+        ls, s_info = _learned(args.scorer, args.learner, args.scorer_model, args.seed)
+        lg, g_info = _learned("goalie", args.learner, args.goalie_model, args.seed)
+        res = run_shootout(
+            [ls, Player.hcc(args.scorer)],
+            [lg, Player.hcc("goalie")],
+            args.trials,
+            args.seed,
+            locations=args.locations,
+            max_ticks=args.max_ticks,
+        )
+    except (ValueError, OSError) as exc:
+        ap.error(str(exc))
+    print(res.table())
+    total = time.perf_counter() - t0
+    print(f"shootout {res.seconds:.1f} s, total with training {total:.1f} s")
+    if args.json:
+        out = res.to_dict()
+        out.update(scorer_policy=s_info, goalie_policy=g_info, total_seconds=round(total, 2))
+        print(json.dumps(out))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
