@@ -10,6 +10,7 @@ from backend.api.routes import (
     auth,
     demonstrators,
     evaluations,
+    leaderboard,
     policies,
     samples,
     sessions,
@@ -27,6 +28,7 @@ for module in (
     admin,
     demonstrators,
     evaluations,
+    leaderboard,
     watch,
     ws,
 ):

@@ -977,7 +977,11 @@ class LiveSession:
 
     # -- rows this session writes itself (run in the database thread) --------------------
     def _insert_episode(self, start: int | None) -> int:
-        start_cfg = {"seed": self._episode_seed, "start": start}
+        # "location": the start-location index the episode actually used (a requested one
+        # or the session's default), so the leaderboard can count goals per location.
+        cfg = episode_start(self.spec, self.loop.episode, start, self._episode_seed)
+        location = cfg if isinstance(cfg, int) else None
+        start_cfg = {"seed": self._episode_seed, "start": start, "location": location}
         with self._db() as db, db.begin():
             ep = Episode(
                 session_id=self.db_id,
