@@ -7,7 +7,10 @@
   every tick before the failure stored once; the other session keeps ticking;
 - the drain ends every session with its learner saved as a policy (a ROGER worker's too),
   tells the clients ``server_shutting_down`` naming the policy, refuses new sessions and
-  joins, and is bounded: a learner that never answers its snapshot is given up.
+  joins, and is bounded: a learner that never answers its snapshot is given up;
+- the SIGTERM handler drains before handing the signal to the server's own handler, a
+  repeated SIGTERM waits for the drain, a second SIGINT is handed on at once; a learner
+  worker outlives both signals.
 
 The failing learners are test-only kinds registered for the test (a SOGP whose update
 raises after ``explode_after`` updates, one whose ``save`` blocks); for the worker-process
@@ -375,3 +378,51 @@ def test_a_worker_outlives_the_servers_signals_and_still_stops():
     finally:
         remote.close()
     assert not remote.alive and remote.exitcode == 0  # stopped by "stop", not by a signal
+
+
+class _Registry:
+    """Stands in for the registry: a drain that lasts until released."""
+
+    def __init__(self) -> None:
+        self.drains = 0
+        self.release = asyncio.Event()
+
+    async def drain(self) -> dict:
+        self.drains += 1
+        await self.release.wait()
+        return {}
+
+
+def test_the_signal_handler_drains_first_and_then_hands_the_signal_on():
+    from backend.main import DrainOnSignal
+
+    handed_on: list[int] = []
+    previous = {s: signal.getsignal(s) for s in (signal.SIGTERM, signal.SIGINT)}
+    for s in previous:  # the server's own handler (uvicorn's), recording what reaches it
+        signal.signal(s, lambda sig, frame: handed_on.append(sig))
+
+    async def main() -> list[list[int]]:
+        reg = _Registry()
+        handler = DrainOnSignal(reg)  # type: ignore[arg-type]
+        assert handler.install()
+        seen = []
+        try:
+            signal.raise_signal(signal.SIGTERM)
+            signal.raise_signal(signal.SIGTERM)  # `timeout` signals the process, then its group
+            await asyncio.sleep(0.05)
+            seen.append([reg.drains, *handed_on])  # draining; nothing handed on yet
+            reg.release.set()
+            await asyncio.sleep(0.05)
+            seen.append([reg.drains, *handed_on])  # drained, then handed on once
+            signal.raise_signal(signal.SIGINT)  # Ctrl-C again: at once
+            seen.append([reg.drains, *handed_on])
+        finally:
+            handler.uninstall()
+        return seen
+
+    try:
+        seen = asyncio.run(main())
+    finally:
+        for s, h in previous.items():
+            signal.signal(s, h)
+    assert seen == [[1], [1, signal.SIGTERM], [1, signal.SIGTERM, signal.SIGINT]]
