@@ -109,6 +109,7 @@ class ROGERConfig(LearnerConfig):
     window: int = Field(1000, ge=0)
     prune: float = Field(30.0, gt=0)
     max_experts: int | None = Field(100, ge=1)
+    gate_power: float = Field(1.0, gt=0, le=1)
 
 
 class _Expert:
@@ -219,7 +220,7 @@ class ROGER(Learner):
         """Gate log densities of ``x`` for ``experts``, each distinct expert computed once."""
         missing = [e for e in experts if e.uid not in self._cache_gate]
         if missing:
-            lp = student_t_logpdf(x, [e.gate for e in missing])
+            lp = self.config.gate_power * student_t_logpdf(x, [e.gate for e in missing])
             for e, v in zip(missing, lp, strict=True):
                 self._cache_gate[e.uid] = float(v)
         return np.fromiter((self._cache_gate[e.uid] for e in experts), float, len(experts))
@@ -263,7 +264,7 @@ class ROGER(Learner):
                     index[e.uid] = len(distinct)
                     distinct.append(e)
         gate_lp = self._gate_logpdf(x, distinct)
-        new_gate_lp = float(student_t_logpdf(x, [self.empty_gate_])[0])
+        new_gate_lp = self.config.gate_power * float(student_t_logpdf(x, [self.empty_gate_])[0])
         new_y_lp = self._gauss_loglik(y, np.zeros(self.out_dim), self.prior_var_)
 
         cand_parent: list[int] = []
@@ -459,7 +460,8 @@ class ROGER(Learner):
         n_orig = len(keys)
         y_cache: dict[tuple[int, int], float] = {}
         absorbed: dict[int, set[int]] = {}  # points each live SOGP (experts opened here) holds
-        new_gate_lp = student_t_logpdf(X[:, None, :], [self.empty_gate_])[:, 0]
+        g = self.config.gate_power
+        new_gate_lp = g * student_t_logpdf(X[:, None, :], [self.empty_gate_])[:, 0]
         zero = np.zeros(self.out_dim)
         new_y_lp = np.array([self._gauss_loglik(yv, zero, self.prior_var_) for yv in Y])
         log_alpha = math.log(self.config.alpha)
@@ -493,7 +495,7 @@ class ROGER(Learner):
                     continue
                 counts = np.array([g.n for g in gates], dtype=float)
                 alive = np.flatnonzero(counts > 0)
-                lp = np.log(counts[alive]) + student_t_logpdf(X[i], [gates[k] for k in alive])
+                lp = np.log(counts[alive]) + g * student_t_logpdf(X[i], [gates[k] for k in alive])
                 new_lp = log_alpha + new_gate_lp[i] + new_y_lp[i]
                 if cap is not None and len(alive) >= cap:
                     new_lp = -np.inf

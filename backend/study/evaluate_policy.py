@@ -18,15 +18,24 @@ import json
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from backend.learners.base import Learner
+from backend.learners.roger import ROGER
+from backend.learners.sogp import SOGPConfig
 from backend.sim.controllers import make_controller
 from backend.sim.evaluate import parse_locations
 from backend.sim.field_test import TRIAL_TICKS, FieldTestResult, run_field_test
+from backend.study.hyperparams import training_settings
+from backend.study.meta_experts import (
+    MetaExpertPolicy,
+    MetaExperts,
+    build_meta_experts,
+    subtask_experts,
+)
 from backend.study.policy import LearnedPolicy
 from backend.study.tasks import LEARNERS, TASKS, THESIS_PERCENT, get_task
 from backend.study.train_batch import (
@@ -36,9 +45,30 @@ from backend.study.train_batch import (
     learner_facts,
     record_demonstrations,
     train_on,
+    training_indices,
 )
 
+META_ROW = "roger_meta"
+"""ROGER's experts grouped into meta-experts by ground-truth subtask, run under the HCC's
+transitioner: the thesis' §5.3.2 protocol (:mod:`backend.study.meta_experts`), not ROGER's
+own prediction (the ``roger`` row)."""
 ROWS: tuple[str, ...] = ("hcc", *LEARNERS)
+"""The default rows of every task."""
+ORACLE_ROW = "subtask_meta"
+"""Diagnostic: one SOGP per ground-truth subtask under the HCC's transitioner — the §5.3.2
+protocol with perfectly pure experts, i.e. its ceiling (not a learner)."""
+KNOWN_ROWS: tuple[str, ...] = (*ROWS, META_ROW, ORACLE_ROW)
+META_TASKS: tuple[str, ...] = ("mgs",)
+"""Tasks whose Table 5.1 figure for ROGER is the meta-expert protocol (the multimap scorer,
+the task with subtasks; the goalie's FSM states are sweep directions, not subtasks)."""
+
+
+def default_rows(task: str) -> tuple[str, ...]:
+    """The rows ``evaluate_policy`` runs for ``task`` unless told: every learner, plus the
+    §5.3.2 meta-expert row on the multimap scorer."""
+    return (*ROWS, META_ROW, ORACLE_ROW) if task in META_TASKS else ROWS
+
+
 Log = Callable[[str], None]
 
 
@@ -83,6 +113,39 @@ def field_test_hcc(
         max_ticks=max_ticks,
         name="hcc",
     )
+
+
+def field_test_meta(
+    meta: MetaExperts,
+    task: str,
+    seed: int,
+    trials: int | None = None,
+    locations: Sequence[int] | None = None,
+    *,
+    max_ticks: int = TRIAL_TICKS,
+) -> FieldTestResult:
+    """Field-test meta-experts under the task's HCC transitioner (§5.3.2 protocol)."""
+    t = get_task(task)
+    return run_field_test(
+        lambda: MetaExpertPolicy(meta, lambda: make_controller(t.controller)),
+        t.field_task,
+        trials or t.trials_per_location,
+        seed,
+        locations=locations,
+        max_ticks=max_ticks,
+        name=META_ROW,
+    )
+
+
+def meta_action_mse(meta: MetaExperts, heldout: Demonstrations) -> float:
+    """Action MSE of the meta-experts on held-out demonstrations, each tick predicted by the
+    meta-expert of the demonstrator's state on that tick (the transitioner is exact there)."""
+    X, Y = heldout.unit()
+    err = [
+        np.mean((meta.models[int(s)].predict_mean_var(x)[0] - y) ** 2)
+        for x, y, s in zip(X, Y, heldout.states, strict=True)
+    ]
+    return float(np.mean(err))
 
 
 def action_mse(learner: Learner, heldout: Demonstrations) -> float:
@@ -151,9 +214,12 @@ def evaluate_task(
 ) -> dict[str, RowResult]:
     """All rows of one task over ``seeds`` (see the module docstring for the protocol)."""
     get_task(task)
-    unknown = [r for r in rows if r not in ROWS]
+    unknown = [r for r in rows if r not in KNOWN_ROWS]
     if unknown or not rows:
-        raise ValueError(f"unknown rows {unknown}; known: {list(ROWS)}")
+        raise ValueError(f"unknown rows {unknown}; known: {list(KNOWN_ROWS)}")
+    for r in (META_ROW, ORACLE_ROW):
+        if r in rows and task not in META_TASKS:
+            raise ValueError(f"the {r} row is defined for {list(META_TASKS)} only")
     if not seeds:
         raise ValueError("need at least one seed")
     say = log or (lambda _msg: None)
@@ -165,7 +231,9 @@ def evaluate_task(
             out["hcc"].runs.append(res)
             out["hcc"].seconds.append(time.perf_counter() - t0)
             say(f"{task} seed {s} hcc {res.success_rate:.2f} ({out['hcc'].seconds[-1]:.0f} s)")
-        kinds = [r for r in rows if r != "hcc"]
+        kinds = [r for r in rows if r not in ("hcc", META_ROW, ORACLE_ROW)]
+        if META_ROW in rows and "roger" not in kinds:
+            kinds.append("roger")  # trained for the meta-experts, not reported as a row
         if not kinds:
             continue
         demos = record_demonstrations(
@@ -174,9 +242,26 @@ def evaluate_task(
         heldout = record_demonstrations(
             task, s + HELDOUT_SEED_OFFSET, locations=locations, max_ticks=max_ticks
         )
+        if ORACLE_ROW in rows:
+            _oracle_row(out[ORACLE_ROW], demos, heldout, task, s, trials, locations, max_ticks, say)
         for kind in kinds:
             t0 = time.perf_counter()
             learner, n, train_s = train_on(demos, kind, s)
+            if kind == "roger" and META_ROW in rows:
+                _meta_row(
+                    out[META_ROW],
+                    learner,
+                    demos,
+                    heldout,
+                    task,
+                    s,
+                    trials,
+                    locations,
+                    max_ticks,
+                    say,
+                )
+            if kind not in rows:
+                continue
             res = field_test_policy(learner, task, s, trials, locations, max_ticks=max_ticks)
             row = out[kind]
             row.runs.append(res)
@@ -192,6 +277,65 @@ def evaluate_task(
     return out
 
 
+def _meta_row(
+    row: RowResult,
+    learner: Learner,
+    demos: Demonstrations,
+    heldout: Demonstrations,
+    task: str,
+    seed: int,
+    trials: int | None,
+    locations: Sequence[int] | None,
+    max_ticks: int,
+    say: Log,
+) -> None:
+    """The §5.3.2 row for one seed, from the ROGER just trained on ``demos``."""
+    if not isinstance(learner, ROGER):
+        raise TypeError("the meta-expert protocol needs a ROGER")
+    t0 = time.perf_counter()
+    X, Y = demos.unit()
+    idx = training_indices(demos, "roger")  # exactly what train_on fed the ROGER
+    n_states = len(make_controller(get_task(task).controller).states)
+    meta = build_meta_experts(learner, X[idx], Y[idx], demos.states[idx], n_states)
+    res = field_test_meta(meta, task, seed, trials, locations, max_ticks=max_ticks)
+    row.runs.append(res)
+    row.mse.append(meta_action_mse(meta, heldout))
+    facts = learner_facts(learner)
+    facts.update(meta.summary())
+    row.facts.append(facts)
+    row.seconds.append(time.perf_counter() - t0)
+    say(f"{task} seed {seed} {META_ROW} {res.success_rate:.2f} mse {row.mse[-1]:.4f} {facts}")
+
+
+def _oracle_row(
+    row: RowResult,
+    demos: Demonstrations,
+    heldout: Demonstrations,
+    task: str,
+    seed: int,
+    trials: int | None,
+    locations: Sequence[int] | None,
+    max_ticks: int,
+    say: Log,
+) -> None:
+    """The ceiling of the §5.3.2 protocol for one seed: ground-truth subtask SOGPs with the
+    settings of ROGER's experts, trained on ROGER's training points."""
+    t0 = time.perf_counter()
+    X, Y = demos.unit()
+    idx = training_indices(demos, "roger")
+    cfg = training_settings(task, "roger").config
+    gp_cfg = SOGPConfig(**{k: cfg[k] for k in ("w", "noise", "capacity") if k in cfg})
+    n_states = len(make_controller(get_task(task).controller).states)
+    meta = subtask_experts(X[idx], Y[idx], demos.states[idx], n_states, gp_cfg)
+    res = field_test_meta(meta, task, seed, trials, locations, max_ticks=max_ticks)
+    res = replace(res, controller=ORACLE_ROW)
+    row.runs.append(res)
+    row.mse.append(meta_action_mse(meta, heldout))
+    row.facts.append(meta.summary())
+    row.seconds.append(time.perf_counter() - t0)
+    say(f"{task} seed {seed} {ORACLE_ROW} {res.success_rate:.2f} mse {row.mse[-1]:.4f}")
+
+
 def table(task: str, results: dict[str, RowResult]) -> str:
     """Thesis Table 5.1 layout for one task: per-location s/n pooled over seeds, then the
     mean % ± the standard deviation over seeds and the thesis' %."""
@@ -200,13 +344,13 @@ def table(task: str, results: dict[str, RowResult]) -> str:
     head = get_task(task).title.upper()
     lines = [
         head,
-        "LOCATION".ljust(8) + "".join(f"{i:>7}" for i in locs) + f"{'%':>6}{'±sd':>6}{'thesis':>8}",
+        "LOCATION".ljust(14) + "".join(f"{i:>7}" for i in locs) + f"{'%':>6}{'±sd':>6}{'thesis':>8}",
     ]
     for name, row in results.items():
         d = row.to_dict()
         thesis = THESIS_PERCENT[task].get(name)
         lines.append(
-            name.upper().ljust(8)
+            name.upper().ljust(14)
             + "".join(f"{s}/{n}".rjust(7) for s, n in row.pooled())
             + f"{100 * d['mean']:6.0f}{100 * d['std']:6.0f}"
             + (f"{thesis:>8}" if thesis is not None else f"{'–':>8}")
@@ -218,7 +362,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     prog = "python -m backend.study.evaluate_policy"
     ap = argparse.ArgumentParser(prog=prog, description=__doc__)
     ap.add_argument("--task", nargs="+", default=list(TASKS), choices=sorted(TASKS))
-    ap.add_argument("--learners", nargs="+", default=list(ROWS), choices=list(ROWS))
+    ap.add_argument(
+        "--learners",
+        nargs="+",
+        default=None,
+        choices=list(KNOWN_ROWS),
+        help=f"rows (default: all learners, plus {META_ROW} on mgs)",
+    )
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--trials", type=int, default=None, help="per location (default 3; goalie 5)")
     ap.add_argument(
@@ -234,7 +384,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         try:
             res = evaluate_task(
                 task,
-                args.learners,
+                args.learners or default_rows(task),
                 args.seeds,
                 trials=args.trials,
                 locations=args.locations,

@@ -28,14 +28,15 @@ class TrainingSettings:
 
     config: dict[str, Any] = field(default_factory=dict)
     max_points_per_state: int = 4000
+    drop_motion_ticks: bool = False
 
 
 _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
     ("ugs", "sogp"): TrainingSettings({"w": 0.2}, 3000),
-    ("mgs", "sogp"): TrainingSettings({"w": 0.2}, 4000),
+    ("mgs", "sogp"): TrainingSettings({"w": 0.2}, 4000, True),
     ("goalie", "sogp"): TrainingSettings({"w": 0.2}, 2000),
     ("ugs", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0}, 6000),
-    ("mgs", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0}, 4000),
+    ("mgs", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0, "window": 8000}, 4000, True),
     ("goalie", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0}, 2000),
     ("ugs", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1500),
     ("mgs", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1000),

@@ -33,7 +33,7 @@ TASKS: dict[str, StudyTask] = {
 # Thesis Table 5.1, % success over the 13 locations ("–": not reported).
 THESIS_PERCENT: dict[str, dict[str, int]] = {
     "ugs": {"hcc": 46, "sogp": 38},
-    "mgs": {"hcc": 69, "sogp": 0, "roger": 31},
+    "mgs": {"hcc": 69, "sogp": 0, "roger_meta": 31},  # 31 %: the §5.3.2 meta-expert protocol
     "goalie": {"hcc": 69, "sogp": 62},
 }
 

@@ -23,9 +23,16 @@ import numpy as np
 
 from backend.learners.base import Learner
 from backend.learners.registry import learner_class
-from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
+from backend.sim.aibo import BLOCK_TICKS, KICK_TICKS
+from backend.sim.aibo_spaces import (
+    AIBO_ACTUATION,
+    AIBO_PERCEPTION,
+    BLOCK_THRESHOLD,
+    KICK_INDEX,
+    KICK_THRESHOLD,
+)
 from backend.sim.controllers import make_controller
-from backend.sim.field_test import TRIAL_TICKS, collect_demonstrations
+from backend.sim.field_test import TRIAL_TICKS, run_field_test
 from backend.study.hyperparams import training_settings
 from backend.study.tasks import get_task
 from backend.study.training_cli import add_output_args, finish, training_parser
@@ -46,6 +53,7 @@ class Demonstrations:
     states: np.ndarray  # (n,) int
     seed: int
     seconds: float
+    episodes: np.ndarray | None = None  # (n,) int: the trial each tick belongs to
 
     def __len__(self) -> int:
         return len(self.perceptions)
@@ -65,15 +73,61 @@ def record_demonstrations(
     """One HCC trial per location (field-test noise, seed ``seed``), every tick recorded."""
     t = get_task(task)
     t0 = time.perf_counter()
-    X, Y, S = collect_demonstrations(
+    X: list[np.ndarray] = []
+    Y: list[np.ndarray] = []
+    S: list[int] = []
+    E: list[int] = []
+    trial: dict[int, int] = {}  # a fresh controller per trial: its id numbers the trial
+
+    def rec(p: np.ndarray, a: np.ndarray, policy: Any) -> None:
+        X.append(p.copy())
+        Y.append(a.copy())
+        S.append(int(getattr(policy, "state_index", 0)))
+        E.append(trial.setdefault(id(policy), len(trial)))
+
+    run_field_test(
         lambda: make_controller(t.controller),
         t.field_task,
+        1,
+        seed,
         locations=locations,
-        trials_per_location=1,
-        seed=seed,
         max_ticks=max_ticks,
+        recorder=rec,
     )
-    return Demonstrations(task, X, Y, S, seed, time.perf_counter() - t0)
+    return Demonstrations(
+        task,
+        np.array(X).reshape(-1, len(AIBO_PERCEPTION)),
+        np.array(Y).reshape(-1, len(AIBO_ACTUATION)),
+        np.array(S, dtype=np.int64),
+        seed,
+        time.perf_counter() - t0,
+        np.array(E, dtype=np.int64),
+    )
+
+
+def commanded_ticks(actions: np.ndarray, episodes: np.ndarray | None = None) -> np.ndarray:
+    """Mask of the ticks whose command the robot executed (physical-unit actions).
+
+    A kick (``kick > 0.5``) or block (``< -0.5``) starts a pre-recorded motion that ignores
+    every command for the next ``KICK_TICKS − 1`` (``BLOCK_TICKS − 1``) ticks
+    (:mod:`backend.sim.aibo`); what the demonstrator sent then is no demonstration of its
+    policy. The MGS kicks on one tick and then stands with kick 0 while the motion plays, so
+    keeping those ticks teaches a learner "ball held, goal centred: kick 0" fourteen times
+    for every "kick 1". A new episode (trial) ends any motion.
+    """
+    a = np.asarray(actions, dtype=float)
+    ep = np.zeros(len(a), dtype=np.int64) if episodes is None else np.asarray(episodes)
+    ok = np.ones(len(a), dtype=bool)
+    busy_until, busy_ep = -1, -1
+    for i, v in enumerate(a[:, KICK_INDEX]):
+        if ep[i] == busy_ep and i <= busy_until:
+            ok[i] = False
+            continue
+        if v > KICK_THRESHOLD:
+            busy_until, busy_ep = i + KICK_TICKS - 1, ep[i]
+        elif v < BLOCK_THRESHOLD:
+            busy_until, busy_ep = i + BLOCK_TICKS - 1, ep[i]
+    return ok
 
 
 def thin_per_state(states: np.ndarray, per_state: int) -> np.ndarray:
@@ -142,6 +196,16 @@ def learner_facts(learner: Learner) -> dict[str, Any]:
     return out
 
 
+def training_indices(demos: Demonstrations, kind: str) -> np.ndarray:
+    """Indices of the demonstration ticks a learner of ``kind`` is trained on, in order:
+    the commanded ticks (if the task's settings drop motion ticks), thinned per FSM state."""
+    settings = training_settings(demos.task, kind)
+    keep = np.arange(len(demos))
+    if settings.drop_motion_ticks:
+        keep = np.flatnonzero(commanded_ticks(demos.actions, demos.episodes))
+    return keep[thin_per_state(demos.states[keep], settings.max_points_per_state)]
+
+
 def train_on(
     demos: Demonstrations,
     kind: str,
@@ -151,9 +215,11 @@ def train_on(
     **overrides: Any,
 ) -> tuple[Learner, int, float]:
     """Train a fresh learner on (thinned) demonstrations; returns (learner, points, seconds)."""
-    per = max_points_per_state or training_settings(demos.task, kind).max_points_per_state
     X, Y = demos.unit()
-    idx = thin_per_state(demos.states, per)
+    if max_points_per_state is None:
+        idx = training_indices(demos, kind)
+    else:
+        idx = thin_per_state(demos.states, max_points_per_state)
     learner = make_learner(demos.task, kind, seed, **overrides)
     t0 = time.perf_counter()
     if len(idx):

@@ -1,0 +1,115 @@
+"""The §5.3.2 meta-expert protocol and the commanded-tick filter of the batch protocol."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from backend.learners.roger import ROGER
+from backend.learners.sogp import SOGP, SOGPConfig
+from backend.sim.aibo import BLOCK_TICKS, KICK_TICKS
+from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION, KICK_INDEX
+from backend.sim.controllers import make_controller
+from backend.study.evaluate_policy import evaluate_task
+from backend.study.meta_experts import (
+    MetaExpertPolicy,
+    MetaExperts,
+    build_meta_experts,
+    expert_labels,
+)
+from backend.study.train_batch import Demonstrations, commanded_ticks, training_indices
+
+
+def test_commanded_ticks_drop_what_a_motion_ignores() -> None:
+    a = np.zeros((80, 10))
+    a[2, KICK_INDEX] = 1.0  # the robot kicks: the next KICK_TICKS − 1 commands are ignored
+    a[5, KICK_INDEX] = 1.0  # inside the kick motion: ignored, starts nothing
+    a[30, KICK_INDEX] = -1.0  # a block
+    ok = commanded_ticks(a)
+    assert ok[2] and not ok[3:2 + KICK_TICKS].any() and ok[2 + KICK_TICKS]
+    assert ok[30] and not ok[31:30 + BLOCK_TICKS].any() and ok[30 + BLOCK_TICKS]
+    assert ok.sum() == 80 - (KICK_TICKS - 1) - (BLOCK_TICKS - 1)
+    # A new trial ends the motion: its first ticks are commanded.
+    episodes = np.where(np.arange(80) < 8, 0, 1)
+    ok = commanded_ticks(a, episodes)
+    assert not ok[3:8].any() and ok[8:20].all()
+
+
+def test_training_indices_drop_motion_ticks_on_mgs_only() -> None:
+    a = np.zeros((40, 10))
+    a[0, KICK_INDEX] = 1.0
+    states = np.full(40, 3)
+    mgs = Demonstrations("mgs", np.zeros((40, 24)), a, states, 0, 0.0)
+    ugs = Demonstrations("ugs", np.zeros((40, 24)), a, states, 0, 0.0)
+    assert list(training_indices(mgs, "roger")) == [0, *range(KICK_TICKS, 40)]
+    assert list(training_indices(ugs, "roger")) == list(range(40))
+
+
+def _two_subtasks(n: int = 120) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Two clusters in input and output, each the data of one 'subtask' (0 and 1)."""
+    rng = np.random.default_rng(0)
+    s = np.repeat([0, 1], n // 2)
+    X = np.where(s[:, None] == 0, -0.6, 0.6) + 0.05 * rng.normal(size=(n, 2))
+    Y = np.where(s[:, None] == 0, -0.8, 0.8) + 0.02 * rng.normal(size=(n, 1))
+    return X, Y, s
+
+
+def test_meta_experts_group_experts_by_plurality_subtask() -> None:
+    X, Y, s = _two_subtasks()
+    cfg = ROGER.Config(w=0.5, lambda0=0.01, window=len(X))
+    model = ROGER(2, 1, cfg, seed=0)
+    model.update_many(X, Y)
+    labels = expert_labels(model, len(X))
+    assert len(np.unique(labels)) >= 2
+    meta = build_meta_experts(model, X, Y, s, 2)
+    assert set(meta.assignment.values()) == {0, 1}
+    assert meta.borrowed == [] and sum(meta.points) == len(X)
+    for j, x in ((0, np.array([-0.6, -0.6])), (1, np.array([0.6, 0.6]))):
+        mean, _ = meta.models[j].predict_mean_var(x)
+        assert mean[0] == pytest.approx(-0.8 if j == 0 else 0.8, abs=0.1)
+
+
+def test_meta_experts_need_every_training_label() -> None:
+    X, Y, s = _two_subtasks()
+    model = ROGER(2, 1, ROGER.Config(w=0.5, window=50), seed=0)
+    model.update_many(X, Y)
+    with pytest.raises(ValueError, match="window"):
+        build_meta_experts(model, X, Y, s, 2)
+
+
+def test_subtask_without_an_expert_borrows_its_largest_holder() -> None:
+    X, Y, s = _two_subtasks()
+    model = ROGER(2, 1, ROGER.Config(w=0.5, window=len(X)), seed=0)
+    model.update_many(X, Y)
+    s3 = s.copy()
+    s3[:5] = 2  # a third subtask that is a minority in whichever expert holds it
+    meta = build_meta_experts(model, X, Y, s3, 3)
+    assert meta.borrowed == [2]
+    assert meta.points[2] > 5
+
+
+def test_meta_policy_acts_with_the_expert_of_the_hcc_state() -> None:
+    """Each meta-expert here outputs a constant turn; the policy's turn must be the one of
+    the state the MGS HCC is in after deciding (seek on an empty field)."""
+    models = []
+    for j in range(4):
+        gp = SOGP(24, 10, SOGPConfig(w=1.0, noise=0.01), seed=None)
+        y = np.zeros(10)
+        y[2] = 0.2 * (j + 1)
+        for x in np.random.default_rng(j).uniform(-1, 1, (30, 24)):
+            gp._update(x, y)
+        models.append(gp)
+    pol = MetaExpertPolicy(MetaExperts(models, {}, [30] * 4), lambda: make_controller("mgs"))
+    pol.reset()
+    p = AIBO_PERCEPTION.from_unit(np.zeros(24))
+    a = pol.act(p)
+    assert pol.hcc.state == "seek"
+    turn = AIBO_ACTUATION.to_unit(a)[2]
+    assert turn == pytest.approx(0.2, abs=0.05)
+    with pytest.raises(ValueError):
+        MetaExpertPolicy(MetaExperts(models[:3], {}, [30] * 3), lambda: make_controller("mgs"))
+
+
+def test_meta_row_only_on_the_multimap_scorer() -> None:
+    with pytest.raises(ValueError, match="roger_meta"):
+        evaluate_task("ugs", ["roger_meta"], [0], trials=1, locations=[5], max_ticks=10)
