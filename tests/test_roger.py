@@ -450,3 +450,23 @@ def test_max_experts_caps_every_particle() -> None:
     assert max(capped.introspect()["experts_per_particle"]) <= 3
     check_bookkeeping(capped)
     assert ROGERConfig().max_experts == 100
+
+
+def test_gate_power_tempers_the_gate_in_prediction_and_inference() -> None:
+    """``gate_power = g`` scores gates by ``g · log St``: the selection probabilities are the
+    CRP weight × St^g, and with g < 1 the output likelihood can outvote the gates."""
+    from backend.learners.niw import student_t_logpdf
+
+    X, Y = sqrt_data(0, 200)
+    model = ROGER(1, 1, ROGERConfig(w=0.5, gate_power=0.25), seed=0)
+    model.update_many(X, Y)
+    p = model.particles_[model.best_particle()]
+    x = np.array([0.4])
+    counts = np.array([e.n for e in p.experts], float)
+    logit = np.log(counts) + 0.25 * student_t_logpdf(x, [e.gate for e in p.experts])
+    expect = np.exp(logit - logit.max())
+    np.testing.assert_allclose(model.expert_probabilities(x), expect / expect.sum(), rtol=1e-9)
+    with pytest.raises(ValueError):
+        ROGERConfig(gate_power=0.0)
+    with pytest.raises(ValueError):
+        ROGERConfig(gate_power=1.5)

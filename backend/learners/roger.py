@@ -94,6 +94,13 @@ class ROGERConfig(LearnerConfig):
         memory and tick time stay bounded on streams that keep entering unexplored input
         space (each full expert is ~1.5 MB at β = 300). Not in the thesis, whose robot runs
         had few experts; ``None`` removes the cap.
+    gate_power : float
+        Exponent ``g`` in (0, 1] on every gate density (inference, prediction and Gibbs):
+        ``St(x | gate)^g``, a tempered input model. In high input dimension the gate
+        densities of different experts differ by hundreds of nats and decide assignments
+        outright; ``g < 1`` gives the output (SOGP) likelihood more say. 1 is the thesis'
+        model (and the default: on the multimap scorer's data smaller values did not make the
+        experts purer per subtask, docs/results.md).
     """
 
     alpha: float = Field(0.5, gt=0)

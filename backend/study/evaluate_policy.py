@@ -319,11 +319,11 @@ def _oracle_row(
     say: Log,
 ) -> None:
     """The ceiling of the §5.3.2 protocol for one seed: ground-truth subtask SOGPs with the
-    settings of ROGER's experts, trained on ROGER's training points."""
+    SOGP row's kernel and noise, trained on ROGER's training points."""
     t0 = time.perf_counter()
     X, Y = demos.unit()
     idx = training_indices(demos, "roger")
-    cfg = training_settings(task, "roger").config
+    cfg = training_settings(task, "sogp").config
     gp_cfg = SOGPConfig(**{k: cfg[k] for k in ("w", "noise", "capacity") if k in cfg})
     n_states = len(make_controller(get_task(task).controller).states)
     meta = subtask_experts(X[idx], Y[idx], demos.states[idx], n_states, gp_cfg)
