@@ -26,8 +26,8 @@ def test_commanded_ticks_drop_what_a_motion_ignores() -> None:
     a[5, KICK_INDEX] = 1.0  # inside the kick motion: ignored, starts nothing
     a[30, KICK_INDEX] = -1.0  # a block
     ok = commanded_ticks(a)
-    assert ok[2] and not ok[3:2 + KICK_TICKS].any() and ok[2 + KICK_TICKS]
-    assert ok[30] and not ok[31:30 + BLOCK_TICKS].any() and ok[30 + BLOCK_TICKS]
+    assert ok[2] and not ok[3 : 2 + KICK_TICKS].any() and ok[2 + KICK_TICKS]
+    assert ok[30] and not ok[31 : 30 + BLOCK_TICKS].any() and ok[30 + BLOCK_TICKS]
     assert ok.sum() == 80 - (KICK_TICKS - 1) - (BLOCK_TICKS - 1)
     # A new trial ends the motion: its first ticks are commanded.
     episodes = np.where(np.arange(80) < 8, 0, 1)

@@ -1,9 +1,13 @@
 """The thesis' Table 5.1 pattern on a small field test (seeded, few locations and trials).
 
 SOGP, batch-trained on one UGS demonstration per location, scores within reach of the UGS
-HCC; on the multimap scorer SOGP fails (it averages the aliased subtasks). The other half of
-the thesis' pattern, ROGER succeeding on the multimap scorer, does not hold yet in this
-simulation (ROGER also scores 0 %, see docs/results.md), so it is not asserted here.
+HCC; on the multimap scorer SOGP fails (it averages the aliased subtasks), while the same
+data split by subtask and run under the HCC's transitioner (the §5.3.2 protocol with pure
+experts, row ``subtask_meta``) scores: the multimap is learnable once the subtasks are
+separated. The other half of the thesis' pattern, ROGER itself succeeding on the multimap
+scorer (its own prediction, or its experts grouped into meta-experts), does not hold yet in
+this simulation (0 %: its experts mix seek and trap ticks at the aliased boundary, see
+docs/results.md), so it is not asserted here.
 """
 
 from __future__ import annotations
@@ -29,6 +33,9 @@ def test_sogp_within_reach_of_hcc_on_unimap_scorer() -> None:
 def test_sogp_fails_the_multimap_scorer() -> None:
     """Thesis §5.2: unimap regression averages the aliased subtasks of the MGS; its HCC
     scores from every one of these locations, the SOGP policy from none."""
-    res = evaluate_task("mgs", ["hcc", "sogp"], [0], trials=1, locations=LOCATIONS, max_ticks=TICKS)
+    rows = ["hcc", "sogp", "subtask_meta"]
+    res = evaluate_task("mgs", rows, [0], trials=1, locations=LOCATIONS, max_ticks=TICKS)
     assert res["hcc"].rates[0] >= 0.75
     assert res["sogp"].rates[0] <= 0.25
+    # Subtask-pure experts under the HCC's transitioner (§5.3.2 ceiling) beat SOGP.
+    assert res["subtask_meta"].rates[0] >= 0.5 > res["sogp"].rates[0]

@@ -344,7 +344,9 @@ def table(task: str, results: dict[str, RowResult]) -> str:
     head = get_task(task).title.upper()
     lines = [
         head,
-        "LOCATION".ljust(14) + "".join(f"{i:>7}" for i in locs) + f"{'%':>6}{'±sd':>6}{'thesis':>8}",
+        "LOCATION".ljust(14)
+        + "".join(f"{i:>7}" for i in locs)
+        + f"{'%':>6}{'±sd':>6}{'thesis':>8}",
     ]
     for name, row in results.items():
         d = row.to_dict()
