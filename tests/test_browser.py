@@ -211,6 +211,20 @@ def test_fake_gamepad_drives_the_robot(page: Page, server: str):
     assert all(float(r["demonstrator_action.walk_turn"]) == 0.0 for r in padded)
 
 
+def test_play_page_shows_the_leaderboard_rank(page: Page, server: str):
+    _start_session(page, server, start="3")
+    rank = page.locator("#my-rank")
+    expect(rank).to_contain_text("no rank yet")  # the first trial is still on
+    page.click("#new-trial")  # ends it (from location 4): one attempt on the board
+    expect(page.locator("#trial")).to_have_text("2")
+    expect(rank).to_have_text(re.compile(r"^\d+ of \d+ · [01] goals? in 1 attempt$"))
+    status, body = _api(server, "/api/leaderboard?task=score", _token(page))
+    assert status == 200
+    me = json.loads(body)["me"]
+    assert me["attempts_per_location"][3] == 1 and me["name"] == "guest"
+    assert rank.text_content().startswith(f"{me['rank']} of ")
+
+
 def test_human_gated_controller_toggle(page: Page, server: str):
     sid = _start_session(page, server, task="goalie", demonstrator="hgc")
     hgc = page.locator("#hgc")
@@ -319,6 +333,15 @@ def test_dashboard_is_admin_only_and_runs_an_evaluation(page: Page, server: str)
     expect(rows.nth(0).locator("td").first).to_have_text("1")
     expect(rows.nth(1).locator("td").first).to_have_text("7")
     expect(rows.nth(1).locator("td").nth(2)).to_have_text("0/1")  # 30 ticks: no goal
+    # The finished score evaluation puts the policy on the leaderboard panel (refreshed
+    # with the rest of the dashboard), with its two attempts at locations 1 and 7.
+    entry = page.locator("#leaderboard-table tbody tr[data-kind='policy']")
+    expect(entry).to_contain_text(f"policy {pol['id']} (sogp)", timeout=15_000)
+    cells = entry.locator("td")
+    expect(cells.nth(4)).to_have_text("2")
+    expect(cells.nth(6)).to_have_text("0/1")
+    expect(cells.nth(12)).to_have_text("0/1")
+    expect(cells.nth(7)).to_have_text("·")
     if SHOTS:
         page.screenshot(path=str(Path(SHOTS) / "dashboard.png"), full_page=True)
 

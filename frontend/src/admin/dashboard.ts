@@ -5,6 +5,7 @@
 import { api, download, fetchText, loadAuth, ApiError } from "../net/api.ts";
 import { lineChart, shareBar } from "../ui/chart.ts";
 import { el } from "../ui/dom.ts";
+import { leaderboardPanel } from "../leaderboard/leaderboard.ts";
 import { mountReplay, replayTicks } from "./replay.ts";
 import { mountWatch } from "./watch.ts";
 import { parseCsv, summarise } from "./samples.ts";
@@ -131,6 +132,7 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
   const replay = el("div", { id: "replay" });
   const watch = el("div", { id: "watch" });
   let stopWatch: () => void = () => undefined;
+  const leaderboard = leaderboardPanel(report);
 
   // --- evaluation form -------------------------------------------------------------
   const evalPolicy = el("select", { id: "eval-policy", "aria-label": "policy to evaluate" });
@@ -160,6 +162,7 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
       el("h2", {}, "Dashboard"), stats, status,
       el("h3", {}, "Sessions"), sessions, inspect, replay,
       el("h3", {}, "Demonstrators"), users,
+      leaderboard.node,
       el("h3", {}, "Policies"), policies, internals, watch,
       evaluation,
     ),
@@ -272,6 +275,7 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
   };
 
   const refresh = async (): Promise<void> => {
+    void leaderboard.refresh();
     try {
       const [st, ss, ds, ps] = await Promise.all([
         api<Record<string, unknown>>("/api/admin/stats"),

@@ -18,6 +18,7 @@ import type { Frame, ServerMessage, Source, Welcome } from "../net/protocol.ts";
 import { ReconnectingClient } from "../net/reconnecting.ts";
 import { drawCamera, drawHistory, drawRobot, motorsOf } from "./view.ts";
 import { el } from "../ui/dom.ts";
+import { fetchLeaderboard, rankText } from "../leaderboard/leaderboard.ts";
 
 const HISTORY = 150; // 5 s at 30 Hz
 const PING_EVERY_MS = 1000;
@@ -85,6 +86,13 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
   const firstStart = localStorage.getItem(`rgame.start.${sessionId}`);
   const startLoc = el("output", { id: "start-location" }, firstStart === null ? "random" : `location ${Number(firstStart) + 1}`);
   const mode = el("output", { id: "mode", "data-mode": "release" }, "watching");
+  // The user's place on the score leaderboard, reloaded when a trial ends.
+  const scoring = info.task === "ugs" || info.task === "mgs";
+  const rank = el("output", { id: "my-rank" }, "—");
+  let rankedEpisode: number | null = null;
+  const loadRank = (): void => {
+    void fetchLeaderboard(1).then((b) => { rank.textContent = rankText(b); }, () => { rank.textContent = "—"; });
+  };
   const pad = el("output", { id: "gamepad-state" }, "no gamepad");
   const hgc = el("button", { id: "hgc", type: "button", "aria-pressed": "false" }, "Hand-coded controller: off");
   if (info.demonstrator !== "hgc") hgc.setAttribute("disabled", "");
@@ -116,6 +124,7 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
         history,
         el("p", {}, "Connection: ", conn, " · lag ", lag),
         el("p", {}, "Gamepad: ", pad),
+        scoring ? el("p", {}, "Leaderboard rank: ", rank) : null,
         el("div", { class: "row" }, hgc, startSel, newTrial),
         el("details", { open: "" }, el("summary", {}, "Controls (click a key to remap)"), bindingsTable,
           el("table", { class: "bindings" }, ...GAMEPAD_HELP.map(([k, v]) => el("tr", {}, el("th", {}, k), el("td", {}, v))))),
@@ -310,6 +319,10 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
       demo.hidden = !f.demonstration_requested;
       score.textContent = String(f.score);
       trial.textContent = f.episode === null ? "—" : String(f.episode + 1);
+      if (scoring && f.episode !== rankedEpisode) {
+        rankedEpisode = f.episode;
+        loadRank();
+      }
       // The server keeps the trial clock and ends the trial when it runs out.
       timeLeft.textContent = f.time_left == null ? "—" : `${Math.ceil(f.time_left)}s`;
       if (cctx !== null) drawCamera(cctx, camera.width, camera.height, f.perception);
