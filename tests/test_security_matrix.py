@@ -236,6 +236,7 @@ MATRIX: dict[tuple[str, str], list[Case]] = {
     ("GET", "/api/sessions/{session_id}/lerobot.zip"): [Case(owner())],
     ("POST", "/api/policies"): [Case(owner(201), lambda w, n: {"session_id": w.session_id})],
     ("GET", "/api/policies"): [Case(authed())],
+    ("GET", "/api/leaderboard"): [Case(authed())],
     ("GET", "/api/policies/{policy_id}"): [Case(owner())],
     ("DELETE", "/api/policies/{policy_id}"): [Case(owner(204), fresh="policy")],
     ("GET", "/api/admin/users"): [Case(admin_only())],
