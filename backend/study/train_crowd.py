@@ -63,7 +63,7 @@ from backend.sim.evaluate import parse_locations
 from backend.sim.field_test import load_locations
 from backend.storage.demonstrations import DemonstrationLog, load_demonstrations
 from backend.storage.models import PlaySession, Policy
-from backend.study.evaluate_policy import action_mse, field_test_hcc, field_test_policy
+from backend.study.evaluate_policy import field_test_hcc, field_test_policy
 from backend.study.hyperparams import training_settings
 from backend.study.reliability import (
     ReliabilityEstimate,
@@ -71,7 +71,12 @@ from backend.study.reliability import (
     resample_by_weight,
 )
 from backend.study.tasks import LEARNERS, TASKS, get_task
-from backend.study.train_batch import HELDOUT_SEED_OFFSET, make_learner, record_demonstrations
+from backend.study.train_batch import (
+    HELDOUT_SEED_OFFSET,
+    Demonstrations,
+    make_learner,
+    record_demonstrations,
+)
 from bench.local_server import local_server
 
 BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
@@ -280,6 +285,16 @@ def training_indices(
     raise ValueError(f"unknown variant {variant!r}; known: {list(VARIANTS)}")
 
 
+def heldout_errors(learner: Any, heldout: Demonstrations) -> np.ndarray:
+    """Per held-out tick, the squared error of the learner's [-1, 1]-scaled action, averaged
+    over the dimensions (its mean is :func:`~backend.study.evaluate_policy.action_mse`; the
+    median says how well the policy matches where it has data, the mean is dominated by
+    the states the crowd never visited)."""
+    X, Y = heldout.unit()
+    Y_hat, _ = learner.predict_many(X)
+    return np.mean((np.asarray(Y_hat) - Y) ** 2, axis=1)
+
+
 def _store_policy(url: str, learner: Any, name: str, meta: dict[str, Any]) -> int:
     engine = create_engine(url)
     try:
@@ -411,7 +426,9 @@ def run_seed(
             ft = field_test_policy(learner, task, seed, trials, locations)
             row["success_rate"] = round(ft.success_rate, 4)
             row["per_location"] = [r.successes for r in ft.per_location]
-            row["mse"] = round(action_mse(learner, heldout), 5)
+            err = heldout_errors(learner, heldout)
+            row["mse"] = round(float(err.mean()), 5)  # = evaluate_policy.action_mse
+            row["mse_median"] = round(float(np.median(err)), 6)
             row["evaluate_seconds"] = round(time.perf_counter() - t0, 1)
         out["variants"][variant] = row
         say(f"seed {seed}: {variant} {row}")
@@ -435,7 +452,7 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
         rows = [r["variants"][variant] for r in runs]
         out[variant] = {
             key: stats([row.get(key) for row in rows])
-            for key in ("success_rate", "mse", "training_points")
+            for key in ("success_rate", "mse", "mse_median", "training_points")
             if any(key in row for row in rows)
         }
     if all("hcc" in r for r in runs):
