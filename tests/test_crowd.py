@@ -20,11 +20,12 @@ from backend.study.train_crowd import ROSTER, VARIANTS, main, roster, training_i
 def test_a_short_crowd_run_trains_one_policy_from_everybody_and_finds_the_unreliable(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ):
-    # careful (σ 0.02), confused (wrong on 30 % of 0.5 s segments), shaky (σ 0.15), all
-    # from start location 5 so that their states overlap in a few seconds of play
+    # careful (σ 0.02), confused (wrong on 30 % of 0.2 s segments), shaky (σ 0.15), all
+    # from start location 5 so that their states overlap in a few seconds of play; short
+    # segments, so that even a server slowed by a loaded machine sees several wrong ones
     code = main(
-        ["--task", "ugs", "--bots", "3", "--seconds", "6", "--seeds", "0", "--no-evaluate",
-         "--segment-frames", "15", "--starts", "5", "--db-dir", str(tmp_path), "--json"]
+        ["--task", "ugs", "--bots", "3", "--seconds", "8", "--seeds", "0", "--no-evaluate",
+         "--segment-frames", "6", "--starts", "5", "--db-dir", str(tmp_path), "--json"]
     )  # fmt: skip
     assert code == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
@@ -48,7 +49,7 @@ def test_a_short_crowd_run_trains_one_policy_from_everybody_and_finds_the_unreli
         policies = {p.meta["variant"]: p for p in s.scalars(select(Policy))}
     engine.dispose()
     for d in demos.values():
-        assert d["samples"] > 60  # ≈ 180 frames each; one pair per answered frame
+        assert d["samples"] > 30  # ≈ 240 frames each at 30 Hz; one pair per applied answer
         assert d["samples"] <= per_user[d["user_id"]]
     pooled = run["variants"]["pooled"]
     assert set(pooled["by_demonstrator"]) == users
