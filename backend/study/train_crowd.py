@@ -150,9 +150,6 @@ class CrowdData:
     log: DemonstrationLog
     seconds: float
 
-    def by_user(self) -> dict[int, Demonstrator]:
-        return {d.user_id: d for d in self.demonstrators}
-
 
 def _true_mse(result: BotResult) -> tuple[int, float]:
     frames = sorted(result.actions)
