@@ -93,12 +93,23 @@ def test_bad_input_is_a_clear_error(
 
 
 def test_learning_curve(tmp_path: Path) -> None:
-    curve = learning_curve("goalie", "sogp", [200, 20], seeds=[0], locations=(4,), max_ticks=TICKS)
+    curve = learning_curve(
+        "goalie",
+        "sogp",
+        [200, 20],
+        seeds=[0],
+        locations=(4,),
+        max_ticks=TICKS,
+        hgc_rounds=1,
+        hgc_episode_ticks=TICKS,
+    )
     assert curve.sizes == [20, 200]
     ticks = [t[0] for t in curve.demonstration_ticks]
     assert 0 < ticks[0] < ticks[1] <= curve.recorded_ticks[0]
     rates = np.array([*curve.rates, curve.hcc_rates])
     assert rates.shape == (3, 1) and ((rates >= 0) & (rates <= 1)).all()
+    (h,) = curve.hgc  # one tutelage run of one round, HCC in control from the start
+    assert h["rounds"] == 1 and 0 < h["demonstration_ticks"] <= TICKS and 0 <= h["rate"] <= 1
     d = curve.to_dict()
     assert d["mean_demonstration_ticks"] == [float(t) for t in ticks]
     path = plot_learning_curve(curve, tmp_path)

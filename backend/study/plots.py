@@ -46,6 +46,7 @@ from backend.study.train_batch import (
     record_demonstrations,
     thin_per_state,
 )
+from backend.study.train_hgc import train_hgc
 
 FIGSIZE = (10.0, 4.0)
 """Inches; at :data:`DPI` the PNGs are 1000 × 400 pixels."""
@@ -215,6 +216,7 @@ class LearningCurve:
     rates: list[list[float]] = field(default_factory=list)  # [size][seed]
     hcc_rates: list[float] = field(default_factory=list)  # [seed]
     recorded_ticks: list[int] = field(default_factory=list)  # [seed]
+    hgc: list[dict[str, Any]] = field(default_factory=list)  # one per (seed, rounds) run
     seconds: float = 0.0
 
     def to_dict(self) -> dict[str, Any]:
@@ -231,6 +233,7 @@ class LearningCurve:
             "mean_rates": [round(float(np.mean(rs)), 4) for rs in self.rates],
             "hcc_rates": [round(r, 4) for r in self.hcc_rates],
             "recorded_ticks": self.recorded_ticks,
+            "hgc": self.hgc,
             "seconds": round(self.seconds, 1),
         }
 
@@ -244,6 +247,8 @@ def learning_curve(
     trials: int | None = 1,
     locations: Sequence[int] | None = None,
     max_ticks: int = TRIAL_TICKS,
+    hgc_rounds: int = 0,
+    hgc_episode_ticks: int = 1800,
     log: Log | None = None,
 ) -> LearningCurve:
     """Field-test success of ``learner`` trained by the batch protocol on growing numbers of
@@ -251,6 +256,11 @@ def learning_curve(
 
     ``sizes`` are caps on ticks per demonstrator FSM state; the ticks actually used (the
     x axis) are reported per size and seed and never decrease with the size.
+
+    With ``hgc_rounds = R > 0`` the Human-Gated protocol's curve is added: for each seed and
+    ``r = 1..R`` a fresh tutelage run (:func:`backend.study.train_hgc.train_hgc`) of at most
+    ``r`` rounds, its cumulative demonstration ticks and its field-test rate; a run whose
+    gate stopped before ``r`` rounds ends that seed's curve (longer runs would repeat it).
     """
     get_task(task)
     if learner not in LEARNERS:
@@ -289,6 +299,22 @@ def learning_curve(
             curve.demonstration_ticks[i].append(len(idx))
             curve.rates[i].append(res.success_rate)
             say(f"{task} seed {s} {learner} size {size}: {len(idx)} ticks, {res.success_rate:.2f}")
+        for r in range(1, hgc_rounds + 1):
+            h = train_hgc(
+                task, learner, s, locations=locations, max_rounds=r, episode_ticks=hgc_episode_ticks
+            )
+            res = field_test_policy(h.learner, task, s, trials, locations, max_ticks=max_ticks)
+            curve.hgc.append(
+                {
+                    "seed": s,
+                    "rounds": len(h.rounds),
+                    "demonstration_ticks": h.demonstration_ticks,
+                    "rate": round(res.success_rate, 4),
+                }
+            )
+            say(f"{task} seed {s} hgc {len(h.rounds)} rounds: {curve.hgc[-1]}")
+            if len(h.rounds) < r:
+                break
     curve.seconds = time.perf_counter() - t0
     return curve
 
@@ -313,6 +339,16 @@ def plot_learning_curve(curve: LearningCurve, out: Path, *, note: str = "") -> P
     )
     for x, y, size in zip(ticks, rates, curve.sizes, strict=True):
         ax.annotate(f"≤{size}/state", (x, y), textcoords="offset points", xytext=(4, 6), fontsize=7)
+    for seed in sorted({h["seed"] for h in curve.hgc}):
+        pts = [h for h in curve.hgc if h["seed"] == seed]
+        ax.plot(
+            [h["demonstration_ticks"] for h in pts],
+            [h["rate"] for h in pts],
+            marker="s",
+            linestyle=":",
+            color="#ff7f0e",
+            label="Human-Gated (scripted gate), per round" if seed == min(curve.seeds) else None,
+        )
     ax.axhline(hcc, color=ROW_COLOURS["hcc"], linestyle="--", label=f"HCC {100 * hcc:.0f}%")
     ax.set_xlabel("demonstration ticks trained on (30 ticks = 1 s)")
     ax.set_ylabel("field-test success")
@@ -348,12 +384,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument(
         "--locations", type=parse_locations, default=None, help="e.g. 1,2,5 (default all)"
     )
+    ap.add_argument(
+        "--hgc-rounds", type=int, default=0, help="also the Human-Gated curve, up to N rounds"
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object last")
     args = ap.parse_args(argv)
     if not args.results and not args.learning_curve:
         ap.error("give --results FILE ... and/or --learning-curve")
-    if args.trials < 1:
-        ap.error("--trials must be >= 1")
+    if args.trials < 1 or args.hgc_rounds < 0:
+        ap.error("--trials must be >= 1 and --hgc-rounds >= 0")
     summary: dict[str, Any] = {"pngs": []}
     t0 = time.perf_counter()
     try:
@@ -370,6 +409,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 args.seeds,
                 trials=args.trials,
                 locations=args.locations,
+                hgc_rounds=args.hgc_rounds,
                 log=lambda m: print(m, file=sys.stderr, flush=True),
             )
             path = plot_learning_curve(curve, args.out, note=args.note)
