@@ -1,0 +1,124 @@
+"""The subtask switching study (thesis §5.2.4): its pattern, its parts and its command."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from backend.study import subtask_switching as ss
+
+QUICK = [2, 5, 7, 10]
+
+
+@pytest.fixture(scope="module")
+def quick_study() -> dict:
+    return ss.run_study([0], QUICK, 1, mse=False)
+
+
+@pytest.fixture(scope="module")
+def aq_plus_demos() -> ss.SubtaskDemonstrations:
+    return ss.record_subtask("aq+", 1000, QUICK)
+
+
+def test_the_thesis_pattern_holds(quick_study: dict) -> None:
+    rate = {r: quick_study["success"][r]["sogp"]["mean"] for r in ss.ROWS}
+    hcc = {r: quick_study["success"][r]["hcc"]["mean"] for r in ss.ROWS}
+    assert all(h >= 0.75 for h in hcc.values()), hcc
+    # Each subtask alone is learnt, and so is their chain under the hand-coded switch ...
+    assert rate["ba"] >= 0.75 and rate["tr"] >= 0.75 and rate["chained"] >= 0.75, rate
+    # ... but not the FSM that contains the switch: the transition is the problem.
+    assert rate["aq"] <= 0.25, rate
+    # With the subtask as an explicit dimension, the same learner does better.
+    assert rate["aq+"] > rate["aq"], rate
+
+
+def test_every_trial_is_counted(quick_study: dict) -> None:
+    for row in ss.ROWS:
+        for who in ("hcc", "sogp"):
+            r = quick_study["success"][row][who]
+            assert r["trials"] == len(QUICK)
+            assert 0 <= r["successes"] <= r["trials"]
+            assert r["mean"] == pytest.approx(r["successes"] / r["trials"])
+
+
+def test_demonstrations_record_state_before_and_after(
+    aq_plus_demos: ss.SubtaskDemonstrations,
+) -> None:
+    d = aq_plus_demos
+    assert len(d) == len(d.states) == len(d.before) == len(d.episode)
+    same = d.episode[1:] == d.episode[:-1]
+    # The state perceived in on a tick is the one the previous tick's action left.
+    assert np.array_equal(d.before[1:][same], d.states[:-1][same])
+    assert ((d.states[:-1] == 0) & (d.states[1:] == 1) & same).any()
+    X, Y = d.learning_pairs()
+    assert X.shape == (len(d), 25) and Y.shape == (len(d), 11)
+    assert np.all(np.abs(X) <= 1 + 1e-9) and np.all(np.abs(Y) <= 1 + 1e-9)
+
+
+def test_the_transition_is_aliased(aq_plus_demos: ss.SubtaskDemonstrations) -> None:
+    a = ss.transition_aliasing(aq_plus_demos, 0.2)
+    assert a["transitions"] >= len(QUICK)
+    # Inputs either side of the switch are far more alike than the actions demonstrated
+    # there, and the explicit state pulls them apart.
+    assert a["input_similarity"]["mean"] > 5 * a["output_similarity"]["mean"]
+    assert a["input_similarity_with_state"]["mean"] < a["input_similarity"]["mean"]
+
+
+def test_stateful_policy_feeds_its_predicted_subtask_back(
+    aq_plus_demos: ss.SubtaskDemonstrations,
+) -> None:
+    learner = ss.train_subtask(aq_plus_demos, "sogp", 0)
+    policy = ss.StatefulPolicy(learner)
+    seen: list[int] = []
+    ss.run_subtask_trial(
+        policy, "aq", QUICK[0], 0, recorder=lambda p, a, pol: seen.append(pol.state)
+    )
+    assert set(seen) <= {0, 1, 2}
+    assert seen[0] == 0 and len(set(seen)) > 1, "the predicted subtask never changed"
+    policy.reset()
+    assert policy.state == 0
+
+
+def test_cross_validation_reports_held_out_error() -> None:
+    demos = ss.record_subtask("ba", 1000, QUICK[:2])
+    r = ss.cross_validated(demos, "sogp", 0, folds=3)
+    assert 0 <= r["train_mse"] <= r["test_mse"] < 0.2
+    assert 0 <= r["test_confidence"] <= 1
+    with pytest.raises(ValueError, match="too few"):
+        ss.cross_validated(
+            ss.SubtaskDemonstrations(
+                "ba",
+                demos.perceptions[:2],
+                demos.actions[:2],
+                demos.states[:2],
+                demos.before[:2],
+                demos.episode[:2],
+            ),
+            "sogp",
+            0,
+        )
+
+
+def test_unknown_tasks_are_refused() -> None:
+    with pytest.raises(ValueError, match="unknown subtask"):
+        ss.demonstrator("kick")
+    with pytest.raises(ValueError, match="unknown subtask"):
+        ss.run_subtask_trial(ss.demonstrator("ba"), "kick", 1, 0)
+
+
+def test_command_prints_json_last(capsys: pytest.CaptureFixture[str]) -> None:
+    assert ss.main(["--quick", "--no-mse", "--locations", "5", "--json"]) == 0
+    last = capsys.readouterr().out.strip().splitlines()[-1]
+    res = json.loads(last)
+    assert res["locations"] == [5] and res["seeds"] == [0]
+    assert set(res["success"]) == set(ss.ROWS)
+
+
+@pytest.mark.parametrize("argv", [["--locations", "x"], ["--trials", "0"]])
+def test_command_usage_errors(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        ss.main(argv)
+    assert exc.value.code == 2
+    assert "error" in capsys.readouterr().err
