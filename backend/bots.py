@@ -186,7 +186,13 @@ class Teacher:
 
 
 async def run_bot(index: int, cfg: BotConfig, stop_at: float, result: BotResult) -> BotResult:
-    """Log in, create a session, demonstrate until ``stop_at`` (monotonic), end it."""
+    """Log in, create a session, demonstrate until ``stop_at`` (monotonic), end it.
+
+    The time spent logging in, creating the session and joining it (seconds for a ROGER
+    session on a loaded machine: its worker process starts then) moves ``stop_at`` on, so
+    every bot demonstrates for as long as it was asked to, however slow its set-up was.
+    """
+    began = time.monotonic()
     rng = np.random.default_rng([cfg.seed, index])
     api = cfg.url.rstrip("/")
     login = await rest(f"{api}/api/auth/guest", "POST", {})
@@ -230,6 +236,7 @@ async def run_bot(index: int, cfg: BotConfig, stop_at: float, result: BotResult)
         if not isinstance(welcome, Welcome):
             raise RuntimeError(f"expected welcome, got {welcome!r}")
         teacher = Teacher(cfg, welcome, rng)
+        stop_at += time.monotonic() - began
 
         async def send_later(text: str, delay: float) -> None:
             await asyncio.sleep(delay)

@@ -6,7 +6,9 @@ mostly-Python work per tick) share one core between them and slow each other dow
 :class:`ProcessLearner` moves one session's learner into a child process and forwards the
 calls the loop makes over a pipe, so sessions run on separate cores.
 
-Protocol (pickled tuples over a :func:`multiprocessing.Pipe`): ``("predict", x)`` →
+Protocol (pickled tuples over a :func:`multiprocessing.Pipe`): the child first sends
+``("ready", …)`` once its learner is loaded (the constructor waits for it, up to
+:data:`READY_TIMEOUT`); then ``("predict", x)`` →
 ``("ok", (y, conf), errors, last_error)``; ``("update", x, y)`` has no reply (the pipe
 keeps the order, so the next ``predict`` sees the update); ``("save",)`` → the
 ``Learner.save`` bytes; ``("introspect",)`` → the dict; ``("stop",)`` ends the child. Every
@@ -50,6 +52,8 @@ from backend.sessions.snapshot import learner_from_bytes, learner_to_bytes
 
 log = logging.getLogger(__name__)
 STOP_TIMEOUT = 5.0
+READY_TIMEOUT = 60.0
+"""Longest wait for a new worker to import its modules and load the learner."""
 START_METHOD = "spawn"  # multiprocessing start method of the workers (see module docstring)
 _IGNORED_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 _OPEN: weakref.WeakSet[ProcessLearner] = weakref.WeakSet()  # workers whose pipe is open
@@ -73,6 +77,7 @@ def _serve(conn: Connection, snapshot: bytes) -> None:  # pragma: no cover - chi
     learner = learner_from_bytes(snapshot)
     update_errors = 0
     last_error: str | None = None
+    conn.send(("ready", None, 0, None))
     while True:
         try:
             msg = conn.recv()
@@ -157,6 +162,21 @@ class ProcessLearner:
         finally:
             signal.pthread_sigmask(signal.SIG_SETMASK, mask)
         child.close()
+        # Wait here, in session creation, for the spawned worker to import numpy and the
+        # learners (seconds on a loaded machine): otherwise the session's first ticks stall
+        # on the first predict while its clients already watch a frozen game.
+        try:
+            ready = self._conn.poll(READY_TIMEOUT) and self._conn.recv()[0] == "ready"
+        except (EOFError, OSError):
+            ready = False
+        if not ready:
+            self._proc.kill()
+            self._proc.join(1.0)
+            self._conn.close()
+            raise LearnerProcessError(
+                f"learner process did not start within {READY_TIMEOUT:.0f} s "
+                f"(exit code {self._proc.exitcode})"
+            )
         global _atexit_registered
         if not _atexit_registered:  # after multiprocessing registered its own handler
             atexit.register(_close_open_pipes)
