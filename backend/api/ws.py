@@ -330,11 +330,10 @@ async def session_socket(
     if not origin_allowed(origin, websocket.headers.get("host"), settings.allowed_origins):
         # Accepted only to say why: a refused handshake reaches a page as a bare 1006.
         await websocket.accept()
-        assert origin is not None
         await _refuse(
             websocket,
             ErrorCode.FORBIDDEN,
-            f"origin {origin[:200]!r} may not open this websocket",
+            f"origin {(origin or '')[:200]!r} may not open this websocket",
             reason=ORIGIN_REFUSED,
         )
         return
