@@ -575,21 +575,31 @@ class JoinProbe:
     path_id: str | None  # None: the real session's id
     query_token: str | None
     hello: str
+    origin: str | None = None  # the upgrade's Origin header (None: none sent, like a bot)
 
 
 def tokens(real: str) -> st.SearchStrategy[str]:
     """Tokens that must all be refused: random text, two dot-joined parts (the shape of a
     real token, so the signature is checked), non-ASCII, a real token tampered with."""
     text = st.text(max_size=60)
-    tampered = st.tuples(st.integers(0, len(real) - 1), st.characters()).map(
+    chars = st.characters(exclude_categories=["Cs"])  # a URL query cannot carry surrogates
+    tampered = st.tuples(st.integers(0, len(real) - 1), chars).map(
         lambda a: real[: a[0]] + a[1] + real[a[0] + 1 :] if real[a[0]] != a[1] else real + "x"
     )
     return text | st.tuples(text, text).map(".".join) | tampered | st.just(real + "." + real)
 
 
+# What an HTTP header can carry: latin-1 without control characters.
+HEADER_TEXT = st.text(
+    alphabet=st.characters(min_codepoint=0x20, max_codepoint=0xFF, exclude_characters="\x7f"),
+    max_size=60,
+).map(str.strip)
+
+
 def join_probes(real_token: str) -> st.SearchStrategy[JoinProbe]:
     bad = tokens(real_token)
-    hello_tokens = bad | st.just(real_token)
+    # in the hello also a lone surrogate (valid JSON escape, no valid string)
+    hello_tokens = bad | st.just(real_token) | st.just(real_token[:9] + "\ud800" + real_token[9:])
     path_ids = st.none() | st.text(alphabet="0123456789abcdef", min_size=1, max_size=64)
 
     @st.composite
@@ -600,9 +610,10 @@ def join_probes(real_token: str) -> st.SearchStrategy[JoinProbe]:
             body["session_id"] = draw(st.text(max_size=64))
         query = draw(st.none() | bad | st.just(real_token))
         path_id = draw(path_ids)
+        origin = draw(st.none() | st.sampled_from(["http://testserver", "null"]) | HEADER_TEXT)
         if token == real_token and query in (None, real_token) and path_id is None:
             body["session_id"] = "0" * 65  # that would join: make it refused
-        return JoinProbe(path_id, query, json.dumps(body))
+        return JoinProbe(path_id, query, json.dumps(body), origin)
 
     return build()
 
@@ -917,7 +928,7 @@ def fuzz_app(
             problem = _check_join(client, sid if jp.path_id is None else jp.path_id, jp, stats)
             if problem is not None:
                 stats["violations"] += 1
-                where = f"path id {jp.path_id!r}, query token {jp.query_token!r}"
+                where = f"path id {jp.path_id!r}, query {jp.query_token!r}, origin {jp.origin!r}"
                 v = Violation(Probe(jp.hello, "join", REFUSALS), f"{problem} ({where})")
                 note(v)
                 if fail_fast:
@@ -968,7 +979,9 @@ def _check_join(client: Any, path_id: str, jp: JoinProbe, stats: Counter[str]) -
     if jp.query_token is not None:
         url += f"?token={quote(jp.query_token, safe='')}"
     try:
-        with client.websocket_connect(url) as ws:
+        # latin-1 bytes: what a browser's header carries (httpx would encode str as ASCII)
+        headers = {} if jp.origin is None else {"origin": jp.origin.encode("latin-1")}
+        with client.websocket_connect(url, headers=headers) as ws:
             ws.send_text(jp.hello)
             msg = parse_server_message(ws.receive_text())
             if msg.type != "error":
