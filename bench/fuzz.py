@@ -83,37 +83,68 @@ def _valid_round_trips(client: Any, n: int) -> float:
     return rate
 
 
-def run_ws(examples: int, seed: int | None, log: Any) -> dict[str, Any]:
+def _fuzz_both(client: Any, examples: int, seed: int | None, log: Any) -> list[dict[str, Any]]:
+    from bench.ws_fuzzer import fuzz_app
+
+    return [
+        fuzz_app(
+            client,
+            platform=platform,
+            task=task,
+            examples=examples,
+            before_hello_examples=max(1, examples // 10),
+            join_examples=max(1, examples // 10),
+            seed=seed,
+            fail_fast=False,
+            log=log,
+        )
+        for platform, task in (("virtual", None), ("aibo", "ugs"))
+    ]
+
+
+def run_ws(examples: int, seed: int | None, log: Any, uvicorn: bool = False) -> dict[str, Any]:
+    """The websocket fuzz in process (TestClient), or with ``uvicorn`` against a real
+    server on a loopback port (``bench/local_server.py``; its log is searched for
+    tracebacks afterwards)."""
     from fastapi.testclient import TestClient
 
     from backend.main import create_app
     from bench.rest_fuzzer import FUZZ_SETTINGS
-    from bench.ws_fuzzer import fuzz_app
 
+    server_errors = 0
     with tempfile.TemporaryDirectory() as d:
         url = _migrated(Path(d), "ws.db")
-        with TestClient(
-            create_app(_settings(url, max_messages_per_second=1e6, **FUZZ_SETTINGS))
-        ) as client:
-            baseline = _valid_round_trips(client, 300)
-            t0 = time.perf_counter()
-            reports = [
-                fuzz_app(
-                    client,
-                    platform=platform,
-                    task=task,
-                    examples=examples,
-                    before_hello_examples=max(1, examples // 10),
-                    join_examples=max(1, examples // 10),
-                    seed=seed,
-                    fail_fast=False,
-                    log=log,
-                )
-                for platform, task in (("virtual", None), ("aibo", "ugs"))
-            ]
-            seconds = time.perf_counter() - t0
+        if uvicorn:
+            from bench.live_client import LiveClient
+            from bench.local_server import local_server
+
+            env = {
+                "SECRET_KEY": secrets.token_hex(16),
+                "RGAME_LEARNER_KIND": "sogp",
+                "RGAME_MAX_MESSAGES_PER_SECOND": "1000000",
+                **{f"RGAME_{k.upper()}": json.dumps(v) for k, v in FUZZ_SETTINGS.items()},
+            }
+            log_path = Path(d) / "server.log"
+            with local_server(url, log_path, env=env, lifetime_s=3600) as srv:
+                client = LiveClient(srv.base, url)
+                try:
+                    baseline = _valid_round_trips(client, 300)
+                    t0 = time.perf_counter()
+                    reports = _fuzz_both(client, examples, seed, log)
+                    seconds = time.perf_counter() - t0
+                finally:
+                    client.close()
+            server_errors = log_path.read_text(errors="replace").count("Traceback")
+        else:
+            settings = _settings(url, max_messages_per_second=1e6, **FUZZ_SETTINGS)
+            with TestClient(create_app(settings)) as client:
+                baseline = _valid_round_trips(client, 300)
+                t0 = time.perf_counter()
+                reports = _fuzz_both(client, examples, seed, log)
+                seconds = time.perf_counter() - t0
     keys = ("inputs", "crashes", "errors_5xx", "violations", "accepted")
     total = {k: sum(r[k] for r in reports) for k in keys}
+    total["crashes"] += server_errors
     codes: dict[str, int] = {}
     for r in reports:
         for k, v in r["codes"].items():
@@ -122,7 +153,9 @@ def run_ws(examples: int, seed: int | None, log: Any) -> dict[str, Any]:
     return {
         **total,
         "after_checks_failed": sum(not r["after_ok"] for r in reports),
-        "server_errors_logged": sum(len(r["server_errors_logged"]) for r in reports),
+        "server": "uvicorn" if uvicorn else "in-process",
+        "server_errors_logged": server_errors
+        + sum(len(r["server_errors_logged"]) for r in reports),
         "codes": codes,
         "kinds": len({k for r in reports for k in r["kinds"]}),
         "seconds": round(seconds, 1),
@@ -167,6 +200,9 @@ def main(argv: list[str] | None = None) -> int:
         "--rest-examples", type=int, default=10, help="REST examples per operation, mode, caller"
     )
     ap.add_argument("--seed", type=int, default=0, help="hypothesis seed (-1: derandomised)")
+    ap.add_argument(
+        "--uvicorn", action="store_true", help="websocket fuzz against a real uvicorn server"
+    )
     ap.add_argument("--skip-ws", action="store_true")
     ap.add_argument("--skip-rest", action="store_true")
     ap.add_argument("--json", action="store_true", help="print one JSON object last")
@@ -179,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
     out: dict[str, Any] = {}
     if not args.skip_ws:
         print(f"websocket: {args.examples} examples per platform ...", file=sys.stderr)
-        out["ws"] = run_ws(args.examples, seed, log)
+        out["ws"] = run_ws(args.examples, seed, log, uvicorn=args.uvicorn)
         ws = out["ws"]
         print(
             f"websocket: {ws['inputs']} inputs in {ws['seconds']} s "
