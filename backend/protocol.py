@@ -28,6 +28,10 @@ PROTOCOL_VERSION = 1
 DEFAULT_MAX_MESSAGE_BYTES = 16_384
 MAX_VECTOR_LEN = 64  # no platform has more dimensions; bounds the work done on junk
 MAX_TEXT = 4096
+# No message nests deeper than 2; deeper is refused before parsing, because where json's
+# RecursionError strikes depends on the caller's stack (~1000 levels, fewer deep inside a
+# server), which made the same message parse in one place and fail in another.
+MAX_NESTING = 32
 
 
 class ControlMode(StrEnum):
@@ -257,6 +261,32 @@ SERVER_TYPES = frozenset(
 
 
 # -- parsing and checks -------------------------------------------------------------------
+def nesting_too_deep(raw: str | bytes, limit: int = MAX_NESTING) -> bool:
+    """Whether the JSON text ``raw`` opens more than ``limit`` nested arrays / objects
+    (brackets inside strings do not count); linear, and free for ordinary messages."""
+    text = raw if isinstance(raw, str) else raw.decode("utf-8", "replace")
+    if text.count("[") + text.count("{") <= limit:
+        return False
+    depth, in_string, escaped = 0, False, False
+    for ch in text:
+        if in_string:
+            if escaped:
+                escaped = False
+            elif ch == "\\":
+                escaped = True
+            elif ch == '"':
+                in_string = False
+        elif ch == '"':
+            in_string = True
+        elif ch in "[{":
+            depth += 1
+            if depth > limit:
+                return True
+        elif ch in "]}":
+            depth -= 1
+    return False
+
+
 def _non_finite(token: str) -> float:
     # JSON parsers accept NaN / Infinity / -Infinity tokens anywhere; the protocol does not.
     raise ProtocolError(ErrorCode.INVALID_NUMBER, f"numbers must be finite, got {token}")
@@ -290,6 +320,8 @@ def _validate(
     size = len(raw.encode("utf-8", "surrogatepass") if isinstance(raw, str) else raw)
     if size > max_bytes:
         raise ProtocolError(ErrorCode.TOO_LARGE, f"message of {size} bytes exceeds {max_bytes}")
+    if nesting_too_deep(raw):
+        raise ProtocolError(ErrorCode.MALFORMED, f"nested deeper than {MAX_NESTING} levels")
     try:
         data = json.loads(raw, parse_constant=_non_finite, parse_float=_finite_float)
     except ProtocolError:

@@ -79,7 +79,11 @@ class LiveClient:
         }
         uri = "ws" + self.base.removeprefix("http") + path
         try:
-            ws = connect(uri, additional_headers=extra, max_size=None, open_timeout=30)
+            # max_queue=None: keep reading (and answering the server's keepalive pings)
+            # while the caller does not, as a browser tab does.
+            ws = connect(
+                uri, additional_headers=extra, max_size=None, max_queue=None, open_timeout=30
+            )
         except ConnectionClosed as exc:
             code = None if exc.rcvd is None else exc.rcvd.code
             raise LiveDisconnectError(code) from None

@@ -19,6 +19,7 @@ violations (:class:`Violation`); nothing is raised, so a long run counts them.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import math
@@ -32,6 +33,7 @@ from hypothesis import strategies as st
 from backend.protocol import (
     CLIENT_TYPES,
     DEFAULT_MAX_MESSAGE_BYTES,
+    MAX_NESTING,
     MAX_TEXT,
     MAX_VECTOR_LEN,
     PROTOCOL_VERSION,
@@ -140,11 +142,25 @@ def _non_finite_inside(value: Any, depth: int = 0) -> bool:
     return False
 
 
+def depth(value: Any) -> int:
+    """Nesting depth of a JSON value (a scalar 0, ``[]`` 1, ``{"a": [1]}`` 2)."""
+    deepest, stack = 0, [(value, 1)]
+    while stack:
+        v, d = stack.pop()
+        if isinstance(v, dict | list):
+            deepest = max(deepest, d)
+            stack.extend((x, d + 1) for x in (v.values() if isinstance(v, dict) else v))
+    return deepest
+
+
 def readable_seq(payload: str | bytes) -> int | None:
-    """The seq an error must name: the message's ``seq`` if it is a non-negative integer."""
+    """The seq an error must name: the message's ``seq`` if it is a non-negative integer
+    (none in a message nested deeper than the protocol's limit: it is refused unread)."""
     try:
         data = json.loads(payload)
     except (ValueError, RecursionError):
+        return None
+    if depth(data) > MAX_NESTING:
         return None
     seq = data.get("seq") if isinstance(data, dict) else None
     return seq if isinstance(seq, int) and not isinstance(seq, bool) and seq >= 0 else None
@@ -167,6 +183,8 @@ def make_probe(
     allowed = frozenset(allowed)
     if len(payload.encode()) > target.max_bytes:
         allowed = frozenset({ErrorCode.TOO_LARGE.value})
+    elif text is None and depth(value) > MAX_NESTING:
+        allowed = frozenset({ErrorCode.MALFORMED.value})
     elif text is None and _non_finite_inside(value):
         allowed = frozenset({ErrorCode.INVALID_NUMBER.value})
     return Probe(raw, kind, _in_state(allowed, target), readable_seq(raw), message_type)
@@ -982,7 +1000,10 @@ def _check_join(client: Any, path_id: str, jp: JoinProbe, stats: Counter[str]) -
         # latin-1 bytes: what a browser's header carries (httpx would encode str as ASCII)
         headers = {} if jp.origin is None else {"origin": jp.origin.encode("latin-1")}
         with client.websocket_connect(url, headers=headers) as ws:
-            ws.send_text(jp.hello)
+            # A refusal before the hello (a cross-site Origin) may have closed the socket
+            # already: a real client then fails to send, but can still read the error.
+            with contextlib.suppress(Exception):
+                ws.send_text(jp.hello)
             msg = parse_server_message(ws.receive_text())
             if msg.type != "error":
                 return f"joined: got {msg.type}"

@@ -60,6 +60,7 @@ from backend.protocol import (
     Pong,
     ProtocolError,
     encode,
+    nesting_too_deep,
     parse_client_message,
 )
 from backend.sessions.live import LiveSession
@@ -159,9 +160,12 @@ class RateLimiter:
 
 
 def _seq_of(raw: str | bytes | None) -> int | None:
-    # Errors for messages that failed validation still name their seq when it is readable.
+    # Errors for messages that failed validation still name their seq when it is readable
+    # (too deeply nested is not: parse_client_message refuses it unread).
+    if not raw or nesting_too_deep(raw):
+        return None
     try:
-        seq = json.loads(raw).get("seq") if raw else None  # type: ignore[union-attr]
+        seq = json.loads(raw).get("seq")  # type: ignore[union-attr]
     except (ValueError, AttributeError, RecursionError):
         return None
     return seq if isinstance(seq, int) and not isinstance(seq, bool) and seq >= 0 else None
