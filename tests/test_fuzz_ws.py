@@ -99,3 +99,29 @@ def test_the_fuzzer_reports_a_server_that_drops_bad_messages(probe):
         assert len(violations) == 1 and violations[0].reason.startswith("silently dropped")
     elif probe.message_type == "ping":  # a valid ping must get its pong
         assert len(violations) == 1 and "got 0 pong" in violations[0].reason
+
+
+def _at_stack_depth(n: int, fn):
+    return fn() if n == 0 else _at_stack_depth(n - 1, fn)
+
+
+def test_a_deep_message_is_refused_alike_at_any_stack_depth():
+    """Found by the fuzzer under uvicorn: a ~900-deep message parsed (and named its seq)
+    in process but hit RecursionError deeper inside a server. The nesting limit is
+    checked before parsing, so the answer no longer depends on the caller's stack."""
+    from backend.api.ws import _seq_of
+    from backend.protocol import MAX_NESTING, ProtocolError, parse_client_message
+
+    def answer(raw: str) -> tuple[str, str, int | None]:
+        try:
+            parse_client_message(raw)
+        except ProtocolError as exc:
+            return exc.code.value, exc.message, _seq_of(raw)
+        return "accepted", "", _seq_of(raw)
+
+    for d in (MAX_NESTING - 1, 900):  # the whole message: d + 1 levels
+        raw = f'{{"type": "action", "frame": 0, "action": {"[" * d}{"]" * d}, "seq": 11}}'
+        shallow = answer(raw)
+        assert shallow == _at_stack_depth(600, lambda raw=raw: answer(raw))
+        assert shallow[0] == "malformed"
+        assert shallow[2] == (None if d + 1 > MAX_NESTING else 11)
