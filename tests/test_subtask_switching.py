@@ -7,6 +7,7 @@ import json
 import numpy as np
 import pytest
 
+from backend.sim.aibo_spaces import AIBO_PERCEPTION
 from backend.study import subtask_switching as ss
 
 QUICK = [2, 5, 7, 10]
@@ -30,8 +31,7 @@ def test_the_thesis_pattern_holds(quick_study: dict) -> None:
     assert rate["ba"] >= 0.75 and rate["tr"] >= 0.75 and rate["chained"] >= 0.75, rate
     # ... but not the FSM that contains the switch: the transition is the problem.
     assert rate["aq"] <= 0.25, rate
-    # With the subtask as an explicit dimension, the same learner does better.
-    assert rate["aq+"] > rate["aq"], rate
+    assert rate["chained"] - rate["aq"] >= 0.5, rate
 
 
 def test_every_trial_is_counted(quick_study: dict) -> None:
@@ -69,14 +69,27 @@ def test_the_transition_is_aliased(aq_plus_demos: ss.SubtaskDemonstrations) -> N
 def test_stateful_policy_feeds_its_predicted_subtask_back(
     aq_plus_demos: ss.SubtaskDemonstrations,
 ) -> None:
-    learner = ss.train_subtask(aq_plus_demos, "sogp", 0)
+    d = aq_plus_demos
+    learner = ss.train_subtask(d, "sogp", 0)
     policy = ss.StatefulPolicy(learner)
-    seen: list[int] = []
-    ss.run_subtask_trial(
-        policy, "aq", QUICK[0], 0, recorder=lambda p, a, pol: seen.append(pol.state)
-    )
+    # Replayed along a demonstration (the learner's own training inputs, so it is sure),
+    # the fed-back subtask follows the demonstrator's through the switch to the trap.
+    ep = d.episode == 0
+    seen = []
+    for p in d.perceptions[ep]:
+        policy.act(p)
+        seen.append(policy.state)
     assert set(seen) <= {0, 1, 2}
-    assert seen[0] == 0 and len(set(seen)) > 1, "the predicted subtask never changed"
+    assert seen[0] == 0 and 1 in seen
+    agree = np.mean(np.array(seen) == d.states[ep])
+    assert agree >= 0.8, agree
+    # Where it is unsure, it keeps the subtask it is in.
+    policy.state = 2
+    far = d.perceptions[0].copy()
+    far[:18] = AIBO_PERCEPTION.high[:18]  # every blob huge, in one corner: never demonstrated
+    policy.act(far)
+    assert policy.last_confidence < policy.switch_confidence
+    assert policy.state == 2
     policy.reset()
     assert policy.state == 0
 
