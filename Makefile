@@ -36,13 +36,16 @@ run: install frontend
 	HOST=$(HOST) PORT=$(PORT) $(PY) -m backend
 
 # pytest exits 5 when it collects nothing; that is not a failure of the suite.
+# One BLAS thread for the in-process learner tests, as the server pins itself
+# (backend/blas_threads.py): on 2 cores, spinning BLAS threads only fight the servers and
+# browsers the suite starts.
 test: install frontend
 	$(PY) -m ruff check backend bench tests
 	scripts/ensure_postgres.sh
 	scripts/ensure_proxy.sh
 	scripts/ensure_chromium.sh
 	cd $(FRONTEND) && npm test
-	$(PY) -m pytest -q || [ $$? -eq 5 ]
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -q || [ $$? -eq 5 ]
 
 lint: install
 	$(PY) -m ruff check backend bench tests
