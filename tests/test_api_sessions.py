@@ -80,13 +80,30 @@ def test_create_list_get_and_ownership(client: TestClient):
         {"platform": "virtual", "tau": 1.5},
         {"platform": "virtual", "demonstrator": "hgc"},
         {"platform": "virtual", "unknown": 1},
+        # learners a guest could make arbitrarily expensive at 30 Hz
+        {"platform": "virtual", "learner_kind": "roger", "learner_params": {"particles": 10**6}},
+        {"platform": "virtual", "learner_kind": "roger", "learner_params": {"max_experts": None}},
+        {"platform": "virtual", "learner_kind": "sogp", "learner_params": {"capacity": 10**9}},
     ],
 )
 def test_bad_session_specs_are_422_and_create_nothing(client: TestClient, body: dict):
     _, h = guest(client)
     r = client.post("/api/sessions", json=body, headers=h)
     assert r.status_code == 422, (body, r.text)
+    if "learner_params" in body and body.get("learner_kind") in ("roger", "sogp"):
+        assert "in a live session" in r.text
     assert client.get("/api/sessions", headers=h).json() == []
+
+
+def test_learner_size_caps_allow_the_thesis_settings(client: TestClient):
+    _, h = guest(client)
+    params = {"particles": 10, "capacity": 300, "max_experts": 100}
+    r = client.post(
+        "/api/sessions",
+        json={"platform": "virtual", "learner_kind": "roger", "learner_params": params},
+        headers=h,
+    )
+    assert r.status_code == 201, r.text
 
 
 def test_policy_save_inspect_start_from_and_delete(client: TestClient):
