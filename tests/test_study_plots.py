@@ -13,6 +13,7 @@ from backend.study.evaluate_policy import evaluate_task
 from backend.study.plots import (
     DPI,
     FIGSIZE,
+    LearningCurve,
     learning_curve,
     load_results,
     main,
@@ -115,6 +116,14 @@ def test_learning_curve(tmp_path: Path) -> None:
     path = plot_learning_curve(curve, tmp_path)
     assert path.name == "learning_curve_goalie_sogp.png"
     assert _png_size(path) == (int(FIGSIZE[0] * DPI), int(FIGSIZE[1] * DPI))
+    # a saved --json output re-plots through the command
+    saved = tmp_path / "lc.txt"
+    saved.write_text("log line\n" + json.dumps({"learning_curve": d}) + "\n")
+    assert LearningCurve.from_dict(d).to_dict() == d
+    assert main(["--curve", str(saved), "--out", str(tmp_path / "re")]) == 0
+    assert (tmp_path / "re" / "learning_curve_goalie_sogp.png").stat().st_size > 5000
+    with pytest.raises(ValueError, match="not a learning curve"):
+        LearningCurve.from_dict({"task": "goalie"})
     with pytest.raises(ValueError, match="unknown learner"):
         learning_curve("goalie", "svm", [10])
     with pytest.raises(ValueError, match="sizes must be positive"):

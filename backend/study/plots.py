@@ -65,8 +65,13 @@ Log = Callable[[str], None]
 
 def _pyplot() -> Any:
     """matplotlib's pyplot on the non-interactive Agg backend (no display on servers)."""
-    import matplotlib
-
+    try:
+        import matplotlib
+    except ImportError as exc:  # a venv made before matplotlib joined the dev extras
+        raise ImportError(
+            "backend.study.plots needs matplotlib (in the dev extras): run `make install` "
+            "or `pip install -e '.[dev]'`"
+        ) from exc
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -219,6 +224,29 @@ class LearningCurve:
     hgc: list[dict[str, Any]] = field(default_factory=list)  # one per (seed, rounds) run
     seconds: float = 0.0
 
+    @classmethod
+    def from_dict(cls, d: dict[str, Any]) -> LearningCurve:
+        """Inverse of :meth:`to_dict` (for re-plotting a saved ``--json`` output)."""
+        try:
+            curve = cls(
+                d["task"],
+                d["learner"],
+                [int(v) for v in d["sizes"]],
+                [int(v) for v in d["seeds"]],
+                [[int(t) for t in ts] for ts in d["demonstration_ticks"]],
+                [[float(r) for r in rs] for rs in d["rates"]],
+                [float(r) for r in d["hcc_rates"]],
+                [int(t) for t in d.get("recorded_ticks", [])],
+                list(d.get("hgc", [])),
+                float(d.get("seconds", 0.0)),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"not a learning curve: {exc!r}") from exc
+        get_task(curve.task)
+        if not (len(curve.sizes) == len(curve.rates) == len(curve.demonstration_ticks)):
+            raise ValueError("learning curve: sizes, rates and ticks differ in length")
+        return curve
+
     def to_dict(self) -> dict[str, Any]:
         return {
             "task": self.task,
@@ -335,7 +363,8 @@ def plot_learning_curve(curve: LearningCurve, out: Path, *, note: str = "") -> P
         marker="o",
         capsize=3,
         color=ROW_COLOURS.get(curve.learner),
-        label=f"{curve.learner.upper()} (batch protocol, mean over {len(curve.seeds)} seeds)",
+        label=f"{curve.learner.upper()} (batch protocol, "
+        + (f"mean ± sd over {len(curve.seeds)} seeds)" if len(curve.seeds) > 1 else "1 seed)"),
     )
     for x, y, size in zip(ticks, rates, curve.sizes, strict=True):
         ax.annotate(f"≤{size}/state", (x, y), textcoords="offset points", xytext=(4, 6), fontsize=7)
@@ -376,6 +405,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", type=Path, default=Path("docs/img"))
     ap.add_argument("--note", default="", help="appended to each plot's title")
     ap.add_argument("--learning-curve", action="store_true")
+    ap.add_argument(
+        "--curve", nargs="+", type=Path, help="re-plot saved --learning-curve --json outputs"
+    )
     ap.add_argument("--task", choices=sorted(TASKS), default="ugs")
     ap.add_argument("--learner", choices=list(LEARNERS), default="sogp")
     ap.add_argument("--sizes", nargs="+", type=int, default=[250, 500, 1000, 2000, 3000])
@@ -389,8 +421,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     ap.add_argument("--json", action="store_true", help="print one JSON object last")
     args = ap.parse_args(argv)
-    if not args.results and not args.learning_curve:
-        ap.error("give --results FILE ... and/or --learning-curve")
+    if not (args.results or args.learning_curve or args.curve):
+        ap.error("give --results FILE ..., --curve FILE ... and/or --learning-curve")
     if args.trials < 1 or args.hgc_rounds < 0:
         ap.error("--trials must be >= 1 and --hgc-rounds >= 0")
     summary: dict[str, Any] = {"pngs": []}
@@ -401,6 +433,17 @@ def main(argv: Sequence[str] | None = None) -> int:
                 path = plot_success_per_location(task, rows, args.out, note=args.note)
                 summary["pngs"].append(str(path))
                 print(f"wrote {path}")
+        for p in args.curve or []:
+            lines = Path(p).read_text().strip().splitlines()
+            try:
+                saved = json.loads(lines[-1])["learning_curve"] if lines else None
+            except (json.JSONDecodeError, KeyError, TypeError) as exc:
+                raise ValueError(f"{p}: last line is no learning-curve JSON") from exc
+            if saved is None:
+                raise ValueError(f"{p}: empty file")
+            path = plot_learning_curve(LearningCurve.from_dict(saved), args.out, note=args.note)
+            summary["pngs"].append(str(path))
+            print(f"wrote {path}")
         if args.learning_curve:
             curve = learning_curve(
                 args.task,
