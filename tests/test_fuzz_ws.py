@@ -47,8 +47,12 @@ def test_fuzz_virtual_session(client: TestClient):
     # every kind of refusal the virtual platform has was reached, and valid input taken in
     assert report["accepted"] >= 120
     for code in ("malformed", "unknown_type", "invalid_number", "too_large", "not_joined",
-                 "wrong_dimension", "out_of_range", "unauthorized"):  # fmt: skip
+                 "wrong_dimension", "unauthorized"):  # fmt: skip
         assert report["codes"].get(code, 0) > 0, (code, report["codes"])
+    # Not "out_of_range": only an out-of-range mutation that picks the action vector (not
+    # frame or seq) earns it, and which one is picked depends on the frame ids the server
+    # sent, i.e. on timing — in full-suite runs it was reached in none of 120 examples.
+    # The directed case in tests/test_ws.py (an action of 7.0 in [-1, 1]) asserts it.
 
 
 def test_fuzz_aibo_session(client: TestClient):
