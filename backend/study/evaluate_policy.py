@@ -28,7 +28,7 @@ from backend.learners.roger import ROGER
 from backend.learners.sogp import SOGPConfig
 from backend.sim.controllers import make_controller
 from backend.sim.evaluate import parse_locations
-from backend.sim.field_test import TRIAL_TICKS, FieldTestResult, run_field_test
+from backend.sim.field_test import TRIAL_TICKS, FieldTestResult, Policy, run_field_test
 from backend.study.hyperparams import training_settings
 from backend.study.meta_experts import (
     MetaExpertPolicy,
@@ -72,6 +72,27 @@ def default_rows(task: str) -> tuple[str, ...]:
 Log = Callable[[str], None]
 
 
+def _field_test(
+    make: Callable[[], Policy],
+    name: str,
+    task: str,
+    seed: int,
+    trials: int | None,
+    locations: Sequence[int] | None,
+    max_ticks: int,
+) -> FieldTestResult:
+    t = get_task(task)
+    return run_field_test(
+        make,
+        t.field_task,
+        trials or t.trials_per_location,
+        seed,
+        locations=locations,
+        max_ticks=max_ticks,
+        name=name,
+    )
+
+
 def field_test_policy(
     learner: Learner,
     task: str,
@@ -82,15 +103,8 @@ def field_test_policy(
     max_ticks: int = TRIAL_TICKS,
 ) -> FieldTestResult:
     """Field-test a trained learner as a policy (fresh adapter per trial)."""
-    t = get_task(task)
-    return run_field_test(
-        lambda: LearnedPolicy(learner),
-        t.field_task,
-        trials or t.trials_per_location,
-        seed,
-        locations=locations,
-        max_ticks=max_ticks,
-        name=learner.kind,
+    return _field_test(
+        lambda: LearnedPolicy(learner), learner.kind, task, seed, trials, locations, max_ticks
     )
 
 
@@ -103,15 +117,9 @@ def field_test_hcc(
     max_ticks: int = TRIAL_TICKS,
 ) -> FieldTestResult:
     """Field-test the task's hand-coded controller."""
-    t = get_task(task)
-    return run_field_test(
-        lambda: make_controller(t.controller),
-        t.field_task,
-        trials or t.trials_per_location,
-        seed,
-        locations=locations,
-        max_ticks=max_ticks,
-        name="hcc",
+    controller = get_task(task).controller
+    return _field_test(
+        lambda: make_controller(controller), "hcc", task, seed, trials, locations, max_ticks
     )
 
 
@@ -125,15 +133,15 @@ def field_test_meta(
     max_ticks: int = TRIAL_TICKS,
 ) -> FieldTestResult:
     """Field-test meta-experts under the task's HCC transitioner (§5.3.2 protocol)."""
-    t = get_task(task)
-    return run_field_test(
-        lambda: MetaExpertPolicy(meta, lambda: make_controller(t.controller)),
-        t.field_task,
-        trials or t.trials_per_location,
+    controller = get_task(task).controller
+    return _field_test(
+        lambda: MetaExpertPolicy(meta, lambda: make_controller(controller)),
+        META_ROW,
+        task,
         seed,
-        locations=locations,
-        max_ticks=max_ticks,
-        name=META_ROW,
+        trials,
+        locations,
+        max_ticks,
     )
 
 
