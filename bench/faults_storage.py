@@ -50,11 +50,9 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
-import importlib.util
 import json
 import os
 import signal
-import sys
 import tempfile
 import time
 import urllib.request
@@ -72,6 +70,7 @@ from backend.bots import BotConfig, BotResult, run_bots
 from backend.core.db import make_engine
 from backend.storage.models import PlaySession, SampleRecord
 from bench.local_server import LocalServer, local_server
+from bench.session_ramp import db_servers as load_db_servers
 
 REPO = Path(__file__).resolve().parents[1]
 SECRET = "bench-faults-storage-secret-0123456789"
@@ -86,18 +85,6 @@ def migrate(url: str) -> str:
     cfg.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
     command.upgrade(cfg, "head")
     return url
-
-
-def _db_servers() -> Any:
-    """``tests/db_servers.py`` (the throw-away PostgreSQL server), loaded by path."""
-    if "db_servers" in sys.modules:
-        return sys.modules["db_servers"]
-    spec = importlib.util.spec_from_file_location("db_servers", REPO / "tests" / "db_servers.py")
-    assert spec is not None and spec.loader is not None
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod  # its dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def set_read_only(admin_url: str, url: str, on: bool) -> None:
@@ -515,7 +502,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.quick:
         args.seconds, args.down, args.kills = 10.0, 3.0, 2
     out: dict[str, Any] = {"sessions": args.sessions, "load_1min": round(os.getloadavg()[0], 2)}
-    db_servers = _db_servers()
+    db_servers = load_db_servers()
     with (
         tempfile.TemporaryDirectory(prefix="rgame-faults-") as tmp,
         db_servers.running_postgres() as pg,
