@@ -57,7 +57,13 @@ from backend.sim.controllers.subtasks import (
     Trap,
 )
 from backend.sim.evaluate import parse_locations
-from backend.sim.field_test import FIELD_TEST_CONFIG, load_locations, trial_seed
+from backend.sim.field_test import (
+    FIELD_TEST_CONFIG,
+    Policy,
+    Recorder,
+    load_locations,
+    trial_seed,
+)
 from backend.study.hyperparams import training_settings
 from backend.study.policy import LearnedPolicy, threshold_discrete
 
@@ -85,17 +91,6 @@ MSE_LEARNERS: tuple[str, ...] = ("sogp", "lwpr")
 # -- trials -------------------------------------------------------------------------------
 
 
-class _Acting:
-    """What a trial needs of a policy: ``reset()`` and ``act(perception) -> action``."""
-
-    def reset(self) -> None: ...
-
-    def act(self, perception: np.ndarray) -> np.ndarray: ...
-
-
-Recorder = Callable[[np.ndarray, np.ndarray, Any], None]
-
-
 def _succeeded(task: str, env: AiboSoccer, perception: np.ndarray, ba: BallApproach) -> bool:
     if task == "ba":
         return ba.at_ball(Percept(perception))
@@ -121,7 +116,7 @@ def _approach(env: AiboSoccer, p: np.ndarray) -> np.ndarray | None:
 
 
 def run_subtask_trial(
-    policy: _Acting,
+    policy: Policy,
     task: str,
     location: int,
     seed: int,
@@ -146,7 +141,8 @@ def run_subtask_trial(
         if start is None:
             return None, 0
         p = start
-    policy.reset()
+    if hasattr(policy, "reset"):
+        policy.reset()
     judge = BallApproach()
     held = 0
     for t in range(1, max_ticks + 1):
@@ -370,7 +366,7 @@ class ChainedPolicy(Acquire):
         return learned.act(p.vector)
 
 
-def learned_policy(task: str, learner: Learner) -> _Acting:
+def learned_policy(task: str, learner: Learner) -> Policy:
     """The closed-loop controller of a learner trained on ``task``'s demonstrations."""
     if task == "aq+":
         return StatefulPolicy(learner)
@@ -472,7 +468,7 @@ class RowResult:
 
 
 def _field_test(
-    make: Callable[[], _Acting], task: str, seed: int, locations: Sequence[int], trials: int
+    make: Callable[[], Policy], task: str, seed: int, locations: Sequence[int], trials: int
 ) -> RowResult:
     out = RowResult()
     for loc in locations:
@@ -488,10 +484,10 @@ def _field_test(
 
 def _row_makers(
     learners: dict[str, Learner],
-) -> dict[str, tuple[Callable[[], _Acting], Callable[[], _Acting]]]:
+) -> dict[str, tuple[Callable[[], Policy], Callable[[], Policy]]]:
     """Per row, fresh (HCC, learned) policies for each trial."""
 
-    def pair(t: str) -> tuple[Callable[[], _Acting], Callable[[], _Acting]]:
+    def pair(t: str) -> tuple[Callable[[], Policy], Callable[[], Policy]]:
         return (lambda: demonstrator(t), lambda: learned_policy(t, learners[t]))
 
     makers = {t: pair(t) for t in TASKS}
