@@ -66,6 +66,8 @@ from backend.sim.field_test import (
 )
 from backend.study.hyperparams import training_settings
 from backend.study.policy import LearnedPolicy, threshold_discrete
+from backend.study.teacher_gate import CorrectionGate
+from backend.study.tutored_policy import TutoredPolicy
 
 TASKS: tuple[str, ...] = ("ba", "tr", "aq", "aq+")
 """The learned subtasks, in the order of the table (the chained row is built from BA, TR)."""
@@ -81,6 +83,12 @@ AFTER_SUCCESS_TICKS = 30
 """Demonstrations go on this long after success, so the policy also learns to stop."""
 DEMO_SEED_OFFSET = 1000
 """Demonstrations for evaluation seed ``s`` are recorded under ``s + 1000`` (fresh noise)."""
+HGC_SEED_OFFSET = 3000
+"""Tutelage for evaluation seed ``s`` runs under ``s + 3000`` (as ``train_hgc``)."""
+HGC_ROUNDS = 4
+"""Tutelage rounds at most (one episode per location each)."""
+HGC_STOP_SHARE = 0.05
+"""Tutelage stops after a round in which the HCC acted on fewer than this share of ticks."""
 MSE_FOLDS = 5
 MSE_MAX_POINTS = 3000
 """Cross-validation data are thinned evenly to at most this many pairs (LWPR is slow)."""
@@ -279,11 +287,29 @@ def record_subtask(
 # -- learners and policies ----------------------------------------------------------------
 
 
-def make_learner(kind: str, in_dim: int, out_dim: int, seed: int) -> Learner:
-    """A learner with the study's multimap-scorer settings (the subtasks are its parts)."""
+def make_learner(
+    kind: str, in_dim: int, out_dim: int, seed: int, *, state_scale: float = 1.0
+) -> Learner:
+    """A learner with the study's multimap-scorer settings (the subtasks are its parts).
+
+    ``state_scale`` (SOGP only) divides the kernel width on the last input dimension, the
+    explicit subtask of AQ+, by that factor: the same as multiplying that input by it. At 1
+    two inputs one subtask apart (1 in [-1, 1] units) keep :func:`state_step_similarity`
+    ≈ 0.61 of their similarity; at 4, 3e-4 (the subtasks are all but separate GPs).
+    """
     klass = learner_class(kind)
-    cfg = klass.Config(**training_settings("mgs", kind).config)
-    return klass(in_dim, out_dim, config=cfg, seed=seed)
+    config = dict(training_settings("mgs", kind).config)
+    if state_scale != 1.0:
+        if kind != "sogp" or not state_scale > 0:
+            raise ValueError("state_scale must be > 0, and is only for SOGP")
+        w = float(config["w"])
+        config["w"] = (w,) * (in_dim - 1) + (w / state_scale,)
+    return klass(in_dim, out_dim, config=klass.Config(**config), seed=seed)
+
+
+def state_step_similarity(state_scale: float, w: float, dim: int) -> float:
+    """The kernel's similarity of two inputs that differ only by one subtask step."""
+    return float(np.exp(-(state_scale**2) / (2 * w * w * dim)))
 
 
 def _thin(n: int, most: int) -> np.ndarray:
@@ -292,11 +318,13 @@ def _thin(n: int, most: int) -> np.ndarray:
     return np.linspace(0, n - 1, most).round().astype(int)
 
 
-def train_subtask(demos: SubtaskDemonstrations, kind: str, seed: int) -> Learner:
+def train_subtask(
+    demos: SubtaskDemonstrations, kind: str, seed: int, *, state_scale: float = 1.0
+) -> Learner:
     """A learner trained online on the (thinned) demonstrations, in recorded order."""
     X, Y = demos.learning_pairs()
     idx = _thin(len(X), training_settings("mgs", kind).max_points_per_state)
-    learner = make_learner(kind, X.shape[1], Y.shape[1], seed)
+    learner = make_learner(kind, X.shape[1], Y.shape[1], seed, state_scale=state_scale)
     if len(idx):
         learner.update_many(X[idx], Y[idx])
     return learner
@@ -371,6 +399,77 @@ def learned_policy(task: str, learner: Learner) -> Policy:
     if task == "aq+":
         return StatefulPolicy(learner)
     return LearnedPolicy(learner, name=task)
+
+
+# -- HGC tutelage ------------------------------------------------------------------------
+
+
+@dataclass
+class Tutelage:
+    """A learner taught by HGC with corrections, and what it cost (per round)."""
+
+    task: str
+    learner: Learner
+    rounds: list[dict[str, int]]
+
+    @property
+    def demonstration_ticks(self) -> int:
+        return sum(r["demonstration_ticks"] for r in self.rounds)
+
+    @property
+    def ticks(self) -> int:
+        return sum(r["ticks"] for r in self.rounds)
+
+
+def tutor_subtask(
+    task: str,
+    seed: int,
+    locations: Sequence[int],
+    *,
+    kind: str = "sogp",
+    state_scale: float = 1.0,
+    max_rounds: int = HGC_ROUNDS,
+    stop_share: float = HGC_STOP_SHARE,
+    gate: Callable[[], CorrectionGate] = CorrectionGate,
+    max_ticks: int = TRIAL_TICKS,
+) -> Tutelage:
+    """HGC tutelage of a fresh learner on ``task`` (thesis §3.2.2, §5.2.4).
+
+    Rounds of one episode per location (tutelage seed ``seed``; round ``r`` is trial ``r``),
+    each a subtask trial (ends on success or after ``max_ticks``) driven by a
+    :class:`~backend.study.tutored_policy.TutoredPolicy`: the task's HCC takes over where
+    the learner's action departs from its own and is learned there. Stops after the first
+    round in which the HCC acted on fewer than ``stop_share`` of the ticks, or after
+    ``max_rounds``.
+    """
+    if max_rounds < 1:
+        raise ValueError("max_rounds must be >= 1")
+    plus = task == "aq+"
+    perception = AQ_PLUS_PERCEPTION if plus else AIBO_PERCEPTION
+    actuation = AQ_PLUS_ACTUATION if plus else AIBO_ACTUATION
+    learner = make_learner(kind, len(perception), len(actuation), seed, state_scale=state_scale)
+    rounds: list[dict[str, int]] = []
+    for r in range(max_rounds):
+        tally = {"round": r + 1, "ticks": 0, "demonstration_ticks": 0, "switches": 0, "wins": 0}
+        for loc in locations:
+            tutored = TutoredPolicy(
+                demonstrator(task),
+                learned_policy(task, learner),
+                learner,
+                perception,
+                actuation,
+                gate=gate(),
+                explicit_state=plus,
+            )
+            ok, _ = run_subtask_trial(tutored, task, loc, seed, r, max_ticks=max_ticks)
+            tally["ticks"] += tutored.ticks
+            tally["demonstration_ticks"] += tutored.demonstration_ticks
+            tally["switches"] += tutored.switches
+            tally["wins"] += bool(ok)
+        rounds.append(tally)
+        if tally["demonstration_ticks"] < stop_share * tally["ticks"]:
+            break
+    return Tutelage(task, learner, rounds)
 
 
 # -- measures ----------------------------------------------------------------------------
