@@ -581,15 +581,22 @@ def _field_test(
     return out
 
 
+def scaled_row(scale: float) -> str:
+    """The row name of AQ+ learned with ``state_scale`` (``"aq+"`` at 1)."""
+    return "aq+" if scale == 1.0 else f"aq+x{scale:g}"
+
+
 def _row_makers(
     learners: dict[str, Learner],
 ) -> dict[str, tuple[Callable[[], Policy], Callable[[], Policy]]]:
-    """Per row, fresh (HCC, learned) policies for each trial."""
+    """Per row, fresh (HCC, learned) policies for each trial (``learners`` by row name;
+    the chained row is built from ``"ba"`` and ``"tr"``)."""
 
-    def pair(t: str) -> tuple[Callable[[], Policy], Callable[[], Policy]]:
-        return (lambda: demonstrator(t), lambda: learned_policy(t, learners[t]))
+    def pair(row: str) -> tuple[Callable[[], Policy], Callable[[], Policy]]:
+        t = "aq+" if row.startswith("aq+") else row
+        return (lambda: demonstrator(t), lambda: learned_policy(t, learners[row]))
 
-    makers = {t: pair(t) for t in TASKS}
+    makers = {row: pair(row) for row in learners}
     makers["chained"] = (
         Acquire,
         lambda: ChainedPolicy(
@@ -599,46 +606,98 @@ def _row_makers(
     return makers
 
 
+PROTOCOLS: tuple[str, ...] = ("batch", "hgc")
+"""How the learner is taught: one HCC demonstration per location, or HGC tutelage."""
+
+
 def run_study(
     seeds: Sequence[int] = (0, 1, 2),
     locations: Sequence[int] | None = None,
     trials: int = 1,
     *,
     mse: bool = True,
+    hgc: bool = True,
+    state_scales: Sequence[float] = (1.0, 4.0),
+    hgc_rounds: int = HGC_ROUNDS,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, Any]:
-    """The whole study: per seed, record each task's demonstrations (seed + 1000), train
-    SOGP, field-test HCC and learned rows (seed), and (``mse``) cross-validate SOGP and
-    LWPR on the first seed's demonstrations. Returns a JSON-ready summary (per-seed
-    rates, mean ± sd, aliasing, MSE)."""
+    """The whole study. Per seed: record each task's demonstrations (seed + 1000) and train
+    SOGP on them (protocol ``batch``); with ``hgc`` also teach a fresh SOGP per task by HGC
+    tutelage (:func:`tutor_subtask`, seed + 3000; protocol ``hgc``); AQ+ is learned once
+    per ``state_scales`` entry (rows :func:`scaled_row`). Then field-test the HCC and every
+    learned policy (seed), and (``mse``) cross-validate SOGP and LWPR on the first seed's
+    demonstrations. Returns a JSON-ready summary (per-seed rates, mean ± sd, demonstration
+    ticks, aliasing, MSE)."""
     locs = list(locations) if locations is not None else [loc.index for loc in load_locations()]
     if trials < 1:
         raise ValueError("trials must be >= 1")
+    scales = list(dict.fromkeys(float(g) for g in state_scales)) or [1.0]
+    if any(not g > 0 for g in scales):
+        raise ValueError("state scales must be > 0")
+    if 1.0 not in scales:
+        scales.insert(0, 1.0)
+    protocols = PROTOCOLS if hgc else PROTOCOLS[:1]
     say = progress or (lambda _m: None)
     w = float(training_settings("mgs", "sogp").config["w"])
-    rates: dict[str, dict[str, list[float]]] = {r: {"hcc": [], "sogp": []} for r in ROWS}
-    counts: dict[str, dict[str, list[int]]] = {r: {"hcc": [0, 0], "sogp": [0, 0]} for r in ROWS}
+    rows = [*ROWS, *(scaled_row(g) for g in scales if g != 1.0)]
+    who_all = ("hcc", *protocols)
+    rates: dict[str, dict[str, list[float]]] = {r: {k: [] for k in who_all} for r in rows}
+    counts: dict[str, dict[str, list[int]]] = {r: {k: [0, 0] for k in who_all} for r in rows}
+    taught: dict[str, dict[str, list[int]]] = {r: {k: [] for k in protocols} for r in rows}
     cv: dict[str, dict[str, list[dict[str, float]]]] = {
         t: {k: [] for k in MSE_LEARNERS} for t in TASKS
     }
     aliasing: list[dict[str, Any]] = []
     t0 = time.perf_counter()
+
+    def row_scale(row: str) -> float:
+        return next(g for g in scales if scaled_row(g) == row)
+
     for seed in seeds:
         demos = {t: record_subtask(t, seed + DEMO_SEED_OFFSET, locs) for t in TASKS}
         say(f"seed {seed}: demonstrations " + ", ".join(f"{t} {len(d)}" for t, d in demos.items()))
         aliasing.append(transition_aliasing(demos["aq+"], w))
-        learners = {t: train_subtask(demos[t], "sogp", seed) for t in TASKS}
-        makers = _row_makers(learners)
-        for row in ROWS:
-            judged = "aq" if row == "chained" else row
-            for who, make in zip(("hcc", "sogp"), makers[row], strict=True):
-                res = _field_test(make, judged, seed, locs, trials)
-                rates[row][who].append(res.rate)
-                counts[row][who][0] += res.successes
-                counts[row][who][1] += res.trials
+        learned: dict[str, dict[str, Learner]] = {k: {} for k in protocols}
+        for row in rows:
+            if row == "chained":
+                continue
+            task, scale = ("aq+", row_scale(row)) if row.startswith("aq+") else (row, 1.0)
+            learned["batch"][row] = train_subtask(demos[task], "sogp", seed, state_scale=scale)
+            taught[row]["batch"].append(len(demos[task]))
+            if hgc:
+                tu = tutor_subtask(
+                    task,
+                    seed + HGC_SEED_OFFSET,
+                    locs,
+                    state_scale=scale,
+                    max_rounds=hgc_rounds,
+                )
+                learned["hgc"][row] = tu.learner
+                taught[row]["hgc"].append(tu.demonstration_ticks)
+                say(
+                    f"seed {seed}: {row} HGC {tu.demonstration_ticks}/{tu.ticks} ticks "
+                    f"demonstrated in {len(tu.rounds)} rounds"
+                )
+        for k in protocols:
+            taught["chained"][k].append(taught["ba"][k][-1] + taught["tr"][k][-1])
+        makers = {k: _row_makers(learned[k]) for k in protocols}
+        hcc_rate: dict[str, RowResult] = {}
+        for row in rows:
+            judged = "aq" if row == "chained" else ("aq+" if row.startswith("aq+") else row)
+            # The HCC of every AQ+ row is the same controller on the same trials.
+            hkey = "aq+" if row.startswith("aq+") else row
+            if hkey not in hcc_rate:
+                hcc_rate[hkey] = _field_test(makers["batch"][row][0], judged, seed, locs, trials)
+            results = {"hcc": hcc_rate[hkey]}
+            for k in protocols:
+                results[k] = _field_test(makers[k][row][1], judged, seed, locs, trials)
+            for k, res in results.items():
+                rates[row][k].append(res.rate)
+                counts[row][k][0] += res.successes
+                counts[row][k][1] += res.trials
             say(
-                f"seed {seed}: {row:8s} HCC {rates[row]['hcc'][-1]:.2f}  "
-                f"SOGP {rates[row]['sogp'][-1]:.2f}"
+                f"seed {seed}: {row:8s} "
+                + "  ".join(f"{k} {rates[row][k][-1]:.2f}" for k in who_all)
             )
         if mse and seed == seeds[0]:  # Figure 5.8 is one data set's folds; LWPR is slow
             for t in TASKS:
@@ -653,12 +712,23 @@ def run_study(
         "seeds": list(seeds),
         "locations": locs,
         "trials_per_location": trials,
+        "protocols": list(protocols),
+        "hgc_rounds": hgc_rounds,
+        "state_scales": {
+            scaled_row(g): {"scale": g, "step_similarity": state_step_similarity(g, w, 25)}
+            for g in scales
+        },
         "success": {
             row: {
-                who: {**summary(rates[row][who]), "successes": c[0], "trials": c[1]}
+                who: {
+                    **summary(rates[row][who]),
+                    "successes": c[0],
+                    "trials": c[1],
+                    **({"demonstration_ticks": taught[row][who]} if who != "hcc" else {}),
+                }
                 for who, c in counts[row].items()
             }
-            for row in ROWS
+            for row in rows
         },
         "aliasing": aliasing,
         "seconds": round(time.perf_counter() - t0, 1),
@@ -677,21 +747,32 @@ def run_study(
     return out
 
 
+def _row_label(row: str, res: dict[str, Any]) -> str:
+    if row == "chained":
+        return "BA → TR chained"
+    if row.startswith("aq+"):
+        g = res["state_scales"][row]
+        return f"AQ+ (state ×{g['scale']:g}, step sim. {g['step_similarity']:.2g})"
+    return row.upper()
+
+
 def format_table(res: dict[str, Any]) -> str:
     """The closed-loop table and the aliasing figures as Markdown."""
-    lines = [
-        "| task | HCC % | SOGP % (mean ± sd) | SOGP / HCC |",
-        "|---|---|---|---|",
-    ]
-    for row in ROWS:
-        h, s = res["success"][row]["hcc"], res["success"][row]["sogp"]
-        ratio = s["mean"] / h["mean"] if h["mean"] else float("nan")
-        lines.append(
-            f"| {row.upper() if row != 'chained' else 'BA → TR chained'} | "
-            f"{100 * h['mean']:.0f} ({h['successes']}/{h['trials']}) | "
-            f"{100 * s['mean']:.0f} ± {100 * s['sd']:.0f} ({s['successes']}/{s['trials']}) | "
-            f"{ratio:.2f} |"
-        )
+    protocols = res.get("protocols", ["batch"])
+    head = "| task | HCC % | " + " | ".join(
+        f"SOGP {k} % (mean ± sd) | {k} demo ticks / seed" for k in protocols
+    )
+    lines = [head + " |", "|---|---|" + "---|---|" * len(protocols)]
+    for row, by in res["success"].items():
+        h = by["hcc"]
+        cells = [_row_label(row, res), f"{100 * h['mean']:.0f} ({h['successes']}/{h['trials']})"]
+        for k in protocols:
+            s = by[k]
+            cells.append(
+                f"{100 * s['mean']:.0f} ± {100 * s['sd']:.0f} ({s['successes']}/{s['trials']})"
+            )
+            cells.append(f"{np.mean(s['demonstration_ticks']):.0f}")
+        lines.append("| " + " | ".join(cells) + " |")
     al = [a for a in res["aliasing"] if a["input_similarity"] is not None]
     if al:
 
@@ -728,13 +809,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m backend.study.subtask_switching",
         description="Subtask switching study (thesis §5.2.4): BA, TR, AQ, AQ+ and BA→TR "
-        "chained, HCC vs SOGP, with the aliasing at the transition.",
+        "chained, HCC vs SOGP taught in batch and by HGC tutelage, with the aliasing at "
+        "the transition.",
     )
     ap.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2])
     ap.add_argument("--locations", type=str, default=None, help="e.g. 1,5,9 (default: all 13)")
     ap.add_argument("--trials", type=int, default=1, help="trials per location and seed")
     ap.add_argument("--quick", action="store_true", help=f"locations {QUICK_LOCATIONS}, 1 seed")
     ap.add_argument("--no-mse", action="store_true", help="skip the 5-fold MSE (LWPR is slow)")
+    ap.add_argument("--no-hgc", action="store_true", help="batch protocol only")
+    ap.add_argument(
+        "--state-scales",
+        type=float,
+        nargs="+",
+        default=[1.0, 4.0],
+        help="AQ+ is learned once per scale of its subtask input (1 is always included)",
+    )
+    ap.add_argument("--hgc-rounds", type=int, default=HGC_ROUNDS, help="tutelage rounds at most")
     ap.add_argument("--json", action="store_true", help="last line: one JSON object")
     args = ap.parse_args(argv)
     try:
@@ -745,6 +836,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             seeds = seeds[:1]
         if args.trials < 1:
             raise ValueError("--trials must be >= 1")
+        if args.hgc_rounds < 1:
+            raise ValueError("--hgc-rounds must be >= 1")
+        if any(not g > 0 for g in args.state_scales):
+            raise ValueError("--state-scales must be > 0")
     except (ValueError, argparse.ArgumentTypeError) as exc:
         ap.error(str(exc))
     res = run_study(
@@ -752,6 +847,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         locations,
         args.trials,
         mse=not args.no_mse,
+        hgc=not args.no_hgc,
+        state_scales=args.state_scales,
+        hgc_rounds=args.hgc_rounds,
         progress=lambda m: print(m, file=sys.stderr, flush=True),
     )
     print(format_table(res))
@@ -765,15 +863,21 @@ if __name__ == "__main__":
 
 
 __all__ = [
+    "PROTOCOLS",
     "ROWS",
     "TASKS",
     "ChainedPolicy",
     "StatefulPolicy",
     "SubtaskDemonstrations",
+    "Tutelage",
     "cross_validated",
     "demonstrator",
+    "make_learner",
     "record_subtask",
     "run_study",
     "run_subtask_trial",
+    "scaled_row",
+    "state_step_similarity",
     "transition_aliasing",
+    "tutor_subtask",
 ]

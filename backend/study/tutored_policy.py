@@ -17,9 +17,9 @@ moves to, and a learner whose subtask differs from the teacher's departs by a wh
 
 from __future__ import annotations
 
-import numpy as np
-
 from typing import Protocol
+
+import numpy as np
 
 from backend.learners.base import Learner
 from backend.sim.controllers.base import Controller
