@@ -15,7 +15,7 @@ QUICK = [2, 5, 7, 10]
 
 @pytest.fixture(scope="module")
 def quick_study() -> dict:
-    return ss.run_study([0], QUICK, 1, mse=False)
+    return ss.run_study([0], QUICK, 1, mse=False, hgc=False)
 
 
 @pytest.fixture(scope="module")
@@ -24,7 +24,7 @@ def aq_plus_demos() -> ss.SubtaskDemonstrations:
 
 
 def test_the_thesis_pattern_holds(quick_study: dict) -> None:
-    rate = {r: quick_study["success"][r]["sogp"]["mean"] for r in ss.ROWS}
+    rate = {r: quick_study["success"][r]["batch"]["mean"] for r in ss.ROWS}
     hcc = {r: quick_study["success"][r]["hcc"]["mean"] for r in ss.ROWS}
     assert all(h >= 0.75 for h in hcc.values()), hcc
     # Each subtask alone is learnt, and so is their chain under the hand-coded switch ...
@@ -36,7 +36,7 @@ def test_the_thesis_pattern_holds(quick_study: dict) -> None:
 
 def test_every_trial_is_counted(quick_study: dict) -> None:
     for row in ss.ROWS:
-        for who in ("hcc", "sogp"):
+        for who in ("hcc", "batch"):
             r = quick_study["success"][row][who]
             assert r["trials"] == len(QUICK)
             assert 0 <= r["successes"] <= r["trials"]
@@ -94,6 +94,30 @@ def test_stateful_policy_feeds_its_predicted_subtask_back(
     assert policy.state == 0
 
 
+def test_hgc_corrections_teach_aq_plus(quick_study: dict) -> None:
+    # Two rounds of tutelage from the quick locations, under the tutelage seed.
+    tu = ss.tutor_subtask("aq+", 0 + ss.HGC_SEED_OFFSET, QUICK, max_rounds=2)
+    assert [r["round"] for r in tu.rounds] == [1, 2]
+    first, second = tu.rounds
+    # The blank learner is corrected most of the time at first, less once it has learnt.
+    assert first["demonstration_ticks"] > 0.5 * first["ticks"]
+    assert second["demonstration_ticks"] < first["demonstration_ticks"]
+    assert tu.demonstration_ticks == tu.learner.n_seen_
+    res = ss._field_test(lambda: ss.learned_policy("aq+", tu.learner), "aq+", 0, QUICK, 1)
+    batch = quick_study["success"]["aq+"]["batch"]["mean"]
+    # Where one batch demonstration per location does not teach AQ+, corrections do.
+    assert res.rate >= 0.75 and res.rate - batch >= 0.5, (res.rate, batch)
+
+
+def test_state_scale_narrows_only_the_state_dimension() -> None:
+    gp = ss.make_learner("sogp", 25, 11, 0, state_scale=4.0)
+    w = np.asarray(gp.config.w)
+    assert w.shape == (25,) and np.all(w[:24] == 0.2) and w[24] == pytest.approx(0.05)
+    assert ss.state_step_similarity(1.0, 0.2, 25) == pytest.approx(np.exp(-0.5))
+    with pytest.raises(ValueError, match="state_scale"):
+        ss.make_learner("lwpr", 25, 11, 0, state_scale=4.0)
+
+
 def test_cross_validation_reports_held_out_error() -> None:
     demos = ss.record_subtask("ba", 1000, QUICK[:2])
     r = ss.cross_validated(demos, "sogp", 0, folds=3)
@@ -122,14 +146,23 @@ def test_unknown_tasks_are_refused() -> None:
 
 
 def test_command_prints_json_last(capsys: pytest.CaptureFixture[str]) -> None:
-    assert ss.main(["--quick", "--no-mse", "--locations", "5", "--json"]) == 0
+    argv = ["--quick", "--no-mse", "--locations", "5", "--hgc-rounds", "1", "--json"]
+    assert ss.main(argv) == 0
     last = capsys.readouterr().out.strip().splitlines()[-1]
     res = json.loads(last)
     assert res["locations"] == [5] and res["seeds"] == [0]
-    assert set(res["success"]) == set(ss.ROWS)
+    assert res["protocols"] == ["batch", "hgc"] and res["hgc_rounds"] == 1
+    assert set(res["success"]) == {*ss.ROWS, "aq+x4"}
+    for row, by in res["success"].items():
+        assert set(by) == {"hcc", "batch", "hgc"}
+        assert by["hgc"]["trials"] == 1 and len(by["hgc"]["demonstration_ticks"]) == 1
+        assert by["hgc"]["demonstration_ticks"][0] > 0, row
 
 
-@pytest.mark.parametrize("argv", [["--locations", "x"], ["--trials", "0"]])
+@pytest.mark.parametrize(
+    "argv",
+    [["--locations", "x"], ["--trials", "0"], ["--hgc-rounds", "0"], ["--state-scales", "0"]],
+)
 def test_command_usage_errors(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:
         ss.main(argv)

@@ -77,8 +77,8 @@ class TutoredPolicy:
                 f"learner is {learner.in_dim}->{learner.out_dim} but the spaces are "
                 f"{len(perception)}->{len(actuation)}"
             )
-        if explicit_state and not hasattr(learned, "state"):
-            raise ValueError("explicit_state needs a learned policy with a `state`")
+        if explicit_state and not isinstance(getattr(learned, "state", None), int):
+            raise ValueError("explicit_state needs a learned policy with an int `state`")
         self.teacher = teacher
         self.learned = learned
         self.learner = learner
