@@ -7,8 +7,14 @@ held-out demonstration set recorded under ``s + 2000`` ([-1, 1]-scaled actions, 
 the 10 dimensions and the held-out ticks). Rates are reported per seed, as mean and standard
 deviation over seeds, and per location as successes over attempts pooled over the seeds.
 
+Rows ``<learner>_hgc`` (e.g. ``sogp_hgc``, not run unless asked) are the Human-Gated
+protocol instead (:mod:`backend.study.train_hgc`, the scripted correction gate: the HCC
+takes over where the learner's action departs from its own), tutelage episodes under seed
+``s + 3000``, then the same field test under ``s`` and the same held-out MSE; their facts
+give the demonstration ticks used.
+
 ``python -m backend.study.evaluate_policy [--task ugs mgs goalie] [--learners hcc sogp roger
-lwpr] [--seeds 0 1 2] [--trials N] [--locations 1,2,..] [--json]``
+lwpr sogp_hgc ..] [--seeds 0 1 2] [--trials N] [--locations 1,2,..] [--json]``
 """
 
 from __future__ import annotations
@@ -47,6 +53,7 @@ from backend.study.train_batch import (
     train_on,
     training_indices,
 )
+from backend.study.train_hgc import train_hgc
 
 META_ROW = "roger_meta"
 """ROGER's experts grouped into meta-experts by ground-truth subtask, run under the HCC's
@@ -57,7 +64,13 @@ ROWS: tuple[str, ...] = ("hcc", *LEARNERS)
 ORACLE_ROW = "subtask_meta"
 """Diagnostic: one SOGP per ground-truth subtask under the HCC's transitioner — the §5.3.2
 protocol with perfectly pure experts, i.e. its ceiling (not a learner)."""
-KNOWN_ROWS: tuple[str, ...] = (*ROWS, META_ROW, ORACLE_ROW)
+HGC_SUFFIX = "_hgc"
+HGC_ROWS: tuple[str, ...] = tuple(f"{k}{HGC_SUFFIX}" for k in LEARNERS)
+"""Human-Gated rows (correction gate), one per learner; never among the default rows."""
+HGC_GATE = "correction"
+HGC_EPISODE_TICKS = 1800
+"""A tutelage episode lasts at most a minute (train_hgc's default), or a trial if shorter."""
+KNOWN_ROWS: tuple[str, ...] = (*ROWS, META_ROW, ORACLE_ROW, *HGC_ROWS)
 META_TASKS: tuple[str, ...] = ("mgs",)
 """Tasks whose Table 5.1 figure for ROGER is the meta-expert protocol (the multimap scorer,
 the task with subtasks; the goalie's FSM states are sweep directions, not subtasks)."""
@@ -239,10 +252,11 @@ def evaluate_task(
             out["hcc"].runs.append(res)
             out["hcc"].seconds.append(time.perf_counter() - t0)
             say(f"{task} seed {s} hcc {res.success_rate:.2f} ({out['hcc'].seconds[-1]:.0f} s)")
-        kinds = [r for r in rows if r not in ("hcc", META_ROW, ORACLE_ROW)]
+        kinds = [r for r in rows if r in LEARNERS]
         if META_ROW in rows and "roger" not in kinds:
             kinds.append("roger")  # trained for the meta-experts, not reported as a row
-        if not kinds:
+        hgc_rows = [r for r in rows if r in HGC_ROWS]
+        if not kinds and not hgc_rows:
             continue
         demos = record_demonstrations(
             task, s + DEMO_SEED_OFFSET, locations=locations, max_ticks=max_ticks
@@ -250,6 +264,8 @@ def evaluate_task(
         heldout = record_demonstrations(
             task, s + HELDOUT_SEED_OFFSET, locations=locations, max_ticks=max_ticks
         )
+        for name in hgc_rows:
+            _hgc_row(out[name], heldout, task, s, trials, locations, max_ticks, say)
         if ORACLE_ROW in rows:
             _oracle_row(out[ORACLE_ROW], demos, heldout, task, s, trials, locations, max_ticks, say)
         for kind in kinds:
@@ -283,6 +299,44 @@ def evaluate_task(
                 f"{facts} ({row.seconds[-1]:.0f} s)"
             )
     return out
+
+
+def _hgc_row(
+    row: RowResult,
+    heldout: Demonstrations,
+    task: str,
+    seed: int,
+    trials: int | None,
+    locations: Sequence[int] | None,
+    max_ticks: int,
+    say: Log,
+) -> None:
+    """One seed of a Human-Gated row: tutelage with the correction gate, then field test."""
+    t0 = time.perf_counter()
+    kind = row.row.removesuffix(HGC_SUFFIX)
+    hgc = train_hgc(
+        task,
+        kind,
+        seed,
+        locations=locations,
+        gate=HGC_GATE,
+        episode_ticks=min(HGC_EPISODE_TICKS, max_ticks),
+    )
+    res = field_test_policy(hgc.learner, task, seed, trials, locations, max_ticks=max_ticks)
+    res = replace(res, controller=row.row)
+    row.runs.append(res)
+    row.mse.append(action_mse(hgc.learner, heldout))
+    facts = learner_facts(hgc.learner)
+    facts.update(
+        gate=hgc.gate,
+        demonstration_ticks=hgc.demonstration_ticks,
+        ticks=hgc.ticks,
+        rounds=len(hgc.rounds),
+        train_seconds=round(hgc.seconds, 1),
+    )
+    row.facts.append(facts)
+    row.seconds.append(time.perf_counter() - t0)
+    say(f"{task} seed {seed} {row.row} {res.success_rate:.2f} mse {row.mse[-1]:.4f} {facts}")
 
 
 def _meta_row(

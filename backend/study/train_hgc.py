@@ -8,6 +8,14 @@ situation) and off again once the confidence has stayed at or above ``off_above`
 ``hold`` ticks (the person is satisfied and lets the robot act). While it is off the learner
 acts on its own (or the default controller, below τ) and nothing is learned.
 
+A :class:`CorrectionGate` is the other scripted person: one who watches the task rather than
+the learner's confidence. A :class:`WatchingTeacher` runs the HCC on every tick (what the
+person would do here), and the gate takes control when the learner's proposed action
+departs from it (DAgger-style corrections, in the states the learner's own policy visits)
+and hands control back once the two have agreed for ``hold`` ticks. SOGP is confident
+wherever it has seen similar perceptions, including where it acts wrongly, so a confidence
+gate never corrects it there; the correction gate does.
+
 Training runs in rounds: one episode from each field-test location per round (placement
 noise under a tutelage seed distinct from every evaluation seed), each ending on success or
 after ``episode_ticks``. It stops after the first round in which the HCC demonstrated on
@@ -16,7 +24,8 @@ ticks used (the thesis' "4000 datapoints, or only 2 minutes of interaction" for 
 ticks in total, gate switches.
 
 ``python -m backend.study.train_hgc --task ugs|mgs|goalie --learner sogp|roger|lwpr
-[--seed S] [--locations 1,2,..] [--rounds N] [--episode-ticks T] [--evaluate] [--json]``
+[--seed S] [--gate confidence|correction] [--locations 1,2,..] [--rounds N]
+[--episode-ticks T] [--evaluate] [--json]``
 """
 
 from __future__ import annotations
@@ -27,10 +36,13 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from backend.learners.base import Learner
-from backend.loop.demonstrator import HumanGatedController
-from backend.loop.dogged import DoggedLoop
+from backend.loop.demonstrator import Controller, Demonstration, Demonstrator, HumanGatedController
+from backend.loop.dogged import DoggedLoop, Prediction
 from backend.sim.aibo import AiboSoccer
+from backend.sim.aibo_spaces import AIBO_ACTUATION, KICK_INDEX
 from backend.sim.controllers import make_controller
 from backend.sim.controllers.shooter import Shooter
 from backend.sim.field_test import (
@@ -42,12 +54,15 @@ from backend.sim.field_test import (
     load_locations,
     trial_seed,
 )
+from backend.study.policy import threshold_discrete
 from backend.study.tasks import get_task
 from backend.study.train_batch import learner_facts, make_learner
 from backend.study.training_cli import add_output_args, finish, training_parser
 
 HGC_SEED_OFFSET = 3000
 """Tutelage episodes for evaluation seed ``s`` use seed ``s + 3000``."""
+GATES: tuple[str, ...] = ("confidence", "correction")
+"""The scripted gates: on the learner's confidence, or on its departure from the teacher."""
 
 
 @dataclass
@@ -87,6 +102,109 @@ class ConfidenceGate:
         return c < self.on_below
 
 
+def action_departure(learner_action: np.ndarray, teacher_action: np.ndarray) -> float:
+    """How far the learner's proposal is from the teacher's action, as a watcher sees it.
+
+    Both in physical units. The largest absolute difference over the dimensions in
+    [-1, 1]-scaled units, with the learner's kick/block value first read through the
+    thresholds the robot applies (so a learner that would kick where the teacher does not
+    departs by 1 or 2, and a sub-threshold kick value by nothing).
+    """
+    a = threshold_discrete(np.asarray(learner_action, dtype=float), AIBO_ACTUATION)
+    u = AIBO_ACTUATION.to_unit(a) - AIBO_ACTUATION.to_unit(np.asarray(teacher_action, float))
+    u[KICK_INDEX] = a[KICK_INDEX] - float(teacher_action[KICK_INDEX])
+    return float(np.max(np.abs(u)))
+
+
+@dataclass
+class CorrectionGate:
+    """The scripted person who watches the task: corrects the learner where it departs.
+
+    Each tick it is given the departure of the learner's proposed action from the teacher's
+    (:func:`action_departure`). It switches the teacher on when the departure exceeds
+    ``on_above`` and off again once it has stayed at or below ``off_below`` for ``hold``
+    ticks (the learner would have done the same: let it act).
+
+    Parameters
+    ----------
+    on_above
+        Take control at a departure above this ([-1, 1]-scaled units; kick mismatch ≥ 1).
+    off_below
+        Agreement: a departure at or below this.
+    hold
+        Ticks of agreement needed before handing control back.
+    """
+
+    on_above: float = 0.3
+    off_below: float = 0.15
+    hold: int = 15
+    _streak: int = field(default=0, init=False)
+
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.off_below <= self.on_above):
+            raise ValueError("need 0 <= off_below <= on_above")
+        if self.hold < 1:
+            raise ValueError("hold must be >= 1")
+
+    def reset(self) -> None:
+        self._streak = 0
+
+    def want_on(self, enabled: bool, departure: float) -> bool:
+        """Whether the teacher should be in control this tick, given the departure."""
+        d = departure if math.isfinite(departure) else math.inf
+        self._streak = self._streak + 1 if d <= self.off_below else 0
+        if enabled:
+            return self._streak < self.hold
+        return d > self.on_above
+
+
+class WatchingTeacher(Demonstrator):
+    """A hand-coded teacher that runs on every tick, in control or not (a person watching).
+
+    :meth:`watch` computes the teacher's action for the current perception (keeping the
+    controller's state current, e.g. the goalie's sweep direction); while :attr:`enabled`
+    that action is the demonstration. Unlike :class:`~backend.loop.demonstrator.
+    HumanGatedController` it is not reset when switched on: the watcher knows where the
+    task stands.
+    """
+
+    kind = "hgc"
+
+    def __init__(self, controller: Controller) -> None:
+        self.controller = controller
+        self.enabled = False
+        self._last: np.ndarray | None = None
+
+    def set_enabled(self, on: bool) -> None:
+        self.enabled = bool(on)
+
+    def reset(self) -> None:
+        self.controller.reset()
+        self._last = None
+
+    def watch(self, perception: np.ndarray) -> np.ndarray:
+        """The teacher's action for this tick (call once per tick, before deciding)."""
+        self._last = np.asarray(self.controller.act(perception), dtype=float).copy()
+        return self._last
+
+    def action(self, perception: np.ndarray, frame: int) -> Demonstration | None:
+        if not self.enabled:
+            return None
+        if self._last is None:
+            raise RuntimeError("watch() the perception before asking for the action")
+        return Demonstration(self._last, frame)
+
+
+Gate = ConfidenceGate | CorrectionGate
+
+
+def _gate_wants(gate: Gate, hgc: Any, pred: Prediction) -> bool:
+    if isinstance(gate, CorrectionGate):
+        teacher = hgc.watch(pred.perception)
+        return gate.want_on(hgc.enabled, action_departure(pred.action, teacher))
+    return gate.want_on(hgc.enabled, pred.confidence)
+
+
 @dataclass
 class HGCResult:
     """What tutelage produced and cost."""
@@ -97,6 +215,7 @@ class HGCResult:
     learner: Learner
     rounds: list[dict[str, int]]
     seconds: float
+    gate: str = "confidence"
 
     @property
     def demonstration_ticks(self) -> int:
@@ -109,6 +228,7 @@ class HGCResult:
     def summary(self) -> dict[str, Any]:
         d: dict[str, Any] = {
             "protocol": "hgc",
+            "gate": self.gate,
             "task": self.task,
             "learner": self.kind,
             "seed": self.seed,
@@ -124,8 +244,8 @@ class HGCResult:
 
 def _episode(
     loop: DoggedLoop,
-    gate: ConfidenceGate,
-    hgc: HumanGatedController,
+    gate: Gate,
+    hgc: HumanGatedController | WatchingTeacher,
     task: str,
     start: Any,
     seed: int,
@@ -143,7 +263,7 @@ def _episode(
     success = 0
     for _ in range(max_ticks):
         pred = loop.predict()
-        on = gate.want_on(hgc.enabled, pred.confidence)
+        on = _gate_wants(gate, hgc, pred)
         if on != hgc.enabled:
             hgc.set_enabled(on)
             switches += 1
@@ -179,9 +299,17 @@ def train_hgc(
     max_rounds: int = 4,
     episode_ticks: int = 1800,
     stop_share: float = 0.05,
-    gate: ConfidenceGate | None = None,
+    gate: Gate | str | None = None,
+    learner: Learner | None = None,
+    **overrides: Any,
 ) -> HGCResult:
-    """Tutelage of a fresh learner by the task's HCC through a scripted gate."""
+    """Tutelage of a fresh learner by the task's HCC through a scripted gate.
+
+    ``gate`` is a gate object, or ``"confidence"`` (the default) / ``"correction"`` for
+    one with its default settings. ``learner`` continues the tutelage of an already
+    trained learner (e.g. one of the batch protocol) instead of a fresh one of ``kind``;
+    ``overrides`` go to a fresh learner's config.
+    """
     t = get_task(task)
     if max_rounds < 1 or episode_ticks < 1:
         raise ValueError("max_rounds and episode_ticks must be >= 1")
@@ -193,10 +321,19 @@ def train_hgc(
         raise ValueError(f"unknown locations {unknown}; known 1..{len(locs)}")
     config = GOALIE_TEST_CONFIG if t.field_task == "goalie" else FIELD_TEST_CONFIG
     env = AiboSoccer(config)
-    learner = make_learner(task, kind, seed)
-    hgc = HumanGatedController(make_controller(t.controller))
+    if gate is None or isinstance(gate, str):
+        name = gate or "confidence"
+        if name not in GATES:
+            raise ValueError(f"unknown gate {name!r}; known: {list(GATES)}")
+        gate = CorrectionGate() if name == "correction" else ConfidenceGate()
+    if learner is None:
+        learner = make_learner(task, kind, seed, **overrides)
+    hgc: HumanGatedController | WatchingTeacher
+    if isinstance(gate, CorrectionGate):
+        hgc = WatchingTeacher(make_controller(t.controller))
+    else:
+        hgc = HumanGatedController(make_controller(t.controller))
     loop = DoggedLoop(env, learner, hgc)
-    gate = gate or ConfidenceGate()
     rounds: list[dict[str, int]] = []
     t0 = time.perf_counter()
     for r in range(max_rounds):
@@ -221,13 +358,15 @@ def train_hgc(
         rounds.append(tally)
         if tally["demonstration_ticks"] < stop_share * tally["ticks"]:
             break
-    return HGCResult(task, kind, seed, learner, rounds, time.perf_counter() - t0)
+    gate_name = "correction" if isinstance(gate, CorrectionGate) else "confidence"
+    return HGCResult(task, kind, seed, learner, rounds, time.perf_counter() - t0, gate_name)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = training_parser("python -m backend.study.train_hgc", __doc__)
     ap.add_argument("--rounds", type=int, default=4, help="at most this many rounds")
     ap.add_argument("--episode-ticks", type=int, default=1800, help="ticks per episode at most")
+    ap.add_argument("--gate", choices=list(GATES), default="confidence", help="scripted gate")
     add_output_args(ap)
     args = ap.parse_args(argv)
     try:
@@ -238,6 +377,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             locations=args.locations,
             max_rounds=args.rounds,
             episode_ticks=args.episode_ticks,
+            gate=args.gate,
         )
     except ValueError as exc:
         ap.error(str(exc))
