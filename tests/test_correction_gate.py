@@ -1,9 +1,8 @@
-"""The correction gate of Human-Gated tutelage: a scripted watcher that takes control where
-the learner's action departs from the teacher's, and the teacher that runs every tick."""
+"""Human-Gated tutelage through the Dogged loop with the correction gate: the departure a
+watcher sees, the teacher that runs every tick, and what tutelage learns and reports (the
+gate itself is tested in tests/test_teacher_gate.py)."""
 
 from __future__ import annotations
-
-import math
 
 import numpy as np
 import pytest
@@ -12,7 +11,6 @@ from backend.sim.aibo_spaces import AIBO_ACTUATION, KICK_INDEX
 from backend.sim.controllers import make_controller
 from backend.study.evaluate_policy import evaluate_task
 from backend.study.train_hgc import (
-    CorrectionGate,
     WatchingTeacher,
     action_departure,
     train_hgc,
@@ -38,20 +36,6 @@ def test_departure_is_the_largest_unit_difference_with_the_kick_thresholded() ->
     # a learner that would block where the teacher stands departs by one unit, kick vs block 2
     assert action_departure(_action(kick=-0.6), teacher) == 1.0
     assert action_departure(_action(kick=-0.6), _action(kick=1.0)) == 2.0
-
-
-def test_correction_gate_hysteresis() -> None:
-    g = CorrectionGate(on_above=0.3, off_below=0.1, hold=3)
-    assert g.want_on(False, 0.2) is False  # close enough: the learner keeps control
-    assert g.want_on(False, 0.5) is True  # departs: the teacher takes over
-    assert g.want_on(True, 0.2) is True  # not yet in agreement
-    assert [g.want_on(True, 0.05) for _ in range(3)] == [True, True, False]
-    g.reset()
-    assert g.want_on(False, math.nan) is True  # a broken proposal is corrected
-    with pytest.raises(ValueError):
-        CorrectionGate(on_above=0.1, off_below=0.3)
-    with pytest.raises(ValueError):
-        CorrectionGate(hold=0)
 
 
 def test_watching_teacher_runs_every_tick_and_demonstrates_only_when_on() -> None:

@@ -8,11 +8,13 @@ situation) and off again once the confidence has stayed at or above ``off_above`
 ``hold`` ticks (the person is satisfied and lets the robot act). While it is off the learner
 acts on its own (or the default controller, below τ) and nothing is learned.
 
-A :class:`CorrectionGate` is the other scripted person: one who watches the task rather than
-the learner's confidence. A :class:`WatchingTeacher` runs the HCC on every tick (what the
-person would do here), and the gate takes control when the learner's proposed action
-departs from it (DAgger-style corrections, in the states the learner's own policy visits)
-and hands control back once the two have agreed for ``hold`` ticks. SOGP is confident
+A :class:`~backend.study.teacher_gate.CorrectionGate` is the other scripted person: one who
+watches the task rather than the learner's confidence. A :class:`WatchingTeacher` runs the
+HCC on every tick (what the person would do here), and the gate takes control when the
+learner's proposed action departs from it (DAgger-style corrections, in the states the
+learner's own policy visits) and hands control back once the two have agreed for ``hold``
+ticks (:func:`action_departure`; the gate's own module has the policy-side version,
+:class:`~backend.study.tutored_policy.TutoredPolicy`, outside the Dogged loop). SOGP is confident
 wherever it has seen similar perceptions, including where it acts wrongly, so a confidence
 gate never corrects it there; the correction gate does.
 
@@ -42,7 +44,7 @@ from backend.learners.base import Learner
 from backend.loop.demonstrator import Controller, Demonstration, Demonstrator, HumanGatedController
 from backend.loop.dogged import DoggedLoop, Prediction
 from backend.sim.aibo import AiboSoccer
-from backend.sim.aibo_spaces import AIBO_ACTUATION, KICK_INDEX
+from backend.sim.aibo_spaces import AIBO_ACTUATION
 from backend.sim.controllers import make_controller
 from backend.sim.controllers.shooter import Shooter
 from backend.sim.field_test import (
@@ -56,6 +58,7 @@ from backend.sim.field_test import (
 )
 from backend.study.policy import threshold_discrete
 from backend.study.tasks import get_task
+from backend.study.teacher_gate import CorrectionGate, departure
 from backend.study.train_batch import learner_facts, make_learner
 from backend.study.training_cli import add_output_args, finish, training_parser
 
@@ -105,57 +108,14 @@ class ConfidenceGate:
 def action_departure(learner_action: np.ndarray, teacher_action: np.ndarray) -> float:
     """How far the learner's proposal is from the teacher's action, as a watcher sees it.
 
-    Both in physical units. The largest absolute difference over the dimensions in
-    [-1, 1]-scaled units, with the learner's kick/block value first read through the
-    thresholds the robot applies (so a learner that would kick where the teacher does not
-    departs by 1 or 2, and a sub-threshold kick value by nothing).
+    Both in physical units. :func:`~backend.study.teacher_gate.departure` (the largest
+    difference in [-1, 1] units) after reading the learner's kick/block value through the
+    thresholds the robot applies: a learner that would block where the teacher stands
+    departs by 1 (kick against block by 2), a sub-threshold kick value by nothing.
     """
     a = threshold_discrete(np.asarray(learner_action, dtype=float), AIBO_ACTUATION)
-    u = AIBO_ACTUATION.to_unit(a) - AIBO_ACTUATION.to_unit(np.asarray(teacher_action, float))
-    u[KICK_INDEX] = a[KICK_INDEX] - float(teacher_action[KICK_INDEX])
-    return float(np.max(np.abs(u)))
-
-
-@dataclass
-class CorrectionGate:
-    """The scripted person who watches the task: corrects the learner where it departs.
-
-    Each tick it is given the departure of the learner's proposed action from the teacher's
-    (:func:`action_departure`). It switches the teacher on when the departure exceeds
-    ``on_above`` and off again once it has stayed at or below ``off_below`` for ``hold``
-    ticks (the learner would have done the same: let it act).
-
-    Parameters
-    ----------
-    on_above
-        Take control at a departure above this ([-1, 1]-scaled units; kick mismatch ≥ 1).
-    off_below
-        Agreement: a departure at or below this.
-    hold
-        Ticks of agreement needed before handing control back.
-    """
-
-    on_above: float = 0.3
-    off_below: float = 0.15
-    hold: int = 15
-    _streak: int = field(default=0, init=False)
-
-    def __post_init__(self) -> None:
-        if not (0.0 <= self.off_below <= self.on_above):
-            raise ValueError("need 0 <= off_below <= on_above")
-        if self.hold < 1:
-            raise ValueError("hold must be >= 1")
-
-    def reset(self) -> None:
-        self._streak = 0
-
-    def want_on(self, enabled: bool, departure: float) -> bool:
-        """Whether the teacher should be in control this tick, given the departure."""
-        d = departure if math.isfinite(departure) else math.inf
-        self._streak = self._streak + 1 if d <= self.off_below else 0
-        if enabled:
-            return self._streak < self.hold
-        return d > self.on_above
+    t = np.asarray(teacher_action, dtype=float)
+    return departure(AIBO_ACTUATION.to_unit(a), AIBO_ACTUATION.to_unit(t))
 
 
 class WatchingTeacher(Demonstrator):
