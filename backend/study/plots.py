@@ -58,6 +58,9 @@ ROW_COLOURS = {
     "lwpr": "#2ca02c",
     "roger_meta": "#ff7f0e",
     "subtask_meta": "#9467bd",
+    "sogp_hgc": "#17becf",
+    "roger_hgc": "#e377c2",
+    "lwpr_hgc": "#bcbd22",
 }
 
 Log = Callable[[str], None]
