@@ -70,6 +70,9 @@ HGC_ROWS: tuple[str, ...] = tuple(f"{k}{HGC_SUFFIX}" for k in LEARNERS)
 HGC_GATE = "correction"
 HGC_EPISODE_TICKS = 1800
 """A tutelage episode lasts at most a minute (train_hgc's default), or a trial if shorter."""
+HGC_ROUNDS = 3
+"""Rounds of tutelage at most (13 episodes each), chosen with the gate's settings on the
+tuning seeds 10-12 (docs/results.md)."""
 KNOWN_ROWS: tuple[str, ...] = (*ROWS, META_ROW, ORACLE_ROW, *HGC_ROWS)
 META_TASKS: tuple[str, ...] = ("mgs",)
 """Tasks whose Table 5.1 figure for ROGER is the meta-expert protocol (the multimap scorer,
@@ -320,6 +323,7 @@ def _hgc_row(
         seed,
         locations=locations,
         gate=HGC_GATE,
+        max_rounds=HGC_ROUNDS,
         episode_ticks=min(HGC_EPISODE_TICKS, max_ticks),
     )
     res = field_test_policy(hgc.learner, task, seed, trials, locations, max_ticks=max_ticks)
