@@ -103,6 +103,7 @@ def test_learning_curve(tmp_path: Path) -> None:
         max_ticks=TICKS,
         hgc_rounds=1,
         hgc_episode_ticks=TICKS,
+        hgc_gate="correction",
     )
     assert curve.sizes == [20, 200]
     ticks = [t[0] for t in curve.demonstration_ticks]
@@ -113,6 +114,7 @@ def test_learning_curve(tmp_path: Path) -> None:
     assert h["rounds"] == 1 and 0 < h["demonstration_ticks"] <= TICKS and 0 <= h["rate"] <= 1
     d = curve.to_dict()
     assert d["mean_demonstration_ticks"] == [float(t) for t in ticks]
+    assert d["hgc_gate"] == "correction"
     path = plot_learning_curve(curve, tmp_path)
     assert path.name == "learning_curve_goalie_sogp.png"
     assert _png_size(path) == (int(FIGSIZE[0] * DPI), int(FIGSIZE[1] * DPI))

@@ -46,7 +46,7 @@ from backend.study.train_batch import (
     record_demonstrations,
     thin_per_state,
 )
-from backend.study.train_hgc import train_hgc
+from backend.study.train_hgc import GATES, train_hgc
 
 FIGSIZE = (10.0, 4.0)
 """Inches; at :data:`DPI` the PNGs are 1000 × 400 pixels."""
@@ -226,6 +226,7 @@ class LearningCurve:
     recorded_ticks: list[int] = field(default_factory=list)  # [seed]
     hgc: list[dict[str, Any]] = field(default_factory=list)  # one per (seed, rounds) run
     seconds: float = 0.0
+    hgc_gate: str = "confidence"
 
     @classmethod
     def from_dict(cls, d: dict[str, Any]) -> LearningCurve:
@@ -242,6 +243,7 @@ class LearningCurve:
                 [int(t) for t in d.get("recorded_ticks", [])],
                 list(d.get("hgc", [])),
                 float(d.get("seconds", 0.0)),
+                str(d.get("hgc_gate", "confidence")),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"not a learning curve: {exc!r}") from exc
@@ -265,6 +267,7 @@ class LearningCurve:
             "hcc_rates": [round(r, 4) for r in self.hcc_rates],
             "recorded_ticks": self.recorded_ticks,
             "hgc": self.hgc,
+            "hgc_gate": self.hgc_gate,
             "seconds": round(self.seconds, 1),
         }
 
@@ -280,6 +283,7 @@ def learning_curve(
     max_ticks: int = TRIAL_TICKS,
     hgc_rounds: int = 0,
     hgc_episode_ticks: int = 1800,
+    hgc_gate: str = "confidence",
     log: Log | None = None,
 ) -> LearningCurve:
     """Field-test success of ``learner`` trained by the batch protocol on growing numbers of
@@ -292,6 +296,7 @@ def learning_curve(
     ``r = 1..R`` a fresh tutelage run (:func:`backend.study.train_hgc.train_hgc`) of at most
     ``r`` rounds, its cumulative demonstration ticks and its field-test rate; a run whose
     gate stopped before ``r`` rounds ends that seed's curve (longer runs would repeat it).
+    ``hgc_gate`` names the scripted gate (:data:`backend.study.train_hgc.GATES`).
     """
     get_task(task)
     if learner not in LEARNERS:
@@ -303,6 +308,7 @@ def learning_curve(
     say = log or (lambda _msg: None)
     t0 = time.perf_counter()
     curve = LearningCurve(task, learner, sorted({int(s) for s in sizes}), list(seeds))
+    curve.hgc_gate = hgc_gate
     curve.demonstration_ticks = [[] for _ in curve.sizes]
     curve.rates = [[] for _ in curve.sizes]
     drop = training_settings(task, learner).drop_motion_ticks
@@ -332,7 +338,13 @@ def learning_curve(
             say(f"{task} seed {s} {learner} size {size}: {len(idx)} ticks, {res.success_rate:.2f}")
         for r in range(1, hgc_rounds + 1):
             h = train_hgc(
-                task, learner, s, locations=locations, max_rounds=r, episode_ticks=hgc_episode_ticks
+                task,
+                learner,
+                s,
+                locations=locations,
+                max_rounds=r,
+                episode_ticks=hgc_episode_ticks,
+                gate=hgc_gate,
             )
             res = field_test_policy(h.learner, task, s, trials, locations, max_ticks=max_ticks)
             curve.hgc.append(
@@ -379,7 +391,11 @@ def plot_learning_curve(curve: LearningCurve, out: Path, *, note: str = "") -> P
             marker="s",
             linestyle=":",
             color="#ff7f0e",
-            label="Human-Gated (scripted gate), per round" if seed == min(curve.seeds) else None,
+            label=(
+                f"Human-Gated ({curve.hgc_gate} gate), per round"
+                if seed == min(curve.seeds)
+                else None
+            ),
         )
     ax.axhline(hcc, color=ROW_COLOURS["hcc"], linestyle="--", label=f"HCC {100 * hcc:.0f}%")
     ax.set_xlabel("demonstration ticks trained on (30 ticks = 1 s)")
@@ -422,6 +438,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument(
         "--hgc-rounds", type=int, default=0, help="also the Human-Gated curve, up to N rounds"
     )
+    ap.add_argument(
+        "--hgc-gate", choices=list(GATES), default="confidence", help="the Human-Gated gate"
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object last")
     args = ap.parse_args(argv)
     if not (args.results or args.learning_curve or args.curve):
@@ -456,6 +475,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 trials=args.trials,
                 locations=args.locations,
                 hgc_rounds=args.hgc_rounds,
+                hgc_gate=args.hgc_gate,
                 log=lambda m: print(m, file=sys.stderr, flush=True),
             )
             path = plot_learning_curve(curve, args.out, note=args.note)
