@@ -130,3 +130,23 @@ def test_learning_curve(tmp_path: Path) -> None:
         learning_curve("goalie", "svm", [10])
     with pytest.raises(ValueError, match="sizes must be positive"):
         learning_curve("goalie", "sogp", [0])
+
+
+def test_rows_split_per_seed_pool_to_the_joint_run(results_json: Path, tmp_path: Path) -> None:
+    """evaluate_policy run once per seed and pooled gives the row of one run over both."""
+    files = []
+    for s in (0, 1):
+        res = evaluate_task("goalie", ("hcc",), (s,), trials=1, locations=LOCS, max_ticks=TICKS)
+        f = tmp_path / f"seed{s}.txt"
+        f.write_text(json.dumps({"goalie": {"hcc": res["hcc"].to_dict()}}) + "\n")
+        files.append(f)
+    joint = json.loads(results_json.read_text().splitlines()[-1])["goalie"]["hcc"]
+    merged = tmp_path / "merged.json"
+    argv = ["--results", *map(str, files), "--pool", "--save-merged", str(merged)]
+    assert main([*argv, "--out", str(tmp_path / "img")]) == 0
+    pooled = json.loads(merged.read_text())["goalie"]["hcc"]
+    for key in ("rates", "mean", "std", "per_location"):
+        assert pooled[key] == joint[key], key
+    # without --pool the later file's row replaces the earlier one
+    (only,) = load_results(files)["goalie"]
+    assert only.rates == joint["rates"][1:]

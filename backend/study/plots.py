@@ -15,7 +15,9 @@ Two figures:
   (after the task's commanded-tick filter, as the batch protocol does) and field-tested under
   seed ``s``; the HCC's rate under the same seeds is drawn as a horizontal line.
 
-``python -m backend.study.plots --results ev.json [more.json ...] --out docs/img/ [--json]``
+``python -m backend.study.plots --results ev.json [more.json ...] [--pool] [--save-merged F]
+--out docs/img/ [--json]`` (``--pool``: a row in several files, e.g. one process per seed, is
+pooled as further seeds rather than replaced)
 
 ``python -m backend.study.plots --learning-curve --task ugs --learner sogp --sizes 500 1000
 2000 --seeds 0 1 [--locations 1,2,..] [--trials 1] --out docs/img/ [--json]``
@@ -135,9 +137,51 @@ def parse_task_results(task: str, rows: dict[str, Any]) -> list[RowRates]:
     return out
 
 
-def load_results(paths: Sequence[Path]) -> dict[str, list[RowRates]]:
+def pool_rows(a: dict[str, Any], b: dict[str, Any]) -> dict[str, Any]:
+    """One evaluate_policy row from two runs of it under different seeds (e.g. a long row
+    split into one process per seed): per-location counts summed, per-seed lists joined,
+    mean and standard deviation over all the seeds recomputed, MSE averaged per seed."""
+    for d in (a, b):
+        missing = [k for k in ("rates", "per_location") if k not in d]
+        if missing:
+            raise ValueError(f"cannot pool a row missing {missing}")
+    pa, pb = list(a["per_location"]), list(b["per_location"])
+    if len(pa) != len(pb):
+        raise ValueError("cannot pool rows over different numbers of locations")
+    per = []
+    for x, y in zip(pa, pb, strict=True):
+        (sx, nx), (sy, ny) = (tuple(int(v) for v in str(q).split("/")) for q in (x, y))
+        per.append(f"{sx + sy}/{nx + ny}")
+    rates = [float(r) for r in (*a["rates"], *b["rates"])]
+    out: dict[str, Any] = {
+        "rates": rates,
+        "mean": round(float(np.mean(rates)), 4),
+        "std": round(float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0, 4),
+        "per_location": per,
+        "seconds": [*a.get("seconds", []), *b.get("seconds", [])],
+    }
+    mse = [*a.get("mse_per_seed", []), *b.get("mse_per_seed", [])]
+    if mse:
+        out["mse"] = round(float(np.mean(mse)), 5)
+        out["mse_per_seed"] = mse
+    facts = [*a.get("facts", []), *b.get("facts", [])]
+    if facts:
+        out["facts"] = facts
+        if all("experts" in f for f in facts):
+            out["experts"] = [f["experts"] for f in facts]
+    return out
+
+
+def load_results(paths: Sequence[Path], *, pool: bool = False) -> dict[str, list[RowRates]]:
     """Merge evaluate_policy JSON files (the last line of each file is the JSON object, so a
-    saved stdout works as is); a later file's row replaces an earlier one of the same task."""
+    saved stdout works as is); a later file's row replaces an earlier one of the same task,
+    or with ``pool`` is pooled with it as further seeds (:func:`pool_rows`)."""
+    merged = merge_results(paths, pool=pool)
+    return {task: parse_task_results(task, rows) for task, rows in merged.items()}
+
+
+def merge_results(paths: Sequence[Path], *, pool: bool = False) -> dict[str, dict[str, Any]]:
+    """The merged rows of :func:`load_results` as evaluate_policy JSON (task → row → dict)."""
     merged: dict[str, dict[str, Any]] = {}
     for p in paths:
         text = Path(p).read_text().strip()
@@ -154,10 +198,12 @@ def load_results(paths: Sequence[Path]) -> dict[str, list[RowRates]]:
                 continue
             if not isinstance(rows, dict):
                 raise ValueError(f"{p}: {task!r} is not an object of rows")
-            merged.setdefault(task, {}).update(rows)
+            have = merged.setdefault(task, {})
+            for name, row in rows.items():
+                have[name] = pool_rows(have[name], row) if pool and name in have else row
     if not merged:
         raise ValueError("no task results in the given files")
-    return {task: parse_task_results(task, rows) for task, rows in merged.items()}
+    return merged
 
 
 def plot_success_per_location(
@@ -441,6 +487,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument(
         "--hgc-gate", choices=list(GATES), default="confidence", help="the Human-Gated gate"
     )
+    ap.add_argument(
+        "--pool",
+        action="store_true",
+        help="pool a row found in several --results files as further seeds (one run per seed)",
+    )
+    ap.add_argument(
+        "--save-merged", type=Path, default=None, help="write the merged --results JSON here"
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object last")
     args = ap.parse_args(argv)
     if not (args.results or args.learning_curve or args.curve):
@@ -451,7 +505,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     t0 = time.perf_counter()
     try:
         if args.results:
-            for task, rows in load_results(args.results).items():
+            if args.save_merged is not None:
+                merged = merge_results(args.results, pool=args.pool)
+                args.save_merged.write_text(json.dumps(merged) + "\n")
+                print(f"wrote {args.save_merged}")
+            for task, rows in load_results(args.results, pool=args.pool).items():
                 path = plot_success_per_location(task, rows, args.out, note=args.note)
                 summary["pngs"].append(str(path))
                 print(f"wrote {path}")
