@@ -1,0 +1,322 @@
+"""Batch refinement of a trained ROGER's assignment: split moves under a sticky sequence prior.
+
+ROGER's particle filter (:mod:`backend.learners.roger`) decides every point's expert once, on
+arrival, and a new expert opens only when an empty gate and the SOGP prior explain the point
+better than every existing expert do. In a 24-D input space an empty gate never does, so the
+experts that exist early absorb everything near them, including points whose actions are
+unlike theirs (on the multimap scorer: the end of the seek approach, the trap's check and the
+start of the aim in one expert, docs/results.md). Point-wise Gibbs refinement (§4.2.3,
+:meth:`ROGER.gibbs_refine`) cannot undo that: moving one point into a new expert is scored
+just as badly as on arrival. This module adds the batch move that can, a *split* of a whole
+expert (the split half of Jain & Neal's split–merge sampler), scored on the stored window
+(every point the expert holds) in arrival order:
+
+``score(z) = Σ_k [ g · log p_NIW(X_k) + Σ_{t∈k} log N(y_t | SOGP_k^{−t}(x_t)) ] + log p_sCRP(z)``
+
+* ``log p_NIW(X_k)``: the closed-form Normal-Inverse-Wishart marginal likelihood of the
+  expert's inputs (its gate, with ROGER's prior), tempered by ``g`` (``gate_power``; in 24-D
+  the untempered gate marginal charges each extra expert ~300 covariance parameters' worth of
+  Occam factor, and prefers one wide expert over subtask-pure ones by hundreds of nats).
+* ``N(y_t | SOGP_k^{−t}(x_t))``: the output likelihood of each point under its expert's SOGP
+  (rebuilt from the expert's points in arrival order) with the point's own term divided out
+  (the cavity, as in :meth:`ROGER.gibbs_refine`): a leave-one-out predictive, so an expert is
+  not rewarded for having memorised a point.
+* ``log p_sCRP(z)``: the sticky CRP of the learner (eq. 6.1) over the time-ordered stream,
+  ``p(z_t = k | z_<t) ∝ n_k + s·[k = z_{t−1}]``, new ∝ ``α``: contiguous runs are cheap, a
+  split that chops runs into alternating pieces pays ``log`` of the switch probability per
+  cut, so a split is accepted where the action changes between runs, not inside them.
+
+The proposal for an expert splits its points in two by 2-means on their actions (the part of
+the data ROGER's output model is about), seeded deterministically at the two actions farthest
+apart, then lets every contiguous run of the expert go, whole, to the half holding most of it
+(a run is one visit of the stream to the expert; the sticky prior says it is one episode of
+one expert). The split is kept if it raises ``score`` (a greedy, maximum-a-posteriori move;
+the halves are offered again until nothing improves or the expert cap is reached). Kept
+experts' gates and SOGPs are rebuilt from their points; experts no split touched are kept as
+they were. No state label is used: only the inputs, the actions and their order.
+
+Only the highest-weight particle (the one that predicts) is refined, and only when the window
+holds all of its points (train with ``window`` ≥ the number of training points).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.special import multigammaln
+
+from backend.learners.niw import NIWGate, NIWPrior
+from backend.learners.roger import ROGER, _Expert
+from backend.learners.sogp import SOGP
+
+
+@dataclass(frozen=True)
+class SplitReport:
+    """What :func:`refine_splits` did.
+
+    Attributes
+    ----------
+    experts_before, experts_after : int
+        Experts of the refined particle before and after.
+    splits : int
+        Accepted splits.
+    proposals : int
+        Splits scored.
+    gain : float
+        Total increase of ``score`` (nats).
+    seconds : float
+        Wall time.
+    """
+
+    experts_before: int
+    experts_after: int
+    splits: int
+    proposals: int
+    gain: float
+    seconds: float
+
+
+def niw_log_marginal(X: np.ndarray, prior: NIWPrior) -> float:
+    """``log p(X)`` of the rows of ``X`` under a Gaussian with the NIW ``prior`` integrated out."""
+    X = np.atleast_2d(np.asarray(X, dtype=float))
+    n, D = X.shape
+    if n == 0:
+        return 0.0
+    k0, nu0 = prior.kappa0, prior.nu0
+    m = X.mean(axis=0)
+    R = X - m
+    d = m - prior.mu0
+    kn, nun = k0 + n, nu0 + n
+    Ln = prior.lambda0 + R.T @ R + (k0 * n / kn) * np.outer(d, d)
+    sign, logdet = np.linalg.slogdet(Ln)
+    if sign <= 0:
+        raise ValueError("scale matrix not positive definite")
+    return float(
+        -0.5 * n * D * math.log(math.pi)
+        + multigammaln(0.5 * nun, D)
+        - multigammaln(0.5 * nu0, D)
+        + 0.5 * nu0 * prior.logdet0
+        - 0.5 * nun * logdet
+        + 0.5 * D * (math.log(k0) - math.log(kn))
+    )
+
+
+def sticky_crp_log_prior(z: np.ndarray, alpha: float, sticky: float) -> float:
+    """Log probability of the label sequence ``z`` under the sticky CRP (eq. 6.1).
+
+    ``p(z_t = k | z_<t) = (n_k + s·[k = z_{t−1}]) / (t + α + s)`` for an expert already used,
+    ``α / (t + α + s)`` for a new one (``s = 0`` at ``t = 0``); labels are arbitrary integers.
+    """
+    z = np.asarray(z)
+    T = len(z)
+    if T == 0:
+        return 0.0
+    # n_k before t: the rank of t among the points of its label.
+    order = np.argsort(z, kind="stable")
+    zs = z[order]
+    first = np.r_[0, np.flatnonzero(zs[1:] != zs[:-1]) + 1]
+    starts = np.repeat(first, np.diff(np.r_[first, T]))
+    before = np.empty(T)
+    before[order] = np.arange(T) - starts
+    same = np.r_[False, z[1:] == z[:-1]]
+    num = np.where(before > 0, before + sticky * same, alpha)
+    den = np.arange(T) + alpha + np.where(np.arange(T) > 0, sticky, 0.0)
+    return float(np.sum(np.log(num)) - np.sum(np.log(den)))
+
+
+def _runs(rows: np.ndarray) -> list[np.ndarray]:
+    """Split sorted stream positions into maximal runs of consecutive positions."""
+    cut = np.flatnonzero(np.diff(rows) > 1) + 1
+    return np.split(rows, cut)
+
+
+def _two_means(Y: np.ndarray, iters: int = 25) -> np.ndarray:
+    """0/1 labels of a deterministic 2-means of the rows of ``Y`` (seeded at the two rows
+    farthest apart: the one farthest from the mean and the one farthest from that)."""
+    a = int(np.argmax(((Y - Y.mean(axis=0)) ** 2).sum(axis=1)))
+    b = int(np.argmax(((Y - Y[a]) ** 2).sum(axis=1)))
+    c = Y[[a, b]].copy()
+    lab = np.zeros(len(Y), dtype=np.int64)
+    for _ in range(iters):
+        d = ((Y[:, None, :] - c[None]) ** 2).sum(axis=2)
+        new = np.argmin(d, axis=1)
+        if np.all(new == lab) and _ > 0:
+            break
+        lab = new
+        for j in range(2):
+            if np.any(lab == j):
+                c[j] = Y[lab == j].mean(axis=0)
+    return lab
+
+
+class _Scorer:
+    """``score`` terms of single experts (cached by their member rows)."""
+
+    def __init__(self, learner: ROGER, X: np.ndarray, Y: np.ndarray, gate_power: float) -> None:
+        self.learner = learner
+        self.X, self.Y = X, Y
+        self.g = gate_power
+        self._cache: dict[bytes, float] = {}
+
+    def build_gp(self, rows: np.ndarray) -> SOGP:
+        L = self.learner
+        gp = SOGP(L.in_dim, L.out_dim, L.gp_config_, seed=None)
+        for r in rows:
+            gp._update(self.X[r], self.Y[r])
+        return gp
+
+    def expert(self, rows: np.ndarray) -> float:
+        key = rows.tobytes()
+        hit = self._cache.get(key)
+        if hit is not None:
+            return hit
+        L = self.learner
+        gp = self.build_gp(rows)
+        out = 0.0
+        for r in rows:
+            mean, var = gp.predict_mean_var(self.X[r])
+            mean, var = L._cavity(self.Y[r], mean, var)
+            out += L._gauss_loglik(self.Y[r], mean, var)
+        val = self.g * niw_log_marginal(self.X[rows], L.prior_) + out
+        self._cache[key] = val
+        return val
+
+
+def refine_splits(
+    learner: ROGER,
+    *,
+    gate_power: float = 0.3,
+    min_points: int = 20,
+    min_part: int = 5,
+    max_splits: int | None = None,
+    max_experts: int | None = -1,
+) -> SplitReport:
+    """Split the experts of ROGER's predicting particle where that raises ``score``.
+
+    Parameters
+    ----------
+    learner
+        A trained ROGER whose window holds every point of its highest-weight particle.
+    gate_power
+        ``g`` in (0, 1]: tempering of the gate marginal in ``score`` (1 is ROGER's model).
+    min_points
+        Experts with fewer points are not offered for a split.
+    min_part
+        A proposal leaving fewer points in either half is not scored.
+    max_splits
+        Stop after this many accepted splits (``None``: until nothing improves or the expert
+        cap is reached).
+    max_experts
+        Cap on the particle's experts after the splits; ``-1`` (default) means the learner's
+        own ``max_experts``, ``None`` no cap.
+
+    Returns
+    -------
+    SplitReport
+
+    Raises
+    ------
+    ValueError
+        Bad settings, or the window does not hold all of the particle's points.
+    """
+    if not 0 < gate_power <= 1:
+        raise ValueError("gate_power must be in (0, 1]")
+    if min_part < 1 or min_points < 2 * min_part:
+        raise ValueError("need min_part >= 1 and min_points >= 2 * min_part")
+    t0 = time.perf_counter()
+    p = learner.particles_[learner.best_particle()]
+    valid = np.flatnonzero(learner.win_t_ >= 0)
+    slots = valid[np.argsort(learner.win_t_[valid])]
+    held = sum(e.n for e in p.experts)
+    if held != int(np.sum(p.z[slots] >= 0)) or held == 0:
+        raise ValueError(
+            f"the window holds {int(np.sum(p.z[slots] >= 0))} of the particle's {held} points: "
+            "train ROGER with window >= its training points to refine it"
+        )
+    slots = slots[p.z[slots] >= 0]
+    X = learner.win_X_[slots]
+    Y = learner.win_Y_[slots]
+    z = p.z[slots].copy()
+    cfg = learner.config
+    cap = cfg.max_experts if max_experts == -1 else max_experts
+    scorer = _Scorer(learner, X, Y, gate_power)
+    prior_now = sticky_crp_log_prior(z, cfg.alpha, cfg.sticky)
+    next_label = int(z.max()) + 1
+    fresh: set[int] = set()  # labels of experts created by a split (to be rebuilt)
+    changed: set[int] = set()
+    queue = sorted({int(u) for u in z}, key=lambda u: -int(np.sum(z == u)))
+    splits = proposals = 0
+    gain = 0.0
+    while queue:
+        if max_splits is not None and splits >= max_splits:
+            break
+        if cap is not None and len(np.unique(z)) >= cap:
+            break
+        u = queue.pop(0)
+        rows = np.flatnonzero(z == u)
+        if len(rows) < min_points:
+            continue
+        half = _two_means(Y[rows])
+        a, b = rows[half == 0], rows[half == 1]
+        if len(a) < min_part or len(b) < min_part:
+            continue
+        proposals += 1
+        z_new = z.copy()
+        z_new[b] = next_label
+        prior_new = sticky_crp_log_prior(z_new, cfg.alpha, cfg.sticky)
+        delta = (
+            scorer.expert(a) + scorer.expert(b) - scorer.expert(rows) + prior_new - prior_now
+        )
+        if delta > 0:
+            z, prior_now = z_new, prior_new
+            fresh.add(next_label)
+            changed.add(u)
+            queue.extend([u, next_label])
+            queue.sort(key=lambda v: -int(np.sum(z == v)))
+            next_label += 1
+            splits += 1
+            gain += delta
+    before = len(p.experts)
+    if splits:
+        _rebuild(learner, p, slots, z, changed | fresh, scorer)
+    return SplitReport(before, len(p.experts), splits, proposals, gain, time.perf_counter() - t0)
+
+
+def _rebuild(
+    learner: ROGER,
+    p: object,
+    slots: np.ndarray,
+    z: np.ndarray,
+    rebuild: set[int],
+    scorer: _Scorer,
+) -> None:
+    """Replace the particle's experts by the refined partition (rebuilt where it changed)."""
+    by_uid = {e.uid: e for e in p.experts}  # type: ignore[attr-defined]
+    experts: list[_Expert] = []
+    relabel: dict[int, int] = {}
+    for u in np.unique(z):
+        u = int(u)
+        if u not in rebuild:
+            experts.append(by_uid[u])
+            relabel[u] = u
+            continue
+        rows = np.flatnonzero(z == u)
+        gate = NIWGate(learner.prior_)
+        for r in rows:
+            gate.add(scorer.X[r])
+        gp = scorer.build_gp(rows)
+        uid = learner._new_uid()
+        lineage = by_uid[u].lineage if u in by_uid else uid
+        experts.append(_Expert(uid, lineage, gate, gp))
+        relabel[u] = uid
+    p.experts = experts  # type: ignore[attr-defined]
+    p.z[slots] = [relabel[int(u)] for u in z]  # type: ignore[attr-defined]
+    p.last = relabel[int(z[-1])]  # type: ignore[attr-defined]
+    learner.version_ += 1
+    learner._clear_cache()
+
+
+__all__ = ["SplitReport", "niw_log_marginal", "refine_splits", "sticky_crp_log_prior"]
