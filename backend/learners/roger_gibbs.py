@@ -104,33 +104,34 @@ def niw_log_marginal(X: np.ndarray, prior: NIWPrior) -> float:
     )
 
 
-def sticky_crp_log_prior(z: np.ndarray, alpha: float, sticky: float) -> float:
-    """Log probability of the label sequence ``z`` under the sticky CRP (eq. 6.1).
+def sticky_hmm_log_prior(z: np.ndarray, stay: float, alpha: float) -> float:
+    """Log probability of the label sequence ``z`` under a sticky change-point prior.
 
-    ``p(z_t = k | z_<t) = (n_k + s·[k = z_{t−1}]) / (t + α + s)`` for an expert already used,
-    ``α / (t + α + s)`` for a new one (``s = 0`` at ``t = 0``); labels are arbitrary integers.
+    Each tick continues the current run with probability ``stay`` and ends it with
+    ``1 − stay``; the label of each new run follows a CRP over runs, excluding the label just
+    left: ``p(L_i = j) = m_j / (i − m_{L_{i−1}} + α)`` for a label that already has ``m_j``
+    runs, ``α / (i − m_{L_{i−1}} + α)`` for a new one (the first run is new, probability
+    1). The cost of a partition is then its number of runs, not the sizes of its experts
+    (under the plain CRP, halving a 400-point expert costs ≈ 400 · log 2 nats whatever the
+    data): the HMM-style sticky prior of the sticky HDP-HMM that §4.4.2 cites.
     """
     z = np.asarray(z)
     T = len(z)
     if T == 0:
         return 0.0
-    # n_k before t: the rank of t among the points of its label.
-    order = np.argsort(z, kind="stable")
-    zs = z[order]
-    first = np.r_[0, np.flatnonzero(zs[1:] != zs[:-1]) + 1]
-    starts = np.repeat(first, np.diff(np.r_[first, T]))
-    before = np.empty(T)
-    before[order] = np.arange(T) - starts
-    same = np.r_[False, z[1:] == z[:-1]]
-    num = np.where(before > 0, before + sticky * same, alpha)
-    den = np.arange(T) + alpha + np.where(np.arange(T) > 0, sticky, 0.0)
-    return float(np.sum(np.log(num)) - np.sum(np.log(den)))
-
-
-def _runs(rows: np.ndarray) -> list[np.ndarray]:
-    """Split sorted stream positions into maximal runs of consecutive positions."""
-    cut = np.flatnonzero(np.diff(rows) > 1) + 1
-    return np.split(rows, cut)
+    if not 0 < stay < 1:
+        raise ValueError("stay must be in (0, 1)")
+    starts = np.r_[0, np.flatnonzero(z[1:] != z[:-1]) + 1]
+    labels = z[starts]
+    R = len(labels)
+    out = (T - R) * math.log(stay) + (R - 1) * math.log1p(-stay)
+    runs: dict[int, int] = {int(labels[0]): 1}
+    for i in range(1, R):
+        j, prev = int(labels[i]), int(labels[i - 1])
+        den = i - runs[prev] + alpha
+        out += math.log(runs.get(j, 0) or alpha) - math.log(den)
+        runs[j] = runs.get(j, 0) + 1
+    return float(out)
 
 
 def _two_means(Y: np.ndarray, iters: int = 25) -> np.ndarray:
@@ -189,6 +190,7 @@ def refine_splits(
     learner: ROGER,
     *,
     gate_power: float = 0.3,
+    stay: float = 0.9,
     min_points: int = 20,
     min_part: int = 5,
     max_splits: int | None = None,
@@ -202,6 +204,10 @@ def refine_splits(
         A trained ROGER whose window holds every point of its highest-weight particle.
     gate_power
         ``g`` in (0, 1]: tempering of the gate marginal in ``score`` (1 is ROGER's model).
+    stay
+        Probability that the stream stays with the current expert from one tick to the next
+        in the sticky change-point prior (:func:`sticky_hmm_log_prior`; expected run length
+        ``1 / (1 − stay)`` ticks).
     min_points
         Experts with fewer points are not offered for a split.
     min_part
@@ -243,7 +249,7 @@ def refine_splits(
     cfg = learner.config
     cap = cfg.max_experts if max_experts == -1 else max_experts
     scorer = _Scorer(learner, X, Y, gate_power)
-    prior_now = sticky_crp_log_prior(z, cfg.alpha, cfg.sticky)
+    prior_now = sticky_hmm_log_prior(z, stay, cfg.alpha)
     next_label = int(z.max()) + 1
     fresh: set[int] = set()  # labels of experts created by a split (to be rebuilt)
     changed: set[int] = set()
@@ -259,17 +265,21 @@ def refine_splits(
         rows = np.flatnonzero(z == u)
         if len(rows) < min_points:
             continue
-        half = _two_means(Y[rows])
-        a, b = rows[half == 0], rows[half == 1]
-        if len(a) < min_part or len(b) < min_part:
+        best: tuple[float, np.ndarray, float] | None = None
+        for half in (_two_means(Y[rows]),):
+            a, b = rows[half == 0], rows[half == 1]
+            if len(a) < min_part or len(b) < min_part:
+                continue
+            proposals += 1
+            z_try = z.copy()
+            z_try[b] = next_label
+            prior_try = sticky_hmm_log_prior(z_try, stay, cfg.alpha)
+            d = scorer.expert(a) + scorer.expert(b) - scorer.expert(rows) + prior_try - prior_now
+            if best is None or d > best[0]:
+                best = (d, z_try, prior_try)
+        if best is None:
             continue
-        proposals += 1
-        z_new = z.copy()
-        z_new[b] = next_label
-        prior_new = sticky_crp_log_prior(z_new, cfg.alpha, cfg.sticky)
-        delta = (
-            scorer.expert(a) + scorer.expert(b) - scorer.expert(rows) + prior_new - prior_now
-        )
+        delta, z_new, prior_new = best
         if delta > 0:
             z, prior_now = z_new, prior_new
             fresh.add(next_label)
@@ -319,4 +329,4 @@ def _rebuild(
     learner._clear_cache()
 
 
-__all__ = ["SplitReport", "niw_log_marginal", "refine_splits", "sticky_crp_log_prior"]
+__all__ = ["SplitReport", "niw_log_marginal", "refine_splits", "sticky_hmm_log_prior"]

@@ -29,6 +29,9 @@ class TrainingSettings:
     config: dict[str, Any] = field(default_factory=dict)
     max_points_per_state: int = 4000
     drop_motion_ticks: bool = False
+    refine: dict[str, Any] | None = None
+    """ROGER only: keyword arguments of :func:`backend.learners.roger_gibbs.refine_splits`,
+    run once after training (split moves on the stored window); ``None`` skips it."""
 
 
 _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
@@ -47,6 +50,7 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
         },
         4000,
         True,
+        {"gate_power": 0.3, "max_experts": 80},
     ),
     ("goalie", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0}, 2000),
     ("ugs", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1500),

@@ -23,6 +23,8 @@ import numpy as np
 
 from backend.learners.base import Learner
 from backend.learners.registry import learner_class
+from backend.learners.roger import ROGER
+from backend.learners.roger_gibbs import refine_splits
 from backend.sim.aibo import BLOCK_TICKS, KICK_TICKS
 from backend.sim.aibo_spaces import (
     AIBO_ACTUATION,
@@ -214,8 +216,12 @@ def train_on(
     max_points_per_state: int | None = None,
     **overrides: Any,
 ) -> tuple[Learner, int, float]:
-    """Train a fresh learner on (thinned) demonstrations; returns (learner, points, seconds)."""
+    """Train a fresh learner on (thinned) demonstrations; returns (learner, points, seconds).
+
+    A ROGER whose task settings name a ``refine`` is refined after training
+    (:func:`~backend.learners.roger_gibbs.refine_splits`); the seconds include it."""
     X, Y = demos.unit()
+    settings = training_settings(demos.task, kind)
     if max_points_per_state is None:
         idx = training_indices(demos, kind)
     else:
@@ -224,6 +230,8 @@ def train_on(
     t0 = time.perf_counter()
     if len(idx):
         learner.update_many(X[idx], Y[idx])
+        if settings.refine is not None and isinstance(learner, ROGER):
+            refine_splits(learner, **settings.refine)
     return learner, len(idx), time.perf_counter() - t0
 
 
