@@ -26,12 +26,15 @@ expert (the split half of Jain & Neal's split–merge sampler), scored on the st
   split that chops runs into alternating pieces pays ``log`` of the switch probability per
   cut, so a split is accepted where the action changes between runs, not inside them.
 
-The proposal for an expert splits its points in two by 2-means on their actions (the part of
-the data ROGER's output model is about), seeded deterministically at the two actions farthest
-apart, then lets every contiguous run of the expert go, whole, to the half holding most of it
-(a run is one visit of the stream to the expert; the sticky prior says it is one episode of
-one expert). The split is kept if it raises ``score`` (a greedy, maximum-a-posteriori move;
-the halves are offered again until nothing improves or the expert cap is reached). Kept
+Two proposals split an expert's points in two, each by a deterministic 2-means (seeded at the
+two rows farthest apart): on the actions (two behaviours over one input region), and on the
+leave-one-out residuals ``y − SOGP^{−t}(x)`` (the points the expert explains badly, grouped by
+which way it misses: a second mode at an aliased input, such as the multimap scorer's single
+"kick" tick among the aim ticks it follows). The better of the two is kept if it raises
+``score`` (a greedy, maximum-a-posteriori move; the halves are offered again until nothing
+improves or the expert cap is reached). After the splits, the whole stream is re-aligned to
+the experts (the Viterbi path under the Markov form of the sticky prior, kept if it raises
+``score``) and the splits are offered again (``rounds``). Kept
 experts' gates and SOGPs are rebuilt from their points; experts no split touched are kept as
 they were. No state label is used: only the inputs, the actions and their order.
 
@@ -48,8 +51,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.special import multigammaln
 
-from backend.learners.niw import NIWGate, NIWPrior
-from backend.learners.roger import ROGER, _Expert
+from backend.learners.niw import NIWGate, NIWPrior, student_t_logpdf
+from backend.learners.roger import _LOG_2PI, ROGER, _Expert
 from backend.learners.sogp import SOGP
 
 
@@ -65,6 +68,8 @@ class SplitReport:
         Accepted splits.
     proposals : int
         Splits scored.
+    moved : int
+        Points whose expert changed in the re-alignments.
     gain : float
         Total increase of ``score`` (nats).
     seconds : float
@@ -75,6 +80,7 @@ class SplitReport:
     experts_after: int
     splits: int
     proposals: int
+    moved: int
     gain: float
     seconds: float
 
@@ -160,7 +166,7 @@ class _Scorer:
         self.learner = learner
         self.X, self.Y = X, Y
         self.g = gate_power
-        self._cache: dict[bytes, float] = {}
+        self._cache: dict[bytes, tuple[float, np.ndarray]] = {}
 
     def build_gp(self, rows: np.ndarray) -> SOGP:
         L = self.learner
@@ -169,7 +175,7 @@ class _Scorer:
             gp._update(self.X[r], self.Y[r])
         return gp
 
-    def expert(self, rows: np.ndarray) -> float:
+    def _loo(self, rows: np.ndarray) -> tuple[float, np.ndarray]:
         key = rows.tobytes()
         hit = self._cache.get(key)
         if hit is not None:
@@ -177,13 +183,108 @@ class _Scorer:
         L = self.learner
         gp = self.build_gp(rows)
         out = 0.0
-        for r in rows:
+        resid = np.empty((len(rows), self.Y.shape[1]))
+        for i, r in enumerate(rows):
             mean, var = gp.predict_mean_var(self.X[r])
             mean, var = L._cavity(self.Y[r], mean, var)
             out += L._gauss_loglik(self.Y[r], mean, var)
+            resid[i] = self.Y[r] - mean
         val = self.g * niw_log_marginal(self.X[rows], L.prior_) + out
-        self._cache[key] = val
-        return val
+        self._cache[key] = (val, resid)
+        return val, resid
+
+    def expert(self, rows: np.ndarray) -> float:
+        """The expert's ``score`` term: tempered gate marginal + leave-one-out outputs."""
+        return self._loo(rows)[0]
+
+    def residuals(self, rows: np.ndarray) -> np.ndarray:
+        """``y − E[y | SOGP^{−t}(x)]`` of each row: where the expert misses, and which way."""
+        return self._loo(rows)[1]
+
+
+def _gp_loglik_all(learner: ROGER, gp: SOGP, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """``log N(y_t | SOGP(x_t))`` for every row (vectorised :meth:`SOGP.predict_mean_var`)."""
+    n = gp.n_
+    D = Y.shape[1]
+    if n == 0:
+        mean = np.zeros_like(Y)
+        var = np.full(len(X), gp.k_star_ + gp.noise_)
+    else:
+        K = gp.kernel_.gram(X, gp.BV_[:n])
+        mean = K @ gp.alpha_[:n]
+        s2 = gp.k_star_ + np.einsum("ij,ij->i", K @ gp.C_[:n, :n], K)
+        var = gp.noise_ + np.maximum(s2, 0.0)
+    r2 = ((Y - mean) ** 2).sum(axis=1)
+    return -0.5 * (D * (_LOG_2PI + np.log(var)) + r2 / var)
+
+
+def _emissions(learner: ROGER, scorer: _Scorer, z: np.ndarray, labels: list[int]) -> np.ndarray:
+    """``(T, K)`` log emission of every point by every expert of the partition ``z``:
+    ``g · log St(x | gate) + log N(y | SOGP(x))``, leave-one-out for the expert holding it."""
+    X, Y = scorer.X, scorer.Y
+    T, K = len(X), len(labels)
+    gates: list[NIWGate] = []
+    E = np.empty((T, K))
+    for j, u in enumerate(labels):
+        rows = np.flatnonzero(z == u)
+        gate = NIWGate(learner.prior_)
+        for r in rows:
+            gate.add(X[r])
+        gates.append(gate)
+        gp = scorer.build_gp(rows)
+        E[:, j] = _gp_loglik_all(learner, gp, X, Y)
+        for r in rows:  # the holder: score without the point (cavity, gate downdate)
+            mean, var = gp.predict_mean_var(X[r])
+            mean, var = learner._cavity(Y[r], mean, var)
+            E[r, j] = learner._gauss_loglik(Y[r], mean, var)
+    G = student_t_logpdf(X[:, None, :], gates)
+    for j, u in enumerate(labels):
+        for r in np.flatnonzero(z == u):
+            g = gates[j].copy()
+            try:
+                g.remove(X[r])
+            except ValueError:  # rounding broke the downdate: keep the point's own term
+                continue
+            G[r, j] = float(g.logpdf(X[r]))
+    return E + scorer.g * G
+
+
+def _viterbi(E: np.ndarray, log_stay: float, log_switch: np.ndarray) -> np.ndarray:
+    """Most probable state path of an HMM with emissions ``E`` (T, K), self-transition
+    ``log_stay`` and transition into ``j`` (from any other state) ``log_switch[j]``."""
+    T, K = E.shape
+    A = np.tile(log_switch, (K, 1))
+    np.fill_diagonal(A, log_stay)
+    delta = E[0] - math.log(K)
+    back = np.empty((T, K), dtype=np.int64)
+    for t in range(1, T):
+        cand = delta[:, None] + A
+        back[t] = np.argmax(cand, axis=0)
+        delta = cand[back[t], np.arange(K)] + E[t]
+    path = np.empty(T, dtype=np.int64)
+    path[-1] = int(np.argmax(delta))
+    for t in range(T - 1, 0, -1):
+        path[t - 1] = back[t, path[t]]
+    return path
+
+
+def _realign(learner: ROGER, scorer: _Scorer, z: np.ndarray, stay: float) -> np.ndarray:
+    """Viterbi path of the stream over the current experts (Markov form of the sticky
+    prior: stay ``stay``, switch into ``j`` ∝ its runs)."""
+    labels = [int(u) for u in np.unique(z)]
+    E = _emissions(learner, scorer, z, labels)
+    starts = np.r_[0, np.flatnonzero(z[1:] != z[:-1]) + 1]
+    runs = np.array([np.sum(z[starts] == u) for u in labels], dtype=float)
+    log_switch = math.log1p(-stay) + np.log(runs / runs.sum())
+    path = _viterbi(E, math.log(stay), log_switch)
+    return np.asarray(labels, dtype=np.int64)[path]
+
+
+def _score(scorer: _Scorer, z: np.ndarray, stay: float, alpha: float) -> float:
+    total = sticky_hmm_log_prior(z, stay, alpha)
+    for u in np.unique(z):
+        total += scorer.expert(np.flatnonzero(z == u))
+    return total
 
 
 def refine_splits(
@@ -195,6 +296,7 @@ def refine_splits(
     min_part: int = 5,
     max_splits: int | None = None,
     max_experts: int | None = -1,
+    rounds: int = 1,
 ) -> SplitReport:
     """Split the experts of ROGER's predicting particle where that raises ``score``.
 
@@ -215,6 +317,12 @@ def refine_splits(
     max_splits
         Stop after this many accepted splits (``None``: until nothing improves or the expert
         cap is reached).
+    rounds
+        Rounds of (splits, then a re-alignment of the whole stream): after the splits of a
+        round the Viterbi path of the stream over the experts (emissions ``g · log St(x |
+        gate) + log N(y | SOGP(x))``, leave-one-out for the expert holding the point; the
+        Markov form of the sticky prior) is computed and kept if it raises ``score``. 0 does
+        the splits only.
     max_experts
         Cap on the particle's experts after the splits; ``-1`` (default) means the learner's
         own ``max_experts``, ``None`` no cap.
@@ -249,50 +357,71 @@ def refine_splits(
     cfg = learner.config
     cap = cfg.max_experts if max_experts == -1 else max_experts
     scorer = _Scorer(learner, X, Y, gate_power)
-    prior_now = sticky_hmm_log_prior(z, stay, cfg.alpha)
-    next_label = int(z.max()) + 1
-    fresh: set[int] = set()  # labels of experts created by a split (to be rebuilt)
-    changed: set[int] = set()
-    queue = sorted({int(u) for u in z}, key=lambda u: -int(np.sum(z == u)))
-    splits = proposals = 0
-    gain = 0.0
-    while queue:
-        if max_splits is not None and splits >= max_splits:
-            break
-        if cap is not None and len(np.unique(z)) >= cap:
-            break
-        u = queue.pop(0)
-        rows = np.flatnonzero(z == u)
-        if len(rows) < min_points:
-            continue
-        best: tuple[float, np.ndarray, float] | None = None
-        for half in (_two_means(Y[rows]),):
-            a, b = rows[half == 0], rows[half == 1]
-            if len(a) < min_part or len(b) < min_part:
+    z0 = z.copy()
+    state = {"next": int(z.max()) + 1, "splits": 0, "proposals": 0}
+
+    def split_all(z: np.ndarray) -> np.ndarray:
+        prior_now = sticky_hmm_log_prior(z, stay, cfg.alpha)
+        queue = sorted({int(u) for u in z}, key=lambda u: -int(np.sum(z == u)))
+        while queue:
+            if max_splits is not None and state["splits"] >= max_splits:
+                break
+            if cap is not None and len(np.unique(z)) >= cap:
+                break
+            u = queue.pop(0)
+            rows = np.flatnonzero(z == u)
+            if len(rows) < min_points:
                 continue
-            proposals += 1
-            z_try = z.copy()
-            z_try[b] = next_label
-            prior_try = sticky_hmm_log_prior(z_try, stay, cfg.alpha)
-            d = scorer.expert(a) + scorer.expert(b) - scorer.expert(rows) + prior_try - prior_now
-            if best is None or d > best[0]:
-                best = (d, z_try, prior_try)
-        if best is None:
-            continue
-        delta, z_new, prior_new = best
-        if delta > 0:
-            z, prior_now = z_new, prior_new
-            fresh.add(next_label)
-            changed.add(u)
-            queue.extend([u, next_label])
-            queue.sort(key=lambda v: -int(np.sum(z == v)))
-            next_label += 1
-            splits += 1
-            gain += delta
+            best: tuple[float, np.ndarray, float] | None = None
+            for half in (_two_means(Y[rows]), _two_means(scorer.residuals(rows))):
+                a, b = rows[half == 0], rows[half == 1]
+                if len(a) < min_part or len(b) < min_part:
+                    continue
+                state["proposals"] += 1
+                z_try = z.copy()
+                z_try[b] = state["next"]
+                prior_try = sticky_hmm_log_prior(z_try, stay, cfg.alpha)
+                d = (
+                    scorer.expert(a)
+                    + scorer.expert(b)
+                    - scorer.expert(rows)
+                    + prior_try
+                    - prior_now
+                )
+                if best is None or d > best[0]:
+                    best = (d, z_try, prior_try)
+            if best is not None and best[0] > 0:
+                z, prior_now = best[1], best[2]
+                queue.extend([u, state["next"]])
+                queue.sort(key=lambda v: -int(np.sum(z == v)))
+                state["next"] += 1
+                state["splits"] += 1
+        return z
+
+    score0 = _score(scorer, z, stay, cfg.alpha)
+    moved = 0
+    for r in range(max(int(rounds), 0) + 1):
+        z = split_all(z)
+        if r == rounds:
+            break
+        aligned = _realign(learner, scorer, z, stay)
+        if _score(scorer, aligned, stay, cfg.alpha) > _score(scorer, z, stay, cfg.alpha):
+            moved += int(np.sum(aligned != z))
+            z = aligned
+    gain = _score(scorer, z, stay, cfg.alpha) - score0
     before = len(p.experts)
-    if splits:
-        _rebuild(learner, p, slots, z, changed | fresh, scorer)
-    return SplitReport(before, len(p.experts), splits, proposals, gain, time.perf_counter() - t0)
+    # Rebuild every expert whose membership changed (same label, same rows: kept as is).
+    rebuild = {
+        int(u)
+        for u in np.unique(z)
+        if not np.array_equal(np.flatnonzero(z == u), np.flatnonzero(z0 == u))
+    }
+    if rebuild or len(np.unique(z)) != len(np.unique(z0)):
+        _rebuild(learner, p, slots, z, rebuild, scorer)
+    splits, proposals = state["splits"], state["proposals"]
+    return SplitReport(
+        before, len(p.experts), splits, proposals, moved, gain, time.perf_counter() - t0
+    )
 
 
 def _rebuild(

@@ -50,7 +50,7 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
         },
         4000,
         True,
-        {"gate_power": 0.3, "max_experts": 80},
+        {"gate_power": 0.1, "stay": 0.9, "max_experts": 80},
     ),
     ("goalie", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0}, 2000),
     ("ugs", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1500),
