@@ -6,8 +6,9 @@ data split by subtask and run under the HCC's transitioner (the §5.3.2 protocol
 experts, row ``subtask_meta``) scores: the multimap is learnable once the subtasks are
 separated. The other half of the thesis' pattern, ROGER itself succeeding on the multimap
 scorer (its own prediction, or its experts grouped into meta-experts), does not hold yet in
-this simulation (0 %: its experts mix seek and trap ticks at the aliased boundary, see
-docs/results.md), so it is not asserted here.
+this simulation: on this quick test both score 0/4, also after the split refinement of its
+experts (backend/learners/roger_gibbs.py; on the full field test 10 % and 18 % against
+SOGP's 8 %, within the spread over seeds; see docs/results.md), so it is not asserted here.
 """
 
 from __future__ import annotations
