@@ -11,7 +11,7 @@ just as badly as on arrival. This module adds the batch move that can, a *split*
 expert (the split half of Jain & Neal's split–merge sampler), scored on the stored window
 (every point the expert holds) in arrival order:
 
-``score(z) = Σ_k [ g · log p_NIW(X_k) + Σ_{t∈k} log N(y_t | SOGP_k^{−t}(x_t)) ] + log p_sCRP(z)``
+``score(z) = Σ_k [ g · log p_NIW(X_k) + Σ_{t∈k} log N(y_t | SOGP_k^{−t}(x_t)) ] + log p_stay(z)``
 
 * ``log p_NIW(X_k)``: the closed-form Normal-Inverse-Wishart marginal likelihood of the
   expert's inputs (its gate, with ROGER's prior), tempered by ``g`` (``gate_power``; in 24-D
@@ -21,10 +21,14 @@ expert (the split half of Jain & Neal's split–merge sampler), scored on the st
   (rebuilt from the expert's points in arrival order) with the point's own term divided out
   (the cavity, as in :meth:`ROGER.gibbs_refine`): a leave-one-out predictive, so an expert is
   not rewarded for having memorised a point.
-* ``log p_sCRP(z)``: the sticky CRP of the learner (eq. 6.1) over the time-ordered stream,
-  ``p(z_t = k | z_<t) ∝ n_k + s·[k = z_{t−1}]``, new ∝ ``α``: contiguous runs are cheap, a
-  split that chops runs into alternating pieces pays ``log`` of the switch probability per
-  cut, so a split is accepted where the action changes between runs, not inside them.
+* ``log p_stay(z)``: a sticky change-point prior over the time-ordered stream
+  (:func:`sticky_hmm_log_prior`, the HMM-style stickiness of the sticky HDP-HMM that §4.4.2
+  cites): each tick stays in its run with probability ``stay``, a new run picks its expert
+  by a CRP over runs. Contiguous runs are cheap; a split that chops runs into alternating
+  pieces pays for every cut, so a split is accepted where the behaviour changes between
+  runs. (Under the learner's own sticky CRP, eq. 6.1, halving an ``N``-point expert costs
+  ≈ ``N · log 2`` nats whatever the data, which no output gain of a few hundred points
+  pays for.)
 
 Two proposals split an expert's points in two, each by a deterministic 2-means (seeded at the
 two rows farthest apart): on the actions (two behaviours over one input region), and on the
@@ -34,9 +38,9 @@ which way it misses: a second mode at an aliased input, such as the multimap sco
 ``score`` (a greedy, maximum-a-posteriori move; the halves are offered again until nothing
 improves or the expert cap is reached). After the splits, the whole stream is re-aligned to
 the experts (the Viterbi path under the Markov form of the sticky prior, kept if it raises
-``score``) and the splits are offered again (``rounds``). Kept
-experts' gates and SOGPs are rebuilt from their points; experts no split touched are kept as
-they were. No state label is used: only the inputs, the actions and their order.
+``score``) and the splits are offered again (``rounds``). Changed experts' gates and SOGPs
+are rebuilt from their points; the others are kept as they were. No state label is used:
+only the inputs, the actions and their order.
 
 Only the highest-weight particle (the one that predicts) is refined, and only when the window
 holds all of its points (train with ``window`` ≥ the number of training points).
