@@ -11,7 +11,12 @@ import pytest
 from backend.learners.base import Learner
 from backend.learners.niw import NIWGate, NIWPrior
 from backend.learners.roger import ROGER
-from backend.learners.roger_gibbs import niw_log_marginal, refine_splits, sticky_hmm_log_prior
+from backend.learners.roger_gibbs import (
+    _viterbi,
+    niw_log_marginal,
+    refine_splits,
+    sticky_hmm_log_prior,
+)
 from backend.study.hyperparams import training_settings
 from backend.study.train_batch import (
     make_learner,
@@ -159,3 +164,21 @@ def test_the_study_refines_the_multimap_scorers_roger() -> None:
     assert sizes != plain_sizes
     # SOGP trains as before: only ROGER has a refinement.
     assert training_settings("mgs", "sogp").refine is None
+
+
+def test_realignment_finds_the_most_probable_path() -> None:
+    """The re-alignment's Viterbi pass is exact: it matches brute force on a small HMM."""
+    rng = np.random.default_rng(4)
+    T, K = 6, 3
+    E = rng.normal(scale=2.0, size=(T, K))
+    log_stay = math.log(0.7)
+    log_switch = np.log(np.array([0.05, 0.15, 0.1]))
+
+    def path_score(path: tuple[int, ...]) -> float:
+        total = sum(E[t, path[t]] for t in range(T))
+        for a, b in itertools.pairwise(path):
+            total += log_stay if a == b else log_switch[b]
+        return float(total)
+
+    best = max(itertools.product(range(K), repeat=T), key=path_score)
+    assert tuple(_viterbi(E, log_stay, log_switch)) == best
