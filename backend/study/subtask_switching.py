@@ -21,6 +21,15 @@ this study:
    kernel, of the inputs and of the outputs on either side of every BA → TR transition of
    the AQ demonstrations, and of the inputs once the explicit state is appended.
 
+Every learned row is taught by two protocols (``PROTOCOLS``): **batch**, one HCC
+demonstration per location, trained on afterwards; and **hgc**, Human-Gated tutelage as
+the thesis taught AQ+ (§3.2.2, §5.2.4): the learner acts, the HCC runs alongside, and a
+scripted :class:`~backend.study.teacher_gate.CorrectionGate` hands control to the HCC
+wherever the learner's action (and, for AQ+, its subtask) departs from the HCC's; only
+those ticks are learned, online (:func:`tutor_subtask`, DAgger-style). AQ+ is learned once
+per ``state_scales`` entry: the kernel width on its subtask input divided by that factor
+(:func:`make_learner`), which sets how far apart the RBF kernel sees two subtasks.
+
 Trials start from the 13 field-test locations (their placement noise, seeded as the field
 test). BA succeeds when the ball stays under the nose (``BallApproach.at_ball``) for
 ``HOLD_TICKS``; TR, AQ, AQ+ and chained succeed when the ball stays trapped (the platform's
@@ -28,7 +37,8 @@ test). BA succeeds when the ball stays under the nose (``BallApproach.at_ball``)
 ball (that run is not part of the trial, nor of TR's demonstrations).
 
 ``python -m backend.study.subtask_switching [--seeds 0 1 2] [--locations 1,5,9]
-[--trials N] [--quick] [--json]``
+[--trials N] [--quick] [--no-mse] [--no-hgc] [--state-scales 1 4] [--hgc-rounds 4]
+[--json]``
 """
 
 from __future__ import annotations
