@@ -447,7 +447,9 @@ def plot_learning_curve(curve: LearningCurve, out: Path, *, note: str = "") -> P
     ax.set_xlabel("demonstration ticks trained on (30 ticks = 1 s)")
     ax.set_ylabel("field-test success")
     ax.set_ylim(0, 1.05)
-    ax.set_xlim(0, max(ticks.max() * 1.08, 1))
+    # the Human-Gated points may lie beyond the batch sizes: keep them in view
+    x_max = max([float(ticks.max()), *(float(h["demonstration_ticks"]) for h in curve.hgc)])
+    ax.set_xlim(0, max(x_max * 1.08, 1))
     title = f"{get_task(curve.task).title}: {curve.learner.upper()} learning curve"
     if note:
         title += f" — {note}"
