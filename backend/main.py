@@ -22,6 +22,7 @@ ignored (``timeout`` sends it to the process, then to its whole group).
 from __future__ import annotations
 
 import asyncio
+import gc
 import logging
 import signal
 import threading
@@ -192,12 +193,22 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         await registry.start()
         drain = DrainOnSignal(registry)
         drain.install()
+        if cfg.gc_freeze:
+            # Collect first so start-up garbage is not frozen with the live objects; the
+            # collection after the freeze resets CPython's count of long-lived objects
+            # (kept from the last full collection) to what is left outside the permanent
+            # generation, or the next full collection would still wait for ≈ 40 k new ones.
+            gc.collect()
+            gc.freeze()
+            gc.collect()
         try:
             yield
         finally:
             drain.uninstall()
             await registry.shutdown()
             engine.dispose()
+            if cfg.gc_freeze:
+                gc.unfreeze()
 
     app = FastAPI(title="RGame", version=__version__, lifespan=lifespan)
 

@@ -104,6 +104,14 @@ class Settings(BaseSettings):
         sessions and saving their learners as policies. The final flush of buffered ticks
         comes after it and is not cut short. Keep it below the supervisor's kill timeout
         (``docker stop`` waits 10 s).
+    gc_freeze
+        Move every object alive once the app has started (≈ 150 k: FastAPI, pydantic,
+        SQLAlchemy, numpy) into the garbage collector's permanent generation. They are never
+        garbage; without this each full collection walks them all (tens to hundreds of ms,
+        a stall of every session's tick) and, by CPython's 25 % rule, full collections are
+        so rare that ended sessions' cyclic garbage — pymunk spaces (a collision handler
+        holds its space) with their Chipmunk memory, learners' buffers — piles up for
+        minutes: the soak's memory growth (docs/reliability.md). Off only to measure that.
     admin_username, admin_password
         If both are set, an admin account with these credentials is created at start-up when
         no admin exists yet.
@@ -160,6 +168,7 @@ class Settings(BaseSettings):
     write_max_backlog_seconds: float = Field(default=30.0, gt=0)
     idle_end_seconds: float = Field(default=3600.0, gt=0)
     shutdown_drain_seconds: float = Field(default=8.0, gt=0)
+    gc_freeze: bool = True
 
     admin_username: str | None = None
     admin_password: SecretStr | None = None
