@@ -22,6 +22,7 @@ ignored (``timeout`` sends it to the process, then to its whole group).
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import gc
 import logging
 import signal
@@ -54,6 +55,7 @@ from backend.api.rate_limits import AuthRateLimits
 from backend.api.watch import WatchRunner
 from backend.core.config import REPO_ROOT, Settings, get_settings
 from backend.core.db import make_engine
+from backend.core.heap_trim import HeapTrimmer
 from backend.learners import kinds
 from backend.sessions.registry import SessionRegistry
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
@@ -201,9 +203,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             gc.collect()
             gc.freeze()
             gc.collect()
+        trimmer = HeapTrimmer(cfg.malloc_trim_seconds) if cfg.malloc_trim_seconds > 0 else None
+        app.state.heap_trimmer = trimmer
+        trim_task = asyncio.create_task(trimmer.run()) if trimmer is not None else None
         try:
             yield
         finally:
+            if trim_task is not None:
+                trim_task.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await trim_task
             drain.uninstall()
             await registry.shutdown()
             engine.dispose()

@@ -111,7 +111,12 @@ class Settings(BaseSettings):
         a stall of every session's tick) and, by CPython's 25 % rule, full collections are
         so rare that ended sessions' cyclic garbage — pymunk spaces (a collision handler
         holds its space) with their Chipmunk memory, learners' buffers — piles up for
-        minutes: the soak's memory growth (docs/reliability.md). Off only to measure that.
+        minutes. Off only to measure that (``bench.gc_pause``).
+    malloc_trim_seconds
+        Every this many seconds, hand the heap's free pages back to the operating system
+        (glibc ``malloc_trim``, in a worker thread; ``backend/core/heap_trim.py``): without
+        it the resident size creeps up while sessions come and go (``bench.soak``); 0 turns
+        it off.
     admin_username, admin_password
         If both are set, an admin account with these credentials is created at start-up when
         no admin exists yet.
@@ -169,6 +174,7 @@ class Settings(BaseSettings):
     idle_end_seconds: float = Field(default=3600.0, gt=0)
     shutdown_drain_seconds: float = Field(default=8.0, gt=0)
     gc_freeze: bool = True
+    malloc_trim_seconds: float = Field(default=30.0, ge=0)
 
     admin_username: str | None = None
     admin_password: SecretStr | None = None

@@ -1,0 +1,58 @@
+"""Heap trimming (backend/core/heap_trim.py): freed heap pages go back to the kernel."""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from backend.core import heap_trim
+from service_client import open_client, sqlite_url  # noqa: F401
+
+
+def _rss_kb() -> int:
+    with open("/proc/self/status") as f:
+        for line in f:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1])
+    raise AssertionError("no VmRSS")
+
+
+def test_malloc_trim_returns_freed_holes_to_the_kernel() -> None:
+    assert heap_trim.available()  # Debian's glibc
+    heap_trim.malloc_trim()
+    # 60 MB of 4 kB blocks (malloc'd by glibc, not pymalloc), every 100th kept: the heap
+    # cannot shrink from its top, so without a trim the freed 99 % stays resident.
+    blocks = [bytes(4000) + bytes([i % 256]) for i in range(15_000)]
+    kept = blocks[::100]
+    del blocks
+    before = _rss_kb()
+    assert heap_trim.malloc_trim() is True
+    after = _rss_kb()
+    assert before - after > 30_000, (before, after)
+    assert len(kept) == 150
+
+
+def test_app_trims_periodically_and_stops_at_shutdown(sqlite_url: str) -> None:  # noqa: F811
+    c = open_client(sqlite_url, malloc_trim_seconds=0.05)
+    try:
+        trimmer = c.app.state.heap_trimmer
+        deadline = time.monotonic() + 10
+        while trimmer.trims < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert trimmer.trims >= 2
+    finally:
+        c.__exit__(None, None, None)
+    n = trimmer.trims
+    time.sleep(0.2)
+    assert trimmer.trims == n  # the task was cancelled with the lifespan
+    off = open_client(sqlite_url, malloc_trim_seconds=0)
+    try:
+        assert off.app.state.heap_trimmer is None
+    finally:
+        off.__exit__(None, None, None)
+
+
+def test_interval_must_be_positive() -> None:
+    with pytest.raises(ValueError, match="interval_s"):
+        heap_trim.HeapTrimmer(0)
