@@ -5,9 +5,9 @@ from __future__ import annotations
 import time
 
 import pytest
+from service_client import open_client, sqlite_url  # noqa: F401
 
 from backend.core import heap_trim
-from service_client import open_client, sqlite_url  # noqa: F401
 
 
 def _rss_kb() -> int:
