@@ -23,8 +23,8 @@ from backend.study.train_batch import Demonstrations, commanded_ticks, training_
 def test_commanded_ticks_drop_what_a_motion_ignores() -> None:
     a = np.zeros((80, 10))
     a[2, KICK_INDEX] = 1.0  # the robot kicks: the next KICK_TICKS − 1 commands are ignored
-    a[5, KICK_INDEX] = 1.0  # inside the kick motion: ignored, starts nothing
     a[30, KICK_INDEX] = -1.0  # a block
+    a[33, KICK_INDEX] = 1.0  # a kick inside the block motion: ignored, starts nothing
     ok = commanded_ticks(a)
     assert ok[2] and not ok[3 : 2 + KICK_TICKS].any() and ok[2 + KICK_TICKS]
     assert ok[30] and not ok[31 : 30 + BLOCK_TICKS].any() and ok[30 + BLOCK_TICKS]
@@ -33,6 +33,14 @@ def test_commanded_ticks_drop_what_a_motion_ignores() -> None:
     episodes = np.where(np.arange(80) < 8, 0, 1)
     ok = commanded_ticks(a, episodes)
     assert not ok[3:8].any() and ok[8:20].all()
+    # Holding the motion's own command (mgs_hold) is consistent with it: kept, and the
+    # hold does not start a second motion (tick 2 + KICK_TICKS is a fresh command).
+    a[3 : 2 + KICK_TICKS, KICK_INDEX] = 1.0
+    a[31 : 30 + BLOCK_TICKS, KICK_INDEX] = -1.0
+    ok = commanded_ticks(a)
+    assert ok[: 2 + KICK_TICKS].all() and ok[30 : 30 + BLOCK_TICKS].all()
+    a[2 + KICK_TICKS, KICK_INDEX] = 1.0  # a kick once the motion has played starts one
+    assert not commanded_ticks(a)[3 + KICK_TICKS]
 
 
 def test_training_indices_drop_motion_ticks_on_mgs_only() -> None:

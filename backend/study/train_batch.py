@@ -108,27 +108,30 @@ def record_demonstrations(
 
 
 def commanded_ticks(actions: np.ndarray, episodes: np.ndarray | None = None) -> np.ndarray:
-    """Mask of the ticks whose command the robot executed (physical-unit actions).
+    """Mask of the ticks whose command the robot executed or held (physical-unit actions).
 
     A kick (``kick > 0.5``) or block (``< -0.5``) starts a pre-recorded motion that ignores
     every command for the next ``KICK_TICKS − 1`` (``BLOCK_TICKS − 1``) ticks
     (:mod:`backend.sim.aibo`); what the demonstrator sent then is no demonstration of its
-    policy. The MGS kicks on one tick and then stands with kick 0 while the motion plays, so
-    keeping those ticks teaches a learner "ball held, goal centred: kick 0" fourteen times
-    for every "kick 1". A new episode (trial) ends any motion.
+    policy, unless it held the motion's own command (``mgs_hold``: "kick 1" throughout),
+    which agrees with the tick that started it and is kept. The MGS kicks on one tick and
+    then stands with kick 0 while the motion plays, so keeping those ticks teaches a learner
+    "ball held, goal centred: kick 0" fourteen times for every "kick 1". A new episode
+    (trial) ends any motion.
     """
     a = np.asarray(actions, dtype=float)
     ep = np.zeros(len(a), dtype=np.int64) if episodes is None else np.asarray(episodes)
     ok = np.ones(len(a), dtype=bool)
-    busy_until, busy_ep = -1, -1
+    busy_until, busy_ep, busy_sign = -1, -1, 0
     for i, v in enumerate(a[:, KICK_INDEX]):
         if ep[i] == busy_ep and i <= busy_until:
-            ok[i] = False
+            sign = 1 if v > KICK_THRESHOLD else -1 if v < BLOCK_THRESHOLD else 0
+            ok[i] = sign == busy_sign
             continue
         if v > KICK_THRESHOLD:
-            busy_until, busy_ep = i + KICK_TICKS - 1, ep[i]
+            busy_until, busy_ep, busy_sign = i + KICK_TICKS - 1, ep[i], 1
         elif v < BLOCK_THRESHOLD:
-            busy_until, busy_ep = i + BLOCK_TICKS - 1, ep[i]
+            busy_until, busy_ep, busy_sign = i + BLOCK_TICKS - 1, ep[i], -1
     return ok
 
 

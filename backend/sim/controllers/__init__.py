@@ -1,7 +1,8 @@
 """Hand-coded controllers (demonstrators) of thesis ch. 5, by name.
 
 ``make_controller("ugs")`` etc. builds a fresh controller; :data:`CONTROLLERS` maps each
-name to its class. Scorers: ``ugs`` (Algorithm 5.1), ``mgs`` (Figure 5.4); ``goalie``
+name to its class. Scorers: ``ugs`` (Algorithm 5.1), ``mgs`` (Figure 5.4; ``mgs_hold``
+holds the kick while the motion plays); ``goalie``
 (§5.4); subtasks ``ba``, ``tr``, ``aq``, ``aq+``, ``ht``, ``bt``, ``gc`` (§5.2.4); and the
 field test's ``shooter``.
 """
@@ -10,7 +11,7 @@ from __future__ import annotations
 
 from backend.sim.controllers.base import Controller, Percept, command
 from backend.sim.controllers.goalie import Goalie
-from backend.sim.controllers.mgs import MultimapGoalScorer
+from backend.sim.controllers.mgs import HoldingMultimapGoalScorer, MultimapGoalScorer
 from backend.sim.controllers.shooter import Shooter
 from backend.sim.controllers.subtasks import (
     Acquire,
@@ -28,6 +29,7 @@ CONTROLLERS: dict[str, type[Controller]] = {
     for c in (
         UnimapGoalScorer,
         MultimapGoalScorer,
+        HoldingMultimapGoalScorer,
         Goalie,
         BallApproach,
         Trap,

@@ -16,7 +16,8 @@ from typing import ClassVar
 
 import numpy as np
 
-from backend.sim.controllers.base import KICK, Controller, HeadPose, Percept, command
+from backend.sim.aibo import KICK_TICKS
+from backend.sim.controllers.base import KICK, NO_KICK, Controller, HeadPose, Percept, command
 from backend.sim.controllers.subtasks import MOUTH_SHUT, BallApproach, Trap
 
 
@@ -27,6 +28,10 @@ class MultimapGoalScorer(Controller):
     mouth check finds the ball locked, trap → seek when it does not; aim → kick when the goal
     is centred in view, aim → seek if the ball slips out; kick → seek when the kick motion
     has played.
+
+    It kicks on one tick and then sends "kick 0" while the kick motion plays; the robot
+    ignores those commands (:mod:`backend.sim.aibo`). :class:`HoldingMultimapGoalScorer`
+    holds the kick instead.
     """
 
     name: ClassVar[str] = "mgs"
@@ -39,6 +44,7 @@ class MultimapGoalScorer(Controller):
     aim_tol: ClassVar[float] = math.radians(4)
     kick_ticks: ClassVar[int] = 20
     max_aim_ticks: ClassVar[int] = 300
+    hold_kick: ClassVar[bool] = False
 
     def __init__(self) -> None:
         super().__init__()
@@ -91,4 +97,21 @@ class MultimapGoalScorer(Controller):
         if self._t >= self.kick_ticks:
             self._enter("seek")
             return self.seek.decide(p)
-        return command(self.aim_head)
+        # The motion plays on the kick tick and the KICK_TICKS - 1 after it; a kick held
+        # past that would start a second motion.
+        hold = self.hold_kick and self._t < KICK_TICKS
+        return command(self.aim_head, kick=KICK if hold else NO_KICK)
+
+
+class HoldingMultimapGoalScorer(MultimapGoalScorer):
+    """The multimap scorer holding the kick while the kick motion plays (``mgs_hold``).
+
+    As a person holds the button: "kick 1" on every tick of the motion instead of one
+    "kick 1" and fourteen ignored "kick 0". The robot does exactly what it does under
+    :class:`MultimapGoalScorer` (the motion ignores commands while it plays, and the hold
+    ends with it), but each shot is now a segment of consistent "kick 1" ticks in the
+    demonstrations, which a mixture of experts can isolate (docs/results.md).
+    """
+
+    name: ClassVar[str] = "mgs_hold"
+    hold_kick: ClassVar[bool] = True
