@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from backend.sim.aibo import KICK_TICKS, AiboSoccer
 from backend.sim.aibo_spaces import KICK_INDEX
 from backend.sim.controllers import make_controller
+from backend.sim.controllers.mgs import MultimapGoalScorer
 from backend.sim.field_test import FIELD_TEST_CONFIG, load_locations, trial_seed
-from backend.study.train_batch import commanded_ticks
+from backend.study.train_batch import commanded_ticks, record_demonstrations, training_indices
 
 
 def _lockstep(location: int, seed: int, ticks: int) -> tuple[np.ndarray, np.ndarray, int, int]:
@@ -47,3 +49,18 @@ def test_holding_the_kick_changes_nothing_but_the_command() -> None:
     # The held ticks are commanded ticks (consistent with the motion); the ignored ones not.
     assert commanded_ticks(held).sum() == len(held)
     assert commanded_ticks(plain).sum() == len(plain) - shots * (KICK_TICKS - 1)
+
+
+def test_study_demonstrations_with_the_holding_demonstrator() -> None:
+    demos = record_demonstrations("mgs", 1000, locations=[5], demonstrator="mgs_hold")
+    kick = demos.actions[:, KICK_INDEX] > 0.5
+    starts = np.flatnonzero(kick & ~np.r_[False, kick[:-1]])
+    assert len(starts) >= 1 and int(kick.sum()) == len(starts) * KICK_TICKS
+    # Every held tick is kept for training (it agrees with the motion), labelled "kick".
+    idx = training_indices(demos, "roger")
+    assert np.isin(np.flatnonzero(kick), idx).all()
+    assert (demos.states[kick] == MultimapGoalScorer.states.index("kick")).all()
+    with pytest.raises(ValueError, match="FSM states"):
+        record_demonstrations("ugs", 1000, locations=[5], demonstrator="mgs_hold")
+    with pytest.raises(ValueError, match="unknown controller"):
+        record_demonstrations("mgs", 1000, locations=[5], demonstrator="striker")

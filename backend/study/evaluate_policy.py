@@ -14,7 +14,8 @@ takes over where the learner's action departs from its own), tutelage episodes u
 give the demonstration ticks used.
 
 ``python -m backend.study.evaluate_policy [--task ugs mgs goalie] [--learners hcc sogp roger
-lwpr sogp_hgc ..] [--seeds 0 1 2] [--trials N] [--locations 1,2,..] [--json]``
+lwpr sogp_hgc ..] [--seeds 0 1 2] [--trials N] [--locations 1,2,..] [--demonstrator mgs_hold]
+[--json]``
 """
 
 from __future__ import annotations
@@ -235,8 +236,13 @@ def evaluate_task(
     locations: Sequence[int] | None = None,
     max_ticks: int = TRIAL_TICKS,
     log: Log | None = None,
+    demonstrator: str | None = None,
 ) -> dict[str, RowResult]:
-    """All rows of one task over ``seeds`` (see the module docstring for the protocol)."""
+    """All rows of one task over ``seeds`` (see the module docstring for the protocol).
+
+    ``demonstrator`` records the training and held-out demonstrations with that controller
+    instead of the task's HCC (:func:`~backend.study.train_batch.record_demonstrations`);
+    the HCC row and the meta-experts' transitioner stay the task's HCC."""
     get_task(task)
     unknown = [r for r in rows if r not in KNOWN_ROWS]
     if unknown or not rows:
@@ -262,10 +268,18 @@ def evaluate_task(
         if not kinds and not hgc_rows:
             continue
         demos = record_demonstrations(
-            task, s + DEMO_SEED_OFFSET, locations=locations, max_ticks=max_ticks
+            task,
+            s + DEMO_SEED_OFFSET,
+            locations=locations,
+            max_ticks=max_ticks,
+            demonstrator=demonstrator,
         )
         heldout = record_demonstrations(
-            task, s + HELDOUT_SEED_OFFSET, locations=locations, max_ticks=max_ticks
+            task,
+            s + HELDOUT_SEED_OFFSET,
+            locations=locations,
+            max_ticks=max_ticks,
+            demonstrator=demonstrator,
         )
         for name in hgc_rows:
             _hgc_row(out[name], heldout, task, s, trials, locations, max_ticks, say)
@@ -442,6 +456,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument(
         "--locations", type=parse_locations, default=None, help="e.g. 1,2,5 (default all)"
     )
+    ap.add_argument(
+        "--demonstrator",
+        default=None,
+        help="controller recording the demonstrations (default the task's HCC; "
+        "mgs_hold: the MGS HCC holding the kick while its motion plays)",
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object last")
     args = ap.parse_args(argv)
     if args.trials is not None and args.trials < 1:
@@ -457,6 +477,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 trials=args.trials,
                 locations=args.locations,
                 log=lambda m: print(m, file=sys.stderr, flush=True),
+                demonstrator=args.demonstrator,
             )
         except ValueError as exc:
             ap.error(str(exc))

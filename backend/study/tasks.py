@@ -26,7 +26,7 @@ class StudyTask:
 
 TASKS: dict[str, StudyTask] = {
     "ugs": StudyTask("ugs", "ugs", "score", 3, "Unimap goal scorer"),
-    "mgs": StudyTask("mgs", "mgs_hold", "score", 3, "Multimap goal scorer"),
+    "mgs": StudyTask("mgs", "mgs", "score", 3, "Multimap goal scorer"),
     "goalie": StudyTask("goalie", "goalie", "goalie", 5, "Goalie"),
 }
 

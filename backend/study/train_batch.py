@@ -71,9 +71,20 @@ def record_demonstrations(
     *,
     locations: Sequence[int] | None = None,
     max_ticks: int = TRIAL_TICKS,
+    demonstrator: str | None = None,
 ) -> Demonstrations:
-    """One HCC trial per location (field-test noise, seed ``seed``), every tick recorded."""
+    """One HCC trial per location (field-test noise, seed ``seed``), every tick recorded.
+
+    ``demonstrator`` names a controller to demonstrate instead of the task's HCC; it must
+    have the same FSM states (``mgs_hold`` for ``mgs``: the same robot behaviour, the kick
+    held while its motion plays), else ``ValueError``.
+    """
     t = get_task(task)
+    controller = t.controller if demonstrator is None else demonstrator
+    if make_controller(controller).states != make_controller(t.controller).states:
+        raise ValueError(
+            f"demonstrator {controller!r} does not have the FSM states of {t.controller!r}"
+        )
     t0 = time.perf_counter()
     X: list[np.ndarray] = []
     Y: list[np.ndarray] = []
@@ -88,7 +99,7 @@ def record_demonstrations(
         E.append(trial.setdefault(id(policy), len(trial)))
 
     run_field_test(
-        lambda: make_controller(t.controller),
+        lambda: make_controller(controller),
         t.field_task,
         1,
         seed,
