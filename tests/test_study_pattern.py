@@ -9,6 +9,8 @@ scorer (its own prediction, or its experts grouped into meta-experts), does not 
 this simulation: on this quick test both score 0/4, also after the split refinement of its
 experts (backend/learners/roger_gibbs.py; on the full field test 10 % and 18 % against
 SOGP's 8 %, within the spread over seeds; see docs/results.md), so it is not asserted here.
+Nor with the holding demonstrator (``mgs_hold``, kick held while its motion plays): ROGER
+0/4, meta-experts 1/4, SOGP 2/4 on this test.
 """
 
 from __future__ import annotations
