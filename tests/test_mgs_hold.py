@@ -34,6 +34,7 @@ def _lockstep(location: int, seed: int, ticks: int) -> tuple[np.ndarray, np.ndar
 
 
 def test_holding_the_kick_changes_nothing_but_the_command() -> None:
+    assert MultimapGoalScorer.kick_motion_ticks == KICK_TICKS
     plain, held, kicks_plain, kicks_held = _lockstep(5, 0, 1800)
     k_plain = plain[:, KICK_INDEX] > 0.5
     k_held = held[:, KICK_INDEX] > 0.5

@@ -16,7 +16,6 @@ from typing import ClassVar
 
 import numpy as np
 
-from backend.sim.aibo import KICK_TICKS
 from backend.sim.controllers.base import KICK, NO_KICK, Controller, HeadPose, Percept, command
 from backend.sim.controllers.subtasks import MOUTH_SHUT, BallApproach, Trap
 
@@ -45,6 +44,9 @@ class MultimapGoalScorer(Controller):
     kick_ticks: ClassVar[int] = 20
     max_aim_ticks: ClassVar[int] = 300
     hold_kick: ClassVar[bool] = False
+    # The kick motion's length on the platform (backend.sim.aibo.KICK_TICKS, which a
+    # controller may not import: it sees only the perception; the test checks the two agree).
+    kick_motion_ticks: ClassVar[int] = 15
 
     def __init__(self) -> None:
         super().__init__()
@@ -97,9 +99,9 @@ class MultimapGoalScorer(Controller):
         if self._t >= self.kick_ticks:
             self._enter("seek")
             return self.seek.decide(p)
-        # The motion plays on the kick tick and the KICK_TICKS - 1 after it; a kick held
-        # past that would start a second motion.
-        hold = self.hold_kick and self._t < KICK_TICKS
+        # The motion plays on the kick tick and the kick_motion_ticks - 1 after it; a kick
+        # held past that would start a second motion.
+        hold = self.hold_kick and self._t < self.kick_motion_ticks
         return command(self.aim_head, kick=KICK if hold else NO_KICK)
 
 
