@@ -203,7 +203,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             gc.collect()
             gc.freeze()
             gc.collect()
-        trimmer = HeapTrimmer(cfg.malloc_trim_seconds) if cfg.malloc_trim_seconds > 0 else None
+        trimmer = (
+            HeapTrimmer(cfg.malloc_trim_seconds, collect=cfg.gc_freeze)
+            if cfg.malloc_trim_seconds > 0
+            else None
+        )
         app.state.heap_trimmer = trimmer
         trim_task = asyncio.create_task(trimmer.run()) if trimmer is not None else None
         try:

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import asyncio
+import contextlib
+import gc
 import time
+import weakref
 
 import pytest
 from service_client import open_client, sqlite_url  # noqa: F401
@@ -56,3 +60,30 @@ def test_app_trims_periodically_and_stops_at_shutdown(sqlite_url: str) -> None: 
 def test_interval_must_be_positive() -> None:
     with pytest.raises(ValueError, match="interval_s"):
         heap_trim.HeapTrimmer(0)
+
+
+def test_each_round_collects_cyclic_garbage_before_trimming() -> None:
+    class Node:
+        def __init__(self) -> None:
+            self.me = self
+
+    async def rounds(collect: bool) -> bool:
+        gc.disable()  # only the trimmer may collect here
+        try:
+            node = Node()
+            ref = weakref.ref(node)
+            del node
+            trimmer = heap_trim.HeapTrimmer(0.01, collect=collect)
+            task = asyncio.create_task(trimmer.run())
+            while trimmer.trims < 2:
+                await asyncio.sleep(0.01)
+            task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                await task
+            return ref() is None
+        finally:
+            gc.enable()
+
+    assert asyncio.run(rounds(collect=True)) is True
+    assert asyncio.run(rounds(collect=False)) is False
+    gc.collect()

@@ -114,9 +114,9 @@ class Settings(BaseSettings):
         minutes. Off only to measure that (``bench.gc_pause``).
     malloc_trim_seconds
         Every this many seconds, hand the heap's free pages back to the operating system
-        (glibc ``malloc_trim``, in a worker thread; ``backend/core/heap_trim.py``): without
-        it the resident size creeps up while sessions come and go (``bench.soak``); 0 turns
-        it off.
+        (glibc ``malloc_trim``, in a worker thread; ``backend/core/heap_trim.py``), after a
+        full garbage collection when ``gc_freeze`` is on: without both the resident size
+        creeps up while sessions come and go (``bench.soak``); 0 turns it off.
     admin_username, admin_password
         If both are set, an admin account with these credentials is created at start-up when
         no admin exists yet.

@@ -10,6 +10,13 @@ allocations flat). ``malloc_trim(0)`` releases every whole free page inside the 
 the GIL; it holds the allocator's lock while it walks the free lists (a few ms here), so
 the app runs it periodically in a worker thread (``malloc_trim_seconds``), not per tick.
 
+Trimming returns only what has been freed, and much of an ended session is freed by the
+cyclic garbage collector alone (a pymunk space with a collision handler is a reference
+cycle; so are a session's coroutines and callbacks), whose full collections CPython runs
+only now and then. So each round first runs a full collection on the event loop — with
+the start-up objects frozen (``gc_freeze``) it walks only what sessions made, well under a
+millisecond with 8 sessions (``bench.gc_pause``) — then trims.
+
 On a C library without ``malloc_trim`` (musl, macOS) :func:`malloc_trim` does nothing.
 """
 
@@ -18,6 +25,7 @@ from __future__ import annotations
 import asyncio
 import ctypes
 import ctypes.util
+import gc
 import logging
 from functools import lru_cache
 from typing import Any
@@ -52,17 +60,22 @@ def malloc_trim() -> bool:
 
 
 class HeapTrimmer:
-    """Calls :func:`malloc_trim` every ``interval_s`` seconds in a worker thread.
+    """Every ``interval_s`` seconds: a full garbage collection (if ``collect``: only
+    worth it, and only cheap, with the start-up objects frozen), then :func:`malloc_trim`
+    in a worker thread.
 
-    ``trims`` counts the calls, ``released`` those that gave memory back.
+    ``trims`` counts the rounds, ``released`` those that gave memory back, ``collected``
+    the objects the collections freed.
     """
 
-    def __init__(self, interval_s: float) -> None:
+    def __init__(self, interval_s: float, *, collect: bool = True) -> None:
         if not interval_s > 0:
             raise ValueError(f"interval_s must be > 0, got {interval_s!r}")
         self.interval_s = interval_s
+        self.collect = collect
         self.trims = 0
         self.released = 0
+        self.collected = 0
 
     async def run(self) -> None:
         """Trim until cancelled."""
@@ -71,6 +84,9 @@ class HeapTrimmer:
             return
         while True:
             await asyncio.sleep(self.interval_s)
+            if self.collect:
+                # On the loop's thread: finalizers (asyncio's, SQLAlchemy's) expect it.
+                self.collected += gc.collect()
             if await asyncio.to_thread(malloc_trim):
                 self.released += 1
             self.trims += 1
