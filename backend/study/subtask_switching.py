@@ -77,6 +77,7 @@ from backend.sim.field_test import (
 from backend.study.hyperparams import training_settings
 from backend.study.policy import LearnedPolicy, threshold_discrete
 from backend.study.teacher_gate import CorrectionGate
+from backend.study.train_hgc import RoundTotals
 from backend.study.tutored_policy import TutoredPolicy
 
 TASKS: tuple[str, ...] = ("ba", "tr", "aq", "aq+")
@@ -415,20 +416,12 @@ def learned_policy(task: str, learner: Learner) -> Policy:
 
 
 @dataclass
-class Tutelage:
+class Tutelage(RoundTotals):
     """A learner taught by HGC with corrections, and what it cost (per round)."""
 
     task: str
     learner: Learner
     rounds: list[dict[str, int]]
-
-    @property
-    def demonstration_ticks(self) -> int:
-        return sum(r["demonstration_ticks"] for r in self.rounds)
-
-    @property
-    def ticks(self) -> int:
-        return sum(r["ticks"] for r in self.rounds)
 
 
 def tutor_subtask(

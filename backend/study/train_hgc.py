@@ -165,8 +165,22 @@ def _gate_wants(gate: Gate, hgc: Any, pred: Prediction) -> bool:
     return gate.want_on(hgc.enabled, pred.confidence)
 
 
+class RoundTotals:
+    """Totals over a tutelage's ``rounds`` (each a dict of per-round counts)."""
+
+    rounds: list[dict[str, int]]
+
+    @property
+    def demonstration_ticks(self) -> int:
+        return sum(r["demonstration_ticks"] for r in self.rounds)
+
+    @property
+    def ticks(self) -> int:
+        return sum(r["ticks"] for r in self.rounds)
+
+
 @dataclass
-class HGCResult:
+class HGCResult(RoundTotals):
     """What tutelage produced and cost."""
 
     task: str
@@ -176,14 +190,6 @@ class HGCResult:
     rounds: list[dict[str, int]]
     seconds: float
     gate: str = "confidence"
-
-    @property
-    def demonstration_ticks(self) -> int:
-        return sum(r["demonstration_ticks"] for r in self.rounds)
-
-    @property
-    def ticks(self) -> int:
-        return sum(r["ticks"] for r in self.rounds)
 
     def summary(self) -> dict[str, Any]:
         d: dict[str, Any] = {
