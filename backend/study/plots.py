@@ -53,6 +53,17 @@ from backend.study.train_hgc import GATES, train_hgc
 FIGSIZE = (10.0, 4.0)
 """Inches; at :data:`DPI` the PNGs are 1000 × 400 pixels."""
 DPI = 100
+
+
+def _save(fig: Any, path: Path) -> Path:
+    """Lay ``fig`` out, write it to ``path`` (making its directory) and close it."""
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=DPI)
+    _pyplot().close(fig)
+    return path
+
+
 ROW_COLOURS = {
     "hcc": "#444444",
     "sogp": "#1f77b4",
@@ -247,12 +258,7 @@ def plot_success_per_location(
         title += f" — {note}"
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.0, 1.0))
-    fig.tight_layout()
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / f"success_per_location_{task}.png"
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
-    return path
+    return _save(fig, out / f"success_per_location_{task}.png")
 
 
 # --------------------------------------------------------------------------- learning curve
@@ -455,12 +461,7 @@ def plot_learning_curve(curve: LearningCurve, out: Path, *, note: str = "") -> P
         title += f" — {note}"
     ax.set_title(title, fontsize=10)
     ax.legend(fontsize=8, loc="lower right")
-    fig.tight_layout()
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / f"learning_curve_{curve.task}_{curve.learner}.png"
-    fig.savefig(path, dpi=DPI)
-    plt.close(fig)
-    return path
+    return _save(fig, out / f"learning_curve_{curve.task}_{curve.learner}.png")
 
 
 # --------------------------------------------------------------------------- command
