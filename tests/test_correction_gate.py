@@ -7,9 +7,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend.sim.aibo_spaces import AIBO_ACTUATION, KICK_INDEX
+from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION, KICK_INDEX
 from backend.sim.controllers import make_controller
 from backend.study.evaluate_policy import evaluate_task
+from backend.study.hyperparams import perception_widths, training_settings
+from backend.study.train_batch import make_learner
 from backend.study.train_hgc import (
     WatchingTeacher,
     action_departure,
@@ -74,3 +76,24 @@ def test_evaluate_task_has_a_hgc_row_with_its_demonstration_ticks() -> None:
     (facts,) = row["facts"]
     assert facts["gate"] == "correction" and facts["demonstration_ticks"] > 0
     assert len(row["per_location"]) == 1 and "mse" in row
+
+
+def test_human_gated_goalie_sogp_gets_its_per_dimension_widths() -> None:
+    names = AIBO_PERCEPTION.names
+    w = perception_widths(0.2, neck_tilt=0.1, head_pan=0.1)
+    assert len(w) == len(names)
+    assert {names[i] for i, v in enumerate(w) if v != 0.2} == {"neck_tilt", "head_pan"}
+    assert w[names.index("head_pan")] == 0.1
+    with pytest.raises(ValueError, match="unknown perception"):
+        perception_widths(0.2, neck=0.1)
+    # the tutelage's fresh learner takes the Human-Gated overrides, the batch one does not
+    res = train_hgc(
+        "goalie", "sogp", 0, locations=[5], max_rounds=1, episode_ticks=60, gate="correction"
+    )
+    assert tuple(res.learner.config.w) == training_settings("goalie", "sogp").hgc_config["w"]
+    assert make_learner("goalie", "sogp", 0).config.w == 0.2
+    # explicit overrides still win
+    res = train_hgc(
+        "goalie", "sogp", 0, locations=[5], max_rounds=1, episode_ticks=30, gate="correction", w=0.3
+    )
+    assert res.learner.config.w == 0.3

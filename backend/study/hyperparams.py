@@ -19,6 +19,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
+from backend.sim.aibo_spaces import AIBO_PERCEPTION
 from backend.study.tasks import check_learner, get_task
 
 
@@ -32,12 +33,35 @@ class TrainingSettings:
     refine: dict[str, Any] | None = None
     """ROGER only: keyword arguments of :func:`backend.learners.roger_gibbs.refine_splits`,
     run once after training (split moves on the stored window); ``None`` skips it."""
+    hgc_config: dict[str, Any] = field(default_factory=dict)
+    """Overrides of ``config`` for a fresh learner of the Human-Gated protocol
+    (:func:`backend.study.train_hgc.train_hgc`); the batch protocol ignores them."""
+
+
+def perception_widths(w: float, **dims: float) -> tuple[float, ...]:
+    """ARD kernel widths over the perception: ``w`` everywhere except the named dimensions.
+
+    ``perception_widths(0.2, neck_tilt=0.1)`` is 0.2 on every blob and joint dimension but the
+    lower neck tilt. ``ValueError`` for a name that is not a perception dimension.
+    """
+    names = AIBO_PERCEPTION.names
+    unknown = sorted(set(dims) - set(names))
+    if unknown:
+        raise ValueError(f"unknown perception dimensions {unknown}")
+    return tuple(float(dims.get(n, w)) for n in names)
 
 
 _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
     ("ugs", "sogp"): TrainingSettings({"w": 0.2}, 3000),
     ("mgs", "sogp"): TrainingSettings({"w": 0.2}, 4000, True),
-    ("goalie", "sogp"): TrainingSettings({"w": 0.2}, 2000),
+    # Human-Gated: finer widths where the goalie's decisions are sharp: the two head joints
+    # whose angles carry the sweep direction (the FSM's hidden state) and the ball's blob
+    # size (block above 0.03 of a [0, 1] range). Chosen on the tuning seeds 10-12.
+    ("goalie", "sogp"): TrainingSettings(
+        {"w": 0.2},
+        2000,
+        hgc_config={"w": perception_widths(0.2, neck_tilt=0.1, head_pan=0.1, orange_size=0.05)},
+    ),
     ("ugs", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0}, 6000),
     ("mgs", "roger"): TrainingSettings(
         {

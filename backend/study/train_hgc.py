@@ -56,6 +56,7 @@ from backend.sim.field_test import (
     load_locations,
     trial_seed,
 )
+from backend.study.hyperparams import training_settings
 from backend.study.policy import threshold_discrete
 from backend.study.tasks import get_task
 from backend.study.teacher_gate import CorrectionGate, departure
@@ -273,8 +274,9 @@ def train_hgc(
 
     ``gate`` is a gate object, or ``"confidence"`` (the default) / ``"correction"`` for
     one with its default settings. ``learner`` continues the tutelage of an already
-    trained learner (e.g. one of the batch protocol) instead of a fresh one of ``kind``;
-    ``overrides`` go to a fresh learner's config.
+    trained learner (e.g. one of the batch protocol) instead of a fresh one of ``kind``,
+    which has the study's settings for ``task`` with their Human-Gated overrides
+    (``TrainingSettings.hgc_config``) and then ``overrides``.
     """
     t = get_task(task)
     if max_rounds < 1 or episode_ticks < 1:
@@ -293,7 +295,8 @@ def train_hgc(
             raise ValueError(f"unknown gate {name!r}; known: {list(GATES)}")
         gate = CorrectionGate() if name == "correction" else ConfidenceGate()
     if learner is None:
-        learner = make_learner(task, kind, seed, **overrides)
+        hgc_config = training_settings(task, kind).hgc_config
+        learner = make_learner(task, kind, seed, **{**hgc_config, **overrides})
     hgc: HumanGatedController | WatchingTeacher
     if isinstance(gate, CorrectionGate):
         hgc = WatchingTeacher(make_controller(t.controller))
