@@ -5,15 +5,18 @@ Run ``python -m bench.soccer [--quick] [--seeds 0 1 2] [--json]``.
 For each task (unimap scorer ``ugs``, multimap scorer ``mgs``, ``goalie``) and seed, the HCC
 is field-tested and each learner is trained by the batch protocol (one HCC demonstration per
 start location, :mod:`backend.study.train_batch`) and field-tested with fresh noise
-(:mod:`backend.study.evaluate_policy`). The baseline measured in the same run is the HCC:
-the benchmark prints each learner's rate and its ratio learned / HCC. Full mode: 13
+(:mod:`backend.study.evaluate_policy`); the goalie also gets its Human-Gated row
+``sogp_hgc`` (tutelage through the correction gate, the thesis' goalie protocol). The
+baseline measured in the same run is the HCC: the benchmark prints each learner's rate and
+its ratio learned / HCC. Full mode: 13
 locations, 3 trials per location (goalie 5), 3 seeds. ``--quick``: locations 2, 5, 7, 10,
 one trial each, one seed, trials capped at 1800 ticks (a minute of play).
 
 With ``--json`` the last line is one JSON object::
 
     {"ugs": {"hcc": r, "sogp": r, "roger": r, "lwpr": r, "ratios": {...}, "std": {...}},
-     "mgs": {...}, "goalie": {...}, "mgs_roger_experts": n, "mse": {...}, "wall_seconds": s}
+     "mgs": {...}, "goalie": {... "sogp_hgc": r ...}, "mgs_roger_experts": n, "mse": {...},
+     "wall_seconds": s}
 
 rates (mean over seeds) in [0, 1].
 """
@@ -38,6 +41,9 @@ from backend.study.tasks import TARGET_RATIO, TASKS  # noqa: E402
 
 QUICK_LOCATIONS = (2, 5, 7, 10)
 QUICK_TICKS = 1800
+EXTRA_ROWS: dict[str, tuple[str, ...]] = {"goalie": ("sogp_hgc",)}
+"""Rows run for a task besides ``rows``: the goalie's learned figure in the thesis (§5.4) is
+Human-Gated tutelage, here through the scripted correction gate."""
 
 
 def run(
@@ -60,7 +66,7 @@ def run(
     for task in tasks:
         res = evaluate_task(
             task,
-            rows,
+            [*rows, *(r for r in EXTRA_ROWS.get(task, ()) if r not in rows)],
             seeds,
             trials=trials,
             locations=locations,

@@ -10,8 +10,9 @@ deviation over seeds, and per location as successes over attempts pooled over th
 Rows ``<learner>_hgc`` (e.g. ``sogp_hgc``, not run unless asked) are the Human-Gated
 protocol instead (:mod:`backend.study.train_hgc`, the scripted correction gate: the HCC
 takes over where the learner's action departs from its own), tutelage episodes under seed
-``s + 3000``, then the same field test under ``s`` and the same held-out MSE; their facts
-give the demonstration ticks used.
+``s + 3000`` of a fresh learner with the task's Human-Gated settings
+(``TrainingSettings.hgc_config``), then the same field test under ``s`` and the same
+held-out MSE; their facts give the demonstration ticks used.
 
 ``python -m backend.study.evaluate_policy [--task ugs mgs goalie] [--learners hcc sogp roger
 lwpr sogp_hgc ..] [--seeds 0 1 2] [--trials N] [--locations 1,2,..] [--demonstrator mgs_hold]
