@@ -96,6 +96,34 @@ def test_subtask_without_an_expert_borrows_its_largest_holder() -> None:
     assert meta.points[2] > 5
 
 
+def test_shared_experts_serve_every_subtask_with_a_fair_share() -> None:
+    """A third subtask that is a minority of the expert holding it: plurality gives its
+    points to no meta-expert of its own (it borrows the whole holder); with shared experts
+    the holder serves both subtasks, and a share above the minority's removes that again."""
+    X, Y, s = _two_subtasks()
+    model = ROGER(2, 1, ROGER.Config(w=0.5, window=len(X)), seed=0)
+    model.update_many(X, Y)
+    labels = expert_labels(model, len(X))
+    holder = labels[0]
+    rows = np.flatnonzero(labels == holder)
+    s3 = s.copy()
+    s3[rows[: max(2, len(rows) // 4)]] = 2  # about a quarter of the holder's points
+    share = np.mean(s3[rows] == 2)
+    assert 0.15 < share < 0.5
+    plural = build_meta_experts(model, X, Y, s3, 3)
+    shared = build_meta_experts(model, X, Y, s3, 3, min_share=0.1)
+    assert plural.borrowed == [2] and shared.borrowed == []
+    assert shared.serves[int(holder)] == {int(np.argmax(np.bincount(s3[rows]))), 2}
+    assert shared.points[2] == len(rows)  # the whole holder, not only the minority's points
+    # Every other meta-expert keeps its plurality experts: never fewer points than before.
+    assert all(a >= b for a, b in zip(shared.points[:2], plural.points[:2], strict=True))
+    assert shared.summary()["shared_experts_per_subtask"][2] == 1
+    strict = build_meta_experts(model, X, Y, s3, 3, min_share=0.9)
+    assert strict.borrowed == [2] and strict.points == plural.points
+    with pytest.raises(ValueError, match="min_share"):
+        build_meta_experts(model, X, Y, s3, 3, min_share=0.0)
+
+
 def test_meta_policy_acts_with_the_expert_of_the_hcc_state() -> None:
     """Each meta-expert here outputs a constant turn; the policy's turn must be the one of
     the state the MGS HCC is in after deciding (seek on an empty field)."""
@@ -119,5 +147,6 @@ def test_meta_policy_acts_with_the_expert_of_the_hcc_state() -> None:
 
 
 def test_meta_row_only_on_the_multimap_scorer() -> None:
-    with pytest.raises(ValueError, match="roger_meta"):
-        evaluate_task("ugs", ["roger_meta"], [0], trials=1, locations=[5], max_ticks=10)
+    for row in ("roger_meta", "roger_meta_shared"):
+        with pytest.raises(ValueError, match=row):
+            evaluate_task("ugs", [row], [0], trials=1, locations=[5], max_ticks=10)

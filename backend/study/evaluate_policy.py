@@ -39,6 +39,7 @@ from backend.sim.evaluate import parse_locations
 from backend.sim.field_test import TRIAL_TICKS, FieldTestResult, Policy, run_field_test
 from backend.study.hyperparams import training_settings
 from backend.study.meta_experts import (
+    SHARED_MIN_SHARE,
     MetaExpertPolicy,
     MetaExperts,
     build_meta_experts,
@@ -61,6 +62,10 @@ META_ROW = "roger_meta"
 """ROGER's experts grouped into meta-experts by ground-truth subtask, run under the HCC's
 transitioner: the thesis' §5.3.2 protocol (:mod:`backend.study.meta_experts`), not ROGER's
 own prediction (the ``roger`` row)."""
+SHARED_META_ROW = "roger_meta_shared"
+"""The same, with shared experts: an expert also serves every subtask that supplied at least
+``SHARED_MIN_SHARE`` of its points (:func:`~backend.study.meta_experts.build_meta_experts`)."""
+META_ROWS: tuple[str, ...] = (META_ROW, SHARED_META_ROW)
 ROWS: tuple[str, ...] = ("hcc", *LEARNERS)
 """The default rows of every task."""
 ORACLE_ROW = "subtask_meta"
@@ -75,7 +80,7 @@ HGC_EPISODE_TICKS = 1800
 HGC_ROUNDS = 3
 """Rounds of tutelage at most (13 episodes each), chosen with the gate's settings on the
 tuning seeds 10-12 (docs/results.md)."""
-KNOWN_ROWS: tuple[str, ...] = (*ROWS, META_ROW, ORACLE_ROW, *HGC_ROWS)
+KNOWN_ROWS: tuple[str, ...] = (*ROWS, *META_ROWS, ORACLE_ROW, *HGC_ROWS)
 META_TASKS: tuple[str, ...] = ("mgs",)
 """Tasks whose Table 5.1 figure for ROGER is the meta-expert protocol (the multimap scorer,
 the task with subtasks; the goalie's FSM states are sweep directions, not subtasks)."""
@@ -83,8 +88,8 @@ the task with subtasks; the goalie's FSM states are sweep directions, not subtas
 
 def default_rows(task: str) -> tuple[str, ...]:
     """The rows ``evaluate_policy`` runs for ``task`` unless told: every learner, plus the
-    §5.3.2 meta-expert row on the multimap scorer."""
-    return (*ROWS, META_ROW, ORACLE_ROW) if task in META_TASKS else ROWS
+    §5.3.2 meta-expert rows and their ceiling on the multimap scorer."""
+    return (*ROWS, *META_ROWS, ORACLE_ROW) if task in META_TASKS else ROWS
 
 
 Log = Callable[[str], None]
@@ -248,7 +253,7 @@ def evaluate_task(
     unknown = [r for r in rows if r not in KNOWN_ROWS]
     if unknown or not rows:
         raise ValueError(f"unknown rows {unknown}; known: {list(KNOWN_ROWS)}")
-    for r in (META_ROW, ORACLE_ROW):
+    for r in (*META_ROWS, ORACLE_ROW):
         if r in rows and task not in META_TASKS:
             raise ValueError(f"the {r} row is defined for {list(META_TASKS)} only")
     if not seeds:
@@ -263,7 +268,8 @@ def evaluate_task(
             out["hcc"].seconds.append(time.perf_counter() - t0)
             say(f"{task} seed {s} hcc {res.success_rate:.2f} ({out['hcc'].seconds[-1]:.0f} s)")
         kinds = [r for r in rows if r in LEARNERS]
-        if META_ROW in rows and "roger" not in kinds:
+        meta_rows = [r for r in rows if r in META_ROWS]
+        if meta_rows and "roger" not in kinds:
             kinds.append("roger")  # trained for the meta-experts, not reported as a row
         hgc_rows = [r for r in rows if r in HGC_ROWS]
         if not kinds and not hgc_rows:
@@ -289,9 +295,9 @@ def evaluate_task(
         for kind in kinds:
             t0 = time.perf_counter()
             learner, n, train_s = train_on(demos, kind, s)
-            if kind == "roger" and META_ROW in rows:
+            for name in meta_rows if kind == "roger" else ():
                 _meta_row(
-                    out[META_ROW],
+                    out[name],
                     learner,
                     demos,
                     heldout,
@@ -370,22 +376,27 @@ def _meta_row(
     max_ticks: int,
     say: Log,
 ) -> None:
-    """The §5.3.2 row for one seed, from the ROGER just trained on ``demos``."""
+    """A §5.3.2 row (``row.row``: plurality or shared experts) for one seed, from the ROGER
+    just trained on ``demos``."""
     if not isinstance(learner, ROGER):
         raise TypeError("the meta-expert protocol needs a ROGER")
     t0 = time.perf_counter()
     X, Y = demos.unit()
     idx = training_indices(demos, "roger")  # exactly what train_on fed the ROGER
     n_states = len(make_controller(get_task(task).controller).states)
-    meta = build_meta_experts(learner, X[idx], Y[idx], demos.states[idx], n_states)
+    share = SHARED_MIN_SHARE if row.row == SHARED_META_ROW else None
+    meta = build_meta_experts(
+        learner, X[idx], Y[idx], demos.states[idx], n_states, min_share=share
+    )
     res = field_test_meta(meta, task, seed, trials, locations, max_ticks=max_ticks)
+    res = replace(res, controller=row.row)
     row.runs.append(res)
     row.mse.append(meta_action_mse(meta, heldout))
     facts = learner_facts(learner)
     facts.update(meta.summary())
     row.facts.append(facts)
     row.seconds.append(time.perf_counter() - t0)
-    say(f"{task} seed {seed} {META_ROW} {res.success_rate:.2f} mse {row.mse[-1]:.4f} {facts}")
+    say(f"{task} seed {seed} {row.row} {res.success_rate:.2f} mse {row.mse[-1]:.4f} {facts}")
 
 
 def _oracle_row(

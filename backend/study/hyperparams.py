@@ -78,7 +78,7 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
     ),
     ("goalie", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0}, 2000),
     ("ugs", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1500),
-    ("mgs", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1000),
+    ("mgs", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1000, True),
     ("goalie", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1000),
 }
 

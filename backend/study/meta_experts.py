@@ -17,6 +17,18 @@ window keeps each particle's labels; see :mod:`backend.study.hyperparams`).
 A subtask to which no expert is assigned (every expert holding its points has a plurality of
 another subtask) gets the points of the one expert that holds most of them, so every subtask
 of the transitioner has a policy; the summary reports when that happened.
+
+**Shared experts** (``min_share``, row ``roger_meta_shared``): the thesis called its
+plurality mapping "just one method" and a lower bound. Plurality gives each expert to one
+subtask, so the points a mixed expert holds of its minority subtasks are lost to them: a
+seek expert holding the end of the approach and a hundred scoop ticks takes the scoop from
+the trap's meta-expert, which the transitioner then runs on a scoop it has never seen. With
+``min_share = f`` an expert also serves every subtask that supplied at least ``f`` of its
+points (its plurality subtask always), so a meta-expert is trained on every expert that
+holds a fair part of its subtask. The extra points of other subtasks matter little: the
+transitioner queries a meta-expert only in its own subtask's states. The same labels, used
+the same way (ground truth maps experts to subtasks after training), only many-to-many;
+``SHARED_MIN_SHARE`` was chosen on tuning seeds (docs/results.md).
 """
 
 from __future__ import annotations
@@ -54,15 +66,22 @@ class MetaExperts:
     assignment: dict[int, int]
     points: list[int]
     borrowed: list[int] = field(default_factory=list)
+    serves: dict[int, set[int]] = field(default_factory=dict)
+    """Shared experts only: expert uid → every subtask it serves (its plurality one too)."""
 
     def summary(self) -> dict[str, Any]:
-        return {
+        out: dict[str, Any] = {
             "meta_points": self.points,
             "meta_borrowed": self.borrowed,
             "experts_per_subtask": [
                 sum(1 for j in self.assignment.values() if j == k) for k in range(len(self.models))
             ],
         }
+        if self.serves:
+            out["shared_experts_per_subtask"] = [
+                sum(1 for js in self.serves.values() if k in js) for k in range(len(self.models))
+            ]
+        return out
 
 
 def expert_labels(learner: ROGER, n: int) -> np.ndarray:
@@ -79,8 +98,19 @@ def expert_labels(learner: ROGER, n: int) -> np.ndarray:
     return learner.particles_[learner.best_particle()].z[order].copy()
 
 
+SHARED_MIN_SHARE = 0.1
+"""An expert serves every subtask that supplied at least this share of its points (row
+``roger_meta_shared``); chosen on tuning seeds 10–13 from 0.05, 0.1, 0.15, 0.2."""
+
+
 def build_meta_experts(
-    learner: ROGER, X: np.ndarray, Y: np.ndarray, states: np.ndarray, n_states: int
+    learner: ROGER,
+    X: np.ndarray,
+    Y: np.ndarray,
+    states: np.ndarray,
+    n_states: int,
+    *,
+    min_share: float | None = None,
 ) -> MetaExperts:
     """Group ROGER's experts by the plurality subtask of their points; one SOGP per subtask.
 
@@ -92,17 +122,29 @@ def build_meta_experts(
         The training pairs and the demonstrator's FSM state of each.
     n_states
         Number of subtasks of the transitioner.
+    min_share
+        ``None``: the thesis' plurality mapping (each expert serves one subtask). A share
+        in (0, 1]: each expert also serves every subtask that supplied at least that share
+        of its points (shared experts, see the module docstring).
     """
+    if min_share is not None and not 0.0 < min_share <= 1.0:
+        raise ValueError(f"min_share must be in (0, 1], got {min_share}")
     states = np.asarray(states, dtype=np.int64)
     labels = expert_labels(learner, len(X))
     assignment: dict[int, int] = {}
+    serves: dict[int, set[int]] = {}
     for uid in np.unique(labels):
         counts = np.bincount(states[labels == uid], minlength=n_states)
         assignment[int(uid)] = int(np.argmax(counts))
-    group = np.array([assignment[int(u)] for u in labels], dtype=np.int64)
+        shared = set() if min_share is None else set(np.flatnonzero(counts >= min_share * counts.sum()))
+        serves[int(uid)] = {assignment[int(uid)], *(int(j) for j in shared)}
+    members = [
+        np.array(sorted(u for u, js in serves.items() if j in js), dtype=np.int64)
+        for j in range(n_states)
+    ]
     borrowed: list[int] = []
     for j in range(n_states):
-        if np.any(group == j) or not np.any(states == j):
+        if len(members[j]) or not np.any(states == j):
             continue
         # No expert of its own: the expert holding most of subtask j's points acts for it.
         borrowed.append(j)
@@ -114,13 +156,13 @@ def build_meta_experts(
             uids, counts = np.unique(labels[states == j], return_counts=True)
             rows = np.flatnonzero(labels == int(uids[np.argmax(counts)]))
         else:
-            rows = np.flatnonzero(group == j)
+            rows = np.flatnonzero(np.isin(labels, members[j]))
         gp = SOGP(learner.in_dim, learner.out_dim, cfg, seed=None)
         for r in rows:
             gp._update(X[r], Y[r])
         models.append(gp)
         points.append(len(rows))
-    return MetaExperts(models, assignment, points, borrowed)
+    return MetaExperts(models, assignment, points, borrowed, serves if min_share else {})
 
 
 def subtask_experts(
@@ -172,6 +214,7 @@ class MetaExpertPolicy:
 
 
 __all__ = [
+    "SHARED_MIN_SHARE",
     "MetaExpertPolicy",
     "MetaExperts",
     "build_meta_experts",

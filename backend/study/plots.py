@@ -70,6 +70,7 @@ ROW_COLOURS = {
     "roger": "#d62728",
     "lwpr": "#2ca02c",
     "roger_meta": "#ff7f0e",
+    "roger_meta_shared": "#8c564b",
     "subtask_meta": "#9467bd",
     "sogp_hgc": "#17becf",
     "roger_hgc": "#e377c2",
