@@ -18,7 +18,9 @@ With ``--json`` the last line is one JSON object::
      "mgs": {...}, "goalie": {... "sogp_hgc": r ...}, "mgs_roger_experts": n, "mse": {...},
      "wall_seconds": s}
 
-rates (mean over seeds) in [0, 1].
+rates (mean over seeds) in [0, 1]. The ``mgs`` entry also carries ROGER's §5.3.2 rows
+(``roger_meta``: the thesis' plurality mapping; ``roger_meta_shared``: shared experts) and
+their ceiling ``subtask_meta`` (:mod:`backend.study.meta_experts`).
 """
 
 from __future__ import annotations
@@ -36,7 +38,7 @@ from collections.abc import Sequence  # noqa: E402
 from typing import Any  # noqa: E402
 
 from backend.sim.field_test import TRIAL_TICKS  # noqa: E402
-from backend.study.evaluate_policy import ROWS, evaluate_task, table  # noqa: E402
+from backend.study.evaluate_policy import default_rows, evaluate_task, table  # noqa: E402
 from backend.study.tasks import TARGET_RATIO, TASKS  # noqa: E402
 
 QUICK_LOCATIONS = (2, 5, 7, 10)
@@ -51,10 +53,12 @@ def run(
     quick: bool = False,
     seeds: Sequence[int] = (0, 1, 2),
     tasks: Sequence[str] = tuple(TASKS),
-    rows: Sequence[str] = ROWS,
+    rows: Sequence[str] | None = None,
     log: bool = True,
 ) -> tuple[dict[str, Any], list[str]]:
-    """Evaluate; returns (the JSON summary, the printed tables)."""
+    """Evaluate; returns (the JSON summary, the printed tables). ``rows`` default to each
+    task's :func:`~backend.study.evaluate_policy.default_rows` (on the multimap scorer also
+    ROGER's §5.3.2 meta-expert rows, the thesis' measure for ROGER there)."""
     locations = list(QUICK_LOCATIONS) if quick else None
     trials = 1 if quick else None
     max_ticks = QUICK_TICKS if quick else TRIAL_TICKS
@@ -64,9 +68,10 @@ def run(
     tables = []
     t0 = time.perf_counter()
     for task in tasks:
+        base = default_rows(task) if rows is None else rows
         res = evaluate_task(
             task,
-            [*rows, *(r for r in EXTRA_ROWS.get(task, ()) if r not in rows)],
+            [*base, *(r for r in EXTRA_ROWS.get(task, ()) if r not in base)],
             seeds,
             trials=trials,
             locations=locations,

@@ -385,9 +385,7 @@ def _meta_row(
     idx = training_indices(demos, "roger")  # exactly what train_on fed the ROGER
     n_states = len(make_controller(get_task(task).controller).states)
     share = SHARED_MIN_SHARE if row.row == SHARED_META_ROW else None
-    meta = build_meta_experts(
-        learner, X[idx], Y[idx], demos.states[idx], n_states, min_share=share
-    )
+    meta = build_meta_experts(learner, X[idx], Y[idx], demos.states[idx], n_states, min_share=share)
     res = field_test_meta(meta, task, seed, trials, locations, max_ticks=max_ticks)
     res = replace(res, controller=row.row)
     row.runs.append(res)

@@ -55,7 +55,7 @@ class MetaExperts:
     models : list of SOGP
         ``models[j]`` acts for FSM state ``j``.
     assignment : dict
-        Expert uid (of ROGER's best particle) → the subtask it was assigned to.
+        Expert uid (of ROGER's best particle) → its plurality subtask.
     points : list of int
         Training points of each meta-expert.
     borrowed : list of int
@@ -136,8 +136,8 @@ def build_meta_experts(
     for uid in np.unique(labels):
         counts = np.bincount(states[labels == uid], minlength=n_states)
         assignment[int(uid)] = int(np.argmax(counts))
-        shared = set() if min_share is None else set(np.flatnonzero(counts >= min_share * counts.sum()))
-        serves[int(uid)] = {assignment[int(uid)], *(int(j) for j in shared)}
+        fair = [] if min_share is None else np.flatnonzero(counts >= min_share * counts.sum())
+        serves[int(uid)] = {assignment[int(uid)], *(int(j) for j in fair)}
     members = [
         np.array(sorted(u for u, js in serves.items() if j in js), dtype=np.int64)
         for j in range(n_states)
