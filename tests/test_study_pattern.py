@@ -10,7 +10,9 @@ this simulation: on this quick test both score 0/4, also after the split refinem
 experts (backend/learners/roger_gibbs.py; on the full field test 10 % and 18 % against
 SOGP's 8 %, within the spread over seeds; see docs/results.md), so it is not asserted here.
 Nor with the holding demonstrator (``mgs_hold``, kick held while its motion plays): ROGER
-0/4, meta-experts 1/4, SOGP 2/4 on this test.
+0/4, meta-experts 1/4, SOGP 2/4 on this test; nor with shared experts
+(``roger_meta_shared``, 0/4). On the full protocol (117 trials per row) ROGER's rows score
+6-15 % against SOGP's 11 %, inside the spread over seeds.
 """
 
 from __future__ import annotations
