@@ -25,10 +25,12 @@ seek expert holding the end of the approach and a hundred scoop ticks takes the 
 the trap's meta-expert, which the transitioner then runs on a scoop it has never seen. With
 ``min_share = f`` an expert also serves every subtask that supplied at least ``f`` of its
 points (its plurality subtask always), so a meta-expert is trained on every expert that
-holds a fair part of its subtask. The extra points of other subtasks matter little: the
-transitioner queries a meta-expert only in its own subtask's states. The same labels, used
-the same way (ground truth maps experts to subtasks after training), only many-to-many;
-``SHARED_MIN_SHARE`` was chosen on tuning seeds (docs/results.md).
+holds a fair part of its subtask. The transitioner queries a meta-expert only in its own
+subtask's states, so the extra points of other subtasks cost nothing where they act alike
+(scoop and approach) and hurt where they do not (aim points in the kick's meta-expert). The
+same labels, used the same way (ground truth maps experts to subtasks after training), only
+many-to-many. ``SHARED_MIN_SHARE`` was chosen on tuning seeds, where it lifted the rate
+from 27 % to 48 %; on the evaluation seeds the gain was within noise (docs/results.md).
 """
 
 from __future__ import annotations
