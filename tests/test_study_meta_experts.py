@@ -10,7 +10,8 @@ from backend.learners.sogp import SOGP, SOGPConfig
 from backend.sim.aibo import BLOCK_TICKS, KICK_TICKS
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION, KICK_INDEX
 from backend.sim.controllers import make_controller
-from backend.study.evaluate_policy import evaluate_task
+from backend.sim.field_test import FieldTestResult, LocationResult
+from backend.study.evaluate_policy import RowResult, evaluate_task, table
 from backend.study.meta_experts import (
     MetaExpertPolicy,
     MetaExperts,
@@ -150,3 +151,19 @@ def test_meta_row_only_on_the_multimap_scorer() -> None:
     for row in ("roger_meta", "roger_meta_shared"):
         with pytest.raises(ValueError, match=row):
             evaluate_task("ugs", [row], [0], trials=1, locations=[5], max_ticks=10)
+
+
+def test_table_keeps_its_columns_aligned_for_long_row_names() -> None:
+    def run(name: str, wins: list[int]) -> FieldTestResult:
+        per = [LocationResult(i + 1, f"loc {i + 1}", w, 3) for i, w in enumerate(wins)]
+        return FieldTestResult(name, "score", 0, 3, per, [])
+
+    rows = {
+        "hcc": RowResult("hcc", [run("hcc", [3, 3])]),
+        "roger_meta_shared": RowResult("roger_meta_shared", [run("x", [1, 0])]),
+    }
+    lines = table("mgs", rows).splitlines()
+    assert lines[2].startswith("HCC ") and lines[3].startswith("ROGER_META_SHARED ")
+    # Every row's per-location cells end in the same columns as the header's.
+    assert len({len(line) for line in lines[1:]}) == 1
+    assert lines[3].split()[1:3] == ["1/3", "0/3"]

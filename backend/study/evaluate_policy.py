@@ -432,9 +432,10 @@ def table(task: str, results: dict[str, RowResult]) -> str:
     any_row = next(iter(results.values()))
     locs = [r.location for r in any_row.runs[0].per_location]
     head = get_task(task).title.upper()
+    width = max(14, *(len(name) + 2 for name in results))
     lines = [
         head,
-        "LOCATION".ljust(14)
+        "LOCATION".ljust(width)
         + "".join(f"{i:>7}" for i in locs)
         + f"{'%':>6}{'±sd':>6}{'thesis':>8}",
     ]
@@ -442,7 +443,7 @@ def table(task: str, results: dict[str, RowResult]) -> str:
         d = row.to_dict()
         thesis = THESIS_PERCENT[task].get(name)
         lines.append(
-            name.upper().ljust(14)
+            name.upper().ljust(width)
             + "".join(f"{s}/{n}".rjust(7) for s, n in row.pooled())
             + f"{100 * d['mean']:6.0f}{100 * d['std']:6.0f}"
             + (f"{thesis:>8}" if thesis is not None else f"{'–':>8}")
