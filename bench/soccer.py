@@ -1,6 +1,7 @@
 """Soccer study benchmark (thesis Table 5.1): HCC, SOGP, ROGER and LWPR on three tasks.
 
-Run ``python -m bench.soccer [--quick] [--seeds 0 1 2] [--json]``.
+Run ``python -m bench.soccer [--quick] [--seeds 0 1 2] [--task ugs mgs goalie] [--rows ..]
+[--json]``.
 
 For each task (unimap scorer ``ugs``, multimap scorer ``mgs``, ``goalie``) and seed, the HCC
 is field-tested and each learner is trained by the batch protocol (one HCC demonstration per
@@ -38,7 +39,12 @@ from collections.abc import Sequence  # noqa: E402
 from typing import Any  # noqa: E402
 
 from backend.sim.field_test import TRIAL_TICKS  # noqa: E402
-from backend.study.evaluate_policy import default_rows, evaluate_task, table  # noqa: E402
+from backend.study.evaluate_policy import (  # noqa: E402
+    KNOWN_ROWS,
+    default_rows,
+    evaluate_task,
+    table,
+)
 from backend.study.tasks import TARGET_RATIO, TASKS  # noqa: E402
 
 QUICK_LOCATIONS = (2, 5, 7, 10)
@@ -102,15 +108,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="4 locations, 1 trial, 1 seed")
     ap.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2])
     ap.add_argument("--task", nargs="+", default=list(TASKS), choices=sorted(TASKS))
+    ap.add_argument(
+        "--rows",
+        nargs="+",
+        choices=KNOWN_ROWS,
+        help="only these rows (default: each task's own; the goalie adds sogp_hgc)",
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object last")
     args = ap.parse_args(argv)
-    summary, tables = run(quick=args.quick, seeds=args.seeds, tasks=args.task)
+    try:
+        summary, tables = run(quick=args.quick, seeds=args.seeds, tasks=args.task, rows=args.rows)
+    except ValueError as exc:  # e.g. a meta-expert row asked of a task without subtasks
+        ap.error(str(exc))
     for t in tables:
         print(t)
     for task in args.task:
         e = summary[task]
         ratios = ", ".join(f"{k}/hcc = {v:.2f}" for k, v in e.get("ratios", {}).items())
-        print(f"{task}: hcc {e['hcc']:.2f}; {ratios} (target {e['target_ratio']})")
+        hcc = f"hcc {e['hcc']:.2f}; " if "hcc" in e else ""
+        print(f"{task}: {hcc}{ratios} (target {e['target_ratio']})")
     if args.json:
         print(json.dumps(summary))
     return 0

@@ -1,0 +1,32 @@
+"""bench.soccer's command line: the rows asked for, a table, and one JSON object last."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from bench import soccer
+
+
+def test_quick_mgs_hcc_row_prints_its_table_and_json_last(capsys) -> None:
+    assert soccer.main(["--quick", "--task", "mgs", "--rows", "hcc", "--json"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert out[0] == "MULTIMAP GOAL SCORER"
+    assert out[2].startswith("HCC ") and "1/1" in out[2]
+    summary = json.loads(out[-1])
+    assert summary["quick"] is True and summary["seeds"] == [0]
+    mgs = summary["mgs"]
+    assert set(mgs) == {"hcc", "std", "ratios", "target_ratio"}
+    assert mgs["ratios"] == {}  # no learner rows, nothing to divide by the HCC
+    assert 0.75 <= mgs["hcc"] <= 1.0 and mgs["target_ratio"] == 0.6
+    assert "ugs" not in summary and "goalie" not in summary
+
+
+def test_a_meta_expert_row_on_a_task_without_subtasks_is_a_usage_error(capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        soccer.main(["--quick", "--task", "ugs", "--rows", "roger_meta_shared"])
+    assert exc.value.code == 2
+    assert "roger_meta_shared" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        soccer.main(["--quick", "--rows", "no_such_row"])
