@@ -20,9 +20,13 @@ poses swapped. One difference is left: the second robot's perception is noise-fr
 simulator draws no random numbers for it), while the field test's goalie sees with sensing
 noise.
 
+Several seeds. :func:`pool_shootouts` pools the runs of several seeds (each with its own
+trained players and trial seeds) per pairing: goals summed over seeds and per location, and
+the mean and sample standard deviation of the per-seed scoring rate.
+
 ``python -m backend.study.shootout [--scorer ugs|mgs] [--learner sogp] [--scorer-model
 F.npz] [--goalie-model F.npz] [--trials N] [--locations 1,2,..] [--max-ticks T]
-[--seed S] [--json]``
+[--seed S | --seeds S1 S2 ..] [--json]``
 """
 
 from __future__ import annotations
@@ -289,6 +293,182 @@ def run_shootout(
     )
 
 
+@dataclass(frozen=True)
+class PooledPairing:
+    """One pairing over several seeds: goals per seed and per location, summed."""
+
+    scorer: str
+    goalie: str
+    scorer_learned: bool
+    goalie_learned: bool
+    seeds: list[int]
+    goals_per_seed: list[int]
+    attempts_per_seed: list[int]
+    per_location: dict[int, int]
+    """Goals per location index, summed over seeds."""
+    attempts_per_location: dict[int, int]
+
+    @property
+    def goals(self) -> int:
+        return sum(self.goals_per_seed)
+
+    @property
+    def attempts(self) -> int:
+        return sum(self.attempts_per_seed)
+
+    @property
+    def rates(self) -> np.ndarray:
+        """The scoring rate of each seed, in [0, 1]."""
+        return np.asarray(self.goals_per_seed, float) / np.asarray(self.attempts_per_seed)
+
+    @property
+    def rate_mean(self) -> float:
+        return float(self.rates.mean())
+
+    @property
+    def rate_sd(self) -> float:
+        """Sample standard deviation over seeds (0 for one seed)."""
+        r = self.rates
+        return float(r.std(ddof=1)) if len(r) > 1 else 0.0
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "scorer": self.scorer,
+            "goalie": self.goalie,
+            "scorer_learned": self.scorer_learned,
+            "goalie_learned": self.goalie_learned,
+            "goals": self.goals,
+            "attempts": self.attempts,
+            "saves": self.attempts - self.goals,
+            "rate": round(self.goals / self.attempts, 4),
+            "rate_mean": round(self.rate_mean, 4),
+            "rate_sd": round(self.rate_sd, 4),
+            "per_seed": [
+                {"seed": s, "goals": g, "attempts": n, "rate": round(g / n, 4)}
+                for s, g, n in zip(
+                    self.seeds, self.goals_per_seed, self.attempts_per_seed, strict=True
+                )
+            ],
+            "per_location": {str(k): v for k, v in self.per_location.items()},
+            "attempts_per_location": {str(k): v for k, v in self.attempts_per_location.items()},
+            "per_location_rate": {
+                str(k): round(v / self.attempts_per_location[k], 4)
+                for k, v in self.per_location.items()
+            },
+        }
+
+
+@dataclass(frozen=True)
+class PooledShootout:
+    """The same pairings played under several seeds, pooled per pairing."""
+
+    seeds: list[int]
+    trials_per_location: int
+    locations: list[int]
+    max_ticks: int
+    pairings: list[PooledPairing]
+    seconds: float = 0.0
+    """Shootout time summed over the seeds (training excluded)."""
+
+    def pairing(self, scorer: str, goalie: str) -> PooledPairing:
+        for r in self.pairings:
+            if (r.scorer, r.goalie) == (scorer, goalie):
+                return r
+        raise KeyError(f"no pairing {scorer!r} vs {goalie!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "seeds": self.seeds,
+            "trials_per_location": self.trials_per_location,
+            "locations": self.locations,
+            "max_ticks": self.max_ticks,
+            "seconds": round(self.seconds, 2),
+            "pairings": [r.to_dict() for r in self.pairings],
+        }
+
+    def table(self) -> str:
+        """One row per pairing: goals per location and in all (pooled over seeds), and the
+        per-seed rate's mean ± sd in %."""
+        w = max(len(f"{r.scorer} vs {r.goalie}") for r in self.pairings) + 2
+        head = (
+            "PAIRING".ljust(w)
+            + "".join(f"{i:>4}" for i in self.locations)
+            + "     GOALS      %   ±sd"
+        )
+        rows = [f"pooled over seeds {self.seeds}, per location of {self._per_loc()}", head]
+        for r in self.pairings:
+            rows.append(
+                f"{r.scorer} vs {r.goalie}".ljust(w)
+                + "".join(f"{r.per_location.get(i, 0):>4}" for i in self.locations)
+                + f"{f'{r.goals}/{r.attempts}':>10}"
+                + f"{100 * r.rate_mean:7.0f}{100 * r.rate_sd:6.0f}"
+            )
+        return "\n".join(rows)
+
+    def _per_loc(self) -> int:
+        return self.trials_per_location * len(self.seeds)
+
+
+def pool_shootouts(results: Sequence[ShootoutResult]) -> PooledShootout:
+    """Pool shootouts of the same pairings, locations, trials and length over their seeds.
+
+    Raises
+    ------
+    ValueError
+        No results, a repeated seed, or results that differ in pairings, locations, trials
+        per location or trial length.
+    """
+    if not results:
+        raise ValueError("give at least one shootout to pool")
+    first = results[0]
+    seeds = [r.seed for r in results]
+    if len(set(seeds)) != len(seeds):
+        raise ValueError(f"repeated seeds {seeds}")
+    names = [(p.scorer, p.goalie) for p in first.pairings]
+    for r in results[1:]:
+        same = (
+            [(p.scorer, p.goalie) for p in r.pairings] == names
+            and r.locations == first.locations
+            and r.trials_per_location == first.trials_per_location
+            and r.max_ticks == first.max_ticks
+        )
+        if not same:
+            raise ValueError(
+                f"seed {r.seed}'s shootout differs from seed {first.seed}'s in its pairings, "
+                "locations, trials or length"
+            )
+    pooled = []
+    for j, p0 in enumerate(first.pairings):
+        runs = [r.pairings[j] for r in results]
+        per_loc = {i: 0 for i in first.locations}
+        att_loc = {i: 0 for i in first.locations}
+        for run in runs:
+            for t in run.trials:
+                per_loc[t.location] += t.goal
+                att_loc[t.location] += 1
+        pooled.append(
+            PooledPairing(
+                p0.scorer,
+                p0.goalie,
+                p0.scorer_learned,
+                p0.goalie_learned,
+                seeds,
+                [run.goals for run in runs],
+                [run.attempts for run in runs],
+                per_loc,
+                att_loc,
+            )
+        )
+    return PooledShootout(
+        seeds,
+        first.trials_per_location,
+        list(first.locations),
+        first.max_ticks,
+        pooled,
+        sum(r.seconds for r in results),
+    )
+
+
 def _learned(task: str, kind: str, model: str | None, seed: int) -> tuple[Player, dict]:
     """A learned player: loaded from ``model``, or trained now by the batch protocol."""
     if model is not None:
@@ -312,31 +492,76 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--trials", type=int, default=1, help="trials per location")
     ap.add_argument("--locations", type=parse_locations, default=None, help="e.g. 1,2,5")
     ap.add_argument("--max-ticks", type=int, default=SHOOTOUT_TICKS, help="per trial, 30 Hz")
-    ap.add_argument("--seed", type=int, default=0)
+    seeds = ap.add_mutually_exclusive_group()
+    seeds.add_argument("--seed", type=int, default=None, help="one seed (default 0)")
+    seeds.add_argument(
+        "--seeds",
+        nargs="+",
+        type=int,
+        default=None,
+        help="several seeds, each with its own training; results pooled per pairing",
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object last")
     args = ap.parse_args(argv)
+    seed_list = args.seeds if args.seeds is not None else [0 if args.seed is None else args.seed]
+    if len(set(seed_list)) != len(seed_list):
+        ap.error(f"--seeds repeats a seed: {seed_list}")
     t0 = time.perf_counter()
+    runs: list[tuple[ShootoutResult, dict, dict]] = []
     try:
-        ls, s_info = _learned(args.scorer, args.learner, args.scorer_model, args.seed)
-        lg, g_info = _learned("goalie", args.learner, args.goalie_model, args.seed)
-        res = run_shootout(
-            [ls, Player.hcc(args.scorer)],
-            [lg, Player.hcc("goalie")],
-            args.trials,
-            args.seed,
-            locations=args.locations,
-            max_ticks=args.max_ticks,
-        )
+        for seed in seed_list:
+            ts = time.perf_counter()
+            ls, s_info = _learned(args.scorer, args.learner, args.scorer_model, seed)
+            lg, g_info = _learned("goalie", args.learner, args.goalie_model, seed)
+            res = run_shootout(
+                [ls, Player.hcc(args.scorer)],
+                [lg, Player.hcc("goalie")],
+                args.trials,
+                seed,
+                locations=args.locations,
+                max_ticks=args.max_ticks,
+            )
+            runs.append((res, s_info, g_info))
+            if len(seed_list) > 1:
+                print(f"seed {seed}", flush=True)
+                print(res.table(), flush=True)
+                print(
+                    f"seed {seed}: shootout {res.seconds:.1f} s, "
+                    f"with training {time.perf_counter() - ts:.1f} s",
+                    flush=True,
+                )
     except (ValueError, OSError) as exc:
         ap.error(str(exc))
-    print(res.table())
+    pooled = pool_shootouts([r for r, _, _ in runs])
     total = time.perf_counter() - t0
-    print(f"shootout {res.seconds:.1f} s, total with training {total:.1f} s")
+    print(runs[0][0].table() if len(runs) == 1 else pooled.table())
+    print(f"shootout {pooled.seconds:.1f} s, total with training {total:.1f} s")
     if args.json:
-        out = res.to_dict()
-        out.update(scorer_policy=s_info, goalie_policy=g_info, total_seconds=round(total, 2))
-        print(json.dumps(out))
+        print(json.dumps(_summary(runs, pooled, total)))
     return 0
+
+
+def _summary(
+    runs: Sequence[tuple[ShootoutResult, dict, dict]], pooled: PooledShootout, total: float
+) -> dict[str, Any]:
+    """The command's JSON: one seed keeps the single-run shape (``seed``, ``pairings`` with
+    every trial, the policies' facts) and adds ``seeds`` and ``pooled``; several seeds give
+    the pooled pairings, with each seed's run in full under ``runs``."""
+
+    def one(res: ShootoutResult, s_info: dict, g_info: dict) -> dict[str, Any]:
+        out = res.to_dict()
+        out.update(scorer_policy=s_info, goalie_policy=g_info)
+        return out
+
+    if len(runs) == 1:
+        out = one(*runs[0])
+        out.update(seeds=pooled.seeds, pooled=pooled.to_dict()["pairings"])
+    else:
+        out = pooled.to_dict()
+        out["pooled"] = out.pop("pairings")
+        out["runs"] = [one(*r) for r in runs]
+    out["total_seconds"] = round(total, 2)
+    return out
 
 
 if __name__ == "__main__":
