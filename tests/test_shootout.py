@@ -12,7 +12,7 @@ from backend.sim import field as fld
 from backend.sim.aibo import AiboConfig, AiboSoccer
 from backend.sim.field_test import GOALIE_X, goalie_start, load_locations, trial_seed
 from backend.study import shootout
-from backend.study.shootout import Player, run_shootout, shootout_start
+from backend.study.shootout import Player, pool_shootouts, run_shootout, shootout_start
 from backend.study.train_batch import train_batch
 
 LOCS = [1, 2, 5, 13]
@@ -120,24 +120,19 @@ def test_bad_input() -> None:
         Player.hcc("striker")
 
 
-def test_command_with_saved_models(tmp_path, capsys) -> None:
-    scorer = train_batch("ugs", "sogp", 0, locations=[13], max_ticks=200).learner
-    goalie = train_batch("goalie", "sogp", 0, locations=[2], max_ticks=200).learner
-    scorer.save(tmp_path / "s.npz")
-    goalie.save(tmp_path / "g.npz")
-    rc = shootout.main(
-        [
-            "--scorer-model",
-            str(tmp_path / "s.npz"),
-            "--goalie-model",
-            str(tmp_path / "g.npz"),
-            "--locations",
-            "13",
-            "--max-ticks",
-            "150",
-            "--json",
-        ]
-    )
+@pytest.fixture(scope="module")
+def saved_models(tmp_path_factory) -> tuple[str, str]:
+    """A small learned scorer and goalie, saved (so the command does not train)."""
+    d = tmp_path_factory.mktemp("models")
+    train_batch("ugs", "sogp", 0, locations=[13], max_ticks=200).learner.save(d / "s.npz")
+    train_batch("goalie", "sogp", 0, locations=[2], max_ticks=200).learner.save(d / "g.npz")
+    return str(d / "s.npz"), str(d / "g.npz")
+
+
+def test_command_with_saved_models(saved_models, capsys) -> None:
+    scorer, goalie = saved_models
+    argv = ["--scorer-model", scorer, "--goalie-model", goalie, "--locations", "13"]
+    rc = shootout.main([*argv, "--max-ticks", "150", "--json"])
     assert rc == 0
     out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     names = [(p["scorer"], p["goalie"]) for p in out["pairings"]]
@@ -148,5 +143,71 @@ def test_command_with_saved_models(tmp_path, capsys) -> None:
         ("hcc ugs", "hcc goalie"),
     ]
     assert all(p["attempts"] == 1 for p in out["pairings"])
+    # One seed keeps the single-run shape and adds the pooled view of that one run.
+    assert out["seed"] == 0 and out["seeds"] == [0]
+    assert all(len(p["trials"]) == 1 for p in out["pairings"])
+    assert [p["goals"] for p in out["pooled"]] == [p["goals"] for p in out["pairings"]]
+    assert all(p["rate_sd"] == 0.0 for p in out["pooled"])
     with pytest.raises(SystemExit):
-        shootout.main(["--scorer-model", str(tmp_path / "missing.npz"), "--goalie-model", "x"])
+        shootout.main(["--scorer-model", scorer + ".missing", "--goalie-model", goalie])
+
+
+def test_pooling_over_seeds() -> None:
+    """Pooled goals are the per-seed goals summed, per pairing and per location; the rate's
+    mean and sd are over the seeds' own rates."""
+    players = ([Player.hcc("ugs")], [Player.hcc("goalie"), Player("still", False, _Still)])
+    runs = [run_shootout(*players, 2, s, locations=[5, 13], max_ticks=600) for s in (0, 1)]
+    pooled = pool_shootouts(runs)
+    assert pooled.seeds == [0, 1] and pooled.seconds == pytest.approx(sum(r.seconds for r in runs))
+    for p in pooled.pairings:
+        per_seed = [r.pairing(p.scorer, p.goalie) for r in runs]
+        assert p.goals_per_seed == [r.goals for r in per_seed]
+        assert p.goals == sum(r.goals for r in per_seed) and p.attempts == 8
+        for i in (5, 13):
+            assert p.per_location[i] == sum(r.per_location().get(i, 0) for r in per_seed)
+            assert p.attempts_per_location[i] == 4
+        rates = [r.goals / r.attempts for r in per_seed]
+        assert p.rate_mean == pytest.approx(np.mean(rates))
+        assert p.rate_sd == pytest.approx(np.std(rates, ddof=1))
+        blocked = [t for r in per_seed for t in r.trials if t.goalie_blocks > 0]
+        assert p.goals_after_block == sum(t.goal for t in blocked)
+        assert p.saves_with_block == sum(not t.goal for t in blocked)
+    # Against the standing goalie the scorer scores, so the sums are not of zeros.
+    assert pooled.pairing("hcc ugs", "still").goals > 0
+    table = pooled.table().splitlines()
+    assert table[0] == "pooled over seeds [0, 1], per location of 4"
+    assert f"{pooled.pairing('hcc ugs', 'still').goals}/8" in table[-1]
+    with pytest.raises(ValueError, match="repeated seeds"):
+        pool_shootouts([runs[0], runs[0]])
+    with pytest.raises(ValueError, match="differs"):
+        pool_shootouts([runs[0], run_shootout(*players, 1, 2, locations=[5, 13], max_ticks=600)])
+    with pytest.raises(ValueError, match="at least one"):
+        pool_shootouts([])
+
+
+def test_command_over_seeds(saved_models, capsys) -> None:
+    scorer, goalie = saved_models
+    argv = ["--scorer-model", scorer, "--goalie-model", goalie, "--locations", "5,13"]
+    assert shootout.main([*argv, "--max-ticks", "600", "--seeds", "0", "1", "--json"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["seeds"] == [0, 1] and [r["seed"] for r in out["runs"]] == [0, 1]
+    assert out["locations"] == [5, 13] and out["trials_per_location"] == 1
+    assert all(r["scorer_policy"] == {"model": scorer} for r in out["runs"])
+    assert len(out["pooled"]) == 4
+    for j, p in enumerate(out["pooled"]):
+        runs = [r["pairings"][j] for r in out["runs"]]
+        assert all((r["scorer"], r["goalie"]) == (p["scorer"], p["goalie"]) for r in runs)
+        assert p["goals"] == sum(r["goals"] for r in runs)
+        assert p["attempts"] == sum(r["attempts"] for r in runs) == 4
+        assert [s["goals"] for s in p["per_seed"]] == [r["goals"] for r in runs]
+        assert p["per_location"] == {
+            k: sum(r["per_location"][k] for r in runs) for k in ("5", "13")
+        }
+        assert p["rate"] == pytest.approx(p["goals"] / p["attempts"], abs=1e-4)
+        rates = [p["rate"], p["rate_mean"], p["rate_sd"], *p["per_location_rate"].values()]
+        assert all(0.0 <= r <= 1.0 for r in rates)
+    assert sum(p["goals"] for p in out["pooled"]) > 0  # the HCCs score here
+    with pytest.raises(SystemExit):
+        shootout.main([*argv, "--seed", "0", "--seeds", "1"])
+    with pytest.raises(SystemExit):
+        shootout.main([*argv, "--seeds", "1", "1"])

@@ -307,6 +307,10 @@ class PooledPairing:
     per_location: dict[int, int]
     """Goals per location index, summed over seeds."""
     attempts_per_location: dict[int, int]
+    goals_after_block: int = 0
+    """Goals scored in trials where the goalie had blocked at least once (rebounds)."""
+    saves_with_block: int = 0
+    """Saves (no goal in the trial) in which the goalie blocked at least once."""
 
     @property
     def goals(self) -> int:
@@ -355,6 +359,8 @@ class PooledPairing:
                 str(k): round(v / self.attempts_per_location[k], 4)
                 for k, v in self.per_location.items()
             },
+            "goals_after_block": self.goals_after_block,
+            "saves_with_block": self.saves_with_block,
         }
 
 
@@ -442,10 +448,13 @@ def pool_shootouts(results: Sequence[ShootoutResult]) -> PooledShootout:
         runs = [r.pairings[j] for r in results]
         per_loc = {i: 0 for i in first.locations}
         att_loc = {i: 0 for i in first.locations}
+        after_block = with_block = 0
         for run in runs:
             for t in run.trials:
                 per_loc[t.location] += t.goal
                 att_loc[t.location] += 1
+                after_block += t.goal and t.goalie_blocks > 0
+                with_block += not t.goal and t.goalie_blocks > 0
         pooled.append(
             PooledPairing(
                 p0.scorer,
@@ -457,6 +466,8 @@ def pool_shootouts(results: Sequence[ShootoutResult]) -> PooledShootout:
                 [run.attempts for run in runs],
                 per_loc,
                 att_loc,
+                after_block,
+                with_block,
             )
         )
     return PooledShootout(
