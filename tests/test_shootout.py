@@ -211,3 +211,28 @@ def test_command_over_seeds(saved_models, capsys) -> None:
         shootout.main([*argv, "--seed", "0", "--seeds", "1"])
     with pytest.raises(SystemExit):
         shootout.main([*argv, "--seeds", "1", "1"])
+
+
+def test_meta_expert_scorer() -> None:
+    """The thesis' shootout scorer: ROGER meta-experts under the MGS transitioner, trained
+    here from one location, score from there past a goalie that stands still."""
+    player, info = shootout.meta_expert_scorer("mgs", 0, locations=[10])
+    assert player.learned and player.name == "learned mgs"
+    assert info["scorer"] == "roger_meta" and info["trained"]["learner"] == "roger"
+    assert len(info["meta_experts"]["experts_per_subtask"]) == 4  # seek, trap, aim, kick
+    a, b = player.make(), player.make()
+    assert a.hcc is not b.hcc  # every trial gets its own transitioner state
+    still = Player("still", False, lambda: _Still())
+    res = run_shootout([player], [still], 2, 0, locations=[10], max_ticks=900)
+    assert res.pairing("learned mgs", "still").goals >= 1
+    with pytest.raises(ValueError, match="multi-state"):
+        shootout.meta_expert_scorer("ugs", 0, locations=[10])
+
+
+def test_command_meta_scorer_bad_input(saved_models) -> None:
+    scorer, goalie = saved_models
+    meta = ["--scorer-learner", "roger_meta", "--goalie-model", goalie]
+    with pytest.raises(SystemExit):  # the meta-expert scorer is trained, not loaded
+        shootout.main(["--scorer", "mgs", *meta, "--scorer-model", scorer])
+    with pytest.raises(SystemExit):  # the unimap HCC has no subtasks to group experts by
+        shootout.main(["--scorer", "ugs", *meta])

@@ -24,9 +24,13 @@ Several seeds. :func:`pool_shootouts` pools the runs of several seeds (each with
 trained players and trial seeds) per pairing: goals summed over seeds and per location, and
 the mean and sample standard deviation of the per-seed scoring rate.
 
-``python -m backend.study.shootout [--scorer ugs|mgs] [--learner sogp] [--scorer-model
-F.npz] [--goalie-model F.npz] [--trials N] [--locations 1,2,..] [--max-ticks T]
-[--seed S | --seeds S1 S2 ..] [--json]``
+The thesis' own pairing. ``--scorer mgs --scorer-learner roger_meta`` makes the learned
+scorer ROGER meta-experts under the MGS HCC's transitioner (:func:`meta_expert_scorer`, the
+§5.3.2 protocol), against the goalie of ``--learner`` (SOGP by default), as in §5.4.2.
+
+``python -m backend.study.shootout [--scorer ugs|mgs] [--learner sogp] [--scorer-learner
+sogp|roger|lwpr|roger_meta] [--scorer-model F.npz] [--goalie-model F.npz] [--trials N]
+[--locations 1,2,..] [--max-ticks T] [--seed S | --seeds S1 S2 ..] [--json]``
 """
 
 from __future__ import annotations
@@ -49,6 +53,7 @@ from backend.sim.evaluate import parse_locations
 from backend.sim.field_test import (
     FIELD_TEST_CONFIG,
     GOALIE_X,
+    TRIAL_TICKS,
     Location,
     Policy,
     load_locations,
@@ -59,6 +64,9 @@ from backend.study.policy import LearnedPolicy
 SHOOTOUT_TICKS = 900
 """Default trial length: 30 s at 30 Hz (the admin field evaluation's default)."""
 SCORER_CONTROLLERS = ("ugs", "mgs")
+META_SCORER = "roger_meta"
+"""The thesis' shootout scorer: ROGER meta-experts under the MGS HCC's transitioner."""
+LEARNER_KINDS = ("sogp", "roger", "lwpr")
 
 
 @dataclass(frozen=True)
@@ -480,6 +488,54 @@ def pool_shootouts(results: Sequence[ShootoutResult]) -> PooledShootout:
     )
 
 
+def meta_expert_scorer(
+    task: str,
+    seed: int,
+    *,
+    locations: Sequence[int] | None = None,
+    max_ticks: int = TRIAL_TICKS,
+) -> tuple[Player, dict[str, Any]]:
+    """The thesis' §5.4.2 scorer: a batch-trained ROGER's experts grouped into meta-experts
+    (plurality mapping, §5.3.2) acting under the task's HCC transitioner.
+
+    Trained as the ``roger_meta`` row of ``evaluate_policy``: demonstrations under
+    ``seed + 1000`` (from ``locations``, demonstration trials of ``max_ticks``; by default
+    all locations and the field test's length), ROGER on them, then one SOGP per subtask.
+
+    Raises
+    ------
+    ValueError
+        The task's HCC has no subtasks (``ugs``).
+    """
+    from backend.study.meta_experts import MetaExpertPolicy, build_meta_experts
+    from backend.study.tasks import get_task
+    from backend.study.train_batch import (
+        DEMO_SEED_OFFSET,
+        record_demonstrations,
+        train_batch,
+        training_indices,
+    )
+
+    controller = get_task(task).controller
+    n_states = len(make_controller(controller).states)
+    if n_states < 2:
+        raise ValueError(f"meta-experts need a multi-state HCC; {task!r} has {n_states}")
+    demos = record_demonstrations(
+        task, seed + DEMO_SEED_OFFSET, locations=locations, max_ticks=max_ticks
+    )
+    res = train_batch(task, "roger", seed, demos=demos)
+    X, Y = demos.unit()
+    idx = training_indices(demos, "roger")  # exactly what the ROGER was trained on
+    meta = build_meta_experts(res.learner, X[idx], Y[idx], demos.states[idx], n_states)
+    player = Player(
+        f"learned {task}",
+        True,
+        lambda: MetaExpertPolicy(meta, lambda: make_controller(controller)),
+    )
+    info = {"trained": res.summary(), "scorer": META_SCORER, "meta_experts": meta.summary()}
+    return player, info
+
+
 def _learned(task: str, kind: str, model: str | None, seed: int) -> tuple[Player, dict]:
     """A learned player: loaded from ``model``, or trained now by the batch protocol."""
     if model is not None:
@@ -497,7 +553,14 @@ def main(argv: Sequence[str] | None = None) -> int:
         prog="python -m backend.study.shootout", description=__doc__.splitlines()[0]
     )
     ap.add_argument("--scorer", choices=SCORER_CONTROLLERS, default="ugs", help="HCC / task")
-    ap.add_argument("--learner", choices=("sogp", "roger", "lwpr"), default="sogp")
+    ap.add_argument("--learner", choices=LEARNER_KINDS, default="sogp")
+    ap.add_argument(
+        "--scorer-learner",
+        choices=(*LEARNER_KINDS, META_SCORER),
+        default=None,
+        help=f"the learned scorer's learner (default --learner; {META_SCORER}: the thesis' "
+        "ROGER meta-experts, mgs only)",
+    )
     ap.add_argument("--scorer-model", default=None, help="saved .npz scorer (else train)")
     ap.add_argument("--goalie-model", default=None, help="saved .npz goalie (else train)")
     ap.add_argument("--trials", type=int, default=1, help="trials per location")
@@ -517,12 +580,18 @@ def main(argv: Sequence[str] | None = None) -> int:
     seed_list = args.seeds if args.seeds is not None else [0 if args.seed is None else args.seed]
     if len(set(seed_list)) != len(seed_list):
         ap.error(f"--seeds repeats a seed: {seed_list}")
+    scorer_kind = args.scorer_learner or args.learner
+    if scorer_kind == META_SCORER and args.scorer_model is not None:
+        ap.error(f"--scorer-learner {META_SCORER} trains its scorer; drop --scorer-model")
     t0 = time.perf_counter()
     runs: list[tuple[ShootoutResult, dict, dict]] = []
     try:
         for seed in seed_list:
             ts = time.perf_counter()
-            ls, s_info = _learned(args.scorer, args.learner, args.scorer_model, seed)
+            if scorer_kind == META_SCORER:
+                ls, s_info = meta_expert_scorer(args.scorer, seed)
+            else:
+                ls, s_info = _learned(args.scorer, scorer_kind, args.scorer_model, seed)
             lg, g_info = _learned("goalie", args.learner, args.goalie_model, seed)
             res = run_shootout(
                 [ls, Player.hcc(args.scorer)],
