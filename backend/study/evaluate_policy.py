@@ -33,10 +33,17 @@ import numpy as np
 
 from backend.learners.base import Learner
 from backend.learners.roger import ROGER
+from backend.learners.roger_gibbs import refine_splits
 from backend.learners.sogp import SOGPConfig
 from backend.sim.controllers import make_controller
 from backend.sim.evaluate import parse_locations
-from backend.sim.field_test import TRIAL_TICKS, FieldTestResult, Policy, run_field_test
+from backend.sim.field_test import (
+    TRIAL_TICKS,
+    FieldTestResult,
+    Policy,
+    load_locations,
+    run_field_test,
+)
 from backend.study.hyperparams import training_settings
 from backend.study.meta_experts import (
     SHARED_MIN_SHARE,
@@ -57,6 +64,7 @@ from backend.study.train_batch import (
     training_indices,
 )
 from backend.study.train_hgc import train_hgc
+from backend.study.tutored_meta import tutor_meta_experts
 
 META_ROW = "roger_meta"
 """ROGER's experts grouped into meta-experts by ground-truth subtask, run under the HCC's
@@ -80,7 +88,14 @@ HGC_EPISODE_TICKS = 1800
 HGC_ROUNDS = 3
 """Rounds of tutelage at most (13 episodes each), chosen with the gate's settings on the
 tuning seeds 10-12 (docs/results.md)."""
-KNOWN_ROWS: tuple[str, ...] = (*ROWS, *META_ROWS, ORACLE_ROW, *HGC_ROWS)
+TUTORED_ORACLE_ROW = "subtask_meta_hgc"
+"""Diagnostic: the ``subtask_meta`` ceiling after Human-Gated tutelage of the meta-expert
+policy (:mod:`backend.study.tutored_meta`); never among the default rows."""
+TUTORED_META_ROW = "roger_meta_hgc"
+"""ROGER taught by the batch pairs and the corrections of that tutelage, its experts grouped
+by the thesis' plurality mapping; never among the default rows."""
+TUTORED_ROWS: tuple[str, ...] = (TUTORED_ORACLE_ROW, TUTORED_META_ROW)
+KNOWN_ROWS: tuple[str, ...] = (*ROWS, *META_ROWS, ORACLE_ROW, *HGC_ROWS, *TUTORED_ROWS)
 META_TASKS: tuple[str, ...] = ("mgs",)
 """Tasks whose Table 5.1 figure for ROGER is the meta-expert protocol (the multimap scorer,
 the task with subtasks; the goalie's FSM states are sweep directions, not subtasks)."""
@@ -253,7 +268,7 @@ def evaluate_task(
     unknown = [r for r in rows if r not in KNOWN_ROWS]
     if unknown or not rows:
         raise ValueError(f"unknown rows {unknown}; known: {list(KNOWN_ROWS)}")
-    for r in (*META_ROWS, ORACLE_ROW):
+    for r in (*META_ROWS, ORACLE_ROW, *TUTORED_ROWS):
         if r in rows and task not in META_TASKS:
             raise ValueError(f"the {r} row is defined for {list(META_TASKS)} only")
     if not seeds:
@@ -272,7 +287,8 @@ def evaluate_task(
         if meta_rows and "roger" not in kinds:
             kinds.append("roger")  # trained for the meta-experts, not reported as a row
         hgc_rows = [r for r in rows if r in HGC_ROWS]
-        if not kinds and not hgc_rows:
+        tutored_rows = [r for r in rows if r in TUTORED_ROWS]
+        if not kinds and not hgc_rows and not tutored_rows:
             continue
         demos = record_demonstrations(
             task,
@@ -290,6 +306,8 @@ def evaluate_task(
         )
         for name in hgc_rows:
             _hgc_row(out[name], heldout, task, s, trials, locations, max_ticks, say)
+        for name in tutored_rows:
+            _tutored_row(out[name], demos, heldout, task, s, trials, locations, max_ticks, say)
         if ORACLE_ROW in rows:
             _oracle_row(out[ORACLE_ROW], demos, heldout, task, s, trials, locations, max_ticks, say)
         for kind in kinds:
@@ -424,6 +442,77 @@ def _oracle_row(
     row.facts.append(meta.summary())
     row.seconds.append(time.perf_counter() - t0)
     say(f"{task} seed {seed} {ORACLE_ROW} {res.success_rate:.2f} mse {row.mse[-1]:.4f}")
+
+
+def _tutored_row(
+    row: RowResult,
+    demos: Demonstrations,
+    heldout: Demonstrations,
+    task: str,
+    seed: int,
+    trials: int | None,
+    locations: Sequence[int] | None,
+    max_ticks: int,
+    say: Log,
+) -> None:
+    """One seed of a tutored meta-expert row: the batch pairs of ROGER's training set, then
+    Human-Gated rounds of the meta-expert policy (:func:`tutor_meta_experts`)."""
+    t0 = time.perf_counter()
+    X, Y = demos.unit()
+    idx = training_indices(demos, "roger")
+    n_states = len(make_controller(get_task(task).controller).states)
+    episode_ticks = min(HGC_EPISODE_TICKS, max_ticks)
+    n_locs = len(locations) if locations is not None else len(load_locations())
+    learn = finish = None
+    build: Callable[[np.ndarray, np.ndarray, np.ndarray], MetaExperts]
+    learner: Learner | None = None
+    if row.row == TUTORED_ORACLE_ROW:
+        cfg = training_settings(task, "sogp").config
+        gp_cfg = SOGPConfig(**{k: cfg[k] for k in ("w", "noise", "capacity") if k in cfg})
+
+        def build(Xb: np.ndarray, Yb: np.ndarray, Sb: np.ndarray) -> MetaExperts:
+            return subtask_experts(Xb, Yb, Sb, n_states, gp_cfg)
+    else:
+        # The window must keep the label of every pair, the corrections included.
+        window = len(idx) + HGC_ROUNDS * n_locs * episode_ticks
+        roger, _, _ = train_on(demos, "roger", seed, window=window)
+        assert isinstance(roger, ROGER)
+        learner = roger
+        refine = training_settings(task, "roger").refine
+
+        def build(Xb: np.ndarray, Yb: np.ndarray, Sb: np.ndarray) -> MetaExperts:
+            return build_meta_experts(roger, Xb, Yb, Sb, n_states)
+
+        learn = roger.update
+        if refine is not None:
+
+            def finish() -> None:
+                refine_splits(roger, **refine)
+
+    tutored = tutor_meta_experts(
+        task,
+        seed,
+        X[idx],
+        Y[idx],
+        demos.states[idx],
+        build,
+        learn=learn,
+        finish=finish,
+        rounds=HGC_ROUNDS,
+        episode_ticks=episode_ticks,
+        locations=locations,
+    )
+    res = field_test_meta(tutored.meta, task, seed, trials, locations, max_ticks=max_ticks)
+    res = replace(res, controller=row.row)
+    row.runs.append(res)
+    row.mse.append(meta_action_mse(tutored.meta, heldout))
+    facts = tutored.summary()
+    facts["batch_points"] = len(idx)
+    if learner is not None:
+        facts.update(learner_facts(learner))
+    row.facts.append(facts)
+    row.seconds.append(time.perf_counter() - t0)
+    say(f"{task} seed {seed} {row.row} {res.success_rate:.2f} mse {row.mse[-1]:.4f} {facts}")
 
 
 def table(task: str, results: dict[str, RowResult]) -> str:
