@@ -12,7 +12,9 @@ SOGP's 8 %, within the spread over seeds; see docs/results.md), so it is not ass
 Nor with the holding demonstrator (``mgs_hold``, kick held while its motion plays): ROGER
 0/4, meta-experts 1/4, SOGP 2/4 on this test; nor with shared experts
 (``roger_meta_shared``, 0/4). On the full protocol (117 trials per row) ROGER's rows score
-6-15 % against SOGP's 11 %, inside the spread over seeds.
+6-15 % against SOGP's 11 %, inside the spread over seeds. Human-Gated tutelage of the
+meta-expert policy (backend/study/tutored_meta.py) lifts the pure ceiling but not ROGER's
+grouping (rows ``subtask_meta_hgc`` / ``roger_meta_hgc``, docs/results.md).
 """
 
 from __future__ import annotations

@@ -14,6 +14,10 @@ takes over where the learner's action departs from its own), tutelage episodes u
 (``TrainingSettings.hgc_config``), then the same field test under ``s`` and the same
 held-out MSE; their facts give the demonstration ticks used.
 
+Rows ``subtask_meta_hgc`` and ``roger_meta_hgc`` (multimap scorer, not run unless asked) are
+the §5.3.2 meta-expert policy taught by the same correction gate
+(:mod:`backend.study.tutored_meta`): the pure ceiling and ROGER's grouping after tutelage.
+
 ``python -m backend.study.evaluate_policy [--task ugs mgs goalie] [--learners hcc sogp roger
 lwpr sogp_hgc ..] [--seeds 0 1 2] [--trials N] [--locations 1,2,..] [--demonstrator mgs_hold]
 [--json]``
