@@ -168,3 +168,48 @@ def test_command_usage_errors(argv: list[str], capsys: pytest.CaptureFixture[str
         ss.main(argv)
     assert exc.value.code == 2
     assert "error" in capsys.readouterr().err
+
+
+class _FixedSubtask:
+    """A learner double whose prediction is fixed: a zero action and subtask ``v``."""
+
+    in_dim = len(ss.AQ_PLUS_PERCEPTION)
+    out_dim = len(ss.AQ_PLUS_ACTUATION)
+
+    def __init__(self) -> None:
+        self.v = 0.0
+
+    def predict(self, x: np.ndarray) -> tuple[np.ndarray, float]:
+        out = np.zeros(self.out_dim)
+        out[-1] = self.v
+        y = ss.AQ_PLUS_ACTUATION.to_unit(ss.AQ_PLUS_ACTUATION.clip(out))
+        y[:-1] = 0.0
+        return y, 0.99
+
+
+def test_a_move_up_needs_only_switch_up_and_down_is_plain_rounding(
+    aq_plus_demos: ss.SubtaskDemonstrations,
+) -> None:
+    learner = _FixedSubtask()
+    policy = ss.StatefulPolicy(learner)  # type: ignore[arg-type]
+    assert policy.switch_up == ss.SWITCH_UP == 0.3
+    p = aq_plus_demos.perceptions[0]
+
+    def step(state: int, v: float) -> int:
+        policy.state, learner.v = state, v
+        policy.act(p)
+        return policy.state
+
+    assert step(0, 0.25) == 0
+    assert step(0, 0.3) == 1  # plain rounding would stay in seek
+    assert step(1, 1.35) == 2
+    assert step(1, 0.6) == 1
+    assert step(1, 0.4) == 0  # down: rounding
+    assert step(2, 2.4) == 2
+    plain = ss.StatefulPolicy(learner, switch_up=0.5)  # type: ignore[arg-type]
+    plain.state, learner.v = 0, 0.45
+    plain.act(p)
+    assert plain.state == 0
+    for bad in (0.0, 0.6):
+        with pytest.raises(ValueError, match="switch_up"):
+            ss.StatefulPolicy(learner, switch_up=bad)  # type: ignore[arg-type]

@@ -341,6 +341,11 @@ def train_subtask(
     return learner
 
 
+SWITCH_UP = 0.3
+"""How far above its current subtask AQ+'s regressed subtask must be to move to the next one;
+chosen on tuning seeds 10-13 from 0.15, 0.2, 0.25, 0.3, 0.35, 0.5 (docs/results.md)."""
+
+
 class StatefulPolicy:
     """AQ+'s learned controller: the subtask it predicted last tick is its extra input.
 
@@ -348,14 +353,25 @@ class StatefulPolicy:
     learner's confidence is at least ``switch_confidence``: away from its data a GP's mean
     falls back to the prior, 0 in [-1, 1] units — subtask 1, the trap — so an unsure learner
     keeps the subtask it is in instead of trapping at nothing. The predicted subtask is read
-    from the learner's raw output (rounded to the nearest of 0, 1, 2), not through the kick
-    dimension's thresholds that :class:`~backend.study.policy.LearnedPolicy` applies to the
-    discrete actuation; the 10-D action goes through those as for every learned policy.
+    from the learner's raw output, not through the kick dimension's thresholds that
+    :class:`~backend.study.policy.LearnedPolicy` applies to the discrete actuation; the 10-D
+    action goes through those as for every learned policy.
+
+    The output is rounded to the nearest of 0, 1, 2, except that a move up to the next
+    subtask needs the output only ``switch_up`` above the current one (``SWITCH_UP``, not
+    0.5): the switch is a regression target aliased with the ticks before it, so at the
+    switch's inputs the regressed subtask reaches ≈ 0.35, against ≈ 0.07 one tick earlier
+    (docs/results.md), and rounding at 0.5 rarely switches. ``switch_up = 0.5`` is plain
+    rounding.
     """
 
     name = "aq+"
 
-    def __init__(self, learner: Learner, switch_confidence: float = 0.5) -> None:
+    def __init__(
+        self, learner: Learner, switch_confidence: float = 0.5, switch_up: float = SWITCH_UP
+    ) -> None:
+        if not 0.0 < switch_up <= 0.5:
+            raise ValueError(f"switch_up must be in (0, 0.5], got {switch_up}")
         if (learner.in_dim, learner.out_dim) != (len(AQ_PLUS_PERCEPTION), len(AQ_PLUS_ACTUATION)):
             raise ValueError(
                 f"an AQ+ policy needs a {len(AQ_PLUS_PERCEPTION)}->{len(AQ_PLUS_ACTUATION)} "
@@ -363,6 +379,7 @@ class StatefulPolicy:
             )
         self.learner = learner
         self.switch_confidence = switch_confidence
+        self.switch_up = switch_up
         self.state = 0
         self.last_confidence = 0.0
 
@@ -380,7 +397,11 @@ class StatefulPolicy:
         self.last_confidence = float(conf)
         out = AQ_PLUS_ACTUATION.from_unit(y)
         if conf >= self.switch_confidence:
-            self.state = int(np.clip(round(float(out[-1])), 0, 2))
+            v = float(out[-1])
+            state = int(np.clip(round(v), 0, 2))
+            if state <= self.state < 2 and v - self.state >= self.switch_up:
+                state = self.state + 1
+            self.state = state
         return threshold_discrete(AIBO_ACTUATION.clip(out[:-1]), AIBO_ACTUATION)
 
 
