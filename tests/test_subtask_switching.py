@@ -147,9 +147,10 @@ def test_unknown_tasks_are_refused() -> None:
 
 def test_command_prints_json_last(capsys: pytest.CaptureFixture[str]) -> None:
     argv = ["--quick", "--no-mse", "--locations", "5", "--hgc-rounds", "1", "--json"]
-    assert ss.main(argv) == 0
+    assert ss.main([*argv, "--switch-up", "0.25"]) == 0
     last = capsys.readouterr().out.strip().splitlines()[-1]
     res = json.loads(last)
+    assert res["switch_up"] == 0.25
     assert res["locations"] == [5] and res["seeds"] == [0]
     assert res["protocols"] == ["batch", "hgc"] and res["hgc_rounds"] == 1
     assert set(res["success"]) == {*ss.ROWS, "aq+x4"}
@@ -161,7 +162,14 @@ def test_command_prints_json_last(capsys: pytest.CaptureFixture[str]) -> None:
 
 @pytest.mark.parametrize(
     "argv",
-    [["--locations", "x"], ["--trials", "0"], ["--hgc-rounds", "0"], ["--state-scales", "0"]],
+    [
+        ["--locations", "x"],
+        ["--trials", "0"],
+        ["--hgc-rounds", "0"],
+        ["--state-scales", "0"],
+        ["--switch-up", "0"],
+        ["--switch-up", "0.7"],
+    ],
 )
 def test_command_usage_errors(argv: list[str], capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit) as exc:
@@ -213,3 +221,15 @@ def test_a_move_up_needs_only_switch_up_and_down_is_plain_rounding(
     for bad in (0.0, 0.6):
         with pytest.raises(ValueError, match="switch_up"):
             ss.StatefulPolicy(learner, switch_up=bad)  # type: ignore[arg-type]
+
+
+def test_the_switching_threshold_reaches_every_aq_plus_policy(
+    aq_plus_demos: ss.SubtaskDemonstrations,
+) -> None:
+    learner = ss.train_subtask(aq_plus_demos, "sogp", 0)
+    assert ss.learned_policy("aq+", learner).switch_up == ss.SWITCH_UP  # type: ignore[attr-defined]
+    assert ss.learned_policy("aq+", learner, switch_up=0.5).switch_up == 0.5  # type: ignore[attr-defined]
+    makers = ss._row_makers({"aq+": learner, "ba": learner, "tr": learner}, 0.2)
+    assert makers["aq+"][1]().switch_up == 0.2  # type: ignore[attr-defined]
+    with pytest.raises(ValueError, match="switch_up"):
+        ss.run_study([0], [5], 1, mse=False, hgc=False, switch_up=0.0)

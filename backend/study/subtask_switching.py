@@ -38,6 +38,7 @@ ball (that run is not part of the trial, nor of TR's demonstrations).
 
 ``python -m backend.study.subtask_switching [--seeds 0 1 2] [--locations 1,5,9]
 [--trials N] [--quick] [--no-mse] [--no-hgc] [--state-scales 1 4] [--hgc-rounds 4]
+[--switch-up 0.3]
 [--json]``
 """
 
@@ -426,10 +427,11 @@ class ChainedPolicy(Acquire):
         return learned.act(p.vector)
 
 
-def learned_policy(task: str, learner: Learner) -> Policy:
-    """The closed-loop controller of a learner trained on ``task``'s demonstrations."""
+def learned_policy(task: str, learner: Learner, *, switch_up: float = SWITCH_UP) -> Policy:
+    """The closed-loop controller of a learner trained on ``task``'s demonstrations
+    (``switch_up``: AQ+'s switching threshold, :class:`StatefulPolicy`)."""
     if task == "aq+":
-        return StatefulPolicy(learner)
+        return StatefulPolicy(learner, switch_up=switch_up)
     return LearnedPolicy(learner, name=task)
 
 
@@ -456,6 +458,7 @@ def tutor_subtask(
     stop_share: float = HGC_STOP_SHARE,
     gate: Callable[[], CorrectionGate] = CorrectionGate,
     max_ticks: int = TRIAL_TICKS,
+    switch_up: float = SWITCH_UP,
 ) -> Tutelage:
     """HGC tutelage of a fresh learner on ``task`` (thesis §3.2.2, §5.2.4).
 
@@ -464,7 +467,7 @@ def tutor_subtask(
     :class:`~backend.study.tutored_policy.TutoredPolicy`: the task's HCC takes over where
     the learner's action departs from its own and is learned there. Stops after the first
     round in which the HCC acted on fewer than ``stop_share`` of the ticks, or after
-    ``max_rounds``.
+    ``max_rounds``. ``switch_up`` is AQ+'s switching threshold (:class:`StatefulPolicy`).
     """
     if max_rounds < 1:
         raise ValueError("max_rounds must be >= 1")
@@ -478,7 +481,7 @@ def tutor_subtask(
         for loc in locations:
             tutored = TutoredPolicy(
                 demonstrator(task),
-                learned_policy(task, learner),
+                learned_policy(task, learner, switch_up=switch_up),
                 learner,
                 perception,
                 actuation,
@@ -611,14 +614,17 @@ def scaled_row(scale: float) -> str:
 
 
 def _row_makers(
-    learners: dict[str, Learner],
+    learners: dict[str, Learner], switch_up: float = SWITCH_UP
 ) -> dict[str, tuple[Callable[[], Policy], Callable[[], Policy]]]:
     """Per row, fresh (HCC, learned) policies for each trial (``learners`` by row name;
     the chained row is built from ``"ba"`` and ``"tr"``)."""
 
     def pair(row: str) -> tuple[Callable[[], Policy], Callable[[], Policy]]:
         t = "aq+" if row.startswith("aq+") else row
-        return (lambda: demonstrator(t), lambda: learned_policy(t, learners[row]))
+        return (
+            lambda: demonstrator(t),
+            lambda: learned_policy(t, learners[row], switch_up=switch_up),
+        )
 
     makers = {row: pair(row) for row in learners}
     makers["chained"] = (
@@ -644,14 +650,18 @@ def run_study(
     state_scales: Sequence[float] = (1.0, 4.0),
     hgc_rounds: int = HGC_ROUNDS,
     progress: Callable[[str], None] | None = None,
+    switch_up: float = SWITCH_UP,
 ) -> dict[str, Any]:
     """The whole study. Per seed: record each task's demonstrations (seed + 1000) and train
     SOGP on them (protocol ``batch``); with ``hgc`` also teach a fresh SOGP per task by HGC
     tutelage (:func:`tutor_subtask`, seed + 3000; protocol ``hgc``); AQ+ is learned once
     per ``state_scales`` entry (rows :func:`scaled_row`). Then field-test the HCC and every
     learned policy (seed), and (``mse``) cross-validate SOGP and LWPR on the first seed's
-    demonstrations. Returns a JSON-ready summary (per-seed rates, mean ± sd, demonstration
-    ticks, aliasing, MSE)."""
+    demonstrations. ``switch_up`` is AQ+'s switching threshold (:class:`StatefulPolicy`).
+    Returns a JSON-ready summary (per-seed rates, mean ± sd, demonstration ticks, aliasing,
+    MSE)."""
+    if not 0.0 < switch_up <= 0.5:
+        raise ValueError(f"switch_up must be in (0, 0.5], got {switch_up}")
     locs = list(locations) if locations is not None else [loc.index for loc in load_locations()]
     if trials < 1:
         raise ValueError("trials must be >= 1")
@@ -695,6 +705,7 @@ def run_study(
                     locs,
                     state_scale=scale,
                     max_rounds=hgc_rounds,
+                    switch_up=switch_up,
                 )
                 learned["hgc"][row] = tu.learner
                 taught[row]["hgc"].append(tu.demonstration_ticks)
@@ -704,7 +715,7 @@ def run_study(
                 )
         for k in protocols:
             taught["chained"][k].append(taught["ba"][k][-1] + taught["tr"][k][-1])
-        makers = {k: _row_makers(learned[k]) for k in protocols}
+        makers = {k: _row_makers(learned[k], switch_up) for k in protocols}
         hcc_rate: dict[str, RowResult] = {}
         for row in rows:
             judged = "aq" if row == "chained" else ("aq+" if row.startswith("aq+") else row)
@@ -738,6 +749,7 @@ def run_study(
         "trials_per_location": trials,
         "protocols": list(protocols),
         "hgc_rounds": hgc_rounds,
+        "switch_up": switch_up,
         "state_scales": {
             scaled_row(g): {"scale": g, "step_similarity": state_step_similarity(g, w, 25)}
             for g in scales
@@ -850,6 +862,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         help="AQ+ is learned once per scale of its subtask input (1 is always included)",
     )
     ap.add_argument("--hgc-rounds", type=int, default=HGC_ROUNDS, help="tutelage rounds at most")
+    ap.add_argument(
+        "--switch-up",
+        type=float,
+        default=SWITCH_UP,
+        help=f"AQ+ moves up a subtask this far above its current one (default {SWITCH_UP}; "
+        "0.5 is plain rounding)",
+    )
     ap.add_argument("--json", action="store_true", help="last line: one JSON object")
     args = ap.parse_args(argv)
     try:
@@ -864,6 +883,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError("--hgc-rounds must be >= 1")
         if any(not g > 0 for g in args.state_scales):
             raise ValueError("--state-scales must be > 0")
+        if not 0.0 < args.switch_up <= 0.5:
+            raise ValueError("--switch-up must be in (0, 0.5]")
     except (ValueError, argparse.ArgumentTypeError) as exc:
         ap.error(str(exc))
     res = run_study(
@@ -875,6 +896,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         state_scales=args.state_scales,
         hgc_rounds=args.hgc_rounds,
         progress=lambda m: print(m, file=sys.stderr, flush=True),
+        switch_up=args.switch_up,
     )
     print(format_table(res))
     if args.json:
