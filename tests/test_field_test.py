@@ -183,3 +183,13 @@ def test_multimap_scorer_data_is_perceptually_aliased_and_unimap_scorer_data_is_
     # others lie between the trap's keyframe phases, hidden state as well.
     X, Y, S = data["mgs"]
     assert aliasing(X, Y, states=S).cross_state >= 0.3 * rep["mgs"].aliased_pairs
+
+
+def test_choose_locations_keeps_the_order_given_and_refuses_unknown_ones() -> None:
+    from backend.sim.field_test import choose_locations, load_locations
+
+    assert [loc.index for loc in choose_locations()] == [loc.index for loc in load_locations()]
+    assert [loc.index for loc in choose_locations([7, 2])] == [7, 2]
+    for bad in ([0], [14], []):
+        with pytest.raises(ValueError, match="unknown locations"):
+            choose_locations(bad)

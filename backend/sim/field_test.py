@@ -95,6 +95,17 @@ def load_locations(path: Path | None = None) -> list[Location]:
     ]
 
 
+def choose_locations(locations: Sequence[int] | None = None) -> list[Location]:
+    """The field-test locations with these 1-based indices, in the order given (default:
+    all 13). ``ValueError`` for an unknown index or an empty choice."""
+    by_index = {loc.index: loc for loc in load_locations()}
+    chosen = list(by_index) if locations is None else list(locations)
+    unknown = [i for i in chosen if i not in by_index]
+    if unknown or not chosen:
+        raise ValueError(f"unknown locations {unknown}; known 1..{len(by_index)}")
+    return [by_index[i] for i in chosen]
+
+
 def goalie_start(loc: Location) -> fld.Start:
     """The goalie trial at ``loc``: goalie in goal, shooter behind the ball facing the goal.
 
@@ -287,18 +298,13 @@ def run_field_test(
         raise ValueError(f"task must be one of {TASKS}, got {task!r}")
     if trials_per_location < 1:
         raise ValueError("trials_per_location must be >= 1")
-    locs = load_locations()
-    by_index = {loc.index: loc for loc in locs}
-    chosen = list(by_index) if locations is None else list(locations)
-    unknown = [i for i in chosen if i not in by_index]
-    if unknown or not chosen:
-        raise ValueError(f"unknown locations {unknown}; known 1..{len(locs)}")
+    chosen = choose_locations(locations)
     total = len(chosen) * trials_per_location
     trials: list[TrialResult] = []
     per_location: list[LocationResult] = []
     label = name
-    for i in chosen:
-        loc = by_index[i]
+    for loc in chosen:
+        i = loc.index
         start = goalie_start(loc) if task == "goalie" else loc.start
         wins = 0
         for k in range(trials_per_location):

@@ -45,7 +45,7 @@ from backend.sim.field_test import (
     TRIAL_TICKS,
     FieldTestResult,
     Policy,
-    load_locations,
+    choose_locations,
     run_field_test,
 )
 from backend.study.hyperparams import training_settings
@@ -466,7 +466,7 @@ def _tutored_row(
     idx = training_indices(demos, "roger")
     n_states = len(make_controller(get_task(task).controller).states)
     episode_ticks = min(HGC_EPISODE_TICKS, max_ticks)
-    n_locs = len(locations) if locations is not None else len(load_locations())
+    n_locs = len(choose_locations(locations))
     learn = finish = None
     build: Callable[[np.ndarray, np.ndarray, np.ndarray], MetaExperts]
     learner: Learner | None = None

@@ -56,7 +56,7 @@ from backend.sim.field_test import (
     TRIAL_TICKS,
     Location,
     Policy,
-    load_locations,
+    choose_locations,
     trial_seed,
 )
 from backend.study.policy import LearnedPolicy
@@ -266,11 +266,7 @@ def run_shootout(
         raise ValueError("give at least one scorer and one goalie")
     if trials_per_location < 1 or max_ticks < 1:
         raise ValueError("trials_per_location and max_ticks must be >= 1")
-    by_index = {loc.index: loc for loc in load_locations()}
-    chosen = list(by_index) if locations is None else list(locations)
-    unknown = [i for i in chosen if i not in by_index]
-    if unknown or not chosen:
-        raise ValueError(f"unknown locations {unknown}; known 1..{len(by_index)}")
+    chosen = choose_locations(locations)
     t0 = time.perf_counter()
     total = len(scorers) * len(goalies) * len(chosen) * trials_per_location
     done = 0
@@ -278,8 +274,9 @@ def run_shootout(
     for sc in scorers:
         for gk in goalies:
             shots = []
-            for i in chosen:
-                start = shootout_start(by_index[i])
+            for loc in chosen:
+                i = loc.index
+                start = shootout_start(loc)
                 for k in range(trials_per_location):
                     s = trial_seed(seed, i, k)
                     goal, ticks, blocks, clears = run_shot(
@@ -294,7 +291,7 @@ def run_shootout(
     return ShootoutResult(
         seed,
         trials_per_location,
-        chosen,
+        [loc.index for loc in chosen],
         max_ticks,
         pairings,
         time.perf_counter() - t0,

@@ -52,8 +52,8 @@ from backend.sim.field_test import (
     GOALIE_TEST_CONFIG,
     REST_SPEED,
     REST_TICKS,
+    choose_locations,
     goalie_start,
-    load_locations,
     trial_seed,
 )
 from backend.study.hyperparams import training_settings
@@ -281,12 +281,7 @@ def train_hgc(
     t = get_task(task)
     if max_rounds < 1 or episode_ticks < 1:
         raise ValueError("max_rounds and episode_ticks must be >= 1")
-    locs = load_locations()
-    by_index = {loc.index: loc for loc in locs}
-    chosen = list(by_index) if locations is None else list(locations)
-    unknown = [i for i in chosen if i not in by_index]
-    if unknown or not chosen:
-        raise ValueError(f"unknown locations {unknown}; known 1..{len(locs)}")
+    chosen = choose_locations(locations)
     config = GOALIE_TEST_CONFIG if t.field_task == "goalie" else FIELD_TEST_CONFIG
     env = AiboSoccer(config)
     if gate is None or isinstance(gate, str):
@@ -307,8 +302,8 @@ def train_hgc(
     t0 = time.perf_counter()
     for r in range(max_rounds):
         tally = {"round": r + 1, "ticks": 0, "demonstration_ticks": 0, "switches": 0, "wins": 0}
-        for i in chosen:
-            loc = by_index[i]
+        for loc in chosen:
+            i = loc.index
             start = goalie_start(loc) if t.field_task == "goalie" else loc.start
             f0 = loop.frame
             ep = _episode(

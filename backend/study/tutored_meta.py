@@ -44,7 +44,7 @@ from backend.sim.aibo_spaces import (
 )
 from backend.sim.controllers import make_controller
 from backend.sim.controllers.base import Controller
-from backend.sim.field_test import load_locations, run_trial, trial_seed
+from backend.sim.field_test import choose_locations, run_trial, trial_seed
 from backend.study.meta_experts import MetaExperts
 from backend.study.policy import threshold_discrete
 from backend.study.tasks import get_task
@@ -201,11 +201,7 @@ def tutor_meta_experts(
     t = get_task(task)
     if rounds < 1 or episode_ticks < 1:
         raise ValueError("rounds and episode_ticks must be >= 1")
-    by_index = {loc.index: loc for loc in load_locations()}
-    chosen = list(by_index) if locations is None else list(locations)
-    unknown = [i for i in chosen if i not in by_index]
-    if unknown or not chosen:
-        raise ValueError(f"unknown locations {unknown}; known 1..{len(by_index)}")
+    chosen = choose_locations(locations)
     t0 = time.perf_counter()
     Xs, Ys, Ss = [np.asarray(X, float)], [np.asarray(Y, float)], [np.asarray(states, np.int64)]
     meta = build(Xs[0], Ys[0], Ss[0])
@@ -213,13 +209,12 @@ def tutor_meta_experts(
     for r in range(rounds):
         policy = TutoredMetaPolicy(meta, lambda: make_controller(t.controller), CorrectionGate())
         wins = 0
-        for i in chosen:
-            start = by_index[i].start
+        for loc in chosen:
             ok, _, _ = run_trial(
                 policy,
                 t.field_task,
-                start,
-                trial_seed(seed + HGC_SEED_OFFSET, i, r),
+                loc.start,
+                trial_seed(seed + HGC_SEED_OFFSET, loc.index, r),
                 max_ticks=episode_ticks,
             )
             wins += int(ok)
