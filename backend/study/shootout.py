@@ -41,7 +41,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
-from typing import Any
+from typing import Any, Protocol, TypeVar
 
 import numpy as np
 
@@ -199,6 +199,25 @@ class PairingResult:
         }
 
 
+class _Pairing(Protocol):
+    @property
+    def scorer(self) -> str: ...
+
+    @property
+    def goalie(self) -> str: ...
+
+
+_P = TypeVar("_P", bound=_Pairing)
+
+
+def _find_pairing(pairings: Sequence[_P], scorer: str, goalie: str) -> _P:
+    """The pairing of ``scorer`` against ``goalie`` (``KeyError`` if it was not played)."""
+    for r in pairings:
+        if (r.scorer, r.goalie) == (scorer, goalie):
+            return r
+    raise KeyError(f"no pairing {scorer!r} vs {goalie!r}")
+
+
 @dataclass(frozen=True)
 class ShootoutResult:
     """Every pairing, from the same locations and seeds."""
@@ -211,10 +230,7 @@ class ShootoutResult:
     seconds: float = 0.0
 
     def pairing(self, scorer: str, goalie: str) -> PairingResult:
-        for r in self.pairings:
-            if (r.scorer, r.goalie) == (scorer, goalie):
-                return r
-        raise KeyError(f"no pairing {scorer!r} vs {goalie!r}")
+        return _find_pairing(self.pairings, scorer, goalie)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -382,10 +398,7 @@ class PooledShootout:
     """Shootout time summed over the seeds (training excluded)."""
 
     def pairing(self, scorer: str, goalie: str) -> PooledPairing:
-        for r in self.pairings:
-            if (r.scorer, r.goalie) == (scorer, goalie):
-                return r
-        raise KeyError(f"no pairing {scorer!r} vs {goalie!r}")
+        return _find_pairing(self.pairings, scorer, goalie)
 
     def to_dict(self) -> dict[str, Any]:
         return {
