@@ -347,6 +347,22 @@ def evaluate_task(
     return out
 
 
+def _record(
+    row: RowResult, res: FieldTestResult, mse: float, facts: dict[str, Any], t0: float
+) -> None:
+    """Append one seed's field test (under the row's name), MSE, facts and wall time."""
+    row.runs.append(replace(res, controller=row.row))
+    row.mse.append(mse)
+    row.facts.append(facts)
+    row.seconds.append(time.perf_counter() - t0)
+
+
+def _oracle_config(task: str) -> SOGPConfig:
+    """The subtask-pure meta-experts' SOGP settings: the SOGP row's kernel, noise, capacity."""
+    cfg = training_settings(task, "sogp").config
+    return SOGPConfig(**{k: cfg[k] for k in ("w", "noise", "capacity") if k in cfg})
+
+
 def _hgc_row(
     row: RowResult,
     heldout: Demonstrations,
@@ -370,9 +386,6 @@ def _hgc_row(
         episode_ticks=min(HGC_EPISODE_TICKS, max_ticks),
     )
     res = field_test_policy(hgc.learner, task, seed, trials, locations, max_ticks=max_ticks)
-    res = replace(res, controller=row.row)
-    row.runs.append(res)
-    row.mse.append(action_mse(hgc.learner, heldout))
     facts = learner_facts(hgc.learner)
     facts.update(
         gate=hgc.gate,
@@ -381,8 +394,7 @@ def _hgc_row(
         rounds=len(hgc.rounds),
         train_seconds=round(hgc.seconds, 1),
     )
-    row.facts.append(facts)
-    row.seconds.append(time.perf_counter() - t0)
+    _record(row, res, action_mse(hgc.learner, heldout), facts, t0)
     say(f"{task} seed {seed} {row.row} {res.success_rate:.2f} mse {row.mse[-1]:.4f} {facts}")
 
 
@@ -409,13 +421,9 @@ def _meta_row(
     share = SHARED_MIN_SHARE if row.row == SHARED_META_ROW else None
     meta = build_meta_experts(learner, X[idx], Y[idx], demos.states[idx], n_states, min_share=share)
     res = field_test_meta(meta, task, seed, trials, locations, max_ticks=max_ticks)
-    res = replace(res, controller=row.row)
-    row.runs.append(res)
-    row.mse.append(meta_action_mse(meta, heldout))
     facts = learner_facts(learner)
     facts.update(meta.summary())
-    row.facts.append(facts)
-    row.seconds.append(time.perf_counter() - t0)
+    _record(row, res, meta_action_mse(meta, heldout), facts, t0)
     say(f"{task} seed {seed} {row.row} {res.success_rate:.2f} mse {row.mse[-1]:.4f} {facts}")
 
 
@@ -435,16 +443,10 @@ def _oracle_row(
     t0 = time.perf_counter()
     X, Y = demos.unit()
     idx = training_indices(demos, "roger")
-    cfg = training_settings(task, "sogp").config
-    gp_cfg = SOGPConfig(**{k: cfg[k] for k in ("w", "noise", "capacity") if k in cfg})
     n_states = len(make_controller(get_task(task).controller).states)
-    meta = subtask_experts(X[idx], Y[idx], demos.states[idx], n_states, gp_cfg)
+    meta = subtask_experts(X[idx], Y[idx], demos.states[idx], n_states, _oracle_config(task))
     res = field_test_meta(meta, task, seed, trials, locations, max_ticks=max_ticks)
-    res = replace(res, controller=ORACLE_ROW)
-    row.runs.append(res)
-    row.mse.append(meta_action_mse(meta, heldout))
-    row.facts.append(meta.summary())
-    row.seconds.append(time.perf_counter() - t0)
+    _record(row, res, meta_action_mse(meta, heldout), meta.summary(), t0)
     say(f"{task} seed {seed} {ORACLE_ROW} {res.success_rate:.2f} mse {row.mse[-1]:.4f}")
 
 
@@ -471,8 +473,7 @@ def _tutored_row(
     build: Callable[[np.ndarray, np.ndarray, np.ndarray], MetaExperts]
     learner: Learner | None = None
     if row.row == TUTORED_ORACLE_ROW:
-        cfg = training_settings(task, "sogp").config
-        gp_cfg = SOGPConfig(**{k: cfg[k] for k in ("w", "noise", "capacity") if k in cfg})
+        gp_cfg = _oracle_config(task)
 
         def build(Xb: np.ndarray, Yb: np.ndarray, Sb: np.ndarray) -> MetaExperts:
             return subtask_experts(Xb, Yb, Sb, n_states, gp_cfg)
@@ -507,15 +508,11 @@ def _tutored_row(
         locations=locations,
     )
     res = field_test_meta(tutored.meta, task, seed, trials, locations, max_ticks=max_ticks)
-    res = replace(res, controller=row.row)
-    row.runs.append(res)
-    row.mse.append(meta_action_mse(tutored.meta, heldout))
     facts = tutored.summary()
     facts["batch_points"] = len(idx)
     if learner is not None:
         facts.update(learner_facts(learner))
-    row.facts.append(facts)
-    row.seconds.append(time.perf_counter() - t0)
+    _record(row, res, meta_action_mse(tutored.meta, heldout), facts, t0)
     say(f"{task} seed {seed} {row.row} {res.success_rate:.2f} mse {row.mse[-1]:.4f} {facts}")
 
 
