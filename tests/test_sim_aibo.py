@@ -363,3 +363,20 @@ def test_snapshot_while_trapped_turning_and_blocking_replays_exactly():
         for a in script[cut:]:
             np.testing.assert_array_equal(r.step(a), ref.step(a))
         assert r.true_state() == ref.true_state()
+
+
+@pytest.mark.parametrize("command, motion", [(1.0, "kick"), (-1.0, "block")])
+def test_a_held_motion_command_restarts_exactly_when_the_motion_ends(command, motion):
+    # motion_for / MOTION_TICKS are what the study uses to tell which ticks a motion
+    # swallowed; they must agree with the robot: a command held on every tick starts the
+    # motion again on the first tick after the previous one ended, never earlier.
+    assert aibo.motion_for(command) == motion
+    assert aibo.motion_for(0.5) is None and aibo.motion_for(-0.5) is None
+    assert aibo.motion_for(0.0) is None
+    n = aibo.MOTION_TICKS[motion]
+    p = AiboSoccer()
+    p.reset(seed=0, start=Start(robot_x=0.0, ball_x=1.0))
+    _, events = run(p, act(kick=command), 3 * n)
+    assert events.count(motion) == 3
+    _, events = run(p, act(kick=command), 1)
+    assert events == [motion]

@@ -105,6 +105,20 @@ BLOCK_TICKS = 30
 BLOCK_ACTIVE = (2, 27)  # ticks of the block motion during which the bar is out
 BLOCK_WIDTH = 0.60
 BLOCK_DEPTH = 0.06
+MOTION_TICKS: dict[str, int] = {"kick": KICK_TICKS, "block": BLOCK_TICKS}
+"""Length of each pre-recorded motion, the starting tick included."""
+
+
+def motion_for(command: float) -> str | None:
+    """The pre-recorded motion a kick/block command starts (``"kick"``, ``"block"``) or
+    ``None``. The one place the thresholds are read, so the robot and every learner-side
+    account of which ticks a motion swallowed (the study's training sets) agree."""
+    if command > KICK_THRESHOLD:
+        return "kick"
+    if command < BLOCK_THRESHOLD:
+        return "block"
+    return None
+
 
 STUCK_TICKS = 90  # a slow ball this long in a corner is put back toward the centre
 STUCK_CORNER = 0.40
@@ -266,10 +280,9 @@ class AiboBody:
         """Turn the pending action into walk command, motor motion and motion effects."""
         a = self.action
         if self.motion is None:
-            if a[KICK_INDEX] > KICK_THRESHOLD:
-                self._start("kick", events)
-            elif a[KICK_INDEX] < BLOCK_THRESHOLD:
-                self._start("block", events)
+            motion = motion_for(float(a[KICK_INDEX]))
+            if motion is not None:
+                self._start(motion, events)
         if self.motion is None:
             walk_target = a[:3]
             self.targets = a[MOTOR_TARGET_OFFSET : MOTOR_TARGET_OFFSET + len(MOTORS)].copy()
@@ -304,8 +317,7 @@ class AiboBody:
                 elif t == BLOCK_ACTIVE[1]:
                     self.body.active.discard("block")
             self.motion_tick += 1
-            length = KICK_TICKS if self.motion == "kick" else BLOCK_TICKS
-            if self.motion_tick >= length:
+            if self.motion_tick >= MOTION_TICKS[self.motion]:
                 self.motion = None
                 self.motion_tick = 0
 

@@ -25,14 +25,8 @@ from backend.learners.base import Learner
 from backend.learners.registry import learner_class
 from backend.learners.roger import ROGER
 from backend.learners.roger_gibbs import refine_splits
-from backend.sim.aibo import BLOCK_TICKS, KICK_TICKS
-from backend.sim.aibo_spaces import (
-    AIBO_ACTUATION,
-    AIBO_PERCEPTION,
-    BLOCK_THRESHOLD,
-    KICK_INDEX,
-    KICK_THRESHOLD,
-)
+from backend.sim.aibo import MOTION_TICKS, motion_for
+from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION, KICK_INDEX
 from backend.sim.controllers import make_controller
 from backend.sim.field_test import TRIAL_TICKS, run_field_test
 from backend.study.hyperparams import training_settings
@@ -133,16 +127,14 @@ def commanded_ticks(actions: np.ndarray, episodes: np.ndarray | None = None) -> 
     a = np.asarray(actions, dtype=float)
     ep = np.zeros(len(a), dtype=np.int64) if episodes is None else np.asarray(episodes)
     ok = np.ones(len(a), dtype=bool)
-    busy_until, busy_ep, busy_sign = -1, -1, 0
+    busy_until, busy_ep, busy_motion = -1, -1, None
     for i, v in enumerate(a[:, KICK_INDEX]):
+        motion = motion_for(float(v))
         if ep[i] == busy_ep and i <= busy_until:
-            sign = 1 if v > KICK_THRESHOLD else -1 if v < BLOCK_THRESHOLD else 0
-            ok[i] = sign == busy_sign
+            ok[i] = motion == busy_motion
             continue
-        if v > KICK_THRESHOLD:
-            busy_until, busy_ep, busy_sign = i + KICK_TICKS - 1, ep[i], 1
-        elif v < BLOCK_THRESHOLD:
-            busy_until, busy_ep, busy_sign = i + BLOCK_TICKS - 1, ep[i], -1
+        if motion is not None:
+            busy_until, busy_ep, busy_motion = i + MOTION_TICKS[motion] - 1, ep[i], motion
     return ok
 
 

@@ -34,13 +34,11 @@ from typing import Any
 
 import numpy as np
 
-from backend.sim.aibo import BLOCK_TICKS, KICK_TICKS
+from backend.sim.aibo import MOTION_TICKS, motion_for
 from backend.sim.aibo_spaces import (
     AIBO_ACTUATION,
     AIBO_PERCEPTION,
-    BLOCK_THRESHOLD,
     KICK_INDEX,
-    KICK_THRESHOLD,
 )
 from backend.sim.controllers import make_controller
 from backend.sim.controllers.base import Controller
@@ -60,12 +58,8 @@ Learn = Callable[[np.ndarray, np.ndarray], None]
 def motion_ticks(action: np.ndarray) -> int:
     """Ticks after this one during which the robot ignores commands, for an executed
     physical action: a kick's or block's motion, otherwise none."""
-    k = float(action[KICK_INDEX])
-    if k > KICK_THRESHOLD:
-        return KICK_TICKS - 1
-    if k < BLOCK_THRESHOLD:
-        return BLOCK_TICKS - 1
-    return 0
+    motion = motion_for(float(action[KICK_INDEX]))
+    return 0 if motion is None else MOTION_TICKS[motion] - 1
 
 
 class TutoredMetaPolicy:
