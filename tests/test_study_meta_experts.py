@@ -17,6 +17,7 @@ from backend.study.meta_experts import (
     MetaExperts,
     build_meta_experts,
     expert_labels,
+    meta_expert_config,
 )
 from backend.study.train_batch import Demonstrations, commanded_ticks, training_indices
 
@@ -76,6 +77,22 @@ def test_meta_experts_group_experts_by_plurality_subtask() -> None:
     for j, x in ((0, np.array([-0.6, -0.6])), (1, np.array([0.6, 0.6]))):
         mean, _ = meta.models[j].predict_mean_var(x)
         assert mean[0] == pytest.approx(-0.8 if j == 0 else 0.8, abs=0.1)
+
+
+def test_meta_experts_take_the_study_settings_not_the_experts_width() -> None:
+    # The MGS ROGER's experts are wide (they must not fit two subtasks at once); its
+    # meta-experts keep SOGP's width and ROGER's noise and capacity.
+    X, Y, s = _two_subtasks()
+    model = ROGER(2, 1, ROGER.Config(w=0.8, noise=0.02, lambda0=0.01, window=len(X)), seed=0)
+    model.update_many(X, Y)
+    cfg = meta_expert_config(model, "mgs")
+    assert (cfg.w, cfg.noise, cfg.capacity) == (0.2, 0.02, model.gp_config_.capacity)
+    assert meta_expert_config(model, "ugs") == model.gp_config_  # no overrides there
+    meta = build_meta_experts(model, X, Y, s, 2, config=cfg)
+    plain = build_meta_experts(model, X, Y, s, 2)
+    assert all(gp.config == cfg for gp in meta.models)
+    assert all(gp.config == model.gp_config_ for gp in plain.models)
+    assert meta.points == plain.points  # the same grouping, other SOGPs
 
 
 def test_meta_experts_need_every_training_label() -> None:

@@ -1,20 +1,18 @@
 """The thesis' Table 5.1 pattern on a small field test (seeded, few locations and trials).
 
 SOGP, batch-trained on one UGS demonstration per location, scores within reach of the UGS
-HCC; on the multimap scorer SOGP fails (it averages the aliased subtasks), while the same
-data split by subtask and run under the HCC's transitioner (the §5.3.2 protocol with pure
-experts, row ``subtask_meta``) scores: the multimap is learnable once the subtasks are
-separated. The other half of the thesis' pattern, ROGER itself succeeding on the multimap
-scorer (its own prediction, or its experts grouped into meta-experts), does not hold yet in
-this simulation: on this quick test both score 0/4, also after the split refinement of its
-experts (backend/learners/roger_gibbs.py; on the full field test 10 % and 18 % against
-SOGP's 8 %, within the spread over seeds; see docs/results.md), so it is not asserted here.
-Nor with the holding demonstrator (``mgs_hold``, kick held while its motion plays): ROGER
-0/4, meta-experts 1/4, SOGP 2/4 on this test; nor with shared experts
-(``roger_meta_shared``, 0/4). On the full protocol (117 trials per row) ROGER's rows score
-6-15 % against SOGP's 11 %, inside the spread over seeds. Human-Gated tutelage of the
-meta-expert policy (backend/study/tutored_meta.py) lifts the pure ceiling but not ROGER's
-grouping (rows ``subtask_meta_hgc`` / ``roger_meta_hgc``, docs/results.md).
+HCC; on the multimap scorer SOGP fails (it averages the aliased subtasks), while ROGER
+succeeds in the thesis' measure of it (§5.3.2: its experts grouped by the subtasks of their
+points into meta-experts, run under the HCC's transitioner), and the same data split by the
+true subtask (row ``subtask_meta``, the ceiling of that protocol) scores too. On the full
+protocol (117 trials per row, docs/results.md) both groupings beat SOGP on every seed: the
+thesis' plurality mapping (``roger_meta``) 40 % and shared experts (``roger_meta_shared``)
+42 %, against SOGP's 11 %. Four trials are few: on this quick test shared experts beat SOGP
+on seeds 0, 1 and 2 (3/4 each, against 0/4, 1/4, 2/4), the plurality mapping on seed 0
+only (2/4, 0/4, 1/4), so the assertion is on shared experts and the plurality row is
+asserted only to have experts of its own for every subtask. ROGER's own prediction
+(sampling an expert by CRP weight × gate each tick, row ``roger``) still fails the multimap
+scorer and is not asserted.
 """
 
 from __future__ import annotations
@@ -37,12 +35,16 @@ def test_sogp_within_reach_of_hcc_on_unimap_scorer() -> None:
 
 
 @pytest.mark.slow
-def test_sogp_fails_the_multimap_scorer() -> None:
-    """Thesis §5.2: unimap regression averages the aliased subtasks of the MGS; its HCC
-    scores from every one of these locations, the SOGP policy from none."""
-    rows = ["hcc", "sogp", "subtask_meta"]
+def test_sogp_fails_and_roger_succeeds_on_the_multimap_scorer() -> None:
+    """Thesis §5.2-§5.3: unimap regression averages the aliased subtasks of the MGS, ROGER
+    separates them; its HCC scores from every one of these locations, SOGP from none."""
+    rows = ["hcc", "sogp", "roger_meta", "roger_meta_shared", "subtask_meta"]
     res = evaluate_task("mgs", rows, [0], trials=1, locations=LOCATIONS, max_ticks=TICKS)
     assert res["hcc"].rates[0] >= 0.75
     assert res["sogp"].rates[0] <= 0.25
-    # Subtask-pure experts under the HCC's transitioner (§5.3.2 ceiling) beat SOGP.
+    # ROGER's experts grouped into meta-experts (the thesis' §5.3.2 measure) beat SOGP...
+    assert res["roger_meta_shared"].rates[0] > res["sogp"].rates[0]
+    facts = res["roger_meta"].facts[0]  # ...and it found experts for every subtask
+    assert min(facts["experts_per_subtask"]) >= 1 and facts["meta_borrowed"] == []
+    # ...and so do subtask-pure experts under the same transitioner (the protocol's ceiling).
     assert res["subtask_meta"].rates[0] >= 0.5 > res["sogp"].rates[0]

@@ -54,6 +54,7 @@ from backend.study.meta_experts import (
     MetaExpertPolicy,
     MetaExperts,
     build_meta_experts,
+    meta_expert_config,
     subtask_experts,
 )
 from backend.study.policy import LearnedPolicy
@@ -419,7 +420,15 @@ def _meta_row(
     idx = training_indices(demos, "roger")  # exactly what train_on fed the ROGER
     n_states = len(make_controller(get_task(task).controller).states)
     share = SHARED_MIN_SHARE if row.row == SHARED_META_ROW else None
-    meta = build_meta_experts(learner, X[idx], Y[idx], demos.states[idx], n_states, min_share=share)
+    meta = build_meta_experts(
+        learner,
+        X[idx],
+        Y[idx],
+        demos.states[idx],
+        n_states,
+        min_share=share,
+        config=meta_expert_config(learner, task),
+    )
     res = field_test_meta(meta, task, seed, trials, locations, max_ticks=max_ticks)
     facts = learner_facts(learner)
     facts.update(meta.summary())
@@ -484,9 +493,10 @@ def _tutored_row(
         assert isinstance(roger, ROGER)
         learner = roger
         refine = training_settings(task, "roger").refine
+        meta_cfg = meta_expert_config(roger, task)
 
         def build(Xb: np.ndarray, Yb: np.ndarray, Sb: np.ndarray) -> MetaExperts:
-            return build_meta_experts(roger, Xb, Yb, Sb, n_states)
+            return build_meta_experts(roger, Xb, Yb, Sb, n_states, config=meta_cfg)
 
         learn = roger.update
         if refine is not None:

@@ -45,6 +45,7 @@ from backend.learners.roger import ROGER
 from backend.learners.sogp import SOGP, SOGPConfig
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
 from backend.sim.controllers.base import Controller
+from backend.study.hyperparams import training_settings
 from backend.study.policy import threshold_discrete
 
 
@@ -113,6 +114,7 @@ def build_meta_experts(
     n_states: int,
     *,
     min_share: float | None = None,
+    config: SOGPConfig | None = None,
 ) -> MetaExperts:
     """Group ROGER's experts by the plurality subtask of their points; one SOGP per subtask.
 
@@ -128,6 +130,9 @@ def build_meta_experts(
         ``None``: the thesis' plurality mapping (each expert serves one subtask). A share
         in (0, 1]: each expert also serves every subtask that supplied at least that share
         of its points (shared experts, see the module docstring).
+    config
+        The meta-experts' SOGP settings (default: those of ROGER's experts; the study's are
+        :func:`meta_expert_config`).
     """
     if min_share is not None and not 0.0 < min_share <= 1.0:
         raise ValueError(f"min_share must be in (0, 1], got {min_share}")
@@ -152,7 +157,7 @@ def build_meta_experts(
         borrowed.append(j)
     models: list[SOGP] = []
     points: list[int] = []
-    cfg = learner.gp_config_
+    cfg = learner.gp_config_ if config is None else config
     for j in range(n_states):
         if j in borrowed:
             uids, counts = np.unique(labels[states == j], return_counts=True)
@@ -165,6 +170,12 @@ def build_meta_experts(
         models.append(gp)
         points.append(len(rows))
     return MetaExperts(models, assignment, points, borrowed, serves if min_share else {})
+
+
+def meta_expert_config(learner: ROGER, task: str) -> SOGPConfig:
+    """The study's meta-expert settings for ``task``: ROGER's expert SOGP settings with the
+    task's ``meta_config`` overrides (:mod:`backend.study.hyperparams`)."""
+    return learner.gp_config_.model_copy(update=training_settings(task, "roger").meta_config)
 
 
 def subtask_experts(
@@ -221,5 +232,6 @@ __all__ = [
     "MetaExperts",
     "build_meta_experts",
     "expert_labels",
+    "meta_expert_config",
     "subtask_experts",
 ]

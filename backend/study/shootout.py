@@ -517,7 +517,11 @@ def meta_expert_scorer(
     ValueError
         The task's HCC has no subtasks (``ugs``).
     """
-    from backend.study.meta_experts import MetaExpertPolicy, build_meta_experts
+    from backend.study.meta_experts import (
+        MetaExpertPolicy,
+        build_meta_experts,
+        meta_expert_config,
+    )
     from backend.study.tasks import get_task
     from backend.study.train_batch import (
         DEMO_SEED_OFFSET,
@@ -536,7 +540,14 @@ def meta_expert_scorer(
     res = train_batch(task, "roger", seed, demos=demos)
     X, Y = demos.unit()
     idx = training_indices(demos, "roger")  # exactly what the ROGER was trained on
-    meta = build_meta_experts(res.learner, X[idx], Y[idx], demos.states[idx], n_states)
+    meta = build_meta_experts(
+        res.learner,
+        X[idx],
+        Y[idx],
+        demos.states[idx],
+        n_states,
+        config=meta_expert_config(res.learner, task),
+    )
     player = Player(
         f"learned {task}",
         True,
