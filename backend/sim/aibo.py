@@ -111,8 +111,8 @@ MOTION_TICKS: dict[str, int] = {"kick": KICK_TICKS, "block": BLOCK_TICKS}
 
 def motion_for(command: float) -> str | None:
     """The pre-recorded motion a kick/block command starts (``"kick"``, ``"block"``) or
-    ``None``. The one place the thresholds are read, so the robot and every learner-side
-    account of which ticks a motion swallowed (the study's training sets) agree."""
+    ``None``. The robot and every account of which ticks a motion swallowed (the study's
+    training sets) go through this one function, so they cannot drift apart."""
     if command > KICK_THRESHOLD:
         return "kick"
     if command < BLOCK_THRESHOLD:

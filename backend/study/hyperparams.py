@@ -86,11 +86,11 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
         True,
         {"gate_power": 0.1, "stay": 0.9, "max_experts": 80},
         # The meta-experts (fresh SOGPs on the grouped points) keep SOGP's width, as the
-        # ceiling row's subtask-pure SOGPs do. The wide kernel that
-        # separates the subtasks underfits a subtask learnt from little data (the shootout's
-        # scorer trained at location 10: 0 of 12 shots with w = 0.8, 2 with 0.2); on tuning
-        # seeds 10-13 the two widths tie (22-27 against 24-25 of 52 for expert widths
-        # 0.6-1.0); on the evaluation seeds 0.2 scored 40 % against 28 % (docs/results.md).
+        # ceiling row's subtask-pure SOGPs do. The wide kernel that separates the subtasks
+        # underfits a subtask learnt from little data (the shootout's scorer trained at
+        # location 10: 0 of 12 shots with w = 0.8, 2 with 0.2); on tuning seeds 10-13 the
+        # two widths tie (22-27 against 24-25 of 52 for expert widths 0.6-1.0); on the
+        # evaluation seeds 0.2 scored 40 % against 28 % (docs/results.md, "sixth pass").
         meta_config={"w": 0.2},
     ),
     ("goalie", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0}, 2000),
