@@ -9,7 +9,7 @@ from backend.learners.sogp import SOGPConfig
 from backend.sim.aibo import BLOCK_TICKS, KICK_TICKS
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION, KICK_INDEX
 from backend.sim.controllers import make_controller
-from backend.sim.field_test import load_locations, run_trial, trial_seed
+from backend.sim.field_test import Policy, load_locations, run_trial, trial_seed
 from backend.study.evaluate_policy import (
     TUTORED_META_ROW,
     TUTORED_ORACLE_ROW,
@@ -61,25 +61,21 @@ def test_motion_ticks_of_kick_block_and_walk() -> None:
 
 def test_without_a_gate_it_is_the_meta_expert_policy(pure: MetaExperts) -> None:
     """Ungated, the tutored policy acts exactly as §5.3.2's MetaExpertPolicy, tick for tick."""
-    mine: list[np.ndarray] = []
-    ref: list[np.ndarray] = []
-    seed = trial_seed(5, 5, 0)
-    run_trial(
-        TutoredMetaPolicy(pure, _hcc),
-        "score",
-        _start(5),
-        seed,
-        max_ticks=300,
-        recorder=lambda p, a, _pol: mine.append(a.copy()),
-    )
-    run_trial(
-        MetaExpertPolicy(pure, _hcc),
-        "score",
-        _start(5),
-        seed,
-        max_ticks=300,
-        recorder=lambda p, a, _pol: ref.append(a.copy()),
-    )
+
+    def actions(policy: Policy) -> list[np.ndarray]:
+        out: list[np.ndarray] = []
+        run_trial(
+            policy,
+            "score",
+            _start(5),
+            trial_seed(5, 5, 0),
+            max_ticks=300,
+            recorder=lambda p, a, _pol: out.append(a.copy()),
+        )
+        return out
+
+    mine = actions(TutoredMetaPolicy(pure, _hcc))
+    ref = actions(MetaExpertPolicy(pure, _hcc))
     assert len(mine) == len(ref) > 0
     np.testing.assert_array_equal(np.array(mine), np.array(ref))
 
