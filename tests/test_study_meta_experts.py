@@ -184,3 +184,13 @@ def test_table_keeps_its_columns_aligned_for_long_row_names() -> None:
     # Every row's per-location cells end in the same columns as the header's.
     assert len({len(line) for line in lines[1:]}) == 1
     assert lines[3].split()[1:3] == ["1/3", "0/3"]
+
+
+def test_the_ceiling_row_runs_on_its_own() -> None:
+    # Asked for alone, the subtask-pure ceiling still records its demonstrations and runs
+    # (it needs no learner row beside it).
+    res = evaluate_task("mgs", ["subtask_meta"], [0], trials=1, locations=[5], max_ticks=60)
+    row = res["subtask_meta"]
+    assert len(row.runs) == 1 and row.runs[0].attempts == 1
+    assert sum(row.facts[0]["meta_points"]) > 0
+    assert np.isfinite(row.mse[0])

@@ -253,6 +253,45 @@ class RowResult:
         return d
 
 
+@dataclass(frozen=True)
+class SeedRun:
+    """What every row of one task needs under one evaluation seed: the field test's
+    settings, the demonstrations (training and held-out) and the log.
+
+    The row functions below take one of these instead of repeating its fields."""
+
+    task: str
+    seed: int
+    trials: int | None
+    locations: Sequence[int] | None
+    max_ticks: int
+    demos: Demonstrations
+    heldout: Demonstrations
+    say: Log
+
+    @property
+    def n_states(self) -> int:
+        """FSM states of the task's HCC (the meta-experts' subtasks)."""
+        return len(make_controller(get_task(self.task).controller).states)
+
+    def roger_points(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The unit-scaled pairs and subtasks a batch ROGER is trained on, in order
+        (:func:`~backend.study.train_batch.training_indices`)."""
+        X, Y = self.demos.unit()
+        idx = training_indices(self.demos, "roger")
+        return X[idx], Y[idx], self.demos.states[idx]
+
+    def field_test(self, learner: Learner) -> FieldTestResult:
+        return field_test_policy(
+            learner, self.task, self.seed, self.trials, self.locations, max_ticks=self.max_ticks
+        )
+
+    def field_test_meta(self, meta: MetaExperts) -> FieldTestResult:
+        return field_test_meta(
+            meta, self.task, self.seed, self.trials, self.locations, max_ticks=self.max_ticks
+        )
+
+
 def evaluate_task(
     task: str,
     rows: Sequence[str] = ROWS,
@@ -293,58 +332,39 @@ def evaluate_task(
             kinds.append("roger")  # trained for the meta-experts, not reported as a row
         hgc_rows = [r for r in rows if r in HGC_ROWS]
         tutored_rows = [r for r in rows if r in TUTORED_ROWS]
-        if not kinds and not hgc_rows and not tutored_rows:
+        if not kinds and not hgc_rows and not tutored_rows and ORACLE_ROW not in rows:
             continue
-        demos = record_demonstrations(
+        ctx = SeedRun(
             task,
-            s + DEMO_SEED_OFFSET,
-            locations=locations,
-            max_ticks=max_ticks,
-            demonstrator=demonstrator,
-        )
-        heldout = record_demonstrations(
-            task,
-            s + HELDOUT_SEED_OFFSET,
-            locations=locations,
-            max_ticks=max_ticks,
-            demonstrator=demonstrator,
+            s,
+            trials,
+            locations,
+            max_ticks,
+            *(
+                record_demonstrations(
+                    task,
+                    s + offset,
+                    locations=locations,
+                    max_ticks=max_ticks,
+                    demonstrator=demonstrator,
+                )
+                for offset in (DEMO_SEED_OFFSET, HELDOUT_SEED_OFFSET)
+            ),
+            say,
         )
         for name in hgc_rows:
-            _hgc_row(out[name], heldout, task, s, trials, locations, max_ticks, say)
+            _hgc_row(out[name], ctx)
         for name in tutored_rows:
-            _tutored_row(out[name], demos, heldout, task, s, trials, locations, max_ticks, say)
+            _tutored_row(out[name], ctx)
         if ORACLE_ROW in rows:
-            _oracle_row(out[ORACLE_ROW], demos, heldout, task, s, trials, locations, max_ticks, say)
+            _oracle_row(out[ORACLE_ROW], ctx)
         for kind in kinds:
             t0 = time.perf_counter()
-            learner, n, train_s = train_on(demos, kind, s)
+            learner, n, train_s = train_on(ctx.demos, kind, s)
             for name in meta_rows if kind == "roger" else ():
-                _meta_row(
-                    out[name],
-                    learner,
-                    demos,
-                    heldout,
-                    task,
-                    s,
-                    trials,
-                    locations,
-                    max_ticks,
-                    say,
-                )
-            if kind not in rows:
-                continue
-            res = field_test_policy(learner, task, s, trials, locations, max_ticks=max_ticks)
-            row = out[kind]
-            row.runs.append(res)
-            row.mse.append(action_mse(learner, heldout))
-            facts = learner_facts(learner)
-            facts.update(training_points=n, train_seconds=round(train_s, 1))
-            row.facts.append(facts)
-            row.seconds.append(time.perf_counter() - t0)
-            say(
-                f"{task} seed {s} {kind} {res.success_rate:.2f} mse {row.mse[-1]:.4f} "
-                f"{facts} ({row.seconds[-1]:.0f} s)"
-            )
+                _meta_row(out[name], learner, ctx)
+            if kind in rows:
+                _learner_row(out[kind], learner, n, train_s, t0, ctx)
     return out
 
 
@@ -364,29 +384,35 @@ def _oracle_config(task: str) -> SOGPConfig:
     return SOGPConfig(**{k: cfg[k] for k in ("w", "noise", "capacity") if k in cfg})
 
 
-def _hgc_row(
-    row: RowResult,
-    heldout: Demonstrations,
-    task: str,
-    seed: int,
-    trials: int | None,
-    locations: Sequence[int] | None,
-    max_ticks: int,
-    say: Log,
+def _learner_row(
+    row: RowResult, learner: Learner, n: int, train_s: float, t0: float, ctx: SeedRun
 ) -> None:
+    """One seed of a batch learner's row, from the learner just trained on ``ctx.demos``
+    (``n`` points in ``train_s`` seconds; ``t0`` when its training started)."""
+    res = ctx.field_test(learner)
+    facts = learner_facts(learner)
+    facts.update(training_points=n, train_seconds=round(train_s, 1))
+    _record(row, res, action_mse(learner, ctx.heldout), facts, t0)
+    ctx.say(
+        f"{ctx.task} seed {ctx.seed} {row.row} {res.success_rate:.2f} mse {row.mse[-1]:.4f} "
+        f"{facts} ({row.seconds[-1]:.0f} s)"
+    )
+
+
+def _hgc_row(row: RowResult, ctx: SeedRun) -> None:
     """One seed of a Human-Gated row: tutelage with the correction gate, then field test."""
     t0 = time.perf_counter()
     kind = row.row.removesuffix(HGC_SUFFIX)
     hgc = train_hgc(
-        task,
+        ctx.task,
         kind,
-        seed,
-        locations=locations,
+        ctx.seed,
+        locations=ctx.locations,
         gate=HGC_GATE,
         max_rounds=HGC_ROUNDS,
-        episode_ticks=min(HGC_EPISODE_TICKS, max_ticks),
+        episode_ticks=min(HGC_EPISODE_TICKS, ctx.max_ticks),
     )
-    res = field_test_policy(hgc.learner, task, seed, trials, locations, max_ticks=max_ticks)
+    res = ctx.field_test(hgc.learner)
     facts = learner_facts(hgc.learner)
     facts.update(
         gate=hgc.gate,
@@ -395,105 +421,73 @@ def _hgc_row(
         rounds=len(hgc.rounds),
         train_seconds=round(hgc.seconds, 1),
     )
-    _record(row, res, action_mse(hgc.learner, heldout), facts, t0)
-    say(f"{task} seed {seed} {row.row} {res.success_rate:.2f} mse {row.mse[-1]:.4f} {facts}")
+    _record(row, res, action_mse(hgc.learner, ctx.heldout), facts, t0)
+    ctx.say(
+        f"{ctx.task} seed {ctx.seed} {row.row} {res.success_rate:.2f} mse {row.mse[-1]:.4f} {facts}"
+    )
 
 
-def _meta_row(
-    row: RowResult,
-    learner: Learner,
-    demos: Demonstrations,
-    heldout: Demonstrations,
-    task: str,
-    seed: int,
-    trials: int | None,
-    locations: Sequence[int] | None,
-    max_ticks: int,
-    say: Log,
-) -> None:
+def _meta_row(row: RowResult, learner: Learner, ctx: SeedRun) -> None:
     """A §5.3.2 row (``row.row``: plurality or shared experts) for one seed, from the ROGER
-    just trained on ``demos``."""
+    just trained on ``ctx.demos``."""
     if not isinstance(learner, ROGER):
         raise TypeError("the meta-expert protocol needs a ROGER")
     t0 = time.perf_counter()
-    X, Y = demos.unit()
-    idx = training_indices(demos, "roger")  # exactly what train_on fed the ROGER
-    n_states = len(make_controller(get_task(task).controller).states)
+    X, Y, S = ctx.roger_points()  # exactly what train_on fed the ROGER
     share = SHARED_MIN_SHARE if row.row == SHARED_META_ROW else None
     meta = build_meta_experts(
         learner,
-        X[idx],
-        Y[idx],
-        demos.states[idx],
-        n_states,
+        X,
+        Y,
+        S,
+        ctx.n_states,
         min_share=share,
-        config=meta_expert_config(learner, task),
+        config=meta_expert_config(learner, ctx.task),
     )
-    res = field_test_meta(meta, task, seed, trials, locations, max_ticks=max_ticks)
+    res = ctx.field_test_meta(meta)
     facts = learner_facts(learner)
     facts.update(meta.summary())
-    _record(row, res, meta_action_mse(meta, heldout), facts, t0)
-    say(f"{task} seed {seed} {row.row} {res.success_rate:.2f} mse {row.mse[-1]:.4f} {facts}")
+    _record(row, res, meta_action_mse(meta, ctx.heldout), facts, t0)
+    ctx.say(
+        f"{ctx.task} seed {ctx.seed} {row.row} {res.success_rate:.2f} mse {row.mse[-1]:.4f} {facts}"
+    )
 
 
-def _oracle_row(
-    row: RowResult,
-    demos: Demonstrations,
-    heldout: Demonstrations,
-    task: str,
-    seed: int,
-    trials: int | None,
-    locations: Sequence[int] | None,
-    max_ticks: int,
-    say: Log,
-) -> None:
+def _oracle_row(row: RowResult, ctx: SeedRun) -> None:
     """The ceiling of the §5.3.2 protocol for one seed: ground-truth subtask SOGPs with the
     SOGP row's kernel and noise, trained on ROGER's training points."""
     t0 = time.perf_counter()
-    X, Y = demos.unit()
-    idx = training_indices(demos, "roger")
-    n_states = len(make_controller(get_task(task).controller).states)
-    meta = subtask_experts(X[idx], Y[idx], demos.states[idx], n_states, _oracle_config(task))
-    res = field_test_meta(meta, task, seed, trials, locations, max_ticks=max_ticks)
-    _record(row, res, meta_action_mse(meta, heldout), meta.summary(), t0)
-    say(f"{task} seed {seed} {ORACLE_ROW} {res.success_rate:.2f} mse {row.mse[-1]:.4f}")
+    X, Y, S = ctx.roger_points()
+    meta = subtask_experts(X, Y, S, ctx.n_states, _oracle_config(ctx.task))
+    res = ctx.field_test_meta(meta)
+    _record(row, res, meta_action_mse(meta, ctx.heldout), meta.summary(), t0)
+    ctx.say(f"{ctx.task} seed {ctx.seed} {ORACLE_ROW} {res.success_rate:.2f} mse {row.mse[-1]:.4f}")
 
 
-def _tutored_row(
-    row: RowResult,
-    demos: Demonstrations,
-    heldout: Demonstrations,
-    task: str,
-    seed: int,
-    trials: int | None,
-    locations: Sequence[int] | None,
-    max_ticks: int,
-    say: Log,
-) -> None:
+def _tutored_row(row: RowResult, ctx: SeedRun) -> None:
     """One seed of a tutored meta-expert row: the batch pairs of ROGER's training set, then
     Human-Gated rounds of the meta-expert policy (:func:`tutor_meta_experts`)."""
     t0 = time.perf_counter()
-    X, Y = demos.unit()
-    idx = training_indices(demos, "roger")
-    n_states = len(make_controller(get_task(task).controller).states)
-    episode_ticks = min(HGC_EPISODE_TICKS, max_ticks)
-    n_locs = len(choose_locations(locations))
+    X, Y, S = ctx.roger_points()
+    n_states = ctx.n_states
+    episode_ticks = min(HGC_EPISODE_TICKS, ctx.max_ticks)
+    n_locs = len(choose_locations(ctx.locations))
     learn = finish = None
     build: Callable[[np.ndarray, np.ndarray, np.ndarray], MetaExperts]
     learner: Learner | None = None
     if row.row == TUTORED_ORACLE_ROW:
-        gp_cfg = _oracle_config(task)
+        gp_cfg = _oracle_config(ctx.task)
 
         def build(Xb: np.ndarray, Yb: np.ndarray, Sb: np.ndarray) -> MetaExperts:
             return subtask_experts(Xb, Yb, Sb, n_states, gp_cfg)
     else:
         # The window must keep the label of every pair, the corrections included.
-        window = len(idx) + HGC_ROUNDS * n_locs * episode_ticks
-        roger, _, _ = train_on(demos, "roger", seed, window=window)
+        window = len(X) + HGC_ROUNDS * n_locs * episode_ticks
+        roger, _, _ = train_on(ctx.demos, "roger", ctx.seed, window=window)
         assert isinstance(roger, ROGER)
         learner = roger
-        refine = training_settings(task, "roger").refine
-        meta_cfg = meta_expert_config(roger, task)
+        refine = training_settings(ctx.task, "roger").refine
+        meta_cfg = meta_expert_config(roger, ctx.task)
 
         def build(Xb: np.ndarray, Yb: np.ndarray, Sb: np.ndarray) -> MetaExperts:
             return build_meta_experts(roger, Xb, Yb, Sb, n_states, config=meta_cfg)
@@ -505,25 +499,27 @@ def _tutored_row(
                 refine_splits(roger, **refine)
 
     tutored = tutor_meta_experts(
-        task,
-        seed,
-        X[idx],
-        Y[idx],
-        demos.states[idx],
+        ctx.task,
+        ctx.seed,
+        X,
+        Y,
+        S,
         build,
         learn=learn,
         finish=finish,
         rounds=HGC_ROUNDS,
         episode_ticks=episode_ticks,
-        locations=locations,
+        locations=ctx.locations,
     )
-    res = field_test_meta(tutored.meta, task, seed, trials, locations, max_ticks=max_ticks)
+    res = ctx.field_test_meta(tutored.meta)
     facts = tutored.summary()
-    facts["batch_points"] = len(idx)
+    facts["batch_points"] = len(X)
     if learner is not None:
         facts.update(learner_facts(learner))
-    _record(row, res, meta_action_mse(tutored.meta, heldout), facts, t0)
-    say(f"{task} seed {seed} {row.row} {res.success_rate:.2f} mse {row.mse[-1]:.4f} {facts}")
+    _record(row, res, meta_action_mse(tutored.meta, ctx.heldout), facts, t0)
+    ctx.say(
+        f"{ctx.task} seed {ctx.seed} {row.row} {res.success_rate:.2f} mse {row.mse[-1]:.4f} {facts}"
+    )
 
 
 def table(task: str, results: dict[str, RowResult]) -> str:
