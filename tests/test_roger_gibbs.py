@@ -13,6 +13,7 @@ from backend.learners.niw import NIWGate, NIWPrior
 from backend.learners.roger import ROGER
 from backend.learners.roger_gibbs import (
     _viterbi,
+    context_halves,
     niw_log_marginal,
     refine_splits,
     sticky_hmm_log_prior,
@@ -89,6 +90,41 @@ def test_sticky_prior_is_a_distribution_over_sequences(stay: float, alpha: float
         sticky_hmm_log_prior(z, 1.0, alpha)
 
 
+@pytest.mark.parametrize("beta", [0.5, 3.0])
+def test_transition_prior_is_a_distribution_that_rewards_repeated_transitions(beta: float) -> None:
+    stay, alpha = 0.6, 1.0
+    total = sum(math.exp(sticky_hmm_log_prior(z, stay, alpha, beta)) for z in _restricted_growth(6))
+    assert total == pytest.approx(1.0, abs=1e-12)
+    # The same runs and label counts: 2 always follows 1 in the first, not in the second.
+    steady = np.array([0, 1, 2, 0, 1, 2, 0, 1, 2])
+    mixed = np.array([0, 1, 2, 0, 2, 1, 0, 1, 2])
+    gain = sticky_hmm_log_prior(steady, stay, alpha, beta) - sticky_hmm_log_prior(
+        mixed, stay, alpha, beta
+    )
+    assert gain > 0
+    # A huge beta is the CRP over runs alone.
+    for z in (steady, mixed):
+        assert sticky_hmm_log_prior(z, stay, alpha, 1e12) == pytest.approx(
+            sticky_hmm_log_prior(z, stay, alpha), abs=1e-6
+        )
+    with pytest.raises(ValueError, match="transition_beta"):
+        sticky_hmm_log_prior(steady, stay, alpha, 0.0)
+
+
+def test_context_halves_group_an_experts_runs_by_their_neighbours() -> None:
+    # Expert 0's runs: three between 1 and 2 (a recurring middle phase), two between 3 and 1.
+    z = np.array([3, 0, 0, 1, 0, 2, 1, 0, 0, 2, 3, 0, 1, 1, 0, 0, 0, 2])
+    rows = np.flatnonzero(z == 0)
+    halves = context_halves(z, rows)
+    middle = np.isin(rows, [4, 7, 8, 14, 15, 16]).astype(np.int64)
+    assert any(np.array_equal(h, middle) for h in halves)
+    for h in halves:
+        assert h.shape == rows.shape and 0 < h.sum() < len(rows)
+    # Fewer than min_runs runs in every group: nothing to propose.
+    assert context_halves(z, rows, min_runs=4) == []
+    assert context_halves(z, rows[:0]) == []
+
+
 def test_split_separates_what_the_particle_filter_merged() -> None:
     model, X, Y, B = _trained()
     before = _labels(model)
@@ -140,6 +176,8 @@ def test_refinement_rejects_bad_settings_and_short_windows() -> None:
         refine_splits(model, gate_power=0.0)
     with pytest.raises(ValueError, match="min_part"):
         refine_splits(model, min_points=4, min_part=3)
+    with pytest.raises(ValueError, match="transition_beta"):
+        refine_splits(model, transition_beta=-1.0)
     X, Y, _ = _aliased_stream(0)
     short = ROGER(X.shape[1], 1, ROGER.Config(window=50), seed=0)
     short.update_many(X, Y)

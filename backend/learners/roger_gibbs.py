@@ -114,7 +114,9 @@ def niw_log_marginal(X: np.ndarray, prior: NIWPrior) -> float:
     )
 
 
-def sticky_hmm_log_prior(z: np.ndarray, stay: float, alpha: float) -> float:
+def sticky_hmm_log_prior(
+    z: np.ndarray, stay: float, alpha: float, transition_beta: float | None = None
+) -> float:
     """Log probability of the label sequence ``z`` under a sticky change-point prior.
 
     Each tick continues the current run with probability ``stay`` and ends it with
@@ -124,6 +126,14 @@ def sticky_hmm_log_prior(z: np.ndarray, stay: float, alpha: float) -> float:
     1). The cost of a partition is then its number of runs, not the sizes of its experts
     (under the plain CRP, halving a 400-point expert costs ≈ 400 · log 2 nats whatever the
     data): the HMM-style sticky prior of the sticky HDP-HMM that §4.4.2 cites.
+
+    ``transition_beta`` (``β > 0``) makes the run labels a Markov chain, as the HDP-HMM's
+    are: the label after a run of ``a`` is drawn from ``a``'s own transition counts with
+    that CRP as their base, ``p(L_i = j | L_{i−1} = a) = (n_{a→j} + β · crp(j)) / (n_{a→·}
+    + β)``. A run that always follows the same expert and precedes the same expert (a
+    subtask's middle phase between its first and last) is then cheap under its own expert,
+    where the CRP alone makes every such run pay for not joining the most popular expert.
+    ``None`` is the CRP alone (the limit ``β → ∞``).
     """
     z = np.asarray(z)
     T = len(z)
@@ -135,11 +145,23 @@ def sticky_hmm_log_prior(z: np.ndarray, stay: float, alpha: float) -> float:
     labels = z[starts]
     R = len(labels)
     out = (T - R) * math.log(stay) + (R - 1) * math.log1p(-stay)
+    if transition_beta is not None and not transition_beta > 0:
+        raise ValueError("transition_beta must be > 0 (or None)")
     runs: dict[int, int] = {int(labels[0]): 1}
+    moves: dict[tuple[int, int], int] = {}  # run transitions a -> j so far
+    leaving: dict[int, int] = {}  # transitions out of a so far
     for i in range(1, R):
         j, prev = int(labels[i]), int(labels[i - 1])
-        den = i - runs[prev] + alpha
-        out += math.log(runs.get(j, 0) or alpha) - math.log(den)
+        crp = (runs.get(j, 0) or alpha) / (i - runs[prev] + alpha)
+        if transition_beta is None:
+            out += math.log(crp)
+        else:
+            n_aj = moves.get((prev, j), 0)
+            out += math.log(
+                (n_aj + transition_beta * crp) / (leaving.get(prev, 0) + transition_beta)
+            )
+            moves[(prev, j)] = n_aj + 1
+            leaving[prev] = leaving.get(prev, 0) + 1
         runs[j] = runs.get(j, 0) + 1
     return float(out)
 
@@ -161,6 +183,47 @@ def _two_means(Y: np.ndarray, iters: int = 25) -> np.ndarray:
             if np.any(lab == j):
                 c[j] = Y[lab == j].mean(axis=0)
     return lab
+
+
+def context_halves(
+    z: np.ndarray, rows: np.ndarray, max_groups: int = 4, min_runs: int = 3
+) -> list[np.ndarray]:
+    """Split proposals of the expert holding ``rows`` (sorted) by the context of its runs.
+
+    A run is a maximal stretch of consecutive ticks of the expert; its context is the
+    expert of the tick before it and of the tick after it. The runs are grouped by (before,
+    after), by before and by after; each of the ``max_groups`` largest groups (in points) of
+    each grouping with at least ``min_runs`` runs is one proposal: 1 on its runs' rows, 0 on
+    the rest (the ``_two_means`` convention). What it finds is a phase that recurs in the
+    same place of the stream, e.g. the middle keyframe of every trap held by the expert of
+    the approach: the same inputs and nearly the same actions as the approach (so neither
+    2-means proposal separates them), but always between the trap's first and last ticks.
+    Uses only the order of the ticks, no label.
+    """
+    z = np.asarray(z)
+    T = len(z)
+    rows = np.asarray(rows)
+    if len(rows) == 0:
+        return []
+    starts = rows[np.r_[True, np.diff(rows) > 1]]
+    ends = rows[np.r_[np.diff(rows) > 1, True]]
+    before = [int(z[s - 1]) if s > 0 else -1 for s in starts]
+    after = [int(z[e + 1]) if e + 1 < T else -1 for e in ends]
+    lengths = ends - starts + 1
+    out: list[np.ndarray] = []
+    for key in (lambda i: (before[i], after[i]), lambda i: before[i], lambda i: after[i]):
+        groups: dict[object, list[int]] = {}
+        for i in range(len(starts)):
+            groups.setdefault(key(i), []).append(i)
+        ranked = sorted(groups.values(), key=lambda g: -int(lengths[g].sum()))
+        for g in ranked[:max_groups]:
+            if len(g) < min_runs or len(g) == len(starts):
+                continue
+            mark = np.zeros(T, dtype=bool)
+            for i in g:
+                mark[starts[i] : ends[i] + 1] = True
+            out.append(mark[rows].astype(np.int64))
+    return out
 
 
 class _Scorer:
@@ -284,8 +347,8 @@ def _realign(learner: ROGER, scorer: _Scorer, z: np.ndarray, stay: float) -> np.
     return np.asarray(labels, dtype=np.int64)[path]
 
 
-def _score(scorer: _Scorer, z: np.ndarray, stay: float, alpha: float) -> float:
-    total = sticky_hmm_log_prior(z, stay, alpha)
+def _score(scorer: _Scorer, z: np.ndarray, stay: float, alpha: float, beta: float | None) -> float:
+    total = sticky_hmm_log_prior(z, stay, alpha, beta)
     for u in np.unique(z):
         total += scorer.expert(np.flatnonzero(z == u))
     return total
@@ -301,6 +364,8 @@ def refine_splits(
     max_splits: int | None = None,
     max_experts: int | None = -1,
     rounds: int = 1,
+    transition_beta: float | None = None,
+    context_splits: bool = False,
 ) -> SplitReport:
     """Split the experts of ROGER's predicting particle where that raises ``score``.
 
@@ -330,6 +395,12 @@ def refine_splits(
     max_experts
         Cap on the particle's experts after the splits; ``-1`` (default) means the learner's
         own ``max_experts``, ``None`` no cap.
+    transition_beta
+        ``β`` of the run prior's transition counts (:func:`sticky_hmm_log_prior`); ``None``
+        (default) is the CRP over runs alone.
+    context_splits
+        Also propose, for every expert, the splits of :func:`context_halves` (its runs
+        grouped by the experts before and after them).
 
     Returns
     -------
@@ -342,6 +413,8 @@ def refine_splits(
     """
     if not 0 < gate_power <= 1:
         raise ValueError("gate_power must be in (0, 1]")
+    if transition_beta is not None and not transition_beta > 0:
+        raise ValueError("transition_beta must be > 0 (or None)")
     if min_part < 1 or min_points < 2 * min_part:
         raise ValueError("need min_part >= 1 and min_points >= 2 * min_part")
     t0 = time.perf_counter()
@@ -365,7 +438,7 @@ def refine_splits(
     state = {"next": int(z.max()) + 1, "splits": 0, "proposals": 0}
 
     def split_all(z: np.ndarray) -> np.ndarray:
-        prior_now = sticky_hmm_log_prior(z, stay, cfg.alpha)
+        prior_now = sticky_hmm_log_prior(z, stay, cfg.alpha, transition_beta)
         queue = sorted({int(u) for u in z}, key=lambda u: -int(np.sum(z == u)))
         while queue:
             if max_splits is not None and state["splits"] >= max_splits:
@@ -377,14 +450,17 @@ def refine_splits(
             if len(rows) < min_points:
                 continue
             best: tuple[float, np.ndarray, float] | None = None
-            for half in (_two_means(Y[rows]), _two_means(scorer.residuals(rows))):
+            halves = [_two_means(Y[rows]), _two_means(scorer.residuals(rows))]
+            if context_splits:
+                halves += context_halves(z, rows)
+            for half in halves:
                 a, b = rows[half == 0], rows[half == 1]
                 if len(a) < min_part or len(b) < min_part:
                     continue
                 state["proposals"] += 1
                 z_try = z.copy()
                 z_try[b] = state["next"]
-                prior_try = sticky_hmm_log_prior(z_try, stay, cfg.alpha)
+                prior_try = sticky_hmm_log_prior(z_try, stay, cfg.alpha, transition_beta)
                 d = (
                     scorer.expert(a)
                     + scorer.expert(b)
@@ -402,17 +478,19 @@ def refine_splits(
                 state["splits"] += 1
         return z
 
-    score0 = _score(scorer, z, stay, cfg.alpha)
+    score0 = _score(scorer, z, stay, cfg.alpha, transition_beta)
     moved = 0
     for r in range(max(int(rounds), 0) + 1):
         z = split_all(z)
         if r == rounds:
             break
         aligned = _realign(learner, scorer, z, stay)
-        if _score(scorer, aligned, stay, cfg.alpha) > _score(scorer, z, stay, cfg.alpha):
+        if _score(scorer, aligned, stay, cfg.alpha, transition_beta) > _score(
+            scorer, z, stay, cfg.alpha, transition_beta
+        ):
             moved += int(np.sum(aligned != z))
             z = aligned
-    gain = _score(scorer, z, stay, cfg.alpha) - score0
+    gain = _score(scorer, z, stay, cfg.alpha, transition_beta) - score0
     before = len(p.experts)
     # Rebuild every expert whose membership changed (same label, same rows: kept as is).
     rebuild = {
@@ -462,4 +540,10 @@ def _rebuild(
     learner._clear_cache()
 
 
-__all__ = ["SplitReport", "niw_log_marginal", "refine_splits", "sticky_hmm_log_prior"]
+__all__ = [
+    "SplitReport",
+    "context_halves",
+    "niw_log_marginal",
+    "refine_splits",
+    "sticky_hmm_log_prior",
+]

@@ -84,7 +84,19 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
         },
         4000,
         True,
-        {"gate_power": 0.1, "stay": 0.9, "max_experts": 80},
+        # The refinement's run prior conditions each run's expert on the expert before it
+        # (HDP-HMM transitions), and it also proposes splitting off an expert's runs by
+        # their neighbours: the trap's middle keyframe, held by the approach's expert,
+        # always sits between the trap's own experts. Tuning seeds 10-13 (13 x 1 each):
+        # trap ticks in trap experts 78-81 % -> 93-100 %, meta-experts 22 -> 38 of 52
+        # (gate power 0.1: 25); docs/results.md, "seventh pass".
+        {
+            "gate_power": 0.05,
+            "stay": 0.9,
+            "max_experts": 80,
+            "transition_beta": 1.0,
+            "context_splits": True,
+        },
         # The meta-experts (fresh SOGPs on the grouped points) keep SOGP's width, as the
         # ceiling row's subtask-pure SOGPs do. The wide kernel that separates the subtasks
         # underfits a subtask learnt from little data (the shootout's scorer trained at
