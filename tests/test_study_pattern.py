@@ -6,13 +6,13 @@ succeeds in the thesis' measure of it (§5.3.2: its experts grouped by the subta
 points into meta-experts, run under the HCC's transitioner), and the same data split by the
 true subtask (row ``subtask_meta``, the ceiling of that protocol) scores too. On the full
 protocol (117 trials per row, docs/results.md) both groupings beat SOGP on every seed: the
-thesis' plurality mapping (``roger_meta``) 40 % and shared experts (``roger_meta_shared``)
-42 %, against SOGP's 11 %. Four trials are few: on this quick test shared experts beat SOGP
-on seeds 0, 1 and 2 (3/4 each, against 0/4, 1/4, 2/4), the plurality mapping on seed 0
-only (2/4, 0/4, 1/4), so the assertion is on shared experts and the plurality row is
-asserted only to have experts of its own for every subtask. ROGER's own prediction
+thesis' plurality mapping (``roger_meta``) 71 % and shared experts (``roger_meta_shared``)
+59 %, against SOGP's 11 %. Four trials are few, and here ROGER learns its partition from
+only four demonstrations: on this quick test seed 0 gives plurality 3/4 and shared
+experts 4/4 against SOGP's 0/4, which is what is asserted; seeds 1 and 2 give plurality
+0/4 and 3/4, shared 1/4 and 3/4, against SOGP's 1/4 and 2/4. ROGER's own prediction
 (sampling an expert by CRP weight × gate each tick, row ``roger``) still fails the multimap
-scorer and is not asserted.
+scorer (10 % on the full protocol) and is not asserted.
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ def test_sogp_fails_and_roger_succeeds_on_the_multimap_scorer() -> None:
     assert res["hcc"].rates[0] >= 0.75
     assert res["sogp"].rates[0] <= 0.25
     # ROGER's experts grouped into meta-experts (the thesis' §5.3.2 measure) beat SOGP...
+    assert res["roger_meta"].rates[0] > res["sogp"].rates[0]
     assert res["roger_meta_shared"].rates[0] > res["sogp"].rates[0]
     facts = res["roger_meta"].facts[0]  # ...and it found experts for every subtask
     assert min(facts["experts_per_subtask"]) >= 1 and facts["meta_borrowed"] == []
