@@ -42,6 +42,14 @@ the experts (the Viterbi path under the Markov form of the sticky prior, kept if
 are rebuilt from their points; the others are kept as they were. No state label is used:
 only the inputs, the actions and their order.
 
+Two options (on for the study's multimap scorer): ``transition_beta`` makes the prior's run
+labels a Markov chain with per-expert transition counts (the HDP-HMM form), and
+``context_splits`` adds proposals that split off an expert's runs grouped by the experts
+around them (:func:`context_halves`). Together they separate a phase that recurs between
+the same two experts, whose inputs and actions the 2-means proposals cannot tell from the
+rest of its expert. The re-alignment's Viterbi pass keeps the Markov form of the CRP prior
+(no transition counts); its path is kept only if it raises ``score`` under the prior in use.
+
 Only the highest-weight particle (the one that predicts) is refined, and only when the window
 holds all of its points (train with ``window`` ≥ the number of training points).
 """
@@ -141,12 +149,12 @@ def sticky_hmm_log_prior(
         return 0.0
     if not 0 < stay < 1:
         raise ValueError("stay must be in (0, 1)")
+    if transition_beta is not None and not transition_beta > 0:
+        raise ValueError("transition_beta must be > 0 (or None)")
     starts = np.r_[0, np.flatnonzero(z[1:] != z[:-1]) + 1]
     labels = z[starts]
     R = len(labels)
     out = (T - R) * math.log(stay) + (R - 1) * math.log1p(-stay)
-    if transition_beta is not None and not transition_beta > 0:
-        raise ValueError("transition_beta must be > 0 (or None)")
     runs: dict[int, int] = {int(labels[0]): 1}
     moves: dict[tuple[int, int], int] = {}  # run transitions a -> j so far
     leaving: dict[int, int] = {}  # transitions out of a so far
@@ -198,7 +206,7 @@ def context_halves(
     same place of the stream, e.g. the middle keyframe of every trap held by the expert of
     the approach: the same inputs and nearly the same actions as the approach (so neither
     2-means proposal separates them), but always between the trap's first and last ticks.
-    Uses only the order of the ticks, no label.
+    Uses only the order of the ticks and the experts' labels, never a subtask.
     """
     z = np.asarray(z)
     T = len(z)
