@@ -66,7 +66,7 @@ from backend.study.train_batch import (
     learner_facts,
     record_demonstrations,
     train_on,
-    training_indices,
+    training_set,
 )
 from backend.study.train_hgc import train_hgc
 from backend.study.tutored_meta import tutor_meta_experts
@@ -276,10 +276,8 @@ class SeedRun:
 
     def roger_points(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The unit-scaled pairs and subtasks a batch ROGER is trained on, in order
-        (:func:`~backend.study.train_batch.training_indices`)."""
-        X, Y = self.demos.unit()
-        idx = training_indices(self.demos, "roger")
-        return X[idx], Y[idx], self.demos.states[idx]
+        (:func:`~backend.study.train_batch.training_set`)."""
+        return training_set(self.demos, "roger")
 
     def field_test(self, learner: Learner) -> FieldTestResult:
         return field_test_policy(

@@ -527,7 +527,7 @@ def meta_expert_scorer(
         DEMO_SEED_OFFSET,
         record_demonstrations,
         train_batch,
-        training_indices,
+        training_set,
     )
 
     controller = get_task(task).controller
@@ -538,15 +538,9 @@ def meta_expert_scorer(
         task, seed + DEMO_SEED_OFFSET, locations=locations, max_ticks=max_ticks
     )
     res = train_batch(task, "roger", seed, demos=demos)
-    X, Y = demos.unit()
-    idx = training_indices(demos, "roger")  # exactly what the ROGER was trained on
+    X, Y, S = training_set(demos, "roger")  # exactly what the ROGER was trained on
     meta = build_meta_experts(
-        res.learner,
-        X[idx],
-        Y[idx],
-        demos.states[idx],
-        n_states,
-        config=meta_expert_config(res.learner, task),
+        res.learner, X, Y, S, n_states, config=meta_expert_config(res.learner, task)
     )
     player = Player(
         f"learned {task}",

@@ -214,6 +214,15 @@ def training_indices(demos: Demonstrations, kind: str) -> np.ndarray:
     return keep[thin_per_state(demos.states[keep], settings.max_points_per_state)]
 
 
+def training_set(demos: Demonstrations, kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The unit-scaled inputs, targets and FSM states a learner of ``kind`` is trained on,
+    in order (:func:`training_indices`): what the meta-experts of a batch ROGER are built
+    from."""
+    X, Y = demos.unit()
+    idx = training_indices(demos, kind)
+    return X[idx], Y[idx], demos.states[idx]
+
+
 def train_on(
     demos: Demonstrations,
     kind: str,
