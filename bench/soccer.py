@@ -16,10 +16,11 @@ one trial each, one seed, trials capped at 1800 ticks (a minute of play).
 With ``--json`` the last line is one JSON object::
 
     {"ugs": {"hcc": r, "sogp": r, "roger": r, "lwpr": r, "ratios": {...}, "std": {...}},
-     "mgs": {...}, "goalie": {... "sogp_hgc": r ...}, "mgs_roger_experts": n, "mse": {...},
-     "wall_seconds": s}
+     "mgs": {...}, "goalie": {... "sogp_hgc": r ...}, "mgs_roger_experts": n,
+     "mgs_roger_experts_per_seed": [n, ...], "mse": {...}, "wall_seconds": s}
 
-rates (mean over seeds) in [0, 1]. The ``mgs`` entry also carries ROGER's §5.3.2 rows
+rates (mean over seeds) in [0, 1]; ``mgs_roger_experts`` is the mean over seeds of the
+experts in ROGER's best particle. The ``mgs`` entry also carries ROGER's §5.3.2 rows
 (``roger_meta``: the thesis' plurality mapping; ``roger_meta_shared``: shared experts) and
 their ceiling ``subtask_meta`` (:mod:`backend.study.meta_experts`).
 """
@@ -52,6 +53,19 @@ QUICK_TICKS = 1800
 EXTRA_ROWS: dict[str, tuple[str, ...]] = {"goalie": ("sogp_hgc",)}
 """Rows run for a task besides ``rows``: the goalie's learned figure in the thesis (§5.4) is
 Human-Gated tutelage, here through the scripted correction gate."""
+
+
+def experts_summary(per_seed: Sequence[int]) -> dict[str, Any]:
+    """ROGER's number of experts on the multimap scorer for the JSON line: the mean over the
+    seeds (rounded to a whole expert; each seed trains its own ROGER) and the per-seed counts.
+    """
+    counts = [int(n) for n in per_seed]
+    if not counts:
+        raise ValueError("no seeds")
+    return {
+        "mgs_roger_experts": round(sum(counts) / len(counts)),
+        "mgs_roger_experts_per_seed": counts,
+    }
 
 
 def run(
@@ -94,7 +108,7 @@ def run(
         entry["target_ratio"] = TARGET_RATIO[task]
         mse[task] = {name: v["mse"] for name, v in d.items() if "mse" in v}
         if task == "mgs" and "roger" in d:
-            out["mgs_roger_experts"] = d["roger"]["experts"][0]
+            out.update(experts_summary(d["roger"]["experts"]))
         out[task] = entry
     out["mse"] = mse
     out["seeds"] = seeds

@@ -30,3 +30,14 @@ def test_a_meta_expert_row_on_a_task_without_subtasks_is_a_usage_error(capsys) -
     assert "roger_meta_shared" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         soccer.main(["--quick", "--rows", "no_such_row"])
+
+
+def test_roger_experts_are_the_mean_over_seeds_with_each_seed_kept() -> None:
+    # the full run's seeds 0-2 (docs/benchmarks.md): seed 0 alone was reported before
+    assert soccer.experts_summary([50, 43, 46]) == {
+        "mgs_roger_experts": 46,
+        "mgs_roger_experts_per_seed": [50, 43, 46],
+    }
+    assert soccer.experts_summary([31])["mgs_roger_experts"] == 31
+    with pytest.raises(ValueError):
+        soccer.experts_summary([])
