@@ -40,7 +40,7 @@ run: install frontend
 # (backend/blas_threads.py): on 2 cores, spinning BLAS threads only fight the servers and
 # browsers the suite starts.
 test: install frontend
-	$(PY) -m ruff check backend bench tests
+	$(PY) -m ruff check backend research bench tests
 	scripts/ensure_postgres.sh
 	scripts/ensure_proxy.sh
 	scripts/ensure_chromium.sh
@@ -48,8 +48,8 @@ test: install frontend
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -q || [ $$? -eq 5 ]
 
 lint: install
-	$(PY) -m ruff check backend bench tests
-	$(PY) -m ruff format --check backend bench tests
+	$(PY) -m ruff check backend research bench tests
+	$(PY) -m ruff format --check backend research bench tests
 
 bench: install
 	$(PY) -m bench.sim_speed

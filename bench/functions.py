@@ -27,7 +27,7 @@ Protocol
 * The exact GP is fitted in batch on the same scaled training split with the same kernel
   ``exp(-Σ_j (x_j - x'_j)² / (2 w_j² d))`` and noise as SOGP/ROGER.
 * Kernel (default): for the GP family (exact GP, SOGP, ROGER's experts) ``w`` and σ0² are
-  fitted by ML-II (:func:`backend.learners.hyperparams.fit_kernel`, ARD where the input has
+  fitted by ML-II (:func:`research.learners.hyperparams.fit_kernel`, ARD where the input has
   more than one dimension) on each split's unit-scaled *training* data only — per fold on
   Boston, never on test inputs. Exception: ROGER keeps the hand-set kernel on the two 1-D
   multimaps (``Settings.ml2_roger``), where ML-II explains the second branch as noise.
@@ -40,7 +40,7 @@ Protocol
 Data sets
 ---------
 boston
-    ``$RGAME_SHARED/data/boston_housing.csv`` (506 rows, 13 inputs, last column the median
+    ``bench/data/boston_housing.csv`` (506 rows, 13 inputs, last column the median
     house value in $1000s); 10-fold cross-validation with a fixed permutation (seed 0); the
     MSE pools the 506 held-out predictions.
 cross
@@ -153,13 +153,12 @@ class Split:
     branches: np.ndarray
 
 
-def shared_dir() -> Path:
-    root = Path(__file__).resolve().parent.parent
-    return Path(os.environ.get("RGAME_SHARED", root.parent / "shared"))
+DATA_DIR = Path(__file__).resolve().parent / "data"
+"""Data files the benchmarks read (in the repository; sources in its README.md)."""
 
 
 def boston_splits(folds: int = 10, seed: int = 0) -> Iterator[Split]:
-    data = np.loadtxt(shared_dir() / "data" / "boston_housing.csv", delimiter=",")
+    data = np.loadtxt(DATA_DIR / "boston_housing.csv", delimiter=",")
     X, y = data[:, :-1], data[:, -1]
     perm = np.random.default_rng(seed).permutation(len(X))
     for part in np.array_split(perm, folds):
@@ -296,7 +295,7 @@ def fit_predict(kind: str, s: Settings, X: np.ndarray, Y: np.ndarray, Xt: np.nda
     """Unit-scaled predictions at ``Xt`` and the learner (None for the batch GP or a learner
     that is not available)."""
     if kind == "gp":
-        from backend.learners.gp import ExactGP
+        from research.learners.gp import ExactGP
 
         return ExactGP(X.shape[1], w=s.w, noise=s.noise).fit(X, Y).predict(Xt)[0], None
     m = make_online(kind, s, X.shape[1], seed)
@@ -313,7 +312,7 @@ def fit_predict(kind: str, s: Settings, X: np.ndarray, Y: np.ndarray, Xt: np.nda
 def ml2_settings(s: Settings, X: np.ndarray, Y: np.ndarray) -> Settings:
     """``s`` with ``w`` and ``noise`` fitted by ML-II on the (unit-scaled) *training* data
     ``X``, ``Y`` of one split: ARD where the input has more than one dimension."""
-    from backend.learners.hyperparams import fit_kernel
+    from research.learners.hyperparams import fit_kernel
 
     fit = fit_kernel(X, Y, ard=X.shape[1] > 1, seed=0)
     return replace(s, **fit.config_kwargs())

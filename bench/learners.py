@@ -28,7 +28,7 @@ Baselines, measured in the same run:
   updates with numpy outer products on slices and ``np.delete`` (allocating). Timed over 200
   ticks from the SOGP's state at each size; ``naive_over_sogp`` is its median tick over
   SOGP's at the largest size.
-* ``exact GP`` — refitting :class:`backend.learners.gp.ExactGP` on all points so far each
+* ``exact GP`` — refitting :class:`research.learners.gp.ExactGP` on all points so far each
   tick (O(n³)): timed over 3 ticks at sizes up to 2k only (10k would take minutes a tick).
 
 BLAS is limited to one thread (the targets are for one core) by setting the thread
@@ -59,9 +59,9 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 
 from backend.learners.base import Learner  # noqa: E402
-from backend.learners.gp import ExactGP  # noqa: E402
 from backend.learners.registry import kinds, learner_class  # noqa: E402
 from backend.learners.sogp import SOGP  # noqa: E402
+from research.learners.gp import ExactGP  # noqa: E402
 
 IN_DIM, OUT_DIM = 24, 10
 WINDOW = 500  # ticks timed after each size

@@ -5,8 +5,8 @@ Run ``python -m bench.soccer [--quick] [--seeds 0 1 2] [--task ugs mgs goalie] [
 
 For each task (unimap scorer ``ugs``, multimap scorer ``mgs``, ``goalie``) and seed, the HCC
 is field-tested and each learner is trained by the batch protocol (one HCC demonstration per
-start location, :mod:`backend.study.train_batch`) and field-tested with fresh noise
-(:mod:`backend.study.evaluate_policy`); the goalie also gets its Human-Gated row
+start location, :mod:`research.train_batch`) and field-tested with fresh noise
+(:mod:`research.evaluate_policy`); the goalie also gets its Human-Gated row
 ``sogp_hgc`` (tutelage through the correction gate, the thesis' goalie protocol). The
 baseline measured in the same run is the HCC: the benchmark prints each learner's rate and
 its ratio learned / HCC. Full mode: 13
@@ -22,7 +22,7 @@ With ``--json`` the last line is one JSON object::
 rates (mean over seeds) in [0, 1]; ``mgs_roger_experts`` is the mean over seeds of the
 experts in ROGER's best particle. The ``mgs`` entry also carries ROGER's §5.3.2 rows
 (``roger_meta``: the thesis' plurality mapping; ``roger_meta_shared``: shared experts) and
-their ceiling ``subtask_meta`` (:mod:`backend.study.meta_experts`).
+their ceiling ``subtask_meta`` (:mod:`research.meta_experts`).
 """
 
 from __future__ import annotations
@@ -40,13 +40,13 @@ from collections.abc import Sequence  # noqa: E402
 from typing import Any  # noqa: E402
 
 from backend.sim.field_test import TRIAL_TICKS  # noqa: E402
-from backend.study.evaluate_policy import (  # noqa: E402
+from research.evaluate_policy import (  # noqa: E402
     KNOWN_ROWS,
     default_rows,
     evaluate_task,
     table,
 )
-from backend.study.tasks import TARGET_RATIO, TASKS  # noqa: E402
+from research.tasks import TARGET_RATIO, TASKS  # noqa: E402
 
 QUICK_LOCATIONS = (2, 5, 7, 10)
 QUICK_TICKS = 1800
@@ -77,7 +77,7 @@ def run(
     log: bool = True,
 ) -> tuple[dict[str, Any], list[str]]:
     """Evaluate; returns (the JSON summary, the printed tables). ``rows`` default to each
-    task's :func:`~backend.study.evaluate_policy.default_rows` (on the multimap scorer also
+    task's :func:`~research.evaluate_policy.default_rows` (on the multimap scorer also
     ROGER's §5.3.2 meta-expert rows, the thesis' measure for ROGER there)."""
     locations = list(QUICK_LOCATIONS) if quick else None
     trials = 1 if quick else None

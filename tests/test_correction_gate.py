@@ -9,10 +9,10 @@ import pytest
 
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION, KICK_INDEX
 from backend.sim.controllers import make_controller
-from backend.study.evaluate_policy import evaluate_task
-from backend.study.hyperparams import perception_widths, training_settings
-from backend.study.train_batch import make_learner
-from backend.study.train_hgc import (
+from research.evaluate_policy import evaluate_task
+from research.hyperparams import perception_widths, training_settings
+from research.train_batch import make_learner
+from research.train_hgc import (
     WatchingTeacher,
     action_departure,
     train_hgc,

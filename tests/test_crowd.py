@@ -11,10 +11,10 @@ import pytest
 from sqlalchemy import create_engine, func, select
 from sqlalchemy.orm import Session
 
+from backend.crowd.reliability import ReliabilityEstimate
 from backend.sessions.snapshot import learner_from_bytes
 from backend.storage.models import PlaySession, Policy, SampleRecord
-from backend.study.reliability import ReliabilityEstimate
-from backend.study.train_crowd import ROSTER, VARIANTS, main, roster, training_indices
+from research.train_crowd import ROSTER, VARIANTS, main, roster, training_indices
 
 
 def test_a_short_crowd_run_trains_one_policy_from_everybody_and_finds_the_unreliable(

@@ -8,11 +8,11 @@ from pydantic import ValidationError
 from scipy.optimize import approx_fprime
 
 from backend.learners.base import Learner
-from backend.learners.gp import ExactGP
-from backend.learners.hyperparams import KernelFit, _Objective, fit_kernel
 from backend.learners.kernels import RBF
 from backend.learners.roger import ROGER
 from backend.learners.sogp import SOGP
+from research.learners.gp import ExactGP
+from research.learners.hyperparams import KernelFit, _Objective, fit_kernel
 
 
 def test_ard_kernel_is_the_per_dimension_formula() -> None:

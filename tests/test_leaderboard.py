@@ -24,7 +24,7 @@ from sqlalchemy import select
 from backend.sessions.snapshot import learner_to_bytes
 from backend.storage.leaderboard import episode_location
 from backend.storage.models import Episode, PlaySession, Policy, User
-from backend.study.train_batch import make_learner
+from research.train_batch import make_learner
 
 __all__ = ["pg_server"]  # fixture
 

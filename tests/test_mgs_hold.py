@@ -10,7 +10,7 @@ from backend.sim.aibo_spaces import KICK_INDEX
 from backend.sim.controllers import make_controller
 from backend.sim.controllers.mgs import MultimapGoalScorer
 from backend.sim.field_test import FIELD_TEST_CONFIG, load_locations, trial_seed
-from backend.study.train_batch import commanded_ticks, record_demonstrations, training_indices
+from research.train_batch import commanded_ticks, record_demonstrations, training_indices
 
 
 def _lockstep(location: int, seed: int, ticks: int) -> tuple[np.ndarray, np.ndarray, int, int]:

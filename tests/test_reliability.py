@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import spearmanr
 
-from backend.study.reliability import estimate_reliability, resample_by_weight
+from backend.crowd.reliability import estimate_reliability, resample_by_weight
 
 
 def policy(X: np.ndarray) -> np.ndarray:

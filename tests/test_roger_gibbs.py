@@ -1,4 +1,4 @@
-"""Split refinement of a trained ROGER (backend/learners/roger_gibbs.py)."""
+"""Split refinement of a trained ROGER (research/learners/roger_gibbs.py)."""
 
 from __future__ import annotations
 
@@ -11,15 +11,15 @@ import pytest
 from backend.learners.base import Learner
 from backend.learners.niw import NIWGate, NIWPrior
 from backend.learners.roger import ROGER
-from backend.learners.roger_gibbs import (
+from research.hyperparams import training_settings
+from research.learners.roger_gibbs import (
     _viterbi,
     context_halves,
     niw_log_marginal,
     refine_splits,
     sticky_hmm_log_prior,
 )
-from backend.study.hyperparams import training_settings
-from backend.study.train_batch import (
+from research.train_batch import (
     make_learner,
     record_demonstrations,
     thin_per_state,

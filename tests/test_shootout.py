@@ -11,9 +11,9 @@ import pytest
 from backend.sim import field as fld
 from backend.sim.aibo import AiboConfig, AiboSoccer
 from backend.sim.field_test import GOALIE_X, goalie_start, load_locations, trial_seed
-from backend.study import shootout
-from backend.study.shootout import Player, pool_shootouts, run_shootout, shootout_start
-from backend.study.train_batch import train_batch
+from research import shootout
+from research.shootout import Player, pool_shootouts, run_shootout, shootout_start
+from research.train_batch import train_batch
 
 LOCS = [1, 2, 5, 13]
 

@@ -8,9 +8,9 @@ from pydantic import ValidationError
 from scipy.stats import norm
 
 from backend.learners.base import Learner
-from backend.learners.gp import ExactGP
 from backend.learners.kernels import RBF
 from backend.learners.sogp import SOGP
+from research.learners.gp import ExactGP
 
 
 def _data(rng: np.random.Generator, n: int, d: int = 3) -> tuple[np.ndarray, np.ndarray]:

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from backend.learners import Learner
-from backend.study import train_batch, train_hgc
+from research import train_batch, train_hgc
 
 
 def _last_json(capsys: pytest.CaptureFixture[str]) -> dict:

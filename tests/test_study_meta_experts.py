@@ -11,15 +11,15 @@ from backend.sim.aibo import BLOCK_TICKS, KICK_TICKS
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION, KICK_INDEX
 from backend.sim.controllers import make_controller
 from backend.sim.field_test import FieldTestResult, LocationResult
-from backend.study.evaluate_policy import RowResult, evaluate_task, table
-from backend.study.meta_experts import (
+from research.evaluate_policy import RowResult, evaluate_task, table
+from research.meta_experts import (
     MetaExpertPolicy,
     MetaExperts,
     build_meta_experts,
     expert_labels,
     meta_expert_config,
 )
-from backend.study.train_batch import Demonstrations, commanded_ticks, training_indices
+from research.train_batch import Demonstrations, commanded_ticks, training_indices
 
 
 def test_commanded_ticks_drop_what_a_motion_ignores() -> None:

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import pytest
 
-from backend.study.evaluate_policy import evaluate_task
+from research.evaluate_policy import evaluate_task
 
 LOCATIONS = [2, 5, 7, 10]
 TICKS = 1800

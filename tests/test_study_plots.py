@@ -1,4 +1,4 @@
-"""backend.study.plots: PNGs from real evaluate_policy output, and the learning curve."""
+"""research.plots: PNGs from real evaluate_policy output, and the learning curve."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from backend.study.evaluate_policy import evaluate_task
-from backend.study.plots import (
+from research.evaluate_policy import evaluate_task
+from research.plots import (
     DPI,
     FIGSIZE,
     LearningCurve,

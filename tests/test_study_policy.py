@@ -6,17 +6,17 @@ import numpy as np
 import pytest
 
 from backend.learners import learner_class
+from backend.loop.policy import LearnedPolicy, threshold_discrete
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION, KICK_INDEX
 from backend.sim.field_test import run_field_test
 from backend.sim.spaces import SpaceError
-from backend.study.policy import LearnedPolicy, threshold_discrete
-from backend.study.train_batch import (
+from research.train_batch import (
     Demonstrations,
     record_demonstrations,
     thin_per_state,
     train_on,
 )
-from backend.study.train_hgc import ConfidenceGate
+from research.train_hgc import ConfidenceGate
 
 
 class Recording:
@@ -128,7 +128,7 @@ def test_sogp_policy_reproduces_demonstrated_goalie_actions() -> None:
 
 
 def test_train_on_rejects_wrong_task() -> None:
-    from backend.study.train_batch import train_batch
+    from research.train_batch import train_batch
 
     d = Demonstrations("ugs", np.zeros((1, 24)), np.zeros((1, 10)), np.zeros(1, int), 0, 0.0)
     with pytest.raises(ValueError, match="ugs"):

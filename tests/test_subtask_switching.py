@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from backend.sim.aibo_spaces import AIBO_PERCEPTION
-from backend.study import subtask_switching as ss
+from research import subtask_switching as ss
 
 QUICK = [2, 5, 7, 10]
 

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from backend.loop.policy import LearnedPolicy
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
 from backend.sim.controllers.subtasks import (
     AQ_PLUS_ACTUATION,
@@ -14,10 +15,9 @@ from backend.sim.controllers.subtasks import (
     AcquirePlus,
     BallApproach,
 )
-from backend.study import subtask_switching as ss
-from backend.study.policy import LearnedPolicy
-from backend.study.teacher_gate import CorrectionGate, departure
-from backend.study.tutored_policy import TutoredPolicy
+from research import subtask_switching as ss
+from research.teacher_gate import CorrectionGate, departure
+from research.tutored_policy import TutoredPolicy
 
 
 def test_departure_is_the_largest_difference() -> None:

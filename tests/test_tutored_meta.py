@@ -1,4 +1,4 @@
-"""Human-Gated tutelage of the §5.3.2 meta-expert policy (backend/study/tutored_meta.py)."""
+"""Human-Gated tutelage of the §5.3.2 meta-expert policy (research/tutored_meta.py)."""
 
 from __future__ import annotations
 
@@ -10,15 +10,15 @@ from backend.sim.aibo import BLOCK_TICKS, KICK_TICKS
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION, KICK_INDEX
 from backend.sim.controllers import make_controller
 from backend.sim.field_test import Policy, load_locations, run_trial, trial_seed
-from backend.study.evaluate_policy import (
+from research.evaluate_policy import (
     TUTORED_META_ROW,
     TUTORED_ORACLE_ROW,
     evaluate_task,
 )
-from backend.study.meta_experts import MetaExpertPolicy, MetaExperts, subtask_experts
-from backend.study.teacher_gate import CorrectionGate
-from backend.study.train_batch import record_demonstrations, training_indices
-from backend.study.tutored_meta import TutoredMetaPolicy, motion_ticks, tutor_meta_experts
+from research.meta_experts import MetaExpertPolicy, MetaExperts, subtask_experts
+from research.teacher_gate import CorrectionGate
+from research.train_batch import record_demonstrations, training_indices
+from research.tutored_meta import TutoredMetaPolicy, motion_ticks, tutor_meta_experts
 
 GP = SOGPConfig(w=0.2, noise=0.1, capacity=100)
 N_STATES = len(make_controller("mgs").states)

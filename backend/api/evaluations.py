@@ -1,7 +1,7 @@
 """Field evaluations of saved policies, run in background threads for the admin dashboard.
 
 A job loads the policy's learner from its snapshot, wraps it as a
-:class:`~backend.study.policy.LearnedPolicy` and runs
+:class:`~backend.loop.policy.LearnedPolicy` and runs
 :func:`backend.sim.field_test.run_field_test` with a progress callback; the dashboard polls
 the job for ``done / total`` and reads the per-location table when it is finished. Jobs
 live in memory (a restart forgets them) and at most ``max_running`` run at once, so an
@@ -17,9 +17,9 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from backend.loop.policy import LearnedPolicy
 from backend.sessions.snapshot import learner_from_bytes
 from backend.sim.field_test import TASKS, run_field_test
-from backend.study.policy import LearnedPolicy
 
 
 @dataclass

@@ -2,7 +2,7 @@
 
 Each watch holds its own :class:`~backend.sim.aibo.AiboSoccer` on the field-test
 configuration, started from a field-test location, and the policy as a
-:class:`~backend.study.policy.LearnedPolicy`. ``step(n)`` advances ``n`` ticks and returns
+:class:`~backend.loop.policy.LearnedPolicy`. ``step(n)`` advances ``n`` ticks and returns
 what the robot perceived (the player's view) next to the true-world debug render
 (:func:`backend.sim.render.render_png`), which only admins ever see. At most
 ``max_watches`` are kept; starting another forgets the oldest.
@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 
+from backend.loop.policy import LearnedPolicy
 from backend.sessions.snapshot import learner_from_bytes
 from backend.sim.aibo import AiboSoccer
 from backend.sim.controllers.shooter import Shooter
@@ -29,7 +30,6 @@ from backend.sim.field_test import (
     load_locations,
 )
 from backend.sim.render import render_png
-from backend.study.policy import LearnedPolicy
 
 
 class Watch:

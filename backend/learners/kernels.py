@@ -14,7 +14,7 @@ AIBO's 24-D perception. ``k(x, x) = 1`` always (``K_STAR``).
 ARD (automatic relevance determination): ``w`` may instead be one length scale per input
 dimension, ``k(x, x') = exp(-Σ_j (x_j - x'_j)² / (2 w_j² d))``, keeping the ``/d`` so that a
 constant vector ``(w, ..., w)`` is the isotropic kernel of width ``w``. Widths are usually
-fitted by maximising the marginal likelihood (:mod:`backend.learners.hyperparams`).
+fitted by maximising the marginal likelihood (:mod:`research.learners.hyperparams`).
 """
 
 from __future__ import annotations

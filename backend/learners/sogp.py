@@ -53,7 +53,7 @@ class SOGPConfig(LearnerConfig):
         RBF length scale; the kernel is ``exp(-|x - x'|² / (2 w² d))``
         (see :mod:`backend.learners.kernels`). A sequence of ``in_dim`` length scales gives
         the ARD kernel ``exp(-Σ_j (x_j - x'_j)² / (2 w_j² d))`` (its length is checked when
-        the learner is built); :func:`backend.learners.hyperparams.fit_kernel` fits either.
+        the learner is built); :func:`research.learners.hyperparams.fit_kernel` fits either.
     noise : float
         Observation noise variance σ0².
     capacity : int

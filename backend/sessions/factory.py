@@ -45,7 +45,7 @@ TRIAL_SECONDS_RANGE = (1.0, 3600.0)
 # A live session's learner runs at 30 Hz for anyone who may create a session (guests too):
 # its size settings are capped so that one request cannot claim gigabytes or seconds per
 # tick (a ROGER with 10^6 particles, an SOGP with β = 10^9). The caps sit well above every
-# setting the thesis and the study use; offline training (backend/study) is not capped.
+# setting the thesis and the study use; offline training (research) is not capped.
 LIVE_LEARNER_LIMITS: dict[str, dict[str, int]] = {
     "sogp": {"capacity": 1000},
     "roger": {"capacity": 1000, "particles": 50, "max_experts": 200, "window": 20000},

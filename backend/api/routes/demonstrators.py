@@ -7,7 +7,7 @@ share of their actions that arrived in time for the tick of the frame they answe
 (lag 0). It measures the demonstrator's link and reaction, not the quality of their play.
 
 ``demonstration_reliability`` judges the play itself, from the logged demonstrations alone
-(:mod:`backend.study.reliability`): per platform and task, each demonstrator's actions are
+(:mod:`backend.crowd.reliability`): per platform and task, each demonstrator's actions are
 compared with what a model of everybody else's demonstrations does in the same
 perceptions, re-aligned to the frames they answered (:mod:`backend.storage.demonstrations`).
 ``value`` is in (0, 1] (1: as consistent with the crowd as its better half), ``noise_var``
@@ -27,12 +27,12 @@ from sqlalchemy import case, func, select
 from sqlalchemy.orm import Session
 
 from backend.api.deps import AdminUser, SessionDep
+from backend.crowd.reliability import estimate_reliability
 from backend.protocol import Source
 from backend.sessions.factory import platform_spaces
 from backend.storage.demonstrations import load_demonstrations
 from backend.storage.lag import lag_summary, reaction_lags
 from backend.storage.models import PlaySession, SampleRecord, User
-from backend.study.reliability import estimate_reliability
 
 router = APIRouter(prefix="/api/admin/demonstrators", tags=["admin"])
 

@@ -5,14 +5,14 @@ the policy reaches off those trajectories (a ball lost while aiming, a seek from
 aim left the robot) is outside its data; on the multimap scorer that, and not the
 transitioner, is where subtask-pure meta-experts lose most of their trials
 (docs/results.md). This module teaches the meta-expert policy where it goes, as
-:mod:`backend.study.train_hgc` teaches a single learner: in rounds of one episode per
+:mod:`research.train_hgc` teaches a single learner: in rounds of one episode per
 field-test location, the meta-experts act under the HCC's transitioner, the same HCC
-watches, and a :class:`~backend.study.teacher_gate.CorrectionGate` hands it control where
+watches, and a :class:`~research.teacher_gate.CorrectionGate` hands it control where
 the meta-experts' action departs from its own. Only the HCC's ticks are collected, each with
 the subtask the HCC is in (what the demonstrations record). Between rounds the meta-experts
 are rebuilt from all pairs so far; within a round they do not change (batch DAgger).
 
-Two builders, the two rows of :mod:`backend.study.evaluate_policy`:
+Two builders, the two rows of :mod:`research.evaluate_policy`:
 
 * ``subtask_meta_hgc``: one SOGP per ground-truth subtask (the protocol's ceiling, as
   ``subtask_meta``; a diagnostic, not a learner).
@@ -21,7 +21,7 @@ Two builders, the two rows of :mod:`backend.study.evaluate_policy`:
   plurality mapping groups its experts into the meta-experts that are field-tested.
 
 Ticks on which a kick or block motion plays are neither taught nor collected: the robot
-ignores every command then (:func:`~backend.study.train_batch.commanded_ticks`), and the
+ignores every command then (:func:`~research.train_batch.commanded_ticks`), and the
 MGS HCC sends "kick 0" during its own kick, which taught as data says "do not kick here".
 """
 
@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from backend.loop.policy import threshold_discrete
 from backend.sim.aibo import MOTION_TICKS, motion_for
 from backend.sim.aibo_spaces import (
     AIBO_ACTUATION,
@@ -43,11 +44,10 @@ from backend.sim.aibo_spaces import (
 from backend.sim.controllers import make_controller
 from backend.sim.controllers.base import Controller
 from backend.sim.field_test import choose_locations, run_trial, trial_seed
-from backend.study.meta_experts import MetaExperts
-from backend.study.policy import threshold_discrete
-from backend.study.tasks import get_task
-from backend.study.teacher_gate import CorrectionGate
-from backend.study.train_hgc import HGC_SEED_OFFSET, action_departure
+from research.meta_experts import MetaExperts
+from research.tasks import get_task
+from research.teacher_gate import CorrectionGate
+from research.train_hgc import HGC_SEED_OFFSET, action_departure
 
 Builder = Callable[[np.ndarray, np.ndarray, np.ndarray], MetaExperts]
 """Meta-experts from all pairs so far: ``build(X, Y, states)`` (unit-scaled pairs)."""
@@ -68,7 +68,7 @@ class TutoredMetaPolicy:
     Each tick the HCC decides on the perception (its state machine, timers and action); the
     meta-expert of the state it is then in proposes an action. With ``gate`` ``None`` the
     meta-experts always act (the field-tested policy, the same as
-    :class:`~backend.study.meta_experts.MetaExpertPolicy`). With a gate, the HCC acts
+    :class:`~research.meta_experts.MetaExpertPolicy`). With a gate, the HCC acts
     whenever the gate says so, and each of its ticks is appended to ``collected`` as
     ``(x, y, state)`` in unit scale. ``demonstration_ticks`` and ``ticks`` count since
     construction (``reset`` starts an episode, not a tally).
@@ -176,7 +176,7 @@ def tutor_meta_experts(
         A task with subtasks (the multimap scorer); its HCC is transitioner and teacher.
     seed
         Evaluation seed; episodes use ``trial_seed(seed + HGC_SEED_OFFSET, location, round)``
-        (the seeds of :func:`~backend.study.train_hgc.train_hgc`).
+        (the seeds of :func:`~research.train_hgc.train_hgc`).
     X, Y, states
         The batch pairs (unit scale) and their subtasks.
     build

@@ -8,7 +8,7 @@ the 10 dimensions and the held-out ticks). Rates are reported per seed, as mean 
 deviation over seeds, and per location as successes over attempts pooled over the seeds.
 
 Rows ``<learner>_hgc`` (e.g. ``sogp_hgc``, not run unless asked) are the Human-Gated
-protocol instead (:mod:`backend.study.train_hgc`, the scripted correction gate: the HCC
+protocol instead (:mod:`research.train_hgc`, the scripted correction gate: the HCC
 takes over where the learner's action departs from its own), tutelage episodes under seed
 ``s + 3000`` of a fresh learner with the task's Human-Gated settings
 (``TrainingSettings.hgc_config``), then the same field test under ``s`` and the same
@@ -16,9 +16,9 @@ held-out MSE; their facts give the demonstration ticks used.
 
 Rows ``subtask_meta_hgc`` and ``roger_meta_hgc`` (multimap scorer, not run unless asked) are
 the §5.3.2 meta-expert policy taught by the same correction gate
-(:mod:`backend.study.tutored_meta`): the pure ceiling and ROGER's grouping after tutelage.
+(:mod:`research.tutored_meta`): the pure ceiling and ROGER's grouping after tutelage.
 
-``python -m backend.study.evaluate_policy [--task ugs mgs goalie] [--learners hcc sogp roger
+``python -m research.evaluate_policy [--task ugs mgs goalie] [--learners hcc sogp roger
 lwpr sogp_hgc ..] [--seeds 0 1 2] [--trials N] [--locations 1,2,..] [--demonstrator mgs_hold]
 [--json]``
 """
@@ -37,8 +37,8 @@ import numpy as np
 
 from backend.learners.base import Learner
 from backend.learners.roger import ROGER
-from backend.learners.roger_gibbs import refine_splits
 from backend.learners.sogp import SOGPConfig
+from backend.loop.policy import LearnedPolicy
 from backend.sim.controllers import make_controller
 from backend.sim.evaluate import parse_locations
 from backend.sim.field_test import (
@@ -48,8 +48,9 @@ from backend.sim.field_test import (
     choose_locations,
     run_field_test,
 )
-from backend.study.hyperparams import training_settings
-from backend.study.meta_experts import (
+from research.hyperparams import training_settings
+from research.learners.roger_gibbs import refine_splits
+from research.meta_experts import (
     SHARED_MIN_SHARE,
     MetaExpertPolicy,
     MetaExperts,
@@ -57,9 +58,8 @@ from backend.study.meta_experts import (
     meta_expert_config,
     subtask_experts,
 )
-from backend.study.policy import LearnedPolicy
-from backend.study.tasks import LEARNERS, TASKS, THESIS_PERCENT, get_task
-from backend.study.train_batch import (
+from research.tasks import LEARNERS, TASKS, THESIS_PERCENT, get_task
+from research.train_batch import (
     DEMO_SEED_OFFSET,
     HELDOUT_SEED_OFFSET,
     Demonstrations,
@@ -68,16 +68,16 @@ from backend.study.train_batch import (
     train_on,
     training_set,
 )
-from backend.study.train_hgc import train_hgc
-from backend.study.tutored_meta import tutor_meta_experts
+from research.train_hgc import train_hgc
+from research.tutored_meta import tutor_meta_experts
 
 META_ROW = "roger_meta"
 """ROGER's experts grouped into meta-experts by ground-truth subtask, run under the HCC's
-transitioner: the thesis' §5.3.2 protocol (:mod:`backend.study.meta_experts`), not ROGER's
+transitioner: the thesis' §5.3.2 protocol (:mod:`research.meta_experts`), not ROGER's
 own prediction (the ``roger`` row)."""
 SHARED_META_ROW = "roger_meta_shared"
 """The same, with shared experts: an expert also serves every subtask that supplied at least
-``SHARED_MIN_SHARE`` of its points (:func:`~backend.study.meta_experts.build_meta_experts`)."""
+``SHARED_MIN_SHARE`` of its points (:func:`~research.meta_experts.build_meta_experts`)."""
 META_ROWS: tuple[str, ...] = (META_ROW, SHARED_META_ROW)
 ROWS: tuple[str, ...] = ("hcc", *LEARNERS)
 """The default rows of every task."""
@@ -95,7 +95,7 @@ HGC_ROUNDS = 3
 tuning seeds 10-12 (docs/results.md)."""
 TUTORED_ORACLE_ROW = "subtask_meta_hgc"
 """Diagnostic: the ``subtask_meta`` ceiling after Human-Gated tutelage of the meta-expert
-policy (:mod:`backend.study.tutored_meta`); never among the default rows."""
+policy (:mod:`research.tutored_meta`); never among the default rows."""
 TUTORED_META_ROW = "roger_meta_hgc"
 """ROGER taught by the batch pairs and the corrections of that tutelage, its experts grouped
 by the thesis' plurality mapping; never among the default rows."""
@@ -276,7 +276,7 @@ class SeedRun:
 
     def roger_points(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The unit-scaled pairs and subtasks a batch ROGER is trained on, in order
-        (:func:`~backend.study.train_batch.training_set`)."""
+        (:func:`~research.train_batch.training_set`)."""
         return training_set(self.demos, "roger")
 
     def field_test(self, learner: Learner) -> FieldTestResult:
@@ -304,7 +304,7 @@ def evaluate_task(
     """All rows of one task over ``seeds`` (see the module docstring for the protocol).
 
     ``demonstrator`` records the training and held-out demonstrations with that controller
-    instead of the task's HCC (:func:`~backend.study.train_batch.record_demonstrations`);
+    instead of the task's HCC (:func:`~research.train_batch.record_demonstrations`);
     the HCC row and the meta-experts' transitioner stay the task's HCC."""
     get_task(task)
     unknown = [r for r in rows if r not in KNOWN_ROWS]
@@ -546,7 +546,7 @@ def table(task: str, results: dict[str, RowResult]) -> str:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    prog = "python -m backend.study.evaluate_policy"
+    prog = "python -m research.evaluate_policy"
     ap = argparse.ArgumentParser(prog=prog, description=__doc__)
     ap.add_argument("--task", nargs="+", default=list(TASKS), choices=sorted(TASKS))
     ap.add_argument(

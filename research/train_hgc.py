@@ -8,13 +8,13 @@ situation) and off again once the confidence has stayed at or above ``off_above`
 ``hold`` ticks (the person is satisfied and lets the robot act). While it is off the learner
 acts on its own (or the default controller, below τ) and nothing is learned.
 
-A :class:`~backend.study.teacher_gate.CorrectionGate` is the other scripted person: one who
+A :class:`~research.teacher_gate.CorrectionGate` is the other scripted person: one who
 watches the task rather than the learner's confidence. A :class:`WatchingTeacher` runs the
 HCC on every tick (what the person would do here), and the gate takes control when the
 learner's proposed action departs from it (DAgger-style corrections, in the states the
 learner's own policy visits) and hands control back once the two have agreed for ``hold``
 ticks (:func:`action_departure`; the gate's own module has the policy-side version,
-:class:`~backend.study.tutored_policy.TutoredPolicy`, outside the Dogged loop). SOGP is confident
+:class:`~research.tutored_policy.TutoredPolicy`, outside the Dogged loop). SOGP is confident
 wherever it has seen similar perceptions, including where it acts wrongly, so a confidence
 gate never corrects it there; the correction gate does.
 
@@ -25,7 +25,7 @@ fewer than ``stop_share`` of the ticks, or after ``max_rounds``. Reported: demon
 ticks used (the thesis' "4000 datapoints, or only 2 minutes of interaction" for the goalie),
 ticks in total, gate switches.
 
-``python -m backend.study.train_hgc --task ugs|mgs|goalie --learner sogp|roger|lwpr
+``python -m research.train_hgc --task ugs|mgs|goalie --learner sogp|roger|lwpr
 [--seed S] [--gate confidence|correction] [--locations 1,2,..] [--rounds N]
 [--episode-ticks T] [--evaluate] [--json]``
 """
@@ -43,6 +43,7 @@ import numpy as np
 from backend.learners.base import Learner
 from backend.loop.demonstrator import Controller, Demonstration, Demonstrator, HumanGatedController
 from backend.loop.dogged import DoggedLoop, Prediction
+from backend.loop.policy import threshold_discrete
 from backend.sim.aibo import AiboSoccer
 from backend.sim.aibo_spaces import AIBO_ACTUATION
 from backend.sim.controllers import make_controller
@@ -56,12 +57,11 @@ from backend.sim.field_test import (
     goalie_start,
     trial_seed,
 )
-from backend.study.hyperparams import training_settings
-from backend.study.policy import threshold_discrete
-from backend.study.tasks import get_task
-from backend.study.teacher_gate import CorrectionGate, departure
-from backend.study.train_batch import learner_facts, make_learner
-from backend.study.training_cli import add_output_args, finish, training_parser
+from research.hyperparams import training_settings
+from research.tasks import get_task
+from research.teacher_gate import CorrectionGate, departure
+from research.train_batch import learner_facts, make_learner
+from research.training_cli import add_output_args, finish, training_parser
 
 HGC_SEED_OFFSET = 3000
 """Tutelage episodes for evaluation seed ``s`` use seed ``s + 3000``."""
@@ -109,7 +109,7 @@ class ConfidenceGate:
 def action_departure(learner_action: np.ndarray, teacher_action: np.ndarray) -> float:
     """How far the learner's proposal is from the teacher's action, as a watcher sees it.
 
-    Both in physical units. :func:`~backend.study.teacher_gate.departure` (the largest
+    Both in physical units. :func:`~research.teacher_gate.departure` (the largest
     difference in [-1, 1] units) after reading the learner's kick/block value through the
     thresholds the robot applies: a learner that would block where the teacher stands
     departs by 1 (kick against block by 2), a sub-threshold kick value by nothing.
@@ -327,7 +327,7 @@ def train_hgc(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = training_parser("python -m backend.study.train_hgc", __doc__)
+    ap = training_parser("python -m research.train_hgc", __doc__)
     ap.add_argument("--rounds", type=int, default=4, help="at most this many rounds")
     ap.add_argument("--episode-ticks", type=int, default=1800, help="ticks per episode at most")
     ap.add_argument("--gate", choices=list(GATES), default="confidence", help="scripted gate")

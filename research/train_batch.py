@@ -5,10 +5,10 @@ field test's placement and sensing noise, under a demonstration seed distinct fr
 evaluation seed, so the learned policy is tested "with fresh noise"); every tick's
 (perception, action) pair is kept. The pairs are scaled to [-1, 1] exactly as
 :class:`~backend.loop.dogged.DoggedLoop` scales them, thinned per demonstrator FSM state
-(:mod:`backend.study.hyperparams`), and given to the learner in recorded order, one update
+(:mod:`research.hyperparams`), and given to the learner in recorded order, one update
 per pair — the online learner sees the stream it would have seen live.
 
-``python -m backend.study.train_batch --task ugs|mgs|goalie --learner sogp|roger|lwpr
+``python -m research.train_batch --task ugs|mgs|goalie --learner sogp|roger|lwpr
 [--seed S] [--locations 1,2,..] [--save model.npz] [--evaluate] [--trials N] [--json]``
 """
 
@@ -24,14 +24,14 @@ import numpy as np
 from backend.learners.base import Learner
 from backend.learners.registry import learner_class
 from backend.learners.roger import ROGER
-from backend.learners.roger_gibbs import refine_splits
 from backend.sim.aibo import MOTION_TICKS, motion_for
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION, KICK_INDEX
 from backend.sim.controllers import make_controller
 from backend.sim.field_test import TRIAL_TICKS, run_field_test
-from backend.study.hyperparams import training_settings
-from backend.study.tasks import get_task
-from backend.study.training_cli import add_output_args, finish, training_parser
+from research.hyperparams import training_settings
+from research.learners.roger_gibbs import refine_splits
+from research.tasks import get_task
+from research.training_cli import add_output_args, finish, training_parser
 
 DEMO_SEED_OFFSET = 1000
 """Demonstrations for evaluation seed ``s`` are recorded under seed ``s + 1000``."""
@@ -234,7 +234,7 @@ def train_on(
     """Train a fresh learner on (thinned) demonstrations; returns (learner, points, seconds).
 
     A ROGER whose task settings name a ``refine`` is refined after training
-    (:func:`~backend.learners.roger_gibbs.refine_splits`); the seconds include it."""
+    (:func:`~research.learners.roger_gibbs.refine_splits`); the seconds include it."""
     X, Y = demos.unit()
     settings = training_settings(demos.task, kind)
     if max_points_per_state is None:
@@ -273,7 +273,7 @@ def train_batch(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = training_parser("python -m backend.study.train_batch", __doc__)
+    ap = training_parser("python -m research.train_batch", __doc__)
     add_output_args(ap)
     args = ap.parse_args(argv)
     try:

@@ -13,9 +13,9 @@ Per seed ``s``:
    Every tick is logged by the service with its session, hence its user.
 2. **Read the log.** The demonstrated pairs of all sessions of the task, re-aligned to the
    frame each action answered (:mod:`backend.storage.demonstrations`), by demonstrator.
-3. **Estimate reliability from the data alone** (:mod:`backend.study.reliability`): no
+3. **Estimate reliability from the data alone** (:mod:`backend.crowd.reliability`): no
    access to the profiles.
-4. **Train one policy** (the study's learner settings, :mod:`backend.study.hyperparams`;
+4. **Train one policy** (the study's learner settings, :mod:`research.hyperparams`;
    the same number of training points ``--max-points`` for every variant, in logged order)
    four ways: *pooled* (everything, evenly thinned), *weighted* (each sample kept in
    proportion to its demonstrator's estimated reliability), *filtered* (only demonstrators
@@ -23,14 +23,14 @@ Per seed ``s``:
    by construction — what one would do knowing the truth). Each is stored as a policy in
    the run's database (``policies``, ``meta.protocol = "crowd"``).
 5. **Evaluate** each policy and the task's HCC on the field test under seed ``s``
-   (:func:`backend.study.evaluate_policy.field_test_policy`) and the action MSE against
+   (:func:`research.evaluate_policy.field_test_policy`) and the action MSE against
    held-out HCC demonstrations recorded under ``s + 2000``.
 
 The truth for judging step 3 is each bot's mean squared difference between the actions it
 sent and the noise-free HCC's answer to the same frames ([-1, 1] units): the estimate is
 compared with it by rank (Spearman) and linear (Pearson, on logs) correlation.
 
-``python -m backend.study.train_crowd --task ugs [--bots 6] [--seconds 90] [--seeds 0 1 2]
+``python -m research.train_crowd --task ugs [--bots 6] [--seconds 90] [--seeds 0 1 2]
 [--learner sogp] [--max-points N] [--threshold 0.5] [--trials 1] [--locations 1,2,..]
 [--starts 1,2,..] [--no-evaluate] [--db-dir DIR] [--json]``
 """
@@ -57,27 +57,27 @@ from sqlalchemy import create_engine, select
 from sqlalchemy.orm import Session
 
 from backend.bots import BotConfig, BotResult, run_bot
+from backend.crowd.reliability import (
+    ReliabilityEstimate,
+    estimate_reliability,
+    resample_by_weight,
+)
 from backend.sessions.snapshot import learner_to_bytes
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
 from backend.sim.evaluate import parse_locations
 from backend.sim.field_test import load_locations
 from backend.storage.demonstrations import DemonstrationLog, load_demonstrations
 from backend.storage.models import PlaySession, Policy
-from backend.study.evaluate_policy import field_test_hcc, field_test_policy
-from backend.study.hyperparams import training_settings
-from backend.study.reliability import (
-    ReliabilityEstimate,
-    estimate_reliability,
-    resample_by_weight,
-)
-from backend.study.tasks import LEARNERS, TASKS, get_task
-from backend.study.train_batch import (
+from bench.local_server import local_server
+from research.evaluate_policy import field_test_hcc, field_test_policy
+from research.hyperparams import training_settings
+from research.tasks import LEARNERS, TASKS, get_task
+from research.train_batch import (
     HELDOUT_SEED_OFFSET,
     Demonstrations,
     make_learner,
     record_demonstrations,
 )
-from bench.local_server import local_server
 
 BLAS_THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
 VARIANTS = ("pooled", "weighted", "filtered", "oracle")
@@ -284,7 +284,7 @@ def training_indices(
 
 def heldout_errors(learner: Any, heldout: Demonstrations) -> np.ndarray:
     """Per held-out tick, the squared error of the learner's [-1, 1]-scaled action, averaged
-    over the dimensions (its mean is :func:`~backend.study.evaluate_policy.action_mse`; the
+    over the dimensions (its mean is :func:`~research.evaluate_policy.action_mse`; the
     median says how well the policy matches where it has data, the mean is dominated by
     the states the crowd never visited)."""
     X, Y = heldout.unit()
@@ -468,7 +468,7 @@ def _positive(text: str) -> float:
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
-        prog="python -m backend.study.train_crowd",
+        prog="python -m research.train_crowd",
         description=__doc__,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
@@ -564,5 +564,5 @@ if __name__ == "__main__":
         # from here; threads spinning on the small solves cost ~100x on a loaded machine.
         # Start again with one thread (an explicit setting in the environment wins).
         os.environ.update(dict.fromkeys(BLAS_THREAD_VARS, "1"))
-        os.execv(sys.executable, [sys.executable, "-m", "backend.study.train_crowd", *sys.argv[1:]])
+        os.execv(sys.executable, [sys.executable, "-m", "research.train_crowd", *sys.argv[1:]])
     raise SystemExit(main())

@@ -6,7 +6,7 @@ stands centred in front of the goal facing the field, exactly where the goalie f
 (:func:`backend.sim.field_test.goalie_start`) puts it. Each trial runs for at most
 ``max_ticks`` and ends on a goal; a trial without a goal is a save. Either side may be the
 hand-coded controller of its task (``ugs`` / ``mgs`` scorer, ``goalie``) or a learned
-policy (:class:`~backend.study.policy.LearnedPolicy`, trained by the batch protocol or loaded
+policy (:class:`~backend.loop.policy.LearnedPolicy`, trained by the batch protocol or loaded
 from a saved ``.npz``); :func:`run_shootout` plays every pairing of the given scorers and
 goalies from the same seeded starts, so the pairings differ only in who plays.
 
@@ -28,7 +28,7 @@ The thesis' own pairing. ``--scorer mgs --scorer-learner roger_meta`` makes the 
 scorer ROGER meta-experts under the MGS HCC's transitioner (:func:`meta_expert_scorer`, the
 §5.3.2 protocol), against the goalie of ``--learner`` (SOGP by default), as in §5.4.2.
 
-``python -m backend.study.shootout [--scorer ugs|mgs] [--learner sogp] [--scorer-learner
+``python -m research.shootout [--scorer ugs|mgs] [--learner sogp] [--scorer-learner
 sogp|roger|lwpr|roger_meta] [--scorer-model F.npz] [--goalie-model F.npz] [--trials N]
 [--locations 1,2,..] [--max-ticks T] [--seed S | --seeds S1 S2 ..] [--json]``
 """
@@ -46,6 +46,7 @@ from typing import Any, Protocol, TypeVar
 import numpy as np
 
 from backend.learners.base import Learner
+from backend.loop.policy import LearnedPolicy
 from backend.sim import field as fld
 from backend.sim.aibo import AiboConfig, AiboSoccer
 from backend.sim.controllers import make_controller
@@ -59,7 +60,6 @@ from backend.sim.field_test import (
     choose_locations,
     trial_seed,
 )
-from backend.study.policy import LearnedPolicy
 
 SHOOTOUT_TICKS = 900
 """Default trial length: 30 s at 30 Hz (the admin field evaluation's default)."""
@@ -517,13 +517,13 @@ def meta_expert_scorer(
     ValueError
         The task's HCC has no subtasks (``ugs``).
     """
-    from backend.study.meta_experts import (
+    from research.meta_experts import (
         MetaExpertPolicy,
         build_meta_experts,
         meta_expert_config,
     )
-    from backend.study.tasks import get_task
-    from backend.study.train_batch import (
+    from research.tasks import get_task
+    from research.train_batch import (
         DEMO_SEED_OFFSET,
         record_demonstrations,
         train_batch,
@@ -556,7 +556,7 @@ def _learned(task: str, kind: str, model: str | None, seed: int) -> tuple[Player
     if model is not None:
         learner = Learner.load(model)
         return Player.of_learner(learner, f"learned {task}"), {"model": model}
-    from backend.study.train_batch import train_batch
+    from research.train_batch import train_batch
 
     res = train_batch(task, kind, seed)
     info = {"trained": res.summary()}
@@ -565,7 +565,7 @@ def _learned(task: str, kind: str, model: str | None, seed: int) -> tuple[Player
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
-        prog="python -m backend.study.shootout", description=__doc__.splitlines()[0]
+        prog="python -m research.shootout", description=__doc__.splitlines()[0]
     )
     ap.add_argument("--scorer", choices=SCORER_CONTROLLERS, default="ugs", help="HCC / task")
     ap.add_argument("--learner", choices=LEARNER_KINDS, default="sogp")

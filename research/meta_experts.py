@@ -10,9 +10,9 @@ mouth check), the meta-expert of that subtask produces the action. It reported 3
 (Table 5.1) and called the method a lower bound "that undoubtedly introduces errors".
 
 This module is that protocol, kept apart from ROGER's own prediction (``roger`` row) as the
-``roger_meta`` row of :mod:`backend.study.evaluate_policy`. It needs the expert label of every
+``roger_meta`` row of :mod:`research.evaluate_policy`. It needs the expert label of every
 training point, i.e. a ROGER trained with ``window`` ≥ the number of training points (the
-window keeps each particle's labels; see :mod:`backend.study.hyperparams`).
+window keeps each particle's labels; see :mod:`research.hyperparams`).
 
 A subtask to which no expert is assigned (every expert holding its points has a plurality of
 another subtask) gets the points of the one expert that holds most of them, so every subtask
@@ -43,10 +43,10 @@ import numpy as np
 
 from backend.learners.roger import ROGER
 from backend.learners.sogp import SOGP, SOGPConfig
+from backend.loop.policy import threshold_discrete
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
 from backend.sim.controllers.base import Controller
-from backend.study.hyperparams import training_settings
-from backend.study.policy import threshold_discrete
+from research.hyperparams import training_settings
 
 
 @dataclass
@@ -174,7 +174,7 @@ def build_meta_experts(
 
 def meta_expert_config(learner: ROGER, task: str) -> SOGPConfig:
     """The study's meta-expert settings for ``task``: ROGER's expert SOGP settings with the
-    task's ``meta_config`` overrides (:mod:`backend.study.hyperparams`)."""
+    task's ``meta_config`` overrides (:mod:`research.hyperparams`)."""
     return learner.gp_config_.model_copy(update=training_settings(task, "roger").meta_config)
 
 

@@ -24,7 +24,7 @@ this study:
 Every learned row is taught by two protocols (``PROTOCOLS``): **batch**, one HCC
 demonstration per location, trained on afterwards; and **hgc**, Human-Gated tutelage as
 the thesis taught AQ+ (§3.2.2, §5.2.4): the learner acts, the HCC runs alongside, and a
-scripted :class:`~backend.study.teacher_gate.CorrectionGate` hands control to the HCC
+scripted :class:`~research.teacher_gate.CorrectionGate` hands control to the HCC
 wherever the learner's action (and, for AQ+, its subtask) departs from the HCC's; only
 those ticks are learned, online (:func:`tutor_subtask`, DAgger-style). AQ+ is learned once
 per ``state_scales`` entry: the kernel width on its subtask input divided by that factor
@@ -36,7 +36,7 @@ test). BA succeeds when the ball stays under the nose (``BallApproach.at_ball``)
 ``ball_held``) for ``HOLD_TICKS``. A TR trial starts where the hand-coded BA stops at the
 ball (that run is not part of the trial, nor of TR's demonstrations).
 
-``python -m backend.study.subtask_switching [--seeds 0 1 2] [--locations 1,5,9]
+``python -m research.subtask_switching [--seeds 0 1 2] [--locations 1,5,9]
 [--trials N] [--quick] [--no-mse] [--no-hgc] [--state-scales 1 4] [--hgc-rounds 4]
 [--switch-up 0.3]
 [--json]``
@@ -56,6 +56,7 @@ import numpy as np
 
 from backend.learners.base import Learner
 from backend.learners.registry import learner_class
+from backend.loop.policy import LearnedPolicy, threshold_discrete
 from backend.sim.aibo import AiboSoccer
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
 from backend.sim.controllers.base import Controller, Percept
@@ -75,11 +76,10 @@ from backend.sim.field_test import (
     load_locations,
     trial_seed,
 )
-from backend.study.hyperparams import training_settings
-from backend.study.policy import LearnedPolicy, threshold_discrete
-from backend.study.teacher_gate import CorrectionGate
-from backend.study.train_hgc import RoundTotals
-from backend.study.tutored_policy import TutoredPolicy
+from research.hyperparams import training_settings
+from research.teacher_gate import CorrectionGate
+from research.train_hgc import RoundTotals
+from research.tutored_policy import TutoredPolicy
 
 TASKS: tuple[str, ...] = ("ba", "tr", "aq", "aq+")
 """The learned subtasks, in the order of the table (the chained row is built from BA, TR)."""
@@ -355,7 +355,7 @@ class StatefulPolicy:
     falls back to the prior, 0 in [-1, 1] units — subtask 1, the trap — so an unsure learner
     keeps the subtask it is in instead of trapping at nothing. The predicted subtask is read
     from the learner's raw output, not through the kick dimension's thresholds that
-    :class:`~backend.study.policy.LearnedPolicy` applies to the discrete actuation; the 10-D
+    :class:`~backend.loop.policy.LearnedPolicy` applies to the discrete actuation; the 10-D
     action goes through those as for every learned policy.
 
     The output is rounded to the nearest of 0, 1, 2, except that a move up to the next
@@ -464,7 +464,7 @@ def tutor_subtask(
 
     Rounds of one episode per location (tutelage seed ``seed``; round ``r`` is trial ``r``),
     each a subtask trial (ends on success or after ``max_ticks``) driven by a
-    :class:`~backend.study.tutored_policy.TutoredPolicy`: the task's HCC takes over where
+    :class:`~research.tutored_policy.TutoredPolicy`: the task's HCC takes over where
     the learner's action departs from its own and is learned there. Stops after the first
     round in which the HCC acted on fewer than ``stop_share`` of the ticks, or after
     ``max_rounds``. ``switch_up`` is AQ+'s switching threshold (:class:`StatefulPolicy`).
@@ -843,7 +843,7 @@ QUICK_LOCATIONS = (2, 5, 7, 10)
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
-        prog="python -m backend.study.subtask_switching",
+        prog="python -m research.subtask_switching",
         description="Subtask switching study (thesis §5.2.4): BA, TR, AQ, AQ+ and BA→TR "
         "chained, HCC vs SOGP taught in batch and by HGC tutelage, with the aliasing at "
         "the transition.",

@@ -9,7 +9,7 @@ from typing import Any
 
 from backend.learners.base import Learner
 from backend.sim.evaluate import parse_locations
-from backend.study.tasks import LEARNERS, TASKS
+from research.tasks import LEARNERS, TASKS
 
 
 def training_parser(prog: str, description: str | None) -> argparse.ArgumentParser:
@@ -39,7 +39,7 @@ def finish(args: argparse.Namespace, learner: Learner, out: dict[str, Any]) -> i
         learner.save(args.save)
         out["saved"] = args.save
     if args.evaluate:
-        from backend.study.evaluate_policy import field_test_policy
+        from research.evaluate_policy import field_test_policy
 
         ft = field_test_policy(learner, args.task, args.seed, args.trials, args.locations)
         print(ft.table())

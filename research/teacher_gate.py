@@ -10,7 +10,7 @@ until the learner has agreed with it for ``hold`` ticks in a row. This is DAgger
 tutelage: corrections land exactly where the learner's own trajectory goes, including
 around subtask switches the learner gets wrong, and nowhere else.
 
-:class:`~backend.study.train_hgc.ConfidenceGate` switches on the learner's confidence
+:class:`~research.train_hgc.ConfidenceGate` switches on the learner's confidence
 instead (the person does not look at what the robot does, only at whether it is sure).
 """
 

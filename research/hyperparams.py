@@ -20,7 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from backend.sim.aibo_spaces import AIBO_PERCEPTION
-from backend.study.tasks import check_learner, get_task
+from research.tasks import check_learner, get_task
 
 
 @dataclass(frozen=True, slots=True)
@@ -31,15 +31,15 @@ class TrainingSettings:
     max_points_per_state: int = 4000
     drop_motion_ticks: bool = False
     refine: dict[str, Any] | None = None
-    """ROGER only: keyword arguments of :func:`backend.learners.roger_gibbs.refine_splits`,
+    """ROGER only: keyword arguments of :func:`research.learners.roger_gibbs.refine_splits`,
     run once after training (split moves on the stored window); ``None`` skips it."""
     meta_config: dict[str, Any] = field(default_factory=dict)
     """ROGER only: overrides of its experts' SOGP settings (``w``, ``noise``, ``capacity``)
-    for the meta-experts of the §5.3.2 protocol (:mod:`backend.study.meta_experts`), which
+    for the meta-experts of the §5.3.2 protocol (:mod:`research.meta_experts`), which
     are fresh SOGPs trained on the points of the experts grouped into each subtask."""
     hgc_config: dict[str, Any] = field(default_factory=dict)
     """Overrides of ``config`` for a fresh learner of the Human-Gated protocol
-    (:func:`backend.study.train_hgc.train_hgc`); the batch protocol ignores them."""
+    (:func:`research.train_hgc.train_hgc`); the batch protocol ignores them."""
 
 
 def perception_widths(w: float, **dims: float) -> tuple[float, ...]:

@@ -1,7 +1,7 @@
 """A learned policy under a scripted teacher: HGC tutelage with DAgger-style corrections.
 
 Each tick the teacher (a hand-coded controller) and the learned policy both see the
-perception and propose an action; a :class:`~backend.study.teacher_gate.CorrectionGate`
+perception and propose an action; a :class:`~research.teacher_gate.CorrectionGate`
 decides who acts. While the teacher acts, its action is what the robot does and the pair
 (perception, teacher's action) is learned online at once; while the learner acts nothing
 is learned (thesis §3.2.2: the HGC's demonstrator is on or off, and only its ticks train).
@@ -24,7 +24,7 @@ import numpy as np
 from backend.learners.base import Learner
 from backend.sim.controllers.base import Controller
 from backend.sim.spaces import Space
-from backend.study.teacher_gate import CorrectionGate, departure
+from research.teacher_gate import CorrectionGate, departure
 
 
 class Acting(Protocol):

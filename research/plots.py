@@ -3,23 +3,23 @@
 Two figures:
 
 * **Success per location** (thesis Table 5.1 as bars): from the JSON that
-  ``python -m backend.study.evaluate_policy ... --json`` prints as its last line, one
+  ``python -m research.evaluate_policy ... --json`` prints as its last line, one
   ``success_per_location_<task>.png`` per task: grouped bars per field-test location, one bar
   per row (HCC, SOGP, ROGER, LWPR, ...), the pooled successes/attempts of each location; the
   legend gives each row's overall rate, ± its standard deviation over seeds when there are
   several seeds.
 * **Learning curve**: success against the number of demonstration ticks the learner was
-  trained on. The batch protocol (:mod:`backend.study.train_batch`) records one HCC
+  trained on. The batch protocol (:mod:`research.train_batch`) records one HCC
   demonstration per location under seed ``s + DEMO_SEED_OFFSET``; for each size ``N`` a
   fresh learner is trained on at most ``N`` evenly spaced ticks per demonstrator FSM state
   (after the task's commanded-tick filter, as the batch protocol does) and field-tested under
   seed ``s``; the HCC's rate under the same seeds is drawn as a horizontal line.
 
-``python -m backend.study.plots --results ev.json [more.json ...] [--pool] [--save-merged F]
+``python -m research.plots --results ev.json [more.json ...] [--pool] [--save-merged F]
 --out docs/img/ [--json]`` (``--pool``: a row in several files, e.g. one process per seed, is
 pooled as further seeds rather than replaced)
 
-``python -m backend.study.plots --learning-curve --task ugs --learner sogp --sizes 500 1000
+``python -m research.plots --learning-curve --task ugs --learner sogp --sizes 500 1000
 2000 --seeds 0 1 [--locations 1,2,..] [--trials 1] --out docs/img/ [--json]``
 """
 
@@ -38,17 +38,17 @@ import numpy as np
 
 from backend.sim.evaluate import parse_locations
 from backend.sim.field_test import TRIAL_TICKS
-from backend.study.evaluate_policy import KNOWN_ROWS, field_test_hcc, field_test_policy
-from backend.study.hyperparams import training_settings
-from backend.study.tasks import LEARNERS, TASKS, get_task
-from backend.study.train_batch import (
+from research.evaluate_policy import KNOWN_ROWS, field_test_hcc, field_test_policy
+from research.hyperparams import training_settings
+from research.tasks import LEARNERS, TASKS, get_task
+from research.train_batch import (
     DEMO_SEED_OFFSET,
     commanded_ticks,
     make_learner,
     record_demonstrations,
     thin_per_state,
 )
-from backend.study.train_hgc import GATES, train_hgc
+from research.train_hgc import GATES, train_hgc
 
 FIGSIZE = (10.0, 4.0)
 """Inches; at :data:`DPI` the PNGs are 1000 × 400 pixels."""
@@ -86,7 +86,7 @@ def _pyplot() -> Any:
         import matplotlib
     except ImportError as exc:  # a venv made before matplotlib joined the dev extras
         raise ImportError(
-            "backend.study.plots needs matplotlib (in the dev extras): run `make install` "
+            "research.plots needs matplotlib (in the dev extras): run `make install` "
             "or `pip install -e '.[dev]'`"
         ) from exc
     matplotlib.use("Agg")
@@ -346,10 +346,10 @@ def learning_curve(
     x axis) are reported per size and seed and never decrease with the size.
 
     With ``hgc_rounds = R > 0`` the Human-Gated protocol's curve is added: for each seed and
-    ``r = 1..R`` a fresh tutelage run (:func:`backend.study.train_hgc.train_hgc`) of at most
+    ``r = 1..R`` a fresh tutelage run (:func:`research.train_hgc.train_hgc`) of at most
     ``r`` rounds, its cumulative demonstration ticks and its field-test rate; a run whose
     gate stopped before ``r`` rounds ends that seed's curve (longer runs would repeat it).
-    ``hgc_gate`` names the scripted gate (:data:`backend.study.train_hgc.GATES`).
+    ``hgc_gate`` names the scripted gate (:data:`research.train_hgc.GATES`).
     """
     get_task(task)
     if learner not in LEARNERS:
@@ -469,7 +469,7 @@ def plot_learning_curve(curve: LearningCurve, out: Path, *, note: str = "") -> P
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m backend.study.plots", description=__doc__)
+    ap = argparse.ArgumentParser(prog="python -m research.plots", description=__doc__)
     ap.add_argument("--results", nargs="+", type=Path, help="evaluate_policy --json outputs")
     ap.add_argument("--out", type=Path, default=Path("docs/img"))
     ap.add_argument("--note", default="", help="appended to each plot's title")
