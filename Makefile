@@ -11,7 +11,7 @@ FRONTEND_SRC := $(shell find $(FRONTEND)/src -type f 2>/dev/null) \
 	$(FRONTEND)/index.html $(FRONTEND)/vite.config.ts $(FRONTEND)/tsconfig.json
 DIST         := $(FRONTEND)/dist/index.html
 
-.PHONY: install run test lint bench clean frontend screenshots
+.PHONY: install run test test-fast lint bench clean frontend screenshots
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -46,6 +46,12 @@ test: install frontend
 	scripts/ensure_chromium.sh
 	cd $(FRONTEND) && npm test
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -q || [ $$? -eq 5 ]
+
+# The quick lane while working: unit and in-process tests, no browser, PostgreSQL, server
+# processes or slow runs (markers set by tests/conftest.py); about a minute on 2 cores.
+test-fast: install
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -q \
+		-m "not browser and not postgres and not server and not slow" || [ $$? -eq 5 ]
 
 lint: install
 	$(PY) -m ruff check backend research bench tests
