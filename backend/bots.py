@@ -12,12 +12,13 @@ before each action is sent, ``dropout`` (probability of not answering a frame) a
 is demonstrated wrongly — one action drawn uniformly from the actuation space (discrete
 dimensions rounded) and held for the whole segment, as a person pressing the wrong keys, or
 playing another game, would; noise makes a demonstrator imprecise, this makes them wrong.
-A bot given ``starts`` (field start-location indices; None: the session's default, a random
-shot for the goalie) plays trials: it asks for the next start in the cycle
+A bot given ``starts`` (1-based start locations, 1..13; None: the session's default, for
+the goalie the task's next shot) plays trials: it asks for the next start in the cycle
 (``episode_start``) after each goal or after ``episode_frames`` frames.
 
-Controllers: ``ugs``, ``mgs``, ``goalie`` drive the AIBO platform (task = controller);
-``identity`` and ``sine`` answer the virtual 1-D platform (y = x, y = sin πx).
+Controllers: the AIBO tasks (:data:`backend.sim.task.TASKS`: ``ugs``, ``mgs``, ``goalie``)
+play their task with the task's hand-coded controller; ``identity`` and ``sine`` answer the
+virtual 1-D platform (y = x, y = sin πx).
 
 Progress goes to stderr; the summary gives frames received (ticks), actions sent and
 acknowledged, the round trip from a frame's arrival to the ack of the action answering it
@@ -54,9 +55,9 @@ from backend.protocol import (
     Welcome,
     parse_server_message,
 )
-from backend.sim.controllers import make_controller
+from backend.sim.task import TASKS, get_task
 
-AIBO_CONTROLLERS = ("ugs", "mgs", "goalie")
+AIBO_CONTROLLERS = tuple(TASKS)  # a bot on the AIBO plays the task of that name
 VIRTUAL_TARGETS: dict[str, Callable[[float], float]] = {
     "identity": lambda x: x,
     "sine": lambda x: math.sin(math.pi * x),
@@ -83,7 +84,7 @@ class BotConfig:
     record_acks: bool = False  # keep (seq, tick, frame) of every ack in BotResult.acks
     unreliable: float = 0.0
     segment_frames: int = 90
-    starts: tuple[int | None, ...] = ()
+    starts: tuple[int | None, ...] = ()  # 1-based start locations to cycle through
     episode_frames: int = 900
 
     @property
@@ -155,7 +156,7 @@ class Teacher:
         self.last_clean: list[float] = []
         self.rng = rng
         self.target = VIRTUAL_TARGETS.get(cfg.controller)
-        self.hcc = None if self.target else make_controller(cfg.controller)
+        self.hcc = None if self.target else get_task(cfg.controller).make_controller()
         self.episode: int | None = None
 
     def act(self, frame: Frame) -> list[float]:

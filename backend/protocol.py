@@ -133,10 +133,11 @@ class Ping(_Message):
 
 
 class EpisodeStart(_Message):
-    """Start a new trial: the platform is reset (``start`` = field location index)."""
+    """Start a new trial: the platform is reset (``start`` = the 1-based start location,
+    1..13 on aibo; None: the session's default or the task's choice)."""
 
     type: Literal["episode_start"] = "episode_start"
-    start: int | None = Field(default=None, ge=0)
+    start: int | None = Field(default=None, ge=1, description="start location, 1-based")
     seed: int | None = Field(default=None, ge=0, lt=2**63)
     seq: Seq = None
 

@@ -92,7 +92,7 @@ class Target:
 
     platform: str
     actuation: tuple[DimInfo, ...]
-    n_starts: int  # start locations (0: the platform has none)
+    n_starts: int  # start locations, numbered 1..n_starts (0: the platform has none)
     token: str
     joined: bool = True
     max_bytes: int = DEFAULT_MAX_MESSAGE_BYTES
@@ -375,7 +375,7 @@ def valid_messages(target: Target) -> st.SearchStrategy[tuple[str, dict[str, Any
         seq=SEQS,
     )
     pings = st.builds(Ping, t=st.floats(allow_nan=False, allow_infinity=False), seq=SEQS)
-    starts = st.none() if target.n_starts == 0 else st.none() | st.integers(0, target.n_starts - 1)
+    starts = st.none() if target.n_starts == 0 else st.none() | st.integers(1, target.n_starts)
     ep_start = st.builds(
         EpisodeStart, start=starts, seed=st.none() | st.integers(0, 2**63 - 1), seq=SEQS
     )
@@ -455,11 +455,12 @@ def _out_of_range(kind: str, target: Target) -> st.SearchStrategy[Any] | None:
         low = st.integers(-(2**70), -1)
         if kind == "seed":
             return low | big
-        if kind == "start":
+        if kind == "start":  # locations are 1-based: 0 is out of range as a message
+            low = st.integers(-(2**70), 0)
             return (
-                low | st.integers(max(target.n_starts, 0), 2**70)
+                low | st.integers(target.n_starts + 1, 2**70)
                 if target.n_starts
-                else low | st.integers(0, 2**70)
+                else low | st.integers(1, 2**70)
             )
         return low
     if kind == "str":  # token
@@ -536,7 +537,7 @@ def _mutations(target: Target) -> st.SearchStrategy[Probe]:
         elif op == "out_of_range" and (strategy := _out_of_range(fkind, target)) is not None:
             body[name] = draw(strategy)
             allowed = malformed
-            if fkind == "start" and body[name] >= 0:  # no such start location: session-level
+            if fkind == "start" and body[name] >= 1:  # no such start location: session-level
                 allowed = {SESSION_MALFORMED}
         elif op == "dimension" and kind == "action":
             n = len(target.actuation)
@@ -810,10 +811,10 @@ def _join(ws: Any, token: str) -> Any:
 
 
 def _target(welcome: Any, token: str, joined: bool = True) -> Target:
-    from backend.sim.field import load_start_locations
+    from backend.sim.task import n_locations
 
     platform = welcome.session.platform
-    n_starts = len(load_start_locations()) if platform == "aibo" else 0
+    n_starts = n_locations() if platform == "aibo" else 0
     return Target(platform, tuple(welcome.spaces.actuation), n_starts, token, joined)
 
 

@@ -127,7 +127,7 @@ def _field_test(
     t = get_task(task)
     return run_field_test(
         make,
-        t.field_task,
+        t.game,
         trials or t.trials_per_location,
         seed,
         locations=locations,

@@ -3,7 +3,7 @@
 From each of the 13 field-test locations the scorer (our robot) starts at the location's
 robot pose with the ball at the location's ball spot, and the goalie (the second robot)
 stands centred in front of the goal facing the field, exactly where the goalie field test
-(:func:`backend.sim.field_test.goalie_start`) puts it. Each trial runs for at most
+(:func:`backend.sim.task.shot_start`) puts it. Each trial runs for at most
 ``max_ticks`` and ends on a goal; a trial without a goal is a save. Either side may be the
 hand-coded controller of its task (``ugs`` / ``mgs`` scorer, ``goalie``) or a learned
 policy (:class:`~backend.loop.policy.LearnedPolicy`, trained by the batch protocol or loaded

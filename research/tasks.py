@@ -1,34 +1,17 @@
-"""The three soccer tasks of the study (thesis ch. 5, Table 5.1) and the thesis' figures.
+"""The study's tasks (thesis ch. 5, Table 5.1) and the thesis' figures.
 
-A study task names its demonstrator (a hand-coded controller of
-:mod:`backend.sim.controllers`), the field-test task it is scored on and the number of trials
-per location the thesis used (3 shots for the scorers, 5 for the goalie).
+The tasks themselves — controller, game, start locations, trials per location, titles —
+are :mod:`backend.sim.task`, the same objects live sessions and the field test use; this
+module adds what only the study needs: its learners, the thesis' success rates and the
+issue's targets.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from backend.sim.task import TASKS, Task, get_task
 
 LEARNERS: tuple[str, ...] = ("sogp", "roger", "lwpr")
 """Learner kinds of the study, in the order of the results table."""
-
-
-@dataclass(frozen=True, slots=True)
-class StudyTask:
-    """One soccer task: its demonstrator, field-test task and trials per location."""
-
-    name: str
-    controller: str
-    field_task: str
-    trials_per_location: int
-    title: str
-
-
-TASKS: dict[str, StudyTask] = {
-    "ugs": StudyTask("ugs", "ugs", "score", 3, "Unimap goal scorer"),
-    "mgs": StudyTask("mgs", "mgs", "score", 3, "Multimap goal scorer"),
-    "goalie": StudyTask("goalie", "goalie", "goalie", 5, "Goalie"),
-}
 
 # Thesis Table 5.1, % success over the 13 locations ("–": not reported).
 THESIS_PERCENT: dict[str, dict[str, int]] = {
@@ -41,16 +24,19 @@ THESIS_PERCENT: dict[str, dict[str, int]] = {
 TARGET_RATIO: dict[str, float] = {"ugs": 0.9, "mgs": 0.6, "goalie": 0.9}
 
 
-def get_task(name: str) -> StudyTask:
-    """The study task ``name`` (``ugs``, ``mgs`` or ``goalie``); ``ValueError`` otherwise."""
-    try:
-        return TASKS[name]
-    except KeyError:
-        raise ValueError(f"unknown task {name!r}; known: {sorted(TASKS)}") from None
-
-
 def check_learner(kind: str) -> str:
     """``kind`` if it is a learner of the study, else ``ValueError``."""
     if kind not in LEARNERS:
         raise ValueError(f"unknown learner {kind!r}; known: {list(LEARNERS)}")
     return kind
+
+
+__all__ = [
+    "LEARNERS",
+    "TARGET_RATIO",
+    "TASKS",
+    "THESIS_PERCENT",
+    "Task",
+    "check_learner",
+    "get_task",
+]

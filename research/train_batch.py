@@ -94,7 +94,7 @@ def record_demonstrations(
 
     run_field_test(
         lambda: make_controller(controller),
-        t.field_task,
+        t.game,
         1,
         seed,
         locations=locations,

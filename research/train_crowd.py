@@ -65,7 +65,7 @@ from backend.crowd.reliability import (
 from backend.sessions.snapshot import learner_to_bytes
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
 from backend.sim.evaluate import parse_locations
-from backend.sim.field_test import load_locations
+from backend.sim.task import load_locations, n_locations
 from backend.storage.demonstrations import DemonstrationLog, load_demonstrations
 from backend.storage.models import PlaySession, Policy
 from bench.local_server import local_server
@@ -161,9 +161,9 @@ def _true_mse(result: BotResult) -> tuple[int, float]:
 
 
 def _starts_for(task: str, starts: Sequence[int] | None, i: int) -> tuple[int | None, ...]:
-    if get_task(task).field_task == "goalie":
-        return (None,)  # every trial a fresh random shot
-    idx = [s - 1 for s in starts] if starts else list(range(len(load_locations())))
+    if get_task(task).game == "goalie":
+        return (None,)  # every trial the task's next shot (locations 1, 2, … in turn)
+    idx = list(starts) if starts else list(range(1, n_locations() + 1))  # 1-based
     k = (2 * i) % len(idx)  # each bot begins elsewhere in the cycle
     return tuple(idx[k:] + idx[:k])
 
@@ -198,7 +198,7 @@ def collect(
     say = log or (lambda _m: None)
     t = get_task(task)
     if episode_frames is None:
-        episode_frames = 150 if t.field_task == "goalie" else 900
+        episode_frames = 150 if t.game == "goalie" else 900
     workdir.mkdir(parents=True, exist_ok=True)
     db_path = workdir / f"crowd_{task}_seed{seed}.db"
     db_path.unlink(missing_ok=True)

@@ -44,19 +44,8 @@ from backend.learners.base import Learner
 from backend.loop.demonstrator import Controller, Demonstration, Demonstrator, HumanGatedController
 from backend.loop.dogged import DoggedLoop, Prediction
 from backend.loop.policy import threshold_discrete
-from backend.sim.aibo import AiboSoccer
 from backend.sim.aibo_spaces import AIBO_ACTUATION
-from backend.sim.controllers import make_controller
-from backend.sim.controllers.shooter import Shooter
-from backend.sim.field_test import (
-    FIELD_TEST_CONFIG,
-    GOALIE_TEST_CONFIG,
-    REST_SPEED,
-    REST_TICKS,
-    choose_locations,
-    goalie_start,
-    trial_seed,
-)
+from backend.sim.task import TaskSoccer, choose_locations, trial_seed
 from research.hyperparams import training_settings
 from research.tasks import get_task
 from research.teacher_gate import CorrectionGate, departure
@@ -213,47 +202,30 @@ def _episode(
     loop: DoggedLoop,
     gate: Gate,
     hgc: HumanGatedController | WatchingTeacher,
-    task: str,
     start: Any,
     seed: int,
     max_ticks: int,
 ) -> dict[str, int]:
-    """One tutelage episode; returns its tick counts and whether it succeeded."""
+    """One tutelage episode on the task's game (its shooter, its referee); returns its
+    tick counts and whether it succeeded."""
     env = loop.platform
-    assert isinstance(env, AiboSoccer)
+    assert isinstance(env, TaskSoccer)
     loop.reset(seed=seed, start=start)
     gate.reset()
     hgc.set_enabled(False)
-    shooter = Shooter() if task == "goalie" else None
-    shot, rest = False, 0
     demo = switches = 0
-    success = 0
     for _ in range(max_ticks):
         pred = loop.predict()
         on = _gate_wants(gate, hgc, pred)
         if on != hgc.enabled:
             hgc.set_enabled(on)
             switches += 1
-        if shooter is not None:
-            env.set_other_action(shooter.act(env.other_perception()))
         decision = loop.decide(pred)
         demo += loop.learn(decision)
-        sample = loop.apply(decision)
-        events = sample.info.get("events", ())
-        if "goal" in events:
-            success = int(task == "score")
+        loop.apply(decision)
+        if env.referee.outcome is not None:
             break
-        if shooter is None:
-            continue
-        shot = shot or "other_kick_hit" in events
-        if shot:
-            b = env.true_state()["ball"]
-            rest = rest + 1 if math.hypot(b["vx"], b["vy"]) < REST_SPEED else 0
-            if rest >= REST_TICKS:
-                success = 1
-                break
-    else:
-        success = int(shooter is not None and shot)
+    success = int(env.referee.verdict()[0])
     return {"demonstration_ticks": demo, "switches": switches, "success": success}
 
 
@@ -282,8 +254,7 @@ def train_hgc(
     if max_rounds < 1 or episode_ticks < 1:
         raise ValueError("max_rounds and episode_ticks must be >= 1")
     chosen = choose_locations(locations)
-    config = GOALIE_TEST_CONFIG if t.field_task == "goalie" else FIELD_TEST_CONFIG
-    env = AiboSoccer(config)
+    env = t.make_platform()
     if gate is None or isinstance(gate, str):
         name = gate or "confidence"
         if name not in GATES:
@@ -294,9 +265,9 @@ def train_hgc(
         learner = make_learner(task, kind, seed, **{**hgc_config, **overrides})
     hgc: HumanGatedController | WatchingTeacher
     if isinstance(gate, CorrectionGate):
-        hgc = WatchingTeacher(make_controller(t.controller))
+        hgc = WatchingTeacher(t.make_controller())
     else:
-        hgc = HumanGatedController(make_controller(t.controller))
+        hgc = HumanGatedController(t.make_controller())
     loop = DoggedLoop(env, learner, hgc)
     rounds: list[dict[str, int]] = []
     t0 = time.perf_counter()
@@ -304,13 +275,12 @@ def train_hgc(
         tally = {"round": r + 1, "ticks": 0, "demonstration_ticks": 0, "switches": 0, "wins": 0}
         for loc in chosen:
             i = loc.index
-            start = goalie_start(loc) if t.field_task == "goalie" else loc.start
+            start = t.start(loc)
             f0 = loop.frame
             ep = _episode(
                 loop,
                 gate,
                 hgc,
-                t.field_task,
                 start,
                 trial_seed(seed + HGC_SEED_OFFSET, i, r),
                 episode_ticks,

@@ -206,7 +206,7 @@ def tutor_meta_experts(
         for loc in chosen:
             ok, _, _ = run_trial(
                 policy,
-                t.field_task,
+                t.game,
                 loc.start,
                 trial_seed(seed + HGC_SEED_OFFSET, loc.index, r),
                 max_ticks=episode_ticks,

@@ -77,6 +77,8 @@ def test_create_list_get_and_ownership(client: TestClient):
         {"platform": "virtual", "learner_params": {"no_such_param": 1}},
         {"platform": "virtual", "start": 2},
         {"platform": "aibo", "task": "ugs", "start": 999},
+        {"platform": "aibo", "task": "ugs", "start": 0},  # start locations are 1..13
+        {"platform": "aibo", "task": "goalie", "start": 14},
         {"platform": "virtual", "tau": 1.5},
         {"platform": "virtual", "demonstrator": "hgc"},
         {"platform": "virtual", "unknown": 1},

@@ -14,6 +14,7 @@ from backend.sim import field_test as ft
 from backend.sim.controllers import make_controller
 from backend.sim.controllers.aliasing import aliasing
 from backend.sim.evaluate import main as evaluate_main
+from backend.sim.task import get_task
 
 
 class StandStill:
@@ -44,7 +45,7 @@ def test_thirteen_locations_spread_over_the_field():
 
 def test_goalie_start_puts_the_shooter_behind_the_ball_facing_the_goal():
     for loc in ft.load_locations():
-        st = ft.goalie_start(loc)
+        st = get_task("goalie").start(loc)
         assert st.other_role == "shooter" and st.robot_x > fld.GOAL_LINE_X - 0.5
         to_goal = math.atan2(-st.other_y, fld.GOAL_LINE_X - st.other_x)
         assert abs(math.remainder(st.other_heading - to_goal, 2 * math.pi)) < 0.05

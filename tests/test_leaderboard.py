@@ -87,7 +87,13 @@ def _played(
 
 
 def _at(location0: int) -> dict[str, Any]:
+    """An episode row written before locations were 1-based (0-based "location")."""
     return {"seed": 1, "start": None, "location": location0}
+
+
+def _loc(location: int | None) -> dict[str, Any]:
+    """An episode row as sessions write it: the 1-based "start_location"."""
+    return {"seed": 1, "start": None, "start_location": location}
 
 
 def _board(c: TestClient, h: dict[str, str], **params: Any) -> dict[str, Any]:
@@ -104,7 +110,7 @@ def test_ranking_names_and_who_may_see_it(app_client: TestClient) -> None:
     carol, _ = _register(c, "carol")
     dave, _ = _register(c, "dave")
     # alice: 3 goals in 5 attempts at locations 1, 1, 2, 13, 13 (0-based 0, 0, 1, 12, 12).
-    _played(c, alice, [(_at(0), True), (_at(0), False), (_at(1), True)])
+    _played(c, alice, [(_at(0), True), (_loc(1), False), (_loc(2), True)])
     _played(c, alice, [(_at(12), True), (_at(12), False)], task="mgs")
     # bob (a guest): 3 goals in 4 attempts; an older row names the location as "start".
     _played(c, bob, [(_at(4), True), (_at(5), True), ({"seed": 2, "start": 6}, True)])
@@ -118,6 +124,7 @@ def test_ranking_names_and_who_may_see_it(app_client: TestClient) -> None:
     _played(c, dave, [(_at(0), True)], task="goalie")
     _played(c, dave, [(_at(0), True)], demonstrator="hcc")
     _played(c, dave, [(_at(13), True), ({"seed": 1, "start": True}, True)])
+    _played(c, dave, [(_loc(14), True), (_loc(0), True), (_loc(None), True)])
 
     board = _board(c, hb)
     assert board["task"] == "score" and board["locations"] == 13
@@ -190,12 +197,12 @@ def test_played_session_counts_per_start_location(app_client: TestClient) -> Non
     c = app_client
     tok, h = guest(c)
     sid = new_session(
-        c, h, platform="aibo", task="ugs", demonstrator="human", trial_seconds=1, start=12
+        c, h, platform="aibo", task="ugs", demonstrator="human", trial_seconds=1, start=13
     )
     with c.websocket_connect(f"/ws/sessions/{sid}?token={tok}") as ws:
         ws.send_text(hello(tok))
         recv_until(ws, lambda m: m.type == "frame" and m.episode == 1, limit=200)
-        ws.send_text('{"type": "episode_start", "start": 2}')
+        ws.send_text('{"type": "episode_start", "start": 3}')
         recv_until(ws, lambda m: m.type == "frame" and m.episode == 2, limit=200)
         ws.send_text('{"type": "episode_end", "success": false}')
         recv_until(ws, lambda m: m.type == "frame" and m.episode == 3, limit=200)

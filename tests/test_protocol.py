@@ -146,6 +146,7 @@ def test_wire_vocabulary():
         '{"type": "hello", "version": 1, "token": ""}',
         '{"type": "ping"}',
         '{"type": "episode_start", "start": -2}',
+        '{"type": "episode_start", "start": 0}',  # locations are 1-based
         "[" * 5000 + "]" * 5000,  # deeper than the JSON decoder's recursion limit
     ],
 )

@@ -10,7 +10,8 @@ import pytest
 
 from backend.sim import field as fld
 from backend.sim.aibo import AiboConfig, AiboSoccer
-from backend.sim.field_test import GOALIE_X, goalie_start, load_locations, trial_seed
+from backend.sim.field_test import GOALIE_X, load_locations, trial_seed
+from backend.sim.task import shot_start
 from research import shootout
 from research.shootout import Player, pool_shootouts, run_shootout, shootout_start
 from research.train_batch import train_batch
@@ -106,7 +107,7 @@ def test_goalie_perception_is_egocentric() -> None:
         np.testing.assert_allclose(a.other_perception(), pb, atol=1e-9)
         np.testing.assert_allclose(b.other_perception(), pa, atol=1e-9)
     # The goalie stands where the goalie field test puts it.
-    g = goalie_start(load_locations()[0])
+    g = shot_start(load_locations()[0])
     st = shootout_start(load_locations()[0])
     assert (st.other_x, st.other_y, st.other_heading) == (g.robot_x, g.robot_y, g.robot_heading)
 

@@ -42,14 +42,6 @@ def test_start_validation_and_round_trip(tmp_path):
     assert fld.load_start_locations(p) == [s]
 
 
-def test_goalie_start_shoots_at_the_goal_centre():
-    s = fld.goalie_start(0.0, 1.0, ball_speed=1.5)
-    assert math.hypot(s.ball_vx, s.ball_vy) == pytest.approx(1.5)
-    # The velocity points from the ball at the goal centre.
-    assert math.atan2(s.ball_vy, s.ball_vx) == pytest.approx(math.atan2(-1.0, fld.GOAL_LINE_X))
-    assert s.robot_heading == pytest.approx(math.pi)
-
-
 def test_world_ball_bounces_off_walls_and_slows_down():
     w = World()
     w.ball.position = (2.5, 0.0 + 1.0)

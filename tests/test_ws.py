@@ -328,7 +328,7 @@ def test_episodes_are_logged_with_their_ticks(client: TestClient, sqlite_url: st
         ).all()
     engine.dispose()
     assert [e.number for e in eps] == [0, 1, 2]
-    assert eps[0].success is True and eps[2].start == {"seed": 5, "start": 2, "location": 2}
+    assert eps[0].success is True and eps[2].start == {"seed": 5, "start": 2, "start_location": 2}
     assert all(e.end_tick is not None for e in eps)
     for a, b in itertools.pairwise(eps):
         assert b.start_tick == a.end_tick + 1

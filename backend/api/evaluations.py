@@ -19,7 +19,8 @@ from typing import Any
 
 from backend.loop.policy import LearnedPolicy
 from backend.sessions.snapshot import learner_from_bytes
-from backend.sim.field_test import TASKS, run_field_test
+from backend.sim.field_test import run_field_test
+from backend.sim.task import GAMES
 
 
 @dataclass
@@ -86,8 +87,8 @@ class EvaluationRunner:
         seed: int = 0,
     ) -> EvaluationJob:
         """Start a job; ``ValueError`` on a bad task, ``RuntimeError`` when too many run."""
-        if task not in TASKS:
-            raise ValueError(f"task must be one of {TASKS}, got {task!r}")
+        if task not in GAMES:
+            raise ValueError(f"task must be one of {GAMES}, got {task!r}")
         learner = learner_from_bytes(snapshot)  # a bad snapshot fails here, before the thread
         with self._lock:
             if sum(j.state == "running" for j in self._jobs.values()) >= self.max_running:

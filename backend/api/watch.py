@@ -1,7 +1,8 @@
 """Watching a saved policy play, for the admin dashboard: a stepped episode in memory.
 
-Each watch holds its own :class:`~backend.sim.aibo.AiboSoccer` on the field-test
-configuration, started from a field-test location, and the policy as a
+Each watch holds its own game of the task (:meth:`backend.sim.task.Task.make_platform`:
+the field test's noise, shooter and referee), started from a field-test location, and the
+policy as a
 :class:`~backend.loop.policy.LearnedPolicy`. ``step(n)`` advances ``n`` ticks and returns
 what the robot perceived (the player's view) next to the true-world debug render
 (:func:`backend.sim.render.render_png`), which only admins ever see. At most
@@ -20,38 +21,26 @@ import numpy as np
 
 from backend.loop.policy import LearnedPolicy
 from backend.sessions.snapshot import learner_from_bytes
-from backend.sim.aibo import AiboSoccer
-from backend.sim.controllers.shooter import Shooter
-from backend.sim.field_test import (
-    FIELD_TEST_CONFIG,
-    GOALIE_TEST_CONFIG,
-    TASKS,
-    goalie_start,
-    load_locations,
-)
 from backend.sim.render import render_png
+from backend.sim.task import GAMES, game_task, location
 
 
 class Watch:
     """One episode of a policy from a start location (not thread-safe; the runner locks)."""
 
-    def __init__(self, watch_id: int, policy_id: int, snapshot: bytes, task: str, location: int,
-                 seed: int) -> None:  # fmt: skip
-        if task not in TASKS:
-            raise ValueError(f"task must be one of {TASKS}, got {task!r}")
-        by_index = {loc.index: loc for loc in load_locations()}
-        if location not in by_index:
-            raise ValueError(f"unknown location {location}; known 1..{len(by_index)}")
-        loc = by_index[location]
+    def __init__(self, watch_id: int, policy_id: int, snapshot: bytes, task: str,
+                 location_index: int, seed: int) -> None:  # fmt: skip
+        if task not in GAMES:
+            raise ValueError(f"task must be one of {GAMES}, got {task!r}")
+        t = game_task(task)
+        loc = location(location_index)
         self.id = watch_id
         self.policy_id = policy_id
         self.task = task
-        self.location = location
+        self.location = loc.index
         self.policy = LearnedPolicy(learner_from_bytes(snapshot), name=f"policy {policy_id}")
-        self.env = AiboSoccer(GOALIE_TEST_CONFIG if task == "goalie" else FIELD_TEST_CONFIG)
-        start = goalie_start(loc) if task == "goalie" else loc.start
-        self.perception = np.asarray(self.env.reset(seed=seed, start=start), dtype=float)
-        self.shooter = Shooter() if task == "goalie" else None
+        self.env = t.make_platform()
+        self.perception = np.asarray(self.env.reset(seed=seed, start=t.start(loc)), dtype=float)
         self.action = np.zeros(10)
         self.tick = 0
         self.events: list[str] = []
@@ -60,8 +49,6 @@ class Watch:
     def step(self, n: int) -> None:
         for _ in range(n):
             self.action = np.asarray(self.policy.act(self.perception), dtype=float)
-            if self.shooter is not None:
-                self.env.set_other_action(self.shooter.act(self.env.other_perception()))
             self.perception = np.asarray(self.env.step(self.action), dtype=float)
             self.tick += 1
             self.events = list(self.env.info()["events"])

@@ -1,20 +1,21 @@
 """What a play session is made of, and how its parts are built from a request.
 
-A :class:`SessionSpec` names the platform (``aibo`` or ``virtual``), the task (the hand-coded
-controller the task is about: ``ugs``, ``mgs``, ``goalie``; it also drives the HGC/HCC
-demonstrators and picks the start configurations), the demonstrator kind, the learner kind
-and hyper-parameters, whether it learns at all, τ, learn-from-default, the seed and the
-default start location.
+A :class:`SessionSpec` names the platform (``aibo`` or ``virtual``), the task (a
+:class:`backend.sim.task.Task`: ``ugs``, ``mgs``, ``goalie``; its game is the simulator the
+session plays, its hand-coded controller drives the HGC/HCC demonstrators, its start
+locations and shot set-up start the episodes), the demonstrator kind, the learner kind and
+hyper-parameters, whether it learns at all, τ, learn-from-default, the seed and the default
+start location (1-based, as everywhere).
 :func:`build_loop` turns it into a ready :class:`~backend.loop.DoggedLoop` (reset to the
-first episode); :func:`episode_start` gives the start configuration of each episode.
+first episode); :func:`episode_start` gives the start configuration of each episode,
+:func:`episode_location` the location it started from and :func:`episode_verdict` the
+task's verdict on it.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from typing import Any
-
-import numpy as np
 
 from backend.learners.base import Learner
 from backend.learners.registry import learner_class
@@ -28,19 +29,18 @@ from backend.loop import (
 )
 from backend.sessions.learner_process import ProcessLearner
 from backend.sessions.snapshot import learner_from_bytes
-from backend.sim.aibo import AiboSoccer
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
-from backend.sim.controllers import make_controller
-from backend.sim.field import goalie_start, load_start_locations
+from backend.sim.field import Start
 from backend.sim.platform import Platform
 from backend.sim.spaces import Space
+from backend.sim.task import TASKS, TRIAL_SECONDS, TaskSoccer, get_task, location
 from backend.sim.virtual import VIRTUAL_ACTUATION, VIRTUAL_PERCEPTION, VirtualPlatform
 
 PLATFORMS = ("aibo", "virtual")
-TASKS = ("ugs", "mgs", "goalie")
 DEMONSTRATORS = ("human", "hgc", "hcc", "none")
-# The thesis' trials last 2.5 minutes; the server's clock ends each one (LiveSession).
-DEFAULT_TRIAL_SECONDS = 150.0
+# The thesis' trials last 2.5 minutes (the tasks' trial length); the server's clock ends
+# each one (LiveSession).
+DEFAULT_TRIAL_SECONDS = TRIAL_SECONDS
 TRIAL_SECONDS_RANGE = (1.0, 3600.0)
 # A live session's learner runs at 30 Hz for anyone who may create a session (guests too):
 # its size settings are capped so that one request cannot claim gigabytes or seconds per
@@ -75,7 +75,7 @@ class SessionSpec:
         if self.platform not in PLATFORMS:
             raise ValueError(f"platform must be one of {PLATFORMS}, got {self.platform!r}")
         if self.platform == "aibo" and self.task not in TASKS:
-            raise ValueError(f"task must be one of {TASKS} on aibo, got {self.task!r}")
+            raise ValueError(f"task must be one of {list(TASKS)} on aibo, got {self.task!r}")
         if self.demonstrator not in DEMONSTRATORS:
             raise ValueError(f"demonstrator must be one of {DEMONSTRATORS}")
         if self.platform != "aibo" and self.demonstrator in ("hgc", "hcc"):
@@ -86,9 +86,9 @@ class SessionSpec:
         if not lo <= self.trial_seconds <= hi:  # also refuses NaN
             raise ValueError(f"trial_seconds must be in [{lo:g}, {hi:g}], got {self.trial_seconds}")
         if self.start is not None:
-            n = len(load_start_locations())
-            if self.platform != "aibo" or not 0 <= self.start < n:
-                raise ValueError(f"start must be a start-location index 0..{n - 1} on aibo")
+            if self.platform != "aibo":
+                raise ValueError(f"the {self.platform} platform has no start locations")
+            location(self.start)  # ValueError: "start location must be 1..13"
         cfg = learner_class(self.learner_kind).Config(**self.learner_params)
         for name, most in LIVE_LEARNER_LIMITS.get(self.learner_kind, {}).items():
             value = getattr(cfg, name)
@@ -99,7 +99,11 @@ class SessionSpec:
 
 
 def build_platform(spec: SessionSpec) -> Platform:
-    return AiboSoccer() if spec.platform == "aibo" else VirtualPlatform()
+    """The session's simulator: its task's game on aibo (:class:`TaskSoccer`)."""
+    if spec.platform == "aibo":
+        assert spec.task is not None
+        return get_task(spec.task).make_platform()
+    return VirtualPlatform()
 
 
 def build_learner(spec: SessionSpec, platform: Platform, snapshot: bytes | None = None) -> Learner:
@@ -126,31 +130,48 @@ def build_demonstrator(
         return human, human, None
     if spec.demonstrator == "hgc":
         assert spec.task is not None
-        hgc = HumanGatedController(make_controller(spec.task))
+        hgc = HumanGatedController(get_task(spec.task).make_controller())
         return hgc, None, hgc
     if spec.demonstrator == "hcc":
         assert spec.task is not None
-        return ControllerDemonstrator(make_controller(spec.task)), None, None
+        return ControllerDemonstrator(get_task(spec.task).make_controller()), None, None
     return NullDemonstrator(), None, None
 
 
-def episode_start(spec: SessionSpec, episode: int, start: int | None, seed: int) -> Any:
-    """Start configuration for ``platform.reset``: goalie trials shoot the ball from a
-    seeded random spot; otherwise a start-location index (the session's default if None)."""
+def episode_location(spec: SessionSpec, episode: int, start: int | None) -> int | None:
+    """The 1-based start location episode ``episode`` starts from (``start``, else the
+    session's default, else the task's choice: :meth:`Task.episode_location`); None for
+    the scorer's kick-off and on platforms without locations. ``ValueError`` for a start
+    the platform lacks."""
     if spec.platform != "aibo":
         if start is not None:
             raise ValueError(f"the {spec.platform} platform has no start locations")
         return None
-    if spec.task == "goalie" and start is None:
-        rng = np.random.default_rng([seed, episode])
-        return goalie_start(float(rng.uniform(-0.5, 1.0)), float(rng.uniform(-0.8, 0.8)))
-    idx = spec.start if start is None else start
-    if idx is None:
+    assert spec.task is not None
+    return get_task(spec.task).episode_location(episode, spec.start if start is None else start)
+
+
+def episode_start(spec: SessionSpec, episode: int, start: int | None, seed: int) -> Start | None:
+    """Start configuration for ``platform.reset``: the task's start at
+    :func:`episode_location` (the goalie's shot set-up, exactly as in the field test; the
+    scorer's kick-off when there is no location); None on the virtual platform. ``seed``
+    is the episode's platform seed: it places nothing here (the platform's reset draws the
+    placement noise from it), so episode ``n`` seeded ``trial_seed(s, L, k)`` at location
+    ``L`` is the field test's trial ``k`` at ``L`` under seed ``s``."""
+    del seed  # kept in the signature: callers pass the episode's seed with its start
+    loc = episode_location(spec, episode, start)
+    if spec.platform != "aibo":
         return None
-    locs = load_start_locations()
-    if not 0 <= idx < len(locs):
-        raise ValueError(f"start index {idx} out of range 0..{len(locs) - 1}")
-    return idx
+    assert spec.task is not None
+    return get_task(spec.task).episode_start(episode, loc)
+
+
+def episode_verdict(spec: SessionSpec, platform: Platform) -> bool | None:
+    """The task's verdict on the episode ``platform`` is playing (its referee's: a goal for
+    the scorers, a shot held out for the goalie), or None where no task judges it."""
+    if isinstance(platform, TaskSoccer):
+        return platform.referee.verdict()[0]
+    return None
 
 
 def build_loop(

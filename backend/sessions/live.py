@@ -124,7 +124,12 @@ from backend.protocol import (
     check_frame,
     encode,
 )
-from backend.sessions.factory import SessionSpec, episode_start
+from backend.sessions.factory import (
+    SessionSpec,
+    episode_location,
+    episode_start,
+    episode_verdict,
+)
 from backend.sessions.snapshot import learner_to_bytes
 from backend.sim.spaces import Space, SpaceError
 from backend.storage.lag import lag_summary
@@ -746,8 +751,8 @@ class LiveSession:
 
     async def _end_episode(self, episode_id: int, success: bool | None) -> None:
         # The row's values are taken now, on the event loop; writing them may wait.
-        if success is None and self.spec.platform == "aibo" and self.spec.task in ("ugs", "mgs"):
-            success = int(self.loop.platform.info().get("score", 0) or 0) > 0
+        if success is None:  # the task's referee: a goal scored, a shot held out
+            success = episode_verdict(self.spec, self.loop.platform)
         await self._write_row(
             ("episode_end", episode_id),
             functools.partial(
@@ -977,11 +982,10 @@ class LiveSession:
 
     # -- rows this session writes itself (run in the database thread) --------------------
     def _insert_episode(self, start: int | None) -> int:
-        # "location": the start-location index the episode actually used (a requested one
-        # or the session's default), so the leaderboard can count goals per location.
-        cfg = episode_start(self.spec, self.loop.episode, start, self._episode_seed)
-        location = cfg if isinstance(cfg, int) else None
-        start_cfg = {"seed": self._episode_seed, "start": start, "location": location}
+        # "start_location": the 1-based location the episode actually used (requested, the
+        # session's default or the task's choice), so the leaderboard counts per location.
+        location = episode_location(self.spec, self.loop.episode, start)
+        start_cfg = {"seed": self._episode_seed, "start": start, "start_location": location}
         with self._db() as db, db.begin():
             ep = Episode(
                 session_id=self.db_id,

@@ -159,30 +159,13 @@ class Start:
         return cls(**d)
 
 
-def goalie_start(ball_x: float, ball_y: float, ball_speed: float = 1.2) -> Start:
-    """A goalie trial: our robot centred in front of the goal facing the field, the ball at
-    (ball_x, ball_y) rolling toward the goal centre at ``ball_speed`` m/s."""
-    import math
-
-    dx, dy = GOAL_LINE_X - ball_x, -ball_y
-    n = math.hypot(dx, dy) or 1.0
-    return Start(
-        robot_x=GOAL_LINE_X - 0.25,
-        robot_y=0.0,
-        robot_heading=math.pi,
-        ball_x=ball_x,
-        ball_y=ball_y,
-        ball_vx=ball_speed * dx / n,
-        ball_vy=ball_speed * dy / n,
-    )
-
-
 START_LOCATIONS_PATH = Path(__file__).with_name("data") / "start_locations.json"
 
 
 def load_start_locations(path: Path | None = None) -> list[Start]:
-    """The field-test start locations: a JSON list of objects with :class:`Start` fields
-    (or an object whose ``"locations"`` key holds that list)."""
+    """The start configurations of a locations file, in file order: a JSON list of objects
+    with :class:`Start` fields (or an object whose ``"locations"`` key holds that list).
+    The field-test locations, numbered 1 … 13, are :func:`backend.sim.task.locations`."""
     p = path or START_LOCATIONS_PATH
     data = json.loads(Path(p).read_text())
     if isinstance(data, dict):

@@ -4,8 +4,12 @@ Each location (``backend/sim/data/start_locations.json``) places the ball and th
 somewhere on the field; every trial adds placement noise and runs for at most
 ``TRIAL_TICKS`` = 2.5 simulated minutes (4500 ticks at 30 Hz), ending early on success.
 
-Tasks
+Games
 -----
+The tasks and their games are :mod:`backend.sim.task`: a trial is played on
+:meth:`Task.make_platform <backend.sim.task.Task.make_platform>`, the same game a live
+session of the task plays, and decided by its :class:`~backend.sim.task.Referee`.
+
 ``"score"``
     The controller drives the robot from the location's pose; success is a goal.
 ``"goalie"``
@@ -16,9 +20,10 @@ Tasks
     rest, or the trial ends, without a goal. A trial in which the shooter never shoots is
     not a success (``outcome == "no_shot"``).
 
-Seeds are derived from ``(seed, location, trial)``, so a field test is reproducible and its
-trials independent of the order they run in. The referee (goal, shot, ball at rest) reads
-the simulator's true state; the controllers never do — they get the perception only.
+Locations are numbered 1 … 13. Seeds are derived from ``(seed, location, trial)``
+(:func:`~backend.sim.task.trial_seed`), so a field test is reproducible and its trials
+independent of the order they run in. The referee (goal, shot, ball at rest) reads the
+simulator's true state; the controllers never do — they get the perception only.
 
 ``python -m backend.sim.field_test --render-starts docs/img`` draws the 13 locations.
 """
@@ -26,41 +31,32 @@ the simulator's true state; the controllers never do — they get the perception
 from __future__ import annotations
 
 import argparse
-import json
-import math
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
 
 from backend.sim import field as fld
-from backend.sim.aibo import BODY_LENGTH, AiboConfig, AiboSoccer
-from backend.sim.controllers.shooter import Shooter
-
-TRIAL_TICKS = 4500  # 2.5 min at 30 Hz (thesis §5)
-TASKS = ("score", "goalie")
-GOALIE_X = fld.GOAL_LINE_X - 0.25  # goalie's start: centred, just in front of the goal
-SHOT_MAX_Y = 1.4  # m: goalie-trial balls nearer a side wall are moved in to this
-SHOOTER_GAP = 0.30  # m between shooter and ball centres at the start
-REST_SPEED = 0.03  # m/s: below this the ball counts as at rest
-REST_TICKS = 15
-
-# The field test's noise: placement noise as in the thesis, plus a little sensing, gait and
-# kick noise so that repeated trials from one location differ as on a real robot.
-FIELD_TEST_CONFIG = AiboConfig(
-    placement_noise=0.10,
-    heading_noise=math.radians(10),
-    perception_noise=0.02,
-    miss_rate=0.05,
-    motor_noise=0.01,
-    walk_noise=0.15,
-    kick_noise=math.radians(8),
+from backend.sim.aibo import AiboConfig, AiboSoccer
+from backend.sim.task import (
+    FIELD_TEST_CONFIG,
+    GAMES,
+    GOALIE_TEST_CONFIG,
+    GOALIE_X,
+    REST_SPEED,
+    REST_TICKS,
+    SHOOTER_GAP,
+    SHOT_MAX_Y,
+    TRIAL_TICKS,
+    Location,
+    Task,
+    choose_locations,
+    game_task,
+    load_locations,
+    trial_seed,
 )
-# Goalie trials: the thesis' shots were kicked by a skilled person "towards the center of the
-# goal"; the scripted shooter's kick is given a steadier aim so that few shots miss anyway.
-GOALIE_TEST_CONFIG = replace(FIELD_TEST_CONFIG, kick_noise=math.radians(3))
 
 
 class Policy(Protocol):
@@ -72,68 +68,6 @@ class Policy(Protocol):
 
 Recorder = Callable[[np.ndarray, np.ndarray, Any], None]
 Progress = Callable[[int, int], None]
-
-
-@dataclass(frozen=True, slots=True)
-class Location:
-    """One field-test location: its 1-based index, name and scorer start."""
-
-    index: int
-    name: str
-    start: fld.Start
-
-
-def load_locations(path: Path | None = None) -> list[Location]:
-    """The 13 field-test locations, in file order (index 1 … 13)."""
-    p = path or fld.START_LOCATIONS_PATH
-    data = json.loads(Path(p).read_text())
-    rows = data["locations"] if isinstance(data, dict) else data
-    starts = fld.load_start_locations(p)
-    return [
-        Location(int(r.get("index", i + 1)), str(r.get("name", f"location {i + 1}")), s)
-        for i, (r, s) in enumerate(zip(rows, starts, strict=True))
-    ]
-
-
-def choose_locations(locations: Sequence[int] | None = None) -> list[Location]:
-    """The field-test locations with these 1-based indices, in the order given (default:
-    all 13). ``ValueError`` for an unknown index or an empty choice."""
-    by_index = {loc.index: loc for loc in load_locations()}
-    chosen = list(by_index) if locations is None else list(locations)
-    unknown = [i for i in chosen if i not in by_index]
-    if unknown or not chosen:
-        raise ValueError(f"unknown locations {unknown}; known 1..{len(by_index)}")
-    return [by_index[i] for i in chosen]
-
-
-def goalie_start(loc: Location) -> fld.Start:
-    """The goalie trial at ``loc``: goalie in goal, shooter behind the ball facing the goal.
-
-    Balls close to a side wall are moved in to ``SHOT_MAX_Y`` so that the shooter fits
-    behind them (the thesis' kicker was a person, who fits anywhere).
-    """
-    bx = loc.start.ball_x
-    by = max(-SHOT_MAX_Y, min(SHOT_MAX_Y, loc.start.ball_y))
-    dx, dy = fld.GOAL_LINE_X - bx, -by
-    n = math.hypot(dx, dy)
-    ux, uy = dx / n, dy / n
-    back = SHOOTER_GAP + BODY_LENGTH / 2
-    return fld.Start(
-        robot_x=GOALIE_X,
-        robot_y=0.0,
-        robot_heading=math.pi,
-        ball_x=bx,
-        ball_y=by,
-        other_x=bx - back * ux,
-        other_y=by - back * uy,
-        other_heading=math.atan2(uy, ux),
-        other_role="shooter",
-    )
-
-
-def trial_seed(seed: int, location: int, trial: int) -> int:
-    """Independent, order-free seed of one trial."""
-    return int(np.random.SeedSequence([seed, location, trial]).generate_state(1)[0])
 
 
 @dataclass(frozen=True, slots=True)
@@ -206,66 +140,50 @@ class FieldTestResult:
 
 def run_trial(
     policy: Policy,
-    task: str,
+    task: str | Task,
     start: fld.Start,
     seed: int,
     *,
-    max_ticks: int = TRIAL_TICKS,
+    max_ticks: int | None = None,
     config: AiboConfig | None = None,
     recorder: Recorder | None = None,
 ) -> tuple[bool, str, int]:
-    """Run one trial; returns (success, outcome, ticks used).
+    """Run one trial of ``task`` (a :class:`~backend.sim.task.Task`, a task name or a game
+    name, ``"score"`` / ``"goalie"``) on the task's own game
+    (:meth:`~backend.sim.task.Task.make_platform`: its noise, its shooter, its referee);
+    returns (success, outcome, ticks used). The trial ends at the referee's decision or
+    after ``max_ticks`` (default: the task's 4500).
 
     ``recorder(perception, action, policy)`` is called on every tick (for collecting
     demonstrations).
     """
-    if task not in TASKS:
-        raise ValueError(f"task must be one of {TASKS}, got {task!r}")
-    if config is None:
-        config = GOALIE_TEST_CONFIG if task == "goalie" else FIELD_TEST_CONFIG
-    env = AiboSoccer(config)
+    t = game_task(task)
+    limit = t.trial_ticks if max_ticks is None else max_ticks
+    env = t.make_platform(config)
     p = env.reset(seed=seed, start=start)
     if hasattr(policy, "reset"):
         policy.reset()
-    shooter = Shooter() if task == "goalie" else None
-    shot_tick: int | None = None
-    rest = 0
-    for t in range(1, max_ticks + 1):
+    for _ in range(limit):
         a = np.asarray(policy.act(p), dtype=float)
         if recorder is not None:
             recorder(p, a, policy)
-        if shooter is not None:
-            env.set_other_action(shooter.act(env.other_perception()))
         p = env.step(a)
-        events = env.info()["events"]
-        if task == "score":
-            if "goal" in events:
-                return True, "goal", t
-            continue
-        if "goal" in events:
-            return False, "conceded", t
-        if shot_tick is None:
-            if "other_kick_hit" in events:
-                shot_tick = t
-            continue
-        b = env.true_state()["ball"]
-        rest = rest + 1 if math.hypot(b["vx"], b["vy"]) < REST_SPEED else 0
-        if rest >= REST_TICKS:
-            return True, "saved", t
-    if task == "score":
-        return False, "timeout", max_ticks
-    return (shot_tick is not None), ("saved" if shot_tick is not None else "no_shot"), max_ticks
+        if env.referee.outcome is not None:
+            ok, outcome = env.referee.verdict()
+            return ok, outcome, env.tick
+    ok, outcome = env.referee.verdict()
+    return ok, outcome, limit
 
 
 def run_field_test(
     make_controller: Callable[[], Policy],
-    task: str,
+    task: str | Task,
     trials_per_location: int = 3,
     seed: int = 0,
     *,
     locations: Sequence[int] | None = None,
     progress: Progress | None = None,
-    max_ticks: int = TRIAL_TICKS,
+    max_ticks: int | None = None,
     config: AiboConfig | None = None,
     name: str | None = None,
     recorder: Recorder | None = None,
@@ -277,35 +195,37 @@ def run_field_test(
     make_controller
         Builds a fresh policy (called once per trial, so no state leaks between trials).
     task
-        ``"score"`` or ``"goalie"``.
+        A :class:`~backend.sim.task.Task`, a task name (``ugs``, ``mgs``, ``goalie``) or a
+        game name (``"score"``, ``"goalie"``): the starts, noise, shooter and referee.
     trials_per_location
-        Thesis: 3 for the scorers, 5 for the goalie.
+        Thesis: 3 for the scorers, 5 for the goalie (``Task.trials_per_location``).
     seed
-        Fixes placement and all noise of every trial.
+        Fixes placement and all noise of every trial (:func:`~backend.sim.task.trial_seed`).
     locations
         1-based location indices (default: all 13).
     progress
         ``progress(done, total)`` after each trial.
+    max_ticks
+        Trial length (default: the task's 4500 ticks = 2.5 minutes).
     recorder
         ``recorder(perception, action, policy)`` on every tick of every trial.
 
     Returns
     -------
     FieldTestResult
-        Per-location successes; ``success_rate`` the total share.
+        Per-location successes; ``success_rate`` the total share; ``task`` the game name.
     """
-    if task not in TASKS:
-        raise ValueError(f"task must be one of {TASKS}, got {task!r}")
+    t = game_task(task)
     if trials_per_location < 1:
         raise ValueError("trials_per_location must be >= 1")
-    chosen = choose_locations(locations)
+    chosen = choose_locations(None if locations is None else list(locations))
     total = len(chosen) * trials_per_location
     trials: list[TrialResult] = []
     per_location: list[LocationResult] = []
     label = name
     for loc in chosen:
         i = loc.index
-        start = goalie_start(loc) if task == "goalie" else loc.start
+        start = t.start(loc)
         wins = 0
         for k in range(trials_per_location):
             policy = make_controller()
@@ -313,24 +233,24 @@ def run_field_test(
                 label = getattr(policy, "name", type(policy).__name__)
             s = trial_seed(seed, i, k)
             ok, outcome, ticks = run_trial(
-                policy, task, start, s, max_ticks=max_ticks, config=config, recorder=recorder
+                policy, t, start, s, max_ticks=max_ticks, config=config, recorder=recorder
             )
             wins += ok
             trials.append(TrialResult(i, k, s, ok, outcome, ticks))
             if progress is not None:
                 progress(len(trials), total)
         per_location.append(LocationResult(i, loc.name, wins, trials_per_location))
-    return FieldTestResult(str(label), task, seed, trials_per_location, per_location, trials)
+    return FieldTestResult(str(label), t.game, seed, trials_per_location, per_location, trials)
 
 
 def collect_demonstrations(
     make_controller: Callable[[], Policy],
-    task: str = "score",
+    task: str | Task = "score",
     *,
     locations: Sequence[int] | None = None,
     trials_per_location: int = 1,
     seed: int = 0,
-    max_ticks: int = TRIAL_TICKS,
+    max_ticks: int | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Perception/action pairs of a controller over field-test trials (batch data, §5.1).
 
@@ -388,6 +308,30 @@ def main(argv: Sequence[str] | None = None) -> None:
         ap.error("nothing to do (use --render-starts DIR; for trials see backend.sim.evaluate)")
     for p in render_starts(args.render_starts):
         print(p)
+
+
+__all__ = [
+    "FIELD_TEST_CONFIG",
+    "GAMES",
+    "GOALIE_TEST_CONFIG",
+    "GOALIE_X",
+    "REST_SPEED",
+    "REST_TICKS",
+    "SHOOTER_GAP",
+    "SHOT_MAX_Y",
+    "TRIAL_TICKS",
+    "FieldTestResult",
+    "Location",
+    "LocationResult",
+    "Policy",
+    "TrialResult",
+    "choose_locations",
+    "collect_demonstrations",
+    "load_locations",
+    "run_field_test",
+    "run_trial",
+    "trial_seed",
+]
 
 
 if __name__ == "__main__":

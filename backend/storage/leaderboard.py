@@ -3,8 +3,9 @@ goals in their field tests, ranked the same way.
 
 A human's attempt is an ended episode of a session they demonstrated (``demonstrator =
 "human"``) on the AIBO score tasks (``ugs``, ``mgs``) that started at one of the standard
-start locations (``Episode.start["location"]``, the 0-based index the episode used; older
-rows carry only ``"start"``, the explicitly requested index). It is a goal when the
+start locations (``Episode.start["start_location"]``, the 1-based location the episode
+used, as everywhere; rows written before locations were 1-based carry the 0-based
+``"location"`` or only ``"start"``, the requested 0-based index). It is a goal when the
 episode's verdict ``success`` is true. A policy's attempts are the trials of its field
 evaluations on the score task. Both are ranked by goals (more first), then attempts
 (fewer first), then the seconds the attempts took (fewer first).
@@ -60,10 +61,13 @@ def episode_location(start: Any) -> int | None:
     """The 1-based start location of an episode's ``start`` document, or None."""
     if not isinstance(start, dict):
         return None
-    idx = start.get("location", start.get("start"))
-    if isinstance(idx, bool) or not isinstance(idx, int) or not 0 <= idx < N_LOCATIONS:
+    if "start_location" in start:
+        loc, first = start["start_location"], 1
+    else:  # an older row: 0-based
+        loc, first = start.get("location", start.get("start")), 0
+    if isinstance(loc, bool) or not isinstance(loc, int) or not 0 <= loc - first < N_LOCATIONS:
         return None
-    return idx + 1
+    return loc - first + 1
 
 
 def human_standings(db: Session) -> dict[int, Standing]:

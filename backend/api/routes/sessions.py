@@ -50,7 +50,7 @@ class SessionCreate(BaseModel):
         True, description="false: the learner only predicts, never updates (nothing is learned)"
     )
     seed: int | None = Field(None, ge=0, lt=2**62)
-    start: int | None = Field(None, ge=0, description="start-location index (aibo)")
+    start: int | None = Field(None, ge=1, description="start location, 1-based (aibo: 1..13)")
     policy_id: RowId | None = Field(None, description="start from this saved policy")
     trial_seconds: float = Field(
         DEFAULT_TRIAL_SECONDS,
