@@ -8,6 +8,9 @@ bounded in length here and checked against the session's space one layer up with
 :func:`check_action`. :func:`parse_client_message` turns raw text into a model or raises
 :class:`ProtocolError` with an :class:`ErrorCode` the server sends back in an ``error``.
 
+:func:`tick_frame` builds the ``frame`` message of a tick (a :class:`backend.loop.Tick`),
+:func:`start_frame` the one of a perception nobody has acted on yet (an episode's first).
+
 ``python -m backend.protocol --schema`` prints the JSON schema of every message;
 ``--write-doc docs/protocol.md`` refreshes the copy embedded in that reference.
 """
@@ -17,7 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from enum import StrEnum
 from typing import Annotated, Any, Literal, Protocol
 
@@ -386,6 +389,126 @@ def parse_server_message(
 ) -> Welcome | Frame | Ack | Pong | ErrorMessage:
     """Parse one server message (for bots and tests); same errors as the client side."""
     return _validate(SERVER_ADAPTER, SERVER_TYPES, raw, max_bytes)
+
+
+# -- frames from ticks ---------------------------------------------------------------------
+MAX_EVENTS = 64  # Frame.events bounds
+MAX_EVENT_LEN = 64
+
+
+class TickOutcome(Protocol):
+    """What a ``frame`` shows of a tick (``backend.loop.Tick`` has all of it)."""
+
+    tick: int
+    episode: int
+    next_perception: np.ndarray
+    source: Source
+    confidence: float
+    learner_confidence: float
+    demonstration_requested: bool
+    intervention: bool
+    info: Mapping[str, Any]
+
+
+def _unit(x: float) -> float:
+    return min(max(float(x), 0.0), 1.0) if math.isfinite(x) else 0.0
+
+
+def _frame(
+    frame: int,
+    perception: np.ndarray,
+    dt: float,
+    source: Source,
+    confidence: float,
+    learner_confidence: float,
+    requested: bool,
+    intervention: bool,
+    episode: int,
+    info: Mapping[str, Any],
+    time_left: float | None,
+    extra_events: tuple[str, ...],
+) -> Frame:
+    # Platform events are cut to the message's bounds, leaving room for the session's own.
+    events = [str(e)[:MAX_EVENT_LEN] for e in (info.get("events") or [])]
+    del events[MAX_EVENTS - len(extra_events) :]
+    events.extend(extra_events)
+    return Frame(
+        frame=frame,
+        t=frame * dt,
+        perception=np.asarray(perception, dtype=float).tolist(),
+        source=source,
+        confidence=_unit(confidence),
+        learner_confidence=_unit(learner_confidence),
+        demonstration_requested=bool(requested),
+        intervention=bool(intervention),
+        episode=episode,
+        events=events,
+        score=max(int(info.get("score", 0) or 0), 0),
+        time_left=time_left,
+    )
+
+
+def tick_frame(
+    tick: TickOutcome,
+    *,
+    dt: float,
+    time_left: float | None = None,
+    extra_events: tuple[str, ...] = (),
+) -> Frame:
+    """The ``frame`` message after ``tick``: the next perception (frame ``tick.tick + 1``)
+    with the tick's arbitration as its secondary feedback, its events and score.
+
+    Parameters
+    ----------
+    dt
+        Seconds per tick (``t`` = frame · dt).
+    time_left
+        Seconds left in the trial on the session's clock.
+    extra_events
+        The session's own events (``time_up``, ``storage_resumed``), after the platform's.
+    """
+    return _frame(
+        tick.tick + 1,
+        tick.next_perception,
+        dt,
+        tick.source,
+        tick.confidence,
+        tick.learner_confidence,
+        tick.demonstration_requested,
+        tick.intervention,
+        tick.episode,
+        tick.info,
+        time_left,
+        extra_events,
+    )
+
+
+def start_frame(
+    frame: int,
+    perception: np.ndarray,
+    *,
+    episode: int,
+    tau: float,
+    dt: float,
+    time_left: float | None = None,
+    extra_events: tuple[str, ...] = (),
+) -> Frame:
+    """The ``frame`` message of a perception no arbitration has acted on yet (a session's
+    or an episode's first): the default controller's τ, a demonstration requested."""
+    return _frame(
+        frame,
+        perception,
+        dt,
+        Source.DEFAULT,
+        tau,
+        0.0,
+        True,
+        False,
+        episode,
+        {},
+        time_left,
+        extra_events,
+    )
 
 
 def encode(msg: BaseModel) -> str:

@@ -13,6 +13,14 @@ Conventions (after scikit-learn and river):
 * ``save`` writes one ``.npz`` file holding only numeric arrays plus a JSON header (kind,
   format version, config, dimensions, scalar state); ``load`` reads it with
   ``allow_pickle=False``, so loading an untrusted file can never execute code.
+
+What the loop and the service hold is a :class:`LearnerHandle`: a :class:`Learner` in this
+process, or a proxy for one in a worker process
+(:class:`~backend.sessions.learner_process.ProcessLearner`). Its abilities are declared
+there, with defaults for a learner in this process, so nobody probes with ``hasattr``:
+``snapshot()`` (the ``save`` bytes), ``introspect()``, ``in_own_process`` (its calls cross a
+pipe: never run them on an event loop), ``pid`` / ``alive`` / ``exitcode`` of its process,
+and ``close()`` / ``kill()`` to stop it.
 """
 
 from __future__ import annotations
@@ -44,6 +52,60 @@ class LearnerConfig(BaseModel):
     model_config = ConfigDict(frozen=True, extra="forbid")
 
 
+class LearnerHandle(ABC):
+    """The learner as the loop and the service use it (see module docstring).
+
+    Attributes every handle has: ``kind``, ``config``, ``in_dim``, ``out_dim`` and
+    ``n_seen_`` (pairs absorbed so far).
+    """
+
+    kind: ClassVar[str]
+    in_own_process: ClassVar[bool] = False
+    """True when the learner runs in a worker process: each call is a pipe round trip."""
+
+    config: LearnerConfig
+    in_dim: int
+    out_dim: int
+    n_seen_: int
+
+    @abstractmethod
+    def predict(self, x: np.ndarray) -> tuple[np.ndarray, float]:
+        """Predicted output and confidence in [0, 1] for one input."""
+
+    @abstractmethod
+    def update(self, x: np.ndarray, y: np.ndarray) -> None:
+        """Absorb one demonstrated pair."""
+
+    @abstractmethod
+    def introspect(self) -> dict[str, Any]:
+        """Dashboard figures; at least ``points_seen`` and ``memory_bytes``."""
+
+    @abstractmethod
+    def snapshot(self) -> bytes:
+        """The learner's state as :meth:`Learner.save` bytes (a policy, or a process move)."""
+
+    @property
+    def pid(self) -> int | None:
+        """The worker process's id; None for a learner in this process."""
+        return None
+
+    @property
+    def alive(self) -> bool:
+        """Whether the learner can still answer (a worker process that died cannot)."""
+        return True
+
+    @property
+    def exitcode(self) -> int | None:
+        """The worker's exit code once it has ended; None while it runs or in-process."""
+        return None
+
+    def close(self) -> None:  # noqa: B027 - nothing to release in this process
+        """Release what the learner holds (stop its worker process); idempotent."""
+
+    def kill(self) -> None:  # noqa: B027 - nothing to kill in this process
+        """Stop a worker at once (a call blocked on it then fails); ``close`` after."""
+
+
 def confidence_from_variance(var: np.ndarray | float, floor: float, prior: float) -> np.ndarray:
     """Map predictive variance to confidence: 1 at ``floor``, 0 at ``prior``, linear between,
     clipped to [0, 1]."""
@@ -51,7 +113,7 @@ def confidence_from_variance(var: np.ndarray | float, floor: float, prior: float
     return np.clip(c, 0.0, 1.0)
 
 
-class Learner(ABC):
+class Learner(LearnerHandle):
     """Online regressor from an ``in_dim`` input to an ``out_dim`` output.
 
     Subclasses define ``kind`` (registry name), ``Config`` (a :class:`LearnerConfig`),
@@ -129,6 +191,10 @@ class Learner(ABC):
     # -- persistence ---------------------------------------------------------------------
     def save(self, path: str | Path) -> None:
         """Write the learner to ``path`` (an ``.npz`` file; no pickle inside)."""
+        Path(path).write_bytes(self.snapshot())
+
+    def snapshot(self) -> bytes:
+        """The bytes :meth:`save` writes."""
         meta, arrays = self._state()
         header = {
             "format": "rgame-learner",
@@ -145,7 +211,7 @@ class Learner(ABC):
         np.savez(
             buf, __header__=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8), **arrays
         )
-        Path(path).write_bytes(buf.getvalue())
+        return buf.getvalue()
 
     @classmethod
     def load(cls, path: str | Path) -> Learner:

@@ -6,17 +6,34 @@ the action a (Table 3.1, :mod:`backend.loop.arbitration`); the learner is update
 (ŝ_t, a), both scaled, unless a came from the learner itself (never learn from itself, so
 its confidence cannot feed on its own output) or from the default controller while
 ``learn_from_default`` is off (§3.3.2); a goes to the platform. Every tick yields a
-:class:`Sample` with what SPEC §7 logs.
+:class:`Tick`: what SPEC §7 logs and what the session publishes.
 
-The step is split so the service can move learner work off its event loop::
+One call does the whole tick::
 
-    p = loop.predict()      # learner half 1 (thread pool)
-    d = loop.decide(p)      # demonstrator + arbitration (cheap)
-    loop.learn(d)           # learner half 2 (thread pool); may run alongside apply()
-    s = loop.apply(d)       # platform step -> Sample
+    t = loop.tick(TickInput(action_seqs=(7, 8), demonstrator_seq=8))  # -> Tick
 
-:meth:`DoggedLoop.tick` does the four in order; :meth:`DoggedLoop.run` ticks headless as fast
-as the machine allows. Nothing here knows about asyncio, the web or the database.
+perceive → predict → arbitrate → step → learn → record, synchronous and pure (no asyncio,
+web or database; the only clock read is the tick's ``wall_time``). The :class:`Tick` it
+returns is frozen: it is the row the log stores (a :class:`Sample`, SPEC §7) plus what the
+session needs to publish the next frame (the next perception, the reaction lag).
+
+Human input does not travel in the call: a person's (or bot's) action reaches the loop
+through its :class:`~backend.loop.HumanDemonstrator` when it arrives (``submit``, where it
+is validated and acknowledged), and arbitration reads the latest one. :class:`TickInput`
+carries the ids of what was taken in since the previous tick, so the tick's row says which
+actions it saw (``info["action_seqs"]``, arrival order) and which one the demonstrator gave
+(``info["demonstrator_seq"]``).
+
+The same tick also comes in phases, for a service that moves the learner off its event
+loop::
+
+    p = loop.predict()          # learner half 1 (thread pool)
+    d = loop.decide(p, inp)     # demonstrator + arbitration (cheap; where input arrives)
+    loop.learn(d)               # learner half 2 (thread pool); may run alongside apply()
+    t = loop.apply(d)           # platform step -> Tick
+
+:meth:`DoggedLoop.tick` is exactly these four in order, and :meth:`DoggedLoop.run` ticks
+headless as fast as the machine allows.
 
 Frame ids count ticks of the whole session and keep counting across episodes (platform
 resets), so ``tick`` is unique per session and can key the log.
@@ -31,12 +48,33 @@ from typing import Any
 
 import numpy as np
 
-from backend.learners.base import Learner
+from backend.learners.base import LearnerHandle
 from backend.loop.arbitration import DEFAULT_TAU, Arbitration, arbitrate
 from backend.loop.default import DefaultController, platform_default
 from backend.loop.demonstrator import Demonstration, Demonstrator, NullDemonstrator
 from backend.protocol import Source
 from backend.sim.platform import Platform
+
+
+@dataclass(frozen=True, slots=True)
+class TickInput:
+    """What the session took in since the previous tick's arbitration (ids only; the
+    actions themselves went to the demonstrator as they arrived, see module docstring).
+
+    Attributes
+    ----------
+    action_seqs
+        Client ``seq`` of every action message taken in (acknowledged), arrival order.
+    demonstrator_seq
+        ``seq`` of the human's latest accepted action: logged when this tick's
+        demonstration is the human's.
+    """
+
+    action_seqs: tuple[int, ...] = ()
+    demonstrator_seq: int | None = None
+
+
+NO_INPUT = TickInput()
 
 
 @dataclass(frozen=True, slots=True)
@@ -57,13 +95,20 @@ class Prediction:
 
 @dataclass(frozen=True, slots=True)
 class Decision:
-    """Arbitrated outcome of a tick, before the platform steps."""
+    """Arbitrated outcome of a tick, before the platform steps.
+
+    ``reaction_lag`` is ``frame - demonstration.frame`` when this tick is the first to apply
+    that demonstration (a newly received answer), else None; ``action_ids`` what goes into
+    the row's ``info`` (``action_seqs``, ``demonstrator_seq``; None when there are none).
+    """
 
     prediction: Prediction
     demonstration: Demonstration | None
     arbitration: Arbitration
     action: np.ndarray
     learn: bool
+    reaction_lag: int | None = None
+    action_ids: dict[str, Any] | None = None
 
     @property
     def frame(self) -> int:
@@ -130,6 +175,41 @@ class Sample:
         return None if self.demonstrator_frame is None else self.tick - self.demonstrator_frame
 
 
+@dataclass(frozen=True, slots=True, kw_only=True)
+class Tick(Sample):
+    """Everything that happened in one tick: the logged row (every :class:`Sample` field,
+    ``info`` holding the platform's events and score and the tick's action ids) plus what
+    the session publishes and measures. Frozen; nobody mutates it after the loop made it
+    (``info`` included: the session adds its own events to the frame, not to the row).
+
+    Attributes
+    ----------
+    next_perception
+        ŝ_{t+1}, the perception of frame ``tick + 1`` that the platform step produced.
+    reaction_lag
+        Set on the first tick that applies a newly received demonstration: ``tick`` minus
+        the frame it answered (0: in time; more: that many frames late). None otherwise.
+    """
+
+    next_perception: np.ndarray
+    reaction_lag: int | None = None
+
+    @property
+    def next_frame(self) -> int:
+        """Frame id of :attr:`next_perception`."""
+        return self.tick + 1
+
+    @property
+    def events(self) -> list[str]:
+        """Platform events of the step (``info["events"]``)."""
+        return self.info.get("events") or []
+
+    @property
+    def score(self) -> int:
+        """Goals in this episode after the step (``info["score"]``, never negative)."""
+        return max(int(self.info.get("score", 0) or 0), 0)
+
+
 class DoggedLoop:
     """The Dogged Learning procedure over one platform, learner and demonstrator.
 
@@ -138,7 +218,8 @@ class DoggedLoop:
     platform
         The robot; only its spaces' dimensions and bounds are used by the loop.
     learner
-        Online learner with ``in_dim`` = perception dims and ``out_dim`` = actuation dims.
+        Online learner with ``in_dim`` = perception dims and ``out_dim`` = actuation dims
+        (in this process, or a :class:`~backend.sessions.learner_process.ProcessLearner`).
     demonstrator
         Source of demonstrations (default: :class:`NullDemonstrator`). May be swapped
         between ticks by assigning :attr:`demonstrator`.
@@ -166,7 +247,7 @@ class DoggedLoop:
     def __init__(
         self,
         platform: Platform,
-        learner: Learner,
+        learner: LearnerHandle,
         demonstrator: Demonstrator | None = None,
         default: DefaultController | None = None,
         *,
@@ -199,6 +280,7 @@ class DoggedLoop:
         self.perception: np.ndarray | None = None
         self._pending: Decision | None = None
         self._to_learn: Decision | None = None
+        self._lag_frame = -1  # frame answered by the last demonstration given a lag
 
     # -- episodes ------------------------------------------------------------------------
     def reset(self, seed: int | None = None, start: Any = None) -> np.ndarray:
@@ -237,8 +319,9 @@ class DoggedLoop:
             confidence=float(conf),
         )
 
-    def decide(self, prediction: Prediction) -> Decision:
-        """Ask the demonstrator, arbitrate, and pick the action to apply."""
+    def decide(self, prediction: Prediction, action_in: TickInput = NO_INPUT) -> Decision:
+        """Ask the demonstrator, arbitrate, and pick the action to apply; ``action_in``
+        names what was taken in since the previous tick (see :class:`TickInput`)."""
         if prediction.frame != self.frame or self._pending is not None:
             raise RuntimeError(f"prediction for frame {prediction.frame}, loop at {self.frame}")
         space_a = self.platform.actuation_space
@@ -257,7 +340,17 @@ class DoggedLoop:
             arb.source is Source.DEMONSTRATOR
             or (arb.source is Source.DEFAULT and self.learn_from_default)
         )
-        decision = Decision(prediction, demo, arb, action, learn)
+        lag, ids = None, None
+        if action_in.action_seqs:
+            ids = {"action_seqs": list(action_in.action_seqs)}
+        if demo is not None:
+            if demo.frame != self._lag_frame:  # first application of this answer
+                self._lag_frame = demo.frame
+                lag = self.frame - demo.frame
+            if action_in.demonstrator_seq is not None:
+                ids = ids or {}
+                ids["demonstrator_seq"] = action_in.demonstrator_seq
+        decision = Decision(prediction, demo, arb, action, learn, lag, ids)
         self._pending = decision
         self._to_learn = decision if learn else None
         return decision
@@ -281,8 +374,8 @@ class DoggedLoop:
         self.updates += 1
         return True
 
-    def apply(self, decision: Decision) -> Sample:
-        """Send the action to the platform, advance the frame, and return the tick's sample."""
+    def apply(self, decision: Decision) -> Tick:
+        """Send the action to the platform, advance the frame, and return the tick."""
         if decision is not self._pending:
             raise RuntimeError(f"frame {decision.frame} is not the pending decision")
         snap = None
@@ -290,7 +383,10 @@ class DoggedLoop:
             snap = self.platform.snapshot()
         nxt = self.platform.perception_space.check(self.platform.step(decision.action)).copy()
         demo, arb, pred = decision.demonstration, decision.arbitration, decision.prediction
-        sample = Sample(
+        info = dict(self.platform.info())
+        if decision.action_ids:
+            info.update(decision.action_ids)
+        out = Tick(
             tick=decision.frame,
             episode=self.episode,
             nominal_time=decision.frame * self.platform.dt,
@@ -308,21 +404,25 @@ class DoggedLoop:
             learned=decision.learn,
             sim_version=str(self.platform.version),
             sim_state=snap,
-            info=dict(self.platform.info()),
+            info=info,
+            next_perception=nxt,
+            reaction_lag=decision.reaction_lag,
         )
         self.perception = nxt
         self.frame += 1
         self._pending = None
-        return sample
+        return out
 
     # -- conveniences --------------------------------------------------------------------
-    def tick(self) -> Sample:
-        """One full step of Algorithm 3.1."""
-        decision = self.decide(self.predict())
+    # -- the tick as one call ------------------------------------------------------------
+    def tick(self, action_in: TickInput = NO_INPUT) -> Tick:
+        """One full step of Algorithm 3.1: perceive, predict, arbitrate, learn, step,
+        record. Raises whatever the learner, demonstrator or platform raised."""
+        decision = self.decide(self.predict(), action_in)
         self.learn(decision)
         return self.apply(decision)
 
-    def run(self, n_ticks: int, on_sample: Callable[[Sample], None] | None = None) -> list[Sample]:
+    def run(self, n_ticks: int, on_sample: Callable[[Tick], None] | None = None) -> list[Tick]:
         """Tick ``n_ticks`` times headless (no clock: as fast as possible).
 
         Parameters
@@ -330,7 +430,7 @@ class DoggedLoop:
         n_ticks
             Number of ticks.
         on_sample
-            Called with each sample as it is produced (e.g. a writer's ``add``).
+            Called with each tick as it is produced (e.g. a writer's ``add``).
         """
         if n_ticks < 0:
             raise ValueError("n_ticks must be >= 0")

@@ -20,6 +20,12 @@ child as ``Learner.save`` bytes (no pickled learner objects). The child is start
 ``spawn`` method (:data:`START_METHOD`): the server process has threads, which ``fork``
 must not copy.
 
+One tick, one round trip. The loop's tick (:meth:`~backend.loop.DoggedLoop.tick`) makes the
+same calls on this proxy as on a learner in the server process: ``predict`` is the one
+round trip, and the ``update`` that follows it is sent without waiting (the worker learns
+while the server steps the platform and publishes the frame; the next ``predict`` queues
+behind it on the pipe). Introspection once a second is a second round trip in that tick.
+
 Signals. The worker ignores SIGINT and SIGTERM (blocked while it starts, so one sent during
 its start-up waits and is then discarded). A signal meant for the server reaches every
 process of its group or cgroup (Ctrl-C in a terminal, ``timeout``, systemd), and the worker
@@ -47,7 +53,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.learners.base import Learner, LearnerConfig
+from backend.learners.base import Learner, LearnerConfig, LearnerHandle
 from backend.sessions.snapshot import learner_from_bytes, learner_to_bytes
 
 log = logging.getLogger(__name__)
@@ -119,7 +125,7 @@ def _close_open_pipes() -> None:
             learner._conn.close()
 
 
-class ProcessLearner:
+class ProcessLearner(LearnerHandle):
     """Proxy for a learner running in a child process (see module docstring).
 
     Parameters
@@ -130,13 +136,15 @@ class ProcessLearner:
 
     Notes
     -----
-    Has what the loop and the service use of a :class:`~backend.learners.base.Learner`:
-    ``kind``, ``config``, ``in_dim``, ``out_dim``, ``n_seen_``, ``predict``, ``update``,
-    ``save``, ``introspect``. Calls are serialised by a lock (one request in flight).
+    A :class:`~backend.learners.base.LearnerHandle` whose abilities are those of a worker
+    process: ``in_own_process``, ``pid``, ``alive``, ``exitcode``, ``close``, ``kill``.
+    Calls are serialised by a lock (one request in flight).
     """
 
+    in_own_process = True
+
     def __init__(self, learner: Learner) -> None:
-        self.kind = learner.kind
+        self.kind = learner.kind  # type: ignore[misc]  # per instance: the proxied kind
         self.config: LearnerConfig = learner.config
         self.in_dim = learner.in_dim
         self.out_dim = learner.out_dim

@@ -50,6 +50,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from backend.protocol import ErrorCode
 from backend.sessions.factory import SessionSpec, build_loop
 from backend.sessions.live import LiveSession
+from backend.sessions.ticker import MonotonicTicker, Ticker
 from backend.storage.models import PlaySession, SessionState, new_public_id
 from backend.storage.writer import SampleWriter, is_transient
 
@@ -134,6 +135,7 @@ class SessionRegistry:
             idle_check_seconds = min(5.0, max(1.0, idle_end_seconds / 4))
         self._idle_every = max(1, round(idle_check_seconds / flush_poll))
         self.replica_id = replica_id
+        self.ticker: Ticker = MonotonicTicker()  # the sessions' clock (tests set a manual one)
         n = workers or max(4, (os.cpu_count() or 2) + 2)
         self._pool = ThreadPoolExecutor(max_workers=n, thread_name_prefix="rgame-learner")
         self._db_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rgame-db")
@@ -433,6 +435,7 @@ class SessionRegistry:
             tick_hz=self.tick_hz,
             grace_seconds=self.grace_seconds,
             phase=self._free_slot(public_id) / PHASE_SLOTS,
+            ticker=self.ticker,
         )
         live.policy_id = policy_id  # the saved policy it started from (lineage)
         if self._closing:  # the drain began while this one was being built

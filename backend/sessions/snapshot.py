@@ -6,15 +6,12 @@ from __future__ import annotations
 import tempfile
 from pathlib import Path
 
-from backend.learners.base import Learner
+from backend.learners.base import Learner, LearnerHandle
 
 
-def learner_to_bytes(learner: Learner) -> bytes:
-    """``learner.save`` output as bytes (it writes files; a temp file bridges)."""
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "learner.npz"
-        learner.save(path)
-        return path.read_bytes()
+def learner_to_bytes(learner: LearnerHandle) -> bytes:
+    """``learner.save`` output as bytes (:meth:`~backend.learners.base.LearnerHandle.snapshot`)."""
+    return learner.snapshot()
 
 
 def learner_from_bytes(data: bytes) -> Learner:
