@@ -1,6 +1,7 @@
 """Function-learning benchmark (thesis Table 4.2 and §4.3.1): LWPR, SOGP, ROGER and an exact GP.
 
-Run ``python -m bench.functions [--json] [--quick] [--hand-tuned] [--cross-seeds K]``. It
+Run ``python -m bench.functions [--json] [--quick] [--hand-tuned] [--cross-seeds K]
+[--generated]``. It
 prints a table of MSE per data set and learner, the thesis' figures beside ours, ratios
 against the exact batch GP measured in the same run (the accuracy ceiling of a unimap learner
 with the same kernel), and with ``--json`` one JSON object as the last line::
@@ -61,6 +62,19 @@ synthetic
 sqrt
     ``y = ±√x + N(0, 0.05²)`` with a random sign, x uniform in [0, 1] (§4.3.1 draws x in
     [−1, 1]; √x is real only on [0, 1]); 300 training points, tested on 101 evenly spaced x.
+
+Generated sets (``--generated``, or by name with ``--only``; issue 20, item 4)
+--------------------------------------------------------------------------------
+Not in Table 4.2: :mod:`bench.multimaps` (multimaps of 2–4 branches over 1–3-D inputs in
+shuffled and branch-coherent order ``mm{B}b{D}d_{order}``, crossing lines
+``lines2x{D}d_{order}``, heteroscedastic unimaps ``hetero{D}d``). ROGER runs them with the
+branch-separating settings ``SEPARATING`` (its output gate, its experts' own noise, the
+mode blend; :class:`~backend.learners.roger.ROGERConfig`), on the multimaps with the
+hand-set kernel (as on the two 1-D multimaps above), on the unimaps with ML-II unless
+``--hand-tuned``. Each row also reports ``own``: per ROGER seed, how many branches ended
+with an expert of their own (:func:`bench.multimaps.branches_with_own_expert`, from the
+best particle's labels of the training points, which only the benchmark can check against
+the branches), and ``branches``.
 """
 
 from __future__ import annotations
@@ -84,6 +98,7 @@ from typing import Any
 import numpy as np
 
 from backend.learners.base import Learner
+from bench.multimaps import GENERATED, UNIMAPS, branches_with_own_expert
 
 ALL_LEARNERS = ("lwpr", "sogp", "roger", "gp")
 GP_FAMILY = ("sogp", "roger", "gp")
@@ -228,6 +243,25 @@ DATASETS: dict[str, Callable[..., Iterator[Split]]] = {
     "synthetic": synthetic_splits,
     "sqrt": sqrt_splits,
 }
+TABLE_4_2 = tuple(DATASETS)
+"""The thesis' data sets (the default run)."""
+
+MULTIMAP_RATIO = 0.25
+"""Issue 20's goal on the generated multimaps: ROGER's nearest-branch MSE ≤ ¼ of SOGP's."""
+UNIMAP_RATIO = 1.5
+"""... and on the generated unimaps within 1.5 × SOGP's MSE."""
+SEPARATING: dict[str, Any] = {
+    "output_gate": 1.0,
+    "expert_noise": 2.0,
+    "noise_anchors": 32,
+    "blend": 2.0,
+}
+"""ROGER's branch-separating settings, used on every generated set (module docstring)."""
+for _name, _gen in GENERATED.items():
+    DATASETS[_name] = _gen  # type: ignore[assignment]  # GeneratedSplit has Split's fields
+    SETTINGS[_name] = Settings(
+        w=0.3, noise=0.01, roger=SEPARATING, roger_seeds=3, ml2_roger=_name in UNIMAPS
+    )
 
 
 # -- scoring --------------------------------------------------------------------------------
@@ -289,6 +323,9 @@ class Result:
     roger_experts_per_seed: list[int] = field(default_factory=list)
     kernels: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     """Per GP-family learner, the ``w`` and ``noise`` it used on each split."""
+    own: list[int] = field(default_factory=list)
+    """Generated sets: per ROGER seed, the branches that ended with an expert of their own."""
+    branches: int | None = None
 
 
 def fit_predict(kind: str, s: Settings, X: np.ndarray, Y: np.ndarray, Xt: np.ndarray, seed: int):
@@ -307,6 +344,17 @@ def fit_predict(kind: str, s: Settings, X: np.ndarray, Y: np.ndarray, Xt: np.nda
         order = np.arange(len(X)) if e == 0 else rng.permutation(len(X))
         m.update_many(X[order], Y[order])
     return m.predict_many(Xt)[0], m
+
+
+def training_experts(m: Learner, n: int) -> np.ndarray:
+    """The expert (uid) of each of the ``n`` training points in arrival order, in ROGER's
+    best particle (its window must hold them all; −1 for a point it no longer holds)."""
+    p = m.particles_[m.best_particle()]  # type: ignore[attr-defined]
+    t = m.win_t_  # type: ignore[attr-defined]
+    out = np.full(n, -1, dtype=np.int64)
+    ok = (t >= 0) & (t < n)
+    out[t[ok]] = p.z[ok]
+    return out
 
 
 def ml2_settings(s: Settings, X: np.ndarray, Y: np.ndarray) -> Settings:
@@ -341,6 +389,7 @@ def run_dataset(
         seconds["ml2"] = 0.0
     kernels: dict[str, list[dict[str, Any]]] = {k: [] for k in GP_FAMILY if k in LEARNERS}
     experts: list[int] = []
+    own: list[int] = []
     roger_seeds = s.roger_seeds if roger_seeds is None else roger_seeds
     for split in splits:
         xs, ys = UnitScaler(split.X), UnitScaler(split.Y)
@@ -364,9 +413,14 @@ def run_dataset(
                 if kind == "roger":
                     info = m.introspect()
                     experts.append(int(info["experts_per_particle"][info["best_particle"]]))
+                    labels = getattr(split, "labels", None)
+                    if labels is not None:
+                        own.append(branches_with_own_expert(labels, training_experts(m, len(X))))
     mse = {k: (float(np.mean(np.concatenate(v))) if v else None) for k, v in se.items()}
     n_exp = int(np.median(experts)) if experts else None
-    return Result(mse, n_exp, seconds, experts, kernels)
+    labels = getattr(splits[0], "labels", None)
+    n_branches = len(np.unique(labels)) if labels is not None else None
+    return Result(mse, n_exp, seconds, experts, kernels, own, n_branches)
 
 
 def run(
@@ -374,11 +428,15 @@ def run(
     only: list[str] | None = None,
     roger_seeds: int | None = None,
     hand_tuned: bool = False,
+    generated: bool = False,
 ) -> dict[str, Result]:
-    """All data sets, or ``only`` some; ``quick``: the two 1-D multimaps only (unless ``only``
-    says otherwise) with 150 training points each; ``hand_tuned``: the hand-set kernel of
-    ``SETTINGS`` for every learner instead of ML-II."""
-    names = only or (["synthetic", "sqrt"] if quick else list(DATASETS))
+    """The Table 4.2 data sets (plus every generated one if ``generated``), or ``only``
+    some; ``quick``: the two 1-D multimaps only (unless ``only`` says otherwise) with 150
+    training points each; ``hand_tuned``: the hand-set kernel of ``SETTINGS`` for every
+    learner instead of ML-II."""
+    names = only or (["synthetic", "sqrt"] if quick else list(TABLE_4_2))
+    if generated and not only:
+        names = [*names, *GENERATED]
     out = {}
     for name in names:
         kwargs = {"n": 150} if quick and name in ("synthetic", "sqrt") else {}
@@ -435,6 +493,24 @@ def report(results: dict[str, Result], hand_tuned: bool = False) -> dict[str, An
             + " ".join(f"{k}={v:.1f}" for k, v in r.seconds.items())
         )
         summary[name] = m
+        if r.branches is not None:
+            summary[name] = {**m, "own": r.own, "branches": r.branches}
+    generated = [n for n in results if results[n].branches is not None]
+    if generated:
+        print("generated sets: ROGER/SOGP and branches with an expert of their own per seed")
+        for name in generated:
+            r = results[name]
+            ratio = r.mse["roger"] / r.mse["sogp"] if r.mse["roger"] and r.mse["sogp"] else None
+            if name in UNIMAPS:
+                ok, goal = ratio is not None and ratio <= UNIMAP_RATIO, f"<= {UNIMAP_RATIO}"
+            else:
+                ok = ratio is not None and ratio <= MULTIMAP_RATIO
+                ok = ok and bool(r.own) and min(r.own) == r.branches
+                goal = f"<= {MULTIMAP_RATIO}, every branch its own expert"
+            print(
+                f"  {'ok ' if ok else 'NO '} {name:20s} ROGER/SOGP {fmt(ratio)} ({goal})"
+                f"  own {r.own} of {r.branches}  experts {r.roger_experts_per_seed}"
+            )
     if "sqrt" in results:
         summary["sqrt_roger_experts"] = results["sqrt"].roger_experts
         r = results["sqrt"]
@@ -468,6 +544,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     ap.add_argument("--quick", action="store_true", help="only the 1-D multimaps, small data")
     ap.add_argument("--only", nargs="*", choices=list(DATASETS), help="data sets to run")
+    ap.add_argument(
+        "--generated",
+        action="store_true",
+        help="also the generated multimaps and unimaps of bench.multimaps (issue 20)",
+    )
     ap.add_argument("--roger-seeds", type=int, help="override the per-data-set ROGER seeds")
     ap.add_argument(
         "--hand-tuned",
@@ -482,7 +563,8 @@ def main(argv: list[str] | None = None) -> int:
         help="also run Cross on data seeds 0..K-1 and report mean ± sd",
     )
     args = ap.parse_args(argv)
-    summary = report(run(args.quick, args.only, args.roger_seeds, args.hand_tuned), args.hand_tuned)
+    results = run(args.quick, args.only, args.roger_seeds, args.hand_tuned, args.generated)
+    summary = report(results, args.hand_tuned)
     if args.cross_seeds > 0:
         cs = cross_over_seeds(args.cross_seeds, args.hand_tuned)
         report_cross_seeds(cs)

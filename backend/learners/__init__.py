@@ -1,4 +1,4 @@
-"""Online learners behind one interface: SOGP, ROGER (default) and LWPR."""
+"""Online learners behind one interface: SOGP, ROGER (default), temporal ROGER and LWPR."""
 
 from backend.learners.base import (
     Learner,

@@ -18,7 +18,8 @@ What the loop and the service hold is a :class:`LearnerHandle`: a :class:`Learne
 process, or a proxy for one in a worker process
 (:class:`~backend.sessions.learner_process.ProcessLearner`). Its abilities are declared
 there, with defaults for a learner in this process, so nobody probes with ``hasattr``:
-``snapshot()`` (the ``save`` bytes), ``introspect()``, ``in_own_process`` (its calls cross a
+``snapshot()`` (the ``save`` bytes), ``introspect()``, ``temporal`` (its predictions depend
+on the order of the calls), ``in_own_process`` (its calls cross a
 pipe: never run them on an event loop), ``pid`` / ``alive`` / ``exitcode`` of its process,
 and ``close()`` / ``kill()`` to stop it.
 """
@@ -62,6 +63,10 @@ class LearnerHandle(ABC):
     kind: ClassVar[str]
     in_own_process: ClassVar[bool] = False
     """True when the learner runs in a worker process: each call is a pipe round trip."""
+    temporal: ClassVar[bool] = False
+    """True when a prediction depends on the calls before it (the learner tracks which of
+    its experts is active, :mod:`~backend.learners.roger_temporal`): predict the ticks of
+    an episode in their order, never shuffled."""
 
     config: LearnerConfig
     in_dim: int

@@ -30,7 +30,7 @@ def _load_builtin() -> None:
     # Imported lazily so that base.py and registry.py stay free of import cycles.
     import importlib
 
-    for mod in ("sogp", "roger", "lwpr"):
+    for mod in ("sogp", "roger", "roger_temporal", "lwpr"):
         try:
             importlib.import_module(f"backend.learners.{mod}")
         except ModuleNotFoundError as exc:

@@ -47,6 +47,15 @@ from backend.learners.base import (
 )
 from backend.learners.kernels import RBF, Width
 from backend.learners.niw import NIWGate, NIWPrior, add_point, student_t_logpdf
+from backend.learners.output_gate import (
+    ExpertNoise,
+    OutputGate,
+    calibrated_loglik,
+    extras_state,
+    mode_blend,
+    restore_extras,
+    standardised_sq,
+)
 from backend.learners.registry import register
 from backend.learners.resampling import resample
 from backend.learners.sogp import SOGP, SOGPConfig
@@ -117,18 +126,27 @@ class ROGERConfig(LearnerConfig):
     prune: float = Field(30.0, gt=0)
     max_experts: int | None = Field(100, ge=1)
     gate_power: float = Field(1.0, gt=0, le=1)
+    output_gate: float = Field(0.0, ge=0)
+    output_lambda0: float = Field(0.01, gt=0)
+    expert_noise: float = Field(0.0, ge=0)
+    blend: float = Field(0.0, ge=0)
+    noise_anchors: int = Field(0, ge=0)
 
 
 class _Expert:
     """One gate + SOGP, shared by reference between particles (copied on write)."""
 
-    __slots__ = ("gate", "gp", "lineage", "uid")
+    __slots__ = ("gate", "gp", "joint", "lineage", "noise", "uid")
 
-    def __init__(self, uid: int, lineage: int, gate: NIWGate, gp: SOGP) -> None:
+    def __init__(
+        self, uid: int, lineage: int, gate: NIWGate, gp: SOGP, joint: NIWGate | None = None
+    ) -> None:
         self.uid = uid
         self.lineage = lineage  # kept by copies: "the same expert" across copy-on-write
         self.gate = gate
         self.gp = gp
+        self.joint = joint  # (x, y) Gaussian of the output gate; None when it is off
+        self.noise: ExpertNoise | None = None  # its own noise scale (``expert_noise``)
 
     @property
     def n(self) -> int:
@@ -136,20 +154,25 @@ class _Expert:
 
     def nbytes(self) -> int:
         gp = self.gp
-        arrays = (gp.C_, gp.Q_, gp.alpha_, gp.BV_, self.gate.mu, self.gate.chol)
+        arrays = [gp.C_, gp.Q_, gp.alpha_, gp.BV_, self.gate.mu, self.gate.chol]
+        if self.joint is not None:
+            arrays += [self.joint.mu, self.joint.chol]
         return int(sum(a.nbytes for a in arrays))
 
 
 class _Particle:
     """One hypothesis of the partition: its experts, weight, last expert and window labels."""
 
-    __slots__ = ("experts", "last", "log_w", "z")
+    __slots__ = ("experts", "last", "log_w", "trans", "z")
 
     def __init__(self, experts: list[_Expert], log_w: float, last: int, z: np.ndarray) -> None:
         self.experts = experts
         self.log_w = log_w
         self.last = last  # uid of the expert that absorbed the previous point, -1 if none
         self.z = z  # uid of the expert holding each window slot, -1 if none
+        # Transition counts between experts' lineages {from: {to: count}}, kept by the
+        # temporal ROGER (:mod:`backend.learners.roger_temporal`); None here.
+        self.trans: dict[int, dict[int, float]] | None = None
 
 
 @register
@@ -186,6 +209,9 @@ class ROGER(Learner):
         self.noise_ = float(cfg.noise)
         self.prior_var_ = 1.0 + self.noise_  # k* + σ0² of the RBF kernel (k* = 1)
         self.empty_gate_ = NIWGate(self.prior_)
+        self.output_gate_ = (
+            OutputGate(self.prior_, self.out_dim, cfg.output_lambda0) if cfg.output_gate else None
+        )
         self.rng_ = np.random.default_rng(self.seed)
         self.next_uid_ = 0
         W = int(cfg.window)
@@ -211,10 +237,72 @@ class ROGER(Learner):
     def _new_expert(self) -> _Expert:
         uid = self._new_uid()
         gp = SOGP(self.in_dim, self.out_dim, self.gp_config_, seed=None)
-        return _Expert(uid, uid, NIWGate(self.prior_), gp)
+        og = self.output_gate_
+        e = _Expert(uid, uid, NIWGate(self.prior_), gp, og.new() if og else None)
+        if self.config.expert_noise > 0:
+            e.noise = ExpertNoise(self.in_dim, self.config.noise_anchors)
+        return e
 
     def _copy_expert(self, e: _Expert) -> _Expert:
-        return _Expert(self._new_uid(), e.lineage, e.gate.copy(), e.gp.copy())
+        joint = e.joint.copy() if e.joint is not None else None
+        c = _Expert(self._new_uid(), e.lineage, e.gate.copy(), e.gp.copy(), joint)
+        c.noise = e.noise.copy() if e.noise is not None else None
+        return c
+
+    def _y_loglik(
+        self, x: np.ndarray, y: np.ndarray, mean: np.ndarray, var: float, e: _Expert
+    ) -> float:
+        """``log p(y | expert)``: the SOGP predictive, with the expert's own noise scale when
+        ``expert_noise`` is on (:func:`output_gate.calibrated_loglik`)."""
+        a0 = self.config.expert_noise
+        if a0 <= 0:
+            return self._gauss_loglik(y, mean, var)
+        zs, zn = self._noise_at(x, e)
+        return calibrated_loglik(y, mean, var, zs, zn, a0)
+
+    def finish_expert(
+        self, e: _Expert, X: np.ndarray, Y: np.ndarray, base: _Expert | None = None
+    ) -> None:
+        """Give an expert rebuilt from points ``X``, ``Y`` (Gibbs refinement, split moves) its
+        output gate and noise record, when those are on: from ``base``'s (an expert older than
+        the window that keeps its history) plus the points, else from the points alone. The
+        noise record of a rebuilt expert counts each point as one standardised residual of
+        1 (what the configured noise predicts), as no honest prediction of them is left."""
+        og = self.output_gate_
+        if og is not None:
+            e.joint = base.joint.copy() if base is not None and base.joint is not None else og.new()
+            for xv, yv in zip(X, Y, strict=True):
+                e.joint.add(OutputGate.pair(xv, yv))
+        if self.config.expert_noise > 0:
+            rec = base.noise.copy() if base is not None and base.noise is not None else None
+            rec = rec or ExpertNoise(self.in_dim, self.config.noise_anchors)
+            for xv in X:
+                rec.add(xv, float(self.out_dim), self.out_dim)
+            e.noise = rec
+
+    def _anchors(self) -> int | None:
+        """Anchors of each expert's noise record; None when ``expert_noise`` is off."""
+        return self.config.noise_anchors if self.config.expert_noise > 0 else None
+
+    def _noise_at(self, x: np.ndarray, e: _Expert) -> tuple[float, float]:
+        if e.noise is None:
+            return 0.0, 0.0
+        return e.noise.at(x, e.gp.kernel_)
+
+    def _y_bound(self, x: np.ndarray, e: _Expert) -> float:
+        """An upper bound of :meth:`_y_loglik` over ``y`` (the predictive variance ≥ σ0²)."""
+        a0 = self.config.expert_noise
+        zs, zn = self._noise_at(x, e)
+        lam = 1.0 if a0 <= 0 else (a0 + zs) / (a0 + zn)
+        return -0.5 * self.out_dim * (_LOG_2PI + math.log(lam * self.noise_))
+
+    def _output_lp(self, x: np.ndarray, y: np.ndarray, experts: list[_Expert]) -> np.ndarray:
+        """``log St(y | x)`` of each expert's output gate (:mod:`output_gate`)."""
+        og = self.output_gate_
+        assert og is not None
+        x_lp = self._gate_logpdf(x, experts) / self.config.gate_power
+        joints = [e.joint for e in experts]
+        return og.cond_logpdf(x, y, joints, x_lp)  # type: ignore[arg-type]
 
     # -- per-tick evaluation cache -------------------------------------------------------
     def _use_cache(self, x: np.ndarray) -> None:
@@ -273,6 +361,10 @@ class ROGER(Learner):
         gate_lp = self._gate_logpdf(x, distinct)
         new_gate_lp = self.config.gate_power * float(student_t_logpdf(x, [self.empty_gate_])[0])
         new_y_lp = self._gauss_loglik(y, np.zeros(self.out_dim), self.prior_var_)
+        og = self.output_gate_
+        if og is not None:  # the output gate multiplies in (module output_gate)
+            gate_lp = gate_lp + self.config.output_gate * self._output_lp(x, y, distinct)
+            new_y_lp += self.config.output_gate * og.empty_cond_logpdf(x, y)
 
         cand_parent: list[int] = []
         cand_expert: list[int] = []  # index into ``distinct``, or _NEW
@@ -295,18 +387,18 @@ class ROGER(Learner):
 
         # Exact SOGP likelihoods only where they can matter (bound: var ≥ σ0²).
         existing = c_exp >= 0
-        y_bound = -0.5 * self.out_dim * (_LOG_2PI + math.log(self.noise_))
         if existing.any():
             best = lw[~existing].max()
+            y_bound = np.fromiter((self._y_bound(x, e) for e in distinct), float, len(distinct))
             bound = np.full(len(distinct), -np.inf)
-            np.maximum.at(bound, c_exp[existing], lw[existing] + y_bound)
+            np.maximum.at(bound, c_exp[existing], lw[existing] + y_bound[c_exp[existing]])
             y_lp = np.full(len(distinct), -np.inf)
             for j in np.argsort(-bound, kind="stable"):
                 if bound[j] < best - self.config.prune:
                     break
                 mean, var = self._gp_mean_var(x, distinct[j])
-                y_lp[j] = self._gauss_loglik(y, mean, var)
-                best = max(best, bound[j] - y_bound + y_lp[j])
+                y_lp[j] = self._y_loglik(x, y, mean, var, distinct[j])
+                best = max(best, bound[j] - y_bound[j] + y_lp[j])
             lw[existing] += y_lp[c_exp[existing]]
 
         keep, new_w = resample(lw, self.config.particles, self.rng_)
@@ -335,6 +427,17 @@ class ROGER(Learner):
         fresh = self._new_expert() if np.any(c_exp == _NEW) else None
         absorbing = list(target.values()) + ([fresh] if fresh is not None else [])
         add_point([e.gate for e in absorbing], x)
+        if self.output_gate_ is not None:
+            add_point([e.joint for e in absorbing], OutputGate.pair(x, y))  # type: ignore[misc]
+        if self.config.expert_noise > 0:
+            # Each absorbing expert's prediction for this point, made before it absorbs it
+            # (a copy predicts what its original, cached by uid, did).
+            d = self.out_dim
+            for old_uid, e in target.items():
+                mv = self._cache_gp.get(old_uid) or self._gp_mean_var(x, e)
+                e.noise.add(x, standardised_sq(y, *mv), d)  # type: ignore[union-attr]
+            if fresh is not None:
+                fresh.noise.add(x, standardised_sq(y, np.zeros(d), self.prior_var_), d)  # type: ignore[union-attr]
         for e in absorbing:
             e.gp._update(x, y)
 
@@ -388,11 +491,28 @@ class ROGER(Learner):
         if not p.experts:
             return np.zeros(self.out_dim), 0.0
         prob = self._expert_probs(x, p)
-        e = p.experts[int(self.rng_.choice(len(prob), p=prob))]
+        k = int(self.rng_.choice(len(prob), p=prob))
+        e = p.experts[k]
         self.last_predicted_ = e.lineage
-        mean, var = self._gp_mean_var(x, e)
+        if self.config.blend > 0 and len(prob) > 1:
+            mean, var = self._blend(x, p, prob, k)
+        else:
+            mean, var = self._gp_mean_var(x, e)
         conf = confidence_from_variance(var, self.noise_, self.prior_var_)
         return mean.copy(), float(conf)
+
+    def _blend(
+        self, x: np.ndarray, p: _Particle, prob: np.ndarray, k: int
+    ) -> tuple[np.ndarray, float]:
+        """:func:`output_gate.mode_blend` over the experts with a say at ``x`` (choice
+        probability ≥ 10⁻³ of the largest, or the chosen one)."""
+        cand = np.flatnonzero((prob >= 1e-3 * prob.max()) | (np.arange(len(prob)) == k))
+        mv = [self._gp_mean_var(x, p.experts[j]) for j in cand]
+        means = np.array([m for m, _ in mv]).reshape(len(cand), self.out_dim)
+        var = np.array([v for _, v in mv])
+        return mode_blend(
+            means, var, prob[cand], int(np.flatnonzero(cand == k)[0]), self.config.blend
+        )
 
     # -- Gibbs refinement (§4.2.3) -------------------------------------------------------
     def gibbs_refine(
@@ -555,15 +675,18 @@ class ROGER(Learner):
                     continue
                 if gates[k].n == 0:
                     continue
+                history: _Expert | None = None
                 if keys[k] in complete and old.n == before.size:
                     gp = SOGP(self.in_dim, self.out_dim, self.gp_config_, seed=None)
                     rows = members
                 else:  # older than the window: keep its history, add the newcomers
                     gp = old.gp.copy()
                     rows = np.setdiff1d(members, before)
+                    history = old
                 for r in rows:
                     gp._update(X[r], Y[r])
                 e = _Expert(self._new_uid(), old.lineage, gates[k], gp)
+                self.finish_expert(e, X[rows], Y[rows], base=history)
             else:
                 if members.size == 0:
                     continue
@@ -572,6 +695,7 @@ class ROGER(Learner):
                     gp._update(X[r], Y[r])
                 uid = self._new_uid()
                 e = _Expert(uid, uid, gates[k], gp)
+                self.finish_expert(e, X[members], Y[members])
             experts.append(e)
             relabel[k] = e.uid
         # Experts with points outside the movable set keep them; rebuilt ones get new uids.
@@ -639,6 +763,7 @@ class ROGER(Learner):
             gp_meta.append(meta)
             for name, a in arr.items():
                 arrays[f"gp{j}_{name}"] = a
+        arrays.update(extras_state(experts, self.output_gate_, self._anchors(), self.in_dim))
         meta_all = {
             "gp_meta": gp_meta,
             "next_uid": self.next_uid_,
@@ -691,6 +816,9 @@ class ROGER(Learner):
                 {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)},
             )
             experts[int(uids[j])] = _Expert(int(uids[j]), int(lineage[j]), gate, gp)
+        restore_extras(
+            list(experts.values()), arrays, self.output_gate_, self._anchors(), self.in_dim
+        )
         log_w = arrays["particle_log_w"]
         sizes = arrays["particle_sizes"]
         flat = arrays["particle_experts"]

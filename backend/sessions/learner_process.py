@@ -145,6 +145,7 @@ class ProcessLearner(LearnerHandle):
 
     def __init__(self, learner: Learner) -> None:
         self.kind = learner.kind  # type: ignore[misc]  # per instance: the proxied kind
+        self.temporal = learner.temporal  # type: ignore[misc]  # per instance, as kind
         self.config: LearnerConfig = learner.config
         self.in_dim = learner.in_dim
         self.out_dim = learner.out_dim

@@ -539,7 +539,9 @@ def _rebuild(
         gp = scorer.build_gp(rows)
         uid = learner._new_uid()
         lineage = by_uid[u].lineage if u in by_uid else uid
-        experts.append(_Expert(uid, lineage, gate, gp))
+        e = _Expert(uid, lineage, gate, gp)
+        learner.finish_expert(e, scorer.X[rows], scorer.Y[rows])
+        experts.append(e)
         relabel[u] = uid
     p.experts = experts  # type: ignore[attr-defined]
     p.z[slots] = [relabel[int(u)] for u in z]  # type: ignore[attr-defined]

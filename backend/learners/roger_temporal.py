@@ -1,0 +1,303 @@
+"""Temporal ROGER: experts that persist and transitions between them, learned online (§4.4.2).
+
+ROGER (:mod:`backend.learners.roger`) treats every pair as exchangeable: each point picks
+its expert by a CRP over expert sizes, and prediction samples an expert afresh every tick.
+A demonstration is not exchangeable: a demonstrator runs one subtask for a while, then
+switches, and switches in a pattern (seek → trap → aim → kick on the multimap scorer).
+The thesis names the step (§4.4.2, ch. 6): "from the sequence of experts over time we can
+determine the transition probabilities, and use those during prediction". This learner
+does that inside the particle filter, with the sticky HDP-HMM's prior (Fox et al. 2011) in
+place of the CRP:
+
+* **Inference.** Every particle carries its active expert (the one that absorbed the
+  previous point) and transition counts ``n_{j→k}`` between its experts (keyed by expert
+  lineage, which copy-on-write keeps). The prior of the next point's expert given the
+  active one ``j`` is
+
+  ``p(k | j) = (n_{j→k} + κ [k = j] + β · crp(k)) / (n_{j→·} + κ + β)``
+
+  with ``crp`` ROGER's CRP over expert sizes (a new expert: ``α / (N + α)``), ``κ``
+  (``persistence``) the self-transition bias that keeps an expert for a run, and ``β``
+  (``transition_beta``) the weight of the CRP base. Nothing else changes: each candidate is
+  still weighted by its gate and SOGP likelihood, resampled, and absorbed. The number of
+  experts is still chosen by the data (the base keeps a new expert possible after every
+  expert); no subtask label is read, and none can be given (the interface is ROGER's).
+* **Prediction.** An online Viterbi pass over the best particle's experts: the score
+  ``δ(j)`` of the best expert sequence ending in ``j`` is carried over ticks and extended
+  by the learned transitions and each expert's gate density of the new input,
+  ``δ'(k) = St(x | gate_k)^g · max_j δ(j) p(k | j)``; the expert with the best score
+  answers (its SOGP mean and variance, hence the confidence Dogged Learning arbitrates
+  with). Max-product rather than the forward filter's sum: with no evidence either way the
+  forward belief drifts to the chain's stationary mix and its argmax flips on gate noise,
+  where the best path keeps its expert (staying costs ``p(j | j)`` per tick, switching
+  ``p(k | j)`` once, so a switch needs the gates to outweigh it). An
+  update (a demonstrated pair) sets the belief to the expert that absorbed it: while the
+  teacher drives, the learner follows the teacher's subtask; when it drives itself, the
+  learned transitions decide when to switch, and an expert runs until the perception says
+  the next one is more likely.
+
+The belief starts (and after a save/load stays) where the last update left it. There is no
+episode boundary in the interface: the demonstrations' own order teaches the transition
+from the end of one episode to the start of the next.
+
+Cost on top of ROGER: per tick and particle one pass over its experts for the transition
+prior, plus, in prediction, ``O(K · |support of b|)`` for the propagation (the scores are
+pruned below ``10⁻⁴`` of the best, so they hold a few experts).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, ClassVar
+
+import numpy as np
+from pydantic import Field
+
+from backend.learners.base import LearnerFormatError, confidence_from_variance
+from backend.learners.registry import register
+from backend.learners.roger import ROGER, ROGERConfig, _Particle
+
+_PRUNE = 1e-4
+
+
+class ROGERTemporalConfig(ROGERConfig):
+    """ROGER's settings plus the transition prior (see the module docstring).
+
+    Attributes
+    ----------
+    persistence : float
+        ``κ``: pseudo-counts on staying with the active expert (the sticky HDP-HMM's
+        self-transition bias). Larger keeps experts for longer runs.
+    transition_beta : float
+        ``β``: weight of ROGER's CRP base in each expert's transition row; small lets the
+        learned counts speak sooner.
+    """
+
+    persistence: float = Field(20.0, ge=0)
+    transition_beta: float = Field(1.0, gt=0)
+
+
+def _lineages(p: _Particle) -> dict[int, int]:
+    return {e.uid: e.lineage for e in p.experts}
+
+
+@register
+class ROGERTemporal(ROGER):
+    """ROGER whose particles carry their active expert and learn transitions between experts.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> rng = np.random.default_rng(0)
+    >>> x = rng.uniform(-1, 1, (400, 1))
+    >>> branch = ((np.arange(400) // 40) % 2)[:, None]   # runs of 40 ticks on each branch
+    >>> y = np.where(branch == 0, 0.6, -0.6) + 0.3 * x + 0.03 * rng.normal(size=(400, 1))
+    >>> model = ROGERTemporal(1, 1, ROGERTemporal.Config(w=0.5, noise=0.01), seed=0)
+    >>> model.update_many(x, y)
+    >>> outs = [model.predict([v])[0][0] for v in np.linspace(-1, 1, 30)]
+    >>> bool(np.all(np.sign(outs) == np.sign(outs[0])))   # one expert answers the sweep
+    True
+    """
+
+    kind = "roger_temporal"
+    Config = ROGERTemporalConfig
+    config: ROGERTemporalConfig
+    temporal: ClassVar[bool] = True
+
+    # -- state ---------------------------------------------------------------------------
+    def reset(self) -> None:
+        super().reset()
+        for p in self.particles_:
+            p.trans = {}
+        self.belief_: dict[int, float] = {}  # lineage -> probability of being active
+
+    # -- inference -----------------------------------------------------------------------
+    def _crp_log(self, p: _Particle, sticky_uid: int) -> np.ndarray:
+        """log prior of each expert of ``p`` (and, last, of a new one) given the active
+        expert ``sticky_uid``: the sticky transition row over ROGER's CRP base."""
+        base = super()._crp_log(p, -1)
+        if sticky_uid < 0 or p.trans is None:
+            return base
+        j = next((e.lineage for e in p.experts if e.uid == sticky_uid), None)
+        if j is None:
+            return base
+        return self._row_log(p, j, base)
+
+    def _row_log(self, p: _Particle, j: int, base: np.ndarray) -> np.ndarray:
+        cfg = self.config
+        row = p.trans.get(j, {}) if p.trans is not None else {}
+        counts = np.fromiter((row.get(e.lineage, 0.0) for e in p.experts), float, len(p.experts))
+        counts = np.append(counts, 0.0)
+        stay = np.fromiter((e.lineage == j for e in p.experts), float, len(p.experts))
+        counts[:-1] += cfg.persistence * stay
+        with np.errstate(divide="ignore"):
+            num = counts + cfg.transition_beta * np.exp(base)
+            total = sum(row.values()) + cfg.persistence + cfg.transition_beta
+            return np.log(num) - math.log(total)
+
+    def _apply(
+        self,
+        x: np.ndarray,
+        y: np.ndarray,
+        parents: list[_Particle],
+        distinct: list[Any],
+        c_par: np.ndarray,
+        c_exp: np.ndarray,
+        weights: np.ndarray,
+    ) -> None:
+        from_lineage = [_lineages(p).get(p.last, -1) for p in parents]
+        super()._apply(x, y, parents, distinct, c_par, c_exp, weights)
+        for s, pi in zip(self.particles_, c_par, strict=True):
+            parent = parents[pi]
+            trans = dict(parent.trans or {})
+            j = from_lineage[pi]
+            if j >= 0:
+                k = _lineages(s)[s.last]
+                row = dict(trans.get(j, {}))
+                row[k] = row.get(k, 0.0) + 1.0
+                trans[j] = row
+            s.trans = trans
+        # The demonstrated pair says which expert is active now.
+        best = self.particles_[self.best_particle()]
+        self.belief_ = {_lineages(best)[best.last]: 1.0}
+
+    def recount_transitions(self) -> None:
+        """Rebuild every particle's transition counts from its window labels in arrival
+        order (after a batch move such as :meth:`gibbs_refine` changed the labels). Points
+        older than the window keep no count."""
+        valid = np.flatnonzero(self.win_t_ >= 0)
+        order = valid[np.argsort(self.win_t_[valid])]
+        t = self.win_t_[order]
+        for p in self.particles_:
+            lin = _lineages(p)
+            z = [lin.get(int(u), -1) for u in p.z[order]]
+            trans: dict[int, dict[int, float]] = {}
+            for i in range(1, len(z)):
+                if t[i] != t[i - 1] + 1 or z[i - 1] < 0 or z[i] < 0:
+                    continue
+                row = trans.setdefault(z[i - 1], {})
+                row[z[i]] = row.get(z[i], 0.0) + 1.0
+            p.trans = trans
+
+    def gibbs_refine(
+        self,
+        sweeps: int = 1,
+        rng: np.random.Generator | None = None,
+        all_particles: bool = False,
+    ) -> int:
+        moved = super().gibbs_refine(sweeps, rng, all_particles)
+        if moved:
+            self.recount_transitions()
+        return moved
+
+    # -- prediction ----------------------------------------------------------------------
+    def transition_matrix(self) -> tuple[list[int], np.ndarray]:
+        """The best particle's experts (lineages) and the transition probabilities between
+        them (rows: from, columns: to; the mass of opening a new expert left out)."""
+        p = self.particles_[self.best_particle()]
+        base = super()._crp_log(p, -1)
+        T = np.array([np.exp(self._row_log(p, e.lineage, base)[:-1]) for e in p.experts])
+        return [e.lineage for e in p.experts], T.reshape(len(p.experts), len(p.experts))
+
+    def _expert_probs(self, x: np.ndarray, p: _Particle) -> np.ndarray:
+        """Score of each expert of ``p`` being the active one at ``x``: the best path's,
+        ``max_j δ(j) p(k | j) · St(x | gate_k)^g`` (online Viterbi, max-product), scaled to
+        sum to 1; does not store it."""
+        self._use_cache(x)
+        base = super()._crp_log(p, -1)
+        K = len(p.experts)
+        index = {e.lineage: i for i, e in enumerate(p.experts)}
+        prior = np.full(K, -np.inf)
+        for j, d in self.belief_.items():
+            if j in index:
+                prior = np.maximum(prior, math.log(d) + self._row_log(p, j, base)[:-1])
+        if not np.isfinite(prior).any():  # no active expert known (nothing learned yet)
+            prior = base[:-1]
+        logit = prior + self._gate_logpdf(x, p.experts)
+        prob = np.exp(logit - logit.max())
+        return prob / prob.sum()
+
+    def _predict(self, x: np.ndarray) -> tuple[np.ndarray, float]:
+        p = self.particles_[self.best_particle()]
+        if not p.experts:
+            return np.zeros(self.out_dim), 0.0
+        prob = self._expert_probs(x, p)
+        k = int(np.argmax(prob))
+        keep = prob >= _PRUNE * prob[k]
+        self.belief_ = {
+            e.lineage: float(q / prob[k])
+            for e, q, on in zip(p.experts, prob, keep, strict=True)
+            if on
+        }
+        e = p.experts[k]
+        self.last_predicted_ = e.lineage
+        if self.config.blend > 0 and len(prob) > 1:
+            mean, var = self._blend(x, p, prob, k)
+        else:
+            mean, var = self._gp_mean_var(x, e)
+        conf = confidence_from_variance(var, self.noise_, self.prior_var_)
+        return np.array(mean, dtype=float), float(conf)
+
+    def active_expert(self) -> int:
+        """Lineage of the expert the belief rates most probable (−1 if none)."""
+        if not self.belief_:
+            return -1
+        return max(self.belief_.items(), key=lambda kv: kv[1])[0]
+
+    # -- persistence ---------------------------------------------------------------------
+    def _state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+        meta, arrays = super()._state()
+        rows = [
+            (pi, j, k, c)
+            for pi, p in enumerate(self.particles_)
+            for j, row in (p.trans or {}).items()
+            for k, c in row.items()
+        ]
+        arrays["trans_particle"] = np.array([r[0] for r in rows], dtype=np.int64)
+        arrays["trans_from"] = np.array([r[1] for r in rows], dtype=np.int64)
+        arrays["trans_to"] = np.array([r[2] for r in rows], dtype=np.int64)
+        arrays["trans_count"] = np.array([r[3] for r in rows], dtype=float)
+        arrays["belief_lineage"] = np.array(list(self.belief_), dtype=np.int64)
+        arrays["belief_p"] = np.array(list(self.belief_.values()), dtype=float)
+        return meta, arrays
+
+    def _set_state(self, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
+        super()._set_state(meta, arrays)
+        try:
+            tp, tf, tt, tc = (
+                arrays[k] for k in ("trans_particle", "trans_from", "trans_to", "trans_count")
+            )
+            bl, bp = arrays["belief_lineage"], arrays["belief_p"]
+            n = tp.shape[0]
+            if any(a.shape != (n,) for a in (tf, tt, tc)) or bl.shape != bp.shape:
+                raise ValueError("transition arrays have the wrong shape")
+            for a in (tp, tf, tt, bl):
+                if a.dtype.kind != "i":
+                    raise ValueError("transition indices must be integers")
+            if not (np.all(np.isfinite(tc)) and np.all(tc >= 0) and np.all(np.isfinite(bp))):
+                raise ValueError("transition counts must be finite and non-negative")
+            if n and (tp.min() < 0 or tp.max() >= len(self.particles_)):
+                raise ValueError("transition counts name an unknown particle")
+        except (KeyError, ValueError) as exc:
+            self.reset()
+            raise LearnerFormatError(f"temporal ROGER state malformed: {exc}") from exc
+        for p in self.particles_:
+            p.trans = {}
+        for pi, j, k, c in zip(tp.tolist(), tf.tolist(), tt.tolist(), tc.tolist(), strict=True):
+            trans = self.particles_[pi].trans
+            assert trans is not None
+            trans.setdefault(j, {})[k] = float(c)
+        self.belief_ = {int(j): float(b) for j, b in zip(bl, bp, strict=True)}
+
+    # -- dashboard -----------------------------------------------------------------------
+    def introspect(self) -> dict[str, Any]:
+        info = super().introspect()
+        best = self.particles_[self.best_particle()]
+        trans = best.trans or {}
+        info["active_expert"] = self.active_expert()
+        info["expert_lineages"] = [e.lineage for e in best.experts]
+        info["transitions"] = sum(c for j, row in trans.items() for k, c in row.items() if j != k)
+        return info
+
+
+__all__ = ["ROGERTemporal", "ROGERTemporalConfig"]
