@@ -83,3 +83,24 @@ def test_ml2_kernel_is_fitted_on_training_data_only(monkeypatch):
     assert fb.learner_settings("roger", s, fitted) is s
     assert fb.learner_settings("sogp", s, fitted) is fitted
     assert fb.learner_settings("lwpr", s, fitted) is s
+
+
+def test_generated_sets_have_the_documented_shape():
+    from bench import multimaps as mm
+
+    assert len(mm.MULTIMAPS) == 3 * 3 * 2 + 4 and set(mm.UNIMAPS) == {
+        f"hetero{d}d" for d in (1, 2, 3)
+    }
+    (co,) = mm.GENERATED["mm4b3d_coherent"]()
+    (sh,) = mm.GENERATED["mm4b3d_shuffled"]()
+    assert co.X.shape == (4 * 200, 3) and co.branches.shape == (mm.N_TEST, 4)
+    runs = np.diff(np.flatnonzero(np.diff(co.labels) != 0))
+    assert runs.min() >= mm.RUNS[0] and runs.max() <= mm.RUNS[1]  # branch-coherent runs
+    assert np.mean(sh.labels[1:] != sh.labels[:-1]) > 0.6  # shuffled: a new draw each point
+    # The branches' mean is 0 everywhere: a unimap that averages them is off every branch.
+    np.testing.assert_allclose(co.branches.mean(axis=1), 0.0, atol=1e-12)
+    (he,) = mm.GENERATED["hetero2d"]()
+    sigma = mm.hetero_sigma(he.X)
+    assert sigma.min() < 0.03 and sigma.max() > 0.25
+    assert set(fb.TABLE_4_2) == {"boston", "cross", "synthetic", "sqrt"}
+    assert all(n in fb.DATASETS for n in mm.GENERATED)
