@@ -161,7 +161,7 @@ class Settings(BaseSettings):
     learner_kind: str = "roger"
     learner_params: dict[str, Any] = Field(default_factory=dict)
     learn_from_default: bool = False
-    learner_process_kinds: list[str] = Field(default_factory=lambda: ["roger"])
+    learner_process_kinds: list[str] = Field(default_factory=lambda: ["roger", "roger_temporal"])
 
     hold_max_age_ticks: int | None = Field(default=30, ge=0)
     max_message_bytes: int = Field(default=16_384, ge=256)

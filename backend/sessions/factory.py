@@ -46,9 +46,17 @@ TRIAL_SECONDS_RANGE = (1.0, 3600.0)
 # its size settings are capped so that one request cannot claim gigabytes or seconds per
 # tick (a ROGER with 10^6 particles, an SOGP with β = 10^9). The caps sit well above every
 # setting the thesis and the study use; offline training (research) is not capped.
+_ROGER_LIMITS = {
+    "capacity": 1000,
+    "particles": 50,
+    "max_experts": 200,
+    "window": 20000,
+    "noise_anchors": 256,
+}
 LIVE_LEARNER_LIMITS: dict[str, dict[str, int]] = {
     "sogp": {"capacity": 1000},
-    "roger": {"capacity": 1000, "particles": 50, "max_experts": 200, "window": 20000},
+    "roger": _ROGER_LIMITS,
+    "roger_temporal": _ROGER_LIMITS,
 }
 
 

@@ -1,0 +1,155 @@
+"""The temporal ROGER (backend/learners/roger_temporal.py, issue 20 item 1): it is given no
+labels, learns persistent experts and the transitions between them from the order of the
+pairs alone, predicts along a coherent expert sequence, follows the teacher's subtask, keeps
+its tick within bound, and saves and loads like every learner."""
+
+from __future__ import annotations
+
+import inspect
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from backend.learners.base import Learner, LearnerHandle
+from backend.learners.registry import kinds, learner_class
+from backend.learners.roger import ROGER
+from backend.learners.roger_temporal import ROGERTemporal, ROGERTemporalConfig
+from bench import roger_experts
+
+LIVE_TICK_MS = 1000.0 / 30.0
+
+
+def _runs(n: int = 600, run: int = 40, seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Two behaviours over the same inputs, taken in runs (a demonstrator repeating a
+    subtask, then switching): y = ±0.6 + 0.3 x. The run index is for the test only."""
+    rng = np.random.default_rng(seed)
+    x = rng.uniform(-1, 1, (n, 1))
+    which = (np.arange(n) // run) % 2
+    y = np.where(which[:, None] == 0, 0.6, -0.6) + 0.3 * x + 0.03 * rng.normal(size=(n, 1))
+    return x, y, which
+
+
+def _trained(**cfg: float) -> ROGERTemporal:
+    x, y, _ = _runs()
+    m = ROGERTemporal(1, 1, ROGERTemporalConfig(w=0.5, noise=0.01, **cfg), seed=0)
+    m.update_many(x, y)
+    return m
+
+
+def test_registered_with_its_declared_abilities() -> None:
+    assert "roger_temporal" in kinds() and learner_class("roger_temporal") is ROGERTemporal
+    assert issubclass(ROGERTemporal, ROGER) and ROGERTemporal.temporal
+    assert not ROGER.temporal and not LearnerHandle.temporal  # the default: order-free
+
+
+def test_it_is_never_given_a_label() -> None:
+    """The interface has no place for a subtask: pairs in, predictions out."""
+    for name in ("update", "predict", "update_many", "predict_many"):
+        params = list(inspect.signature(getattr(ROGERTemporal, name)).parameters)
+        assert params in (["self", "x", "y"], ["self", "x"], ["self", "X", "Y"], ["self", "X"])
+    assert ROGERTemporal.update is Learner.update  # the one learner interface
+    fields = set(ROGERTemporalConfig.model_fields)
+    assert not {f for f in fields if any(w in f for w in ("label", "subtask", "state"))}
+
+
+def test_learns_two_persistent_experts_and_the_switches_between_them() -> None:
+    m = _trained()
+    lineages, T = m.transition_matrix()
+    assert len(lineages) == 2
+    assert np.all(np.diag(T) > 0.9)  # an expert persists for a run ...
+    assert np.all(T[~np.eye(2, dtype=bool)] > 0.005)  # ... and hands over to the other
+    assert m.introspect()["transitions"] >= 10  # 15 switches in the stream (some absorbed)
+
+
+def _overlapping(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Two behaviours in runs, on input ranges that overlap in the middle (an aliased
+    zone): A (y = 0.6 + 0.3x) on [-1, 0.4], B (y = -0.6 + 0.3x) on [-0.4, 1]."""
+    rng = np.random.default_rng(seed)
+    which = (np.arange(800) // 40) % 2
+    x = np.where(which == 0, rng.uniform(-1, 0.4, 800), rng.uniform(-0.4, 1, 800))[:, None]
+    y = np.where(which[:, None] == 0, 0.6, -0.6) + 0.3 * x + 0.03 * rng.normal(size=(800, 1))
+    return x, y
+
+
+def test_prediction_follows_a_coherent_expert_sequence() -> None:
+    """A sweep across the aliased zone: the temporal learner switches once, where the input
+    leaves the first behaviour's range, and the way back switches once too; ROGER samples
+    an expert every tick and jumps between them in the overlap."""
+    x, y = _overlapping()
+    temporal = ROGERTemporal(1, 1, ROGERTemporalConfig(w=0.5, noise=0.01), seed=0)
+    temporal.update_many(x, y)
+    plain = ROGER(1, 1, ROGER.Config(w=0.5, noise=0.01), seed=0)
+    plain.update_many(x, y)
+    temporal.update([-0.9], [0.6 - 0.27])  # start on A, at its end of the range
+    for sweep in (np.linspace(-1, 1, 80), np.linspace(1, -1, 80)):
+        out = np.sign([temporal.predict([v])[0][0] for v in sweep])
+        assert np.count_nonzero(np.diff(out)) == 1 and out[0] != out[-1]
+    sweep = np.linspace(-0.4, 0.4, 80)
+    jumps = np.diff(np.sign([plain.predict([v])[0][0] for v in sweep]))
+    assert np.count_nonzero(jumps) > 5
+
+
+def test_a_demonstrated_pair_sets_the_active_expert() -> None:
+    m = _trained()
+    for target in (0.6, -0.6, 0.6):
+        m.update([0.1], [target + 0.03])  # the teacher shows one behaviour once ...
+        out = [m.predict([v])[0][0] for v in np.linspace(-0.5, 0.5, 20)]
+        assert np.all(np.sign(out) == np.sign(target))  # ... and the learner carries it on
+
+
+def test_save_load_keeps_transitions_and_the_active_expert(tmp_path: Path) -> None:
+    m = _trained()
+    m.predict([0.2])
+    m.save(tmp_path / "t.npz")
+    back = Learner.load(tmp_path / "t.npz")
+    assert isinstance(back, ROGERTemporal)
+    np.testing.assert_array_equal(m.transition_matrix()[1], back.transition_matrix()[1])
+    assert back.belief_ == m.belief_
+    probe = np.linspace(-1, 1, 15)
+    np.testing.assert_array_equal(
+        [m.predict([v])[0] for v in probe], [back.predict([v])[0] for v in probe]
+    )
+
+
+def test_recount_after_gibbs_matches_the_window_sequence() -> None:
+    m = _trained()
+    before = m.transition_matrix()[1]
+    m.recount_transitions()  # nothing moved: the same counts
+    np.testing.assert_allclose(m.transition_matrix()[1], before)
+
+
+@pytest.mark.parametrize("kind", ["roger", "roger_temporal"])
+def test_tick_stays_within_bound(kind: str) -> None:
+    """Predict + update on the service's worst-case shape (24 -> 10, P = 10, β = 300), CPU
+    time of this thread: p99 within the live loop's tick, and the temporal learner within
+    1.5 ms or 1.5x of ROGER's own p99 (its transition prior and Viterbi step on top)."""
+    X, Y = roger_experts.stream(1400, clusters=12, seed=1)
+    klass = learner_class(kind)
+    m = klass(24, 10, klass.Config(lambda0=0.02), seed=0)
+    m.update_many(X[:1000], Y[:1000])
+    ms = roger_experts.time_ticks(m, X[1000:], Y[1000:])
+    p99 = float(np.percentile(ms, 99))
+    assert p99 < LIVE_TICK_MS
+    _P99[kind] = p99
+    if kind == "roger_temporal" and "roger" in _P99:
+        assert p99 <= max(1.5 * _P99["roger"], _P99["roger"] + 1.5)
+
+
+_P99: dict[str, float] = {}
+
+
+def test_update_is_not_slowed_by_a_long_history() -> None:
+    """The transition counts are per expert pair, not per point: a long stream does not
+    make a tick slower (checked as CPU time of the last ticks against the first)."""
+    x, y, _ = _runs(n=3000)
+    m = ROGERTemporal(1, 1, ROGERTemporalConfig(w=0.5, noise=0.01), seed=0)
+    early = []
+    for i in range(3000):
+        t0 = time.thread_time_ns()
+        m.update(x[i], y[i])
+        if i < 300 or i >= 2700:
+            early.append(time.thread_time_ns() - t0)
+    first, last = np.median(early[:300]), np.median(early[300:])
+    assert last < 3 * first + 200_000
