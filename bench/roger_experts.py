@@ -1,7 +1,9 @@
 """ROGER tick time and memory with many experts: the service's worst case (24-D → 10-D, P = 10,
 β = 300, up to 100 experts).
 
-Run ``python -m bench.roger_experts [--clusters 100] [--points 12000] [--json]``.
+Run ``python -m bench.roger_experts [--clusters 100] [--points 12000] [--kind roger] [--json]``
+(``--kind roger_temporal``: the temporal ROGER, :mod:`backend.learners.roger_temporal`, with
+the same settings plus its transition prior at its defaults).
 
 Data. ``--clusters`` input regions in [-1, 1]^24 (centres uniform in [-0.8, 0.8]^24, spread
 0.08 per coordinate), each with its own smooth map to [-1, 1]^10 (``tanh`` of a random linear
@@ -44,7 +46,7 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 
 from backend.learners.base import Learner  # noqa: E402
-from backend.learners.roger import ROGER, ROGERConfig  # noqa: E402
+from backend.learners.registry import learner_class  # noqa: E402
 from backend.learners.sogp import SOGP  # noqa: E402
 
 IN_DIM, OUT_DIM = 24, 10
@@ -83,10 +85,16 @@ def time_ticks(learner: Learner, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     return ms
 
 
-def measure(points: int, clusters: int, lambda0: float, seed: int = 0) -> dict[str, Any]:
+ROGER_KINDS = ("roger", "roger_temporal")
+
+
+def measure(
+    points: int, clusters: int, lambda0: float, seed: int = 0, kind: str = "roger"
+) -> dict[str, Any]:
     X, Y = stream(points + WINDOW, clusters, seed)
     sizes = sorted({min(1000, points), points})
-    roger = ROGER(IN_DIM, OUT_DIM, ROGERConfig(lambda0=lambda0), seed=seed)
+    klass = learner_class(kind)
+    roger = klass(IN_DIM, OUT_DIM, klass.Config(lambda0=lambda0), seed=seed)
     sogp = SOGP(IN_DIM, OUT_DIM, seed=seed)
     rows: list[dict[str, Any]] = []
     done = 0
@@ -125,12 +133,16 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--points", type=int, default=12000, help="stream length before timing")
     ap.add_argument("--lambda0", type=float, default=0.02, help="ROGER NIW prior scale")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--kind", choices=ROGER_KINDS, default="roger", help="the ROGER to time")
     ap.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     args = ap.parse_args(argv)
     if args.points < 1 or args.clusters < 1 or not args.lambda0 > 0:
         ap.error("--points and --clusters must be positive, --lambda0 > 0")
-    result = measure(args.points, args.clusters, args.lambda0, args.seed)
-    print(f"ROGER (P = 10, β = 300, Λ0 = {args.lambda0} I) vs one SOGP, {args.clusters} regions;")
+    result = measure(args.points, args.clusters, args.lambda0, args.seed, args.kind)
+    print(
+        f"{args.kind} (P = 10, β = 300, Λ0 = {args.lambda0} I) vs one SOGP, "
+        f"{args.clusters} regions;"
+    )
     print("tick = predict + update, CPU ms of this thread")
     head = (
         f"{'points':>7} {'median':>7} {'p99':>7} {'max':>7} {'SOGP p99':>9} {'x SOGP':>7} "
@@ -149,6 +161,7 @@ def main(argv: list[str] | None = None) -> int:
     top = result["rows"][-1]
     if args.json:
         summary = {
+            "kind": args.kind,
             "points": top["points"],
             "roger_p99_ms": top["roger_p99_ms"],
             "roger_median_ms": top["roger_median_ms"],

@@ -40,6 +40,10 @@ class TrainingSettings:
     hgc_config: dict[str, Any] = field(default_factory=dict)
     """Overrides of ``config`` for a fresh learner of the Human-Gated protocol
     (:func:`research.train_hgc.train_hgc`); the batch protocol ignores them."""
+    thin_by_state: bool = True
+    """Thin the demonstrations per FSM state (the thesis' "1000 points of each subtask");
+    False: evenly over the whole stream to ``max_points_per_state`` points in all, so that
+    not even the training protocol reads a subtask label (the temporal ROGER's rows)."""
 
 
 def perception_widths(w: float, **dims: float) -> tuple[float, ...]:
@@ -106,6 +110,33 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
         meta_config={"w": 0.2},
     ),
     ("goalie", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0}, 2000),
+    # The temporal ROGER (issue 20): ROGER's settings per task, its transition prior (the
+    # sticky CRP's pseudo-counts move into ``persistence``) and label-free thinning to the
+    # same number of points in all. On MGS the same split refinement, whose run prior is
+    # the sticky HDP-HMM's; the learner then recounts its transitions from the refined
+    # labels.
+    ("ugs", "roger_temporal"): TrainingSettings({"w": 0.2}, 6000 * 4, thin_by_state=False),
+    ("mgs", "roger_temporal"): TrainingSettings(
+        {
+            "w": 0.8,
+            "window": 16000,
+            "lambda0": 0.01,
+            "noise": 0.02,
+            "max_experts": 40,
+        },
+        16000,
+        True,
+        {
+            "gate_power": 0.05,
+            "stay": 0.9,
+            "max_experts": 80,
+            "transition_beta": 1.0,
+            "context_splits": True,
+        },
+        meta_config={"w": 0.2},
+        thin_by_state=False,
+    ),
+    ("goalie", "roger_temporal"): TrainingSettings({"w": 0.2}, 2000 * 4, thin_by_state=False),
     ("ugs", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1500),
     ("mgs", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1000, True),
     ("goalie", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1000),

@@ -10,8 +10,9 @@ from __future__ import annotations
 
 from backend.sim.task import TASKS, Task, get_task
 
-LEARNERS: tuple[str, ...] = ("sogp", "roger", "lwpr")
-"""Learner kinds of the study, in the order of the results table."""
+LEARNERS: tuple[str, ...] = ("sogp", "roger", "lwpr", "roger_temporal")
+"""Learner kinds of the study, in the order of the results table (``roger_temporal``: the
+temporal ROGER of issue 20, :mod:`backend.learners.roger_temporal`)."""
 
 # Thesis Table 5.1, % success over the 13 locations ("–": not reported).
 THESIS_PERCENT: dict[str, dict[str, int]] = {

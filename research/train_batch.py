@@ -24,6 +24,7 @@ import numpy as np
 from backend.learners.base import Learner
 from backend.learners.registry import learner_class
 from backend.learners.roger import ROGER
+from backend.learners.roger_temporal import ROGERTemporal
 from backend.sim.aibo import MOTION_TICKS, motion_for
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION, KICK_INDEX
 from backend.sim.controllers import make_controller
@@ -211,6 +212,11 @@ def training_indices(demos: Demonstrations, kind: str) -> np.ndarray:
     keep = np.arange(len(demos))
     if settings.drop_motion_ticks:
         keep = np.flatnonzero(commanded_ticks(demos.actions, demos.episodes))
+    if not settings.thin_by_state:  # evenly over the stream: no subtask label read
+        n = settings.max_points_per_state
+        if len(keep) > n:
+            keep = keep[np.unique(np.linspace(0, len(keep) - 1, n).round().astype(int))]
+        return keep
     return keep[thin_per_state(demos.states[keep], settings.max_points_per_state)]
 
 
@@ -247,6 +253,8 @@ def train_on(
         learner.update_many(X[idx], Y[idx])
         if settings.refine is not None and isinstance(learner, ROGER):
             refine_splits(learner, **settings.refine)
+            if isinstance(learner, ROGERTemporal):  # its transitions follow the new labels
+                learner.recount_transitions()
     return learner, len(idx), time.perf_counter() - t0
 
 
