@@ -71,10 +71,17 @@ class ROGERTemporalConfig(ROGERConfig):
     transition_beta : float
         ``β``: weight of ROGER's CRP base in each expert's transition row; small lets the
         learned counts speak sooner.
+    switch_gate_power : float
+        Extra exponent ``h`` on the gate densities in prediction's Viterbi step
+        (``St(x | gate)^{g h}``). In 24-D the gates of two experts differ by hundreds of nats
+        on most inputs, which swamps any transition probability: the learner then answers
+        with the expert of the best gate every tick, as if it had no memory. ``h < 1``
+        lets the learned transitions and the persistence decide where the gates are close.
     """
 
     persistence: float = Field(20.0, ge=0)
     transition_beta: float = Field(1.0, gt=0)
+    switch_gate_power: float = Field(1.0, gt=0, le=1)
 
 
 def _lineages(p: _Particle) -> dict[int, int]:
@@ -213,7 +220,7 @@ class ROGERTemporal(ROGER):
                 prior = np.maximum(prior, math.log(d) + self._row_log(p, j, base)[:-1])
         if not np.isfinite(prior).any():  # no active expert known (nothing learned yet)
             prior = base[:-1]
-        logit = prior + self._gate_logpdf(x, p.experts)
+        logit = prior + self.config.switch_gate_power * self._gate_logpdf(x, p.experts)
         prob = np.exp(logit - logit.max())
         return prob / prob.sum()
 
