@@ -1,7 +1,7 @@
 """The temporal ROGER's expert sequence against the demonstrator's subtasks (issue 20, item 5).
 
 ``python -m research.temporal_trace [--task mgs] [--seed 0] [--location 5] [--out docs/img/]
-[--json]``
+[--switch-gate-power H] [--json]``
 
 Trains the study's ``roger_temporal`` by the batch protocol (demonstrations under seed
 ``s + 1000``, :func:`~research.train_batch.train_on`), then runs two trials from one start
@@ -79,9 +79,14 @@ def expert_subtasks(learner: Any, states: np.ndarray) -> dict[int, int]:
     return {k: c.most_common(1)[0][0] for k, c in votes.items()}
 
 
-def trace(task: str, seed: int, location: int) -> dict[str, Any]:
+def trace(
+    task: str, seed: int, location: int, switch_gate_power: float | None = None
+) -> dict[str, Any]:
     demos = record_demonstrations(task, seed + DEMO_SEED_OFFSET)
     learner, n, secs = train_on(demos, KIND, seed)
+    if switch_gate_power is not None:  # a prediction setting: no retraining needed
+        update = {"switch_gate_power": switch_gate_power}
+        learner.config = learner.config.model_copy(update=update)
     _, _, S = training_set(demos, KIND)
     colour = expert_subtasks(learner, S)
     names = make_controller(get_task(task).controller).states
@@ -160,7 +165,8 @@ def plot(res: dict[str, Any], out: Path) -> Path:
         ax.imshow(rgb, aspect="auto", interpolation="nearest")
         if is_expert:  # expert boundaries as thin ticks
             cuts = np.flatnonzero(np.diff(seq)) + 0.5
-            ax.vlines(cuts, -0.5, 0.5, colors="k", linewidth=0.3)
+            if len(seq) < 1000:  # on a long trial the cuts would hide the colours
+                ax.vlines(cuts, -0.5, 0.5, colors="k", linewidth=0.3)
         ax.set_yticks([])
         ax.set_ylabel(label, rotation=0, ha="right", va="center", fontsize=8)
     axes[-1].set_xlabel("tick")
@@ -190,9 +196,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--location", type=int, default=5)
     ap.add_argument("--out", type=Path, default=None, help="directory for the PNG")
+    ap.add_argument("--switch-gate-power", type=float, default=None)
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
-    res = trace(args.task, args.seed, args.location)
+    res = trace(args.task, args.seed, args.location, args.switch_gate_power)
     if args.out is not None:
         print(f"wrote {plot(res, args.out)}")
     public = {k: v for k, v in res.items() if not k.startswith("_")}
