@@ -12,6 +12,9 @@ refused exactly as one that does not exist (``session_not_found``), so a refusal
 tell which session ids exist. The reply is ``welcome`` (spaces, next frame id) followed by
 the newest ``frame``; from then on one ``frame`` per tick.
 
+The join's database reads (the tokens' users, the session row) run in the thread pool,
+never on the event loop that ticks every live session.
+
 A client that sends :data:`MAX_BEFORE_HELLO` messages without a valid ``hello``, or none
 within :data:`HELLO_TIMEOUT` seconds, is disconnected.
 
@@ -43,6 +46,8 @@ from fastapi import APIRouter, Query, WebSocket, WebSocketDisconnect
 from pydantic import BaseModel
 from sqlalchemy import select
 from sqlalchemy.exc import SQLAlchemyError
+from sqlalchemy.orm import Session, sessionmaker
+from starlette.concurrency import run_in_threadpool
 
 from backend.api.accounts import user_for_token
 from backend.core.config import Settings
@@ -65,7 +70,7 @@ from backend.protocol import (
 )
 from backend.sessions.live import LiveSession
 from backend.sessions.registry import SessionRegistry
-from backend.storage.models import PlaySession, Role, SessionState
+from backend.storage.models import PlaySession, Role, SessionState, User
 
 log = logging.getLogger(__name__)
 router = APIRouter(tags=["websocket"])
@@ -191,6 +196,20 @@ async def _raw(ws: WebSocket) -> str | bytes | None:
     return msg.get("text") if msg.get("text") is not None else msg.get("bytes")
 
 
+def _user_id_for(db_factory: sessionmaker[Session], token: str, settings: Settings) -> int:
+    with db_factory() as db:
+        return user_for_token(db, token, settings).id
+
+
+def _user_and_session(
+    db_factory: sessionmaker[Session], token: str, session_id: str, settings: Settings
+) -> tuple[User, PlaySession | None]:
+    with db_factory() as db:
+        user = user_for_token(db, token, settings)
+        row = db.scalar(select(PlaySession).where(PlaySession.public_id == session_id))
+        return user, row
+
+
 async def _join(
     ws: WebSocket, session_id: str, query_token: str | None, settings: Settings
 ) -> tuple[LiveSession, Hello] | None:
@@ -201,8 +220,7 @@ async def _join(
     query_user = None
     if query_token is not None:
         try:
-            with db_factory() as db:
-                query_user = user_for_token(db, query_token, settings).id
+            query_user = await run_in_threadpool(_user_id_for, db_factory, query_token, settings)
         except TokenError as exc:
             await _refuse(ws, ErrorCode.UNAUTHORIZED, str(exc))
             return None
@@ -226,9 +244,9 @@ async def _join(
             continue
         break
     try:
-        with db_factory() as db:
-            user = user_for_token(db, msg.token, settings)
-            row = db.scalar(select(PlaySession).where(PlaySession.public_id == session_id))
+        user, row = await run_in_threadpool(
+            _user_and_session, db_factory, msg.token, session_id, settings
+        )
     except TokenError as exc:
         await _refuse(ws, ErrorCode.UNAUTHORIZED, str(exc))
         return None

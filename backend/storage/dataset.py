@@ -24,13 +24,15 @@ re-indexed from 0; ``frame_index`` counts within the episode and ``timestamp`` i
 
 from __future__ import annotations
 
+import io
 import json
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session
@@ -41,9 +43,11 @@ CODEBASE_VERSION = "v3.0"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 CHUNKS_SIZE = 1000
+ROW_GROUP_ROWS = 10_000
+"""Ticks per Parquet row group and per database batch (≈ 2 MB of vectors at 54 floats)."""
 
 
-def _vectors(values: list[np.ndarray | None], dim: int) -> pa.Array:
+def _vectors(values: Sequence[np.ndarray | None], dim: int) -> pa.Array:
     """Fixed-size float32 list column; None rows become nulls."""
     flat = np.zeros((len(values), dim), dtype=np.float32)
     mask = np.zeros(len(values), dtype=bool)
@@ -52,71 +56,234 @@ def _vectors(values: list[np.ndarray | None], dim: int) -> pa.Array:
             mask[i] = True
         else:
             flat[i] = v
-    child = pa.array(flat.reshape(-1), type=pa.float32())
-    arr = pa.FixedSizeListArray.from_arrays(child, dim)
-    if mask.any():
-        arr = pa.FixedSizeListArray.from_arrays(child, dim, mask=pa.array(mask))
-    return arr
+    return _matrix(flat, dim, mask if mask.any() else None)
 
 
-def session_table(
-    engine: Engine, session_id: int, perception: Sequence[str], actuation: Sequence[str]
-) -> pa.Table:
-    """The per-tick log of one session as an Arrow table (see module docstring)."""
+def _matrix(flat: np.ndarray, dim: int, mask: np.ndarray | None = None) -> pa.Array:
+    """Fixed-size float32 list column of the rows of ``flat`` (``mask``: null rows)."""
+    child = pa.array(np.ascontiguousarray(flat, dtype=np.float32).reshape(-1), type=pa.float32())
+    if mask is None:
+        return pa.FixedSizeListArray.from_arrays(child, dim)
+    return pa.FixedSizeListArray.from_arrays(child, dim, mask=pa.array(mask))
+
+
+def _schema_metadata(perception: Sequence[str], actuation: Sequence[str]) -> dict[bytes, bytes]:
+    return {
+        b"rgame.perception_names": json.dumps(list(perception)).encode(),
+        b"rgame.actuation_names": json.dumps(list(actuation)).encode(),
+    }
+
+
+_LOG_COLUMNS = (
+    SampleRecord.tick,
+    SampleRecord.episode_id,
+    SampleRecord.frame_answered,
+    SampleRecord.nominal_time,
+    SampleRecord.wall_time,
+    SampleRecord.source,
+    SampleRecord.confidence,
+    SampleRecord.learner_confidence,
+    SampleRecord.intervention,
+    SampleRecord.demonstration_requested,
+    SampleRecord.learned,
+    SampleRecord.perception,
+    SampleRecord.demonstrator_action,
+    SampleRecord.learner_action,
+    SampleRecord.applied_action,
+)
+
+
+def _log_batch(
+    rows: Sequence[Any], numbers: dict[int, int], n_in: int, n_out: int
+) -> dict[str, pa.Array]:
+    (tick, episode_id, answered, nominal, wall, source, conf, lconf, interv, requested,
+     learned, perc, demo, lact, applied) = zip(*rows, strict=True)  # fmt: skip
+    ticks = np.fromiter(tick, np.int64, len(rows))
+    answered_arr = pa.array(answered, pa.int64())
+    return {
+        "tick": pa.array(ticks, pa.int64()),
+        "episode": pa.array([numbers.get(e) for e in episode_id], pa.int64()),
+        "frame_answered": answered_arr,
+        "lag": pc.subtract(pa.array(ticks, pa.int64()), answered_arr),
+        "nominal_time": pa.array(nominal, pa.float64()),
+        "wall_time": pa.array(wall, pa.float64()),
+        "source": pa.array([s.value for s in source], pa.string()),
+        "confidence": pa.array(conf, pa.float32()),
+        "learner_confidence": pa.array(lconf, pa.float32()),
+        "intervention": pa.array(interv, pa.bool_()),
+        "demonstration_requested": pa.array(requested, pa.bool_()),
+        "learned": pa.array(learned, pa.bool_()),
+        "perception": _matrix(np.stack(perc), n_in),
+        "demonstrator_action": _vectors(demo, n_out),
+        "learner_action": _matrix(np.stack(lact), n_out),
+        "applied_action": _matrix(np.stack(applied), n_out),
+    }
+
+
+def iter_session_batches(
+    engine: Engine,
+    session_id: int,
+    perception: Sequence[str],
+    actuation: Sequence[str],
+    batch_rows: int = ROW_GROUP_ROWS,
+) -> Iterator[pa.RecordBatch]:
+    """The per-tick log of one session (see module docstring) as Arrow record batches of
+    at most ``batch_rows`` ticks, read from the database as a stream (``yield_per``: a
+    server-side cursor on PostgreSQL), so memory stays bounded by one batch."""
+    n_in, n_out = len(perception), len(actuation)
+    meta = _schema_metadata(perception, actuation)
     with Session(engine) as db:
-        numbers = {
+        numbers: dict[int, int] = {
             i: n
             for i, n in db.execute(
                 select(Episode.id, Episode.number).where(Episode.session_id == session_id)
             )
         }
-        rows = db.scalars(
-            select(SampleRecord)
+        result = db.execute(
+            select(*_LOG_COLUMNS)
             .where(SampleRecord.session_id == session_id)
             .order_by(SampleRecord.tick)
-        ).all()
-    cols: dict[str, Any] = {
-        "tick": pa.array([r.tick for r in rows], pa.int64()),
-        "episode": pa.array([numbers.get(r.episode_id) for r in rows], pa.int64()),
-        "frame_answered": pa.array([r.frame_answered for r in rows], pa.int64()),
-        "lag": pa.array(
-            [None if r.frame_answered is None else r.tick - r.frame_answered for r in rows],
-            pa.int64(),
-        ),
-        "nominal_time": pa.array([r.nominal_time for r in rows], pa.float64()),
-        "wall_time": pa.array([r.wall_time for r in rows], pa.float64()),
-        "source": pa.array([r.source.value for r in rows], pa.string()),
-        "confidence": pa.array([r.confidence for r in rows], pa.float32()),
-        "learner_confidence": pa.array([r.learner_confidence for r in rows], pa.float32()),
-        "intervention": pa.array([r.intervention for r in rows], pa.bool_()),
-        "demonstration_requested": pa.array([r.demonstration_requested for r in rows], pa.bool_()),
-        "learned": pa.array([r.learned for r in rows], pa.bool_()),
-        "perception": _vectors([r.perception for r in rows], len(perception)),
-        "demonstrator_action": _vectors([r.demonstrator_action for r in rows], len(actuation)),
-        "learner_action": _vectors([r.learner_action for r in rows], len(actuation)),
-        "applied_action": _vectors([r.applied_action for r in rows], len(actuation)),
-    }
-    meta = {
-        b"rgame.perception_names": json.dumps(list(perception)).encode(),
-        b"rgame.actuation_names": json.dumps(list(actuation)).encode(),
-    }
-    return pa.table(cols).replace_schema_metadata(meta)
+            .execution_options(yield_per=batch_rows)
+        )
+        empty = True
+        for rows in result.partitions():
+            empty = False
+            cols = _log_batch(rows, numbers, n_in, n_out)
+            yield pa.RecordBatch.from_pydict(cols).replace_schema_metadata(meta)
+        if empty:
+            yield pa.RecordBatch.from_pylist([], schema=log_schema(perception, actuation))
 
 
-def _stats(x: np.ndarray) -> dict[str, Any]:
-    x = np.asarray(x, dtype=np.float64)
-    if x.ndim == 1:
-        x = x[:, None]
-    if len(x) == 0:
-        z = [0.0] * x.shape[1]
-        return {"mean": z, "std": z, "min": z, "max": z, "count": [0]}
-    return {
-        "mean": x.mean(0).tolist(),
-        "std": x.std(0).tolist(),
-        "min": x.min(0).tolist(),
-        "max": x.max(0).tolist(),
-        "count": [len(x)],
-    }
+def log_schema(perception: Sequence[str], actuation: Sequence[str]) -> pa.Schema:
+    """The Arrow schema of :func:`iter_session_batches` (and of the Parquet export)."""
+    n_in, n_out = len(perception), len(actuation)
+    fields = [
+        ("tick", pa.int64()),
+        ("episode", pa.int64()),
+        ("frame_answered", pa.int64()),
+        ("lag", pa.int64()),
+        ("nominal_time", pa.float64()),
+        ("wall_time", pa.float64()),
+        ("source", pa.string()),
+        ("confidence", pa.float32()),
+        ("learner_confidence", pa.float32()),
+        ("intervention", pa.bool_()),
+        ("demonstration_requested", pa.bool_()),
+        ("learned", pa.bool_()),
+        ("perception", pa.list_(pa.float32(), n_in)),
+        ("demonstrator_action", pa.list_(pa.float32(), n_out)),
+        ("learner_action", pa.list_(pa.float32(), n_out)),
+        ("applied_action", pa.list_(pa.float32(), n_out)),
+    ]
+    return pa.schema(fields, metadata=_schema_metadata(perception, actuation))
+
+
+def session_table(
+    engine: Engine, session_id: int, perception: Sequence[str], actuation: Sequence[str]
+) -> pa.Table:
+    """The per-tick log of one session as one Arrow table (in memory: for small sessions
+    and tests; exports use :func:`iter_parquet`)."""
+    return pa.Table.from_batches(
+        list(iter_session_batches(engine, session_id, perception, actuation)),
+        schema=log_schema(perception, actuation),
+    )
+
+
+class _Chunks(io.RawIOBase):
+    """A write-only file that keeps what is written until :meth:`take` hands it on."""
+
+    def __init__(self) -> None:
+        self._parts: list[bytes] = []
+        self._pos = 0
+
+    def writable(self) -> bool:
+        return True
+
+    def write(self, b: Any) -> int:
+        data = bytes(b)
+        self._parts.append(data)
+        self._pos += len(data)
+        return len(data)
+
+    def tell(self) -> int:
+        return self._pos
+
+    def take(self) -> bytes:
+        out, self._parts = b"".join(self._parts), []
+        return out
+
+
+def iter_parquet(
+    engine: Engine,
+    session_id: int,
+    perception: Sequence[str],
+    actuation: Sequence[str],
+    row_group_rows: int = ROW_GROUP_ROWS,
+) -> Iterator[bytes]:
+    """The Parquet file of one session's log, as byte chunks: one row group of at most
+    ``row_group_rows`` ticks per database batch, written as soon as it is read, so the
+    whole export never sits in memory."""
+    sink = _Chunks()
+    schema = log_schema(perception, actuation)
+    with pq.ParquetWriter(sink, schema) as writer:
+        for batch in iter_session_batches(
+            engine, session_id, perception, actuation, row_group_rows
+        ):
+            if batch.num_rows:
+                writer.write_batch(batch, row_group_size=row_group_rows)
+            if chunk := sink.take():
+                yield chunk
+    yield sink.take()
+
+
+class _RunningStats:
+    """Mean, (population) standard deviation, min and max per column, merged chunk by
+    chunk (Chan et al.'s pairwise update, as accurate as a two-pass computation)."""
+
+    def __init__(self, dim: int) -> None:
+        self.n = 0
+        self.mean = np.zeros(dim)
+        self.m2 = np.zeros(dim)
+        self.min = np.full(dim, np.inf)
+        self.max = np.full(dim, -np.inf)
+
+    def add(self, x: np.ndarray) -> None:
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim == 1:
+            x = x[:, None]
+        m = len(x)
+        if m == 0:
+            return
+        mean = x.mean(0)
+        m2 = ((x - mean) ** 2).sum(0)
+        n = self.n + m
+        delta = mean - self.mean
+        self.mean = self.mean + delta * (m / n)
+        self.m2 = self.m2 + m2 + delta**2 * (self.n * m / n)
+        self.n = n
+        self.min = np.minimum(self.min, x.min(0))
+        self.max = np.maximum(self.max, x.max(0))
+
+    def to_dict(self) -> dict[str, Any]:
+        if self.n == 0:
+            z = [0.0] * len(self.mean)
+            return {"mean": z, "std": z, "min": z, "max": z, "count": [0]}
+        return {
+            "mean": self.mean.tolist(),
+            "std": np.sqrt(self.m2 / self.n).tolist(),
+            "min": self.min.tolist(),
+            "max": self.max.tolist(),
+            "count": [self.n],
+        }
+
+
+LEROBOT_SCHEMA_SCALARS = (
+    ("timestamp", pa.float32()),
+    ("frame_index", pa.int64()),
+    ("episode_index", pa.int64()),
+    ("index", pa.int64()),
+    ("task_index", pa.int64()),
+)
 
 
 def write_lerobot(
@@ -129,70 +296,86 @@ def write_lerobot(
     fps: int,
     task: str,
     robot_type: str,
+    batch_rows: int = ROW_GROUP_ROWS,
 ) -> dict[str, Any]:
-    """Write one session as a LeRobotDataset v3 under ``root``; returns ``info.json``."""
+    """Write one session as a LeRobotDataset v3 under ``root``; returns ``info.json``.
+
+    The data file is written a row group per database batch of at most ``batch_rows``
+    ticks, and the statistics are merged batch by batch, so memory stays bounded however
+    long the session."""
     root = Path(root)
-    with Session(engine) as db:
-        episodes = db.scalars(
-            select(Episode).where(Episode.session_id == session_id).order_by(Episode.number)
-        ).all()
-        rows = db.execute(
-            select(SampleRecord.episode_id, SampleRecord.perception, SampleRecord.applied_action)
-            .where(SampleRecord.session_id == session_id)
-            .order_by(SampleRecord.tick)
-        ).all()
-    by_episode: dict[int | None, list[tuple[np.ndarray, np.ndarray]]] = {}
-    for ep_id, p, a in rows:
-        by_episode.setdefault(ep_id, []).append((p, a))
     n_in, n_out = len(perception), len(actuation)
-    state_parts, action_parts, ep_index, frame_index = [], [], [], []
-    ep_rows: list[dict[str, Any]] = []
-    total = 0
-    for ep in episodes:
-        ticks = by_episode.get(ep.id)
-        if not ticks:
-            continue
-        k = len(ep_rows)
-        n = len(ticks)
-        state_parts.append(np.array([p for p, _ in ticks], dtype=VECTOR_DTYPE).reshape(n, n_in))
-        action_parts.append(np.array([a for _, a in ticks], dtype=VECTOR_DTYPE).reshape(n, n_out))
-        ep_index.append(np.full(n, k, dtype=np.int64))
-        frame_index.append(np.arange(n, dtype=np.int64))
-        ep_rows.append(
-            {
-                "episode_index": k,
-                "tasks": [task],
-                "length": n,
-                "data/chunk_index": 0,
-                "data/file_index": 0,
-                "dataset_from_index": total,
-                "dataset_to_index": total + n,
-                "meta/episodes/chunk_index": 0,
-                "meta/episodes/file_index": 0,
-                "rgame/episode_number": ep.number,
-                "rgame/success": ep.success,
-            }
-        )
-        total += n
-    state = np.concatenate(state_parts) if state_parts else np.zeros((0, n_in), np.float32)
-    action = np.concatenate(action_parts) if action_parts else np.zeros((0, n_out), np.float32)
-    frames = np.concatenate(frame_index) if frame_index else np.zeros(0, np.int64)
-    episode = np.concatenate(ep_index) if ep_index else np.zeros(0, np.int64)
-    timestamp = (frames / fps).astype(np.float32)
-    data = pa.table(
-        {
-            "observation.state": _vectors(list(state), n_in),
-            "action": _vectors(list(action), n_out),
-            "timestamp": pa.array(timestamp, pa.float32()),
-            "frame_index": pa.array(frames, pa.int64()),
-            "episode_index": pa.array(episode, pa.int64()),
-            "index": pa.array(np.arange(total, dtype=np.int64), pa.int64()),
-            "task_index": pa.array(np.zeros(total, dtype=np.int64), pa.int64()),
-        }
+    schema = pa.schema(
+        [
+            ("observation.state", pa.list_(pa.float32(), n_in)),
+            ("action", pa.list_(pa.float32(), n_out)),
+            *LEROBOT_SCHEMA_SCALARS,
+        ]
     )
+    names = ["observation.state", "action", *(n for n, _ in LEROBOT_SCHEMA_SCALARS)]
+    stats = {n: _RunningStats(n_in if n == "observation.state" else n_out if n == "action" else 1)
+             for n in names}  # fmt: skip
     data_file = root / DATA_PATH.format(chunk_index=0, file_index=0)
     data_file.parent.mkdir(parents=True, exist_ok=True)
-    pq.write_table(data, data_file)
+    ep_rows: list[dict[str, Any]] = []
+    total = 0
+    with Session(engine) as db, pq.ParquetWriter(data_file, schema) as writer:
+        episodes = db.execute(
+            select(Episode.id, Episode.number, Episode.success)
+            .where(Episode.session_id == session_id)
+            .order_by(Episode.number)
+        ).all()
+        for ep_id, number, success in episodes:
+            result = db.execute(
+                select(SampleRecord.perception, SampleRecord.applied_action)
+                .where(SampleRecord.episode_id == ep_id)
+                .order_by(SampleRecord.tick)
+                .execution_options(yield_per=batch_rows)
+            )
+            k, n = len(ep_rows), 0
+            for rows in result.partitions():
+                m = len(rows)
+                state = np.stack([p for p, _ in rows]).astype(VECTOR_DTYPE).reshape(m, n_in)
+                action = np.stack([a for _, a in rows]).astype(VECTOR_DTYPE).reshape(m, n_out)
+                frames = np.arange(n, n + m, dtype=np.int64)
+                cols = {
+                    "observation.state": state,
+                    "action": action,
+                    "timestamp": (frames / fps).astype(np.float32),
+                    "frame_index": frames,
+                    "episode_index": np.full(m, k, dtype=np.int64),
+                    "index": np.arange(total + n, total + n + m, dtype=np.int64),
+                    "task_index": np.zeros(m, dtype=np.int64),
+                }
+                for name, x in cols.items():
+                    stats[name].add(x)
+                arrays = [
+                    _matrix(state, n_in),
+                    _matrix(action, n_out),
+                    *(pa.array(cols[c], t) for c, t in LEROBOT_SCHEMA_SCALARS),
+                ]
+                writer.write_batch(
+                    pa.RecordBatch.from_arrays(arrays, schema=schema), row_group_size=batch_rows
+                )
+                n += m
+            if n == 0:
+                continue
+            ep_rows.append(
+                {
+                    "episode_index": k,
+                    "tasks": [task],
+                    "length": n,
+                    "data/chunk_index": 0,
+                    "data/file_index": 0,
+                    "dataset_from_index": total,
+                    "dataset_to_index": total + n,
+                    "meta/episodes/chunk_index": 0,
+                    "meta/episodes/file_index": 0,
+                    "rgame/episode_number": number,
+                    "rgame/success": success,
+                }
+            )
+            total += n
     ep_file = root / EPISODES_PATH.format(chunk_index=0, file_index=0)
     ep_file.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(pa.Table.from_pylist(ep_rows) if ep_rows else pa.table({}), ep_file)
@@ -228,15 +411,7 @@ def write_lerobot(
         "video_path": None,
         "features": features,
     }
-    stats = {
-        "observation.state": _stats(state),
-        "action": _stats(action),
-        "timestamp": _stats(timestamp),
-        "frame_index": _stats(frames),
-        "episode_index": _stats(episode),
-        "index": _stats(np.arange(total)),
-        "task_index": _stats(np.zeros(total)),
-    }
+    stats_out = {name: st.to_dict() for name, st in stats.items()}
     (root / "meta" / "info.json").write_text(json.dumps(info, indent=2))
-    (root / "meta" / "stats.json").write_text(json.dumps(stats, indent=2))
+    (root / "meta" / "stats.json").write_text(json.dumps(stats_out, indent=2))
     return info

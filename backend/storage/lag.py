@@ -12,10 +12,29 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+from pydantic import BaseModel, Field
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from backend.storage.models import PlaySession, SampleRecord
+
+
+class LagSummary(BaseModel):
+    """What :func:`lag_summary` returns (the percentiles are None when ``n`` is 0)."""
+
+    n: int = Field(description="actions applied (distinct frames answered)")
+    late: int = Field(description="of them applied after the tick of their frame (lag > 0)")
+    p50: float | None
+    p95: float | None
+    p99: float | None
+    mean: float | None
+    max: int | None
+
+
+class UserLag(LagSummary):
+    """:func:`user_lag`: the summary over all of a user's sessions."""
+
+    sessions: int
 
 
 def lag_summary(lags: Sequence[int] | np.ndarray) -> dict[str, Any]:

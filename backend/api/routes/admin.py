@@ -2,19 +2,27 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from fastapi import APIRouter, HTTPException, Query, status
+from pydantic import BaseModel, Field
 from sqlalchemy import func, select
 
 from backend.api.deps import AdminUser, RegistryDep, SessionDep
 from backend.api.ids import Offset, PathRowId
 from backend.api.routes.sessions import SessionOut, session_out
 from backend.api.routes.users import UserOut
-from backend.storage.lag import user_lag
+from backend.storage.lag import UserLag, user_lag
 from backend.storage.models import PlaySession, SampleRecord, User
 
 router = APIRouter(prefix="/api/admin", tags=["admin"])
+
+
+class Stats(BaseModel):
+    users: int
+    sessions: int
+    live_sessions: int
+    samples: int = Field(description="logged ticks in the database")
+    samples_pending: int = Field(description="ticks buffered, not yet written")
+    flush_errors: int
 
 
 @router.get("/users")
@@ -26,10 +34,10 @@ def users(
 
 
 @router.get("/users/{user_id}/lag")
-def lag_of_user(user_id: PathRowId, _: AdminUser, db: SessionDep) -> dict[str, Any]:
+def lag_of_user(user_id: PathRowId, _: AdminUser, db: SessionDep) -> UserLag:
     if db.get(User, user_id) is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, "no such user")
-    return user_lag(db, user_id)
+    return UserLag(**user_lag(db, user_id))
 
 
 @router.get("/sessions")
@@ -47,12 +55,12 @@ def sessions(
 
 
 @router.get("/stats")
-def stats(_: AdminUser, db: SessionDep, registry: RegistryDep) -> dict[str, Any]:
-    return {
-        "users": db.scalar(select(func.count(User.id))),
-        "sessions": db.scalar(select(func.count(PlaySession.id))),
-        "live_sessions": len(registry),
-        "samples": db.scalar(select(func.count(SampleRecord.id))),
-        "samples_pending": registry.writer.pending,
-        "flush_errors": registry.flush_errors,
-    }
+def stats(_: AdminUser, db: SessionDep, registry: RegistryDep) -> Stats:
+    return Stats(
+        users=db.scalar(select(func.count(User.id))) or 0,
+        sessions=db.scalar(select(func.count(PlaySession.id))) or 0,
+        live_sessions=len(registry),
+        samples=db.scalar(select(func.count(SampleRecord.id))) or 0,
+        samples_pending=registry.writer.pending,
+        flush_errors=registry.flush_errors,
+    )

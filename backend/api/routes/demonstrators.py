@@ -15,6 +15,9 @@ the estimated squared action error per dimension ([-1, 1] units), ``task`` the g
 judged in (the one with most of the user's demonstrations). It is null for a user with fewer
 than :data:`MIN_PAIRS` demonstrated frames, or alone in their task. To stay cheap only the
 newest :data:`PAIRS_PER_SESSION` frames of each session are read.
+
+The route is a plain ``def``: FastAPI runs it, queries and estimate included, in its
+thread pool, never on the event loop.
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from typing import Any
 
 import numpy as np
 from fastapi import APIRouter, Query
+from pydantic import BaseModel, Field
 from sqlalchemy import case, func, select
 from sqlalchemy.orm import Session
 
@@ -31,7 +35,7 @@ from backend.crowd.reliability import estimate_reliability
 from backend.protocol import Source
 from backend.sessions.factory import platform_spaces
 from backend.storage.demonstrations import load_demonstrations
-from backend.storage.lag import lag_summary, reaction_lags
+from backend.storage.lag import LagSummary, lag_summary, reaction_lags
 from backend.storage.models import PlaySession, SampleRecord, User
 
 router = APIRouter(prefix="/api/admin/demonstrators", tags=["admin"])
@@ -40,6 +44,27 @@ MIN_PAIRS = 30
 """Fewest demonstrated frames for a data-based reliability estimate (about a second)."""
 PAIRS_PER_SESSION = 600
 """Newest demonstrated frames read per session for the estimate (20 s of play)."""
+
+
+class DemonstrationReliability(BaseModel):
+    value: float = Field(description="in (0, 1]: 1 is as consistent as the crowd's better half")
+    noise_var: float = Field(description="estimated squared action error per dimension")
+    task: str = Field(description="the platform/task group it was judged in")
+    samples: int
+
+
+class Demonstrator(BaseModel):
+    user_id: int
+    username: str
+    kind: str
+    role: str
+    sessions: int
+    samples: int
+    demonstrated: int = Field(description="ticks their demonstration was applied")
+    interventions: int
+    lag: LagSummary
+    reliability: float | None = Field(description="share of actions with lag 0")
+    demonstration_reliability: DemonstrationReliability | None
 
 
 def demonstration_reliability(db: Session) -> dict[int, dict[str, Any]]:
@@ -87,7 +112,7 @@ def demonstration_reliability(db: Session) -> dict[int, dict[str, Any]]:
 @router.get("")
 def demonstrators(
     _: AdminUser, db: SessionDep, limit: int = Query(100, ge=1, le=1000)
-) -> list[dict[str, Any]]:
+) -> list[Demonstrator]:
     """Users with sessions, most demonstrated samples first."""
     demonstrated = func.sum(case((SampleRecord.source == Source.DEMONSTRATOR, 1), else_=0))
     interventions = func.sum(case((SampleRecord.intervention.is_(True), 1), else_=0))
@@ -124,4 +149,4 @@ def demonstrators(
             }
         )
     out.sort(key=lambda r: (-r["demonstrated"], r["user_id"]))
-    return out[:limit]
+    return [Demonstrator.model_validate(r) for r in out[:limit]]

@@ -1,8 +1,11 @@
-"""Admin: field evaluations of saved policies (start, poll progress, read the table)."""
+"""Admin: field evaluations of saved policies (start, poll progress, read the table).
+
+Plain ``def`` routes (FastAPI runs them in its thread pool); the field test itself runs in
+the runner's own thread (``backend/api/evaluations.py``)."""
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 from fastapi import APIRouter, HTTPException, Request, status
 from pydantic import BaseModel, ConfigDict, Field
@@ -33,10 +36,32 @@ class EvaluationCreate(BaseModel):
     seed: int = Field(0, ge=0, lt=2**31)
 
 
+class EvaluationOut(BaseModel):
+    """An evaluation job (``EvaluationJob.to_dict``)."""
+
+    id: int
+    policy_id: int
+    task: str
+    trials_per_location: int
+    locations: list[int] | None
+    max_ticks: int
+    seed: int
+    state: Literal["running", "done", "error"]
+    done: int = Field(description="trials finished")
+    total: int = Field(description="trials in all")
+    progress: float = Field(description="done / total")
+    result: dict[str, Any] | None = Field(
+        description="the field test's table (``FieldTestResult.to_dict``) once done"
+    )
+    error: str | None
+    started_at: float = Field(description="Unix seconds")
+    finished_at: float | None
+
+
 @router.post("", status_code=status.HTTP_202_ACCEPTED)
 def start_evaluation(
     body: EvaluationCreate, request: Request, _: AdminUser, db: SessionDep
-) -> dict[str, Any]:
+) -> EvaluationOut:
     policy = db.get(Policy, body.policy_id)
     if policy is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, "no such policy")
@@ -59,17 +84,17 @@ def start_evaluation(
         raise unprocessable(str(exc)) from None
     except RuntimeError as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
-    return job.to_dict()
+    return EvaluationOut(**job.to_dict())
 
 
 @router.get("")
-def list_evaluations(request: Request, _: AdminUser) -> list[dict[str, Any]]:
-    return _runner(request).list()
+def list_evaluations(request: Request, _: AdminUser) -> list[EvaluationOut]:
+    return [EvaluationOut(**j) for j in _runner(request).list()]
 
 
 @router.get("/{job_id}")
-def get_evaluation(job_id: int, request: Request, _: AdminUser) -> dict[str, Any]:
+def get_evaluation(job_id: int, request: Request, _: AdminUser) -> EvaluationOut:
     job = _runner(request).get(job_id)
     if job is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, "no such evaluation")
-    return job
+    return EvaluationOut(**job)

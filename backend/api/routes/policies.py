@@ -1,6 +1,10 @@
 """Saved policies (learners): save one from a live session, list, inspect its internals
 (``learner.introspect()``), delete. Demonstrators see the policies of their own sessions
-(another user's is 404, as a missing one); admins see all."""
+(another user's is 404, as a missing one); admins see all.
+
+Database work stays off the event loop: plain ``def`` routes run in the thread pool, and
+:func:`save_policy` (it awaits the live session's snapshot) hands its reads and its write
+to the pool."""
 
 from __future__ import annotations
 
@@ -45,6 +49,10 @@ class PolicyOut(BaseModel):
     size_bytes: int
 
 
+class PolicyDetail(PolicyOut):
+    internals: dict[str, Any] = Field(description="the learner's ``introspect()`` figures")
+
+
 def _out(p: Policy, db: Session) -> PolicyOut:
     sess = None if p.session_id is None else db.get(PlaySession, p.session_id)
     return PolicyOut(
@@ -66,19 +74,19 @@ async def save_policy(
     body: PolicySave, user: CurrentUser, db: SessionDep, registry: RegistryDep
 ) -> PolicyOut:
     """Snapshot the learner of a live session (taken between two updates)."""
-    owned_session(db, user, body.session_id)
+    await run_in_threadpool(owned_session, db, user, body.session_id)
     live = registry.get(body.session_id)
     if live is None or live.state is SessionState.ENDED:
         raise HTTPException(status.HTTP_409_CONFLICT, "the session is not live")
     data = await live.learner_snapshot()
     p = live.policy_row(data, name=body.name)
-    await run_in_threadpool(_store, db, p)  # a write: keep it off the event loop
-    return _out(p, db)
+    return await run_in_threadpool(_store, db, p)
 
 
-def _store(db: Session, p: Policy) -> None:
+def _store(db: Session, p: Policy) -> PolicyOut:
     db.add(p)
     db.commit()
+    return _out(p, db)
 
 
 @router.get("")
@@ -92,11 +100,11 @@ def list_policies(user: CurrentUser, db: SessionDep) -> list[PolicyOut]:
 
 
 @router.get("/{policy_id}")
-def get_policy(policy_id: PathRowId, user: CurrentUser, db: SessionDep) -> dict[str, Any]:
+def get_policy(policy_id: PathRowId, user: CurrentUser, db: SessionDep) -> PolicyDetail:
     """The policy and its learner's internals (``introspect()``)."""
     p = visible_policy(db, user, policy_id)
     learner = learner_from_bytes(p.snapshot)
-    return {**_out(p, db).model_dump(mode="json"), "internals": learner.introspect()}
+    return PolicyDetail(**_out(p, db).model_dump(), internals=learner.introspect())
 
 
 @router.delete("/{policy_id}", status_code=status.HTTP_204_NO_CONTENT)

@@ -1,33 +1,43 @@
 """Dataset export of a session's per-tick log: streamed CSV, Parquet, and a zipped
 LeRobotDataset v3 (``backend/storage/dataset.py``). A live session is flushed first, so the
-export holds every tick so far."""
+export holds every tick so far.
+
+Every export streams in bounded memory and off the event loop: the rows are read from the
+database in batches (``yield_per``), and the body is a synchronous iterator, which
+``StreamingResponse`` advances in the thread pool. CSV goes out a chunk of rows at a time,
+Parquet a row group at a time; the LeRobot zip is built in a temporary directory (a row
+group at a time) and then sent from disk in :data:`FILE_CHUNK` pieces.
+"""
 
 from __future__ import annotations
 
-import io
+import shutil
 import tempfile
 import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 
-import pyarrow.parquet as pq
-from fastapi import APIRouter, Request, Response
+from fastapi import APIRouter, Request
 from fastapi.responses import StreamingResponse
 from sqlalchemy import Engine
 from starlette.concurrency import run_in_threadpool
 
 from backend.api.deps import CurrentUser, RegistryDep, SessionDep, owned_session
 from backend.sessions.factory import platform_spaces
-from backend.storage.dataset import session_table, write_lerobot
+from backend.storage.dataset import iter_parquet, write_lerobot
 from backend.storage.export import iter_csv
 from backend.storage.models import PlaySession
 
 router = APIRouter(prefix="/api/sessions", tags=["samples"])
 
+FILE_CHUNK = 1 << 20
+"""Bytes per piece of a file sent from disk."""
+
 
 async def _exportable(
     session_id: str, user: CurrentUser, db: SessionDep, registry: RegistryDep
 ) -> PlaySession:
-    row = owned_session(db, user, session_id)
+    row = await run_in_threadpool(owned_session, db, user, session_id)
     if registry.get(session_id) is not None:
         await registry.flush()
     return row
@@ -50,30 +60,29 @@ async def export_csv(
     )
 
 
-def _parquet_bytes(engine: Engine, row: PlaySession) -> bytes:
-    perception, actuation = platform_spaces(row.platform)
-    buf = io.BytesIO()
-    pq.write_table(session_table(engine, row.id, perception.names, actuation.names), buf)
-    return buf.getvalue()
-
-
 @router.get("/{session_id}/samples.parquet")
 async def export_parquet(
     session_id: str, request: Request, user: CurrentUser, db: SessionDep, registry: RegistryDep
-) -> Response:
+) -> StreamingResponse:
+    """The log as one Parquet file (schema in ``backend/storage/dataset.py``), written a
+    row group at a time as it is read."""
     row = await _exportable(session_id, user, db, registry)
-    data = await run_in_threadpool(_parquet_bytes, request.app.state.engine, row)
-    return Response(
-        data,
+    perception, actuation = platform_spaces(row.platform)
+    body = iter_parquet(request.app.state.engine, row.id, perception.names, actuation.names)
+    return StreamingResponse(
+        body,
         media_type="application/vnd.apache.parquet",
         headers=_attachment(f"session-{session_id}.parquet"),
     )
 
 
-def _lerobot_zip(engine: Engine, row: PlaySession, fps: int) -> bytes:
+def _iter_lerobot_zip(engine: Engine, row: PlaySession, fps: int) -> Iterator[bytes]:
+    """The zipped dataset, built on disk on the first ``next`` and sent in pieces; the
+    temporary directory goes when the iterator ends or is closed (client gone)."""
     perception, actuation = platform_spaces(row.platform)
-    with tempfile.TemporaryDirectory() as d:
-        root = Path(d)
+    tmp = Path(tempfile.mkdtemp(prefix="rgame-lerobot-"))
+    try:
+        root = tmp / "dataset"
         write_lerobot(
             engine,
             row.id,
@@ -84,22 +93,27 @@ def _lerobot_zip(engine: Engine, row: PlaySession, fps: int) -> bytes:
             task=row.task or row.platform,
             robot_type=f"rgame_{row.platform}",
         )
-        buf = io.BytesIO()
-        with zipfile.ZipFile(buf, "w", zipfile.ZIP_DEFLATED) as z:
+        archive = tmp / "dataset.zip"
+        with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as z:
             for path in sorted(root.rglob("*")):
                 if path.is_file():
                     z.write(path, path.relative_to(root).as_posix())
-        return buf.getvalue()
+        with archive.open("rb") as f:
+            while chunk := f.read(FILE_CHUNK):
+                yield chunk
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 @router.get("/{session_id}/lerobot.zip")
 async def export_lerobot(
     session_id: str, request: Request, user: CurrentUser, db: SessionDep, registry: RegistryDep
-) -> Response:
+) -> StreamingResponse:
     """The session as a LeRobotDataset v3 (zip of ``meta/`` and ``data/``)."""
     row = await _exportable(session_id, user, db, registry)
     fps = request.app.state.settings.tick_hz
-    data = await run_in_threadpool(_lerobot_zip, request.app.state.engine, row, fps)
-    return Response(
-        data, media_type="application/zip", headers=_attachment(f"session-{session_id}.zip")
+    return StreamingResponse(
+        _iter_lerobot_zip(request.app.state.engine, row, fps),
+        media_type="application/zip",
+        headers=_attachment(f"session-{session_id}.zip"),
     )

@@ -1,5 +1,9 @@
 """Play sessions: create (platform, task, learner, start, optional policy to start from),
-list my own, inspect, pause / resume / end, reaction lag, live learner internals."""
+list my own, inspect, pause / resume / end, reaction lag, live learner internals.
+
+Database work never runs on the event loop, where every live session ticks: the plain
+``def`` routes run in the thread pool, and the ``async`` ones (they await the registry or a
+session) hand each database call to it with ``run_in_threadpool``."""
 
 from __future__ import annotations
 
@@ -9,6 +13,8 @@ from typing import Any
 from fastapi import APIRouter, HTTPException, Response, status
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from sqlalchemy import select
+from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
 
 from backend.api.deps import (
     CurrentUser,
@@ -25,8 +31,8 @@ from backend.learners.base import LearnerFormatError
 from backend.sessions.factory import DEFAULT_TRIAL_SECONDS, TRIAL_SECONDS_RANGE, SessionSpec
 from backend.sessions.live import LiveSession
 from backend.sessions.registry import SessionRegistry
-from backend.storage.lag import session_lag
-from backend.storage.models import PlaySession, SessionState
+from backend.storage.lag import LagSummary, session_lag
+from backend.storage.models import PlaySession, SessionState, User
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 
@@ -78,6 +84,30 @@ class SessionOut(BaseModel):
     websocket: str
 
 
+class SessionLag(BaseModel):
+    session: str
+    stored: LagSummary = Field(description="from the logged ticks (flushed first)")
+    live: LagSummary | None = Field(
+        None, description="the running session's own count (includes unflushed ticks)"
+    )
+
+
+class LearnerInternals(BaseModel):
+    """``kind`` and the learner's ``introspect()`` figures (they differ per kind)."""
+
+    model_config = ConfigDict(extra="allow")
+
+    kind: str
+
+
+class LearnerHistory(BaseModel):
+    kind: str
+    every_seconds: float
+    entries: list[dict[str, Any]] = Field(
+        description="oldest first: tick, t, episode, points_seen, experts, memory_bytes"
+    )
+
+
 def session_out(row: PlaySession, registry: SessionRegistry) -> SessionOut:
     live = registry.get(row.public_id)
     return SessionOut(
@@ -112,7 +142,7 @@ async def create_session(
     kind = body.learner_kind or settings.learner_kind
     params = body.learner_params if body.learner_params is not None else settings.learner_params
     if body.policy_id is not None:
-        policy = visible_policy(db, user, body.policy_id)
+        policy = await run_in_threadpool(visible_policy, db, user, body.policy_id)
         snapshot, kind, params = policy.snapshot, policy.kind, dict(policy.params)
     spec = SessionSpec(
         platform=body.platform,
@@ -139,7 +169,7 @@ async def create_session(
         raise unprocessable(str(exc)) from None
     except RuntimeError as exc:
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(exc)) from None
-    row = db.get(PlaySession, live.db_id)
+    row = await run_in_threadpool(db.get, PlaySession, live.db_id)
     assert row is not None
     if settings.replica_id:
         response.set_cookie(
@@ -165,9 +195,9 @@ def get_session(
 
 
 async def _live(
-    session_id: str, user: CurrentUser, db: SessionDep, registry: RegistryDep
+    session_id: str, user: User, db: Session, registry: SessionRegistry
 ) -> tuple[PlaySession, LiveSession]:
-    row = owned_session(db, user, session_id)
+    row = await run_in_threadpool(owned_session, db, user, session_id)
     live = registry.get(session_id)
     if live is None or live.state is SessionState.ENDED:
         raise HTTPException(status.HTTP_409_CONFLICT, "the session has ended")
@@ -196,42 +226,43 @@ async def resume(
 async def end(
     session_id: str, user: CurrentUser, db: SessionDep, registry: RegistryDep
 ) -> SessionOut:
-    row = owned_session(db, user, session_id)
+    row = await run_in_threadpool(owned_session, db, user, session_id)
     await registry.end(session_id)
-    db.refresh(row)
+    await run_in_threadpool(db.refresh, row)
     return session_out(row, registry)
 
 
 @router.get("/{session_id}/lag")
 async def lag(
     session_id: str, user: CurrentUser, db: SessionDep, registry: RegistryDep
-) -> dict[str, Any]:
+) -> SessionLag:
     """Reaction lag in frames: ``stored`` from the logged ticks (flushed first), ``live``
     from the running session's own count (includes ticks not yet flushed)."""
-    row = owned_session(db, user, session_id)
+    row = await run_in_threadpool(owned_session, db, user, session_id)
     live = registry.get(session_id)
     if live is not None:
         await registry.flush()
-    return {
-        "session": session_id,
-        "stored": session_lag(db, row.id),
-        "live": None if live is None else live.lag_stats(),
-    }
+    stored = await run_in_threadpool(session_lag, db, row.id)
+    return SessionLag(
+        session=session_id,
+        stored=LagSummary(**stored),
+        live=None if live is None else LagSummary(**live.lag_stats()),
+    )
 
 
 @router.get("/{session_id}/learner")
 async def learner_internals(
     session_id: str, user: CurrentUser, db: SessionDep, registry: RegistryDep
-) -> dict[str, Any]:
+) -> LearnerInternals:
     """The live learner's ``introspect()`` figures."""
     _, live = await _live(session_id, user, db, registry)
-    return {"kind": live.spec.learner_kind, **(await live.learner_introspect())}
+    return LearnerInternals(**{"kind": live.spec.learner_kind, **(await live.learner_introspect())})
 
 
 @router.get("/{session_id}/learner/history")
 def learner_history(
     session_id: str, user: CurrentUser, db: SessionDep, registry: RegistryDep
-) -> dict[str, Any]:
+) -> LearnerHistory:
     """The live session's learner figures, one entry a second (oldest first, bounded):
     ``tick``, ``t`` (seconds), ``points_seen``, ``experts`` (ROGER: experts in the best
     particle; SOGP: basis vectors; LWPR: receptive fields), ``memory_bytes``."""
@@ -239,8 +270,8 @@ def learner_history(
     live = registry.get(session_id)
     if live is None:
         raise HTTPException(status.HTTP_409_CONFLICT, "the session is not live")
-    return {
-        "kind": live.spec.learner_kind,
-        "every_seconds": live.history_every_seconds,
-        "entries": live.learner_history(),
-    }
+    return LearnerHistory(
+        kind=live.spec.learner_kind,
+        every_seconds=live.history_every_seconds,
+        entries=live.learner_history(),
+    )

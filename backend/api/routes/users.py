@@ -3,8 +3,6 @@ one user's profile for admins (403 to others)."""
 
 from __future__ import annotations
 
-from typing import Any
-
 from fastapi import APIRouter, HTTPException, Query, status
 from pydantic import BaseModel
 from sqlalchemy import select
@@ -12,7 +10,7 @@ from sqlalchemy import select
 from backend.api.deps import AdminUser, CurrentUser, SessionDep
 from backend.api.ids import Offset, PathRowId
 from backend.api.timestamps import UtcDateTime
-from backend.storage.lag import user_lag
+from backend.storage.lag import UserLag, user_lag
 from backend.storage.models import User
 
 router = APIRouter(prefix="/api/users", tags=["users"])
@@ -42,9 +40,9 @@ def me(user: CurrentUser) -> UserOut:
 
 
 @router.get("/me/lag")
-def my_lag(user: CurrentUser, db: SessionDep) -> dict[str, Any]:
+def my_lag(user: CurrentUser, db: SessionDep) -> UserLag:
     """Reaction lag (frames) over all of my sessions: n, late, p50/p95/p99, mean, max."""
-    return user_lag(db, user.id)
+    return UserLag(**user_lag(db, user.id))
 
 
 @router.get("")
