@@ -192,6 +192,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.rate_limits = AuthRateLimits.from_settings(cfg)
         with app.state.sessionmaker() as db:
             ensure_admin(db, cfg)
+        # Built now, while no session ticks: FastAPI builds the schema on the first
+        # /openapi.json or /docs, inside its async route, and that takes 0.1-0.2 s.
+        app.openapi()
         await registry.start()
         drain = DrainOnSignal(registry)
         drain.install()

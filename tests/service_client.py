@@ -12,7 +12,9 @@ import pytest
 from alembic import command
 from alembic.config import Config
 from db_servers import PostgresServer, running_postgres
+from fastapi.routing import iter_route_contexts
 from fastapi.testclient import TestClient
+from starlette.routing import Mount, Route, WebSocketRoute
 
 from backend.core.config import Settings
 from backend.main import create_app
@@ -111,3 +113,20 @@ def is_type(kind: str) -> Callable[[Any], bool]:
 
 def is_error(code: str) -> Callable[[Any], bool]:
     return lambda m: m.type == "error" and m.code.value == code
+
+
+def app_routes(client: TestClient) -> set[tuple[str, str]]:
+    """Every route the app serves, as ``(method, path)``; ``WS`` for websockets."""
+    out: set[tuple[str, str]] = set()
+    # iter_route_contexts flattens included routers (their paths with prefixes)
+    for ctx in iter_route_contexts(client.app.routes):  # type: ignore[attr-defined]
+        route = ctx.original_route
+        if isinstance(route, WebSocketRoute):
+            out.add(("WS", ctx.path))
+        elif isinstance(route, Mount):
+            out.add(("MOUNT", ctx.path))
+        elif isinstance(route, Route):
+            out |= {(m, ctx.path) for m in (ctx.methods or ()) if m != "HEAD"}
+        else:
+            out.add((type(route).__name__, str(ctx.path)))
+    return out

@@ -27,10 +27,8 @@ from typing import Any
 
 import pyarrow.parquet as pq
 import pytest
-from fastapi.routing import iter_route_contexts
 from fastapi.testclient import TestClient
-from service_client import ADMIN, hello, open_client, sqlite_url
-from starlette.routing import Mount, Route, WebSocketRoute
+from service_client import ADMIN, app_routes, hello, open_client, sqlite_url
 from starlette.websockets import WebSocketDisconnect
 
 from backend.core.config import RateLimit
@@ -261,23 +259,6 @@ MATRIX: dict[tuple[str, str], list[Case]] = {
 # Present only when the frontend is built (frontend/dist): public static files.
 OPTIONAL = {("MOUNT", "")}
 MATRIX[("MOUNT", "")] = []
-
-
-def app_routes(client: TestClient) -> set[tuple[str, str]]:
-    """Every route the app serves, as ``(method, path)``; ``WS`` for websockets."""
-    out: set[tuple[str, str]] = set()
-    # iter_route_contexts flattens included routers (their paths with prefixes)
-    for ctx in iter_route_contexts(client.app.routes):  # type: ignore[attr-defined]
-        route = ctx.original_route
-        if isinstance(route, WebSocketRoute):
-            out.add(("WS", ctx.path))
-        elif isinstance(route, Mount):
-            out.add(("MOUNT", ctx.path))
-        elif isinstance(route, Route):
-            out |= {(m, ctx.path) for m in (ctx.methods or ()) if m != "HEAD"}
-        else:
-            out.add((type(route).__name__, str(ctx.path)))
-    return out
 
 
 def test_every_route_has_a_matrix_entry(world: World):

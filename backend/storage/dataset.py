@@ -27,6 +27,7 @@ from __future__ import annotations
 import io
 import json
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -34,8 +35,7 @@ import numpy as np
 import pyarrow as pa
 import pyarrow.compute as pc
 import pyarrow.parquet as pq
-from sqlalchemy import Engine, select
-from sqlalchemy.orm import Session
+from sqlalchemy import Engine, Integer, LargeBinary, String, select, type_coerce
 
 from backend.storage.models import VECTOR_DTYPE, Episode, SampleRecord
 
@@ -45,18 +45,6 @@ EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.par
 CHUNKS_SIZE = 1000
 ROW_GROUP_ROWS = 10_000
 """Ticks per Parquet row group and per database batch (≈ 2 MB of vectors at 54 floats)."""
-
-
-def _vectors(values: Sequence[np.ndarray | None], dim: int) -> pa.Array:
-    """Fixed-size float32 list column; None rows become nulls."""
-    flat = np.zeros((len(values), dim), dtype=np.float32)
-    mask = np.zeros(len(values), dtype=bool)
-    for i, v in enumerate(values):
-        if v is None:
-            mask[i] = True
-        else:
-            flat[i] = v
-    return _matrix(flat, dim, mask if mask.any() else None)
 
 
 def _matrix(flat: np.ndarray, dim: int, mask: np.ndarray | None = None) -> pa.Array:
@@ -74,50 +62,115 @@ def _schema_metadata(perception: Sequence[str], actuation: Sequence[str]) -> dic
     }
 
 
-_LOG_COLUMNS = (
+# The log's columns as the driver returns them: vectors as raw float32 bytes, the source as
+# its string, flags as 0/1 (SQLite) or booleans (PostgreSQL). Skipping SQLAlchemy's
+# per-value conversions (a NumPy array per vector, an enum member per row) makes a read
+# about five times cheaper, and it all runs holding the GIL that the event loop needs.
+_RAW_SCALARS = (
     SampleRecord.tick,
     SampleRecord.episode_id,
     SampleRecord.frame_answered,
     SampleRecord.nominal_time,
     SampleRecord.wall_time,
-    SampleRecord.source,
+    type_coerce(SampleRecord.source, String),
     SampleRecord.confidence,
     SampleRecord.learner_confidence,
-    SampleRecord.intervention,
-    SampleRecord.demonstration_requested,
-    SampleRecord.learned,
-    SampleRecord.perception,
-    SampleRecord.demonstrator_action,
-    SampleRecord.learner_action,
-    SampleRecord.applied_action,
+    type_coerce(SampleRecord.intervention, Integer),
+    type_coerce(SampleRecord.demonstration_requested, Integer),
+    type_coerce(SampleRecord.learned, Integer),
+)
+_RAW_VECTORS = tuple(
+    type_coerce(c, LargeBinary)
+    for c in (
+        SampleRecord.perception,
+        SampleRecord.demonstrator_action,
+        SampleRecord.learner_action,
+        SampleRecord.applied_action,
+    )
 )
 
 
-def _log_batch(
-    rows: Sequence[Any], numbers: dict[int, int], n_in: int, n_out: int
-) -> dict[str, pa.Array]:
+def _matrix_of(blobs: Sequence[bytes | None], dim: int) -> tuple[np.ndarray, np.ndarray | None]:
+    """Rows of float32 vectors from their stored bytes (one join, one ``frombuffer``), and
+    the mask of the missing ones (None when none is)."""
+    missing = [b is None for b in blobs]
+    if any(missing):
+        zero = bytes(dim * VECTOR_DTYPE.itemsize)
+        blobs = [zero if b is None else b for b in blobs]
+    flat = np.frombuffer(b"".join(blobs), dtype=VECTOR_DTYPE)
+    return flat.reshape(len(blobs), dim), (np.array(missing) if any(missing) else None)
+
+
+@dataclass(frozen=True)
+class LogBatch:
+    """Consecutive ticks of a session's log as columns: the scalars (named as in
+    :func:`log_schema`, flags as booleans) and the vectors as ``(rows, dim)`` float32
+    matrices; ``demonstrator_missing`` marks the rows without a demonstrator action (their
+    row of ``demonstrator_action`` is zeros), None when every row has one."""
+
+    scalars: dict[str, pa.Array]
+    perception: np.ndarray
+    demonstrator_action: np.ndarray
+    demonstrator_missing: np.ndarray | None
+    learner_action: np.ndarray
+    applied_action: np.ndarray
+
+    @property
+    def rows(self) -> int:
+        return len(self.perception)
+
+
+def _log_batch(rows: Sequence[Any], numbers: dict[int, int], n_in: int, n_out: int) -> LogBatch:
     (tick, episode_id, answered, nominal, wall, source, conf, lconf, interv, requested,
      learned, perc, demo, lact, applied) = zip(*rows, strict=True)  # fmt: skip
-    ticks = np.fromiter(tick, np.int64, len(rows))
+    ticks = pa.array(tick, pa.int64())
     answered_arr = pa.array(answered, pa.int64())
-    return {
-        "tick": pa.array(ticks, pa.int64()),
-        "episode": pa.array([numbers.get(e) for e in episode_id], pa.int64()),
-        "frame_answered": answered_arr,
-        "lag": pc.subtract(pa.array(ticks, pa.int64()), answered_arr),
-        "nominal_time": pa.array(nominal, pa.float64()),
-        "wall_time": pa.array(wall, pa.float64()),
-        "source": pa.array([s.value for s in source], pa.string()),
-        "confidence": pa.array(conf, pa.float32()),
-        "learner_confidence": pa.array(lconf, pa.float32()),
-        "intervention": pa.array(interv, pa.bool_()),
-        "demonstration_requested": pa.array(requested, pa.bool_()),
-        "learned": pa.array(learned, pa.bool_()),
-        "perception": _matrix(np.stack(perc), n_in),
-        "demonstrator_action": _vectors(demo, n_out),
-        "learner_action": _matrix(np.stack(lact), n_out),
-        "applied_action": _matrix(np.stack(applied), n_out),
-    }
+    demo_m, demo_missing = _matrix_of(demo, n_out)
+    return LogBatch(
+        scalars={
+            "tick": ticks,
+            "episode": pa.array([numbers.get(e) for e in episode_id], pa.int64()),
+            "frame_answered": answered_arr,
+            "lag": pc.subtract(ticks, answered_arr),
+            "nominal_time": pa.array(nominal, pa.float64()),
+            "wall_time": pa.array(wall, pa.float64()),
+            "source": pa.array(source, pa.string()),
+            "confidence": pa.array(conf, pa.float32()),
+            "learner_confidence": pa.array(lconf, pa.float32()),
+            "intervention": pa.array(np.array(interv, dtype=bool)),
+            "demonstration_requested": pa.array(np.array(requested, dtype=bool)),
+            "learned": pa.array(np.array(learned, dtype=bool)),
+        },
+        perception=_matrix_of(perc, n_in)[0],
+        demonstrator_action=demo_m,
+        demonstrator_missing=demo_missing,
+        learner_action=_matrix_of(lact, n_out)[0],
+        applied_action=_matrix_of(applied, n_out)[0],
+    )
+
+
+def iter_log_batches(
+    engine: Engine, session_id: int, n_in: int, n_out: int, batch_rows: int = ROW_GROUP_ROWS
+) -> Iterator[LogBatch]:
+    """The per-tick log of one session, ordered by tick, in batches of at most
+    ``batch_rows`` ticks read from the database as a stream (``yield_per``: a server-side
+    cursor on PostgreSQL), so memory stays bounded by one batch."""
+    # A Core connection, not an ORM session: rows come back as plain tuples, at about
+    # half the cost of the ORM's rows.
+    with engine.connect() as conn:
+        numbers: dict[int, int] = {
+            i: n
+            for i, n in conn.execute(
+                select(Episode.id, Episode.number).where(Episode.session_id == session_id)
+            )
+        }
+        result = conn.execution_options(yield_per=batch_rows).execute(
+            select(*_RAW_SCALARS, *_RAW_VECTORS)
+            .where(SampleRecord.session_id == session_id)
+            .order_by(SampleRecord.tick)
+        )
+        for rows in result.partitions():
+            yield _log_batch(rows, numbers, n_in, n_out)
 
 
 def iter_session_batches(
@@ -128,30 +181,23 @@ def iter_session_batches(
     batch_rows: int = ROW_GROUP_ROWS,
 ) -> Iterator[pa.RecordBatch]:
     """The per-tick log of one session (see module docstring) as Arrow record batches of
-    at most ``batch_rows`` ticks, read from the database as a stream (``yield_per``: a
-    server-side cursor on PostgreSQL), so memory stays bounded by one batch."""
+    at most ``batch_rows`` ticks (:func:`iter_log_batches`); one empty batch for a session
+    without ticks."""
     n_in, n_out = len(perception), len(actuation)
-    meta = _schema_metadata(perception, actuation)
-    with Session(engine) as db:
-        numbers: dict[int, int] = {
-            i: n
-            for i, n in db.execute(
-                select(Episode.id, Episode.number).where(Episode.session_id == session_id)
-            )
-        }
-        result = db.execute(
-            select(*_LOG_COLUMNS)
-            .where(SampleRecord.session_id == session_id)
-            .order_by(SampleRecord.tick)
-            .execution_options(yield_per=batch_rows)
-        )
-        empty = True
-        for rows in result.partitions():
-            empty = False
-            cols = _log_batch(rows, numbers, n_in, n_out)
-            yield pa.RecordBatch.from_pydict(cols).replace_schema_metadata(meta)
-        if empty:
-            yield pa.RecordBatch.from_pylist([], schema=log_schema(perception, actuation))
+    schema = log_schema(perception, actuation)
+    empty = True
+    for b in iter_log_batches(engine, session_id, n_in, n_out, batch_rows):
+        empty = False
+        arrays = [
+            *b.scalars.values(),
+            _matrix(b.perception, n_in),
+            _matrix(b.demonstrator_action, n_out, b.demonstrator_missing),
+            _matrix(b.learner_action, n_out),
+            _matrix(b.applied_action, n_out),
+        ]
+        yield pa.RecordBatch.from_arrays(arrays, schema=schema)
+    if empty:
+        yield pa.RecordBatch.from_pylist([], schema=schema)
 
 
 def log_schema(perception: Sequence[str], actuation: Sequence[str]) -> pa.Schema:
@@ -319,24 +365,23 @@ def write_lerobot(
     data_file.parent.mkdir(parents=True, exist_ok=True)
     ep_rows: list[dict[str, Any]] = []
     total = 0
-    with Session(engine) as db, pq.ParquetWriter(data_file, schema) as writer:
-        episodes = db.execute(
+    with engine.connect() as conn, pq.ParquetWriter(data_file, schema) as writer:
+        episodes = conn.execute(
             select(Episode.id, Episode.number, Episode.success)
             .where(Episode.session_id == session_id)
             .order_by(Episode.number)
         ).all()
         for ep_id, number, success in episodes:
-            result = db.execute(
-                select(SampleRecord.perception, SampleRecord.applied_action)
+            result = conn.execution_options(yield_per=batch_rows).execute(
+                select(_RAW_VECTORS[0], _RAW_VECTORS[3])  # perception, applied action
                 .where(SampleRecord.episode_id == ep_id)
                 .order_by(SampleRecord.tick)
-                .execution_options(yield_per=batch_rows)
             )
             k, n = len(ep_rows), 0
             for rows in result.partitions():
                 m = len(rows)
-                state = np.stack([p for p, _ in rows]).astype(VECTOR_DTYPE).reshape(m, n_in)
-                action = np.stack([a for _, a in rows]).astype(VECTOR_DTYPE).reshape(m, n_out)
+                state = _matrix_of([p for p, _ in rows], n_in)[0]
+                action = _matrix_of([a for _, a in rows], n_out)[0]
                 frames = np.arange(n, n + m, dtype=np.int64)
                 cols = {
                     "observation.state": state,

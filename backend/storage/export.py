@@ -1,10 +1,17 @@
 """Dataset export of a session's per-tick log.
 
 :func:`iter_csv` streams one CSV row per tick (ordered by tick) without loading the session
-into memory: rows are fetched in chunks and vectors spread over one column per dimension,
-named after the platform's spaces (``perception.<name>``, ``demonstrator_action.<name>``,
-``learner_action.<name>``, ``action.<name>`` for the applied action). Missing demonstrator
-actions are empty cells; ``lag`` is ``tick - frame_answered``.
+into memory: rows are read in batches (:func:`backend.storage.dataset.iter_log_batches`)
+and vectors spread over one column per dimension, named after the platform's spaces
+(``perception.<name>``, ``demonstrator_action.<name>``, ``learner_action.<name>``,
+``action.<name>`` for the applied action). Missing demonstrator actions and a missing
+``frame_answered`` or ``lag`` are empty cells; ``lag`` is ``tick - frame_answered``; the
+flags (``intervention``, ``demonstration_requested``, ``learned``) are 0 or 1. Numbers are
+written in their shortest form that reads back exactly (float32 for vectors and
+confidences, float64 for the times).
+
+Each batch is formatted by Arrow's CSV writer, which runs without the GIL: the server's
+event loop, where every live session ticks, keeps running while a long log is written.
 """
 
 from __future__ import annotations
@@ -13,10 +20,11 @@ import csv
 import io
 from collections.abc import Iterator, Sequence
 
-from sqlalchemy import Engine, select
-from sqlalchemy.orm import Session
+import pyarrow as pa
+import pyarrow.csv as pa_csv
+from sqlalchemy import Engine
 
-from backend.storage.models import Episode, SampleRecord
+from backend.storage.dataset import LogBatch, iter_log_batches
 
 SCALARS = (
     "tick",
@@ -32,7 +40,14 @@ SCALARS = (
     "demonstration_requested",
     "learned",
 )
-CHUNK = 1000
+FLAGS = ("intervention", "demonstration_requested", "learned")
+CHUNK = 2000
+"""Ticks per batch read and per piece of text sent (≈ 1.5 MB of CSV for the AIBO)."""
+
+# The only text column, ``source``, holds the values of backend.protocol.Source (no comma,
+# quote or newline), so the body needs no quoting; the header is written by csv (names of
+# the platform's dimensions are free text).
+_BODY = pa_csv.WriteOptions(include_header=False, quoting_style="none")
 
 
 def csv_header(perception: Sequence[str], actuation: Sequence[str]) -> list[str]:
@@ -45,56 +60,30 @@ def csv_header(perception: Sequence[str], actuation: Sequence[str]) -> list[str]
     ]
 
 
+def _columns(b: LogBatch) -> list[pa.Array]:
+    cols = [b.scalars[n].cast(pa.int8()) if n in FLAGS else b.scalars[n] for n in SCALARS]
+    for m, mask in (
+        (b.perception, None),
+        (b.demonstrator_action, b.demonstrator_missing),
+        (b.learner_action, None),
+        (b.applied_action, None),
+    ):
+        cols += [pa.array(m[:, j], mask=mask) for j in range(m.shape[1])]
+    return cols
+
+
 def iter_csv(
     engine: Engine, session_id: int, perception: Sequence[str], actuation: Sequence[str]
-) -> Iterator[str]:
-    """CSV text of session ``session_id``'s samples, a chunk of rows per item."""
-    buf = io.StringIO()
-    w = csv.writer(buf, lineterminator="\n")
-    w.writerow(csv_header(perception, actuation))
-    empty = [""] * len(actuation)
-    with Session(engine) as db:
-        numbers = {
-            ep_id: n
-            for ep_id, n in db.execute(
-                select(Episode.id, Episode.number).where(Episode.session_id == session_id)
-            )
-        }
-        rows = db.scalars(
-            select(SampleRecord)
-            .where(SampleRecord.session_id == session_id)
-            .order_by(SampleRecord.tick)
-            .execution_options(yield_per=CHUNK)
-        )
-        for i, r in enumerate(rows):
-            lag = "" if r.frame_answered is None else r.tick - r.frame_answered
-            demo = (
-                empty
-                if r.demonstrator_action is None
-                else [f"{v:.7g}" for v in r.demonstrator_action]
-            )
-            w.writerow(
-                [
-                    r.tick,
-                    numbers.get(r.episode_id, ""),
-                    "" if r.frame_answered is None else r.frame_answered,
-                    lag,
-                    f"{r.nominal_time:.6f}",
-                    f"{r.wall_time:.6f}",
-                    r.source.value,
-                    f"{r.confidence:.6g}",
-                    f"{r.learner_confidence:.6g}",
-                    int(r.intervention),
-                    int(r.demonstration_requested),
-                    int(r.learned),
-                    *(f"{v:.7g}" for v in r.perception),
-                    *demo,
-                    *(f"{v:.7g}" for v in r.learner_action),
-                    *(f"{v:.7g}" for v in r.applied_action),
-                ]
-            )
-            if i % CHUNK == CHUNK - 1:
-                yield buf.getvalue()
-                buf.seek(0)
-                buf.truncate()
-    yield buf.getvalue()
+) -> Iterator[bytes]:
+    """CSV (UTF-8) of session ``session_id``'s samples: the header, then a batch of rows
+    per item."""
+    names = csv_header(perception, actuation)
+    head = io.StringIO()
+    csv.writer(head, lineterminator="\n").writerow(names)
+    yield head.getvalue().encode()
+    for b in iter_log_batches(engine, session_id, len(perception), len(actuation), CHUNK):
+        out = io.BytesIO()
+        # positional names: the CSV's own may repeat or be empty; they are not written
+        table = pa.Table.from_arrays(_columns(b), names=[str(i) for i in range(len(names))])
+        pa_csv.write_csv(table, out, _BODY)
+        yield out.getvalue()

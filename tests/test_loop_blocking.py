@@ -1,0 +1,314 @@
+"""No route blocks the event loop: every route of the app (and the websocket join) is hit
+while asyncio's debug mode logs each callback that holds the loop for more than
+:data:`SLOW` seconds (``slow_callback_duration``), and none may.
+
+The loop is the one every live session ticks on, so a slow callback is a late tick for all
+of them. The database holds a long ended session (:data:`HISTORY_ROWS` logged ticks), so
+a route that read it on the loop (its reaction lag, an export, a user's lag) would take
+well over 20 ms there. A slow callback can also be the machine's doing (the process
+preempted mid-callback), so a route is retried: it fails only when each of
+:data:`ATTEMPTS` tries logged one. A route the app gains without an entry in
+:data:`CALLS` fails :func:`test_every_route_is_probed`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import logging
+import secrets
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from typing import Any
+
+import pytest
+from fastapi.testclient import TestClient
+from service_client import ADMIN, app_routes, hello, migrate, settings_for
+
+from backend.core.config import RateLimit
+from backend.main import create_app
+from backend.protocol import parse_server_message
+from bench.admin_load import seed_history
+
+SLOW = 0.02
+"""Seconds a callback may hold the loop (``loop.slow_callback_duration``)."""
+ATTEMPTS = 3
+HISTORY_ROWS = 40_000
+PASSWORD = "correct horse battery"
+
+
+class SlowCallbacks(logging.Handler):
+    """Keeps asyncio's "Executing <handle> took N seconds" warnings."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.lines: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        if record.msg == "Executing %s took %.3f seconds":
+            handle, seconds = record.args  # type: ignore[misc]
+            self.lines.append(f"{str(handle)[:240]} took {seconds:.3f} s")
+
+
+def _debug_loop() -> None:
+    """Run in the app's loop (through the portal): the slow-callback threshold."""
+    loop = asyncio.get_running_loop()
+    assert loop.get_debug()
+    loop.slow_callback_duration = SLOW
+
+
+@dataclass
+class World:
+    client: TestClient
+    admin: dict[str, str]
+    user: dict[str, str]  # a registered user (password and logout)
+    user_id: int
+    history_id: str  # the long ended session
+    history_user_id: int
+    live_id: str  # the admin's live AIBO session (learner routes, joins, policies)
+    policy_id: int
+    job_id: int = 0
+    watch_id: int = 0
+    username: str = ""
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def call(self, method: str, url: str, headers: dict[str, str], body: Any = None) -> Any:
+        r = self.client.request(method, url, json=body, headers=headers)
+        assert 200 <= r.status_code < 300, f"{method} {url}: {r.status_code} {r.text[:300]}"
+        return r
+
+    def new_session(self) -> str:
+        body = {"platform": "virtual", "learner_kind": "sogp", "seed": 1}
+        return self.call("POST", "/api/sessions", self.admin, body).json()["id"]
+
+    def new_policy(self) -> int:
+        body = {"session_id": self.live_id, "name": f"p-{secrets.token_hex(3)}"}
+        return self.call("POST", "/api/policies", self.admin, body).json()["id"]
+
+    def wait_evaluations(self) -> None:
+        deadline = time.monotonic() + 60
+        while any(
+            j["state"] == "running"
+            for j in self.call("GET", "/api/admin/evaluations", self.admin).json()
+        ):
+            assert time.monotonic() < deadline, "the evaluation did not finish"
+            time.sleep(0.05)
+
+    def login_user(self) -> None:
+        r = self.call(
+            "POST", "/api/auth/login", {}, {"username": self.username, "password": PASSWORD}
+        )
+        self.user = {"Authorization": f"Bearer {r.json()['access_token']}"}
+
+
+def _join(w: World) -> None:
+    """The websocket join (its database reads), a few frames, an action acked."""
+    tok = w.admin["Authorization"].removeprefix("Bearer ")
+    with w.client.websocket_connect(f"/ws/sessions/{w.live_id}") as ws:
+        ws.send_text(hello(tok))
+        frame = None
+        for _ in range(50):
+            msg = parse_server_message(ws.receive_text())
+            assert msg.type != "error", msg
+            if msg.type == "frame":
+                frame = msg
+                break
+        assert frame is not None
+        ws.send_text(
+            json.dumps({"type": "action", "frame": frame.frame, "action": [0.0] * 10, "seq": 1})
+        )
+        for _ in range(50):
+            msg = parse_server_message(ws.receive_text())
+            if msg.type == "ack":
+                return
+        raise AssertionError("no ack")
+
+
+def _get(path: str, who: str = "admin") -> Callable[[World], Any]:
+    return lambda w: w.call("GET", path.format(**vars(w)), getattr(w, who))
+
+
+def _post(path: str, body: Callable[[World], Any] | None = None) -> Callable[[World], Any]:
+    return lambda w: w.call(
+        "POST", path.format(**vars(w)), w.admin, None if body is None else body(w)
+    )
+
+
+def _password(w: World) -> None:
+    body = {"current_password": PASSWORD, "new_password": PASSWORD}
+    w.call("POST", "/api/auth/password", w.user, body)
+    w.login_user()  # the change revoked the token
+
+
+def _logout(w: World) -> None:
+    w.call("POST", "/api/auth/logout", w.user)
+    w.login_user()
+
+
+def _delete_policy(w: World) -> None:
+    w.call("DELETE", f"/api/policies/{w.new_policy()}", w.admin)
+
+
+def _end(w: World) -> None:
+    w.call("POST", f"/api/sessions/{w.new_session()}/end", w.admin)
+
+
+def _evaluate(w: World) -> None:
+    w.wait_evaluations()
+    body = {"policy_id": w.policy_id, "locations": [1], "max_ticks": 2}
+    w.job_id = w.call("POST", "/api/admin/evaluations", w.admin, body).json()["id"]
+    w.wait_evaluations()  # its thread would compete with the next routes
+
+
+def _watch(w: World) -> None:
+    body = {"policy_id": w.policy_id}
+    w.watch_id = w.call("POST", "/api/admin/watch", w.admin, body).json()["id"]
+
+
+# (method, route template) → one hit of it, with a real answer (2xx) and real work: the
+# heavy reads name the long session or its user.
+CALLS: dict[tuple[str, str], Callable[[World], Any]] = {
+    ("GET", "/api/health"): _get("/api/health"),
+    ("GET", "/api/platforms/aibo"): _get("/api/platforms/aibo"),
+    ("GET", "/api/learners"): _get("/api/learners"),
+    ("GET", "/api/tasks"): _get("/api/tasks"),
+    ("GET", "/openapi.json"): _get("/openapi.json"),
+    ("GET", "/docs"): _get("/docs"),
+    ("GET", "/docs/oauth2-redirect"): _get("/docs/oauth2-redirect"),
+    ("GET", "/redoc"): _get("/redoc"),
+    ("POST", "/api/auth/guest"): _post("/api/auth/guest"),
+    ("POST", "/api/auth/register"): _post(
+        "/api/auth/register",
+        lambda w: {"username": f"u-{secrets.token_hex(4)}", "password": PASSWORD},
+    ),
+    ("POST", "/api/auth/login"): lambda w: w.login_user(),
+    ("POST", "/api/auth/password"): _password,
+    ("POST", "/api/auth/logout"): _logout,
+    ("GET", "/api/users/me"): _get("/api/users/me", "user"),
+    ("GET", "/api/users/me/lag"): _get("/api/users/me/lag", "user"),
+    ("GET", "/api/users"): _get("/api/users?limit=1000"),
+    ("GET", "/api/users/{user_id}"): _get("/api/users/{history_user_id}"),
+    ("POST", "/api/sessions"): _post(
+        "/api/sessions", lambda w: {"platform": "aibo", "policy_id": w.policy_id}
+    ),
+    ("GET", "/api/sessions"): _get("/api/sessions"),
+    ("GET", "/api/sessions/{session_id}"): _get("/api/sessions/{live_id}"),
+    ("POST", "/api/sessions/{session_id}/pause"): _post("/api/sessions/{live_id}/pause"),
+    ("POST", "/api/sessions/{session_id}/resume"): _post("/api/sessions/{live_id}/resume"),
+    ("POST", "/api/sessions/{session_id}/end"): _end,
+    ("GET", "/api/sessions/{session_id}/lag"): _get("/api/sessions/{history_id}/lag"),
+    ("GET", "/api/sessions/{session_id}/learner"): _get("/api/sessions/{live_id}/learner"),
+    ("GET", "/api/sessions/{session_id}/learner/history"): _get(
+        "/api/sessions/{live_id}/learner/history"
+    ),
+    ("GET", "/api/sessions/{session_id}/samples.csv"): _get(
+        "/api/sessions/{history_id}/samples.csv"
+    ),
+    ("GET", "/api/sessions/{session_id}/samples.parquet"): _get(
+        "/api/sessions/{history_id}/samples.parquet"
+    ),
+    ("GET", "/api/sessions/{session_id}/lerobot.zip"): _get(
+        "/api/sessions/{history_id}/lerobot.zip"
+    ),
+    ("POST", "/api/policies"): lambda w: w.new_policy(),
+    ("GET", "/api/policies"): _get("/api/policies"),
+    ("GET", "/api/leaderboard"): _get("/api/leaderboard?task=score&limit=50"),
+    ("GET", "/api/policies/{policy_id}"): _get("/api/policies/{policy_id}"),
+    ("DELETE", "/api/policies/{policy_id}"): _delete_policy,
+    ("GET", "/api/admin/users"): _get("/api/admin/users?limit=1000"),
+    ("GET", "/api/admin/users/{user_id}/lag"): _get("/api/admin/users/{history_user_id}/lag"),
+    ("GET", "/api/admin/sessions"): _get("/api/admin/sessions?limit=200"),
+    ("GET", "/api/admin/stats"): _get("/api/admin/stats"),
+    ("GET", "/api/admin/demonstrators"): _get("/api/admin/demonstrators?limit=1000"),
+    ("POST", "/api/admin/evaluations"): _evaluate,
+    ("GET", "/api/admin/evaluations"): _get("/api/admin/evaluations"),
+    ("GET", "/api/admin/evaluations/{job_id}"): _get("/api/admin/evaluations/{job_id}"),
+    ("POST", "/api/admin/watch"): _watch,
+    ("POST", "/api/admin/watch/{watch_id}/step"): _post(
+        "/api/admin/watch/{watch_id}/step", lambda w: {"ticks": 5}
+    ),
+    ("WS", "/ws/sessions/{session_id}"): _join,
+    ("MOUNT", ""): _get("/"),  # the built frontend, when frontend/dist exists
+}
+
+
+@pytest.fixture(scope="module")
+def probe(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[World, SlowCallbacks]]:
+    db = tmp_path_factory.mktemp("blocking") / "rgame.db"
+    url = migrate(f"sqlite:///{db}")
+    history_id = seed_history(url, HISTORY_ROWS)
+    loose = RateLimit(burst=1000, per_minute=1000)
+    settings = settings_for(
+        url,
+        rate_limit_register_ip=loose,
+        rate_limit_login_ip=loose,
+        rate_limit_guest_ip=loose,
+    )
+    slow = SlowCallbacks()
+    log = logging.getLogger("asyncio")
+    log.addHandler(slow)
+    old_level = log.level
+    log.setLevel(logging.WARNING)
+    c = TestClient(create_app(settings), backend_options={"debug": True})
+    c.__enter__()
+    try:
+        c.portal.call(_debug_loop)
+        r = c.post("/api/auth/login", json={"username": ADMIN[0], "password": ADMIN[1]})
+        admin = {"Authorization": f"Bearer {r.json()['access_token']}"}
+        username = f"user-{secrets.token_hex(4)}"
+        body = {"username": username, "password": PASSWORD}
+        user_tok = c.post("/api/auth/register", json=body).json()["access_token"]
+        user = {"Authorization": f"Bearer {user_tok}"}
+        user_id = c.get("/api/users/me", headers=user).json()["id"]
+        hist = c.get(f"/api/sessions/{history_id}", headers=admin).json()
+        w = World(c, admin, user, user_id, history_id, hist["user_id"], "", 0, username=username)
+        body = {"platform": "aibo", "task": "ugs", "learner_kind": "sogp", "seed": 2}
+        w.live_id = w.call("POST", "/api/sessions", admin, body).json()["id"]
+        w.policy_id = w.new_policy()
+        yield w, slow
+    finally:
+        c.__exit__(None, None, None)
+        log.removeHandler(slow)
+        log.setLevel(old_level)
+
+
+def test_every_route_is_probed(probe: tuple[World, SlowCallbacks]):
+    routes = app_routes(probe[0].client)
+    missing = routes - set(CALLS)
+    assert not missing, f"routes the blocking probe does not hit: {sorted(missing)}"
+
+
+def test_no_route_holds_the_loop_over_20_ms(probe: tuple[World, SlowCallbacks]):
+    w, slow = probe
+    routes = app_routes(w.client)
+    blocking: dict[str, list[str]] = {}
+    for key, hit in CALLS.items():
+        if key not in routes:  # the frontend mount when the frontend is not built
+            continue
+        tries: list[str] = []
+        for _ in range(ATTEMPTS):
+            n = len(slow.lines)
+            t = time.monotonic()
+            hit(w)
+            w.timings[f"{key[0]} {key[1]}"] = time.monotonic() - t
+            got = slow.lines[n:]
+            if not got:
+                break
+            tries.append(got[0])
+        else:
+            blocking[f"{key[0]} {key[1]}"] = tries
+    assert not blocking, "routes that held the event loop over 20 ms on every try:\n" + "\n".join(
+        f"{route}: {tries}" for route, tries in blocking.items()
+    )
+    # the heavy reads really were heavy: on the loop they would have been caught
+    assert w.timings["GET /api/sessions/{session_id}/samples.csv"] > SLOW
+
+
+def test_the_probe_sees_a_blocking_callback(probe: tuple[World, SlowCallbacks]):
+    """The detector itself: 50 ms of blocking work on the app's loop is logged."""
+    w, slow = probe
+    n = len(slow.lines)
+    w.client.portal.call(lambda: time.sleep(0.05))
+    took = [float(line.rsplit(" took ", 1)[1].split()[0]) for line in slow.lines[n:]]
+    assert any(t >= 0.05 for t in took), slow.lines[n:]
