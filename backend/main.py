@@ -28,6 +28,7 @@ import logging
 import signal
 import threading
 from collections.abc import AsyncIterator, Callable
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 from types import FrameType
 from typing import Any
@@ -189,6 +190,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.registry = registry
         app.state.evaluations = EvaluationRunner()
         app.state.watches = WatchRunner()
+        # Dataset exports are made here, one piece at a time (backend/api/routes/samples.py)
+        app.state.exports = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rgame-export")
         app.state.rate_limits = AuthRateLimits.from_settings(cfg)
         with app.state.sessionmaker() as db:
             ensure_admin(db, cfg)
@@ -222,6 +225,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                     await trim_task
             drain.uninstall()
             await registry.shutdown()
+            app.state.exports.shutdown(wait=False, cancel_futures=True)
             engine.dispose()
             if cfg.gc_freeze:
                 gc.unfreeze()

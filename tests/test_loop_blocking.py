@@ -51,6 +51,13 @@ class SlowCallbacks(logging.Handler):
             self.lines.append(f"{str(handle)[:240]} took {seconds:.3f} s")
 
 
+def _settle(c: TestClient) -> None:
+    """Return once the loop has run one more callback. The warning of a slow callback is
+    logged after it returns, and a portal call's caller may wake before that; a later
+    callback runs only after it."""
+    c.portal.call(lambda: None)
+
+
 def _debug_loop() -> None:
     """Run in the app's loop (through the portal): the slow-callback threshold."""
     loop = asyncio.get_running_loop()
@@ -291,6 +298,7 @@ def test_no_route_holds_the_loop_over_20_ms(probe: tuple[World, SlowCallbacks]):
             n = len(slow.lines)
             t = time.monotonic()
             hit(w)
+            _settle(w.client)
             w.timings[f"{key[0]} {key[1]}"] = time.monotonic() - t
             got = slow.lines[n:]
             if not got:
@@ -310,5 +318,6 @@ def test_the_probe_sees_a_blocking_callback(probe: tuple[World, SlowCallbacks]):
     w, slow = probe
     n = len(slow.lines)
     w.client.portal.call(lambda: time.sleep(0.05))
+    _settle(w.client)
     took = [float(line.rsplit(" took ", 1)[1].split()[0]) for line in slow.lines[n:]]
     assert any(t >= 0.05 for t in took), slow.lines[n:]

@@ -43,8 +43,9 @@ CODEBASE_VERSION = "v3.0"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 CHUNKS_SIZE = 1000
-ROW_GROUP_ROWS = 10_000
-"""Ticks per Parquet row group and per database batch (≈ 2 MB of vectors at 54 floats)."""
+ROW_GROUP_ROWS = 5_000
+"""Ticks per Parquet row group and per database batch (≈ 1 MB of AIBO vectors): a 200 k
+tick export peaked 12 MB above its start with these, 28 MB with 10 000."""
 
 
 def _matrix(flat: np.ndarray, dim: int, mask: np.ndarray | None = None) -> pa.Array:

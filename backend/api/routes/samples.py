@@ -3,18 +3,27 @@ LeRobotDataset v3 (``backend/storage/dataset.py``). A live session is flushed fi
 export holds every tick so far.
 
 Every export streams in bounded memory and off the event loop: the rows are read from the
-database in batches (``yield_per``), and the body is a synchronous iterator, which
-``StreamingResponse`` advances in the thread pool. CSV goes out a chunk of rows at a time,
-Parquet a row group at a time; the LeRobot zip is built in a temporary directory (a row
-group at a time) and then sent from disk in :data:`FILE_CHUNK` pieces.
+database in batches (``yield_per``), and the body is a synchronous iterator advanced a
+piece at a time on the app's one export thread (``app.state.exports``), never on the
+loop. One thread for all exports bounds what they take from the loop (the GIL) however
+many run at once (they take turns, a piece each), and keeps each export's allocations in
+one thread's heap (Arrow's allocator caches freed memory per thread). A Parquet export of
+200 k ticks grew the server by 514 MB when built whole, by 63 MB in row groups of 10 000
+ticks made on the request pool's threads, and by 47 MB in row groups of 5 000 on this one
+thread (``tests/test_export_memory.py`` holds it to 100 MB). CSV goes out a batch of rows
+at a time, Parquet a row group at a time;
+the LeRobot zip is built in a temporary directory (a row group at a time) and then sent
+from disk in :data:`FILE_CHUNK` pieces.
 """
 
 from __future__ import annotations
 
+import asyncio
 import shutil
 import tempfile
 import zipfile
-from collections.abc import Iterator
+from collections.abc import AsyncIterator, Iterator
+from concurrent.futures import Executor
 from pathlib import Path
 
 from fastapi import APIRouter, Request
@@ -43,8 +52,28 @@ async def _exportable(
     return row
 
 
-def _attachment(name: str) -> dict[str, str]:
-    return {"Content-Disposition": f'attachment; filename="{name}"'}
+async def in_export_thread(body: Iterator[bytes], exports: Executor) -> AsyncIterator[bytes]:
+    """The pieces of ``body``, each made on the ``exports`` thread; ``body`` is closed
+    there too, also when the client leaves half-way (its database connection and
+    temporary files go with it)."""
+    loop = asyncio.get_running_loop()
+    try:
+        while (piece := await loop.run_in_executor(exports, next, body, None)) is not None:
+            yield piece
+    finally:
+        # not awaited: a cancelled response must not wait, and the one thread runs the
+        # close after the piece it may still be making
+        exports.submit(body.close)
+
+
+def _stream(
+    request: Request, body: Iterator[bytes], media_type: str, filename: str
+) -> StreamingResponse:
+    return StreamingResponse(
+        in_export_thread(body, request.app.state.exports),
+        media_type=media_type,
+        headers={"Content-Disposition": f'attachment; filename="{filename}"'},
+    )
 
 
 @router.get("/{session_id}/samples.csv")
@@ -55,9 +84,7 @@ async def export_csv(
     row = await _exportable(session_id, user, db, registry)
     perception, actuation = platform_spaces(row.platform)
     body = iter_csv(request.app.state.engine, row.id, perception.names, actuation.names)
-    return StreamingResponse(
-        body, media_type="text/csv", headers=_attachment(f"session-{session_id}.csv")
-    )
+    return _stream(request, body, "text/csv", f"session-{session_id}.csv")
 
 
 @router.get("/{session_id}/samples.parquet")
@@ -69,11 +96,7 @@ async def export_parquet(
     row = await _exportable(session_id, user, db, registry)
     perception, actuation = platform_spaces(row.platform)
     body = iter_parquet(request.app.state.engine, row.id, perception.names, actuation.names)
-    return StreamingResponse(
-        body,
-        media_type="application/vnd.apache.parquet",
-        headers=_attachment(f"session-{session_id}.parquet"),
-    )
+    return _stream(request, body, "application/vnd.apache.parquet", f"session-{session_id}.parquet")
 
 
 def _iter_lerobot_zip(engine: Engine, row: PlaySession, fps: int) -> Iterator[bytes]:
@@ -112,8 +135,5 @@ async def export_lerobot(
     """The session as a LeRobotDataset v3 (zip of ``meta/`` and ``data/``)."""
     row = await _exportable(session_id, user, db, registry)
     fps = request.app.state.settings.tick_hz
-    return StreamingResponse(
-        _iter_lerobot_zip(request.app.state.engine, row, fps),
-        media_type="application/zip",
-        headers=_attachment(f"session-{session_id}.zip"),
-    )
+    body = _iter_lerobot_zip(request.app.state.engine, row, fps)
+    return _stream(request, body, "application/zip", f"session-{session_id}.zip")
