@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+from service_client import client, sqlite_url
 
 from backend.bots import AIBO_CONTROLLERS
 from backend.loop.arbitration import Source
@@ -41,6 +42,8 @@ from backend.sim.task import (
     trial_seed,
 )
 from research import tasks as study_tasks
+
+__all__ = ["client", "sqlite_url"]  # fixtures
 
 
 def _world(env: TaskSoccer) -> dict[str, tuple[float, ...]]:
@@ -214,3 +217,21 @@ def test_a_bad_action_changes_nothing_not_even_the_shooter() -> None:
     with pytest.raises(SpaceError):
         env.step(np.full(10, math.nan))
     assert env.snapshot() == before
+
+
+def test_tasks_route_lists_every_task_with_1_based_named_locations(client):
+    from backend.sim.task import TASKS, locations
+
+    r = client.get("/api/tasks")
+    assert r.status_code == 200
+    body = r.json()
+    assert [t["name"] for t in body] == list(TASKS)
+    for t in body:
+        task = TASKS[t["name"]]
+        assert (t["title"], t["game"], t["trial_seconds"]) == (
+            task.title,
+            task.game,
+            task.trial_seconds,
+        )
+        assert [loc["index"] for loc in t["start_locations"]] == list(range(1, 14))
+        assert [loc["name"] for loc in t["start_locations"]] == [x.name for x in locations()]

@@ -14,6 +14,7 @@ from backend.api.routes import (
     policies,
     samples,
     sessions,
+    tasks,
     users,
     watch,
 )
@@ -29,6 +30,7 @@ for module in (
     demonstrators,
     evaluations,
     leaderboard,
+    tasks,
     watch,
     ws,
 ):
