@@ -17,6 +17,7 @@ from backend.storage.models import PlaySession, Policy, SampleRecord
 from research.train_crowd import ROSTER, VARIANTS, main, roster, training_indices
 
 
+@pytest.mark.slow
 def test_a_short_crowd_run_trains_one_policy_from_everybody_and_finds_the_unreliable(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ):

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 from datetime import datetime
 
+import pytest
 from fastapi import HTTPException
 from pydantic import BaseModel
 from service_client import ADMIN, settings_for, sqlite_url
@@ -17,6 +18,7 @@ from bench.rest_fuzzer import FUZZ_SETTINGS, fuzz_rest
 __all__ = ["sqlite_url"]  # fixture
 
 
+@pytest.mark.slow
 def test_fuzz_every_rest_operation(sqlite_url: str):
     app = create_app(settings_for(sqlite_url, **FUZZ_SETTINGS))
     report = fuzz_rest(app, admin=ADMIN, examples=2)

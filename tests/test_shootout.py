@@ -16,6 +16,8 @@ from research import shootout
 from research.shootout import Player, pool_shootouts, run_shootout, shootout_start
 from research.train_batch import train_batch
 
+pytestmark = pytest.mark.slow  # research runs of several seconds each: not in test-fast
+
 LOCS = [1, 2, 5, 13]
 
 

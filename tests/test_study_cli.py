@@ -11,6 +11,8 @@ import pytest
 from backend.learners import Learner
 from research import train_batch, train_hgc
 
+pytestmark = pytest.mark.slow  # research runs of several seconds each: not in test-fast
+
 
 def _last_json(capsys: pytest.CaptureFixture[str]) -> dict:
     return json.loads(capsys.readouterr().out.strip().splitlines()[-1])

@@ -21,6 +21,8 @@ from research.plots import (
     plot_success_per_location,
 )
 
+pytestmark = pytest.mark.slow  # research runs of several seconds each: not in test-fast
+
 LOCS = (1, 4)
 TICKS = 150  # short trials: the structure is what is tested, not the rates
 

@@ -10,6 +10,8 @@ import pytest
 from backend.sim.aibo_spaces import AIBO_PERCEPTION
 from research import subtask_switching as ss
 
+pytestmark = pytest.mark.slow  # research runs of several seconds each: not in test-fast
+
 QUICK = [2, 5, 7, 10]
 
 

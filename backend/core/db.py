@@ -9,13 +9,11 @@ is created on demand.
 
 from __future__ import annotations
 
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.engine import make_url
-from sqlalchemy.orm import Session, sessionmaker
 
 from backend.core.config import get_settings
 
@@ -52,14 +50,3 @@ def make_engine(url: str | None = None, **kwargs: Any) -> Engine:
         return engine
     kwargs.setdefault("pool_pre_ping", True)
     return create_engine(u, **kwargs)
-
-
-@lru_cache
-def get_engine() -> Engine:
-    """The process-wide engine for the configured database (cached)."""
-    return make_engine()
-
-
-def make_sessionmaker(engine: Engine) -> sessionmaker[Session]:
-    """An ORM session factory bound to ``engine``; objects stay usable after commit."""
-    return sessionmaker(engine, expire_on_commit=False)

@@ -48,7 +48,11 @@ from sqlalchemy import exc as sa_exc
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import ExceptionContext
 
+from backend.core.config import Settings
 from backend.storage.models import VECTOR_DTYPE, SampleRecord, sample_key
+
+# The writer's defaults are the service settings' (one source: backend/core/config.py).
+_DEFAULTS = Settings.model_fields
 
 
 class LoggedTick(Protocol):
@@ -322,12 +326,12 @@ class SampleWriter:
         self,
         engine: Engine,
         *,
-        batch_size: int = 1024,
-        flush_interval: float = 1.0,
+        batch_size: int = _DEFAULTS["write_batch_size"].default,
+        flush_interval: float = _DEFAULTS["write_interval_seconds"].default,
         clock: Callable[[], float] = time.monotonic,
         method: str = "auto",
-        max_pending: int = 50_000,
-        max_backlog_seconds: float = 30.0,
+        max_pending: int = _DEFAULTS["write_max_pending_rows"].default,
+        max_backlog_seconds: float = _DEFAULTS["write_max_backlog_seconds"].default,
         retry_base: float = 0.1,
         retry_max: float = 1.0,
     ) -> None:
