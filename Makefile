@@ -11,7 +11,7 @@ FRONTEND_SRC := $(shell find $(FRONTEND)/src -type f 2>/dev/null) \
 	$(FRONTEND)/index.html $(FRONTEND)/vite.config.ts $(FRONTEND)/tsconfig.json
 DIST         := $(FRONTEND)/dist/index.html
 
-.PHONY: install run test test-fast lint bench clean frontend screenshots
+.PHONY: install run test test-fast lint bench clean frontend screenshots report
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -40,7 +40,7 @@ run: install frontend
 # (backend/blas_threads.py): on 2 cores, spinning BLAS threads only fight the servers and
 # browsers the suite starts.
 test: install frontend
-	$(PY) -m ruff check backend research bench tests
+	$(PY) -m ruff check backend research bench tests scripts
 	scripts/ensure_postgres.sh
 	scripts/ensure_proxy.sh
 	scripts/ensure_chromium.sh
@@ -54,8 +54,8 @@ test-fast: install
 		-m "not browser and not postgres and not server and not slow" || [ $$? -eq 5 ]
 
 lint: install
-	$(PY) -m ruff check backend research bench tests
-	$(PY) -m ruff format --check backend research bench tests
+	$(PY) -m ruff check backend research bench tests scripts
+	$(PY) -m ruff format --check backend research bench tests scripts
 
 bench: install
 	$(PY) -m bench.sim_speed
@@ -69,3 +69,8 @@ screenshots: install frontend
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache
+
+# docs/results.md and docs/benchmarks.md from the recorded bench results (docs/data/*.json;
+# record one with: python scripts/bench_record.py NAME -- python -m bench.NAME --json).
+report: install
+	$(PY) scripts/report.py
