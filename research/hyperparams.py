@@ -89,7 +89,8 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
         # their neighbours: the trap's middle keyframe, held by the approach's expert,
         # always sits between the trap's own experts. Tuning seeds 10-13 (13 x 1 each):
         # trap ticks in trap experts 78-81 % -> 93-100 %, meta-experts 22 -> 38 of 52
-        # (gate power 0.1: 25); docs/results.md at fe7f5d8 (the study notes, in git), "seventh pass".
+        # (gate power 0.1: 25); "seventh pass" in
+        # the study notes (git: docs/results.md at fe7f5d8).
         {
             "gate_power": 0.05,
             "stay": 0.9,
@@ -102,7 +103,8 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
         # underfits a subtask learnt from little data (the shootout's scorer trained at
         # location 10: 0 of 12 shots with w = 0.8, 2 with 0.2); on tuning seeds 10-13 the
         # two widths tie (22-27 against 24-25 of 52 for expert widths 0.6-1.0); on the
-        # evaluation seeds 0.2 scored 40 % against 28 % (docs/results.md at fe7f5d8 (the study notes, in git), "sixth pass").
+        # evaluation seeds 0.2 scored 40 % against 28 % ("sixth pass", git:
+        # docs/results.md at fe7f5d8).
         meta_config={"w": 0.2},
     ),
     ("goalie", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0}, 2000),
