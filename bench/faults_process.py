@@ -1,7 +1,7 @@
 """Process-side faults against a real server, counting acknowledged vs stored samples:
 ``python -m bench.faults_process [--quick] [--json] [--cases kill,sigterm,learner]``.
 
-Each case starts ``uvicorn backend.main:app`` (:func:`bench.local_server.local_server`,
+Each case starts ``uvicorn backend.main:app`` (:func:`backend.local_server.local_server`,
 SQLite in a temp directory) and drives AIBO + UGS sessions with :class:`FaultClient`, a
 websocket demonstrator that answers every frame with the hand-coded controller (as the
 bots do, :class:`backend.bots.Teacher`) and records every ``ack``. Afterwards
@@ -76,6 +76,7 @@ from sqlalchemy import create_engine, select
 from sqlalchemy.orm import Session
 
 from backend.bots import BotConfig, Teacher, rest, ws_url
+from backend.local_server import LocalServer, local_server
 from backend.protocol import (
     PROTOCOL_VERSION,
     Ack,
@@ -85,7 +86,6 @@ from backend.protocol import (
     parse_server_message,
 )
 from backend.storage.models import PlaySession, Policy, SampleRecord
-from bench.local_server import LocalServer, local_server
 
 REPO = Path(__file__).resolve().parents[1]
 SERVER_LIFETIME_S = 600

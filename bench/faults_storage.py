@@ -2,7 +2,7 @@
 [--cases baseline,pg_restart,pg_down_long,pg_readonly,sigkill] [--sessions 4] [--kills 5]
 [--json]``.
 
-A real server (``bench/local_server.py``, uvicorn in a subprocess) on a throw-away
+A real server (``backend/local_server.py``, uvicorn in a subprocess) on a throw-away
 PostgreSQL server (``tests/db_servers.py``), driven by bots (``backend.bots``, virtual
 platform, ``sine`` demonstrator, SOGP) that record the newest frame they received and every
 ack. After each case the database is read back:
@@ -68,8 +68,8 @@ from sqlalchemy.engine import make_url
 
 from backend.bots import BotConfig, BotResult, run_bots
 from backend.core.db import make_engine
+from backend.local_server import LocalServer, local_server
 from backend.storage.models import PlaySession, SampleRecord
-from bench.local_server import LocalServer, local_server
 from bench.session_ramp import db_servers as load_db_servers
 
 REPO = Path(__file__).resolve().parents[1]

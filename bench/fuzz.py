@@ -104,7 +104,7 @@ def _fuzz_both(client: Any, examples: int, seed: int | None, log: Any) -> list[d
 
 def run_ws(examples: int, seed: int | None, log: Any, uvicorn: bool = False) -> dict[str, Any]:
     """The websocket fuzz in process (TestClient), or with ``uvicorn`` against a real
-    server on a loopback port (``bench/local_server.py``; its log is searched for
+    server on a loopback port (``backend/local_server.py``; its log is searched for
     tracebacks afterwards)."""
     from fastapi.testclient import TestClient
 
@@ -115,8 +115,8 @@ def run_ws(examples: int, seed: int | None, log: Any, uvicorn: bool = False) -> 
     with tempfile.TemporaryDirectory() as d:
         url = _migrated(Path(d), "ws.db")
         if uvicorn:
+            from backend.local_server import local_server
             from bench.live_client import LiveClient
-            from bench.local_server import local_server
 
             env = {
                 "SECRET_KEY": secrets.token_hex(16),

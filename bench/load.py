@@ -49,7 +49,7 @@ from pathlib import Path
 from typing import Any
 
 from backend.bots import BotConfig, run_bots
-from bench.local_server import LocalServer
+from backend.local_server import LocalServer
 from bench.process_tree import TreeMemory, tree_cpu_seconds, tree_memory
 from bench.session_ramp import (
     LATENESS_P99_MS,

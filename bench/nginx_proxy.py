@@ -7,7 +7,7 @@ websocket upgrade) and includes two per-deployment files from its own directory:
 ``deploy/nginx-replicas.conf``, is ``replicas_conf(COMPOSE_REPLICAS)`` (a test checks it).
 :func:`nginx_proxy` runs ``nginx`` from a temp prefix on loopback for tests and benchmarks
 (under ``timeout``, so it stops by itself), e.g. in front of two
-:func:`bench.local_server.local_server` processes.
+:func:`backend.local_server.local_server` processes.
 
 ``python -m bench.nginx_proxy`` prints ``replicas_conf(COMPOSE_REPLICAS)``.
 """
@@ -23,7 +23,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
-from bench.local_server import free_port
+from backend.local_server import free_port
 
 REPO = Path(__file__).resolve().parents[1]
 NGINX_CONF = REPO / "deploy" / "nginx.conf"

@@ -1,6 +1,6 @@
 """CPU time and memory of a process and everything under it (Linux ``/proc``), for the
 benchmarks that run a server in a subprocess: the uvicorn process and its learner worker
-processes are all descendants of the ``timeout`` wrapper that ``bench.local_server`` starts.
+processes are all descendants of the ``timeout`` wrapper that ``backend.local_server`` starts.
 
 Memory is given two ways: RSS summed over the processes (what ``ps`` shows; shared pages
 such as numpy's libraries count once per process, so it overstates the total when there

@@ -42,8 +42,8 @@ from alembic.config import Config
 from sqlalchemy import create_engine, text
 
 from backend.bots import BotConfig, run_bots
+from backend.local_server import local_server
 from backend.storage.writer import COLUMNS
-from bench.local_server import local_server
 from bench.nginx_proxy import nginx_proxy
 
 REPO = Path(__file__).resolve().parents[1]

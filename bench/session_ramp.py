@@ -1,7 +1,7 @@
 """Ramps of live bot sessions against a real server, shared by ``bench.service`` and
 ``bench.load``.
 
-:func:`serve` starts ``uvicorn backend.main:app`` in a subprocess (``bench.local_server``)
+:func:`serve` starts ``uvicorn backend.main:app`` in a subprocess (``backend.local_server``)
 on a migrated database: a fresh SQLite file, or any URL (a throw-away PostgreSQL database
 from :func:`throwaway_postgres`). :func:`run_step` runs ``n`` headless bots
 (:mod:`backend.bots`, public protocol only, in this process) for a few seconds and reads,
@@ -32,8 +32,8 @@ from alembic.config import Config
 from sqlalchemy import Engine, create_engine, func, select
 
 from backend.bots import BotConfig, BotResult, rest, run_bots
+from backend.local_server import LocalServer, local_server
 from backend.storage.models import SampleRecord
-from bench.local_server import LocalServer, local_server
 from bench.process_tree import cpu_seconds, descendants, tree_cpu_seconds, tree_memory
 
 REPO = Path(__file__).resolve().parents[1]

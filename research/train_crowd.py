@@ -3,7 +3,7 @@ one policy through the real service.
 
 Per seed ``s``:
 
-1. **Collect.** A real server (``uvicorn``, :mod:`bench.local_server`) on a free loopback
+1. **Collect.** A real server (``uvicorn``, :mod:`backend.local_server`) on a free loopback
    port with a fresh SQLite database. ``--bots`` headless bots (:mod:`backend.bots`), one
    guest account each, play the task over the public protocol for ``--seconds``: each
    plays trials from the start locations in turn (starting at a different one), the next
@@ -62,13 +62,13 @@ from backend.crowd.reliability import (
     estimate_reliability,
     resample_by_weight,
 )
+from backend.local_server import local_server
 from backend.sessions.snapshot import learner_to_bytes
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
 from backend.sim.evaluate import parse_locations
 from backend.sim.task import load_locations, n_locations
 from backend.storage.demonstrations import DemonstrationLog, load_demonstrations
 from backend.storage.models import PlaySession, Policy
-from bench.local_server import local_server
 from research.evaluate_policy import field_test_hcc, field_test_policy
 from research.hyperparams import training_settings
 from research.tasks import LEARNERS, TASKS, get_task

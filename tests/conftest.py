@@ -31,7 +31,7 @@ if str(TESTS) not in sys.path:  # the support modules (db_servers, service_clien
     sys.path.insert(0, str(TESTS))
 
 # Substrings of a test module's source that mean its tests start a process serving on
-# loopback (the service through bench.local_server, a bench's server, nginx, uvicorn).
+# loopback (the service through backend.local_server, a bench's server, nginx, uvicorn).
 _SERVER_MARKS = (
     "local_server(",
     "LocalServer(",

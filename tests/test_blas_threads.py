@@ -2,7 +2,7 @@ import os
 import subprocess
 import sys
 
-from bench.local_server import REPO
+from backend.local_server import REPO
 
 PROBE = (
     "import os, backend.main, backend.blas_threads as b;"

@@ -24,7 +24,7 @@ import pytest
 from playwright.sync_api import Browser, Page, expect, sync_playwright
 from service_client import ADMIN, REPO, TEST_SECRET, migrate
 
-from bench.local_server import local_server
+from backend.local_server import local_server
 
 CHROMIUM = os.environ.get("RGAME_CHROMIUM", "/usr/bin/chromium")
 CHROMIUM_ARGS = [

@@ -19,8 +19,8 @@ from sqlalchemy import create_engine, select
 from sqlalchemy.orm import Session
 
 from backend.bots import BotConfig, run_bots
+from backend.local_server import LocalServer, local_server
 from backend.storage.models import PlaySession, SampleRecord, SessionState
-from bench.local_server import LocalServer, local_server
 
 __all__ = ["pg_server"]  # fixture
 

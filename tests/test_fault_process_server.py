@@ -22,8 +22,8 @@ from pathlib import Path
 from service_client import migrate
 
 from backend.bots import rest
+from backend.local_server import local_server
 from bench.faults_process import FaultClient, audit, drain_report, exited, server_env, wait_state
-from bench.local_server import local_server
 
 SERVER_LIFETIME_S = 120  # the server stops by itself even if the test is killed
 

@@ -12,7 +12,7 @@ from playwright.sync_api import Page, expect
 from service_client import ADMIN, TEST_SECRET, migrate
 from test_browser import _start_session, browser, page
 
-from bench.local_server import local_server
+from backend.local_server import local_server
 
 __all__ = ["browser", "page"]  # fixtures
 

@@ -27,11 +27,11 @@ from websockets.sync.client import connect as ws_connect
 from backend.bots import BotConfig, run_bots, ws_url
 from backend.core.config import Settings
 from backend.core.db import make_engine
+from backend.local_server import local_server
 from backend.protocol import PROTOCOL_VERSION
 from backend.sessions.registry import SessionRegistry
 from backend.storage.models import PlaySession, SampleRecord, SessionState, new_public_id
 from backend.storage.writer import SampleWriter
-from bench.local_server import local_server
 from bench.nginx_proxy import COMPOSE_REPLICAS, REPO, nginx_proxy, replicas_conf
 
 __all__ = ["pg_server", "sqlite_url"]  # fixtures

@@ -31,8 +31,8 @@ from backend.api.ws import ORIGIN_REFUSED, POLICY_VIOLATION
 from backend.bots import BotConfig, rest, run_bots, ws_url
 from backend.core.config import Settings
 from backend.core.origins import normalize_origin, origin_allowed
+from backend.local_server import local_server
 from backend.protocol import parse_server_message
-from bench.local_server import local_server
 
 __all__ = ["client", "sqlite_url"]  # fixtures
 

@@ -1,4 +1,5 @@
-"""A real RGame server in a subprocess on a free loopback port, for tests and benchmarks.
+"""The real RGame server in a child process on a free loopback port: what the research
+protocols that need the whole service (the crowd protocol), the benches and the tests start.
 
 The server runs under ``timeout`` so it stops by itself even if the caller is killed; on
 exit it gets SIGTERM first (a graceful drain: sessions end and the writer flushes), then
