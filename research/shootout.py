@@ -46,6 +46,7 @@ from typing import Any, Protocol, TypeVar
 import numpy as np
 
 from backend.learners.base import Learner
+from backend.learners.registry import load_learner
 from backend.loop.policy import LearnedPolicy
 from backend.sim import field as fld
 from backend.sim.aibo import AiboConfig, AiboSoccer
@@ -554,7 +555,7 @@ def meta_expert_scorer(
 def _learned(task: str, kind: str, model: str | None, seed: int) -> tuple[Player, dict]:
     """A learned player: loaded from ``model``, or trained now by the batch protocol."""
     if model is not None:
-        learner = Learner.load(model)
+        learner = load_learner(model)
         return Player.of_learner(learner, f"learned {task}"), {"model": model}
     from research.train_batch import train_batch
 

@@ -7,8 +7,8 @@ import pytest
 from pydantic import ValidationError
 from scipy.optimize import approx_fprime
 
-from backend.learners.base import Learner
 from backend.learners.kernels import RBF
+from backend.learners.registry import load_learner
 from backend.learners.roger import ROGER
 from backend.learners.sogp import SOGP
 from research.learners.gp import ExactGP
@@ -106,7 +106,7 @@ def test_save_load_round_trips_vector_width(tmp_path) -> None:
         learner.update_many(X, Y)
         path = tmp_path / f"{learner.kind}.npz"
         learner.save(path)
-        back = Learner.load(path)
+        back = load_learner(path)
         assert back.config.w == (0.2, 0.7)
         assert back.config == learner.config
         np.testing.assert_array_equal(back.predict_many(T)[0], learner.predict_many(T)[0])

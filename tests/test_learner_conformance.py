@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from backend.learners.base import Learner, LearnerFormatError, LearnerInputError
-from backend.learners.registry import kinds, learner_class
+from backend.learners.registry import kinds, learner_class, load_learner
 
 IN_DIM, OUT_DIM, N_TRAIN = 3, 2, 40
 KINDS = kinds()
@@ -126,7 +126,7 @@ def test_save_load_predict_is_identical(kind: str, tmp_path: Path) -> None:
         path = tmp_path / "l.npz"
         learner.save(path)
         expected = learner.predict_many(_probes())
-        for loader in (Learner.load, learner_class(kind).load):
+        for loader in (load_learner, lambda p: load_learner(p, learner_class(kind))):
             loaded = loader(path)
             assert type(loaded) is type(learner)
             assert loaded.get_params() == learner.get_params()
@@ -182,7 +182,7 @@ BAD_Y = {
 def test_bad_input_raises_and_changes_nothing(kind: str, tmp_path: Path) -> None:
     learner = _trained(kind)
     before = _snapshot(learner, tmp_path / "before.npz")
-    reference = Learner.load(tmp_path / "before.npz")
+    reference = load_learner(tmp_path / "before.npz")
     X, Y = _data(seed=7, n=5)
     attempts = [lambda x=x: learner.update(x, Y[0]) for x in BAD_X.values()]
     attempts += [lambda y=y: learner.update(X[0], y) for y in BAD_Y.values()]
@@ -253,7 +253,7 @@ def test_tampered_or_foreign_files_raise_format_error(
     _trained(kind).save(src)
     TAMPERINGS[tampering](src, dst)
     with pytest.raises(LearnerFormatError):
-        Learner.load(dst)
+        load_learner(dst)
 
 
 @pytest.mark.parametrize("kind", KINDS)
@@ -265,7 +265,7 @@ def test_loading_a_file_of_another_kind_raises(kind: str, tmp_path: Path) -> Non
     Sub = type("Sub", (learner_class(kind),), {})
     for other in [learner_class(k) for k in KINDS if k != kind] + [Sub]:
         with pytest.raises(LearnerFormatError):
-            other.load(path)
+            load_learner(path, other)
 
 
 def test_saved_files_hold_no_pickles(tmp_path: Path) -> None:

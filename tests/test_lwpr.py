@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from backend.learners import LearnerInputError, learner_class
-from backend.learners.base import Learner
+from backend.learners import LearnerInputError, learner_class, load_learner
 from backend.learners.lwpr import LWPR, LWPRConfig
 
 
@@ -224,7 +223,7 @@ def test_save_load_predicts_identically_and_keeps_learning(tmp_path):
     train_epochs(m, X, Y, 2, seed=11)
     path = tmp_path / "lwpr.npz"
     m.save(path)
-    r = Learner.load(path)
+    r = load_learner(path)
     assert isinstance(r, LWPR) and r.config == m.config and r.n_seen_ == m.n_seen_
     Xt = rng.uniform(-1, 1, (50, 3))
     for a, b in zip(m.predict_many(Xt), r.predict_many(Xt), strict=True):

@@ -9,7 +9,7 @@ import pytest
 
 from backend.learners.base import LearnerFormatError, LearnerInputError
 from backend.learners.niw import NIWGate
-from backend.learners.registry import learner_class
+from backend.learners.registry import learner_class, load_learner
 from backend.learners.roger import ROGER, ROGERConfig, _Expert
 from backend.learners.sogp import SOGP, SOGPConfig
 
@@ -207,7 +207,7 @@ def test_save_load_round_trip(tmp_path: Path) -> None:
     model.update_many(X, Y)
     path = tmp_path / "roger.npz"
     model.save(path)
-    loaded = ROGER.load(path)
+    loaded = load_learner(path, ROGER)
     assert isinstance(loaded, ROGER)
     assert loaded.introspect() == model.introspect()
     Xt = np.linspace(0, 1, 20).reshape(-1, 1)
@@ -231,7 +231,7 @@ def test_corrupt_file_is_rejected(tmp_path: Path) -> None:
     arrays["gate_chol"] = arrays["gate_chol"][:, :, :0]
     np.savez(path, **arrays)
     with pytest.raises(LearnerFormatError):
-        ROGER.load(path)
+        load_learner(path, ROGER)
 
 
 def test_bad_input_changes_nothing() -> None:

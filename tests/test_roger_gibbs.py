@@ -8,8 +8,8 @@ import math
 import numpy as np
 import pytest
 
-from backend.learners.base import Learner
 from backend.learners.niw import NIWGate, NIWPrior
+from backend.learners.registry import load_learner
 from backend.learners.roger import ROGER
 from research.hyperparams import training_settings
 from research.learners.roger_gibbs import (
@@ -150,7 +150,7 @@ def test_refinement_saves_and_loads(tmp_path) -> None:
     refine_splits(model)
     path = tmp_path / "refined.npz"
     model.save(path)
-    loaded = Learner.load(path)
+    loaded = load_learner(path)
     assert np.array_equal(_labels(loaded), _labels(model))
     for x in X[:20]:
         assert np.allclose(loaded.expert_probabilities(x), model.expert_probabilities(x))

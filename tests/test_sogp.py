@@ -7,8 +7,8 @@ import pytest
 from pydantic import ValidationError
 from scipy.stats import norm
 
-from backend.learners.base import Learner
 from backend.learners.kernels import RBF
+from backend.learners.registry import load_learner
 from backend.learners.sogp import SOGP
 from research.learners.gp import ExactGP
 
@@ -239,7 +239,7 @@ def test_load_then_continue_is_bit_identical(tmp_path) -> None:
     s = SOGP(3, 2, SOGP.Config(w=0.2, capacity=25))
     s.update_many(X[:100], Y[:100])
     s.save(tmp_path / "s.npz")
-    t = Learner.load(tmp_path / "s.npz")
+    t = load_learner(tmp_path / "s.npz")
     assert isinstance(t, SOGP)
     s.update_many(X[100:], Y[100:])
     t.update_many(X[100:], Y[100:])

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from backend.learners import Learner
+from backend.learners import load_learner
 from research import train_batch, train_hgc
 
 pytestmark = pytest.mark.slow  # research runs of several seconds each: not in test-fast
@@ -28,7 +28,7 @@ def test_train_batch_saves_evaluates_and_prints_json(
     assert out["protocol"] == "batch" and out["saved"] == str(path)
     assert out["training_points"] > 0 and len(out["per_location"]) == 1
     assert 0.0 <= out["success_rate"] <= 1.0
-    assert Learner.load(path).n_seen_ == out["training_points"]
+    assert load_learner(path).n_seen_ == out["training_points"]
 
 
 def test_train_hgc_counts_demonstration_ticks(capsys: pytest.CaptureFixture[str]):

@@ -7,7 +7,7 @@ from backend.learners.base import (
     LearnerInputError,
     confidence_from_variance,
 )
-from backend.learners.registry import kinds, learner_class
+from backend.learners.registry import kinds, learner_class, load_learner
 
 __all__ = [
     "Learner",
@@ -17,4 +17,5 @@ __all__ = [
     "confidence_from_variance",
     "kinds",
     "learner_class",
+    "load_learner",
 ]

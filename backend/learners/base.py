@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import io
 import json
-import zipfile
 from abc import ABC, abstractmethod
 from pathlib import Path
 from typing import Any, ClassVar, Self
@@ -212,38 +211,6 @@ class Learner(LearnerHandle):
             buf, __header__=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8), **arrays
         )
         return buf.getvalue()
-
-    @classmethod
-    def load(cls, path: str | Path) -> Learner:
-        """Read a file written by :meth:`save`. Called on :class:`Learner` it dispatches on
-        the saved kind; called on a subclass it insists on that kind."""
-        try:
-            with np.load(Path(path), allow_pickle=False) as npz:
-                header = json.loads(bytes(npz["__header__"]).decode())
-                arrays = {k: npz[k] for k in npz.files if k != "__header__"}
-        except (OSError, EOFError, ValueError, KeyError, zipfile.BadZipFile) as exc:
-            raise LearnerFormatError(f"not a learner file: {exc}") from exc
-        if not isinstance(header, dict) or header.get("format") != "rgame-learner":
-            raise LearnerFormatError("not a learner file")
-        if header.get("version") != FORMAT_VERSION:
-            raise LearnerFormatError(f"unsupported learner format version {header.get('version')}")
-        from backend.learners.registry import learner_class
-
-        # A tampered header or state (unknown kind, bad config, missing or misshapen arrays)
-        # surfaces as one error type, whatever part of the reconstruction trips on it.
-        try:
-            klass = learner_class(header["kind"])
-            if cls is not Learner and klass is not cls:
-                raise LearnerFormatError(f"file holds a {header['kind']} learner, not {cls.kind}")
-            p = header["params"]
-            learner = klass(p["in_dim"], p["out_dim"], klass.Config(**p["config"]), p["seed"])
-            learner._set_state(header["state"], arrays)
-            learner.n_seen_ = int(header["n_seen"])
-        except LearnerFormatError:
-            raise
-        except (KeyError, TypeError, ValueError, IndexError, AttributeError) as exc:
-            raise LearnerFormatError(f"bad learner file: {exc}") from exc
-        return learner
 
     # -- for subclasses ------------------------------------------------------------------
     @abstractmethod

@@ -7,6 +7,7 @@ import tempfile
 from pathlib import Path
 
 from backend.learners.base import Learner, LearnerHandle
+from backend.learners.registry import load_learner
 
 
 def learner_to_bytes(learner: LearnerHandle) -> bytes:
@@ -19,4 +20,4 @@ def learner_from_bytes(data: bytes) -> Learner:
     with tempfile.TemporaryDirectory() as d:
         path = Path(d) / "learner.npz"
         path.write_bytes(data)
-        return Learner.load(path)
+        return load_learner(path)
