@@ -61,6 +61,7 @@ def run(controller: str, task: str, locations: list[int] | None = None) -> list[
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--write", action="store_true", help=f"write {PATH}")
+    ap.add_argument("--check", action="store_true", help=f"compare with {PATH}, digests included")
     args = ap.parse_args(argv)
     out: dict[str, Any] = {"seed": SEED, "trials_per_location": 1, "runs": {}}
     for controller, task in RUNS:
@@ -69,7 +70,17 @@ def main(argv: list[str] | None = None) -> None:
         wins = sum(t["success"] for t in out["runs"][controller]["trials"])
         print(f"{controller}: {wins}/13 in {time.process_time() - t0:.1f} s CPU", file=sys.stderr)
     text = json.dumps(out, indent=1) + "\n"
-    if args.write:
+    if args.check:
+        want = json.loads(PATH.read_text())["runs"]
+        for controller, run_ in out["runs"].items():
+            for got, exp in zip(run_["trials"], want[controller]["trials"], strict=True):
+                same = got == exp
+                outcome = all(got[k] == exp[k] for k in ("success", "outcome", "ticks"))
+                print(
+                    f"{controller} location {got['location']:2d}: "
+                    + ("bit-identical" if same else "same outcome" if outcome else "DIFFERENT")
+                )
+    elif args.write:
         PATH.write_text(text)
     else:
         sys.stdout.write(text)

@@ -109,3 +109,19 @@ def test_point_helpers_shapes():
     cam = Camera(point_object(2.0, 0.0, 0.0)[None], np.ones(1))
     cam.points[0] = point_object(2.0, 0.5, 0.0)
     assert cam.project((0.0, 0.0, 0.0), 0.0, 0.0)[0][0, 0] == pytest.approx(-0.25 / TX)
+
+
+def test_copies_of_a_camera_keep_their_points_and_buffers_linked():
+    import copy
+    import pickle
+
+    cam = Camera(np.stack([square(2.0, 0.0, 0.0, 0.1), square(3.0, 0.4, 0.1, 0.2)]), np.ones(2))
+    for twin in (copy.deepcopy(cam), pickle.loads(pickle.dumps(cam))):
+        # Moving an object through ``points`` must move it in what the copy projects.
+        for c in (twin, cam):
+            c.points[0] = square(2.0, 0.3, 0.0, 0.1)
+        got, want = twin.blobs((0.0, 0.0, 0.0), 0.1, 0.0), cam.blobs((0.0, 0.0, 0.0), 0.1, 0.0)
+        assert want[3].all()
+        for a, b in zip(got, want, strict=True):
+            np.testing.assert_array_equal(a, b)
+        cam.points[0] = square(2.0, 0.0, 0.0, 0.1)

@@ -43,7 +43,6 @@ from backend.sim.aibo_spaces import (
     COLOURS,
     KICK_INDEX,
     KICK_THRESHOLD,
-    MOTOR_OFFSET,
     MOTOR_TARGET_OFFSET,
     MOTORS,
     WALK_MAX_FORWARD,
@@ -62,6 +61,8 @@ from backend.sim.camera import (
 from backend.sim.platform import Platform
 from backend.sim.rng_state import dump_rng, load_rng
 from backend.sim.world import BallHold, Collision, DrivenBody, World
+
+_cp = pymunk.cp  # Chipmunk's C functions, as in backend.sim.world
 
 # -- body -------------------------------------------------------------------------------
 BODY_LENGTH = 0.30
@@ -196,6 +197,27 @@ def _static_points() -> np.ndarray:
 
 
 _FILL = np.array([math.pi / 4 if c == "orange" else 1.0 for c in COLOURS])
+# The ball's 8 camera points relative to its ground contact (as ``ball_points``), 3 × 8.
+_BALL_TEMPLATE = np.ascontiguousarray(ball_points(0.0, 0.0, fld.BALL_RADIUS).T)
+# Per-tick limits as plain floats: the gait and motor updates run on 3 and 6 Python floats,
+# which is several times cheaper than numpy on arrays this small (and gives the same IEEE
+# results: each element goes through the same operations).
+_WALK_ACCEL = WALK_ACCEL.tolist()
+_MOTOR_RATE = MOTOR_RATE.tolist()
+_MOTOR_LOW = MOTOR_LOW.tolist()
+_MOTOR_HIGH = MOTOR_HIGH.tolist()
+_ACT_LOW = AIBO_ACTUATION.low.tolist()
+_ACT_HIGH = AIBO_ACTUATION.high.tolist()
+_N_ACT = len(AIBO_ACTUATION)
+_N_MOTORS = len(MOTORS)
+_ABSENT = list(ABSENT)
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    """``np.clip`` of one float, bit for bit (numpy's ``max(a, b)`` is ``a if a > b else
+    b``, which also fixes the sign of a zero result)."""
+    v = v if v > lo else lo
+    return v if v < hi else hi
 
 
 class AiboBody:
@@ -231,12 +253,13 @@ class AiboBody:
         pts[_N_OBJ:, :, 2] = -10.0  # parked below ground until placed
         fill = np.concatenate([_FILL, np.ones(n_occluders)])
         self.camera = Camera(pts, fill, camera)
-        self.walk = np.zeros(3)
-        self.motors = MOTOR_REST.copy()
-        self.targets = MOTOR_REST.copy()
+        # Gait velocities, motor angles and targets, and the pending action: plain floats.
+        self.walk: list[float] = [0.0, 0.0, 0.0]
+        self.motors: list[float] = MOTOR_REST.tolist()
+        self.targets: list[float] = MOTOR_REST.tolist()
         self.motion: str | None = None
         self.motion_tick = 0
-        self.action = np.zeros(len(AIBO_ACTUATION))
+        self.action: list[float] = [0.0] * _N_ACT
         # Set while the ball is in the chin zone under a lowered head with the mouth open:
         # closing the mouth then traps it (a scoop, not an accident of a shut mouth).
         self.scoop_ready = False
@@ -280,24 +303,35 @@ class AiboBody:
         """Turn the pending action into walk command, motor motion and motion effects."""
         a = self.action
         if self.motion is None:
-            motion = motion_for(float(a[KICK_INDEX]))
+            motion = motion_for(a[KICK_INDEX])
             if motion is not None:
                 self._start(motion, events)
         if self.motion is None:
             walk_target = a[:3]
-            self.targets = a[MOTOR_TARGET_OFFSET : MOTOR_TARGET_OFFSET + len(MOTORS)].copy()
+            self.targets = a[MOTOR_TARGET_OFFSET : MOTOR_TARGET_OFFSET + _N_MOTORS]
         else:
-            walk_target = np.zeros(3)  # pre-recorded motions stand still; targets frozen
-        step = WALK_ACCEL * dt
-        self.walk += np.clip(walk_target - self.walk, -step, step)
-        cmd = self.walk
+            walk_target = [0.0, 0.0, 0.0]  # pre-recorded motions stand still; targets frozen
+        walk = self.walk
+        for i in range(3):
+            step = _WALK_ACCEL[i] * dt
+            walk[i] += _clip(walk_target[i] - walk[i], -step, step)
         if cfg.walk_noise > 0:
-            cmd = cmd * (1.0 + cfg.walk_noise * rng.standard_normal(3))
-        self.body.command = (float(cmd[0]), float(cmd[1]), float(cmd[2]))
+            z = rng.standard_normal(3).tolist()
+            wn = cfg.walk_noise
+            self.body.command = (
+                walk[0] * (1.0 + wn * z[0]),
+                walk[1] * (1.0 + wn * z[1]),
+                walk[2] * (1.0 + wn * z[2]),
+            )
+        else:
+            self.body.command = (walk[0], walk[1], walk[2])
 
-        rate = MOTOR_RATE * dt
-        self.motors += np.clip(self.targets - self.motors, -rate, rate)
-        np.clip(self.motors, MOTOR_LOW, MOTOR_HIGH, out=self.motors)
+        m, targets = self.motors, self.targets
+        for i in range(_N_MOTORS):
+            rate = _MOTOR_RATE[i] * dt
+            m[i] = _clip(
+                m[i] + _clip(targets[i] - m[i], -rate, rate), _MOTOR_LOW[i], _MOTOR_HIGH[i]
+            )
         in_zone = self.ball_in_chin_zone()
         over_ball = in_zone and self.head_down()
         if over_ball and self.motors[3] > MOUTH_BALL_STOP:
@@ -323,7 +357,7 @@ class AiboBody:
 
     def _start(self, motion: str, events: list[str]) -> None:
         self.motion = motion
-        self.walk[:] = 0.0  # the motion takes the legs over from the gait at once
+        self.walk = [0.0, 0.0, 0.0]  # the motion takes the legs over from the gait at once
         self.motion_tick = 0
         events.append(motion)
 
@@ -364,57 +398,63 @@ class AiboBody:
         self, occluders: list[DrivenBody], rng: np.random.Generator, cfg: AiboConfig
     ) -> np.ndarray:
         cam = self.camera
-        b = self.world.ball.position
-        ball_points(b.x, b.y, fld.BALL_RADIUS, out=cam.points[_BALL])
+        b = _cp.cpBodyGetPosition(self.world.ball._body)
+        cam.place(_BALL, b.x, b.y, _BALL_TEMPLATE)
         for k, r in enumerate(occluders):
             x, y, a = r.pose
             oriented_box_points(
                 x, y, a, BODY_LENGTH, BODY_WIDTH, BODY_HEIGHT, cam.points[_N_OBJ + k]
             )
         pos, yaw, pitch = self.camera_pose()
-        centre, size, _, seen = cam.blobs(pos, yaw, pitch)
-        seen = seen[:_N_OBJ]
-        centre = centre[:_N_OBJ]
-        size = size[:_N_OBJ]
+        cx, cy, size, seen, _ = cam.blob_lists(pos, yaw, pitch)
+        # The noise draws are those of the array version (same calls, shapes and order), so
+        # a seed gives the same run.
         if cfg.miss_rate > 0:
-            seen = seen & (rng.random(_N_OBJ) >= cfg.miss_rate)
+            keep = (rng.random(_N_OBJ) >= cfg.miss_rate).tolist()
+            seen = [s and k for s, k in zip(seen, keep, strict=False)]
         if cfg.perception_noise > 0:
-            centre = np.clip(
-                centre + cfg.perception_noise * rng.standard_normal((_N_OBJ, 2)), -1, 1
-            )
-            size = np.clip(
-                size * np.exp(cfg.perception_noise * rng.standard_normal(_N_OBJ)), 1e-6, 1
-            )
-        out = np.empty(len(AIBO_PERCEPTION))
-        blobs = out[:MOTOR_OFFSET].reshape(_N_OBJ, 3)
-        blobs[:, :2] = centre
-        blobs[:, 2] = size
-        blobs[~seen] = ABSENT
+            pn = cfg.perception_noise
+            z = rng.standard_normal((_N_OBJ, 2)).tolist()
+            cx = [_clip(cx[i] + pn * z[i][0], -1.0, 1.0) for i in range(_N_OBJ)]
+            cy = [_clip(cy[i] + pn * z[i][1], -1.0, 1.0) for i in range(_N_OBJ)]
+            # numpy's exp (its own SIMD code may differ from libm's in the last bit).
+            g = np.exp(pn * rng.standard_normal(_N_OBJ)).tolist()
+            size = [_clip(size[i] * g[i], 1e-6, 1.0) for i in range(_N_OBJ)]
+        out: list[float] = []
+        for i in range(_N_OBJ):
+            if seen[i]:
+                out += (cx[i], cy[i], size[i])
+            else:
+                out += _ABSENT
         m = self.motors
         if cfg.motor_noise > 0:
-            m = np.clip(m + cfg.motor_noise * rng.standard_normal(len(m)), MOTOR_LOW, MOTOR_HIGH)
-        out[MOTOR_OFFSET:] = m
-        return out
+            mn = cfg.motor_noise
+            z6 = rng.standard_normal(_N_MOTORS).tolist()
+            m = [_clip(m[i] + mn * z6[i], _MOTOR_LOW[i], _MOTOR_HIGH[i]) for i in range(_N_MOTORS)]
+        out += m
+        return np.array(out)
 
     # -- state --------------------------------------------------------------------------
     def state(self) -> dict[str, Any]:
         return {
-            "walk": self.walk.tolist(),
-            "motors": self.motors.tolist(),
-            "targets": self.targets.tolist(),
+            "walk": list(self.walk),
+            "motors": list(self.motors),
+            "targets": list(self.targets),
             "motion": self.motion,
             "motion_tick": self.motion_tick,
-            "action": self.action.tolist(),
+            "action": list(self.action),
             "scoop_ready": self.scoop_ready,
         }
 
     def set_state(self, d: dict[str, Any]) -> None:
-        self.walk = np.array(d["walk"], dtype=float)
-        self.motors = np.array(d["motors"], dtype=float)
-        self.targets = np.array(d["targets"], dtype=float)
+        walk, motors, targets, action = (
+            np.array(d[k], dtype=float).tolist() for k in ("walk", "motors", "targets", "action")
+        )
+        if (len(walk), len(motors), len(targets), len(action)) != (3, _N_MOTORS, _N_MOTORS, _N_ACT):
+            raise ValueError("snapshot body has the wrong walk/motors/targets/action length")
+        self.walk, self.motors, self.targets, self.action = walk, motors, targets, action
         self.motion = d["motion"]
         self.motion_tick = int(d["motion_tick"])
-        self.action = np.array(d["action"], dtype=float)
         self.scoop_ready = bool(d["scoop_ready"])
 
 
@@ -460,7 +500,7 @@ class AiboSoccer(Platform):
 
     # -- construction ---------------------------------------------------------------------
     def _build(self, has_other: bool) -> None:
-        self.world = World(dt=self.dt)
+        self.world = World(dt=self.dt, robot_contacts=False)
         n_occ = 1 if has_other else 0
         self.robot = AiboBody(self.world, n_occ, self.config.camera)
         self.other: AiboBody | None = (
@@ -537,12 +577,18 @@ class AiboSoccer(Platform):
         """Actuation (10-D, physical units) of the second robot from the next tick on."""
         if self.other is None:
             raise RuntimeError("this trial has no second robot (Start.other_* not set)")
-        a = self.actuation_space.check(action)
-        self.other.action = self.actuation_space.clip(a)
+        self.other.action = self._action(action)
+
+    def _action(self, action: np.ndarray) -> list[float]:
+        """``actuation_space.clip(actuation_space.check(action))`` as a list of floats."""
+        a = np.asarray(action, dtype=float)
+        v = a.tolist() if a.shape == (_N_ACT,) else None
+        if v is None or not all(map(math.isfinite, v)):
+            self.actuation_space.check(a)  # raises the space's own error
+        return [_clip(v[i], _ACT_LOW[i], _ACT_HIGH[i]) for i in range(_N_ACT)]  # type: ignore[index]
 
     def step(self, action: np.ndarray) -> np.ndarray:
-        a = self.actuation_space.check(action)
-        self.robot.action = self.actuation_space.clip(a)
+        self.robot.action = self._action(action)
         events: list[str] = []
         rng, cfg, w = self.np_random, self.config, self.world
         self.robot.control(self.dt, rng, cfg, events)
@@ -685,7 +731,7 @@ class AiboSoccer(Platform):
                 "camera": list(cam),
                 "yaw": yaw,
                 "pitch": pitch,
-                "motors": r.motors.tolist(),
+                "motors": list(r.motors),
                 "motion": r.motion,
                 "blocking": "block" in r.body.active,
                 "ball_in_chin_zone": r.ball_in_chin_zone(),

@@ -29,6 +29,7 @@ POINTS_PER_OBJECT = 8
 _min = np.minimum.reduce
 _max = np.maximum.reduce
 _sum = np.add.reduce
+_any = np.logical_or.reduce
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,11 +111,82 @@ class Camera:
         self.points = self._pt.T.reshape(self._n, POINTS_PER_OBJECT, 3)
         assert np.shares_memory(self.points, self._pt)
         self.fill = np.asarray(fill, dtype=float)
+        self._fill = self.fill.tolist()
         self.model = model or CameraModel()
         self._tx = 1.0 / math.tan(self.model.hfov / 2)
         self._ty = 1.0 / math.tan(self.model.vfov / 2)
-        n = len(self.points)
-        self._nearer = np.zeros((n, n), dtype=bool)
+        # Work buffers of the projection: a tick's perception allocates no arrays.
+        n, k = self._n, POINTS_PER_OBJECT
+        self._R = np.empty((3, 3))
+        self._R9 = self._R.reshape(9)
+        self._cam = np.empty((3, 1))
+        self._rel = np.empty((3, n * k))
+        self._q = np.empty((3, n * k))
+        self._f = self._q[0]
+        self._f2 = self._f.reshape(n, k)
+        self._xy = self._q[1:]
+        self._xy3 = self._xy.reshape(2, n, k)
+        self._gt = np.empty(n * k, dtype=bool)
+        self._gt2 = self._gt.reshape(n, k)
+        self._front = np.empty(n, dtype=bool)
+        self._lohi = np.empty((2, 2, n))
+        self._depth = np.empty(n)
+        self._move = np.zeros((3, 1))
+
+    def __reduce__(self) -> tuple[type[Camera], tuple[np.ndarray, np.ndarray, CameraModel]]:
+        # Copies and pickles are rebuilt from the points: the work buffers and ``points``
+        # are views of one another, which a plain deep copy would cut apart.
+        return (Camera, (np.array(self.points), self.fill.copy(), self.model))
+
+    def place(self, i: int, x: float, y: float, template: np.ndarray) -> None:
+        """Set object ``i``'s points to ``template`` (3 × 8, coordinate-major, relative to
+        a ground point) moved to (x, y)."""
+        m = self._move
+        m[0, 0] = x
+        m[1, 0] = y
+        k = POINTS_PER_OBJECT
+        np.add(template, m, out=self._pt[:, i * k : (i + 1) * k])
+
+    def _project(
+        self, cam: tuple[float, float, float], yaw: float, pitch: float
+    ) -> tuple[list[list[float]], list[bool], list[float]]:
+        """:meth:`project` into plain lists: ``[[lo_x, lo_y], [hi_x, hi_y]]`` (each a list
+        over objects), whether each object has a point in front, and its depth."""
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        cp, sp = math.cos(pitch), math.sin(pitch)
+        tx, ty = self._tx, self._ty
+        # Rows: the camera's forward axis, then its left and up axes pre-scaled so that
+        # dividing by the forward distance gives image X and Y directly.
+        self._R9[:] = (
+            cp * cy,
+            cp * sy,
+            sp,
+            sy * tx,
+            -cy * tx,
+            0.0,
+            -sp * cy * ty,
+            -sp * sy * ty,
+            cp * ty,
+        )
+        c = self._cam
+        c[0, 0], c[1, 0], c[2, 0] = cam
+        np.subtract(self._pt, c, out=self._rel)
+        np.matmul(self._R, self._rel, out=self._q)
+        f = self._f
+        near = self.model.near
+        np.greater(f, near, out=self._gt)
+        _any(self._gt2, axis=1, out=self._front)
+        np.maximum(f, near, out=f)
+        np.divide(self._xy, f, out=self._xy)
+        lohi = self._lohi
+        _min(self._xy3, axis=2, out=lohi[0])
+        _max(self._xy3, axis=2, out=lohi[1])
+        np.maximum(lohi, -1.0, out=lohi)
+        np.minimum(lohi, 1.0, out=lohi)
+        d = self._depth
+        _sum(self._f2, axis=1, out=d)
+        np.divide(d, POINTS_PER_OBJECT, out=d)
+        return lohi.tolist(), self._front.tolist(), d.tolist()
 
     def project(
         self, cam: tuple[float, float, float], yaw: float, pitch: float
@@ -130,36 +202,51 @@ class Camera:
         depth : ndarray (n,)
             Mean forward distance of the object's points (orders objects for occlusion).
         """
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        cp, sp = math.cos(pitch), math.sin(pitch)
-        tx, ty = self._tx, self._ty
-        n, k = self._n, POINTS_PER_OBJECT
-        # Rows: the camera's forward axis, then its left and up axes pre-scaled so that
-        # dividing by the forward distance gives image X and Y directly.
-        R = np.array(
-            [
-                [cp * cy, cp * sy, sp],
-                [sy * tx, -cy * tx, 0.0],
-                [-sp * cy * ty, -sp * sy * ty, cp * ty],
-            ]
-        )
-        q = R @ (self._pt - np.array(cam)[:, None])  # (3, n·8)
-        f = q[0]
-        near = self.model.near
-        front = (f > near).reshape(n, k).any(axis=1)
-        np.maximum(f, near, out=f)
-        xy = (q[1:] / f).reshape(2, n, k)
-        lo = _min(xy, axis=2)
-        hi = _max(xy, axis=2)
-        np.maximum(lo, -1.0, out=lo)
-        np.minimum(lo, 1.0, out=lo)
-        np.maximum(hi, -1.0, out=hi)
-        np.minimum(hi, 1.0, out=hi)
-        seen = front & (hi[0] > lo[0]) & (hi[1] > lo[1])
-        boxes = np.empty((n, 4))
-        boxes[:, :2] = lo.T
-        boxes[:, 2:] = hi.T
-        return boxes, seen, _sum(f.reshape(n, k), axis=1) / k
+        lohi, front, depth = self._project(cam, yaw, pitch)
+        boxes = np.array([*lohi[0], *lohi[1]]).T.copy()
+        seen = np.array(front) & (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
+        return boxes, seen, np.array(depth)
+
+    def blob_lists(
+        self, cam: tuple[float, float, float], yaw: float, pitch: float
+    ) -> tuple[list[float], list[float], list[float], list[bool], list[list[float]]]:
+        """:meth:`blobs` as plain lists over the objects (what a platform reads every tick:
+        a handful of objects, for which Python floats beat small arrays).
+
+        Returns
+        -------
+        centre_x, centre_y, size, seen, boxes
+            ``boxes[j]`` is ``[x_min, y_min, x_max, y_max]``.
+        """
+        ((lx, ly), (hx, hy)), front, dep = self._project(cam, yaw, pitch)
+        n = self._n
+        seen = [front[j] and hx[j] > lx[j] and hy[j] > ly[j] for j in range(n)]
+        size = [0.0] * n
+        idx = [j for j in range(n) if seen[j]]
+        if idx:
+            # The pairwise occlusion test over the seen objects only.
+            min_vis = self.model.min_visible
+            fill = self._fill
+            for j in idx:
+                x0, y0, x1, y1 = lx[j], ly[j], hx[j], hy[j]
+                area = (x1 - x0) * (y1 - y0)
+                covered = 0.0
+                dj = dep[j]
+                for i in idx:
+                    if dep[i] < dj:
+                        ox = min(x1, hx[i]) - max(x0, lx[i])
+                        oy = min(y1, hy[i]) - max(y0, ly[i])
+                        if ox > 0 and oy > 0:
+                            covered += ox * oy
+                visible = 1.0 - min(covered / area, 1.0)
+                if visible < min_vis:
+                    seen[j] = False
+                else:
+                    size[j] = 0.25 * area * visible * fill[j]
+        cx = [(a + b) * 0.5 for a, b in zip(lx, hx, strict=True)]
+        cy = [(a + b) * 0.5 for a, b in zip(ly, hy, strict=True)]
+        boxes = [[lx[j], ly[j], hx[j], hy[j]] for j in range(n)]
+        return cx, cy, size, seen, boxes
 
     def blobs(
         self, cam: tuple[float, float, float], yaw: float, pitch: float
@@ -174,32 +261,6 @@ class Camera:
         boxes : ndarray (n, 4)
         seen : ndarray (n,) bool
         """
-        boxes, seen, depth = self.project(cam, yaw, pitch)
-        n = len(boxes)
-        size = np.zeros(n)
-        idx = np.flatnonzero(seen).tolist()
-        if idx:
-            # Few objects are in view at once: the pairwise occlusion test is cheaper in
-            # plain Python over the seen ones than as n × n array operations.
-            b = boxes.tolist()
-            dep = depth.tolist()
-            min_vis = self.model.min_visible
-            fill = self.fill
-            for j in idx:
-                x0, y0, x1, y1 = b[j]
-                area = (x1 - x0) * (y1 - y0)
-                covered = 0.0
-                for i in idx:
-                    if dep[i] < dep[j]:
-                        u0, v0, u1, v1 = b[i]
-                        ox = min(x1, u1) - max(x0, u0)
-                        oy = min(y1, v1) - max(y0, v0)
-                        if ox > 0 and oy > 0:
-                            covered += ox * oy
-                visible = 1.0 - min(covered / area, 1.0)
-                if visible < min_vis:
-                    seen[j] = False
-                else:
-                    size[j] = 0.25 * area * visible * fill[j]
-        centre = (boxes[:, :2] + boxes[:, 2:]) * 0.5
-        return centre, size, boxes, seen
+        cx, cy, size, seen, boxes = self.blob_lists(cam, yaw, pitch)
+        centre = np.array([cx, cy]).T.copy()
+        return centre, np.array(size), np.array(boxes).reshape(-1, 4), np.array(seen, dtype=bool)

@@ -15,6 +15,14 @@ in a fixed order), and the last substep of a tick runs without contact position 
 and with the joints' force limits at zero (which clamps their accumulated impulses to zero):
 the state at a tick boundary is then exactly the bodies' positions and velocities, and a
 world rebuilt from a snapshot steps identically.
+
+Speed. The per-tick work outside Chipmunk's own step (dropping the contact cache, passing the
+commands, toggling the solver limits) is a few dozen calls, so :meth:`World.step` makes them
+through ``pymunk.cp`` (pymunk's cffi binding of Chipmunk) on the pointers of the pymunk
+objects: the same C calls pymunk's property setters and ``Space.add``/``remove`` make, without
+their Python bookkeeping (which does not change from tick to tick while the set of shapes does
+not). The callbacks registered here never add or remove objects, so stepping Chipmunk
+directly is safe.
 """
 
 from __future__ import annotations
@@ -26,6 +34,8 @@ from typing import Any
 import pymunk
 
 from backend.sim import field as fld
+
+_cp = pymunk.cp  # Chipmunk's C functions (see "Speed" above)
 
 SUBSTEPS = 3
 ITERATIONS = 10
@@ -86,21 +96,25 @@ class DrivenBody:
 
     def apply_command(self) -> None:
         fwd, side, turn = self.command
-        a = self.chassis.angle
+        chassis, control = self.chassis._body, self.control._body
+        a = _cp.cpBodyGetAngle(chassis)
         c, s = math.cos(a), math.sin(a)
-        self.control.position = self.chassis.position
-        self.control.angle = a
-        self.control.velocity = (c * fwd - s * side, s * fwd + c * side)
-        self.control.angular_velocity = turn
+        _cp.cpBodySetPosition(control, _cp.cpBodyGetPosition(chassis))
+        _cp.cpBodySetAngle(control, a)
+        _cp.cpBodySetVelocity(control, (c * fwd - s * side, s * fwd + c * side))
+        _cp.cpBodySetAngularVelocity(control, turn)
 
     @property
     def pose(self) -> tuple[float, float, float]:
-        p = self.chassis.position
-        return (p.x, p.y, self.chassis.angle)
+        b = self.chassis._body
+        p = _cp.cpBodyGetPosition(b)
+        return (p.x, p.y, _cp.cpBodyGetAngle(b))
 
     def to_local(self, x: float, y: float) -> tuple[float, float]:
-        px, py, a = self.pose
-        dx, dy = x - px, y - py
+        b = self.chassis._body
+        p = _cp.cpBodyGetPosition(b)
+        a = _cp.cpBodyGetAngle(b)
+        dx, dy = x - p.x, y - p.y
         c, s = math.cos(a), math.sin(a)
         return (c * dx + s * dy, -s * dx + c * dy)
 
@@ -145,9 +159,14 @@ class World:
         pymunk steps per tick.
     dt : float
         Tick length in seconds.
+    robot_contacts : bool
+        Record robot contacts in ``contacts`` and ``touches`` (a Python callback on every new
+        robot contact; a platform without bumpers leaves it off). Physics is the same.
     """
 
-    def __init__(self, substeps: int = SUBSTEPS, dt: float = 1.0 / 30.0) -> None:
+    def __init__(
+        self, substeps: int = SUBSTEPS, dt: float = 1.0 / 30.0, *, robot_contacts: bool = True
+    ) -> None:
         self.dt = dt
         self.substeps = substeps
         self.space = pymunk.Space()
@@ -167,6 +186,7 @@ class World:
         self._hold_joint: pymunk.Constraint | None = None
         self._hold_key: tuple[int, tuple[float, float], float] | None = None
         self._dynamic: list[pymunk.Shape] = []
+        self._dynamic_key: tuple[frozenset[str], ...] | None = None
         self._add_walls()
         self.ball = pymunk.Body(
             fld.BALL_MASS, pymunk.moment_for_circle(fld.BALL_MASS, 0, fld.BALL_RADIUS)
@@ -177,7 +197,8 @@ class World:
         self.ball_shape.collision_type = Collision.BALL
         self.space.add(self.ball)
         self.space.on_collision(Collision.BALL, Collision.WALL, begin=self._on_ball_wall)
-        self.space.on_collision(Collision.ROBOT, None, begin=self._on_robot_contact)
+        if robot_contacts:
+            self.space.on_collision(Collision.ROBOT, None, begin=self._on_robot_contact)
         self.ball_wall_contact = False
 
     # -- construction -------------------------------------------------------------------
@@ -242,17 +263,31 @@ class World:
         """Drop pymunk's cached contact impulses (see module docstring), pass the robots'
         commands to their control bodies and (un)pin a trapped ball."""
         space = self.space
-        if self._dynamic:
-            space.remove(*self._dynamic)
-        shapes: list[pymunk.Shape] = [self.ball_shape]
-        for r in self.robots:
-            shapes.extend(r.current_shapes())
-            r.apply_command()
-        space.add(*shapes)
-        self._dynamic = shapes
+        key = tuple(frozenset(r.active) for r in self.robots)
+        if key == self._dynamic_key:
+            # The same shapes as last tick: remove and re-add them in Chipmunk only (pymunk's
+            # own lists would end up as they are).
+            sp = space._space
+            ptrs = [s._shape for s in self._dynamic]
+            for p in ptrs:
+                _cp.cpSpaceRemoveShape(sp, p)
+            for p in ptrs:
+                _cp.cpSpaceAddShape(sp, p)
+            for r in self.robots:
+                r.apply_command()
+        else:
+            if self._dynamic:
+                space.remove(*self._dynamic)
+            shapes: list[pymunk.Shape] = [self.ball_shape]
+            for r in self.robots:
+                shapes.extend(r.current_shapes())
+                r.apply_command()
+            space.add(*shapes)
+            self._dynamic = shapes
+            self._dynamic_key = key
         h = self.hold
-        key = None if h is None else (self.robots.index(h.robot), h.anchor, h.max_force)
-        if key != self._hold_key:
+        key_h = None if h is None else (self.robots.index(h.robot), h.anchor, h.max_force)
+        if key_h != self._hold_key:
             if self._hold_joint is not None:
                 space.remove(self._hold_joint)
                 self._hold_joint = None
@@ -262,7 +297,7 @@ class World:
                 j.max_bias = 2.0
                 space.add(j)
                 self._hold_joint = j
-            self._hold_key = key
+            self._hold_key = key_h
 
     def step(self) -> None:
         """Advance one tick: ball rolling resistance, then ``substeps`` pymunk steps."""
@@ -270,19 +305,24 @@ class World:
         self.touches.clear()
         self.ball_wall_contact = False
         self.begin_tick()
+        ball = self.ball._body
         if self.hold is None:
-            v = self.ball.velocity
-            speed = math.hypot(v.x, v.y)
+            v = _cp.cpBodyGetVelocity(ball)
+            vx, vy = v.x, v.y
+            speed = math.hypot(vx, vy)
             if speed > 0.0:
                 new = max(0.0, speed * math.exp(-BALL_DAMPING * self.dt) - BALL_DECEL * self.dt)
                 k = new / speed
-                self.ball.velocity = (v.x * k, v.y * k)
-        self.ball.angular_velocity = 0.0
+                _cp.cpBodySetVelocity(ball, (vx * k, vy * k))
+        _cp.cpBodySetAngularVelocity(ball, 0.0)
         h = self.dt / self.substeps
         space = self.space
         joints = self._joints
         if self._hold_joint is not None:
             joints = [*joints, (self._hold_joint, self.hold.max_force)]  # type: ignore[union-attr]
+        sp = space._space
+        if space._bodies_to_check:
+            space.step(0.0)  # pymunk's checks of newly added bodies (a zero step moves nothing)
         last = self.substeps - 1
         for k in range(self.substeps):
             if k == last:
@@ -290,13 +330,13 @@ class World:
                 # contacts carry position corrections into the next step as a pseudo-velocity
                 # unless the bias is off, and joints warm-start from their accumulated
                 # impulse, which a zero force limit clamps to zero.
-                space.collision_bias = 1.0
+                _cp.cpSpaceSetCollisionBias(sp, 1.0)
                 for j, _ in joints:
-                    j.max_force = 0.0
-            space.step(h)
-        space.collision_bias = self._bias
+                    _cp.cpConstraintSetMaxForce(j._constraint, 0.0)
+            _cp.cpSpaceStep(sp, h)
+        _cp.cpSpaceSetCollisionBias(sp, self._bias)
         for j, f in joints:
-            j.max_force = f
+            _cp.cpConstraintSetMaxForce(j._constraint, f)
 
     # -- state --------------------------------------------------------------------------
     def state(self) -> dict[str, Any]:
