@@ -60,6 +60,7 @@ from backend.sim.camera import (
 )
 from backend.sim.platform import Platform
 from backend.sim.rng_state import dump_rng, load_rng
+from backend.sim.spaces import all_finite, clip_float
 from backend.sim.world import BallHold, Collision, DrivenBody, World
 
 _cp = pymunk.cp  # Chipmunk's C functions, as in backend.sim.world
@@ -211,13 +212,7 @@ _ACT_HIGH = AIBO_ACTUATION.high.tolist()
 _N_ACT = len(AIBO_ACTUATION)
 _N_MOTORS = len(MOTORS)
 _ABSENT = list(ABSENT)
-
-
-def _clip(v: float, lo: float, hi: float) -> float:
-    """``np.clip`` of one float, bit for bit (numpy's ``max(a, b)`` is ``a if a > b else
-    b``, which also fixes the sign of a zero result)."""
-    v = v if v > lo else lo
-    return v if v < hi else hi
+_clip = clip_float
 
 
 class AiboBody:
@@ -583,7 +578,7 @@ class AiboSoccer(Platform):
         """``actuation_space.clip(actuation_space.check(action))`` as a list of floats."""
         a = np.asarray(action, dtype=float)
         v = a.tolist() if a.shape == (_N_ACT,) else None
-        if v is None or not all(map(math.isfinite, v)):
+        if v is None or not all_finite(v):
             self.actuation_space.check(a)  # raises the space's own error
         return [_clip(v[i], _ACT_LOW[i], _ACT_HIGH[i]) for i in range(_N_ACT)]  # type: ignore[index]
 

@@ -7,6 +7,7 @@ the affine maps between physical units and the [-1, 1] cube the learners work in
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from enum import StrEnum
@@ -35,6 +36,20 @@ class Dim:
     def __post_init__(self) -> None:
         if not (np.isfinite(self.low) and np.isfinite(self.high) and self.low < self.high):
             raise ValueError(f"dimension {self.name!r}: need finite low < high")
+
+
+def clip_float(v: float, lo: float, hi: float) -> float:
+    """``np.clip(v, lo, hi)`` of one float, bit for bit, for ``lo < hi``: NaN stays NaN, and
+    numpy's ``max(a, b)`` is ``a if a > b else b`` (which fixes the sign of a zero result).
+    A Python float pays no numpy per-call overhead, which dominates on a handful of values."""
+    if v > lo:
+        return v if v < hi else hi
+    return v if v != v else lo
+
+
+def all_finite(values: list[float]) -> bool:
+    """Whether no value is NaN or ±inf (a finite sum implies it; else each is checked)."""
+    return math.isfinite(sum(values)) or all(map(math.isfinite, values))
 
 
 class SpaceError(ValueError):

@@ -14,18 +14,17 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import ClassVar
+from typing import ClassVar, NamedTuple
 
 import numpy as np
 
 from backend.sim.aibo_spaces import (
     AIBO_ACTUATION,
     AIBO_PERCEPTION,
-    KICK_INDEX,
+    COLOURS,
     MOTOR_OFFSET,
-    MOTOR_TARGET_OFFSET,
-    blob_slice,
 )
+from backend.sim.spaces import all_finite, clip_float
 
 # The controllers know their own camera's field of view, as a programmer of the real robot
 # would; nothing else about the simulator.
@@ -37,8 +36,7 @@ BLOCK = -1.0
 NO_KICK = 0.0
 
 
-@dataclass(frozen=True, slots=True)
-class Blob:
+class Blob(NamedTuple):
     """One colour's blob: image X (left -1 … right 1), image Y (bottom -1 … top 1), size."""
 
     x: float
@@ -49,6 +47,13 @@ class Blob:
     def visible(self) -> bool:
         # ABSENT has size 0; any seen blob covers at least one pixel.
         return self.size > 0.0
+
+
+_BLOB_INDEX = {c: 3 * i for i, c in enumerate(COLOURS)}
+_BALL = _BLOB_INDEX["orange"]
+_GOAL = _BLOB_INDEX["yellow"]
+_LOW = AIBO_ACTUATION.low.tolist()
+_HIGH = AIBO_ACTUATION.high.tolist()
 
 
 class Percept:
@@ -65,54 +70,59 @@ class Percept:
         If the vector has the wrong shape or contains NaN/inf.
     """
 
-    __slots__ = ("vector",)
+    __slots__ = ("_v", "vector")
 
     def __init__(self, perception: np.ndarray) -> None:
         v = np.asarray(perception, dtype=float)
         if v.shape != AIBO_PERCEPTION.shape:
             raise ValueError(f"perception must have shape {AIBO_PERCEPTION.shape}, got {v.shape}")
-        if not np.all(np.isfinite(v)):
+        values = v.tolist()  # the controllers' arithmetic runs on Python floats
+        if not all_finite(values):
             raise ValueError("perception contains NaN or inf")
         self.vector = v
+        self._v = values
 
     def blob(self, colour: str) -> Blob:
-        x, y, s = self.vector[blob_slice(colour)]
-        return Blob(float(x), float(y), float(s))
+        i = _BLOB_INDEX[colour]
+        v = self._v
+        return Blob(v[i], v[i + 1], v[i + 2])
 
     @property
     def ball(self) -> Blob:
-        return self.blob("orange")
+        v = self._v
+        return Blob(v[_BALL], v[_BALL + 1], v[_BALL + 2])
 
     @property
     def goal(self) -> Blob:
-        return self.blob("yellow")
+        v = self._v
+        return Blob(v[_GOAL], v[_GOAL + 1], v[_GOAL + 2])
 
     def motor(self, i: int) -> float:
-        return float(self.vector[MOTOR_OFFSET + i])
+        return self._v[MOTOR_OFFSET + i]
 
     @property
     def neck_tilt(self) -> float:
-        return self.motor(0)
+        return self._v[MOTOR_OFFSET]
 
     @property
     def head_pan(self) -> float:
-        return self.motor(1)
+        return self._v[MOTOR_OFFSET + 1]
 
     @property
     def head_tilt(self) -> float:
-        return self.motor(2)
+        return self._v[MOTOR_OFFSET + 2]
 
     @property
     def mouth(self) -> float:
-        return self.motor(3)
+        return self._v[MOTOR_OFFSET + 3]
 
     @property
     def tail_tilt(self) -> float:
-        return self.motor(4)
+        return self._v[MOTOR_OFFSET + 4]
 
     @property
     def tail_pan(self) -> float:
-        return self.motor(5)
+        return self._v[MOTOR_OFFSET + 5]
 
     def bearing(self, blob: Blob) -> float:
         """Direction of a seen blob from the body's heading (radians, left +)."""
@@ -155,19 +165,21 @@ def command(
     Walk velocities are in m/s and rad/s (forward +, left +, counter-clockwise +); ``kick``
     is ``KICK`` (1), ``BLOCK`` (-1) or ``NO_KICK`` (0).
     """
-    tail = tail or TailPose()
-    a = np.empty(len(AIBO_ACTUATION))
-    a[0:3] = forward, sideways, turn
-    a[MOTOR_TARGET_OFFSET : MOTOR_TARGET_OFFSET + 6] = (
+    tail_tilt, tail_pan = (0.0, 0.0) if tail is None else (tail.tail_tilt, tail.tail_pan)
+    # Actuation order (backend.sim.aibo_spaces): walk 3, motor targets 6, kick.
+    a = (
+        forward,
+        sideways,
+        turn,
         head.neck_tilt,
         head.head_pan,
         head.head_tilt,
         head.mouth,
-        tail.tail_tilt,
-        tail.tail_pan,
+        tail_tilt,
+        tail_pan,
+        kick,
     )
-    a[KICK_INDEX] = kick
-    return np.clip(a, AIBO_ACTUATION.low, AIBO_ACTUATION.high)
+    return np.array([clip_float(a[i], _LOW[i], _HIGH[i]) for i in range(10)], dtype=float)
 
 
 class Controller(ABC):

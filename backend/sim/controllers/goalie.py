@@ -20,6 +20,7 @@ import numpy as np
 
 from backend.sim.controllers.base import BLOCK, KICK, Controller, HeadPose, Percept, command
 from backend.sim.controllers.subtasks import MOUTH_SHUT, track_head
+from backend.sim.spaces import clip_float
 
 
 class Goalie(Controller):
@@ -50,7 +51,7 @@ class Goalie(Controller):
                 self.state = "sweep_left"
             left = self.state == "sweep_left"
             step = self.sweep_step if left else -self.sweep_step
-            pan = float(np.clip(p.head_pan + step, -self.sweep_limit, self.sweep_limit))
+            pan = clip_float(p.head_pan + step, -self.sweep_limit, self.sweep_limit)
             neck = self.sweep_neck_far if left else self.sweep_neck_near
             return command(HeadPose(neck, pan, 0.0, MOUTH_SHUT))
         self.state = "track"

@@ -18,6 +18,7 @@ import numpy as np
 
 from backend.sim.controllers.base import KICK, NO_KICK, Controller, HeadPose, Percept, command
 from backend.sim.controllers.subtasks import MOUTH_SHUT, BallApproach, Trap
+from backend.sim.spaces import clip_float
 
 
 class MultimapGoalScorer(Controller):
@@ -93,7 +94,7 @@ class MultimapGoalScorer(Controller):
             # Turn towards the goal if it is in view, else keep turning one way.
             turn = self.aim_turn
             if goal.visible:
-                turn = float(np.clip(2.0 * p.bearing(goal), -self.aim_turn, self.aim_turn))
+                turn = clip_float(2.0 * p.bearing(goal), -self.aim_turn, self.aim_turn)
             return command(self.aim_head, turn=turn)
         # kick: stand while the platform plays the kick motion, then fetch the ball again.
         if self._t >= self.kick_ticks:

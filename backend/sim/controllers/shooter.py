@@ -18,6 +18,7 @@ import numpy as np
 from backend.sim.controllers.base import KICK, Controller, HeadPose, Percept, command
 from backend.sim.controllers.subtasks import MOUTH_OPEN
 from backend.sim.controllers.ugs import UnimapGoalScorer
+from backend.sim.spaces import clip_float
 
 
 class Shooter(Controller):
@@ -56,7 +57,7 @@ class Shooter(Controller):
                 self.state = "shot"
                 return command(self.head, kick=KICK)
             # Walk through the ball, stepping sideways to keep the goal behind it (dribble).
-            sideways = float(np.clip(0.5 * (goal.x - ball.x), -0.1, 0.1))
+            sideways = clip_float(0.5 * (goal.x - ball.x), -0.1, 0.1)
             return command(self.head, forward=self.speed, sideways=sideways, turn=-1.6 * ball.x)
         if ball.visible:
             # Goal out of view: circle the ball like the unimap scorer until it shows.

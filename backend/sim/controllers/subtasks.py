@@ -25,7 +25,7 @@ from backend.sim.controllers.base import (
     TailPose,
     command,
 )
-from backend.sim.spaces import Dim, Kind, Space
+from backend.sim.spaces import Dim, Kind, Space, clip_float
 
 NECK_MIN, NECK_MAX = HEAD_MOTORS[0].low, HEAD_MOTORS[0].high
 PAN_MIN, PAN_MAX = HEAD_MOTORS[1].low, HEAD_MOTORS[1].high
@@ -47,8 +47,8 @@ def track_head(p: Percept, gain: float = 0.6, mouth: float = MOUTH_SHUT) -> Head
     pan = p.head_pan - gain * ball.x * 0.5 * CAMERA_HFOV
     neck = p.neck_tilt + gain * ball.y * 0.5 * CAMERA_VFOV
     return HeadPose(
-        float(np.clip(neck, NECK_MIN, NECK_MAX)),
-        float(np.clip(pan, PAN_MIN, PAN_MAX)),
+        clip_float(neck, NECK_MIN, NECK_MAX),
+        clip_float(pan, PAN_MIN, PAN_MAX),
         0.0,
         mouth,
     )
@@ -102,7 +102,7 @@ class HeadTail(Controller):
 
 
 def _to_unit(v: float, d: Dim) -> float:
-    return float(np.clip((2 * v - d.high - d.low) / (d.high - d.low), -1.0, 1.0))
+    return clip_float((2 * v - d.high - d.low) / (d.high - d.low), -1.0, 1.0)
 
 
 def _from_unit(u: float, d: Dim) -> float:
@@ -154,12 +154,8 @@ class BallApproach(Controller):
             return command(head)
         elev = p.elevation(ball)
         # Slow down as the line of sight steepens (ball close) and when it is off to a side.
-        closeness = float(
-            np.clip(
-                (elev - self.stop_elevation) / (self.slow_elevation - self.stop_elevation),
-                0.25,
-                1.0,
-            )
+        closeness = clip_float(
+            (elev - self.stop_elevation) / (self.slow_elevation - self.stop_elevation), 0.25, 1.0
         )
         forward = self.speed * closeness * max(0.0, math.cos(bearing)) ** 4
         return command(head, forward=forward, turn=self.turn_gain * bearing)

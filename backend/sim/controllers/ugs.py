@@ -20,6 +20,7 @@ import numpy as np
 
 from backend.sim.controllers.base import KICK, Controller, HeadPose, Percept, command
 from backend.sim.controllers.subtasks import MOUTH_OPEN
+from backend.sim.spaces import clip_float
 
 
 class UnimapGoalScorer(Controller):
@@ -72,12 +73,12 @@ class UnimapGoalScorer(Controller):
             # turn keeps the ball centred. The two blend over one tolerance width, so that
             # near-identical perceptions get near-identical actions, the property unimap
             # regression relies on (§5.1).
-            w = float(np.clip(2.0 - abs(err) / self.lineup_tol, 0.0, 1.0))
+            w = clip_float(2.0 - abs(err) / self.lineup_tol, 0.0, 1.0)
             forward = w * self.approach_speed + (1 - w) * self._hold_distance(ball.y)
             return command(
                 self.head,
                 forward=forward,
-                sideways=float(np.clip(self.sidestep_gain * err, -0.2, 0.2)),
+                sideways=clip_float(self.sidestep_gain * err, -0.2, 0.2),
                 turn=-self.turn_gain * ball.x,
             )
         if ball.visible:
@@ -92,4 +93,4 @@ class UnimapGoalScorer(Controller):
 
     def _hold_distance(self, y: float) -> float:
         # Image height grows with distance for a camera looking down at the floor.
-        return float(np.clip(self.distance_gain * (y - self.circle_y), -0.12, 0.22))
+        return clip_float(self.distance_gain * (y - self.circle_y), -0.12, 0.22)
