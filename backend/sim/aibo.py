@@ -401,7 +401,7 @@ class AiboBody:
                 x, y, a, BODY_LENGTH, BODY_WIDTH, BODY_HEIGHT, cam.points[_N_OBJ + k]
             )
         pos, yaw, pitch = self.camera_pose()
-        cx, cy, size, seen, _ = cam.blob_lists(pos, yaw, pitch)
+        cx, cy, size, seen = cam.blob_lists(pos, yaw, pitch)
         # The noise draws are those of the array version (same calls, shapes and order), so
         # a seed gives the same run.
         if cfg.miss_rate > 0:

@@ -29,7 +29,6 @@ POINTS_PER_OBJECT = 8
 _min = np.minimum.reduce
 _max = np.maximum.reduce
 _sum = np.add.reduce
-_any = np.logical_or.reduce
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,7 +104,7 @@ class Camera:
         if pts.ndim != 3 or pts.shape[1:] != (POINTS_PER_OBJECT, 3):
             raise ValueError("points must have shape (n, 8, 3)")
         self._n = len(pts)
-        # Stored coordinate-major (3, n·8) so the projection is one 3×3 matmul and contiguous
+        # Stored coordinate-major (3, n·8) so the projection is one matmul and contiguous
         # per-object reductions; ``points`` is an (n, 8, 3) view of the same memory.
         self._pt = np.ascontiguousarray(pts.reshape(-1, 3).T)
         self.points = self._pt.T.reshape(self._n, POINTS_PER_OBJECT, 3)
@@ -115,22 +114,25 @@ class Camera:
         self.model = model or CameraModel()
         self._tx = 1.0 / math.tan(self.model.hfov / 2)
         self._ty = 1.0 / math.tan(self.model.vfov / 2)
-        # Work buffers of the projection: a tick's perception allocates no arrays.
+        # Work buffers of the projection: a tick's perception allocates no arrays. The
+        # projection has six rows, forward f, -f, X, Y, -X, -Y (X and Y not yet divided by f),
+        # so that one minimum-reduction over each object's points gives -max f (whether any
+        # point is in front), min X, min Y, -max X and -max Y. Negating a matrix row negates
+        # the dot product exactly (IEEE rounding is symmetric in sign), so these are the
+        # values a separate maximum would give, bit for bit.
         n, k = self._n, POINTS_PER_OBJECT
-        self._R = np.empty((3, 3))
-        self._R9 = self._R.reshape(9)
+        self._R = np.empty((6, 3))
+        self._R18 = self._R.reshape(18)
         self._cam = np.empty((3, 1))
         self._rel = np.empty((3, n * k))
-        self._q = np.empty((3, n * k))
+        self._q = np.empty((6, n * k))
         self._f = self._q[0]
         self._f2 = self._f.reshape(n, k)
-        self._xy = self._q[1:]
-        self._xy3 = self._xy.reshape(2, n, k)
-        self._gt = np.empty(n * k, dtype=bool)
-        self._gt2 = self._gt.reshape(n, k)
-        self._front = np.empty(n, dtype=bool)
-        self._lohi = np.empty((2, 2, n))
-        self._depth = np.empty(n)
+        self._xy = self._q[2:]
+        self._reduce = self._q[1:].reshape(5, n, k)
+        # Per object: -max f, min X, min Y, -max X, -max Y (clipped to the image), Σ f.
+        self._stats = np.empty((6, n))
+        self._box_stats = self._stats[1:5]
         self._move = np.zeros((3, 1))
 
     def __reduce__(self) -> tuple[type[Camera], tuple[np.ndarray, np.ndarray, CameraModel]]:
@@ -149,44 +151,48 @@ class Camera:
 
     def _project(
         self, cam: tuple[float, float, float], yaw: float, pitch: float
-    ) -> tuple[list[list[float]], list[bool], list[float]]:
-        """:meth:`project` into plain lists: ``[[lo_x, lo_y], [hi_x, hi_y]]`` (each a list
-        over objects), whether each object has a point in front, and its depth."""
+    ) -> list[list[float]]:
+        """Per-object lists ``[-max f, x_min, y_min, -x_max, -y_max, Σ f]``: the forward
+        distance f of the object's points (its maximum tells whether one is in front of the
+        camera; the sum, over f clamped to ``near``, orders objects by depth) and their image
+        box, clipped to the image."""
         cy, sy = math.cos(yaw), math.sin(yaw)
         cp, sp = math.cos(pitch), math.sin(pitch)
         tx, ty = self._tx, self._ty
         # Rows: the camera's forward axis, then its left and up axes pre-scaled so that
-        # dividing by the forward distance gives image X and Y directly.
-        self._R9[:] = (
-            cp * cy,
-            cp * sy,
-            sp,
-            sy * tx,
-            -cy * tx,
-            0.0,
-            -sp * cy * ty,
-            -sp * sy * ty,
-            cp * ty,
-        )
+        # dividing by the forward distance gives image X and Y directly; each also negated.
+        f0, f1, f2 = cp * cy, cp * sy, sp
+        x0, x1 = sy * tx, -cy * tx
+        y0, y1, y2 = -sp * cy * ty, -sp * sy * ty, cp * ty
+        self._R18[:] = (
+            f0, f1, f2, -f0, -f1, -f2,
+            x0, x1, 0.0, y0, y1, y2,
+            -x0, -x1, -0.0, -y0, -y1, -y2,
+        )  # fmt: skip
         c = self._cam
         c[0, 0], c[1, 0], c[2, 0] = cam
         np.subtract(self._pt, c, out=self._rel)
         np.matmul(self._R, self._rel, out=self._q)
-        f = self._f
-        near = self.model.near
-        np.greater(f, near, out=self._gt)
-        _any(self._gt2, axis=1, out=self._front)
-        np.maximum(f, near, out=f)
+        f, st = self._f, self._stats
+        np.maximum(f, self.model.near, out=f)  # points behind are clamped onto the near plane
         np.divide(self._xy, f, out=self._xy)
-        lohi = self._lohi
-        _min(self._xy3, axis=2, out=lohi[0])
-        _max(self._xy3, axis=2, out=lohi[1])
-        np.maximum(lohi, -1.0, out=lohi)
-        np.minimum(lohi, 1.0, out=lohi)
-        d = self._depth
-        _sum(self._f2, axis=1, out=d)
-        np.divide(d, POINTS_PER_OBJECT, out=d)
-        return lohi.tolist(), self._front.tolist(), d.tolist()
+        _min(self._reduce, axis=2, out=st[:5])
+        np.maximum(self._box_stats, -1.0, out=self._box_stats)
+        np.minimum(self._box_stats, 1.0, out=self._box_stats)
+        _sum(self._f2, axis=1, out=st[5])
+        return st.tolist()
+
+    def _boxes(
+        self, cam: tuple[float, float, float], yaw: float, pitch: float
+    ) -> tuple[list[float], list[float], list[float], list[float], list[bool], list[float]]:
+        """x_min, y_min, x_max, y_max, seen (in front and a box of non-zero area inside the
+        image) and Σ f of every object, as plain lists."""
+        nf, lx, ly, nhx, nhy, fsum = self._project(cam, yaw, pitch)
+        hx = [-v for v in nhx]
+        hy = [-v for v in nhy]
+        behind = -self.model.near
+        seen = [nf[j] < behind and hx[j] > lx[j] and hy[j] > ly[j] for j in range(self._n)]
+        return lx, ly, hx, hy, seen, fsum
 
     def project(
         self, cam: tuple[float, float, float], yaw: float, pitch: float
@@ -202,51 +208,61 @@ class Camera:
         depth : ndarray (n,)
             Mean forward distance of the object's points (orders objects for occlusion).
         """
-        lohi, front, depth = self._project(cam, yaw, pitch)
-        boxes = np.array([*lohi[0], *lohi[1]]).T.copy()
-        seen = np.array(front) & (boxes[:, 2] > boxes[:, 0]) & (boxes[:, 3] > boxes[:, 1])
-        return boxes, seen, np.array(depth)
+        lx, ly, hx, hy, seen, fsum = self._boxes(cam, yaw, pitch)
+        boxes = np.array([lx, ly, hx, hy]).T.copy()
+        return boxes, np.array(seen, dtype=bool), np.array(fsum) / POINTS_PER_OBJECT
+
+    def _occlude(
+        self,
+        lx: list[float],
+        ly: list[float],
+        hx: list[float],
+        hy: list[float],
+        seen: list[bool],
+        fsum: list[float],
+    ) -> list[float]:
+        """Blob sizes (0 when unseen); clears ``seen[j]`` of an object less than
+        ``min_visible`` of which is left uncovered by nearer objects' boxes."""
+        n = self._n
+        size = [0.0] * n
+        idx = [j for j in range(n) if seen[j]]
+        # The pairwise occlusion test over the seen objects only; comparing sums of the
+        # points' depths orders objects as their means do (all have 8 points).
+        min_vis = self.model.min_visible
+        fill = self._fill
+        for j in idx:
+            x0, y0, x1, y1 = lx[j], ly[j], hx[j], hy[j]
+            area = (x1 - x0) * (y1 - y0)
+            covered = 0.0
+            dj = fsum[j]
+            for i in idx:
+                if fsum[i] < dj:
+                    ox = min(x1, hx[i]) - max(x0, lx[i])
+                    oy = min(y1, hy[i]) - max(y0, ly[i])
+                    if ox > 0 and oy > 0:
+                        covered += ox * oy
+            visible = 1.0 - min(covered / area, 1.0)
+            if visible < min_vis:
+                seen[j] = False
+            else:
+                size[j] = 0.25 * area * visible * fill[j]
+        return size
 
     def blob_lists(
         self, cam: tuple[float, float, float], yaw: float, pitch: float
-    ) -> tuple[list[float], list[float], list[float], list[bool], list[list[float]]]:
+    ) -> tuple[list[float], list[float], list[float], list[bool]]:
         """:meth:`blobs` as plain lists over the objects (what a platform reads every tick:
         a handful of objects, for which Python floats beat small arrays).
 
         Returns
         -------
-        centre_x, centre_y, size, seen, boxes
-            ``boxes[j]`` is ``[x_min, y_min, x_max, y_max]``.
+        centre_x, centre_y, size, seen
         """
-        ((lx, ly), (hx, hy)), front, dep = self._project(cam, yaw, pitch)
-        n = self._n
-        seen = [front[j] and hx[j] > lx[j] and hy[j] > ly[j] for j in range(n)]
-        size = [0.0] * n
-        idx = [j for j in range(n) if seen[j]]
-        if idx:
-            # The pairwise occlusion test over the seen objects only.
-            min_vis = self.model.min_visible
-            fill = self._fill
-            for j in idx:
-                x0, y0, x1, y1 = lx[j], ly[j], hx[j], hy[j]
-                area = (x1 - x0) * (y1 - y0)
-                covered = 0.0
-                dj = dep[j]
-                for i in idx:
-                    if dep[i] < dj:
-                        ox = min(x1, hx[i]) - max(x0, lx[i])
-                        oy = min(y1, hy[i]) - max(y0, ly[i])
-                        if ox > 0 and oy > 0:
-                            covered += ox * oy
-                visible = 1.0 - min(covered / area, 1.0)
-                if visible < min_vis:
-                    seen[j] = False
-                else:
-                    size[j] = 0.25 * area * visible * fill[j]
+        lx, ly, hx, hy, seen, fsum = self._boxes(cam, yaw, pitch)
+        size = self._occlude(lx, ly, hx, hy, seen, fsum)
         cx = [(a + b) * 0.5 for a, b in zip(lx, hx, strict=True)]
         cy = [(a + b) * 0.5 for a, b in zip(ly, hy, strict=True)]
-        boxes = [[lx[j], ly[j], hx[j], hy[j]] for j in range(n)]
-        return cx, cy, size, seen, boxes
+        return cx, cy, size, seen
 
     def blobs(
         self, cam: tuple[float, float, float], yaw: float, pitch: float
@@ -261,6 +277,8 @@ class Camera:
         boxes : ndarray (n, 4)
         seen : ndarray (n,) bool
         """
-        cx, cy, size, seen, boxes = self.blob_lists(cam, yaw, pitch)
-        centre = np.array([cx, cy]).T.copy()
-        return centre, np.array(size), np.array(boxes).reshape(-1, 4), np.array(seen, dtype=bool)
+        lx, ly, hx, hy, seen, fsum = self._boxes(cam, yaw, pitch)
+        size = self._occlude(lx, ly, hx, hy, seen, fsum)
+        boxes = np.array([lx, ly, hx, hy]).T.copy()
+        centre = 0.5 * (boxes[:, :2] + boxes[:, 2:])
+        return centre, np.array(size), boxes, np.array(seen, dtype=bool)
