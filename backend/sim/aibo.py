@@ -261,7 +261,7 @@ class AiboBody:
 
     # -- geometry -----------------------------------------------------------------------
     def ball_local(self) -> tuple[float, float]:
-        b = self.world.ball.position
+        b = _cp.cpBodyGetPosition(self.world.ball._body)
         return self.body.to_local(b.x, b.y)
 
     def ball_in_chin_zone(self) -> bool:
@@ -306,10 +306,13 @@ class AiboBody:
             self.targets = a[MOTOR_TARGET_OFFSET : MOTOR_TARGET_OFFSET + _N_MOTORS]
         else:
             walk_target = [0.0, 0.0, 0.0]  # pre-recorded motions stand still; targets frozen
+        # The clips below are ``clip_float`` written out (finite values; a call per value
+        # would cost more than the comparisons).
         walk = self.walk
         for i in range(3):
             step = _WALK_ACCEL[i] * dt
-            walk[i] += _clip(walk_target[i] - walk[i], -step, step)
+            d = walk_target[i] - walk[i]
+            walk[i] += (d if d < step else step) if d > -step else -step
         if cfg.walk_noise > 0:
             z = rng.standard_normal(3).tolist()
             wn = cfg.walk_noise
@@ -324,9 +327,10 @@ class AiboBody:
         m, targets = self.motors, self.targets
         for i in range(_N_MOTORS):
             rate = _MOTOR_RATE[i] * dt
-            m[i] = _clip(
-                m[i] + _clip(targets[i] - m[i], -rate, rate), _MOTOR_LOW[i], _MOTOR_HIGH[i]
-            )
+            d = targets[i] - m[i]
+            v = m[i] + ((d if d < rate else rate) if d > -rate else -rate)
+            lo, hi = _MOTOR_LOW[i], _MOTOR_HIGH[i]
+            m[i] = (v if v < hi else hi) if v > lo else lo
         in_zone = self.ball_in_chin_zone()
         over_ball = in_zone and self.head_down()
         if over_ball and self.motors[3] > MOUTH_BALL_STOP:
@@ -403,17 +407,22 @@ class AiboBody:
         pos, yaw, pitch = self.camera_pose()
         cx, cy, size, seen = cam.blob_lists(pos, yaw, pitch)
         # The noise draws are those of the array version (same calls, shapes and order), so
-        # a seed gives the same run.
+        # a seed gives the same run; the Gaussian draws of blob X and Y (6 × 2), blob size
+        # (6) and motors (6) are consecutive, and one call drawing them all returns the same
+        # numbers.
         if cfg.miss_rate > 0:
             keep = (rng.random(_N_OBJ) >= cfg.miss_rate).tolist()
             seen = [s and k for s, k in zip(seen, keep, strict=False)]
-        if cfg.perception_noise > 0:
-            pn = cfg.perception_noise
-            z = rng.standard_normal((_N_OBJ, 2)).tolist()
-            cx = [_clip(cx[i] + pn * z[i][0], -1.0, 1.0) for i in range(_N_OBJ)]
-            cy = [_clip(cy[i] + pn * z[i][1], -1.0, 1.0) for i in range(_N_OBJ)]
+        pn, mn = cfg.perception_noise, cfg.motor_noise
+        n_blob = 3 * _N_OBJ if pn > 0 else 0
+        if n_blob or mn > 0:
+            zs = rng.standard_normal(n_blob + (_N_MOTORS if mn > 0 else 0))
+            z = zs.tolist()
+        if n_blob:
+            cx = [_clip(cx[i] + pn * z[2 * i], -1.0, 1.0) for i in range(_N_OBJ)]
+            cy = [_clip(cy[i] + pn * z[2 * i + 1], -1.0, 1.0) for i in range(_N_OBJ)]
             # numpy's exp (its own SIMD code may differ from libm's in the last bit).
-            g = np.exp(pn * rng.standard_normal(_N_OBJ)).tolist()
+            g = np.exp(pn * zs[2 * _N_OBJ : n_blob]).tolist()
             size = [_clip(size[i] * g[i], 1e-6, 1.0) for i in range(_N_OBJ)]
         out: list[float] = []
         for i in range(_N_OBJ):
@@ -422,9 +431,8 @@ class AiboBody:
             else:
                 out += _ABSENT
         m = self.motors
-        if cfg.motor_noise > 0:
-            mn = cfg.motor_noise
-            z6 = rng.standard_normal(_N_MOTORS).tolist()
+        if mn > 0:
+            z6 = z[n_blob:]
             m = [_clip(m[i] + mn * z6[i], _MOTOR_LOW[i], _MOTOR_HIGH[i]) for i in range(_N_MOTORS)]
         out += m
         return np.array(out)
@@ -580,7 +588,11 @@ class AiboSoccer(Platform):
         v = a.tolist() if a.shape == (_N_ACT,) else None
         if v is None or not all_finite(v):
             self.actuation_space.check(a)  # raises the space's own error
-        return [_clip(v[i], _ACT_LOW[i], _ACT_HIGH[i]) for i in range(_N_ACT)]  # type: ignore[index]
+        # ``clip_float`` of each (finite) value, written out: a call per value costs more.
+        return [
+            (x if x < hi else hi) if x > lo else lo
+            for x, lo, hi in zip(v, _ACT_LOW, _ACT_HIGH, strict=True)  # type: ignore[arg-type]
+        ]
 
     def step(self, action: np.ndarray) -> np.ndarray:
         self.robot.action = self._action(action)
@@ -617,7 +629,8 @@ class AiboSoccer(Platform):
     def _referee(self, events: list[str]) -> None:
         w, cfg = self.world, self.config
         b = w.ball
-        x, y = b.position.x, b.position.y
+        p = _cp.cpBodyGetPosition(b._body)
+        x, y = p.x, p.y
         if not self.ball_in_goal and fld.in_goal(x, y):
             self.ball_in_goal = True
             self.goal_tick = self.tick
