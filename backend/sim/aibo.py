@@ -60,7 +60,7 @@ from backend.sim.camera import (
 )
 from backend.sim.platform import Platform
 from backend.sim.rng_state import dump_rng, load_rng
-from backend.sim.spaces import all_finite, clip_float
+from backend.sim.spaces import all_finite
 from backend.sim.world import BallHold, Collision, DrivenBody, World
 
 _cp = pymunk.cp  # Chipmunk's C functions, as in backend.sim.world
@@ -212,7 +212,6 @@ _ACT_HIGH = AIBO_ACTUATION.high.tolist()
 _N_ACT = len(AIBO_ACTUATION)
 _N_MOTORS = len(MOTORS)
 _ABSENT = list(ABSENT)
-_clip = clip_float
 
 
 class AiboBody:
@@ -419,22 +418,31 @@ class AiboBody:
             zs = rng.standard_normal(n_blob + (_N_MOTORS if mn > 0 else 0))
             z = zs.tolist()
         if n_blob:
-            cx = [_clip(cx[i] + pn * z[2 * i], -1.0, 1.0) for i in range(_N_OBJ)]
-            cy = [_clip(cy[i] + pn * z[2 * i + 1], -1.0, 1.0) for i in range(_N_OBJ)]
             # numpy's exp (its own SIMD code may differ from libm's in the last bit).
             g = np.exp(pn * zs[2 * _N_OBJ : n_blob]).tolist()
-            size = [_clip(size[i] * g[i], 1e-6, 1.0) for i in range(_N_OBJ)]
+        # The clips are ``clip_float`` written out (finite values; a call per value would
+        # cost more than the comparisons).
         out: list[float] = []
         for i in range(_N_OBJ):
-            if seen[i]:
-                out += (cx[i], cy[i], size[i])
-            else:
+            if not seen[i]:
                 out += _ABSENT
-        m = self.motors
+            elif n_blob:
+                x = cx[i] + pn * z[2 * i]
+                y = cy[i] + pn * z[2 * i + 1]
+                sz = size[i] * g[i]
+                out += (
+                    (x if x < 1.0 else 1.0) if x > -1.0 else -1.0,
+                    (y if y < 1.0 else 1.0) if y > -1.0 else -1.0,
+                    (sz if sz < 1.0 else 1.0) if sz > 1e-6 else 1e-6,
+                )
+            else:
+                out += (cx[i], cy[i], size[i])
         if mn > 0:
-            z6 = z[n_blob:]
-            m = [_clip(m[i] + mn * z6[i], _MOTOR_LOW[i], _MOTOR_HIGH[i]) for i in range(_N_MOTORS)]
-        out += m
+            for i, (v, lo, hi) in enumerate(zip(self.motors, _MOTOR_LOW, _MOTOR_HIGH, strict=True)):
+                v += mn * z[n_blob + i]
+                out.append((v if v < hi else hi) if v > lo else lo)
+        else:
+            out += self.motors
         return np.array(out)
 
     # -- state --------------------------------------------------------------------------

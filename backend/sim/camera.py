@@ -224,24 +224,28 @@ class Camera:
         """Blob sizes (0 when unseen); clears ``seen[j]`` of an object less than
         ``min_visible`` of which is left uncovered by nearer objects' boxes."""
         n = self._n
-        size = [0.0] * n
         idx = [j for j in range(n) if seen[j]]
-        # The pairwise occlusion test over the seen objects only; comparing sums of the
-        # points' depths orders objects as their means do (all have 8 points).
+        # Each pair of seen objects once: the overlap of their boxes covers the farther one
+        # (comparing sums of the points' depths orders objects as their means do: all have
+        # 8 points). A box's cover adds up over the others in index order, as a loop over
+        # the nearer objects of each one would.
+        covered = [0.0] * n
+        for a, i in enumerate(idx):
+            for j in idx[a + 1 :]:
+                ox = min(hx[i], hx[j]) - max(lx[i], lx[j])
+                if ox > 0:
+                    oy = min(hy[i], hy[j]) - max(ly[i], ly[j])
+                    if oy > 0:
+                        if fsum[i] < fsum[j]:
+                            covered[j] += ox * oy
+                        elif fsum[j] < fsum[i]:
+                            covered[i] += ox * oy
+        size = [0.0] * n
         min_vis = self.model.min_visible
         fill = self._fill
         for j in idx:
-            x0, y0, x1, y1 = lx[j], ly[j], hx[j], hy[j]
-            area = (x1 - x0) * (y1 - y0)
-            covered = 0.0
-            dj = fsum[j]
-            for i in idx:
-                if fsum[i] < dj:
-                    ox = min(x1, hx[i]) - max(x0, lx[i])
-                    oy = min(y1, hy[i]) - max(y0, ly[i])
-                    if ox > 0 and oy > 0:
-                        covered += ox * oy
-            visible = 1.0 - min(covered / area, 1.0)
+            area = (hx[j] - lx[j]) * (hy[j] - ly[j])
+            visible = 1.0 - min(covered[j] / area, 1.0)
             if visible < min_vis:
                 seen[j] = False
             else:

@@ -24,7 +24,7 @@ from backend.sim.aibo_spaces import (
     COLOURS,
     MOTOR_OFFSET,
 )
-from backend.sim.spaces import all_finite, clip_float
+from backend.sim.spaces import all_finite
 
 # The controllers know their own camera's field of view, as a programmer of the real robot
 # would; nothing else about the simulator.
@@ -179,7 +179,15 @@ def command(
         tail_pan,
         kick,
     )
-    return np.array([clip_float(a[i], _LOW[i], _HIGH[i]) for i in range(10)], dtype=float)
+    # ``backend.sim.spaces.clip_float`` of each value, written out (a call per value costs
+    # more than the comparisons); NaN stays NaN, for the platform to reject.
+    return np.array(
+        [
+            (x if x < hi else hi) if x > lo else (x if x != x else lo)
+            for x, lo, hi in zip(a, _LOW, _HIGH, strict=True)
+        ],
+        dtype=float,
+    )
 
 
 class Controller(ABC):
