@@ -6,6 +6,12 @@ goalie field test (13 locations × 1 trial, seed 0, the full 4500-tick trials) a
 trial's outcome, length and a SHA-256 digest of every perception it saw to
 ``tests/data/field_outcomes.json``. The committed file was computed with the simulator as it
 was before its speed work (commit 74faa90); a faster simulator must reproduce it.
+
+The outcomes are what the test pins. The digests are exact bits, which depend on the machine
+and its numpy and BLAS builds (numpy picks SIMD code for ``exp`` and the BLAS its kernels by
+CPU), so they are compared on one machine: ``git checkout 74faa90 -- backend``, ``python -m
+tests.field_outcomes > ref.json``, ``git checkout HEAD -- backend``, then ``python -m
+tests.field_outcomes --check ref.json`` reports every trial as bit-identical or not.
 """
 
 from __future__ import annotations
@@ -61,7 +67,14 @@ def run(controller: str, task: str, locations: list[int] | None = None) -> list[
 def main(argv: list[str] | None = None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--write", action="store_true", help=f"write {PATH}")
-    ap.add_argument("--check", action="store_true", help=f"compare with {PATH}, digests included")
+    ap.add_argument(
+        "--check",
+        nargs="?",
+        const=PATH,
+        type=Path,
+        metavar="FILE",
+        help=f"compare with FILE (default {PATH}), digests included",
+    )
     args = ap.parse_args(argv)
     out: dict[str, Any] = {"seed": SEED, "trials_per_location": 1, "runs": {}}
     for controller, task in RUNS:
@@ -71,7 +84,7 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{controller}: {wins}/13 in {time.process_time() - t0:.1f} s CPU", file=sys.stderr)
     text = json.dumps(out, indent=1) + "\n"
     if args.check:
-        want = json.loads(PATH.read_text())["runs"]
+        want = json.loads(args.check.read_text())["runs"]
         for controller, run_ in out["runs"].items():
             for got, exp in zip(run_["trials"], want[controller]["trials"], strict=True):
                 same = got == exp

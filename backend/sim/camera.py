@@ -134,6 +134,7 @@ class Camera:
         self._stats = np.empty((6, n))
         self._box_stats = self._stats[1:5]
         self._move = np.zeros((3, 1))
+        self._objects = [self._pt[:, i * k : (i + 1) * k] for i in range(n)]  # 3 × 8 views
 
     def __reduce__(self) -> tuple[type[Camera], tuple[np.ndarray, np.ndarray, CameraModel]]:
         # Copies and pickles are rebuilt from the points: the work buffers and ``points``
@@ -146,8 +147,7 @@ class Camera:
         m = self._move
         m[0, 0] = x
         m[1, 0] = y
-        k = POINTS_PER_OBJECT
-        np.add(template, m, out=self._pt[:, i * k : (i + 1) * k])
+        np.add(template, m, out=self._objects[i])
 
     def _project(
         self, cam: tuple[float, float, float], yaw: float, pitch: float

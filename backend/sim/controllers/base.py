@@ -52,6 +52,7 @@ class Blob(NamedTuple):
 _BLOB_INDEX = {c: 3 * i for i, c in enumerate(COLOURS)}
 _BALL = _BLOB_INDEX["orange"]
 _GOAL = _BLOB_INDEX["yellow"]
+_SHAPE = AIBO_PERCEPTION.shape
 _LOW = AIBO_ACTUATION.low.tolist()
 _HIGH = AIBO_ACTUATION.high.tolist()
 
@@ -74,8 +75,8 @@ class Percept:
 
     def __init__(self, perception: np.ndarray) -> None:
         v = np.asarray(perception, dtype=float)
-        if v.shape != AIBO_PERCEPTION.shape:
-            raise ValueError(f"perception must have shape {AIBO_PERCEPTION.shape}, got {v.shape}")
+        if v.shape != _SHAPE:
+            raise ValueError(f"perception must have shape {_SHAPE}, got {v.shape}")
         values = v.tolist()  # the controllers' arithmetic runs on Python floats
         if not all_finite(values):
             raise ValueError("perception contains NaN or inf")
