@@ -219,7 +219,7 @@ def measure_baseline(rev: str, ticks: int) -> dict[str, Any]:
         env = {**os.environ, "PYTHONPATH": tmp}
         cmd = [sys.executable, "-m", "bench.sim_speed", "--ticks", str(ticks)]
         out = subprocess.run(
-            [*cmd, "--baseline", "none", "--json", "--quiet"],
+            [*cmd, "--measure-only"],
             cwd=tmp,
             env=env,
             capture_output=True,
@@ -242,10 +242,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         help=f"git revision measured as the baseline (default {BASELINE_REV}), or 'none'",
     )
     ap.add_argument("--json", action="store_true")
-    ap.add_argument("--quiet", action="store_true", help="print only the JSON line")
+    ap.add_argument(
+        "--measure-only", action="store_true", help="print measure()'s JSON only (no baseline)"
+    )
     args = ap.parse_args(argv)
     load_before = _load()
     res: dict[str, Any] = measure(args.ticks)
+    if args.measure_only:
+        print(json.dumps(res))
+        return res
     base: dict[str, Any] | None = None
     base_error = None
     if args.baseline != "none":
@@ -264,6 +269,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "baseline": base,
             "baseline_error": base_error,
             "speedup": None if base is None else round(res["ticks_per_s"] / base["ticks_per_s"], 2),
+            # The same seeds and starts score the same goals as the baseline (with and
+            # without noise): a coarse same-behaviour check (tests/test_sim_outcomes.py is
+            # the fine one).
+            "same_goals_as_baseline": None
+            if base is None
+            else (res["goals"], res["field_noise_goals"])
+            == (base["goals"], base.get("field_noise_goals")),
             "target_ticks_per_s": TARGET_TICKS_PER_S,
             "meets_target": res["ticks_per_s"] >= TARGET_TICKS_PER_S,
             "ticks": args.ticks,
@@ -272,8 +284,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "cpus": os.cpu_count(),
         }
     )
-    if not args.quiet:
-        _report(res, base)
+    _report(res, base)
     if args.json:
         print(json.dumps(res))
     return res
@@ -306,6 +317,7 @@ def _report(res: dict[str, Any], base: dict[str, Any] | None) -> None:
         print(f"baseline:                 none ({res['baseline_error'] or 'skipped'})")
     else:
         print(f"speed-up over {res['baseline_rev']}:     {res['speedup']:10.2f} x")
+        print(f"same goals as baseline:   {res['same_goals_as_baseline']}")
     print(f"target {res['target_ticks_per_s']} ticks/s per core met: {res['meets_target']}")
 
 

@@ -166,11 +166,38 @@ def learners_table(result: dict[str, Any]) -> str:
     return table_rows(header, rows) + "\n\n" + generic_table(headline)
 
 
+SIM_SPEED_ROWS = [
+    ("ticks_per_s", "platform + UGS, ticks/s (CPU time)"),
+    ("tick_us", "  per tick, µs"),
+    ("controller_us", "  of which the controller, µs"),
+    ("perception_us", "one perception, µs"),
+    ("world_step_us", "`World.step`, µs"),
+    ("pymunk_us", "bare pymunk step (3 substeps), µs"),
+    ("pymunk_only_ticks_per_s", "bare pymunk step, ticks/s"),
+    ("platform_over_pymunk", "full tick / bare pymunk step"),
+    ("field_noise_ticks_per_s", "with the field test's noise, ticks/s"),
+    ("wall_ticks_per_s", "platform + UGS, ticks/s (wall clock)"),
+    ("goals", "goals scored in the run (same behaviour)"),
+]
+
+
+def sim_speed_table(result: dict[str, Any]) -> str:
+    """The simulator now beside its baseline (the pre-speed-work commit, same run)."""
+    base = result.get("baseline") or {}
+    rev = result.get("baseline_rev") or "baseline"
+    rows = [[label, result.get(key), base.get(key)] for key, label in SIM_SPEED_ROWS]
+    table = table_rows(["figure", "this commit", f"baseline ({rev})"], rows)
+    keys = ("speedup", "same_goals_as_baseline", "target_ticks_per_s", "meets_target", "ticks",
+            "load_before", "load_after", "baseline_error")  # fmt: skip
+    return table + "\n\n" + generic_table({k: result[k] for k in keys if k in result})
+
+
 RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "functions": functions_table,
     "learners": learners_table,
     "soccer": soccer_table,
     "soccer_quick": soccer_table,
+    "sim_speed": sim_speed_table,
 }
 
 
