@@ -104,17 +104,95 @@ class Camera:
         if pts.ndim != 3 or pts.shape[1:] != (POINTS_PER_OBJECT, 3):
             raise ValueError("points must have shape (n, 8, 3)")
         self._n = len(pts)
-        # Stored coordinate-major (3, n·8) so the projection is one 3×3 matmul and contiguous
+        # Stored coordinate-major (3, n·8) so the projection is one matmul and contiguous
         # per-object reductions; ``points`` is an (n, 8, 3) view of the same memory.
         self._pt = np.ascontiguousarray(pts.reshape(-1, 3).T)
         self.points = self._pt.T.reshape(self._n, POINTS_PER_OBJECT, 3)
         assert np.shares_memory(self.points, self._pt)
         self.fill = np.asarray(fill, dtype=float)
+        self._fill = self.fill.tolist()
         self.model = model or CameraModel()
         self._tx = 1.0 / math.tan(self.model.hfov / 2)
         self._ty = 1.0 / math.tan(self.model.vfov / 2)
-        n = len(self.points)
-        self._nearer = np.zeros((n, n), dtype=bool)
+        # Work buffers of the projection: a tick's perception allocates no arrays. The
+        # projection has six rows, forward f, -f, X, Y, -X, -Y (X and Y not yet divided by f),
+        # so that one minimum-reduction over each object's points gives -max f (whether any
+        # point is in front), min X, min Y, -max X and -max Y. Negating a matrix row negates
+        # the dot product exactly (IEEE rounding is symmetric in sign), so these are the
+        # values a separate maximum would give, bit for bit.
+        n, k = self._n, POINTS_PER_OBJECT
+        self._R = np.empty((6, 3))
+        self._R18 = self._R.reshape(18)
+        self._cam = np.empty((3, 1))
+        self._rel = np.empty((3, n * k))
+        self._q = np.empty((6, n * k))
+        self._f = self._q[0]
+        self._f2 = self._f.reshape(n, k)
+        self._xy = self._q[2:]
+        self._reduce = self._q[1:].reshape(5, n, k)
+        # Per object: -max f, min X, min Y, -max X, -max Y (clipped to the image), Σ f.
+        self._stats = np.empty((6, n))
+        self._box_stats = self._stats[1:5]
+        self._move = np.zeros((3, 1))
+        self._objects = [self._pt[:, i * k : (i + 1) * k] for i in range(n)]  # 3 × 8 views
+
+    def __reduce__(self) -> tuple[type[Camera], tuple[np.ndarray, np.ndarray, CameraModel]]:
+        # Copies and pickles are rebuilt from the points: the work buffers and ``points``
+        # are views of one another, which a plain deep copy would cut apart.
+        return (Camera, (np.array(self.points), self.fill.copy(), self.model))
+
+    def place(self, i: int, x: float, y: float, template: np.ndarray) -> None:
+        """Set object ``i``'s points to ``template`` (3 × 8, coordinate-major, relative to
+        a ground point) moved to (x, y)."""
+        m = self._move
+        m[0, 0] = x
+        m[1, 0] = y
+        np.add(template, m, out=self._objects[i])
+
+    def _project(
+        self, cam: tuple[float, float, float], yaw: float, pitch: float
+    ) -> list[list[float]]:
+        """Per-object lists ``[-max f, x_min, y_min, -x_max, -y_max, Σ f]``: the forward
+        distance f of the object's points (its maximum tells whether one is in front of the
+        camera; the sum, over f clamped to ``near``, orders objects by depth) and their image
+        box, clipped to the image."""
+        cy, sy = math.cos(yaw), math.sin(yaw)
+        cp, sp = math.cos(pitch), math.sin(pitch)
+        tx, ty = self._tx, self._ty
+        # Rows: the camera's forward axis, then its left and up axes pre-scaled so that
+        # dividing by the forward distance gives image X and Y directly; each also negated.
+        f0, f1, f2 = cp * cy, cp * sy, sp
+        x0, x1 = sy * tx, -cy * tx
+        y0, y1, y2 = -sp * cy * ty, -sp * sy * ty, cp * ty
+        self._R18[:] = (
+            f0, f1, f2, -f0, -f1, -f2,
+            x0, x1, 0.0, y0, y1, y2,
+            -x0, -x1, -0.0, -y0, -y1, -y2,
+        )  # fmt: skip
+        c = self._cam
+        c[0, 0], c[1, 0], c[2, 0] = cam
+        np.subtract(self._pt, c, out=self._rel)
+        np.matmul(self._R, self._rel, out=self._q)
+        f, st = self._f, self._stats
+        np.maximum(f, self.model.near, out=f)  # points behind are clamped onto the near plane
+        np.divide(self._xy, f, out=self._xy)
+        _min(self._reduce, axis=2, out=st[:5])
+        np.maximum(self._box_stats, -1.0, out=self._box_stats)
+        np.minimum(self._box_stats, 1.0, out=self._box_stats)
+        _sum(self._f2, axis=1, out=st[5])
+        return st.tolist()
+
+    def _boxes(
+        self, cam: tuple[float, float, float], yaw: float, pitch: float
+    ) -> tuple[list[float], list[float], list[float], list[float], list[bool], list[float]]:
+        """x_min, y_min, x_max, y_max, seen (in front and a box of non-zero area inside the
+        image) and Σ f of every object, as plain lists."""
+        nf, lx, ly, nhx, nhy, fsum = self._project(cam, yaw, pitch)
+        hx = [-v for v in nhx]
+        hy = [-v for v in nhy]
+        behind = -self.model.near
+        seen = [nf[j] < behind and hx[j] > lx[j] and hy[j] > ly[j] for j in range(self._n)]
+        return lx, ly, hx, hy, seen, fsum
 
     def project(
         self, cam: tuple[float, float, float], yaw: float, pitch: float
@@ -130,36 +208,65 @@ class Camera:
         depth : ndarray (n,)
             Mean forward distance of the object's points (orders objects for occlusion).
         """
-        cy, sy = math.cos(yaw), math.sin(yaw)
-        cp, sp = math.cos(pitch), math.sin(pitch)
-        tx, ty = self._tx, self._ty
-        n, k = self._n, POINTS_PER_OBJECT
-        # Rows: the camera's forward axis, then its left and up axes pre-scaled so that
-        # dividing by the forward distance gives image X and Y directly.
-        R = np.array(
-            [
-                [cp * cy, cp * sy, sp],
-                [sy * tx, -cy * tx, 0.0],
-                [-sp * cy * ty, -sp * sy * ty, cp * ty],
-            ]
-        )
-        q = R @ (self._pt - np.array(cam)[:, None])  # (3, n·8)
-        f = q[0]
-        near = self.model.near
-        front = (f > near).reshape(n, k).any(axis=1)
-        np.maximum(f, near, out=f)
-        xy = (q[1:] / f).reshape(2, n, k)
-        lo = _min(xy, axis=2)
-        hi = _max(xy, axis=2)
-        np.maximum(lo, -1.0, out=lo)
-        np.minimum(lo, 1.0, out=lo)
-        np.maximum(hi, -1.0, out=hi)
-        np.minimum(hi, 1.0, out=hi)
-        seen = front & (hi[0] > lo[0]) & (hi[1] > lo[1])
-        boxes = np.empty((n, 4))
-        boxes[:, :2] = lo.T
-        boxes[:, 2:] = hi.T
-        return boxes, seen, _sum(f.reshape(n, k), axis=1) / k
+        lx, ly, hx, hy, seen, fsum = self._boxes(cam, yaw, pitch)
+        boxes = np.array([lx, ly, hx, hy]).T.copy()
+        return boxes, np.array(seen, dtype=bool), np.array(fsum) / POINTS_PER_OBJECT
+
+    def _occlude(
+        self,
+        lx: list[float],
+        ly: list[float],
+        hx: list[float],
+        hy: list[float],
+        seen: list[bool],
+        fsum: list[float],
+    ) -> list[float]:
+        """Blob sizes (0 when unseen); clears ``seen[j]`` of an object less than
+        ``min_visible`` of which is left uncovered by nearer objects' boxes."""
+        n = self._n
+        idx = [j for j in range(n) if seen[j]]
+        # Each pair of seen objects once: the overlap of their boxes covers the farther one
+        # (comparing sums of the points' depths orders objects as their means do: all have
+        # 8 points). A box's cover adds up over the others in index order, as a loop over
+        # the nearer objects of each one would.
+        covered = [0.0] * n
+        for a, i in enumerate(idx):
+            for j in idx[a + 1 :]:
+                ox = min(hx[i], hx[j]) - max(lx[i], lx[j])
+                if ox > 0:
+                    oy = min(hy[i], hy[j]) - max(ly[i], ly[j])
+                    if oy > 0:
+                        if fsum[i] < fsum[j]:
+                            covered[j] += ox * oy
+                        elif fsum[j] < fsum[i]:
+                            covered[i] += ox * oy
+        size = [0.0] * n
+        min_vis = self.model.min_visible
+        fill = self._fill
+        for j in idx:
+            area = (hx[j] - lx[j]) * (hy[j] - ly[j])
+            visible = 1.0 - min(covered[j] / area, 1.0)
+            if visible < min_vis:
+                seen[j] = False
+            else:
+                size[j] = 0.25 * area * visible * fill[j]
+        return size
+
+    def blob_lists(
+        self, cam: tuple[float, float, float], yaw: float, pitch: float
+    ) -> tuple[list[float], list[float], list[float], list[bool]]:
+        """:meth:`blobs` as plain lists over the objects (what a platform reads every tick:
+        a handful of objects, for which Python floats beat small arrays).
+
+        Returns
+        -------
+        centre_x, centre_y, size, seen
+        """
+        lx, ly, hx, hy, seen, fsum = self._boxes(cam, yaw, pitch)
+        size = self._occlude(lx, ly, hx, hy, seen, fsum)
+        cx = [(a + b) * 0.5 for a, b in zip(lx, hx, strict=True)]
+        cy = [(a + b) * 0.5 for a, b in zip(ly, hy, strict=True)]
+        return cx, cy, size, seen
 
     def blobs(
         self, cam: tuple[float, float, float], yaw: float, pitch: float
@@ -174,32 +281,8 @@ class Camera:
         boxes : ndarray (n, 4)
         seen : ndarray (n,) bool
         """
-        boxes, seen, depth = self.project(cam, yaw, pitch)
-        n = len(boxes)
-        size = np.zeros(n)
-        idx = np.flatnonzero(seen).tolist()
-        if idx:
-            # Few objects are in view at once: the pairwise occlusion test is cheaper in
-            # plain Python over the seen ones than as n × n array operations.
-            b = boxes.tolist()
-            dep = depth.tolist()
-            min_vis = self.model.min_visible
-            fill = self.fill
-            for j in idx:
-                x0, y0, x1, y1 = b[j]
-                area = (x1 - x0) * (y1 - y0)
-                covered = 0.0
-                for i in idx:
-                    if dep[i] < dep[j]:
-                        u0, v0, u1, v1 = b[i]
-                        ox = min(x1, u1) - max(x0, u0)
-                        oy = min(y1, v1) - max(y0, v0)
-                        if ox > 0 and oy > 0:
-                            covered += ox * oy
-                visible = 1.0 - min(covered / area, 1.0)
-                if visible < min_vis:
-                    seen[j] = False
-                else:
-                    size[j] = 0.25 * area * visible * fill[j]
-        centre = (boxes[:, :2] + boxes[:, 2:]) * 0.5
-        return centre, size, boxes, seen
+        lx, ly, hx, hy, seen, fsum = self._boxes(cam, yaw, pitch)
+        size = self._occlude(lx, ly, hx, hy, seen, fsum)
+        boxes = np.array([lx, ly, hx, hy]).T.copy()
+        centre = 0.5 * (boxes[:, :2] + boxes[:, 2:])
+        return centre, np.array(size), boxes, np.array(seen, dtype=bool)
