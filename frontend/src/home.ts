@@ -1,6 +1,7 @@
 // Home: log in (guest in one click, or a user) and pick a task and a learner.
 
 import { api, loadAuth, login, loginGuest, logout as logoutEverywhere, saveAuth, ApiError } from "./net/api.ts";
+import { retryText, sessionRefusal } from "./net/refusal.ts";
 import { el } from "./ui/dom.ts";
 
 const TASKS: [string, string][] = [
@@ -87,9 +88,46 @@ export async function mountHome(root: HTMLElement, onAuth: () => void): Promise<
   } catch (e) {
     status.textContent = String(e);
   }
+  // A refusal stays on screen with a countdown; Start is enabled again when it runs out.
+  let countdown: ReturnType<typeof setInterval> | null = null;
+  const refuse = (err: unknown): void => {
+    const r = sessionRefusal(err, Date.now());
+    const wait = el("span", { id: "retry-after" });
+    const links = el("span", { id: "my-live-sessions" });
+    status.replaceChildren(el("span", { id: "refusal", "data-kind": r.kind }, r.text), " ", wait, " ", links);
+    if (countdown !== null) clearInterval(countdown);
+    countdown = null;
+    if (r.retryAtMs === null) {
+      go.removeAttribute("disabled");
+    } else {
+      const update = (): void => {
+        if (!status.contains(wait)) {
+          if (countdown !== null) clearInterval(countdown);
+          return;
+        }
+        wait.textContent = retryText(r.retryAtMs, Date.now());
+        if (Date.now() >= (r.retryAtMs as number)) {
+          go.removeAttribute("disabled");
+          if (countdown !== null) clearInterval(countdown);
+          countdown = null;
+        }
+      };
+      update();
+      countdown = setInterval(update, 1000);
+    }
+    // At the per-user cap the way on is the session already running: offer it.
+    if (r.kind === "session_limit") {
+      void api<{ id: string; state: string; task: string | null }[]>("/api/sessions").then((mine) => {
+        const live = mine.filter((m) => m.state !== "ended");
+        links.replaceChildren(...live.map((m, i) =>
+          el("a", { href: `#/play/${encodeURIComponent(m.id)}`, class: "resume" }, i === 0 ? "Go back to your running session" : `session ${i + 1}`)));
+      }, () => undefined);
+    }
+  };
   form.addEventListener("submit", (e) => {
     e.preventDefault();
     go.setAttribute("disabled", "");
+    status.textContent = "starting…";
     void (async () => {
       try {
         const s = await api<{ id: string }>("/api/sessions", {
@@ -109,9 +147,9 @@ export async function mountHome(root: HTMLElement, onAuth: () => void): Promise<
         if (err instanceof ApiError && err.status === 401) {
           saveAuth(null);
           onAuth();
+          return;
         }
-        status.textContent = String(err);
-        go.removeAttribute("disabled");
+        refuse(err);
       }
     })();
   });

@@ -2,6 +2,8 @@
 // (read input → send the action for the newest frame → draw).
 
 import { ActionBuilder, isActive, mergeControls } from "../input/control.ts";
+import { TouchInput } from "../input/touch.ts";
+import { TouchControls, prefersTouch } from "../input/touch_controls.ts";
 import { GAMEPAD_HELP, GamepadInput, Button, type GamepadProvider } from "../input/gamepad.ts";
 import {
   KEY_ACTIONS,
@@ -13,15 +15,23 @@ import {
   type Bindings,
   type KeyAction,
 } from "../input/keyboard.ts";
-import { api, loadAuth, wsUrl, type Auth } from "../net/api.ts";
+import { ApiError, api, loadAuth, wsUrl, type Auth } from "../net/api.ts";
 import type { Frame, ServerMessage, Source, Welcome } from "../net/protocol.ts";
 import { ReconnectingClient } from "../net/reconnecting.ts";
 import { drawCamera, drawHistory, drawRobot, motorsOf } from "./view.ts";
 import { el } from "../ui/dom.ts";
 import { fetchLeaderboard, rankText } from "../leaderboard/leaderboard.ts";
+import { connectionDisplay } from "./connection.ts";
 
 const HISTORY = 150; // 5 s at 30 Hz
 const PING_EVERY_MS = 1000;
+// Frames arrive 30 times a second and pings are answered each second: this much silence
+// means the link is dead even if the browser has not noticed (half-open connection).
+const STALE_AFTER_MS = 4000;
+const CONNECT_TIMEOUT_MS = 8000;
+// End session asks for a second press within this long (a stray tap must not end it).
+const CONFIRM_END_MS = 4000;
+const TOUCH_PREF_KEY = "rgame.touch";
 
 const SOURCE_LABEL: Record<Source, string> = {
   demonstrator: "You",
@@ -49,6 +59,14 @@ export interface PlayDebug {
   framesSeen: number;
   lastFrame: Frame | null;
   welcomes: number;
+  /** The on-screen controls as a device (tests read its state). */
+  touch: TouchInput;
+}
+
+interface PolicyOut {
+  id: number;
+  name: string | null;
+  points_seen: number;
 }
 
 declare global {
@@ -102,35 +120,57 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
   for (let i = 0; i < 13; i++) startSel.append(el("option", { value: String(i) }, `location ${i + 1}`));
   if (firstStart !== null) startSel.value = firstStart;
   const bindingsTable = el("table", { id: "bindings", class: "bindings" });
-
-  root.replaceChildren(
-    el("section", { class: "play" },
-      el("div", { class: "stage" },
-        el("div", { class: "hud", "aria-label": "game context" },
-          el("span", {}, "Score ", score),
-          el("span", {}, "Time left ", timeLeft),
-          el("span", {}, "Trial ", trial),
-          el("span", {}, "Start ", startLoc),
-        ),
-        demo,
-        camera,
-        robot,
+  const savePolicy = el("button", { id: "save-policy", type: "button" }, "Save policy");
+  const endSession = el("button", { id: "end-session", type: "button", class: "danger" }, "End session");
+  const sessionStatus = el("p", { id: "session-status", role: "status" });
+  const touch = new TouchInput();
+  const touchUi = new TouchControls(touch);
+  const savedPref = localStorage.getItem(TOUCH_PREF_KEY);
+  let touchOn = savedPref === null ? prefersTouch() : savedPref === "on";
+  const touchToggle = el("button", { id: "touch-toggle", type: "button", "aria-pressed": String(touchOn) }, "On-screen controls");
+  const keysHelp = el("details", touchOn ? {} : { open: "" }, el("summary", {}, "Keyboard and gamepad (click a key to remap)"), bindingsTable,
+    el("table", { class: "bindings" }, ...GAMEPAD_HELP.map(([k, v]) => el("tr", {}, el("th", {}, k), el("td", {}, v)))));
+  const section = el("section", { class: "play" },
+    el("div", { class: "stage" },
+      el("div", { class: "hud", "aria-label": "game context" },
+        el("span", { class: "in-control" }, "In control ", control),
+        el("span", {}, "Score ", score),
+        el("span", {}, "Time ", timeLeft),
+        el("span", {}, "Trial ", trial),
+        el("span", {}, "Start ", startLoc),
       ),
-      el("aside", { class: "panel", "aria-label": "secondary feedback" },
-        el("h2", {}, `Task: ${info.task ?? "—"} · learner: ${info.learner_kind}`),
-        el("p", { class: "big" }, "In control: ", control),
-        el("p", {}, "Your input: ", mode),
-        el("p", {}, el("label", { for: "confidence" }, "Learner confidence "), gauge, " ", gaugeText, ` (τ = ${info.tau})`),
-        history,
-        el("p", {}, "Connection: ", conn, " · lag ", lag),
-        el("p", {}, "Gamepad: ", pad),
-        scoring ? el("p", {}, "Leaderboard rank: ", rank) : null,
-        el("div", { class: "row" }, hgc, startSel, newTrial),
-        el("details", { open: "" }, el("summary", {}, "Controls (click a key to remap)"), bindingsTable,
-          el("table", { class: "bindings" }, ...GAMEPAD_HELP.map(([k, v]) => el("tr", {}, el("th", {}, k), el("td", {}, v))))),
-      ),
+      demo,
+      el("div", { class: "view" }, camera),
+      touchUi.stick,
+      touchUi.pad,
+      robot,
+    ),
+    el("aside", { class: "panel", "aria-label": "secondary feedback" },
+      el("h2", {}, `Task: ${info.task ?? "—"} · learner: ${info.learner_kind}`),
+      el("p", {}, "Your input: ", mode),
+      el("p", {}, el("label", { for: "confidence" }, "Learner confidence "), gauge, " ", gaugeText, ` (τ = ${info.tau})`),
+      history,
+      el("p", {}, "Connection: ", conn, " · lag ", lag),
+      el("p", {}, "Gamepad: ", pad),
+      scoring ? el("p", {}, "Leaderboard rank: ", rank) : null,
+      el("div", { class: "row" }, hgc, startSel, newTrial),
+      el("div", { class: "row" }, savePolicy, endSession, touchToggle),
+      sessionStatus,
+      keysHelp,
     ),
   );
+  root.replaceChildren(section);
+  const showTouch = (on: boolean): void => {
+    touchOn = on;
+    touchUi.setVisible(on);
+    section.classList.toggle("touch", on);
+    touchToggle.setAttribute("aria-pressed", String(on));
+  };
+  showTouch(touchOn);
+  touchToggle.addEventListener("click", () => {
+    showTouch(!touchOn);
+    localStorage.setItem(TOUCH_PREF_KEY, touchOn ? "on" : "off");
+  });
 
   let remapping: KeyAction | null = null;
   const renderBindings = (): void => {
@@ -156,8 +196,10 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
       if (a === null) throw new Error("logged out");
       return { url: wsUrl(`/ws/sessions/${encodeURIComponent(sessionId)}`), token: a.token };
     },
+    staleAfterMs: STALE_AFTER_MS,
+    connectTimeoutMs: CONNECT_TIMEOUT_MS,
   });
-  const debug: PlayDebug = { client, actionsSent: 0, framesSeen: 0, lastFrame: null, welcomes: 0 };
+  const debug: PlayDebug = { client, actionsSent: 0, framesSeen: 0, lastFrame: null, welcomes: 0, touch };
   window.__rgame = debug;
 
   let welcome: Welcome | null = null;
@@ -172,12 +214,28 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
   const sentAt = new Map<number, number>();
   const confHistory: number[] = [];
 
+  let storageHeld = false;
+  let ended = false;
+
   const nextSeq = (): number => ++seq;
 
-  client.onState((s) => {
-    conn.textContent = s === "open" ? "connected" : s === "failed" ? `failed: ${client.lastError ?? "closed"}` : s;
-    conn.dataset.state = s;
-  });
+  const renderConn = (): void => {
+    const d = connectionDisplay({
+      state: client.state,
+      retryInMs: client.retryAt === null ? null : client.retryAt - Date.now(),
+      attempt: client.attempt,
+      lastError: client.lastError,
+      lastDrop: client.lastDrop,
+      online: navigator.onLine !== false,
+      storageHeld,
+      ended,
+    });
+    if (conn.textContent !== d.text) conn.textContent = d.text;
+    if (conn.dataset.state !== d.state) conn.dataset.state = d.state;
+    if (conn.title !== d.detail) conn.title = d.detail;
+    if (d.state === "ended" && !ended) markEnded("The session has ended.");
+  };
+  client.onState(renderConn);
   client.onMessage((m: ServerMessage) => {
     switch (m.type) {
       case "welcome":
@@ -185,12 +243,10 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
         debug.welcomes += 1;
         builder = new ActionBuilder(m.spaces.actuation);
         lastSentFrame = -1;
+        storageHeld = false;
         break;
       case "frame":
-        if (m.events.includes("storage_resumed") && conn.dataset.state === "storage") {
-          conn.textContent = "connected";
-          conn.dataset.state = "open";
-        }
+        if (m.events.includes("storage_resumed")) storageHeld = false;
         latest = m;
         debug.lastFrame = m;
         debug.framesSeen += 1;
@@ -209,15 +265,12 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
         rttMs = performance.now() - m.t;
         break;
       case "error":
-        if (m.fatal) conn.textContent = `error: ${m.code}`;
-        else if (m.code === "storage_unavailable") {
-          // The server holds the session until its database takes writes again; it resumes
-          // by itself (the first frame after carries a "storage_resumed" event).
-          conn.textContent = "paused: the server cannot save right now, resuming by itself";
-          conn.dataset.state = "storage";
-        }
+        // The server holds the session until its database takes writes again; it resumes
+        // by itself (the first frame after carries a "storage_resumed" event).
+        if (!m.fatal && m.code === "storage_unavailable") storageHeld = true;
         break;
     }
+    if (m.type !== "frame") renderConn();
   });
   client.start();
   const pinger = setInterval(() => {
@@ -249,7 +302,10 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
     keyboard.keyDown(e.code, e.repeat);
   };
   const onKeyUp = (e: KeyboardEvent): void => keyboard.keyUp(e.code);
-  const onBlur = (): void => keyboard.clear();
+  const onBlur = (): void => {
+    keyboard.clear();
+    touch.clear();
+  };
   window.addEventListener("keydown", onKeyDown);
   window.addEventListener("keyup", onKeyUp);
   window.addEventListener("blur", onBlur);
@@ -272,6 +328,72 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
   hgc.addEventListener("click", () => setHgc(!hgcOn));
   newTrial.addEventListener("click", startTrial);
 
+  // --- session buttons ----------------------------------------------------------------
+  const say = (text: string, kind: "ok" | "error" = "ok"): void => {
+    sessionStatus.textContent = text;
+    sessionStatus.dataset.kind = kind;
+  };
+  const failure = (e: unknown): string => (e instanceof ApiError ? e.message : "the server could not be reached");
+  function markEnded(text: string): void {
+    ended = true;
+    client.close();
+    touchUi.setVisible(false);
+    for (const b of [savePolicy, endSession, newTrial, hgc]) b.setAttribute("disabled", "");
+    sessionStatus.replaceChildren(text, " ", el("a", { href: "#/", id: "new-session" }, "Start a new session"));
+    sessionStatus.dataset.kind = "ok";
+    renderConn();
+  }
+  savePolicy.addEventListener("click", () => {
+    savePolicy.setAttribute("disabled", "");
+    say("saving the learner…");
+    const name = `${info.learner_kind} · ${auth.user.username} · ${new Date().toISOString().slice(0, 16).replace("T", " ")}`;
+    void api<PolicyOut>("/api/policies", { method: "POST", body: JSON.stringify({ session_id: sessionId, name }) }).then(
+      (p) => say(`Saved as policy ${p.id} (${p.points_seen} points seen): the dashboard can watch and evaluate it.`),
+      (e: unknown) => say(`Could not save the policy: ${failure(e)}`, "error"),
+    ).finally(() => {
+      if (!ended) savePolicy.removeAttribute("disabled");
+    });
+  });
+  let confirmTimer: ReturnType<typeof setTimeout> | null = null;
+  const disarm = (): void => {
+    if (confirmTimer !== null) clearTimeout(confirmTimer);
+    confirmTimer = null;
+    endSession.textContent = "End session";
+    delete endSession.dataset.armed;
+  };
+  endSession.addEventListener("click", () => {
+    if (endSession.dataset.armed === undefined) {
+      endSession.dataset.armed = "";
+      endSession.textContent = "Press again to end";
+      confirmTimer = setTimeout(disarm, CONFIRM_END_MS);
+      return;
+    }
+    disarm();
+    endSession.setAttribute("disabled", "");
+    say("ending the session…");
+    void api<SessionOut>(`/api/sessions/${encodeURIComponent(sessionId)}/end`, { method: "POST" }).then(
+      () => markEnded("Session ended: your demonstrations are saved."),
+      (e: unknown) => {
+        say(`Could not end the session: ${failure(e)}`, "error");
+        endSession.removeAttribute("disabled");
+      },
+    );
+  });
+  const onOnline = (): void => {
+    client.retryNow();
+    renderConn();
+  };
+  const onOffline = (): void => renderConn();
+  window.addEventListener("online", onOnline);
+  window.addEventListener("offline", onOffline);
+  const onHidden = (): void => {
+    if (document.hidden) {
+      keyboard.clear();
+      touch.clear();
+    }
+  };
+  document.addEventListener("visibilitychange", onHidden);
+
   // --- the frame loop ----------------------------------------------------------------
   const cctx = camera.getContext("2d");
   const rctx = robot.getContext("2d");
@@ -289,7 +411,9 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
     }
     if (padReading.pressedNow.includes(Button.Y)) setHgc(!hgcOn);
     if (padReading.pressedNow.includes(Button.Start)) startTrial();
-    const c = mergeControls(keyboardControl(keyboard.pressed, bindings), padReading.control);
+    const c = mergeControls(mergeControls(keyboardControl(keyboard.pressed, bindings), padReading.control), touch.control());
+    if (touchOn) touchUi.render();
+    renderConn(); // the back-off countdown
     const nowActive = isActive(c);
     const f = latest;
     if (f !== null && builder !== null && welcome !== null && client.state === "open") {
@@ -344,6 +468,10 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
       window.removeEventListener("blur", onBlur);
       window.removeEventListener("gamepadconnected", onPad);
       window.removeEventListener("gamepaddisconnected", onPad);
+      window.removeEventListener("online", onOnline);
+      window.removeEventListener("offline", onOffline);
+      document.removeEventListener("visibilitychange", onHidden);
+      disarm();
     },
   };
 }

@@ -14,13 +14,27 @@ export interface Auth {
 
 const AUTH_KEY = "rgame.auth";
 
+/** A refused request: the status, the server's ``detail`` in words, and (capacity and rate
+ * refusals: 429 / 503) the machine-readable ``code`` and how long to wait. */
 export class ApiError extends Error {
   constructor(
     readonly status: number,
     message: string,
+    readonly code: string | null = null,
+    /** Seconds to wait before trying again (body ``retry_after`` or ``Retry-After``). */
+    readonly retryAfterS: number | null = null,
   ) {
     super(message);
   }
+}
+
+/** ``Retry-After``: delta-seconds or an HTTP date; null when absent or unreadable. */
+export function parseRetryAfter(value: string | null, nowMs: number = Date.now()): number | null {
+  if (value === null) return null;
+  const v = value.trim();
+  if (/^\d+$/.test(v)) return Number(v);
+  const at = Date.parse(v);
+  return Number.isNaN(at) ? null : Math.max(0, Math.ceil((at - nowMs) / 1000));
 }
 
 export function loadAuth(): Auth | null {
@@ -37,13 +51,24 @@ export function saveAuth(a: Auth | null): void {
   else localStorage.setItem(AUTH_KEY, JSON.stringify(a));
 }
 
-/** An error body's ``detail``: a string, or (every 422) a list of ``{loc, msg, type}``. */
-function describeDetail(detail: unknown): string {
+interface DetailItem {
+  loc?: unknown;
+  msg: string;
+}
+
+/** An error body's ``detail`` in words: a string, or (every 422) a list of
+ * ``{loc, msg, type}``, each told as "field: message" (the leading "body" dropped). */
+export function describeDetail(detail: unknown): string {
   if (typeof detail === "string") return detail;
-  if (Array.isArray(detail) && detail.every((d) => typeof (d as { msg?: unknown })?.msg === "string")) {
-    return detail.map((d) => (d as { msg: string }).msg).join("; ");
+  if (Array.isArray(detail) && detail.length > 0 && detail.every((d) => typeof (d as { msg?: unknown })?.msg === "string")) {
+    return (detail as DetailItem[])
+      .map((d) => {
+        const loc = Array.isArray(d.loc) ? d.loc.filter((p, i) => !(i === 0 && (p === "body" || p === "query" || p === "path"))) : [];
+        return loc.length > 0 ? `${loc.join(".")}: ${d.msg}` : d.msg;
+      })
+      .join("; ");
   }
-  return JSON.stringify(detail);
+  return "the server refused the request";
 }
 
 export async function api<T>(path: string, init: RequestInit = {}, auth: Auth | null = loadAuth()): Promise<T> {
@@ -52,14 +77,20 @@ export async function api<T>(path: string, init: RequestInit = {}, auth: Auth | 
   if (init.body !== undefined && !headers.has("Content-Type")) headers.set("Content-Type", "application/json");
   const r = await fetch(path, { ...init, headers });
   if (!r.ok) {
-    let detail = r.statusText;
+    let detail = r.statusText || `HTTP ${r.status}`;
+    let code: string | null = null;
+    let retryAfter = parseRetryAfter(r.headers.get("Retry-After"));
     try {
-      const body = (await r.json()) as { detail?: unknown };
+      const body = (await r.json()) as { detail?: unknown; code?: unknown; retry_after?: unknown };
       if (body.detail !== undefined) detail = describeDetail(body.detail);
+      if (typeof body.code === "string") code = body.code;
+      if (typeof body.retry_after === "number" && Number.isFinite(body.retry_after) && body.retry_after >= 0) {
+        retryAfter = body.retry_after;
+      }
     } catch {
       // not JSON
     }
-    throw new ApiError(r.status, detail);
+    throw new ApiError(r.status, detail, code, retryAfter);
   }
   return (await r.json()) as T;
 }

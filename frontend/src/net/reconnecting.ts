@@ -1,6 +1,7 @@
 // A websocket session client that survives drops: jittered exponential back-off, a URL
 // provider asked again on every attempt (fresh token), a bounded send queue flushed once
-// the server welcomes us back, and listeners kept on this object so they outlive sockets.
+// the server welcomes us back, listeners kept on this object so they outlive sockets, and
+// an optional watchdog that gives up on silent (half-open) sockets and hung attempts.
 
 import {
   PROTOCOL_VERSION,
@@ -48,6 +49,16 @@ export interface ReconnectOptions {
   maxQueue?: number;
   random?: () => number;
   timers?: Timers;
+  /** Milliseconds clock for the retry countdown and the watchdog (tests pass a fake). */
+  now?: () => number;
+  /** Give up on an attempt that has no welcome after this long (null: wait for the
+   * browser, which can take minutes on a half-open connection). */
+  connectTimeoutMs?: number | null;
+  /** A joined socket on which nothing arrived for this long is treated as dropped (null:
+   * never). The server sends 30 frames a second and answers pings, so silence means the
+   * link is dead even when the browser has not noticed (no close event on a half-open
+   * TCP connection). */
+  staleAfterMs?: number | null;
   client?: string;
 }
 
@@ -77,11 +88,17 @@ export class ReconnectingClient {
   /** Messages dropped because the queue was full while disconnected. */
   dropped = 0;
   lastError: string | null = null;
+  /** When the next attempt starts (``now()`` clock) while waiting out a back-off, else null. */
+  retryAt: number | null = null;
+  /** Why the last socket went away, in words (null while none has). */
+  lastDrop: string | null = null;
 
   private socket: SocketLike | null = null;
   private joined = false;
   private queue: ClientMessage[] = [];
   private timer: unknown = null;
+  private watchdog: unknown = null;
+  private lastHeard = 0;
   private stopped = false;
   private readonly messageListeners = new Set<Listener<ServerMessage>>();
   private readonly stateListeners = new Set<Listener<ConnectionState>>();
@@ -100,6 +117,9 @@ export class ReconnectingClient {
         set: (fn, ms) => setTimeout(fn, ms),
         clear: (h) => clearTimeout(h as ReturnType<typeof setTimeout>),
       },
+      now: options.now ?? (() => Date.now()),
+      connectTimeoutMs: options.connectTimeoutMs ?? null,
+      staleAfterMs: options.staleAfterMs ?? null,
       client: options.client ?? "rgame-web",
     };
   }
@@ -142,10 +162,20 @@ export class ReconnectingClient {
     this.socket?.send(data);
   }
 
+  /** Skip the rest of the back-off and try now (e.g. the browser says it is online again). */
+  retryNow(): void {
+    if (this.stopped || this.retryAt === null || this.timer === null) return;
+    this.opts.timers.clear(this.timer);
+    this.timer = null;
+    void this.connect();
+  }
+
   close(): void {
     this.stopped = true;
     if (this.timer !== null) this.opts.timers.clear(this.timer);
     this.timer = null;
+    this.stopWatchdog();
+    this.retryAt = null;
     const s = this.socket;
     this.socket = null;
     this.joined = false;
@@ -164,6 +194,7 @@ export class ReconnectingClient {
 
   private async connect(): Promise<void> {
     if (this.stopped) return;
+    this.retryAt = null;
     this.setState(this.joins === 0 ? "connecting" : "reconnecting");
     let endpoint: Endpoint;
     try {
@@ -176,6 +207,7 @@ export class ReconnectingClient {
     if (this.stopped) return;
     const socket = this.opts.factory(endpoint.url);
     this.socket = socket;
+    this.startWatchdog(socket);
     socket.onopen = () => {
       socket.send(
         JSON.stringify({
@@ -189,6 +221,7 @@ export class ReconnectingClient {
     };
     socket.onmessage = (ev) => {
       if (typeof ev.data !== "string") return;
+      this.lastHeard = this.opts.now();
       const msg = parseServerMessage(ev.data);
       if (msg === null) return;
       if (msg.type === "welcome") this.onWelcome();
@@ -201,16 +234,67 @@ export class ReconnectingClient {
     socket.onerror = () => {
       // a close event always follows; retrying happens there
     };
-    socket.onclose = () => {
+    socket.onclose = (ev) => {
       if (this.socket !== socket) return;
-      this.socket = null;
-      this.joined = false;
+      this.forgetSocket(ev.code === 1000 ? "closed by the server" : `connection lost (code ${ev.code})`);
       if (this.stopped) {
         this.setState(this.lastError !== null && TERMINAL_ERRORS.has(this.lastError) ? "failed" : "closed");
         return;
       }
       this.scheduleRetry();
     };
+  }
+
+  /** Forget the current socket (it closed or is abandoned). */
+  private forgetSocket(why: string): void {
+    this.stopWatchdog();
+    this.socket = null;
+    this.joined = false;
+    this.lastDrop = why;
+  }
+
+  /** Abandon a socket that is silent (stale) or never got its welcome, and back off. */
+  private abandon(socket: SocketLike, why: string): void {
+    if (this.socket !== socket) return;
+    this.forgetSocket(why);
+    socket.onclose = null;
+    socket.onmessage = null;
+    try {
+      socket.close(4000, why);
+    } catch {
+      // already closing
+    }
+    this.scheduleRetry();
+  }
+
+  /** One timer per socket: the connect timeout until the welcome, then the stale check. */
+  private startWatchdog(socket: SocketLike): void {
+    this.stopWatchdog();
+    const o = this.opts;
+    this.lastHeard = o.now();
+    const startedAt = this.lastHeard;
+    const period = Math.min(o.connectTimeoutMs ?? Infinity, o.staleAfterMs ?? Infinity) / 4;
+    if (!Number.isFinite(period)) return;
+    const check = (): void => {
+      this.watchdog = null;
+      if (this.socket !== socket) return;
+      const now = o.now();
+      if (!this.joined && o.connectTimeoutMs !== null && now - startedAt >= o.connectTimeoutMs) {
+        this.abandon(socket, `no answer from the server in ${Math.round(o.connectTimeoutMs / 1000)} s`);
+        return;
+      }
+      if (this.joined && o.staleAfterMs !== null && now - this.lastHeard >= o.staleAfterMs) {
+        this.abandon(socket, `nothing from the server for ${Math.round((now - this.lastHeard) / 1000)} s`);
+        return;
+      }
+      this.watchdog = o.timers.set(check, period);
+    };
+    this.watchdog = o.timers.set(check, period);
+  }
+
+  private stopWatchdog(): void {
+    if (this.watchdog !== null) this.opts.timers.clear(this.watchdog);
+    this.watchdog = null;
   }
 
   private onWelcome(): void {
@@ -225,10 +309,13 @@ export class ReconnectingClient {
 
   private scheduleRetry(): void {
     if (this.stopped) return;
-    this.setState("reconnecting");
     const o = this.opts;
     const delay = backoffDelay(this.attempt, o.minDelayMs, o.maxDelayMs, o.factor, o.jitter, o.random);
     this.attempt += 1;
+    this.retryAt = o.now() + delay;
+    // Listeners see the countdown: retryAt is set before the state changes.
+    if (this.state === "reconnecting") for (const fn of this.stateListeners) fn(this.state);
+    else this.setState("reconnecting");
     this.timer = o.timers.set(() => {
       this.timer = null;
       void this.connect();
