@@ -184,7 +184,7 @@ def test_keyboard_drives_the_robot_and_release_hands_control_back(page: Page, se
 
 
 def test_fake_gamepad_drives_the_robot(page: Page, server: str):
-    sid = _start_session(page, server, start="3")  # location 4: ball and goal in view
+    sid = _start_session(page, server, start="4")  # location 4: ball and goal in view
     expect(page.locator("#gamepad-state")).to_have_text("Fake standard gamepad")
     expect(page.locator("#start-location")).to_have_text("location 4")
     # left stick fully up (forward), A held (kick), right bumper (step right)
@@ -212,7 +212,7 @@ def test_fake_gamepad_drives_the_robot(page: Page, server: str):
 
 
 def test_play_page_shows_the_leaderboard_rank(page: Page, server: str):
-    _start_session(page, server, start="3")
+    _start_session(page, server, start="4")
     rank = page.locator("#my-rank")
     expect(rank).to_contain_text("no rank yet")  # the first trial is still on
     page.click("#new-trial")  # ends it (from location 4): one attempt on the board

@@ -114,7 +114,7 @@ def _start_on_phone(page: Page, base: str) -> str:
     page.tap("#guest")
     page.select_option("#task", "ugs")
     page.select_option("#learner", "sogp")
-    page.select_option("#start", "3")  # location 4: ball and goal in view
+    page.select_option("#start", "4")  # location 4: ball and goal in view
     page.tap("#start-session")
     page.wait_for_url("**/#/play/*")
     expect(page.locator("#conn-state")).to_have_attribute("data-state", "open")

@@ -57,7 +57,8 @@ export async function mountHome(root: HTMLElement, onAuth: () => void): Promise<
     el("option", { value: "hgc" }, "me + human-gated hand-coded controller"),
   );
   const start = el("select", { id: "start" }, el("option", { value: "" }, "random"));
-  for (let i = 0; i < 13; i++) start.append(el("option", { value: String(i) }, `location ${i + 1}`));
+  // start locations are 1-based everywhere (the API, the protocol, the field test)
+  for (let i = 1; i <= 13; i++) start.append(el("option", { value: String(i) }, `location ${i}`));
   // enabled once the learner list is in, so a quick Enter cannot send an empty learner
   const go = el("button", { id: "start-session", type: "submit", class: "primary", disabled: "" }, "Start session");
   const logout = el("button", { id: "logout", type: "button" }, "Log out");

@@ -102,7 +102,7 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
   const timeLeft = el("output", { id: "time-left" }, "—");
   const trial = el("output", { id: "trial" }, "—");
   const firstStart = localStorage.getItem(`rgame.start.${sessionId}`);
-  const startLoc = el("output", { id: "start-location" }, firstStart === null ? "random" : `location ${Number(firstStart) + 1}`);
+  const startLoc = el("output", { id: "start-location" }, firstStart === null ? "random" : `location ${firstStart}`);
   const mode = el("output", { id: "mode", "data-mode": "release" }, "watching");
   // The user's place on the score leaderboard, reloaded when a trial ends.
   const scoring = info.task === "ugs" || info.task === "mgs";
@@ -117,7 +117,7 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
   const newTrial = el("button", { id: "new-trial", type: "button" }, "New trial");
   const startSel = el("select", { id: "trial-start", "aria-label": "start location of the next trial" });
   startSel.append(el("option", { value: "" }, "random start"));
-  for (let i = 0; i < 13; i++) startSel.append(el("option", { value: String(i) }, `location ${i + 1}`));
+  for (let i = 1; i <= 13; i++) startSel.append(el("option", { value: String(i) }, `location ${i}`));
   if (firstStart !== null) startSel.value = firstStart;
   const bindingsTable = el("table", { id: "bindings", class: "bindings" });
   const savePolicy = el("button", { id: "save-policy", type: "button" }, "Save policy");
@@ -322,7 +322,7 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
   };
   const startTrial = (): void => {
     const v = startSel.value;
-    startLoc.textContent = v === "" ? "random" : `location ${Number(v) + 1}`;
+    startLoc.textContent = v === "" ? "random" : `location ${v}`;
     client.send({ type: "episode_start", start: v === "" ? null : Number(v), seed: null, seq: nextSeq() });
   };
   hgc.addEventListener("click", () => setHgc(!hgcOn));
