@@ -164,3 +164,76 @@ describe("ReconnectingClient", () => {
     expect(b.timers.pending).toHaveLength(0);
   });
 });
+
+describe("ReconnectingClient watchdog", () => {
+  function watched() {
+    const sockets: FakeSocket[] = [];
+    const timers = new ManualTimers();
+    let now = 1000;
+    const client = new ReconnectingClient({
+      sessionId: "s1",
+      endpoint: () => ({ url: "ws://x/ws/sessions/s1", token: "t" }),
+      factory: (url) => {
+        const s = new FakeSocket(url);
+        sockets.push(s);
+        return s;
+      },
+      timers,
+      random: () => 0.5,
+      minDelayMs: 100,
+      maxDelayMs: 1000,
+      jitter: 0,
+      now: () => now,
+      staleAfterMs: 4000,
+      connectTimeoutMs: 8000,
+    });
+    // advance the fake clock and fire whatever timers are due by then (the watchdog period is 1 s)
+    const advance = (ms: number): void => {
+      now += ms;
+      timers.runAll();
+    };
+    return { client, sockets, timers, advance, clock: () => now };
+  }
+
+  it("drops a joined socket that has gone silent (half-open) and says when it retries", async () => {
+    const { client, sockets, advance, clock } = watched();
+    client.start();
+    await flush();
+    sockets[0].open();
+    sockets[0].receive(WELCOME);
+    advance(1000);
+    advance(1000);
+    sockets[0].receive({ type: "pong", t: 0, server_time: 0 }); // heard from: the count restarts
+    advance(1000);
+    advance(1000);
+    advance(1000);
+    expect(client.state).toBe("open");
+    advance(1000); // 4 s of silence
+    expect(client.state).toBe("reconnecting");
+    expect(sockets[0].readyState).toBe(3); // closed by us
+    expect(client.lastDrop).toBe("nothing from the server for 4 s");
+    expect(client.retryAt).toBe(clock() + 100);
+  });
+
+  it("gives up on an attempt that never gets its welcome, and retryNow skips the back-off", async () => {
+    const { client, sockets, timers, advance } = watched();
+    client.start();
+    await flush();
+    sockets[0].open(); // the hello goes out; nothing comes back
+    for (let i = 0; i < 3; i++) advance(2000);
+    expect(client.state).toBe("connecting");
+    advance(2000);
+    expect(client.state).toBe("reconnecting");
+    expect(client.lastDrop).toBe("no answer from the server in 8 s");
+    expect(timers.pending.map((t) => t.ms)).toEqual([100]);
+    client.retryNow();
+    await flush();
+    expect(sockets).toHaveLength(2);
+    expect(client.retryAt).toBeNull();
+    sockets[1].open();
+    sockets[1].receive(WELCOME);
+    expect(client.state).toBe("open");
+    client.close();
+    expect(timers.pending).toHaveLength(0); // no watchdog left behind
+  });
+});

@@ -33,6 +33,9 @@ export function parseRetryAfter(value: string | null, nowMs: number = Date.now()
   if (value === null) return null;
   const v = value.trim();
   if (/^\d+$/.test(v)) return Number(v);
+  // an HTTP date names its day and month ("Wed, 21 Oct 2026 07:28:00 GMT"); Date.parse
+  // alone would read "-3" as a year
+  if (!/[A-Za-z]{3}/.test(v)) return null;
   const at = Date.parse(v);
   return Number.isNaN(at) ? null : Math.max(0, Math.ceil((at - nowMs) / 1000));
 }
