@@ -10,11 +10,11 @@ from pathlib import Path
 from db_servers import running_postgres
 from playwright.sync_api import Page, expect
 from service_client import ADMIN, TEST_SECRET, migrate
-from test_browser import _start_session, browser, page
+from test_browser import _start_session, browser, page, pw
 
 from bench.local_server import local_server
 
-__all__ = ["browser", "page"]  # fixtures
+__all__ = ["browser", "page", "pw"]  # fixtures
 
 
 def test_the_play_page_shows_the_storage_hold_and_resumes(page: Page, tmp_path: Path):

@@ -102,7 +102,7 @@ export async function mountHome(root: HTMLElement, onAuth: () => void): Promise<
       go.removeAttribute("disabled");
     } else {
       const update = (): void => {
-        if (!status.contains(wait)) {
+        if (!wait.isConnected) { // replaced by a newer message, or the page was left
           if (countdown !== null) clearInterval(countdown);
           return;
         }
