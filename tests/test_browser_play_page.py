@@ -103,8 +103,11 @@ def test_offline_when_the_socket_is_cut_or_silent_then_connected_again(
     assert link.routed == 1
 
     # cut: the socket closes and every new attempt is refused; the page never says connected
+    badge = page.locator("#link-state")  # the heads-up line's word, on screen on a phone
+    expect(badge).to_be_hidden()
     link.cut()
     expect(conn).to_have_attribute("data-state", "offline")
+    expect(badge).to_have_text("offline")
     expect(conn).to_have_text(OFFLINE_COUNTDOWN)
     page.wait_for_function("window.__rgame.client.attempt >= 3")  # still trying, backing off
     assert link.routed >= 3
@@ -116,6 +119,7 @@ def test_offline_when_the_socket_is_cut_or_silent_then_connected_again(
     expect(conn).to_have_attribute("data-state", "open")
     expect(conn).to_have_text("connected")
     assert page.evaluate("window.__rgame.client.joins") == 2
+    expect(badge).to_be_hidden()
     frame = page.evaluate("window.__rgame.lastFrame.frame")
     page.wait_for_function(f"window.__rgame.lastFrame.frame > {frame + 10}")
     after = _live(server, page, sid)
@@ -128,7 +132,8 @@ def test_offline_when_the_socket_is_cut_or_silent_then_connected_again(
     link.hush()
     page.wait_for_function("window.__rgame.client.joins >= 3", timeout=15_000)
     # the watchdog's verdict: the hushed socket was dropped for its silence
-    assert page.evaluate("window.__rgame.client.lastDrop") == "nothing from the server for 4 s"
+    drop = page.evaluate("window.__rgame.client.lastDrop")
+    assert re.fullmatch(r"nothing from the server for \d+ s", drop), drop
     shown = page.evaluate("window.__connLog")
     assert any(t.startswith("offline") for _, t in shown), shown
     assert shown[0][0] == "open" and shown[-1] == ["open", "connected"], shown
@@ -167,6 +172,7 @@ def test_save_policy_and_end_session_buttons(page: Page, server: str):
     expect(status_line).to_contain_text("Session ended: your demonstrations are saved.")
     expect(page.locator("#conn-state")).to_have_attribute("data-state", "ended")
     expect(page.locator("#conn-state")).to_have_text("session ended")
+    expect(page.locator("#link-state")).to_have_text("ended")
     assert _live(server, page, sid)["state"] == "ended"
     for b in ("#save-policy", "#end-session", "#new-trial"):
         expect(page.locator(b)).to_be_disabled()

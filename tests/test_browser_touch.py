@@ -1,12 +1,14 @@
-"""The on-screen controls in real Chromium in mobile emulation (390×844 portrait, then
-844×390 landscape, touch events through the browser's input pipeline with CDP
-``Input.dispatchTouchEvent``): the controls appear by themselves on a touch device, a
-thumb on the stick and another on Kick at once drive the robot, and the server logs those
-ticks as the demonstrator's with the stick's and the button's actions; lifting both hands
-control back. The layout keeps the camera, the control badge, the stick and the buttons on
-screen without overlapping in both orientations.
+"""The on-screen controls in real Chromium in mobile emulation (Playwright's 'Pixel 5'
+descriptor: is_mobile, has_touch, 393×727 portrait with the browser's bars, then the
+whole 393×851 screen, then 851×393 landscape; touch events through the browser's input
+pipeline with CDP ``Input.dispatchTouchEvent``): the controls appear by themselves on a
+touch device, a thumb on the stick and another on Kick at once drive the robot, and the
+server logs those ticks as the demonstrator's with the stick's and the button's actions;
+lifting both hands control back. The layout keeps the camera, the control badge, the
+stick and the buttons on screen without overlapping in each size.
 
-``RGAME_SCREENSHOTS=<dir>`` saves play_touch_portrait.png and play_touch_landscape.png.
+``RGAME_SCREENSHOTS=<dir>`` saves play_touch_portrait.png, play_touch_portrait_tall.png
+and play_touch_landscape.png.
 """
 
 from __future__ import annotations
@@ -16,20 +18,22 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from playwright.sync_api import Browser, CDPSession, Page, expect
-from test_browser import SHOTS, _samples, _token, browser, server
+from playwright.sync_api import Browser, CDPSession, Page, Playwright, expect
+from test_browser import SHOTS, _samples, _token, browser, pw, server
 
-__all__ = ["browser", "server"]  # fixtures
+__all__ = ["browser", "pw", "server"]  # fixtures
 
-PORTRAIT = {"width": 390, "height": 844}
-LANDSCAPE = {"width": 844, "height": 390}
+DEVICE = "Pixel 5"
+PORTRAIT = {"width": 393, "height": 727}  # the descriptor's viewport (the screen less bars)
+TALL = {"width": 393, "height": 851}  # the whole screen (bars hidden while scrolling)
+LANDSCAPE = {"width": 851, "height": 393}
 
 
 @pytest.fixture
-def phone(browser: Browser) -> Iterator[Page]:
-    ctx = browser.new_context(
-        viewport=PORTRAIT, is_mobile=True, has_touch=True, device_scale_factor=2
-    )
+def phone(browser: Browser, pw: Playwright) -> Iterator[Page]:
+    device = {k: v for k, v in pw.devices[DEVICE].items() if k != "default_browser_type"}
+    assert device["viewport"] == PORTRAIT and device["is_mobile"] and device["has_touch"]
+    ctx = browser.new_context(**device)
     p = ctx.new_page()
     p.set_default_timeout(20_000)
     try:
@@ -109,6 +113,12 @@ def _check_layout(page: Page, size: dict[str, int]) -> None:
             assert b is not None and min(b["width"], b["height"]) >= 44, (sel, i, b)
 
 
+def _relayout(page: Page, size: dict[str, int]) -> None:
+    """Resize and wait two animation frames (the layout and paint after the resize)."""
+    page.set_viewport_size(size)
+    page.evaluate("new Promise(r => requestAnimationFrame(() => requestAnimationFrame(r)))")
+
+
 def _start_on_phone(page: Page, base: str) -> str:
     page.goto(base + "/")
     page.tap("#guest")
@@ -176,9 +186,14 @@ def test_thumbs_on_the_stick_and_kick_drive_the_robot_in_both_orientations(
     assert len(walking) >= 10, f"{len(walking)} of {len(rows)} ticks hold the stick alone"
     assert all(float(r["demonstrator_action.walk_turn"]) == 0.0 for r in forward)
 
+    # the whole screen (the browser's bars scrolled away): the same layout, more room
+    _relayout(page, TALL)
+    _check_layout(page, TALL)
+    if SHOTS:
+        page.screenshot(path=str(Path(SHOTS) / "play_touch_portrait_tall.png"))
+
     # on its side: the same controls, re-laid out, still driving the robot
-    page.set_viewport_size(LANDSCAPE)
-    page.wait_for_timeout(100)  # one layout pass; nothing to wait on
+    _relayout(page, LANDSCAPE)
     _check_layout(page, LANDSCAPE)
     base = _box(page, "#touch-stick .base")
     cx, cy = _centre(base)

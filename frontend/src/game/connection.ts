@@ -30,7 +30,21 @@ export interface ConnectionDisplay {
   text: string;
   /** Longer explanation (a tooltip): why the link went down. */
   detail: string;
+  /** One word for the game's heads-up line, which stays on screen on a phone (the full
+   * line is in the side panel, below the controls there); null while all is well. */
+  badge: string | null;
 }
+
+const BADGE: Record<ConnectionDisplayState, string | null> = {
+  connecting: null,
+  open: null,
+  offline: "offline",
+  reconnecting: "offline",
+  storage: "paused",
+  ended: "ended",
+  failed: "failed",
+  closed: "offline",
+};
 
 const FAILED_TEXT: Record<string, string> = {
   unauthorized: "failed: your login has expired, log in again",
@@ -48,10 +62,10 @@ function seconds(ms: number): string {
 export function connectionDisplay(f: ConnectionFacts): ConnectionDisplay {
   const d = connectionLine(f);
   const detail = d.state === "offline" || d.state === "reconnecting" ? (f.lastDrop ?? "") : "";
-  return { ...d, detail };
+  return { ...d, detail, badge: BADGE[d.state] };
 }
 
-function connectionLine(f: ConnectionFacts): Omit<ConnectionDisplay, "detail"> {
+function connectionLine(f: ConnectionFacts): Omit<ConnectionDisplay, "detail" | "badge"> {
   if (f.ended || (f.state === "failed" && f.lastError === "session_ended")) {
     return { state: "ended", text: "session ended" };
   }

@@ -123,6 +123,7 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
   const savePolicy = el("button", { id: "save-policy", type: "button" }, "Save policy");
   const endSession = el("button", { id: "end-session", type: "button", class: "danger" }, "End session");
   const sessionStatus = el("p", { id: "session-status", role: "status" });
+  const linkBadge = el("span", { id: "link-state", class: "link-state", hidden: "" });
   const touch = new TouchInput();
   const touchUi = new TouchControls(touch);
   const savedPref = localStorage.getItem(TOUCH_PREF_KEY);
@@ -134,6 +135,7 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
     el("div", { class: "stage" },
       el("div", { class: "hud", "aria-label": "game context" },
         el("span", { class: "in-control" }, "In control ", control),
+        linkBadge,
         el("span", {}, "Score ", score),
         el("span", {}, "Time ", timeLeft),
         el("span", {}, "Trial ", trial),
@@ -233,6 +235,8 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
     if (conn.textContent !== d.text) conn.textContent = d.text;
     if (conn.dataset.state !== d.state) conn.dataset.state = d.state;
     if (conn.title !== d.detail) conn.title = d.detail;
+    linkBadge.hidden = d.badge === null;
+    if (d.badge !== null && linkBadge.textContent !== d.badge) linkBadge.textContent = d.badge;
     if (d.state === "ended" && !ended) markEnded("The session has ended.");
   };
   client.onState(renderConn);
