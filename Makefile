@@ -62,10 +62,11 @@ bench: install
 	$(PY) -m bench.learners
 	$(PY) -m bench.functions
 
-# docs/img/play.png and docs/img/dashboard.png, taken by the browser tests in real Chromium.
+# docs/img/play.png, dashboard.png, play_phone.png and play_touch_*.png, taken by the
+# browser tests in real Chromium.
 screenshots: install frontend
 	scripts/ensure_chromium.sh
-	RGAME_SCREENSHOTS=docs/img $(PY) -m pytest -q tests/test_browser.py
+	RGAME_SCREENSHOTS=docs/img $(PY) -m pytest -q tests/test_browser.py tests/test_browser_touch.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache
