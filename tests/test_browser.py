@@ -127,6 +127,9 @@ def _start_session(
     page.goto(base + "/")
     page.click("#guest")
     page.select_option("#task", task)
+    # the task's goal and the named 1-based locations come from GET /api/tasks
+    expect(page.locator("#task-goal")).to_contain_text("goal")
+    expect(page.locator("#start option[value='1']")).to_have_text("1: own half, left")
     page.select_option("#learner", "sogp")
     page.select_option("#start", start)
     page.select_option("#demonstrator", demonstrator)

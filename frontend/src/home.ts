@@ -4,11 +4,14 @@ import { api, loadAuth, login, loginGuest, logout as logoutEverywhere, saveAuth,
 import { retryText, sessionRefusal } from "./net/refusal.ts";
 import { el } from "./ui/dom.ts";
 
-const TASKS: [string, string][] = [
-  ["ugs", "Unimap goal scorer"],
-  ["mgs", "Multimap goal scorer"],
-  ["goalie", "Goalie"],
-];
+// The tasks come from the server (GET /api/tasks, backend/sim/task.py): one definition of
+// titles, goals and the 1-based, named start locations.
+interface TaskInfo {
+  name: string;
+  title: string;
+  description: string;
+  start_locations: { index: number; name: string }[];
+}
 
 export async function mountHome(root: HTMLElement, onAuth: () => void): Promise<void> {
   const auth = loadAuth();
@@ -50,21 +53,20 @@ export async function mountHome(root: HTMLElement, onAuth: () => void): Promise<
     );
     return;
   }
-  const task = el("select", { id: "task" }, ...TASKS.map(([v, l]) => el("option", { value: v }, l)));
+  const task = el("select", { id: "task" });
+  const goal = el("p", { id: "task-goal", class: "hint" });
   const learner = el("select", { id: "learner" });
   const demonstrator = el("select", { id: "demonstrator" },
     el("option", { value: "human" }, "me (mixed initiative)"),
     el("option", { value: "hgc" }, "me + human-gated hand-coded controller"),
   );
   const start = el("select", { id: "start" }, el("option", { value: "" }, "random"));
-  // start locations are 1-based everywhere (the API, the protocol, the field test)
-  for (let i = 1; i <= 13; i++) start.append(el("option", { value: String(i) }, `location ${i}`));
   // enabled once the learner list is in, so a quick Enter cannot send an empty learner
   const go = el("button", { id: "start-session", type: "submit", class: "primary", disabled: "" }, "Start session");
   const logout = el("button", { id: "logout", type: "button" }, "Log out");
   const form = el("form", { class: "card", "aria-label": "new session" },
     el("h2", {}, "New session"),
-    el("label", { for: "task" }, "Task"), task,
+    el("label", { for: "task" }, "Task"), task, goal,
     el("label", { for: "learner" }, "Learner"), learner,
     el("label", { for: "demonstrator" }, "Demonstrator"), demonstrator,
     el("label", { for: "start" }, "Start location"), start,
@@ -82,6 +84,17 @@ export async function mountHome(root: HTMLElement, onAuth: () => void): Promise<
     void logoutEverywhere(auth).then(onAuth);
   });
   try {
+    const tasks = await api<TaskInfo[]>("/api/tasks");
+    for (const t of tasks) task.append(el("option", { value: t.name }, t.title));
+    // start locations are 1-based everywhere (the API, the protocol, the field test)
+    for (const loc of tasks[0]?.start_locations ?? []) {
+      start.append(el("option", { value: String(loc.index) }, `${loc.index}: ${loc.name}`));
+    }
+    const describe = (): void => {
+      goal.textContent = tasks.find((t) => t.name === task.value)?.description ?? "";
+    };
+    task.addEventListener("change", describe);
+    describe();
     const kinds = await api<string[]>("/api/learners");
     for (const k of kinds) learner.append(el("option", { value: k }, k));
     if (kinds.includes("roger")) learner.value = "roger";
