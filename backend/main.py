@@ -49,7 +49,10 @@ from starlette.types import Scope
 import backend.blas_threads  # noqa: F401 - before anything loads numpy
 from backend import __version__
 from backend.api.accounts import ensure_admin
+from backend.api.body_limit import BodyLimit
+from backend.api.errors import admission_refused
 from backend.api.evaluations import EvaluationRunner
+from backend.api.finite_json import FiniteJson
 from backend.api.main import api_router
 from backend.api.rate_limits import AuthRateLimits
 from backend.api.watch import WatchRunner
@@ -57,7 +60,7 @@ from backend.core.config import REPO_ROOT, Settings, get_settings
 from backend.core.db import make_engine
 from backend.core.heap_trim import HeapTrimmer
 from backend.learners import kinds
-from backend.sessions.registry import SessionRegistry
+from backend.sessions.registry import AdmissionError, SessionRegistry
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
 from backend.storage.writer import SampleWriter, is_transient
 
@@ -182,6 +185,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             idle_end_seconds=cfg.idle_end_seconds,
             drain_seconds=cfg.shutdown_drain_seconds,
             replica_id=cfg.replica_id,
+            sessions_per_account={
+                "guest": cfg.sessions_per_guest,
+                "registered": cfg.sessions_per_registered,
+                "admin": cfg.sessions_per_admin,
+            },
+            capacity=cfg.session_capacity,
+            retry_after_seconds=cfg.admission_retry_seconds,
         )
         app.state.settings = cfg
         app.state.engine = engine
@@ -224,6 +234,16 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 gc.unfreeze()
 
     app = FastAPI(title="RGame", version=__version__, lifespan=lifespan)
+
+    def max_body_bytes() -> int:  # the lifespan's settings once it has run
+        cfg = getattr(app.state, "settings", None) or settings or get_settings()
+        return cfg.max_body_bytes
+
+    # Request bodies: bounded before anything reads them (413), then no NaN / Infinity in
+    # JSON (422). The last added is the outermost.
+    app.add_middleware(FiniteJson)
+    app.add_middleware(BodyLimit, max_bytes=max_body_bytes)
+    app.add_exception_handler(AdmissionError, admission_refused)  # 429 / 503, Retry-After
 
     @app.get("/api/health")
     async def health() -> dict[str, Any]:

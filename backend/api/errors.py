@@ -1,8 +1,16 @@
-"""Error responses of the REST API that are not raised by FastAPI itself."""
+"""Error responses of the REST API that are not raised by FastAPI itself: the 422 of a
+request that parsed but makes no sense, and the answer to a session refused by admission
+control (429 / 503 with ``Retry-After``)."""
 
 from __future__ import annotations
 
-from fastapi import HTTPException, status
+from typing import Any, Literal
+
+from fastapi import HTTPException, Request, status
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel
+
+from backend.sessions.registry import AdmissionError, SessionLimitError
 
 
 def unprocessable(message: str, *loc: str | int) -> HTTPException:
@@ -14,3 +22,48 @@ def unprocessable(message: str, *loc: str | int) -> HTTPException:
     """
     detail = [{"loc": ["body", *loc], "msg": message, "type": "value_error"}]
     return HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail)
+
+
+class AdmissionRefusal(BaseModel):
+    """Why a new session was refused: ``detail`` is a sentence for the page, ``code`` which
+    limit (``session_limit``: the account's, 429; ``server_full``: the process's capacity,
+    503), ``retry_after`` the seconds to wait (also the ``Retry-After`` header)."""
+
+    detail: str
+    code: Literal["session_limit", "server_full"]
+    retry_after: int
+
+
+_RETRY_AFTER = {"Retry-After": {"schema": {"type": "integer"}, "description": "seconds"}}
+
+ADMISSION_RESPONSES: dict[int | str, dict[str, Any]] = {
+    429: {
+        "model": AdmissionRefusal,
+        "description": "The account holds as many live sessions as it may (`session_limit`)",
+        "headers": _RETRY_AFTER,
+    },
+    503: {
+        "model": AdmissionRefusal,
+        "description": "The server is full (`server_full`), or shutting down",
+        "headers": _RETRY_AFTER,
+    },
+}
+"""``responses=`` of the routes that create sessions (OpenAPI)."""
+
+
+def admission_status(exc: AdmissionError) -> int:
+    """429 for the account's own limit, 503 for the server's capacity."""
+    if isinstance(exc, SessionLimitError):
+        return status.HTTP_429_TOO_MANY_REQUESTS
+    return status.HTTP_503_SERVICE_UNAVAILABLE
+
+
+async def admission_refused(request: Request, exc: Exception) -> JSONResponse:
+    """Exception handler (registered by the app factory) for :class:`AdmissionError`."""
+    assert isinstance(exc, AdmissionError)
+    body = AdmissionRefusal(detail=exc.detail, code=exc.code, retry_after=exc.retry_after)  # type: ignore[arg-type]
+    return JSONResponse(
+        body.model_dump(),
+        status_code=admission_status(exc),
+        headers={"Retry-After": str(exc.retry_after)},
+    )

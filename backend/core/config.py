@@ -15,7 +15,7 @@ import os
 import secrets
 from functools import lru_cache
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -98,7 +98,32 @@ class Settings(BaseSettings):
         buffer's memory stays bounded (≈ 0.6 kB a row).
     idle_end_seconds
         A session paused by the grace period (or never joined) with no client for this long
-        is ended; its learner is saved as a policy and its rows stay.
+        is ended (its learner worker process, if any, exits); its learner is saved as a
+        policy and its rows stay. Five minutes: long enough to reload a page or change
+        networks, short enough that abandoned tabs do not hold the server's capacity.
+    sessions_per_guest, sessions_per_registered, sessions_per_admin
+        Live sessions one user may hold at once on this process, by account (None: no
+        limit). Beyond it ``POST /api/sessions`` answers 429 ``session_limit``
+        (``docs/service.md``, Admission control).
+    session_capacity
+        Live sessions of each learner kind this process holds at 30 Hz when they are all of
+        that kind; a mix shares the machine: each live session of kind ``k`` takes
+        ``1/session_capacity[k]`` of it, and a new session is refused (503 ``server_full``)
+        if the sum would exceed 1. A kind not listed is not counted. Defaults from
+        ``python -m bench.service`` on the 2-core reference machine (docs/benchmarks.md,
+        quiet machine): 20 SOGP sessions (in the event loop) and 8 ROGER sessions (a
+        learner process each, as ``learner_process_kinds`` runs them) hold 30 Hz with tick
+        lateness p99 ≤ 5 ms. LWPR is not ramped by the bench: its tick (in the server's
+        threads) costs ≈ 4–6 ms at 450–1 000 receptive fields (its ``max_rfs`` bound)
+        against SOGP's ≈ 1 ms, so it gets a fifth of SOGP's figure (4). Measure the
+        deployment's own machine and set this (JSON object).
+    admission_retry_seconds
+        The ``Retry-After`` of a ``server_full`` refusal, and of a ``session_limit`` one
+        when none of the user's sessions is due to end idle sooner.
+    max_body_bytes
+        Largest request body accepted (413 beyond it, checked on ``Content-Length`` first
+        and counted as a streamed body arrives, before anything parses it;
+        ``backend/api/body_limit.py``). The API's JSON bodies are a few kB.
     shutdown_drain_seconds
         Bound on the graceful drain at SIGTERM/SIGINT (and lifespan shutdown): ending the
         sessions and saving their learners as policies. The final flush of buffered ticks
@@ -128,7 +153,9 @@ class Settings(BaseSettings):
     rate_limit_login_ip, rate_limit_login_account, rate_limit_register_ip, rate_limit_guest_ip
         Per-process token buckets of the account routes (``backend/api/rate_limits.py``):
         failed logins per client address, failed logins per username from addresses not
-        trusted for it, registrations and guest accounts per client address.
+        trusted for it, registrations and guest accounts per client address. Guests: 10 at
+        once, then 2 a minute — a person opening tabs or clearing cookies, not a script (a
+        school behind one NAT address raises it).
     login_trust_seconds
         How long an address that logged in to an account stays exempt from that account's
         failed-login limit.
@@ -171,7 +198,7 @@ class Settings(BaseSettings):
     write_interval_seconds: float = Field(default=1.0, gt=0)
     write_max_pending_rows: int = Field(default=50_000, ge=1)
     write_max_backlog_seconds: float = Field(default=30.0, gt=0)
-    idle_end_seconds: float = Field(default=3600.0, gt=0)
+    idle_end_seconds: float = Field(default=300.0, gt=0)
     shutdown_drain_seconds: float = Field(default=8.0, gt=0)
     gc_freeze: bool = True
     malloc_trim_seconds: float = Field(default=30.0, ge=0)
@@ -183,8 +210,17 @@ class Settings(BaseSettings):
     rate_limit_login_ip: RateLimit = RateLimit(burst=10, per_minute=10)
     rate_limit_login_account: RateLimit = RateLimit(burst=10, per_minute=2)
     rate_limit_register_ip: RateLimit = RateLimit(burst=10, per_minute=5)
-    rate_limit_guest_ip: RateLimit = RateLimit(burst=300, per_minute=60)
+    rate_limit_guest_ip: RateLimit = RateLimit(burst=10, per_minute=2)
     login_trust_seconds: float = Field(default=30 * 24 * 3600, ge=0)
+
+    sessions_per_guest: int | None = Field(default=1, ge=0)
+    sessions_per_registered: int | None = Field(default=3, ge=0)
+    sessions_per_admin: int | None = Field(default=None, ge=0)
+    session_capacity: dict[str, Annotated[int, Field(ge=1)]] = Field(
+        default_factory=lambda: {"sogp": 20, "roger": 8, "lwpr": 4}
+    )
+    admission_retry_seconds: int = Field(default=30, ge=1)
+    max_body_bytes: int = Field(default=1 << 20, ge=1024)
 
     @field_validator("allowed_origins")
     @classmethod

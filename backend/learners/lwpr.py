@@ -72,7 +72,7 @@ from dataclasses import dataclass, fields
 from typing import Any, ClassVar, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from backend.learners.base import (
     Learner,
@@ -80,6 +80,7 @@ from backend.learners.base import (
     LearnerFormatError,
     confidence_from_variance,
 )
+from backend.learners.bounds import CONFIG
 from backend.learners.registry import register
 
 # Library constants that are not exposed as options there either.
@@ -91,16 +92,20 @@ class LWPRConfig(LearnerConfig):
     """Hyper-parameters of :class:`LWPR`.
 
     Defaults are the thesis settings (``w_gen = 0.2``, ``init_D = 100·I``) and, for everything
-    the thesis does not state, the defaults of Klanke's LWPR library.
+    the thesis does not state, the defaults of Klanke's LWPR library. Every number is strict,
+    finite and in a range the numerics are safe in (``backend/learners/bounds.py``), and
+    ``max_rfs`` bounds the model's size whatever the other settings.
     """
 
-    w_gen: float = Field(0.2, gt=0.0, lt=1.0)
+    model_config = CONFIG
+
+    w_gen: float = Field(0.2, ge=1e-6, lt=1.0)
     """Create an RF at x when every activation is below this (library default 0.1)."""
-    w_prune: float = Field(1.0, gt=0.0, le=1.0)
+    w_prune: float = Field(1.0, ge=1e-6, le=1.0)
     """Prune one of two RFs that both activate above this; 1.0 (library default) = never."""
-    init_D: float = Field(100.0, gt=0.0)  # noqa: N815 (the library's name)
+    init_D: float = Field(100.0, ge=1e-6, le=1e6)  # noqa: N815 (the library's name)
     """Initial distance metric ``init_D · I`` of a new RF (library default 25)."""
-    init_alpha: float = Field(50.0, gt=0.0)
+    init_alpha: float = Field(50.0, ge=1e-6, le=1e6)
     """Initial learning rate of every element of M."""
     update_D: bool = True  # noqa: N815 (the library's name)
     """Adapt the distance metric by the leave-one-out cross-validation gradient."""
@@ -108,15 +113,16 @@ class LWPRConfig(LearnerConfig):
     """Adapt only the diagonal of M (library default); False adapts the full upper triangle."""
     meta: bool = False
     """Incremental delta-bar-delta meta learning of the learning rates alpha."""
-    meta_rate: float = Field(250.0, gt=0.0)
-    penalty: float = Field(1e-6, ge=0.0)
+    meta_rate: float = Field(250.0, ge=1e-6, le=1e6)
+    penalty: float = Field(1e-6, ge=0.0, le=1e6)
     """Smoothness penalty γ on Σ D_ij² (divided by the input dimension, as in the library)."""
-    init_lambda: float = Field(0.999, gt=0.0, lt=1.0)
-    final_lambda: float = Field(0.99999, gt=0.0, lt=1.0)
-    tau_lambda: float = Field(0.9999, gt=0.0, lt=1.0)
-    init_S2: float = Field(1e-10, gt=0.0)  # noqa: N815 (the library's name)
+    init_lambda: float = Field(0.999, ge=0.5, lt=1.0)
+    """Forgetting factor of a new RF (below ½ an RF would forget half of everything a step)."""
+    final_lambda: float = Field(0.99999, ge=0.5, lt=1.0)
+    tau_lambda: float = Field(0.9999, ge=0.0, lt=1.0)
+    init_S2: float = Field(1e-10, ge=1e-12, le=1e6)  # noqa: N815 (the library's name)
     """Initial Σ w s² of a projection (regulariser of its slope)."""
-    add_threshold: float = Field(0.5, gt=0.0, le=1.0)
+    add_threshold: float = Field(0.5, ge=1e-6, le=1.0)
     """Add a projection when MSE_r / MSE_{r−1} of the last two projections is below this."""
     prediction: Literal["blend", "winner"] = "blend"
     """Blend all trustworthy RFs, or use only the most active one."""
@@ -126,12 +132,25 @@ class LWPRConfig(LearnerConfig):
     """Where no trustworthy RF (one that has seen 2d points) is active, predict the weighted
     mean target of the young active RFs with confidence ½ max w, instead of the library's 0
     with no confidence. Off reproduces the library."""
-    var_floor: float = Field(0.01, gt=0.0)
+    var_floor: float = Field(0.01, ge=1e-6, le=1e6)
     """Predictive variance mapped to confidence 1: the noise level of [-1, 1]-scaled targets
     that a demonstration can be expected to have (0.1²)."""
-    var_prior: float = Field(1.0, gt=0.0)
+    var_prior: float = Field(1.0, ge=1e-6, le=1e6)
     """Predictive variance mapped to confidence 0: the spread of a [-1, 1]-scaled target that
     nothing is known about. No trustworthy RF at x also gives 0."""
+    max_rfs: int = Field(1000, ge=1, le=100_000)
+    """Most receptive fields, all outputs together: once there are this many, a point no RF
+    covers updates the existing RFs and creates none (each output's first RF is always
+    made). Not in the paper or the library, whose models grow without bound; each RF holds
+    ``O(d²)`` numbers, ≈ 44 kB at d = 24 (1000 RFs: 44 MB, ≈ 4 ms a 24 → 10 update)."""
+
+    @model_validator(mode="after")
+    def _floor_below_prior(self) -> LWPRConfig:
+        if not self.var_floor < self.var_prior:  # the confidence map divides by the gap
+            raise ValueError(
+                f"var_floor ({self.var_floor}) must be below var_prior ({self.var_prior})"
+            )
+        return self
 
 
 @dataclass
@@ -551,7 +570,8 @@ class LWPR(Learner):
     def _append_rfs(self, new: list[_Fields]) -> None:
         k, m = self._k, len(new)
         if k + m > len(self._buf):
-            self._buf = _Fields.stack([self._view], max(2 * len(self._buf), k + m, 8))
+            grown = min(max(2 * len(self._buf), 8), self.config.max_rfs)  # never past the cap
+            self._buf = _Fields.stack([self._view], max(grown, k + m))
         for i, f in enumerate(new):
             self._buf.put(np.array([k + i]), f)
         self._k = k + m
@@ -590,7 +610,7 @@ class LWPR(Learner):
                 continue
             order = mine[np.argsort(w_all[mine])]
             best = int(order[-1])
-            if w_all[best] <= cfg.w_gen:
+            if w_all[best] <= cfg.w_gen and self._k + len(new) < cfg.max_rfs:
                 trusted = w_all[best] > 0.1 * cfg.w_gen and rf.trustworthy[best] > 0
                 template = rf.take(np.array([best])) if trusted else None
                 new.append(self.rules_.new_rf(x, float(y[j]), j, template))

@@ -45,7 +45,8 @@ from backend.learners.base import (
     LearnerFormatError,
     confidence_from_variance,
 )
-from backend.learners.kernels import RBF, Width
+from backend.learners.bounds import CONFIG, BoundedWidth
+from backend.learners.kernels import RBF
 from backend.learners.niw import NIWGate, NIWPrior, add_point, student_t_logpdf
 from backend.learners.registry import register
 from backend.learners.resampling import resample
@@ -103,20 +104,22 @@ class ROGERConfig(LearnerConfig):
         experts purer per subtask, docs/results.md).
     """
 
-    alpha: float = Field(0.5, gt=0)
-    particles: int = Field(10, ge=1)
-    kappa0: float = Field(0.1, gt=0)
-    lambda0: float = Field(1.0, gt=0)
-    nu0: float | None = None
-    mu0: float = 0.0
-    w: Width = 0.1
-    noise: float = Field(0.1, gt=0)
-    capacity: int = Field(300, ge=1)
-    sticky: float = Field(0.0, ge=0)
-    window: int = Field(1000, ge=0)
-    prune: float = Field(30.0, gt=0)
-    max_experts: int | None = Field(100, ge=1)
-    gate_power: float = Field(1.0, gt=0, le=1)
+    model_config = CONFIG  # strict, finite, each field in a safe range (learners/bounds.py)
+
+    alpha: float = Field(0.5, ge=1e-6, le=1e6)
+    particles: int = Field(10, ge=1, le=10_000)
+    kappa0: float = Field(0.1, ge=1e-6, le=1e6)
+    lambda0: float = Field(1.0, ge=1e-6, le=1e6)
+    nu0: float | None = Field(None, le=1e6)  # > in_dim - 1: checked when the model is built
+    mu0: float = Field(0.0, ge=-1e3, le=1e3)
+    w: BoundedWidth = 0.1
+    noise: float = Field(0.1, ge=1e-6, le=1e4)
+    capacity: int = Field(300, ge=1, le=100_000)
+    sticky: float = Field(0.0, ge=0, le=1e6)
+    window: int = Field(1000, ge=0, le=10_000_000)
+    prune: float = Field(30.0, ge=1e-3, le=1e4)
+    max_experts: int | None = Field(100, ge=1, le=100_000)
+    gate_power: float = Field(1.0, ge=1e-6, le=1)
 
 
 class _Expert:

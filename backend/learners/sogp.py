@@ -31,7 +31,8 @@ from backend.learners.base import (
     LearnerFormatError,
     confidence_from_variance,
 )
-from backend.learners.kernels import RBF, Width
+from backend.learners.bounds import CONFIG, BoundedWidth
+from backend.learners.kernels import RBF
 from backend.learners.registry import register
 
 _LOG_2PI = math.log(2.0 * math.pi)
@@ -63,10 +64,12 @@ class SOGPConfig(LearnerConfig):
         ``tolerance · k*`` updates the posterior without becoming a basis vector.
     """
 
-    w: Width = 0.1
-    noise: float = Field(0.1, gt=0)
-    capacity: int = Field(300, ge=1)
-    tolerance: float = Field(1e-6, gt=0, lt=1)
+    model_config = CONFIG  # strict, finite, each field in a safe range (learners/bounds.py)
+
+    w: BoundedWidth = 0.1
+    noise: float = Field(0.1, ge=1e-6, le=1e4)
+    capacity: int = Field(300, ge=1, le=100_000)
+    tolerance: float = Field(1e-6, ge=1e-12, lt=1)
 
 
 @register

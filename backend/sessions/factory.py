@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from backend.learners.base import Learner
-from backend.learners.registry import learner_class
+from backend.learners.registry import learner_class, live_config
 from backend.loop import (
     ControllerDemonstrator,
     Demonstrator,
@@ -42,14 +42,6 @@ DEMONSTRATORS = ("human", "hgc", "hcc", "none")
 # The thesis' trials last 2.5 minutes; the server's clock ends each one (LiveSession).
 DEFAULT_TRIAL_SECONDS = 150.0
 TRIAL_SECONDS_RANGE = (1.0, 3600.0)
-# A live session's learner runs at 30 Hz for anyone who may create a session (guests too):
-# its size settings are capped so that one request cannot claim gigabytes or seconds per
-# tick (a ROGER with 10^6 particles, an SOGP with β = 10^9). The caps sit well above every
-# setting the thesis and the study use; offline training (research) is not capped.
-LIVE_LEARNER_LIMITS: dict[str, dict[str, int]] = {
-    "sogp": {"capacity": 1000},
-    "roger": {"capacity": 1000, "particles": 50, "max_experts": 200, "window": 20000},
-}
 
 
 @dataclass(frozen=True)
@@ -89,13 +81,7 @@ class SessionSpec:
             n = len(load_start_locations())
             if self.platform != "aibo" or not 0 <= self.start < n:
                 raise ValueError(f"start must be a start-location index 0..{n - 1} on aibo")
-        cfg = learner_class(self.learner_kind).Config(**self.learner_params)
-        for name, most in LIVE_LEARNER_LIMITS.get(self.learner_kind, {}).items():
-            value = getattr(cfg, name)
-            if value is None or value > most:
-                raise ValueError(
-                    f"learner_params.{name} must be at most {most} in a live session, got {value}"
-                )
+        live_config(self.learner_kind, self.learner_params)  # bounds: learners/registry.py
 
 
 def build_platform(spec: SessionSpec) -> Platform:

@@ -16,6 +16,15 @@ the sessions is bounded by ``drain_seconds`` (snapshots not taken by then are gi
 sessions not ended by then are reported in :attr:`drain_report`); the final flush is not:
 :meth:`shutdown` closes the writer, retrying, so every acknowledged tick is written.
 
+Admission control (:meth:`SessionRegistry.create`, ``docs/service.md``): before anything
+is built, a new session must fit two limits, or :class:`SessionLimitError` /
+:class:`ServerFullError` is raised (the API answers 429 / 503 with ``Retry-After``): the
+account's live sessions (by account class: guest, registered, admin; None = no limit), and
+the process's capacity, where a live session of learner kind ``k`` takes
+``1/capacity[k]`` of the machine and the sum must stay ≤ 1. A session being built holds
+its place from the first instant (before the first ``await``), so concurrent requests
+cannot both slip into the last place; a refused request leaves no row and no process.
+
 Sessions live in memory only (a learner is not persisted between ticks), so at start-up
 rows left ``created``/``running``/``paused`` by a previous process are marked ``ended``.
 
@@ -34,14 +43,16 @@ import contextlib
 import functools
 import json
 import logging
+import math
 import os
 import sys
 import time
 from collections import Counter
-from collections.abc import Callable, Collection
+from collections.abc import Callable, Collection, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
-from typing import Any
+from fractions import Fraction
+from typing import Any, ClassVar
 
 from sqlalchemy import Engine, update
 from sqlalchemy.exc import SQLAlchemyError
@@ -50,12 +61,50 @@ from sqlalchemy.orm import Session, sessionmaker
 from backend.protocol import ErrorCode
 from backend.sessions.factory import SessionSpec, build_loop
 from backend.sessions.live import LiveSession
-from backend.storage.models import PlaySession, SessionState, new_public_id
+from backend.storage.models import PlaySession, Role, SessionState, User, new_public_id
 from backend.storage.writer import SampleWriter, is_transient
 
 log = logging.getLogger(__name__)
 
 PHASE_SLOTS = 32  # tick-period slots (≈ 1 ms each at 30 Hz) the sessions are spread over
+
+
+class AdmissionError(Exception):
+    """A new session refused by admission control; nothing of it was made.
+
+    Attributes
+    ----------
+    code
+        ``session_limit`` or ``server_full`` (machine-readable, in the API's answer).
+    detail
+        One sentence a page can show as it is.
+    retry_after
+        Seconds after which trying again may succeed (at least 1).
+    """
+
+    code: ClassVar[str]
+
+    def __init__(self, detail: str, retry_after: int) -> None:
+        super().__init__(detail)
+        self.detail = detail
+        self.retry_after = max(1, int(retry_after))
+
+
+class SessionLimitError(AdmissionError):
+    """The account already holds as many live sessions as it may."""
+
+    code = "session_limit"
+
+
+class ServerFullError(AdmissionError):
+    """This process holds as many live sessions as it can run at the tick rate."""
+
+    code = "server_full"
+
+
+def account_class(user: User) -> str:
+    """``admin``, ``registered`` or ``guest``: the key of the per-account session limits."""
+    return "admin" if user.role is Role.ADMIN else user.kind.value
 
 
 def _bit_reversed(n_bits: int) -> list[int]:
@@ -102,6 +151,15 @@ class SessionRegistry:
         This process among replicas sharing the database (``""``: the only one): new
         session ids start with ``<replica_id>-`` and :meth:`start` ends only the stale rows
         of this replica, not the live sessions of the others.
+    sessions_per_account
+        Live sessions an account may hold, by :func:`account_class` (a class not listed, or
+        None: no limit). The count is this process's: with several replicas each has its own.
+    capacity
+        Live sessions of each learner kind this process holds at the tick rate (a kind not
+        listed is not counted); mixes share it (module docstring).
+    retry_after_seconds
+        ``Retry-After`` of a :class:`ServerFullError`, and of a :class:`SessionLimitError` when
+        none of the account's sessions is due to end idle sooner.
     """
 
     def __init__(
@@ -119,6 +177,9 @@ class SessionRegistry:
         drain_seconds: float = 8.0,
         idle_check_seconds: float | None = None,
         replica_id: str = "",
+        sessions_per_account: Mapping[str, int | None] | None = None,
+        capacity: Mapping[str, int] | None = None,
+        retry_after_seconds: int = 30,
     ) -> None:
         self.engine = engine
         self.writer = writer
@@ -149,6 +210,10 @@ class SessionRegistry:
         self.row_write_errors = 0
         self._drain: asyncio.Future[dict[str, Any]] | None = None
         self.drain_report: dict[str, Any] | None = None
+        self.sessions_per_account = dict(sessions_per_account or {})
+        self.capacity = dict(capacity or {})
+        self.retry_after_seconds = retry_after_seconds
+        self._admitting: list[tuple[int | None, str]] = []  # (user id, kind) being built
 
     # -- running work off the event loop -------------------------------------------------
     async def run_learner(self, fn: Callable[..., Any], *args: Any) -> Any:
@@ -390,12 +455,18 @@ class SessionRegistry:
         user_id: int | None,
         snapshot: bytes | None = None,
         policy_id: int | None = None,
+        *,
+        account: str | None = None,
     ) -> LiveSession:
         """Build a session (its loop reset to episode 0) and its database row; with
-        ``snapshot`` its learner starts as the saved policy ``policy_id``.
+        ``snapshot`` its learner starts as the saved policy ``policy_id``. ``account`` is
+        the creating user's :func:`account_class`, whose session limit applies (None: no
+        per-account limit); the capacity applies to every session.
 
         Raises
         ------
+        SessionLimitError, ServerFullError
+            Admission control (module docstring); checked before anything is built.
         ValueError
             Bad spec, or a policy snapshot that does not fit it.
         RuntimeError
@@ -403,6 +474,72 @@ class SessionRegistry:
         """
         if self._closing:
             raise RuntimeError("the server is shutting down")
+        # Synchronously, before the first await: the place is held from here on.
+        ticket = self._admit(spec.learner_kind, user_id, account)
+        try:
+            return await self._build(spec, user_id, snapshot, policy_id)
+        finally:
+            self._admitting.remove(ticket)
+
+    def _live_sessions(self) -> list[LiveSession]:
+        return [s for s in self._sessions.values() if s.state is not SessionState.ENDED]
+
+    def load(self) -> Fraction:
+        """The share of this process's capacity the live sessions (and those being built)
+        take: Σ 1/capacity[kind]; a new one is admitted while this stays ≤ 1."""
+        kinds = [s.spec.learner_kind for s in self._live_sessions()]
+        kinds += [kind for _, kind in self._admitting]
+        return sum((Fraction(1, self.capacity[k]) for k in kinds if k in self.capacity), Fraction())
+
+    def _admit(self, kind: str, user_id: int | None, account: str | None) -> tuple[int | None, str]:
+        limit = None if account is None else self.sessions_per_account.get(account)
+        if limit is not None:
+            mine = [s for s in self._live_sessions() if s.user_id == user_id]
+            held = len(mine) + sum(u == user_id for u, _ in self._admitting)
+            if held >= limit:
+                raise SessionLimitError(self._limit_sentence(limit), self._soonest_idle_end(mine))
+        if kind in self.capacity and self.load() + Fraction(1, self.capacity[kind]) > 1:
+            raise ServerFullError(
+                "The server is running as many sessions as it can; "
+                f"please try again in {self.retry_after_seconds} seconds.",
+                self.retry_after_seconds,
+            )
+        ticket = (user_id, kind)
+        self._admitting.append(ticket)
+        return ticket
+
+    @staticmethod
+    def _limit_sentence(limit: int) -> str:
+        if limit == 0:
+            return "This account may not start live sessions."
+        if limit == 1:
+            return "You already have a live session; end it or wait for it to finish."
+        return (
+            f"You already have {limit} live sessions, the most an account may have; "
+            "end one or wait for one to finish."
+        )
+
+    def _soonest_idle_end(self, sessions: list[LiveSession]) -> int:
+        """Seconds until the first of ``sessions`` without a client ends idle (else the
+        default retry)."""
+        now = time.monotonic()
+        due = []
+        for s in sessions:
+            if s.clients:
+                continue
+            if s.state is SessionState.CREATED:
+                due.append(s.created_mono + self.idle_end_seconds - now)
+            elif s.state is SessionState.PAUSED and s.paused_since is not None:
+                due.append(s.paused_since + self.idle_end_seconds - now)
+        return math.ceil(min(due)) if due else self.retry_after_seconds
+
+    async def _build(
+        self,
+        spec: SessionSpec,
+        user_id: int | None,
+        snapshot: bytes | None,
+        policy_id: int | None,
+    ) -> LiveSession:
         own = spec.learner_kind in self.process_kinds
         loop, human, hgc = await self.run_learner(
             functools.partial(build_loop, spec, snapshot, own_process=own)

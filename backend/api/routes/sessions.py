@@ -18,13 +18,13 @@ from backend.api.deps import (
     owned_session,
     visible_policy,
 )
-from backend.api.errors import unprocessable
+from backend.api.errors import ADMISSION_RESPONSES, unprocessable
 from backend.api.ids import RowId
 from backend.api.timestamps import UtcDateTime
 from backend.learners.base import LearnerFormatError
 from backend.sessions.factory import DEFAULT_TRIAL_SECONDS, TRIAL_SECONDS_RANGE, SessionSpec
 from backend.sessions.live import LiveSession
-from backend.sessions.registry import SessionRegistry
+from backend.sessions.registry import SessionRegistry, account_class
 from backend.storage.lag import session_lag
 from backend.storage.models import PlaySession, SessionState
 
@@ -99,7 +99,7 @@ def session_out(row: PlaySession, registry: SessionRegistry) -> SessionOut:
     )
 
 
-@router.post("", status_code=status.HTTP_201_CREATED)
+@router.post("", status_code=status.HTTP_201_CREATED, responses=ADMISSION_RESPONSES)
 async def create_session(
     body: SessionCreate,
     response: Response,
@@ -134,7 +134,9 @@ async def create_session(
     )
     try:
         spec.check()
-        live = await registry.create(spec, user.id, snapshot, body.policy_id)
+        live = await registry.create(
+            spec, user.id, snapshot, body.policy_id, account=account_class(user)
+        )
     except (ValueError, ValidationError, LearnerFormatError) as exc:
         raise unprocessable(str(exc)) from None
     except RuntimeError as exc:
