@@ -99,9 +99,9 @@ class LWPRConfig(LearnerConfig):
 
     model_config = CONFIG
 
-    w_gen: float = Field(0.2, ge=1e-6, lt=1.0)
+    w_gen: float = Field(0.2, gt=0.0, lt=1.0)
     """Create an RF at x when every activation is below this (library default 0.1)."""
-    w_prune: float = Field(1.0, ge=1e-6, le=1.0)
+    w_prune: float = Field(1.0, gt=0.0, le=1.0)
     """Prune one of two RFs that both activate above this; 1.0 (library default) = never."""
     init_D: float = Field(100.0, ge=1e-6, le=1e6)  # noqa: N815 (the library's name)
     """Initial distance metric ``init_D · I`` of a new RF (library default 25)."""
@@ -122,7 +122,7 @@ class LWPRConfig(LearnerConfig):
     tau_lambda: float = Field(0.9999, ge=0.0, lt=1.0)
     init_S2: float = Field(1e-10, ge=1e-12, le=1e6)  # noqa: N815 (the library's name)
     """Initial Σ w s² of a projection (regulariser of its slope)."""
-    add_threshold: float = Field(0.5, ge=1e-6, le=1.0)
+    add_threshold: float = Field(0.5, gt=0.0, le=1.0)
     """Add a projection when MSE_r / MSE_{r−1} of the last two projections is below this."""
     prediction: Literal["blend", "winner"] = "blend"
     """Blend all trustworthy RFs, or use only the most active one."""

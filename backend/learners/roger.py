@@ -117,9 +117,9 @@ class ROGERConfig(LearnerConfig):
     capacity: int = Field(300, ge=1, le=100_000)
     sticky: float = Field(0.0, ge=0, le=1e6)
     window: int = Field(1000, ge=0, le=10_000_000)
-    prune: float = Field(30.0, ge=1e-3, le=1e4)
+    prune: float = Field(30.0, gt=0, le=1e4)
     max_experts: int | None = Field(100, ge=1, le=100_000)
-    gate_power: float = Field(1.0, ge=1e-6, le=1)
+    gate_power: float = Field(1.0, gt=0, le=1)
 
 
 class _Expert:

@@ -69,7 +69,7 @@ class SOGPConfig(LearnerConfig):
     w: BoundedWidth = 0.1
     noise: float = Field(0.1, ge=1e-6, le=1e4)
     capacity: int = Field(300, ge=1, le=100_000)
-    tolerance: float = Field(1e-6, ge=1e-12, lt=1)
+    tolerance: float = Field(1e-6, gt=0, lt=1)
 
 
 @register
