@@ -46,6 +46,13 @@ def sqlite_url(tmp_path_factory: pytest.TempPathFactory) -> str:
     return migrate(f"sqlite:///{tmp_path_factory.mktemp('db') / 'rgame.db'}")
 
 
+NO_ADMISSION_LIMITS: dict[str, Any] = {
+    "sessions_per_guest": None,
+    "sessions_per_registered": None,
+    "session_capacity": {},
+}
+
+
 def settings_for(url: str, **overrides: Any) -> Settings:
     base: dict[str, Any] = {
         "database_url": url,
@@ -53,6 +60,9 @@ def settings_for(url: str, **overrides: Any) -> Settings:
         "admin_username": ADMIN[0],
         "admin_password": ADMIN[1],
         "learner_kind": "sogp",
+        # Admission control is tested with explicit limits (test_admission.py); the other
+        # tests make several sessions per guest and per app, so the limits are lifted here.
+        **NO_ADMISSION_LIMITS,
     }
     return Settings(**{**base, **overrides})
 

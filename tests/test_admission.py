@@ -13,7 +13,7 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
-from service_client import admin_headers, guest, open_client, sqlite_url
+from service_client import NO_ADMISSION_LIMITS, admin_headers, guest, open_client, sqlite_url
 from sqlalchemy import func, select
 
 from backend.api.accounts import create_guest
@@ -27,6 +27,11 @@ from backend.storage.writer import SampleWriter
 __all__ = ["sqlite_url"]  # fixture
 
 SPEC = {"platform": "virtual", "learner_kind": "sogp", "seed": 1}
+# The product's limits (service_client lifts them for the other tests).
+DEFAULT_LIMITS = {
+    name: Settings.model_fields[name].get_default(call_default_factory=True)
+    for name in NO_ADMISSION_LIMITS
+}
 GUEST_SENTENCE = "You already have a live session; end it or wait for it to finish."
 
 
@@ -68,10 +73,15 @@ def test_defaults_are_the_documented_limits():
     assert s.session_capacity == {"sogp": 20, "roger": 8, "lwpr": 4}  # bench.service figures
     assert s.idle_end_seconds == 300
     assert s.max_body_bytes == 1 << 20
+    assert DEFAULT_LIMITS == {
+        "sessions_per_guest": 1,
+        "sessions_per_registered": 3,
+        "session_capacity": {"sogp": 20, "roger": 8, "lwpr": 4},
+    }
 
 
 def test_one_guest_asking_for_ten_sessions_gets_one(sqlite_url: str):
-    c = open_client(sqlite_url, sessions_per_guest=1, idle_end_seconds=120)
+    c = open_client(sqlite_url, **DEFAULT_LIMITS, idle_end_seconds=120)
     try:
         _, h = guest(c)
         uid = _me(c, h)
@@ -105,7 +115,7 @@ def test_one_guest_asking_for_ten_sessions_gets_one(sqlite_url: str):
 
 
 def test_registered_users_get_three_and_admins_no_limit(sqlite_url: str):
-    c = open_client(sqlite_url, sessions_per_guest=1, sessions_per_registered=3)
+    c = open_client(sqlite_url, **DEFAULT_LIMITS)
     try:
         creds = {"username": "admission-reg", "password": "password-123"}
         r = c.post("/api/auth/register", json=creds)
@@ -204,38 +214,74 @@ def test_concurrent_creates_at_the_registry_hold_their_place(sqlite_url: str):
     engine.dispose()
 
 
+class _Client:
+    """A subscriber that takes frames and notices and does nothing with them."""
+
+    def push_frame(self, text: str) -> None:
+        pass
+
+    def session_closed(self, code: object, message: str) -> None:
+        pass
+
+    def session_notice(self, code: object, message: str) -> None:
+        pass
+
+
 @pytest.mark.timeout(60)
-def test_a_session_nobody_joins_ends_idle_and_its_worker_exits(sqlite_url: str):
+def test_sessions_without_a_client_end_idle_and_their_workers_exit(sqlite_url: str):
+    """Never joined, left by its client (paused by the grace period), or running without a
+    client (resumed over REST): each ends after ``idle_end_seconds`` by the registry's own
+    periodic check, and a learner worker process exits with its session."""
     engine = make_engine(sqlite_url)
     writer = SampleWriter(engine)
+    idle = 0.5
 
-    async def main() -> int:
+    async def main() -> tuple[list[int], dict[str, float]]:
         reg = SessionRegistry(
             engine,
             writer,
-            idle_end_seconds=0.5,
+            idle_end_seconds=idle,
             idle_check_seconds=0.1,
             flush_poll=0.05,
+            grace_seconds=0.1,
             process_kinds=("roger",),
         )
         await reg.start()
-        spec = SessionSpec(
-            platform="virtual", task=None, learner_kind="roger", learner_params={"particles": 2}
-        )
-        live = await reg.create(spec, None)
-        pid = live.loop.learner.pid
-        assert pid is not None and not _exited(pid)
         loop = asyncio.get_running_loop()
+        roger = {"learner_kind": "roger", "learner_params": {"particles": 2}}
+        made: dict[str, tuple[object, float]] = {}
+        pids: list[int] = []
+        for name in ("never joined", "left", "running alone"):
+            spec = SessionSpec(platform="virtual", task=None, **roger)  # type: ignore[arg-type]
+            t0 = loop.time()  # no idle clock starts before this
+            live = await reg.create(spec, None)
+            pid = live.loop.learner.pid  # type: ignore[attr-defined]
+            assert pid is not None and not _exited(pid)
+            pids.append(pid)
+            if name == "left":
+                client = _Client()
+                await live.attach(client)
+                live.detach(client)  # paused after the 0.1 s grace period
+            elif name == "running alone":
+                await live.resume()
+            made[name] = (live, t0)
+        ended_after: dict[str, float] = {}
         deadline = loop.time() + 20
-        while reg.get(live.public_id) is not None:  # the registry's own idle check ends it
-            assert loop.time() < deadline, "not ended idle"
-            await asyncio.sleep(0.05)
-        while not _exited(pid):
-            assert loop.time() < deadline, "worker still running"
-            await asyncio.sleep(0.05)
+        while len(ended_after) < len(made):  # the registry's own idle check ends them
+            for name, (live, t0) in made.items():
+                if name not in ended_after and reg.get(live.public_id) is None:  # type: ignore[attr-defined]
+                    ended_after[name] = loop.time() - t0
+            assert loop.time() < deadline, f"not ended idle: {set(made) - set(ended_after)}"
+            await asyncio.sleep(0.02)
+        while not all(_exited(p) for p in pids):
+            assert loop.time() < deadline, "a worker is still running"
+            await asyncio.sleep(0.02)
         await reg.shutdown()
-        return pid
+        return pids, ended_after
 
-    pid = asyncio.run(main())
-    assert _exited(pid)
+    pids, ended_after = asyncio.run(main())
+    assert all(_exited(p) for p in pids)
+    # not before the idle time (plus the grace period for the one that was left)
+    assert ended_after["never joined"] >= idle and ended_after["running alone"] >= idle
+    assert ended_after["left"] >= idle + 0.1, ended_after
     engine.dispose()

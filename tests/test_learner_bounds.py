@@ -7,8 +7,8 @@ stop at ``max_rfs`` whatever the other settings."""
 
 from __future__ import annotations
 
-import json
 import math
+import re
 from typing import Any
 
 import annotated_types as at
@@ -164,45 +164,75 @@ def test_infinite_width_is_refused_not_stored_as_null():
         learner_class("sogp").Config(w=[0.1] * 23 + [math.inf])
 
 
-BAD_OVER_HTTP = [
-    ("sogp", {"w": 1e308}, "w"),
-    ("sogp", {"noise": 1e-300}, "noise"),
-    ("sogp", {"capacity": 10**9}, "capacity"),
-    ("sogp", {"capacity": -1}, "capacity"),
-    ("sogp", {"noise": "0.1"}, "noise"),
-    ("roger", {"mu0": 1e308}, "mu0"),
-    ("roger", {"kappa0": 0}, "kappa0"),
-    ("roger", {"alpha": -1}, "alpha"),
-    ("roger", {"nu0": 1e308}, "nu0"),
-    ("roger", {"particles": 10**6}, "particles"),
-    ("roger", {"particles": True}, "particles"),
-    ("lwpr", {"init_D": 1e9}, "init_D"),
-    ("lwpr", {"max_rfs": 10**6}, "max_rfs"),
-    ("lwpr", {"w_gen": 1.5}, "w_gen"),
-    ("lwpr", {"init_alpha": "big"}, "init_alpha"),
-]
+def _http_refused(kind: str, name: str) -> list[Any]:
+    """Too large, negative (or below the bound), 1e308 both ways and a string."""
+    lo, _, hi, hi_x = _range(kind, name)
+    bad: list[Any] = [1e308, -1e308, "0.5"]
+    if hi is not None:
+        bad.append(hi if hi_x else hi * 10 if hi > 0 else hi + 1)
+    if lo is not None:
+        bad.append(-1 if lo >= 0 else lo * 10)
+    return bad
+
+
+def _names_its_bound(err: dict[str, Any], value: Any) -> bool:
+    """The entry says which bound was broken: pydantic's ctx (and the number in msg), the
+    live limit, or that a number was expected."""
+    msg = err["msg"]
+    if isinstance(value, str):
+        return "valid number" in msg or "valid integer" in msg
+    if isinstance(value, float) and err["type"] == "int_type":  # 1e308 for a count
+        return "valid integer" in msg
+    if "ctx" in err:
+        said = [float(x) for x in re.findall(r"-?[0-9][0-9.e+-]*", msg)]
+        return any(float(v) in said for v in err["ctx"].values())
+    return "finite" in msg or "at most" in msg or "width" in msg
 
 
 def test_bad_learner_params_are_422_naming_the_field_and_bound(sqlite_url: str):
-    c = open_client(sqlite_url, sessions_per_guest=None)
+    c = open_client(sqlite_url)
     try:
         _, h = guest(c)
-        for kind, params, field in BAD_OVER_HTTP:
+        for kind, name in CASES:
+            for value in _http_refused(kind, name):
+                body = {
+                    "platform": "virtual",
+                    "learner_kind": kind,
+                    "learner_params": {name: value},
+                }
+                r = c.post("/api/sessions", json=body, headers=h)
+                assert r.status_code == 422, (kind, name, value, r.text)
+                errs = r.json()["detail"]
+                assert [e["loc"] for e in errs] == [["body", "learner_params", name]], errs
+                assert _names_its_bound(errs[0], value), (kind, name, value, errs)
+            # NaN and Infinity are not JSON: sent anyway, they are refused at the field too
+            for const in ("NaN", "Infinity", "-Infinity", "1e999"):
+                raw = f'{{"learner_kind": "{kind}", "learner_params": {{"{name}": {const}}}}}'
+                r = c.post(
+                    "/api/sessions", content=raw, headers={**h, "content-type": "application/json"}
+                )
+                assert r.status_code == 422, (kind, name, const, r.text)
+                [err] = r.json()["detail"]
+                assert err["loc"] == ["body", "learner_params", name], err
+                assert "finite" in err["msg"], err
+        # the issue's cases, by their words
+        for kind, params, words in (
+            ("sogp", {"w": 1e308}, "kernel width must be in [0.001, 1000]"),
+            ("sogp", {"noise": 1e-300}, "greater than or equal to 0.000001"),
+            ("roger", {"particles": 10**6}, "particles must be at most 50 in a live session"),
+            ("lwpr", {"init_D": 1e9}, "less than or equal to 1000000"),
+            ("lwpr", {"max_rfs": 10**6}, "max_rfs must be at most 1000 in a live session"),
+        ):
             body = {"platform": "virtual", "learner_kind": kind, "learner_params": params}
             r = c.post("/api/sessions", json=body, headers=h)
-            assert r.status_code == 422, (kind, params, r.text)
-            msg = json.dumps(r.json())
-            assert field in msg and any(w in msg for w in ("must", "should", "at most")), msg
-        # NaN and Infinity cannot be in JSON; sent anyway, they are refused naming the path
-        for raw in (
-            '{"learner_kind": "roger", "learner_params": {"mu0": NaN}}',
-            '{"learner_kind": "sogp", "learner_params": {"w": Infinity}}',
-        ):
-            r = c.post(
-                "/api/sessions", content=raw, headers={**h, "content-type": "application/json"}
-            )
-            assert r.status_code == 422, r.text
-            assert r.json()["detail"][0]["loc"][:2] == ["body", "learner_params"]
+            assert r.status_code == 422 and words in r.json()["detail"][0]["msg"], r.text
+        # a bound that depends on the platform (ROGER's nu0 > in_dim - 1) is refused when
+        # the learner is built, still before anything of the session is made
+        body = {"platform": "aibo", "task": "ugs", "learner_kind": "roger"}
+        body["learner_params"] = {"nu0": 5}  # the AIBO's perception has 24 dimensions
+        r = c.post("/api/sessions", json=body, headers=h)
+        assert r.status_code == 422 and "nu0 must exceed in_dim - 1 = 23" in r.text, r.text
+        assert c.get("/api/sessions", headers=h).json() == []  # no row
         assert c.app.state.registry.live() == []  # type: ignore[attr-defined]
     finally:
         c.__exit__(None, None, None)

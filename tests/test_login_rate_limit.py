@@ -221,6 +221,19 @@ def test_registration_and_guest_creation_per_address(make_client: Any):
     assert c.post("/api/auth/guest", headers={"x-test-ip": "10.0.5.2"}).status_code == 201
 
 
+def test_guest_accounts_per_address_default_to_a_persons_rate(make_client: Any):
+    # The default (Settings): 10 at once (tabs, cleared cookies), then 2 a minute, where a
+    # script made 359 a minute before. One address's use does not touch another's.
+    default = Settings.model_fields["rate_limit_guest_ip"].default
+    assert default == RateLimit(burst=10, per_minute=2)
+    c = make_client(rate_limit_guest_ip=default)
+    me = {"x-test-ip": "10.0.7.1"}
+    assert [c.post("/api/auth/guest", headers=me).status_code for _ in range(10)] == [201] * 10
+    for _ in range(5):  # refused ones take nothing: the wait stays about half a minute
+        assert 25 <= _assert_429(c.post("/api/auth/guest", headers=me), "guest accounts") <= 30
+    assert c.post("/api/auth/guest", headers={"x-test-ip": "10.0.7.2"}).status_code == 201
+
+
 def test_password_change_is_under_the_login_limits(make_client: Any):
     c = make_client(rate_limit_login_ip=RateLimit(burst=2, per_minute=1))
     r = _register(c, "10.0.6.1", "pw-limited")

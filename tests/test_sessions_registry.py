@@ -1,6 +1,6 @@
 """The session registry without the web layer: sessions tick on their own, shutdown ends
-them and flushes every tick exactly once, idle paused sessions are ended, a failing learner
-ends only its own session."""
+them and flushes every tick exactly once, sessions left without a client (paused, never
+joined, running alone) are ended, a failing learner ends only its own session."""
 
 from __future__ import annotations
 
@@ -79,6 +79,19 @@ def test_shutdown_ends_sessions_and_flushes_every_tick(sqlite_url: str):
     engine.dispose()
 
 
+class _Client:
+    """A subscriber that ignores what it is sent."""
+
+    def push_frame(self, text: str) -> None:
+        pass
+
+    def session_closed(self, code: object, message: str) -> None:
+        pass
+
+    def session_notice(self, code: object, message: str) -> None:
+        pass
+
+
 def test_idle_paused_sessions_are_ended(sqlite_url: str):
     engine = make_engine(sqlite_url)
     writer = SampleWriter(engine)
@@ -89,14 +102,17 @@ def test_idle_paused_sessions_are_ended(sqlite_url: str):
         await reg.start()
         live = await reg.create(SessionSpec(platform="virtual", task=None), None)
         busy = await reg.create(SessionSpec(platform="virtual", task=None), None)
+        alone = await reg.create(SessionSpec(platform="virtual", task=None), None)
         await live.start()
-        await busy.start()
+        await busy.attach(_Client())  # joined: starts it, and it has a client
+        await alone.start()  # running, but nobody is there (resumed over REST)
         await _until(lambda: live.ticks >= 2)
         await live.pause()
         assert await reg.end_idle() == []  # not idle long enough yet
         never = await reg.create(SessionSpec(platform="virtual", task=None), None)
         await asyncio.sleep(0.3)
-        assert sorted(await reg.end_idle()) == sorted([live.public_id, never.public_id])
+        ended = [live.public_id, never.public_id, alone.public_id]
+        assert sorted(await reg.end_idle()) == sorted(ended)
         assert reg.get(live.public_id) is None and reg.get(busy.public_id) is busy
         assert busy.state is SessionState.RUNNING
         await reg.shutdown()

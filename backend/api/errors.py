@@ -1,6 +1,6 @@
 """Error responses of the REST API that are not raised by FastAPI itself: the 422 of a
-request that parsed but makes no sense, and the answer to a session refused by admission
-control (429 / 503 with ``Retry-After``)."""
+request that parsed but makes no sense (learner parameters out of bounds among them), and
+the answer to a session refused by admission control (429 / 503 with ``Retry-After``)."""
 
 from __future__ import annotations
 
@@ -8,8 +8,9 @@ from typing import Any, Literal
 
 from fastapi import HTTPException, Request, status
 from fastapi.responses import JSONResponse
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 
+from backend.learners.registry import LiveLimitError
 from backend.sessions.registry import AdmissionError, SessionLimitError
 
 
@@ -22,6 +23,47 @@ def unprocessable(message: str, *loc: str | int) -> HTTPException:
     """
     detail = [{"loc": ["body", *loc], "msg": message, "type": "value_error"}]
     return HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail)
+
+
+def learner_params_unprocessable(exc: ValidationError | LiveLimitError) -> HTTPException:
+    """422 for ``learner_params`` a live session may not run, shaped like FastAPI's own
+    validation errors: one entry per refused field, ``loc`` naming it
+    (``["body", "learner_params", field]``) and ``msg`` its bound (pydantic's sentence,
+    e.g. "Input should be less than or equal to 10000", or the live-session limit)."""
+    detail: list[dict[str, Any]]
+    if isinstance(exc, LiveLimitError):
+        detail = [
+            {
+                "loc": ["body", "learner_params", exc.field],
+                "msg": str(exc),
+                "type": "less_than_equal",
+                "ctx": {"le": exc.most},
+            }
+        ]
+    else:
+        detail, seen = [], set[tuple[str | int, ...]]()
+        for e in exc.errors(include_url=False, include_input=False):
+            # the field and any list index; not pydantic's names of union branches (a
+            # width is a float or a tuple), which would give one entry per branch
+            loc = tuple(p for i, p in enumerate(e["loc"]) if i == 0 or isinstance(p, int))
+            if loc in seen:
+                continue
+            seen.add(loc)
+            detail.append(
+                {
+                    "loc": ["body", "learner_params", *loc],
+                    "msg": e["msg"],
+                    "type": e["type"],
+                    # the bound (ge, lt, ...); a validator's own error says it in msg
+                    **({"ctx": ctx} if (ctx := _bound(e)) else {}),
+                }
+            )
+    return HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail)
+
+
+def _bound(error: Any) -> dict[str, Any]:
+    ctx = error.get("ctx", {})
+    return {k: v for k, v in ctx.items() if isinstance(v, int | float | str) and k != "error"}
 
 
 class AdmissionRefusal(BaseModel):

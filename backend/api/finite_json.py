@@ -7,19 +7,26 @@ echoes one cannot be encoded (a 500). So a JSON body (``application/json``, ``+j
 no content type, which FastAPI also parses as JSON) that holds one is answered 422 here,
 shaped like FastAPI's validation errors, with ``loc`` naming where it was.
 
-Cheap in the common case: the body is parsed only if its bytes contain ``NaN`` or
-``Infinity`` at all (which a string may, so a parse decides). Runs inside
+A literal too large for a double (``1e999``, or 400 digits) is read as ``inf`` by the same
+parser, so it is refused the same way.
+
+Cheap in the common case: the body is parsed only if its bytes contain ``NaN``,
+``Infinity`` or something that might overflow (an exponent of three digits, a run of 309
+digits) at all (which a string may, so a parse decides). Runs inside
 :class:`~backend.api.body_limit.BodyLimit`, so the body is already bounded and in one piece.
 """
 
 from __future__ import annotations
 
 import json
+import math
+import re
 from typing import Any
 
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 _CONSTANTS = (b"NaN", b"Infinity")
+_MAY_OVERFLOW = re.compile(rb"[eE]\+?[0-9]{3}|[0-9]{309}")  # 1e308 is the largest double
 
 
 class _NonFinite:
@@ -29,14 +36,19 @@ class _NonFinite:
         self.text = text
 
 
+def _float(text: str) -> float | _NonFinite:
+    x = float(text)
+    return x if math.isfinite(x) else _NonFinite(text if len(text) <= 24 else text[:20] + "...")
+
+
 def non_finite_at(body: bytes) -> tuple[list[str | int], str] | None:
-    """Where the first ``NaN`` / ``Infinity`` / ``-Infinity`` of a JSON body is (its path
-    and the constant), or None (also for a body that is not valid JSON: FastAPI reports that
-    itself)."""
-    if not any(c in body for c in _CONSTANTS):
+    """Where the first ``NaN`` / ``Infinity`` / ``-Infinity`` (or a number that overflows
+    to infinity) of a JSON body is (its path and the literal), or None (also for a body that
+    is not valid JSON: FastAPI reports that itself)."""
+    if not any(c in body for c in _CONSTANTS) and _MAY_OVERFLOW.search(body) is None:
         return None
     try:
-        doc = json.loads(body, parse_constant=_NonFinite)
+        doc = json.loads(body, parse_constant=_NonFinite, parse_float=_float)
     except (ValueError, RecursionError):
         return None
     return _find(doc, [])
@@ -102,7 +114,7 @@ async def _refuse(send: Send, path: list[str | int], text: str) -> None:
         {
             "loc": ["body", *path],
             "msg": f"{text} at {where}: JSON numbers must be finite (NaN and Infinity are "
-            "not JSON)",
+            "not JSON, and a number must fit a double)",
             "type": "finite_number",
         }
     ]

@@ -13,6 +13,7 @@ limit in live sessions: :data:`backend.learners.registry.LIVE_LIMITS`.
 
 from __future__ import annotations
 
+import math
 from typing import Annotated, Any
 
 from pydantic import AfterValidator, BeforeValidator, ConfigDict
@@ -29,7 +30,13 @@ rounding, above 1e3 it is all ones (and ``w²`` of 1e308 overflows)."""
 
 def _list_as_tuple(v: Any) -> Any:
     # JSON has no tuples: an ARD width arrives as a list (strict mode takes only tuples).
-    return tuple(v) if isinstance(v, list) else v
+    # A finite number out of range is told the range here, before the float-or-tuple union
+    # would answer with one error per branch; the rest (types, NaN) is the union's to refuse.
+    v = tuple(v) if isinstance(v, list) else v
+    for x in v if isinstance(v, tuple) else (v,):
+        if isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x):
+            _width_in_range(float(x))
+    return v
 
 
 def _width_in_range(w: float | tuple[float, ...]) -> float | tuple[float, ...]:

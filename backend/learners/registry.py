@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
@@ -53,21 +54,52 @@ LIVE_LIMITS: dict[str, dict[str, int]] = {
 }
 
 
+class LiveLimitError(ValueError):
+    """A size setting above its :data:`LIVE_LIMITS` bound (or None: unbounded).
+
+    Attributes
+    ----------
+    field
+        The ``learner_params`` field.
+    most
+        Its live bound.
+    """
+
+    def __init__(self, field: str, most: int, value: Any) -> None:
+        super().__init__(
+            f"learner_params.{field} must be at most {most} in a live session, got {value}"
+        )
+        self.field = field
+        self.most = most
+
+
 def live_config(kind: str, params: Mapping[str, Any]) -> LearnerConfig:
     """The learner ``Config`` of ``params`` if a live session may run it.
 
     Raises
     ------
+    LiveLimitError
+        A size setting above :data:`LIVE_LIMITS` (or None, i.e. unbounded). Checked on the
+        given number first, so that a value beyond both bounds is told the live one, the
+        one that matters to the asker.
     ValueError
         An unknown kind; a field the Config refuses (pydantic's ``ValidationError``, which
-        names the field and its bound); a size setting above :data:`LIVE_LIMITS` (or None,
-        i.e. unbounded), named with its limit.
+        names the field and its bound).
     """
-    cfg = learner_class(kind).Config(**params)
-    for name, most in LIVE_LIMITS.get(kind, {}).items():
+    klass = learner_class(kind)
+    limits = LIVE_LIMITS.get(kind, {})
+    for name, most in limits.items():
+        value = params.get(name)
+        if _is_number(value) and value > most:
+            raise LiveLimitError(name, most, value)
+    cfg = klass.Config(**params)
+    for name, most in limits.items():
         value = getattr(cfg, name)
         if value is None or value > most:
-            raise ValueError(
-                f"learner_params.{name} must be at most {most} in a live session, got {value}"
-            )
+            raise LiveLimitError(name, most, value)
     return cfg
+
+
+def _is_number(v: Any) -> bool:
+    # a finite int or float (not a bool): anything else is the Config's to refuse
+    return isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)

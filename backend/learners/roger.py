@@ -110,7 +110,7 @@ class ROGERConfig(LearnerConfig):
     particles: int = Field(10, ge=1, le=10_000)
     kappa0: float = Field(0.1, ge=1e-6, le=1e6)
     lambda0: float = Field(1.0, ge=1e-6, le=1e6)
-    nu0: float | None = Field(None, le=1e6)  # > in_dim - 1: checked when the model is built
+    nu0: float | None = Field(None, gt=0, le=1e6)  # > in_dim - 1: checked at the build
     mu0: float = Field(0.0, ge=-1e3, le=1e3)
     w: BoundedWidth = 0.1
     noise: float = Field(0.1, ge=1e-6, le=1e4)

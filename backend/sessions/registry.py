@@ -135,9 +135,11 @@ class SessionRegistry:
         (:class:`~backend.sessions.learner_process.ProcessLearner`), so heavy learners use
         other cores instead of sharing the GIL.
     idle_end_seconds
-        A session paused (or never joined) with no client for this long is ended and
-        dropped from memory (its rows stay; its learner, if it learned anything, is saved
-        as a policy).
+        A session with no client for this long is ended and dropped from memory (its rows
+        stay; its learner, if it learned anything, is saved as a policy; a worker process
+        exits): paused (by the grace period or over REST) for this long, never joined for
+        this long since it was created, or running (resumed over REST) without a client
+        for this long since a check first saw it so.
     idle_check_seconds
         How often that is checked (default: a quarter of ``idle_end_seconds``, between 1 s
         and 5 s).
@@ -171,7 +173,7 @@ class SessionRegistry:
         grace_seconds: float = 30.0,
         workers: int | None = None,
         flush_poll: float = 0.1,
-        idle_end_seconds: float = 3600.0,
+        idle_end_seconds: float = 300.0,
         process_kinds: Collection[str] = (),
         switch_interval: float | None = 0.001,
         drain_seconds: float = 8.0,
@@ -214,6 +216,7 @@ class SessionRegistry:
         self.capacity = dict(capacity or {})
         self.retry_after_seconds = retry_after_seconds
         self._admitting: list[tuple[int | None, str]] = []  # (user id, kind) being built
+        self._clientless: dict[str, float] = {}  # running sessions seen with no client: since
 
     # -- running work off the event loop -------------------------------------------------
     async def run_learner(self, fn: Callable[..., Any], *args: Any) -> Any:
@@ -256,23 +259,14 @@ class SessionRegistry:
                 log.exception("writer flush loop: unexpected error")
 
     async def end_idle(self) -> list[str]:
-        """End sessions paused without a client for ``idle_end_seconds``; their ids."""
+        """End sessions without a client for ``idle_end_seconds`` (paused, never joined,
+        or running without one); their ids."""
         now = time.monotonic()
+        self._note_clientless(now)
         idle = [
             s.public_id
             for s in self._sessions.values()
-            if s.clients == 0
-            and (
-                (
-                    s.state is SessionState.PAUSED
-                    and s.paused_since is not None
-                    and now - s.paused_since >= self.idle_end_seconds
-                )
-                or (
-                    s.state is SessionState.CREATED
-                    and now - s.created_mono >= self.idle_end_seconds
-                )
-            )
+            if (since := self._idle_since(s)) is not None and now - since >= self.idle_end_seconds
         ]
         for public_id in idle:
             # A learner that has learned something is saved (its teacher is gone); an
@@ -288,6 +282,30 @@ class SessionRegistry:
             self._sessions.pop(public_id, None)
             self._slots.pop(public_id, None)
         return idle
+
+    def _note_clientless(self, now: float) -> None:
+        running = {
+            p
+            for p, s in self._sessions.items()
+            if s.state is SessionState.RUNNING and not s.clients
+        }
+        for p in list(self._clientless):
+            if p not in running:
+                del self._clientless[p]
+        for p in running:
+            self._clientless.setdefault(p, now)
+
+    def _idle_since(self, s: LiveSession) -> float | None:
+        """Since when ``s`` has had no client (None: it has one, or has ended)."""
+        if s.clients:
+            return None
+        if s.state is SessionState.PAUSED:
+            return s.paused_since
+        if s.state is SessionState.CREATED:
+            return s.created_mono
+        if s.state is SessionState.RUNNING:
+            return self._clientless.get(s.public_id)
+        return None
 
     async def flush(self) -> int:
         """Flush the writer in the database thread; failures are logged and retried later
@@ -523,15 +541,12 @@ class SessionRegistry:
         """Seconds until the first of ``sessions`` without a client ends idle (else the
         default retry)."""
         now = time.monotonic()
-        due = []
-        for s in sessions:
-            if s.clients:
-                continue
-            if s.state is SessionState.CREATED:
-                due.append(s.created_mono + self.idle_end_seconds - now)
-            elif s.state is SessionState.PAUSED and s.paused_since is not None:
-                due.append(s.paused_since + self.idle_end_seconds - now)
-        return math.ceil(min(due)) if due else self.retry_after_seconds
+        due = [
+            since + self.idle_end_seconds - now
+            for s in sessions
+            if (since := self._idle_since(s)) is not None
+        ]
+        return max(1, math.ceil(min(due))) if due else self.retry_after_seconds
 
     async def _build(
         self,

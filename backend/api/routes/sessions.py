@@ -18,10 +18,15 @@ from backend.api.deps import (
     owned_session,
     visible_policy,
 )
-from backend.api.errors import ADMISSION_RESPONSES, unprocessable
+from backend.api.errors import (
+    ADMISSION_RESPONSES,
+    learner_params_unprocessable,
+    unprocessable,
+)
 from backend.api.ids import RowId
 from backend.api.timestamps import UtcDateTime
 from backend.learners.base import LearnerFormatError
+from backend.learners.registry import LiveLimitError
 from backend.sessions.factory import DEFAULT_TRIAL_SECONDS, TRIAL_SECONDS_RANGE, SessionSpec
 from backend.sessions.live import LiveSession
 from backend.sessions.registry import SessionRegistry, account_class
@@ -134,6 +139,11 @@ async def create_session(
     )
     try:
         spec.check()
+    except (LiveLimitError, ValidationError) as exc:  # only the learner Config validates
+        raise learner_params_unprocessable(exc) from None
+    except ValueError as exc:
+        raise unprocessable(str(exc)) from None
+    try:
         live = await registry.create(
             spec, user.id, snapshot, body.policy_id, account=account_class(user)
         )
