@@ -38,6 +38,7 @@ def measure(freeze: bool, sessions: int, rounds: int) -> dict[str, Any]:
             secret_key="bench-key",
             gc_freeze=freeze,
             rate_limit_guest_ip=loose,
+            session_capacity={},  # as many sessions as asked for
         )
         with TestClient(create_app(settings)) as c:
             for i in range(sessions):

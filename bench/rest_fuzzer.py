@@ -30,9 +30,15 @@ ROLES = ("none", "guest", "user", "admin", "junk")
 # Settings for a fuzzed app: the account routes' rate limits out of the way, so every
 # example reaches its handler (a 429 is not what is under test here).
 UNLIMITED = {"burst": 10**6, "per_minute": 10**6}
-FUZZ_SETTINGS = {
-    f"rate_limit_{name}": UNLIMITED
-    for name in ("login_ip", "login_account", "register_ip", "guest_ip")
+FUZZ_SETTINGS: dict[str, Any] = {
+    **{
+        f"rate_limit_{name}": UNLIMITED
+        for name in ("login_ip", "login_account", "register_ip", "guest_ip")
+    },
+    # nor a session refused by admission control (one user makes several)
+    "sessions_per_guest": None,
+    "sessions_per_registered": None,
+    "session_capacity": {},
 }
 REVOKING = ("/api/auth/logout", "/api/auth/password")  # a success revokes the caller's tokens
 # Header-safe junk tokens: latin-1 (what HTTP headers carry), no control characters.

@@ -47,6 +47,11 @@ SERVER_ENV = {
     # every bot's guest account comes from this one address: a capacity ramp must not be
     # held up by the per-address sign-up limit (backend/api/rate_limits.py)
     "RGAME_RATE_LIMIT_GUEST_IP": '{"burst": 100000, "per_minute": 100000}',
+    # the ramp measures what the machine holds, which the capacity setting is derived from,
+    # so it must not be stopped by that setting; a soak bot (one guest) starts session after
+    # session, leaving some to end idle, beyond a guest's one live session
+    "RGAME_SESSION_CAPACITY": "{}",
+    "RGAME_SESSIONS_PER_GUEST": "none",
 }
 PROBE_END_S = 0.6  # the second probe this long before the bots stop
 

@@ -103,17 +103,20 @@ class Settings(BaseSettings):
         networks, short enough that abandoned tabs do not hold the server's capacity.
     sessions_per_guest, sessions_per_registered, sessions_per_admin
         Live sessions one user may hold at once on this process, by account (None: no
-        limit). Beyond it ``POST /api/sessions`` answers 429 ``session_limit``
-        (``docs/service.md``, Admission control).
+        limit; in the environment ``none``, ``null`` or empty). Beyond it
+        ``POST /api/sessions`` answers 429 ``session_limit`` (``docs/service.md``,
+        Admission control).
     session_capacity
         Live sessions of each learner kind this process holds at 30 Hz when they are all of
         that kind; a mix shares the machine: each live session of kind ``k`` takes
         ``1/session_capacity[k]`` of it, and a new session is refused (503 ``server_full``)
         if the sum would exceed 1. A kind not listed is not counted. Defaults from
         ``python -m bench.service`` on the 2-core reference machine (docs/benchmarks.md,
-        quiet machine): 20 SOGP sessions (in the event loop) and 8 ROGER sessions (a
-        learner process each, as ``learner_process_kinds`` runs them) hold 30 Hz with tick
-        lateness p99 ≤ 5 ms. LWPR is not ramped by the bench: its tick (in the server's
+        "service"): on the quiet machine 20–24 SOGP sessions (in the event loop) and 8
+        ROGER sessions (a learner process each, as ``learner_process_kinds`` runs them;
+        the top of the bench's ramp) hold 30 Hz with pooled tick lateness p99 ≤ 5 ms, on
+        the machine loaded by other work 16 and 5; the defaults take the quiet figures at
+        their lower end (20, 8), so a full server is at the edge of 30 Hz, not past it. LWPR is not ramped by the bench: its tick (in the server's
         threads) costs ≈ 4–6 ms at 450–1 000 receptive fields (its ``max_rfs`` bound)
         against SOGP's ≈ 1 ms, so it gets a fifth of SOGP's figure (4). Measure the
         deployment's own machine and set this (JSON object).
@@ -221,6 +224,16 @@ class Settings(BaseSettings):
     )
     admission_retry_seconds: int = Field(default=30, ge=1)
     max_body_bytes: int = Field(default=1 << 20, ge=1024)
+
+    @field_validator(
+        "sessions_per_guest", "sessions_per_registered", "sessions_per_admin", mode="before"
+    )
+    @classmethod
+    def _no_limit_words(cls, v: Any) -> Any:
+        # the environment cannot say None: these words do
+        if isinstance(v, str) and v.strip().lower() in ("", "none", "null"):
+            return None
+        return v
 
     @field_validator("allowed_origins")
     @classmethod
