@@ -80,6 +80,18 @@ def test_defaults_are_the_documented_limits():
     }
 
 
+def test_the_environment_sets_and_lifts_the_limits(monkeypatch: pytest.MonkeyPatch):
+    monkeypatch.setenv("RGAME_SESSIONS_PER_GUEST", "none")
+    monkeypatch.setenv("RGAME_SESSIONS_PER_REGISTERED", "5")
+    monkeypatch.setenv("RGAME_SESSION_CAPACITY", '{"sogp": 40}')
+    s = Settings(_env_file=None)  # type: ignore[call-arg]
+    assert (s.sessions_per_guest, s.sessions_per_registered) == (None, 5)
+    assert s.session_capacity == {"sogp": 40}
+    monkeypatch.setenv("RGAME_SESSION_CAPACITY", '{"sogp": 0}')
+    with pytest.raises(ValueError, match="session_capacity"):
+        Settings(_env_file=None)  # type: ignore[call-arg]
+
+
 def test_one_guest_asking_for_ten_sessions_gets_one(sqlite_url: str):
     c = open_client(sqlite_url, **DEFAULT_LIMITS, idle_end_seconds=120)
     try:
