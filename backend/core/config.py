@@ -97,9 +97,9 @@ class Settings(BaseSettings):
         and the backlog is below half the row bound; nothing taken in is dropped and the
         buffer's memory stays bounded (≈ 0.6 kB a row).
     idle_end_seconds
-        A session paused by the grace period (or never joined) with no client for this long
-        is ended (its learner worker process, if any, exits); its learner is saved as a
-        policy and its rows stay. Five minutes: long enough to reload a page or change
+        A session with no client for this long (paused by the grace period or over REST,
+        never joined, or running without one) is ended (its learner worker process, if
+        any, exits); its learner is saved as a policy and its rows stay. Five minutes: long enough to reload a page or change
         networks, short enough that abandoned tabs do not hold the server's capacity.
     sessions_per_guest, sessions_per_registered, sessions_per_admin
         Live sessions one user may hold at once on this process, by account (None: no
@@ -111,15 +111,16 @@ class Settings(BaseSettings):
         that kind; a mix shares the machine: each live session of kind ``k`` takes
         ``1/session_capacity[k]`` of it, and a new session is refused (503 ``server_full``)
         if the sum would exceed 1. A kind not listed is not counted. Defaults from
-        ``python -m bench.service`` on the 2-core reference machine (docs/benchmarks.md,
-        "service"): on the quiet machine 20–24 SOGP sessions (in the event loop) and 8
-        ROGER sessions (a learner process each, as ``learner_process_kinds`` runs them;
-        the top of the bench's ramp) hold 30 Hz with pooled tick lateness p99 ≤ 5 ms, on
-        the machine loaded by other work 16 and 5; the defaults take the quiet figures at
-        their lower end (20, 8), so a full server is at the edge of 30 Hz, not past it. LWPR is not ramped by the bench: its tick (in the server's
-        threads) costs ≈ 4–6 ms at 450–1 000 receptive fields (its ``max_rfs`` bound)
-        against SOGP's ≈ 1 ms, so it gets a fifth of SOGP's figure (4). Measure the
-        deployment's own machine and set this (JSON object).
+        ``python -m bench.service`` on the 2-core reference machine (docs/benchmarks.md at
+        fe7f5d8, the lab notebook in git, "service (bench.service)"): on the quiet machine
+        20–24 SOGP sessions (in the event loop) and 8 ROGER sessions (a learner process
+        each, as ``learner_process_kinds`` runs them; the top of the bench's ramp) hold
+        30 Hz with pooled tick lateness p99 ≤ 5 ms, on the machine loaded by other work 16
+        and 5; the defaults take the quiet figures at their lower end (20, 8), so a full
+        server is at the edge of 30 Hz, not past it. LWPR is not ramped by the bench: its
+        tick (in the server's threads) costs ≈ 4–6 ms at 450–1 000 receptive fields (its
+        ``max_rfs`` bound) against SOGP's ≈ 1 ms, so it gets a fifth of SOGP's figure (4).
+        Measure the deployment's own machine and set this (JSON object).
     admission_retry_seconds
         The ``Retry-After`` of a ``server_full`` refusal, and of a ``session_limit`` one
         when none of the user's sessions is due to end idle sooner.
