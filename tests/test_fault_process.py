@@ -64,17 +64,18 @@ class ExplodingSOGP(SOGP):
         super()._update(x, y)
 
 
-SAVE_GATE = threading.Event()  # a StuckSOGP's save waits for it
+SAVE_GATE = threading.Event()  # a StuckSOGP's snapshot waits for it
 
 
 class StuckSOGP(SOGP):
-    """SOGP whose ``save`` does not return until :data:`SAVE_GATE` is set."""
+    """SOGP whose ``snapshot`` (what a policy save takes) does not return until
+    :data:`SAVE_GATE` is set."""
 
     kind = "test_stuck"
 
-    def save(self, path: Any) -> None:
+    def snapshot(self) -> bytes:
         SAVE_GATE.wait(60)
-        super().save(path)
+        return super().snapshot()
 
 
 @pytest.fixture

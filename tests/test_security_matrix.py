@@ -197,6 +197,7 @@ MATRIX: dict[tuple[str, str], list[Case]] = {
     ("GET", "/api/health"): [Case(public())],
     ("GET", "/api/platforms/aibo"): [Case(public())],
     ("GET", "/api/learners"): [Case(public())],
+    ("GET", "/api/tasks"): [Case(public())],
     ("GET", "/openapi.json"): [Case(public())],
     ("GET", "/docs"): [Case(public())],
     ("GET", "/docs/oauth2-redirect"): [Case(public())],
