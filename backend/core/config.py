@@ -99,8 +99,9 @@ class Settings(BaseSettings):
     idle_end_seconds
         A session with no client for this long (paused by the grace period or over REST,
         never joined, or running without one) is ended (its learner worker process, if
-        any, exits); its learner is saved as a policy and its rows stay. Five minutes: long enough to reload a page or change
-        networks, short enough that abandoned tabs do not hold the server's capacity.
+        any, exits); its learner is saved as a policy and its rows stay. Five minutes: long
+        enough to reload a page or change networks, short enough that abandoned tabs do not
+        hold the server's capacity.
     sessions_per_guest, sessions_per_registered, sessions_per_admin
         Live sessions one user may hold at once on this process, by account (None: no
         limit; in the environment ``none``, ``null`` or empty). Beyond it

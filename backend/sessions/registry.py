@@ -58,6 +58,7 @@ from sqlalchemy import Engine, update
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
+from backend.core.config import Settings
 from backend.protocol import ErrorCode
 from backend.sessions.factory import SessionSpec, build_loop
 from backend.sessions.live import LiveSession
@@ -68,6 +69,9 @@ from backend.storage.writer import SampleWriter, is_transient
 log = logging.getLogger(__name__)
 
 PHASE_SLOTS = 32  # tick-period slots (≈ 1 ms each at 30 Hz) the sessions are spread over
+
+# The registry's defaults are the service settings' (one source: backend/core/config.py).
+_DEFAULTS = Settings.model_fields
 
 
 class AdmissionError(Exception):
@@ -170,19 +174,19 @@ class SessionRegistry:
         engine: Engine,
         writer: SampleWriter,
         *,
-        tick_hz: int = 30,
-        grace_seconds: float = 30.0,
+        tick_hz: int = _DEFAULTS["tick_hz"].default,
+        grace_seconds: float = _DEFAULTS["reconnect_grace_seconds"].default,
         workers: int | None = None,
         flush_poll: float = 0.1,
-        idle_end_seconds: float = 300.0,
+        idle_end_seconds: float = _DEFAULTS["idle_end_seconds"].default,
         process_kinds: Collection[str] = (),
         switch_interval: float | None = 0.001,
-        drain_seconds: float = 8.0,
+        drain_seconds: float = _DEFAULTS["shutdown_drain_seconds"].default,
         idle_check_seconds: float | None = None,
         replica_id: str = "",
         sessions_per_account: Mapping[str, int | None] | None = None,
         capacity: Mapping[str, int] | None = None,
-        retry_after_seconds: int = 30,
+        retry_after_seconds: int = _DEFAULTS["admission_retry_seconds"].default,
     ) -> None:
         self.engine = engine
         self.writer = writer
