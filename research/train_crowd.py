@@ -3,7 +3,7 @@ one policy through the real service.
 
 Per seed ``s``:
 
-1. **Collect.** A real server (``uvicorn``, :mod:`bench.local_server`) on a free loopback
+1. **Collect.** A real server (``uvicorn``, :mod:`backend.local_server`) on a free loopback
    port with a fresh SQLite database. ``--bots`` headless bots (:mod:`backend.bots`), one
    guest account each, play the task over the public protocol for ``--seconds``: each
    plays trials from the start locations in turn (starting at a different one), the next
@@ -62,13 +62,13 @@ from backend.crowd.reliability import (
     estimate_reliability,
     resample_by_weight,
 )
+from backend.local_server import local_server
 from backend.sessions.snapshot import learner_to_bytes
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
 from backend.sim.evaluate import parse_locations
-from backend.sim.field_test import load_locations
+from backend.sim.task import load_locations, n_locations
 from backend.storage.demonstrations import DemonstrationLog, load_demonstrations
 from backend.storage.models import PlaySession, Policy
-from bench.local_server import local_server
 from research.evaluate_policy import field_test_hcc, field_test_policy
 from research.hyperparams import training_settings
 from research.tasks import LEARNERS, TASKS, get_task
@@ -161,9 +161,9 @@ def _true_mse(result: BotResult) -> tuple[int, float]:
 
 
 def _starts_for(task: str, starts: Sequence[int] | None, i: int) -> tuple[int | None, ...]:
-    if get_task(task).field_task == "goalie":
-        return (None,)  # every trial a fresh random shot
-    idx = [s - 1 for s in starts] if starts else list(range(len(load_locations())))
+    if get_task(task).game == "goalie":
+        return (None,)  # every trial the task's next shot (locations 1, 2, … in turn)
+    idx = list(starts) if starts else list(range(1, n_locations() + 1))  # 1-based
     k = (2 * i) % len(idx)  # each bot begins elsewhere in the cycle
     return tuple(idx[k:] + idx[:k])
 
@@ -198,7 +198,7 @@ def collect(
     say = log or (lambda _m: None)
     t = get_task(task)
     if episode_frames is None:
-        episode_frames = 150 if t.field_task == "goalie" else 900
+        episode_frames = 150 if t.game == "goalie" else 900
     workdir.mkdir(parents=True, exist_ok=True)
     db_path = workdir / f"crowd_{task}_seed{seed}.db"
     db_path.unlink(missing_ok=True)
