@@ -6,11 +6,10 @@ imports ``research``, ``bench`` or the tests."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
 import tomllib
 from pathlib import Path
-
-import pytest
-from importlinter.cli import EXIT_STATUS_SUCCESS, lint_imports
 
 REPO = Path(__file__).resolve().parents[1]
 PYPROJECT = REPO / "pyproject.toml"
@@ -33,11 +32,23 @@ def test_the_contracts_say_what_the_layers_require():
     assert not any(c.get("allow_indirect_imports") for c in _contracts())
 
 
-def test_the_import_graph_keeps_every_contract(
-    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
-):
-    monkeypatch.chdir(REPO)  # the packages are found from the repository root
-    status = lint_imports(config_filename=str(PYPROJECT), no_cache=True)
-    report = capsys.readouterr().out
-    assert status == EXIT_STATUS_SUCCESS, report
-    assert f"Contracts: {len(_contracts())} kept, 0 broken." in report
+def test_the_import_graph_keeps_every_contract():
+    # In a child process: import-linter configures logging with dictConfig, which disables
+    # every logger already made in the process (asyncio's, the backend's) for the tests
+    # that run after it.
+    run = subprocess.run(
+        [sys.executable, "-c", LINT],
+        cwd=REPO,  # the packages are found from the repository root
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert f"Contracts: {len(_contracts())} kept, 0 broken." in run.stdout
+
+
+LINT = """
+import sys
+from importlinter.cli import lint_imports
+sys.exit(lint_imports(config_filename="pyproject.toml", no_cache=True))
+"""

@@ -255,12 +255,14 @@ def probe(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[World, Slo
     slow = SlowCallbacks()
     log = logging.getLogger("asyncio")
     log.addHandler(slow)
-    old_level = log.level
+    old_level, old_disabled = log.level, log.disabled
     log.setLevel(logging.WARNING)
+    log.disabled = False  # a logging.config call elsewhere in the run may have disabled it
     c = TestClient(create_app(settings), backend_options={"debug": True})
     c.__enter__()
     try:
         c.portal.call(_debug_loop)
+        _assert_detects(c, slow)  # a blind probe would pass every route
         r = c.post("/api/auth/login", json={"username": ADMIN[0], "password": ADMIN[1]})
         admin = {"Authorization": f"Bearer {r.json()['access_token']}"}
         username = f"user-{secrets.token_hex(4)}"
@@ -278,6 +280,7 @@ def probe(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[World, Slo
         c.__exit__(None, None, None)
         log.removeHandler(slow)
         log.setLevel(old_level)
+        log.disabled = old_disabled
 
 
 def test_every_route_is_probed(probe: tuple[World, SlowCallbacks]):
@@ -313,11 +316,15 @@ def test_no_route_holds_the_loop_over_20_ms(probe: tuple[World, SlowCallbacks]):
     assert w.timings["GET /api/sessions/{session_id}/samples.csv"] > SLOW
 
 
+def _assert_detects(c: TestClient, slow: SlowCallbacks) -> None:
+    n = len(slow.lines)
+    c.portal.call(lambda: time.sleep(0.05))
+    _settle(c)
+    took = [float(line.rsplit(" took ", 1)[1].split()[0]) for line in slow.lines[n:]]
+    assert any(t >= 0.05 for t in took), slow.lines[n:]
+
+
 def test_the_probe_sees_a_blocking_callback(probe: tuple[World, SlowCallbacks]):
     """The detector itself: 50 ms of blocking work on the app's loop is logged."""
     w, slow = probe
-    n = len(slow.lines)
-    w.client.portal.call(lambda: time.sleep(0.05))
-    _settle(w.client)
-    took = [float(line.rsplit(" took ", 1)[1].split()[0]) for line in slow.lines[n:]]
-    assert any(t >= 0.05 for t in took), slow.lines[n:]
+    _assert_detects(w.client, slow)
