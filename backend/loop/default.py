@@ -1,8 +1,9 @@
 """The default controller (thesis §3.3.2): acts when neither demonstrator nor learner is
 confident enough. It carries no task knowledge; like the thesis we stop and await
 instruction, i.e. all-zero actuation in physical units (clipped into the space, for spaces
-whose range excludes 0). A platform may supply its own default by defining
-``default_action(perception) -> action``; :func:`platform_default` picks that up.
+whose range excludes 0). A platform declares its own default as
+:meth:`~backend.sim.platform.Platform.default_action` (the base class's is that zero
+action); :func:`platform_default` wraps it as the loop's controller.
 """
 
 from __future__ import annotations
@@ -46,11 +47,9 @@ class _PlatformDefault:
         self._platform = platform
 
     def action(self, perception: np.ndarray) -> np.ndarray:
-        return np.asarray(self._platform.default_action(perception), dtype=float)  # type: ignore[attr-defined]
+        return np.asarray(self._platform.default_action(perception), dtype=float)
 
 
 def platform_default(platform: Platform) -> DefaultController:
-    """The platform's own default controller if it defines ``default_action``, else zeros."""
-    if callable(getattr(platform, "default_action", None)):
-        return _PlatformDefault(platform)
-    return ZeroController(platform.actuation_space)
+    """The platform's declared default controller (:meth:`Platform.default_action`)."""
+    return _PlatformDefault(platform)

@@ -117,7 +117,8 @@ class Decision:
 
 @dataclass(frozen=True, slots=True)
 class Sample:
-    """Everything logged about one tick (SPEC §7). Vectors are in physical units.
+    """Everything logged about one tick (SPEC §7). Vectors are in physical units and, in
+    the :class:`Tick` the loop returns, read-only.
 
     Attributes
     ----------
@@ -383,6 +384,12 @@ class DoggedLoop:
             snap = self.platform.snapshot()
         nxt = self.platform.perception_space.check(self.platform.step(decision.action)).copy()
         demo, arb, pred = decision.demonstration, decision.arbitration, decision.prediction
+        # The Tick's vectors are read-only (its own copies, or arrays nobody else holds):
+        # a frozen record whose arrays could be written in place would not be one.
+        for v in (pred.perception, nxt, pred.action, decision.action):
+            v.setflags(write=False)
+        if demo is not None:
+            demo.action.setflags(write=False)
         info = dict(self.platform.info())
         if decision.action_ids:
             info.update(decision.action_ids)

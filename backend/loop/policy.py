@@ -79,7 +79,7 @@ class LearnedPolicy:
         self.learner = learner
         self.perception = perception
         self.actuation = actuation
-        self.name = name or str(getattr(learner, "kind", type(learner).__name__.lower()))
+        self.name = name or learner.kind
         self.last_confidence = 0.0
         self.predictions = 0
 

@@ -414,10 +414,8 @@ class SessionRegistry:
         except BaseException:
             # The database refused the row (an outage: the API answers 503): a learner in
             # its own process must not outlive the session that never was.
-            close = getattr(loop.learner, "close", None)
-            if close is not None:
-                with contextlib.suppress(Exception):
-                    await self.run_learner(close)
+            with contextlib.suppress(Exception):
+                await self.run_learner(loop.learner.close)
             raise
         live = LiveSession(
             db_id=db_id,

@@ -60,5 +60,13 @@ class Platform(ABC):
         """Game context for the client: events of the last tick, score, etc."""
         return {"tick": self.tick}
 
+    def default_action(self, perception: np.ndarray) -> np.ndarray:
+        """The platform's default controller (thesis §3.3.2), which acts when neither the
+        demonstrator nor the learner is confident enough: by default it carries no task
+        knowledge and, like the thesis, stops and awaits instruction (all-zero actuation
+        in physical units, clipped into the space for dimensions whose range excludes 0).
+        A platform that knows better overrides it."""
+        return self.actuation_space.clip(np.zeros(len(self.actuation_space)))
+
     def copy(self) -> Platform:
         return _copy.deepcopy(self)
