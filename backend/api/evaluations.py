@@ -41,6 +41,7 @@ class EvaluationJob:
     error: str | None = None
     started_at: float = field(default_factory=time.time)
     finished_at: float | None = None
+    finished: threading.Event = field(default_factory=threading.Event, repr=False)
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -136,11 +137,22 @@ class EvaluationRunner:
         finally:
             with self._lock:
                 job.finished_at = time.time()
+            job.finished.set()
 
     def get(self, job_id: int) -> dict[str, Any] | None:
         with self._lock:
             job = self._jobs.get(job_id)
             return None if job is None else job.to_dict()
+
+    def wait(self, job_id: int, timeout: float | None = None) -> dict[str, Any] | None:
+        """Block until the job has finished (done or error) or ``timeout`` seconds have
+        passed; the job as :meth:`get` gives it (None for an unknown id)."""
+        with self._lock:
+            job = self._jobs.get(job_id)
+        if job is None:
+            return None
+        job.finished.wait(timeout)
+        return self.get(job_id)
 
     def list(self) -> list[dict[str, Any]]:
         with self._lock:

@@ -65,7 +65,7 @@ class HeapTrimmer:
     in a worker thread.
 
     ``trims`` counts the rounds, ``released`` those that gave memory back, ``collected``
-    the objects the collections freed.
+    the objects the collections freed; ``running`` is true while :meth:`run` runs.
     """
 
     def __init__(self, interval_s: float, *, collect: bool = True) -> None:
@@ -76,17 +76,46 @@ class HeapTrimmer:
         self.trims = 0
         self.released = 0
         self.collected = 0
+        self.running = False
+        self._stopped = False  # run() has ended (cancelled)
+        self._waiters: list[tuple[int, asyncio.Future[None]]] = []
 
     async def run(self) -> None:
         """Trim until cancelled."""
         if not available():
             log.info("malloc_trim is not available in this C library; heap trimming is off")
+            self._stopped = True
             return
-        while True:
-            await asyncio.sleep(self.interval_s)
-            if self.collect:
-                # On the loop's thread: finalizers (asyncio's, SQLAlchemy's) expect it.
-                self.collected += gc.collect()
-            if await asyncio.to_thread(malloc_trim):
-                self.released += 1
-            self.trims += 1
+        self.running = True
+        try:
+            while True:
+                await asyncio.sleep(self.interval_s)
+                if self.collect:
+                    # On the loop's thread: finalizers (asyncio's, SQLAlchemy's) expect it.
+                    self.collected += gc.collect()
+                if await asyncio.to_thread(malloc_trim):
+                    self.released += 1
+                self.trims += 1
+                self._wake()
+        finally:
+            self.running = False
+            self._stopped = True
+            self._wake(everyone=True)
+
+    async def wait_trims(self, n: int) -> None:
+        """Return once ``n`` rounds have run (``trims >= n``) or :meth:`run` has stopped."""
+        if self.trims >= n or self._stopped:
+            return
+        fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
+        self._waiters.append((n, fut))
+        await fut
+
+    def _wake(self, everyone: bool = False) -> None:
+        keep = []
+        for n, fut in self._waiters:
+            if everyone or self.trims >= n:
+                if not fut.done():
+                    fut.set_result(None)
+            else:
+                keep.append((n, fut))
+        self._waiters = keep

@@ -293,9 +293,9 @@ class LiveSession:
         self._history: deque[dict[str, Any]] = deque(maxlen=HISTORY_LEN)
         self._ended = asyncio.Event()
         self._tick_lock = asyncio.Lock()  # held for the duration of one tick
-        # Real monotonic time (the registry's idle check compares with it).
+        # On the session's clock (the registry's idle check compares with its ticker).
         self.paused_since: float | None = None
-        self.created_mono = time.monotonic()
+        self.created_mono = self._ticker.now()
         self.newest_frame = loop.frame
         self._frame_text = encode(self._start_frame(()))
 
@@ -411,6 +411,11 @@ class LiveSession:
         self._tick_waiters.append((n, fut))
         await fut
 
+    async def wait_ended(self) -> None:
+        """Return once the session has ended (:meth:`end` done: clients told, rows
+        written or kept for retry)."""
+        await self._ended.wait()
+
     def _wake_tick_waiters(self, everyone: bool = False) -> None:
         keep = []
         for n, fut in self._tick_waiters:
@@ -438,7 +443,7 @@ class LiveSession:
             self._paused_by_disconnect = by_disconnect
             async with self._tick_lock:
                 self._running.clear()
-            self.paused_since = time.monotonic()
+            self.paused_since = self._ticker.now()
             await self._set_state(SessionState.PAUSED)
 
     async def resume(self) -> None:

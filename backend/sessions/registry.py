@@ -193,8 +193,9 @@ class SessionRegistry:
                 log.exception("writer flush loop: unexpected error")
 
     async def end_idle(self) -> list[str]:
-        """End sessions paused without a client for ``idle_end_seconds``; their ids."""
-        now = time.monotonic()
+        """End sessions paused without a client for ``idle_end_seconds`` (on the
+        sessions' clock, :attr:`ticker`); their ids."""
+        now = self.ticker.now()
         idle = [
             s.public_id
             for s in self._sessions.values()
