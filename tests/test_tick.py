@@ -263,9 +263,8 @@ def test_a_live_session_logs_each_tick_as_the_loop_made_it(sqlite_url: str):
     for k, t in enumerate(made[1:]):
         assert t.info.get("action_seqs") == ([k] if k % 4 != 3 else None)
     assert any(t.info.get("demonstrator_seq") is not None for t in made)
-    assert live.lags and list(live.lags) == [
-        t.reaction_lag for t in made if t.reaction_lag is not None
-    ]
+    lags = [t.reaction_lag for t in made if t.reaction_lag is not None]
+    assert lags and list(live.lags) == lags and max(lags) > 0
     # the frame published after each tick is built from it; the session's own events go
     # into the frame, not into the Tick (nor its row)
     after = {}
