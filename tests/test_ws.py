@@ -6,11 +6,11 @@ from __future__ import annotations
 
 import itertools
 import json
-import time
 from collections.abc import Iterator
 
 import numpy as np
 import pytest
+import waits
 from fastapi.testclient import TestClient
 from service_client import (
     guest,
@@ -41,6 +41,16 @@ def client(sqlite_url: str) -> Iterator[TestClient]:
 
 def _frames(ws, n: int) -> list[Frame]:
     return [recv_until(ws, is_type("frame")) for _ in range(n)]
+
+
+def _witness_ticks(client: TestClient, n: int) -> None:
+    """Until a session of another user, ticking on the same clock, has run ``n`` ticks:
+    what a session that is not stopped would have run meanwhile, without guessing a time."""
+    _, h = guest(client)
+    sid = new_session(client, h, platform="aibo", task="ugs", demonstrator="hcc")
+    assert client.post(f"/api/sessions/{sid}/resume", headers=h).json()["state"] == "running"
+    waits.client_ticks(client, sid, n)
+    client.post(f"/api/sessions/{sid}/end", headers=h)
 
 
 def test_join_frames_actions_and_acks(client: TestClient, sqlite_url: str):
@@ -218,7 +228,7 @@ def test_flood_is_rate_limited_then_disconnected_but_the_session_survives(client
         fatal = recv_until(ws, lambda m: m.type == "error" and m.fatal, limit=2000)
         assert fatal.code.value == "rate_limited"
     t0 = client.get(f"/api/sessions/{sid}", headers=h).json()["live"]["tick"]
-    time.sleep(0.2)
+    waits.client_ticks(client, sid, 6)  # it ticks on
     after = client.get(f"/api/sessions/{sid}", headers=h).json()
     assert after["state"] == "running" and after["live"]["tick"] > t0
 
@@ -242,7 +252,7 @@ def _reconnect_within_grace(client: TestClient) -> None:
             ws.send_text(json.dumps({"type": "action", "frame": f.frame, "action": [0.3]}))
         last = recv_until(ws, lambda m: m.type == "frame" and m.source.value == "demonstrator")
         last = last.frame
-    time.sleep(0.3)  # inside the 5 s grace: still running, learner in control or default
+    waits.client_ticks(client, sid, 9)  # inside the 5 s grace: learner or default in control
     live = client.get(f"/api/sessions/{sid}", headers=h).json()
     assert live["state"] == "running" and live["live"]["clients"] == 0
     with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
@@ -263,12 +273,13 @@ def test_grace_expiry_pauses_and_a_join_resumes(client: TestClient):
     with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
         ws.send_text(hello(tok))
         recv_until(ws, is_type("frame"))
-    deadline = time.monotonic() + 10
-    while client.get(f"/api/sessions/{sid}", headers=h).json()["state"] != "paused":
-        assert time.monotonic() < deadline, "never paused after the grace period"
-        time.sleep(0.1)
+    waits.until_sync(
+        lambda: client.get(f"/api/sessions/{sid}", headers=h).json()["state"] == "paused",
+        10,
+        "paused after the grace period",
+    )
     tick = client.get(f"/api/sessions/{sid}", headers=h).json()["live"]["tick"]
-    time.sleep(0.2)
+    _witness_ticks(client, 6)  # while another session ticks, the paused one does not
     assert client.get(f"/api/sessions/{sid}", headers=h).json()["live"]["tick"] == tick
     with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
         ws.send_text(hello(tok))
@@ -286,7 +297,7 @@ def test_pause_resume_and_end_over_rest(client: TestClient):
         recv_until(ws, is_type("frame"))
         assert client.post(f"/api/sessions/{sid}/pause", headers=h).json()["state"] == "paused"
         t = client.get(f"/api/sessions/{sid}", headers=h).json()["live"]["tick"]
-        time.sleep(0.15)
+        _witness_ticks(client, 5)  # while another session ticks, the paused one does not
         assert client.get(f"/api/sessions/{sid}", headers=h).json()["live"]["tick"] == t
         assert client.post(f"/api/sessions/{sid}/resume", headers=h).json()["state"] == "running"
         recv_until(ws, lambda m: m.type == "frame" and m.frame > t + 1)
@@ -378,10 +389,8 @@ def test_a_hand_coded_demonstrator_session_runs_without_a_client(client: TestCli
     _, h = guest(client)
     sid = new_session(client, h, platform="aibo", task="ugs", demonstrator="hcc")
     assert client.post(f"/api/sessions/{sid}/resume", headers=h).json()["state"] == "running"
-    deadline = time.monotonic() + 10
-    while client.get(f"/api/sessions/{sid}", headers=h).json()["live"]["learner_updates"] < 5:
-        assert time.monotonic() < deadline
-        time.sleep(0.05)
+    waits.client_tick_until(client, sid, lambda live: live.loop.updates >= 5)
+    assert client.get(f"/api/sessions/{sid}", headers=h).json()["live"]["learner_updates"] >= 5
 
 
 def test_outbox_drops_old_frames_and_gives_up_on_a_client_that_does_not_read():

@@ -4,8 +4,8 @@ A test waits for what it needs to have happened, and every wait is bounded (a ti
 fails the test, never one that lets it pass):
 
 - a session's ticks: :func:`ticks` and :func:`tick_until` are woken by the tick itself
-  (:meth:`~backend.sessions.live.LiveSession.wait_ticks`), :func:`client_ticks` does the
-  same from a TestClient's thread; :func:`drive` runs a
+  (:meth:`~backend.sessions.live.LiveSession.wait_ticks`), :func:`client_ticks` and
+  :func:`client_tick_until` do the same from a TestClient's thread; :func:`drive` runs a
   :class:`~backend.sessions.ticker.ManualTicker` as fast as the sessions on it tick;
 - a process's exit: :func:`process_exit` (a pidfd, readable once the process has ended);
 - anything else that nobody announces (a writer's state seen from the test, a state only
@@ -46,17 +46,35 @@ async def tick_until(live: LiveSession, cond: Callable[[], Any], timeout: float 
     await asyncio.wait_for(run(), timeout)
 
 
-def client_ticks(client: Any, session_id: str, n: int, timeout: float = 30.0) -> int:
-    """From a started TestClient's thread: until the app's session ``session_id`` has run
-    ``n`` ticks; returns its tick count."""
+def app_session(client: Any, session_id: str) -> LiveSession:
+    """The live session ``session_id`` of a started TestClient's app."""
     live = client.app.state.registry.get(session_id)
     assert live is not None, f"no live session {session_id}"
+    return live
+
+
+def client_ticks(client: Any, session_id: str, more: int, timeout: float = 30.0) -> int:
+    """From a started TestClient's thread: until the app's session ``session_id`` has run
+    ``more`` ticks more than it had; returns its tick count then."""
+    live = app_session(client, session_id)
 
     async def wait() -> int:
-        await ticks(live, n, timeout)
+        await ticks(live, live.ticks + more, timeout)
         return live.ticks
 
     return client.portal.call(wait)
+
+
+def client_tick_until(
+    client: Any, session_id: str, cond: Callable[[LiveSession], Any], timeout: float = 30.0
+) -> None:
+    """From a started TestClient's thread: :func:`tick_until` ``cond(live)`` holds."""
+    live = app_session(client, session_id)
+
+    async def wait() -> None:
+        await tick_until(live, lambda: cond(live), timeout)
+
+    client.portal.call(wait)
 
 
 async def drive(clock: ManualTicker) -> None:
