@@ -3,8 +3,6 @@ to completion, the per-location table read back; admin-only; bad requests refuse
 
 from __future__ import annotations
 
-import time
-
 from fastapi.testclient import TestClient
 from service_client import admin_headers, client, guest, new_session, sqlite_url
 
@@ -19,13 +17,13 @@ def _policy(client: TestClient, headers: dict[str, str]) -> int:
 
 
 def _wait(client: TestClient, job_id: int, headers: dict[str, str]) -> dict:
-    deadline = time.monotonic() + 60
-    while True:
-        job = client.get(f"/api/admin/evaluations/{job_id}", headers=headers).json()
-        assert 0 <= job["done"] <= job["total"]
-        if job["state"] != "running" or time.monotonic() > deadline:
-            return job
-        time.sleep(0.05)
+    """The job over REST once it has finished (the runner says when, bounded)."""
+    job = client.get(f"/api/admin/evaluations/{job_id}", headers=headers).json()
+    assert 0 <= job["done"] <= job["total"]  # progress while it runs
+    client.app.state.evaluations.wait(job_id, 60)
+    job = client.get(f"/api/admin/evaluations/{job_id}", headers=headers).json()
+    assert 0 <= job["done"] <= job["total"]
+    return job
 
 
 def test_evaluation_runs_to_completion_and_is_deterministic(client: TestClient):
