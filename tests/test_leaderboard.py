@@ -3,7 +3,6 @@ tests, ranked by goals, then fewest attempts, then least time; on SQLite and Pos
 
 from __future__ import annotations
 
-import time
 from collections.abc import Iterator
 from typing import Any
 
@@ -174,13 +173,10 @@ def test_ranking_names_and_who_may_see_it(app_client: TestClient) -> None:
     body = {"policy_id": pid, "task": "score", "locations": [13, 2], "max_ticks": 20}
     job = c.post("/api/admin/evaluations", json=body, headers=adm)
     assert job.status_code == 202, job.text
-    deadline = time.monotonic() + 60
-    while (
-        c.get(f"/api/admin/evaluations/{job.json()['id']}", headers=adm).json()["state"]
-        == "running"
-    ):
-        assert time.monotonic() < deadline
-        time.sleep(0.05)
+    done = c.app.state.evaluations.wait(job.json()["id"], 60)  # type: ignore[attr-defined]
+    assert done is not None and done["state"] == "done", done
+    state = c.get(f"/api/admin/evaluations/{job.json()['id']}", headers=adm).json()["state"]
+    assert state == "done"
     board = _board(c, ha)
     (entry,) = [e for e in board["entries"] if e["kind"] == "policy"]
     assert entry["policy_id"] == pid and entry["name"] == f"policy {pid} (sogp)"
