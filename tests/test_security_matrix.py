@@ -19,7 +19,6 @@ from __future__ import annotations
 import io
 import json
 import secrets
-import time
 import zipfile
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -121,13 +120,13 @@ class World:
 
     def wait_evaluations(self) -> None:
         adm = self.who["admin"].headers
-        deadline = time.monotonic() + 60
-        while any(
+        runner = self.client.app.state.evaluations  # type: ignore[attr-defined]
+        for j in self.client.get("/api/admin/evaluations", headers=adm).json():
+            runner.wait(j["id"], 60)  # returns once it has finished (bounded)
+        assert not any(
             j["state"] in ("queued", "running")
             for j in self.client.get("/api/admin/evaluations", headers=adm).json()
-        ):
-            assert time.monotonic() < deadline, "evaluation did not finish"
-            time.sleep(0.05)
+        ), "evaluation did not finish"
 
 
 @pytest.fixture(scope="module")
