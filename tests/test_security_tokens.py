@@ -336,22 +336,39 @@ def test_a_weaker_hash_is_upgraded_at_login(client: TestClient):
 
 def test_at_most_a_few_hashes_run_at_once(monkeypatch: pytest.MonkeyPatch):
     # argon2 takes 64 MiB per hash: a burst of logins must not take it per request thread.
-    active, peak, lock = [0], [0], threading.Lock()
+    # Each verification holds its slot until the test opens the gate, so the burst is seen
+    # at its peak without guessing how long a hash takes.
+    limit = security.MAX_CONCURRENT_HASHES
+    active, peak, inside = [0], [0], threading.Condition()
+    gate = threading.Event()
 
-    class Slow:
+    class Gated:
         def verify(self, h: str, p: str) -> bool:
-            with lock:
+            with inside:
                 active[0] += 1
                 peak[0] = max(peak[0], active[0])
-            time.sleep(0.05)
-            with lock:
+                inside.notify_all()
+            gate.wait(30)
+            with inside:
                 active[0] -= 1
             return True
 
-    monkeypatch.setattr(security, "_hasher", Slow())
-    threads = [threading.Thread(target=verify_password, args=("p", "h")) for _ in range(12)]
+    monkeypatch.setattr(security, "_hasher", Gated())
+    results: list[bool] = []
+    threads = [
+        threading.Thread(target=lambda: results.append(verify_password("p", "h")))
+        for _ in range(12)
+    ]
     for t in threads:
         t.start()
+    try:
+        with inside:
+            assert inside.wait_for(lambda: active[0] == limit, timeout=30)
+        # every slot is taken: the other threads wait for one outside the hasher
+        assert not security._hash_slots.acquire(blocking=False)
+    finally:
+        gate.set()
     for t in threads:
-        t.join()
-    assert 1 <= peak[0] <= security.MAX_CONCURRENT_HASHES
+        t.join(30)
+    assert not any(t.is_alive() for t in threads) and results == [True] * 12
+    assert peak[0] == limit
