@@ -5,7 +5,6 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import gc
-import time
 import weakref
 
 import pytest
@@ -41,15 +40,11 @@ def test_app_trims_periodically_and_stops_at_shutdown(sqlite_url: str) -> None: 
     c = open_client(sqlite_url, malloc_trim_seconds=0.05)
     try:
         trimmer = c.app.state.heap_trimmer
-        deadline = time.monotonic() + 10
-        while trimmer.trims < 2 and time.monotonic() < deadline:
-            time.sleep(0.05)
-        assert trimmer.trims >= 2
+        c.portal.call(lambda: asyncio.wait_for(trimmer.wait_trims(2), 10))
+        assert trimmer.trims >= 2 and trimmer.running
     finally:
         c.__exit__(None, None, None)
-    n = trimmer.trims
-    time.sleep(0.2)
-    assert trimmer.trims == n  # the task was cancelled with the lifespan
+    assert not trimmer.running  # the task was cancelled with the lifespan: no more rounds
     off = open_client(sqlite_url, malloc_trim_seconds=0)
     try:
         assert off.app.state.heap_trimmer is None
@@ -75,8 +70,7 @@ def test_each_round_collects_cyclic_garbage_before_trimming() -> None:
             del node
             trimmer = heap_trim.HeapTrimmer(0.01, collect=collect)
             task = asyncio.create_task(trimmer.run())
-            while trimmer.trims < 2:
-                await asyncio.sleep(0.01)
+            await asyncio.wait_for(trimmer.wait_trims(2), 10)
             task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await task
