@@ -7,6 +7,7 @@ from __future__ import annotations
 import asyncio
 
 import numpy as np
+import waits
 from service_client import sqlite_url
 from sqlalchemy import create_engine, select
 from sqlalchemy.orm import Session
@@ -15,6 +16,7 @@ from backend.core.db import make_engine
 from backend.protocol import Action
 from backend.sessions.factory import SessionSpec
 from backend.sessions.registry import SessionRegistry
+from backend.sessions.ticker import ManualTicker
 from backend.storage.models import PlaySession, SampleRecord, SessionState
 from backend.storage.writer import SampleWriter
 
@@ -39,14 +41,6 @@ def _state(url: str, db_id: int) -> SessionState:
     return s
 
 
-async def _until(cond, timeout: float = 10.0) -> None:
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout
-    while not cond():
-        assert loop.time() < end, "condition not reached"
-        await asyncio.sleep(0.02)
-
-
 def test_shutdown_ends_sessions_and_flushes_every_tick(sqlite_url: str):
     engine = make_engine(sqlite_url)
     # a batch far larger than the run: nothing is flushed before shutdown
@@ -61,9 +55,9 @@ def test_shutdown_ends_sessions_and_flushes_every_tick(sqlite_url: str):
         await a.start()
         await b.start()
         for k in range(10):  # demonstrate on a only
-            await _until(lambda k=k: a.newest_frame > k)
+            await waits.ticks(a, k + 1)
             a.submit_action(Action(frame=a.newest_frame, action=[0.5]))
-        await _until(lambda: b.ticks >= 10)
+        await waits.ticks(b, 10)
         assert writer.pending > 0 and writer.written == 0
         await reg.shutdown()
         return [a.db_id, b.db_id], [a.ticks, b.ticks]
@@ -84,22 +78,26 @@ def test_idle_paused_sessions_are_ended(sqlite_url: str):
     writer = SampleWriter(engine)
 
     async def main() -> int:
-        # the periodic check is off: end_idle is called here
+        # the periodic check is off: end_idle is called here, on the sessions' manual clock
         reg = SessionRegistry(engine, writer, idle_end_seconds=0.2, idle_check_seconds=3600)
+        reg.ticker = clock = ManualTicker()
         await reg.start()
         live = await reg.create(SessionSpec(platform="virtual", task=None), None)
         busy = await reg.create(SessionSpec(platform="virtual", task=None), None)
         await live.start()
         await busy.start()
-        await _until(lambda: live.ticks >= 2)
+        while live.ticks < 2:
+            await clock.step()
         await live.pause()
-        assert await reg.end_idle() == []  # not idle long enough yet
+        assert await reg.end_idle() == []  # not idle long enough yet: the clock stood still
         never = await reg.create(SessionSpec(platform="virtual", task=None), None)
-        await asyncio.sleep(0.3)
+        clock.advance(0.3)  # the idle period passes
         assert sorted(await reg.end_idle()) == sorted([live.public_id, never.public_id])
         assert reg.get(live.public_id) is None and reg.get(busy.public_id) is busy
         assert busy.state is SessionState.RUNNING
+        driver = asyncio.ensure_future(waits.drive(clock))  # busy's tick task wakes to end
         await reg.shutdown()
+        driver.cancel()
         return live.db_id
 
     db_id = asyncio.run(main())
@@ -128,9 +126,8 @@ def test_a_failing_learner_ends_only_its_session(sqlite_url: str):
         bad.loop.learner.predict = flaky  # type: ignore[method-assign]
         await bad.start()
         await good.start()
-        await _until(lambda: bad.state is SessionState.ENDED)
-        t = good.ticks
-        await _until(lambda: good.ticks > t + 3)
+        await asyncio.wait_for(bad.wait_ended(), 10)
+        await waits.ticks(good, good.ticks + 4)
         assert good.state is SessionState.RUNNING
         err = bad.error
         await reg.shutdown()
