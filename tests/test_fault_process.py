@@ -13,7 +13,7 @@
   worker outlives both signals.
 
 The failing learners are test-only kinds registered for the test (a SOGP whose update
-raises after ``explode_after`` updates, one whose ``save`` blocks); for the worker-process
+raises after ``explode_after`` updates, one whose ``snapshot`` blocks); for the worker-process
 case the worker is forked, so it knows the test kind.
 """
 
@@ -28,6 +28,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+import waits
 from service_client import guest, hello, is_error, new_session, open_client, recv_until, sqlite_url
 from sqlalchemy import create_engine, select
 from sqlalchemy.orm import Session
@@ -68,13 +69,14 @@ SAVE_GATE = threading.Event()  # a StuckSOGP's save waits for it
 
 
 class StuckSOGP(SOGP):
-    """SOGP whose ``save`` does not return until :data:`SAVE_GATE` is set."""
+    """SOGP whose ``snapshot`` (what a policy save reads) does not return until
+    :data:`SAVE_GATE` is set."""
 
     kind = "test_stuck"
 
-    def save(self, path: Any) -> None:
+    def snapshot(self) -> bytes:
         SAVE_GATE.wait(60)
-        super().save(path)
+        return super().snapshot()
 
 
 @pytest.fixture
@@ -99,14 +101,6 @@ class Client:
 
     def session_closed(self, code: ErrorCode, message: str) -> None:
         self.closed = (code, message)
-
-
-async def _until(cond, timeout: float = 30.0) -> None:
-    loop = asyncio.get_running_loop()
-    end = loop.time() + timeout
-    while not cond():
-        assert loop.time() < end, "condition not reached"
-        await asyncio.sleep(0.02)
 
 
 def _ticks(url: str, db_id: int) -> list[int]:
@@ -139,12 +133,12 @@ def _spec(kind: str, **params: Any) -> SessionSpec:
 
 
 async def _demonstrate(live: LiveSession) -> None:
-    """Answer the newest frame every 10 ms (a human holding an action): every tick is
-    demonstrated, so every tick is an update."""
+    """Answer every frame as soon as the tick that made it is done (a human holding an
+    action): every tick after the first is demonstrated, so every one is an update."""
     while live.state is not SessionState.ENDED:
         if live.state is SessionState.RUNNING:
             live.submit_action(Action(frame=live.newest_frame, action=[0.3]))
-        await asyncio.sleep(0.01)
+        await live.wait_ticks(live.ticks + 1)  # returns at once once the session has ended
 
 
 def _failing_session(
@@ -164,14 +158,15 @@ def _failing_session(
         await good.attach(good_client)
         demo = asyncio.ensure_future(_demonstrate(bad))
         if kill_worker:
-            await _until(lambda: bad.ticks >= 15)
+            await waits.ticks(bad, 15)
             os.kill(bad.status()["learner_pid"], signal.SIGKILL)
-        await _until(lambda: bad.state is SessionState.ENDED and bad_client.closed is not None)
+        await asyncio.wait_for(bad.wait_ended(), 30)
+        assert bad_client.closed is not None
         inline_at_failure = bad.status()["inline"]
+        assert bad._failing is not None
         await asyncio.wait_for(bad._failing, 30)  # its end, snapshot and flush are done
         await demo
-        t = good.ticks
-        await _until(lambda: good.ticks > t + 5)
+        await waits.ticks(good, good.ticks + 6)
         out = {
             "bad": bad,
             "good_state": good.state,
@@ -266,11 +261,14 @@ def test_drain_saves_every_learner_as_a_policy_and_tells_the_clients(
         await sogp.attach(clients[0])
         await roger.attach(clients[1])
         for k in range(10):
-            await _until(lambda k=k: sogp.newest_frame > k)
+            await waits.ticks(sogp, k + 1)
             sogp.submit_action(Action(frame=sogp.newest_frame, action=[0.25]))
-        await _until(lambda: roger.loop.updates >= 10 and sogp.loop.updates >= 5)
+        await waits.tick_until(roger, lambda: roger.loop.updates >= 10)
+        await waits.tick_until(sogp, lambda: sogp.loop.updates >= 5)
         assert writer.written == 0
         drain = asyncio.ensure_future(reg.drain())
+        # Kept: not a wait for time but one turn of the event loop, in which the drain task
+        # begins; from that first instant the registry refuses.
         await asyncio.sleep(0)
         assert reg.closing
         with pytest.raises(RuntimeError, match="shutting down"):
@@ -312,7 +310,7 @@ def test_drain_gives_up_a_snapshot_that_never_comes(sqlite_url: str, test_kinds:
         c = Client()
         await stuck.attach(c)
         demo = asyncio.ensure_future(_demonstrate(stuck))
-        await _until(lambda: stuck.ticks >= 5)
+        await waits.ticks(stuck, 5)
         report = await reg.drain()
         await demo
         SAVE_GATE.set()  # lets the abandoned snapshot thread finish
@@ -385,10 +383,12 @@ class _Registry:
 
     def __init__(self) -> None:
         self.drains = 0
+        self.started = asyncio.Event()
         self.release = asyncio.Event()
 
     async def drain(self) -> dict:
         self.drains += 1
+        self.started.set()
         await self.release.wait()
         return {}
 
@@ -409,10 +409,11 @@ def test_the_signal_handler_drains_first_and_then_hands_the_signal_on():
         try:
             signal.raise_signal(signal.SIGTERM)
             signal.raise_signal(signal.SIGTERM)  # `timeout` signals the process, then its group
-            await asyncio.sleep(0.05)
+            await asyncio.wait_for(reg.started.wait(), 10)
             seen.append([reg.drains, *handed_on])  # draining; nothing handed on yet
             reg.release.set()
-            await asyncio.sleep(0.05)
+            assert handler._task is not None
+            await asyncio.wait_for(handler._task, 10)  # the drain, then the hand-on
             seen.append([reg.drains, *handed_on])  # drained, then handed on once
             signal.raise_signal(signal.SIGINT)  # Ctrl-C again: at once
             seen.append([reg.drains, *handed_on])
