@@ -19,10 +19,18 @@ import signal
 import time
 from pathlib import Path
 
+import waits
 from service_client import migrate
 
 from backend.bots import rest
-from bench.faults_process import FaultClient, audit, drain_report, exited, server_env, wait_state
+from bench.faults_process import (
+    FaultClient,
+    audit,
+    drain_report,
+    live_status,
+    server_env,
+    wait_state,
+)
 from bench.local_server import local_server
 
 SERVER_LIFETIME_S = 120  # the server stops by itself even if the test is killed
@@ -57,7 +65,16 @@ def test_killed_and_reconnecting_clients_lose_nothing(tmp_path: Path):
         await asyncio.gather(_play_until(back, 20, 21), _play_until(gone, 20, 21))
         back.abort()
         gone.abort()  # never returns
-        await asyncio.sleep(0.3)  # well inside the grace period
+
+        last_seen = back.conns[-1].last_frame
+
+        async def dropped() -> bool:
+            status = await live_status(base, back)
+            return status is not None and status["clients"] == 0 and status["tick"] > last_seen
+
+        # back reconnects once the server has seen it drop and ticked on without it, well
+        # inside the grace period
+        await waits.until(dropped, 1.0, "the server saw the drop and ticked on")
         welcome = await back.connect()
         first_after = welcome.frame
         await _play_until(back, 20, 21)
@@ -71,10 +88,10 @@ def test_killed_and_reconnecting_clients_lose_nothing(tmp_path: Path):
         watcher = asyncio.ensure_future(watch_gone())
         while not watcher.done():  # the other client plays on meanwhile
             await back.play(0.2)
-        waits = watcher.result()
+        states = watcher.result()
         await back.close()
         await rest(f"{base}/api/sessions/{back.session_id}/end", "POST", {}, back.token)
-        return back, gone, {"first_after": first_after, **waits}
+        return back, gone, {"first_after": first_after, **states}
 
     with local_server(url, tmp_path / "server.log", env=env, lifetime_s=SERVER_LIFETIME_S) as s:
         back, gone, seen = asyncio.run(main(s.base))
@@ -110,10 +127,7 @@ def test_sigterm_drains_roger_and_sogp_sessions(tmp_path: Path):
         players = [asyncio.ensure_future(c.play_until_closed(40)) for c in clients]
         os.kill(pid, signal.SIGTERM)  # `timeout` hands it to its whole process group
         closed = await asyncio.gather(*players)
-        end = time.monotonic() + 40
-        while not exited(pid) and time.monotonic() < end:
-            await asyncio.sleep(0.05)
-        return clients, closed, exited(pid)
+        return clients, closed, await waits.process_exit(pid, 40)
 
     log = tmp_path / "server.log"
     with local_server(url, log, env=env, lifetime_s=SERVER_LIFETIME_S) as s:

@@ -16,6 +16,7 @@ fails the test, never one that lets it pass):
 from __future__ import annotations
 
 import asyncio
+import inspect
 import os
 import time
 from collections.abc import Callable
@@ -85,9 +86,15 @@ async def drive(clock: ManualTicker) -> None:
 
 
 async def until(cond: Callable[[], Any], timeout: float = 20.0, what: str = "") -> None:
-    """Poll ``cond()`` every :data:`POLL_S` until it holds; fails after ``timeout``."""
+    """Poll ``cond()`` (a value, or an awaitable of one: a REST call) every
+    :data:`POLL_S` until it holds; fails after ``timeout``."""
     end = time.monotonic() + timeout
-    while not cond():
+    while True:
+        ok = cond()
+        if inspect.isawaitable(ok):
+            ok = await ok
+        if ok:
+            return
         assert time.monotonic() < end, f"not reached within {timeout} s: {what or cond}"
         await asyncio.sleep(POLL_S)
 
