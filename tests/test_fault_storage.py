@@ -18,12 +18,12 @@ from __future__ import annotations
 import asyncio
 import json
 import multiprocessing
-import time
 from pathlib import Path
 from typing import Any
 
 import psycopg.errors as pg
 import pytest
+import waits
 from db_servers import running_postgres
 from service_client import guest, hello, is_error, is_type, migrate, new_session, open_client
 from service_client import recv_until as recv
@@ -59,13 +59,6 @@ class Observer:
     def session_notice(self, code: ErrorCode, message: str) -> None:
         assert message
         self.notices.append(code)
-
-
-async def _until(cond: Any, timeout: float = 20.0) -> None:
-    end = time.monotonic() + timeout
-    while not cond():
-        assert time.monotonic() < end, "condition not reached"
-        await asyncio.sleep(0.02)
 
 
 def _ticks(engine: Engine, db_id: int) -> list[int]:
@@ -115,26 +108,27 @@ def test_postgres_restart_mid_session_loses_nothing():
             await a.attach(oa)
             await b.attach(ob)
             # several COPY flushes: the pooled connection has its staging table
-            await _until(lambda: writer.written >= 48)
+            await waits.until(lambda: writer.written >= 48)
             await asyncio.to_thread(server.halt, "fast")
             t_down = a.ticks
             a.submit_action(Action(frame=a.newest_frame, action=[0.25]))
-            await _until(lambda: writer.failing)
+            await waits.until(lambda: writer.failing)
             b.request_episode(None, None, True)  # its new episode row needs the database
-            await _until(lambda: b.storage_held)
+            await waits.until(lambda: b.storage_held)
             await a.pause()  # a state write the database refuses: kept for later
             await a.resume()
-            await _until(lambda: a.ticks >= t_down + 45)  # a ticks on through the outage
+            await waits.ticks(a, t_down + 45, 20)  # a ticks on through the outage
             assert not a.storage_held and not writer.held
             st = reg.storage_status()
             # kept: b's episode end, a's state
             assert not st["ok"] and st["row_writes_pending"] == 2 and st["sessions_held"] == 1
             held_at = b.ticks
-            await asyncio.sleep(0.3)
-            assert b.ticks == held_at  # held: no tick without its episode row
+            await waits.ticks(a, a.ticks + 9)  # while a ticks on, b is held: no tick
+            assert b.ticks == held_at  # without its episode row
             await asyncio.to_thread(server.restart)
-            await _until(lambda: reg.storage_status()["ok"] and not b.storage_held)
-            await _until(lambda: b.ticks >= held_at + 15 and writer.written > 0)
+            await waits.until(lambda: reg.storage_status()["ok"] and not b.storage_held)
+            await waits.ticks(b, held_at + 15, 20)
+            await waits.until(lambda: writer.written > 0)
             assert a.storage_holds == 0 and b.storage_holds == 1
             assert oa.notices == [] and ob.notices == [ErrorCode.STORAGE_UNAVAILABLE]
             assert any(STORAGE_RESUMED_EVENT in ev for ev in ob.events)
@@ -143,9 +137,9 @@ def test_postgres_restart_mid_session_loses_nothing():
             # connection); once it is writable again, retries must not stay stuck on the
             # connections opened meanwhile, which PostgreSQL keeps read-only.
             await asyncio.to_thread(set_read_only, server.url, url, True)
-            await _until(lambda: "read-only" in (writer.last_error or ""))
+            await waits.until(lambda: "read-only" in (writer.last_error or ""))
             await asyncio.to_thread(set_read_only, server.url, url, False)
-            await _until(lambda: not writer.failing and writer.pending < 16)
+            await waits.until(lambda: not writer.failing and writer.pending < 16)
             await reg.shutdown()
             return {"a": (a.db_id, a.ticks), "b": (b.db_id, b.ticks), "b_episode_tick": held_at}
 
@@ -186,20 +180,24 @@ def test_disk_full_holds_sessions_then_flushes_backlog_and_resumes(tmp_path: Pat
         observers = [Observer() for _ in sessions]
         for s, o in zip(sessions, observers, strict=True):
             await s.attach(o)
-        await _until(lambda: writer.written >= 16)
+        await waits.until(lambda: writer.written >= 16)
         full.on = True
-        await _until(lambda: all(s.storage_held for s in sessions))
+        await waits.until(lambda: all(s.storage_held for s in sessions))
         st = reg.storage_status()
         assert not st["ok"] and st["held"] and st["sessions_held"] == 2
         assert "full" in st["last_error"]
         frozen = [s.ticks for s in sessions]
-        await asyncio.sleep(0.4)  # held: no tick, no sample, the buffer stays at its bound
+        # held: while the writer tries (and fails) another flush, no tick, no sample, and
+        # the buffer stays at its bound
+        failed = writer.failures
+        await waits.until(lambda: writer.failures > failed)
         assert [s.ticks for s in sessions] == frozen
         assert bound <= writer.pending <= bound + len(sessions)
         assert all(o.notices == [ErrorCode.STORAGE_UNAVAILABLE] for o in observers)
         full.on = False
-        await _until(lambda: not any(s.storage_held for s in sessions))
-        await _until(lambda: all(s.ticks >= f + 10 for s, f in zip(sessions, frozen, strict=True)))
+        await waits.until(lambda: not any(s.storage_held for s in sessions))
+        for s, f in zip(sessions, frozen, strict=True):
+            await waits.ticks(s, f + 10, 20)
         assert reg.storage_status()["ok"]
         for o in observers:
             assert sum(STORAGE_RESUMED_EVENT in ev for ev in o.events) == 1
@@ -223,16 +221,16 @@ def test_a_session_ended_while_holding_for_its_episode_row_ends_cleanly(tmp_path
         await reg.start()
         s = await reg.create(spec, None)
         await s.start()
-        await _until(lambda: writer.written >= 8)
+        await waits.until(lambda: writer.written >= 8)
         readonly.on = True
         s.request_episode(None, None, False)
-        await _until(lambda: s.storage_held)
+        await waits.until(lambda: s.storage_held)
         boundary = s.loop.frame
         await reg.end(s.public_id)  # not a failure: it ends, its last rows wait
         assert s.state is SessionState.ENDED and s.error is None and not s.storage_held
         assert reg.storage_status()["row_writes_pending"] == 2  # episode end, ended state
         readonly.on = False
-        await _until(lambda: reg.storage_status()["ok"] and writer.pending == 0)
+        await waits.until(lambda: reg.storage_status()["ok"] and writer.pending == 0)
         await reg.shutdown()
         return s.db_id, s.ticks, boundary
 
@@ -320,10 +318,7 @@ def test_clients_see_the_hold_health_degrades_and_rest_writes_get_503(tmp_path: 
             full.on = False
             resumed = recv(ws, lambda m: m.type == "frame" and STORAGE_RESUMED_EVENT in m.events)
             recv(ws, lambda m: m.type == "frame" and m.frame >= resumed.frame + 10)
-            deadline = time.monotonic() + 10
-            while c.get("/api/health").json()["status"] != "ok":
-                assert time.monotonic() < deadline
-                time.sleep(0.05)
+            waits.until_sync(lambda: c.get("/api/health").json()["status"] == "ok", 10)
         live = c.app.state.registry.get(sid)
         db_id, n = live.db_id, live.ticks
         c.post(f"/api/sessions/{sid}/end", headers=headers)
