@@ -225,8 +225,9 @@ class DoggedLoop:
         Source of demonstrations (default: :class:`NullDemonstrator`). May be swapped
         between ticks by assigning :attr:`demonstrator`.
     default
-        Default controller (default: the platform's ``default_action`` if it has one, else
-        all-zero actuation).
+        Default controller (default: the platform's declared
+        :meth:`~backend.sim.platform.Platform.default_action`, all-zero actuation unless
+        the platform overrides it).
     tau
         Confidence limit below which the default controller acts (thesis: 0.1).
     learn_from_default
