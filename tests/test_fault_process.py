@@ -65,11 +65,11 @@ class ExplodingSOGP(SOGP):
         super()._update(x, y)
 
 
-SAVE_GATE = threading.Event()  # a StuckSOGP's save waits for it
+SAVE_GATE = threading.Event()  # a StuckSOGP's snapshot waits for it
 
 
 class StuckSOGP(SOGP):
-    """SOGP whose ``snapshot`` (what a policy save reads) does not return until
+    """SOGP whose ``snapshot`` (what a policy save takes) does not return until
     :data:`SAVE_GATE` is set."""
 
     kind = "test_stuck"
