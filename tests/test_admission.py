@@ -10,8 +10,10 @@ import asyncio
 import os
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import pytest
+import waits
 from fastapi.testclient import TestClient
 from service_client import NO_ADMISSION_LIMITS, admin_headers, guest, open_client, sqlite_url
 from sqlalchemy import func, select
@@ -261,7 +263,7 @@ def test_sessions_without_a_client_end_idle_and_their_workers_exit(sqlite_url: s
         await reg.start()
         loop = asyncio.get_running_loop()
         roger = {"learner_kind": "roger", "learner_params": {"particles": 2}}
-        made: dict[str, tuple[object, float]] = {}
+        made: dict[str, tuple[Any, float]] = {}
         pids: list[int] = []
         for name in ("never joined", "left", "running alone"):
             spec = SessionSpec(platform="virtual", task=None, **roger)  # type: ignore[arg-type]
@@ -278,16 +280,16 @@ def test_sessions_without_a_client_end_idle_and_their_workers_exit(sqlite_url: s
                 await live.resume()
             made[name] = (live, t0)
         ended_after: dict[str, float] = {}
-        deadline = loop.time() + 20
-        while len(ended_after) < len(made):  # the registry's own idle check ends them
-            for name, (live, t0) in made.items():
-                if name not in ended_after and reg.get(live.public_id) is None:  # type: ignore[attr-defined]
-                    ended_after[name] = loop.time() - t0
-            assert loop.time() < deadline, f"not ended idle: {set(made) - set(ended_after)}"
-            await asyncio.sleep(0.02)
-        while not all(_exited(p) for p in pids):
-            assert loop.time() < deadline, "a worker is still running"
-            await asyncio.sleep(0.02)
+
+        async def ended(name: str, live: Any, t0: float) -> None:
+            await live.wait_ended()  # the registry's own idle check ends them
+            ended_after[name] = loop.time() - t0
+
+        waiting = (ended(name, live, t0) for name, (live, t0) in made.items())
+        await asyncio.wait_for(asyncio.gather(*waiting), 20)
+        exits = await asyncio.gather(*(waits.process_exit(p, 20) for p in pids))
+        assert exits == [True] * len(pids), "a worker is still running"
+        await waits.until(lambda: all(reg.get(lv.public_id) is None for lv, _ in made.values()))
         await reg.shutdown()
         return pids, ended_after
 
