@@ -18,6 +18,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import waits
 from service_client import TEST_SECRET, migrate
 
 from backend.local_server import local_server
@@ -81,10 +82,8 @@ def test_a_100_mb_body_is_refused_without_stalling_the_ticks(tmp_path: Path):
         def status() -> dict[str, Any]:
             return _call(base, f"/api/sessions/{sid}", token=tok)["live"]
 
-        deadline = time.monotonic() + 30
-        while status()["tick_lateness_ms"]["n"] < 90:  # a full window of ticks first
-            assert time.monotonic() < deadline, status()
-            time.sleep(0.2)
+        # a full window of ticks first (the server is another process: asked over REST)
+        waits.until_sync(lambda: status()["tick_lateness_ms"]["n"] >= 90, 30, "90 ticks")
         rss_before = tree_memory(descendants(server.pid)).rss
         ticks_before = status()["ticks"]
 
