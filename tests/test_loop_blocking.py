@@ -5,10 +5,10 @@ while asyncio's debug mode logs each callback that holds the loop for more than
 The loop is the one every live session ticks on, so a slow callback is a late tick for all
 of them. The database holds a long ended session (:data:`HISTORY_ROWS` logged ticks), so
 a route that read it on the loop (its reaction lag, an export, a user's lag) would take
-well over 20 ms there. A slow callback can also be the machine's doing (the process
-preempted mid-callback), so a route is retried: it fails only when each of
-:data:`ATTEMPTS` tries logged one. A route the app gains without an entry in
-:data:`CALLS` fails :func:`test_every_route_is_probed`.
+well over 20 ms there. Only a route's own callbacks count (:data:`BACKGROUND`). A slow
+callback can also be the machine's doing (the process preempted mid-callback), so a route
+is retried: it fails only when each of :data:`ATTEMPTS` tries logged one. A route the app
+gains without an entry in :data:`CALLS` fails :func:`test_every_route_is_probed`.
 """
 
 from __future__ import annotations
@@ -38,8 +38,17 @@ HISTORY_ROWS = 40_000
 PASSWORD = "correct horse battery"
 
 
+BACKGROUND = ("name='session-", "name='rgame-", "HeapTrimmer.run", "_read_from_self")
+"""Callbacks that are not a route's: the sessions' tick tasks, the registry's flush loop,
+the heap trimmer, and the loop's own wake-up read. While a route's work runs in a thread
+beside the loop they can be slowed by it (the GIL, a machine preempting a thread that holds
+it); ``bench.admin_load`` measures that cost on the ticks. A route's own blocking work is
+in its request's callbacks, which are all kept."""
+
+
 class SlowCallbacks(logging.Handler):
-    """Keeps asyncio's "Executing <handle> took N seconds" warnings."""
+    """Keeps asyncio's "Executing <handle> took N seconds" warnings of the callbacks that
+    are not :data:`BACKGROUND`."""
 
     def __init__(self) -> None:
         super().__init__(logging.WARNING)
@@ -48,7 +57,9 @@ class SlowCallbacks(logging.Handler):
     def emit(self, record: logging.LogRecord) -> None:
         if record.msg == "Executing %s took %.3f seconds":
             handle, seconds = record.args  # type: ignore[misc]
-            self.lines.append(f"{str(handle)[:240]} took {seconds:.3f} s")
+            text = str(handle)
+            if not any(b in text for b in BACKGROUND):
+                self.lines.append(f"{text[:240]} took {seconds:.3f} s")
 
 
 def _settle(c: TestClient) -> None:
@@ -153,6 +164,13 @@ def _logout(w: World) -> None:
     w.login_user()
 
 
+def _resume(w: World) -> None:
+    w.call("POST", f"/api/sessions/{w.live_id}/resume", w.admin)
+    # paused again: a session ticking with no client for the rest of the probe would only
+    # add load (the probe is about the routes' own callbacks)
+    w.call("POST", f"/api/sessions/{w.live_id}/pause", w.admin)
+
+
 def _delete_policy(w: World) -> None:
     w.call("DELETE", f"/api/policies/{w.new_policy()}", w.admin)
 
@@ -202,7 +220,7 @@ CALLS: dict[tuple[str, str], Callable[[World], Any]] = {
     ("GET", "/api/sessions"): _get("/api/sessions"),
     ("GET", "/api/sessions/{session_id}"): _get("/api/sessions/{live_id}"),
     ("POST", "/api/sessions/{session_id}/pause"): _post("/api/sessions/{live_id}/pause"),
-    ("POST", "/api/sessions/{session_id}/resume"): _post("/api/sessions/{live_id}/resume"),
+    ("POST", "/api/sessions/{session_id}/resume"): _resume,
     ("POST", "/api/sessions/{session_id}/end"): _end,
     ("GET", "/api/sessions/{session_id}/lag"): _get("/api/sessions/{history_id}/lag"),
     ("GET", "/api/sessions/{session_id}/learner"): _get("/api/sessions/{live_id}/learner"),
