@@ -346,3 +346,21 @@ def test_the_probe_sees_a_blocking_callback(probe: tuple[World, SlowCallbacks]):
     """The detector itself: 50 ms of blocking work on the app's loop is logged."""
     w, slow = probe
     _assert_detects(w.client, slow)
+
+
+def test_a_large_suspect_body_is_not_parsed_on_the_loop(probe: tuple[World, SlowCallbacks]):
+    """A body that may hold NaN is parsed and walked by the finite-number check
+    (``backend/api/finite_json.py``): for ≈ 0.5 MB that is tens of ms, so not on the loop
+    (FastAPI's own parse of it, in C, stays well under 20 ms)."""
+    w, slow = probe
+    body = {"username": "nobody", "password": "irrelevant", "note": ["NaN"] * 70_000}
+    tries: list[str] = []
+    for _ in range(ATTEMPTS):
+        n = len(slow.lines)
+        r = w.client.post("/api/auth/login", json=body)
+        _settle(w.client)
+        assert r.status_code in (401, 422), r.text[:200]
+        if not slow.lines[n:]:
+            return
+        tries.append(slow.lines[n])
+    raise AssertionError(f"the body's check held the loop on every try: {tries}")

@@ -12,7 +12,8 @@ parser, so it is refused the same way.
 
 Cheap in the common case: the body is parsed only if its bytes contain ``NaN``,
 ``Infinity`` or something that might overflow (an exponent of three digits, a run of 309
-digits) at all (which a string may, so a parse decides). Runs inside
+digits) at all (which a string may, so a parse decides), and a large one is parsed in a
+worker thread, off the event loop where every live session ticks. Runs inside
 :class:`~backend.api.body_limit.BodyLimit`, so the body is already bounded and in one piece.
 """
 
@@ -23,8 +24,12 @@ import math
 import re
 from typing import Any
 
+import anyio.to_thread
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
+INLINE_PARSE_BYTES = 16 * 1024
+"""A suspect body up to this size is parsed on the event loop (well under a millisecond);
+a larger one in a worker thread."""
 _CONSTANTS = (b"NaN", b"Infinity")
 _MAY_OVERFLOW = re.compile(rb"[eE]\+?[0-9]{3}|[0-9]{309}")  # 1e308 is the largest double
 
@@ -41,11 +46,16 @@ def _float(text: str) -> float | _NonFinite:
     return x if math.isfinite(x) else _NonFinite(text if len(text) <= 24 else text[:20] + "...")
 
 
+def suspect(body: bytes) -> bool:
+    """Whether ``body`` may hold a non-finite number (cheap: a byte search, no parse)."""
+    return any(c in body for c in _CONSTANTS) or _MAY_OVERFLOW.search(body) is not None
+
+
 def non_finite_at(body: bytes) -> tuple[list[str | int], str] | None:
     """Where the first ``NaN`` / ``Infinity`` / ``-Infinity`` (or a number that overflows
     to infinity) of a JSON body is (its path and the literal), or None (also for a body that
     is not valid JSON: FastAPI reports that itself)."""
-    if not any(c in body for c in _CONSTANTS) and _MAY_OVERFLOW.search(body) is None:
+    if not suspect(body):
         return None
     try:
         doc = json.loads(body, parse_constant=_NonFinite, parse_float=_float)
@@ -91,7 +101,12 @@ class FiniteJson:
         first = await receive()
         body = first.get("body", b"") if first["type"] == "http.request" else b""
         # BodyLimit hands the body over in one message; anything else goes through as is.
-        found = None if first.get("more_body", False) else non_finite_at(body)
+        found = None
+        if not first.get("more_body", False) and suspect(body):
+            if len(body) <= INLINE_PARSE_BYTES:
+                found = non_finite_at(body)
+            else:  # the parse and the walk: ≈ 80 ms for 1 MiB, not on the loop
+                found = await anyio.to_thread.run_sync(non_finite_at, body)
         if found is not None:
             path, text = found
             await _refuse(send, path, text)
