@@ -196,6 +196,16 @@ class Settings(BaseSettings):
 
     replica_id: str = Field(default="", pattern=r"^[a-z0-9]{0,8}$")
 
+    # Crowd studies (backend/studies/, docs/studies.md): the defaults a new study takes
+    # (an unfinished participant unseen this long is abandoned and frees the slot; the share
+    # of a trial's ticks the participant must drive for it to count), the idle rules of a
+    # trial (nudge, then end it as inactive) and the wait a paused study suggests.
+    study_abandon_after_seconds: float = Field(default=1800.0, ge=60, le=7 * 86400)
+    study_min_active_share: float = Field(default=0.5, ge=0.0, le=1.0)
+    study_idle_nudge_seconds: float = Field(default=10.0, gt=0)
+    study_idle_inactive_seconds: float = Field(default=30.0, gt=0)
+    study_paused_retry_seconds: float = Field(default=600.0, gt=0)
+
     @field_validator("database_url")
     @classmethod
     def _url_not_empty(cls, v: str) -> str:

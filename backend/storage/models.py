@@ -1,5 +1,6 @@
 """Database schema (SQLAlchemy 2, typed declarative): users, sessions, episodes, samples,
-policies, evaluations.
+policies, evaluations, and the crowd studies (studies, conditions, participants, their
+trials and questionnaire answers).
 
 Vectors (perception, actions) are stored as little-endian float32 bytes (:class:`Vector`):
 4 bytes per dimension, so a 24-D AIBO perception takes 96 bytes instead of ~300 characters
@@ -120,6 +121,7 @@ class UserKind(StrEnum):
 class Role(StrEnum):
     DEMONSTRATOR = "demonstrator"
     ADMIN = "admin"
+    RESEARCHER = "researcher"  # runs crowd studies (their own); an admin grants it
 
 
 class SessionState(StrEnum):
@@ -347,3 +349,218 @@ class Evaluation(Base):
     finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
 
     policy: Mapped[Policy] = relationship(back_populates="evaluations")
+
+
+# -- crowd studies (backend/studies/, docs/studies.md) ------------------------------------
+class StudyState(StrEnum):
+    DRAFT = "draft"
+    OPEN = "open"
+    PAUSED = "paused"
+    CLOSED = "closed"
+
+
+class StartPolicy(StrEnum):
+    """What a condition's learner starts from: nothing, a saved policy, or the study's crowd
+    policy (a placeholder until the crowd-policy trainer lands; refused at creation)."""
+
+    FRESH = "fresh"
+    POLICY = "policy"
+    CROWD = "crowd"
+
+
+class ParticipantStatus(StrEnum):
+    ARRIVED = "arrived"
+    CONSENTED = "consented"
+    DECLINED = "declined"
+    PRACTISING = "practising"
+    TRIAL = "trial"  # with ``Participant.current_trial`` = k of N
+    COMPLETED = "completed"
+    ABANDONED = "abandoned"
+    EXCLUDED = "excluded"
+
+
+class Study(Base):
+    """A crowd study: what participants are told, what they play (``conditions``), how
+    many, and what they get at the end (docs/studies.md).
+
+    ``locations`` is the start-location scheme, ``{"scheme": "fixed", "indices": [...]}``
+    (trial k starts at ``indices[(k-1) % len]``, 0-based as ``SessionSpec.start``) or
+    ``{"scheme": "random", "seed": s}`` (seeded draws per participant and trial).
+    ``questionnaire`` is ``{"likert": [{"prompt", "points", "low", "high"}], "free_text":
+    prompt or null}`` or null. ``completion_codes`` maps an outcome (``completed``,
+    optionally ``declined``) to the code shown for it; ``completion_redirect`` is a template
+    with ``{code}``. ``entry_params`` names the URL parameters recorded at entry.
+    """
+
+    __tablename__ = "studies"
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    slug: Mapped[str] = mapped_column(String(64), unique=True)
+    title: Mapped[str] = mapped_column(String(200))
+    description: Mapped[str] = mapped_column(Text, default="")
+    expected_minutes: Mapped[int] = mapped_column(Integer, default=10)
+    platform: Mapped[str] = mapped_column(String(32), default="aibo")
+    task: Mapped[str | None] = mapped_column(String(64))
+    trials_per_participant: Mapped[int] = mapped_column(Integer, default=3)
+    trial_seconds: Mapped[float] = mapped_column(Float, default=60.0)
+    extra_trials: Mapped[int] = mapped_column(
+        Integer, default=1, doc="trials offered beyond N to make up for ones that did not count"
+    )
+    locations: Mapped[dict[str, Any]] = mapped_column(JSONDoc, default=dict)
+    practice: Mapped[bool] = mapped_column(Boolean, default=True)
+    practice_seconds: Mapped[float] = mapped_column(Float, default=30.0)
+    consent_md: Mapped[str] = mapped_column(Text, default="")
+    instructions_md: Mapped[str] = mapped_column(Text, default="")
+    questionnaire: Mapped[dict[str, Any] | None] = mapped_column(JSONDoc)
+    target_per_condition: Mapped[int] = mapped_column(Integer, default=10)
+    opens_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    closes_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    completion_codes: Mapped[dict[str, Any]] = mapped_column(JSONDoc, default=dict)
+    completion_redirect: Mapped[str | None] = mapped_column(String(500))
+    entry_params: Mapped[list[Any]] = mapped_column(JSONDoc, default=list)
+    min_active_share: Mapped[float] = mapped_column(Float, default=0.5)
+    abandon_after_seconds: Mapped[float] = mapped_column(Float, default=1800.0)
+    state: Mapped[StudyState] = mapped_column(_str_enum(StudyState), default=StudyState.DRAFT)
+    owner_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
+    created_at: Mapped[datetime] = mapped_column(
+        DateTime(timezone=True), default=utcnow, server_default=func.now()
+    )
+    updated_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+
+    conditions: Mapped[list[StudyCondition]] = relationship(
+        back_populates="study",
+        cascade="all, delete-orphan",
+        passive_deletes=True,
+        order_by="StudyCondition.position",
+    )
+
+
+class StudyCondition(Base):
+    """One arm of a study: the session settings its participants play with."""
+
+    __tablename__ = "study_conditions"
+    __table_args__ = (UniqueConstraint("study_id", "name"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"))
+    position: Mapped[int] = mapped_column(Integer, default=0)
+    name: Mapped[str] = mapped_column(String(64))
+    learner_kind: Mapped[str] = mapped_column(String(32))
+    learner_params: Mapped[dict[str, Any]] = mapped_column(JSONDoc, default=dict)
+    tau: Mapped[float] = mapped_column(Float, default=0.1)
+    hgc_offered: Mapped[bool] = mapped_column(Boolean, default=False)
+    start_policy: Mapped[StartPolicy] = mapped_column(
+        _str_enum(StartPolicy), default=StartPolicy.FRESH
+    )
+    start_policy_id: Mapped[int | None] = mapped_column(
+        ForeignKey("policies.id", ondelete="SET NULL")
+    )
+
+    study: Mapped[Study] = relationship(back_populates="conditions")
+
+
+class Participant(Base):
+    """One person in one study, behind a guest account (``user_id``).
+
+    Platform ids are data: ``platform_pid`` is Prolific's ``PROLIFIC_PID`` or MTurk's
+    ``workerId``, ``platform_study`` ``STUDY_ID`` / ``hitId``, ``platform_session``
+    ``SESSION_ID`` / ``assignmentId``, ``submit_to`` MTurk's ``turkSubmitTo``; stored as
+    received (bounded), never rendered as HTML. ``current_trial`` is k of "trial k of N".
+    """
+
+    __tablename__ = "participants"
+    __table_args__ = (
+        UniqueConstraint("study_id", "platform", "platform_pid"),
+        Index("ix_participants_study_id_status", "study_id", "status"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    study_id: Mapped[int] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"))
+    condition_id: Mapped[int] = mapped_column(
+        ForeignKey("study_conditions.id", ondelete="CASCADE")
+    )
+    user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), unique=True)
+    platform: Mapped[str] = mapped_column(String(16), default="direct")
+    platform_pid: Mapped[str | None] = mapped_column(String(128))
+    platform_study: Mapped[str | None] = mapped_column(String(128))
+    platform_session: Mapped[str | None] = mapped_column(String(128))
+    submit_to: Mapped[str | None] = mapped_column(String(256))
+    entry_params: Mapped[dict[str, Any]] = mapped_column(JSONDoc, default=dict)
+    device: Mapped[str | None] = mapped_column(String(16))
+    status: Mapped[ParticipantStatus] = mapped_column(
+        _str_enum(ParticipantStatus), default=ParticipantStatus.ARRIVED
+    )
+    current_trial: Mapped[int] = mapped_column(Integer, default=0)
+    trials_counted: Mapped[int] = mapped_column(Integer, default=0)
+    arrived_at: Mapped[datetime] = mapped_column(
+        DateTime(timezone=True), default=utcnow, server_default=func.now()
+    )
+    consented_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    declined_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    started_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    completed_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    abandoned_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    excluded_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    exclude_reason: Mapped[str | None] = mapped_column(String(500))
+    last_seen_at: Mapped[datetime] = mapped_column(
+        DateTime(timezone=True), default=utcnow, server_default=func.now()
+    )
+    completion_code: Mapped[str | None] = mapped_column(String(64))
+
+    trials: Mapped[list[ParticipantTrial]] = relationship(
+        back_populates="participant",
+        cascade="all, delete-orphan",
+        passive_deletes=True,
+        order_by="ParticipantTrial.index",
+    )
+
+
+class ParticipantTrial(Base):
+    """One trial of a participant (index 0 is the practice trial, 1.. the real ones): its
+    live session and, once ended, how much of it the participant played."""
+
+    __tablename__ = "participant_trials"
+    __table_args__ = (UniqueConstraint("participant_id", "index"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    participant_id: Mapped[int] = mapped_column(
+        ForeignKey("participants.id", ondelete="CASCADE")
+    )
+    index: Mapped[int] = mapped_column(Integer)
+    practice: Mapped[bool] = mapped_column(Boolean, default=False)
+    session_id: Mapped[int | None] = mapped_column(ForeignKey("sessions.id", ondelete="SET NULL"))
+    start_location: Mapped[int | None] = mapped_column(Integer)
+    seed: Mapped[int] = mapped_column(BigInteger, default=0)
+    trial_ticks: Mapped[int] = mapped_column(Integer, doc="the trial's length in ticks")
+    ticks: Mapped[int | None] = mapped_column(Integer, doc="ticks logged in the trial")
+    active_ticks: Mapped[int | None] = mapped_column(Integer, doc="ticks the participant drove")
+    active_share: Mapped[float | None] = mapped_column(Float)
+    counted: Mapped[bool | None] = mapped_column(Boolean)
+    inactive: Mapped[bool] = mapped_column(Boolean, default=False)
+    score: Mapped[int | None] = mapped_column(Integer)
+    success: Mapped[bool | None] = mapped_column(Boolean)
+    started_at: Mapped[datetime] = mapped_column(
+        DateTime(timezone=True), default=utcnow, server_default=func.now()
+    )
+    ended_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+
+    participant: Mapped[Participant] = relationship(back_populates="trials")
+
+
+class QuestionnaireAnswer(Base):
+    """One answer of the end questionnaire: ``item`` is ``likert_<i>`` (``value_int``) or
+    ``free_text`` (``value_text``)."""
+
+    __tablename__ = "questionnaire_answers"
+    __table_args__ = (UniqueConstraint("participant_id", "item"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    participant_id: Mapped[int] = mapped_column(
+        ForeignKey("participants.id", ondelete="CASCADE")
+    )
+    item: Mapped[str] = mapped_column(String(32))
+    value_int: Mapped[int | None] = mapped_column(Integer)
+    value_text: Mapped[str | None] = mapped_column(Text)
+    answered_at: Mapped[datetime] = mapped_column(
+        DateTime(timezone=True), default=utcnow, server_default=func.now()
+    )
