@@ -11,9 +11,11 @@ from backend.api.routes import (
     demonstrators,
     evaluations,
     leaderboard,
+    participate,
     policies,
     samples,
     sessions,
+    studies,
     users,
     watch,
 )
@@ -30,6 +32,8 @@ for module in (
     evaluations,
     leaderboard,
     watch,
+    studies,
+    participate,
     ws,
 ):
     api_router.include_router(module.router)

@@ -476,9 +476,7 @@ class Participant(Base):
 
     id: Mapped[int] = mapped_column(primary_key=True)
     study_id: Mapped[int] = mapped_column(ForeignKey("studies.id", ondelete="CASCADE"))
-    condition_id: Mapped[int] = mapped_column(
-        ForeignKey("study_conditions.id", ondelete="CASCADE")
-    )
+    condition_id: Mapped[int] = mapped_column(ForeignKey("study_conditions.id", ondelete="CASCADE"))
     user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), unique=True)
     platform: Mapped[str] = mapped_column(String(16), default="direct")
     platform_pid: Mapped[str | None] = mapped_column(String(128))
@@ -523,9 +521,7 @@ class ParticipantTrial(Base):
     __table_args__ = (UniqueConstraint("participant_id", "index"),)
 
     id: Mapped[int] = mapped_column(primary_key=True)
-    participant_id: Mapped[int] = mapped_column(
-        ForeignKey("participants.id", ondelete="CASCADE")
-    )
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participants.id", ondelete="CASCADE"))
     index: Mapped[int] = mapped_column(Integer)
     practice: Mapped[bool] = mapped_column(Boolean, default=False)
     session_id: Mapped[int | None] = mapped_column(ForeignKey("sessions.id", ondelete="SET NULL"))
@@ -555,9 +551,7 @@ class QuestionnaireAnswer(Base):
     __table_args__ = (UniqueConstraint("participant_id", "item"),)
 
     id: Mapped[int] = mapped_column(primary_key=True)
-    participant_id: Mapped[int] = mapped_column(
-        ForeignKey("participants.id", ondelete="CASCADE")
-    )
+    participant_id: Mapped[int] = mapped_column(ForeignKey("participants.id", ondelete="CASCADE"))
     item: Mapped[str] = mapped_column(String(32))
     value_int: Mapped[int | None] = mapped_column(Integer)
     value_text: Mapped[str | None] = mapped_column(Text)

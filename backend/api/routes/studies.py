@@ -1,0 +1,491 @@
+"""Crowd studies, the researcher's side: create and edit a study and its conditions, open /
+pause / close it, see counts per condition and status, the participants (filter, sort,
+paging) and their arrivals over time, exclude a participant, end a participant's live
+session, and download participants and questionnaire answers as CSV.
+
+Admins manage every study; a ``researcher`` (a role an admin grants with ``PUT
+/api/studies/researchers/{user_id}``) only their own, and another's is 404. Everyone else
+gets 403 (``backend/api/study_deps.py``).
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+from collections.abc import Iterable, Sequence
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, HTTPException, Query, Request, status
+from fastapi.responses import StreamingResponse
+from pydantic import ValidationError
+from sqlalchemy import select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+from starlette.concurrency import run_in_threadpool
+
+from backend.api.deps import AdminUser, RegistryDep, SessionDep, SettingsDep, visible_policy
+from backend.api.errors import unprocessable
+from backend.api.ids import Offset, PathRowId
+from backend.api.study_deps import ClockDep, StudyManager, managed_study
+from backend.api.study_schemas import (
+    ConditionIn,
+    ConditionOut,
+    ExcludeBody,
+    ParticipantPage,
+    ParticipantRow,
+    ResearcherGrant,
+    ResearcherOut,
+    StudyCounts,
+    StudyCreate,
+    StudyOut,
+    StudyStateChange,
+    StudyUpdate,
+    TimelinePoint,
+)
+from backend.core.config import Settings
+from backend.learners.base import LearnerFormatError
+from backend.sessions.registry import SessionRegistry
+from backend.storage.models import (
+    Participant,
+    ParticipantStatus,
+    ParticipantTrial,
+    PlaySession,
+    Role,
+    StartPolicy,
+    Study,
+    StudyCondition,
+    StudyState,
+    User,
+    UserKind,
+)
+from backend.studies import journey, reports
+from backend.studies.lifecycle import TransitionError, check_study_transition
+from backend.studies.trials import n_locations, plan_trial, trial_spec
+
+router = APIRouter(prefix="/api/studies", tags=["studies"])
+
+DRAFT_ONLY = (
+    "slug", "platform", "task", "trials_per_participant", "trial_seconds", "locations",
+    "practice", "practice_seconds", "questionnaire", "conditions",
+)  # fmt: skip
+
+
+def study_out(s: Study) -> StudyOut:
+    return StudyOut(
+        id=s.id,
+        slug=s.slug,
+        link=f"/s/{s.slug}",
+        state=s.state.value,  # type: ignore[arg-type]
+        owner_id=s.owner_id,
+        created_at=s.created_at,
+        updated_at=s.updated_at,
+        title=s.title,
+        description=s.description,
+        expected_minutes=s.expected_minutes,
+        platform=s.platform,
+        task=s.task,
+        trials_per_participant=s.trials_per_participant,
+        trial_seconds=s.trial_seconds,
+        extra_trials=s.extra_trials,
+        locations=s.locations,  # type: ignore[arg-type]
+        practice=s.practice,
+        practice_seconds=s.practice_seconds,
+        consent_md=s.consent_md,
+        instructions_md=s.instructions_md,
+        questionnaire=s.questionnaire,  # type: ignore[arg-type]
+        target_per_condition=s.target_per_condition,
+        opens_at=s.opens_at,
+        closes_at=s.closes_at,
+        completion_codes=s.completion_codes,  # type: ignore[arg-type]
+        completion_redirect=s.completion_redirect,
+        entry_params=list(s.entry_params or []),
+        min_active_share=s.min_active_share,
+        abandon_after_seconds=s.abandon_after_seconds,
+        conditions=[
+            ConditionOut(
+                id=c.id,
+                position=c.position,
+                name=c.name,
+                learner_kind=c.learner_kind,
+                learner_params=c.learner_params or {},
+                tau=c.tau,
+                hgc_offered=c.hgc_offered,
+                start_policy=c.start_policy.value,  # type: ignore[arg-type]
+                start_policy_id=c.start_policy_id,
+            )
+            for c in s.conditions
+        ],
+    )
+
+
+def _conditions(
+    db: Session, user: User, study: Study, given: Sequence[ConditionIn], settings: Settings
+) -> list[StudyCondition]:
+    """Validated condition rows: each condition's trial session must be buildable."""
+    names = [c.name for c in given]
+    if len(set(names)) != len(names):
+        raise unprocessable("condition names must differ", "conditions")
+    out = []
+    for i, c in enumerate(given):
+        kind, params = c.learner_kind, dict(c.learner_params)
+        if c.start_policy == "crowd":
+            raise unprocessable(
+                "the study's crowd policy is not available yet", "conditions", i, "start_policy"
+            )
+        if c.start_policy == "policy":
+            if c.start_policy_id is None:
+                raise unprocessable("start_policy 'policy' needs start_policy_id", "conditions", i)
+            policy = visible_policy(db, user, c.start_policy_id)
+            kind, params = policy.kind, dict(policy.params)
+        row = StudyCondition(
+            position=i,
+            name=c.name,
+            learner_kind=kind,
+            learner_params=params,
+            tau=c.tau,
+            hgc_offered=c.hgc_offered,
+            start_policy=StartPolicy(c.start_policy),
+            start_policy_id=c.start_policy_id if c.start_policy == "policy" else None,
+        )
+        if c.hgc_offered and study.platform != "aibo":
+            raise unprocessable("the human-gated helper needs the aibo platform", "conditions", i)
+        for index in (0, 1):
+            spec = trial_spec(study, row, plan_trial(study, 0, index))
+            try:
+                spec.check()
+            except (ValueError, ValidationError, LearnerFormatError) as exc:
+                raise unprocessable(str(exc), "conditions", i) from None
+        out.append(row)
+    return out
+
+
+def _check_window(study: Study) -> None:
+    if study.opens_at and study.closes_at and study.opens_at >= study.closes_at:
+        raise unprocessable("closes_at must be after opens_at", "closes_at")
+    if study.locations.get("scheme") == "fixed":
+        n = n_locations()
+        if any(not 0 <= i < n for i in study.locations.get("indices", [])):
+            raise unprocessable(f"start-location indices are 0..{n - 1}", "locations")
+
+
+def _commit_unique_slug(db: Session) -> None:
+    try:
+        db.commit()
+    except IntegrityError:
+        db.rollback()
+        raise HTTPException(status.HTTP_409_CONFLICT, "that slug is taken") from None
+
+
+@router.post("", status_code=status.HTTP_201_CREATED)
+def create_study(
+    body: StudyCreate, user: StudyManager, db: SessionDep, settings: SettingsDep, clock: ClockDep
+) -> StudyOut:
+    """A new study (a draft: participants see it once it is opened)."""
+    fields = body.model_dump(exclude={"conditions"})
+    fields["min_active_share"] = (
+        settings.study_min_active_share if body.min_active_share is None else body.min_active_share
+    )
+    fields["abandon_after_seconds"] = (
+        settings.study_abandon_after_seconds
+        if body.abandon_after_seconds is None
+        else body.abandon_after_seconds
+    )
+    if body.platform != "aibo":
+        fields["task"] = None
+    study = Study(**fields, owner_id=user.id, state=StudyState.DRAFT, updated_at=clock())
+    _check_window(study)
+    study.conditions = _conditions(db, user, study, body.conditions, settings)
+    db.add(study)
+    _commit_unique_slug(db)
+    return study_out(study)
+
+
+@router.get("")
+def list_studies(user: StudyManager, db: SessionDep) -> list[StudyOut]:
+    """My studies (an admin: every study), newest first."""
+    q = select(Study).order_by(Study.id.desc())
+    if user.role is not Role.ADMIN:
+        q = q.where(Study.owner_id == user.id)
+    return [study_out(s) for s in db.scalars(q)]
+
+
+@router.put("/researchers/{user_id}")
+def grant_researcher(
+    user_id: PathRowId, body: ResearcherGrant, _: AdminUser, db: SessionDep
+) -> ResearcherOut:
+    """Grant or withdraw the researcher role of a registered user (admins only)."""
+    target = db.get(User, user_id)
+    if target is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "no such user")
+    if target.role is Role.ADMIN or target.kind is UserKind.GUEST:
+        raise HTTPException(
+            status.HTTP_409_CONFLICT, "only a registered demonstrator can be made a researcher"
+        )
+    target.role = Role.RESEARCHER if body.researcher else Role.DEMONSTRATOR
+    db.commit()
+    return ResearcherOut(user_id=target.id, username=target.username, role=target.role.value)
+
+
+@router.get("/{study_id}")
+def get_study(study_id: PathRowId, user: StudyManager, db: SessionDep) -> StudyOut:
+    return study_out(managed_study(db, user, study_id))
+
+
+@router.patch("/{study_id}")
+def edit_study(
+    study_id: PathRowId,
+    body: StudyUpdate,
+    user: StudyManager,
+    db: SessionDep,
+    settings: SettingsDep,
+    clock: ClockDep,
+) -> StudyOut:
+    """Change the fields given. Conditions and what shapes a trial change only in a
+    draft (409 once it has opened: participants played them)."""
+    study = managed_study(db, user, study_id)
+    given = body.model_dump(exclude_unset=True)
+    if study.state is not StudyState.DRAFT and (late := sorted(set(given) & set(DRAFT_ONLY))):
+        raise HTTPException(
+            status.HTTP_409_CONFLICT, f"only a draft study's {', '.join(late)} can change"
+        )
+    conditions = given.pop("conditions", None)
+    for name, value in given.items():
+        if name == "completion_codes" and value is None:
+            raise unprocessable("a study needs completion codes", name)
+        if name in ("title", "min_active_share", "abandon_after_seconds") and value is None:
+            continue
+        setattr(study, name, value)
+    if study.platform != "aibo":
+        study.task = None
+    _check_window(study)
+    if conditions is not None:
+        assert body.conditions is not None
+        rows = _conditions(db, user, study, body.conditions, settings)
+        study.conditions.clear()
+        db.flush()
+        study.conditions.extend(rows)
+    study.updated_at = clock()
+    _commit_unique_slug(db)
+    db.refresh(study)
+    return study_out(study)
+
+
+@router.post("/{study_id}/state")
+def change_state(
+    study_id: PathRowId, body: StudyStateChange, user: StudyManager, db: SessionDep, clock: ClockDep
+) -> StudyOut:
+    """draft → open ⇄ paused → closed."""
+    study = managed_study(db, user, study_id)
+    new = StudyState(body.state)
+    try:
+        check_study_transition(study.state, new)
+    except TransitionError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    study.state = new
+    study.updated_at = clock()
+    db.commit()
+    return study_out(study)
+
+
+@router.get("/{study_id}/counts")
+def study_counts(
+    study_id: PathRowId, user: StudyManager, db: SessionDep, clock: ClockDep
+) -> StudyCounts:
+    """Participants per condition and status, and each condition's balance count."""
+    study = managed_study(db, user, study_id)
+    rows = reports.counts(db, study, clock())
+    totals = {s.value: sum(r["by_status"][s.value] for r in rows) for s in ParticipantStatus}
+    return StudyCounts(study_id=study.id, state=study.state.value, conditions=rows, totals=totals)  # type: ignore[arg-type]
+
+
+@router.get("/{study_id}/timeline")
+def study_timeline(study_id: PathRowId, user: StudyManager, db: SessionDep) -> list[TimelinePoint]:
+    """Arrivals and completions so far, one point at each (for the plot)."""
+    return [TimelinePoint(**p) for p in reports.timeline(db, managed_study(db, user, study_id))]
+
+
+def _row(db: Session, f: reports.ParticipantFigures, registry: SessionRegistry) -> ParticipantRow:
+    p = f.participant
+    current = journey.unfinished_trial(p)
+    sid = None
+    if current is not None and current.session_id is not None:
+        row = db.get(PlaySession, current.session_id)
+        sid = row.public_id if row is not None and registry.get(row.public_id) else None
+    return ParticipantRow(
+        id=p.id,
+        platform=p.platform,
+        platform_pid=p.platform_pid,
+        platform_study=p.platform_study,
+        platform_session=p.platform_session,
+        condition_id=p.condition_id,
+        condition=f.condition,
+        status=p.status.value,
+        current_trial=p.current_trial,
+        trials_played=f.trials_played,
+        trials_counted=p.trials_counted,
+        active_share=f.active_share,
+        lag_p50=f.lag_p50,
+        flags=f.flags,
+        device=p.device,
+        arrived_at=p.arrived_at,
+        last_seen_at=p.last_seen_at,
+        completed_at=p.completed_at,
+        completion_code=p.completion_code,
+        session_id=sid,
+    )
+
+
+@router.get("/{study_id}/participants")
+def participants(
+    study_id: PathRowId,
+    user: StudyManager,
+    db: SessionDep,
+    registry: RegistryDep,
+    status_: Annotated[ParticipantStatus | None, Query(alias="status")] = None,
+    condition_id: Annotated[int | None, Query(ge=1, le=2**63 - 1)] = None,
+    q: Annotated[str | None, Query(max_length=128, description="part of a platform id")] = None,
+    sort: Literal[
+        "id", "arrived_at", "last_seen_at", "status", "trials_counted", "platform_pid", "condition"
+    ] = "id",
+    order: Literal["asc", "desc"] = "asc",
+    limit: int = Query(50, ge=1, le=200),
+    offset: Offset = 0,
+) -> ParticipantPage:
+    """One page of the participant table."""
+    study = managed_study(db, user, study_id)
+    total, page = reports.participant_page(
+        db,
+        study,
+        status=status_,
+        condition_id=condition_id,
+        search=q,
+        sort=sort,
+        descending=order == "desc",
+        limit=limit,
+        offset=offset,
+    )
+    return ParticipantPage(
+        total=total, limit=limit, offset=offset, items=[_row(db, f, registry) for f in page]
+    )
+
+
+def _participant(db: Session, study: Study, participant_id: int) -> Participant:
+    p = db.get(Participant, participant_id)
+    if p is None or p.study_id != study.id:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "no such participant in this study")
+    return p
+
+
+def _live_trial_session(db: Session, p: Participant) -> str | None:
+    current = journey.unfinished_trial(p)
+    if current is None or current.session_id is None:
+        return None
+    row = db.get(PlaySession, current.session_id)
+    return None if row is None else row.public_id
+
+
+async def _end_live(
+    request: Request, registry: SessionRegistry, user: User, study_id: int, participant_id: int,
+    now: datetime, exclude_reason: str | None,
+) -> ParticipantRow:  # fmt: skip
+    make = request.app.state.sessionmaker
+
+    def find() -> tuple[int | None, str | None]:
+        with make() as db:
+            study = managed_study(db, user, study_id)
+            p = _participant(db, study, participant_id)
+            if exclude_reason is not None:
+                journey.exclude(db, p, exclude_reason, now)
+            current = journey.unfinished_trial(p)
+            return (None if current is None else current.id), _live_trial_session(db, p)
+
+    trial_id, sid = await run_in_threadpool(find)
+    if sid is not None and registry.get(sid) is not None:
+        await registry.end(sid, reason="ended by the researcher")
+
+    def finish() -> ParticipantRow:
+        with make() as db:
+            study = managed_study(db, user, study_id)
+            if trial_id is not None:
+                trial = db.get(ParticipantTrial, trial_id)
+                if trial is not None:
+                    journey.record_outcome(db, trial, study, now)
+            p = _participant(db, study, participant_id)
+            names = {c.id: c.name for c in study.conditions}
+            return _row(db, reports._figures(db, p, names), registry)
+
+    return await run_in_threadpool(finish)
+
+
+@router.post("/{study_id}/participants/{participant_id}/exclude")
+async def exclude_participant(
+    study_id: PathRowId,
+    participant_id: PathRowId,
+    body: ExcludeBody,
+    request: Request,
+    user: StudyManager,
+    registry: RegistryDep,
+    clock: ClockDep,
+) -> ParticipantRow:
+    """Exclude a participant: their data stays, flagged, and leaves the exports unless
+    asked for; a live trial of theirs ends."""
+    return await _end_live(request, registry, user, study_id, participant_id, clock(), body.reason)
+
+
+@router.post("/{study_id}/participants/{participant_id}/end-session")
+async def end_participant_session(
+    study_id: PathRowId,
+    participant_id: PathRowId,
+    request: Request,
+    user: StudyManager,
+    registry: RegistryDep,
+    clock: ClockDep,
+) -> ParticipantRow:
+    """End the participant's live trial (its outcome is recorded as it stands)."""
+    return await _end_live(request, registry, user, study_id, participant_id, clock(), None)
+
+
+def _csv(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(header)
+    for r in rows:
+        w.writerow(["" if v is None else v for v in r])
+    return buf.getvalue()
+
+
+def _download(text: str, name: str) -> StreamingResponse:
+    return StreamingResponse(
+        iter([text]),
+        media_type="text/csv; charset=utf-8",
+        headers={"Content-Disposition": f'attachment; filename="{name}"'},
+    )
+
+
+@router.get(
+    "/{study_id}/participants.csv",
+    response_class=StreamingResponse,
+    responses={200: {"content": {"text/csv": {}}}},
+)
+def participants_csv(
+    study_id: PathRowId, user: StudyManager, db: SessionDep, include_excluded: bool = False
+) -> StreamingResponse:
+    """Every participant (excluded ones only with ``include_excluded``)."""
+    study = managed_study(db, user, study_id)
+    text = _csv(reports.PARTICIPANT_COLUMNS, reports.participant_rows(db, study, include_excluded))
+    return _download(text, f"{study.slug}-participants.csv")
+
+
+@router.get(
+    "/{study_id}/answers.csv",
+    response_class=StreamingResponse,
+    responses={200: {"content": {"text/csv": {}}}},
+)
+def answers_csv(
+    study_id: PathRowId, user: StudyManager, db: SessionDep, include_excluded: bool = False
+) -> StreamingResponse:
+    """Every questionnaire answer, one row an item."""
+    study = managed_study(db, user, study_id)
+    text = _csv(reports.ANSWER_COLUMNS, reports.answer_rows(db, study, include_excluded))
+    return _download(text, f"{study.slug}-answers.csv")
