@@ -174,8 +174,10 @@ class SessionInfo(_Message):
     session_id: str
     platform: str
     task: str | None = None
-    learner_kind: str
-    tau: float = Field(ge=0, le=1)
+    learner_kind: str = Field(description="'hidden' in a crowd study's trial")
+    tau: float | None = Field(
+        ge=0, le=1, description="null in a crowd study's trial (participants are not shown it)"
+    )
     tick_hz: int = Field(ge=1)
     learn_from_default: bool = False
     demonstrator: str = Field(description="human, hgc, hcc or none")

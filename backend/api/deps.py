@@ -22,7 +22,7 @@ from backend.api.accounts import user_for_token
 from backend.core.config import Settings
 from backend.core.security import TokenError
 from backend.sessions.registry import SessionRegistry
-from backend.storage.models import PlaySession, Policy, Role, User
+from backend.storage.models import Participant, PlaySession, Policy, Role, User, UserKind
 
 _bearer = HTTPBearer(auto_error=False)
 
@@ -83,14 +83,27 @@ def client_address(request: Request) -> str:
 ClientAddress = Annotated[str, Depends(client_address)]
 
 
+def is_study_participant(db: Session, user: User) -> bool:
+    """Whether ``user`` is the guest account behind a crowd-study participant. Its
+    sessions are the study's trials: it reaches them only through ``/api/participate``
+    and the websocket, never the session routes, which show the learner, τ and seed a
+    participant must not see."""
+    return user.kind is UserKind.GUEST and (
+        db.scalar(select(Participant.id).where(Participant.user_id == user.id)) is not None
+    )
+
+
 def owned_session(db: Session, user: User, public_id: str) -> PlaySession:
     """The session row if ``user`` owns it (or is an admin); 404 otherwise.
 
     Another user's session is "no such session" too, not 403: the answer must not tell
-    which ids exist.
+    which ids exist. A study participant's trials are 404 to them as well
+    (:func:`is_study_participant`).
     """
     row = db.scalar(select(PlaySession).where(PlaySession.public_id == public_id))
     if row is None or (row.user_id != user.id and user.role is not Role.ADMIN):
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "no such session")
+    if user.role is not Role.ADMIN and is_study_participant(db, user):
         raise HTTPException(status.HTTP_404_NOT_FOUND, "no such session")
     return row
 

@@ -17,6 +17,7 @@ from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, field_validato
 
 from backend.api.ids import RowId
 from backend.api.timestamps import UtcDateTime
+from backend.protocol import Frame
 
 CODE_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
 Device = Literal["gamepad", "keyboard", "touch"]
@@ -79,11 +80,11 @@ class StudyFields(_In):
     platform: Literal["aibo", "virtual"] = "aibo"
     task: Literal["ugs", "mgs", "goalie"] | None = "ugs"
     trials_per_participant: int = Field(3, ge=1, le=50)
-    trial_seconds: float = Field(60.0, ge=5, le=1800)
+    trial_seconds: float = Field(60.0, ge=1, le=1800)
     extra_trials: int = Field(1, ge=0, le=10)
     locations: Locations = Field(default_factory=Locations)
     practice: bool = True
-    practice_seconds: float = Field(30.0, ge=5, le=600)
+    practice_seconds: float = Field(30.0, ge=1, le=600)
     consent_md: str = Field("", max_length=20_000)
     instructions_md: str = Field("", max_length=20_000)
     questionnaire: Questionnaire | None = None
@@ -138,11 +139,11 @@ class StudyUpdate(_In):
     platform: Literal["aibo", "virtual"] | None = None
     task: Literal["ugs", "mgs", "goalie"] | None = None
     trials_per_participant: int | None = Field(None, ge=1, le=50)
-    trial_seconds: float | None = Field(None, ge=5, le=1800)
+    trial_seconds: float | None = Field(None, ge=1, le=1800)
     extra_trials: int | None = Field(None, ge=0, le=10)
     locations: Locations | None = None
     practice: bool | None = None
-    practice_seconds: float | None = Field(None, ge=5, le=600)
+    practice_seconds: float | None = Field(None, ge=1, le=600)
     consent_md: str | None = Field(None, max_length=20_000)
     instructions_md: str | None = Field(None, max_length=20_000)
     questionnaire: Questionnaire | None = None
@@ -249,6 +250,20 @@ class ParticipantPage(BaseModel):
     limit: int
     offset: int
     items: list[ParticipantRow]
+
+
+class LiveTrial(BaseModel):
+    """A participant's live trial as the researcher watches it (read-only): the newest
+    frame the participant was shown, and the session's clock and state."""
+
+    participant_id: int
+    trial_index: int | None = Field(description="0: practice; null: no trial being played")
+    practice: bool | None
+    session_id: str | None
+    state: str | None = Field(description="created, running, paused or ended; null: none")
+    time_left: float | None
+    clients: int = Field(0, description="connections of the participant's page")
+    frame: Frame | None = Field(description="the newest frame, as the websocket sends it")
 
 
 class ExcludeBody(_In):

@@ -142,6 +142,7 @@ LATENESS_BUDGET_MS = 5.0  # status() counts the ticks that started later than th
 WORK_EMA_ALPHA = 0.1
 HISTORY_LEN = 3600  # learner-history entries kept (an hour at one a second)
 TIME_UP_EVENT = "time_up"
+EPISODE_SCORES_KEPT = 100
 STORAGE_RESUMED_EVENT = "storage_resumed"
 STORAGE_POLL_S = 0.05  # how often a held session looks whether the writer recovered
 RETRY_MAX_S = 1.0  # longest wait between attempts at a refused episode row
@@ -302,6 +303,15 @@ class LiveSession:
         self.paused_since: float | None = None  # monotonic time of the last pause
         self.created_mono = time.monotonic()
         self.policy_id: int | None = None  # saved policy the learner started from
+        # A crowd study's trial: its welcome hides the learner kind and tau, which the
+        # participant must not see (docs/studies.md).
+        self.blind = False
+        # Goals of each ended episode (the newest EPISODE_SCORES_KEPT): a study trial is
+        # the session's first episode, ended before the trial's outcome is recorded.
+        self.episode_scores: dict[int, int] = {}
+        # The server tick of the newest input: an action in ``hold`` mode (demonstrating)
+        # or an HGC switch. A study's idle rule counts from it (docs/studies.md).
+        self.last_input_tick: int | None = None
         self.storage_held = False  # not ticking because the database refuses writes
         self.storage_holds = 0
         self.storage_held_seconds = 0.0
@@ -329,8 +339,8 @@ class LiveSession:
                 session_id=self.public_id,
                 platform=self.spec.platform,
                 task=self.spec.task,
-                learner_kind=self.spec.learner_kind,
-                tau=self.spec.tau,
+                learner_kind="hidden" if self.blind else self.spec.learner_kind,
+                tau=None if self.blind else self.spec.tau,
                 tick_hz=self.tick_hz,
                 learn_from_default=self.spec.learn_from_default,
                 demonstrator=self.spec.demonstrator,
@@ -606,6 +616,8 @@ class LiveSession:
                 raise ProtocolError(ErrorCode.OUT_OF_RANGE, str(exc)) from None
         if self.hgc is not None and msg.hgc is not None:
             self.hgc.set_enabled(msg.hgc)
+        if (msg.mode == ControlMode.HOLD and msg.action is not None) or msg.hgc is not None:
+            self.last_input_tick = self.loop.frame
         self.actions_received += 1
         if msg.seq is not None:
             self._seqs_in.append(msg.seq)
@@ -746,8 +758,12 @@ class LiveSession:
 
     async def _end_episode(self, episode_id: int, success: bool | None) -> None:
         # The row's values are taken now, on the event loop; writing them may wait.
+        score = int(self.loop.platform.info().get("score", 0) or 0)
+        self.episode_scores[self.loop.episode] = score
+        if len(self.episode_scores) > EPISODE_SCORES_KEPT:
+            self.episode_scores.pop(next(iter(self.episode_scores)))
         if success is None and self.spec.platform == "aibo" and self.spec.task in ("ugs", "mgs"):
-            success = int(self.loop.platform.info().get("score", 0) or 0) > 0
+            success = score > 0
         await self._write_row(
             ("episode_end", episode_id),
             functools.partial(

@@ -57,6 +57,7 @@ from backend.api.study_schemas import (
 )
 from backend.core.config import Settings
 from backend.core.security import TokenError
+from backend.sessions.live import LiveSession
 from backend.sessions.registry import SessionRegistry
 from backend.storage.models import (
     Participant,
@@ -207,14 +208,20 @@ def assignment_view(
     )
 
 
-def idle_seconds(live: object) -> float:
-    """Seconds since the participant's newest input in a live trial (from its start if
-    none yet), on the session's own tick clock."""
-    human = getattr(live, "human", None)
-    frame = live.loop.frame  # type: ignore[attr-defined]
-    latest = None if human is None else human.latest
-    since = frame - (latest.frame if latest is not None else 0)
-    return max(0, since) / live.tick_hz  # type: ignore[attr-defined]
+def idle_seconds(live: LiveSession) -> float:
+    """Seconds since the participant's newest input in a live trial (from the trial's
+    start if none yet), on the session's own tick clock; 0 while the human-gated helper
+    they switched on is driving."""
+    if live.hgc is not None and live.hgc.enabled:
+        return 0.0
+    since = live.loop.frame - (live.last_input_tick or 0)
+    return max(0, since) / live.tick_hz
+
+
+def trial_time_up(live: LiveSession) -> bool:
+    """Whether a live trial's time is up: the session's first episode (the trial) has
+    used its ticks, and the session has gone on to the next one or is about to."""
+    return live.loop.episode > 0 or live.time_left <= 0
 
 
 def _load(db: Session, ref_pid: int) -> tuple[Participant, Study]:
@@ -424,13 +431,14 @@ def _participant_lock(request: Request, pid: int) -> asyncio.Lock:
     return locks.setdefault(pid, asyncio.Lock())
 
 
-async def _finish(
+async def finish_trial(
     request: Request,
     registry: SessionRegistry,
     trial_id: int,
     now: datetime,
     *,
     inactive: bool = False,
+    reason: str = "trial over",
 ) -> None:
     """End a trial's live session (if still live) and record its outcome."""
     make = _sessions(request)
@@ -445,8 +453,9 @@ async def _finish(
     if sid is not None:
         live = registry.get(sid)
         if live is not None:
-            score = live.loop.platform.info().get("score")
-            await registry.end(sid, reason="trial over")
+            await registry.end(sid, reason=reason)
+            # the trial is the session's first episode (it runs on after time up)
+            score = live.episode_scores.get(0) if live.spec.platform == "aibo" else None
         else:
             await registry.flush()
 
@@ -488,7 +497,7 @@ async def _start(
             if live is not None and live.state is not SessionState.ENDED:
                 return await run_in_threadpool(_view_of, make, trial_id, registry, settings)
             # its session is gone (ended idle, a restart): close it and reserve the next
-            await _finish(request, registry, trial_id, clock())
+            await finish_trial(request, registry, trial_id, clock())
         else:
             raise StudyRefusalError("conflict", "That trial could not be started; try again.")
         spec, snapshot, policy_id, user_id = await run_in_threadpool(
@@ -506,6 +515,7 @@ async def _start(
         try:
             spec.check()
             live = await registry.create(spec, user_id, snapshot, policy_id)
+            live.blind = True  # before anyone joins: the welcome hides learner and tau
         except RuntimeError as exc:
             await run_in_threadpool(_drop_trial, make, trial_id, ref.participant_id)
             raise StudyRefusalError(
@@ -589,9 +599,9 @@ async def trial_state(
                 settings.study_idle_nudge_seconds,
                 settings.study_idle_inactive_seconds,
             )
-            if live.time_left <= 0 or verdict is Idle.INACTIVE:
+            if trial_time_up(live) or verdict is Idle.INACTIVE:
                 async with _participant_lock(request, ref.participant_id):
-                    await _finish(
+                    await finish_trial(
                         request, registry, trial_id, clock(), inactive=verdict is Idle.INACTIVE
                     )
                 view = await run_in_threadpool(_view_of, make, trial_id, registry, settings)
@@ -612,7 +622,7 @@ async def end_trial(
     make = _sessions(request)
     trial_id = await run_in_threadpool(_my_trial, make, ref.participant_id, index)
     async with _participant_lock(request, ref.participant_id):
-        await _finish(request, registry, trial_id, clock())
+        await finish_trial(request, registry, trial_id, clock())
     return await run_in_threadpool(_view_of, make, trial_id, registry, settings)
 
 

@@ -15,6 +15,7 @@ from backend.api.deps import (
     RegistryDep,
     SessionDep,
     SettingsDep,
+    is_study_participant,
     owned_session,
     visible_policy,
 )
@@ -150,7 +151,10 @@ async def create_session(
 
 @router.get("")
 def list_sessions(user: CurrentUser, db: SessionDep, registry: RegistryDep) -> list[SessionOut]:
-    """My sessions, newest first."""
+    """My sessions, newest first (none for a study participant: its trials are the
+    study's, see ``/api/participate``)."""
+    if is_study_participant(db, user):
+        return []
     rows = db.scalars(
         select(PlaySession).where(PlaySession.user_id == user.id).order_by(PlaySession.id.desc())
     )

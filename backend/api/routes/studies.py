@@ -27,11 +27,13 @@ from starlette.concurrency import run_in_threadpool
 from backend.api.deps import AdminUser, RegistryDep, SessionDep, SettingsDep, visible_policy
 from backend.api.errors import unprocessable
 from backend.api.ids import Offset, PathRowId
+from backend.api.routes.participate import finish_trial
 from backend.api.study_deps import ClockDep, StudyManager, managed_study
 from backend.api.study_schemas import (
     ConditionIn,
     ConditionOut,
     ExcludeBody,
+    LiveTrial,
     ParticipantPage,
     ParticipantRow,
     ResearcherGrant,
@@ -45,11 +47,11 @@ from backend.api.study_schemas import (
 )
 from backend.core.config import Settings
 from backend.learners.base import LearnerFormatError
+from backend.protocol import Frame
 from backend.sessions.registry import SessionRegistry
 from backend.storage.models import (
     Participant,
     ParticipantStatus,
-    ParticipantTrial,
     PlaySession,
     Role,
     StartPolicy,
@@ -60,7 +62,7 @@ from backend.storage.models import (
     UserKind,
 )
 from backend.studies import journey, reports
-from backend.studies.lifecycle import TransitionError, check_study_transition
+from backend.studies.lifecycle import TransitionError, as_utc, check_study_transition
 from backend.studies.trials import n_locations, plan_trial, trial_spec
 
 router = APIRouter(prefix="/api/studies", tags=["studies"])
@@ -385,32 +387,57 @@ def _live_trial_session(db: Session, p: Participant) -> str | None:
     return None if row is None else row.public_id
 
 
+@router.get("/{study_id}/participants/{participant_id}/live")
+def watch_participant(
+    study_id: PathRowId,
+    participant_id: PathRowId,
+    user: StudyManager,
+    db: SessionDep,
+    registry: RegistryDep,
+) -> LiveTrial:
+    """The participant's live trial, read-only (poll it to watch): the newest frame they
+    were shown, the time left, how many pages of theirs are connected."""
+    p = _participant(db, managed_study(db, user, study_id), participant_id)
+    current = journey.unfinished_trial(p)
+    sid = _live_trial_session(db, p)
+    live = None if sid is None else registry.get(sid)
+    frame = None
+    if live is not None and live.last_frame:
+        frame = Frame.model_validate_json(live.last_frame)
+    return LiveTrial(
+        participant_id=p.id,
+        trial_index=None if current is None else current.index,
+        practice=None if current is None else current.practice,
+        session_id=sid,
+        state=None if live is None else live.state.value,
+        time_left=None if live is None else live.time_left,
+        clients=0 if live is None else live.clients,
+        frame=frame,
+    )
+
+
 async def _end_live(
     request: Request, registry: SessionRegistry, user: User, study_id: int, participant_id: int,
     now: datetime, exclude_reason: str | None,
 ) -> ParticipantRow:  # fmt: skip
     make = request.app.state.sessionmaker
 
-    def find() -> tuple[int | None, str | None]:
+    def find() -> int | None:
         with make() as db:
             study = managed_study(db, user, study_id)
             p = _participant(db, study, participant_id)
             if exclude_reason is not None:
                 journey.exclude(db, p, exclude_reason, now)
             current = journey.unfinished_trial(p)
-            return (None if current is None else current.id), _live_trial_session(db, p)
+            return None if current is None else current.id
 
-    trial_id, sid = await run_in_threadpool(find)
-    if sid is not None and registry.get(sid) is not None:
-        await registry.end(sid, reason="ended by the researcher")
+    trial_id = await run_in_threadpool(find)
+    if trial_id is not None:
+        await finish_trial(request, registry, trial_id, now, reason="ended by the researcher")
 
     def finish() -> ParticipantRow:
         with make() as db:
             study = managed_study(db, user, study_id)
-            if trial_id is not None:
-                trial = db.get(ParticipantTrial, trial_id)
-                if trial is not None:
-                    journey.record_outcome(db, trial, study, now)
             p = _participant(db, study, participant_id)
             names = {c.id: c.name for c in study.conditions}
             return _row(db, reports._figures(db, p, names), registry)
@@ -446,12 +473,27 @@ async def end_participant_session(
     return await _end_live(request, registry, user, study_id, participant_id, clock(), None)
 
 
+FORMULA_START = ("=", "+", "-", "@", "\t", "\r")
+
+
+def csv_cell(v: Any) -> Any:
+    """A value as a CSV cell: times in ISO 8601 UTC, and text that a spreadsheet would run
+    as a formula (a hostile platform id such as ``=HYPERLINK(…)``) prefixed with ``'``."""
+    if v is None:
+        return ""
+    if isinstance(v, datetime):
+        return as_utc(v).isoformat().replace("+00:00", "Z")
+    if isinstance(v, str) and v.startswith(FORMULA_START):
+        return "'" + v
+    return v
+
+
 def _csv(header: Sequence[str], rows: Iterable[Sequence[Any]]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
     w.writerow(header)
     for r in rows:
-        w.writerow(["" if v is None else v for v in r])
+        w.writerow([csv_cell(v) for v in r])
     return buf.getvalue()
 
 

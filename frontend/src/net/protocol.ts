@@ -19,7 +19,7 @@ export interface SessionInfo {
   platform: string;
   task: string | null;
   learner_kind: string;
-  tau: number;
+  tau: number | null; // null in a crowd study's trial
   tick_hz: number;
   learn_from_default: boolean;
   demonstrator: string;
