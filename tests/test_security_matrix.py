@@ -58,6 +58,21 @@ def admin_only(code: int = 200) -> dict[str, int]:
     return {"anon": 401, "guest": 403, "user": 403, "other": 403, "admin": code}
 
 
+def researchers(code: int = 200) -> dict[str, int]:
+    """Study routes: ``user`` and ``other`` are researchers, a guest is not."""
+    return {"anon": 401, "guest": 403, "user": code, "other": code, "admin": code}
+
+
+def study_owner(code: int = 200) -> dict[str, int]:
+    """The user's study: another researcher's is 404, as a missing one."""
+    return {"anon": 401, "guest": 403, "user": code, "other": 404, "admin": code}
+
+
+def participant_only() -> dict[str, int]:
+    """A participant's own assignment: nobody here is a participant of the study."""
+    return {"anon": 401, "guest": 404, "user": 404, "other": 404, "admin": 404}
+
+
 @dataclass
 class Principal:
     name: str
@@ -81,6 +96,9 @@ class World:
     user_id: int
     job_id: int
     watch_id: int
+    study_id: int = 0  # the user's open study
+    study_slug: str = ""
+    participant_id: int = 0  # an anonymous participant of it
 
     def login(self, name: str) -> None:
         """New credentials for ``name`` (after a revoking call)."""
@@ -118,6 +136,23 @@ class World:
         )
         assert r.status_code == 201, r.text
         return r.json()["id"]
+
+    def new_study(self, name: str, state: str = "open") -> dict[str, Any]:
+        body = {
+            "slug": f"m-{secrets.token_hex(5)}",
+            "title": "Matrix study",
+            "platform": "virtual",
+            "completion_codes": {"completed": "CODE1"},
+            "conditions": [{"name": "a"}, {"name": "b"}],
+        }
+        h = self.who[name].headers
+        r = self.client.post("/api/studies", json=body, headers=h)
+        assert r.status_code == 201, r.text
+        if state != "draft":
+            r = self.client.post(f"/api/studies/{r.json()['id']}/state", json={"state": state},
+                                 headers=h)  # fmt: skip
+            assert r.status_code == 200, r.text
+        return r.json()
 
     def wait_evaluations(self) -> None:
         adm = self.who["admin"].headers
@@ -161,6 +196,16 @@ def world(sqlite_url: str) -> Iterator[World]:
         r = c.post("/api/admin/watch", json={"policy_id": w.policy_id}, headers=adm)
         assert r.status_code == 201, r.text
         w.watch_id = r.json()["id"]
+        for n in ("user", "other"):
+            uid = c.get("/api/users/me", headers=who[n].headers).json()["id"]
+            r = c.put(f"/api/studies/researchers/{uid}", json={"researcher": True}, headers=adm)
+            assert r.status_code == 200, r.text
+        study = w.new_study("user")
+        w.study_id, w.study_slug = study["id"], study["slug"]
+        r = c.post(f"/api/participate/{w.study_slug}", json={"params": {"PROLIFIC_PID": "pp"}})
+        assert r.status_code == 200, r.text
+        rows = c.get(f"/api/studies/{w.study_id}/participants", headers=who["user"].headers)
+        w.participant_id = rows.json()["items"][0]["id"]
         yield w
     finally:
         c.__exit__(None, None, None)
@@ -176,7 +221,7 @@ class Case:
 
     expect: dict[str, int]
     body: Body | None = None
-    fresh: str | None = None  # "session" | "policy" | "login"
+    fresh: str | None = None  # "session" | "policy" | "study" | "login"
     before: Callable[[World], None] | None = None
     label: str = ""
 
@@ -188,6 +233,16 @@ def _register_body(w: World, name: str) -> dict[str, str]:
 def _password_body(w: World, name: str) -> dict[str, str]:
     p = w.who[name].password or "irrelevant-password"
     return {"current_password": p, "new_password": p}
+
+
+def _study_body() -> dict[str, Any]:
+    return {
+        "slug": f"n-{secrets.token_hex(5)}",
+        "title": "New study",
+        "platform": "virtual",
+        "completion_codes": {"completed": "CODE2"},
+        "conditions": [{"name": "only"}],
+    }
 
 
 _EVAL_BODY: Body = lambda w, n: {"policy_id": w.policy_id, "locations": [1], "max_ticks": 2}  # noqa: E731
@@ -251,6 +306,45 @@ MATRIX: dict[tuple[str, str], list[Case]] = {
     ("GET", "/api/admin/evaluations/{job_id}"): [Case(admin_only())],
     ("POST", "/api/admin/watch"): [Case(admin_only(201), lambda w, n: {"policy_id": w.policy_id})],
     ("POST", "/api/admin/watch/{watch_id}/step"): [Case(admin_only(), lambda w, n: {"ticks": 1})],
+    ("POST", "/api/studies"): [Case(researchers(201), lambda w, n: _study_body())],
+    ("GET", "/api/studies"): [Case(researchers())],
+    ("PUT", "/api/studies/researchers/{user_id}"): [
+        Case(admin_only(), lambda w, n: {"researcher": True})
+    ],
+    ("GET", "/api/studies/{study_id}"): [Case(study_owner())],
+    ("PATCH", "/api/studies/{study_id}"): [
+        Case(study_owner(), lambda w, n: {"description": "changed"})
+    ],
+    ("POST", "/api/studies/{study_id}/state"): [
+        Case(study_owner(), lambda w, n: {"state": "open"}, fresh="study")
+    ],
+    ("GET", "/api/studies/{study_id}/counts"): [Case(study_owner())],
+    ("GET", "/api/studies/{study_id}/timeline"): [Case(study_owner())],
+    ("GET", "/api/studies/{study_id}/participants"): [Case(study_owner())],
+    ("GET", "/api/studies/{study_id}/participants.csv"): [Case(study_owner())],
+    ("GET", "/api/studies/{study_id}/answers.csv"): [Case(study_owner())],
+    ("GET", "/api/studies/{study_id}/participants/{participant_id}/live"): [Case(study_owner())],
+    ("POST", "/api/studies/{study_id}/participants/{participant_id}/end-session"): [
+        Case(study_owner())
+    ],
+    ("POST", "/api/studies/{study_id}/participants/{participant_id}/exclude"): [
+        Case(study_owner(), lambda w, n: {"reason": "matrix"})
+    ],
+    ("GET", "/api/participate/{slug}"): [Case(public())],
+    ("POST", "/api/participate/{slug}"): [Case(public(), lambda w, n: {"params": {}})],
+    ("GET", "/api/participate/{slug}/me"): [Case(participant_only())],
+    ("POST", "/api/participate/{slug}/heartbeat"): [Case(participant_only(), lambda w, n: {})],
+    ("POST", "/api/participate/{slug}/consent"): [
+        Case(participant_only(), lambda w, n: {"accept": True})
+    ],
+    ("POST", "/api/participate/{slug}/practice"): [Case(participant_only())],
+    ("POST", "/api/participate/{slug}/trials"): [Case(participant_only())],
+    ("GET", "/api/participate/{slug}/trials/{index}"): [Case(participant_only())],
+    ("POST", "/api/participate/{slug}/trials/{index}/end"): [Case(participant_only())],
+    ("POST", "/api/participate/{slug}/questionnaire"): [
+        Case(participant_only(), lambda w, n: {"likert": []})
+    ],
+    ("POST", "/api/participate/{slug}/complete"): [Case(participant_only())],
     # revoking calls last: each principal logs in afresh before and after
     ("POST", "/api/auth/password"): [
         Case({**authed(), "guest": 409}, _password_body, fresh="login")
@@ -323,8 +417,14 @@ def _call(w: World, method: str, path: str, case: Case, name: str) -> tuple[int,
         "user_id": w.user_id,
         "job_id": w.job_id,
         "watch_id": w.watch_id,
+        "study_id": w.study_id,
+        "slug": w.study_slug,
+        "participant_id": w.participant_id,
+        "index": 1,
     }
-    if case.fresh == "session":
+    if case.fresh == "study":
+        target["study_id"] = w.new_study("user", state="draft")["id"]
+    elif case.fresh == "session":
         target["session_id"] = w.new_session("user")
     elif case.fresh == "policy":
         target["policy_id"] = w.new_policy("user", w.session_id)
