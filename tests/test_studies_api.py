@@ -454,7 +454,7 @@ def test_researcher_routes_and_authorisation(client: TestClient):
 
 def test_report_table_exclude_and_csv(client: TestClient):
     h = researcher(client)
-    s = new_study(client, h, practice=False, trials_per_participant=1, questionnaire={
+    s = new_study(client, h, practice=False, trials_per_participant=1, trial_seconds=2, questionnaire={
         "likert": [{"prompt": "Fun", "points": 7}], "free_text": "Say"})  # fmt: skip
     sid = s["id"]
     ps = []
@@ -477,6 +477,8 @@ def test_report_table_exclude_and_csv(client: TestClient):
         headers=h,
     ).json()
     assert page["total"] == 2 and [r["platform_pid"] for r in page["items"]] == ["pid-1", "pid-0"]
+    # both played the same actions: as consistent with each other as can be
+    assert [r["reliability"] for r in page["items"]] == [1.0, 1.0]
     page = client.get(
         f"/api/studies/{sid}/participants", params={"limit": 2, "offset": 2}, headers=h
     ).json()
@@ -501,6 +503,7 @@ def test_report_table_exclude_and_csv(client: TestClient):
     rows = list(csv.DictReader(io.StringIO(
         client.get(f"/api/studies/{sid}/participants.csv", headers=h).text)))  # fmt: skip
     assert "pid-3" not in [r["platform_pid"] for r in rows] and len(rows) == 4
+    assert [r["reliability"] for r in rows] == ["1.0", "1.0", "", ""]
     every = client.get(
         f"/api/studies/{sid}/participants.csv", params={"include_excluded": True}, headers=h
     )

@@ -234,7 +234,9 @@ class ParticipantRow(BaseModel):
     active_share: float | None
     lag_p50: float | None = Field(description="reaction lag p50 in frames over real trials")
     reliability: float | None = Field(
-        None, description="data-based reliability estimate (not computed yet: null)"
+        None,
+        description="data-based reliability in (0, 1]: agreement of their demonstrations "
+        "with the other participants' (null: too few demonstrated frames, or alone)",
     )
     flags: list[str]
     device: str | None

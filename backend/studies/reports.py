@@ -148,16 +148,21 @@ def timeline(db: Session, study: Study) -> list[dict[str, Any]]:
 PARTICIPANT_COLUMNS = (
     "participant", "platform", "platform_pid", "platform_study", "platform_session",
     "condition", "status", "current_trial", "trials_played", "trials_counted",
-    "active_share", "lag_p50", "flags", "device", "arrived_at", "consented_at",
+    "active_share", "lag_p50", "reliability", "flags", "device", "arrived_at", "consented_at",
     "declined_at", "completed_at", "abandoned_at", "excluded_at", "exclude_reason",
     "completion_code", "entry_params",
 )  # fmt: skip
 
 
 def participant_rows(
-    db: Session, study: Study, include_excluded: bool = False
+    db: Session,
+    study: Study,
+    include_excluded: bool = False,
+    reliability: dict[int, float] | None = None,
 ) -> Iterator[Sequence[Any]]:
-    """Rows of the participants CSV (:data:`PARTICIPANT_COLUMNS`), oldest first."""
+    """Rows of the participants CSV (:data:`PARTICIPANT_COLUMNS`), oldest first;
+    ``reliability`` maps participant ids to their estimate (:mod:`.reliability`)."""
+    judged = reliability or {}
     names = {c.id: c.name for c in study.conditions}
     q = select(Participant).where(Participant.study_id == study.id).order_by(Participant.id)
     if not include_excluded:
@@ -167,7 +172,7 @@ def participant_rows(
         yield (
             p.id, p.platform, p.platform_pid, p.platform_study, p.platform_session,
             f.condition, p.status.value, p.current_trial, f.trials_played, p.trials_counted,
-            f.active_share, f.lag_p50, ";".join(f.flags), p.device, p.arrived_at,
+            f.active_share, f.lag_p50, judged.get(p.id), ";".join(f.flags), p.device, p.arrived_at,
             p.consented_at, p.declined_at, p.completed_at, p.abandoned_at, p.excluded_at,
             p.exclude_reason, p.completion_code, json.dumps(p.entry_params, sort_keys=True),
         )  # fmt: skip

@@ -62,6 +62,7 @@ from backend.storage.models import (
     UserKind,
 )
 from backend.studies import journey, reports
+from backend.studies import reliability as study_reliability
 from backend.studies.lifecycle import TransitionError, as_utc, check_study_transition
 from backend.studies.trials import n_locations, plan_trial, trial_spec
 
@@ -307,7 +308,12 @@ def study_timeline(study_id: PathRowId, user: StudyManager, db: SessionDep) -> l
     return [TimelinePoint(**p) for p in reports.timeline(db, managed_study(db, user, study_id))]
 
 
-def _row(db: Session, f: reports.ParticipantFigures, registry: SessionRegistry) -> ParticipantRow:
+def _row(
+    db: Session,
+    f: reports.ParticipantFigures,
+    registry: SessionRegistry,
+    reliability: dict[int, float] | None = None,
+) -> ParticipantRow:
     p = f.participant
     current = journey.unfinished_trial(p)
     sid = None
@@ -328,6 +334,7 @@ def _row(db: Session, f: reports.ParticipantFigures, registry: SessionRegistry) 
         trials_counted=p.trials_counted,
         active_share=f.active_share,
         lag_p50=f.lag_p50,
+        reliability=(reliability or {}).get(p.id),
         flags=f.flags,
         device=p.device,
         arrived_at=p.arrived_at,
@@ -367,8 +374,12 @@ def participants(
         limit=limit,
         offset=offset,
     )
+    judged = study_reliability.cached_estimate(db, study)
     return ParticipantPage(
-        total=total, limit=limit, offset=offset, items=[_row(db, f, registry) for f in page]
+        total=total,
+        limit=limit,
+        offset=offset,
+        items=[_row(db, f, registry, judged) for f in page],
     )
 
 
@@ -515,7 +526,9 @@ def participants_csv(
 ) -> StreamingResponse:
     """Every participant (excluded ones only with ``include_excluded``)."""
     study = managed_study(db, user, study_id)
-    text = _csv(reports.PARTICIPANT_COLUMNS, reports.participant_rows(db, study, include_excluded))
+    judged = study_reliability.cached_estimate(db, study)
+    rows = reports.participant_rows(db, study, include_excluded, judged)
+    text = _csv(reports.PARTICIPANT_COLUMNS, rows)
     return _download(text, f"{study.slug}-participants.csv")
 
 
