@@ -454,8 +454,9 @@ def test_researcher_routes_and_authorisation(client: TestClient):
 
 def test_report_table_exclude_and_csv(client: TestClient):
     h = researcher(client)
-    s = new_study(client, h, practice=False, trials_per_participant=1, trial_seconds=2, questionnaire={
-        "likert": [{"prompt": "Fun", "points": 7}], "free_text": "Say"})  # fmt: skip
+    q = {"likert": [{"prompt": "Fun", "points": 7}], "free_text": "Say"}
+    s = new_study(client, h, practice=False, trials_per_participant=1, trial_seconds=2,
+                  questionnaire=q)  # fmt: skip
     sid = s["id"]
     ps = []
     for i in range(5):
