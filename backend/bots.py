@@ -26,6 +26,11 @@ not send it, which then times from the action's send), the p99 of ``ack.tick - a
 (frames the answer took to reach the server) and errors; with ``--json`` the last line is
 ``{"sessions", "ticks", "actions_sent", "actions_acked", "lag_p50_ms", "lag_p99_ms",
 "ack_lag_frames_p99", "errors"}``.
+
+Crowd studies: ``python -m backend.bots --study <slug> --participants N [--profile
+diligent,noisy,idle,decliner,quitter] [--entry prolific|mturk|direct] [--waves W
+--wave-gap S]`` runs headless participants through the study's whole journey instead
+(:mod:`backend.study_bots`).
 """
 
 from __future__ import annotations
@@ -55,6 +60,7 @@ from backend.protocol import (
     parse_server_message,
 )
 from backend.sim.controllers import make_controller
+from backend.study_bots import ENTRIES, PROFILES, main_study, profiles_arg
 
 AIBO_CONTROLLERS = ("ugs", "mgs", "goalie")
 VIRTUAL_TARGETS: dict[str, Callable[[float], float]] = {
@@ -419,6 +425,13 @@ def _probability(text: str) -> float:
     return v
 
 
+def _profiles(text: str) -> tuple[str, ...]:
+    try:
+        return profiles_arg(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="python -m backend.bots",
@@ -440,7 +453,27 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--keep-sessions", action="store_true", help="do not end the sessions")
     ap.add_argument("--json", action="store_true", help="last line: one JSON summary")
+    study = ap.add_argument_group("crowd study participants (backend/study_bots.py)")
+    study.add_argument("--study", metavar="SLUG", help="take part in the study /s/SLUG")
+    study.add_argument("--participants", type=int, default=1, help="number of participants")
+    study.add_argument(
+        "--profile",
+        type=_profiles,
+        default=("diligent",),
+        help="comma-separated profiles, given round-robin: " + ", ".join(PROFILES),
+    )
+    study.add_argument("--entry", choices=ENTRIES, default="prolific", help="link parameters")
+    study.add_argument("--waves", type=int, default=1, help="arrive in this many waves")
+    study.add_argument("--wave-gap", type=_non_negative, default=0.0, help="seconds between")
     args = ap.parse_args(argv)
+
+    def progress(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    if args.study is not None:
+        if args.participants < 1 or args.waves < 1:
+            ap.error("--participants and --waves must be >= 1")
+        return main_study(args, progress)
     if args.sessions < 1:
         ap.error("--sessions must be >= 1")
     if args.segment_frames < 1:
@@ -458,10 +491,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         seed=args.seed,
         end_sessions=not args.keep_sessions,
     )
-
-    def progress(line: str) -> None:
-        print(line, file=sys.stderr, flush=True)
-
     summary = asyncio.run(run_bots(cfg, args.sessions, progress))
     s = summary.to_json()
     print(
