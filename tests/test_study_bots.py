@@ -15,7 +15,7 @@ from pathlib import Path
 from service_client import TEST_SECRET, migrate
 
 from backend.study_bots import StudyBotConfig, expected_outcomes, run_participants
-from bench.local_server import local_server
+from backend.local_server import local_server
 
 REPO = Path(__file__).resolve().parents[1]
 ADMIN = ("admin", "admin-password-1")

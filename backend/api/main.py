@@ -16,6 +16,7 @@ from backend.api.routes import (
     samples,
     sessions,
     studies,
+    tasks,
     users,
     watch,
 )
@@ -31,6 +32,7 @@ for module in (
     demonstrators,
     evaluations,
     leaderboard,
+    tasks,
     watch,
     studies,
     participate,

@@ -40,8 +40,8 @@ class Questionnaire(_In):
 
 
 class Locations(_In):
-    """Start locations: a fixed list (trial k at ``indices[(k-1) % len]``, 0-based) or
-    seeded random draws per participant and trial."""
+    """Start locations: a fixed list (trial k at ``indices[(k-1) % len]``, numbered from
+    1 as everywhere) or seeded random draws per participant and trial."""
 
     scheme: Literal["fixed", "random"] = "random"
     indices: list[int] = Field(default_factory=list, max_length=100)
@@ -51,8 +51,8 @@ class Locations(_In):
     def _fixed_has_indices(self) -> Locations:
         if self.scheme == "fixed" and not self.indices:
             raise ValueError("a fixed scheme needs at least one start-location index")
-        if any(i < 0 for i in self.indices):
-            raise ValueError("start-location indices are 0 or more")
+        if any(i < 1 for i in self.indices):
+            raise ValueError("start locations are numbered from 1")
         return self
 
 

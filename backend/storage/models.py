@@ -384,7 +384,7 @@ class Study(Base):
     many, and what they get at the end (docs/studies.md).
 
     ``locations`` is the start-location scheme, ``{"scheme": "fixed", "indices": [...]}``
-    (trial k starts at ``indices[(k-1) % len]``, 0-based as ``SessionSpec.start``) or
+    (trial k starts at ``indices[(k-1) % len]``, 1-based as ``SessionSpec.start``) or
     ``{"scheme": "random", "seed": s}`` (seeded draws per participant and trial).
     ``questionnaire`` is ``{"likert": [{"prompt", "points", "low", "high"}], "free_text":
     prompt or null}`` or null. ``completion_codes`` maps an outcome (``completed``,

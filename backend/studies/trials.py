@@ -1,11 +1,11 @@
 """A trial's plan: its start location and seed (never shown to the participant) and the
 session settings of the participant's condition.
 
-Start locations are 0-based indices as ``SessionSpec.start``: the ``fixed`` scheme starts
-trial k at ``indices[(k-1) % len]`` (the practice trial at ``indices[0]``); the ``random``
-scheme draws from every location with ``numpy.random.default_rng([seed, participant,
-k])``, so a participant's locations are reproducible. The goalie task has no start
-locations (its shots are seeded). Seeds are drawn the same way.
+Start locations are numbered 1 … 13 as everywhere (:mod:`backend.sim.task`,
+``SessionSpec.start``): the ``fixed`` scheme starts trial k at ``indices[(k-1) % len]``
+(the practice trial at ``indices[0]``); the ``random`` scheme draws from every location
+with ``numpy.random.default_rng([seed, participant, k])``, so a participant's locations
+are reproducible. Seeds are drawn the same way. The virtual platform has no locations.
 """
 
 from __future__ import annotations
@@ -15,7 +15,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from backend.sessions.factory import SessionSpec
-from backend.sim.field import load_start_locations
+from backend.sim import task as tasks
 from backend.storage.models import Study, StudyCondition
 
 
@@ -29,7 +29,8 @@ class TrialPlan:
 
 
 def n_locations() -> int:
-    return len(load_start_locations())
+    """How many start locations there are (numbered 1 … n)."""
+    return tasks.n_locations()
 
 
 def plan_trial(study: Study, participant_id: int, index: int) -> TrialPlan:
@@ -39,12 +40,12 @@ def plan_trial(study: Study, participant_id: int, index: int) -> TrialPlan:
     rng = np.random.default_rng([int(scheme.get("seed", 0)), participant_id, index])
     seed = int(rng.integers(0, 2**31))
     start: int | None = None
-    if study.platform == "aibo" and study.task != "goalie":
+    if study.platform == "aibo":
         if scheme.get("scheme") == "fixed" and scheme.get("indices"):
             idx = list(scheme["indices"])
             start = int(idx[max(0, index - 1) % len(idx)])
         elif scheme.get("scheme") == "random":
-            start = int(rng.integers(0, n_locations()))
+            start = int(rng.integers(1, n_locations() + 1))
     seconds = study.practice_seconds if practice else study.trial_seconds
     return TrialPlan(index=index, practice=practice, start=start, seed=seed, seconds=seconds)
 

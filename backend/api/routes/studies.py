@@ -168,8 +168,8 @@ def _check_window(study: Study) -> None:
         raise unprocessable("closes_at must be after opens_at", "closes_at")
     if study.locations.get("scheme") == "fixed":
         n = n_locations()
-        if any(not 0 <= i < n for i in study.locations.get("indices", [])):
-            raise unprocessable(f"start-location indices are 0..{n - 1}", "locations")
+        if any(not 1 <= i <= n for i in study.locations.get("indices", [])):
+            raise unprocessable(f"start locations are 1..{n}", "locations")
 
 
 def _commit_unique_slug(db: Session) -> None:
