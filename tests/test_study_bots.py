@@ -14,8 +14,8 @@ from pathlib import Path
 
 from service_client import TEST_SECRET, migrate
 
-from backend.study_bots import StudyBotConfig, expected_outcomes, run_participants
 from backend.local_server import local_server
+from backend.study_bots import StudyBotConfig, expected_outcomes, run_participants
 
 REPO = Path(__file__).resolve().parents[1]
 ADMIN = ("admin", "admin-password-1")
