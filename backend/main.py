@@ -68,15 +68,18 @@ FRONTEND_DIST = REPO_ROOT / "frontend" / "dist"
 
 class SpaStaticFiles(StaticFiles):
     """The built frontend; a path that is no file gets ``index.html`` (client-side routes),
-    except under ``/api`` and ``/ws``, whose unknown paths stay 404."""
+    or ``participate.html`` under ``/s/`` (a crowd study's link, ``/s/<slug>``), except
+    under ``/api`` and ``/ws``, whose unknown paths stay 404."""
 
     async def get_response(self, path: str, scope: Scope) -> Response:
         try:
             return await super().get_response(path, scope)
         except StarletteHTTPException as exc:
-            if exc.status_code != 404 or path.split("/", 1)[0] in ("api", "ws"):
+            first = path.split("/", 1)[0]
+            if exc.status_code != 404 or first in ("api", "ws"):
                 raise
-            return await super().get_response("index.html", scope)
+            page = "participate.html" if first == "s" else "index.html"
+            return await super().get_response(page, scope)
 
 
 def migrate_if_behind(engine: Engine) -> bool:

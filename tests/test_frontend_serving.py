@@ -19,6 +19,7 @@ def dist(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> Path:
     d = tmp_path / "dist"
     (d / "assets").mkdir(parents=True)
     (d / "index.html").write_text("<!doctype html><title>RGame</title><main id=app></main>")
+    (d / "participate.html").write_text("<!doctype html><title>RGame study</title><main id=study>")
     (d / "assets" / "app.js").write_text("console.log('rgame')")
     monkeypatch.setattr(main, "FRONTEND_DIST", d)
     return d
@@ -33,6 +34,9 @@ def test_static_frontend_with_spa_fallback(dist: Path, sqlite_url: str):
         assert "javascript" in js.headers["content-type"]
         fallback = c.get("/play/some-session")
         assert fallback.status_code == 200 and "id=app" in fallback.text
+        # a crowd study's link is the participant's page
+        study = c.get("/s/some-study?PROLIFIC_PID=x")
+        assert study.status_code == 200 and "id=study" in study.text
         assert c.get("/api/health").json()["status"] == "ok"
         assert c.get("/api/no-such-route").status_code == 404
         assert c.get("/docs").status_code == 200

@@ -304,6 +304,7 @@ class PublicStudy(BaseModel):
     expected_minutes: int
     platform: str
     task: str | None
+    goal: str | None = Field(description="what to do in a trial, in one sentence (the task's)")
     accepting: bool = Field(description="takes new participants now")
     trials: int
     trial_seconds: float

@@ -1,7 +1,10 @@
-// Hash routes: #/ (log in, new session), #/play/<session id>, #/admin.
+// Hash routes: #/ (log in, new session), #/play/<session id>, #/admin, #/studies and
+// #/studies/<id> (crowd studies: researchers and admins). A study's participants have a
+// page of their own at /s/<slug> (participate.html, src/study/).
 
 import "./style.css";
 import { mountDashboard } from "./admin/dashboard.ts";
+import { mountStudies, mountStudy } from "./admin/studies.ts";
 import { mountPlay } from "./game/play.ts";
 import { mountHome } from "./home.ts";
 import { loadAuth } from "./net/api.ts";
@@ -16,6 +19,9 @@ function renderNav(): void {
   nav.replaceChildren(
     el("a", { href: "#/" }, "Play"),
     ...(auth?.user.role === "admin" ? [el("a", { href: "#/admin", id: "nav-admin" }, "Dashboard")] : []),
+    ...(auth?.user.role === "admin" || auth?.user.role === "researcher"
+      ? [el("a", { href: "#/studies", id: "nav-studies" }, "Studies")]
+      : []),
     el("span", { class: "who" }, auth === null ? "not logged in" : auth.user.username),
   );
 }
@@ -31,6 +37,10 @@ async function route(): Promise<void> {
       cleanup = () => h.stop();
     } else if (hash === "/admin") {
       cleanup = await mountDashboard(root);
+    } else if (hash === "/studies") {
+      cleanup = await mountStudies(root);
+    } else if (hash.startsWith("/studies/")) {
+      cleanup = await mountStudy(root, Number(hash.slice("/studies/".length)));
     } else {
       await mountHome(root, () => void route());
     }

@@ -59,6 +59,7 @@ from backend.core.config import Settings
 from backend.core.security import TokenError
 from backend.sessions.live import LiveSession
 from backend.sessions.registry import SessionRegistry
+from backend.sim.task import TASKS, get_task
 from backend.storage.models import (
     Participant,
     ParticipantStatus,
@@ -99,6 +100,7 @@ def public_study(study: Study, now: datetime, settings: Settings) -> PublicStudy
         expected_minutes=study.expected_minutes,
         platform=study.platform,
         task=study.task,
+        goal=get_task(study.task).description if study.task in TASKS else None,
         accepting=accepting,
         trials=study.trials_per_participant,
         trial_seconds=study.trial_seconds,

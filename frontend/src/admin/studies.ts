@@ -1,0 +1,301 @@
+// The researcher's crowd studies (/api/studies; admins and researchers): #/studies lists
+// them and creates one (a draft with its conditions), #/studies/<id> is a study's page —
+// its link for Prolific and MTurk, open / pause / close, counts per condition and status,
+// arrivals and completions over time, the participant table (filter, sort, paging) with
+// exclude, end session and a read-only live view, and the CSV downloads. The page polls,
+// so a participant appears while they take part. Platform ids are shown as text only.
+
+import { api, download, loadAuth, ApiError } from "../net/api.ts";
+import type { Frame } from "../net/protocol.ts";
+import { drawCamera } from "../game/view.ts";
+import { lineChart } from "../ui/chart.ts";
+import { el } from "../ui/dom.ts";
+
+interface Condition {
+  id?: number;
+  name: string;
+  learner_kind: string;
+  tau: number;
+  hgc_offered: boolean;
+}
+
+interface Study {
+  id: number;
+  slug: string;
+  link: string;
+  state: string;
+  title: string;
+  description: string;
+  platform: string;
+  task: string | null;
+  trials_per_participant: number;
+  trial_seconds: number;
+  target_per_condition: number;
+  completion_codes: { completed: string; declined: string | null };
+  completion_redirect: string | null;
+  conditions: Condition[];
+}
+
+interface Counts {
+  state: string;
+  conditions: { condition_id: number; name: string; target: number; holding: number; by_status: Record<string, number> }[];
+  totals: Record<string, number>;
+}
+
+interface Row {
+  id: number;
+  platform: string;
+  platform_pid: string | null;
+  condition_id: number;
+  condition: string;
+  status: string;
+  current_trial: number;
+  trials_played: number;
+  trials_counted: number;
+  active_share: number | null;
+  lag_p50: number | null;
+  reliability: number | null;
+  flags: string[];
+  session_id: string | null;
+}
+
+interface Page {
+  total: number;
+  limit: number;
+  offset: number;
+  items: Row[];
+}
+
+interface Live {
+  session_id: string | null;
+  state: string | null;
+  time_left: number | null;
+  trial_index: number | null;
+  clients: number;
+  frame: Frame | null;
+}
+
+const STATUSES = ["arrived", "consented", "declined", "practising", "trial", "completed", "abandoned", "excluded"];
+const POLL_MS = 2000;
+
+function manager(): boolean {
+  const a = loadAuth();
+  return a !== null && (a.user.role === "admin" || a.user.role === "researcher");
+}
+
+function forbidden(root: HTMLElement): () => void {
+  root.replaceChildren(el("section", { class: "card", id: "forbidden", role: "alert" },
+    el("h2", {}, "Researchers only"), el("p", {}, "Studies are run by researchers (a role an admin grants) and admins.")));
+  return () => undefined;
+}
+
+function field(label: string, input: HTMLElement): HTMLElement {
+  return el("label", {}, label, input);
+}
+
+function pct(v: number | null): string {
+  return v === null ? "—" : `${Math.round(100 * v)}%`;
+}
+
+// --- #/studies ------------------------------------------------------------------------
+export async function mountStudies(root: HTMLElement): Promise<() => void> {
+  if (!manager()) return forbidden(root);
+  const status = el("p", { role: "status", id: "studies-status" });
+  const list = el("div", { id: "study-list", class: "scroll" });
+  const title = el("input", { id: "study-title", required: "", maxlength: "200" });
+  const slug = el("input", { id: "study-slug", required: "", pattern: "[a-z0-9][a-z0-9-]{1,62}", placeholder: "my-study" });
+  const description = el("textarea", { id: "study-description", rows: "3" });
+  const task = el("select", { id: "study-task" }, ...["ugs", "mgs", "goalie"].map((t) => el("option", { value: t }, t)));
+  const trials = el("input", { id: "study-trials", type: "number", min: "1", max: "50", value: "3" });
+  const seconds = el("input", { id: "study-seconds", type: "number", min: "1", max: "1800", value: "60" });
+  const practice = el("input", { id: "study-practice", type: "checkbox", checked: "" });
+  const consent = el("textarea", { id: "study-consent", rows: "3" }, "I agree to take part in this study. My play is recorded anonymously.");
+  const instructions = el("textarea", { id: "study-instructions", rows: "2" });
+  const target = el("input", { id: "study-target", type: "number", min: "1", value: "10" });
+  const code = el("input", { id: "study-code", required: "", pattern: "[A-Za-z0-9_-]{1,64}" });
+  const redirect = el("input", { id: "study-redirect", value: "https://app.prolific.com/submissions/complete?cc={code}" });
+  const condRows = el("tbody", { id: "conditions" });
+  const addCondition = (name: string, tau: number): void => {
+    condRows.append(el("tr", {},
+      el("td", {}, el("input", { class: "cond-name", value: name, "aria-label": "condition name" })),
+      el("td", {}, el("select", { class: "cond-learner", "aria-label": "learner" }, ...["sogp", "roger", "lwpr"].map((k) => el("option", { value: k }, k)))),
+      el("td", {}, el("input", { class: "cond-tau", type: "number", min: "0", max: "1", step: "0.05", value: String(tau), "aria-label": "tau" })),
+      el("td", {}, el("input", { class: "cond-hgc", type: "checkbox", "aria-label": "helper offered" })),
+    ));
+  };
+  addCondition("A", 0.1);
+  addCondition("B", 0.3);
+  const more = el("button", { type: "button", id: "add-condition" }, "Add a condition");
+  more.addEventListener("click", () => addCondition(String.fromCharCode(65 + condRows.children.length), 0.1));
+  const create = el("button", { type: "submit", class: "primary", id: "create-study" }, "Create the study");
+  const form = el("form", { id: "new-study", class: "card wide" },
+    el("h2", {}, "New study"),
+    field("Title", title), field("Link name (/s/…)", slug), field("Description shown to participants", description),
+    field("Task", task), field("Trials per participant", trials), field("Seconds per trial", seconds),
+    el("label", {}, practice, " a practice trial first"),
+    field("Consent text (Markdown)", consent), field("Instructions (Markdown)", instructions),
+    field("Participants per condition", target), field("Completion code", code), field("Completion redirect ({code})", redirect),
+    el("table", { class: "data" }, el("thead", {}, el("tr", {}, ...["Condition", "Learner", "τ", "Helper"].map((h) => el("th", {}, h)))), condRows),
+    el("div", { class: "row" }, more, create),
+  );
+  const refresh = async (): Promise<void> => {
+    const studies = await api<Study[]>("/api/studies");
+    list.replaceChildren(studies.length === 0 ? el("p", {}, "No studies yet.") : el("table", { class: "data" },
+      el("thead", {}, el("tr", {}, ...["Study", "Link", "State", "Conditions"].map((h) => el("th", {}, h)))),
+      el("tbody", {}, ...studies.map((s) => el("tr", { "data-study": String(s.id) },
+        el("td", {}, el("a", { href: `#/studies/${s.id}` }, s.title)), el("td", {}, s.link), el("td", {}, s.state),
+        el("td", {}, s.conditions.map((c) => c.name).join(", ")))))));
+  };
+  form.addEventListener("submit", (e) => {
+    e.preventDefault();
+    const conditions = [...condRows.children].map((tr) => ({
+      name: (tr.querySelector(".cond-name") as HTMLInputElement).value,
+      learner_kind: (tr.querySelector(".cond-learner") as HTMLSelectElement).value,
+      tau: Number((tr.querySelector(".cond-tau") as HTMLInputElement).value),
+      hgc_offered: (tr.querySelector(".cond-hgc") as HTMLInputElement).checked,
+    }));
+    const body = {
+      title: title.value, slug: slug.value, description: description.value, platform: "aibo", task: task.value,
+      trials_per_participant: Number(trials.value), trial_seconds: Number(seconds.value), practice: practice.checked,
+      practice_seconds: Math.min(30, Number(seconds.value)), consent_md: consent.value, instructions_md: instructions.value,
+      target_per_condition: Number(target.value), completion_codes: { completed: code.value },
+      completion_redirect: redirect.value || null, conditions,
+    };
+    api<Study>("/api/studies", { method: "POST", body: JSON.stringify(body) }).then((s) => {
+      location.hash = `#/studies/${s.id}`;
+    }, (err: unknown) => { status.textContent = err instanceof ApiError ? err.message : String(err); });
+  });
+  root.replaceChildren(el("section", { class: "dashboard", id: "studies" }, el("h2", {}, "Studies"), status, list, form));
+  await refresh();
+  return () => undefined;
+}
+
+// --- #/studies/<id> -------------------------------------------------------------------
+export async function mountStudy(root: HTMLElement, id: number): Promise<() => void> {
+  if (!manager()) return forbidden(root);
+  const study = await api<Study>(`/api/studies/${id}`);
+  const status = el("p", { role: "status", id: "study-status" });
+  const report = (e: unknown): void => { status.textContent = e instanceof ApiError ? `${e.status}: ${e.message}` : String(e); };
+  const state = el("output", { id: "study-state" }, study.state);
+  const link = `${location.origin}/s/${study.slug}`;
+  const counts = el("div", { id: "study-counts", class: "scroll" });
+  const plot = el("canvas", { id: "study-timeline", width: "640", height: "160", "aria-label": "participants over time" });
+  const table = el("div", { id: "participants", class: "scroll" });
+  const watch = el("div", { id: "participant-live" });
+  const filterStatus = el("select", { id: "filter-status", "aria-label": "status" }, el("option", { value: "" }, "any status"),
+    ...STATUSES.map((s) => el("option", { value: s }, s)));
+  const filterCond = el("select", { id: "filter-condition", "aria-label": "condition" }, el("option", { value: "" }, "any condition"),
+    ...study.conditions.map((c) => el("option", { value: String(c.id) }, c.name)));
+  const search = el("input", { id: "filter-pid", placeholder: "platform id", "aria-label": "platform id contains" });
+  const sort = el("select", { id: "sort", "aria-label": "sort by" },
+    ...["id", "arrived_at", "last_seen_at", "status", "trials_counted", "platform_pid", "condition"].map((s) => el("option", { value: s }, s)));
+  const order = el("select", { id: "order", "aria-label": "order" }, el("option", { value: "asc" }, "ascending"), el("option", { value: "desc" }, "descending"));
+  const prev = el("button", { type: "button", id: "page-prev" }, "‹ previous");
+  const next = el("button", { type: "button", id: "page-next" }, "next ›");
+  const pageInfo = el("span", { id: "page-info" });
+  const limit = 25;
+  let offset = 0;
+  let stopWatch: () => void = () => undefined;
+
+  const setState = (s: string): void => {
+    api<Study>(`/api/studies/${id}/state`, { method: "POST", body: JSON.stringify({ state: s }) }).then((st) => {
+      state.textContent = st.state;
+    }, report);
+  };
+  const stateButtons = ["open", "paused", "closed"].map((s) => {
+    const b = el("button", { type: "button", id: `state-${s}` }, { open: "Open", paused: "Pause", closed: "Close" }[s] ?? s);
+    b.addEventListener("click", () => setState(s));
+    return b;
+  });
+
+  const watchRow = (r: Row): void => {
+    stopWatch();
+    const cam = el("canvas", { id: "live-camera", width: "320", height: "240", "aria-label": "what the participant sees" });
+    const info = el("p", { id: "live-info" }, "…");
+    watch.replaceChildren(el("div", { class: "card" }, el("h3", {}, `Participant ${r.id} (read-only)`), cam, info));
+    const ctx = cam.getContext("2d");
+    const t = setInterval(() => {
+      api<Live>(`/api/studies/${id}/participants/${r.id}/live`).then((l) => {
+        info.textContent = l.session_id === null ? "no trial being played"
+          : `trial ${l.trial_index} · ${l.state} · ${l.time_left === null ? "—" : Math.ceil(l.time_left)} s left · ${l.clients} page(s)`;
+        if (l.frame !== null && ctx !== null) drawCamera(ctx, cam.width, cam.height, l.frame.perception);
+      }, report);
+    }, 250);
+    stopWatch = () => clearInterval(t);
+  };
+
+  const action = (label: string, path: string, body?: unknown) => (r: Row): HTMLButtonElement => {
+    const b = el("button", { type: "button", class: `act-${label.split(" ")[0].toLowerCase()}` }, label);
+    b.addEventListener("click", () => {
+      api<Row>(`/api/studies/${id}/participants/${r.id}/${path}`, { method: "POST", body: body === undefined ? undefined : JSON.stringify(body) })
+        .then(() => refresh(), report);
+    });
+    return b;
+  };
+  const exclude = action("Exclude", "exclude", { reason: "excluded from the dashboard" });
+  const endSession = action("End session", "end-session");
+
+  const refresh = async (): Promise<void> => {
+    const c = await api<Counts>(`/api/studies/${id}/counts`);
+    state.textContent = c.state;
+    counts.replaceChildren(el("table", { class: "data", id: "counts-table" },
+      el("thead", {}, el("tr", {}, el("th", {}, "Condition"), el("th", {}, "Holding / target"), ...STATUSES.map((s) => el("th", {}, s)))),
+      el("tbody", {}, ...c.conditions.map((r) => el("tr", { "data-condition": r.name },
+        el("td", {}, r.name), el("td", {}, `${r.holding} / ${r.target}`), ...STATUSES.map((s) => el("td", {}, String(r.by_status[s] ?? 0))))))));
+    const tl = await api<{ t: string; arrived: number; completed: number }[]>(`/api/studies/${id}/timeline`);
+    const t0 = tl.length > 0 ? Date.parse(tl[0].t) : 0;
+    const xs = tl.map((p) => (Date.parse(p.t) - t0) / 60000);
+    lineChart(plot, [
+      { label: "arrived", colour: "#4fc3f7", xs, ys: tl.map((p) => p.arrived) },
+      { label: "completed", colour: "#66bb6a", xs, ys: tl.map((p) => p.completed) },
+    ]);
+    const q = new URLSearchParams({ sort: sort.value, order: order.value, limit: String(limit), offset: String(offset) });
+    if (filterStatus.value) q.set("status", filterStatus.value);
+    if (filterCond.value) q.set("condition_id", filterCond.value);
+    if (search.value) q.set("q", search.value);
+    const page = await api<Page>(`/api/studies/${id}/participants?${q}`);
+    pageInfo.textContent = `${page.total === 0 ? 0 : offset + 1}–${Math.min(offset + limit, page.total)} of ${page.total}`;
+    prev.disabled = offset === 0;
+    next.disabled = offset + limit >= page.total;
+    table.replaceChildren(el("table", { class: "data", id: "participant-table" },
+      el("thead", {}, el("tr", {}, ...["#", "Platform id", "Condition", "Status", "Trials done", "Counted", "Active", "Lag p50", "Reliability", "Flags", ""].map((h) => el("th", {}, h)))),
+      el("tbody", {}, ...page.items.map((r) => {
+        const w = el("button", { type: "button", class: "act-watch" }, "Watch");
+        w.addEventListener("click", () => watchRow(r));
+        return el("tr", { "data-participant": String(r.id) },
+          el("td", {}, String(r.id)),
+          el("td", { class: "pid" }, r.platform_pid ?? "—"), // text, never HTML
+          el("td", {}, r.condition), el("td", { class: "status" }, r.status === "trial" ? `trial ${r.current_trial}` : r.status),
+          el("td", {}, String(r.trials_played)), el("td", {}, String(r.trials_counted)), el("td", {}, pct(r.active_share)),
+          el("td", {}, r.lag_p50 === null ? "—" : `${r.lag_p50} fr`), el("td", {}, pct(r.reliability)), el("td", {}, r.flags.join(", ")),
+          el("td", {}, r.session_id !== null ? w : null, r.session_id !== null ? endSession(r) : null, r.status !== "excluded" ? exclude(r) : null),
+        );
+      }))));
+  };
+  const again = (): void => { offset = 0; void refresh().catch(report); };
+  for (const c of [filterStatus, filterCond, sort, order]) c.addEventListener("change", again);
+  search.addEventListener("input", again);
+  prev.addEventListener("click", () => { offset = Math.max(0, offset - limit); void refresh().catch(report); });
+  next.addEventListener("click", () => { offset += limit; void refresh().catch(report); });
+  const csv = (what: string, label: string): HTMLButtonElement => {
+    const b = el("button", { type: "button", id: `download-${what}` }, label);
+    b.addEventListener("click", () => void download(`/api/studies/${id}/${what}.csv`, `${study.slug}-${what}.csv`).catch(report));
+    return b;
+  };
+  root.replaceChildren(el("section", { class: "dashboard", id: "study-page", "data-study": String(id) },
+    el("h2", {}, study.title, " · ", state),
+    el("p", {}, "Link: ", el("code", { id: "study-link" }, link)),
+    el("p", { class: "muted" }, "Prolific: ", el("code", {}, `${link}?PROLIFIC_PID={{%PROLIFIC_PID%}}&STUDY_ID={{%STUDY_ID%}}&SESSION_ID={{%SESSION_ID%}}`),
+      " · MTurk: the link as an external question (workerId, assignmentId, hitId and turkSubmitTo are added)."),
+    el("div", { class: "row" }, ...stateButtons, csv("participants", "Participants CSV"), csv("answers", "Answers CSV")),
+    status,
+    el("h3", {}, "Participants per condition"), counts,
+    el("h3", {}, "Over time (minutes since the first arrival)"), plot,
+    el("h3", {}, "Participants"),
+    el("div", { class: "row" }, filterStatus, filterCond, search, sort, order, prev, pageInfo, next),
+    table, watch,
+  ));
+  await refresh();
+  const timer = setInterval(() => void refresh().catch(report), POLL_MS);
+  return () => { clearInterval(timer); stopWatch(); };
+}
