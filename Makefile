@@ -65,7 +65,7 @@ bench: install
 # docs/img/play.png and docs/img/dashboard.png, taken by the browser tests in real Chromium.
 screenshots: install frontend
 	scripts/ensure_chromium.sh
-	RGAME_SCREENSHOTS=docs/img $(PY) -m pytest -q tests/test_browser.py
+	RGAME_SCREENSHOTS=docs/img $(PY) -m pytest -q tests/test_browser.py tests/test_browser_study.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache
