@@ -202,6 +202,7 @@ def test_whole_journey_to_the_code_and_no_retake(journey_client: TestClient):
     assert done == {
         "code": "DONE42",
         "redirect_url": "https://app.prolific.com/submissions/complete?cc=DONE42",
+        "mturk_submit": None,
     }
     assert p.call("POST", "/complete") == done  # asking again: the same code
     me = p.call("GET", "/me")
@@ -544,3 +545,25 @@ def test_abandoned_assignments_free_their_slots(client: TestClient):
         assert counts["totals"]["abandoned"] == 1 and counts["conditions"][0]["holding"] == 1
     finally:
         client.app.dependency_overrides.clear()  # type: ignore[attr-defined]
+
+
+def test_mturk_worker_gets_the_hit_submit_form_for_mturk_hosts_only(client: TestClient):
+    h = researcher(client)
+    s = new_study(client, h, practice=False, trials_per_participant=1, questionnaire=None,
+                  min_active_share=0.0)  # fmt: skip
+    for submit_to, action in [
+        ("https://workersandbox.mturk.com", "https://workersandbox.mturk.com/mturk/externalSubmit"),
+        ("https://www.mturk.com/", "https://www.mturk.com/mturk/externalSubmit"),
+        ("https://evil.example", None),
+    ]:
+        p = Participant(client, s["slug"])
+        p.enter({"workerId": f"W-{submit_to[-5:]}", "assignmentId": "ASG1", "hitId": "H",
+                 "turkSubmitTo": submit_to})  # fmt: skip
+        p.call("POST", "/consent", {"accept": True})
+        p.play(active=False)
+        done = p.call("POST", "/complete")
+        assert done["code"] == "DONE42"
+        if action is None:
+            assert done["mturk_submit"] is None
+        else:
+            assert done["mturk_submit"] == {"action": action, "assignment_id": "ASG1"}

@@ -340,9 +340,20 @@ class TrialView(BaseModel):
     success: bool | None
 
 
+class MturkSubmit(BaseModel):
+    """How an MTurk worker's page submits the HIT: a form POST to ``action`` with
+    ``assignmentId`` and the completion ``code`` (MTurk's ExternalQuestion protocol)."""
+
+    action: str
+    assignment_id: str
+
+
 class CompletionView(BaseModel):
     code: str
     redirect_url: str | None
+    mturk_submit: MturkSubmit | None = Field(
+        None, description="an MTurk worker's HIT submit form (MTurk hosts only)"
+    )
 
 
 NextStep = Literal[

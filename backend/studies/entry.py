@@ -25,6 +25,8 @@ MTURK_PREVIEW = "ASSIGNMENT_ID_NOT_AVAILABLE"
 PROLIFIC_PARAMS = ("PROLIFIC_PID", "STUDY_ID", "SESSION_ID")
 MTURK_PARAMS = ("workerId", "assignmentId", "hitId", "turkSubmitTo")
 _NAME = re.compile(r"^[A-Za-z0-9_]{1,32}$")
+# Where an ExternalQuestion HIT is submitted: MTurk's hosts only, whatever turkSubmitTo says.
+MTURK_HOSTS = ("https://www.mturk.com", "https://workersandbox.mturk.com")
 
 
 class EntryError(ValueError):
@@ -111,3 +113,20 @@ def parse_entry(params: Mapping[str, object], record: Sequence[str] = ()) -> Ent
             recorded=recorded,
         )
     return Entry("direct", recorded=recorded)
+
+
+def mturk_submit_url(submit_to: str | None) -> str | None:
+    """The HIT's submit address for a ``turkSubmitTo`` value, if it is one of MTurk's
+    hosts (production or the sandbox); None otherwise.
+
+    Examples
+    --------
+    >>> mturk_submit_url("https://workersandbox.mturk.com")
+    'https://workersandbox.mturk.com/mturk/externalSubmit'
+    >>> mturk_submit_url("https://evil.example/") is None
+    True
+    """
+    if submit_to is None:
+        return None
+    base = submit_to.rstrip("/")
+    return f"{base}/mturk/externalSubmit" if base in MTURK_HOSTS else None

@@ -51,6 +51,7 @@ from backend.api.study_schemas import (
     EntryBody,
     EntryOut,
     HeartbeatBody,
+    MturkSubmit,
     PublicStudy,
     QuestionnaireBody,
     TrialView,
@@ -75,7 +76,7 @@ from backend.storage.models import (
 from backend.studies import journey
 from backend.studies.assignment import assign
 from backend.studies.completion import Idle, idle_verdict
-from backend.studies.entry import EntryError, parse_entry
+from backend.studies.entry import EntryError, mturk_submit_url, parse_entry
 from backend.studies.lifecycle import StudyRefusalError, check_accepting
 from backend.studies.trials import plan_trial, trial_spec
 
@@ -109,6 +110,20 @@ def public_study(study: Study, now: datetime, settings: Settings) -> PublicStudy
         consent_md=study.consent_md,
         instructions_md=study.instructions_md,
         questionnaire=study.questionnaire,  # type: ignore[arg-type]
+    )
+
+
+def completion_view(p: Participant, study: Study, code: str) -> CompletionView:
+    """The code, the study's redirect with it, and for an MTurk worker the HIT's submit
+    form (only to MTurk's own hosts: ``turkSubmitTo`` is the link's, not to be trusted)."""
+    submit = None
+    target = mturk_submit_url(p.submit_to)
+    if p.platform == "mturk" and target is not None and p.platform_session:
+        submit = MturkSubmit(action=target, assignment_id=p.platform_session)
+    return CompletionView(
+        code=code,
+        redirect_url=journey.redirect_url(study.completion_redirect, code),
+        mturk_submit=submit,
     )
 
 
@@ -187,10 +202,7 @@ def assignment_view(
     current = next((v for v in views if v.ended_at is None), None)
     completion = None
     if p.status is P.COMPLETED and p.completion_code:
-        completion = CompletionView(
-            code=p.completion_code,
-            redirect_url=journey.redirect_url(study.completion_redirect, p.completion_code),
-        )
+        completion = completion_view(p, study, p.completion_code)
     detail = journey.FINAL_SENTENCES.get(p.status, prog.detail)
     return AssignmentView(
         study=public_study(study, now, settings),
@@ -359,9 +371,7 @@ def give_consent(
     code = (study.completion_codes or {}).get("declined")
     completion = None
     if not body.accept and code:
-        completion = CompletionView(
-            code=code, redirect_url=journey.redirect_url(study.completion_redirect, code)
-        )
+        completion = completion_view(p, study, code)
     return ConsentOut(
         assignment=assignment_view(db, p, study, registry, settings, clock()),
         completion=completion,
@@ -654,7 +664,4 @@ def complete(
     """The completion code and the redirect, once the completion rules hold (the answer
     says what is missing otherwise). Asking again gives the same code."""
     p, study = _load(db, ref.participant_id)
-    code = journey.complete(db, p, study, clock())
-    return CompletionView(
-        code=code, redirect_url=journey.redirect_url(study.completion_redirect, code)
-    )
+    return completion_view(p, study, journey.complete(db, p, study, clock()))

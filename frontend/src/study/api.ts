@@ -55,6 +55,8 @@ export interface TrialView {
 export interface CompletionView {
   code: string;
   redirect_url: string | null;
+  /** An MTurk worker's HIT submit form (the server gives only MTurk's own hosts). */
+  mturk_submit: { action: string; assignment_id: string } | null;
 }
 
 export type NextStep = "consent" | "practice" | "trial" | "questionnaire" | "complete" | "done" | "declined" | "ended";

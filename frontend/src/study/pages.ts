@@ -106,6 +106,17 @@ export function thanks(root: HTMLElement, c: CompletionView): void {
   const code = el("output", { id: "completion-code", class: "code" }, c.code);
   const copy = el("button", { type: "button", id: "copy-code" }, "Copy the code");
   copy.addEventListener("click", () => void navigator.clipboard?.writeText(c.code).then(() => { copy.textContent = "Copied"; }, () => undefined));
+  if (c.mturk_submit !== null) {
+    // MTurk's ExternalQuestion: the page submits the HIT itself (a form POST).
+    const submit = el("button", { type: "submit", class: "primary", id: "mturk-submit" }, "Submit the HIT");
+    const form = el("form", { method: "POST", action: c.mturk_submit.action, id: "mturk-form" },
+      el("input", { type: "hidden", name: "assignmentId", value: c.mturk_submit.assignment_id }),
+      el("input", { type: "hidden", name: "code", value: c.code }),
+      submit);
+    show(root, card("thanks", el("h2", {}, "Thank you!"), el("p", {}, "You have finished. Your completion code is:"),
+      el("p", {}, code, " ", copy), el("p", {}, "Press the button to submit the HIT:"), form), submit);
+    return;
+  }
   const back = c.redirect_url
     ? el("a", { href: c.redirect_url, id: "redirect", class: "button primary", rel: "noopener" }, "Return to the study platform")
     : null;
