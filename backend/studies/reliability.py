@@ -7,8 +7,9 @@ what a model of the *other* participants' demonstrations does in the same percep
 consistent with the crowd as its better half, less for one who disagrees. A participant
 with fewer than :data:`MIN_PAIRS` demonstrated frames, or a study with fewer than two such
 participants, gets none. Only the newest :data:`PAIRS_PER_SESSION` frames of each trial are
-read, and the estimate of a study is kept for :data:`CACHE_SECONDS` or until a trial ends,
-so that paging the table does not refit it.
+read, and the estimate of a study is refitted at most every :data:`CACHE_SECONDS` (when a
+trial has ended since), so that a researcher's page polling the table during a live study
+does not take CPU from the sessions ticking beside it.
 """
 
 from __future__ import annotations
@@ -29,7 +30,7 @@ MIN_PAIRS = 30
 PAIRS_PER_SESSION = 600
 CACHE_SECONDS = 30.0
 
-_cache: dict[int, tuple[float, int, dict[int, float]]] = {}
+_cache: dict[tuple[str, int], tuple[float, int, dict[int, float]]] = {}
 _lock = threading.Lock()
 
 
@@ -84,16 +85,22 @@ def estimate(db: Session, study: Study) -> dict[int, float]:
 
 
 def cached_estimate(db: Session, study: Study) -> dict[int, float]:
-    """:func:`estimate`, refitted when a trial has ended since or after CACHE_SECONDS."""
-    ended = _ended_trials(db, study.id)
+    """:func:`estimate`, refitted only when a trial has ended since the last fit and that
+    fit is CACHE_SECONDS old."""
     now = time.monotonic()
+    key = (str(db.get_bind().engine.url), study.id)  # a test run may hold two databases
     with _lock:
-        hit = _cache.get(study.id)
-        if hit is not None and hit[1] == ended and now - hit[0] < CACHE_SECONDS:
-            return hit[2]
+        hit = _cache.get(key)
+    if hit is not None and now - hit[0] < CACHE_SECONDS:
+        return hit[2]
+    ended = _ended_trials(db, study.id)
+    if hit is not None and hit[1] == ended:
+        with _lock:
+            _cache[key] = (now, ended, hit[2])
+        return hit[2]
     out = estimate(db, study)
     with _lock:
-        _cache[study.id] = (now, ended, out)
+        _cache[key] = (now, ended, out)
         if len(_cache) > 256:  # bounded: forget the oldest
             _cache.pop(min(_cache, key=lambda k: _cache[k][0]))
     return out
