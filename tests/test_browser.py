@@ -21,7 +21,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from playwright.sync_api import Browser, Page, expect, sync_playwright
+from playwright.sync_api import Browser, Page, Playwright, expect, sync_playwright
 from service_client import ADMIN, REPO, TEST_SECRET, migrate
 
 from backend.local_server import local_server
@@ -80,14 +80,20 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 
 
 @pytest.fixture(scope="module")
-def browser() -> Iterator[Browser]:
+def pw() -> Iterator[Playwright]:
+    """The Playwright driver (its ``devices`` hold the phone descriptors)."""
+    with sync_playwright() as p:
+        yield p
+
+
+@pytest.fixture(scope="module")
+def browser(pw: Playwright) -> Iterator[Browser]:
     # launch() gives the browser a fresh temporary user-data-dir of its own
-    with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        try:
-            yield b
-        finally:
-            b.close()
+    b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
+    try:
+        yield b
+    finally:
+        b.close()
 
 
 @pytest.fixture
@@ -121,6 +127,9 @@ def _start_session(
     page.goto(base + "/")
     page.click("#guest")
     page.select_option("#task", task)
+    # the task's goal and the named 1-based locations come from GET /api/tasks
+    expect(page.locator("#task-goal")).to_contain_text("goal")
+    expect(page.locator("#start option[value='1']")).to_have_text("1: own half, left")
     page.select_option("#learner", "sogp")
     page.select_option("#start", start)
     page.select_option("#demonstrator", demonstrator)
@@ -184,7 +193,7 @@ def test_keyboard_drives_the_robot_and_release_hands_control_back(page: Page, se
 
 
 def test_fake_gamepad_drives_the_robot(page: Page, server: str):
-    sid = _start_session(page, server, start="3")  # location 4: ball and goal in view
+    sid = _start_session(page, server, start="4")  # location 4: ball and goal in view
     expect(page.locator("#gamepad-state")).to_have_text("Fake standard gamepad")
     expect(page.locator("#start-location")).to_have_text("location 4")
     # left stick fully up (forward), A held (kick), right bumper (step right)
@@ -212,7 +221,7 @@ def test_fake_gamepad_drives_the_robot(page: Page, server: str):
 
 
 def test_play_page_shows_the_leaderboard_rank(page: Page, server: str):
-    _start_session(page, server, start="3")
+    _start_session(page, server, start="4")
     rank = page.locator("#my-rank")
     expect(rank).to_contain_text("no rank yet")  # the first trial is still on
     page.click("#new-trial")  # ends it (from location 4): one attempt on the board

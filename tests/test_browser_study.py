@@ -1,7 +1,8 @@
 """Browser tests of a crowd study (frontend/dist in real Chromium against a real server):
 one participant's whole journey from the study link to the completion code by keyboard
-alone; resume after closing the tab; a declined consent; an XSS payload as the Prolific id
-shown as text on the researcher's page; and a researcher creating a study in the
+alone; one trial on a phone in mobile emulation driven by touch events on the on-screen
+controls; resume after closing the tab; a declined consent; an XSS payload as the Prolific
+id shown as text on the researcher's page; and a researcher creating a study in the
 dashboard and seeing a participant appear while they take part.
 
 ``RGAME_SCREENSHOTS=<dir>`` saves the pages docs/studies.md shows.
@@ -18,11 +19,14 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from playwright.sync_api import Browser, Page, expect, sync_playwright
+from playwright.sync_api import Browser, Page, Playwright, expect
 from service_client import ADMIN, REPO, TEST_SECRET, migrate
-from test_browser import CHROMIUM, CHROMIUM_ARGS, SHOTS
+from test_browser import SHOTS, browser, pw
+from test_browser_touch import DEVICE, PORTRAIT, Fingers, _box, _centre, _check_layout
 
 from backend.local_server import local_server
+
+__all__ = ["browser", "pw"]  # fixtures
 
 XSS = '<img src=x onerror="window.__xss=1">'
 
@@ -37,19 +41,11 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         "RGAME_ADMIN_USERNAME": ADMIN[0],
         "RGAME_ADMIN_PASSWORD": ADMIN[1],
         "RGAME_LEARNER_KIND": "sogp",
+        # every participant here is a guest account from one address
+        "RGAME_RATE_LIMIT_GUEST_IP": '{"burst": 1000, "per_minute": 1000}',
     }
     with local_server(url, tmp / "server.log", env=env, lifetime_s=400) as srv:
         yield srv.base
-
-
-@pytest.fixture(scope="module")
-def browser() -> Iterator[Browser]:
-    with sync_playwright() as pw:
-        b = pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
-        try:
-            yield b
-        finally:
-            b.close()
 
 
 @pytest.fixture
@@ -130,7 +126,7 @@ def _play_by_keyboard(page: Page, label: str, shot: str | None = None) -> None:
     expect(page.locator("#control-source")).to_have_attribute("data-source", "demonstrator")
     if shot:
         _shot(page, shot)
-    expect(page.locator("#trial-result")).to_be_visible()
+    expect(page.locator("#trial-result")).to_be_visible(timeout=30_000)
     page.keyboard.up("w")
 
 
@@ -184,6 +180,35 @@ def test_whole_journey_by_keyboard_to_the_completion_code(page: Page, server: st
     # reloading the finished study shows the code again, never a second run
     page.reload()
     expect(page.locator("#completion-code")).to_have_text("KEYS2027")
+
+
+def test_one_trial_on_a_phone_by_touch(browser: Browser, pw: Playwright, server: str):
+    s = _study(server, practice=False, trial_seconds=6)
+    device = {k: v for k, v in pw.devices[DEVICE].items() if k != "default_browser_type"}
+    ctx = browser.new_context(**device)
+    phone = ctx.new_page()
+    phone.set_default_timeout(30_000)
+    phone.goto(_link(server, s["slug"], "phone-1"))
+    expect(phone.locator("#device")).to_contain_text("the touch screen")
+    phone.tap("#start")
+    phone.tap("#consent-yes")
+    expect(phone.locator("#controls-figure")).to_have_attribute("data-device", "touch")
+    phone.tap("#begin")
+    expect(phone.locator("#touch-stick")).to_be_visible()
+    # the thumb goes down during the countdown, as a player's would: the trial's clock
+    # starts when the page joins after it
+    fingers = Fingers(phone)
+    x, y = _centre(_box(phone, "#touch-stick .base"))
+    fingers.press(1, x, y)
+    fingers.move(1, x, y - 60)  # the stick pushed up: walk forward
+    assert phone.evaluate("window.__rgameStudy.touch.control().forward") > 0.5
+    expect(phone.locator("#control-source")).to_have_attribute("data-source", "demonstrator")
+    _check_layout(phone, PORTRAIT)
+    _shot(phone, "study-trial-phone.png")
+    expect(phone.locator("#trial-result")).to_be_visible(timeout=30_000)
+    fingers.lift(1)
+    expect(phone.locator("#trial-result")).to_have_attribute("data-counted", "true")
+    ctx.close()
 
 
 def test_resume_after_closing_the_tab(browser: Browser, server: str):
@@ -308,7 +333,7 @@ def test_researcher_creates_a_study_and_sees_a_participant_live(browser: Browser
     expect(res.locator("#live-info")).to_contain_text("trial 0 · running")
     _shot(res, "study-dashboard.png")
     row.locator(".act-end").click()  # end the participant's session
-    expect(part.locator("#trial-result")).to_be_visible()
+    expect(part.locator("#trial-result")).to_be_visible(timeout=30_000)
     part.keyboard.up("w")
     part.context.close()
     res.context.close()

@@ -168,7 +168,12 @@ class World:
 @pytest.fixture(scope="module")
 def world(sqlite_url: str) -> Iterator[World]:
     loose = RateLimit(burst=1000, per_minute=1000)  # limits are tested elsewhere
-    c = open_client(sqlite_url, rate_limit_register_ip=loose, rate_limit_login_ip=loose)
+    c = open_client(
+        sqlite_url,
+        rate_limit_register_ip=loose,
+        rate_limit_login_ip=loose,
+        rate_limit_guest_ip=loose,  # every study entry is a guest account too
+    )
     try:
         who = {n: Principal(n) for n in PRINCIPALS}
         who["admin"].username, who["admin"].password = ADMIN

@@ -38,6 +38,7 @@ def test_profiles_end_as_they_should_and_the_cli(tmp_path: Path):
         "SECRET_KEY": TEST_SECRET,
         "RGAME_ADMIN_USERNAME": ADMIN[0],
         "RGAME_ADMIN_PASSWORD": ADMIN[1],
+        "RGAME_RATE_LIMIT_GUEST_IP": '{"burst": 1000, "per_minute": 1000}',  # one address
     }
     with local_server(url, tmp_path / "server.log", env=env, lifetime_s=180) as srv:
         tok = _call(srv.base, "/api/auth/login", {"username": ADMIN[0], "password": ADMIN[1]})[

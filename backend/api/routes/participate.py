@@ -59,7 +59,7 @@ from backend.api.study_schemas import (
 from backend.core.config import Settings
 from backend.core.security import TokenError
 from backend.sessions.live import LiveSession
-from backend.sessions.registry import SessionRegistry
+from backend.sessions.registry import AdmissionError, SessionRegistry
 from backend.sim.task import TASKS, get_task
 from backend.storage.models import (
     Participant,
@@ -526,8 +526,18 @@ async def _start(
             )
         try:
             spec.check()
-            live = await registry.create(spec, user_id, snapshot, policy_id)
+            # No per-account limit: the study plays one trial at a time per participant
+            # (the lock above); the server's capacity applies as to every session.
+            live = await registry.create(spec, user_id, snapshot, policy_id, account=None)
             live.blind = True  # before anyone joins: the welcome hides learner and tau
+        except AdmissionError as exc:
+            await run_in_threadpool(_drop_trial, make, trial_id, ref.participant_id)
+            raise StudyRefusalError(
+                "capacity",
+                "The game server is full right now. Your place is kept: please try again "
+                "in a moment.",
+                float(exc.retry_after),
+            ) from None
         except RuntimeError as exc:
             await run_in_threadpool(_drop_trial, make, trial_id, ref.participant_id)
             raise StudyRefusalError(

@@ -73,7 +73,7 @@ async function follow(first: AssignmentView): Promise<void> {
           instructed = true;
         }
         const label = trialLabel(a, practice);
-        const t = await playTrial(root, api, { practice, label, goal: s.goal, helperAvailable: a.helper_available });
+        const t = await playTrial(root, api, { practice, label, goal: s.goal, helperAvailable: a.helper_available, device });
         await trialResult(root, t, label);
         a = await api.me();
         break;

@@ -1,18 +1,21 @@
 // One trial of a participant: a start countdown, "Trial k of N" (or the practice), the
 // score and the server's clock, who is in control by colour, a banner when a goal is
 // scored or the time is up, a nudge when the participant has been idle, and the trial's
-// outcome at the end. Input is the keyboard and a gamepad as on the play page; the
-// participant never sees the learner, τ, the seed or the start location.
+// outcome at the end. Input is the keyboard, a gamepad and, on a touch device, the play
+// page's on-screen controls (src/input/touch_controls.ts); the participant never sees the
+// learner, τ, the seed or the start location.
 
 import { ActionBuilder, isActive, mergeControls } from "../input/control.ts";
 import { GamepadInput, Button, type GamepadProvider } from "../input/gamepad.ts";
 import { DEFAULT_BINDINGS, KeyboardInput, keyboardControl } from "../input/keyboard.ts";
+import { TouchInput } from "../input/touch.ts";
+import { TouchControls } from "../input/touch_controls.ts";
 import { wsUrl } from "../net/api.ts";
 import type { Frame, ServerMessage, Source } from "../net/protocol.ts";
 import { ReconnectingClient } from "../net/reconnecting.ts";
 import { drawCamera, drawRobot, motorsOf } from "../game/view.ts";
 import { el } from "../ui/dom.ts";
-import { StudyError, type StudyApi, type TrialView } from "./api.ts";
+import { StudyError, type Device, type StudyApi, type TrialView } from "./api.ts";
 
 const COUNTDOWN_S = 3;
 const POLL_MS = 2000;
@@ -26,6 +29,8 @@ export interface TrialOptions {
   label: string;
   goal: string | null;
   helperAvailable: boolean;
+  /** "touch" shows the on-screen controls. */
+  device: Device;
 }
 
 /** Things tests may look at (window.__rgameStudy). */
@@ -34,6 +39,7 @@ export interface TrialDebug {
   actionsSent: number;
   lastFrame: Frame | null;
   sessionId: string | null;
+  touch: TouchInput;
 }
 
 declare global {
@@ -80,23 +86,31 @@ export async function playTrial(root: HTMLElement, api: StudyApi, opts: TrialOpt
     "Are you still there? Move the robot to keep teaching it, or this trial will not count.");
   const countdown = el("div", { id: "countdown", class: "countdown", "aria-live": "assertive" }, "");
   const helper = el("button", { id: "helper", type: "button", "aria-pressed": "false" }, "Helper: off");
+  const touch = new TouchInput();
+  const touchUi = new TouchControls(touch);
+  const onTouch = opts.device === "touch";
+  touchUi.setVisible(onTouch);
+  // The play page's layout classes place the stick and the buttons under the thumbs.
   root.replaceChildren(
-    el("section", { class: "study-trial", "data-trial": String(index) },
-      el("h2", { id: "trial-label" }, opts.label),
+    el("section", { class: onTouch ? "study-trial play touch" : "study-trial", "data-trial": String(index) },
       opts.goal ? el("p", { class: "goal" }, opts.goal) : null,
-      el("div", { class: "hud", "aria-label": "trial" },
-        el("span", {}, "Score ", score),
-        el("span", {}, "Time left ", timeLeft),
-        el("span", {}, "In control ", control),
+      el("div", { class: "stage" },
+        el("div", { class: "hud", "aria-label": "trial" },
+          el("strong", { id: "trial-label" }, opts.label),
+          el("span", {}, "Score ", score),
+          el("span", {}, "Time left ", timeLeft),
+          el("span", { class: "in-control" }, "In control ", control),
+        ),
+        el("div", { class: "banners" }, banner, nudge),
+        el("div", { class: "view" }, camera, countdown),
+        touchUi.stick,
+        touchUi.pad,
+        robot,
       ),
-      banner,
-      nudge,
-      el("div", { class: "stage-wrap" }, camera, countdown),
-      robot,
       opts.helperAvailable ? el("p", {}, helper, " (H) a helper that plays the task for you while it is on") : null,
     ),
   );
-  const debug: TrialDebug = { framesSeen: 0, actionsSent: 0, lastFrame: null, sessionId: view.session_id };
+  const debug: TrialDebug = { framesSeen: 0, actionsSent: 0, lastFrame: null, sessionId: view.session_id, touch };
   window.__rgameStudy = debug;
 
   // --- countdown (the trial's clock starts when the page joins) -------------------------
@@ -186,7 +200,8 @@ export async function playTrial(root: HTMLElement, api: StudyApi, opts: TrialOpt
     const pad = gamepad.poll();
     for (const code of keyboard.takeEdges()) if (code === DEFAULT_BINDINGS.hgc) setHelper(!helperOn);
     if (pad.pressedNow.includes(Button.Y)) setHelper(!helperOn);
-    const c = mergeControls(keyboardControl(keyboard.pressed, DEFAULT_BINDINGS), pad.control);
+    const c = mergeControls(mergeControls(keyboardControl(keyboard.pressed, DEFAULT_BINDINGS), pad.control), touch.control());
+    if (onTouch) touchUi.render();
     const nowActive = isActive(c) && !over;
     const f = latest;
     if (f !== null && builder !== null && client.state === "open") {
@@ -229,6 +244,7 @@ export async function playTrial(root: HTMLElement, api: StudyApi, opts: TrialOpt
   window.removeEventListener("keydown", onKeyDown);
   window.removeEventListener("keyup", onKeyUp);
   window.removeEventListener("blur", onBlur);
+  touchUi.setVisible(false);
   client.close();
   nudge.hidden = true;
   const outcome = await api.endTrial(index);
