@@ -21,6 +21,7 @@ from service_client import (
     admin_headers,
     guest,
     hello,
+    is_error,
     is_type,
     migrate,
     open_client,
@@ -326,6 +327,10 @@ def test_an_idle_participant_is_nudged_then_the_trial_ends_inactive(client: Test
     with client.websocket_connect(view["websocket"]) as ws:
         ws.send_text(hello(p.token))
         recv_until(ws, is_type("welcome"))
+        # the trial's start and length are the study's: no episode of one's own
+        ws.send_text(json.dumps({"type": "episode_start", "start": 3}))
+        refused = recv_until(ws, is_error("forbidden"))
+        assert not refused.fatal
         start = recv_until(ws, is_type("frame")).frame
         ws.send_text(json.dumps({"type": "action", "frame": start, "action": [0.1]}))
         for _ in range(600):  # at most 20 s of frames

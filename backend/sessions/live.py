@@ -611,10 +611,13 @@ class LiveSession:
         Raises
         ------
         ProtocolError
-            ``session_ended``, or ``malformed`` for a start index the platform lacks.
+            ``session_ended``, ``malformed`` for a start index the platform lacks, or
+            ``forbidden`` in a crowd study's trial (its start and length are the study's).
         """
         if self.state is SessionState.ENDED:
             raise ProtocolError(ErrorCode.SESSION_ENDED, "the session has ended")
+        if self.blind:
+            raise ProtocolError(ErrorCode.FORBIDDEN, "a study trial starts and ends by itself")
         try:
             episode_start(self.spec, self.loop.episode + 1, start, 0)
         except ValueError as exc:
