@@ -8,8 +8,9 @@ it opens the study link with the platform's parameters (``PROLIFIC_PID``/``STUDY
 ``SESSION_ID``, or MTurk's ``workerId``/``assignmentId``/``hitId``/``turkSubmitTo``, or
 none), consents, plays the practice trial and the trials over the websocket (each to its
 time up, then ends it), answers the questionnaire, and asks for the completion code. It
-follows the server's ``next_step``, so it also makes up for a trial that did not count,
-resumes after a refused step, and waits out a full study (``retry_after``) once.
+follows the server's ``next_step``, so it also makes up for a trial that did not count;
+it waits out a full study at entry and a full server at a trial's start (``retry_after``,
+at most ``max_wait_s``), as a person pressing "Try again" would.
 
 Profiles (given round-robin to the bots): ``diligent`` demonstrates every frame with the
 task's hand-coded controller (the identity on the virtual platform); ``noisy`` adds
@@ -205,6 +206,25 @@ def _likert(study: dict[str, Any], rng: random.Random) -> dict[str, Any]:
     }
 
 
+async def _start_trial(
+    cfg: StudyBotConfig, r: ParticipantResult, url: str, token: str
+) -> dict[str, Any]:
+    """Start the next trial; a full server (503 ``capacity``) is waited out as a person
+    pressing "Try again" would, for at most ``cfg.max_wait_s``."""
+    waited = 0.0
+    while True:
+        try:
+            return await rest_json(url, "POST", None, token)
+        except HttpError as exc:
+            body = exc.body if isinstance(exc.body, dict) else {}
+            wait = float(body.get("retry_after") or 0)
+            if exc.status != 503 or body.get("reason") != "capacity" or waited >= cfg.max_wait_s:
+                raise
+            r.refusals["capacity"] += 1
+            await asyncio.sleep(max(1.0, min(wait, cfg.max_wait_s - waited)))
+            waited += max(1.0, wait)
+
+
 async def run_participant(cfg: StudyBotConfig, index: int) -> ParticipantResult:
     """One participant's whole journey; errors are counted in the result, not raised."""
     profile = cfg.profiles[index % len(cfg.profiles)]
@@ -257,7 +277,7 @@ async def _journey(cfg: StudyBotConfig, r: ParticipantResult) -> None:
             if r.profile == "quitter" and step == "trial":
                 return  # closes the tab
             path = "/practice" if step == "practice" else "/trials"
-            view = await rest_json(f"{api}{path}", "POST", None, token)
+            view = await _start_trial(cfg, r, f"{api}{path}", token)
             await _play(cfg, r, token, view, rng)
             done = await rest_json(f"{api}/trials/{view['index']}/end", "POST", None, token)
             r.trials.append(done)

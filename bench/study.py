@@ -8,6 +8,8 @@ participants (:mod:`backend.study_bots`, public API only, ``diligent`` profile) 
 concurrently in ``--waves`` waves ``--wave-gap`` seconds apart and go through the whole
 journey: consent, practice, trials over the websocket, questionnaire, completion code.
 
+The server runs with the product's session capacity (``RGAME_SESSION_CAPACITY``'s
+default); a participant refused a trial by a full server waits and tries again.
 Meanwhile, once a second, the admin reads the participant table and every live trial's
 status (``GET /api/sessions/{id}``): its tick lateness over the last 90 ticks
 (``LiveSession.lateness_ms``). ``lateness_p99_ms`` is the worst such p99 of any live trial
@@ -33,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from backend.core.config import Settings
 from backend.study_bots import HttpError, StudyBotConfig, rest_json, run_participants
 from bench.session_ramp import SERVER_ENV, serve
 
@@ -144,7 +147,14 @@ def main() -> int:
     ap.add_argument("--quiet", action="store_true", help="no line per participant")
     ap.add_argument("--json", action="store_true", help="last line: one JSON summary")
     args = ap.parse_args()
-    with tempfile.TemporaryDirectory(prefix="rgame-bench-study-") as tmp, serve(Path(tmp)) as srv:
+    # The product's admission limits (SERVER_ENV lifts them for the ramps): the sessions
+    # per guest do not apply to study trials; the capacity does.
+    capacity = Settings.model_fields["session_capacity"].get_default(call_default_factory=True)
+    env = {"RGAME_SESSION_CAPACITY": json.dumps(capacity)}
+    with (
+        tempfile.TemporaryDirectory(prefix="rgame-bench-study-") as tmp,
+        serve(Path(tmp), env=env) as srv,
+    ):
         out = asyncio.run(run(args, srv.base))
     ok = (
         out["completed"] == out["codes_issued"] == out["participants"]
