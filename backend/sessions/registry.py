@@ -266,8 +266,8 @@ class SessionRegistry:
 
     async def end_idle(self) -> list[str]:
         """End sessions without a client for ``idle_end_seconds`` (paused, never joined,
-        or running without one); their ids."""
-        now = time.monotonic()
+        or running without one; on the sessions' clock, :attr:`ticker`); their ids."""
+        now = self.ticker.now()
         self._note_clientless(now)
         idle = [
             s.public_id
@@ -546,7 +546,7 @@ class SessionRegistry:
     def _soonest_idle_end(self, sessions: list[LiveSession]) -> int:
         """Seconds until the first of ``sessions`` without a client ends idle (else the
         default retry)."""
-        now = time.monotonic()
+        now = self.ticker.now()  # the clock the idle times are on
         due = [
             since + self.idle_end_seconds - now
             for s in sessions
@@ -570,10 +570,8 @@ class SessionRegistry:
         except BaseException:
             # The database refused the row (an outage: the API answers 503): a learner in
             # its own process must not outlive the session that never was.
-            close = getattr(loop.learner, "close", None)
-            if close is not None:
-                with contextlib.suppress(Exception):
-                    await self.run_learner(close)
+            with contextlib.suppress(Exception):
+                await self.run_learner(loop.learner.close)
             raise
         live = LiveSession(
             db_id=db_id,
