@@ -66,7 +66,8 @@ bench: install
 # browser tests in real Chromium.
 screenshots: install frontend
 	scripts/ensure_chromium.sh
-	RGAME_SCREENSHOTS=docs/img $(PY) -m pytest -q tests/test_browser.py tests/test_browser_touch.py
+	RGAME_SCREENSHOTS=docs/img $(PY) -m pytest -q tests/test_browser.py tests/test_browser_touch.py \
+		tests/test_browser_study.py
 
 clean:
 	rm -rf $(VENV) .pytest_cache .ruff_cache

@@ -11,9 +11,11 @@ from backend.api.routes import (
     demonstrators,
     evaluations,
     leaderboard,
+    participate,
     policies,
     samples,
     sessions,
+    studies,
     tasks,
     users,
     watch,
@@ -32,6 +34,8 @@ for module in (
     leaderboard,
     tasks,
     watch,
+    studies,
+    participate,
     ws,
 ):
     api_router.include_router(module.router)
