@@ -89,12 +89,47 @@ class World:
     job_id: int = 0
     watch_id: int = 0
     username: str = ""
+    study_id: int = 0  # an open study of the admin's
+    slug: str = ""
+    part: dict[str, str] = field(default_factory=dict)  # its participant's token
+    participant_id: int = 0
+    trial_index: int = 0  # the participant's newest trial (the practice first)
     timings: dict[str, float] = field(default_factory=dict)
 
-    def call(self, method: str, url: str, headers: dict[str, str], body: Any = None) -> Any:
+    def call(
+        self,
+        method: str,
+        url: str,
+        headers: dict[str, str],
+        body: Any = None,
+        ok: tuple[int, ...] = (),
+    ) -> Any:
+        """The response; it must be 2xx or one of ``ok`` (a state conflict of the study
+        journey does the same reads as a success)."""
         r = self.client.request(method, url, json=body, headers=headers)
-        assert 200 <= r.status_code < 300, f"{method} {url}: {r.status_code} {r.text[:300]}"
+        assert 200 <= r.status_code < 300 or r.status_code in ok, (
+            f"{method} {url}: {r.status_code} {r.text[:300]}"
+        )
         return r
+
+    def new_study(self, state: str = "open") -> dict[str, Any]:
+        body = {
+            "slug": f"p-{secrets.token_hex(5)}",
+            "title": "Probe study",
+            "platform": "virtual",
+            "trials_per_participant": 2,
+            "trial_seconds": 60,
+            "practice": True,
+            "practice_seconds": 60,
+            "questionnaire": {"likert": [{"prompt": "It was fun"}]},
+            "completion_codes": {"completed": "CODE1"},
+            "conditions": [{"name": "a"}, {"name": "b"}],
+        }
+        study = self.call("POST", "/api/studies", self.admin, body).json()
+        if state != "draft":
+            url = f"/api/studies/{study['id']}/state"
+            study = self.call("POST", url, self.admin, {"state": state}).json()
+        return study
 
     def new_session(self) -> str:
         body = {"platform": "virtual", "learner_kind": "sogp", "seed": 1}
@@ -169,6 +204,17 @@ def _resume(w: World) -> None:
     # paused again: a session ticking with no client for the rest of the probe would only
     # add load (the probe is about the routes' own callbacks)
     w.call("POST", f"/api/sessions/{w.live_id}/pause", w.admin)
+
+
+def _part(path: str, body: Any = None) -> Callable[[World], Any]:
+    """A participant's call; 409 (not yet, or no longer, its step) counts as an answer."""
+    return lambda w: w.call("POST", f"/api/participate/{w.slug}{path}", w.part, body, ok=(409,))
+
+
+def _start_trial(w: World, path: str) -> None:
+    r = w.call("POST", f"/api/participate/{w.slug}{path}", w.part, ok=(409,))
+    if r.status_code == 201:
+        w.trial_index = r.json()["index"]
 
 
 def _delete_policy(w: World) -> None:
@@ -254,6 +300,62 @@ CALLS: dict[tuple[str, str], Callable[[World], Any]] = {
         "/api/admin/watch/{watch_id}/step", lambda w: {"ticks": 5}
     ),
     ("WS", "/ws/sessions/{session_id}"): _join,
+    # studies: the researcher's routes, then a participant's journey, then the researcher's
+    # views of it
+    ("POST", "/api/studies"): lambda w: w.new_study("draft"),
+    ("GET", "/api/studies"): _get("/api/studies"),
+    ("PUT", "/api/studies/researchers/{user_id}"): lambda w: w.call(
+        "PUT", f"/api/studies/researchers/{w.user_id}", w.admin, {"researcher": True}
+    ),
+    ("GET", "/api/studies/{study_id}"): _get("/api/studies/{study_id}"),
+    ("PATCH", "/api/studies/{study_id}"): lambda w: w.call(
+        "PATCH", f"/api/studies/{w.study_id}", w.admin, {"description": "changed"}
+    ),
+    ("POST", "/api/studies/{study_id}/state"): lambda w: w.call(
+        "POST", f"/api/studies/{w.new_study('draft')['id']}/state", w.admin, {"state": "open"}
+    ),
+    ("GET", "/api/participate/{slug}"): _get("/api/participate/{slug}", "part"),
+    ("POST", "/api/participate/{slug}"): lambda w: w.call(
+        "POST", f"/api/participate/{w.slug}", {}, {"params": {"PROLIFIC_PID": secrets.token_hex(4)}}
+    ),
+    ("GET", "/api/participate/{slug}/me"): _get("/api/participate/{slug}/me", "part"),
+    ("POST", "/api/participate/{slug}/heartbeat"): _part("/heartbeat", {}),
+    ("POST", "/api/participate/{slug}/consent"): _part("/consent", {"accept": True}),
+    ("POST", "/api/participate/{slug}/practice"): lambda w: _start_trial(w, "/practice"),
+    ("GET", "/api/participate/{slug}/trials/{index}"): lambda w: w.call(
+        "GET", f"/api/participate/{w.slug}/trials/{w.trial_index}", w.part
+    ),
+    ("POST", "/api/participate/{slug}/trials/{index}/end"): lambda w: w.call(
+        "POST", f"/api/participate/{w.slug}/trials/{w.trial_index}/end", w.part, ok=(409,)
+    ),
+    ("POST", "/api/participate/{slug}/trials"): lambda w: _start_trial(w, "/trials"),
+    ("POST", "/api/participate/{slug}/questionnaire"): _part("/questionnaire", {"likert": [4]}),
+    ("POST", "/api/participate/{slug}/complete"): _part("/complete"),
+    ("GET", "/api/studies/{study_id}/counts"): _get("/api/studies/{study_id}/counts"),
+    ("GET", "/api/studies/{study_id}/timeline"): _get("/api/studies/{study_id}/timeline"),
+    ("GET", "/api/studies/{study_id}/participants"): _get("/api/studies/{study_id}/participants"),
+    ("GET", "/api/studies/{study_id}/participants.csv"): _get(
+        "/api/studies/{study_id}/participants.csv"
+    ),
+    ("GET", "/api/studies/{study_id}/answers.csv"): _get("/api/studies/{study_id}/answers.csv"),
+    ("GET", "/api/studies/{study_id}/participants/{participant_id}/live"): lambda w: w.call(
+        "GET",
+        f"/api/studies/{w.study_id}/participants/{w.participant_id}/live",
+        w.admin,
+        ok=(404, 409),
+    ),
+    ("POST", "/api/studies/{study_id}/participants/{participant_id}/end-session"): lambda w: w.call(
+        "POST",
+        f"/api/studies/{w.study_id}/participants/{w.participant_id}/end-session",
+        w.admin,
+        ok=(404, 409),
+    ),
+    ("POST", "/api/studies/{study_id}/participants/{participant_id}/exclude"): lambda w: w.call(
+        "POST",
+        f"/api/studies/{w.study_id}/participants/{w.participant_id}/exclude",
+        w.admin,
+        {"reason": "probe"},
+    ),
     ("MOUNT", ""): _get("/"),  # the built frontend, when frontend/dist exists
 }
 
@@ -293,6 +395,13 @@ def probe(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[World, Slo
         body = {"platform": "aibo", "task": "ugs", "learner_kind": "sogp", "seed": 2}
         w.live_id = w.call("POST", "/api/sessions", admin, body).json()["id"]
         w.policy_id = w.new_policy()
+        study = w.new_study()
+        w.study_id, w.slug = study["id"], study["slug"]
+        body = {"params": {"PROLIFIC_PID": "probe"}, "device": "keyboard"}
+        entered = w.call("POST", f"/api/participate/{w.slug}", {}, body).json()
+        w.part = {"Authorization": f"Bearer {entered['token']}"}
+        rows = w.call("GET", f"/api/studies/{w.study_id}/participants", admin).json()
+        w.participant_id = rows["items"][0]["id"]
         yield w, slow
     finally:
         c.__exit__(None, None, None)
