@@ -112,9 +112,14 @@ def _as_postgres() -> list[str]:
     return []
 
 
-def start_postgres() -> PostgresServer:
+def start_postgres(durable: bool = False) -> PostgresServer:
     """Start a server (or use ``RGAME_TEST_POSTGRES_URL``). Raises RuntimeError when no
-    PostgreSQL is installed, with the command that installs it."""
+    PostgreSQL is installed, with the command that installs it.
+
+    By default durability is off (``fsync``, ``synchronous_commit`` and
+    ``full_page_writes``): tests want speed, not crash safety. ``durable=True`` keeps
+    PostgreSQL's defaults (every commit flushed to disk), which is what production runs and
+    what the logging benchmarks measure."""
     external = os.environ.get("RGAME_TEST_POSTGRES_URL")
     if external:
         return PostgresServer(url=external)
@@ -145,13 +150,12 @@ def start_postgres() -> PostgresServer:
         "--auth=trust",
         "-E",
         "UTF8",
-        "--no-sync",
+        *(() if durable else ("--no-sync",)),
     )
     port = _free_port()
-    opts = (
-        f"-p {port} -k {root} -c listen_addresses=127.0.0.1 -c fsync=off "
-        "-c synchronous_commit=off -c full_page_writes=off"
-    )
+    opts = f"-p {port} -k {root} -c listen_addresses=127.0.0.1"
+    if not durable:
+        opts += " -c fsync=off -c synchronous_commit=off -c full_page_writes=off"
     try:
         sh(
             str(bindir / "pg_ctl"),
@@ -181,8 +185,8 @@ def start_postgres() -> PostgresServer:
 
 
 @contextlib.contextmanager
-def running_postgres() -> Iterator[PostgresServer]:
-    server = start_postgres()
+def running_postgres(durable: bool = False) -> Iterator[PostgresServer]:
+    server = start_postgres(durable)
     try:
         yield server
     finally:

@@ -229,17 +229,18 @@ def test_failed_flush_keeps_rows_and_retry_writes_them_once(engine: Engine, sess
         w.add(s, session_id=session_id)
     fail = [True]
 
-    def boom(conn, cursor, statement, params, context, executemany):
-        if fail[0] and statement.lstrip().upper().startswith("INSERT INTO SAMPLES"):
+    def boom(conn):
+        # The batch is written (INSERT, or COPY on PostgreSQL) and its commit refused.
+        if fail[0]:
             fail[0] = False
-            raise OperationalError(statement, params, RuntimeError("disk full"))
+            raise OperationalError("COMMIT", None, RuntimeError("disk full"))
 
-    event.listen(engine, "before_cursor_execute", boom)
+    event.listen(engine, "commit", boom)
     try:
         with pytest.raises(OperationalError):
             w.flush()
     finally:
-        event.remove(engine, "before_cursor_execute", boom)
+        event.remove(engine, "commit", boom)
     assert w.pending == 30 and w.written == 0 and read_rows(engine, session_id) == []
     for s in samples[30:]:  # rows keep arriving after the failure, and keep their order
         w.add(s, session_id=session_id)
@@ -249,6 +250,36 @@ def test_failed_flush_keeps_rows_and_retry_writes_them_once(engine: Engine, sess
     for s in samples[10:20]:
         again.add(s, session_id=session_id)
     again.close()
+    assert_stored(read_rows(engine, session_id), samples)
+
+
+def test_a_commit_whose_acknowledgement_was_lost_is_stored_once(
+    engine: Engine, session_id: int, monkeypatch: pytest.MonkeyPatch
+):
+    # The batch reached the database but the flush failed after all (the connection broke
+    # before the commit's answer came back): the retry, carrying those rows again plus the
+    # ones added since, stores every tick exactly once (on PostgreSQL: not the direct COPY,
+    # which would trip over the unique key, but the staging table's ON CONFLICT DO NOTHING).
+    samples = make_samples(40, seed=6)
+    w = SampleWriter(engine, batch_size=1000)
+    for s in samples[:25]:
+        w.add(s, session_id=session_id)
+    attempt, lost = w._attempt, [True]
+
+    def ack_lost(blocks, safe):
+        attempt(blocks, safe)
+        if lost[0]:
+            lost[0] = False
+            raise OperationalError("COMMIT", None, RuntimeError("connection reset"))
+
+    monkeypatch.setattr(w, "_attempt", ack_lost)
+    with pytest.raises(OperationalError):
+        w.flush()
+    assert w.pending == 25 and w.written == 0
+    assert [r.tick for r in read_rows(engine, session_id)] == list(range(25))
+    for s in samples[25:]:
+        w.add(s, session_id=session_id)
+    assert w.flush() == 40 and w.status()["ok"]
     assert_stored(read_rows(engine, session_id), samples)
 
 

@@ -18,6 +18,7 @@ from sqlalchemy.orm import Session
 from backend.core.db import make_engine
 from backend.loop import Sample, Source
 from backend.protocol import Ack, parse_server_message
+from backend.storage import writer as writer_module
 from backend.storage.models import PlaySession, SampleRecord
 from backend.storage.writer import COLUMNS, SampleWriter, encode_row
 
@@ -107,6 +108,41 @@ def test_fast_path_and_core_path_store_identical_rows(engine: Engine):
         again.add(s, session_id=sid_fast)
     assert again.flush() == 50
     assert _stored(engine, sid_fast) == a
+
+
+def test_mixed_vector_lengths_and_many_blocks_store_identical_rows(
+    engine: Engine, monkeypatch: pytest.MonkeyPatch
+):
+    # Sessions of different platforms share the writer: rows of other vector lengths
+    # interleave within one buffer block, and a flush spans several blocks.
+    monkeypatch.setattr(writer_module, "_BLOCK_ROWS", 64)
+    wide = _samples(200, seed=3)
+    narrow = [
+        dataclasses.replace(
+            s,
+            perception=s.perception[:6],
+            learner_action=s.learner_action[:2],
+            applied_action=s.applied_action[:2],
+            demonstrator_action=None
+            if s.demonstrator_action is None
+            else s.demonstrator_action[:2],
+        )
+        for s in _samples(200, seed=4)
+    ]
+    fast, core = SampleWriter(engine, batch_size=10_000), SampleWriter(engine, method="core")
+    sids = {w: (_session(engine), _session(engine)) for w in (fast, core)}
+    for a, b in zip(wide, narrow, strict=True):
+        for w in (fast, core):
+            w.add(a, session_id=sids[w][0])
+            w.add(b, session_id=sids[w][1])
+    assert fast.pending == 400 and len(fast._blocks) == 7
+    fast.close()
+    core.close()
+    for k in (0, 1):
+        stored = _stored(engine, sids[fast][k])
+        assert len(stored) == 200 and stored == _stored(engine, sids[core][k])
+    narrow_row = _stored(engine, sids[fast][1])[1]
+    assert len(narrow_row[COLUMNS.index("perception") - 1]) == 6 * 4
 
 
 @pytest.mark.filterwarnings("ignore:overflow encountered in cast:RuntimeWarning")

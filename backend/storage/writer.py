@@ -43,16 +43,42 @@ from collections.abc import Callable, Mapping
 from typing import Any, Protocol
 
 import numpy as np
+import psycopg
 from sqlalchemy import Connection, Engine, Insert, event, insert
 from sqlalchemy import exc as sa_exc
 from sqlalchemy.dialects import postgresql, sqlite
 from sqlalchemy.engine import ExceptionContext
 
 from backend.core.config import Settings
-from backend.storage.models import VECTOR_DTYPE, SampleRecord, sample_key
+from backend.storage.models import SampleRecord, sample_key
+from backend.storage.sample_batch import (
+    COLUMNS,
+    COPY_COLUMNS,
+    COPY_HEADER,
+    COPY_TRAILER,
+    JSON_COLUMNS,
+    PG_TYPES,
+    SampleBatch,
+    json_text,
+)
+
+__all__ = [
+    "COLUMNS",
+    "JSON_COLUMNS",
+    "METHODS",
+    "LoggedTick",
+    "SampleWriter",
+    "WriterClosedError",
+    "discard_connections_on_outage",
+    "encode_row",
+    "is_transient",
+    "sample_row",
+]
 
 # The writer's defaults are the service settings' (one source: backend/core/config.py).
 _DEFAULTS = Settings.model_fields
+
+Row = tuple[Any, ...]
 
 
 class LoggedTick(Protocol):
@@ -77,135 +103,26 @@ class LoggedTick(Protocol):
     info: Mapping[str, Any]
 
 
-def _np_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"{type(o).__name__} is not JSON serialisable")
-
-
-# One encoder for every row (``json.dumps`` with options builds a new one per call).
-_JSON = json.JSONEncoder(default=_np_default, allow_nan=False, separators=(",", ":"))
-
-
-def _json_text(x: Mapping[str, Any] | None) -> str | None:
-    # Serialised now: the buffered row holds an immutable copy, and a value that cannot be
-    # stored fails here, in add(), instead of poisoning a whole batch at flush time.
-    return None if x is None else _JSON.encode(x)
-
-
-def _vector(v: Any) -> bytes:
-    a = np.asarray(v, dtype=VECTOR_DTYPE)
-    if a.ndim != 1:
-        raise ValueError(f"a vector must be 1-D, got shape {a.shape}")
-    if not np.isfinite(a).all():
-        raise ValueError("vector contains NaN or inf")
-    return a.tobytes()
-
-
-def _vectors(
-    perception: Any, learner: Any, applied: Any, demo: Any | None
-) -> tuple[bytes, bytes, bytes, bytes | None]:
-    """The four vectors of a tick as float32 bytes (``demo`` may be None).
-
-    Fast path: one concatenation, one cast, one finiteness check (in float32, so a value
-    that overflows float32 is refused too) and slices of one bytes object. Anything odd
-    (not 1-D, NaN/inf) takes the per-vector path, which says what is wrong.
-    """
-    parts = (perception, learner, applied) if demo is None else (perception, learner, applied, demo)
-    try:
-        c = np.concatenate(parts).astype(VECTOR_DTYPE)
-        ok = c.ndim == 1 and bool(np.isfinite(c).all())
-    except (ValueError, TypeError):
-        ok = False
-    if ok:
-        buf = c.tobytes()
-        i = 4 * len(perception)
-        j = i + 4 * len(learner)
-        k = j + 4 * len(applied)
-        return buf[:i], buf[i:j], buf[j:k], None if demo is None else buf[k:]
-    la = np.asarray(learner, dtype=VECTOR_DTYPE)
-    if la.ndim == 1 and not np.isfinite(la).all():
-        # A broken learner's NaN output is logged as 0 (it never had control: its
-        # confidence counted as 0) rather than refusing the whole tick.
-        la = np.nan_to_num(la, nan=0.0, posinf=0.0, neginf=0.0)
-    return (
-        _vector(perception),
-        _vector(la),
-        _vector(applied),
-        None if demo is None else _vector(demo),
-    )
-
-
-# Column order of an encoded row (:func:`encode_row`); ``JSON_COLUMNS`` hold JSON text.
-COLUMNS: tuple[str, ...] = (
-    "session_id",
-    "episode_id",
-    "tick",
-    "frame_answered",
-    "nominal_time",
-    "wall_time",
-    "perception",
-    "demonstrator_action",
-    "learner_action",
-    "learner_confidence",
-    "source",
-    "confidence",
-    "intervention",
-    "applied_action",
-    "demonstration_requested",
-    "learned",
-    "sim_state",
-    "sim_version",
-    "info",
-)
-JSON_COLUMNS = ("sim_state", "info")
-_JSON_INDEX = tuple(COLUMNS.index(c) for c in JSON_COLUMNS)
-
-Row = tuple[Any, ...]
-
-
 def encode_row(sample: LoggedTick, session_id: int, episode_id: int | None = None) -> Row:
     """One tick as a ``samples`` row in :data:`COLUMNS` order: vectors as float32 bytes,
-    ``sim_state`` / ``info`` as JSON text (what the database stores), plain Python scalars.
+    ``sim_state`` / ``info`` as JSON text (what the database stores), plain Python scalars
+    — exactly what the writer's buffer (:class:`~backend.storage.sample_batch.SampleBatch`)
+    stores for it.
 
     Raises
     ------
     ValueError
         If a vector is not finite or 1-D, or the JSON fields are not serialisable.
     """
-    frame = sample.demonstrator_frame
+    batch = SampleBatch(1)
+    batch.append(sample, session_id, episode_id, *_json_fields(sample))
+    return batch.rows()[0]
+
+
+def _json_fields(sample: LoggedTick) -> tuple[str | None, str | None]:
     try:
-        perception, learner, applied, demo = _vectors(
-            sample.perception,
-            sample.learner_action,
-            sample.applied_action,
-            sample.demonstrator_action,
-        )
-        source = sample.source
-        return (
-            int(session_id),
-            None if episode_id is None else int(episode_id),
-            int(sample.tick),
-            None if frame is None else int(frame),
-            float(sample.nominal_time),
-            float(sample.wall_time),
-            perception,
-            demo,
-            learner,
-            float(sample.learner_confidence),
-            str(getattr(source, "value", source)),
-            float(sample.confidence),
-            bool(sample.intervention),
-            applied,
-            bool(sample.demonstration_requested),
-            bool(sample.learned),
-            _json_text(sample.sim_state),
-            str(sample.sim_version),
-            _json_text(sample.info),
-        )
-    except TypeError as exc:
+        return json_text(sample.sim_state), json_text(sample.info)
+    except ValueError as exc:
         raise ValueError(f"tick {sample.tick}: {exc}") from exc
 
 
@@ -284,7 +201,10 @@ def discard_connections_on_outage(engine: Engine) -> None:
 
 
 METHODS = ("auto", "sqlite", "copy", "core")
-_STAGE = "rgame_samples_stage"
+_STAGE = "rgame_samples_stage2"
+_BLOCK_ROWS = 1024  # rows per buffer block (SampleBatch)
+_SPARE_BLOCKS = 4  # emptied blocks kept for reuse, so a steady stream allocates nothing
+_UNIQUE_VIOLATION = "23505"
 
 
 class WriterClosedError(RuntimeError):
@@ -307,9 +227,11 @@ class SampleWriter:
     method
         How a flush writes (see :data:`METHODS`): ``"auto"`` picks the fastest for the
         database — ``"sqlite"`` (one prepared INSERT run by the driver's ``executemany``),
-        ``"copy"`` (PostgreSQL with psycopg 3: ``COPY`` into a temporary staging table, then
-        one ``INSERT … SELECT … ON CONFLICT DO NOTHING`` in tick order) or ``"core"``
-        (SQLAlchemy Core executemany of dicts; any database, and the benchmarks' baseline).
+        ``"copy"`` (PostgreSQL with psycopg 3: binary ``COPY`` straight into ``samples``;
+        a retry, or a batch that turns out to hold rows already stored, goes through a
+        temporary staging table and ``INSERT … SELECT … ON CONFLICT DO NOTHING`` in tick
+        order) or ``"core"`` (SQLAlchemy Core executemany of dicts; any database, and the
+        benchmarks' baseline).
     max_pending, max_backlog_seconds
         The bound of :attr:`held`: this many rows waiting, or flushes failing for this long.
     retry_base, retry_max
@@ -347,8 +269,10 @@ class SampleWriter:
         self.batch_size = int(batch_size)
         self.flush_interval = float(flush_interval)
         self._clock = clock
-        self._rows: list[Row] = []
-        self._lock = threading.Lock()  # guards _rows and _closed
+        self._blocks: list[SampleBatch] = []  # oldest first; add() fills the last one
+        self._spare: list[SampleBatch] = []
+        self._n = 0  # rows in _blocks
+        self._lock = threading.Lock()  # guards _blocks, _spare, _n and _closed
         self._flush_lock = threading.Lock()  # one flush at a time keeps rows in order
         self._last_flush = clock()
         self._closed = False
@@ -364,21 +288,34 @@ class SampleWriter:
         self._retry_at = 0.0
         self.method = self._pick(method)
         self._stmt = self._insert()
+        key = ", ".join(sample_key(engine.dialect.name))
+        conflict = f"ON CONFLICT ({key}) DO NOTHING"
         cols = ", ".join(COLUMNS)
-        conflict = f"ON CONFLICT ({', '.join(sample_key(engine.dialect.name))}) DO NOTHING"
         marks = ", ".join("?" * len(COLUMNS))
         self._sqlite_sql = f"INSERT INTO samples ({cols}) VALUES ({marks}) {conflict}"
         table = SampleRecord.__table__
-        types = ", ".join(f"{c} {table.c[c].type.compile(dialect=engine.dialect)}" for c in COLUMNS)
-        # Per connection, emptied by every commit (and gone with a rollback).
+        copy_cols = ", ".join(COPY_COLUMNS)
+        types = ", ".join(
+            f"{c} {table.c[c].type.compile(dialect=engine.dialect)}" for c in COPY_COLUMNS
+        )
+        if self.method == "copy":
+            _check_copy_types(engine)
+        self._copy_sql = f"COPY samples ({copy_cols}) FROM STDIN (FORMAT binary)"
+        # Per connection, emptied by every commit (and gone with a rollback); ``n`` numbers
+        # the rows in COPY order, so the INSERT keeps the tick order.
         self._stage_ddl = (
-            f"CREATE TEMPORARY TABLE IF NOT EXISTS {_STAGE} (n integer, {types}) "
+            f"CREATE TEMPORARY TABLE IF NOT EXISTS {_STAGE} (n bigserial, {types}) "
             "ON COMMIT DELETE ROWS"
         )
-        self._copy_sql = f"COPY {_STAGE} (n, {cols}) FROM STDIN"
+        self._stage_copy_sql = f"COPY {_STAGE} ({copy_cols}) FROM STDIN (FORMAT binary)"
         self._stage_insert = (
-            f"INSERT INTO samples ({cols}) SELECT {cols} FROM {_STAGE} ORDER BY n {conflict}"
+            f"INSERT INTO samples ({copy_cols}) SELECT {copy_cols} FROM {_STAGE} "
+            f"ORDER BY n {conflict}"
         )
+        # After a failed flush the rows may be stored already (the commit got through, its
+        # acknowledgement did not): the retry goes through the staging table.
+        self._retrying = False
+        self._text_items: dict[str, bytes] = {}  # encoded source / sim_version strings
 
     def _pick(self, method: str) -> str:
         d = self.engine.dialect
@@ -409,8 +346,7 @@ class SampleWriter:
 
     @property
     def pending(self) -> int:
-        with self._lock:
-            return len(self._rows)
+        return self._n
 
     @property
     def closed(self) -> bool:
@@ -426,10 +362,16 @@ class SampleWriter:
         """The buffer is at its bound: ``max_pending`` rows wait, or flushes have failed for
         ``max_backlog_seconds``. Producers should stop adding until it clears (the next
         successful flush clears it). Cheap: read once per session tick."""
-        if len(self._rows) >= self.max_pending:  # len() of a list is atomic under the GIL
+        if self._n >= self.max_pending:  # an int read is atomic under the GIL
             return True
         since = self.failing_since
         return since is not None and self._clock() - since >= self.max_backlog_seconds
+
+    def buffered_bytes(self) -> int:
+        """Memory the buffer holds (its blocks' arrays, spares included, and JSON text):
+        bounded by :attr:`max_pending` rows, since producers stop at :attr:`held`."""
+        with self._lock:
+            return sum(b.nbytes() for b in (*self._blocks, *self._spare))
 
     def status(self) -> dict[str, Any]:
         """Health of the write path: ``ok`` (no failure since the last success),
@@ -450,8 +392,19 @@ class SampleWriter:
             "max_backlog_seconds": self.max_backlog_seconds,
         }
 
+    def _block(self) -> SampleBatch:
+        # Under _lock: the block add() appends to.
+        blocks = self._blocks
+        if blocks and not blocks[-1].full:
+            return blocks[-1]
+        b = self._spare.pop() if self._spare else SampleBatch(_BLOCK_ROWS)
+        blocks.append(b)
+        return b
+
     def add(self, sample: LoggedTick, *, session_id: int, episode_id: int | None = None) -> bool:
-        """Buffer one tick. Returns :meth:`due` (whether the caller should flush now).
+        """Buffer one tick (≈ 5 µs: its JSON fields encoded, its vectors and numbers
+        copied into the buffer's arrays). Returns :meth:`due` (whether the caller should
+        flush now).
 
         Raises
         ------
@@ -460,12 +413,15 @@ class SampleWriter:
         WriterClosedError
             After :meth:`close`.
         """
-        row = encode_row(sample, session_id, episode_id)
+        # Serialised now, outside the lock: the buffer holds an immutable copy, and a value
+        # that cannot be stored fails here instead of poisoning a whole batch at flush time.
+        state, info = _json_fields(sample)
         with self._lock:
             if self._closed:
                 raise WriterClosedError("the writer is closed")
-            self._rows.append(row)
-            n = len(self._rows)
+            self._block().append(sample, session_id, episode_id, state, info)
+            self._n += 1
+            n = self._n
         if n >= self.batch_size:
             return True
         return self._clock() - self._last_flush >= self.flush_interval
@@ -473,28 +429,64 @@ class SampleWriter:
     def due(self) -> bool:
         """True when ``batch_size`` rows are pending or the interval has passed; after a
         failed flush, not before its back-off delay is over."""
-        with self._lock:
-            n = len(self._rows)
+        n = self._n
         now = self._clock()
         if n == 0 or (self.failing_since is not None and now < self._retry_at):
             return False
         return n >= self.batch_size or now - self._last_flush >= self.flush_interval
 
-    def _write(self, conn: Connection, batch: list[Row]) -> None:
-        if self.method == "sqlite":
-            conn.exec_driver_sql(self._sqlite_sql, batch)
-        elif self.method == "copy":
-            raw = conn.connection.driver_connection
+    def _copy(self, conn: Connection, sql: str, blocks: list[SampleBatch]) -> None:
+        raw = conn.connection.driver_connection
+        try:
             with raw.cursor() as cur:  # type: ignore[union-attr]
-                if not conn.info.get(_STAGE):
+                if sql is self._stage_copy_sql and not conn.info.get(_STAGE):
                     cur.execute(self._stage_ddl)
-                with cur.copy(self._copy_sql) as copy:
-                    for i, row in enumerate(batch):
-                        copy.write_row((i, *row))
-            # Through SQLAlchemy, so errors are wrapped (IntegrityError, ...) as for "core".
-            conn.exec_driver_sql(self._stage_insert)
+                with cur.copy(sql) as copy:
+                    copy.write(COPY_HEADER)
+                    for b in blocks:
+                        copy.write(b.copy_binary(self._text_items))
+                    copy.write(COPY_TRAILER)
+        except psycopg.Error as exc:
+            # Wrapped as SQLAlchemy wraps what it runs (OperationalError, IntegrityError,
+            # ...), so is_transient() and the callers see one kind of error.
+            raise sa_exc.DBAPIError.instance(sql, None, exc, psycopg.Error) from exc
+
+    def _write(self, conn: Connection, blocks: list[SampleBatch], safe: bool) -> None:
+        if self.method == "sqlite":
+            rows = [r for b in blocks for r in b.rows()]
+            conn.exec_driver_sql(self._sqlite_sql, rows)
+        elif self.method == "copy":
+            if safe:
+                self._copy(conn, self._stage_copy_sql, blocks)
+                # Through SQLAlchemy, so errors are wrapped as for "core".
+                conn.exec_driver_sql(self._stage_insert)
+            else:
+                self._copy(conn, self._copy_sql, blocks)
         else:
-            conn.execute(self._stmt, [_row_dict(r) for r in batch])
+            conn.execute(self._stmt, [_row_dict(r) for b in blocks for r in b.rows()])
+
+    def _attempt(self, blocks: list[SampleBatch], safe: bool) -> None:
+        conn: Connection | None = None
+        try:
+            conn = self.engine.connect()
+            with conn.begin():
+                self._write(conn, blocks, safe)
+            if self.method == "copy" and safe:
+                # Committed, so the staging table exists on this connection from now on
+                # (a rollback would have removed it with everything else). conn.info is
+                # the pooled DBAPI connection's: it outlives this checkout.
+                conn.info[_STAGE] = True
+        except BaseException:
+            if conn is not None and not self._in_memory:
+                # The next attempt gets a fresh connection: whatever this one carries
+                # (a session made read-only, a half-done COPY, a dead socket the
+                # driver has not noticed) cannot make every retry fail.
+                with contextlib.suppress(Exception):
+                    conn.invalidate()
+            raise
+        finally:
+            if conn is not None:
+                conn.close()
 
     def flush(self) -> int:
         """Write every pending row in one transaction; returns how many rows were sent.
@@ -504,38 +496,39 @@ class SampleWriter:
         """
         with self._flush_lock:
             with self._lock:
-                batch, self._rows = self._rows, []
-            if not batch:
+                blocks, n = [b for b in self._blocks if b.n], self._n
+                self._blocks, self._n = [], 0
+            if not n:
                 self._last_flush = self._clock()
                 return 0
-            conn: Connection | None = None
             try:
-                conn = self.engine.connect()
-                with conn.begin():
-                    self._write(conn, batch)
-                if self.method == "copy":
-                    # Committed, so the staging table exists on this connection from now on
-                    # (a rollback would have removed it with everything else). conn.info is
-                    # the pooled DBAPI connection's: it outlives this checkout.
-                    conn.info[_STAGE] = True
+                safe = self._retrying
+                try:
+                    self._attempt(blocks, safe)
+                except sa_exc.IntegrityError as exc:
+                    # Some rows are stored already (a session's ticks sent again): the
+                    # staging path skips them.
+                    state = getattr(exc.orig, "sqlstate", None)
+                    if safe or self.method != "copy" or state != _UNIQUE_VIOLATION:
+                        raise
+                    self._attempt(blocks, True)
             except BaseException as exc:
                 with self._lock:
-                    self._rows[:0] = batch
+                    self._blocks[:0] = blocks
+                    self._n += n
+                self._retrying = True
                 self._failed(exc)
-                if conn is not None and not self._in_memory:
-                    # The next attempt gets a fresh connection: whatever this one carries
-                    # (a session made read-only, a half-done COPY, a dead socket the
-                    # driver has not noticed) cannot make every retry fail.
-                    with contextlib.suppress(Exception):
-                        conn.invalidate()
                 raise
-            finally:
-                if conn is not None:
-                    conn.close()
-            self.written += len(batch)
+            with self._lock:
+                for b in blocks:
+                    if len(self._spare) < _SPARE_BLOCKS:
+                        b.clear()
+                        self._spare.append(b)
+            self._retrying = False
+            self.written += n
             self._last_flush = self._clock()
             self.failing_since, self.failures = None, 0
-            return len(batch)
+            return n
 
     def _failed(self, exc: BaseException) -> None:
         now = self._clock()
@@ -568,3 +561,13 @@ class SampleWriter:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _check_copy_types(engine: Engine) -> None:
+    """The binary COPY encodes each column as :data:`PG_TYPES` says: refuse to start if
+    the models now say otherwise (rows would be refused or, worse, misread)."""
+    table = SampleRecord.__table__
+    for c, want in PG_TYPES.items():
+        got = table.c[c].type.compile(dialect=engine.dialect)
+        if got.split("(")[0] != want.split("(")[0] or (want.endswith(")") and got != want):
+            raise RuntimeError(f"samples.{c} is {got}, the binary COPY writes {want}")
