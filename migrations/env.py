@@ -41,7 +41,7 @@ def _include_object(
     obj: object, name: str | None, type_: str, reflected: bool, compare_to: object
 ) -> bool:
     # A constraint the models create on some databases only (ddl_if) is compared there only.
-    if reflected or type_ not in ("unique_constraint", "index"):
+    if reflected or type_ not in ("unique_constraint", "index", "foreign_key_constraint"):
         return True
     return created_on(obj, context.get_context().dialect)
 

@@ -30,6 +30,7 @@ from sqlalchemy import (
     Enum,
     Float,
     ForeignKey,
+    ForeignKeyConstraint,
     Index,
     Integer,
     LargeBinary,
@@ -268,20 +269,31 @@ class SampleRecord(Base):
     n-th tick (replay restores the nearest one and re-applies the logged actions).
 
     On PostgreSQL the table is range-partitioned by ``wall_time`` (a partition per UTC
-    month and a default one), its primary key is ``(id, wall_time)`` and its unique key
-    :data:`SAMPLE_KEY_POSTGRESQL`; elsewhere a plain table unique by :data:`SAMPLE_KEY`.
+    month and a default one), its primary key is ``(id, wall_time)``, its unique key
+    :data:`SAMPLE_KEY_POSTGRESQL`, and its references to ``sessions`` / ``episodes`` are
+    checked per statement by triggers rather than per row by foreign keys (migration
+    ``c4d8a1f3b2e6``: same errors, cascades and locks, a fraction of the cost for a batch);
+    elsewhere a plain table unique by :data:`SAMPLE_KEY` with foreign keys.
     """
 
     __tablename__ = "samples"
     __table_args__ = (
+        # PostgreSQL checks these references once per statement (triggers of migration
+        # c4d8a1f3b2e6, same guarantees), not once per row as a foreign key does.
+        ForeignKeyConstraint(["session_id"], ["sessions.id"], ondelete="CASCADE").ddl_if(
+            callable_=_not_postgresql
+        ),
+        ForeignKeyConstraint(["episode_id"], ["episodes.id"], ondelete="SET NULL").ddl_if(
+            callable_=_not_postgresql
+        ),
         UniqueConstraint(*SAMPLE_KEY).ddl_if(callable_=_not_postgresql),
         UniqueConstraint(*SAMPLE_KEY_POSTGRESQL).ddl_if(dialect="postgresql"),
         Index("ix_samples_episode_id", "episode_id"),
     )
 
     id: Mapped[int] = mapped_column(BigId, primary_key=True)
-    session_id: Mapped[int] = mapped_column(ForeignKey("sessions.id", ondelete="CASCADE"))
-    episode_id: Mapped[int | None] = mapped_column(ForeignKey("episodes.id", ondelete="SET NULL"))
+    session_id: Mapped[int] = mapped_column(Integer)
+    episode_id: Mapped[int | None] = mapped_column(Integer)
     tick: Mapped[int] = mapped_column(BigInteger)
     frame_answered: Mapped[int | None] = mapped_column(BigInteger)
     nominal_time: Mapped[float] = mapped_column(Float)
