@@ -272,8 +272,9 @@ class SampleRecord(Base):
     month and a default one), its primary key is ``(id, wall_time)``, its unique key
     :data:`SAMPLE_KEY_POSTGRESQL`, and its references to ``sessions`` / ``episodes`` are
     checked per statement by triggers rather than per row by foreign keys (migration
-    ``c4d8a1f3b2e6``: same errors, cascades and locks, a fraction of the cost for a batch);
-    elsewhere a plain table unique by :data:`SAMPLE_KEY` with foreign keys.
+    ``c4d8a1f3b2e6``: same errors, cascades and locks, a fraction of the cost for a batch)
+    and ``sim_state`` / ``info`` are ``json``, not ``jsonb``; elsewhere a plain table unique
+    by :data:`SAMPLE_KEY` with foreign keys.
     """
 
     __tablename__ = "samples"
@@ -308,9 +309,11 @@ class SampleRecord(Base):
     applied_action: Mapped[np.ndarray] = mapped_column(Vector)
     demonstration_requested: Mapped[bool] = mapped_column(Boolean)
     learned: Mapped[bool] = mapped_column(Boolean)
-    sim_state: Mapped[dict[str, Any] | None] = mapped_column(JSONDoc)
+    # Plain JSON everywhere, on PostgreSQL too: written once, read whole, never queried in
+    # the database, and jsonb's parse at insert was a third of the log's cost there.
+    sim_state: Mapped[dict[str, Any] | None] = mapped_column(JSON)
     sim_version: Mapped[str] = mapped_column(String(32))
-    info: Mapped[dict[str, Any] | None] = mapped_column(JSONDoc)
+    info: Mapped[dict[str, Any] | None] = mapped_column(JSON)
 
 
 class Policy(Base):

@@ -93,7 +93,6 @@ assert sorted(COPY_COLUMNS) == sorted(COLUMNS)
 COPY_HEADER = b"PGCOPY\n\xff\r\n\x00" + struct.pack(">ii", 0, 0)
 COPY_TRAILER = struct.pack(">h", -1)
 _NULL = struct.pack(">i", -1)
-_JSONB_VERSION = 1  # jsonb's binary input: a version byte, then the text
 
 # The types the binary encodings above assume, as the models compile them on PostgreSQL
 # (the writer checks them at start-up, so a schema change cannot silently corrupt rows).
@@ -115,8 +114,8 @@ PG_TYPES: dict[str, str] = {
     "demonstrator_action": "BYTEA",
     "source": "VARCHAR",
     "sim_version": "VARCHAR",
-    "sim_state": "JSONB",
-    "info": "JSONB",
+    "sim_state": "JSON",
+    "info": "JSON",
 }
 
 # One row's numbers, flags and where its vectors are (offset into the float32 block and
@@ -316,7 +315,7 @@ class SampleBatch:
             # One dot product is finite iff every value is (short of |x| > 1.8e19, where
             # the exact check below decides): NaN and inf, including float64 values that
             # overflow float32 in the cast, make it inf or NaN.
-            ok = math.isfinite(np.dot(v, v)) or bool(np.isfinite(v).all())
+            ok = math.isfinite(v.dot(v)) or bool(np.isfinite(v).all())
         except (ValueError, TypeError):
             ok = False
         if not ok:
@@ -347,8 +346,12 @@ class SampleBatch:
             )
         except (TypeError, ValueError, OverflowError) as exc:
             raise ValueError(f"tick {sample.tick}: {exc}") from exc
-        self.source.append(str(getattr(source, "value", source)))
-        self.sim_version.append(str(sample.sim_version))
+        # A StrEnum member is its value (kept as it is: no string made per row).
+        self.source.append(
+            source if isinstance(source, str) else str(getattr(source, "value", source))
+        )
+        version = sample.sim_version
+        self.sim_version.append(version if type(version) is str else str(version))
         self.sim_state.append(sim_state)
         self.info.append(info)
         self.n += 1
@@ -482,10 +485,14 @@ class SampleBatch:
                 text_cache[s] = struct.pack(">i", len(b)) + b
             items.append(list(map(text_cache.__getitem__, strings)))
         for texts in (self.sim_state, self.info):
-            items.append([_NULL if s is None else _jsonb(s) for s in texts])
+            items.append([_NULL if s is None else _text_item(s) for s in texts])
         return b"".join(chain.from_iterable(zip(*items, strict=True)))
 
 
-def _jsonb(s: str) -> bytes:
+def _text_item(s: str) -> bytes:
+    # json's binary form is its text (jsonb's would start with a version byte).
     b = s.encode()
-    return struct.pack(">iB", len(b) + 1, _JSONB_VERSION) + b
+    return _pack_length(len(b)) + b
+
+
+_pack_length = struct.Struct(">i").pack

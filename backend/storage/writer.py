@@ -120,8 +120,12 @@ def encode_row(sample: LoggedTick, session_id: int, episode_id: int | None = Non
 
 
 def _json_fields(sample: LoggedTick) -> tuple[str | None, str | None]:
+    state, info = sample.sim_state, sample.info
     try:
-        return json_text(sample.sim_state), json_text(sample.info)
+        return (
+            None if state is None else json_text(state),
+            None if info is None else json_text(info),
+        )
     except ValueError as exc:
         raise ValueError(f"tick {sample.tick}: {exc}") from exc
 
@@ -392,13 +396,10 @@ class SampleWriter:
             "max_backlog_seconds": self.max_backlog_seconds,
         }
 
-    def _block(self) -> SampleBatch:
-        # Under _lock: the block add() appends to.
-        blocks = self._blocks
-        if blocks and not blocks[-1].full:
-            return blocks[-1]
+    def _new_block(self) -> SampleBatch:
+        # Under _lock: a block for add() to fill, a spare one if there is one.
         b = self._spare.pop() if self._spare else SampleBatch(_BLOCK_ROWS)
-        blocks.append(b)
+        self._blocks.append(b)
         return b
 
     def add(self, sample: LoggedTick, *, session_id: int, episode_id: int | None = None) -> bool:
@@ -419,7 +420,11 @@ class SampleWriter:
         with self._lock:
             if self._closed:
                 raise WriterClosedError("the writer is closed")
-            self._block().append(sample, session_id, episode_id, state, info)
+            blocks = self._blocks
+            b = blocks[-1] if blocks else None
+            if b is None or b.n >= b.capacity:
+                b = self._new_block()
+            b.append(sample, session_id, episode_id, state, info)
             self._n += 1
             n = self._n
         if n >= self.batch_size:

@@ -1,4 +1,5 @@
-"""PostgreSQL: samples' references checked once per statement instead of once per row.
+"""PostgreSQL: the per-tick log's write path — samples' references checked once per
+statement instead of once per row, and its JSON fields stored as ``json``, not ``jsonb``.
 
 A foreign key checks every inserted row on its own (a trigger per row running
 ``SELECT … FOR KEY SHARE`` on the referenced row): for the per-tick log, written in
@@ -16,6 +17,12 @@ are replaced by triggers that keep the same guarantees:
   samples left to update;
 * ``rgame_episodes_unlink_samples`` (after DELETE on ``episodes``, per row) sets their
   samples' ``episode_id`` to NULL (was ``ON DELETE SET NULL``).
+
+``samples.sim_state`` and ``samples.info`` become ``json`` (the text as written, checked
+for syntax) instead of ``jsonb`` (parsed into a binary tree at insert): nothing queries them
+in the database — exports and replays read them whole — and parsing was a third of the
+server's work per row (≈ 3 µs). The other tables keep ``jsonb``. Changing the type rewrites
+the table: a large one wants a maintenance window.
 
 Like the foreign key's, the checks assume READ COMMITTED (the default) for a transaction
 that deletes sessions: each statement of a trigger sees what was committed before it.
@@ -140,10 +147,18 @@ def upgrade() -> None:
     for fn in (REFERENCES, SESSION_DELETE, EPISODE_DELETE):
         op.execute(fn)
     _sql(TRIGGERS)
+    op.execute(
+        "ALTER TABLE samples ALTER COLUMN sim_state TYPE json USING sim_state::json, "
+        "ALTER COLUMN info TYPE json USING info::json"
+    )
 
 
 def downgrade() -> None:
     if op.get_bind().dialect.name != "postgresql":
         return
+    op.execute(
+        "ALTER TABLE samples ALTER COLUMN sim_state TYPE jsonb USING sim_state::jsonb, "
+        "ALTER COLUMN info TYPE jsonb USING info::jsonb"
+    )
     _sql(DROP)
     _sql(FOREIGN_KEYS)
