@@ -18,10 +18,14 @@ counters between the probes) and no bot saw an error; a failing step is tried on
 twice or at the maximum count. The baseline is the first step
 (one session), measured in the same run: lateness p99 is also shown as a ratio to it.
 
-Logging throughput reuses :func:`bench.sample_writer.measure` (the ``sustained`` figure:
-``add`` on one thread, flushes in a worker thread, as in the service) on a temp SQLite file
-and on a throw-away PostgreSQL server (``tests/db_servers.py``; skipped when PostgreSQL is
-not installed or with ``--no-postgres``).
+Logging throughput reuses :func:`bench.sample_writer.measure` (its ``sustained`` figure:
+``add`` for interleaved sessions on one thread, flushes in a worker thread at the registry's
+poll, as in the service; the same definition as ``bench.sample_writer``'s
+``sqlite_samples_per_s`` / ``postgres_samples_per_s``) on a temp SQLite file (WAL,
+``synchronous=NORMAL``, as ``backend/core/db.py`` opens it) and on a throw-away PostgreSQL
+server with production durability (``fsync``, ``synchronous_commit``, ``full_page_writes``
+on; ``tests/db_servers.py``; skipped when PostgreSQL is not installed or with
+``--no-postgres``).
 
 With ``--json`` the last line is one object: ``{"max_sogp_sessions", "max_roger_sessions",
 "rtt_p50_ms", "rtt_p99_ms", "sqlite_samples_per_s", "postgres_samples_per_s", "steps",
@@ -39,13 +43,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+from bench.sample_writer import TARGET as WRITER_TARGET
+from bench.sample_writer import durable_postgres
 from bench.sample_writer import measure as measure_writer
 from bench.session_ramp import (
     LATENESS_P99_MS,
     postgres_available,
     ramp,
     serve,
-    throwaway_postgres,
 )
 from bench.session_ramp import last_held as _last_ok
 
@@ -82,18 +87,18 @@ def _postgres_rate(rows: int) -> float | None:
     if not postgres_available():
         print("postgres: not installed (scripts/ensure_postgres.sh), skipped")
         return None
-    with throwaway_postgres() as server:
-        r = measure_writer(server.create_database("rgame_bench"), rows)
+    with durable_postgres() as (url, pid):
+        r = measure_writer(url, rows, server=pid)
     _print_writer(r)
     return r["sustained_rows_per_s"]
 
 
 def _print_writer(r: dict[str, Any]) -> None:
     print(
-        f"  {r['backend']:<10} ({r['method']}) sustained {r['sustained_rows_per_s']:8.0f} "
-        f"samples/s, one thread {r['batched_rows_per_s']:8.0f}, Core path "
-        f"{r['core_batched_rows_per_s']:8.0f}, unbatched {r['unbatched_rows_per_s']:6.0f} "
-        f"({r['batched_vs_unbatched']:.1f}x)",
+        f"  {r['backend']:<10} ({r['method']}; {r['durability']}) sustained "
+        f"{r['sustained_rows_per_s']:8.0f} samples/s, one thread {r['batched_rows_per_s']:8.0f}"
+        f", Core path {r['core_batched_rows_per_s']:8.0f}, unbatched "
+        f"{r['unbatched_rows_per_s']:6.0f} ({r['sustained_vs_unbatched']:.1f}x)",
         flush=True,
     )
 
@@ -103,7 +108,7 @@ def main() -> None:
     ap.add_argument("--step-seconds", type=float, default=6.0, help="bots' run per step")
     ap.add_argument("--max-sogp", type=int, default=SOGP_STEPS[-1])
     ap.add_argument("--max-roger", type=int, default=ROGER_STEPS[-1])
-    ap.add_argument("--rows", type=int, default=20_000, help="samples per writer measure")
+    ap.add_argument("--rows", type=int, default=120_000, help="samples per writer measure")
     ap.add_argument("--no-postgres", action="store_true")
     ap.add_argument(
         "--no-deflate", action="store_true", help="serve without websocket permessage-deflate"
@@ -145,8 +150,8 @@ def main() -> None:
         "targets_met": {
             "sogp_16": max_sogp >= 16,
             "roger_4": max_roger >= 4,
-            "sqlite_20k": sqlite_rate >= 20_000,
-            "postgres_20k": pg_rate is not None and pg_rate >= 20_000,
+            "sqlite_100k": sqlite_rate >= WRITER_TARGET,
+            "postgres_100k": pg_rate is not None and pg_rate >= WRITER_TARGET,
         },
         "load_1min": round(os.getloadavg()[0], 2),
         "seconds": round(time.monotonic() - t0, 1),

@@ -327,6 +327,48 @@ def test_bad_sample_is_refused_and_changes_nothing(engine: Engine, session_id: i
     assert [r.tick for r in read_rows(engine, session_id)] == [0]
 
 
+def test_the_buffer_stays_bounded_while_the_database_is_slow(engine: Engine, session_id: int):
+    # A flush stuck in its commit (the database slow, e.g. a disk that stalls): the
+    # producer, stopping at held as the sessions do, fills the buffer to max_pending and no
+    # further; the buffer holds about a row's size per row; when the commit goes through
+    # every row is stored once, in order, and the emptied blocks are reused.
+    samples = make_samples(6000, seed=8)
+    w = SampleWriter(engine, batch_size=1000, max_pending=3000)
+    entered, release = threading.Event(), threading.Event()
+
+    def stall(conn):
+        if not entered.is_set():  # the first commit only
+            entered.set()
+            release.wait(30)
+
+    for s in samples[:1000]:
+        w.add(s, session_id=session_id)
+    event.listen(engine, "commit", stall)
+    flusher = threading.Thread(target=w.flush)
+    flusher.start()
+    try:
+        assert entered.wait(30)
+        i = 1000
+        while not w.held:
+            w.add(samples[i], session_id=session_id)
+            i += 1
+        assert i == 4000 and w.pending == 3000 and w.written == 0
+        held_bytes = w.buffered_bytes()
+        # three 1024-row blocks (a ~100-byte record and room for 64 floats a row) + JSON
+        assert held_bytes / 3000 < 700
+    finally:
+        release.set()
+        flusher.join()
+        event.remove(engine, "commit", stall)
+    assert w.written == 1000 and w.held  # until the backlog is written too
+    assert w.flush() == 3000 and not w.held
+    for s in samples[4000:]:  # the next rows fill the blocks emptied by the flushes
+        w.add(s, session_id=session_id)
+    assert w.buffered_bytes() <= held_bytes * 1.5
+    w.close()
+    assert_stored(read_rows(engine, session_id), samples)
+
+
 def test_sample_for_a_missing_session_is_an_integrity_error_and_is_kept(engine: Engine):
     w = SampleWriter(engine)
     w.add(make_samples(1)[0], session_id=987_654_321)
