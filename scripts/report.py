@@ -192,7 +192,19 @@ def sim_speed_table(result: dict[str, Any]) -> str:
     return table + "\n\n" + generic_table({k: result[k] for k in keys if k in result})
 
 
+def log_growth_table(result: dict[str, Any]) -> str:
+    """One row per table size, then the headline figures."""
+    cols = ("table_rows", "samples_per_s", "server_cpu_us_per_row", "client_cpu_us_per_row",
+            "table_mb", "client_rss_mb", "load_1min")  # fmt: skip
+    header = ["rows in samples", "samples/s", "server CPU µs/row", "client CPU µs/row",
+              "table MB", "client RSS MB", "load"]  # fmt: skip
+    rows = [[s.get(c) for c in cols] for s in result.get("steps") or []]
+    headline = {k: v for k, v in result.items() if not isinstance(v, dict | list)}
+    return table_rows(header, rows) + "\n\n" + generic_table(headline)
+
+
 RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
+    "log_growth": log_growth_table,
     "functions": functions_table,
     "learners": learners_table,
     "soccer": soccer_table,

@@ -1,13 +1,16 @@
 """Batched writer of the per-tick log (``samples`` table).
 
-The session's event loop calls :meth:`SampleWriter.add` once per tick (cheap, ≈ 10 µs: the
-sample is encoded to a plain tuple — vectors to float32 bytes in one numpy pass, JSON fields
-to text — and appended to a buffer under a lock); a worker thread calls
+The session's event loop calls :meth:`SampleWriter.add` once per tick (cheap, ≈ 5 µs: the
+tick is copied into the buffer's preallocated column blocks — vectors as float32 into one
+array, numbers into a structured array, JSON fields as text; see
+:mod:`backend.storage.sample_batch` — under a lock); a worker thread calls
 :meth:`SampleWriter.flush` when :meth:`SampleWriter.due` says so (``batch_size`` rows
 pending or ``flush_interval`` seconds since the last flush), and :meth:`SampleWriter.close`
-at disconnect or shutdown. A flush is one transaction: on SQLite one prepared INSERT run by
-the driver's ``executemany``; on PostgreSQL (psycopg 3) a ``COPY`` into a per-connection
-temporary staging table and one ``INSERT … SELECT … ORDER BY`` (tick order kept); elsewhere
+at disconnect or shutdown. A flush is one transaction over whole blocks: on SQLite one
+prepared INSERT run by the driver's ``executemany``; on PostgreSQL (psycopg 3) one binary
+``COPY`` straight into ``samples``, its payload built by numpy, or — for a retry, or a batch
+holding rows already stored — a ``COPY`` into a per-connection temporary staging table and
+one ``INSERT … SELECT … ORDER BY … ON CONFLICT DO NOTHING`` (tick order kept); elsewhere
 SQLAlchemy Core executemany (``method="core"``, also the benchmarks' baseline).
 
 Durability: a row is *acknowledged* when the flush that carried it returns. A flush that
@@ -15,9 +18,10 @@ fails puts its rows back at the head of the buffer, in order, and re-raises, so 
 dropped and the next flush retries them. Retries are idempotent: rows are inserted with
 ``ON CONFLICT (session_id, tick) DO NOTHING`` (SQLite; on PostgreSQL, whose ``samples``
 is partitioned by ``wall_time``, ``(session_id, tick, wall_time)``: a buffered row keeps
-its ``wall_time``, so a retry carries the same one), so a batch whose
-commit reached the database before the error was reported is not written twice — each tick
-is stored exactly once. A process killed outright loses what is buffered: at most
+its ``wall_time``, so a retry carries the same one; the first attempt's plain COPY cannot
+skip rows, so every retry takes the staging path, and so does a first attempt the unique
+key refuses), so a batch whose commit reached the database before the error was reported
+is not written twice — each tick is stored exactly once. A process killed outright loses what is buffered: at most
 ``batch_size`` rows, or ``flush_interval`` seconds of them, plus the flush in flight.
 
 Storage faults. While flushes fail (the database is down, read-only, or the disk is full),
@@ -30,7 +34,8 @@ flush writes the whole backlog and clears it. A broken pooled connection is repl
 next flush (the engine's ``pool_pre_ping``); a connection a flush (or any statement on the
 engine) failed on with a transient error is discarded (:func:`discard_connections_on_outage`),
 and a new connection gets its own COPY staging table (the pool clears ``conn.info`` when it
-reconnects, which is where the flag lives).
+reconnects, which is where the flag lives). The buffer's memory is its blocks': about 650
+bytes a held row (:meth:`SampleWriter.buffered_bytes`).
 """
 
 from __future__ import annotations
