@@ -21,8 +21,9 @@ is partitioned by ``wall_time``, ``(session_id, tick, wall_time)``: a buffered r
 its ``wall_time``, so a retry carries the same one; the first attempt's plain COPY cannot
 skip rows, so every retry takes the staging path, and so does a first attempt the unique
 key refuses), so a batch whose commit reached the database before the error was reported
-is not written twice — each tick is stored exactly once. A process killed outright loses what is buffered: at most
-``batch_size`` rows, or ``flush_interval`` seconds of them, plus the flush in flight.
+is not written twice — each tick is stored exactly once. A process killed outright loses
+what is buffered: at most ``batch_size`` rows, or ``flush_interval`` seconds of them, plus
+the flush in flight.
 
 Storage faults. While flushes fail (the database is down, read-only, or the disk is full),
 :meth:`SampleWriter.due` backs off exponentially (from ``retry_base`` seconds up to
