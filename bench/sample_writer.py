@@ -16,6 +16,11 @@ a database migrated to head — default a fresh SQLite file in a temp directory,
 * ``batched`` — the writer's path for the database (``sqlite``: the driver's executemany
   of a prepared INSERT; ``copy``: PostgreSQL binary COPY straight into ``samples``), same
   batch size, ``add`` and ``flush`` on one thread;
+* ``previous`` — the same sustained run (below) by the writer and schema of commit
+  ``--previous`` (default 5c43b42, before issue 21's logging work: a tuple per row, COPY
+  through a staging table, per-row foreign keys and jsonb on PostgreSQL), its ``backend/``
+  and migrations taken from git and run in a subprocess on a database of its own on the
+  same server;
 * ``sustained`` — the headline: the service's arrangement, ``add`` on this thread (``--rows``
   ticks of ``--sessions`` interleaved sessions, default 300 000 of 60, several seconds; no
   tick while the writer is :attr:`~SampleWriter.held`), flushes in a worker thread whenever
@@ -34,7 +39,9 @@ object as the last line::
 
     {"backend", "method", "durability", "rows", "sessions", "batch_size",
      "add_rows_per_s", "unbatched_rows_per_s", "core_batched_rows_per_s",
-     "batched_rows_per_s", "batched_vs_unbatched", "sustained_rows_per_s",
+     "batched_rows_per_s", "batched_vs_unbatched", "previous_rev",
+     "previous_rows_per_s", "previous_client_cpu_us_per_row",
+     "previous_server_cpu_us_per_row", "sustained_rows_per_s", "sustained_vs_previous",
      "sustained_vs_unbatched", "sqlite_samples_per_s" | "postgres_samples_per_s",
      "client_cpu_us_per_row", "server_cpu_us_per_row", "sessions_at_30hz",
      "held_at_rows", "held_buffer_mb", "held_bytes_per_row", "load_1min", "target_met"}
@@ -47,12 +54,13 @@ import contextlib
 import inspect
 import json
 import os
+import subprocess
 import sys
 import tempfile
 import threading
 import time
 import tracemalloc
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +82,7 @@ from bench.process_tree import descendants
 
 REPO = Path(__file__).resolve().parents[1]
 TARGET = 100_000  # samples/s (issue 21)
+PREVIOUS_REV = "5c43b42"  # main before issue 21's logging work
 POOL = 5_000  # distinct ticks; sessions replay them with their own session id
 _SERVICE = Settings.model_fields
 # The registry's flush loop: how often it asks the writer whether a flush is due, and the
@@ -246,6 +255,53 @@ def _held_memory(engine: Engine, samples: list[Sample]) -> dict[str, Any]:
     return {"held_at_rows": n, "bytes": size}
 
 
+def previous_child(
+    root: str, url: str, per: int, sessions: int, server: int | None
+) -> dict[str, Any]:
+    """In the subprocess of :func:`_previous` (``backend`` imported from ``root``, an older
+    commit's): migrate ``url`` with that commit's migrations and run :func:`_sustained`."""
+    import backend
+
+    assert Path(backend.__file__).resolve().is_relative_to(Path(root).resolve()), backend.__file__
+    cfg = Config(str(Path(root) / "alembic.ini"))
+    cfg.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
+    cfg.attributes["configure_logger"] = False
+    command.upgrade(cfg, "head")
+    engine = make_engine(url)
+    try:
+        return _sustained(engine, _samples(per), sessions, server)
+    finally:
+        engine.dispose()
+
+
+def _previous(rev: str, url: str, per: int, sessions: int, server: int | None) -> dict[str, Any]:
+    """:func:`_sustained` by commit ``rev``'s writer and schema (its ``backend/``,
+    ``migrations/`` and ``alembic.ini`` from git, in a subprocess) into ``url``."""
+    with tempfile.TemporaryDirectory() as tmp:
+        tar = subprocess.run(
+            ["git", "-C", str(REPO), "archive", "--format=tar", rev, "backend", "migrations",
+             "alembic.ini"],
+            capture_output=True,
+            check=True,
+        ).stdout  # fmt: skip
+        subprocess.run(["tar", "-x", "-C", tmp], input=tar, check=True)
+        code = (
+            "import json, sys\n"
+            "from bench.sample_writer import previous_child\n"
+            "print(json.dumps(previous_child(*json.loads(sys.argv[1]))))"
+        )
+        # cwd first on sys.path: that commit's backend; this checkout's bench after it.
+        out = subprocess.run(
+            [sys.executable, "-c", code, json.dumps([tmp, url, per, sessions, server])],
+            cwd=tmp,
+            env={**os.environ, "PYTHONPATH": str(REPO)},
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
 def _durability(engine: Engine) -> str:
     with engine.connect() as conn:
         if engine.dialect.name == "sqlite":
@@ -266,9 +322,13 @@ def measure(
     sessions: int = 60,
     batch_size: int = 1024,
     server: int | None = None,
+    previous_url: str | None = None,
+    previous_rev: str = PREVIOUS_REV,
 ) -> dict[str, Any]:
     """Every figure of the module docstring for the database at ``url`` (migrated here);
-    ``server``: the pid of the database server's postmaster, for its CPU per row."""
+    ``server``: the pid of the database server's postmaster, for its CPU per row;
+    ``previous_url``: an empty database on the same server for commit ``previous_rev``'s
+    writer (None: not measured)."""
     cfg = Config(str(REPO / "alembic.ini"))
     cfg.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
     cfg.attributes["configure_logger"] = False
@@ -283,6 +343,11 @@ def measure(
         unbatched = _rate(engine, head[:n_base], batch_size=1, method="core")
         core = _rate(engine, head, batch_size=batch_size, method="core")
         fast = _rate(engine, head, batch_size=batch_size)
+        prev = (
+            None
+            if previous_url is None
+            else _previous(previous_rev, previous_url, per, sessions, server)
+        )
         sus = _sustained(engine, pool[:per], sessions, server)
         held = _held_memory(engine, head)
         method = SampleWriter(engine).method
@@ -304,7 +369,14 @@ def measure(
         "core_batched_rows_per_s": round(core),
         "batched_rows_per_s": round(fast),
         "batched_vs_unbatched": round(fast / unbatched, 1),
+        "previous_rev": None if prev is None else previous_rev,
+        "previous_rows_per_s": None if prev is None else round(prev["rate"]),
+        "previous_client_cpu_us_per_row": None if prev is None else round(prev["client_cpu_us"], 2),
+        "previous_server_cpu_us_per_row": None
+        if prev is None or prev["server_cpu_us"] is None
+        else round(prev["server_cpu_us"], 2),
         "sustained_rows_per_s": round(rate),
+        "sustained_vs_previous": None if prev is None else round(rate / prev["rate"], 2),
         "sustained_vs_unbatched": round(rate / unbatched, 1),
         f"{'postgres' if backend == 'postgresql' else backend}_samples_per_s": round(rate),
         "client_cpu_us_per_row": round(sus["client_cpu_us"], 2),
@@ -322,14 +394,15 @@ def measure(
 
 
 @contextlib.contextmanager
-def durable_postgres() -> Iterator[tuple[str, int | None]]:
+def durable_postgres() -> Iterator[tuple[Callable[[], str], int | None]]:
     """A throw-away PostgreSQL server with production durability (``tests/db_servers.py``,
-    ``durable=True``): a fresh database's URL and the server's postmaster pid."""
+    ``durable=True``): a function making a fresh database (its URL) and the server's
+    postmaster pid."""
     from bench.session_ramp import db_servers, postgres_pids
 
     with db_servers().running_postgres(durable=True) as server:
         pids = postgres_pids(server)
-        yield server.create_database("rgame_bench"), pids[0] if pids else None
+        yield (lambda: server.create_database("rgame_bench")), pids[0] if pids else None
 
 
 def _print(r: dict[str, Any]) -> None:
@@ -343,6 +416,14 @@ def _print(r: dict[str, Any]) -> None:
         f"{r['batched_vs_unbatched']}x"
     )
     server = r["server_cpu_us_per_row"]
+    if r["previous_rows_per_s"] is not None:
+        server_prev = r["previous_server_cpu_us_per_row"]
+        print(
+            f"previous ({r['previous_rev']})       {r['previous_rows_per_s']:>9} rows/s   "
+            f"{r['previous_rows_per_s'] / r['unbatched_rows_per_s']:.1f}x   CPU "
+            f"{r['previous_client_cpu_us_per_row']} us/row here"
+            + ("" if server_prev is None else f", {server_prev} us/row in the server")
+        )
     print(
         f"sustained ({r['sessions']} sessions) {r['sustained_rows_per_s']:>9} rows/s   "
         f"{r['sustained_vs_unbatched']}x   = {r['sessions_at_30hz']} sessions at 30 Hz; CPU "
@@ -365,17 +446,36 @@ def main() -> None:
     parser.add_argument("--rows", type=int, default=300_000, help="rows of the sustained run")
     parser.add_argument("--sessions", type=int, default=60)
     parser.add_argument("--batch-size", type=int, default=1024)
+    parser.add_argument(
+        "--previous",
+        default=PREVIOUS_REV,
+        help=f"git revision whose writer is measured beside (default {PREVIOUS_REV}), or "
+        "'none' (with --url: never)",
+    )
     parser.add_argument("--json", action="store_true", help="print one JSON object last")
     args = parser.parse_args()
     if args.rows < 1 or args.batch_size < 1 or args.sessions < 1:
         parser.error("--rows, --sessions and --batch-size must be >= 1")
-    kw = {"rows": args.rows, "sessions": args.sessions, "batch_size": args.batch_size}
+    kw: dict[str, Any] = {
+        "rows": args.rows,
+        "sessions": args.sessions,
+        "batch_size": args.batch_size,
+        "previous_rev": args.previous,
+    }
+    prev = args.previous if args.previous != "none" else None
     if args.postgres:
-        with durable_postgres() as (url, pid):
-            r = measure(url, server=pid, **kw)
+        with durable_postgres() as (new_database, pid):
+            url = new_database()
+            r = measure(url, server=pid, previous_url=prev and new_database(), **kw)
+    elif args.url:
+        r = measure(args.url, **kw)
     else:
         with tempfile.TemporaryDirectory() as tmp:
-            r = measure(args.url or f"sqlite:///{Path(tmp) / 'bench.db'}", **kw)
+            r = measure(
+                f"sqlite:///{Path(tmp) / 'bench.db'}",
+                previous_url=prev and f"sqlite:///{Path(tmp) / 'previous.db'}",
+                **kw,
+            )
     _print(r)
     if args.json:
         print(json.dumps(r))

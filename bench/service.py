@@ -87,8 +87,8 @@ def _postgres_rate(rows: int) -> float | None:
     if not postgres_available():
         print("postgres: not installed (scripts/ensure_postgres.sh), skipped")
         return None
-    with durable_postgres() as (url, pid):
-        r = measure_writer(url, rows, server=pid)
+    with durable_postgres() as (new_database, pid):
+        r = measure_writer(new_database(), rows, server=pid)
     _print_writer(r)
     return r["sustained_rows_per_s"]
 

@@ -29,6 +29,7 @@ from __future__ import annotations
 import math
 import struct
 from collections.abc import Mapping
+from enum import Enum
 from itertools import chain
 from json.encoder import c_make_encoder, encode_basestring_ascii
 from typing import Any
@@ -182,6 +183,23 @@ def json_text(x: Mapping[str, Any] | None) -> str | None:
         raise ValueError(str(exc)) from exc
     except RecursionError as exc:
         raise ValueError("circular or too deeply nested") from exc
+
+
+# Enum members (``Source``) as their plain-str value: drivers bind an exact str directly
+# but try adapters on a subclass (sqlite3: a failed attribute lookup or two per row).
+_ENUM_TEXT: dict[Any, str] = {}
+
+
+def _text(x: Any) -> str:
+    try:
+        return _ENUM_TEXT[x]
+    except (KeyError, TypeError):
+        pass
+    value = getattr(x, "value", x)
+    text = value if type(value) is str else str(value)
+    if isinstance(x, Enum) and len(_ENUM_TEXT) < 1024:
+        _ENUM_TEXT[x] = text
+    return text
 
 
 def _vector(v: Any) -> bytes:
@@ -346,10 +364,7 @@ class SampleBatch:
             )
         except (TypeError, ValueError, OverflowError) as exc:
             raise ValueError(f"tick {sample.tick}: {exc}") from exc
-        # A StrEnum member is its value (kept as it is: no string made per row).
-        self.source.append(
-            source if isinstance(source, str) else str(getattr(source, "value", source))
-        )
+        self.source.append(source if type(source) is str else _text(source))
         version = sample.sim_version
         self.sim_version.append(version if type(version) is str else str(version))
         self.sim_state.append(sim_state)
