@@ -57,8 +57,9 @@ from collections.abc import Callable  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
+from scipy.linalg.blas import dger  # noqa: E402
 
-from backend.learners.base import Learner  # noqa: E402
+from backend.learners.base import Learner, confidence_from_variance  # noqa: E402
 from backend.learners.registry import kinds, learner_class  # noqa: E402
 from backend.learners.sogp import SOGP  # noqa: E402
 from research.learners.gp import ExactGP  # noqa: E402
@@ -118,6 +119,78 @@ def synthetic_stream(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     return X, Y
 
 
+# -- the previous implementation ------------------------------------------------------------
+class ReferenceSOGP(SOGP):
+    """SOGP's tick as it was before the single-pass update: the same state and formulas, with
+    every rank-one term its own ``dger`` pass (six passes over C and Q when an append is
+    followed by a deletion), the kernel vector and ``Ck`` computed again by the update after
+    the prediction at the same input, and the confidence through numpy. The baseline that
+    ``sogp_over_reference`` compares against, in the same run and from the same state."""
+
+    def predict_mean_var(self, x: np.ndarray) -> tuple[np.ndarray, float]:
+        n = self.n_
+        if n == 0:
+            return np.zeros(self.out_dim), self.k_star_ + self.noise_
+        k = self.kernel_.vector(self.BV_[:n], x)
+        mean = k @ self.alpha_[:n]
+        s2 = self.k_star_ + float(k @ (self.C_[:n, :n] @ k))
+        return mean, self.noise_ + max(s2, 0.0)
+
+    def _predict(self, x: np.ndarray) -> tuple[np.ndarray, float]:
+        mean, var = self.predict_mean_var(x)
+        conf = confidence_from_variance(var, self.noise_, self.k_star_ + self.noise_)
+        return mean, float(conf)
+
+    def _update(self, x: np.ndarray, y: np.ndarray) -> None:
+        n = self.n_
+        kstar = self.k_star_
+        if n:
+            k = self.kernel_.vector(self.BV_[:n], x)
+            Ck = self.C_[:n, :n] @ k
+            e_hat = self.Q_[:n, :n] @ k
+            m = k @ self.alpha_[:n]
+            s2 = max(kstar + float(k @ Ck), 0.0)
+            gamma = kstar - float(k @ e_hat)
+        else:
+            k = Ck = e_hat = np.zeros(0)
+            m = np.zeros(self.out_dim)
+            s2 = kstar
+            gamma = kstar
+        r = -1.0 / (self.noise_ + s2)
+        q = -r * (y - m)
+        tol = self.config.tolerance * kstar
+        if gamma < max(tol, self._gamma_rounding(k)):
+            gamma = max(gamma, 0.0)
+            eta = 1.0 / (1.0 + gamma * r)
+            cap = self.C_.shape[0]
+            s_hat = np.zeros(cap)
+            s_hat[:n] = Ck + e_hat
+            self.alpha_ = dger(eta, s_hat, q, a=self.alpha_, overwrite_a=1)
+            self.C_ = dger(r * eta, s_hat, s_hat, a=self.C_, overwrite_a=1)
+        else:
+            redundant = self._made_redundant(e_hat, gamma, tol)
+            self._reserve(n + 1)
+            cap = self.C_.shape[0]
+            s = np.zeros(cap)
+            s[:n] = Ck
+            s[n] = 1.0
+            e = np.zeros(cap)
+            e[:n] = e_hat
+            e[n] = -1.0
+            self.alpha_ = dger(1.0, s, q, a=self.alpha_, overwrite_a=1)
+            self.C_ = dger(r, s, s, a=self.C_, overwrite_a=1)
+            self.Q_ = dger(1.0 / gamma, e, e, a=self.Q_, overwrite_a=1)
+            self.BV_[n] = x
+            self.n_ = n + 1
+            if redundant >= 0:
+                self._delete(redundant)
+            while self.n_ > self.capacity_:
+                self._delete(self._deletion_index())
+        self.ticks_ += 1
+        if self.ticks_ % 256 == 0:
+            self._symmetrise()
+
+
 # -- the naive baseline ---------------------------------------------------------------------
 class NaiveSOGP(SOGP):
     """SOGP as one would first write it: Q re-inverted from the Gram matrix each update and
@@ -125,6 +198,7 @@ class NaiveSOGP(SOGP):
     only the arithmetic is done the expensive way."""
 
     def _update(self, x: np.ndarray, y: np.ndarray) -> None:
+        self._last = None  # SOGP's cached prediction products are stale after this
         n = self.n_
         BV, alpha = self.BV_[:n].copy(), self.alpha_[:n].copy()
         C = self.C_[:n, :n].copy()

@@ -23,7 +23,7 @@ from typing import Any, Self
 
 import numpy as np
 from pydantic import Field
-from scipy.linalg.blas import dger
+from scipy.linalg.blas import dgemm, dger
 
 from backend.learners.base import (
     Learner,
@@ -99,6 +99,7 @@ class SOGP(Learner):
         self.ticks_ = 0  # rank-one update rounds since creation, for periodic symmetrising
         self.deletions_ = 0
         self._allocate(min(self.capacity_ + 1, _MIN_CAP))
+        self._last: tuple[bytes, np.ndarray, np.ndarray, np.ndarray, float] | None = None
         self.n_seen_ = 0
 
     def _allocate(self, cap: int) -> None:
@@ -130,14 +131,30 @@ class SOGP(Learner):
         """Predictive mean ``kᵀα`` (shape ``(out_dim,)``) and variance ``σ0² + k* + kᵀCk`` of
         the target at an already validated input ``x`` (1-D float array of ``in_dim``).
 
-        An empty SOGP returns the GP prior: mean 0, variance ``k* + σ0²``."""
+        An empty SOGP returns the GP prior: mean 0, variance ``k* + σ0²``. The products are
+        kept until the next update, which reuses them when it is for the same ``x`` (the
+        loop's tick predicts and then updates at one input)."""
         n = self.n_
         if n == 0:
             return np.zeros(self.out_dim), self.k_star_ + self.noise_
+        mean, s2 = self._products(x)[2:]
+        return mean.copy(), self.noise_ + s2
+
+    def _products(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+        """``k``, ``Ck``, ``kᵀα`` and ``max(k* + kᵀCk, 0)`` at ``x`` (``n > 0``), from the
+        last prediction when it was at this input and nothing has changed since."""
+        key = x.tobytes()
+        hit = self._last
+        if hit is not None and hit[0] == key:
+            return hit[1], hit[2], hit[3], hit[4]
+        n = self.n_
         k = self.kernel_.vector(self.BV_[:n], x)
+        Ck = self.C_[:n, :n] @ k
         mean = k @ self.alpha_[:n]
-        s2 = self.k_star_ + float(k @ (self.C_[:n, :n] @ k))
-        return mean, self.noise_ + max(s2, 0.0)
+        s2 = self.k_star_ + float(k @ Ck)
+        s2 = s2 if s2 > 0.0 else 0.0
+        self._last = (key, k, Ck, mean, s2)
+        return k, Ck, mean, s2
 
     def log_likelihood(self, x: np.ndarray, y: np.ndarray) -> float:
         """Log density of the validated target ``y`` under the predictive Gaussian at ``x``
@@ -150,7 +167,7 @@ class SOGP(Learner):
         """An independent copy holding only the used part of the buffers (plus a little
         headroom), for copy-on-write sharing (ROGER)."""
         new = object.__new__(type(self))
-        new.__dict__.update(self.__dict__)  # scalars, config and the immutable kernel
+        new.__dict__.update(self.__dict__)  # scalars, config, the immutable kernel, _last
         n = self.n_
         cap = min(self.C_.shape[0], max(_MIN_CAP, n + 1 + n // 4))
         new.C_ = np.zeros((cap, cap), order="F")
@@ -170,17 +187,15 @@ class SOGP(Learner):
         n = self.n_
         kstar = self.k_star_
         if n:
-            k = self.kernel_.vector(self.BV_[:n], x)
-            Ck = self.C_[:n, :n] @ k
+            k, Ck, m, s2 = self._products(x)
             e_hat = self.Q_[:n, :n] @ k
-            m = k @ self.alpha_[:n]
-            s2 = max(kstar + float(k @ Ck), 0.0)
             gamma = kstar - float(k @ e_hat)
         else:
             k = Ck = e_hat = np.zeros(0)
             m = np.zeros(self.out_dim)
             s2 = kstar
             gamma = kstar
+        self._last = None  # the state changes below
         r = -1.0 / (self.noise_ + s2)
         q = -r * (y - m)
 
@@ -192,7 +207,7 @@ class SOGP(Learner):
             eta = 1.0 / (1.0 + gamma * r)
             cap = self.C_.shape[0]
             s_hat = np.zeros(cap)
-            s_hat[:n] = Ck + e_hat
+            np.add(Ck, e_hat, out=s_hat[:n])
             self.alpha_ = dger(eta, s_hat, q, a=self.alpha_, overwrite_a=1)
             self.C_ = dger(r * eta, s_hat, s_hat, a=self.C_, overwrite_a=1)
         else:
@@ -205,21 +220,105 @@ class SOGP(Learner):
             e = np.zeros(cap)
             e[:n] = e_hat
             e[n] = -1.0
-            # Row/column n are zero (padding), so [α; 0], [C 0; 0 0] and [Q 0; 0 0] are the
-            # buffers as they stand.
-            self.alpha_ = dger(1.0, s, q, a=self.alpha_, overwrite_a=1)
-            self.C_ = dger(r, s, s, a=self.C_, overwrite_a=1)
-            self.Q_ = dger(1.0 / gamma, e, e, a=self.Q_, overwrite_a=1)
             self.BV_[n] = x
-            self.n_ = n + 1
-            if redundant >= 0:
-                self._delete(redundant)
-            while self.n_ > self.capacity_:
+            if redundant >= 0 or n + 1 > self.capacity_:
+                self._append_and_delete(s, e, q, r, gamma, redundant)
+            else:
+                # Row/column n are zero (padding), so [α; 0], [C 0; 0 0] and [Q 0; 0 0] are
+                # the buffers as they stand.
+                self.alpha_ = dger(1.0, s, q, a=self.alpha_, overwrite_a=1)
+                self.C_ = dger(r, s, s, a=self.C_, overwrite_a=1)
+                self.Q_ = dger(1.0 / gamma, e, e, a=self.Q_, overwrite_a=1)
+                self.n_ = n + 1
+            while self.n_ > self.capacity_:  # only after a load with a smaller capacity
                 self._delete(self._deletion_index())
 
         self.ticks_ += 1
         if self.ticks_ % _SYMMETRISE_EVERY == 0:
             self._symmetrise()
+
+    def _append_and_delete(
+        self,
+        s: np.ndarray,
+        e: np.ndarray,
+        q: np.ndarray,
+        r: float,
+        gamma: float,
+        redundant: int,
+    ) -> None:
+        """Append the point (``α += s qᵀ``, ``C += r ssᵀ``, ``Q += eeᵀ/γ``) and delete one BV
+        (the redundant one, else the lowest-scoring one after the append), with one pass over
+        each matrix.
+
+        The deletion formulas read only column ``j`` and the diagonals of the appended
+        matrices, which are formed here from the rank-one terms without applying them; the
+        append and the deletion terms then go in together as one rank-3 update of ``C`` and
+        one rank-2 update of ``Q`` (BLAS ``dgemm`` in place), instead of six passes of
+        ``dger``. Same formulas as :meth:`_delete` applied after the append."""
+        n1 = self.n_ + 1  # size after the append; the new BV is at index n1 - 1
+        C, Q, alpha = self.C_, self.Q_, self.alpha_
+        inv_g = 1.0 / gamma
+        if redundant >= 0:
+            j = redundant
+        else:
+            # Deletion scores of the appended state (see deletion_scores).
+            a_new = alpha[:n1] + np.outer(s[:n1], q)
+            a2 = np.einsum("ij,ij->i", a_new, a_new)
+            sn = s[:n1]
+            en = e[:n1]
+            denom = np.diagonal(Q)[:n1] + en * en * inv_g
+            denom += np.diagonal(C)[:n1]
+            denom += r * sn * sn
+            j = int(np.argmin(a2 / np.maximum(denom, _TINY)))
+        sj = float(s[j])
+        ej = float(e[j])
+        a_star = alpha[j] + sj * q
+        Qs = Q[:, j] + (ej * inv_g) * e  # column j of the appended Q
+        Cj = C[:, j] + (r * sj) * s
+        q_star = max(float(Qs[j]), _TINY)
+        c_star = float(Cj[j])
+        Qs[j] = 0.0
+        QC = Qs + Cj
+        QC[j] = 0.0
+        qc = max(q_star + c_star, _TINY)
+        # C += r ssᵀ + Qs Qsᵀ/q* − QC QCᵀ/qc ;  Q += eeᵀ/γ − Qs Qsᵀ/q* ;
+        # α += s qᵀ − QC a*ᵀ/qc. Qs and QC are zero at j and in the padding beyond n1.
+        cap = C.shape[0]
+        U = np.empty((cap, 3), order="F")
+        V = np.empty((cap, 3), order="F")
+        U[:, 0] = s
+        U[:, 1] = Qs
+        U[:, 2] = QC
+        np.multiply(s, r, out=V[:, 0])
+        np.multiply(Qs, 1.0 / q_star, out=V[:, 1])
+        np.multiply(QC, -1.0 / qc, out=V[:, 2])
+        self.C_ = C = dgemm(1.0, U, V, beta=1.0, c=C, trans_b=1, overwrite_c=1)
+        U[:, 0] = e  # Q's terms: e eᵀ/γ and −Qs Qsᵀ/q*, in the first two columns
+        np.multiply(e, inv_g, out=V[:, 0])
+        np.negative(V[:, 1], out=V[:, 1])
+        self.Q_ = dgemm(1.0, U[:, :2], V[:, :2], beta=1.0, c=Q, trans_b=1, overwrite_c=1)
+        self.alpha_ = alpha = dger(1.0, s, q, a=alpha, overwrite_a=1)
+        self.alpha_ = alpha = dger(-1.0 / qc, QC, a_star, a=alpha, overwrite_a=1)
+        self.n_ = n1
+        self._move_last_to(j)
+
+    def _move_last_to(self, j: int) -> None:
+        """Drop BV ``j`` after its information has been folded in: the last BV takes its
+        row/column, and the last row/column become padding (zero)."""
+        last = self.n_ - 1
+        for M in (self.C_, self.Q_):
+            if j != last:
+                M[:, j] = M[:, last]
+                M[j, :] = M[last, :]
+            M[:, last] = 0.0
+            M[last, :] = 0.0
+        if j != last:
+            self.alpha_[j] = self.alpha_[last]
+            self.BV_[j] = self.BV_[last]
+        self.alpha_[last] = 0.0
+        self.BV_[last] = 0.0
+        self.n_ = last
+        self.deletions_ += 1
 
     def _gamma_rounding(self, k: np.ndarray) -> float:
         """Bound on the rounding error of ``γ = k* − kᵀQk``.
@@ -271,8 +370,6 @@ class SOGP(Learner):
 
     def _delete(self, j: int) -> None:
         """Remove BV ``j`` and fold its information into the rest (SPEC §5 deletion)."""
-        n = self.n_
-        last = n - 1
         C, Q = self.C_, self.Q_
         a_star = self.alpha_[j].copy()
         c_star = C[j, j]
@@ -288,20 +385,8 @@ class SOGP(Learner):
         C = dger(1.0 / q_star, Qs, Qs, a=C, overwrite_a=1)
         C = dger(-1.0 / qc, QC, QC, a=C, overwrite_a=1)
         Q = dger(-1.0 / q_star, Qs, Qs, a=Q, overwrite_a=1)
-        for M in (C, Q):
-            if j != last:
-                M[:, j] = M[:, last]
-                M[j, :] = M[last, :]
-            M[:, last] = 0.0
-            M[last, :] = 0.0
         self.C_, self.Q_ = C, Q
-        if j != last:
-            self.alpha_[j] = self.alpha_[last]
-            self.BV_[j] = self.BV_[last]
-        self.alpha_[last] = 0.0
-        self.BV_[last] = 0.0
-        self.n_ = last
-        self.deletions_ += 1
+        self._move_last_to(j)
 
     def _symmetrise(self) -> None:
         n = self.n_
@@ -354,6 +439,7 @@ class SOGP(Learner):
         if ticks < 0 or deletions < 0:
             raise LearnerFormatError("SOGP state counters are negative")
         self.n_ = 0
+        self._last = None
         self._allocate(cap)
         self.C_[:n, :n] = C
         self.Q_[:n, :n] = Q
