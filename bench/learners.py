@@ -57,11 +57,12 @@ from collections.abc import Callable  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
-from scipy.linalg.blas import dger  # noqa: E402
+from scipy.linalg.blas import dger, dsymv, dsyr2k  # noqa: E402
 
-from backend.learners.base import Learner, confidence_from_variance  # noqa: E402
+from backend.learners.base import Learner  # noqa: E402
 from backend.learners.registry import kinds, learner_class  # noqa: E402
 from backend.learners.sogp import SOGP  # noqa: E402
+from bench.sogp_reference import ReferenceSOGP, from_state  # noqa: E402
 from research.learners.gp import ExactGP  # noqa: E402
 
 IN_DIM, OUT_DIM = 24, 10
@@ -119,86 +120,13 @@ def synthetic_stream(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     return X, Y
 
 
-# -- the previous implementation ------------------------------------------------------------
-class ReferenceSOGP(SOGP):
-    """SOGP's tick as it was before the single-pass update: the same state and formulas, with
-    every rank-one term its own ``dger`` pass (six passes over C and Q when an append is
-    followed by a deletion), the kernel vector and ``Ck`` computed again by the update after
-    the prediction at the same input, and the confidence through numpy. The baseline that
-    ``sogp_over_reference`` compares against, in the same run and from the same state."""
-
-    def predict_mean_var(self, x: np.ndarray) -> tuple[np.ndarray, float]:
-        n = self.n_
-        if n == 0:
-            return np.zeros(self.out_dim), self.k_star_ + self.noise_
-        k = self.kernel_.vector(self.BV_[:n], x)
-        mean = k @ self.alpha_[:n]
-        s2 = self.k_star_ + float(k @ (self.C_[:n, :n] @ k))
-        return mean, self.noise_ + max(s2, 0.0)
-
-    def _predict(self, x: np.ndarray) -> tuple[np.ndarray, float]:
-        mean, var = self.predict_mean_var(x)
-        conf = confidence_from_variance(var, self.noise_, self.k_star_ + self.noise_)
-        return mean, float(conf)
-
-    def _update(self, x: np.ndarray, y: np.ndarray) -> None:
-        n = self.n_
-        kstar = self.k_star_
-        if n:
-            k = self.kernel_.vector(self.BV_[:n], x)
-            Ck = self.C_[:n, :n] @ k
-            e_hat = self.Q_[:n, :n] @ k
-            m = k @ self.alpha_[:n]
-            s2 = max(kstar + float(k @ Ck), 0.0)
-            gamma = kstar - float(k @ e_hat)
-        else:
-            k = Ck = e_hat = np.zeros(0)
-            m = np.zeros(self.out_dim)
-            s2 = kstar
-            gamma = kstar
-        r = -1.0 / (self.noise_ + s2)
-        q = -r * (y - m)
-        tol = self.config.tolerance * kstar
-        if gamma < max(tol, self._gamma_rounding(k)):
-            gamma = max(gamma, 0.0)
-            eta = 1.0 / (1.0 + gamma * r)
-            cap = self.C_.shape[0]
-            s_hat = np.zeros(cap)
-            s_hat[:n] = Ck + e_hat
-            self.alpha_ = dger(eta, s_hat, q, a=self.alpha_, overwrite_a=1)
-            self.C_ = dger(r * eta, s_hat, s_hat, a=self.C_, overwrite_a=1)
-        else:
-            redundant = self._made_redundant(e_hat, gamma, tol)
-            self._reserve(n + 1)
-            cap = self.C_.shape[0]
-            s = np.zeros(cap)
-            s[:n] = Ck
-            s[n] = 1.0
-            e = np.zeros(cap)
-            e[:n] = e_hat
-            e[n] = -1.0
-            self.alpha_ = dger(1.0, s, q, a=self.alpha_, overwrite_a=1)
-            self.C_ = dger(r, s, s, a=self.C_, overwrite_a=1)
-            self.Q_ = dger(1.0 / gamma, e, e, a=self.Q_, overwrite_a=1)
-            self.BV_[n] = x
-            self.n_ = n + 1
-            if redundant >= 0:
-                self._delete(redundant)
-            while self.n_ > self.capacity_:
-                self._delete(self._deletion_index())
-        self.ticks_ += 1
-        if self.ticks_ % 256 == 0:
-            self._symmetrise()
-
-
 # -- the naive baseline ---------------------------------------------------------------------
-class NaiveSOGP(SOGP):
+class NaiveSOGP(ReferenceSOGP):
     """SOGP as one would first write it: Q re-inverted from the Gram matrix each update and
     the other updates done with allocating numpy operations on the used block. Same model;
     only the arithmetic is done the expensive way."""
 
     def _update(self, x: np.ndarray, y: np.ndarray) -> None:
-        self._last = None  # SOGP's cached prediction products are stale after this
         n = self.n_
         BV, alpha = self.BV_[:n].copy(), self.alpha_[:n].copy()
         C = self.C_[:n, :n].copy()
@@ -300,9 +228,12 @@ def run_learner(
 def sogp_baselines(X: np.ndarray, Y: np.ndarray) -> Callable[[Learner, int], dict[str, Any]]:
     def at_size(learner: Learner, size: int) -> dict[str, Any]:
         assert isinstance(learner, SOGP)
-        naive = learner.copy()
-        naive.__class__ = NaiveSOGP
-        row = {"naive_" + k: v for k, v in _stats(_tick_ms(naive, *_next(size))).items()}
+        # The pre-optimisation tick from this very state, on the ticks SOGP is timed on next.
+        ref = from_state(learner, ReferenceSOGP)
+        window = X[size : size + WINDOW], Y[size : size + WINDOW]
+        row = {"reference_" + k: v for k, v in _stats(_tick_ms(ref, *window)).items()}
+        naive = from_state(learner, NaiveSOGP)
+        row.update({"naive_" + k: v for k, v in _stats(_tick_ms(naive, *_next(size))).items()})
         if size <= GP_MAX:
             ms = []
             for i in range(GP_TICKS):
@@ -321,6 +252,38 @@ def sogp_baselines(X: np.ndarray, Y: np.ndarray) -> Callable[[Learner, int], dic
     return at_size
 
 
+def blas_bound(capacity: int, repeats: int = 2000) -> dict[str, float]:
+    """Median CPU time (ms) of the tick's BLAS work alone on a ``(β + 1)²`` buffer: one
+    in-place rank-one update (``dger``, the bound the targets are stated against), and the
+    calls an append-and-delete tick makes (two ``dsymv`` reads of the shared C/Q buffer, a
+    rank-3 and a rank-2 ``dsyr2k`` update), i.e. the floor of SOGP's costliest tick."""
+    cap = capacity + 1
+    rng = np.random.default_rng(0)
+    M = np.asfortranarray(rng.standard_normal((cap, cap)))
+    v, w = rng.standard_normal(cap), rng.standard_normal(cap)
+    U = np.asfortranarray(rng.standard_normal((cap, 3)))
+    tiny = 1e-300  # updates that leave M as it is, so the repeats stay finite
+
+    def rank_one() -> None:
+        dger(tiny, v, w, a=M, overwrite_a=1)
+
+    def tick() -> None:
+        dsymv(1.0, M, v, lower=1)
+        dsymv(1.0, M, v, lower=0)
+        dsyr2k(tiny, U, U, beta=1.0, c=M, lower=1, overwrite_c=1)
+        dsyr2k(tiny, U[:, :2], U[:, :2], beta=1.0, c=M, lower=0, overwrite_c=1)
+
+    out = {}
+    for name, fn in (("rank_one_ms", rank_one), ("tick_blas_ms", tick)):
+        ms = np.empty(repeats)
+        for i in range(repeats):
+            t0 = time.thread_time_ns()
+            fn()
+            ms[i] = (time.thread_time_ns() - t0) * 1e-6
+        out[name] = float(np.median(ms))
+    return out
+
+
 def measure(sizes: list[int], data: str, seed: int = 0) -> dict[str, Any]:
     n = sizes[-1] + WINDOW + NAIVE_TICKS
     t0 = time.perf_counter()
@@ -334,6 +297,7 @@ def measure(sizes: list[int], data: str, seed: int = 0) -> dict[str, Any]:
         X, Y = synthetic_stream(n, seed)
     print(f"data: {data}, {n} points in {time.perf_counter() - t0:.1f} s")
     result: dict[str, Any] = {"data": data, "sizes": sizes, "detail": {}}
+    result["load_before"] = os.getloadavg()[0]
     sogp = SOGP(IN_DIM, OUT_DIM, seed=seed)
     result["detail"]["sogp"] = run_learner(sogp, X, Y, sizes, sogp_baselines(X, Y))
     if "roger" in kinds():
@@ -353,6 +317,10 @@ def measure(sizes: list[int], data: str, seed: int = 0) -> dict[str, Any]:
                 max(r_top["info"].get("experts_per_particle", [0])) if r_top else None
             ),
             "naive_over_sogp": s_top["naive_median_ms"] / s_top["median_ms"],
+            "sogp_reference_p99_ms": s_top["reference_p99_ms"],
+            "reference_over_sogp_p99": s_top["reference_p99_ms"] / s_top["p99_ms"],
+            **blas_bound(sogp.capacity_),
+            "load_after": os.getloadavg()[0],
         }
     )
     return result
@@ -375,6 +343,11 @@ def _print(result: dict[str, Any]) -> None:
     print(f"{'baseline':<12} {'points':>7} {'median ms':>10} {'p99 ms':>8} {'x SOGP':>8}")
     for size, row in result["detail"]["sogp"].items():
         print(
+            f"{'SOGP before':<12} {size:>7} {row['reference_median_ms']:>10.3f} "
+            f"{row['reference_p99_ms']:>8.3f} {row['reference_p99_ms'] / row['p99_ms']:>8.1f}"
+            "  (the pre-optimisation tick, same state and ticks; x SOGP of p99)"
+        )
+        print(
             f"{'naive SOGP':<12} {size:>7} {row['naive_median_ms']:>10.3f} "
             f"{row['naive_p99_ms']:>8.3f} {row['naive_median_ms'] / row['median_ms']:>8.1f}"
         )
@@ -384,6 +357,16 @@ def _print(result: dict[str, Any]) -> None:
                 f"{'exact GP':<12} {size:>7} {row['exact_gp_median_ms']:>10.3f} "
                 f"{'':>8} {ratio:>8.1f}"
             )
+
+
+def _print_bound(result: dict[str, Any]) -> None:
+    print(
+        f"BLAS bound (β = 300): one in-place rank-one update {result['rank_one_ms']:.4f} ms; "
+        f"an append-and-delete tick's BLAS calls alone {result['tick_blas_ms']:.4f} ms; "
+        f"SOGP p99 = {result['sogp_p99_ms'] / result['rank_one_ms']:.1f} rank-one updates"
+    )
+    before, after = result["load_before"], result["load_after"]
+    print(f"load average (1 min): {before:.2f} before, {after:.2f} after")
 
 
 def main() -> None:
@@ -401,6 +384,7 @@ def main() -> None:
         sizes = sorted(int(s) for s in args.sizes.split(","))
     result = measure(sizes, args.data, args.seed)
     _print(result)
+    _print_bound(result)
     if args.json:
         print(json.dumps(result))
 

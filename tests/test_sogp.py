@@ -161,13 +161,51 @@ def test_updates_at_capacity_work_in_place_on_the_buffers() -> None:
     X, Y = rng.uniform(-1, 1, (400, 6)), rng.uniform(-1, 1, (400, 2))
     s = SOGP(6, 2, SOGP.Config(w=0.2, capacity=50))
     s.update_many(X[:200], Y[:200])
-    assert s.size == 50 and s.C_.shape == (51, 51)
-    buffers = [b.__array_interface__["data"][0] for b in (s.C_, s.Q_, s.alpha_, s.BV_)]
+    assert s.size == 50 and s.M_.shape == (51, 51)
+    buffers = [b.__array_interface__["data"][0] for b in (s.M_, s.qd_, s.alpha_, s.BV_)]
     deletions = s.deletions_
     s.update_many(X[200:], Y[200:])
     assert s.deletions_ > deletions  # appends and deletions happened
-    assert [b.__array_interface__["data"][0] for b in (s.C_, s.Q_, s.alpha_, s.BV_)] == buffers
-    assert s.C_.flags.f_contiguous and s.Q_.flags.f_contiguous
+    assert [b.__array_interface__["data"][0] for b in (s.M_, s.qd_, s.alpha_, s.BV_)] == buffers
+    assert s.M_.flags.f_contiguous
+    assert np.shares_memory(s._diag, s.M_)  # the diagonal view still is the buffer's
+
+
+def test_matches_the_pre_optimisation_sogp_to_rounding() -> None:
+    """The packed, single-pass tick against the previous implementation (kept in bench/ as
+    the benchmark baseline) on a stream that exercises every path: projection, append,
+    append + deletion at capacity, and deletion of a redundant BV (a dense 1-D stretch)."""
+    from bench.sogp_reference import ReferenceSOGP
+
+    rng = np.random.default_rng(21)
+    t = np.linspace(-1, 1, 200)
+    X = np.r_[
+        rng.uniform(-1, 1, (150, 2)), np.c_[t, 0.5 * np.sin(3 * t)], rng.uniform(-1, 1, (150, 2))
+    ]
+    Y = np.c_[np.sin(3 * X[:, 0]), X[:, 0] * X[:, 1]] + 0.05 * rng.standard_normal((500, 2))
+    # On this stream: ~320 projections, 60 plain appends, ~70 appends deleting at capacity
+    # and ~45 deleting a BV the newcomer made redundant.
+    cfg = SOGP.Config(w=0.2, noise=0.05, capacity=60, tolerance=1e-2)
+    new, ref = SOGP(2, 2, cfg), ReferenceSOGP(2, 2, cfg)
+    for i in range(len(X)):
+        y_new, c_new = new.predict(X[i])
+        y_ref, c_ref = ref.predict(X[i])
+        np.testing.assert_allclose(y_new, y_ref, rtol=1e-7, atol=1e-9)
+        assert abs(c_new - c_ref) < 1e-9
+        new.update(X[i], Y[i])
+        ref.update(X[i], Y[i])
+        assert new.size == ref.size
+    assert new.deletions_ == ref.deletions_ > 100
+    n = new.size
+    np.testing.assert_array_equal(new.BV_[:n], ref.BV_[:n])
+    for ours, theirs in ((new.C_, ref.C_), (new.Q_, ref.Q_)):
+        scale = np.abs(theirs).max()
+        np.testing.assert_allclose(ours[:n, :n], theirs[:n, :n], rtol=0, atol=1e-8 * scale)
+    np.testing.assert_allclose(new.alpha_[:n], ref.alpha_[:n], rtol=1e-7, atol=1e-9)
+    # The saved state is the same format: each loads the other's.
+    back = ReferenceSOGP(2, 2, cfg)
+    back._set_state(*new._state())
+    np.testing.assert_allclose(back.C_[:n, :n], new.C_[:n, :n], rtol=0, atol=0)
 
 
 def test_padding_outside_the_used_block_stays_zero() -> None:

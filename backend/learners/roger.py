@@ -135,9 +135,7 @@ class _Expert:
         return self.gate.n
 
     def nbytes(self) -> int:
-        gp = self.gp
-        arrays = (gp.C_, gp.Q_, gp.alpha_, gp.BV_, self.gate.mu, self.gate.chol)
-        return int(sum(a.nbytes for a in arrays))
+        return self.gp.nbytes + int(self.gate.mu.nbytes + self.gate.chol.nbytes)
 
 
 class _Particle:

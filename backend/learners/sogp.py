@@ -23,22 +23,14 @@ from typing import Any, Self
 
 import numpy as np
 from pydantic import Field
-from scipy.linalg.blas import dgemm, dger
+from scipy.linalg.blas import dger, dsymv, dsyr, dsyr2k
 
-from backend.learners.base import (
-    Learner,
-    LearnerConfig,
-    LearnerFormatError,
-    confidence_from_variance,
-)
+from backend.learners.base import Learner, LearnerConfig, LearnerFormatError
 from backend.learners.kernels import RBF, Width
 from backend.learners.registry import register
 
 _LOG_2PI = math.log(2.0 * math.pi)
 _TINY = 1e-300
-# Rounding makes C and Q drift from symmetry by an ulp per rank-one update; re-symmetrise
-# the used block every this many updates (amortised, far below one update's cost).
-_SYMMETRISE_EVERY = 256
 _MIN_CAP = 8
 # Safety factor times machine epsilon in the γ rounding bound (see SOGP._gamma_rounding).
 _GAMMA_ROUNDING = 16 * np.finfo(float).eps
@@ -96,28 +88,35 @@ class SOGP(Learner):
         self.k_star_ = self.kernel_.k_star
         self.capacity_ = int(cfg.capacity)
         self.n_ = 0
-        self.ticks_ = 0  # rank-one update rounds since creation, for periodic symmetrising
+        self.ticks_ = 0  # update rounds since creation (kept in the saved state)
         self.deletions_ = 0
         self._allocate(min(self.capacity_ + 1, _MIN_CAP))
-        self._last: tuple[bytes, np.ndarray, np.ndarray, np.ndarray, float] | None = None
         self.n_seen_ = 0
 
     def _allocate(self, cap: int) -> None:
         """Fresh zero buffers of capacity ``cap`` holding the current used block."""
         n = self.n_
-        C = np.zeros((cap, cap), order="F")
-        Q = np.zeros((cap, cap), order="F")
+        M = np.zeros((cap, cap), order="F")
+        qd = np.zeros(cap)
         alpha = np.zeros((cap, self.out_dim), order="F")
         BV = np.zeros((cap, self.in_dim))
         if n:
-            C[:n, :n] = self.C_[:n, :n]
-            Q[:n, :n] = self.Q_[:n, :n]
+            M[:n, :n] = self.M_[:n, :n]
+            qd[:n] = self.qd_[:n]
             alpha[:n] = self.alpha_[:n]
             BV[:n] = self.BV_[:n]
-        self.C_, self.Q_, self.alpha_, self.BV_ = C, Q, alpha, BV
+        self._adopt(M, qd, alpha, BV)
+
+    def _adopt(self, M: np.ndarray, qd: np.ndarray, alpha: np.ndarray, BV: np.ndarray) -> None:
+        self.M_, self.qd_, self.alpha_, self.BV_ = M, qd, alpha, BV
+        # A writable view of M's diagonal (C's diagonal), and room to keep it aside while a
+        # rank-k update of Q's triangle writes over it.
+        self._diag = M.reshape(-1, order="F")[:: M.shape[0] + 1]
+        self._diag_keep = np.empty(M.shape[0])
+        self._last: tuple[bytes, np.ndarray, np.ndarray, np.ndarray, float] | None = None
 
     def _reserve(self, m: int) -> None:
-        cap = self.C_.shape[0]
+        cap = self.M_.shape[0]
         if m > cap:
             self._allocate(min(self.capacity_ + 1, max(m, cap + cap // 2, _MIN_CAP)))
 
@@ -125,6 +124,26 @@ class SOGP(Learner):
     def size(self) -> int:
         """Number of basis vectors |BV|."""
         return self.n_
+
+    @property
+    def C_(self) -> np.ndarray:  # noqa: N802 (the thesis' name, as the other state)
+        """``C`` as a full symmetric ``(cap, cap)`` array (a new one: the learner keeps only
+        its lower triangle; for inspection and tests, not for the tick)."""
+        low = np.tril(self.M_)
+        return np.asfortranarray(low + np.tril(low, -1).T)
+
+    @property
+    def Q_(self) -> np.ndarray:  # noqa: N802
+        """``Q`` as a full symmetric ``(cap, cap)`` array (a new one, see :attr:`C_`)."""
+        up = np.triu(self.M_, 1)
+        Q = np.asfortranarray(up + up.T)
+        np.fill_diagonal(Q, self.qd_)
+        return Q
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the learner's buffers."""
+        return int(self.M_.nbytes + self.qd_.nbytes + self.alpha_.nbytes + self.BV_.nbytes)
 
     # -- the fast interface ROGER uses ---------------------------------------------------
     def predict_mean_var(self, x: np.ndarray) -> tuple[np.ndarray, float]:
@@ -134,27 +153,35 @@ class SOGP(Learner):
         An empty SOGP returns the GP prior: mean 0, variance ``k* + σ0²``. The products are
         kept until the next update, which reuses them when it is for the same ``x`` (the
         loop's tick predicts and then updates at one input)."""
-        n = self.n_
-        if n == 0:
+        if self.n_ == 0:
             return np.zeros(self.out_dim), self.k_star_ + self.noise_
-        mean, s2 = self._products(x)[2:]
-        return mean.copy(), self.noise_ + s2
+        hit = self._products(x)
+        return hit[2].copy(), self.noise_ + hit[3]
 
     def _products(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
-        """``k``, ``Ck``, ``kᵀα`` and ``max(k* + kᵀCk, 0)`` at ``x`` (``n > 0``), from the
-        last prediction when it was at this input and nothing has changed since."""
+        """``k``, ``Ck`` (both zero-padded to ``cap``), ``kᵀα`` and ``max(k* + kᵀCk, 0)`` at
+        ``x`` (``n > 0``), from the last prediction when it was at this input and nothing has
+        changed since."""
         key = x.tobytes()
         hit = self._last
         if hit is not None and hit[0] == key:
             return hit[1], hit[2], hit[3], hit[4]
         n = self.n_
-        k = self.kernel_.vector(self.BV_[:n], x)
-        Ck = self.C_[:n, :n] @ k
-        mean = k @ self.alpha_[:n]
+        k = np.zeros(self.M_.shape[0])
+        k[:n] = self.kernel_.vector(self.BV_[:n], x)
+        Ck = dsymv(1.0, self.M_, k, lower=1)
+        mean = k[:n] @ self.alpha_[:n]
         s2 = self.k_star_ + float(k @ Ck)
         s2 = s2 if s2 > 0.0 else 0.0
         self._last = (key, k, Ck, mean, s2)
         return k, Ck, mean, s2
+
+    def _q_times(self, k: np.ndarray) -> np.ndarray:
+        """``Q k`` from Q's triangle: ``dsymv`` on the upper half reads C's diagonal, which
+        is swapped for Q's."""
+        Qk = dsymv(1.0, self.M_, k, lower=0)
+        Qk += (self.qd_ - self._diag) * k
+        return Qk
 
     def log_likelihood(self, x: np.ndarray, y: np.ndarray) -> float:
         """Log density of the validated target ``y`` under the predictive Gaussian at ``x``
@@ -167,18 +194,19 @@ class SOGP(Learner):
         """An independent copy holding only the used part of the buffers (plus a little
         headroom), for copy-on-write sharing (ROGER)."""
         new = object.__new__(type(self))
-        new.__dict__.update(self.__dict__)  # scalars, config, the immutable kernel, _last
+        new.__dict__.update(self.__dict__)  # scalars, config and the immutable kernel
         n = self.n_
-        cap = min(self.C_.shape[0], max(_MIN_CAP, n + 1 + n // 4))
-        new.C_ = np.zeros((cap, cap), order="F")
-        new.Q_ = np.zeros((cap, cap), order="F")
-        new.alpha_ = np.zeros((cap, self.out_dim), order="F")
-        new.BV_ = np.zeros((cap, self.in_dim))
+        cap = min(self.M_.shape[0], max(_MIN_CAP, n + 1 + n // 4))
+        M = np.zeros((cap, cap), order="F")
+        qd = np.zeros(cap)
+        alpha = np.zeros((cap, self.out_dim), order="F")
+        BV = np.zeros((cap, self.in_dim))
         if n:
-            new.C_[:n, :n] = self.C_[:n, :n]
-            new.Q_[:n, :n] = self.Q_[:n, :n]
-            new.alpha_[:n] = self.alpha_[:n]
-            new.BV_[:n] = self.BV_[:n]
+            M[:n, :n] = self.M_[:n, :n]
+            qd[:n] = self.qd_[:n]
+            alpha[:n] = self.alpha_[:n]
+            BV[:n] = self.BV_[:n]
+        new._adopt(M, qd, alpha, BV)
         return new
 
     def _update(self, x: np.ndarray, y: np.ndarray) -> None:
@@ -188,10 +216,10 @@ class SOGP(Learner):
         kstar = self.k_star_
         if n:
             k, Ck, m, s2 = self._products(x)
-            e_hat = self.Q_[:n, :n] @ k
+            e_hat = self._q_times(k)
             gamma = kstar - float(k @ e_hat)
         else:
-            k = Ck = e_hat = np.zeros(0)
+            k = Ck = e_hat = np.zeros(self.M_.shape[0])
             m = np.zeros(self.out_dim)
             s2 = kstar
             gamma = kstar
@@ -205,20 +233,18 @@ class SOGP(Learner):
             # their span). γ ≥ 0 up to rounding, so η ≈ 1 and is guarded away from 0.
             gamma = max(gamma, 0.0)
             eta = 1.0 / (1.0 + gamma * r)
-            cap = self.C_.shape[0]
-            s_hat = np.zeros(cap)
-            np.add(Ck, e_hat, out=s_hat[:n])
+            s_hat = Ck + e_hat  # zero in the padding, as both are
             self.alpha_ = dger(eta, s_hat, q, a=self.alpha_, overwrite_a=1)
-            self.C_ = dger(r * eta, s_hat, s_hat, a=self.C_, overwrite_a=1)
+            self.M_ = dsyr(r * eta, s_hat, lower=1, a=self.M_, overwrite_a=1)
         else:
-            redundant = self._made_redundant(e_hat, gamma, tol)
+            redundant = self._made_redundant(e_hat[:n], gamma, tol)
             self._reserve(n + 1)
-            cap = self.C_.shape[0]
+            cap = self.M_.shape[0]
             s = np.zeros(cap)
-            s[:n] = Ck
+            s[:n] = Ck[:n]
             s[n] = 1.0
             e = np.zeros(cap)
-            e[:n] = e_hat
+            e[:n] = e_hat[:n]
             e[n] = -1.0
             self.BV_[n] = x
             if redundant >= 0 or n + 1 > self.capacity_:
@@ -227,15 +253,23 @@ class SOGP(Learner):
                 # Row/column n are zero (padding), so [α; 0], [C 0; 0 0] and [Q 0; 0 0] are
                 # the buffers as they stand.
                 self.alpha_ = dger(1.0, s, q, a=self.alpha_, overwrite_a=1)
-                self.C_ = dger(r, s, s, a=self.C_, overwrite_a=1)
-                self.Q_ = dger(1.0 / gamma, e, e, a=self.Q_, overwrite_a=1)
+                self.M_ = dsyr(r, s, lower=1, a=self.M_, overwrite_a=1)
+                self._q_update(dsyr, 1.0 / gamma, e)
+                self.qd_ += e * e / gamma
                 self.n_ = n + 1
             while self.n_ > self.capacity_:  # only after a load with a smaller capacity
                 self._delete(self._deletion_index())
-
         self.ticks_ += 1
-        if self.ticks_ % _SYMMETRISE_EVERY == 0:
-            self._symmetrise()
+
+    def _q_update(self, blas: Any, *args: Any) -> None:
+        """Apply a BLAS symmetric update to Q's (upper) triangle of ``M``, leaving C's
+        diagonal, which that triangle shares, as it was (the caller updates ``qd_``)."""
+        np.copyto(self._diag_keep, self._diag)
+        if blas is dsyr:
+            self.M_ = dsyr(*args, lower=0, a=self.M_, overwrite_a=1)
+        else:
+            self.M_ = blas(*args, beta=1.0, c=self.M_, lower=0, overwrite_c=1)
+        np.copyto(self._diag, self._diag_keep)
 
     def _append_and_delete(
         self,
@@ -248,33 +282,41 @@ class SOGP(Learner):
     ) -> None:
         """Append the point (``α += s qᵀ``, ``C += r ssᵀ``, ``Q += eeᵀ/γ``) and delete one BV
         (the redundant one, else the lowest-scoring one after the append), with one pass over
-        each matrix.
+        each triangle.
 
         The deletion formulas read only column ``j`` and the diagonals of the appended
         matrices, which are formed here from the rank-one terms without applying them; the
-        append and the deletion terms then go in together as one rank-3 update of ``C`` and
-        one rank-2 update of ``Q`` (BLAS ``dgemm`` in place), instead of six passes of
-        ``dger``. Same formulas as :meth:`_delete` applied after the append."""
+        append and the deletion terms then go in together as one symmetric rank-3 update of
+        ``C`` and one rank-2 update of ``Q`` (BLAS ``dsyr2k`` in place). Same formulas as
+        :meth:`_delete` applied after the append."""
         n1 = self.n_ + 1  # size after the append; the new BV is at index n1 - 1
-        C, Q, alpha = self.C_, self.Q_, self.alpha_
+        M, alpha = self.M_, self.alpha_
         inv_g = 1.0 / gamma
         if redundant >= 0:
             j = redundant
         else:
             # Deletion scores of the appended state (see deletion_scores).
-            a_new = alpha[:n1] + np.outer(s[:n1], q)
-            a2 = np.einsum("ij,ij->i", a_new, a_new)
             sn = s[:n1]
             en = e[:n1]
-            denom = np.diagonal(Q)[:n1] + en * en * inv_g
-            denom += np.diagonal(C)[:n1]
+            a_new = alpha[:n1] + sn[:, None] * q
+            a2 = np.einsum("ij,ij->i", a_new, a_new)
+            denom = self.qd_[:n1] + en * en * inv_g
+            denom += self._diag[:n1]
             denom += r * sn * sn
             j = int(np.argmin(a2 / np.maximum(denom, _TINY)))
         sj = float(s[j])
         ej = float(e[j])
         a_star = alpha[j] + sj * q
-        Qs = Q[:, j] + (ej * inv_g) * e  # column j of the appended Q
-        Cj = C[:, j] + (r * sj) * s
+        # Column j of the appended Q and C, from their triangles.
+        Qs = np.empty_like(s)
+        Qs[:j] = M[:j, j]
+        Qs[j] = self.qd_[j]
+        Qs[j + 1 :] = M[j, j + 1 :]
+        Qs += (ej * inv_g) * e
+        Cj = np.empty_like(s)
+        Cj[:j] = M[j, :j]
+        Cj[j:] = M[j:, j]
+        Cj += (r * sj) * s
         q_star = max(float(Qs[j]), _TINY)
         c_star = float(Cj[j])
         Qs[j] = 0.0
@@ -282,8 +324,9 @@ class SOGP(Learner):
         QC[j] = 0.0
         qc = max(q_star + c_star, _TINY)
         # C += r ssᵀ + Qs Qsᵀ/q* − QC QCᵀ/qc ;  Q += eeᵀ/γ − Qs Qsᵀ/q* ;
-        # α += s qᵀ − QC a*ᵀ/qc. Qs and QC are zero at j and in the padding beyond n1.
-        cap = C.shape[0]
+        # α += s qᵀ − QC a*ᵀ/qc. Qs and QC are zero at j and in the padding beyond n1. Each
+        # sum Σ c_i u_i u_iᵀ is dsyr2k(½, U, V) with V's columns c_i u_i.
+        cap = M.shape[0]
         U = np.empty((cap, 3), order="F")
         V = np.empty((cap, 3), order="F")
         U[:, 0] = s
@@ -292,11 +335,14 @@ class SOGP(Learner):
         np.multiply(s, r, out=V[:, 0])
         np.multiply(Qs, 1.0 / q_star, out=V[:, 1])
         np.multiply(QC, -1.0 / qc, out=V[:, 2])
-        self.C_ = C = dgemm(1.0, U, V, beta=1.0, c=C, trans_b=1, overwrite_c=1)
+        self.M_ = dsyr2k(0.5, U, V, beta=1.0, c=M, lower=1, overwrite_c=1)
         U[:, 0] = e  # Q's terms: e eᵀ/γ and −Qs Qsᵀ/q*, in the first two columns
         np.multiply(e, inv_g, out=V[:, 0])
         np.negative(V[:, 1], out=V[:, 1])
-        self.Q_ = dgemm(1.0, U[:, :2], V[:, :2], beta=1.0, c=Q, trans_b=1, overwrite_c=1)
+        self._q_update(dsyr2k, 0.5, U[:, :2], V[:, :2])
+        qd = self.qd_
+        qd += e * V[:, 0]
+        qd += Qs * V[:, 1]
         self.alpha_ = alpha = dger(1.0, s, q, a=alpha, overwrite_a=1)
         self.alpha_ = alpha = dger(-1.0 / qc, QC, a_star, a=alpha, overwrite_a=1)
         self.n_ = n1
@@ -304,17 +350,25 @@ class SOGP(Learner):
 
     def _move_last_to(self, j: int) -> None:
         """Drop BV ``j`` after its information has been folded in: the last BV takes its
-        row/column, and the last row/column become padding (zero)."""
+        row/column, and the last row/column become padding (zero).
+
+        ``M`` holds C's lower triangle (``C[i, j]`` at ``M[max, min]``) and Q's strict upper
+        one (at ``M[min, max]``), so row/column ``last`` of each moves into the places of
+        index ``j`` in its own triangle."""
+        M, qd = self.M_, self.qd_
         last = self.n_ - 1
-        for M in (self.C_, self.Q_):
-            if j != last:
-                M[:, j] = M[:, last]
-                M[j, :] = M[last, :]
-            M[:, last] = 0.0
-            M[last, :] = 0.0
         if j != last:
+            M[j, :j] = M[last, :j]  # C[j, i<j]
+            M[j + 1 : last, j] = M[last, j + 1 : last]  # C[i>j, j]
+            M[j, j] = M[last, last]
+            M[:j, j] = M[:j, last]  # Q[i<j, j]
+            M[j, j + 1 : last] = M[j + 1 : last, last]  # Q[j, i>j]
+            qd[j] = qd[last]
             self.alpha_[j] = self.alpha_[last]
             self.BV_[j] = self.BV_[last]
+        M[:, last] = 0.0
+        M[last, :] = 0.0
+        qd[last] = 0.0
         self.alpha_[last] = 0.0
         self.BV_[last] = 0.0
         self.n_ = last
@@ -333,7 +387,7 @@ class SOGP(Learner):
         n = self.n_
         if n == 0:
             return 0.0
-        q_max = float(np.diagonal(self.Q_)[:n].max())
+        q_max = float(self.qd_[:n].max())
         ksum = float(k.sum())
         return _GAMMA_ROUNDING * q_max * ksum * ksum
 
@@ -351,7 +405,7 @@ class SOGP(Learner):
         n = self.n_
         if n == 0:
             return -1
-        q_new = np.diagonal(self.Q_)[:n] + e_hat * e_hat / gamma
+        q_new = self.qd_[:n] + e_hat * e_hat / gamma
         j = int(np.argmax(q_new))
         return j if q_new[j] * tol > 1.0 else -1
 
@@ -362,7 +416,7 @@ class SOGP(Learner):
         text prints a shorter one."""
         n = self.n_
         a2 = np.einsum("ij,ij->i", self.alpha_[:n], self.alpha_[:n])
-        denom = np.diagonal(self.Q_)[:n] + np.diagonal(self.C_)[:n]
+        denom = self.qd_[:n] + self._diag[:n]
         return a2 / np.maximum(denom, _TINY)
 
     def _deletion_index(self) -> int:
@@ -370,41 +424,41 @@ class SOGP(Learner):
 
     def _delete(self, j: int) -> None:
         """Remove BV ``j`` and fold its information into the rest (SPEC §5 deletion)."""
-        C, Q = self.C_, self.Q_
+        self._last = None
+        M, qd = self.M_, self.qd_
         a_star = self.alpha_[j].copy()
-        c_star = C[j, j]
-        q_star = max(Q[j, j], _TINY)
-        Qs = Q[:, j].copy()
+        c_star = float(M[j, j])
+        q_star = max(float(qd[j]), _TINY)
+        Qs = np.empty(M.shape[0])
+        Qs[:j] = M[:j, j]
         Qs[j] = 0.0
-        QC = Qs + C[:, j]
-        QC[j] = 0.0
+        Qs[j + 1 :] = M[j, j + 1 :]
+        QC = Qs.copy()
+        QC[:j] += M[j, :j]
+        QC[j + 1 :] += M[j + 1 :, j]
         qc = max(q_star + c_star, _TINY)
         # Qs and QC are zero at j and beyond n, so none of these touch row/column j or the
         # padding; row/column j is then overwritten by the last BV.
         self.alpha_ = dger(-1.0 / qc, QC, a_star, a=self.alpha_, overwrite_a=1)
-        C = dger(1.0 / q_star, Qs, Qs, a=C, overwrite_a=1)
-        C = dger(-1.0 / qc, QC, QC, a=C, overwrite_a=1)
-        Q = dger(-1.0 / q_star, Qs, Qs, a=Q, overwrite_a=1)
-        self.C_, self.Q_ = C, Q
+        self.M_ = dsyr(1.0 / q_star, Qs, lower=1, a=self.M_, overwrite_a=1)
+        self.M_ = dsyr(-1.0 / qc, QC, lower=1, a=self.M_, overwrite_a=1)
+        self._q_update(dsyr, -1.0 / q_star, Qs)
+        self.qd_ -= Qs * Qs / q_star
         self._move_last_to(j)
-
-    def _symmetrise(self) -> None:
-        n = self.n_
-        for M in (self.C_, self.Q_):
-            block = M[:n, :n]
-            block[...] = 0.5 * (block + block.T)
 
     # -- Learner interface ---------------------------------------------------------------
     def _predict(self, x: np.ndarray) -> tuple[np.ndarray, float]:
         mean, var = self.predict_mean_var(x)
-        conf = confidence_from_variance(var, self.noise_, self.k_star_ + self.noise_)
-        return mean, float(conf)
+        # confidence_from_variance in scalar arithmetic (the same operations, no arrays).
+        prior = self.k_star_ + self.noise_
+        conf = (prior - var) / (prior - self.noise_)
+        return mean, min(max(conf, 0.0), 1.0)
 
     def _state(self) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
         n = self.n_
         meta = {
             "size": n,
-            "cap": int(self.C_.shape[0]),
+            "cap": int(self.M_.shape[0]),
             "ticks": self.ticks_,
             "deletions": self.deletions_,
         }
@@ -439,10 +493,10 @@ class SOGP(Learner):
         if ticks < 0 or deletions < 0:
             raise LearnerFormatError("SOGP state counters are negative")
         self.n_ = 0
-        self._last = None
         self._allocate(cap)
-        self.C_[:n, :n] = C
-        self.Q_[:n, :n] = Q
+        # Symmetric matrices: C's lower triangle and Q's strict upper one share M.
+        self.M_[:n, :n] = np.tril(C) + np.triu(Q, 1)
+        self.qd_[:n] = np.diagonal(Q)
         self.alpha_[:n] = alpha
         self.BV_[:n] = BV
         self.n_ = n
@@ -452,9 +506,7 @@ class SOGP(Learner):
     def introspect(self) -> dict[str, Any]:
         return {
             "points_seen": self.n_seen_,
-            "memory_bytes": int(
-                self.C_.nbytes + self.Q_.nbytes + self.alpha_.nbytes + self.BV_.nbytes
-            ),
+            "memory_bytes": self.nbytes,
             "basis_vectors": self.n_,
             "capacity": self.capacity_,
             "deletions": self.deletions_,
