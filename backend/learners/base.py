@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import io
 import json
+import math
 import zipfile
 from abc import ABC, abstractmethod
 from pathlib import Path
@@ -211,7 +212,9 @@ class Learner(ABC):
             raise LearnerInputError(f"{what} is not numeric: {exc}") from exc
         if a is None or a.shape != (dim,):
             raise LearnerInputError(f"{what} must have {dim} values, got shape {np.shape(v)}")
-        if not np.all(np.isfinite(a)):
+        # A finite sum means every entry is finite (NaN and ±inf propagate); only a sum that
+        # overflows (entries near 1e308) needs the elementwise test. One reduction per call.
+        if not math.isfinite(np.add.reduce(a)) and not np.all(np.isfinite(a)):
             raise LearnerInputError(f"{what} contains NaN or inf")
         return a
 
