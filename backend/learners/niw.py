@@ -8,10 +8,13 @@ Student-t with ``ν_n − D + 1`` degrees of freedom, location ``μ_n`` and scal
 ``Λ_n (κ_n + 1) / (κ_n (ν_n − D + 1))``.
 
 Adding a point is the rank-one update ``Λ ← Λ + κ/(κ+1) (x − μ)(x − μ)ᵀ`` of the recursive
-form of eq. 4.8 (the batch form summed one point at a time), so ``L`` is kept by
-:func:`cholupdate`; removing a point (for Gibbs refinement) is the matching downdate. No D×D
-matrix is ever inverted: the Mahalanobis term of the Student-t is one triangular solve,
-batched over all gates of a tick by :func:`student_t_logpdf`.
+form of eq. 4.8 (the batch form summed one point at a time). :func:`add_point` applies it to
+``LLᵀ`` and refactorises with LAPACK (batched over the gates that absorb the point: one call,
+where the column-by-column :func:`cholupdate` loop cost ~25 numpy operations per input
+dimension); removing a point (for Gibbs refinement) is the :func:`cholupdate` downdate. Each
+gate also keeps ``L⁻¹`` (LAPACK ``dtrtri`` of the factor, refreshed whenever it changes), so
+the Mahalanobis term of the Student-t is one batched matrix-vector product over all gates of
+a tick (:func:`student_t_logpdf`) instead of a forward substitution looping over ``D``.
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
+from scipy.linalg.lapack import dtrtri
 from scipy.special import gammaln
 
 
@@ -82,7 +86,16 @@ class NIWPrior:
         self.lambda0 = lam
         self.mu0 = mu
         self.chol0 = chol
+        self.inv0 = _tri_inverse(chol)
         self.logdet0 = 2.0 * float(np.sum(np.log(np.diag(chol))))
+
+
+def _tri_inverse(L: np.ndarray) -> np.ndarray:
+    """Inverse of a lower triangular factor (LAPACK ``dtrtri``; exactly lower triangular)."""
+    inv, info = dtrtri(L, lower=1)
+    if info != 0:
+        raise ValueError("singular scale factor")
+    return np.tril(inv)
 
 
 class NIWGate:
@@ -98,16 +111,25 @@ class NIWGate:
         Lower Cholesky factor of ``Λ_n``.
     logdet : float
         ``log |Λ_n|``, kept in step with ``chol``.
+    inv : ndarray, shape (D, D)
+        ``L⁻¹`` (lower triangular), kept in step with ``chol``.
     """
 
-    __slots__ = ("chol", "logdet", "mu", "n", "prior")
+    __slots__ = ("chol", "inv", "logdet", "mu", "n", "prior")
 
     def __init__(self, prior: NIWPrior) -> None:
         self.prior = prior
         self.n = 0
         self.mu = prior.mu0.copy()
         self.chol = prior.chol0.copy()
+        self.inv = prior.inv0.copy()
         self.logdet = prior.logdet0
+
+    def set_factor(self, chol: np.ndarray) -> None:
+        """Adopt ``chol`` as the factor of ``Λ_n``; ``logdet`` and ``inv`` follow it."""
+        self.chol = chol
+        self.inv = _tri_inverse(chol)
+        self.logdet = 2.0 * float(np.sum(np.log(np.diag(chol))))
 
     @property
     def kappa(self) -> float:
@@ -128,17 +150,13 @@ class NIWGate:
         g.n = self.n
         g.mu = self.mu.copy()
         g.chol = self.chol.copy()
+        g.inv = self.inv.copy()
         g.logdet = self.logdet
         return g
 
     def add(self, x: np.ndarray) -> None:
-        """Absorb one input (rank-one update of ``L``)."""
-        kappa = self.kappa
-        d = x - self.mu
-        cholupdate(self.chol, np.sqrt(kappa / (kappa + 1.0)) * d)
-        self.mu = self.mu + d / (kappa + 1.0)
-        self.n += 1
-        self.logdet = 2.0 * float(np.sum(np.log(np.diag(self.chol))))
+        """Absorb one input (rank-one update of ``Λ_n``, see :func:`add_point`)."""
+        add_point([self], x)
 
     def remove(self, x: np.ndarray) -> None:
         """Forget one previously absorbed input (rank-one downdate of ``L``).
@@ -155,10 +173,9 @@ class NIWGate:
         d = x - self.mu
         work = self.chol.copy()
         cholupdate(work, np.sqrt(kappa / (kappa - 1.0)) * d, downdate=True)
-        self.chol = work
+        self.set_factor(work)
         self.mu = (kappa * self.mu - x) / (kappa - 1.0)
         self.n -= 1
-        self.logdet = 2.0 * float(np.sum(np.log(np.diag(self.chol))))
 
     def logpdf(self, x: np.ndarray) -> np.ndarray:
         """Posterior predictive log density of one input ``(D,)`` or of rows ``(M, D)``."""
@@ -168,10 +185,13 @@ class NIWGate:
 
 
 def add_point(gates: Sequence[NIWGate], x: np.ndarray) -> None:
-    """Absorb the same input into several distinct gates with one batched factor update.
+    """Absorb the same input into several distinct gates at once (ROGER updates up to one
+    gate per surviving particle every tick).
 
-    Equivalent to ``g.add(x)`` for each gate, at the cost of a single :func:`cholupdate`
-    pass (ROGER updates up to one gate per surviving particle every tick).
+    ``Λ ← LLᵀ + vvᵀ`` with ``v = √(κ/(κ+1)) (x − μ)``, refactorised by one batched LAPACK
+    Cholesky; ``L⁻¹`` by ``dtrtri``. O(D³) per gate in compiled code, which for the input
+    dimensions here (D ≤ 24-ish) is far cheaper than the O(D²) :func:`cholupdate`, whose
+    column loop runs in Python; both are backward stable.
     """
     if len(gates) == 0:
         return
@@ -180,13 +200,14 @@ def add_point(gates: Sequence[NIWGate], x: np.ndarray) -> None:
     kappa = np.fromiter((g.kappa for g in gates), dtype=float, count=len(gates))
     d = x[None, :] - np.stack([g.mu for g in gates])
     L = np.stack([g.chol for g in gates])
-    cholupdate(L, np.sqrt(kappa / (kappa + 1.0))[:, None] * d)
-    logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
+    v = np.sqrt(kappa / (kappa + 1.0))[:, None] * d
+    A = L @ L.transpose(0, 2, 1)
+    A += v[:, :, None] * v[:, None, :]
+    L = np.linalg.cholesky(A)
     for i, g in enumerate(gates):
-        g.chol = L[i]
+        g.set_factor(L[i])
         g.mu = g.mu + d[i] / (kappa[i] + 1.0)
         g.n += 1
-        g.logdet = float(logdet[i])
 
 
 def cholupdate(L: np.ndarray, v: np.ndarray, downdate: bool = False) -> None:
@@ -247,17 +268,12 @@ def student_t_logpdf(X: np.ndarray, gates: Sequence[NIWGate]) -> np.ndarray:
     n = np.fromiter((g.n for g in gates), dtype=float, count=G)
     logdet = np.fromiter((g.logdet for g in gates), dtype=float, count=G)
     mu = np.stack([g.mu for g in gates])
-    L = np.stack([g.chol for g in gates])
+    inv = np.stack([g.inv for g in gates])
     kappa = prior.kappa0 + n
     dof = prior.nu0 + n - D + 1.0
     resid = np.asarray(X, dtype=float) - mu  # (..., G, D)
-    # Forward substitution L z = resid, vectorised over gates (and inputs): one pass over D.
-    z = np.empty_like(resid)
-    for i in range(D):
-        acc = resid[..., i]
-        if i:
-            acc = acc - np.einsum("gj,...gj->...g", L[:, i, :i], z[..., :i])
-        z[..., i] = acc / L[:, i, i]
+    # z = L⁻¹ (x − μ) per gate (and input): one batched product.
+    z = np.einsum("gij,...gj->...gi", inv, resid)
     maha_lambda = np.einsum("...d,...d->...", z, z)
     # Scale B = Λ (κ+1)/(κ dof):  (x−μ)ᵀB⁻¹(x−μ) = κ dof/(κ+1) · ‖L⁻¹(x−μ)‖².
     ratio = (kappa + 1.0) / (kappa * dof)

@@ -680,8 +680,7 @@ class ROGER(Learner):
             gate = NIWGate(self.prior_)
             gate.n = int(n[j])
             gate.mu = mu[j].astype(float)
-            gate.chol = np.tril(chol[j]).astype(float)
-            gate.logdet = 2.0 * float(np.sum(np.log(np.diag(gate.chol))))
+            gate.set_factor(np.tril(chol[j]).astype(float))
             gp = SOGP(self.in_dim, self.out_dim, self.gp_config_, seed=None)
             prefix = f"gp{j}_"
             gp._set_state(
