@@ -263,21 +263,84 @@ def student_t_logpdf(X: np.ndarray, gates: Sequence[NIWGate]) -> np.ndarray:
     G = len(gates)
     if G == 0:
         return np.zeros((*np.shape(X)[:-2], 0)) if np.ndim(X) == 3 else np.zeros(0)
-    prior = gates[0].prior
-    D = prior.dim
     n = np.fromiter((g.n for g in gates), dtype=float, count=G)
     logdet = np.fromiter((g.logdet for g in gates), dtype=float, count=G)
     mu = np.stack([g.mu for g in gates])
     inv = np.stack([g.inv for g in gates])
-    kappa = prior.kappa0 + n
-    dof = prior.nu0 + n - D + 1.0
     resid = np.asarray(X, dtype=float) - mu  # (..., G, D)
     # z = L⁻¹ (x − μ) per gate (and input): one batched product.
     z = np.einsum("gij,...gj->...gi", inv, resid)
-    maha_lambda = np.einsum("...d,...d->...", z, z)
+    return _student_t(gates[0].prior, n, logdet, np.einsum("...d,...d->...", z, z))
+
+
+def _student_t(
+    prior: NIWPrior, n: np.ndarray, logdet: np.ndarray, maha_lambda: np.ndarray
+) -> np.ndarray:
+    """The Student-t log density from each gate's count, ``log |Λ|`` and ``‖L⁻¹(x − μ)‖²``."""
+    D = prior.dim
+    kappa = prior.kappa0 + n
+    dof = prior.nu0 + n - D + 1.0
     # Scale B = Λ (κ+1)/(κ dof):  (x−μ)ᵀB⁻¹(x−μ) = κ dof/(κ+1) · ‖L⁻¹(x−μ)‖².
     ratio = (kappa + 1.0) / (kappa * dof)
     maha = maha_lambda / (ratio * dof)
     logdet_b = logdet + D * np.log(ratio)
     const = gammaln(0.5 * (dof + D)) - gammaln(0.5 * dof) - 0.5 * D * np.log(dof * np.pi)
     return const - 0.5 * logdet_b - 0.5 * (dof + D) * np.log1p(maha)
+
+
+class GateBank:
+    """Rows of gate statistics (``μ``, ``L⁻¹``, ``n``, ``log |Λ|``) in contiguous arrays, so
+    that the densities of one input under every gate are a few numpy calls with no gathering
+    of per-gate arrays (ROGER keeps a row per live expert and evaluates them all each tick).
+
+    Rows are handed out by :meth:`alloc` and given back by :meth:`release` (reused, last
+    released first, so the used rows stay packed at the bottom); a row is a copy, refreshed by
+    :meth:`store` whenever its gate changes. :meth:`logpdf` scores every row below the
+    high-water mark, released ones included (their stale figures are finite and ignored).
+    """
+
+    def __init__(self, prior: NIWPrior, rows: int = 16) -> None:
+        self.prior = prior
+        D = prior.dim
+        self.mu = np.zeros((rows, D))
+        self.inv = np.zeros((rows, D, D))
+        self.n = np.zeros(rows)
+        self.logdet = np.zeros(rows)
+        self.top = 0  # rows [0, top) have been handed out at least once
+        self._free: list[int] = []
+
+    def alloc(self, gate: NIWGate) -> int:
+        """A row holding ``gate``'s statistics."""
+        if self._free:
+            row = self._free.pop()
+        else:
+            row = self.top
+            if row == len(self.n):
+                self._grow(2 * row)
+            self.top += 1
+        self.store(row, gate)
+        return row
+
+    def store(self, row: int, gate: NIWGate) -> None:
+        """Refresh ``row`` from ``gate``."""
+        self.mu[row] = gate.mu
+        self.inv[row] = gate.inv
+        self.n[row] = gate.n
+        self.logdet[row] = gate.logdet
+
+    def release(self, rows: Sequence[int] | np.ndarray) -> None:
+        self._free.extend(int(r) for r in rows)
+
+    def logpdf(self, x: np.ndarray) -> np.ndarray:
+        """Log density of the input ``x`` ``(D,)`` under the gate of each row below ``top``."""
+        t = self.top
+        resid = x - self.mu[:t]
+        z = np.matmul(self.inv[:t], resid[:, :, None])[:, :, 0]
+        return _student_t(self.prior, self.n[:t], self.logdet[:t], np.einsum("gd,gd->g", z, z))
+
+    def _grow(self, rows: int) -> None:
+        for name in ("mu", "inv", "n", "logdet"):
+            old = getattr(self, name)
+            new = np.zeros((rows, *old.shape[1:]))
+            new[: len(old)] = old
+            setattr(self, name, new)

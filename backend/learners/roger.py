@@ -39,20 +39,15 @@ from typing import Any
 import numpy as np
 from pydantic import Field
 
-from backend.learners.base import (
-    Learner,
-    LearnerConfig,
-    LearnerFormatError,
-    confidence_from_variance,
-)
+from backend.learners.base import Learner, LearnerConfig, LearnerFormatError
 from backend.learners.kernels import RBF, Width
-from backend.learners.niw import NIWGate, NIWPrior, add_point, student_t_logpdf
+from backend.learners.niw import GateBank, NIWGate, NIWPrior, add_point, student_t_logpdf
 from backend.learners.registry import register
 from backend.learners.resampling import resample
 from backend.learners.sogp import SOGP, SOGPConfig
 
 _LOG_2PI = math.log(2.0 * math.pi)
-_NEW = -1  # choice code of "open a new expert"
+_NEW_ROW = np.zeros(1, np.int64)  # gate-bank row 0, the empty gate: "open a new expert"
 
 
 class ROGERConfig(LearnerConfig):
@@ -122,13 +117,14 @@ class ROGERConfig(LearnerConfig):
 class _Expert:
     """One gate + SOGP, shared by reference between particles (copied on write)."""
 
-    __slots__ = ("gate", "gp", "lineage", "uid")
+    __slots__ = ("gate", "gp", "lineage", "row", "uid")
 
     def __init__(self, uid: int, lineage: int, gate: NIWGate, gp: SOGP) -> None:
         self.uid = uid
         self.lineage = lineage  # kept by copies: "the same expert" across copy-on-write
         self.gate = gate
         self.gp = gp
+        self.row = -1  # its row in ROGER's gate bank while it is live
 
     @property
     def n(self) -> int:
@@ -139,12 +135,17 @@ class _Expert:
 
 
 class _Particle:
-    """One hypothesis of the partition: its experts, weight, last expert and window labels."""
+    """One hypothesis of the partition: its experts (and their gate-bank rows, in the same
+    order), weight, last expert and window labels. ``experts`` and ``rows`` are never changed
+    in place, so survivors of one parent can share them."""
 
-    __slots__ = ("experts", "last", "log_w", "z")
+    __slots__ = ("experts", "last", "log_w", "rows", "z")
 
-    def __init__(self, experts: list[_Expert], log_w: float, last: int, z: np.ndarray) -> None:
+    def __init__(
+        self, experts: list[_Expert], rows: np.ndarray, log_w: float, last: int, z: np.ndarray
+    ) -> None:
         self.experts = experts
+        self.rows = rows
         self.log_w = log_w
         self.last = last  # uid of the expert that absorbed the previous point, -1 if none
         self.z = z  # uid of the expert holding each window slot, -1 if none
@@ -190,16 +191,37 @@ class ROGER(Learner):
         self.win_X_ = np.zeros((W, D))
         self.win_Y_ = np.zeros((W, self.out_dim))
         self.win_t_ = np.full(W, -1, dtype=np.int64)  # arrival index of each slot, -1 empty
-        self.particles_: list[_Particle] = [_Particle([], 0.0, -1, np.full(W, -1, np.int64))]
+        self.particles_: list[_Particle] = [
+            _Particle([], np.zeros(0, np.int64), 0.0, -1, np.full(W, -1, np.int64))
+        ]
         self.last_predicted_ = -1  # lineage of the expert used by the previous prediction
         self.version_ = 0
-        self._clear_cache()
+        self._rebuild_bank()
         self.n_seen_ = 0
 
     def _clear_cache(self) -> None:
         self._cache_key: tuple[bytes, int] | None = None
-        self._cache_gate: dict[int, float] = {}
+        self._cache_gate: np.ndarray | None = None
         self._cache_gp: dict[int, tuple[np.ndarray, float]] = {}
+
+    # -- the gate bank: one row of gate statistics per live expert -------------------------
+    def _rebuild_bank(self) -> None:
+        """Give every live expert a fresh row (after a reset, a load or Gibbs moves). Row 0
+        is the empty gate, the prior of a new expert."""
+        self.bank_ = GateBank(self.prior_, rows=16)
+        self.bank_.alloc(self.empty_gate_)
+        self._row_expert: list[_Expert | None] = [None]
+        for e in self._distinct_experts():
+            self._give_row(e)
+        for p in self.particles_:
+            p.rows = np.fromiter((e.row for e in p.experts), np.int64, len(p.experts))
+        self._clear_cache()
+
+    def _give_row(self, e: _Expert) -> None:
+        e.row = self.bank_.alloc(e.gate)
+        while len(self._row_expert) <= e.row:
+            self._row_expert.append(None)
+        self._row_expert[e.row] = e
 
     def _new_uid(self) -> int:
         uid = self.next_uid_
@@ -209,10 +231,14 @@ class ROGER(Learner):
     def _new_expert(self) -> _Expert:
         uid = self._new_uid()
         gp = SOGP(self.in_dim, self.out_dim, self.gp_config_, seed=None)
-        return _Expert(uid, uid, NIWGate(self.prior_), gp)
+        e = _Expert(uid, uid, NIWGate(self.prior_), gp)
+        self._give_row(e)
+        return e
 
     def _copy_expert(self, e: _Expert) -> _Expert:
-        return _Expert(self._new_uid(), e.lineage, e.gate.copy(), e.gp.copy())
+        c = _Expert(self._new_uid(), e.lineage, e.gate.copy(), e.gp.copy())
+        self._give_row(c)
+        return c
 
     # -- per-tick evaluation cache -------------------------------------------------------
     def _use_cache(self, x: np.ndarray) -> None:
@@ -221,14 +247,12 @@ class ROGER(Learner):
             self._clear_cache()
             self._cache_key = key
 
-    def _gate_logpdf(self, x: np.ndarray, experts: list[_Expert]) -> np.ndarray:
-        """Gate log densities of ``x`` for ``experts``, each distinct expert computed once."""
-        missing = [e for e in experts if e.uid not in self._cache_gate]
-        if missing:
-            lp = self.config.gate_power * student_t_logpdf(x, [e.gate for e in missing])
-            for e, v in zip(missing, lp, strict=True):
-                self._cache_gate[e.uid] = float(v)
-        return np.fromiter((self._cache_gate[e.uid] for e in experts), float, len(experts))
+    def _gate_rows(self, x: np.ndarray) -> np.ndarray:
+        """Tempered gate log density of ``x`` for every bank row (row 0: a new expert),
+        computed once per input and state."""
+        if self._cache_gate is None:
+            self._cache_gate = self.config.gate_power * self.bank_.logpdf(x)
+        return self._cache_gate
 
     def _gp_mean_var(self, x: np.ndarray, e: _Expert) -> tuple[np.ndarray, float]:
         hit = self._cache_gp.get(e.uid)
@@ -245,7 +269,7 @@ class ROGER(Learner):
     def _crp_log(self, p: _Particle, sticky_uid: int) -> np.ndarray:
         """log CRP prior of each expert of ``p`` and (last entry) of a new expert."""
         s = self.config.sticky
-        counts = np.fromiter((e.n for e in p.experts), float, len(p.experts))
+        counts = self.bank_.n[p.rows]
         total = counts.sum() + self.config.alpha
         if s > 0 and sticky_uid >= 0:
             for j, e in enumerate(p.experts):
@@ -260,55 +284,46 @@ class ROGER(Learner):
     def _update(self, x: np.ndarray, y: np.ndarray) -> None:
         self._use_cache(x)
         particles = self.particles_
-        # Distinct experts over all particles, and each particle's candidates.
-        index: dict[int, int] = {}
-        distinct: list[_Expert] = []
-        for p in particles:
-            for e in p.experts:
-                if e.uid not in index:
-                    index[e.uid] = len(distinct)
-                    distinct.append(e)
-        gate_lp = self._gate_logpdf(x, distinct)
-        new_gate_lp = self.config.gate_power * float(student_t_logpdf(x, [self.empty_gate_])[0])
+        cfg = self.config
+        gate = self._gate_rows(x)
         new_y_lp = self._gauss_loglik(y, np.zeros(self.out_dim), self.prior_var_)
 
-        cand_parent: list[int] = []
-        cand_expert: list[int] = []  # index into ``distinct``, or _NEW
-        partial: list[np.ndarray] = []
-        cap = self.config.max_experts
-        for pi, p in enumerate(particles):
-            crp = self._crp_log(p, p.last)
-            idx = [index[e.uid] for e in p.experts]
-            part = p.log_w + crp
-            part[:-1] += gate_lp[idx]
-            part[-1] += new_gate_lp + new_y_lp
-            if cap is not None and len(idx) >= cap:
+        # Candidates, particle by particle: each of its experts, then a new one (row 0).
+        parts = []
+        rows = []
+        for p in particles:
+            part = p.log_w + self._crp_log(p, p.last)
+            part[:-1] += gate[p.rows]
+            part[-1] += gate[0] + new_y_lp
+            if cfg.max_experts is not None and len(p.rows) >= cfg.max_experts:
                 part[-1] = -np.inf
-            partial.append(part)
-            cand_parent.extend([pi] * (len(idx) + 1))
-            cand_expert.extend([*idx, _NEW])
-        lw = np.concatenate(partial)
-        c_exp = np.asarray(cand_expert, dtype=np.int64)
-        c_par = np.asarray(cand_parent, dtype=np.int64)
+            parts.append(part)
+            rows.append(p.rows)
+            rows.append(_NEW_ROW)
+        lw = np.concatenate(parts)
+        c_row = np.concatenate(rows)
+        c_par = np.repeat(np.arange(len(particles)), [len(p.rows) + 1 for p in particles])
 
         # Exact SOGP likelihoods only where they can matter (bound: var ≥ σ0²).
-        existing = c_exp >= 0
+        existing = c_row > 0
         y_bound = -0.5 * self.out_dim * (_LOG_2PI + math.log(self.noise_))
         if existing.any():
             best = lw[~existing].max()
-            bound = np.full(len(distinct), -np.inf)
-            np.maximum.at(bound, c_exp[existing], lw[existing] + y_bound)
-            y_lp = np.full(len(distinct), -np.inf)
+            bound = np.full(self.bank_.top, -np.inf)
+            np.maximum.at(bound, c_row[existing], lw[existing] + y_bound)
+            y_lp = np.full(self.bank_.top, -np.inf)
             for j in np.argsort(-bound, kind="stable"):
-                if bound[j] < best - self.config.prune:
-                    break
-                mean, var = self._gp_mean_var(x, distinct[j])
+                if bound[j] < best - cfg.prune or bound[j] == -np.inf:
+                    break  # the rest are bounded below the best, or rows of no candidate
+                expert = self._row_expert[j]
+                assert expert is not None
+                mean, var = self._gp_mean_var(x, expert)
                 y_lp[j] = self._gauss_loglik(y, mean, var)
                 best = max(best, bound[j] - y_bound + y_lp[j])
-            lw[existing] += y_lp[c_exp[existing]]
+            lw[existing] += y_lp[c_row[existing]]
 
-        keep, new_w = resample(lw, self.config.particles, self.rng_)
-        self._apply(x, y, particles, distinct, c_par[keep], c_exp[keep], new_w)
+        keep, new_w = resample(lw, cfg.particles, self.rng_)
+        self._apply(x, y, particles, c_par[keep], c_row[keep], new_w)
         self.version_ += 1
 
     def _apply(
@@ -316,25 +331,26 @@ class ROGER(Learner):
         x: np.ndarray,
         y: np.ndarray,
         parents: list[_Particle],
-        distinct: list[_Expert],
         c_par: np.ndarray,
-        c_exp: np.ndarray,
+        c_row: np.ndarray,
         weights: np.ndarray,
     ) -> None:
         """Build the surviving particles and let each chosen expert absorb ``(x, y)``."""
-        holders: Counter[int] = Counter()
-        for pi in c_par:
-            holders.update(e.uid for e in parents[pi].experts)
-        updaters = Counter(int(c) for c in c_exp if c != _NEW)
-        target: dict[int, _Expert] = {}  # old uid -> expert that absorbs the point
-        for j, count in updaters.items():
-            e = distinct[j]
-            target[e.uid] = e if count == holders[e.uid] else self._copy_expert(e)
-        fresh = self._new_expert() if np.any(c_exp == _NEW) else None
+        top = self.bank_.top
+        held = np.concatenate([parents[pi].rows for pi in c_par])
+        holders = np.bincount(held, minlength=top)  # survivors holding each expert
+        updaters = np.bincount(c_row[c_row > 0], minlength=top)  # ... and updating it
+        target: dict[int, _Expert] = {}  # old row -> expert that absorbs the point
+        for j in np.flatnonzero(updaters):
+            e = self._row_expert[j]
+            assert e is not None
+            target[int(j)] = e if updaters[j] == holders[j] else self._copy_expert(e)
+        fresh = self._new_expert() if np.any(c_row == 0) else None
         absorbing = list(target.values()) + ([fresh] if fresh is not None else [])
         add_point([e.gate for e in absorbing], x)
         for e in absorbing:
             e.gp._update(x, y)
+            self.bank_.store(e.row, e.gate)
 
         W = self.win_t_.shape[0]
         slot = self.n_seen_ % W if W else -1
@@ -343,23 +359,43 @@ class ROGER(Learner):
             self.win_Y_[slot] = y
             self.win_t_[slot] = self.n_seen_
         survivors: list[_Particle] = []
-        for pi, c, w in zip(c_par, c_exp, weights, strict=True):
+        for pi, c, w in zip(c_par, c_row, weights, strict=True):
             parent = parents[pi]
             z = parent.z.copy()
-            if c == _NEW:
+            if c == 0:
                 assert fresh is not None
                 experts = [*parent.experts, fresh]
+                rows = np.append(parent.rows, fresh.row)
                 chosen = fresh
             else:
-                old = distinct[c]
-                chosen = target[old.uid]
-                experts = [chosen if e.uid == old.uid else e for e in parent.experts]
-                if chosen is not old and W:
-                    z[z == old.uid] = chosen.uid
+                chosen = target[int(c)]
+                experts, rows = parent.experts, parent.rows
+                if chosen.row != c:  # a copy takes the old expert's place in this particle
+                    old = self._row_expert[c]
+                    assert old is not None
+                    at = int(np.flatnonzero(rows == c)[0])
+                    experts = experts.copy()
+                    experts[at] = chosen
+                    rows = rows.copy()
+                    rows[at] = chosen.row
+                    if W:
+                        z[z == old.uid] = chosen.uid
             if W:
                 z[slot] = chosen.uid
-            survivors.append(_Particle(experts, math.log(w), chosen.uid, z))
+            survivors.append(_Particle(experts, rows, math.log(w), chosen.uid, z))
         self.particles_ = survivors
+        # Experts no particle holds any more give their bank rows back.
+        live = np.zeros(self.bank_.top, dtype=bool)
+        for p in survivors:
+            live[p.rows] = True
+        before = np.zeros(self.bank_.top, dtype=bool)
+        for p in parents:
+            before[p.rows] = True
+        dead = np.flatnonzero(before & ~live)
+        if dead.size:
+            self.bank_.release(dead)
+            for j in dead:
+                self._row_expert[j] = None
 
     # -- prediction ----------------------------------------------------------------------
     def best_particle(self) -> int:
@@ -377,7 +413,7 @@ class ROGER(Learner):
         sticky_uid = -1
         if self.config.sticky > 0 and self.last_predicted_ >= 0:
             sticky_uid = next((e.uid for e in p.experts if e.lineage == self.last_predicted_), -1)
-        logit = self._crp_log(p, sticky_uid)[:-1] + self._gate_logpdf(x, p.experts)
+        logit = self._crp_log(p, sticky_uid)[:-1] + self._gate_rows(x)[p.rows]
         prob = np.exp(logit - logit.max())
         return prob / prob.sum()
 
@@ -386,11 +422,15 @@ class ROGER(Learner):
         if not p.experts:
             return np.zeros(self.out_dim), 0.0
         prob = self._expert_probs(x, p)
-        e = p.experts[int(self.rng_.choice(len(prob), p=prob))]
+        # rng.choice(len(prob), p=prob) without its argument checks: the same draw.
+        cdf = prob.cumsum()
+        cdf /= cdf[-1]
+        e = p.experts[int(cdf.searchsorted(self.rng_.random(), side="right"))]
         self.last_predicted_ = e.lineage
         mean, var = self._gp_mean_var(x, e)
-        conf = confidence_from_variance(var, self.noise_, self.prior_var_)
-        return mean.copy(), float(conf)
+        # confidence_from_variance in scalar arithmetic.
+        conf = (self.prior_var_ - var) / (self.prior_var_ - self.noise_)
+        return mean.copy(), min(max(conf, 0.0), 1.0)
 
     # -- Gibbs refinement (§4.2.3) -------------------------------------------------------
     def gibbs_refine(
@@ -439,7 +479,7 @@ class ROGER(Learner):
         for pi in targets:
             moved += self._gibbs_particle(self.particles_[pi], int(sweeps), rng)
         self.version_ += 1
-        self._clear_cache()
+        self._rebuild_bank()
         return moved
 
     def _gibbs_particle(self, p: _Particle, sweeps: int, rng: np.random.Generator) -> int:
@@ -709,6 +749,7 @@ class ROGER(Learner):
         particles = [
             _Particle(
                 [experts[int(u)] for u in flat[offsets[i] : offsets[i + 1]]],
+                np.zeros(0, np.int64),  # rows: given by _rebuild_bank below
                 float(log_w[i]),
                 int(last[i]),
                 z_all[i].astype(np.int64),
@@ -728,7 +769,7 @@ class ROGER(Learner):
         self.next_uid_ = next_uid
         self.last_predicted_ = int(meta["last_predicted"])
         self.version_ += 1
-        self._clear_cache()
+        self._rebuild_bank()
 
     # -- dashboard -----------------------------------------------------------------------
     def memory_bytes(self) -> int:

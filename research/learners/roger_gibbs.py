@@ -545,7 +545,7 @@ def _rebuild(
     p.z[slots] = [relabel[int(u)] for u in z]  # type: ignore[attr-defined]
     p.last = relabel[int(z[-1])]  # type: ignore[attr-defined]
     learner.version_ += 1
-    learner._clear_cache()
+    learner._rebuild_bank()  # the particle's experts changed: new gate-bank rows
 
 
 __all__ = [
