@@ -18,13 +18,17 @@ Measurement. A tick is ``predict(x)`` then ``update(x, y)`` through the public i
 stream is fed to ``--points``; at each of 1k and ``--points`` the next 500 ticks are timed by
 the CPU time of this thread (one BLAS thread), and memory is the learner's own figure
 (``introspect()['memory_bytes']``, every shared expert counted once) and the process peak
-RSS. Baseline in the same run: one SOGP (thesis settings) on the same stream, the cost of a
-single expert; the ratio says what the mixture costs on top.
+RSS (taken before the baseline below is built, so it is ROGER's alone). Baselines in the same
+run: the pre-optimisation ROGER (``bench.roger_reference``, with the pre-optimisation SOGP
+experts) loaded from the optimised learner's state at each size and timed on the same 500
+ticks, with its own memory figure for that state; and one SOGP (thesis settings) on the same
+stream, the cost of a single expert. The 1-minute load average is printed before and after.
 
-Targets: ROGER p99 ≤ 10 ms and memory ≤ 200 MB at ~100 experts. With ``--json`` the last
-line is one JSON object: ``roger_p99_ms``, ``roger_median_ms``, ``roger_mem_mb``,
-``rss_mb``, ``experts`` (best particle), ``distinct_experts``, ``max_basis_vectors``,
-``sogp_p99_ms``, ``p99_over_sogp``, ``points``.
+Targets: ROGER p99 ≤ 2 ms and ≤ 150 MB at ~100 experts. With ``--json`` the last line is one
+JSON object: ``roger_p99_ms``, ``roger_median_ms``, ``roger_mem_mb``, ``rss_mb``, ``experts``
+(best particle), ``distinct_experts``, ``max_basis_vectors``, ``sogp_p99_ms``,
+``p99_over_sogp``, ``reference_p99_ms``, ``reference_median_ms``, ``reference_mem_mb``,
+``reference_over_roger_p99``, ``load_before``, ``load_after``, ``points``.
 """
 
 from __future__ import annotations
@@ -46,6 +50,7 @@ import numpy as np  # noqa: E402
 from backend.learners.base import Learner  # noqa: E402
 from backend.learners.roger import ROGER, ROGERConfig  # noqa: E402
 from backend.learners.sogp import SOGP  # noqa: E402
+from bench.roger_reference import ReferenceROGER  # noqa: E402
 
 IN_DIM, OUT_DIM = 24, 10
 WINDOW = 500
@@ -84,21 +89,35 @@ def time_ticks(learner: Learner, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
 
 
 def measure(points: int, clusters: int, lambda0: float, seed: int = 0) -> dict[str, Any]:
-    X, Y = stream(points + WINDOW, clusters, seed)
+    X, Y = stream(points + 2 * WINDOW, clusters, seed)
     sizes = sorted({min(1000, points), points})
     roger = ROGER(IN_DIM, OUT_DIM, ROGERConfig(lambda0=lambda0), seed=seed)
     sogp = SOGP(IN_DIM, OUT_DIM, seed=seed)
     rows: list[dict[str, Any]] = []
     done = 0
     t_start = time.perf_counter()
+    load_before = os.getloadavg()[0]
     for size in sizes:
         for learner in (roger, sogp):
             time_ticks(learner, X[done:size], Y[done:size])  # getting there: not timed
         r_ms = time_ticks(roger, X[size : size + WINDOW], Y[size : size + WINDOW])
         s_ms = time_ticks(sogp, X[size : size + WINDOW], Y[size : size + WINDOW])
-        # Both learners have now seen size + WINDOW points; the next size continues from there.
-        done = size + WINDOW
+        # Peak RSS so far: ROGER's, the baseline below not included.
+        rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
         info = roger.introspect()
+        # The pre-optimisation learner from ROGER's state, and ROGER from the same state, on
+        # the same next 500 ticks (SOGP takes them untimed, to stay on the stream).
+        ref = ReferenceROGER(IN_DIM, OUT_DIM, roger.config, seed=seed)
+        ref._set_state(*roger._state())
+        ref.n_seen_ = roger.n_seen_
+        ref_mem_mb = ref.memory_bytes() / 1e6
+        nxt = X[size + WINDOW : size + 2 * WINDOW], Y[size + WINDOW : size + 2 * WINDOW]
+        ref_ms = time_ticks(ref, *nxt)
+        del ref
+        pair_ms = time_ticks(roger, *nxt)
+        time_ticks(sogp, *nxt)
+        # Both learners have now seen size + 2 WINDOW points; the next size goes on from there.
+        done = size + 2 * WINDOW
         rows.append(
             {
                 "points": size,
@@ -108,7 +127,12 @@ def measure(points: int, clusters: int, lambda0: float, seed: int = 0) -> dict[s
                 "sogp_median_ms": float(np.median(s_ms)),
                 "sogp_p99_ms": float(np.percentile(s_ms, 99)),
                 "roger_mem_mb": info["memory_bytes"] / 1e6,
-                "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                "rss_mb": rss_mb,
+                "reference_median_ms": float(np.median(ref_ms)),
+                "reference_p99_ms": float(np.percentile(ref_ms, 99)),
+                "reference_mem_mb": ref_mem_mb,
+                "paired_median_ms": float(np.median(pair_ms)),
+                "paired_p99_ms": float(np.percentile(pair_ms, 99)),
                 "experts": len(info["points_per_expert"]),
                 "experts_per_particle_max": max(info["experts_per_particle"]),
                 "distinct_experts": info["distinct_experts"],
@@ -116,7 +140,12 @@ def measure(points: int, clusters: int, lambda0: float, seed: int = 0) -> dict[s
                 "mean_basis_vectors": float(np.mean(info["basis_vectors"])),
             }
         )
-    return {"rows": rows, "seconds": time.perf_counter() - t_start}
+    return {
+        "rows": rows,
+        "seconds": time.perf_counter() - t_start,
+        "load_before": load_before,
+        "load_after": os.getloadavg()[0],
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -145,7 +174,22 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['rss_mb']:>7.0f} {r['experts']:>8} {r['distinct_experts']:>9} "
             f"{r['max_basis_vectors']:>6}/{r['mean_basis_vectors']:<5.0f}"
         )
+    print()
+    print("baseline: the pre-optimisation ROGER from the same state, and ROGER, on the next 500")
+    print(
+        f"{'points':>7} {'before p50':>11} {'p99':>7} {'mem MB':>7} | {'after p50':>10} {'p99':>7}"
+    )
+    for r in result["rows"]:
+        print(
+            f"{r['points']:>7} {r['reference_median_ms']:>11.2f} {r['reference_p99_ms']:>7.2f} "
+            f"{r['reference_mem_mb']:>7.1f} | {r['paired_median_ms']:>10.2f} "
+            f"{r['paired_p99_ms']:>7.2f}   x{r['reference_p99_ms'] / r['paired_p99_ms']:.1f} (p99)"
+        )
     print(f"total {result['seconds']:.0f} s")
+    print(
+        f"load average (1 min): {result['load_before']:.2f} before, "
+        f"{result['load_after']:.2f} after"
+    )
     top = result["rows"][-1]
     if args.json:
         summary = {
@@ -159,6 +203,12 @@ def main(argv: list[str] | None = None) -> int:
             "max_basis_vectors": top["max_basis_vectors"],
             "sogp_p99_ms": top["sogp_p99_ms"],
             "p99_over_sogp": top["roger_p99_ms"] / top["sogp_p99_ms"],
+            "reference_p99_ms": top["reference_p99_ms"],
+            "reference_median_ms": top["reference_median_ms"],
+            "reference_mem_mb": top["reference_mem_mb"],
+            "reference_over_roger_p99": top["reference_p99_ms"] / top["paired_p99_ms"],
+            "load_before": result["load_before"],
+            "load_after": result["load_after"],
         }
         print(json.dumps(summary))
     return 0
