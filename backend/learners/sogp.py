@@ -239,16 +239,17 @@ class SOGP(Learner):
         else:
             redundant = self._made_redundant(e_hat[:n], gamma, tol)
             self._reserve(n + 1)
-            cap = self.M_.shape[0]
-            s = np.zeros(cap)
+            # The update vectors as columns [e, Qs, s, QC] of one Fortran block, so that the
+            # rank-k updates below take contiguous column slices of it as they are.
+            W = np.zeros((self.M_.shape[0], 4), order="F")
+            e, s = W[:, 0], W[:, 2]
             s[:n] = Ck[:n]
             s[n] = 1.0
-            e = np.zeros(cap)
             e[:n] = e_hat[:n]
             e[n] = -1.0
             self.BV_[n] = x
             if redundant >= 0 or n + 1 > self.capacity_:
-                self._append_and_delete(s, e, q, r, gamma, redundant)
+                self._append_and_delete(W, q, r, gamma, redundant)
             else:
                 # Row/column n are zero (padding), so [α; 0], [C 0; 0 0] and [Q 0; 0 0] are
                 # the buffers as they stand.
@@ -272,17 +273,11 @@ class SOGP(Learner):
         np.copyto(self._diag, self._diag_keep)
 
     def _append_and_delete(
-        self,
-        s: np.ndarray,
-        e: np.ndarray,
-        q: np.ndarray,
-        r: float,
-        gamma: float,
-        redundant: int,
+        self, W: np.ndarray, q: np.ndarray, r: float, gamma: float, redundant: int
     ) -> None:
-        """Append the point (``α += s qᵀ``, ``C += r ssᵀ``, ``Q += eeᵀ/γ``) and delete one BV
-        (the redundant one, else the lowest-scoring one after the append), with one pass over
-        each triangle.
+        """Append the point (``α += s qᵀ``, ``C += r ssᵀ``, ``Q += eeᵀ/γ``; ``e`` and ``s`` are
+        columns 0 and 2 of ``W``) and delete one BV (the redundant one, else the lowest-scoring
+        one after the append), with one pass over each triangle.
 
         The deletion formulas read only column ``j`` and the diagonals of the appended
         matrices, which are formed here from the rank-one terms without applying them; the
@@ -290,7 +285,8 @@ class SOGP(Learner):
         ``C`` and one rank-2 update of ``Q`` (BLAS ``dsyr2k`` in place). Same formulas as
         :meth:`_delete` applied after the append."""
         n1 = self.n_ + 1  # size after the append; the new BV is at index n1 - 1
-        M, alpha = self.M_, self.alpha_
+        M, alpha, qd = self.M_, self.alpha_, self.qd_
+        e, Qs, s, QC = W[:, 0], W[:, 1], W[:, 2], W[:, 3]
         inv_g = 1.0 / gamma
         if redundant >= 0:
             j = redundant
@@ -300,7 +296,7 @@ class SOGP(Learner):
             en = e[:n1]
             a_new = alpha[:n1] + sn[:, None] * q
             a2 = np.einsum("ij,ij->i", a_new, a_new)
-            denom = self.qd_[:n1] + en * en * inv_g
+            denom = qd[:n1] + en * en * inv_g
             denom += self._diag[:n1]
             denom += r * sn * sn
             j = int(np.argmin(a2 / np.maximum(denom, _TINY)))
@@ -308,41 +304,28 @@ class SOGP(Learner):
         ej = float(e[j])
         a_star = alpha[j] + sj * q
         # Column j of the appended Q and C, from their triangles.
-        Qs = np.empty_like(s)
         Qs[:j] = M[:j, j]
-        Qs[j] = self.qd_[j]
+        Qs[j] = qd[j]
         Qs[j + 1 :] = M[j, j + 1 :]
         Qs += (ej * inv_g) * e
-        Cj = np.empty_like(s)
+        Cj = np.empty_like(Qs)
         Cj[:j] = M[j, :j]
         Cj[j:] = M[j:, j]
         Cj += (r * sj) * s
         q_star = max(float(Qs[j]), _TINY)
         c_star = float(Cj[j])
         Qs[j] = 0.0
-        QC = Qs + Cj
+        np.add(Qs, Cj, out=QC)
         QC[j] = 0.0
         qc = max(q_star + c_star, _TINY)
-        # C += r ssᵀ + Qs Qsᵀ/q* − QC QCᵀ/qc ;  Q += eeᵀ/γ − Qs Qsᵀ/q* ;
+        # C += Qs Qsᵀ/q* + r ssᵀ − QC QCᵀ/qc ;  Q += eeᵀ/γ − Qs Qsᵀ/q* ;
         # α += s qᵀ − QC a*ᵀ/qc. Qs and QC are zero at j and in the padding beyond n1. Each
         # sum Σ c_i u_i u_iᵀ is dsyr2k(½, U, V) with V's columns c_i u_i.
-        cap = M.shape[0]
-        U = np.empty((cap, 3), order="F")
-        V = np.empty((cap, 3), order="F")
-        U[:, 0] = s
-        U[:, 1] = Qs
-        U[:, 2] = QC
-        np.multiply(s, r, out=V[:, 0])
-        np.multiply(Qs, 1.0 / q_star, out=V[:, 1])
-        np.multiply(QC, -1.0 / qc, out=V[:, 2])
-        self.M_ = dsyr2k(0.5, U, V, beta=1.0, c=M, lower=1, overwrite_c=1)
-        U[:, 0] = e  # Q's terms: e eᵀ/γ and −Qs Qsᵀ/q*, in the first two columns
-        np.multiply(e, inv_g, out=V[:, 0])
-        np.negative(V[:, 1], out=V[:, 1])
-        self._q_update(dsyr2k, 0.5, U[:, :2], V[:, :2])
-        qd = self.qd_
-        qd += e * V[:, 0]
-        qd += Qs * V[:, 1]
+        VC = W[:, 1:4] * np.array([1.0 / q_star, r, -1.0 / qc])
+        self.M_ = dsyr2k(0.5, W[:, 1:4], VC, beta=1.0, c=M, lower=1, overwrite_c=1)
+        VQ = W[:, 0:2] * np.array([inv_g, -1.0 / q_star])
+        self._q_update(dsyr2k, 0.5, W[:, 0:2], VQ)
+        qd += np.einsum("ij,ij->i", W[:, 0:2], VQ)
         self.alpha_ = alpha = dger(1.0, s, q, a=alpha, overwrite_a=1)
         self.alpha_ = alpha = dger(-1.0 / qc, QC, a_star, a=alpha, overwrite_a=1)
         self.n_ = n1
