@@ -3,7 +3,7 @@
 From each of the 13 field-test locations the scorer (our robot) starts at the location's
 robot pose with the ball at the location's ball spot, and the goalie (the second robot)
 stands centred in front of the goal facing the field, exactly where the goalie field test
-(:func:`backend.sim.field_test.goalie_start`) puts it. Each trial runs for at most
+(:func:`backend.sim.task.shot_start`) puts it. Each trial runs for at most
 ``max_ticks`` and ends on a goal; a trial without a goal is a save. Either side may be the
 hand-coded controller of its task (``ugs`` / ``mgs`` scorer, ``goalie``) or a learned
 policy (:class:`~backend.loop.policy.LearnedPolicy`, trained by the batch protocol or loaded
@@ -46,6 +46,7 @@ from typing import Any, Protocol, TypeVar
 import numpy as np
 
 from backend.learners.base import Learner
+from backend.learners.registry import load_learner
 from backend.loop.policy import LearnedPolicy
 from backend.sim import field as fld
 from backend.sim.aibo import AiboConfig, AiboSoccer
@@ -554,7 +555,7 @@ def meta_expert_scorer(
 def _learned(task: str, kind: str, model: str | None, seed: int) -> tuple[Player, dict]:
     """A learned player: loaded from ``model``, or trained now by the batch protocol."""
     if model is not None:
-        learner = Learner.load(model)
+        learner = load_learner(model)
         return Player.of_learner(learner, f"learned {task}"), {"model": model}
     from research.train_batch import train_batch
 
