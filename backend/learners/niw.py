@@ -8,10 +8,10 @@ Student-t with ``ν_n − D + 1`` degrees of freedom, location ``μ_n`` and scal
 ``Λ_n (κ_n + 1) / (κ_n (ν_n − D + 1))``.
 
 Adding a point is the rank-one update ``Λ ← Λ + κ/(κ+1) (x − μ)(x − μ)ᵀ`` of the recursive
-form of eq. 4.8 (the batch form summed one point at a time). :func:`add_point` applies it to
-``LLᵀ`` and refactorises with LAPACK (batched over the gates that absorb the point: one call,
-where the column-by-column :func:`cholupdate` loop cost ~25 numpy operations per input
-dimension); removing a point (for Gibbs refinement) is the :func:`cholupdate` downdate. Each
+form of eq. 4.8 (the batch form summed one point at a time). :func:`add_point` forms
+``LLᵀ + vvᵀ`` and refactorises it with LAPACK (two compiled calls per gate, where the
+column-by-column :func:`cholupdate` loop cost ~25 numpy operations per input dimension);
+removing a point (for Gibbs refinement) is the :func:`cholupdate` downdate. Each
 gate also keeps ``L⁻¹`` (LAPACK ``dtrtri`` of the factor, refreshed whenever it changes), so
 the Mahalanobis term of the Student-t is one batched matrix-vector product over all gates of
 a tick (:func:`student_t_logpdf`) instead of a forward substitution looping over ``D``.
@@ -19,10 +19,12 @@ a tick (:func:`student_t_logpdf`) instead of a forward substitution looping over
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
-from scipy.linalg.lapack import dtrtri
+from scipy.linalg.blas import dsyrk
+from scipy.linalg.lapack import dpotrf, dtrtri
 from scipy.special import gammaln
 
 
@@ -91,11 +93,12 @@ class NIWPrior:
 
 
 def _tri_inverse(L: np.ndarray) -> np.ndarray:
-    """Inverse of a lower triangular factor (LAPACK ``dtrtri``; exactly lower triangular)."""
+    """Inverse of a lower triangular factor whose upper part is zero (LAPACK ``dtrtri``, which
+    leaves that zero upper part as it is)."""
     inv, info = dtrtri(L, lower=1)
     if info != 0:
         raise ValueError("singular scale factor")
-    return np.tril(inv)
+    return inv
 
 
 class NIWGate:
@@ -126,10 +129,11 @@ class NIWGate:
         self.logdet = prior.logdet0
 
     def set_factor(self, chol: np.ndarray) -> None:
-        """Adopt ``chol`` as the factor of ``Λ_n``; ``logdet`` and ``inv`` follow it."""
+        """Adopt ``chol`` (lower triangular, zero above the diagonal) as the factor of
+        ``Λ_n``; ``logdet`` and ``inv`` follow it."""
         self.chol = chol
         self.inv = _tri_inverse(chol)
-        self.logdet = 2.0 * float(np.sum(np.log(np.diag(chol))))
+        self.logdet = 2.0 * float(np.log(chol.diagonal()).sum())
 
     @property
     def kappa(self) -> float:
@@ -188,25 +192,27 @@ def add_point(gates: Sequence[NIWGate], x: np.ndarray) -> None:
     """Absorb the same input into several distinct gates at once (ROGER updates up to one
     gate per surviving particle every tick).
 
-    ``Λ ← LLᵀ + vvᵀ`` with ``v = √(κ/(κ+1)) (x − μ)``, refactorised by one batched LAPACK
-    Cholesky; ``L⁻¹`` by ``dtrtri``. O(D³) per gate in compiled code, which for the input
-    dimensions here (D ≤ 24-ish) is far cheaper than the O(D²) :func:`cholupdate`, whose
-    column loop runs in Python; both are backward stable.
+    ``Λ ← LLᵀ + vvᵀ`` with ``v = √(κ/(κ+1)) (x − μ)``, formed by one BLAS ``dsyrk`` of
+    ``[L v]`` and refactorised by LAPACK ``dpotrf``; ``L⁻¹`` by ``dtrtri``. O(D³) per gate in
+    compiled code, which for the input dimensions here (D ≤ 24-ish) is far cheaper than the
+    O(D²) :func:`cholupdate`, whose column loop runs in Python; both are backward stable.
     """
     if len(gates) == 0:
         return
     if len({id(g) for g in gates}) != len(gates):
         raise ValueError("add_point needs distinct gates")
-    kappa = np.fromiter((g.kappa for g in gates), dtype=float, count=len(gates))
-    d = x[None, :] - np.stack([g.mu for g in gates])
-    L = np.stack([g.chol for g in gates])
-    v = np.sqrt(kappa / (kappa + 1.0))[:, None] * d
-    A = L @ L.transpose(0, 2, 1)
-    A += v[:, :, None] * v[:, None, :]
-    L = np.linalg.cholesky(A)
-    for i, g in enumerate(gates):
-        g.set_factor(L[i])
-        g.mu = g.mu + d[i] / (kappa[i] + 1.0)
+    D = x.shape[0]
+    B = np.empty((D, D + 1), order="F")  # [L v]: B Bᵀ = LLᵀ + vvᵀ in one dsyrk
+    for g in gates:
+        kappa = g.kappa
+        d = x - g.mu
+        B[:, :D] = g.chol
+        np.multiply(d, math.sqrt(kappa / (kappa + 1.0)), out=B[:, D])
+        L, info = dpotrf(dsyrk(1.0, B, lower=1), lower=1, clean=1)
+        if info != 0:
+            raise ValueError("scale matrix lost definiteness")  # rounding only; never seen
+        g.set_factor(L)
+        g.mu = g.mu + d / (kappa + 1.0)
         g.n += 1
 
 
@@ -289,14 +295,18 @@ def _student_t(
 
 
 class GateBank:
-    """Rows of gate statistics (``μ``, ``L⁻¹``, ``n``, ``log |Λ|``) in contiguous arrays, so
-    that the densities of one input under every gate are a few numpy calls with no gathering
-    of per-gate arrays (ROGER keeps a row per live expert and evaluates them all each tick).
+    """Rows of gate statistics in contiguous arrays, so that the densities of one input under
+    every gate are a few numpy calls with no gathering of per-gate arrays (ROGER keeps a row
+    per live expert and evaluates them all each tick).
 
-    Rows are handed out by :meth:`alloc` and given back by :meth:`release` (reused, last
-    released first, so the used rows stay packed at the bottom); a row is a copy, refreshed by
-    :meth:`store` whenever its gate changes. :meth:`logpdf` scores every row below the
-    high-water mark, released ones included (their stale figures are finite and ignored).
+    A row holds ``μ`` and ``L⁻¹``, and the parts of the Student-t log density that depend on
+    the gate only (its count and ``log |Λ|``: the normaliser with ``log |B|``, the exponent
+    ``(ν' + D)/2`` and the Mahalanobis scale), computed by :meth:`store` whenever the gate
+    changes; :meth:`logpdf` adds the input's term, in the same operations as
+    :func:`student_t_logpdf`. Rows are handed out by :meth:`alloc` and given back by
+    :meth:`release` (reused, last released first, so the used rows stay packed at the
+    bottom). :meth:`logpdf` scores every row below the high-water mark, released ones
+    included (their stale figures are finite and ignored).
     """
 
     def __init__(self, prior: NIWPrior, rows: int = 16) -> None:
@@ -305,7 +315,9 @@ class GateBank:
         self.mu = np.zeros((rows, D))
         self.inv = np.zeros((rows, D, D))
         self.n = np.zeros(rows)
-        self.logdet = np.zeros(rows)
+        self.head = np.zeros(rows)  # const − ½ log|B|
+        self.half = np.ones(rows)  # (dof + D) / 2
+        self.scale = np.ones(rows)  # ratio · dof: maha = ‖L⁻¹(x − μ)‖² / scale
         self.top = 0  # rows [0, top) have been handed out at least once
         self._free: list[int] = []
 
@@ -322,11 +334,21 @@ class GateBank:
         return row
 
     def store(self, row: int, gate: NIWGate) -> None:
-        """Refresh ``row`` from ``gate``."""
+        """Refresh ``row`` from ``gate`` (the formulas of :func:`_student_t`)."""
+        prior = self.prior
+        D = prior.dim
+        n = np.array([float(gate.n)])
+        kappa = prior.kappa0 + n
+        dof = prior.nu0 + n - D + 1.0
+        ratio = (kappa + 1.0) / (kappa * dof)
+        logdet_b = gate.logdet + D * np.log(ratio)
+        const = gammaln(0.5 * (dof + D)) - gammaln(0.5 * dof) - 0.5 * D * np.log(dof * np.pi)
         self.mu[row] = gate.mu
         self.inv[row] = gate.inv
         self.n[row] = gate.n
-        self.logdet[row] = gate.logdet
+        self.head[row] = (const - 0.5 * logdet_b)[0]
+        self.half[row] = (0.5 * (dof + D))[0]
+        self.scale[row] = (ratio * dof)[0]
 
     def release(self, rows: Sequence[int] | np.ndarray) -> None:
         self._free.extend(int(r) for r in rows)
@@ -336,11 +358,13 @@ class GateBank:
         t = self.top
         resid = x - self.mu[:t]
         z = np.matmul(self.inv[:t], resid[:, :, None])[:, :, 0]
-        return _student_t(self.prior, self.n[:t], self.logdet[:t], np.einsum("gd,gd->g", z, z))
+        maha = np.einsum("gd,gd->g", z, z)
+        maha /= self.scale[:t]
+        return self.head[:t] - self.half[:t] * np.log1p(maha)
 
     def _grow(self, rows: int) -> None:
-        for name in ("mu", "inv", "n", "logdet"):
+        for name in ("mu", "inv", "n", "head", "half", "scale"):
             old = getattr(self, name)
-            new = np.zeros((rows, *old.shape[1:]))
+            new = np.ones((rows, *old.shape[1:]))
             new[: len(old)] = old
             setattr(self, name, new)

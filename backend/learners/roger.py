@@ -281,6 +281,27 @@ class ROGER(Learner):
         with np.errstate(divide="ignore"):
             return np.log(prior) - math.log(total)
 
+    def _crp_log_all(
+        self,
+        particles: list[_Particle],
+        c_row: np.ndarray,
+        c_par: np.ndarray,
+        sizes: np.ndarray,
+    ) -> np.ndarray:
+        """``log w_p + log CRP`` of every candidate of every particle at once (no sticky
+        bonus): :meth:`_crp_log` of each particle, concatenated, in one pass."""
+        alpha = self.config.alpha
+        counts = self.bank_.n[c_row]
+        counts[c_row == 0] = alpha  # the new expert's pseudo-count
+        # Per particle Σ counts + α: sums of whole numbers, then α, as in _crp_log.
+        starts = np.cumsum(sizes) - sizes
+        totals = np.add.reduceat(counts, starts)
+        log_total = np.array([math.log(t) for t in totals.tolist()])
+        log_w = np.array([p.log_w for p in particles])
+        with np.errstate(divide="ignore"):
+            crp = np.log(counts) - log_total[c_par]
+        return log_w[c_par] + crp
+
     def _update(self, x: np.ndarray, y: np.ndarray) -> None:
         self._use_cache(x)
         particles = self.particles_
@@ -289,23 +310,26 @@ class ROGER(Learner):
         new_y_lp = self._gauss_loglik(y, np.zeros(self.out_dim), self.prior_var_)
 
         # Candidates, particle by particle: each of its experts, then a new one (row 0).
-        parts = []
         rows = []
         for p in particles:
-            part = p.log_w + self._crp_log(p, p.last)
-            part[:-1] += gate[p.rows]
-            part[-1] += gate[0] + new_y_lp
-            if cfg.max_experts is not None and len(p.rows) >= cfg.max_experts:
-                part[-1] = -np.inf
-            parts.append(part)
             rows.append(p.rows)
             rows.append(_NEW_ROW)
-        lw = np.concatenate(parts)
         c_row = np.concatenate(rows)
-        c_par = np.repeat(np.arange(len(particles)), [len(p.rows) + 1 for p in particles])
+        sizes = np.fromiter((len(p.rows) + 1 for p in particles), np.int64, len(particles))
+        c_par = np.repeat(np.arange(len(particles)), sizes)
+        if cfg.sticky > 0:
+            parts = [p.log_w + self._crp_log(p, p.last) for p in particles]
+            lw = np.concatenate(parts)
+        else:
+            lw = self._crp_log_all(particles, c_row, c_par, sizes)
+        existing = c_row > 0
+        lw[existing] += gate[c_row[existing]]
+        new_at = np.cumsum(sizes) - 1
+        lw[new_at] += gate[0] + new_y_lp
+        if cfg.max_experts is not None:
+            lw[new_at[sizes - 1 >= cfg.max_experts]] = -np.inf
 
         # Exact SOGP likelihoods only where they can matter (bound: var ≥ σ0²).
-        existing = c_row > 0
         y_bound = -0.5 * self.out_dim * (_LOG_2PI + math.log(self.noise_))
         if existing.any():
             best = lw[~existing].max()
