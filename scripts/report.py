@@ -155,15 +155,34 @@ def soccer_table(result: dict[str, Any]) -> str:
 
 
 def learners_table(result: dict[str, Any]) -> str:
+    """Per learner and size: the tick now, the pre-optimisation SOGP tick from the same state
+    on the same ticks (``reference_*``, when the bench measured it) and the naive baseline."""
     rows = []
     for kind, by_size in (result.get("detail") or {}).items():
         for size, d in by_size.items():
             rows.append([kind, int(size), d.get("median_ms"), d.get("p99_ms"),
+                         d.get("reference_median_ms"), d.get("reference_p99_ms"),
                          d.get("naive_median_ms"), d.get("mem_mb"), d.get("rss_mb")])  # fmt: skip
     header = ["learner", "points seen", "tick median ms", "tick p99 ms",
-              "reference (naive) median ms", "learner MB", "process RSS MB"]  # fmt: skip
+              "before: median ms", "before: p99 ms", "naive median ms", "learner MB",
+              "process RSS MB"]  # fmt: skip
     headline = {k: v for k, v in result.items() if not isinstance(v, dict | list)}
     return table_rows(header, rows) + "\n\n" + generic_table(headline)
+
+
+ROGER_EXPERTS_ROWS = [
+    ("roger_median_ms", "reference_median_ms", "tick median, ms"),
+    ("roger_p99_ms", "reference_p99_ms", "tick p99, ms"),
+    ("roger_mem_mb", "reference_mem_mb", "learner state, MB"),
+]
+
+
+def roger_experts_table(result: dict[str, Any]) -> str:
+    """ROGER now beside the pre-optimisation ROGER loaded from the same state (same run)."""
+    rows = [[label, result.get(now), result.get(before)] for now, before, label in
+            ROGER_EXPERTS_ROWS if now in result]  # fmt: skip
+    table = table_rows(["figure", "this commit", "before (same state, same run)"], rows)
+    return table + "\n\n" + generic_table(result) if rows else generic_table(result)
 
 
 SIM_SPEED_ROWS = [
@@ -195,6 +214,8 @@ def sim_speed_table(result: dict[str, Any]) -> str:
 RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "functions": functions_table,
     "learners": learners_table,
+    "learners_before": learners_table,
+    "roger_experts": roger_experts_table,
     "soccer": soccer_table,
     "soccer_quick": soccer_table,
     "sim_speed": sim_speed_table,
