@@ -18,8 +18,8 @@ Measurement. A tick is ``predict(x)`` then ``update(x, y)`` through the public i
 stream is fed to ``--points``; at each of 1k and ``--points`` the next 500 ticks are timed by
 the CPU time of this thread (one BLAS thread), and memory is the learner's own figure
 (``introspect()['memory_bytes']``, every shared expert counted once) and the process peak
-RSS (taken before the baseline below is built, so it is ROGER's alone). Baselines in the same
-run: the pre-optimisation ROGER (``bench.roger_reference``, with the pre-optimisation SOGP
+RSS (ROGER's alone: the baseline below runs in a forked child). Baselines in the same run:
+the pre-optimisation ROGER (``bench.roger_reference``, with the pre-optimisation SOGP
 experts) loaded from the optimised learner's state at each size and timed on the same 500
 ticks, with its own memory figure for that state; and one SOGP (thesis settings) on the same
 stream, the cost of a single expert. The 1-minute load average is printed before and after.
@@ -88,8 +88,35 @@ def time_ticks(learner: Learner, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
     return ms
 
 
+def reference_ticks(
+    roger: ROGER, X: np.ndarray, Y: np.ndarray, seed: int
+) -> tuple[np.ndarray, float]:
+    """Tick times of the pre-optimisation ROGER loaded from ``roger``'s state, on ``X, Y``,
+    and its memory figure for that state: in a forked child, so that neither its state copy
+    nor its ticks touch this process (its peak RSS stays ROGER's own, and ``roger`` goes on
+    from the state the child started from)."""
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: measure, report through the pipe, leave without cleanup
+        try:
+            os.close(r)
+            ref = ReferenceROGER(IN_DIM, OUT_DIM, roger.config, seed=seed)
+            ref._set_state(*roger._state())
+            ref.n_seen_ = roger.n_seen_
+            out = {"mem_mb": ref.memory_bytes() / 1e6, "ms": time_ticks(ref, X, Y).tolist()}
+            os.write(w, json.dumps(out).encode())
+        finally:
+            os._exit(0)
+    os.close(w)
+    with os.fdopen(r, "rb") as f:
+        data = f.read()
+    os.waitpid(pid, 0)
+    out = json.loads(data)
+    return np.asarray(out["ms"]), float(out["mem_mb"])
+
+
 def measure(points: int, clusters: int, lambda0: float, seed: int = 0) -> dict[str, Any]:
-    X, Y = stream(points + 2 * WINDOW, clusters, seed)
+    X, Y = stream(points + WINDOW, clusters, seed)
     sizes = sorted({min(1000, points), points})
     roger = ROGER(IN_DIM, OUT_DIM, ROGERConfig(lambda0=lambda0), seed=seed)
     sogp = SOGP(IN_DIM, OUT_DIM, seed=seed)
@@ -100,24 +127,13 @@ def measure(points: int, clusters: int, lambda0: float, seed: int = 0) -> dict[s
     for size in sizes:
         for learner in (roger, sogp):
             time_ticks(learner, X[done:size], Y[done:size])  # getting there: not timed
-        r_ms = time_ticks(roger, X[size : size + WINDOW], Y[size : size + WINDOW])
-        s_ms = time_ticks(sogp, X[size : size + WINDOW], Y[size : size + WINDOW])
-        # Peak RSS so far: ROGER's, the baseline below not included.
-        rss_mb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+        window = X[size : size + WINDOW], Y[size : size + WINDOW]
+        ref_ms, ref_mem_mb = reference_ticks(roger, *window, seed=seed)
+        r_ms = time_ticks(roger, *window)
+        s_ms = time_ticks(sogp, *window)
+        # Both learners have now seen size + WINDOW points; the next size continues from there.
+        done = size + WINDOW
         info = roger.introspect()
-        # The pre-optimisation learner from ROGER's state, and ROGER from the same state, on
-        # the same next 500 ticks (SOGP takes them untimed, to stay on the stream).
-        ref = ReferenceROGER(IN_DIM, OUT_DIM, roger.config, seed=seed)
-        ref._set_state(*roger._state())
-        ref.n_seen_ = roger.n_seen_
-        ref_mem_mb = ref.memory_bytes() / 1e6
-        nxt = X[size + WINDOW : size + 2 * WINDOW], Y[size + WINDOW : size + 2 * WINDOW]
-        ref_ms = time_ticks(ref, *nxt)
-        del ref
-        pair_ms = time_ticks(roger, *nxt)
-        time_ticks(sogp, *nxt)
-        # Both learners have now seen size + 2 WINDOW points; the next size goes on from there.
-        done = size + 2 * WINDOW
         rows.append(
             {
                 "points": size,
@@ -127,12 +143,10 @@ def measure(points: int, clusters: int, lambda0: float, seed: int = 0) -> dict[s
                 "sogp_median_ms": float(np.median(s_ms)),
                 "sogp_p99_ms": float(np.percentile(s_ms, 99)),
                 "roger_mem_mb": info["memory_bytes"] / 1e6,
-                "rss_mb": rss_mb,
+                "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
                 "reference_median_ms": float(np.median(ref_ms)),
                 "reference_p99_ms": float(np.percentile(ref_ms, 99)),
                 "reference_mem_mb": ref_mem_mb,
-                "paired_median_ms": float(np.median(pair_ms)),
-                "paired_p99_ms": float(np.percentile(pair_ms, 99)),
                 "experts": len(info["points_per_expert"]),
                 "experts_per_particle_max": max(info["experts_per_particle"]),
                 "distinct_experts": info["distinct_experts"],
@@ -175,15 +189,15 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['max_basis_vectors']:>6}/{r['mean_basis_vectors']:<5.0f}"
         )
     print()
-    print("baseline: the pre-optimisation ROGER from the same state, and ROGER, on the next 500")
+    print("baseline: the pre-optimisation ROGER from the same state, on the same 500 ticks")
     print(
         f"{'points':>7} {'before p50':>11} {'p99':>7} {'mem MB':>7} | {'after p50':>10} {'p99':>7}"
     )
     for r in result["rows"]:
         print(
             f"{r['points']:>7} {r['reference_median_ms']:>11.2f} {r['reference_p99_ms']:>7.2f} "
-            f"{r['reference_mem_mb']:>7.1f} | {r['paired_median_ms']:>10.2f} "
-            f"{r['paired_p99_ms']:>7.2f}   x{r['reference_p99_ms'] / r['paired_p99_ms']:.1f} (p99)"
+            f"{r['reference_mem_mb']:>7.1f} | {r['roger_median_ms']:>10.2f} "
+            f"{r['roger_p99_ms']:>7.2f}   x{r['reference_p99_ms'] / r['roger_p99_ms']:.1f} (p99)"
         )
     print(f"total {result['seconds']:.0f} s")
     print(
@@ -206,7 +220,7 @@ def main(argv: list[str] | None = None) -> int:
             "reference_p99_ms": top["reference_p99_ms"],
             "reference_median_ms": top["reference_median_ms"],
             "reference_mem_mb": top["reference_mem_mb"],
-            "reference_over_roger_p99": top["reference_p99_ms"] / top["paired_p99_ms"],
+            "reference_over_roger_p99": top["reference_p99_ms"] / top["roger_p99_ms"],
             "load_before": result["load_before"],
             "load_after": result["load_after"],
         }
