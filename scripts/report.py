@@ -170,6 +170,24 @@ def learners_table(result: dict[str, Any]) -> str:
     return table_rows(header, rows) + "\n\n" + generic_table(headline)
 
 
+def learners_before_table(result: dict[str, Any]) -> str:
+    """An earlier ``bench.learners`` record, per learner and size only (no baselines)."""
+    rows = [[kind, int(size), d.get("median_ms"), d.get("p99_ms"), d.get("mem_mb"),
+             d.get("rss_mb")]
+            for kind, by_size in (result.get("detail") or {}).items()
+            for size, d in by_size.items()]  # fmt: skip
+    header = ["learner", "points seen", "tick median ms", "tick p99 ms", "learner MB",
+              "process RSS MB"]  # fmt: skip
+    return table_rows(header, rows)
+
+
+def roger_experts_before_table(result: dict[str, Any]) -> str:
+    """An earlier ``bench.roger_experts`` record, its headline figures only."""
+    keys = ("roger_median_ms", "roger_p99_ms", "roger_mem_mb", "rss_mb", "experts",
+            "distinct_experts")  # fmt: skip
+    return generic_table({k: result[k] for k in keys if k in result})
+
+
 ROGER_EXPERTS_ROWS = [
     ("roger_median_ms", "reference_median_ms", "tick median, ms"),
     ("roger_p99_ms", "reference_p99_ms", "tick p99, ms"),
@@ -214,7 +232,8 @@ def sim_speed_table(result: dict[str, Any]) -> str:
 RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "functions": functions_table,
     "learners": learners_table,
-    "learners_before": learners_table,
+    "learners_before": learners_before_table,
+    "roger_experts_before": roger_experts_before_table,
     "roger_experts": roger_experts_table,
     "soccer": soccer_table,
     "soccer_quick": soccer_table,
