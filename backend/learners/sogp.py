@@ -6,13 +6,16 @@ Gram matrix of BV). Each update is O(β²): the formulas of SPEC §5, applied as
 in place. Outputs are independent GPs with the same kernel; ``C`` and ``Q`` do not depend on
 the targets, so every output dimension shares them and only ``α`` has a column per output.
 
-Storage: ``C`` and ``Q`` live in Fortran-ordered ``(cap, cap)`` buffers and ``α`` in a
-``(cap, out_dim)`` one, with ``cap ≤ β + 1``; everything outside the used ``|BV|`` block is
-kept exactly zero. Rank-one updates then run on the whole contiguous buffer with BLAS ``dger``
-(in place, vectors zero-padded), which is an order of magnitude faster than numpy's
-``M[:n, :n] += np.outer(s, s)`` on a strided slice, and never allocates a β × β temporary.
-Reads (``C k``, ``kᵀα``) use the used block only. ``cap`` grows geometrically up to β + 1 (a
-new buffer a handful of times in a learner's life) so that small SOGPs, e.g. young ROGER
+Storage: ``C`` and ``Q`` are symmetric, so one Fortran-ordered ``(cap, cap)`` buffer ``M_``
+holds both: C's lower triangle with its diagonal, Q's strict upper triangle, and Q's diagonal
+in ``qd_``; ``α`` is a ``(cap, out_dim)`` buffer, ``cap ≤ β + 1``, and everything outside the
+used ``|BV|`` block is kept exactly zero. Reads are BLAS ``dsymv`` on one triangle, updates
+``dsyr`` / ``dsyr2k`` on one triangle, in place on the whole buffer with zero-padded vectors:
+half the memory of two full matrices and of their traffic, never a β × β temporary, and
+symmetric by construction. The update reuses the kernel vector and ``C k`` of a prediction at
+the same input (the loop's tick predicts, then updates); an append that deletes a BV applies
+both as one rank-3 update of C and one rank-2 of Q. ``cap`` grows geometrically up to β + 1
+(a new buffer a handful of times in a learner's life) so that small SOGPs, e.g. young ROGER
 experts, stay small and cheap to copy.
 """
 
