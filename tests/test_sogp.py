@@ -327,3 +327,30 @@ def test_stable_over_1e5_updates(capacity: int) -> None:
         assert long_err < 1.6 * fresh_err, (long_err, fresh_err)
     _, var = _mean_var(s, T)
     assert np.all(var >= cfg.noise) and np.all(var < cfg.noise + 1.0)
+
+
+def test_a_tick_at_capacity_allocates_no_beta_by_beta_matrix() -> None:
+    """predict + update at capacity (appends that delete, and projections) allocate vectors
+    only: the largest transient of any tick stays well under one (β+1)² matrix."""
+    import tracemalloc
+
+    rng = np.random.default_rng(8)
+    beta = 120
+    X, Y = rng.uniform(-1, 1, (900, 6)), rng.uniform(-1, 1, (900, 3))
+    s = SOGP(6, 3, SOGP.Config(w=0.3, capacity=beta))
+    s.update_many(X[:600], Y[:600])
+    assert s.size == beta
+    deletions = s.deletions_
+    tracemalloc.start()
+    try:
+        worst = 0
+        for x, y in zip(X[600:], Y[600:], strict=True):
+            tracemalloc.reset_peak()
+            base = tracemalloc.get_traced_memory()[0]
+            s.predict(x)
+            s.update(x, y)
+            worst = max(worst, tracemalloc.get_traced_memory()[1] - base)
+    finally:
+        tracemalloc.stop()
+    assert s.deletions_ > deletions
+    assert worst < (beta + 1) ** 2 * 8 / 4, worst
