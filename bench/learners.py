@@ -57,7 +57,7 @@ from collections.abc import Callable  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
-from scipy.linalg.blas import dger, dsymv, dsyr2k  # noqa: E402
+from scipy.linalg.blas import dger, dsymv, dsyr  # noqa: E402
 
 from backend.learners.base import Learner  # noqa: E402
 from backend.learners.registry import kinds, learner_class  # noqa: E402
@@ -255,13 +255,13 @@ def sogp_baselines(X: np.ndarray, Y: np.ndarray) -> Callable[[Learner, int], dic
 def blas_bound(capacity: int, repeats: int = 2000) -> dict[str, float]:
     """Median CPU time (ms) of the tick's BLAS work alone on a ``(β + 1)²`` buffer: one
     in-place rank-one update (``dger``, the bound the targets are stated against), and the
-    calls an append-and-delete tick makes (two ``dsymv`` reads of the shared C/Q buffer, a
-    rank-3 and a rank-2 ``dsyr2k`` update), i.e. the floor of SOGP's costliest tick."""
+    calls an append-and-delete tick makes (two ``dsymv`` reads of the shared C/Q buffer and
+    five ``dsyr`` rank-one updates of one triangle each), i.e. the floor of SOGP's costliest
+    tick."""
     cap = capacity + 1
     rng = np.random.default_rng(0)
     M = np.asfortranarray(rng.standard_normal((cap, cap)))
     v, w = rng.standard_normal(cap), rng.standard_normal(cap)
-    U = np.asfortranarray(rng.standard_normal((cap, 3)))
     tiny = 1e-300  # updates that leave M as it is, so the repeats stay finite
 
     def rank_one() -> None:
@@ -270,8 +270,8 @@ def blas_bound(capacity: int, repeats: int = 2000) -> dict[str, float]:
     def tick() -> None:
         dsymv(1.0, M, v, lower=1)
         dsymv(1.0, M, v, lower=0)
-        dsyr2k(tiny, U, U, beta=1.0, c=M, lower=1, overwrite_c=1)
-        dsyr2k(tiny, U[:, :2], U[:, :2], beta=1.0, c=M, lower=0, overwrite_c=1)
+        for lower in (1, 1, 1, 0, 0):
+            dsyr(tiny, v, lower=lower, a=M, overwrite_a=1)
 
     out = {}
     for name, fn in (("rank_one_ms", rank_one), ("tick_blas_ms", tick)):

@@ -10,13 +10,13 @@ Storage: ``C`` and ``Q`` are symmetric, so one Fortran-ordered ``(cap, cap)`` bu
 holds both: C's lower triangle with its diagonal, Q's strict upper triangle, and Q's diagonal
 in ``qd_``; ``α`` is a ``(cap, out_dim)`` buffer, ``cap ≤ β + 1``, and everything outside the
 used ``|BV|`` block is kept exactly zero. Reads are BLAS ``dsymv`` on one triangle, updates
-``dsyr`` / ``dsyr2k`` on one triangle, in place on the whole buffer with zero-padded vectors:
-half the memory of two full matrices and of their traffic, never a β × β temporary, and
-symmetric by construction. The update reuses the kernel vector and ``C k`` of a prediction at
-the same input (the loop's tick predicts, then updates); an append that deletes a BV applies
-both as one rank-3 update of C and one rank-2 of Q. ``cap`` grows geometrically up to β + 1
-(a new buffer a handful of times in a learner's life) so that small SOGPs, e.g. young ROGER
-experts, stay small and cheap to copy.
+``dsyr`` on one triangle, in place on the whole buffer with zero-padded vectors: half the
+memory of two full matrices and of their traffic, never a β × β temporary, and symmetric by
+construction. The update reuses the kernel vector and ``C k`` of a prediction at the same
+input (the loop's tick predicts, then updates); an append that deletes a BV applies both at
+once, in three rank-one passes over C's triangle and two over Q's. ``cap`` grows
+geometrically up to β + 1 (a new buffer a handful of times in a learner's life) so that small
+SOGPs, e.g. young ROGER experts, stay small and cheap to copy.
 """
 
 from __future__ import annotations
@@ -26,7 +26,7 @@ from typing import Any, Self
 
 import numpy as np
 from pydantic import Field
-from scipy.linalg.blas import dger, dsymv, dsyr, dsyr2k
+from scipy.linalg.blas import dger, dsymv, dsyr
 
 from backend.learners.base import Learner, LearnerConfig, LearnerFormatError
 from backend.learners.bounds import CONFIG, BoundedWidth
@@ -245,8 +245,7 @@ class SOGP(Learner):
         else:
             redundant = self._made_redundant(e_hat[:n], gamma, tol)
             self._reserve(n + 1)
-            # The update vectors as columns [e, Qs, s, QC] of one Fortran block, so that the
-            # rank-k updates below take contiguous column slices of it as they are.
+            # The update vectors [e, Qs, s, QC] as the (contiguous) columns of one block.
             W = np.zeros((self.M_.shape[0], 4), order="F")
             e, s = W[:, 0], W[:, 2]
             s[:n] = Ck[:n]
@@ -261,21 +260,20 @@ class SOGP(Learner):
                 # the buffers as they stand.
                 self.alpha_ = dger(1.0, s, q, a=self.alpha_, overwrite_a=1)
                 self.M_ = dsyr(r, s, lower=1, a=self.M_, overwrite_a=1)
-                self._q_update(dsyr, 1.0 / gamma, e)
+                self._q_rank_ones((1.0 / gamma, e))
                 self.qd_ += e * e / gamma
                 self.n_ = n + 1
             while self.n_ > self.capacity_:  # only after a load with a smaller capacity
                 self._delete(self._deletion_index())
         self.ticks_ += 1
 
-    def _q_update(self, blas: Any, *args: Any) -> None:
-        """Apply a BLAS symmetric update to Q's (upper) triangle of ``M``, leaving C's
-        diagonal, which that triangle shares, as it was (the caller updates ``qd_``)."""
+    def _q_rank_ones(self, *terms: tuple[float, np.ndarray]) -> None:
+        """``Q += Σ c vvᵀ`` for the ``(c, v)`` terms on Q's (upper) triangle of ``M`` by BLAS
+        ``dsyr``, leaving C's diagonal, which that triangle shares, as it was (the caller
+        updates ``qd_``)."""
         np.copyto(self._diag_keep, self._diag)
-        if blas is dsyr:
-            self.M_ = dsyr(*args, lower=0, a=self.M_, overwrite_a=1)
-        else:
-            self.M_ = blas(*args, beta=1.0, c=self.M_, lower=0, overwrite_c=1)
+        for c, v in terms:
+            self.M_ = dsyr(c, v, lower=0, a=self.M_, overwrite_a=1)
         np.copyto(self._diag, self._diag_keep)
 
     def _append_and_delete(
@@ -287,9 +285,10 @@ class SOGP(Learner):
 
         The deletion formulas read only column ``j`` and the diagonals of the appended
         matrices, which are formed here from the rank-one terms without applying them; the
-        append and the deletion terms then go in together as one symmetric rank-3 update of
-        ``C`` and one rank-2 update of ``Q`` (BLAS ``dsyr2k`` in place). Same formulas as
-        :meth:`_delete` applied after the append."""
+        append and the deletion terms then go in together: three in-place ``dsyr`` passes over
+        C's triangle and two over Q's (measured faster here than one ``dsyr2k`` of rank 3 and
+        one of rank 2; the old tick made six ``dger`` passes over two full matrices). Same
+        formulas as :meth:`_delete` applied after the append."""
         n1 = self.n_ + 1  # size after the append; the new BV is at index n1 - 1
         M, alpha, qd = self.M_, self.alpha_, self.qd_
         e, Qs, s, QC = W[:, 0], W[:, 1], W[:, 2], W[:, 3]
@@ -300,8 +299,8 @@ class SOGP(Learner):
             # Deletion scores of the appended state (see deletion_scores).
             sn = s[:n1]
             en = e[:n1]
-            a_new = alpha[:n1] + sn[:, None] * q
-            a2 = np.einsum("ij,ij->i", a_new, a_new)
+            a_new = dger(1.0, s, q, a=alpha)  # α + s qᵀ in a new Fortran buffer
+            a2 = np.einsum("ij,ij->i", a_new, a_new)[:n1]
             denom = qd[:n1] + en * en * inv_g
             denom += self._diag[:n1]
             denom += r * sn * sn
@@ -325,13 +324,13 @@ class SOGP(Learner):
         QC[j] = 0.0
         qc = max(q_star + c_star, _TINY)
         # C += Qs Qsᵀ/q* + r ssᵀ − QC QCᵀ/qc ;  Q += eeᵀ/γ − Qs Qsᵀ/q* ;
-        # α += s qᵀ − QC a*ᵀ/qc. Qs and QC are zero at j and in the padding beyond n1. Each
-        # sum Σ c_i u_i u_iᵀ is dsyr2k(½, U, V) with V's columns c_i u_i.
-        VC = W[:, 1:4] * np.array([1.0 / q_star, r, -1.0 / qc])
-        self.M_ = dsyr2k(0.5, W[:, 1:4], VC, beta=1.0, c=M, lower=1, overwrite_c=1)
-        VQ = W[:, 0:2] * np.array([inv_g, -1.0 / q_star])
-        self._q_update(dsyr2k, 0.5, W[:, 0:2], VQ)
-        qd += np.einsum("ij,ij->i", W[:, 0:2], VQ)
+        # α += s qᵀ − QC a*ᵀ/qc. Qs and QC are zero at j and in the padding beyond n1.
+        M = dsyr(1.0 / q_star, Qs, lower=1, a=M, overwrite_a=1)
+        M = dsyr(r, s, lower=1, a=M, overwrite_a=1)
+        self.M_ = dsyr(-1.0 / qc, QC, lower=1, a=M, overwrite_a=1)
+        self._q_rank_ones((inv_g, e), (-1.0 / q_star, Qs))
+        qd += e * e * inv_g
+        qd -= Qs * Qs / q_star
         self.alpha_ = alpha = dger(1.0, s, q, a=alpha, overwrite_a=1)
         self.alpha_ = alpha = dger(-1.0 / qc, QC, a_star, a=alpha, overwrite_a=1)
         self.n_ = n1
@@ -431,7 +430,7 @@ class SOGP(Learner):
         self.alpha_ = dger(-1.0 / qc, QC, a_star, a=self.alpha_, overwrite_a=1)
         self.M_ = dsyr(1.0 / q_star, Qs, lower=1, a=self.M_, overwrite_a=1)
         self.M_ = dsyr(-1.0 / qc, QC, lower=1, a=self.M_, overwrite_a=1)
-        self._q_update(dsyr, -1.0 / q_star, Qs)
+        self._q_rank_ones((-1.0 / q_star, Qs))
         self.qd_ -= Qs * Qs / q_star
         self._move_last_to(j)
 
