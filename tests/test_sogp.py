@@ -354,3 +354,20 @@ def test_a_tick_at_capacity_allocates_no_beta_by_beta_matrix() -> None:
         tracemalloc.stop()
     assert s.deletions_ > deletions
     assert worst < (beta + 1) ** 2 * 8 / 4, worst
+
+
+def test_pickle_and_deepcopy_keep_the_shared_buffer_consistent() -> None:
+    """The diagonal view into the packed C/Q buffer is rebuilt, not copied loose."""
+    import copy
+    import pickle
+
+    rng = np.random.default_rng(9)
+    X, Y = _data(rng, 160)
+    s = SOGP(3, 2, SOGP.Config(w=0.3, capacity=40))
+    s.update_many(X[:100], Y[:100])
+    for twin in (copy.deepcopy(s), pickle.loads(pickle.dumps(s))):
+        assert np.shares_memory(twin._diag, twin.M_)
+        twin.update_many(X[100:], Y[100:])
+        ref = s.copy()
+        ref.update_many(X[100:], Y[100:])
+        np.testing.assert_array_equal(twin.predict_many(X[:20])[0], ref.predict_many(X[:20])[0])

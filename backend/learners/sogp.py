@@ -121,6 +121,17 @@ class SOGP(Learner):
         self._diag_keep = np.empty(M.shape[0])
         self._last: tuple[bytes, np.ndarray, np.ndarray, np.ndarray, float] | None = None
 
+    def __getstate__(self) -> dict[str, Any]:
+        # _diag is a view into M_; pickle and deepcopy would copy it as a separate array.
+        state = self.__dict__.copy()
+        for name in ("_diag", "_diag_keep", "_last"):
+            state.pop(name, None)
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._adopt(self.M_, self.qd_, self.alpha_, self.BV_)
+
     def _reserve(self, m: int) -> None:
         cap = self.M_.shape[0]
         if m > cap:
