@@ -57,10 +57,12 @@ from collections.abc import Callable  # noqa: E402
 from typing import Any  # noqa: E402
 
 import numpy as np  # noqa: E402
+from scipy.linalg.blas import dger, dsymv, dsyr  # noqa: E402
 
 from backend.learners.base import Learner  # noqa: E402
 from backend.learners.registry import kinds, learner_class  # noqa: E402
 from backend.learners.sogp import SOGP  # noqa: E402
+from bench.sogp_reference import ReferenceSOGP, from_state  # noqa: E402
 from research.learners.gp import ExactGP  # noqa: E402
 
 IN_DIM, OUT_DIM = 24, 10
@@ -119,7 +121,7 @@ def synthetic_stream(n: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
 
 
 # -- the naive baseline ---------------------------------------------------------------------
-class NaiveSOGP(SOGP):
+class NaiveSOGP(ReferenceSOGP):
     """SOGP as one would first write it: Q re-inverted from the Gram matrix each update and
     the other updates done with allocating numpy operations on the used block. Same model;
     only the arithmetic is done the expensive way."""
@@ -226,9 +228,12 @@ def run_learner(
 def sogp_baselines(X: np.ndarray, Y: np.ndarray) -> Callable[[Learner, int], dict[str, Any]]:
     def at_size(learner: Learner, size: int) -> dict[str, Any]:
         assert isinstance(learner, SOGP)
-        naive = learner.copy()
-        naive.__class__ = NaiveSOGP
-        row = {"naive_" + k: v for k, v in _stats(_tick_ms(naive, *_next(size))).items()}
+        # The pre-optimisation tick from this very state, on the ticks SOGP is timed on next.
+        ref = from_state(learner, ReferenceSOGP)
+        window = X[size : size + WINDOW], Y[size : size + WINDOW]
+        row = {"reference_" + k: v for k, v in _stats(_tick_ms(ref, *window)).items()}
+        naive = from_state(learner, NaiveSOGP)
+        row.update({"naive_" + k: v for k, v in _stats(_tick_ms(naive, *_next(size))).items()})
         if size <= GP_MAX:
             ms = []
             for i in range(GP_TICKS):
@@ -247,6 +252,38 @@ def sogp_baselines(X: np.ndarray, Y: np.ndarray) -> Callable[[Learner, int], dic
     return at_size
 
 
+def blas_bound(capacity: int, repeats: int = 2000) -> dict[str, float]:
+    """Median CPU time (ms) of the tick's BLAS work alone on a ``(β + 1)²`` buffer: one
+    in-place rank-one update (``dger``, the bound the targets are stated against), and the
+    calls an append-and-delete tick makes (two ``dsymv`` reads of the shared C/Q buffer and
+    five ``dsyr`` rank-one updates of one triangle each), i.e. the floor of SOGP's costliest
+    tick."""
+    cap = capacity + 1
+    rng = np.random.default_rng(0)
+    M = np.asfortranarray(rng.standard_normal((cap, cap)))
+    v, w = rng.standard_normal(cap), rng.standard_normal(cap)
+    tiny = 1e-300  # updates that leave M as it is, so the repeats stay finite
+
+    def rank_one() -> None:
+        dger(tiny, v, w, a=M, overwrite_a=1)
+
+    def tick() -> None:
+        dsymv(1.0, M, v, lower=1)
+        dsymv(1.0, M, v, lower=0)
+        for lower in (1, 1, 1, 0, 0):
+            dsyr(tiny, v, lower=lower, a=M, overwrite_a=1)
+
+    out = {}
+    for name, fn in (("rank_one_ms", rank_one), ("tick_blas_ms", tick)):
+        ms = np.empty(repeats)
+        for i in range(repeats):
+            t0 = time.thread_time_ns()
+            fn()
+            ms[i] = (time.thread_time_ns() - t0) * 1e-6
+        out[name] = float(np.median(ms))
+    return out
+
+
 def measure(sizes: list[int], data: str, seed: int = 0) -> dict[str, Any]:
     n = sizes[-1] + WINDOW + NAIVE_TICKS
     t0 = time.perf_counter()
@@ -260,6 +297,7 @@ def measure(sizes: list[int], data: str, seed: int = 0) -> dict[str, Any]:
         X, Y = synthetic_stream(n, seed)
     print(f"data: {data}, {n} points in {time.perf_counter() - t0:.1f} s")
     result: dict[str, Any] = {"data": data, "sizes": sizes, "detail": {}}
+    result["load_before"] = os.getloadavg()[0]
     sogp = SOGP(IN_DIM, OUT_DIM, seed=seed)
     result["detail"]["sogp"] = run_learner(sogp, X, Y, sizes, sogp_baselines(X, Y))
     if "roger" in kinds():
@@ -279,6 +317,10 @@ def measure(sizes: list[int], data: str, seed: int = 0) -> dict[str, Any]:
                 max(r_top["info"].get("experts_per_particle", [0])) if r_top else None
             ),
             "naive_over_sogp": s_top["naive_median_ms"] / s_top["median_ms"],
+            "sogp_reference_p99_ms": s_top["reference_p99_ms"],
+            "reference_over_sogp_p99": s_top["reference_p99_ms"] / s_top["p99_ms"],
+            **blas_bound(sogp.capacity_),
+            "load_after": os.getloadavg()[0],
         }
     )
     return result
@@ -301,6 +343,11 @@ def _print(result: dict[str, Any]) -> None:
     print(f"{'baseline':<12} {'points':>7} {'median ms':>10} {'p99 ms':>8} {'x SOGP':>8}")
     for size, row in result["detail"]["sogp"].items():
         print(
+            f"{'SOGP before':<12} {size:>7} {row['reference_median_ms']:>10.3f} "
+            f"{row['reference_p99_ms']:>8.3f} {row['reference_p99_ms'] / row['p99_ms']:>8.1f}"
+            "  (the pre-optimisation tick, same state and ticks; x SOGP of p99)"
+        )
+        print(
             f"{'naive SOGP':<12} {size:>7} {row['naive_median_ms']:>10.3f} "
             f"{row['naive_p99_ms']:>8.3f} {row['naive_median_ms'] / row['median_ms']:>8.1f}"
         )
@@ -310,6 +357,16 @@ def _print(result: dict[str, Any]) -> None:
                 f"{'exact GP':<12} {size:>7} {row['exact_gp_median_ms']:>10.3f} "
                 f"{'':>8} {ratio:>8.1f}"
             )
+
+
+def _print_bound(result: dict[str, Any]) -> None:
+    print(
+        f"BLAS bound (β = 300): one in-place rank-one update {result['rank_one_ms']:.4f} ms; "
+        f"an append-and-delete tick's BLAS calls alone {result['tick_blas_ms']:.4f} ms; "
+        f"SOGP p99 = {result['sogp_p99_ms'] / result['rank_one_ms']:.1f} rank-one updates"
+    )
+    before, after = result["load_before"], result["load_after"]
+    print(f"load average (1 min): {before:.2f} before, {after:.2f} after")
 
 
 def main() -> None:
@@ -327,6 +384,7 @@ def main() -> None:
         sizes = sorted(int(s) for s in args.sizes.split(","))
     result = measure(sizes, args.data, args.seed)
     _print(result)
+    _print_bound(result)
     if args.json:
         print(json.dumps(result))
 
