@@ -8,17 +8,23 @@ Student-t with ``ν_n − D + 1`` degrees of freedom, location ``μ_n`` and scal
 ``Λ_n (κ_n + 1) / (κ_n (ν_n − D + 1))``.
 
 Adding a point is the rank-one update ``Λ ← Λ + κ/(κ+1) (x − μ)(x − μ)ᵀ`` of the recursive
-form of eq. 4.8 (the batch form summed one point at a time), so ``L`` is kept by
-:func:`cholupdate`; removing a point (for Gibbs refinement) is the matching downdate. No D×D
-matrix is ever inverted: the Mahalanobis term of the Student-t is one triangular solve,
-batched over all gates of a tick by :func:`student_t_logpdf`.
+form of eq. 4.8 (the batch form summed one point at a time). :func:`add_point` forms
+``LLᵀ + vvᵀ`` and refactorises it with LAPACK (two compiled calls per gate, where the
+column-by-column :func:`cholupdate` loop cost ~25 numpy operations per input dimension);
+removing a point (for Gibbs refinement) is the :func:`cholupdate` downdate. Each
+gate also keeps ``L⁻¹`` (LAPACK ``dtrtri`` of the factor, refreshed whenever it changes), so
+the Mahalanobis term of the Student-t is one batched matrix-vector product over all gates of
+a tick (:func:`student_t_logpdf`) instead of a forward substitution looping over ``D``.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
+from scipy.linalg.blas import dsyrk
+from scipy.linalg.lapack import dpotrf, dtrtri
 from scipy.special import gammaln
 
 
@@ -82,7 +88,17 @@ class NIWPrior:
         self.lambda0 = lam
         self.mu0 = mu
         self.chol0 = chol
+        self.inv0 = _tri_inverse(chol)
         self.logdet0 = 2.0 * float(np.sum(np.log(np.diag(chol))))
+
+
+def _tri_inverse(L: np.ndarray) -> np.ndarray:
+    """Inverse of a lower triangular factor whose upper part is zero (LAPACK ``dtrtri``, which
+    leaves that zero upper part as it is)."""
+    inv, info = dtrtri(L, lower=1)
+    if info != 0:
+        raise ValueError("singular scale factor")
+    return inv
 
 
 class NIWGate:
@@ -98,16 +114,26 @@ class NIWGate:
         Lower Cholesky factor of ``Λ_n``.
     logdet : float
         ``log |Λ_n|``, kept in step with ``chol``.
+    inv : ndarray, shape (D, D)
+        ``L⁻¹`` (lower triangular), kept in step with ``chol``.
     """
 
-    __slots__ = ("chol", "logdet", "mu", "n", "prior")
+    __slots__ = ("chol", "inv", "logdet", "mu", "n", "prior")
 
     def __init__(self, prior: NIWPrior) -> None:
         self.prior = prior
         self.n = 0
         self.mu = prior.mu0.copy()
         self.chol = prior.chol0.copy()
+        self.inv = prior.inv0.copy()
         self.logdet = prior.logdet0
+
+    def set_factor(self, chol: np.ndarray) -> None:
+        """Adopt ``chol`` (lower triangular, zero above the diagonal) as the factor of
+        ``Λ_n``; ``logdet`` and ``inv`` follow it."""
+        self.chol = chol
+        self.inv = _tri_inverse(chol)
+        self.logdet = 2.0 * float(np.log(chol.diagonal()).sum())
 
     @property
     def kappa(self) -> float:
@@ -128,17 +154,13 @@ class NIWGate:
         g.n = self.n
         g.mu = self.mu.copy()
         g.chol = self.chol.copy()
+        g.inv = self.inv.copy()
         g.logdet = self.logdet
         return g
 
     def add(self, x: np.ndarray) -> None:
-        """Absorb one input (rank-one update of ``L``)."""
-        kappa = self.kappa
-        d = x - self.mu
-        cholupdate(self.chol, np.sqrt(kappa / (kappa + 1.0)) * d)
-        self.mu = self.mu + d / (kappa + 1.0)
-        self.n += 1
-        self.logdet = 2.0 * float(np.sum(np.log(np.diag(self.chol))))
+        """Absorb one input (rank-one update of ``Λ_n``, see :func:`add_point`)."""
+        add_point([self], x)
 
     def remove(self, x: np.ndarray) -> None:
         """Forget one previously absorbed input (rank-one downdate of ``L``).
@@ -155,10 +177,9 @@ class NIWGate:
         d = x - self.mu
         work = self.chol.copy()
         cholupdate(work, np.sqrt(kappa / (kappa - 1.0)) * d, downdate=True)
-        self.chol = work
+        self.set_factor(work)
         self.mu = (kappa * self.mu - x) / (kappa - 1.0)
         self.n -= 1
-        self.logdet = 2.0 * float(np.sum(np.log(np.diag(self.chol))))
 
     def logpdf(self, x: np.ndarray) -> np.ndarray:
         """Posterior predictive log density of one input ``(D,)`` or of rows ``(M, D)``."""
@@ -168,25 +189,31 @@ class NIWGate:
 
 
 def add_point(gates: Sequence[NIWGate], x: np.ndarray) -> None:
-    """Absorb the same input into several distinct gates with one batched factor update.
+    """Absorb the same input into several distinct gates at once (ROGER updates up to one
+    gate per surviving particle every tick).
 
-    Equivalent to ``g.add(x)`` for each gate, at the cost of a single :func:`cholupdate`
-    pass (ROGER updates up to one gate per surviving particle every tick).
+    ``Λ ← LLᵀ + vvᵀ`` with ``v = √(κ/(κ+1)) (x − μ)``, formed by one BLAS ``dsyrk`` of
+    ``[L v]`` and refactorised by LAPACK ``dpotrf``; ``L⁻¹`` by ``dtrtri``. O(D³) per gate in
+    compiled code, which for the input dimensions here (D ≤ 24-ish) is far cheaper than the
+    O(D²) :func:`cholupdate`, whose column loop runs in Python; both are backward stable.
     """
     if len(gates) == 0:
         return
     if len({id(g) for g in gates}) != len(gates):
         raise ValueError("add_point needs distinct gates")
-    kappa = np.fromiter((g.kappa for g in gates), dtype=float, count=len(gates))
-    d = x[None, :] - np.stack([g.mu for g in gates])
-    L = np.stack([g.chol for g in gates])
-    cholupdate(L, np.sqrt(kappa / (kappa + 1.0))[:, None] * d)
-    logdet = 2.0 * np.sum(np.log(np.diagonal(L, axis1=1, axis2=2)), axis=1)
-    for i, g in enumerate(gates):
-        g.chol = L[i]
-        g.mu = g.mu + d[i] / (kappa[i] + 1.0)
+    D = x.shape[0]
+    B = np.empty((D, D + 1), order="F")  # [L v]: B Bᵀ = LLᵀ + vvᵀ in one dsyrk
+    for g in gates:
+        kappa = g.kappa
+        d = x - g.mu
+        B[:, :D] = g.chol
+        np.multiply(d, math.sqrt(kappa / (kappa + 1.0)), out=B[:, D])
+        L, info = dpotrf(dsyrk(1.0, B, lower=1), lower=1, clean=1)
+        if info != 0:
+            raise ValueError("scale matrix lost definiteness")  # rounding only; never seen
+        g.set_factor(L)
+        g.mu = g.mu + d / (kappa + 1.0)
         g.n += 1
-        g.logdet = float(logdet[i])
 
 
 def cholupdate(L: np.ndarray, v: np.ndarray, downdate: bool = False) -> None:
@@ -242,26 +269,102 @@ def student_t_logpdf(X: np.ndarray, gates: Sequence[NIWGate]) -> np.ndarray:
     G = len(gates)
     if G == 0:
         return np.zeros((*np.shape(X)[:-2], 0)) if np.ndim(X) == 3 else np.zeros(0)
-    prior = gates[0].prior
-    D = prior.dim
     n = np.fromiter((g.n for g in gates), dtype=float, count=G)
     logdet = np.fromiter((g.logdet for g in gates), dtype=float, count=G)
     mu = np.stack([g.mu for g in gates])
-    L = np.stack([g.chol for g in gates])
+    inv = np.stack([g.inv for g in gates])
+    resid = np.asarray(X, dtype=float) - mu  # (..., G, D)
+    # z = L⁻¹ (x − μ) per gate (and input): one batched product.
+    z = np.einsum("gij,...gj->...gi", inv, resid)
+    return _student_t(gates[0].prior, n, logdet, np.einsum("...d,...d->...", z, z))
+
+
+def _student_t(
+    prior: NIWPrior, n: np.ndarray, logdet: np.ndarray, maha_lambda: np.ndarray
+) -> np.ndarray:
+    """The Student-t log density from each gate's count, ``log |Λ|`` and ``‖L⁻¹(x − μ)‖²``."""
+    D = prior.dim
     kappa = prior.kappa0 + n
     dof = prior.nu0 + n - D + 1.0
-    resid = np.asarray(X, dtype=float) - mu  # (..., G, D)
-    # Forward substitution L z = resid, vectorised over gates (and inputs): one pass over D.
-    z = np.empty_like(resid)
-    for i in range(D):
-        acc = resid[..., i]
-        if i:
-            acc = acc - np.einsum("gj,...gj->...g", L[:, i, :i], z[..., :i])
-        z[..., i] = acc / L[:, i, i]
-    maha_lambda = np.einsum("...d,...d->...", z, z)
     # Scale B = Λ (κ+1)/(κ dof):  (x−μ)ᵀB⁻¹(x−μ) = κ dof/(κ+1) · ‖L⁻¹(x−μ)‖².
     ratio = (kappa + 1.0) / (kappa * dof)
     maha = maha_lambda / (ratio * dof)
     logdet_b = logdet + D * np.log(ratio)
     const = gammaln(0.5 * (dof + D)) - gammaln(0.5 * dof) - 0.5 * D * np.log(dof * np.pi)
     return const - 0.5 * logdet_b - 0.5 * (dof + D) * np.log1p(maha)
+
+
+class GateBank:
+    """Rows of gate statistics in contiguous arrays, so that the densities of one input under
+    every gate are a few numpy calls with no gathering of per-gate arrays (ROGER keeps a row
+    per live expert and evaluates them all each tick).
+
+    A row holds ``μ`` and ``L⁻¹``, and the parts of the Student-t log density that depend on
+    the gate only (its count and ``log |Λ|``: the normaliser with ``log |B|``, the exponent
+    ``(ν' + D)/2`` and the Mahalanobis scale), computed by :meth:`store` whenever the gate
+    changes; :meth:`logpdf` adds the input's term, in the same operations as
+    :func:`student_t_logpdf`. Rows are handed out by :meth:`alloc` and given back by
+    :meth:`release` (reused, last released first, so the used rows stay packed at the
+    bottom). :meth:`logpdf` scores every row below the high-water mark, released ones
+    included (their stale figures are finite and ignored).
+    """
+
+    def __init__(self, prior: NIWPrior, rows: int = 16) -> None:
+        self.prior = prior
+        D = prior.dim
+        self.mu = np.zeros((rows, D))
+        self.inv = np.zeros((rows, D, D))
+        self.n = np.zeros(rows)
+        self.head = np.zeros(rows)  # const − ½ log|B|
+        self.half = np.ones(rows)  # (dof + D) / 2
+        self.scale = np.ones(rows)  # ratio · dof: maha = ‖L⁻¹(x − μ)‖² / scale
+        self.top = 0  # rows [0, top) have been handed out at least once
+        self._free: list[int] = []
+
+    def alloc(self, gate: NIWGate) -> int:
+        """A row holding ``gate``'s statistics."""
+        if self._free:
+            row = self._free.pop()
+        else:
+            row = self.top
+            if row == len(self.n):
+                self._grow(2 * row)
+            self.top += 1
+        self.store(row, gate)
+        return row
+
+    def store(self, row: int, gate: NIWGate) -> None:
+        """Refresh ``row`` from ``gate`` (the formulas of :func:`_student_t`)."""
+        prior = self.prior
+        D = prior.dim
+        n = np.array([float(gate.n)])
+        kappa = prior.kappa0 + n
+        dof = prior.nu0 + n - D + 1.0
+        ratio = (kappa + 1.0) / (kappa * dof)
+        logdet_b = gate.logdet + D * np.log(ratio)
+        const = gammaln(0.5 * (dof + D)) - gammaln(0.5 * dof) - 0.5 * D * np.log(dof * np.pi)
+        self.mu[row] = gate.mu
+        self.inv[row] = gate.inv
+        self.n[row] = gate.n
+        self.head[row] = (const - 0.5 * logdet_b)[0]
+        self.half[row] = (0.5 * (dof + D))[0]
+        self.scale[row] = (ratio * dof)[0]
+
+    def release(self, rows: Sequence[int] | np.ndarray) -> None:
+        self._free.extend(int(r) for r in rows)
+
+    def logpdf(self, x: np.ndarray) -> np.ndarray:
+        """Log density of the input ``x`` ``(D,)`` under the gate of each row below ``top``."""
+        t = self.top
+        resid = x - self.mu[:t]
+        z = np.matmul(self.inv[:t], resid[:, :, None])[:, :, 0]
+        maha = np.einsum("gd,gd->g", z, z)
+        maha /= self.scale[:t]
+        return self.head[:t] - self.half[:t] * np.log1p(maha)
+
+    def _grow(self, rows: int) -> None:
+        for name in ("mu", "inv", "n", "head", "half", "scale"):
+            old = getattr(self, name)
+            new = np.ones((rows, *old.shape[1:]))
+            new[: len(old)] = old
+            setattr(self, name, new)
