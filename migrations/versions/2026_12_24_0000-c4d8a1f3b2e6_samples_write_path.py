@@ -31,8 +31,8 @@ functions write through ``samples``). SQLite keeps its foreign keys (the models 
 there only).
 
 Revision ID: c4d8a1f3b2e6
-Revises: 7b1f0c2d9e3a
-Create Date: 2026-12-15 01:00:00+00:00
+Revises: d4a0365c5b0b
+Create Date: 2026-12-24 00:00:00+00:00
 """
 
 from __future__ import annotations
@@ -42,7 +42,7 @@ from collections.abc import Sequence
 from alembic import op
 
 revision: str = "c4d8a1f3b2e6"
-down_revision: str | Sequence[str] | None = "7b1f0c2d9e3a"
+down_revision: str | Sequence[str] | None = "d4a0365c5b0b"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
