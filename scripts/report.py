@@ -102,8 +102,18 @@ def flat(d: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
     return out
 
 
+GENERIC_COLUMNS = 3
+"""Figure / value pairs per row of a generic table (keeps a record's table short)."""
+
+
 def generic_table(result: dict[str, Any]) -> str:
-    return table_rows(["figure", "value"], [[f"`{k}`", v] for k, v in flat(result)])
+    pairs = [[f"`{k}`", v] for k, v in flat(result)]
+    rows = []
+    for i in range(0, len(pairs), GENERIC_COLUMNS):
+        chunk = pairs[i : i + GENERIC_COLUMNS]
+        chunk += [["", ""]] * (GENERIC_COLUMNS - len(chunk))
+        rows.append([c for pair in chunk for c in pair])
+    return table_rows(["figure", "value"] * GENERIC_COLUMNS, rows)
 
 
 # -- renderers of their own ------------------------------------------------------------------
@@ -170,31 +180,6 @@ def learners_table(result: dict[str, Any]) -> str:
     return table_rows(header, rows) + "\n\n" + generic_table(headline)
 
 
-def learners_before_table(result: dict[str, Any]) -> str:
-    """An earlier ``bench.learners`` record, per learner and size only (no baselines)."""
-    rows = [[kind, int(size), d.get("median_ms"), d.get("p99_ms"), d.get("mem_mb"),
-             d.get("rss_mb")]
-            for kind, by_size in (result.get("detail") or {}).items()
-            for size, d in by_size.items()]  # fmt: skip
-    header = ["learner", "points seen", "tick median ms", "tick p99 ms", "learner MB",
-              "process RSS MB"]  # fmt: skip
-    return table_rows(header, rows)
-
-
-def roger_experts_before_table(result: dict[str, Any]) -> str:
-    """An earlier ``bench.roger_experts`` record, its headline figures only."""
-    keys = ("roger_median_ms", "roger_p99_ms", "roger_mem_mb", "rss_mb", "experts",
-            "distinct_experts")  # fmt: skip
-    return generic_table({k: result[k] for k in keys if k in result})
-
-
-ROGER_EXPERTS_ROWS = [
-    ("roger_median_ms", "reference_median_ms", "tick median, ms"),
-    ("roger_p99_ms", "reference_p99_ms", "tick p99, ms"),
-    ("roger_mem_mb", "reference_mem_mb", "learner state, MB"),
-]
-
-
 def roger_experts_table(result: dict[str, Any]) -> str:
     """ROGER now beside the pre-optimisation ROGER loaded from the same state (same run)."""
     rows = [[label, result.get(now), result.get(before)] for now, before, label in
@@ -244,8 +229,6 @@ RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "log_growth": log_growth_table,
     "functions": functions_table,
     "learners": learners_table,
-    "learners_before": learners_before_table,
-    "roger_experts_before": roger_experts_before_table,
     "roger_experts": roger_experts_table,
     "soccer": soccer_table,
     "soccer_quick": soccer_table,

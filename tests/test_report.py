@@ -55,7 +55,7 @@ def test_placeholders_render_from_a_record_and_name_what_is_missing(tmp_path, mo
     )
     assert "`python -m bench.toy --json` · 2026-12-23 10:00 UTC" in out
     assert "load average 0.5 before" in out and "commit abc1234" in out
-    assert "| `ticks_per_s` | 21 000 |" in out and "| `inner.p99_ms` | 0.1235 |" in out
+    assert "| `ticks_per_s` | 21 000 | `inner.p99_ms` | 0.1235 |" in out
     assert "rate 0.1235" in out
     assert "Not recorded yet: `python scripts/bench_record.py gone" in out
     with pytest.raises(KeyError, match=r"no 'inner\.nope'"):
