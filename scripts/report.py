@@ -180,6 +180,13 @@ def learners_table(result: dict[str, Any]) -> str:
     return table_rows(header, rows) + "\n\n" + generic_table(headline)
 
 
+ROGER_EXPERTS_ROWS = [
+    ("roger_median_ms", "reference_median_ms", "tick median, ms"),
+    ("roger_p99_ms", "reference_p99_ms", "tick p99, ms"),
+    ("roger_mem_mb", "reference_mem_mb", "learner state, MB"),
+]
+
+
 def roger_experts_table(result: dict[str, Any]) -> str:
     """ROGER now beside the pre-optimisation ROGER loaded from the same state (same run)."""
     rows = [[label, result.get(now), result.get(before)] for now, before, label in
