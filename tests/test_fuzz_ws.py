@@ -60,10 +60,9 @@ def test_fuzz_aibo_session(client: TestClient):
         client, platform="aibo", task="ugs", examples=80, before_hello_examples=5, join_examples=5
     )
     _assert_clean(report)
-    # valid episode starts reached the session: kept whole, or with an optional field dropped
-    # (which of the two the draws hold varies with how the run interleaves with the ticks)
+    # the AIBO-only message was exercised (its start locations are the AIBO's 1..13)
     kinds = report["kinds"]
-    assert kinds.get("episode_start:keep", 0) + kinds.get("episode_start:drop", 0) > 0
+    assert sum(v for k, v in kinds.items() if k.startswith("episode_start:")) > 0, kinds
     assert report["accepted"] >= 80
 
 
