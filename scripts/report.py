@@ -102,8 +102,18 @@ def flat(d: dict[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
     return out
 
 
+GENERIC_COLUMNS = 3
+"""Figure / value pairs per row of a generic table (keeps a record's table short)."""
+
+
 def generic_table(result: dict[str, Any]) -> str:
-    return table_rows(["figure", "value"], [[f"`{k}`", v] for k, v in flat(result)])
+    pairs = [[f"`{k}`", v] for k, v in flat(result)]
+    rows = []
+    for i in range(0, len(pairs), GENERIC_COLUMNS):
+        chunk = pairs[i : i + GENERIC_COLUMNS]
+        chunk += [["", ""]] * (GENERIC_COLUMNS - len(chunk))
+        rows.append([c for pair in chunk for c in pair])
+    return table_rows(["figure", "value"] * GENERIC_COLUMNS, rows)
 
 
 # -- renderers of their own ------------------------------------------------------------------
@@ -155,15 +165,34 @@ def soccer_table(result: dict[str, Any]) -> str:
 
 
 def learners_table(result: dict[str, Any]) -> str:
+    """Per learner and size: the tick now, the pre-optimisation SOGP tick from the same state
+    on the same ticks (``reference_*``, when the bench measured it) and the naive baseline."""
     rows = []
     for kind, by_size in (result.get("detail") or {}).items():
         for size, d in by_size.items():
             rows.append([kind, int(size), d.get("median_ms"), d.get("p99_ms"),
+                         d.get("reference_median_ms"), d.get("reference_p99_ms"),
                          d.get("naive_median_ms"), d.get("mem_mb"), d.get("rss_mb")])  # fmt: skip
     header = ["learner", "points seen", "tick median ms", "tick p99 ms",
-              "reference (naive) median ms", "learner MB", "process RSS MB"]  # fmt: skip
+              "before: median ms", "before: p99 ms", "naive median ms", "learner MB",
+              "process RSS MB"]  # fmt: skip
     headline = {k: v for k, v in result.items() if not isinstance(v, dict | list)}
     return table_rows(header, rows) + "\n\n" + generic_table(headline)
+
+
+ROGER_EXPERTS_ROWS = [
+    ("roger_median_ms", "reference_median_ms", "tick median, ms"),
+    ("roger_p99_ms", "reference_p99_ms", "tick p99, ms"),
+    ("roger_mem_mb", "reference_mem_mb", "learner state, MB"),
+]
+
+
+def roger_experts_table(result: dict[str, Any]) -> str:
+    """ROGER now beside the pre-optimisation ROGER loaded from the same state (same run)."""
+    rows = [[label, result.get(now), result.get(before)] for now, before, label in
+            ROGER_EXPERTS_ROWS if now in result]  # fmt: skip
+    table = table_rows(["figure", "this commit", "before (same state, same run)"], rows)
+    return table + "\n\n" + generic_table(result) if rows else generic_table(result)
 
 
 SIM_SPEED_ROWS = [
@@ -192,9 +221,22 @@ def sim_speed_table(result: dict[str, Any]) -> str:
     return table + "\n\n" + generic_table({k: result[k] for k in keys if k in result})
 
 
+def log_growth_table(result: dict[str, Any]) -> str:
+    """One row per table size, then the headline figures."""
+    cols = ("table_rows", "samples_per_s", "server_cpu_us_per_row", "client_cpu_us_per_row",
+            "table_mb", "client_rss_mb", "load_1min")  # fmt: skip
+    header = ["rows in samples", "samples/s", "server CPU µs/row", "client CPU µs/row",
+              "table MB", "client RSS MB", "load"]  # fmt: skip
+    rows = [[s.get(c) for c in cols] for s in result.get("steps") or []]
+    headline = {k: v for k, v in result.items() if not isinstance(v, dict | list)}
+    return table_rows(header, rows) + "\n\n" + generic_table(headline)
+
+
 RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
+    "log_growth": log_growth_table,
     "functions": functions_table,
     "learners": learners_table,
+    "roger_experts": roger_experts_table,
     "soccer": soccer_table,
     "soccer_quick": soccer_table,
     "sim_speed": sim_speed_table,

@@ -60,7 +60,10 @@ def test_fuzz_aibo_session(client: TestClient):
         client, platform="aibo", task="ugs", examples=80, before_hello_examples=5, join_examples=5
     )
     _assert_clean(report)
-    assert report["kinds"].get("episode_start:keep", 0) > 0 and report["accepted"] >= 80
+    # the AIBO-only message was exercised (its start locations are the AIBO's 1..13)
+    kinds = report["kinds"]
+    assert sum(v for k, v in kinds.items() if k.startswith("episode_start:")) > 0, kinds
+    assert report["accepted"] >= 80
 
 
 def test_the_field_table_matches_the_protocol_models():
