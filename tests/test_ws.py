@@ -385,6 +385,26 @@ def test_human_gated_controller_is_switched_by_the_client(client: TestClient):
     assert client.get(f"/api/sessions/{sid}", headers=h).json()["live"]["learner_updates"] > 0
 
 
+def test_with_the_helper_off_the_players_own_action_demonstrates(client: TestClient):
+    # An hgc session is a human session with the HCC at hand: a player who never switches
+    # it on teaches by playing (a study condition that offers the helper must be playable).
+    tok, h = guest(client)
+    sid = new_session(client, h, platform="aibo", task="ugs", demonstrator="hgc")
+    with client.websocket_connect(f"/ws/sessions/{sid}") as ws:
+        ws.send_text(hello(tok))
+        welcome = recv_until(ws, is_type("welcome"))
+        mid = [(d.low + d.high) / 2 for d in welcome.spaces.actuation]
+        f = recv_until(ws, is_type("frame"))
+        assert f.source.value != "demonstrator"  # nobody demonstrates yet
+        msg = {"type": "action", "frame": f.frame, "action": mid, "mode": "hold", "seq": 1}
+        ws.send_text(json.dumps(msg))
+        held = recv_until(ws, is_type("ack")).tick
+        g = recv_until(ws, lambda m: m.type == "frame" and m.frame > held + 1)
+        assert g.source.value == "demonstrator"  # the player's held action, helper off
+    live = client.get(f"/api/sessions/{sid}", headers=h).json()["live"]
+    assert live["learner_updates"] > 0
+
+
 def test_a_hand_coded_demonstrator_session_runs_without_a_client(client: TestClient):
     _, h = guest(client)
     sid = new_session(client, h, platform="aibo", task="ugs", demonstrator="hcc")

@@ -13,6 +13,8 @@ gives no input this tick (ς_D = 0). The adapters:
   synchronous, so the frame answered is the current one.
 * :class:`HumanGatedController` (HGC, §3.2.2) — an HCC the user switches on and off; the user
   controls the presence of instruction, not its content.
+* :class:`HelpedHuman` — a person who may switch the HGC on: it demonstrates while on,
+  the person's held action otherwise;
 * :class:`NullDemonstrator` — never demonstrates (pure autonomy / evaluation).
 """
 
@@ -128,6 +130,30 @@ class HumanGatedController(Demonstrator):
         if not self.enabled:
             return None
         return Demonstration(np.asarray(self.controller.act(perception), dtype=float), frame)
+
+
+class HelpedHuman(Demonstrator):
+    """A person with the Human-Gated Controller at hand (the ``hgc`` session demonstrator):
+    while the person has the HGC switched on it demonstrates; otherwise the person's own
+    held action does, as in a plain ``human`` session. So a player who never touches the
+    switch still teaches by playing, and one who switches it on hands the robot to the
+    hand-coded controller without letting go of the session.
+    """
+
+    kind = "hgc"
+
+    def __init__(self, human: HumanDemonstrator, hgc: HumanGatedController) -> None:
+        self.human = human
+        self.hgc = hgc
+
+    def reset(self) -> None:
+        self.hgc.reset()
+        self.human.reset()
+
+    def action(self, perception: np.ndarray, frame: int) -> Demonstration | None:
+        if self.hgc.enabled:
+            return self.hgc.action(perception, frame)
+        return self.human.action(perception, frame)
 
 
 class HumanDemonstrator(Demonstrator):

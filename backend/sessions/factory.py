@@ -23,6 +23,7 @@ from backend.loop import (
     ControllerDemonstrator,
     Demonstrator,
     DoggedLoop,
+    HelpedHuman,
     HumanDemonstrator,
     HumanGatedController,
     NullDemonstrator,
@@ -117,7 +118,8 @@ def build_demonstrator(
     if spec.demonstrator == "hgc":
         assert spec.task is not None
         hgc = HumanGatedController(get_task(spec.task).make_controller())
-        return hgc, None, hgc
+        human = HumanDemonstrator(platform.actuation_space, max_age=spec.hold_max_age)
+        return HelpedHuman(human, hgc), human, hgc
     if spec.demonstrator == "hcc":
         assert spec.task is not None
         return ControllerDemonstrator(get_task(spec.task).make_controller()), None, None
