@@ -28,6 +28,7 @@ import logging
 import signal
 import threading
 from collections.abc import AsyncIterator, Callable
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 from types import FrameType
 from typing import Any
@@ -49,7 +50,10 @@ from starlette.types import Scope
 import backend.blas_threads  # noqa: F401 - before anything loads numpy
 from backend import __version__
 from backend.api.accounts import ensure_admin
+from backend.api.body_limit import BodyLimit
+from backend.api.errors import admission_refused
 from backend.api.evaluations import EvaluationRunner
+from backend.api.finite_json import FiniteJson
 from backend.api.main import api_router
 from backend.api.rate_limits import AuthRateLimits
 from backend.api.watch import WatchRunner
@@ -57,7 +61,7 @@ from backend.core.config import REPO_ROOT, Settings, get_settings
 from backend.core.db import make_engine
 from backend.core.heap_trim import HeapTrimmer
 from backend.learners import kinds
-from backend.sessions.registry import SessionRegistry
+from backend.sessions.registry import AdmissionError, SessionRegistry
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
 from backend.storage.writer import SampleWriter, is_transient
 
@@ -68,15 +72,18 @@ FRONTEND_DIST = REPO_ROOT / "frontend" / "dist"
 
 class SpaStaticFiles(StaticFiles):
     """The built frontend; a path that is no file gets ``index.html`` (client-side routes),
-    except under ``/api`` and ``/ws``, whose unknown paths stay 404."""
+    or ``participate.html`` under ``/s/`` (a crowd study's link, ``/s/<slug>``), except
+    under ``/api`` and ``/ws``, whose unknown paths stay 404."""
 
     async def get_response(self, path: str, scope: Scope) -> Response:
         try:
             return await super().get_response(path, scope)
         except StarletteHTTPException as exc:
-            if exc.status_code != 404 or path.split("/", 1)[0] in ("api", "ws"):
+            first = path.split("/", 1)[0]
+            if exc.status_code != 404 or first in ("api", "ws"):
                 raise
-            return await super().get_response("index.html", scope)
+            page = "participate.html" if first == "s" else "index.html"
+            return await super().get_response(page, scope)
 
 
 def migrate_if_behind(engine: Engine) -> bool:
@@ -182,6 +189,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             idle_end_seconds=cfg.idle_end_seconds,
             drain_seconds=cfg.shutdown_drain_seconds,
             replica_id=cfg.replica_id,
+            sessions_per_account={
+                "guest": cfg.sessions_per_guest,
+                "registered": cfg.sessions_per_registered,
+                "admin": cfg.sessions_per_admin,
+            },
+            capacity=cfg.session_capacity,
+            retry_after_seconds=cfg.admission_retry_seconds,
         )
         app.state.settings = cfg
         app.state.engine = engine
@@ -189,9 +203,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.registry = registry
         app.state.evaluations = EvaluationRunner()
         app.state.watches = WatchRunner()
+        # Dataset exports are made here, one piece at a time (backend/api/routes/samples.py)
+        app.state.exports = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rgame-export")
         app.state.rate_limits = AuthRateLimits.from_settings(cfg)
         with app.state.sessionmaker() as db:
             ensure_admin(db, cfg)
+        # Built now, while no session ticks: FastAPI builds the schema on the first
+        # /openapi.json or /docs, inside its async route, and that takes 0.1-0.2 s.
+        app.openapi()
         await registry.start()
         drain = DrainOnSignal(registry)
         drain.install()
@@ -219,11 +238,22 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                     await trim_task
             drain.uninstall()
             await registry.shutdown()
+            app.state.exports.shutdown(wait=False, cancel_futures=True)
             engine.dispose()
             if cfg.gc_freeze:
                 gc.unfreeze()
 
     app = FastAPI(title="RGame", version=__version__, lifespan=lifespan)
+
+    def max_body_bytes() -> int:  # the lifespan's settings once it has run
+        cfg = getattr(app.state, "settings", None) or settings or get_settings()
+        return cfg.max_body_bytes
+
+    # Request bodies: bounded before anything reads them (413), then no NaN / Infinity in
+    # JSON (422). The last added is the outermost.
+    app.add_middleware(FiniteJson)
+    app.add_middleware(BodyLimit, max_bytes=max_body_bytes)
+    app.add_exception_handler(AdmissionError, admission_refused)  # 429 / 503, Retry-After
 
     @app.get("/api/health")
     async def health() -> dict[str, Any]:

@@ -1,7 +1,7 @@
 """Ramps of live bot sessions against a real server, shared by ``bench.service`` and
 ``bench.load``.
 
-:func:`serve` starts ``uvicorn backend.main:app`` in a subprocess (``bench.local_server``)
+:func:`serve` starts ``uvicorn backend.main:app`` in a subprocess (``backend.local_server``)
 on a migrated database: a fresh SQLite file, or any URL (a throw-away PostgreSQL database
 from :func:`throwaway_postgres`). :func:`run_step` runs ``n`` headless bots
 (:mod:`backend.bots`, public protocol only, in this process) for a few seconds and reads,
@@ -32,8 +32,8 @@ from alembic.config import Config
 from sqlalchemy import Engine, create_engine, func, select
 
 from backend.bots import BotConfig, BotResult, rest, run_bots
+from backend.local_server import LocalServer, local_server
 from backend.storage.models import SampleRecord
-from bench.local_server import LocalServer, local_server
 from bench.process_tree import cpu_seconds, descendants, tree_cpu_seconds, tree_memory
 
 REPO = Path(__file__).resolve().parents[1]
@@ -47,6 +47,11 @@ SERVER_ENV = {
     # every bot's guest account comes from this one address: a capacity ramp must not be
     # held up by the per-address sign-up limit (backend/api/rate_limits.py)
     "RGAME_RATE_LIMIT_GUEST_IP": '{"burst": 100000, "per_minute": 100000}',
+    # the ramp measures what the machine holds, which the capacity setting is derived from,
+    # so it must not be stopped by that setting; a soak bot (one guest) starts session after
+    # session, leaving some to end idle, beyond a guest's one live session
+    "RGAME_SESSION_CAPACITY": "{}",
+    "RGAME_SESSIONS_PER_GUEST": "none",
 }
 PROBE_END_S = 0.6  # the second probe this long before the bots stop
 

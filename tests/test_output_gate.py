@@ -16,6 +16,7 @@ from backend.learners.output_gate import (
     calibrated_loglik,
     mode_blend,
 )
+from backend.learners.registry import load_learner
 from backend.learners.roger import ROGER
 from bench import functions as fb
 from bench import multimaps as mm
@@ -104,7 +105,7 @@ def test_separating_roger_saves_and_loads_its_new_state(tmp_path: Path) -> None:
     m = ROGER(2, 1, ROGER.Config(w=0.3, noise=0.01, **SEPARATING), seed=3)
     m.update_many(X, Y)
     m.save(tmp_path / "r.npz")
-    back = ROGER.load(tmp_path / "r.npz")
+    back = load_learner(tmp_path / "r.npz")
     probe = rng.uniform(-1, 1, (20, 2))
     np.testing.assert_array_equal(m.predict_many(probe)[0], back.predict_many(probe)[0])
     m.update_many(X[:30], Y[:30])

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from backend.learners.base import Learner, LearnerHandle
-from backend.learners.registry import kinds, learner_class
+from backend.learners.registry import kinds, learner_class, load_learner
 from backend.learners.roger import ROGER
 from backend.learners.roger_temporal import ROGERTemporal, ROGERTemporalConfig
 from bench import roger_experts
@@ -103,7 +103,7 @@ def test_save_load_keeps_transitions_and_the_active_expert(tmp_path: Path) -> No
     m = _trained()
     m.predict([0.2])
     m.save(tmp_path / "t.npz")
-    back = Learner.load(tmp_path / "t.npz")
+    back = load_learner(tmp_path / "t.npz")
     assert isinstance(back, ROGERTemporal)
     np.testing.assert_array_equal(m.transition_matrix()[1], back.transition_matrix()[1])
     assert back.belief_ == m.belief_

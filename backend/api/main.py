@@ -11,9 +11,12 @@ from backend.api.routes import (
     demonstrators,
     evaluations,
     leaderboard,
+    participate,
     policies,
     samples,
     sessions,
+    studies,
+    tasks,
     users,
     watch,
 )
@@ -29,7 +32,10 @@ for module in (
     demonstrators,
     evaluations,
     leaderboard,
+    tasks,
     watch,
+    studies,
+    participate,
     ws,
 ):
     api_router.include_router(module.router)

@@ -244,8 +244,7 @@ def restore_extras(
             g = og.new()
             g.n = e.gate.n
             g.mu = mu[j].astype(float)
-            g.chol = np.tril(chol[j]).astype(float)
-            g.logdet = 2.0 * float(np.sum(np.log(np.diag(g.chol))))
+            g.set_factor(np.tril(chol[j]).astype(float))
             e.joint = g
     if anchors is not None:
         sums, kept = arrays["noise_sums"], arrays["noise_kept"]

@@ -79,8 +79,8 @@ class ROGERTemporalConfig(ROGERConfig):
         lets the learned transitions and the persistence decide where the gates are close.
     """
 
-    persistence: float = Field(20.0, ge=0)
-    transition_beta: float = Field(1.0, gt=0)
+    persistence: float = Field(20.0, ge=0, le=1e6)
+    transition_beta: float = Field(1.0, ge=1e-6, le=1e6)
     switch_gate_power: float = Field(1.0, gt=0, le=1)
 
 
@@ -142,18 +142,28 @@ class ROGERTemporal(ROGER):
             total = sum(row.values()) + cfg.persistence + cfg.transition_beta
             return np.log(num) - math.log(total)
 
+    def _candidates_prior(
+        self,
+        particles: list[_Particle],
+        c_row: np.ndarray,
+        c_par: np.ndarray,
+        sizes: np.ndarray,
+    ) -> np.ndarray:
+        """``log w_p`` plus each candidate's transition prior from its particle's active
+        expert (:meth:`_crp_log`), particle by particle."""
+        return np.concatenate([p.log_w + self._crp_log(p, p.last) for p in particles])
+
     def _apply(
         self,
         x: np.ndarray,
         y: np.ndarray,
         parents: list[_Particle],
-        distinct: list[Any],
         c_par: np.ndarray,
-        c_exp: np.ndarray,
+        c_row: np.ndarray,
         weights: np.ndarray,
     ) -> None:
         from_lineage = [_lineages(p).get(p.last, -1) for p in parents]
-        super()._apply(x, y, parents, distinct, c_par, c_exp, weights)
+        super()._apply(x, y, parents, c_par, c_row, weights)
         for s, pi in zip(self.particles_, c_par, strict=True):
             parent = parents[pi]
             trans = dict(parent.trans or {})
@@ -220,7 +230,7 @@ class ROGERTemporal(ROGER):
                 prior = np.maximum(prior, math.log(d) + self._row_log(p, j, base)[:-1])
         if not np.isfinite(prior).any():  # no active expert known (nothing learned yet)
             prior = base[:-1]
-        logit = prior + self.config.switch_gate_power * self._gate_logpdf(x, p.experts)
+        logit = prior + self.config.switch_gate_power * self._gate_rows(x)[p.rows]
         prob = np.exp(logit - logit.max())
         return prob / prob.sum()
 

@@ -18,11 +18,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from backend.learners.base import Learner
-from backend.learners.registry import learner_class
+from backend.learners.registry import learner_class, live_config
 from backend.loop import (
     ControllerDemonstrator,
     Demonstrator,
     DoggedLoop,
+    HelpedHuman,
     HumanDemonstrator,
     HumanGatedController,
     NullDemonstrator,
@@ -42,22 +43,6 @@ DEMONSTRATORS = ("human", "hgc", "hcc", "none")
 # each one (LiveSession).
 DEFAULT_TRIAL_SECONDS = TRIAL_SECONDS
 TRIAL_SECONDS_RANGE = (1.0, 3600.0)
-# A live session's learner runs at 30 Hz for anyone who may create a session (guests too):
-# its size settings are capped so that one request cannot claim gigabytes or seconds per
-# tick (a ROGER with 10^6 particles, an SOGP with β = 10^9). The caps sit well above every
-# setting the thesis and the study use; offline training (research) is not capped.
-_ROGER_LIMITS = {
-    "capacity": 1000,
-    "particles": 50,
-    "max_experts": 200,
-    "window": 20000,
-    "noise_anchors": 256,
-}
-LIVE_LEARNER_LIMITS: dict[str, dict[str, int]] = {
-    "sogp": {"capacity": 1000},
-    "roger": _ROGER_LIMITS,
-    "roger_temporal": _ROGER_LIMITS,
-}
 
 
 @dataclass(frozen=True)
@@ -97,13 +82,7 @@ class SessionSpec:
             if self.platform != "aibo":
                 raise ValueError(f"the {self.platform} platform has no start locations")
             location(self.start)  # ValueError: "start location must be 1..13"
-        cfg = learner_class(self.learner_kind).Config(**self.learner_params)
-        for name, most in LIVE_LEARNER_LIMITS.get(self.learner_kind, {}).items():
-            value = getattr(cfg, name)
-            if value is None or value > most:
-                raise ValueError(
-                    f"learner_params.{name} must be at most {most} in a live session, got {value}"
-                )
+        live_config(self.learner_kind, self.learner_params)  # bounds: learners/registry.py
 
 
 def build_platform(spec: SessionSpec) -> Platform:
@@ -139,7 +118,8 @@ def build_demonstrator(
     if spec.demonstrator == "hgc":
         assert spec.task is not None
         hgc = HumanGatedController(get_task(spec.task).make_controller())
-        return hgc, None, hgc
+        human = HumanDemonstrator(platform.actuation_space, max_age=spec.hold_max_age)
+        return HelpedHuman(human, hgc), human, hgc
     if spec.demonstrator == "hcc":
         assert spec.task is not None
         return ControllerDemonstrator(get_task(spec.task).make_controller()), None, None

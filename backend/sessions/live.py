@@ -293,9 +293,15 @@ class LiveSession:
         self._history: deque[dict[str, Any]] = deque(maxlen=HISTORY_LEN)
         self._ended = asyncio.Event()
         self._tick_lock = asyncio.Lock()  # held for the duration of one tick
-        # Real monotonic time (the registry's idle check compares with it).
+        # On the session's clock (the registry's idle check compares with its ticker).
         self.paused_since: float | None = None
-        self.created_mono = time.monotonic()
+        self.created_mono = self._ticker.now()
+        # A crowd study's trial: its welcome hides the learner kind and tau, which the
+        # participant must not see (docs/studies.md).
+        self.blind = False
+        # The server tick of the newest input: an action in ``hold`` mode (demonstrating)
+        # or an HGC switch. A study's idle rule counts from it (docs/studies.md).
+        self.last_input_tick: int | None = None
         self.newest_frame = loop.frame
         self._frame_text = encode(self._start_frame(()))
 
@@ -330,6 +336,11 @@ class LiveSession:
         return self.recorder.trial_ticks
 
     @property
+    def episode_scores(self) -> dict[int, int]:
+        """Goals of each ended episode, by number (the newest ones)."""
+        return self.recorder.episode_scores
+
+    @property
     def time_left(self) -> float:
         """Seconds left in the current trial (ticks, so a pause stops the clock)."""
         return self.recorder.time_left
@@ -349,8 +360,8 @@ class LiveSession:
                 session_id=self.public_id,
                 platform=self.spec.platform,
                 task=self.spec.task,
-                learner_kind=self.spec.learner_kind,
-                tau=self.spec.tau,
+                learner_kind="hidden" if self.blind else self.spec.learner_kind,
+                tau=None if self.blind else self.spec.tau,
                 tick_hz=self.tick_hz,
                 learn_from_default=self.spec.learn_from_default,
                 demonstrator=self.spec.demonstrator,
@@ -411,6 +422,11 @@ class LiveSession:
         self._tick_waiters.append((n, fut))
         await fut
 
+    async def wait_ended(self) -> None:
+        """Return once the session has ended (:meth:`end` done: clients told, rows
+        written or kept for retry)."""
+        await self._ended.wait()
+
     def _wake_tick_waiters(self, everyone: bool = False) -> None:
         keep = []
         for n, fut in self._tick_waiters:
@@ -438,7 +454,7 @@ class LiveSession:
             self._paused_by_disconnect = by_disconnect
             async with self._tick_lock:
                 self._running.clear()
-            self.paused_since = time.monotonic()
+            self.paused_since = self._ticker.now()
             await self._set_state(SessionState.PAUSED)
 
     async def resume(self) -> None:
@@ -586,6 +602,8 @@ class LiveSession:
                 raise ProtocolError(ErrorCode.OUT_OF_RANGE, str(exc)) from None
         if self.hgc is not None and msg.hgc is not None:
             self.hgc.set_enabled(msg.hgc)
+        if (msg.mode == ControlMode.HOLD and msg.action is not None) or msg.hgc is not None:
+            self.last_input_tick = self.loop.frame
         self.actions_received += 1
         if msg.seq is not None:
             self._seqs_in.append(msg.seq)
@@ -598,10 +616,13 @@ class LiveSession:
         Raises
         ------
         ProtocolError
-            ``session_ended``, or ``malformed`` for a start index the platform lacks.
+            ``session_ended``, ``malformed`` for a start index the platform lacks, or
+            ``forbidden`` in a crowd study's trial (its start and length are the study's).
         """
         if self.state is SessionState.ENDED:
             raise ProtocolError(ErrorCode.SESSION_ENDED, "the session has ended")
+        if self.blind:
+            raise ProtocolError(ErrorCode.FORBIDDEN, "a study trial starts and ends by itself")
         try:
             episode_start(self.spec, self.loop.episode + 1, start, 0)
         except ValueError as exc:

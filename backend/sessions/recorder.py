@@ -66,6 +66,7 @@ log = logging.getLogger(__name__)
 
 STORAGE_POLL_S = 0.05  # how often a held session looks whether the writer recovered
 RETRY_MAX_S = 1.0  # longest wait between attempts at a refused episode row
+EPISODE_SCORES_KEPT = 100
 STORAGE_NOTICE = (
     "the database is refusing writes: the session is paused and resumes by itself once they "
     "succeed again; nothing recorded is lost"
@@ -135,6 +136,9 @@ class SessionRecorder:
         self.policy_id: int | None = None  # saved policy the learner started from
         self.saved_policy_id: int | None = None  # policy saved when the session ended
         self.snapshot_error: str | None = None  # why no policy could be saved at the end
+        # Goals of each ended episode (the newest EPISODE_SCORES_KEPT): a study's trial is
+        # its session's first episode, ended before the trial's outcome is recorded.
+        self.episode_scores: dict[int, int] = {}
 
     # -- trial clock ---------------------------------------------------------------------
     @property
@@ -202,6 +206,9 @@ class SessionRecorder:
         if self.episode_id is None:
             return
         # The row's values are taken now, on the event loop; writing them may wait.
+        self.episode_scores[self.loop.episode] = int(self.loop.platform.info().get("score", 0) or 0)
+        if len(self.episode_scores) > EPISODE_SCORES_KEPT:
+            self.episode_scores.pop(next(iter(self.episode_scores)))
         if success is None:  # the task's referee: a goal scored, a shot held out
             success = episode_verdict(self.spec, self.loop.platform)
         await self._write_row(
