@@ -246,6 +246,8 @@ DATASETS: dict[str, Callable[..., Iterator[Split]]] = {
 TABLE_4_2 = tuple(DATASETS)
 """The thesis' data sets (the default run)."""
 
+NOISE_FLOOR = 1e-6
+"""The smallest noise a learner's Config accepts (``ge=1e-6``)."""
 MULTIMAP_RATIO = 0.25
 """Issue 20's goal on the generated multimaps: ROGER's nearest-branch MSE ≤ ¼ of SOGP's."""
 UNIMAP_RATIO = 1.5
@@ -363,7 +365,11 @@ def ml2_settings(s: Settings, X: np.ndarray, Y: np.ndarray) -> Settings:
     from research.learners.hyperparams import fit_kernel
 
     fit = fit_kernel(X, Y, ard=X.shape[1] > 1, seed=0)
-    return replace(s, **fit.config_kwargs())
+    kw = fit.config_kwargs()
+    # On a multimap ML-II may interpolate every point (σ0² ~ 1e-7): held to the learners'
+    # own lower bound on the noise (backend/learners/bounds.py), which SOGP's Config enforces.
+    kw["noise"] = max(kw["noise"], NOISE_FLOOR)
+    return replace(s, **kw)
 
 
 def learner_settings(kind: str, s: Settings, fitted: Settings | None) -> Settings:
