@@ -265,8 +265,9 @@ def test_unknown_study_and_a_closed_one(page: Page, server: str):
     s = _study(server)
     _call(server, f"/api/studies/{s['id']}/state", {"state": "paused"}, _admin(server))
     page.goto(_link(server, s["slug"], "late"))
-    page.click("#start")
+    # a paused study says so at once: no landing page and Start button first
     expect(page.locator("#refusal")).to_contain_text("paused")
+    expect(page.locator("#start")).to_have_count(0)
     expect(page.locator("#come-back")).to_contain_text("come back")
 
 

@@ -313,6 +313,9 @@ def test_no_trials_left_no_code(client: TestClient):
     refused = p.call("POST", "/complete", expect=409)
     assert "no completion code can be given" in refused["detail"]
     assert p.call("POST", "/trials", expect=409)["reason"] == "conflict"
+    # the page is told the study has ended for them, with why (not to start a trial again)
+    me = p.call("GET", "/me")
+    assert me["next_step"] == "ended" and "no completion code" in me["detail"]
 
 
 def test_an_idle_participant_is_nudged_then_the_trial_ends_inactive(client: TestClient):

@@ -178,6 +178,8 @@ def _next_step(p: Participant, study: Study, prog: journey.Progress, current: bo
         return "practice"
     if prog.trials_counted < prog.trials_needed and prog.trials_left > 0:
         return "trial"
+    if prog.trials_counted < prog.trials_needed:
+        return "ended"  # no trials left and too few counted: the rules cannot be met now
     if (
         prog.questionnaire_needed
         and not prog.questionnaire_done

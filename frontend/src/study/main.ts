@@ -121,7 +121,9 @@ async function main(): Promise<void> {
     return;
   }
   document.title = `${study.title} — RGame`;
-  if (!api.hasToken) await landing(root, study, device, "assignmentId" in params && params.assignmentId === "ASSIGNMENT_ID_NOT_AVAILABLE");
+  // A study that takes nobody now (closed, paused, not yet open) says so at once, not
+  // after the visitor has read the landing page and pressed Start.
+  if (!api.hasToken && study.accepting) await landing(root, study, device, "assignmentId" in params && params.assignmentId === "ASSIGNMENT_ID_NOT_AVAILABLE");
   const a = await enter();
   if (a === null) return;
   setInterval(() => void api.heartbeat(device).catch(() => undefined), HEARTBEAT_MS);
