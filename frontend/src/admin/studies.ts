@@ -103,7 +103,7 @@ export async function mountStudies(root: HTMLElement): Promise<() => void> {
   const status = el("p", { role: "status", id: "studies-status" });
   const list = el("div", { id: "study-list", class: "scroll" });
   const title = el("input", { id: "study-title", required: "", maxlength: "200" });
-  const slug = el("input", { id: "study-slug", required: "", pattern: "[a-z0-9][a-z0-9-]{1,62}", placeholder: "my-study" });
+  const slug = el("input", { id: "study-slug", required: "", pattern: "[a-z0-9][a-z0-9\\-]{1,62}", placeholder: "my-study" });
   const description = el("textarea", { id: "study-description", rows: "3" });
   const task = el("select", { id: "study-task" }, ...["ugs", "mgs", "goalie"].map((t) => el("option", { value: t }, t)));
   const trials = el("input", { id: "study-trials", type: "number", min: "1", max: "50", value: "3" });
@@ -112,7 +112,7 @@ export async function mountStudies(root: HTMLElement): Promise<() => void> {
   const consent = el("textarea", { id: "study-consent", rows: "3" }, "I agree to take part in this study. My play is recorded anonymously.");
   const instructions = el("textarea", { id: "study-instructions", rows: "2" });
   const target = el("input", { id: "study-target", type: "number", min: "1", value: "10" });
-  const code = el("input", { id: "study-code", required: "", pattern: "[A-Za-z0-9_-]{1,64}" });
+  const code = el("input", { id: "study-code", required: "", pattern: "[A-Za-z0-9_\\-]{1,64}" });
   const redirect = el("input", { id: "study-redirect", value: "https://app.prolific.com/submissions/complete?cc={code}" });
   const condRows = el("tbody", { id: "conditions" });
   const addCondition = (name: string, tau: number): void => {

@@ -86,6 +86,9 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
     return { stop: () => undefined };
   }
   const info = await api<SessionOut>(`/api/sessions/${encodeURIComponent(sessionId)}`);
+  // the set-up page may have been scrolled to its Start button: the game starts at the top
+  // (on a phone in landscape the HUD and the stick's top were otherwise off screen)
+  window.scrollTo(0, 0);
   let bindings: Bindings = loadBindings(localStorage, auth.user.username);
 
   // --- layout ------------------------------------------------------------------------
