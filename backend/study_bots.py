@@ -300,7 +300,10 @@ async def _journey(cfg: StudyBotConfig, r: ParticipantResult) -> None:
                 r.code = a["completion"]["code"]
                 r.redirect_url = a["completion"]["redirect_url"]
             return
-        else:  # declined, ended
+        elif step == "ended" and r.status not in ("excluded", "abandoned"):
+            r.refusals["no_code"] += 1  # the rules do not hold and no trials are left
+            return
+        else:  # declined, excluded, abandoned
             return
 
 
