@@ -16,12 +16,13 @@ Per seed ``s``:
 3. **Estimate reliability from the data alone** (:mod:`backend.crowd.reliability`): no
    access to the profiles.
 4. **Train one policy** (the study's learner settings, :mod:`research.hyperparams`;
-   the same number of training points ``--max-points`` for every variant, in logged order)
-   four ways: *pooled* (everything, evenly thinned), *weighted* (each sample kept in
-   proportion to its demonstrator's estimated reliability), *filtered* (only demonstrators
-   with reliability ≥ ``--threshold``) and *oracle* (only the profiles that are reliable
-   by construction — what one would do knowing the truth). Each is stored as a policy in
-   the run's database (``policies``, ``meta.protocol = "crowd"``).
+   the same cap of training points ``--max-points`` for every variant, in logged order,
+   drawn as the product's crowd trainer draws them: :mod:`backend.crowd.training_set`,
+   evenly over demonstrators and time) four ways: *pooled* (everybody alike), *weighted*
+   (each demonstrator's share in proportion to their estimated reliability), *filtered*
+   (only demonstrators with reliability ≥ ``--threshold``) and *oracle* (only the profiles
+   that are reliable by construction — what one would do knowing the truth). Each is
+   stored as a policy in the run's database (``policies``, ``meta.protocol = "crowd"``).
 5. **Evaluate** each policy and the task's HCC on the field test under seed ``s``
    (:func:`research.evaluate_policy.field_test_policy`) and the action MSE against
    held-out HCC demonstrations recorded under ``s + 2000``.
@@ -57,11 +58,8 @@ from sqlalchemy import create_engine, select
 from sqlalchemy.orm import Session
 
 from backend.bots import BotConfig, BotResult, run_bot
-from backend.crowd.reliability import (
-    ReliabilityEstimate,
-    estimate_reliability,
-    resample_by_weight,
-)
+from backend.crowd import training_set
+from backend.crowd.reliability import ReliabilityEstimate, estimate_reliability
 from backend.local_server import local_server
 from backend.sessions.snapshot import learner_to_bytes
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
@@ -256,12 +254,6 @@ def collect(
     return CrowdData(task, seed, url, demos, data, time.perf_counter() - t0)
 
 
-def _even(idx: np.ndarray, n: int) -> np.ndarray:
-    if len(idx) <= n:
-        return idx
-    return idx[np.linspace(0, len(idx) - 1, n).round().astype(int)]
-
-
 def training_indices(
     variant: str,
     users: np.ndarray,
@@ -270,16 +262,14 @@ def training_indices(
     n: int,
     threshold: float,
 ) -> np.ndarray:
-    """Sorted sample indices of one variant's training set (at most ``n``)."""
-    if variant == "pooled":
-        return _even(np.arange(len(users)), n)
-    if variant == "weighted":
-        return resample_by_weight(estimate.of(users), n)
-    if variant == "filtered":
-        return _even(np.flatnonzero(np.isin(users, estimate.reliable(threshold))), n)
+    """Sorted sample indices of one variant's training set (at most ``n``): the product's
+    rule (:mod:`backend.crowd.training_set`, what the crowd trainer uses), and for the
+    oracle the same draw over the reliable profiles only."""
     if variant == "oracle":
-        return _even(np.flatnonzero(np.isin(users, list(reliable_users))), n)
-    raise ValueError(f"unknown variant {variant!r}; known: {list(VARIANTS)}")
+        return training_set.select(users, {int(u): 1.0 for u in reliable_users}, n)
+    if variant not in VARIANTS:
+        raise ValueError(f"unknown variant {variant!r}; known: {list(VARIANTS)}")
+    return training_set.training_indices(variant, users, estimate, n, threshold)
 
 
 def heldout_errors(learner: Any, heldout: Demonstrations) -> np.ndarray:

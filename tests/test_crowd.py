@@ -86,7 +86,8 @@ def test_training_sets_of_the_variants():
     users = np.repeat([1, 2, 3], 4)
     est = _estimate([1.0, 0.25, 0.1])
     assert training_indices("pooled", users, est, [1], 100, 0.5).tolist() == list(range(12))
-    assert training_indices("pooled", users, est, [1], 3, 0.5).tolist() == [0, 6, 11]
+    # capped: evenly over demonstrators (backend.crowd.training_set), one point each
+    assert training_indices("pooled", users, est, [1], 3, 0.5).tolist() == [0, 4, 8]
     assert set(users[training_indices("filtered", users, est, [1], 100, 0.2)]) == {1, 2}
     assert set(users[training_indices("oracle", users, est, [1, 3], 100, 0.5)]) == {1, 3}
     weighted = users[training_indices("weighted", users, est, [1], 100, 0.5)]
