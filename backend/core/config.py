@@ -15,7 +15,7 @@ import os
 import secrets
 from functools import lru_cache
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 from pydantic import AliasChoices, BaseModel, ConfigDict, Field, SecretStr, field_validator
 from pydantic_settings import BaseSettings, SettingsConfigDict
@@ -169,6 +169,37 @@ class Settings(BaseSettings):
         only one). Session ids then start with ``<replica_id>-``, which the proxy routes
         by (``deploy/nginx.conf``), and at start-up only this replica's stale sessions are
         ended. Lower-case letters and digits, at most 8; distinct per replica.
+    crowd_trainer
+        Start the crowd trainer (``backend/crowd/``, ``docs/crowd.md``) as a worker process
+        with the server (restarted if it dies); off by default (and in tests). Several
+        replicas may all start one: a lease in the database lets one train at a time.
+        ``python -m backend.crowd`` runs it on a machine of its own instead.
+    crowd_scopes
+        The task scopes it trains a crowd policy for (``aibo/<task>``; JSON list).
+    crowd_mode, crowd_threshold
+        How demonstrators are combined: ``pooled``, ``weighted`` by their data-based
+        reliability, or ``filtered`` (reliability ≥ ``crowd_threshold``).
+    crowd_min_new_pairs, crowd_rebuild_minutes
+        A scope is rebuilt when this many demonstrated pairs arrived since its last version,
+        or this many minutes passed since it with at least ``crowd_min_pairs`` new ones.
+    crowd_min_pairs
+        Fewest pairs for a demonstrator to be judged (weighted / filtered); also the fewest
+        new pairs a timed rebuild needs.
+    crowd_learner_kind, crowd_learner_params, crowd_max_points
+        The task scopes' learner, its settings over the per-task defaults
+        (``backend/crowd/learning.py``) and the training-set cap (None: the task's).
+    crowd_memory_pairs, crowd_pairs_per_demonstrator
+        The trainer's memory bound: pairs held per scope in all, and at most per
+        demonstrator (each ≈ 150 bytes on the AIBO).
+    crowd_eval_trials, crowd_eval_locations, crowd_eval_max_ticks, crowd_eval_seed
+        The field test every version is scored on: trials per location, 1-based locations
+        (None: all 13), trial length in ticks (None: the task's 4500), seed.
+    crowd_gate_z
+        The promotion gate's one-sided z (``backend/crowd/gate.py``; 1.645: α = 5 %).
+    crowd_poll_seconds, crowd_lease_seconds
+        How often the trainer looks for new data; how long its lease lasts unrenewed.
+    crowd_seed
+        Seed of the learner and of the reliability estimate's kernel centres.
     """
 
     model_config = SettingsConfigDict(
@@ -246,6 +277,29 @@ class Settings(BaseSettings):
         return v
 
     replica_id: str = Field(default="", pattern=r"^[a-z0-9]{0,8}$")
+
+    crowd_trainer: bool = False
+    crowd_scopes: list[Annotated[str, Field(pattern=r"^aibo/(ugs|mgs|goalie)$")]] = Field(
+        default_factory=lambda: ["aibo/ugs", "aibo/mgs", "aibo/goalie"]
+    )
+    crowd_mode: Literal["pooled", "weighted", "filtered"] = "filtered"
+    crowd_threshold: float = Field(default=0.5, gt=0, le=1)
+    crowd_min_new_pairs: int = Field(default=2000, ge=1)
+    crowd_rebuild_minutes: float = Field(default=10.0, gt=0)
+    crowd_min_pairs: int = Field(default=30, ge=2)
+    crowd_learner_kind: str = "sogp"
+    crowd_learner_params: dict[str, Any] = Field(default_factory=dict)
+    crowd_max_points: int | None = Field(default=None, ge=1, le=20_000)
+    crowd_memory_pairs: int = Field(default=100_000, ge=1000)
+    crowd_pairs_per_demonstrator: int = Field(default=4000, ge=100)
+    crowd_eval_trials: int = Field(default=1, ge=1, le=5)
+    crowd_eval_locations: list[Annotated[int, Field(ge=1, le=13)]] | None = None
+    crowd_eval_max_ticks: int | None = Field(default=None, ge=1, le=4500)
+    crowd_eval_seed: int = Field(default=0, ge=0, lt=2**31)
+    crowd_gate_z: float = Field(default=1.6448536269514722, ge=0, le=5)
+    crowd_poll_seconds: float = Field(default=10.0, gt=0)
+    crowd_lease_seconds: float = Field(default=600.0, gt=0)
+    crowd_seed: int = Field(default=0, ge=0, lt=2**31)
 
     @field_validator("database_url")
     @classmethod

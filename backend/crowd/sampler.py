@@ -70,6 +70,16 @@ class EvenSample:
             if a.shape[1:] != self._shapes[k]:
                 raise ValueError(f"column {k!r}: rows of shape {self._shapes[k]}, got {a.shape}")
             self._cols[k] = np.concatenate([self._cols[k], a[take].astype(self._cols[k].dtype)])
+        self._compact()
+
+    def resize(self, capacity: int) -> None:
+        """Change the capacity (a smaller one thins the rows kept, evenly)."""
+        if capacity < 2:
+            raise ValueError("capacity must be >= 2")
+        self.capacity = int(capacity)
+        self._compact()
+
+    def _compact(self) -> None:
         # The kept rows are the multiples of the stride; those of twice the stride are every
         # other one, starting with the first (row 0 of the stream is always kept).
         while len(self) > self.capacity:

@@ -566,7 +566,7 @@ class SessionRegistry:
             functools.partial(build_loop, spec, snapshot, own_process=own)
         )
         try:
-            db_id, public_id = await self.run_db(self._insert_row, spec, user_id)
+            db_id, public_id = await self.run_db(self._insert_row, spec, user_id, policy_id)
         except BaseException:
             # The database refused the row (an outage: the API answers 503): a learner in
             # its own process must not outlive the session that never was.
@@ -611,7 +611,9 @@ class SessionRegistry:
         self._slots[public_id] = slot
         return slot
 
-    def _insert_row(self, spec: SessionSpec, user_id: int | None) -> tuple[int, str]:
+    def _insert_row(
+        self, spec: SessionSpec, user_id: int | None, policy_id: int | None = None
+    ) -> tuple[int, str]:
         with self.db() as db, db.begin():
             row = PlaySession(
                 public_id=new_public_id(self.replica_id),
@@ -624,6 +626,7 @@ class SessionRegistry:
                 tau=spec.tau,
                 learn_from_default=spec.learn_from_default,
                 seed=spec.seed,
+                start_policy_id=policy_id,
                 state=SessionState.CREATED,
             )
             db.add(row)

@@ -1,5 +1,5 @@
 """Database schema (SQLAlchemy 2, typed declarative): users, sessions, episodes, samples,
-policies, evaluations.
+policies, evaluations, and the crowd trainer's versions and lease.
 
 Vectors (perception, actions) are stored as little-endian float32 bytes (:class:`Vector`):
 4 bytes per dimension, so a 24-D AIBO perception takes 96 bytes instead of ~300 characters
@@ -193,6 +193,10 @@ class PlaySession(Base):
     tau: Mapped[float] = mapped_column(Float, default=0.1)
     learn_from_default: Mapped[bool] = mapped_column(Boolean, default=False)
     seed: Mapped[int | None] = mapped_column(BigInteger)
+    start_policy_id: Mapped[int | None] = mapped_column(
+        ForeignKey("policies.id", ondelete="SET NULL", use_alter=True),
+        doc="the saved policy (e.g. a crowd version's) the learner started from",
+    )
     state: Mapped[SessionState] = mapped_column(
         _str_enum(SessionState), default=SessionState.CREATED
     )
@@ -347,3 +351,89 @@ class Evaluation(Base):
     finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
 
     policy: Mapped[Policy] = relationship(back_populates="evaluations")
+
+
+# -- the crowd trainer (backend/crowd/, docs/crowd.md) ----------------------------------------
+class CrowdVersionStatus(StrEnum):
+    TRAINED = "trained"  # saved, its field test not yet run
+    EVALUATING = "evaluating"
+    PROMOTED = "promoted"  # became the scope's current crowd policy (the newest one is)
+    REJECTED = "rejected"  # the gate refused it
+    FAILED = "failed"  # its field test failed
+
+
+class CrowdVersion(Base):
+    """One rebuild of a scope's crowd policy (backend/crowd/trainer.py): the saved policy,
+    its lineage and what it was trained on.
+
+    ``scope`` names what it learns from (``aibo/ugs``: the sessions of a platform and task
+    outside studies; ``study/<id>``: a study's participants). ``parent_id`` is the scope's
+    current version when it was built (the one it would replace). The data window is the
+    log rows with ``after_sample_id < samples.id <= through_sample_id`` (new since the
+    previous version; the version learns from everything up to ``through_sample_id``).
+    ``demonstrators`` is a list of ``{"user_id", "pairs", "held", "used", "weight",
+    "reliability", "noise_var"}`` (reliability and noise null when not judged).
+    ``successes`` of ``trials`` is its field test (``evaluation_id``), ``hcc_rate`` the
+    task's hand-coded controller on the same trials; ``decision`` the gate's verdict.
+    The scope's current crowd policy is its highest-numbered promoted version.
+    """
+
+    __tablename__ = "crowd_versions"
+    __table_args__ = (
+        UniqueConstraint("scope", "number"),
+        Index("ix_crowd_versions_scope_status", "scope", "status"),
+    )
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    scope: Mapped[str] = mapped_column(String(64))
+    number: Mapped[int] = mapped_column(Integer, doc="1, 2, ... within the scope")
+    policy_id: Mapped[int] = mapped_column(ForeignKey("policies.id", ondelete="CASCADE"))
+    parent_id: Mapped[int | None] = mapped_column(
+        ForeignKey("crowd_versions.id", ondelete="SET NULL")
+    )
+    status: Mapped[CrowdVersionStatus] = mapped_column(
+        _str_enum(CrowdVersionStatus), default=CrowdVersionStatus.TRAINED
+    )
+    mode: Mapped[str] = mapped_column(String(16), doc="pooled, weighted or filtered")
+    threshold: Mapped[float] = mapped_column(Float)
+    applied_mode: Mapped[str] = mapped_column(
+        String(16), doc="the mode applied: pooled when fewer than two could be judged"
+    )
+    learner_kind: Mapped[str] = mapped_column(String(32))
+    after_sample_id: Mapped[int] = mapped_column(BigInteger, default=0)
+    through_sample_id: Mapped[int] = mapped_column(BigInteger)
+    first_wall_time: Mapped[float | None] = mapped_column(Float(precision=53))
+    last_wall_time: Mapped[float | None] = mapped_column(Float(precision=53))
+    pairs_total: Mapped[int] = mapped_column(BigInteger, doc="demonstrated pairs in the scope")
+    pairs_new: Mapped[int] = mapped_column(BigInteger, doc="of them in this version's window")
+    pairs_held: Mapped[int] = mapped_column(BigInteger, doc="held in memory, drawn from")
+    training_points: Mapped[int] = mapped_column(Integer)
+    participants: Mapped[int] = mapped_column(Integer, doc="demonstrators with pairs")
+    demonstrators: Mapped[list[Any]] = mapped_column(JSONDoc, default=list)
+    evaluation_id: Mapped[int | None] = mapped_column(
+        ForeignKey("evaluations.id", ondelete="SET NULL")
+    )
+    successes: Mapped[int | None] = mapped_column(Integer)
+    trials: Mapped[int | None] = mapped_column(Integer)
+    success_rate: Mapped[float | None] = mapped_column(Float)
+    hcc_rate: Mapped[float | None] = mapped_column(Float)
+    decision: Mapped[dict[str, Any] | None] = mapped_column(JSONDoc)
+    train_seconds: Mapped[float | None] = mapped_column(Float)
+    created_at: Mapped[datetime] = mapped_column(
+        DateTime(timezone=True), default=utcnow, server_default=func.now()
+    )
+    decided_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+
+    policy: Mapped[Policy] = relationship()
+
+
+class CrowdLease(Base):
+    """Who runs the crowd trainer: one holder at a time (several app replicas or a separate
+    ``python -m backend.crowd`` may try), until ``expires_at`` (Unix seconds) unless
+    renewed. A killed trainer's lease runs out and another takes over."""
+
+    __tablename__ = "crowd_leases"
+
+    name: Mapped[str] = mapped_column(String(64), primary_key=True)
+    holder: Mapped[str] = mapped_column(String(128))
+    expires_at: Mapped[float] = mapped_column(Float(precision=53))
