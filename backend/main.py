@@ -1,8 +1,10 @@
 """App factory and lifespan.
 
 The lifespan creates the database engine, the shared sample writer and the session
-registry, and bootstraps an admin account when none exists; on shutdown the registry ends
-every live session and the writer flushes every buffered tick. ``make run`` migrates with
+registry, bootstraps an admin account when none exists, and starts the crowd trainer's
+worker process when ``crowd_trainer`` is on (``backend/crowd/process.py``); on shutdown
+the trainer is stopped, the registry ends every live session and the writer flushes every
+buffered tick. ``make run`` migrates with
 ``alembic upgrade head``; a database found behind the head revision at start-up (a fresh
 checkout, the default SQLite file) is upgraded here too, so the app never runs on a stale
 schema.
@@ -59,6 +61,7 @@ from backend.api.watch import WatchRunner
 from backend.core.config import REPO_ROOT, Settings, get_settings
 from backend.core.db import make_engine
 from backend.core.heap_trim import HeapTrimmer
+from backend.crowd.process import CrowdWorkerProcess
 from backend.learners import kinds
 from backend.sessions.registry import AdmissionError, SessionRegistry
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
@@ -203,6 +206,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         with app.state.sessionmaker() as db:
             ensure_admin(db, cfg)
         await registry.start()
+        crowd = CrowdWorkerProcess(cfg) if cfg.crowd_trainer else None
+        app.state.crowd_worker = crowd
+        if crowd is not None:  # after the migration: the trainer needs the schema at head
+            await crowd.start()
         drain = DrainOnSignal(registry)
         drain.install()
         if cfg.gc_freeze:
@@ -228,6 +235,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 with contextlib.suppress(asyncio.CancelledError):
                     await trim_task
             drain.uninstall()
+            if crowd is not None:
+                await crowd.stop()
             await registry.shutdown()
             engine.dispose()
             if cfg.gc_freeze:

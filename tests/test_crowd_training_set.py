@@ -84,7 +84,7 @@ def test_once_the_cap_binds_demonstrators_share_it_evenly_per_unit_of_weight():
     assert q.tolist() == [400, 300, 200]
     # weighted: the water level is per unit of weight
     q = quotas(np.array([10_000, 10_000, 10_000]), np.array([1.0, 0.5, 0.1]), 1600)
-    assert q.sum() <= 1600 and q.sum() >= 1597
+    assert q.sum() == 1600  # filled exactly (largest remainders)
     assert abs(q[1] / q[0] - 0.5) < 0.01 and abs(q[2] / q[0] - 0.1) < 0.01
 
 

@@ -223,6 +223,11 @@ MATRIX: dict[tuple[str, str], list[Case]] = {
             lambda w, n: {"platform": "aibo", "policy_id": w.policy_id},
             label="from the user's policy",
         ),
+        Case(
+            authed(409),
+            lambda w, n: {"platform": "aibo", "task": "ugs", "start_policy": "crowd"},
+            label="from the crowd policy, none yet",
+        ),
     ],
     ("GET", "/api/sessions"): [Case(authed())],
     ("GET", "/api/sessions/{session_id}"): [Case(owner())],
@@ -250,6 +255,13 @@ MATRIX: dict[tuple[str, str], list[Case]] = {
     ],
     ("GET", "/api/admin/evaluations"): [Case(admin_only())],
     ("GET", "/api/admin/evaluations/{job_id}"): [Case(admin_only())],
+    ("GET", "/api/crowd/trainer"): [Case(admin_only())],
+    ("GET", "/api/crowd/scopes"): [Case(admin_only())],
+    ("GET", "/api/crowd/{platform}/{name}/current"): [
+        Case({**admin_only(), "admin": 404}, label="no version yet")
+    ],
+    ("GET", "/api/crowd/{platform}/{name}/versions"): [Case(admin_only())],
+    ("GET", "/api/crowd/{platform}/{name}/curve"): [Case(admin_only())],
     ("POST", "/api/admin/watch"): [Case(admin_only(201), lambda w, n: {"policy_id": w.policy_id})],
     ("POST", "/api/admin/watch/{watch_id}/step"): [Case(admin_only(), lambda w, n: {"ticks": 1})],
     # revoking calls last: each principal logs in afresh before and after
@@ -324,6 +336,8 @@ def _call(w: World, method: str, path: str, case: Case, name: str) -> tuple[int,
         "user_id": w.user_id,
         "job_id": w.job_id,
         "watch_id": w.watch_id,
+        "platform": "aibo",
+        "name": "ugs",
     }
     if case.fresh == "session":
         target["session_id"] = w.new_session("user")

@@ -8,6 +8,7 @@ from backend.api import ws
 from backend.api.routes import (
     admin,
     auth,
+    crowd,
     demonstrators,
     evaluations,
     leaderboard,
@@ -32,6 +33,7 @@ for module in (
     leaderboard,
     tasks,
     watch,
+    crowd,
     ws,
 ):
     api_router.include_router(module.router)

@@ -22,6 +22,7 @@ from typing import Any
 from sqlalchemy import Select, select
 from sqlalchemy.orm import Session
 
+from backend.sim.task import TASKS
 from backend.storage.models import PlaySession
 
 HUMAN_DEMONSTRATORS = ("human", "hgc")
@@ -91,6 +92,6 @@ def task_scope_key(platform: str, task: str | None) -> str:
 def parse_task_scope(key: str) -> tuple[str, str | None]:
     """``"aibo/ugs"`` -> ``("aibo", "ugs")``; ``ValueError`` for anything else."""
     platform, _, task = key.partition("/")
-    if platform != "aibo" or not task:
-        raise ValueError(f"a task scope is aibo/<task>, got {key!r}")
+    if platform != "aibo" or task not in TASKS:
+        raise ValueError(f"a task scope is aibo/<task> for a task of {list(TASKS)}, got {key!r}")
     return platform, task

@@ -23,6 +23,9 @@ Quotas. With ``h_j`` pairs of demonstrator ``j`` at hand and a cap of ``n`` poin
     a_j = h_j · w_j / max_k w_k          (the share of their pairs the weight allows)
     q_j = ⌊min(a_j, λ · w_j)⌋,            λ the largest with Σ_j q_j ≤ n
 
+(the points the floors leave over go, one each, to the largest remainders, so a binding
+cap is filled exactly)
+
 While the cap does not bind, each demonstrator keeps the share ``w_j / max w`` of their
 pairs (the same as :func:`~backend.crowd.reliability.resample_by_weight`): weighting changes
 the training set even when data is scarce. Once it binds (water-filling), every
@@ -117,7 +120,15 @@ def quotas(held: np.ndarray, weights: np.ndarray, n: int) -> np.ndarray:
             lo = mid
         else:
             hi = mid
-    return np.floor(np.minimum(allowed, lo * w) + eps).astype(np.int64)
+    level = np.minimum(allowed, lo * w)
+    q = np.floor(level + eps).astype(np.int64)
+    # the floors leave up to one point per demonstrator unused: hand them out by the
+    # largest remainder to those who have more to give
+    room = n - int(q.sum())
+    can = np.flatnonzero(q < np.floor(allowed + eps))
+    order = can[np.argsort(-(level[can] - q[can]), kind="stable")]
+    q[order[:room]] += 1
+    return q
 
 
 def _even(k: int, m: int) -> np.ndarray:

@@ -1,14 +1,16 @@
-"""Play sessions: create (platform, task, learner, start, optional policy to start from),
-list my own, inspect, pause / resume / end, reaction lag, live learner internals."""
+"""Play sessions: create (platform, task, learner, start, optional policy to start from: a
+saved one of mine, or the task's current crowd policy), list my own, inspect, pause /
+resume / end, reaction lag, live learner internals."""
 
 from __future__ import annotations
 
 import secrets
-from typing import Any
+from typing import Any, Literal
 
 from fastapi import APIRouter, HTTPException, Response, status
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from sqlalchemy import select
+from sqlalchemy.orm import Session
 
 from backend.api.deps import (
     CurrentUser,
@@ -25,13 +27,15 @@ from backend.api.errors import (
 )
 from backend.api.ids import RowId
 from backend.api.timestamps import UtcDateTime
+from backend.crowd.scope import task_scope_key
+from backend.crowd.versions import current_version
 from backend.learners.base import LearnerFormatError
 from backend.learners.registry import LiveLimitError
 from backend.sessions.factory import DEFAULT_TRIAL_SECONDS, TRIAL_SECONDS_RANGE, SessionSpec
 from backend.sessions.live import LiveSession
 from backend.sessions.registry import SessionRegistry, account_class
 from backend.storage.lag import session_lag
-from backend.storage.models import PlaySession, SessionState
+from backend.storage.models import PlaySession, Policy, SessionState
 
 router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 
@@ -57,6 +61,13 @@ class SessionCreate(BaseModel):
     seed: int | None = Field(None, ge=0, lt=2**62)
     start: int | None = Field(None, ge=1, description="start location, 1-based (aibo: 1..13)")
     policy_id: RowId | None = Field(None, description="start from this saved policy")
+    start_policy: Literal["crowd"] | None = Field(
+        None,
+        description=(
+            "'crowd': start from the current crowd policy of the session's platform and task "
+            "(docs/crowd.md); 409 while there is none"
+        ),
+    )
     trial_seconds: float = Field(
         DEFAULT_TRIAL_SECONDS,
         ge=TRIAL_SECONDS_RANGE[0],
@@ -79,6 +90,9 @@ class SessionOut(BaseModel):
     created_at: UtcDateTime | None
     ended_at: UtcDateTime | None
     user_id: int | None
+    start_policy_id: int | None = Field(
+        None, description="the saved policy (e.g. a crowd version's) its learner started from"
+    )
     live: dict[str, Any] | None = None
     websocket: str
 
@@ -99,9 +113,25 @@ def session_out(row: PlaySession, registry: SessionRegistry) -> SessionOut:
         created_at=row.created_at,
         ended_at=row.ended_at,
         user_id=row.user_id,
+        start_policy_id=row.start_policy_id,
         live=None if live is None else live.status(),
         websocket=f"/ws/sessions/{row.public_id}",
     )
+
+
+def crowd_start_policy(db: Session, platform: str, task: str | None) -> Policy:
+    """The current crowd policy of ``platform`` / ``task`` (422 where there is no crowd
+    scope, 409 while it has no current version)."""
+    if platform != "aibo" or task is None:
+        raise unprocessable("only aibo tasks have a crowd policy", "start_policy")
+    current = current_version(db, task_scope_key(platform, task))
+    policy = None if current is None else db.get(Policy, current.policy_id)
+    if policy is None:
+        raise HTTPException(
+            status.HTTP_409_CONFLICT,
+            f"there is no crowd policy for {platform}/{task} yet; start without one",
+        )
+    return policy
 
 
 @router.post("", status_code=status.HTTP_201_CREATED, responses=ADMISSION_RESPONSES)
@@ -116,7 +146,14 @@ async def create_session(
     snapshot = None
     kind = body.learner_kind or settings.learner_kind
     params = body.learner_params if body.learner_params is not None else settings.learner_params
-    if body.policy_id is not None:
+    policy_id = body.policy_id
+    if body.start_policy == "crowd":
+        if body.policy_id is not None:
+            raise unprocessable("give policy_id or start_policy, not both", "start_policy")
+        policy = crowd_start_policy(db, body.platform, body.task)
+        policy_id = policy.id
+        snapshot, kind, params = policy.snapshot, policy.kind, dict(policy.params)
+    elif body.policy_id is not None:
         policy = visible_policy(db, user, body.policy_id)
         snapshot, kind, params = policy.snapshot, policy.kind, dict(policy.params)
     spec = SessionSpec(
@@ -145,7 +182,7 @@ async def create_session(
         raise unprocessable(str(exc)) from None
     try:
         live = await registry.create(
-            spec, user.id, snapshot, body.policy_id, account=account_class(user)
+            spec, user.id, snapshot, policy_id, account=account_class(user)
         )
     except (ValueError, ValidationError, LearnerFormatError) as exc:
         raise unprocessable(str(exc)) from None
