@@ -5,11 +5,11 @@ again (it resumes the version, nothing is duplicated)."""
 
 from __future__ import annotations
 
+import asyncio
 import os
 import signal
 import subprocess
 import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -19,6 +19,7 @@ from service_client import REPO, admin_headers, guest, migrate, open_client
 from sqlalchemy import Engine, create_engine, func, select
 from sqlalchemy.orm import Session
 from test_crowd_trainer import SCOPE, _hcc, _quality
+from waits import process_exit, until_sync
 
 from backend.crowd import versions
 from backend.crowd.trainer import CrowdTrainer, TrainerConfig
@@ -139,12 +140,9 @@ FAST_EVAL = {
 }
 
 
-def _wait(pred, timeout: float = 120.0, every: float = 0.2) -> None:
-    """Wait for another process to do something (polled: there is no event to wait on)."""
-    deadline = time.monotonic() + timeout
-    while not pred():
-        assert time.monotonic() < deadline, "timed out"
-        time.sleep(every)
+def _wait(pred, what: str, timeout: float = 120.0) -> None:
+    """Until the trainer's process has done something (only it can tell: polled)."""
+    until_sync(pred, timeout, what)
 
 
 def _decided(engine: Engine) -> list[CrowdVersion]:
@@ -172,24 +170,25 @@ def test_the_server_starts_restarts_and_stops_the_trainer_process(url: str, engi
         status = c.get("/api/crowd/trainer", headers=admin).json()
         assert status["enabled"] and status["worker"]["running"]
         pid = status["worker"]["pid"]
-        _wait(lambda: len(_decided(engine)) == 1)
+        _wait(lambda: len(_decided(engine)) == 1, "version 1 decided")
         (v,) = _decided(engine)
         assert v.status.value == "promoted" and v.trials == 1  # the real field test, 1 trial
         assert v.learner_kind == "sogp" and v.training_points == min(200, v.pairs_total)
         # the worker dies: the server starts another, which goes on from version 1
         os.kill(pid, signal.SIGKILL)
-        _wait(lambda: c.get("/api/crowd/trainer", headers=admin).json()["worker"]["restarts"])
+        _wait(
+            lambda: c.get("/api/crowd/trainer", headers=admin).json()["worker"]["restarts"],
+            "the worker restarted",
+        )
         new = c.get("/api/crowd/trainer", headers=admin).json()["worker"]
         assert new["running"] and new["pid"] != pid and new["last_exit"] == -signal.SIGKILL
         add_session(engine, add_user(engine), 250, seed=9)
-        _wait(lambda: len(_decided(engine)) == 2)
+        _wait(lambda: len(_decided(engine)) == 2, "version 2 decided")
         assert [x.number for x in _decided(engine)] == [1, 2]
         pid = new["pid"]
     finally:
         c.__exit__(None, None, None)
-    # the lifespan's shutdown stopped it
-    with pytest.raises(ProcessLookupError):
-        _wait(lambda: os.kill(pid, 0) and False, timeout=10)
+    assert asyncio.run(process_exit(pid, 10))  # the lifespan's shutdown stopped it
 
 
 def _worker(url: str, *args: str, **env: str) -> subprocess.Popen:
@@ -220,7 +219,7 @@ def test_killed_in_mid_evaluation_the_trainer_resumes_and_duplicates_nothing(
     # a long field test (13 locations, full-length trials that a weak policy fails)
     p = _worker(url, RGAME_CROWD_POLL_SECONDS="0.2")
     try:
-        _wait(lambda: any(v.status.value == "evaluating" for v in _all(engine)))
+        _wait(lambda: any(v.status.value == "evaluating" for v in _all(engine)), "evaluating")
         p.send_signal(signal.SIGKILL)
         p.wait(30)
     finally:
