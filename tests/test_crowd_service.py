@@ -10,17 +10,20 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
 from crowd_log import add_session, add_user
+from db_servers import running_postgres
 from service_client import REPO, admin_headers, guest, migrate, open_client
 from sqlalchemy import Engine, create_engine, func, select
 from sqlalchemy.orm import Session
 from test_crowd_trainer import SCOPE, _hcc, _quality
 from waits import process_exit, until_sync
 
+from backend.core.db import make_engine
 from backend.crowd import versions
 from backend.crowd.trainer import CrowdTrainer, TrainerConfig
 from backend.crowd.training_set import Mode
@@ -250,3 +253,50 @@ def test_the_worker_refuses_a_database_behind_the_migrations(tmp_path: Path):
     p = _worker(url, "--once")
     _, err = p.communicate(timeout=120)
     assert p.returncode == 2 and "make migrate" in err
+
+
+def test_the_trainer_survives_a_database_restart_in_mid_step():
+    # a PostgreSQL server of this test's own, stopped while a version is being evaluated:
+    # storing the result fails, the loop goes on, and once the database is back the next
+    # step finishes that version (nothing lost, nothing stored twice)
+    with running_postgres() as server:
+        url = migrate(server.create_database("rgame_crowd_restart"))
+        engine = make_engine(url)
+        try:
+            for i in range(2):
+                add_session(engine, add_user(engine), 400, seed=i)
+            halted = threading.Event()
+            calls = []
+
+            def evaluate(learner, plan, progress):
+                calls.append(1)
+                if len(calls) == 1:
+                    server.halt("fast")
+                    halted.set()
+                return _quality(learner, plan, progress)
+
+            trainer = CrowdTrainer(
+                engine,
+                [SCOPE],
+                TrainerConfig(min_new_pairs=200, min_pairs=20, poll_seconds=0.1),
+                evaluator=evaluate,
+                hcc_evaluator=_hcc,
+            )
+            stop = threading.Event()
+            loop = threading.Thread(target=trainer.run, args=(stop,))
+            loop.start()
+            try:
+                assert halted.wait(120)
+                server.restart()
+                _wait(lambda: len(_decided(engine)) == 1, "version 1 decided after the restart")
+            finally:
+                stop.set()
+                loop.join(60)
+            assert not loop.is_alive()
+            (v,) = _all(engine)
+            assert v.status.value == "promoted" and len(calls) == 2  # evaluated again, once
+            with Session(engine) as db:
+                assert db.scalar(select(func.count()).select_from(Policy)) == 1
+                assert db.scalar(select(func.count()).select_from(Evaluation)) == 1
+        finally:
+            engine.dispose()
