@@ -146,7 +146,9 @@ class CrowdTrainer:
     engine
         The service's database.
     scopes
-        What to train (:class:`~backend.crowd.scope.Scope`).
+        What to train (:class:`~backend.crowd.scope.Scope`): a fixed list, or a function
+        of a database session that lists them anew at every step (scopes that appear
+        while the trainer runs, such as a study opened since).
     config
         Tunables.
     clock
@@ -162,7 +164,7 @@ class CrowdTrainer:
     def __init__(
         self,
         engine: Engine,
-        scopes: Sequence[Scope],
+        scopes: Sequence[Scope] | Callable[[Session], Sequence[Scope]],
         config: TrainerConfig | None = None,
         *,
         clock: Callable[[], float] = time.time,
@@ -171,7 +173,7 @@ class CrowdTrainer:
         holder: str | None = None,
     ) -> None:
         self.engine = engine
-        self.scopes = list(scopes)
+        self._scopes = scopes if callable(scopes) else list(scopes)
         self.config = config or TrainerConfig()
         self.clock = clock
         self.evaluator = evaluator or _default_evaluator
@@ -202,7 +204,14 @@ class CrowdTrainer:
         """One pass over every scope (module docstring); [] while another holds the lease."""
         if not self._renew():
             return []
-        return [self.step_scope(scope) for scope in self.scopes]
+        return [self.step_scope(scope) for scope in self.scopes()]
+
+    def scopes(self) -> list[Scope]:
+        """The scopes to train now."""
+        if callable(self._scopes):
+            with Session(self.engine) as db:
+                return list(self._scopes(db))
+        return list(self._scopes)
 
     def _renew(self) -> bool:
         return versions.hold_lease(

@@ -67,7 +67,7 @@ def run_worker(
             "crowd trainer %s on %s: scopes %s, mode %s",
             trainer.holder,
             engine.url.render_as_string(hide_password=True),
-            [s.key for s in trainer.scopes],
+            [s.key for s in trainer.scopes()],
             trainer.config.mode.value,
         )
         if once:
