@@ -25,13 +25,14 @@ from sqlalchemy.orm import Session
 from backend.crowd import versions
 from backend.crowd.evaluation import FieldTestPlan, Outcome
 from backend.crowd.learning import task_learner
+from backend.crowd.log import iter_log_rows
 from backend.crowd.pool import PairPool
 from backend.crowd.scope import TaskScope
 from backend.crowd.trainer import CrowdTrainer, TrainerConfig
 from backend.crowd.training_set import Mode
 from backend.learners.base import Learner
 from backend.sim.aibo_spaces import AIBO_ACTUATION
-from backend.storage.demonstrations import iter_log_rows, load_demonstrations
+from backend.storage.demonstrations import load_demonstrations
 from backend.storage.models import CrowdVersion, Evaluation, Policy
 
 SHAKY = 0.06  # action noise σ of the shaky demonstrator ([-1, 1] units)

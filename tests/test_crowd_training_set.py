@@ -3,6 +3,10 @@ each mode (weights, quotas, even draws) and the promotion gate."""
 
 from __future__ import annotations
 
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -16,6 +20,8 @@ from backend.crowd.training_set import (
     select,
     training_indices,
 )
+
+REPO = Path(__file__).resolve().parents[1]
 
 
 # -- EvenSample -------------------------------------------------------------------------------
@@ -127,3 +133,18 @@ def test_the_gate_refuses_a_worse_version_and_lets_noise_through():
     # more trials, less noise: the same rates are told apart
     assert decide((8, 13), (10, 13)).promote
     assert not decide((80, 130), (100, 130)).promote
+
+
+def test_the_pure_cores_import_no_database_web_or_session_code():
+    # the trainer's edges (log, versions, scope, trainer, worker, process) do; these must not
+    code = (
+        "import sys\n"
+        "import backend.crowd.sampler, backend.crowd.training_set, backend.crowd.gate\n"
+        "import backend.crowd.pool, backend.crowd.build, backend.crowd.learning\n"
+        "import backend.crowd.evaluation, backend.crowd.reliability\n"
+        "bad = sorted(m for m in sys.modules if m.split('.')[0] in ('sqlalchemy', 'fastapi')\n"
+        "             or m.startswith(('backend.storage', 'backend.sessions', 'backend.api')))\n"
+        "print(bad[:5]); raise SystemExit(bool(bad))\n"
+    )
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True)
+    assert r.returncode == 0, r.stdout + r.stderr

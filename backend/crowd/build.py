@@ -18,10 +18,9 @@ from typing import Any
 
 import numpy as np
 
-from backend.crowd.learning import make_learner, train
+from backend.crowd.learning import LearnerSpec, make_learner, train
 from backend.crowd.pool import HeldPairs
 from backend.crowd.reliability import ReliabilityEstimate, estimate_reliability
-from backend.crowd.scope import LearnerSpec
 from backend.crowd.training_set import Mode, demonstrator_weights, select
 from backend.learners.base import Learner
 from backend.sim.spaces import Space

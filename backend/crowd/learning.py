@@ -15,13 +15,23 @@ Pure: no database, no asyncio.
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from backend.crowd.scope import LearnerSpec
 from backend.learners.base import Learner
 from backend.learners.registry import learner_class, live_config
+
+
+@dataclass(frozen=True)
+class LearnerSpec:
+    """The learner a scope trains: kind, hyper-parameters, training-set cap."""
+
+    kind: str
+    params: dict[str, Any] = field(default_factory=dict)
+    max_points: int = 3000
+
 
 TASK_DEFAULTS: dict[str | None, tuple[dict[str, Any], int]] = {
     "ugs": ({"w": 0.2}, 3000),

@@ -19,7 +19,7 @@ read (:meth:`PairPool.feed`); the pool
 * counts every pair it has seen per demonstrator, and the pairs stored after a mark (the
   newest sample a crowd version was built from): the trainer's "M new pairs" trigger.
 
-Pure numpy: the database reading is :func:`backend.storage.demonstrations.iter_log_rows`.
+Pure numpy: the database reading is :func:`backend.crowd.log.iter_log_rows`.
 """
 
 from __future__ import annotations
@@ -30,12 +30,33 @@ from dataclasses import dataclass
 import numpy as np
 
 from backend.crowd.sampler import EvenSample
-from backend.storage.demonstrations import LogRows
 
 REALIGN_WINDOW = 600
 """Ticks of perception kept per session for re-alignment (20 s at 30 Hz)."""
 OPEN_SESSIONS = 2000
 """Sessions followed at once (their re-alignment windows)."""
+
+
+@dataclass(frozen=True)
+class LogRows:
+    """A chunk of per-tick log rows, in stored order (:func:`backend.crowd.log.iter_log_rows`).
+
+    ``frames`` is -1 where no frame was answered; ``actions`` rows are zeros where
+    ``has_action`` is False. Vectors are float32 in physical units.
+    """
+
+    ids: np.ndarray  # (m,) int64 samples.id
+    sessions: np.ndarray  # (m,) int64
+    users: np.ndarray  # (m,) int64, -1 for a deleted user
+    ticks: np.ndarray  # (m,) int64
+    frames: np.ndarray  # (m,) int64
+    wall: np.ndarray  # (m,) float64
+    perceptions: np.ndarray  # (m, d_in) float32
+    actions: np.ndarray  # (m, d_out) float32
+    has_action: np.ndarray  # (m,) bool
+
+    def __len__(self) -> int:
+        return len(self.ids)
 
 
 @dataclass(frozen=True)

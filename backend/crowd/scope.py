@@ -16,26 +16,17 @@ The scope only *builds* queries (SQLAlchemy selects); running them is the traine
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from dataclasses import dataclass, field
-from typing import Any
+from dataclasses import dataclass
 
 from sqlalchemy import Select, select
 from sqlalchemy.orm import Session
 
+from backend.crowd.learning import LearnerSpec
 from backend.sim.task import TASKS
 from backend.storage.models import PlaySession
 
 HUMAN_DEMONSTRATORS = ("human", "hgc")
 """Session demonstrator kinds with a person demonstrating."""
-
-
-@dataclass(frozen=True)
-class LearnerSpec:
-    """The learner a scope trains: kind, hyper-parameters, training-set cap."""
-
-    kind: str
-    params: dict[str, Any] = field(default_factory=dict)
-    max_points: int = 3000
 
 
 class Scope(ABC):

@@ -6,8 +6,8 @@ one trainer at a time over a database) and, for every scope:
 
 1. **Resumes** versions a stopped trainer left unjudged (stored, not evaluated or not
    decided): they are evaluated and decided now, so a kill duplicates nothing.
-2. **Reads** the log rows stored since the last read (:func:`~backend.storage.
-   demonstrations.iter_log_rows`, a chunk at a time) into the scope's
+2. **Reads** the log rows stored since the last read (:func:`~backend.crowd.log.
+   iter_log_rows`, a chunk at a time) into the scope's
    :class:`~backend.crowd.pool.PairPool`: re-aligned pairs, bounded memory. A fresh pool (a
    new process) reads the scope from the start once and counts as new only the pairs after
    the newest version's window. Excluded demonstrators are dropped.
@@ -48,13 +48,13 @@ from backend.crowd.build import build
 from backend.crowd.evaluation import FieldTestPlan, Outcome, field_test, hcc_field_test
 from backend.crowd.gate import decide
 from backend.crowd.learning import task_learner
-from backend.crowd.pool import PairPool
+from backend.crowd.log import iter_log_rows
+from backend.crowd.pool import LogRows, PairPool
 from backend.crowd.scope import Scope, TaskScope, parse_task_scope
 from backend.crowd.training_set import Mode
 from backend.learners.base import Learner
 from backend.sessions.factory import platform_spaces
 from backend.sessions.snapshot import learner_from_bytes, learner_to_bytes
-from backend.storage.demonstrations import LogRows, iter_log_rows
 from backend.storage.models import CrowdVersion, CrowdVersionStatus
 
 log = logging.getLogger(__name__)

@@ -9,23 +9,18 @@ ticks but was one decision). Reaction lag then does not corrupt the pairs (SPEC 
 synchrony); how late the actions arrived is :mod:`backend.storage.lag`'s business.
 
 The demonstrator of a session is its user (``sessions.user_id``).
-
-:func:`iter_log_rows` is the streaming read behind the crowd trainer
-(:mod:`backend.crowd.pool` re-aligns the pairs itself, in bounded memory): the rows of a
-set of sessions stored after a given ``samples.id``, in stored order, a chunk at a time as
-raw columns (vectors decoded in bulk), never the whole log at once.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
-from sqlalchemy import Engine, LargeBinary, Select, select, type_coerce
+from sqlalchemy import Engine, select
 from sqlalchemy.orm import Session
 
-from backend.storage.models import VECTOR_DTYPE, PlaySession, SampleRecord
+from backend.storage.models import PlaySession, SampleRecord
 
 
 @dataclass(frozen=True)
@@ -133,80 +128,3 @@ def load_demonstrations(
         sessions=np.concatenate([np.full(len(g[2]), s) for s, _, g in parts])[order],
         frames=np.concatenate([g[2] for _, _, g in parts])[order],
     )
-
-
-@dataclass(frozen=True)
-class LogRows:
-    """A chunk of per-tick log rows, in stored order (:func:`iter_log_rows`).
-
-    ``frames`` is -1 where no frame was answered; ``actions`` rows are zeros where
-    ``has_action`` is False. Vectors are float32 in physical units.
-    """
-
-    ids: np.ndarray  # (m,) int64 samples.id
-    sessions: np.ndarray  # (m,) int64
-    users: np.ndarray  # (m,) int64, -1 for a deleted user
-    ticks: np.ndarray  # (m,) int64
-    frames: np.ndarray  # (m,) int64
-    wall: np.ndarray  # (m,) float64
-    perceptions: np.ndarray  # (m, d_in) float32
-    actions: np.ndarray  # (m, d_out) float32
-    has_action: np.ndarray  # (m,) bool
-
-    def __len__(self) -> int:
-        return len(self.ids)
-
-
-def _decode(blobs: Sequence[bytes], dim: int) -> np.ndarray:
-    if not blobs:
-        return np.zeros((0, dim), np.float32)
-    return np.frombuffer(b"".join(blobs), dtype=VECTOR_DTYPE).reshape(len(blobs), dim)
-
-
-def iter_log_rows(
-    engine: Engine,
-    sessions: Select[tuple[int]],
-    *,
-    after_id: int = 0,
-    d_in: int,
-    d_out: int,
-    chunk: int = 5000,
-) -> Iterator[LogRows]:
-    """The log rows of the sessions ``sessions`` selects (a one-column select of session
-    ids) stored after ``samples.id`` ``after_id``, in stored order, ``chunk`` rows at a
-    time; each row with its session's user. Memory: one chunk."""
-    s = SampleRecord.__table__.c
-    q = (
-        select(
-            s.id,
-            s.session_id,
-            PlaySession.user_id,
-            s.tick,
-            s.frame_answered,
-            s.wall_time,
-            type_coerce(s.perception, LargeBinary),
-            type_coerce(s.demonstrator_action, LargeBinary),
-        )
-        .join(PlaySession, PlaySession.id == s.session_id)
-        .where(s.id > after_id, s.session_id.in_(sessions))
-        .order_by(s.id)
-    )
-    with engine.connect() as conn:
-        result = conn.execution_options(yield_per=chunk).execute(q)
-        for part in result.partitions():
-            ids, sids, uids, ticks, frames, wall, percs, acts = zip(*part, strict=True)
-            has = np.array([a is not None for a in acts], dtype=bool)
-            actions = np.zeros((len(part), d_out), np.float32)
-            if has.any():
-                actions[has] = _decode([bytes(a) for a in acts if a is not None], d_out)
-            yield LogRows(
-                ids=np.array(ids, dtype=np.int64),
-                sessions=np.array(sids, dtype=np.int64),
-                users=np.array([-1 if u is None else u for u in uids], dtype=np.int64),
-                ticks=np.array(ticks, dtype=np.int64),
-                frames=np.array([-1 if f is None else f for f in frames], dtype=np.int64),
-                wall=np.array(wall, dtype=np.float64),
-                perceptions=_decode([bytes(p) for p in percs], d_in),
-                actions=actions,
-                has_action=has,
-            )
