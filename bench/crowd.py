@@ -16,8 +16,9 @@ versions``). After the bots stop it waits for a version that has learned from ev
 
 ``worse_promoted``: every promotion (version ``k`` replacing the current ``j``) is checked
 on fresh trials (seed 1000, 13 × ``--check-trials``, in this process): it counts when
-``k``'s Wilson upper bound there is below ``j``'s rate there — a promotion that was worse
-beyond the noise of trials the gate never saw.
+``k`` scored below ``j`` there beyond the noise of both measurements (one-sided
+two-proportion z-test at 5 %, :func:`backend.crowd.gate.worse_beyond_noise`) — a promotion
+that was worse on trials the gate never saw.
 
 With ``--json`` the last line is ``{"ugs_over_hcc", "goalie_over_hcc", "versions",
 "worse_promoted", "export_rows_per_s", "export_rss_mb", ...}``: the current crowd policy's
@@ -49,7 +50,7 @@ from sqlalchemy.orm import Session
 
 from backend.bots import BotConfig, BotResult, run_bot
 from backend.crowd.evaluation import FieldTestPlan, field_test
-from backend.crowd.gate import wilson_interval
+from backend.crowd.gate import worse_beyond_noise
 from backend.local_server import local_server
 from backend.sessions.snapshot import learner_from_bytes
 from backend.sim.task import get_task, n_locations
@@ -201,8 +202,7 @@ def _check_promotions(
     for old, new in itertools.pairwise(promoted):
         k, n = rates[new["number"]]
         k0, n0 = rates[old["number"]]
-        upper = wilson_interval(k, n)[1]
-        bad = upper < k0 / n0
+        bad = worse_beyond_noise((k, n), (k0, n0))
         worse += bad
         rows.append({"replaced": old["number"], "by": new["number"], "fresh": [k, n],
                      "replaced_fresh": [k0, n0], "worse": bad})  # fmt: skip
@@ -305,6 +305,8 @@ def plot(result: dict[str, Any], path: Path) -> None:
         for p in pts:
             ax.plot(p["pairs_total"], p["success_rate"], "o", color="tab:blue",
                     fillstyle="full" if p["status"] == "promoted" else "none")  # fmt: skip
+        ax.plot([], [], "o", color="tab:blue", label="promoted")
+        ax.plot([], [], "o", color="tab:blue", fillstyle="none", label="refused by the gate")
         if pts and pts[0]["hcc_rate"] is not None:
             ax.axhline(pts[0]["hcc_rate"], color="gray", ls="--", label="HCC")
         ax.set_title(f"{task}: crowd policy versions")

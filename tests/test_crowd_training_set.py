@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from backend.crowd.gate import decide, wilson_interval
+from backend.crowd.gate import decide, wilson_interval, worse_beyond_noise
 from backend.crowd.reliability import ReliabilityEstimate
 from backend.crowd.sampler import EvenSample
 from backend.crowd.training_set import (
@@ -133,6 +133,14 @@ def test_the_gate_refuses_a_worse_version_and_lets_noise_through():
     # more trials, less noise: the same rates are told apart
     assert decide((8, 13), (10, 13)).promote
     assert not decide((80, 130), (100, 130)).promote
+
+
+def test_worse_beyond_the_noise_of_both_measurements():
+    assert not worse_beyond_noise((11, 13), (13, 13))  # 2 trials fewer of 13: noise
+    assert worse_beyond_noise((4, 13), (12, 13))
+    assert worse_beyond_noise((80, 130), (100, 130))
+    assert not worse_beyond_noise((13, 13), (4, 13))  # better is never worse
+    assert not worse_beyond_noise((0, 13), (0, 13)) and not worse_beyond_noise((1, 0), (5, 13))
 
 
 def test_the_pure_cores_import_no_database_web_or_session_code():

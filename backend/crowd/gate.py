@@ -88,3 +88,18 @@ def decide(
         return Decision(True, why, rate, upper, ref)
     why = f"worse: upper bound {upper:.3f} of {k}/{n} < current rate {ref:.3f}"
     return Decision(False, why, rate, upper, ref)
+
+
+def worse_beyond_noise(a: tuple[int, int], b: tuple[int, int], z: float = Z_ONE_SIDED_95) -> bool:
+    """Whether ``a``'s ``(successes, trials)`` is below ``b``'s beyond the noise of *both*
+    (one-sided two-proportion z-test, pooled variance, at ``Φ(z)``): for two policies each
+    measured on trials of their own, such as a check of the gate on fresh trials. Never
+    for a side with no trials, or when both rates are 0 or both 1."""
+    (ka, na), (kb, nb) = a, b
+    if na <= 0 or nb <= 0:
+        return False
+    p = (ka + kb) / (na + nb)
+    var = p * (1 - p) * (1 / na + 1 / nb)
+    if var <= 0:
+        return False
+    return (kb / nb - ka / na) / math.sqrt(var) > z
