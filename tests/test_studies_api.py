@@ -439,7 +439,7 @@ def test_researcher_routes_and_authorisation(client: TestClient):
     assert client.post("/api/studies", json=taken, headers=h).status_code == 409
     for bad in (
         {"locations": {"scheme": "fixed", "indices": [99]}, "platform": "aibo", "task": "ugs"},
-        {"conditions": [{"name": "c", "start_policy": "crowd"}]},
+        {"conditions": [{"name": "c", "start_policy": "crowd"}]},  # virtual: no field test
         {"conditions": [{"name": "c", "start_policy": "policy"}]},
         {"conditions": [{"name": "c"}, {"name": "c"}]},
         {"conditions": [{"name": "c", "hgc_offered": True}]},  # virtual has no HGC

@@ -176,6 +176,9 @@ class Settings(BaseSettings):
         ``python -m backend.crowd`` runs it on a machine of its own instead.
     crowd_scopes
         The task scopes it trains a crowd policy for (``aibo/<task>``; JSON list).
+    crowd_studies
+        Also train a crowd policy per study (its participants' trials, the study's
+        learner): every study on the AIBO with a task that is not a draft.
     crowd_mode, crowd_threshold
         How demonstrators are combined: ``pooled``, ``weighted`` by their data-based
         reliability, or ``filtered`` (reliability ≥ ``crowd_threshold``).
@@ -292,6 +295,7 @@ class Settings(BaseSettings):
     crowd_scopes: list[Annotated[str, Field(pattern=r"^aibo/(ugs|mgs|goalie)$")]] = Field(
         default_factory=lambda: ["aibo/ugs", "aibo/mgs", "aibo/goalie"]
     )
+    crowd_studies: bool = True
     crowd_mode: Literal["pooled", "weighted", "filtered"] = "filtered"
     crowd_threshold: float = Field(default=0.5, gt=0, le=1)
     crowd_min_new_pairs: int = Field(default=2000, ge=1)

@@ -50,7 +50,7 @@ from backend.crowd.gate import decide
 from backend.crowd.learning import task_learner
 from backend.crowd.log import iter_log_rows
 from backend.crowd.pool import LogRows, PairPool
-from backend.crowd.scope import Scope, TaskScope, parse_task_scope
+from backend.crowd.scope import Scope, TaskScope, parse_task_scope, study_scopes
 from backend.crowd.training_set import Mode
 from backend.learners.base import Learner
 from backend.sessions.factory import platform_spaces
@@ -119,6 +119,17 @@ def task_scopes(s: Settings) -> list[Scope]:
         spec = task_learner(task, s.crowd_learner_kind, s.crowd_learner_params, s.crowd_max_points)
         out.append(TaskScope(platform, task, spec))
     return out
+
+
+def service_scopes(s: Settings) -> Callable[[Session], list[Scope]]:
+    """What the service trains: the settings' task scopes and, with ``crowd_studies``, a
+    scope per study (:func:`~backend.crowd.scope.study_scopes`, listed anew each step)."""
+    fixed = task_scopes(s)
+
+    def scopes(db: Session) -> list[Scope]:
+        return [*fixed, *(study_scopes(db) if s.crowd_studies else [])]
+
+    return scopes
 
 
 def _default_evaluator(

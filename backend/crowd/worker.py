@@ -22,7 +22,7 @@ from sqlalchemy import Engine
 from backend.core.config import REPO_ROOT, Settings
 from backend.core.db import make_engine
 from backend.crowd import versions
-from backend.crowd.trainer import CrowdTrainer, TrainerConfig, task_scopes
+from backend.crowd.trainer import CrowdTrainer, TrainerConfig, service_scopes
 
 log = logging.getLogger(__name__)
 
@@ -47,7 +47,7 @@ def check_schema(engine: Engine) -> None:
 def make_trainer(settings: Settings, engine: Engine, holder: str | None = None) -> CrowdTrainer:
     """The trainer of the settings' scopes."""
     return CrowdTrainer(
-        engine, task_scopes(settings), TrainerConfig.from_settings(settings), holder=holder
+        engine, service_scopes(settings), TrainerConfig.from_settings(settings), holder=holder
     )
 
 

@@ -1,10 +1,12 @@
-"""Admin: the crowd policies (backend/crowd/, docs/crowd.md) — per scope the current crowd
-policy, every version with its lineage, data window, participants and weights, and the
-learning curve (each version's field-test rate, learned / HCC, participants, pairs).
+"""The crowd policies (backend/crowd/, docs/crowd.md) — per scope the current crowd policy,
+every version with its lineage, data window, participants and weights, and the learning
+curve (each version's field-test rate, learned / HCC, participants, pairs).
 
 A scope is named by two path segments: ``aibo/<task>`` (the sessions of a task outside
-studies). Versions list the demonstrators by user id with their weights: admin only, like
-the demonstrators view.
+studies) or ``study/<id>`` (a study's participants). Versions list the demonstrators by
+user id with their weights: a task scope is the admins' (as the demonstrators view), a
+study's scope also its researcher's (another's study is 404, as a missing one); everyone
+else gets 403.
 """
 
 from __future__ import annotations
@@ -13,13 +15,15 @@ from typing import Any, Literal
 
 from fastapi import APIRouter, HTTPException, Request, status
 from pydantic import BaseModel, Field
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from backend.api.deps import AdminUser, SessionDep
+from backend.api.deps import AdminUser, CurrentUser, SessionDep
+from backend.api.study_deps import get_study_manager, managed_study
 from backend.api.timestamps import UtcDateTime
 from backend.crowd import versions
-from backend.crowd.scope import parse_task_scope
-from backend.storage.models import CrowdVersion
+from backend.crowd.scope import parse_task_scope, study_scope_key
+from backend.storage.models import CrowdVersion, Role, Study, StudyState, User
 
 router = APIRouter(prefix="/api/crowd", tags=["crowd"])
 
@@ -160,8 +164,16 @@ def version_out(
     )
 
 
-def scope_key(platform: str, name: str) -> str:
-    """The scope of a path (``aibo/ugs``); 404 for one that is not a scope."""
+def scope_key(db: Session, user: User, platform: str, name: str) -> str:
+    """The scope of a path that ``user`` may see (module docstring): ``aibo/<task>`` for
+    admins, ``study/<id>`` for its researcher too; 403 / 404 otherwise."""
+    if platform == "study":
+        get_study_manager(user)  # 403 for anyone who manages no studies
+        if not name.isdigit():
+            raise HTTPException(status.HTTP_404_NOT_FOUND, "no such study")
+        return study_scope_key(managed_study(db, user, int(name)).id)
+    if user.role is not Role.ADMIN:
+        raise HTTPException(status.HTTP_403_FORBIDDEN, "admin role required")
     key = f"{platform}/{name}"
     try:
         parse_task_scope(key)
@@ -190,9 +202,17 @@ def trainer_status(request: Request, _: AdminUser) -> TrainerStatus:
 
 @router.get("/scopes")
 def list_scopes(request: Request, _: AdminUser, db: SessionDep) -> list[ScopeSummary]:
-    """The configured task scopes, each with its current crowd policy."""
+    """The configured task scopes and every study's (not a draft), each with its current
+    crowd policy."""
+    keys = list(request.app.state.settings.crowd_scopes)
+    keys += [
+        study_scope_key(i)
+        for i in db.scalars(
+            select(Study.id).where(Study.state != StudyState.DRAFT).order_by(Study.id)
+        )
+    ]
     out = []
-    for key in request.app.state.settings.crowd_scopes:
+    for key in keys:
         rows, current_id, numbers = _all(db, key)
         current = next((v for v in rows if v.id == current_id), None)
         out.append(
@@ -206,9 +226,9 @@ def list_scopes(request: Request, _: AdminUser, db: SessionDep) -> list[ScopeSum
 
 
 @router.get("/{platform}/{name}/current")
-def current_policy(platform: str, name: str, _: AdminUser, db: SessionDep) -> CrowdVersionOut:
+def current_policy(platform: str, name: str, user: CurrentUser, db: SessionDep) -> CrowdVersionOut:
     """The scope's current crowd policy (404 while there is none)."""
-    rows, current_id, numbers = _all(db, scope_key(platform, name))
+    rows, current_id, numbers = _all(db, scope_key(db, user, platform, name))
     current = next((v for v in rows if v.id == current_id), None)
     if current is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, "no crowd policy yet for this scope")
@@ -217,17 +237,17 @@ def current_policy(platform: str, name: str, _: AdminUser, db: SessionDep) -> Cr
 
 @router.get("/{platform}/{name}/versions")
 def list_crowd_versions(
-    platform: str, name: str, _: AdminUser, db: SessionDep
+    platform: str, name: str, user: CurrentUser, db: SessionDep
 ) -> list[CrowdVersionOut]:
     """Every version of the scope, newest first."""
-    rows, current_id, numbers = _all(db, scope_key(platform, name))
+    rows, current_id, numbers = _all(db, scope_key(db, user, platform, name))
     return [version_out(v, current_id, numbers) for v in reversed(rows)]
 
 
 @router.get("/{platform}/{name}/curve")
-def learning_curve(platform: str, name: str, _: AdminUser, db: SessionDep) -> LearningCurve:
+def learning_curve(platform: str, name: str, user: CurrentUser, db: SessionDep) -> LearningCurve:
     """Each version's field-test rate, learned / HCC, participants and pairs."""
-    key = scope_key(platform, name)
+    key = scope_key(db, user, platform, name)
     rows, current_id, _numbers = _all(db, key)
     return LearningCurve(
         scope=key,

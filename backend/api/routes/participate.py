@@ -58,6 +58,8 @@ from backend.api.study_schemas import (
 )
 from backend.core.config import Settings
 from backend.core.security import TokenError
+from backend.crowd.scope import study_scope_key
+from backend.crowd.versions import current_version
 from backend.sessions.live import LiveSession
 from backend.sessions.registry import AdmissionError, SessionRegistry
 from backend.sim.task import TASKS, get_task
@@ -400,11 +402,16 @@ def _trial_inputs(make: sessionmaker[Session], trial_id: int, hold: int | None):
         plan = plan_trial(study, p.id, trial.index)
         snapshot = policy_id = None
         kind = params = None
+        policy = None
         if cond.start_policy is StartPolicy.POLICY and cond.start_policy_id is not None:
             policy = db.get(Policy, cond.start_policy_id)
-            if policy is not None:
-                snapshot, policy_id = policy.snapshot, policy.id
-                kind, params = policy.kind, dict(policy.params)
+        elif cond.start_policy is StartPolicy.CROWD:
+            # the study's current crowd policy (docs/crowd.md); none yet: a fresh learner
+            current = current_version(db, study_scope_key(study.id))
+            policy = None if current is None else db.get(Policy, current.policy_id)
+        if policy is not None:
+            snapshot, policy_id = policy.snapshot, policy.id
+            kind, params = policy.kind, dict(policy.params)
         spec = trial_spec(
             study, cond, plan, learner_kind=kind, learner_params=params, hold_max_age=hold
         )

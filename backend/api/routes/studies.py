@@ -132,9 +132,10 @@ def _conditions(
     out = []
     for i, c in enumerate(given):
         kind, params = c.learner_kind, dict(c.learner_params)
-        if c.start_policy == "crowd":
+        if c.start_policy == "crowd" and (study.platform != "aibo" or study.task is None):
+            # a crowd policy is field-tested on the task (backend/crowd/, docs/crowd.md)
             raise unprocessable(
-                "the study's crowd policy is not available yet", "conditions", i, "start_policy"
+                "a crowd start policy needs an aibo study with a task", "conditions", i
             )
         if c.start_policy == "policy":
             if c.start_policy_id is None:
