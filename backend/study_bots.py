@@ -14,7 +14,10 @@ at most ``max_wait_s``), as a person pressing "Try again" would.
 
 Profiles (given round-robin to the bots): ``diligent`` demonstrates every frame with the
 task's hand-coded controller (the identity on the virtual platform); ``noisy`` adds
-σ = 0.3 half-ranges of noise and skips a fifth of the frames; ``idle`` never gives input
+σ = 0.3 half-ranges of noise and skips a fifth of the frames; ``unreliable`` plays like
+``diligent`` but demonstrates 40 % of its 3-s segments (90 frames) wrongly, one random
+action held for the segment (``backend/bots.py``'s unreliability: a person pressing the
+wrong keys, or playing another game); ``idle`` never gives input
 (its trials do not count: it ends with no code); ``decliner`` declines the consent;
 ``quitter`` leaves after the practice (its slot frees after the study's timeout).
 
@@ -43,7 +46,9 @@ import websockets
 from backend.protocol import PROTOCOL_VERSION, ErrorMessage, Frame, Welcome, parse_server_message
 from backend.sim.controllers import make_controller
 
-PROFILES = ("diligent", "noisy", "idle", "decliner", "quitter")
+PROFILES = ("diligent", "noisy", "unreliable", "idle", "decliner", "quitter")
+UNRELIABLE_SHARE = 0.4  # of the ``unreliable`` profile's segments demonstrated wrongly
+SEGMENT_FRAMES = 90
 ENTRIES = ("prolific", "mturk", "direct")
 
 
@@ -141,6 +146,8 @@ class _Hands:
         task = welcome.session.task
         self.hcc = make_controller(task) if welcome.session.platform == "aibo" and task else None
         self.episode: int | None = None
+        self.segment: int | None = None
+        self.wrong: np.ndarray | None = None  # this segment's wrong action, if any
 
     def act(self, frame: Frame) -> list[float] | None:
         if self.profile == "idle":
@@ -156,6 +163,15 @@ class _Hands:
         if self.profile == "noisy":
             half = 0.5 * (self.high - self.low)
             a = a + self.continuous * 0.3 * half * self.rng.standard_normal(a.shape)
+        if self.profile == "unreliable":
+            segment = frame.frame // SEGMENT_FRAMES
+            if segment != self.segment:
+                self.segment, self.wrong = segment, None
+                if self.rng.random() < UNRELIABLE_SHARE:
+                    w = self.rng.uniform(self.low, self.high)
+                    self.wrong = np.where(self.continuous, w, np.round(w))
+            if self.wrong is not None:
+                a = self.wrong
         return [float(v) for v in np.clip(a, self.low, self.high)]
 
 

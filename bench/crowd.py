@@ -1,18 +1,21 @@
 """The crowd teaches one robot, end to end: ``python -m bench.crowd [--tasks ugs goalie]
-[--seconds 120] [--min-new-pairs 1500] [--eval-trials 1] [--check-trials 1]
-[--plot docs/img/crowd_curve.png] [--json]``.
+[--trials 4] [--trial-seconds 40] [--min-new-pairs 1500] [--eval-trials 1]
+[--check-trials 1] [--plot docs/img/crowd_curve.png] [--json]``.
 
 A real server (``uvicorn backend.main:app`` through :mod:`backend.local_server`, SQLite in a
 temporary directory) runs with its crowd trainer on (``RGAME_CROWD_TRAINER=true``: the
-worker process of :mod:`backend.crowd.process`, filtered mode, threshold 0.5). Per task, in
-turn, a crowd of six headless bots (:mod:`backend.bots`, public protocol only, one guest
-account each) plays for ``--seconds``: four reliable profiles (small noise, some lag and
-dropout) and two unreliable ones (segments demonstrated with a wrong, held action: see
-``backend/bots.py``), every trial from the next start location. Meanwhile the trainer
-rebuilds the task's crowd policy every ``--min-new-pairs`` demonstrated pairs, field-tests
+worker process of :mod:`backend.crowd.process`, filtered mode, threshold 0.5; study scopes
+only). Per task, in turn, the admin creates and opens one study over REST (the task, one
+condition that starts from the study's crowd policy, ``--trials`` trials of
+``--trial-seconds`` from random start locations, no practice) and a crowd of six headless
+participants (:mod:`backend.study_bots`, public API only) goes through it at once: four
+``diligent`` (the task's hand-coded controller) and two ``unreliable`` (the same, but 40 %
+of their 3-s segments demonstrated with a wrong, held action). Meanwhile the trainer
+rebuilds the study's crowd policy every ``--min-new-pairs`` demonstrated pairs, field-tests
 each version (13 locations × ``--eval-trials``, seed 0) and promotes it through the gate;
-the bench prints each version's rate as it is decided (``GET /api/crowd/aibo/<task>/
-versions``). After the bots stop it waits for a version that has learned from every pair.
+later trials start from the newest promoted version. The bench prints each version's rate
+as it is decided (``GET /api/crowd/study/<id>/versions``) and, after the participants are
+done, waits for a version that has learned from every pair.
 
 ``worse_promoted``: every promotion (version ``k`` replacing the current ``j``) is checked
 on fresh trials (seed 1000, 13 × ``--check-trials``, in this process): it counts when
@@ -24,7 +27,7 @@ With ``--json`` the last line is ``{"ugs_over_hcc", "goalie_over_hcc", "versions
 "worse_promoted", "export_rows_per_s", "export_rss_mb", ...}``: the current crowd policy's
 field-test rate over the HCC's on the same trials per task (null for a task not run), the
 versions built, and the study export's figures (null: the study export is not part of this
-run yet). ``--plot`` draws the learning curves (rate and learned / HCC against pairs).
+run yet). ``--plot`` draws the learning curves (rate against pairs).
 """
 
 from __future__ import annotations
@@ -41,44 +44,35 @@ import threading
 import time
 import urllib.request
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from sqlalchemy import create_engine, func, select
 from sqlalchemy.orm import Session
 
-from backend.bots import BotConfig, BotResult, run_bot
 from backend.crowd.evaluation import FieldTestPlan, field_test
 from backend.crowd.gate import worse_beyond_noise
+from backend.crowd.scope import StudyScope
 from backend.local_server import local_server
 from backend.sessions.snapshot import learner_from_bytes
-from backend.sim.task import get_task, n_locations
-from backend.storage.models import PlaySession, Policy, SampleRecord
+from backend.storage.models import Policy, SampleRecord
+from backend.study_bots import StudyBotConfig, run_participants
 
 ADMIN = ("admin", "bench-admin-password")
 
 
-@dataclass(frozen=True)
-class Profile:
-    """A bot's demonstrating style (``backend.bots.BotConfig`` fields)."""
-
-    name: str
-    noise: float = 0.02
-    lag_ms: float = 0.0
-    dropout: float = 0.0
-    unreliable: float = 0.0
+PROFILES = ("diligent",) * 4 + ("unreliable",) * 2
+"""Four reliable participants and two unreliable ones (``backend/study_bots.py``)."""
 
 
-CROWD: tuple[Profile, ...] = (
-    Profile("careful"),
-    Profile("steady", lag_ms=60),
-    Profile("laggy", lag_ms=150, dropout=0.2),
-    Profile("calm", noise=0.03),
-    Profile("confused", unreliable=0.3),
-    Profile("erratic", noise=0.05, unreliable=0.6),
-)
-"""Four reliable demonstrators and two unreliable ones."""
+def _post(base: str, path: str, body: Any, token: str) -> Any:
+    req = urllib.request.Request(
+        base + path,
+        json.dumps(body).encode(),
+        {"Content-Type": "application/json", "Authorization": f"Bearer {token}"},
+    )
+    with urllib.request.urlopen(req, timeout=60) as r:
+        return json.loads(r.read())
 
 
 def _get(base: str, path: str, token: str) -> Any:
@@ -96,51 +90,52 @@ def _login(base: str) -> str:
         return json.loads(r.read())["access_token"]
 
 
-def _starts(task: str, i: int) -> tuple[int | None, ...]:
-    if get_task(task).game == "goalie":
-        return (None,)  # every trial the task's next shot (locations 1, 2, … in turn)
-    idx = list(range(1, n_locations() + 1))
-    k = (2 * i) % len(idx)  # each bot begins elsewhere in the cycle
-    return tuple(idx[k:] + idx[:k])
-
-
-async def _crowd(base: str, task: str, seconds: float, seed: int) -> list[BotResult]:
-    configs = [
-        BotConfig(
-            url=base,
-            controller=task,
-            seconds=seconds,
-            noise=p.noise,
-            lag_ms=p.lag_ms,
-            dropout=p.dropout,
-            unreliable=p.unreliable,
-            learner="sogp",
-            learning=False,  # the sessions only log: the crowd policy is the trainer's
-            seed=seed + i,
-            starts=_starts(task, i),
-            episode_frames=150 if get_task(task).game == "goalie" else 900,
-        )
-        for i, p in enumerate(CROWD)
-    ]
-    results = [BotResult() for _ in configs]
-    stop_at = time.monotonic() + seconds
-    await asyncio.gather(*(run_bot(i, c, stop_at, r) for i, (c, r) in enumerate(
-        zip(configs, results, strict=True))))  # fmt: skip
-    return results
+def open_study(base: str, token: str, task: str, trials: int, trial_seconds: float) -> dict:
+    """Create and open the task's study (module docstring); its JSON."""
+    study = _post(
+        base,
+        "/api/studies",
+        {
+            "slug": f"crowd-{task}",
+            "title": f"Teach the robot dog together ({task})",
+            "platform": "aibo",
+            "task": task,
+            "trials_per_participant": trials,
+            "trial_seconds": trial_seconds,
+            "extra_trials": 0,
+            "practice": False,
+            "locations": {"scheme": "random", "seed": 11},
+            "consent_md": "I agree to take part.",
+            "instructions_md": "Show the robot what to do.",
+            "completion_codes": {"completed": "CROWD"},
+            "conditions": [
+                {
+                    "name": "crowd",
+                    "learner_kind": "sogp",
+                    "learner_params": {"w": 0.2},
+                    "start_policy": "crowd",
+                },
+            ],
+            "target_per_condition": 100,
+            "min_active_share": 0.1,
+        },
+        token,
+    )
+    return _post(base, f"/api/studies/{study['id']}/state", {"state": "open"}, token)
 
 
 class Watcher(threading.Thread):
     """Prints each version of a scope as the trainer decides it."""
 
-    def __init__(self, base: str, token: str, task: str) -> None:
+    def __init__(self, base: str, token: str, task: str, scope: str) -> None:
         super().__init__(daemon=True)
-        self.base, self.token, self.task = base, token, task
+        self.base, self.token, self.task, self.scope = base, token, task, scope
         self.stop = threading.Event()
         self.seen: set[int] = set()
         self.t0 = time.monotonic()
 
     def versions(self) -> list[dict[str, Any]]:
-        return _get(self.base, f"/api/crowd/aibo/{self.task}/versions", self.token)
+        return _get(self.base, f"/api/crowd/{self.scope}/versions", self.token)
 
     def report(self) -> None:
         for v in reversed(self.versions()):
@@ -163,15 +158,15 @@ class Watcher(threading.Thread):
                 self.report()
 
 
-def _caught_up(db_url: str, versions: list[dict[str, Any]], task: str) -> bool:
-    """Whether a decided version has learned from every stored row of the task."""
+def _caught_up(db_url: str, versions: list[dict[str, Any]], study_id: int) -> bool:
+    """Whether a decided version has learned from every stored row of the study."""
     engine = create_engine(db_url)
     try:
         with Session(engine) as db:
             newest = db.scalar(
-                select(func.max(SampleRecord.id))
-                .join(PlaySession, PlaySession.id == SampleRecord.session_id)
-                .where(PlaySession.task == task)
+                select(func.max(SampleRecord.id)).where(
+                    SampleRecord.session_id.in_(StudyScope(study_id, "aibo", None).sessions())
+                )
             )
     finally:
         engine.dispose()
@@ -211,7 +206,8 @@ def _check_promotions(
 
 def run(
     tasks: Sequence[str],
-    seconds: float,
+    trials: int,
+    trial_seconds: float,
     *,
     min_new_pairs: int,
     eval_trials: int,
@@ -228,28 +224,40 @@ def run(
         "RGAME_SESSIONS_PER_GUEST": "none",
         "RGAME_SESSION_CAPACITY": "{}",
         "RGAME_CROWD_TRAINER": "true",
-        "RGAME_CROWD_SCOPES": json.dumps([f"aibo/{t}" for t in tasks]),
+        "RGAME_CROWD_SCOPES": "[]",  # the studies' scopes only
         "RGAME_CROWD_MIN_NEW_PAIRS": str(min_new_pairs),
         "RGAME_CROWD_REBUILD_MINUTES": "0.5",
         "RGAME_CROWD_POLL_SECONDS": "2",
         "RGAME_CROWD_EVAL_TRIALS": str(eval_trials),
         "RGAME_CROWD_SEED": str(seed),
     }
-    lifetime = len(tasks) * (seconds + 1800) + 600
+    lifetime = len(tasks) * (trials * trial_seconds + 2400) + 600
     out: dict[str, Any] = {"tasks": {}}
     t0 = time.perf_counter()
     with local_server(db_url, workdir / "server.log", env=env, lifetime_s=lifetime) as server:
         token = _login(server.base)
         for task in tasks:
-            watcher = Watcher(server.base, token, task)
+            study = open_study(server.base, token, task, trials, trial_seconds)
+            scope = f"study/{study['id']}"
+            watcher = Watcher(server.base, token, task, scope)
             watcher.start()
-            print(f"{task}: {len(CROWD)} bots for {seconds:g} s", file=sys.stderr, flush=True)
-            results = asyncio.run(_crowd(server.base, task, seconds, seed))
-            frames = sum(r.ticks for r in results)
-            errors = sum(sum(r.errors.values()) for r in results)
-            print(f"{task}: bots done, {frames} frames, {errors} errors", file=sys.stderr)
+            print(
+                f"{task}: study {study['slug']}, {len(PROFILES)} participants, {trials} trials "
+                f"of {trial_seconds:g} s",
+                file=sys.stderr,
+                flush=True,
+            )
+            cfg = StudyBotConfig(url=server.base, slug=study["slug"], profiles=PROFILES, seed=seed)
+            summary = asyncio.run(run_participants(cfg, len(PROFILES)))
+            frames = sum(r.frames for r in summary.results)
+            errors = summary.errors
+            print(
+                f"{task}: participants done ({summary.completed} completed), {frames} frames, "
+                f"{errors} errors {summary.error_codes or ''}",
+                file=sys.stderr,
+            )
             deadline = time.monotonic() + 1800
-            while not _caught_up(db_url, watcher.versions(), task):
+            while not _caught_up(db_url, watcher.versions(), study["id"]):
                 if time.monotonic() > deadline:
                     raise RuntimeError(f"{task}: the trainer did not catch up in 30 min")
                 time.sleep(2.0)
@@ -259,10 +267,13 @@ def run(
             versions = watcher.versions()
             current = next((v for v in versions if v["current"]), None)
             worse, checks = _check_promotions(db_url, task, versions, check_trials)
-            curve = _get(server.base, f"/api/crowd/aibo/{task}/curve", token)
+            curve = _get(server.base, f"/api/crowd/{scope}/curve", token)
             out["tasks"][task] = {
-                "bot_frames": frames,
-                "bot_errors": errors,
+                "scope": scope,
+                "participants": summary.participants,
+                "completed": summary.completed,
+                "frames": frames,
+                "errors": errors,
                 "versions": len(versions),
                 "current": None if current is None else current["number"],
                 "success_rate": None if current is None else current["field_test"]["success_rate"],
@@ -281,7 +292,8 @@ def run(
             "worse_promoted": sum(t["worse_promoted"] for t in tasks_out.values()),
             "export_rows_per_s": None,
             "export_rss_mb": None,
-            "seconds": seconds,
+            "trials": trials,
+            "trial_seconds": trial_seconds,
             "wall_seconds": round(time.perf_counter() - t0, 1),
         }
     )
@@ -327,7 +339,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     ap.add_argument("--tasks", nargs="+", default=["ugs", "goalie"], choices=["ugs", "goalie"])
-    ap.add_argument("--seconds", type=float, default=120.0, help="of crowd play per task")
+    ap.add_argument("--trials", type=int, default=4, help="per participant")
+    ap.add_argument("--trial-seconds", type=float, default=40.0, help="length of a trial")
     ap.add_argument("--min-new-pairs", type=int, default=1500, help="pairs between rebuilds")
     ap.add_argument("--eval-trials", type=int, default=1, help="gate field test per location")
     ap.add_argument("--check-trials", type=int, default=1, help="fresh re-test per location")
@@ -336,14 +349,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--plot", default=None, help="write the learning curves (PNG)")
     ap.add_argument("--json", action="store_true", help="print one JSON object last")
     args = ap.parse_args(argv)
-    if args.seconds <= 0 or args.min_new_pairs < 1:
-        ap.error("--seconds and --min-new-pairs must be positive")
+    if args.trials < 1 or args.trial_seconds < 1 or args.min_new_pairs < 1:
+        ap.error("--trials, --trial-seconds and --min-new-pairs must be positive")
     with tempfile.TemporaryDirectory(prefix="rgame-bench-crowd-") as tmp:
         workdir = Path(args.db_dir) if args.db_dir else Path(tmp)
         workdir.mkdir(parents=True, exist_ok=True)
         result = run(
             args.tasks,
-            args.seconds,
+            args.trials,
+            args.trial_seconds,
             min_new_pairs=args.min_new_pairs,
             eval_trials=args.eval_trials,
             check_trials=args.check_trials,

@@ -17,6 +17,7 @@ interface SessionRow {
   learner_kind: string;
   state: string;
   user_id: number | null;
+  start_policy_id: number | null;
   live: Record<string, unknown> | null;
 }
 
@@ -284,9 +285,12 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
         api<PolicyRow[]>("/api/policies"),
       ]);
       stats.replaceChildren(...Object.entries(st).map(([k, v]) => el("span", { class: "stat" }, el("b", {}, fmt(v)), ` ${k.replace(/_/g, " ")}`)));
-      sessions.replaceChildren(table("sessions-table", ["id", "user", "task", "demonstrator", "learner", "state", "tick", "clients", "actions", "late", ""],
+      // which saved policy (a crowd version's: "crowd aibo/ugs v3") each session started from
+      const policyName = new Map(ps.map((p) => [p.id, p.name ?? `policy ${p.id}`]));
+      const startedFrom = (id: number | null) => (id === null ? "—" : policyName.get(id) ?? `policy ${id}`);
+      sessions.replaceChildren(table("sessions-table", ["id", "user", "task", "demonstrator", "learner", "started from", "state", "tick", "clients", "actions", "late", ""],
         ss.map((s) => [
-          s.id.slice(0, 12), fmt(s.user_id), fmt(s.task), s.demonstrator, s.learner_kind, s.state,
+          s.id.slice(0, 12), fmt(s.user_id), fmt(s.task), s.demonstrator, s.learner_kind, startedFrom(s.start_policy_id), s.state,
           fmt(s.live?.tick), fmt(s.live?.clients), fmt(s.live?.actions_received), fmt(s.live?.late_actions),
           button("inspect", { "data-session": s.id }, () => void showSession(s.id)),
         ])));
