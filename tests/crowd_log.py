@@ -12,7 +12,7 @@ from sqlalchemy.orm import Session
 
 from backend.protocol import Source
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
-from backend.storage.models import PlaySession, SampleRecord, User
+from backend.storage.models import Episode, PlaySession, SampleRecord, User
 
 D_IN, D_OUT = len(AIBO_PERCEPTION), len(AIBO_ACTUATION)
 _rng = np.random.default_rng(1234)
@@ -54,10 +54,14 @@ def add_session(
     seed: int = 0,
     wall0: float = 1.0e9,
     lag: int = 2,
+    episodes: int = 0,
+    goal_at: int | None = None,
 ) -> int:
     """One session of ``ticks`` logged ticks; returns its database id. Every third tick
     holds the previous action (the same frame answered again); actions answer the frame
-    ``lag`` ticks back."""
+    ``lag`` ticks back. With ``episodes`` the ticks are split evenly into that many
+    episode rows (else they belong to none); every seventh demonstrated tick the learner's
+    action is applied instead (source ``learner``); ``goal_at`` logs a goal at that tick."""
     rng = np.random.default_rng(seed)
     with Session(engine) as db, db.begin():
         s = PlaySession(
@@ -70,6 +74,14 @@ def add_session(
         db.add(s)
         db.flush()
         sid = s.id
+        bounds = np.linspace(0, ticks, episodes + 1).round().astype(int) if episodes else []
+        ep_ids = []
+        for n in range(episodes):
+            ep = Episode(session_id=sid, number=n, start_tick=int(bounds[n]),
+                         end_tick=int(bounds[n + 1]) - 1, success=n % 2 == 0)  # fmt: skip
+            db.add(ep)
+            db.flush()
+            ep_ids.append(ep.id)
     U = perceptions_unit(rng, ticks)
     perceptions = AIBO_PERCEPTION.from_unit(U)
     rows = []
@@ -87,24 +99,34 @@ def add_session(
             )
             demo = AIBO_ACTUATION.from_unit(np.clip(answer, -1, 1))
         zero = np.zeros(D_OUT)
+        proposal = AIBO_ACTUATION.from_unit(np.full(D_OUT, 0.01 * (t % 50)))
+        source = Source.DEMONSTRATOR if demo is not None else Source.DEFAULT
+        if demo is not None and t % 7 == 0:
+            source = Source.LEARNER
+        applied = proposal if source is Source.LEARNER else demo if demo is not None else zero
+        episode_id = None
+        if episodes:
+            episode_id = ep_ids[int(np.searchsorted(bounds, t, side="right")) - 1]
         rows.append(
             {
                 "session_id": sid,
+                "episode_id": episode_id,
                 "tick": t,
                 "frame_answered": frame,
                 "nominal_time": t / 30,
                 "wall_time": wall0 + t / 30,
                 "perception": perceptions[t],
                 "demonstrator_action": demo,
-                "learner_action": zero,
-                "learner_confidence": 0.0,
-                "source": Source.DEMONSTRATOR if demo is not None else Source.DEFAULT,
+                "learner_action": proposal,
+                "learner_confidence": 0.001 * (t % 100),
+                "source": source,
                 "confidence": 1.0,
                 "intervention": False,
-                "applied_action": demo if demo is not None else zero,
-                "demonstration_requested": True,
+                "applied_action": applied,
+                "demonstration_requested": t % 2 == 0,
                 "learned": demo is not None,
                 "sim_version": "test",
+                "info": {"events": ["goal"] if t == goal_at else [], "ball_in_goal": False},
             }
         )
     with engine.begin() as conn:

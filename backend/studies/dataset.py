@@ -1,0 +1,551 @@
+"""A whole study as one LeRobotDataset v3 (``codebase_version`` ``v3.0``), streamed.
+
+Every trial of every participant (the practice trial too, marked) is an episode: each of
+its session's logged episodes with ticks, in the order participants arrived, then trial,
+then episode. Participants excluded by the researcher are left out unless asked for.
+Frames are the ticks, ordered by tick; the files::
+
+    meta/info.json                              fps, features (dtype, shape, names), paths
+    meta/stats.json                             mean/std/min/max/count per numeric feature
+    meta/tasks.parquet                          the study's task (index: its description)
+    meta/episodes/chunk-000/file-000.parquet    per episode: length, row range, file, and
+                                                the participant, condition, start, trial
+    data/chunk-000/file-NNN.parquet             the frames (a new file every
+                                                ``FRAMES_PER_FILE`` frames)
+
+Per frame:
+
+=====================================  =========  ==============================================
+feature                                dtype      what it is
+=====================================  =========  ==============================================
+``observation.state``                  float32    the perception (24-D on the AIBO)
+``action``                             float32    the applied action (whoever chose it)
+``next.reward``                        float32    1 on a tick that scored a goal (score tasks);
+                                                  the goalie: 1 on the last frame of a
+                                                  successful episode; else 0
+``next.done``                          bool       the episode's last frame
+``complementary_info.is_intervention`` bool       the demonstrator's action was applied (it
+                                                  took over from the learner or the default
+                                                  controller)
+``complementary_info.source``          int64      :data:`SOURCE_CODES`: 0 human, 1 learner,
+                                                  2 default controller, 3 hand-coded
+                                                  controller (an ``hcc`` or ``hgc`` session's
+                                                  demonstrator)
+``complementary_info.policy_action``   float32    the learner's proposal
+``complementary_info.confidence``      float32    the learner's confidence in it
+``complementary_info.demonstration_``  bool       the loop asked for a demonstration
+``requested``
+``complementary_info.collector_id``    int64      the participant: 0, 1, … in order of arrival
+                                                  (no account or platform id)
+``complementary_info.collector_``      float32    their data-based reliability (the study's
+``reliability``                                   newest crowd version's estimate, else the
+                                                  participant table's; NaN if not judged)
+``timestamp``, ``frame_index``,        float32,   LeRobot's own: ``frame_index / fps``, the
+``episode_index``, ``index``,          int64      frame in its episode, the episode, the frame
+``task_index``                                    in the dataset, 0
+=====================================  =========  ==============================================
+
+Per episode, beside LeRobot's columns: ``rgame/participant_index``, ``rgame/condition``,
+``rgame/start_location`` (1-based), ``rgame/trial_index`` (0: the practice), ``rgame/practice``,
+``rgame/success`` (the trial's outcome), ``rgame/episode_number`` (in its session).
+
+Memory: one database batch of at most ``batch_rows`` ticks at a time (a row group each);
+the statistics are merged batch by batch, the episode table grows by a row per episode.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyarrow as pa
+import pyarrow.parquet as pq
+from sqlalchemy import Engine, Integer, LargeBinary, String, Text, cast, func, select, type_coerce
+from sqlalchemy.orm import Session
+
+from backend.crowd.scope import study_scope_key
+from backend.crowd.versions import latest_version
+from backend.protocol import Source
+from backend.sessions.factory import platform_spaces
+from backend.sim.platform import TICK_HZ
+from backend.sim.task import get_task
+from backend.storage.models import (
+    VECTOR_DTYPE,
+    Episode,
+    Participant,
+    ParticipantStatus,
+    ParticipantTrial,
+    PlaySession,
+    SampleRecord,
+    Study,
+    StudyCondition,
+)
+
+CODEBASE_VERSION = "v3.0"
+DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
+CHUNKS_SIZE = 1000
+BATCH_ROWS = 5_000
+FRAMES_PER_FILE = 1_000_000
+"""Frames per data file (≈ 250 MB of AIBO frames: LeRobot's own files are ~100 MB, so a
+reader never needs more than one file's row groups at a time either way)."""
+
+SOURCE_CODES = {"human": 0, "learner": 1, "default": 2, "hcc": 3}
+"""``complementary_info.source``: who chose the applied action."""
+
+Progress = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class EpisodeRef:
+    """One episode to export and what its rows say about it."""
+
+    episode_id: int
+    session_id: int
+    number: int
+    participant_index: int
+    user_id: int
+    condition: str
+    start_location: int | None
+    trial_index: int
+    practice: bool
+    success: bool | None
+    hcc_source: bool  # the session's demonstrator is a hand-coded controller
+
+
+def study_episodes(
+    db: Session, study: Study, *, include_excluded: bool = False
+) -> list[EpisodeRef]:
+    """The study's episodes in export order (module docstring)."""
+    q = (
+        select(
+            Participant.id,
+            Participant.user_id,
+            Participant.status,
+            StudyCondition.name,
+            ParticipantTrial.index,
+            ParticipantTrial.practice,
+            ParticipantTrial.start_location,
+            ParticipantTrial.success,
+            ParticipantTrial.session_id,
+            PlaySession.demonstrator,
+        )
+        .join(StudyCondition, StudyCondition.id == Participant.condition_id)
+        .join(ParticipantTrial, ParticipantTrial.participant_id == Participant.id)
+        .join(PlaySession, PlaySession.id == ParticipantTrial.session_id)
+        .where(Participant.study_id == study.id)
+        .order_by(Participant.arrived_at, Participant.id, ParticipantTrial.index)
+    )
+    index: dict[int, int] = {}
+    trials = []
+    for pid, uid, st, cond, k, practice, start, success, sid, demo in db.execute(q):
+        # the index counts every participant, so it is the same with or without the excluded
+        index.setdefault(pid, len(index))
+        if st is ParticipantStatus.EXCLUDED and not include_excluded:
+            continue
+        trials.append((index[pid], uid, cond, k, practice, start, success, sid, demo))
+    if not trials:
+        return []
+    eps: dict[int, list[tuple[int, int]]] = {}
+    for ep_id, sid, number in db.execute(
+        select(Episode.id, Episode.session_id, Episode.number)
+        .where(Episode.session_id.in_([t[7] for t in trials]))
+        .order_by(Episode.session_id, Episode.number)
+    ):
+        eps.setdefault(sid, []).append((ep_id, number))
+    out = []
+    for pidx, uid, cond, k, practice, start, success, sid, demo in trials:
+        for ep_id, number in eps.get(sid, []):
+            out.append(
+                EpisodeRef(
+                    ep_id,
+                    sid,
+                    number,
+                    pidx,
+                    uid,
+                    cond,
+                    start,
+                    k,
+                    bool(practice),
+                    success,
+                    demo in ("hcc", "hgc"),
+                )
+            )
+    return out
+
+
+def collector_reliability(db: Session, study: Study) -> dict[int, float]:
+    """User id -> data-based reliability: the study's newest crowd version's estimate, else
+    the participant table's (:mod:`backend.studies.reliability`)."""
+    v = latest_version(db, study_scope_key(study.id))
+    if v is not None:
+        return {
+            int(d["user_id"]): float(d["reliability"])
+            for d in v.demonstrators
+            if d.get("reliability") is not None
+        }
+    from backend.studies import reliability as participant_reliability
+
+    by_participant = participant_reliability.estimate(db, study)
+    users = dict(db.execute(select(Participant.id, Participant.user_id)).all())
+    return {int(users[p]): float(r) for p, r in by_participant.items() if p in users}
+
+
+class _RunningStats:
+    """Mean, (population) standard deviation, min and max per column, merged chunk by
+    chunk (Chan et al.'s pairwise update, as accurate as a two-pass computation)."""
+
+    def __init__(self, dim: int) -> None:
+        self.n = 0
+        self.mean = np.zeros(dim)
+        self.m2 = np.zeros(dim)
+        self.min = np.full(dim, np.inf)
+        self.max = np.full(dim, -np.inf)
+
+    def add(self, x: np.ndarray) -> None:
+        x = np.asarray(x, dtype=np.float64)
+        if x.ndim == 1:
+            x = x[:, None]
+        x = x[np.all(np.isfinite(x), axis=1)]  # a NaN (a collector not judged) is no value
+        m = len(x)
+        if m == 0:
+            return
+        mean = x.mean(0)
+        m2 = ((x - mean) ** 2).sum(0)
+        n = self.n + m
+        delta = mean - self.mean
+        self.mean = self.mean + delta * (m / n)
+        self.m2 = self.m2 + m2 + delta**2 * (self.n * m / n)
+        self.n = n
+        self.min = np.minimum(self.min, x.min(0))
+        self.max = np.maximum(self.max, x.max(0))
+
+    def to_dict(self) -> dict[str, Any]:
+        if self.n == 0:
+            z = [0.0] * len(self.mean)
+            return {"mean": z, "std": z, "min": z, "max": z, "count": [0]}
+        return {
+            "mean": self.mean.tolist(),
+            "std": np.sqrt(self.m2 / self.n).tolist(),
+            "min": self.min.tolist(),
+            "max": self.max.tolist(),
+            "count": [self.n],
+        }
+
+
+def _matrix(blobs: Sequence[bytes | None], dim: int) -> np.ndarray:
+    """Rows of float32 vectors from their stored bytes (one join, one ``frombuffer``)."""
+    return np.frombuffer(b"".join(blobs), dtype=VECTOR_DTYPE).reshape(len(blobs), dim)  # type: ignore[arg-type]
+
+
+def _list_array(x: np.ndarray) -> pa.Array:
+    dim = x.shape[1]
+    child = pa.array(np.ascontiguousarray(x, dtype=np.float32).reshape(-1), pa.float32())
+    return pa.FixedSizeListArray.from_arrays(child, dim)
+
+
+def features(n_in: int, n_out: int, perception: Sequence[str], actuation: Sequence[str]):
+    """The frames' features: name -> (Arrow type, info.json entry)."""
+
+    def f(dtype: str, shape: list[int], names: Any = None) -> dict[str, Any]:
+        return {"dtype": dtype, "shape": shape, "names": names}
+
+    vec_in, vec_out = pa.list_(pa.float32(), n_in), pa.list_(pa.float32(), n_out)
+    return {
+        "observation.state": (vec_in, f("float32", [n_in], list(perception))),
+        "action": (vec_out, f("float32", [n_out], list(actuation))),
+        "next.reward": (pa.float32(), f("float32", [1])),
+        "next.done": (pa.bool_(), f("bool", [1])),
+        "complementary_info.is_intervention": (pa.bool_(), f("bool", [1])),
+        "complementary_info.source": (pa.int64(), f("int64", [1])),
+        "complementary_info.policy_action": (vec_out, f("float32", [n_out], list(actuation))),
+        "complementary_info.confidence": (pa.float32(), f("float32", [1])),
+        "complementary_info.demonstration_requested": (pa.bool_(), f("bool", [1])),
+        "complementary_info.collector_id": (pa.int64(), f("int64", [1])),
+        "complementary_info.collector_reliability": (pa.float32(), f("float32", [1])),
+        "timestamp": (pa.float32(), f("float32", [1])),
+        "frame_index": (pa.int64(), f("int64", [1])),
+        "episode_index": (pa.int64(), f("int64", [1])),
+        "index": (pa.int64(), f("int64", [1])),
+        "task_index": (pa.int64(), f("int64", [1])),
+    }
+
+
+_COLUMNS = (
+    type_coerce(SampleRecord.perception, LargeBinary),
+    type_coerce(SampleRecord.applied_action, LargeBinary),
+    type_coerce(SampleRecord.learner_action, LargeBinary),
+    type_coerce(SampleRecord.source, String),
+    SampleRecord.learner_confidence,
+    type_coerce(SampleRecord.demonstration_requested, Integer),
+    # a goal this tick (the other robot's are "other_goal"; the flag is "ball_in_goal")
+    cast(SampleRecord.info, Text).like('%"goal"%'),
+)
+
+
+def _tasks_table(task: str) -> pa.Table:
+    """``meta/tasks.parquet`` as LeRobot reads it: a pandas frame indexed by the task."""
+    meta = {
+        "index_columns": ["task"],
+        "column_indexes": [],
+        "columns": [
+            {
+                "name": "task_index",
+                "field_name": "task_index",
+                "pandas_type": "int64",
+                "numpy_type": "int64",
+                "metadata": None,
+            },
+            {
+                "name": "task",
+                "field_name": "task",
+                "pandas_type": "unicode",
+                "numpy_type": "object",
+                "metadata": None,
+            },
+        ],
+        "creator": {"library": "rgame"},
+        "pandas_version": "2.2.0",
+    }
+    schema = pa.schema(
+        [("task_index", pa.int64()), ("task", pa.string())],
+        metadata={b"pandas": json.dumps(meta).encode()},
+    )
+    return pa.table({"task_index": [0], "task": [task]}, schema=schema)
+
+
+def write_study_lerobot(
+    engine: Engine,
+    study_id: int,
+    root: str | Path,
+    *,
+    include_excluded: bool = False,
+    batch_rows: int = BATCH_ROWS,
+    frames_per_file: int = FRAMES_PER_FILE,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Write study ``study_id`` as a LeRobotDataset v3 under ``root`` (module docstring);
+    returns ``info.json``. ``progress(frames done, frames in all)`` after each batch."""
+    root = Path(root)
+    with Session(engine) as db:
+        study = db.get(Study, study_id)
+        if study is None:
+            raise LookupError(f"no study {study_id}")
+        episodes = study_episodes(db, study, include_excluded=include_excluded)
+        reliability = collector_reliability(db, study)
+        platform, task_name = study.platform, study.task
+        total_rows = 0
+        if episodes:
+            total_rows = int(
+                db.scalar(
+                    select(func.count(SampleRecord.id)).where(
+                        SampleRecord.episode_id.in_([e.episode_id for e in episodes])
+                    )
+                )
+                or 0
+            )
+    perception, actuation = platform_spaces(platform)
+    n_in, n_out = len(perception), len(actuation)
+    feats = features(n_in, n_out, perception.names, actuation.names)
+    schema = pa.schema([(name, t) for name, (t, _) in feats.items()])
+    stats = {n: _RunningStats(spec["shape"][0]) for n, (_, spec) in feats.items()}
+    goalie = task_name is not None and get_task(task_name).game == "goalie"
+    task_text = get_task(task_name).description if task_name else "move like the target"
+    ep_rows: list[dict[str, Any]] = []
+    total, file_index, file_rows = 0, 0, 0
+    writer: pq.ParquetWriter | None = None
+
+    def open_writer() -> pq.ParquetWriter:
+        path = root / DATA_PATH.format(chunk_index=0, file_index=file_index)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return pq.ParquetWriter(path, schema)
+
+    try:
+        with engine.connect() as conn:
+            for ep in episodes:
+                if writer is None or file_rows >= frames_per_file:
+                    if writer is not None:
+                        writer.close()
+                        file_index += 1
+                    writer, file_rows = open_writer(), 0
+                result = conn.execution_options(yield_per=batch_rows).execute(
+                    select(*_COLUMNS)
+                    .where(SampleRecord.episode_id == ep.episode_id)
+                    .order_by(SampleRecord.tick)
+                )
+                k, n = len(ep_rows), 0
+                last: pa.RecordBatch | None = None
+                for rows in result.partitions():
+                    batch = _batch(rows, ep, k, n, total, n_in, n_out, reliability, schema)
+                    n += batch.num_rows
+                    # the episode's last frame is only known at its end: one batch held back
+                    if last is not None:
+                        _write(writer, last, stats, batch_rows)
+                    last = batch
+                    if progress is not None:
+                        progress(total + n, total_rows)
+                if last is None:
+                    continue
+                _write(writer, _finish(last, goalie and bool(ep.success), schema), stats,
+                       batch_rows)  # fmt: skip
+                ep_rows.append(
+                    {
+                        "episode_index": k,
+                        "tasks": [task_text],
+                        "length": n,
+                        "data/chunk_index": 0,
+                        "data/file_index": file_index,
+                        "dataset_from_index": total,
+                        "dataset_to_index": total + n,
+                        "meta/episodes/chunk_index": 0,
+                        "meta/episodes/file_index": 0,
+                        "rgame/participant_index": ep.participant_index,
+                        "rgame/condition": ep.condition,
+                        "rgame/start_location": ep.start_location,
+                        "rgame/trial_index": ep.trial_index,
+                        "rgame/practice": ep.practice,
+                        "rgame/success": ep.success,
+                        "rgame/episode_number": ep.number,
+                    }
+                )
+                total += n
+                file_rows += n
+    finally:
+        if writer is not None:
+            writer.close()
+    if writer is None:  # no episodes: an empty data file keeps the layout whole
+        writer = open_writer()
+        writer.close()
+    ep_file = root / EPISODES_PATH.format(chunk_index=0, file_index=0)
+    ep_file.parent.mkdir(parents=True, exist_ok=True)
+    pq.write_table(_episodes_table(ep_rows), ep_file)
+    pq.write_table(_tasks_table(task_text), root / "meta" / "tasks.parquet")
+    info = {
+        "codebase_version": CODEBASE_VERSION,
+        "robot_type": platform,
+        "total_episodes": len(ep_rows),
+        "total_frames": total,
+        "total_tasks": 1,
+        "chunks_size": CHUNKS_SIZE,
+        "data_files_size_in_mb": 100,
+        "video_files_size_in_mb": 500,
+        "fps": TICK_HZ,
+        "splits": {"train": f"0:{len(ep_rows)}"},
+        "data_path": DATA_PATH,
+        "video_path": None,
+        "features": {name: spec for name, (_, spec) in feats.items()},
+        "rgame": {
+            "study_id": study_id,
+            "task": task_name,
+            "include_excluded": include_excluded,
+            "source_codes": SOURCE_CODES,
+        },
+    }
+    (root / "meta" / "info.json").write_text(json.dumps(info, indent=2))
+    (root / "meta" / "stats.json").write_text(
+        json.dumps({n: s.to_dict() for n, s in stats.items()}, indent=2)
+    )
+    return info
+
+
+def _batch(
+    rows: Sequence[Any],
+    ep: EpisodeRef,
+    k: int,
+    offset: int,
+    total: int,
+    n_in: int,
+    n_out: int,
+    reliability: dict[int, float],
+    schema: pa.Schema,
+) -> pa.RecordBatch:
+    perc, applied, proposal, source, conf, requested, goal = zip(*rows, strict=True)
+    m = len(rows)
+    src = np.array(
+        [SOURCE_CODES["hcc" if ep.hcc_source else "human"] if s == Source.DEMONSTRATOR.value
+         else SOURCE_CODES["learner"] if s == Source.LEARNER.value else SOURCE_CODES["default"]
+         for s in source],
+        dtype=np.int64,
+    )  # fmt: skip
+    frames = np.arange(offset, offset + m, dtype=np.int64)
+    rel = reliability.get(ep.user_id, math.nan)
+    cols = {
+        "observation.state": _list_array(_matrix(perc, n_in)),
+        "action": _list_array(_matrix(applied, n_out)),
+        "next.reward": pa.array(np.array(goal, dtype=bool).astype(np.float32)),
+        "next.done": pa.array(np.zeros(m, dtype=bool)),
+        "complementary_info.is_intervention": pa.array(
+            np.isin(src, (SOURCE_CODES["human"], SOURCE_CODES["hcc"]))
+        ),
+        "complementary_info.source": pa.array(src),
+        "complementary_info.policy_action": _list_array(_matrix(proposal, n_out)),
+        "complementary_info.confidence": pa.array(np.array(conf, dtype=np.float32)),
+        "complementary_info.demonstration_requested": pa.array(np.array(requested, dtype=bool)),
+        "complementary_info.collector_id": pa.array(np.full(m, ep.participant_index, np.int64)),
+        "complementary_info.collector_reliability": pa.array(np.full(m, rel, np.float32)),
+        "timestamp": pa.array((frames / TICK_HZ).astype(np.float32)),
+        "frame_index": pa.array(frames),
+        "episode_index": pa.array(np.full(m, k, np.int64)),
+        "index": pa.array(np.arange(total + offset, total + offset + m, dtype=np.int64)),
+        "task_index": pa.array(np.zeros(m, np.int64)),
+    }
+    return pa.RecordBatch.from_arrays([cols[f.name] for f in schema], schema=schema)
+
+
+def _finish(batch: pa.RecordBatch, success_reward: bool, schema: pa.Schema) -> pa.RecordBatch:
+    """The episode's last batch: ``next.done`` on its last frame, and for the goalie the
+    episode's success as that frame's reward."""
+    m = batch.num_rows
+    done = np.zeros(m, dtype=bool)
+    done[-1] = True
+    reward = batch.column("next.reward").to_numpy(zero_copy_only=False).copy()
+    if success_reward:
+        reward[-1] = 1.0
+    cols = {f.name: batch.column(f.name) for f in schema}
+    cols["next.done"] = pa.array(done)
+    cols["next.reward"] = pa.array(reward.astype(np.float32))
+    return pa.RecordBatch.from_arrays([cols[f.name] for f in schema], schema=schema)
+
+
+def _write(
+    writer: pq.ParquetWriter,
+    batch: pa.RecordBatch,
+    stats: dict[str, _RunningStats],
+    batch_rows: int,
+) -> None:
+    for name, s in stats.items():
+        col = batch.column(name)
+        if pa.types.is_fixed_size_list(col.type):
+            s.add(col.flatten().to_numpy().reshape(len(col), -1))
+        else:
+            s.add(col.to_numpy(zero_copy_only=False).astype(np.float64))
+    writer.write_batch(batch, row_group_size=batch_rows)
+
+
+def _episodes_table(rows: list[dict[str, Any]]) -> pa.Table:
+    schema = pa.schema(
+        [
+            ("episode_index", pa.int64()),
+            ("tasks", pa.list_(pa.string())),
+            ("length", pa.int64()),
+            ("data/chunk_index", pa.int64()),
+            ("data/file_index", pa.int64()),
+            ("dataset_from_index", pa.int64()),
+            ("dataset_to_index", pa.int64()),
+            ("meta/episodes/chunk_index", pa.int64()),
+            ("meta/episodes/file_index", pa.int64()),
+            ("rgame/participant_index", pa.int64()),
+            ("rgame/condition", pa.string()),
+            ("rgame/start_location", pa.int64()),
+            ("rgame/trial_index", pa.int64()),
+            ("rgame/practice", pa.bool_()),
+            ("rgame/success", pa.bool_()),
+            ("rgame/episode_number", pa.int64()),
+        ]
+    )
+    return pa.Table.from_pylist(rows, schema=schema)
