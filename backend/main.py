@@ -57,6 +57,7 @@ from backend.api.evaluations import EvaluationRunner
 from backend.api.finite_json import FiniteJson
 from backend.api.main import api_router
 from backend.api.rate_limits import AuthRateLimits
+from backend.api.study_exports import StudyExportRunner
 from backend.api.watch import WatchRunner
 from backend.core.config import REPO_ROOT, Settings, get_settings
 from backend.core.db import make_engine
@@ -204,6 +205,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.sessionmaker = sessionmaker(engine, expire_on_commit=False)
         app.state.registry = registry
         app.state.evaluations = EvaluationRunner()
+        app.state.study_exports = StudyExportRunner(engine)
         app.state.watches = WatchRunner()
         app.state.rate_limits = AuthRateLimits.from_settings(cfg)
         with app.state.sessionmaker() as db:
@@ -241,6 +243,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             if crowd is not None:
                 await crowd.stop()
             await registry.shutdown()
+            app.state.study_exports.close()
             engine.dispose()
             if cfg.gc_freeze:
                 gc.unfreeze()

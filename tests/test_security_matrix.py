@@ -97,6 +97,7 @@ class World:
     watch_id: int
     study_id: int = 0  # the user's open study
     study_slug: str = ""
+    export_id: int = 0
     participant_id: int = 0  # an anonymous participant of it
 
     def login(self, name: str) -> None:
@@ -152,6 +153,12 @@ class World:
                                  headers=h)  # fmt: skip
             assert r.status_code == 200, r.text
         return r.json()
+
+    def wait_exports(self) -> None:
+        runner = self.client.app.state.study_exports  # type: ignore[attr-defined]
+        for j in runner.list(self.study_id):
+            runner.wait(j["id"], 60)  # returns once it has finished (bounded)
+        assert not any(j["state"] == "running" for j in runner.list(self.study_id))
 
     def wait_evaluations(self) -> None:
         adm = self.who["admin"].headers
@@ -210,6 +217,10 @@ def world(sqlite_url: str) -> Iterator[World]:
         assert r.status_code == 200, r.text
         rows = c.get(f"/api/studies/{w.study_id}/participants", headers=who["user"].headers)
         w.participant_id = rows.json()["items"][0]["id"]
+        r = c.post(f"/api/studies/{w.study_id}/exports", json={}, headers=who["user"].headers)
+        assert r.status_code == 202, r.text
+        w.export_id = r.json()["id"]
+        w.wait_exports()
         yield w
     finally:
         c.__exit__(None, None, None)
@@ -336,6 +347,14 @@ MATRIX: dict[tuple[str, str], list[Case]] = {
         Case(study_owner(), lambda w, n: {"state": "open"}, fresh="study")
     ],
     ("GET", "/api/studies/{study_id}/counts"): [Case(study_owner())],
+    ("POST", "/api/studies/{study_id}/exports"): [
+        Case(study_owner(202), lambda w, n: {}, before=World.wait_exports)
+    ],
+    ("GET", "/api/studies/{study_id}/exports"): [Case(study_owner())],
+    ("GET", "/api/studies/{study_id}/exports/{export_id}"): [Case(study_owner())],
+    ("GET", "/api/studies/{study_id}/exports/{export_id}/download"): [
+        Case(study_owner(), before=World.wait_exports)
+    ],
     ("GET", "/api/studies/{study_id}/timeline"): [Case(study_owner())],
     ("GET", "/api/studies/{study_id}/participants"): [Case(study_owner())],
     ("GET", "/api/studies/{study_id}/participants.csv"): [Case(study_owner())],
@@ -435,6 +454,7 @@ def _call(w: World, method: str, path: str, case: Case, name: str) -> tuple[int,
         "job_id": w.job_id,
         "watch_id": w.watch_id,
         "study_id": w.study_id,
+        "export_id": w.export_id,
         "slug": w.study_slug,
         "participant_id": w.participant_id,
         "index": 1,

@@ -6,15 +6,17 @@ frames split over data files; memory bounded by a batch."""
 
 from __future__ import annotations
 
+import io
 import json
 import math
+import zipfile
 from pathlib import Path
 
 import numpy as np
 import pyarrow.parquet as pq
 import pytest
 from crowd_log import D_IN, D_OUT, add_session, add_user
-from service_client import migrate
+from service_client import admin_headers, migrate, open_client
 from sqlalchemy import Engine, create_engine, select
 from sqlalchemy.orm import Session
 
@@ -215,3 +217,37 @@ def test_excluded_participants_only_when_asked_and_files_split(engine: Engine, t
     for e in eps:
         last = e["dataset_to_index"] - 1
         assert frames["next.reward"][last] == (1.0 if e["rgame/success"] else 0.0)
+
+
+def test_the_export_runs_as_a_background_job_with_progress_and_a_download(tmp_path: Path):
+    url = migrate(f"sqlite:///{tmp_path / 'api.db'}")
+    engine = create_engine(url)
+    sid, _ = _study(engine)
+    c = open_client(url)
+    try:
+        adm = admin_headers(c)
+        r = c.post(f"/api/studies/{sid}/exports", json={"include_excluded": True}, headers=adm)
+        assert r.status_code == 202, r.text
+        job = r.json()
+        assert job["state"] == "running" and job["format"] == "lerobot"
+        c.app.state.study_exports.wait(job["id"], 60)
+        done = c.get(f"/api/studies/{sid}/exports/{job['id']}", headers=adm).json()
+        assert done["state"] == "done" and done["progress"] == 1.0 and done["episodes"] == 18
+        assert done["done"] == done["total"] == done["frames"] > 0
+        assert [j["id"] for j in c.get(f"/api/studies/{sid}/exports", headers=adm).json()] == [
+            job["id"]
+        ]
+        z = c.get(f"/api/studies/{sid}/exports/{job['id']}/download", headers=adm)
+        assert z.status_code == 200 and z.headers["content-type"] == "application/zip"
+        assert len(z.content) == done["bytes"]
+        with zipfile.ZipFile(io.BytesIO(z.content)) as f:
+            names = set(f.namelist())
+            info = json.loads(f.read("meta/info.json"))
+        assert {"meta/info.json", "meta/stats.json", "meta/tasks.parquet",
+                "meta/episodes/chunk-000/file-000.parquet",
+                "data/chunk-000/file-000.parquet"} <= names  # fmt: skip
+        assert info["total_frames"] == done["frames"] and info["rgame"]["include_excluded"]
+        assert c.get(f"/api/studies/{sid}/exports/999", headers=adm).status_code == 404
+    finally:
+        c.__exit__(None, None, None)
+        engine.dispose()

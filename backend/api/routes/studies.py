@@ -17,8 +17,8 @@ from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Query, Request, status
-from fastapi.responses import StreamingResponse
-from pydantic import ValidationError
+from fastapi.responses import FileResponse, StreamingResponse
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 from sqlalchemy import select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
@@ -29,6 +29,7 @@ from backend.api.errors import unprocessable
 from backend.api.ids import Offset, PathRowId
 from backend.api.routes.participate import finish_trial
 from backend.api.study_deps import ClockDep, StudyManager, managed_study
+from backend.api.study_exports import ExportJob, StudyExportRunner
 from backend.api.study_schemas import (
     ConditionIn,
     ConditionOut,
@@ -545,3 +546,87 @@ def answers_csv(
     study = managed_study(db, user, study_id)
     text = _csv(reports.ANSWER_COLUMNS, reports.answer_rows(db, study, include_excluded))
     return _download(text, f"{study.slug}-answers.csv")
+
+
+# -- the study dataset (LeRobotDataset v3), a background job --------------------------------
+class ExportCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    format: Literal["lerobot"] = "lerobot"
+    include_excluded: bool = False
+
+
+class ExportOut(BaseModel):
+    id: int
+    study_id: int
+    format: Literal["lerobot"]
+    include_excluded: bool
+    state: Literal["running", "done", "error"]
+    done: int = Field(description="frames written")
+    total: int = Field(description="frames to write")
+    progress: float = Field(description="0 .. 1")
+    bytes: int | None = Field(description="the zip's size once done")
+    episodes: int | None
+    frames: int | None
+    error: str | None
+    started_at: float
+    finished_at: float | None
+
+
+def _exports(request: Request) -> StudyExportRunner:
+    return request.app.state.study_exports  # made by the app's lifespan
+
+
+def _export_job(request: Request, study: Study, export_id: int) -> ExportJob:
+    job = _exports(request).get(export_id)
+    if job is None or job.study_id != study.id:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, "no such export")
+    return job
+
+
+@router.post("/{study_id}/exports", status_code=status.HTTP_202_ACCEPTED)
+def start_export(
+    study_id: PathRowId, body: ExportCreate, request: Request, user: StudyManager, db: SessionDep
+) -> ExportOut:
+    """Start writing the study's dataset (``backend/studies/dataset.py``) in the background;
+    poll the job, download it when done. 409 while another export runs."""
+    study = managed_study(db, user, study_id)
+    try:
+        job = _exports(request).start(study.id, include_excluded=body.include_excluded)
+    except RuntimeError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
+    return ExportOut(**_exports(request).view(job))
+
+
+@router.get("/{study_id}/exports")
+def list_exports(
+    study_id: PathRowId, request: Request, user: StudyManager, db: SessionDep
+) -> list[ExportOut]:
+    study = managed_study(db, user, study_id)
+    return [ExportOut(**j) for j in _exports(request).list(study.id)]
+
+
+@router.get("/{study_id}/exports/{export_id}")
+def get_export(
+    study_id: PathRowId, export_id: PathRowId, request: Request, user: StudyManager, db: SessionDep
+) -> ExportOut:
+    study = managed_study(db, user, study_id)
+    return ExportOut(**_exports(request).view(_export_job(request, study, export_id)))
+
+
+@router.get(
+    "/{study_id}/exports/{export_id}/download",
+    response_class=FileResponse,
+    responses={200: {"content": {"application/zip": {}}}},
+)
+def download_export(
+    study_id: PathRowId, export_id: PathRowId, request: Request, user: StudyManager, db: SessionDep
+) -> FileResponse:
+    """The dataset as a zip (its root is the dataset's root); 409 until the job is done."""
+    study = managed_study(db, user, study_id)
+    job = _export_job(request, study, export_id)
+    if job.state != "done" or job.path is None or not job.path.is_file():
+        raise HTTPException(status.HTTP_409_CONFLICT, f"the export is {job.state}")
+    return FileResponse(
+        job.path, media_type="application/zip", filename=f"{study.slug}-lerobot.zip"
+    )
