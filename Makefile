@@ -11,7 +11,7 @@ FRONTEND_SRC := $(shell find $(FRONTEND)/src -type f 2>/dev/null) \
 	$(FRONTEND)/index.html $(FRONTEND)/vite.config.ts $(FRONTEND)/tsconfig.json
 DIST         := $(FRONTEND)/dist/index.html
 
-.PHONY: install run test test-fast lint bench clean frontend screenshots report
+.PHONY: install run test test-fast lint bench clean frontend screenshots report lerobot-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -20,6 +20,19 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 install: $(STAMP)
+
+# The interpreter of the LeRobot load test (tests/test_study_lerobot_load.py): the standalone
+# lerobot-dataset 0.4.4 with the torch and torchvision it imports (undeclared), apart from
+# .venv because it pins numpy below 2.3. About 6.5 GB: PyPI's torch brings CUDA libraries.
+LEROBOT_VENV  := .venv-lerobot
+LEROBOT_STAMP := $(LEROBOT_VENV)/.installed
+$(LEROBOT_STAMP): pyproject.toml
+	test -x $(LEROBOT_VENV)/bin/python || python3 -m venv $(LEROBOT_VENV)
+	$(LEROBOT_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(LEROBOT_VENV)/bin/python -m pip install --quiet '.[lerobot-test]'
+	touch $@
+
+lerobot-venv: $(LEROBOT_STAMP)
 
 # npm ci whenever the lock file is newer than the installed node_modules.
 $(NODE_STAMP): $(FRONTEND)/package.json $(FRONTEND)/package-lock.json
@@ -39,7 +52,7 @@ run: install frontend
 # One BLAS thread for the in-process learner tests, as the server pins itself
 # (backend/blas_threads.py): on 2 cores, spinning BLAS threads only fight the servers and
 # browsers the suite starts.
-test: install frontend
+test: install frontend lerobot-venv
 	$(PY) -m ruff check backend research bench tests scripts
 	scripts/ensure_postgres.sh
 	scripts/ensure_proxy.sh

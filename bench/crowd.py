@@ -23,11 +23,15 @@ on fresh trials (seed 1000, 13 × ``--check-trials``, in this process): it count
 two-proportion z-test at 5 %, :func:`backend.crowd.gate.worse_beyond_noise`) — a promotion
 that was worse on trials the gate never saw.
 
+The export figures come from :mod:`bench.study_export`: a synthetic study of
+``--export-rows`` logged ticks (1 M; 0 skips it) exported as a LeRobotDataset by a fresh
+process: its rows per second and its resident memory's growth.
+
 With ``--json`` the last line is ``{"ugs_over_hcc", "goalie_over_hcc", "versions",
 "worse_promoted", "export_rows_per_s", "export_rss_mb", ...}``: the current crowd policy's
 field-test rate over the HCC's on the same trials per task (null for a task not run), the
-versions built, and the study export's figures (null: the study export is not part of this
-run yet). ``--plot`` draws the learning curves (rate against pairs).
+versions built, promotions found worse, and the export's figures. ``--plot`` draws the
+learning curves (rate against pairs).
 """
 
 from __future__ import annotations
@@ -57,6 +61,7 @@ from backend.local_server import local_server
 from backend.sessions.snapshot import learner_from_bytes
 from backend.storage.models import Policy, SampleRecord
 from backend.study_bots import StudyBotConfig, run_participants
+from bench import study_export
 
 ADMIN = ("admin", "bench-admin-password")
 
@@ -214,6 +219,7 @@ def run(
     check_trials: int,
     seed: int,
     workdir: Path,
+    export_rows: int = 1_000_000,
 ) -> dict[str, Any]:
     db_url = f"sqlite:///{workdir / 'crowd.db'}"
     env = {
@@ -283,6 +289,10 @@ def run(
                 "promotion_checks": checks,
                 "curve": curve["points"],
             }  # fmt: skip
+    export = None
+    if export_rows:
+        print(f"export: a study of {export_rows} ticks", file=sys.stderr, flush=True)
+        export = study_export.measure(export_rows, 20, workdir)
     tasks_out = out["tasks"]
     out.update(
         {
@@ -290,8 +300,9 @@ def run(
             "goalie_over_hcc": tasks_out.get("goalie", {}).get("over_hcc"),
             "versions": sum(t["versions"] for t in tasks_out.values()),
             "worse_promoted": sum(t["worse_promoted"] for t in tasks_out.values()),
-            "export_rows_per_s": None,
-            "export_rss_mb": None,
+            "export_rows_per_s": None if export is None else export["export_rows_per_s"],
+            "export_rss_mb": None if export is None else export["export_rss_mb"],
+            "export": export,
             "trials": trials,
             "trial_seconds": trial_seconds,
             "wall_seconds": round(time.perf_counter() - t0, 1),
@@ -345,6 +356,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--eval-trials", type=int, default=1, help="gate field test per location")
     ap.add_argument("--check-trials", type=int, default=1, help="fresh re-test per location")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--export-rows", type=int, default=1_000_000, help="0: no export figures")
     ap.add_argument("--db-dir", default=None, help="keep the run's database here")
     ap.add_argument("--plot", default=None, help="write the learning curves (PNG)")
     ap.add_argument("--json", action="store_true", help="print one JSON object last")
@@ -363,6 +375,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             check_trials=args.check_trials,
             seed=args.seed,
             workdir=workdir,
+            export_rows=args.export_rows,
         )
     for task, t in result["tasks"].items():
         print(
@@ -371,6 +384,12 @@ def main(argv: Sequence[str] | None = None) -> int:
         )
     if args.plot:
         plot(result, Path(args.plot))
+    if result["export"] is not None:
+        e = result["export"]
+        print(
+            f"export: {e['rows']} rows, {e['export_rows_per_s']} rows/s, "
+            f"RSS +{e['export_rss_mb']} MB"
+        )
     if args.json:
         print(json.dumps(result))
     return 0

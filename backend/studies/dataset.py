@@ -85,6 +85,7 @@ from backend.storage.models import (
     Study,
     StudyCondition,
 )
+from backend.studies import reliability as participant_reliability
 
 CODEBASE_VERSION = "v3.0"
 DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
@@ -189,8 +190,6 @@ def collector_reliability(db: Session, study: Study) -> dict[int, float]:
             for d in v.demonstrators
             if d.get("reliability") is not None
         }
-    from backend.studies import reliability as participant_reliability
-
     by_participant = participant_reliability.estimate(db, study)
     users = dict(db.execute(select(Participant.id, Participant.user_id)).all())
     return {int(users[p]): float(r) for p, r in by_participant.items() if p in users}
@@ -284,7 +283,7 @@ _COLUMNS = (
     SampleRecord.learner_confidence,
     type_coerce(SampleRecord.demonstration_requested, Integer),
     # a goal this tick (the other robot's are "other_goal"; the flag is "ball_in_goal")
-    cast(SampleRecord.info, Text).like('%"goal"%'),
+    type_coerce(cast(SampleRecord.info, Text).like('%"goal"%'), Integer),
 )
 
 
@@ -363,7 +362,8 @@ def write_study_lerobot(
     def open_writer() -> pq.ParquetWriter:
         path = root / DATA_PATH.format(chunk_index=0, file_index=file_index)
         path.parent.mkdir(parents=True, exist_ok=True)
-        return pq.ParquetWriter(path, schema)
+        # no dictionary pages: the columns are vectors and floats, nearly all distinct
+        return pq.ParquetWriter(path, schema, use_dictionary=False)
 
     try:
         with engine.connect() as conn:
@@ -466,12 +466,11 @@ def _batch(
 ) -> pa.RecordBatch:
     perc, applied, proposal, source, conf, requested, goal = zip(*rows, strict=True)
     m = len(rows)
-    src = np.array(
-        [SOURCE_CODES["hcc" if ep.hcc_source else "human"] if s == Source.DEMONSTRATOR.value
-         else SOURCE_CODES["learner"] if s == Source.LEARNER.value else SOURCE_CODES["default"]
-         for s in source],
-        dtype=np.int64,
-    )  # fmt: skip
+    names = np.array(source)
+    demo = SOURCE_CODES["hcc" if ep.hcc_source else "human"]
+    src = np.full(m, SOURCE_CODES["default"], dtype=np.int64)
+    src[names == Source.DEMONSTRATOR.value] = demo
+    src[names == Source.LEARNER.value] = SOURCE_CODES["learner"]
     frames = np.arange(offset, offset + m, dtype=np.int64)
     rel = reliability.get(ep.user_id, math.nan)
     cols = {
