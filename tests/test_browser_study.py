@@ -336,4 +336,11 @@ def test_researcher_creates_a_study_and_sees_a_participant_live(browser: Browser
     expect(part.locator("#trial-result")).to_be_visible(timeout=30_000)
     part.keyboard.up("w")
     part.context.close()
+    # the crowd policy's curve (none yet) and the LeRobot export: progress, then a download
+    expect(res.locator("#crowd-info")).to_contain_text("no crowd policy yet")
+    res.click("#export-lerobot")
+    expect(res.locator("#export-download")).to_be_visible(timeout=60_000)
+    with res.expect_download() as got:
+        res.click("#export-download")
+    assert got.value.suggested_filename == f"{slug}-lerobot.zip"
     res.context.close()

@@ -2,8 +2,11 @@
 // them and creates one (a draft with its conditions), #/studies/<id> is a study's page —
 // its link for Prolific and MTurk, open / pause / close, counts per condition and status,
 // arrivals and completions over time, the participant table (filter, sort, paging) with
-// exclude, end session and a read-only live view, and the CSV downloads. The page polls,
-// so a participant appears while they take part. Platform ids are shown as text only.
+// exclude, end session and a read-only live view, the CSV downloads, the study's crowd
+// policy (its versions' field-test rate against the demonstrated pairs: /api/crowd/
+// study/<id>/curve) and the LeRobot dataset as a background export with its progress and a
+// download. The page polls, so a participant appears while they take part. Platform ids
+// are shown as text only.
 
 import { api, download, loadAuth, ApiError } from "../net/api.ts";
 import type { Frame } from "../net/protocol.ts";
@@ -34,6 +37,27 @@ interface Study {
   completion_codes: { completed: string; declined: string | null };
   completion_redirect: string | null;
   conditions: Condition[];
+}
+
+interface CurvePoint {
+  number: number;
+  status: string;
+  current: boolean;
+  success_rate: number | null;
+  hcc_rate: number | null;
+  learned_over_hcc: number | null;
+  participants: number;
+  pairs_total: number;
+}
+
+interface ExportJob {
+  id: number;
+  state: string;
+  done: number;
+  total: number;
+  progress: number;
+  bytes: number | null;
+  error: string | null;
 }
 
 interface Counts {
@@ -180,6 +204,10 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
   const link = `${location.origin}/s/${study.slug}`;
   const counts = el("div", { id: "study-counts", class: "scroll" });
   const plot = el("canvas", { id: "study-timeline", width: "640", height: "160", "aria-label": "participants over time" });
+  const crowdPlot = el("canvas", { id: "crowd-curve", width: "640", height: "160", "aria-label": "crowd policy versions" });
+  const crowdInfo = el("p", { id: "crowd-info", class: "muted" }, "no crowd policy yet");
+  const exportInfo = el("span", { id: "export-status" });
+  const exportButton = el("button", { type: "button", id: "export-lerobot" }, "Export LeRobot dataset");
   const table = el("div", { id: "participants", class: "scroll" });
   const watch = el("div", { id: "participant-live" });
   const filterStatus = el("select", { id: "filter-status", "aria-label": "status" }, el("option", { value: "" }, "any status"),
@@ -249,6 +277,17 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
       { label: "arrived", colour: "#4fc3f7", xs, ys: tl.map((p) => p.arrived) },
       { label: "completed", colour: "#66bb6a", xs, ys: tl.map((p) => p.completed) },
     ]);
+    const curve = await api<{ current_number: number | null; points: CurvePoint[] }>(`/api/crowd/study/${id}/curve`);
+    const tested = curve.points.filter((p) => p.success_rate !== null);
+    lineChart(crowdPlot, [
+      { label: "field test", colour: "#ffb74d", xs: tested.map((p) => p.pairs_total), ys: tested.map((p) => p.success_rate ?? 0) },
+      { label: "HCC", colour: "#90a4ae", xs: tested.map((p) => p.pairs_total), ys: tested.map((p) => p.hcc_rate ?? 0) },
+    ], 1);
+    const cur = curve.points.find((p) => p.current);
+    crowdInfo.textContent = cur === undefined ? `no crowd policy yet (${curve.points.length} versions)`
+      : `current: version ${cur.number} of ${curve.points.length} · field test ${pct(cur.success_rate)} · learned / HCC ${cur.learned_over_hcc ?? "—"} · ${cur.participants} participants · ${cur.pairs_total} pairs`;
+    const jobs = await api<ExportJob[]>(`/api/studies/${id}/exports`);
+    showExport(jobs[0]);
     const q = new URLSearchParams({ sort: sort.value, order: order.value, limit: String(limit), offset: String(offset) });
     if (filterStatus.value) q.set("status", filterStatus.value);
     if (filterCond.value) q.set("condition_id", filterCond.value);
@@ -272,6 +311,19 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
         );
       }))));
   };
+  const showExport = (job: ExportJob | undefined): void => {
+    exportButton.disabled = job?.state === "running";
+    if (job === undefined) { exportInfo.replaceChildren(); return; }
+    if (job.state === "running") { exportInfo.textContent = `exporting… ${Math.round(100 * job.progress)} % (${job.done} / ${job.total} frames)`; return; }
+    if (job.state === "error") { exportInfo.textContent = `export failed: ${job.error ?? "?"}`; return; }
+    const get = el("button", { type: "button", id: "export-download" }, `Download (${Math.round((job.bytes ?? 0) / 1e6)} MB)`);
+    get.addEventListener("click", () => void download(`/api/studies/${id}/exports/${job.id}/download`, `${study.slug}-lerobot.zip`).catch(report));
+    exportInfo.replaceChildren(`export ${job.id} done `, get);
+  };
+  exportButton.addEventListener("click", () => {
+    api<ExportJob>(`/api/studies/${id}/exports`, { method: "POST", body: JSON.stringify({ include_excluded: false }) })
+      .then((job) => showExport(job), report);
+  });
   const again = (): void => { offset = 0; void refresh().catch(report); };
   for (const c of [filterStatus, filterCond, sort, order]) c.addEventListener("change", again);
   search.addEventListener("input", again);
@@ -291,6 +343,8 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
     status,
     el("h3", {}, "Participants per condition"), counts,
     el("h3", {}, "Over time (minutes since the first arrival)"), plot,
+    el("h3", {}, "Crowd policy (field-test rate against demonstrated pairs)"), crowdPlot, crowdInfo,
+    el("div", { class: "row" }, exportButton, exportInfo),
     el("h3", {}, "Participants"),
     el("div", { class: "row" }, filterStatus, filterCond, search, sort, order, prev, pageInfo, next),
     table, watch,
