@@ -300,3 +300,26 @@ def test_the_trainer_survives_a_database_restart_in_mid_step():
                 assert db.scalar(select(func.count()).select_from(Evaluation)) == 1
         finally:
             engine.dispose()
+
+
+def test_the_current_crowd_policy_is_on_the_leaderboard_as_the_robot(url: str, engine: Engine):
+    _two_versions(engine)  # v1 promoted, v2 rejected; their "field test" of the score game
+    with Session(engine) as db, db.begin():
+        for ev in db.scalars(select(Evaluation)):
+            ev.result = {
+                "task": "score",
+                "trials": [{"location": i, "success": i <= 10, "ticks": 300} for i in range(1, 14)],
+            }
+    c = open_client(url)
+    try:
+        _, g = guest(c)
+        board = c.get("/api/leaderboard", headers=g).json()
+        (robot,) = [e for e in board["entries"] if e["kind"] == "robot"]
+        with Session(engine) as db:
+            current = versions.current_version(db, "aibo/ugs")
+        assert robot["policy_id"] == current.policy_id and robot["name"] == (
+            "crowd robot (ugs, version 1)"
+        )
+        assert robot["goals"] == 10 and robot["attempts"] == 13 and robot["rank"] == 1
+    finally:
+        c.__exit__(None, None, None)

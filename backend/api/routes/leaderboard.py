@@ -2,7 +2,9 @@
 
 ``GET /api/leaderboard?task=score`` ranks humans (goals in their score sessions from the
 standard start locations) and saved policies (goals in their finished field evaluations)
-by goals, then fewest attempts, then least time (:mod:`backend.storage.leaderboard`).
+by goals, then fewest attempts, then least time (:mod:`backend.storage.leaderboard`), and
+beside them every scope's current crowd policy (``kind`` ``robot``: the crowd trainer's
+field test of it, the same 13 start locations; ``docs/crowd.md``).
 
 Who sees what: any logged-in user (guest or registered) may read it. Registered users
 appear under their username, guests as ``guest`` (their generated names say nothing and
@@ -17,8 +19,10 @@ from typing import Literal
 from fastapi import APIRouter, Query, Request
 from pydantic import BaseModel, Field
 from sqlalchemy import select
+from sqlalchemy.orm import Session
 
 from backend.api.deps import CurrentUser, SessionDep
+from backend.crowd.versions import current_version
 from backend.storage.leaderboard import (
     N_LOCATIONS,
     Standing,
@@ -27,14 +31,16 @@ from backend.storage.leaderboard import (
     ranked,
     users_by_id,
 )
-from backend.storage.models import Policy, User, UserKind
+from backend.storage.models import CrowdVersion, Evaluation, Policy, User, UserKind
 
 router = APIRouter(prefix="/api/leaderboard", tags=["leaderboard"])
 
 
 class LeaderboardEntry(BaseModel):
     rank: int = Field(description="1 = best; ties in goals, attempts and time share no rank")
-    kind: Literal["human", "policy"]
+    kind: Literal["human", "policy", "robot"] = Field(
+        description="robot: a current crowd policy (docs/crowd.md), on its field test"
+    )
     name: str
     policy_id: int | None = None
     you: bool = Field(False, description="the viewer's own entry")
@@ -52,6 +58,20 @@ class Leaderboard(BaseModel):
     total: int = Field(description="entries before the limit")
     entries: list[LeaderboardEntry]
     me: LeaderboardEntry | None = Field(None, description="the viewer's entry, if any")
+
+
+def crowd_robots(db: Session) -> dict[int, tuple[str, dict]]:
+    """Policy id -> (name, field-test result) of every scope's current crowd policy whose
+    field test is of the score game."""
+    out: dict[int, tuple[str, dict]] = {}
+    for scope in db.scalars(select(CrowdVersion.scope).distinct()):
+        v = current_version(db, scope)
+        ev = None if v is None or v.evaluation_id is None else db.get(Evaluation, v.evaluation_id)
+        if v is None or ev is None or not ev.result or ev.result.get("task") != "score":
+            continue
+        where = scope.split("/", 1)[1] if scope.startswith("aibo/") else scope.replace("/", " ")
+        out[v.policy_id] = (f"crowd robot ({where}, version {v.number})", ev.result)
+    return out
 
 
 def _name(s: Standing, users: dict[int, User], policies: dict[int, Policy]) -> str:
@@ -74,7 +94,13 @@ def leaderboard(
 ) -> Leaderboard:
     jobs = request.app.state.evaluations.list()
     results = [(j["policy_id"], j["result"]) for j in jobs if j["state"] == "done" and j["result"]]
-    standings = ranked([*human_standings(db).values(), *policy_standings(results).values()])
+    robots = crowd_robots(db)
+    robot_standings = list(policy_standings([(p, r) for p, (_, r) in robots.items()]).values())
+    for s in robot_standings:
+        s.kind = "robot"
+    standings = ranked(
+        [*human_standings(db).values(), *policy_standings(results).values(), *robot_standings]
+    )
     humans = [s.key for s in standings if s.kind == "human"]
     users = users_by_id(db, humans)
     pids = [s.key for s in standings if s.kind == "policy"]
@@ -84,9 +110,9 @@ def leaderboard(
     entries = [
         LeaderboardEntry(
             rank=rank,
-            kind="human" if s.kind == "human" else "policy",
-            name=_name(s, users, policies),
-            policy_id=s.key if s.kind == "policy" else None,
+            kind=s.kind,  # type: ignore[arg-type]
+            name=robots[s.key][0] if s.kind == "robot" else _name(s, users, policies),
+            policy_id=None if s.kind == "human" else s.key,
             you=s.kind == "human" and s.key == user.id,
             goals=s.goals,
             attempts=s.attempts,

@@ -7,7 +7,7 @@ import { el } from "../ui/dom.ts";
 
 export interface LeaderboardEntry {
   rank: number;
-  kind: "human" | "policy";
+  kind: "human" | "policy" | "robot"; // robot: a crowd policy (docs/crowd.md)
   name: string;
   policy_id: number | null;
   you: boolean;
