@@ -30,6 +30,7 @@ import logging
 import signal
 import threading
 from collections.abc import AsyncIterator, Callable
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import asynccontextmanager
 from types import FrameType
 from typing import Any
@@ -207,9 +208,14 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.evaluations = EvaluationRunner()
         app.state.study_exports = StudyExportRunner(engine)
         app.state.watches = WatchRunner()
+        # Dataset exports are made here, one piece at a time (backend/api/routes/samples.py)
+        app.state.exports = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rgame-export")
         app.state.rate_limits = AuthRateLimits.from_settings(cfg)
         with app.state.sessionmaker() as db:
             ensure_admin(db, cfg)
+        # Built now, while no session ticks: FastAPI builds the schema on the first
+        # /openapi.json or /docs, inside its async route, and that takes 0.1-0.2 s.
+        app.openapi()
         await registry.start()
         crowd = CrowdWorkerProcess(cfg) if cfg.crowd_trainer else None
         app.state.crowd_worker = crowd
@@ -244,6 +250,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 await crowd.stop()
             await registry.shutdown()
             app.state.study_exports.close()
+            app.state.exports.shutdown(wait=False, cancel_futures=True)
             engine.dispose()
             if cfg.gc_freeze:
                 gc.unfreeze()

@@ -229,17 +229,18 @@ def test_failed_flush_keeps_rows_and_retry_writes_them_once(engine: Engine, sess
         w.add(s, session_id=session_id)
     fail = [True]
 
-    def boom(conn, cursor, statement, params, context, executemany):
-        if fail[0] and statement.lstrip().upper().startswith("INSERT INTO SAMPLES"):
+    def boom(conn):
+        # The batch is written (INSERT, or COPY on PostgreSQL) and its commit refused.
+        if fail[0]:
             fail[0] = False
-            raise OperationalError(statement, params, RuntimeError("disk full"))
+            raise OperationalError("COMMIT", None, RuntimeError("disk full"))
 
-    event.listen(engine, "before_cursor_execute", boom)
+    event.listen(engine, "commit", boom)
     try:
         with pytest.raises(OperationalError):
             w.flush()
     finally:
-        event.remove(engine, "before_cursor_execute", boom)
+        event.remove(engine, "commit", boom)
     assert w.pending == 30 and w.written == 0 and read_rows(engine, session_id) == []
     for s in samples[30:]:  # rows keep arriving after the failure, and keep their order
         w.add(s, session_id=session_id)
@@ -249,6 +250,36 @@ def test_failed_flush_keeps_rows_and_retry_writes_them_once(engine: Engine, sess
     for s in samples[10:20]:
         again.add(s, session_id=session_id)
     again.close()
+    assert_stored(read_rows(engine, session_id), samples)
+
+
+def test_a_commit_whose_acknowledgement_was_lost_is_stored_once(
+    engine: Engine, session_id: int, monkeypatch: pytest.MonkeyPatch
+):
+    # The batch reached the database but the flush failed after all (the connection broke
+    # before the commit's answer came back): the retry, carrying those rows again plus the
+    # ones added since, stores every tick exactly once (on PostgreSQL: not the direct COPY,
+    # which would trip over the unique key, but the staging table's ON CONFLICT DO NOTHING).
+    samples = make_samples(40, seed=6)
+    w = SampleWriter(engine, batch_size=1000)
+    for s in samples[:25]:
+        w.add(s, session_id=session_id)
+    attempt, lost = w._attempt, [True]
+
+    def ack_lost(blocks, safe):
+        attempt(blocks, safe)
+        if lost[0]:
+            lost[0] = False
+            raise OperationalError("COMMIT", None, RuntimeError("connection reset"))
+
+    monkeypatch.setattr(w, "_attempt", ack_lost)
+    with pytest.raises(OperationalError):
+        w.flush()
+    assert w.pending == 25 and w.written == 0
+    assert [r.tick for r in read_rows(engine, session_id)] == list(range(25))
+    for s in samples[25:]:
+        w.add(s, session_id=session_id)
+    assert w.flush() == 40 and w.status()["ok"]
     assert_stored(read_rows(engine, session_id), samples)
 
 
@@ -294,6 +325,48 @@ def test_bad_sample_is_refused_and_changes_nothing(engine: Engine, session_id: i
     with pytest.raises(WriterClosedError):
         w.add(good, session_id=session_id)
     assert [r.tick for r in read_rows(engine, session_id)] == [0]
+
+
+def test_the_buffer_stays_bounded_while_the_database_is_slow(engine: Engine, session_id: int):
+    # A flush stuck in its commit (the database slow, e.g. a disk that stalls): the
+    # producer, stopping at held as the sessions do, fills the buffer to max_pending and no
+    # further; the buffer holds about a row's size per row; when the commit goes through
+    # every row is stored once, in order, and the emptied blocks are reused.
+    samples = make_samples(6000, seed=8)
+    w = SampleWriter(engine, batch_size=1000, max_pending=3000)
+    entered, release = threading.Event(), threading.Event()
+
+    def stall(conn):
+        if not entered.is_set():  # the first commit only
+            entered.set()
+            release.wait(30)
+
+    for s in samples[:1000]:
+        w.add(s, session_id=session_id)
+    event.listen(engine, "commit", stall)
+    flusher = threading.Thread(target=w.flush)
+    flusher.start()
+    try:
+        assert entered.wait(30)
+        i = 1000
+        while not w.held:
+            w.add(samples[i], session_id=session_id)
+            i += 1
+        assert i == 4000 and w.pending == 3000 and w.written == 0
+        held_bytes = w.buffered_bytes()
+        # three 1024-row blocks (a ~100-byte record and room for 64 floats a row) + JSON
+        assert held_bytes / 3000 < 700
+    finally:
+        release.set()
+        flusher.join()
+        event.remove(engine, "commit", stall)
+    assert w.written == 1000 and w.held  # until the backlog is written too
+    assert w.flush() == 3000 and not w.held
+    for s in samples[4000:]:  # the next rows fill the blocks emptied by the flushes
+        w.add(s, session_id=session_id)
+    assert w.buffered_bytes() <= held_bytes * 1.5
+    w.close()
+    assert_stored(read_rows(engine, session_id), samples)
 
 
 def test_sample_for_a_missing_session_is_an_integrity_error_and_is_kept(engine: Engine):

@@ -4,7 +4,7 @@ trainer at a time), and sessions.start_policy_id (the saved policy a session's l
 started from, e.g. a crowd version). New tables and a nullable column only.
 
 Revision ID: c7a5e1f3b920
-Revises: d4a0365c5b0b
+Revises: c4d8a1f3b2e6
 Create Date: 2026-12-24 09:00:00+00:00
 """
 
@@ -17,7 +17,7 @@ from alembic import op
 from sqlalchemy.dialects import postgresql
 
 revision: str = "c7a5e1f3b920"
-down_revision: str | Sequence[str] | None = "d4a0365c5b0b"
+down_revision: str | Sequence[str] | None = "c4d8a1f3b2e6"
 branch_labels: str | Sequence[str] | None = None
 depends_on: str | Sequence[str] | None = None
 
