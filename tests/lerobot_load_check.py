@@ -36,7 +36,9 @@ def main(root: str, expected_path: str) -> int:
         assert (ep["dataset_from_index"], ep["dataset_to_index"]) == (lo, hi), (k, ep)
         first, last = ds[lo], ds[hi - 1]
         assert int(first["episode_index"]) == k and int(first["frame_index"]) == 0
-        assert int(last["frame_index"]) == hi - lo - 1 and bool(last["next.done"])
+        assert int(last["frame_index"]) == hi - lo - 1
+        if "next.done" in want["features"]:
+            assert bool(last["next.done"]) and (hi - lo == 1 or not bool(ds[hi - 2]["next.done"]))
     # values of a few frames (LeRobot hands out torch tensors)
     for index, values in want["frames"].items():
         item = ds[int(index)]

@@ -10,7 +10,7 @@ LeRobot v3 (``codebase_version`` ``v3.0``)::
 
     meta/info.json                              fps, features (dtype, shape, names), paths
     meta/stats.json                             mean/std/min/max/count per numeric feature
-    meta/tasks.parquet                          task_index, task
+    meta/tasks.parquet                          task_index, task (the index, as LeRobot reads it)
     meta/episodes/chunk-000/file-000.parquet    per episode: length, tasks, row range, file
     data/chunk-000/file-000.parquet             observation.state, action, timestamp,
                                                 frame_index, episode_index, index, task_index
@@ -283,9 +283,10 @@ def iter_parquet(
     yield sink.take()
 
 
-class _RunningStats:
+class RunningStats:
     """Mean, (population) standard deviation, min and max per column, merged chunk by
-    chunk (Chan et al.'s pairwise update, as accurate as a two-pass computation)."""
+    chunk (Chan et al.'s pairwise update, as accurate as a two-pass computation). Rows with
+    a NaN are no values (a study's collector not judged) and are left out."""
 
     def __init__(self, dim: int) -> None:
         self.n = 0
@@ -298,6 +299,8 @@ class _RunningStats:
         x = np.asarray(x, dtype=np.float64)
         if x.ndim == 1:
             x = x[:, None]
+        if not np.isfinite(x).all():
+            x = x[np.isfinite(x).all(axis=1)]
         m = len(x)
         if m == 0:
             return
@@ -322,6 +325,29 @@ class _RunningStats:
             "max": self.max.tolist(),
             "count": [self.n],
         }
+
+
+def tasks_table(task: str) -> pa.Table:
+    """``meta/tasks.parquet`` as LeRobot reads it: a pandas frame whose index is the task
+    (``meta.tasks.iloc[i].name`` is the task of ``task_index`` i), written without pandas as
+    the two columns and the pandas metadata that names ``task`` the index."""
+    meta = {
+        "index_columns": ["task"],
+        "column_indexes": [],
+        "columns": [
+            {"name": "task_index", "field_name": "task_index", "pandas_type": "int64",
+             "numpy_type": "int64", "metadata": None},
+            {"name": "task", "field_name": "task", "pandas_type": "unicode",
+             "numpy_type": "object", "metadata": None},
+        ],
+        "creator": {"library": "rgame"},
+        "pandas_version": "2.2.0",
+    }  # fmt: skip
+    schema = pa.schema(
+        [("task_index", pa.int64()), ("task", pa.string())],
+        metadata={b"pandas": json.dumps(meta).encode()},
+    )
+    return pa.table({"task_index": [0], "task": [task]}, schema=schema)
 
 
 LEROBOT_SCHEMA_SCALARS = (
@@ -360,7 +386,7 @@ def write_lerobot(
         ]
     )
     names = ["observation.state", "action", *(n for n, _ in LEROBOT_SCHEMA_SCALARS)]
-    stats = {n: _RunningStats(n_in if n == "observation.state" else n_out if n == "action" else 1)
+    stats = {n: RunningStats(n_in if n == "observation.state" else n_out if n == "action" else 1)
              for n in names}  # fmt: skip
     data_file = root / DATA_PATH.format(chunk_index=0, file_index=0)
     data_file.parent.mkdir(parents=True, exist_ok=True)
@@ -425,10 +451,7 @@ def write_lerobot(
     ep_file = root / EPISODES_PATH.format(chunk_index=0, file_index=0)
     ep_file.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(pa.Table.from_pylist(ep_rows) if ep_rows else pa.table({}), ep_file)
-    pq.write_table(
-        pa.table({"task_index": pa.array([0], pa.int64()), "task": pa.array([task])}),
-        root / "meta" / "tasks.parquet",
-    )
+    pq.write_table(tasks_table(task), root / "meta" / "tasks.parquet")
 
     def feature(dtype: str, shape: list[int], names: Any) -> dict[str, Any]:
         return {"dtype": dtype, "shape": shape, "names": names}

@@ -74,6 +74,15 @@ from backend.protocol import Source
 from backend.sessions.factory import platform_spaces
 from backend.sim.platform import TICK_HZ
 from backend.sim.task import get_task
+from backend.storage.dataset import (
+    CHUNKS_SIZE,
+    CODEBASE_VERSION,
+    DATA_PATH,
+    EPISODES_PATH,
+    ROW_GROUP_ROWS,
+    RunningStats,
+    tasks_table,
+)
 from backend.storage.models import (
     VECTOR_DTYPE,
     Episode,
@@ -87,11 +96,7 @@ from backend.storage.models import (
 )
 from backend.studies import reliability as participant_reliability
 
-CODEBASE_VERSION = "v3.0"
-DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
-EPISODES_PATH = "meta/episodes/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
-CHUNKS_SIZE = 1000
-BATCH_ROWS = 5_000
+BATCH_ROWS = ROW_GROUP_ROWS
 FRAMES_PER_FILE = 1_000_000
 """Frames per data file (≈ 250 MB of AIBO frames: LeRobot's own files are ~100 MB, so a
 reader never needs more than one file's row groups at a time either way)."""
@@ -195,48 +200,6 @@ def collector_reliability(db: Session, study: Study) -> dict[int, float]:
     return {int(users[p]): float(r) for p, r in by_participant.items() if p in users}
 
 
-class _RunningStats:
-    """Mean, (population) standard deviation, min and max per column, merged chunk by
-    chunk (Chan et al.'s pairwise update, as accurate as a two-pass computation)."""
-
-    def __init__(self, dim: int) -> None:
-        self.n = 0
-        self.mean = np.zeros(dim)
-        self.m2 = np.zeros(dim)
-        self.min = np.full(dim, np.inf)
-        self.max = np.full(dim, -np.inf)
-
-    def add(self, x: np.ndarray) -> None:
-        x = np.asarray(x, dtype=np.float64)
-        if x.ndim == 1:
-            x = x[:, None]
-        x = x[np.all(np.isfinite(x), axis=1)]  # a NaN (a collector not judged) is no value
-        m = len(x)
-        if m == 0:
-            return
-        mean = x.mean(0)
-        m2 = ((x - mean) ** 2).sum(0)
-        n = self.n + m
-        delta = mean - self.mean
-        self.mean = self.mean + delta * (m / n)
-        self.m2 = self.m2 + m2 + delta**2 * (self.n * m / n)
-        self.n = n
-        self.min = np.minimum(self.min, x.min(0))
-        self.max = np.maximum(self.max, x.max(0))
-
-    def to_dict(self) -> dict[str, Any]:
-        if self.n == 0:
-            z = [0.0] * len(self.mean)
-            return {"mean": z, "std": z, "min": z, "max": z, "count": [0]}
-        return {
-            "mean": self.mean.tolist(),
-            "std": np.sqrt(self.m2 / self.n).tolist(),
-            "min": self.min.tolist(),
-            "max": self.max.tolist(),
-            "count": [self.n],
-        }
-
-
 def _matrix(blobs: Sequence[bytes | None], dim: int) -> np.ndarray:
     """Rows of float32 vectors from their stored bytes (one join, one ``frombuffer``)."""
     return np.frombuffer(b"".join(blobs), dtype=VECTOR_DTYPE).reshape(len(blobs), dim)  # type: ignore[arg-type]
@@ -287,37 +250,6 @@ _COLUMNS = (
 )
 
 
-def _tasks_table(task: str) -> pa.Table:
-    """``meta/tasks.parquet`` as LeRobot reads it: a pandas frame indexed by the task."""
-    meta = {
-        "index_columns": ["task"],
-        "column_indexes": [],
-        "columns": [
-            {
-                "name": "task_index",
-                "field_name": "task_index",
-                "pandas_type": "int64",
-                "numpy_type": "int64",
-                "metadata": None,
-            },
-            {
-                "name": "task",
-                "field_name": "task",
-                "pandas_type": "unicode",
-                "numpy_type": "object",
-                "metadata": None,
-            },
-        ],
-        "creator": {"library": "rgame"},
-        "pandas_version": "2.2.0",
-    }
-    schema = pa.schema(
-        [("task_index", pa.int64()), ("task", pa.string())],
-        metadata={b"pandas": json.dumps(meta).encode()},
-    )
-    return pa.table({"task_index": [0], "task": [task]}, schema=schema)
-
-
 def write_study_lerobot(
     engine: Engine,
     study_id: int,
@@ -352,7 +284,7 @@ def write_study_lerobot(
     n_in, n_out = len(perception), len(actuation)
     feats = features(n_in, n_out, perception.names, actuation.names)
     schema = pa.schema([(name, t) for name, (t, _) in feats.items()])
-    stats = {n: _RunningStats(spec["shape"][0]) for n, (_, spec) in feats.items()}
+    stats = {n: RunningStats(spec["shape"][0]) for n, (_, spec) in feats.items()}
     goalie = task_name is not None and get_task(task_name).game == "goalie"
     task_text = get_task(task_name).description if task_name else "move like the target"
     ep_rows: list[dict[str, Any]] = []
@@ -424,7 +356,7 @@ def write_study_lerobot(
     ep_file = root / EPISODES_PATH.format(chunk_index=0, file_index=0)
     ep_file.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(_episodes_table(ep_rows), ep_file)
-    pq.write_table(_tasks_table(task_text), root / "meta" / "tasks.parquet")
+    pq.write_table(tasks_table(task_text), root / "meta" / "tasks.parquet")
     info = {
         "codebase_version": CODEBASE_VERSION,
         "robot_type": platform,
@@ -514,7 +446,7 @@ def _finish(batch: pa.RecordBatch, success_reward: bool, schema: pa.Schema) -> p
 def _write(
     writer: pq.ParquetWriter,
     batch: pa.RecordBatch,
-    stats: dict[str, _RunningStats],
+    stats: dict[str, RunningStats],
     batch_rows: int,
 ) -> None:
     for name, s in stats.items():
