@@ -336,7 +336,7 @@ def plot(result: dict[str, Any], path: Path) -> None:
         ax.set_xlabel("demonstrated pairs")
         ax.set_ylabel("success rate (13 locations)")
         ax.set_ylim(0, 1.05)
-        ax.legend(loc="lower right", fontsize=8)
+        ax.legend(loc="lower center", fontsize=8)
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
