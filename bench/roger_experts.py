@@ -1,7 +1,11 @@
 """ROGER tick time and memory with many experts: the service's worst case (24-D → 10-D, P = 10,
 β = 300, up to 100 experts).
 
-Run ``python -m bench.roger_experts [--clusters 100] [--points 12000] [--json]``.
+Run ``python -m bench.roger_experts [--clusters 100] [--points 12000] [--kind roger] [--json]``
+(``--kind roger_temporal``: the temporal ROGER, :mod:`backend.learners.roger_temporal`, with
+the same settings plus its transition prior at its defaults; its reference baseline is the
+pre-optimisation ROGER loaded from the same experts and particles, without the transition
+counts).
 
 Data. ``--clusters`` input regions in [-1, 1]^24 (centres uniform in [-0.8, 0.8]^24, spread
 0.08 per coordinate), each with its own smooth map to [-1, 1]^10 (``tanh`` of a random linear
@@ -48,6 +52,7 @@ from typing import Any  # noqa: E402
 import numpy as np  # noqa: E402
 
 from backend.learners.base import Learner  # noqa: E402
+from backend.learners.registry import learner_class  # noqa: E402
 from backend.learners.roger import ROGER, ROGERConfig  # noqa: E402
 from backend.learners.sogp import SOGP  # noqa: E402
 from bench.roger_reference import ReferenceROGER  # noqa: E402
@@ -100,7 +105,10 @@ def reference_ticks(
     if pid == 0:  # the child: measure, report through the pipe, leave without cleanup
         try:
             os.close(r)
-            ref = ReferenceROGER(IN_DIM, OUT_DIM, roger.config, seed=seed)
+            plain = {
+                k: v for k, v in roger.config.model_dump().items() if k in ROGERConfig.model_fields
+            }
+            ref = ReferenceROGER(IN_DIM, OUT_DIM, ROGERConfig(**plain), seed=seed)
             ref._set_state(*roger._state())
             ref.n_seen_ = roger.n_seen_
             out = {"mem_mb": ref.memory_bytes() / 1e6, "ms": time_ticks(ref, X, Y).tolist()}
@@ -115,10 +123,16 @@ def reference_ticks(
     return np.asarray(out["ms"]), float(out["mem_mb"])
 
 
-def measure(points: int, clusters: int, lambda0: float, seed: int = 0) -> dict[str, Any]:
+ROGER_KINDS = ("roger", "roger_temporal")
+
+
+def measure(
+    points: int, clusters: int, lambda0: float, seed: int = 0, kind: str = "roger"
+) -> dict[str, Any]:
     X, Y = stream(points + WINDOW, clusters, seed)
     sizes = sorted({min(1000, points), points})
-    roger = ROGER(IN_DIM, OUT_DIM, ROGERConfig(lambda0=lambda0), seed=seed)
+    klass = learner_class(kind)
+    roger = klass(IN_DIM, OUT_DIM, klass.Config(lambda0=lambda0), seed=seed)
     sogp = SOGP(IN_DIM, OUT_DIM, seed=seed)
     rows: list[dict[str, Any]] = []
     done = 0
@@ -168,11 +182,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--points", type=int, default=12000, help="stream length before timing")
     ap.add_argument("--lambda0", type=float, default=0.02, help="ROGER NIW prior scale")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--kind", choices=ROGER_KINDS, default="roger", help="the ROGER to time")
     ap.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     args = ap.parse_args(argv)
     if args.points < 1 or args.clusters < 1 or not args.lambda0 > 0:
         ap.error("--points and --clusters must be positive, --lambda0 > 0")
-    result = measure(args.points, args.clusters, args.lambda0, args.seed)
+    result = measure(args.points, args.clusters, args.lambda0, args.seed, args.kind)
     print(f"ROGER (P = 10, β = 300, Λ0 = {args.lambda0} I) vs one SOGP, {args.clusters} regions;")
     print("tick = predict + update, CPU ms of this thread")
     head = (
@@ -207,6 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     top = result["rows"][-1]
     if args.json:
         summary = {
+            "kind": args.kind,
             "points": top["points"],
             "roger_p99_ms": top["roger_p99_ms"],
             "roger_median_ms": top["roger_median_ms"],

@@ -39,7 +39,7 @@ def _load_builtin() -> None:
     # Imported lazily so that base.py and registry.py stay free of import cycles.
     import importlib
 
-    for mod in ("sogp", "roger", "lwpr"):
+    for mod in ("sogp", "roger", "roger_temporal", "lwpr"):
         try:
             importlib.import_module(f"backend.learners.{mod}")
         except ModuleNotFoundError as exc:
@@ -83,9 +83,17 @@ def load_learner(path: str | Path, kind: type[Learner] | None = None) -> Learner
 # that one request cannot claim gigabytes or seconds per tick (a ROGER with 10^4 particles,
 # an SOGP with β = 10^5). The limits sit well above every setting the thesis and the study
 # use; offline training (research) is held only to the Config's bounds.
+_ROGER_LIMITS = {
+    "capacity": 1000,
+    "particles": 50,
+    "max_experts": 200,
+    "window": 20_000,
+    "noise_anchors": 256,
+}
 LIVE_LIMITS: dict[str, dict[str, int]] = {
     "sogp": {"capacity": 1000},
-    "roger": {"capacity": 1000, "particles": 50, "max_experts": 200, "window": 20_000},
+    "roger": _ROGER_LIMITS,
+    "roger_temporal": _ROGER_LIMITS,  # the temporal ROGER holds ROGER's state, plus counts
     "lwpr": {"max_rfs": 1000},
 }
 

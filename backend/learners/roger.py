@@ -43,6 +43,15 @@ from backend.learners.base import Learner, LearnerConfig, LearnerFormatError
 from backend.learners.bounds import CONFIG, BoundedWidth
 from backend.learners.kernels import RBF
 from backend.learners.niw import GateBank, NIWGate, NIWPrior, add_point, student_t_logpdf
+from backend.learners.output_gate import (
+    ExpertNoise,
+    OutputGate,
+    calibrated_loglik,
+    extras_state,
+    mode_blend,
+    restore_extras,
+    standardised_sq,
+)
 from backend.learners.registry import register
 from backend.learners.resampling import resample
 from backend.learners.sogp import SOGP, SOGPConfig
@@ -115,26 +124,40 @@ class ROGERConfig(LearnerConfig):
     prune: float = Field(30.0, gt=0, le=1e4)
     max_experts: int | None = Field(100, ge=1, le=100_000)
     gate_power: float = Field(1.0, gt=0, le=1)
+    output_gate: float = Field(0.0, ge=0, le=1e3)
+    output_lambda0: float = Field(0.01, ge=1e-6, le=1e6)
+    expert_noise: float = Field(0.0, ge=0, le=1e6)
+    noise_anchors: int = Field(0, ge=0, le=100_000)
+    blend: float = Field(0.0, ge=0, le=1e3)
 
 
 class _Expert:
     """One gate + SOGP, shared by reference between particles (copied on write)."""
 
-    __slots__ = ("gate", "gp", "lineage", "row", "uid")
+    __slots__ = ("gate", "gp", "joint", "lineage", "noise", "row", "uid")
 
-    def __init__(self, uid: int, lineage: int, gate: NIWGate, gp: SOGP) -> None:
+    def __init__(
+        self, uid: int, lineage: int, gate: NIWGate, gp: SOGP, joint: NIWGate | None = None
+    ) -> None:
         self.uid = uid
         self.lineage = lineage  # kept by copies: "the same expert" across copy-on-write
         self.gate = gate
         self.gp = gp
         self.row = -1  # its row in ROGER's gate bank while it is live
+        self.joint = joint  # (x, y) Gaussian of the output gate; None when it is off
+        self.noise: ExpertNoise | None = None  # its own noise scale (``expert_noise``)
 
     @property
     def n(self) -> int:
         return self.gate.n
 
     def nbytes(self) -> int:
-        return self.gp.nbytes + int(self.gate.mu.nbytes + self.gate.chol.nbytes)
+        extra = 0
+        if self.joint is not None:
+            extra += self.joint.mu.nbytes + self.joint.chol.nbytes + self.joint.inv.nbytes
+        if self.noise is not None:
+            extra += self.noise.X.nbytes + self.noise.Z.nbytes
+        return self.gp.nbytes + int(self.gate.mu.nbytes + self.gate.chol.nbytes) + int(extra)
 
 
 class _Particle:
@@ -142,7 +165,7 @@ class _Particle:
     order), weight, last expert and window labels. ``experts`` and ``rows`` are never changed
     in place, so survivors of one parent can share them."""
 
-    __slots__ = ("experts", "last", "log_w", "rows", "z")
+    __slots__ = ("experts", "last", "log_w", "rows", "trans", "z")
 
     def __init__(
         self, experts: list[_Expert], rows: np.ndarray, log_w: float, last: int, z: np.ndarray
@@ -152,6 +175,9 @@ class _Particle:
         self.log_w = log_w
         self.last = last  # uid of the expert that absorbed the previous point, -1 if none
         self.z = z  # uid of the expert holding each window slot, -1 if none
+        # Transition counts between experts' lineages {from: {to: count}}, kept by the
+        # temporal ROGER (:mod:`backend.learners.roger_temporal`); None here.
+        self.trans: dict[int, dict[int, float]] | None = None
 
 
 @register
@@ -188,6 +214,9 @@ class ROGER(Learner):
         self.noise_ = float(cfg.noise)
         self.prior_var_ = 1.0 + self.noise_  # k* + σ0² of the RBF kernel (k* = 1)
         self.empty_gate_ = NIWGate(self.prior_)
+        self.output_gate_ = (
+            OutputGate(self.prior_, self.out_dim, cfg.output_lambda0) if cfg.output_gate else None
+        )
         self.rng_ = np.random.default_rng(self.seed)
         self.next_uid_ = 0
         W = int(cfg.window)
@@ -234,12 +263,17 @@ class ROGER(Learner):
     def _new_expert(self) -> _Expert:
         uid = self._new_uid()
         gp = SOGP(self.in_dim, self.out_dim, self.gp_config_, seed=None)
-        e = _Expert(uid, uid, NIWGate(self.prior_), gp)
+        og = self.output_gate_
+        e = _Expert(uid, uid, NIWGate(self.prior_), gp, og.new() if og else None)
+        if self.config.expert_noise > 0:
+            e.noise = ExpertNoise(self.in_dim, self.config.noise_anchors)
         self._give_row(e)
         return e
 
     def _copy_expert(self, e: _Expert) -> _Expert:
-        c = _Expert(self._new_uid(), e.lineage, e.gate.copy(), e.gp.copy())
+        joint = e.joint.copy() if e.joint is not None else None
+        c = _Expert(self._new_uid(), e.lineage, e.gate.copy(), e.gp.copy(), joint)
+        c.noise = e.noise.copy() if e.noise is not None else None
         self._give_row(c)
         return c
 
@@ -263,6 +297,62 @@ class ROGER(Learner):
             hit = e.gp.predict_mean_var(x)
             self._cache_gp[e.uid] = hit
         return hit
+
+    def _y_loglik(
+        self, x: np.ndarray, y: np.ndarray, mean: np.ndarray, var: float, e: _Expert
+    ) -> float:
+        """``log p(y | expert)``: the SOGP predictive, with the expert's own noise scale when
+        ``expert_noise`` is on (:func:`output_gate.calibrated_loglik`)."""
+        a0 = self.config.expert_noise
+        if a0 <= 0:
+            return self._gauss_loglik(y, mean, var)
+        zs, zn = self._noise_at(x, e)
+        return calibrated_loglik(y, mean, var, zs, zn, a0)
+
+    def finish_expert(
+        self, e: _Expert, X: np.ndarray, Y: np.ndarray, base: _Expert | None = None
+    ) -> None:
+        """Give an expert rebuilt from points ``X``, ``Y`` (Gibbs refinement, split moves) its
+        output gate and noise record, when those are on: from ``base``'s (an expert older than
+        the window that keeps its history) plus the points, else from the points alone. The
+        noise record of a rebuilt expert counts each point as one standardised residual of
+        1 (what the configured noise predicts), as no honest prediction of them is left."""
+        og = self.output_gate_
+        if og is not None:
+            e.joint = base.joint.copy() if base is not None and base.joint is not None else og.new()
+            for xv, yv in zip(X, Y, strict=True):
+                e.joint.add(OutputGate.pair(xv, yv))
+        if self.config.expert_noise > 0:
+            rec = base.noise.copy() if base is not None and base.noise is not None else None
+            rec = rec or ExpertNoise(self.in_dim, self.config.noise_anchors)
+            for xv in X:
+                rec.add(xv, float(self.out_dim), self.out_dim)
+            e.noise = rec
+
+    def _anchors(self) -> int | None:
+        """Anchors of each expert's noise record; None when ``expert_noise`` is off."""
+        return self.config.noise_anchors if self.config.expert_noise > 0 else None
+
+    def _noise_at(self, x: np.ndarray, e: _Expert) -> tuple[float, float]:
+        if e.noise is None:
+            return 0.0, 0.0
+        return e.noise.at(x, e.gp.kernel_)
+
+    def _y_bound(self, x: np.ndarray, e: _Expert) -> float:
+        """An upper bound of :meth:`_y_loglik` over ``y`` (the predictive variance ≥ σ0²)."""
+        a0 = self.config.expert_noise
+        zs, zn = self._noise_at(x, e)
+        lam = 1.0 if a0 <= 0 else (a0 + zs) / (a0 + zn)
+        return -0.5 * self.out_dim * (_LOG_2PI + math.log(lam * self.noise_))
+
+    def _output_lp(self, x: np.ndarray, y: np.ndarray, experts: list[_Expert]) -> np.ndarray:
+        """``log St(y | x)`` of each expert's output gate (:mod:`output_gate`)."""
+        og = self.output_gate_
+        assert og is not None
+        rows = np.fromiter((e.row for e in experts), np.int64, len(experts))
+        x_lp = self._gate_rows(x)[rows] / self.config.gate_power
+        joints = [e.joint for e in experts]
+        return og.cond_logpdf(x, y, joints, x_lp)  # type: ignore[arg-type]
 
     def _gauss_loglik(self, y: np.ndarray, mean: np.ndarray, var: float) -> float:
         r = y - mean
@@ -305,6 +395,20 @@ class ROGER(Learner):
             crp = np.log(counts) - log_total[c_par]
         return log_w[c_par] + crp
 
+    def _candidates_prior(
+        self,
+        particles: list[_Particle],
+        c_row: np.ndarray,
+        c_par: np.ndarray,
+        sizes: np.ndarray,
+    ) -> np.ndarray:
+        """``log w_p`` plus the log prior of every candidate expert of every particle: the
+        CRP (with the sticky bonus when ``sticky`` is set). The temporal ROGER's transition
+        prior replaces it (:mod:`backend.learners.roger_temporal`)."""
+        if self.config.sticky > 0:
+            return np.concatenate([p.log_w + self._crp_log(p, p.last) for p in particles])
+        return self._crp_log_all(particles, c_row, c_par, sizes)
+
     def _update(self, x: np.ndarray, y: np.ndarray) -> None:
         self._use_cache(x)
         particles = self.particles_
@@ -320,24 +424,31 @@ class ROGER(Learner):
         c_row = np.concatenate(rows)
         sizes = np.fromiter((len(p.rows) + 1 for p in particles), np.int64, len(particles))
         c_par = np.repeat(np.arange(len(particles)), sizes)
-        if cfg.sticky > 0:
-            parts = [p.log_w + self._crp_log(p, p.last) for p in particles]
-            lw = np.concatenate(parts)
-        else:
-            lw = self._crp_log_all(particles, c_row, c_par, sizes)
+        lw = self._candidates_prior(particles, c_row, c_par, sizes)
         existing = c_row > 0
         lw[existing] += gate[c_row[existing]]
+        og = self.output_gate_
+        if og is not None:  # the output gate multiplies in (module output_gate)
+            out = np.zeros(self.bank_.top)
+            live = np.unique(c_row[existing])
+            experts = [self._row_expert[j] for j in live]
+            out[live] = cfg.output_gate * self._output_lp(x, y, experts)  # type: ignore[arg-type]
+            lw[existing] += out[c_row[existing]]
+            new_y_lp += cfg.output_gate * og.empty_cond_logpdf(x, y)
         new_at = np.cumsum(sizes) - 1
         lw[new_at] += gate[0] + new_y_lp
         if cfg.max_experts is not None:
             lw[new_at[sizes - 1 >= cfg.max_experts]] = -np.inf
 
         # Exact SOGP likelihoods only where they can matter (bound: var ≥ σ0²).
-        y_bound = -0.5 * self.out_dim * (_LOG_2PI + math.log(self.noise_))
+        y_bound = np.full(self.bank_.top, -0.5 * self.out_dim * (_LOG_2PI + math.log(self.noise_)))
         if existing.any():
+            if cfg.expert_noise > 0:  # each expert's own noise scale moves its bound
+                for j in np.unique(c_row[existing]):
+                    y_bound[j] = self._y_bound(x, self._row_expert[j])  # type: ignore[arg-type]
             best = lw[~existing].max()
             bound = np.full(self.bank_.top, -np.inf)
-            np.maximum.at(bound, c_row[existing], lw[existing] + y_bound)
+            np.maximum.at(bound, c_row[existing], lw[existing] + y_bound[c_row[existing]])
             y_lp = np.full(self.bank_.top, -np.inf)
             for j in np.argsort(-bound, kind="stable"):
                 if bound[j] < best - cfg.prune or bound[j] == -np.inf:
@@ -345,8 +456,8 @@ class ROGER(Learner):
                 expert = self._row_expert[j]
                 assert expert is not None
                 mean, var = self._gp_mean_var(x, expert)
-                y_lp[j] = self._gauss_loglik(y, mean, var)
-                best = max(best, bound[j] - y_bound + y_lp[j])
+                y_lp[j] = self._y_loglik(x, y, mean, var, expert)
+                best = max(best, bound[j] - y_bound[j] + y_lp[j])
             lw[existing] += y_lp[c_row[existing]]
 
         keep, new_w = resample(lw, cfg.particles, self.rng_)
@@ -375,6 +486,20 @@ class ROGER(Learner):
         fresh = self._new_expert() if np.any(c_row == 0) else None
         absorbing = list(target.values()) + ([fresh] if fresh is not None else [])
         add_point([e.gate for e in absorbing], x)
+        if self.output_gate_ is not None:
+            add_point([e.joint for e in absorbing], OutputGate.pair(x, y))  # type: ignore[misc]
+        if self.config.expert_noise > 0:
+            # Each absorbing expert's prediction for this point, made before it absorbs it
+            # (a copy predicts what its original, cached by uid, did).
+            d = self.out_dim
+            for j, e in target.items():
+                old = self._row_expert[j]
+                assert old is not None
+                mv = self._cache_gp.get(old.uid) or self._gp_mean_var(x, e)
+                e.noise.add(x, standardised_sq(y, *mv), d)  # type: ignore[union-attr]
+            if fresh is not None:
+                z = standardised_sq(y, np.zeros(d), self.prior_var_)
+                fresh.noise.add(x, z, d)  # type: ignore[union-attr]
         for e in absorbing:
             e.gp._update(x, y)
             self.bank_.store(e.row, e.gate)
@@ -452,12 +577,29 @@ class ROGER(Learner):
         # rng.choice(len(prob), p=prob) without its argument checks: the same draw.
         cdf = prob.cumsum()
         cdf /= cdf[-1]
-        e = p.experts[int(cdf.searchsorted(self.rng_.random(), side="right"))]
+        k = int(cdf.searchsorted(self.rng_.random(), side="right"))
+        e = p.experts[k]
         self.last_predicted_ = e.lineage
-        mean, var = self._gp_mean_var(x, e)
+        if self.config.blend > 0 and len(prob) > 1:
+            mean, var = self._blend(x, p, prob, k)
+        else:
+            mean, var = self._gp_mean_var(x, e)
         # confidence_from_variance in scalar arithmetic.
         conf = (self.prior_var_ - var) / (self.prior_var_ - self.noise_)
         return mean.copy(), min(max(conf, 0.0), 1.0)
+
+    def _blend(
+        self, x: np.ndarray, p: _Particle, prob: np.ndarray, k: int
+    ) -> tuple[np.ndarray, float]:
+        """:func:`output_gate.mode_blend` over the experts with a say at ``x`` (choice
+        probability ≥ 10⁻³ of the largest, or the chosen one)."""
+        cand = np.flatnonzero((prob >= 1e-3 * prob.max()) | (np.arange(len(prob)) == k))
+        mv = [self._gp_mean_var(x, p.experts[j]) for j in cand]
+        means = np.array([m for m, _ in mv]).reshape(len(cand), self.out_dim)
+        var = np.array([v for _, v in mv])
+        return mode_blend(
+            means, var, prob[cand], int(np.flatnonzero(cand == k)[0]), self.config.blend
+        )
 
     # -- Gibbs refinement (§4.2.3) -------------------------------------------------------
     def gibbs_refine(
@@ -620,15 +762,18 @@ class ROGER(Learner):
                     continue
                 if gates[k].n == 0:
                     continue
+                history: _Expert | None = None
                 if keys[k] in complete and old.n == before.size:
                     gp = SOGP(self.in_dim, self.out_dim, self.gp_config_, seed=None)
                     rows = members
                 else:  # older than the window: keep its history, add the newcomers
                     gp = old.gp.copy()
                     rows = np.setdiff1d(members, before)
+                    history = old
                 for r in rows:
                     gp._update(X[r], Y[r])
                 e = _Expert(self._new_uid(), old.lineage, gates[k], gp)
+                self.finish_expert(e, X[rows], Y[rows], base=history)
             else:
                 if members.size == 0:
                     continue
@@ -637,6 +782,7 @@ class ROGER(Learner):
                     gp._update(X[r], Y[r])
                 uid = self._new_uid()
                 e = _Expert(uid, uid, gates[k], gp)
+                self.finish_expert(e, X[members], Y[members])
             experts.append(e)
             relabel[k] = e.uid
         # Experts with points outside the movable set keep them; rebuilt ones get new uids.
@@ -704,6 +850,7 @@ class ROGER(Learner):
             gp_meta.append(meta)
             for name, a in arr.items():
                 arrays[f"gp{j}_{name}"] = a
+        arrays.update(extras_state(experts, self.output_gate_, self._anchors(), self.in_dim))
         meta_all = {
             "gp_meta": gp_meta,
             "next_uid": self.next_uid_,
@@ -755,6 +902,9 @@ class ROGER(Learner):
                 {k[len(prefix) :]: v for k, v in arrays.items() if k.startswith(prefix)},
             )
             experts[int(uids[j])] = _Expert(int(uids[j]), int(lineage[j]), gate, gp)
+        restore_extras(
+            list(experts.values()), arrays, self.output_gate_, self._anchors(), self.in_dim
+        )
         log_w = arrays["particle_log_w"]
         sizes = arrays["particle_sizes"]
         flat = arrays["particle_experts"]
