@@ -1,8 +1,10 @@
 """App factory and lifespan.
 
 The lifespan creates the database engine, the shared sample writer and the session
-registry, and bootstraps an admin account when none exists; on shutdown the registry ends
-every live session and the writer flushes every buffered tick. ``make run`` migrates with
+registry, bootstraps an admin account when none exists, and starts the crowd trainer's
+worker process when ``crowd_trainer`` is on (``backend/crowd/process.py``); on shutdown
+the trainer is stopped, the registry ends every live session and the writer flushes every
+buffered tick. ``make run`` migrates with
 ``alembic upgrade head``; a database found behind the head revision at start-up (a fresh
 checkout, the default SQLite file) is upgraded here too, so the app never runs on a stale
 schema.
@@ -56,10 +58,12 @@ from backend.api.evaluations import EvaluationRunner
 from backend.api.finite_json import FiniteJson
 from backend.api.main import api_router
 from backend.api.rate_limits import AuthRateLimits
+from backend.api.study_exports import StudyExportRunner
 from backend.api.watch import WatchRunner
 from backend.core.config import REPO_ROOT, Settings, get_settings
 from backend.core.db import make_engine
 from backend.core.heap_trim import HeapTrimmer
+from backend.crowd.process import CrowdWorkerProcess
 from backend.learners import kinds
 from backend.sessions.registry import AdmissionError, SessionRegistry
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
@@ -202,6 +206,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.sessionmaker = sessionmaker(engine, expire_on_commit=False)
         app.state.registry = registry
         app.state.evaluations = EvaluationRunner()
+        app.state.study_exports = StudyExportRunner(engine)
         app.state.watches = WatchRunner()
         # Dataset exports are made here, one piece at a time (backend/api/routes/samples.py)
         app.state.exports = ThreadPoolExecutor(max_workers=1, thread_name_prefix="rgame-export")
@@ -212,6 +217,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # /openapi.json or /docs, inside its async route, and that takes 0.1-0.2 s.
         app.openapi()
         await registry.start()
+        crowd = CrowdWorkerProcess(cfg) if cfg.crowd_trainer else None
+        app.state.crowd_worker = crowd
+        if crowd is not None:  # after the migration: the trainer needs the schema at head
+            await crowd.start()
         drain = DrainOnSignal(registry)
         drain.install()
         if cfg.gc_freeze:
@@ -237,7 +246,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                 with contextlib.suppress(asyncio.CancelledError):
                     await trim_task
             drain.uninstall()
+            if crowd is not None:
+                await crowd.stop()
             await registry.shutdown()
+            app.state.study_exports.close()
             app.state.exports.shutdown(wait=False, cancel_futures=True)
             engine.dispose()
             if cfg.gc_freeze:

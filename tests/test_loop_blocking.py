@@ -94,6 +94,7 @@ class World:
     part: dict[str, str] = field(default_factory=dict)  # its participant's token
     participant_id: int = 0
     trial_index: int = 0  # the participant's newest trial (the practice first)
+    export_id: int = 0  # a study export of the admin's study
     timings: dict[str, float] = field(default_factory=dict)
 
     def call(
@@ -356,8 +357,37 @@ CALLS: dict[tuple[str, str], Callable[[World], Any]] = {
         w.admin,
         {"reason": "probe"},
     ),
+    ("GET", "/api/crowd/trainer"): _get("/api/crowd/trainer"),
+    ("GET", "/api/crowd/scopes"): _get("/api/crowd/scopes"),
+    ("GET", "/api/crowd/{platform}/{name}/current"): lambda w: w.call(
+        "GET", "/api/crowd/aibo/ugs/current", w.admin, ok=(404,)
+    ),
+    ("GET", "/api/crowd/{platform}/{name}/versions"): _get("/api/crowd/aibo/ugs/versions"),
+    ("GET", "/api/crowd/{platform}/{name}/curve"): _get("/api/crowd/study/{study_id}/curve"),
+    ("POST", "/api/studies/{study_id}/exports"): lambda w: _start_export(w),
+    ("GET", "/api/studies/{study_id}/exports"): _get("/api/studies/{study_id}/exports"),
+    ("GET", "/api/studies/{study_id}/exports/{export_id}"): lambda w: _export_get(w, ""),
+    ("GET", "/api/studies/{study_id}/exports/{export_id}/download"): lambda w: _export_get(
+        w, "/download"
+    ),
     ("MOUNT", ""): _get("/"),  # the built frontend, when frontend/dist exists
 }
+
+
+def _start_export(w: World) -> Any:
+    runner = w.client.app.state.study_exports  # type: ignore[attr-defined]
+    if w.export_id:
+        runner.wait(w.export_id, 60)  # one at a time
+    r = w.call("POST", f"/api/studies/{w.study_id}/exports", w.admin, {})
+    w.export_id = r.json()["id"]
+    return r
+
+
+def _export_get(w: World, tail: str) -> Any:
+    if not w.export_id:
+        _start_export(w)
+    w.client.app.state.study_exports.wait(w.export_id, 60)  # type: ignore[attr-defined]
+    return w.call("GET", f"/api/studies/{w.study_id}/exports/{w.export_id}{tail}", w.admin)
 
 
 @pytest.fixture(scope="module")

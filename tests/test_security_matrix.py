@@ -95,6 +95,7 @@ class World:
     watch_id: int
     study_id: int = 0  # the user's open study
     study_slug: str = ""
+    export_id: int = 0
     participant_id: int = 0  # an anonymous participant of it
 
     def login(self, name: str) -> None:
@@ -150,6 +151,12 @@ class World:
                                  headers=h)  # fmt: skip
             assert r.status_code == 200, r.text
         return r.json()
+
+    def wait_exports(self) -> None:
+        runner = self.client.app.state.study_exports  # type: ignore[attr-defined]
+        for j in runner.list(self.study_id):
+            runner.wait(j["id"], 60)  # returns once it has finished (bounded)
+        assert not any(j["state"] == "running" for j in runner.list(self.study_id))
 
     def wait_evaluations(self) -> None:
         adm = self.who["admin"].headers
@@ -208,6 +215,10 @@ def world(sqlite_url: str) -> Iterator[World]:
         assert r.status_code == 200, r.text
         rows = c.get(f"/api/studies/{w.study_id}/participants", headers=who["user"].headers)
         w.participant_id = rows.json()["items"][0]["id"]
+        r = c.post(f"/api/studies/{w.study_id}/exports", json={}, headers=who["user"].headers)
+        assert r.status_code == 202, r.text
+        w.export_id = r.json()["id"]
+        w.wait_exports()
         yield w
     finally:
         c.__exit__(None, None, None)
@@ -280,6 +291,11 @@ MATRIX: dict[tuple[str, str], list[Case]] = {
             lambda w, n: {"platform": "aibo", "policy_id": w.policy_id},
             label="from the user's policy",
         ),
+        Case(
+            authed(409),
+            lambda w, n: {"platform": "aibo", "task": "ugs", "start_policy": "crowd"},
+            label="from the crowd policy, none yet",
+        ),
     ],
     ("GET", "/api/sessions"): [Case(authed())],
     ("GET", "/api/sessions/{session_id}"): [Case(owner())],
@@ -307,6 +323,13 @@ MATRIX: dict[tuple[str, str], list[Case]] = {
     ],
     ("GET", "/api/admin/evaluations"): [Case(admin_only())],
     ("GET", "/api/admin/evaluations/{job_id}"): [Case(admin_only())],
+    ("GET", "/api/crowd/trainer"): [Case(admin_only())],
+    ("GET", "/api/crowd/scopes"): [Case(admin_only())],
+    ("GET", "/api/crowd/{platform}/{name}/current"): [
+        Case({**admin_only(), "admin": 404}, label="no version yet")
+    ],
+    ("GET", "/api/crowd/{platform}/{name}/versions"): [Case(admin_only())],
+    ("GET", "/api/crowd/{platform}/{name}/curve"): [Case(admin_only())],
     ("POST", "/api/admin/watch"): [Case(admin_only(201), lambda w, n: {"policy_id": w.policy_id})],
     ("POST", "/api/admin/watch/{watch_id}/step"): [Case(admin_only(), lambda w, n: {"ticks": 1})],
     ("POST", "/api/studies"): [Case(researchers(201), lambda w, n: _study_body())],
@@ -322,6 +345,14 @@ MATRIX: dict[tuple[str, str], list[Case]] = {
         Case(study_owner(), lambda w, n: {"state": "open"}, fresh="study")
     ],
     ("GET", "/api/studies/{study_id}/counts"): [Case(study_owner())],
+    ("POST", "/api/studies/{study_id}/exports"): [
+        Case(study_owner(202), lambda w, n: {}, before=World.wait_exports)
+    ],
+    ("GET", "/api/studies/{study_id}/exports"): [Case(study_owner())],
+    ("GET", "/api/studies/{study_id}/exports/{export_id}"): [Case(study_owner())],
+    ("GET", "/api/studies/{study_id}/exports/{export_id}/download"): [
+        Case(study_owner(), before=World.wait_exports)
+    ],
     ("GET", "/api/studies/{study_id}/timeline"): [Case(study_owner())],
     ("GET", "/api/studies/{study_id}/participants"): [Case(study_owner())],
     ("GET", "/api/studies/{study_id}/participants.csv"): [Case(study_owner())],
@@ -404,9 +435,12 @@ def _call(w: World, method: str, path: str, case: Case, name: str) -> tuple[int,
         "job_id": w.job_id,
         "watch_id": w.watch_id,
         "study_id": w.study_id,
+        "export_id": w.export_id,
         "slug": w.study_slug,
         "participant_id": w.participant_id,
         "index": 1,
+        "platform": "aibo",
+        "name": "ugs",
     }
     if case.fresh == "study":
         target["study_id"] = w.new_study("user", state="draft")["id"]

@@ -8,6 +8,7 @@ from backend.api import ws
 from backend.api.routes import (
     admin,
     auth,
+    crowd,
     demonstrators,
     evaluations,
     leaderboard,
@@ -36,6 +37,7 @@ for module in (
     watch,
     studies,
     participate,
+    crowd,
     ws,
 ):
     api_router.include_router(module.router)
