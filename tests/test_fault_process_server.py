@@ -66,6 +66,14 @@ def test_killed_and_reconnecting_clients_lose_nothing(tmp_path: Path):
         back.abort()
         gone.abort()  # never returns
 
+        async def watch_gone() -> dict:
+            return {"ended": await wait_state(base, gone, "ended", 20)}
+
+        # watched from the drop on. The idle end (1 s without a client) comes before the
+        # grace period's pause (1.5 s) or just after it, depending on when the idle check
+        # runs, so only the end is asserted, not a pause in between.
+        watcher = asyncio.ensure_future(watch_gone())
+
         last_seen = back.conns[-1].last_frame
 
         async def dropped() -> bool:
@@ -79,13 +87,6 @@ def test_killed_and_reconnecting_clients_lose_nothing(tmp_path: Path):
         first_after = welcome.frame
         await _play_until(back, 20, 21)
 
-        async def watch_gone() -> dict:
-            return {
-                "paused": await wait_state(base, gone, "paused", 20),
-                "ended": await wait_state(base, gone, "ended", 20),
-            }
-
-        watcher = asyncio.ensure_future(watch_gone())
         while not watcher.done():  # the other client plays on meanwhile
             await back.play(0.2)
         states = watcher.result()
@@ -103,8 +104,8 @@ def test_killed_and_reconnecting_clients_lose_nothing(tmp_path: Path):
     a = audit(url, back)
     _no_loss(a)
     assert a["connections"] == 2 and a["state"] == "ended" and a["policies"] == []
-    # the abandoned one: paused by the grace period, then ended by the idle check, saved
-    assert seen["paused"] is not None and seen["ended"] is not None
+    # the abandoned one: ended by the idle check, its rows all there
+    assert seen["ended"] is not None
     g = audit(url, gone)
     _no_loss(g)
     assert g["state"] == "ended"

@@ -19,7 +19,7 @@ from sqlalchemy.orm import Session
 from backend.core.db import make_engine
 from backend.loop import Sample, Source
 from backend.storage import partitions
-from backend.storage.models import PlaySession, SampleRecord, User
+from backend.storage.models import SampleRecord
 from backend.storage.partitions import ensure_partitions, is_partition, partition_name
 from backend.storage.writer import SampleWriter, sample_row
 
@@ -60,12 +60,24 @@ def _samples(wall_times: list[float], seed: int = 0) -> list[Sample]:
 
 
 def _session(engine: Engine) -> int:
-    with Session(engine) as db:
-        user = User(username=f"p{np.random.default_rng().integers(1 << 62)}")
-        row = PlaySession(platform="virtual", learner_kind="sogp", user=user)
-        db.add(row)
-        db.commit()
-        return row.id
+    # Written as plain SQL of the first schema's columns: the database may be at an old
+    # revision, which the head models (with their later columns) do not fit.
+    name = f"p{np.random.default_rng().integers(1 << 62)}"
+    with engine.begin() as c:
+        uid = c.execute(
+            text("INSERT INTO users (username, kind, role) VALUES (:n, 'guest', 'demonstrator')"
+                 " RETURNING id"),
+            {"n": name},
+        ).scalar_one()  # fmt: skip
+        return c.execute(
+            text(
+                "INSERT INTO sessions (public_id, user_id, platform, demonstrator, learner_kind,"
+                " learner_params, tau, learn_from_default, state)"
+                " VALUES (:p, :u, 'virtual', 'human', 'sogp', '{}', 0.1, false, 'created')"
+                " RETURNING id"
+            ),
+            {"p": name[:32], "u": uid},
+        ).scalar_one()
 
 
 def _where(engine: Engine, session_id: int) -> list[tuple[int, str]]:
