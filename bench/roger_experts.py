@@ -21,15 +21,21 @@ its own expert, which is the load this benchmark is about.
 Measurement. A tick is ``predict(x)`` then ``update(x, y)`` through the public interface. The
 stream is fed to ``--points``; at each of 1k and ``--points`` the next 500 ticks are timed by
 the CPU time of this thread (one BLAS thread), and memory is the learner's own figure
-(``introspect()['memory_bytes']``, every shared expert counted once) and the process peak
-RSS (ROGER's alone: the baseline below runs in a forked child). Baselines in the same run:
+(``introspect()['memory_bytes']``, every shared expert counted once) and the RSS of the
+process, which is all of it: ``rss_imports_mb`` the interpreter with numpy, SciPy, pydantic
+and the learners imported (current RSS, ``/proc/self/statm``), ``rss_baseline_mb`` that plus
+the bench's stream, read just before the learners are built, ``rss_mb`` the process peak
+(``ru_maxrss``) and ``rss_growth_mb = rss_mb - rss_baseline_mb``, what the learners added
+(ROGER's, bar one SOGP of < 1 MB: the pre-optimisation baseline below runs in a forked child,
+whose pages do not count here). Baselines in the same run:
 the pre-optimisation ROGER (``bench.roger_reference``, with the pre-optimisation SOGP
 experts) loaded from the optimised learner's state at each size and timed on the same 500
 ticks, with its own memory figure for that state; and one SOGP (thesis settings) on the same
 stream, the cost of a single expert. The 1-minute load average is printed before and after.
 
 Targets: ROGER p99 ≤ 2 ms and ≤ 150 MB at ~100 experts. With ``--json`` the last line is one
-JSON object: ``roger_p99_ms``, ``roger_median_ms``, ``roger_mem_mb``, ``rss_mb``, ``experts``
+JSON object: ``roger_p99_ms``, ``roger_median_ms``, ``roger_mem_mb``, ``rss_mb``,
+``rss_imports_mb``, ``rss_baseline_mb``, ``rss_growth_mb``, ``experts``
 (best particle), ``distinct_experts``, ``max_basis_vectors``, ``sogp_p99_ms``,
 ``p99_over_sogp``, ``reference_p99_ms``, ``reference_median_ms``, ``reference_mem_mb``,
 ``reference_over_roger_p99``, ``load_before``, ``load_after``, ``points``.
@@ -61,6 +67,17 @@ IN_DIM, OUT_DIM = 24, 10
 WINDOW = 500
 
 
+def rss_now_mb() -> float:
+    """The current resident set of this process, MiB (Linux ``/proc/self/statm``)."""
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
+
+
+def rss_peak_mb() -> float:
+    """The peak resident set of this process so far, MiB (``ru_maxrss`` is in KiB)."""
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+
+
 def stream(n: int, clusters: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Inputs and targets of the region-dwelling stream described in the module docstring."""
     rng = np.random.default_rng(seed)
@@ -74,13 +91,26 @@ def stream(n: int, clusters: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray
         labels[i : i + run] = k
         i += run
         k = int((k + rng.integers(1, clusters)) % clusters) if clusters > 1 else 0
-    X = centres[labels] + 0.08 * rng.normal(size=(n, IN_DIM))
-    local = np.empty((n, OUT_DIM))
+    # In place, in the order of ``centres[labels] + 0.08 * noise`` (the same values): each
+    # temporary of a whole-stream expression would stay in the heap and in the RSS that the
+    # bench reports as its baseline.
+    X = centres[labels]
+    noise = rng.normal(size=(n, IN_DIM))
+    noise *= 0.08
+    X += noise
+    del noise
+    Y = np.empty((n, OUT_DIM))
     for k in np.unique(labels):  # per region: no (n, 24, 10) temporary inflating the RSS
         rows = labels == k
-        local[rows] = (X[rows] - centres[k]) @ maps[k]
-    Y = np.tanh(local) * 0.5 + offsets[labels] + 0.05 * rng.normal(size=(n, OUT_DIM))
-    return X, np.clip(Y, -1.0, 1.0)
+        Y[rows] = (X[rows] - centres[k]) @ maps[k]
+    # tanh(local) * 0.5 + offsets[labels] + 0.05 * noise, clipped to [-1, 1]
+    np.tanh(Y, out=Y)
+    Y *= 0.5
+    Y += offsets[labels]
+    noise = rng.normal(size=(n, OUT_DIM))
+    noise *= 0.05
+    Y += noise
+    return X, np.clip(Y, -1.0, 1.0, out=Y)
 
 
 def time_ticks(learner: Learner, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
@@ -129,7 +159,9 @@ ROGER_KINDS = ("roger", "roger_temporal")
 def measure(
     points: int, clusters: int, lambda0: float, seed: int = 0, kind: str = "roger"
 ) -> dict[str, Any]:
+    rss_imports = rss_now_mb()
     X, Y = stream(points + WINDOW, clusters, seed)
+    rss_baseline = rss_now_mb()
     sizes = sorted({min(1000, points), points})
     klass = learner_class(kind)
     roger = klass(IN_DIM, OUT_DIM, klass.Config(lambda0=lambda0), seed=seed)
@@ -157,7 +189,8 @@ def measure(
                 "sogp_median_ms": float(np.median(s_ms)),
                 "sogp_p99_ms": float(np.percentile(s_ms, 99)),
                 "roger_mem_mb": info["memory_bytes"] / 1e6,
-                "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                "rss_mb": rss_peak_mb(),
+                "rss_growth_mb": rss_peak_mb() - rss_baseline,
                 "reference_median_ms": float(np.median(ref_ms)),
                 "reference_p99_ms": float(np.percentile(ref_ms, 99)),
                 "reference_mem_mb": ref_mem_mb,
@@ -173,6 +206,8 @@ def measure(
         "seconds": time.perf_counter() - t_start,
         "load_before": load_before,
         "load_after": os.getloadavg()[0],
+        "rss_imports_mb": rss_imports,
+        "rss_baseline_mb": rss_baseline,
     }
 
 
@@ -214,12 +249,17 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['reference_mem_mb']:>7.1f} | {r['roger_median_ms']:>10.2f} "
             f"{r['roger_p99_ms']:>7.2f}   x{r['reference_p99_ms'] / r['roger_p99_ms']:.1f} (p99)"
         )
+    top = result["rows"][-1]
+    print(
+        f"RSS MiB: {result['rss_imports_mb']:.0f} after the imports, "
+        f"{result['rss_baseline_mb']:.0f} with the stream (the baseline), peak "
+        f"{top['rss_mb']:.0f}: the learners added {top['rss_growth_mb']:.0f}"
+    )
     print(f"total {result['seconds']:.0f} s")
     print(
         f"load average (1 min): {result['load_before']:.2f} before, "
         f"{result['load_after']:.2f} after"
     )
-    top = result["rows"][-1]
     if args.json:
         summary = {
             "kind": args.kind,
@@ -228,6 +268,9 @@ def main(argv: list[str] | None = None) -> int:
             "roger_median_ms": top["roger_median_ms"],
             "roger_mem_mb": top["roger_mem_mb"],
             "rss_mb": top["rss_mb"],
+            "rss_imports_mb": result["rss_imports_mb"],
+            "rss_baseline_mb": result["rss_baseline_mb"],
+            "rss_growth_mb": top["rss_growth_mb"],
             "experts": top["experts"],
             "distinct_experts": top["distinct_experts"],
             "max_basis_vectors": top["max_basis_vectors"],

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 from pydantic import ValidationError
@@ -173,3 +176,14 @@ def test_fit_kernel_rejects_bad_batches() -> None:
         fit_kernel(np.full((10, 2), np.nan), np.ones(10))
     with pytest.raises(ValueError, match="all zero"):
         fit_kernel(np.random.default_rng(0).uniform(size=(10, 2)), np.zeros(10))
+
+
+def test_the_online_learners_leave_scipy_spatial_unimported() -> None:
+    """scipy.spatial (with scipy.sparse, ≈ 6 MB of RSS) is loaded only for a Gram matrix, so a
+    process holding SOGP or ROGER learners does not carry it."""
+    code = (
+        "import sys; import backend.learners.roger, backend.learners.sogp; "
+        "print('scipy.spatial' in sys.modules)"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "False"

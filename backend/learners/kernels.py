@@ -24,7 +24,6 @@ from typing import Annotated, Any
 
 import numpy as np
 from pydantic import BeforeValidator, Field
-from scipy.spatial.distance import cdist
 
 K_STAR = 1.0
 """k(x, x) of the RBF kernel: the prior variance of the latent function."""
@@ -129,6 +128,10 @@ class RBF:
 
     def gram(self, A: np.ndarray, B: np.ndarray | None = None) -> np.ndarray:
         """The ``(len(A), len(B))`` matrix ``k(a_i, b_j)`` (``B`` defaults to ``A``)."""
+        # Imported here: scipy.spatial (with scipy.sparse) is ≈ 6 MB of every learner
+        # process's RSS, and only the exact GP and the fits build Gram matrices.
+        from scipy.spatial.distance import cdist
+
         A = np.atleast_2d(A)
         B = A if B is None else np.atleast_2d(B)
         if self.scale is not None:
