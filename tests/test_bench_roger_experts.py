@@ -36,6 +36,4 @@ def test_main_prints_one_json_summary_last(capsys: pytest.CaptureFixture[str]) -
     # The RSS figures: the whole process, split into the baseline read before the learners
     # are built and what they added to the peak.
     assert summary["rss_imports_mb"] > 0 and 0 < summary["rss_baseline_mb"] <= summary["rss_mb"]
-    assert summary["rss_growth_mb"] == pytest.approx(
-        summary["rss_mb"] - summary["rss_baseline_mb"]
-    )
+    assert summary["rss_growth_mb"] == pytest.approx(summary["rss_mb"] - summary["rss_baseline_mb"])
