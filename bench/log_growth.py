@@ -101,7 +101,8 @@ def run(max_rows: int, window: int, repeats: int) -> dict[str, Any]:
     per = max(1, window // SESSIONS)
     pool = _samples(per)
     steps = []
-    with durable_postgres() as (url, server):
+    with durable_postgres() as (new_database, server):
+        url = new_database()
         cfg = Config(str(REPO / "alembic.ini"))
         cfg.set_main_option("sqlalchemy.url", url.replace("%", "%%"))
         cfg.attributes["configure_logger"] = False
