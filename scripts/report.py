@@ -232,7 +232,54 @@ def log_growth_table(result: dict[str, Any]) -> str:
     return table_rows(header, rows) + "\n\n" + generic_table(headline)
 
 
+def growth_table(result: dict[str, Any]) -> str:
+    """One row per size: each learner's tick p99 and state, ROGER's experts and RSS growth."""
+    learners = result.get("learners") or {}
+    sogp, roger = learners.get("sogp") or {}, learners.get("roger") or {}
+    by_size: dict[int, dict[str, Any]] = {}
+    for kind, r in (("sogp", sogp), ("roger", roger)):
+        for s in r.get("steps") or []:
+            row = by_size.setdefault(s["points"], {})
+            row[kind] = s
+            row[f"{kind}_rss_growth"] = s["rss_mb"] - r["rss_baseline_mb"]
+    header = ["points seen", "SOGP p50 ms", "SOGP p99 ms", "SOGP state MB", "ROGER p50 ms",
+              "ROGER p99 ms", "ROGER state MB", "ROGER RSS +MiB", "ROGER experts"]  # fmt: skip
+    rows = []
+    for size in sorted(by_size):
+        row = by_size[size]
+        a, b = row.get("sogp") or {}, row.get("roger") or {}
+        rows.append([size, a.get("median_ms"), a.get("p99_ms"), a.get("mem_mb"),
+                     b.get("median_ms"), b.get("p99_ms"), b.get("mem_mb"),
+                     row.get("roger_rss_growth"), b.get("experts")])  # fmt: skip
+    headline = {k: v for k, v in result.items() if not isinstance(v, dict | list)}
+    for kind, r in learners.items():
+        headline[f"{kind}.rss_baseline_mb"] = r.get("rss_baseline_mb")
+        headline[f"{kind}.p99_last_vs_1e5"] = r.get("p99_last_vs_1e5")
+        headline[f"{kind}.mem_last_vs_1e5"] = r.get("mem_last_vs_1e5")
+    return table_rows(header, rows) + "\n\n" + generic_table(headline)
+
+
+SAMPLE_WRITER_SKIP = ("backend", "sqlite_samples_per_s", "postgres_samples_per_s")
+
+
+def sample_writer_table(result: dict[str, Any]) -> str:
+    """SQLite (``docs/data/sample_writer.json``) beside PostgreSQL (this record), figure by
+    figure: one table for the two runs."""
+    rec = load("sample_writer")
+    sqlite = rec["result"] if rec else {}
+    keys = [k for k in (*sqlite, *(k for k in result if k not in sqlite))
+            if k not in SAMPLE_WRITER_SKIP]  # fmt: skip
+    cells = [[f"`{k}`", sqlite.get(k), result.get(k)] for k in keys]
+    if len(cells) % 2:
+        cells.append(["", "", ""])
+    half = len(cells) // 2  # two figures a row, the first half down the left
+    rows = [cells[i] + cells[half + i] for i in range(half)]
+    return table_rows(["figure", "SQLite", "PostgreSQL"] * 2, rows)
+
+
 RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
+    "growth": growth_table,
+    "sample_writer_pg": sample_writer_table,
     "log_growth": log_growth_table,
     "functions": functions_table,
     "learners": learners_table,
