@@ -15,13 +15,14 @@ BLAS thread) are timed and the memory read: the learner's own figure
 its RSS before the learner was built.
 
 ``flat``: from 10⁵ points to the largest size the tick p99 grows by at most 50 % and the
-learner's memory by at most 10 % (both learners are bounded by construction, β basis
-vectors per expert and ``max_experts`` experts; ROGER reaches its 100 experts by ≈ 4·10⁴
-points, so 10⁵ is past the growth its design allows).
+learner's memory by at most 10 % (both learners are bounded by construction: β basis
+vectors an expert, ``max_experts`` experts a particle, so at most P · ``max_experts``
+distinct experts; ROGER's best particle has its 100 experts by ≈ 4·10⁴ points, and after
+that its state grows only as the particles' shared experts diverge into copies).
 
 With ``--json`` the last line is one object: ``{"max_points", "window", "learners":
 {"sogp" | "roger": {"rss_baseline_mb", "steps": [{"points", "median_ms", "p99_ms",
-"mem_mb", "rss_mb", "experts", "basis_vectors"}, ...], "p99_last_vs_1e5",
+"mem_mb", "rss_mb", "experts", "distinct_experts", "basis_vectors"}, ...], "p99_last_vs_1e5",
 "mem_last_vs_1e5", "seconds"}}, "flat", "load_before", "load_after"}``.
 """
 
@@ -141,6 +142,9 @@ def measure(kind: str, max_points: int, window: int, seed: int = 0) -> dict[str,
                 "mem_mb": info["memory_bytes"] / 1e6,
                 "rss_mb": rss_now_mb(),
                 "experts": len(info.get("points_per_expert", [1])),
+                # Copies the particles no longer share: the state grows with these, not with
+                # the best particle's experts (at most max_experts).
+                "distinct_experts": int(info.get("distinct_experts", 1)),
                 "basis_vectors": int(np.max(info["basis_vectors"])),
             }
         )
@@ -148,7 +152,8 @@ def measure(kind: str, max_points: int, window: int, seed: int = 0) -> dict[str,
         print(
             f"  {kind:>5} {size:>9,} points: p50 {s['median_ms']:.3f} ms, p99 {s['p99_ms']:.3f}"
             f" ms, state {s['mem_mb']:.1f} MB, RSS {s['rss_mb']:.0f} MiB "
-            f"(baseline {baseline:.0f}), experts {s['experts']}, load {os.getloadavg()[0]:.1f}",
+            f"(baseline {baseline:.0f}), experts {s['experts']} ({s['distinct_experts']} "
+            f"distinct), load {os.getloadavg()[0]:.1f}",
             flush=True,
         )
     ref = next((s for s in steps if s["points"] >= 100_000), steps[0])

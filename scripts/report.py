@@ -243,14 +243,15 @@ def growth_table(result: dict[str, Any]) -> str:
             row[kind] = s
             row[f"{kind}_rss_growth"] = s["rss_mb"] - r["rss_baseline_mb"]
     header = ["points seen", "SOGP p50 ms", "SOGP p99 ms", "SOGP state MB", "ROGER p50 ms",
-              "ROGER p99 ms", "ROGER state MB", "ROGER RSS +MiB", "ROGER experts"]  # fmt: skip
+              "ROGER p99 ms", "ROGER state MB", "ROGER RSS +MiB", "experts / distinct"]  # fmt: skip
     rows = []
     for size in sorted(by_size):
         row = by_size[size]
         a, b = row.get("sogp") or {}, row.get("roger") or {}
         rows.append([size, a.get("median_ms"), a.get("p99_ms"), a.get("mem_mb"),
                      b.get("median_ms"), b.get("p99_ms"), b.get("mem_mb"),
-                     row.get("roger_rss_growth"), b.get("experts")])  # fmt: skip
+                     row.get("roger_rss_growth"),
+                     f"{b.get('experts')} / {b.get('distinct_experts', '–')}"])  # fmt: skip
     headline = {k: v for k, v in result.items() if not isinstance(v, dict | list)}
     for kind, r in learners.items():
         headline[f"{kind}.rss_baseline_mb"] = r.get("rss_baseline_mb")
