@@ -222,18 +222,18 @@ def sim_speed_table(result: dict[str, Any]) -> str:
 
 
 def log_growth_table(result: dict[str, Any]) -> str:
-    """One row per table size, then the headline figures."""
+    """One row per table size (the headline figures go in the prose)."""
     cols = ("table_rows", "samples_per_s", "server_cpu_us_per_row", "client_cpu_us_per_row",
             "table_mb", "client_rss_mb", "load_1min")  # fmt: skip
     header = ["rows in samples", "samples/s", "server CPU µs/row", "client CPU µs/row",
               "table MB", "client RSS MB", "load"]  # fmt: skip
     rows = [[s.get(c) for c in cols] for s in result.get("steps") or []]
-    headline = {k: v for k, v in result.items() if not isinstance(v, dict | list)}
-    return table_rows(header, rows) + "\n\n" + generic_table(headline)
+    return table_rows(header, rows)
 
 
 def growth_table(result: dict[str, Any]) -> str:
-    """One row per size: each learner's tick p99 and state, ROGER's experts and RSS growth."""
+    """One row per size: each learner's tick p99 and state, ROGER's experts and RSS growth
+    (the headline figures go in the prose, ``{{ value growth ... }}``)."""
     learners = result.get("learners") or {}
     sogp, roger = learners.get("sogp") or {}, learners.get("roger") or {}
     by_size: dict[int, dict[str, Any]] = {}
@@ -252,12 +252,7 @@ def growth_table(result: dict[str, Any]) -> str:
                      b.get("median_ms"), b.get("p99_ms"), b.get("mem_mb"),
                      row.get("roger_rss_growth"),
                      f"{b.get('experts')} / {b.get('distinct_experts', '–')}"])  # fmt: skip
-    headline = {k: v for k, v in result.items() if not isinstance(v, dict | list)}
-    for kind, r in learners.items():
-        headline[f"{kind}.rss_baseline_mb"] = r.get("rss_baseline_mb")
-        headline[f"{kind}.p99_last_vs_1e5"] = r.get("p99_last_vs_1e5")
-        headline[f"{kind}.mem_last_vs_1e5"] = r.get("mem_last_vs_1e5")
-    return table_rows(header, rows) + "\n\n" + generic_table(headline)
+    return table_rows(header, rows)
 
 
 SAMPLE_WRITER_SKIP = ("backend", "sqlite_samples_per_s", "postgres_samples_per_s")
