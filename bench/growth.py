@@ -17,8 +17,8 @@ its RSS before the learner was built.
 ``flat``: from 10⁵ points to the largest size the tick p99 grows by at most 50 % and the
 learner's memory by at most 10 % (both learners are bounded by construction: β basis
 vectors an expert, ``max_experts`` experts a particle, so at most P · ``max_experts``
-distinct experts; ROGER's best particle has its 100 experts by ≈ 4·10⁴ points, and after
-that its state grows only as the particles' shared experts diverge into copies).
+distinct experts; ROGER's best particle has its 100 experts by ≈ 3·10⁴ points, and after
+that its state grows only as young experts fill up to β basis vectors).
 
 With ``--json`` the last line is one object: ``{"max_points", "window", "learners":
 {"sogp" | "roger": {"rss_baseline_mb", "steps": [{"points", "median_ms", "p99_ms",
