@@ -24,8 +24,10 @@ two-proportion z-test at 5 %, :func:`backend.crowd.gate.worse_beyond_noise`) —
 that was worse on trials the gate never saw.
 
 The export figures come from :mod:`bench.study_export`: a synthetic study of
-``--export-rows`` logged ticks (1 M; 0 skips it) exported as a LeRobotDataset by a fresh
-process: its rows per second and its resident memory's growth.
+``--export-rows`` logged ticks (1 M; 0 skips it) exported as a LeRobotDataset, then as one
+Parquet and one CSV file, each by a fresh process: its rows per second and its resident
+memory's growth (``export_rows_per_s`` / ``export_rss_mb``: the LeRobot export's;
+``export_parquet_rows_per_s``, ``export_csv_rows_per_s``; all in ``export.formats``).
 
 With ``--json`` the last line is ``{"ugs_over_hcc", "goalie_over_hcc", "versions",
 "worse_promoted", "export_rows_per_s", "export_rss_mb", ...}``: the current crowd policy's
@@ -292,7 +294,7 @@ def run(
     export = None
     if export_rows:
         print(f"export: a study of {export_rows} ticks", file=sys.stderr, flush=True)
-        export = study_export.measure(export_rows, 20, workdir)
+        export = study_export.measure(export_rows, 20, workdir, study_export.FORMATS)
     tasks_out = out["tasks"]
     out.update(
         {
@@ -302,6 +304,13 @@ def run(
             "worse_promoted": sum(t["worse_promoted"] for t in tasks_out.values()),
             "export_rows_per_s": None if export is None else export["export_rows_per_s"],
             "export_rss_mb": None if export is None else export["export_rss_mb"],
+            # the flat tables of the same study (backend/studies/table_export.py)
+            "export_parquet_rows_per_s": None
+            if export is None
+            else export["formats"]["parquet"]["rows_per_s"],
+            "export_csv_rows_per_s": None
+            if export is None
+            else export["formats"]["csv"]["rows_per_s"],
             "export": export,
             "trials": trials,
             "trial_seconds": trial_seconds,
@@ -386,10 +395,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         plot(result, Path(args.plot))
     if result["export"] is not None:
         e = result["export"]
-        print(
-            f"export: {e['rows']} rows, {e['export_rows_per_s']} rows/s, "
-            f"RSS +{e['export_rss_mb']} MB"
-        )
+        for fmt, f in e["formats"].items():
+            rate, rss = f["rows_per_s"], f["rss_mb"]
+            print(f"export {fmt}: {f['rows']} rows, {rate} rows/s, RSS +{rss} MB")
     if args.json:
         print(json.dumps(result))
     return 0

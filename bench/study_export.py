@@ -1,22 +1,26 @@
 """The study export's speed and memory: ``python -m bench.study_export [--rows 1000000]
-[--participants 20] [--json]``.
+[--participants 20] [--formats lerobot,parquet,csv] [--json]``.
 
 A SQLite database in a temporary directory gets one AIBO study with ``--participants``
 participants, five trials each, one episode per trial, ``--rows`` logged ticks in all
 (random perceptions and actions; every tick's columns as the service logs them), written
-straight into ``samples`` with the driver's ``executemany``. Then a fresh process exports
-it (:func:`backend.studies.dataset.write_study_lerobot`) and reports its rows per second
-and its resident memory's growth: the peak (``ru_maxrss``) minus the resident size just
-before the export started, after the imports.
+straight into ``samples`` with the driver's ``executemany``. Then, per format, a fresh
+process exports it (``lerobot``: :func:`backend.studies.dataset.write_study_lerobot`;
+``parquet`` / ``csv``: :func:`backend.studies.table_export.write_study_table`) and reports
+its rows per second and its resident memory's growth: the peak (``ru_maxrss``) minus the
+resident size just before the export started, after the imports.
 
 With ``--json`` the last line is ``{"rows", "seconds", "export_rows_per_s",
-"export_rss_mb", "bytes"}``.
+"export_rss_mb", "bytes", "formats": {format: {"seconds", "rows_per_s", "rss_mb",
+"bytes"}}}``; the top-level figures are the first format's (the LeRobot export's unless
+``--formats`` says otherwise).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -43,12 +47,14 @@ from backend.storage.models import (
 
 REPO = Path(__file__).resolve().parents[1]
 TRIALS = 5
+FORMATS = ("lerobot", "parquet", "csv")
 
 CHILD = r"""
 import json, resource, sys, time
 from pathlib import Path
 from backend.core.db import make_engine
 from backend.studies.dataset import write_study_lerobot
+from backend.studies.table_export import write_study_table
 
 def rss_kb():
     for line in Path("/proc/self/status").read_text().splitlines():
@@ -56,11 +62,14 @@ def rss_kb():
             return int(line.split()[1])
     return 0
 
-url, study_id, root = sys.argv[1], int(sys.argv[2]), sys.argv[3]
+url, study_id, root, fmt = sys.argv[1], int(sys.argv[2]), sys.argv[3], sys.argv[4]
 engine = make_engine(url)
 before = rss_kb()
 t0 = time.perf_counter()
-info = write_study_lerobot(engine, study_id, root)
+if fmt == "lerobot":
+    info = write_study_lerobot(engine, study_id, root)
+else:
+    info = write_study_table(engine, study_id, Path(root) / f"frames.{fmt}", fmt)
 seconds = time.perf_counter() - t0
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 size = sum(f.stat().st_size for f in Path(root).rglob("*") if f.is_file())
@@ -137,7 +146,10 @@ def make_study(url: str, rows: int, participants: int, seed: int = 0) -> int:
         engine.dispose()
 
 
-def measure(rows: int, participants: int, workdir: Path) -> dict[str, Any]:
+def measure(
+    rows: int, participants: int, workdir: Path, formats: tuple[str, ...] = ("lerobot",)
+) -> dict[str, Any]:
+    """Build the study once, export it in each format (module docstring)."""
     url = f"sqlite:///{workdir / 'export.db'}"
     from alembic import command
     from alembic.config import Config
@@ -149,21 +161,34 @@ def measure(rows: int, participants: int, workdir: Path) -> dict[str, Any]:
     t0 = time.perf_counter()
     study_id = make_study(url, rows, participants)
     build_s = time.perf_counter() - t0
-    r = subprocess.run(
-        [sys.executable, "-c", CHILD, url, str(study_id), str(workdir / "dataset")],
-        cwd=REPO,
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    got = json.loads(r.stdout.strip().splitlines()[-1])
+    per: dict[str, dict[str, Any]] = {}
+    for fmt in formats:
+        root = workdir / f"out-{fmt}"
+        r = subprocess.run(
+            [sys.executable, "-c", CHILD, url, str(study_id), str(root), fmt],
+            cwd=REPO,
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        got = json.loads(r.stdout.strip().splitlines()[-1])
+        per[fmt] = {
+            "rows": got["rows"],
+            "seconds": round(got["seconds"], 2),
+            "rows_per_s": round(got["rows"] / got["seconds"]),
+            "rss_mb": round(got["rss_growth_kb"] / 1024, 1),
+            "bytes": got["bytes"],
+        }
+        shutil.rmtree(root, ignore_errors=True)  # the next format's disk space
+    first = per[formats[0]]
     return {
-        "rows": got["rows"],
-        "seconds": round(got["seconds"], 2),
-        "export_rows_per_s": round(got["rows"] / got["seconds"]),
-        "export_rss_mb": round(got["rss_growth_kb"] / 1024, 1),
-        "bytes": got["bytes"],
+        "rows": first["rows"],
+        "seconds": first["seconds"],
+        "export_rows_per_s": first["rows_per_s"],
+        "export_rss_mb": first["rss_mb"],
+        "bytes": first["bytes"],
         "build_seconds": round(build_s, 1),
+        "formats": per,
     }
 
 
@@ -172,17 +197,22 @@ def main(argv: list[str] | None = None) -> int:
                                  formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
     ap.add_argument("--rows", type=int, default=1_000_000)
     ap.add_argument("--participants", type=int, default=20)
+    ap.add_argument("--formats", default=",".join(FORMATS), help="comma-separated, in order")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if args.rows < args.participants * TRIALS or args.participants < 1:
         ap.error("--rows must give every trial at least one tick")
+    formats = tuple(f for f in args.formats.split(",") if f)
+    if not formats or any(f not in FORMATS for f in formats):
+        ap.error(f"--formats: some of {','.join(FORMATS)}")
     with tempfile.TemporaryDirectory(prefix="rgame-bench-export-") as tmp:
-        out = measure(args.rows, args.participants, Path(tmp))
-    print(
-        f"{out['rows']} rows exported in {out['seconds']} s: {out['export_rows_per_s']} rows/s, "
-        f"RSS +{out['export_rss_mb']} MB, {out['bytes'] / 1e6:.0f} MB on disk "
-        f"(study built in {out['build_seconds']} s)"
-    )
+        out = measure(args.rows, args.participants, Path(tmp), formats)
+    print(f"study of {out['rows']} rows built in {out['build_seconds']} s")
+    for fmt, f in out["formats"].items():
+        print(
+            f"{fmt}: {f['rows']} rows in {f['seconds']} s: {f['rows_per_s']} rows/s, "
+            f"RSS +{f['rss_mb']} MB, {f['bytes'] / 1e6:.0f} MB on disk"
+        )
     if args.json:
         print(json.dumps(out))
     return 0

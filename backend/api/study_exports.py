@@ -1,10 +1,12 @@
 """Study dataset exports as background jobs (the researcher's dashboard polls them).
 
-A job writes the study's LeRobotDataset v3 (:func:`backend.studies.dataset.
-write_study_lerobot`, a batch of ticks at a time) into a directory of its own under the
-runner's root, then packs it into one zip (members stored, not compressed: the Parquet
-files are compressed already) and removes the directory; the dashboard reads ``done /
-total`` frames while it runs and downloads the zip when it is done. Jobs run in a thread,
+A job of format ``lerobot`` writes the study's LeRobotDataset v3 (:func:`backend.studies.
+dataset.write_study_lerobot`, a batch of ticks at a time) into a directory of its own under
+the runner's root, then packs it into one zip (members stored, not compressed: the Parquet
+files are compressed already) and removes the directory; a job of format ``parquet`` or
+``csv`` writes the study's frames as one flat file (:func:`backend.studies.table_export.
+write_study_table`, streamed the same way). The dashboard reads ``done / total`` frames
+while it runs and downloads the file when it is done. Jobs run in a thread,
 at most ``max_running`` at once (the export reads the database; the sessions must keep
 their CPU), and live in memory: a restart forgets them (their files are removed at the
 shutdown). At most ``keep`` finished jobs are kept; the oldest one's file goes first.
@@ -25,6 +27,12 @@ from typing import Any
 from sqlalchemy import Engine
 
 from backend.studies.dataset import write_study_lerobot
+from backend.studies.table_export import write_study_table
+
+EXPORT_FORMATS = ("lerobot", "parquet", "csv")
+MEDIA_TYPES = {"lerobot": "application/zip", "parquet": "application/vnd.apache.parquet",
+               "csv": "text/csv"}  # fmt: skip
+SUFFIXES = {"lerobot": "lerobot.zip", "parquet": "frames.parquet", "csv": "frames.csv"}
 
 
 @dataclass
@@ -34,6 +42,7 @@ class ExportJob:
     id: int
     study_id: int
     include_excluded: bool
+    format: str = "lerobot"
     state: str = "running"  # running, done, error
     done: int = 0
     total: int = 0
@@ -50,7 +59,7 @@ class ExportJob:
         return {
             "id": self.id,
             "study_id": self.study_id,
-            "format": "lerobot",
+            "format": self.format,
             "include_excluded": self.include_excluded,
             "state": self.state,
             "done": self.done,
@@ -82,12 +91,17 @@ class StudyExportRunner:
         self._ids = itertools.count(1)
         self._lock = threading.Lock()
 
-    def start(self, study_id: int, *, include_excluded: bool = False) -> ExportJob:
-        """Start a job; ``RuntimeError`` when too many run."""
+    def start(
+        self, study_id: int, *, include_excluded: bool = False, fmt: str = "lerobot"
+    ) -> ExportJob:
+        """Start a job writing ``fmt`` (:data:`EXPORT_FORMATS`); ``RuntimeError`` when too
+        many run, ``ValueError`` for an unknown format."""
+        if fmt not in EXPORT_FORMATS:
+            raise ValueError(f"format must be one of {EXPORT_FORMATS}, got {fmt!r}")
         with self._lock:
             if sum(j.state == "running" for j in self._jobs.values()) >= self.max_running:
                 raise RuntimeError("an export is already running; wait for it to finish")
-            job = ExportJob(next(self._ids), study_id, include_excluded)
+            job = ExportJob(next(self._ids), study_id, include_excluded, fmt)
             self._jobs[job.id] = job
             self._forget_old()
         threading.Thread(
@@ -112,15 +126,23 @@ class StudyExportRunner:
                 job.done, job.total = done, total
 
         try:
-            info = write_study_lerobot(
-                self.engine, job.study_id, work / "dataset",
-                include_excluded=job.include_excluded, progress=progress,
-            )  # fmt: skip
-            path = self.root / f"study-{job.study_id}-export-{job.id}.zip"
-            with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as z:
-                for f in sorted((work / "dataset").rglob("*")):
-                    if f.is_file():
-                        z.write(f, f.relative_to(work / "dataset").as_posix())
+            path = self.root / f"study-{job.study_id}-export-{job.id}-{SUFFIXES[job.format]}"
+            if job.format == "lerobot":
+                info = write_study_lerobot(
+                    self.engine, job.study_id, work / "dataset",
+                    include_excluded=job.include_excluded, progress=progress,
+                )  # fmt: skip
+                with zipfile.ZipFile(path, "w", compression=zipfile.ZIP_STORED) as z:
+                    for f in sorted((work / "dataset").rglob("*")):
+                        if f.is_file():
+                            z.write(f, f.relative_to(work / "dataset").as_posix())
+            else:
+                part = work / path.name  # moved into place once whole
+                info = write_study_table(
+                    self.engine, job.study_id, part, job.format,  # type: ignore[arg-type]
+                    include_excluded=job.include_excluded, progress=progress,
+                )  # fmt: skip
+                part.replace(path)
             with self._lock:
                 job.path, job.bytes = path, path.stat().st_size
                 job.episodes, job.frames = info["total_episodes"], info["total_frames"]

@@ -57,7 +57,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -250,19 +250,56 @@ _COLUMNS = (
 )
 
 
-def write_study_lerobot(
-    engine: Engine,
-    study_id: int,
-    root: str | Path,
-    *,
-    include_excluded: bool = False,
-    batch_rows: int = BATCH_ROWS,
-    frames_per_file: int = FRAMES_PER_FILE,
-    progress: Progress | None = None,
-) -> dict[str, Any]:
-    """Write study ``study_id`` as a LeRobotDataset v3 under ``root`` (module docstring);
-    returns ``info.json``. ``progress(frames done, frames in all)`` after each batch."""
-    root = Path(root)
+@dataclass
+class StudyFrames:
+    """A study's frames to export: its episodes in export order, and everything needed to
+    turn their logged ticks into Arrow batches of :func:`features` (shared by the LeRobot
+    export and the flat tables of :mod:`backend.studies.table_export`)."""
+
+    study_id: int
+    platform: str
+    task_name: str | None
+    episodes: list[EpisodeRef]
+    reliability: dict[int, float]
+    total_rows: int
+    n_in: int
+    n_out: int
+    feats: dict[str, tuple[pa.DataType, dict[str, Any]]]
+    schema: pa.Schema
+    goalie: bool
+    task_text: str
+    perception_names: list[str]
+    actuation_names: list[str]
+
+    def episode_batches(
+        self, conn: Any, ep: EpisodeRef, k: int, total: int, batch_rows: int
+    ) -> Iterator[pa.RecordBatch]:
+        """Episode ``ep`` (the ``k``-th exported, its frames from dataset index ``total``)
+        as batches of at most ``batch_rows`` frames read by ``conn``, the last one
+        finished (``next.done``, the goalie's reward); nothing for an episode without
+        ticks. One batch is held back: the episode's last frame is only known at its end."""
+        result = conn.execution_options(yield_per=batch_rows).execute(
+            select(*_COLUMNS)
+            .where(SampleRecord.episode_id == ep.episode_id)
+            .order_by(SampleRecord.tick)
+        )
+        n = 0
+        last: pa.RecordBatch | None = None
+        for rows in result.partitions():
+            batch = _batch(
+                rows, ep, k, n, total, self.n_in, self.n_out, self.reliability, self.schema
+            )
+            n += batch.num_rows
+            if last is not None:
+                yield last
+            last = batch
+        if last is not None:
+            yield _finish(last, self.goalie and bool(ep.success), self.schema)
+
+
+def study_frames(engine: Engine, study_id: int, *, include_excluded: bool = False) -> StudyFrames:
+    """What :class:`StudyFrames` needs, read in one short database session
+    (``LookupError`` for an unknown study)."""
     with Session(engine) as db:
         study = db.get(Study, study_id)
         if study is None:
@@ -283,10 +320,40 @@ def write_study_lerobot(
     perception, actuation = platform_spaces(platform)
     n_in, n_out = len(perception), len(actuation)
     feats = features(n_in, n_out, perception.names, actuation.names)
-    schema = pa.schema([(name, t) for name, (t, _) in feats.items()])
+    return StudyFrames(
+        study_id=study_id,
+        platform=platform,
+        task_name=task_name,
+        episodes=episodes,
+        reliability=reliability,
+        total_rows=total_rows,
+        n_in=n_in,
+        n_out=n_out,
+        feats=feats,
+        schema=pa.schema([(name, t) for name, (t, _) in feats.items()]),
+        goalie=task_name is not None and get_task(task_name).game == "goalie",
+        task_text=get_task(task_name).description if task_name else "move like the target",
+        perception_names=list(perception.names),
+        actuation_names=list(actuation.names),
+    )
+
+
+def write_study_lerobot(
+    engine: Engine,
+    study_id: int,
+    root: str | Path,
+    *,
+    include_excluded: bool = False,
+    batch_rows: int = BATCH_ROWS,
+    frames_per_file: int = FRAMES_PER_FILE,
+    progress: Progress | None = None,
+) -> dict[str, Any]:
+    """Write study ``study_id`` as a LeRobotDataset v3 under ``root`` (module docstring);
+    returns ``info.json``. ``progress(frames done, frames in all)`` after each batch."""
+    root = Path(root)
+    sf = study_frames(engine, study_id, include_excluded=include_excluded)
+    feats, schema, task_text = sf.feats, sf.schema, sf.task_text
     stats = {n: RunningStats(spec["shape"][0]) for n, (_, spec) in feats.items()}
-    goalie = task_name is not None and get_task(task_name).game == "goalie"
-    task_text = get_task(task_name).description if task_name else "move like the target"
     ep_rows: list[dict[str, Any]] = []
     total, file_index, file_rows = 0, 0, 0
     writer: pq.ParquetWriter | None = None
@@ -299,32 +366,20 @@ def write_study_lerobot(
 
     try:
         with engine.connect() as conn:
-            for ep in episodes:
+            for ep in sf.episodes:
                 if writer is None or file_rows >= frames_per_file:
                     if writer is not None:
                         writer.close()
                         file_index += 1
                     writer, file_rows = open_writer(), 0
-                result = conn.execution_options(yield_per=batch_rows).execute(
-                    select(*_COLUMNS)
-                    .where(SampleRecord.episode_id == ep.episode_id)
-                    .order_by(SampleRecord.tick)
-                )
                 k, n = len(ep_rows), 0
-                last: pa.RecordBatch | None = None
-                for rows in result.partitions():
-                    batch = _batch(rows, ep, k, n, total, n_in, n_out, reliability, schema)
+                for batch in sf.episode_batches(conn, ep, k, total, batch_rows):
+                    _write(writer, batch, stats, batch_rows)
                     n += batch.num_rows
-                    # the episode's last frame is only known at its end: one batch held back
-                    if last is not None:
-                        _write(writer, last, stats, batch_rows)
-                    last = batch
                     if progress is not None:
-                        progress(total + n, total_rows)
-                if last is None:
+                        progress(total + n, sf.total_rows)
+                if n == 0:
                     continue
-                _write(writer, _finish(last, goalie and bool(ep.success), schema), stats,
-                       batch_rows)  # fmt: skip
                 ep_rows.append(
                     {
                         "episode_index": k,
@@ -359,7 +414,7 @@ def write_study_lerobot(
     pq.write_table(tasks_table(task_text), root / "meta" / "tasks.parquet")
     info = {
         "codebase_version": CODEBASE_VERSION,
-        "robot_type": platform,
+        "robot_type": sf.platform,
         "total_episodes": len(ep_rows),
         "total_frames": total,
         "total_tasks": 1,
@@ -373,7 +428,7 @@ def write_study_lerobot(
         "features": {name: spec for name, (_, spec) in feats.items()},
         "rgame": {
             "study_id": study_id,
-            "task": task_name,
+            "task": sf.task_name,
             "include_excluded": include_excluded,
             "source_codes": SOURCE_CODES,
         },

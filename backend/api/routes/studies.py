@@ -29,7 +29,7 @@ from backend.api.errors import unprocessable
 from backend.api.ids import Offset, PathRowId
 from backend.api.routes.participate import finish_trial
 from backend.api.study_deps import ClockDep, StudyManager, managed_study
-from backend.api.study_exports import ExportJob, StudyExportRunner
+from backend.api.study_exports import MEDIA_TYPES, SUFFIXES, ExportJob, StudyExportRunner
 from backend.api.study_schemas import (
     ConditionIn,
     ConditionOut,
@@ -548,18 +548,21 @@ def answers_csv(
     return _download(text, f"{study.slug}-answers.csv")
 
 
-# -- the study dataset (LeRobotDataset v3), a background job --------------------------------
+# -- the study dataset (LeRobotDataset v3, Parquet or CSV), a background job ------------------
 class ExportCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
-    format: Literal["lerobot"] = "lerobot"
+    format: Literal["lerobot", "parquet", "csv"] = Field(
+        "lerobot",
+        description="lerobot: a zipped LeRobotDataset v3; parquet / csv: every frame in one file",
+    )
     include_excluded: bool = False
 
 
 class ExportOut(BaseModel):
     id: int
     study_id: int
-    format: Literal["lerobot"]
+    format: Literal["lerobot", "parquet", "csv"]
     include_excluded: bool
     state: Literal["running", "done", "error"]
     done: int = Field(description="frames written")
@@ -588,11 +591,15 @@ def _export_job(request: Request, study: Study, export_id: int) -> ExportJob:
 def start_export(
     study_id: PathRowId, body: ExportCreate, request: Request, user: StudyManager, db: SessionDep
 ) -> ExportOut:
-    """Start writing the study's dataset (``backend/studies/dataset.py``) in the background;
-    poll the job, download it when done. 409 while another export runs."""
+    """Start writing the study's dataset in the background: ``lerobot`` (a zipped
+    LeRobotDataset v3, ``backend/studies/dataset.py``), ``parquet`` or ``csv`` (every frame
+    in one file, ``backend/studies/table_export.py``); poll the job, download it when done.
+    409 while another export runs."""
     study = managed_study(db, user, study_id)
     try:
-        job = _exports(request).start(study.id, include_excluded=body.include_excluded)
+        job = _exports(request).start(
+            study.id, include_excluded=body.include_excluded, fmt=body.format
+        )
     except RuntimeError as exc:
         raise HTTPException(status.HTTP_409_CONFLICT, str(exc)) from None
     return ExportOut(**_exports(request).view(job))
@@ -617,16 +624,19 @@ def get_export(
 @router.get(
     "/{study_id}/exports/{export_id}/download",
     response_class=FileResponse,
-    responses={200: {"content": {"application/zip": {}}}},
+    responses={200: {"content": {t: {} for t in MEDIA_TYPES.values()}}},
 )
 def download_export(
     study_id: PathRowId, export_id: PathRowId, request: Request, user: StudyManager, db: SessionDep
 ) -> FileResponse:
-    """The dataset as a zip (its root is the dataset's root); 409 until the job is done."""
+    """The dataset: a zip whose root is the dataset's root (``lerobot``), or the Parquet
+    or CSV file; 409 until the job is done."""
     study = managed_study(db, user, study_id)
     job = _export_job(request, study, export_id)
     if job.state != "done" or job.path is None or not job.path.is_file():
         raise HTTPException(status.HTTP_409_CONFLICT, f"the export is {job.state}")
     return FileResponse(
-        job.path, media_type="application/zip", filename=f"{study.slug}-lerobot.zip"
+        job.path,
+        media_type=MEDIA_TYPES[job.format],
+        filename=f"{study.slug}-{SUFFIXES[job.format]}",
     )
