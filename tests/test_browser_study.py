@@ -344,4 +344,11 @@ def test_researcher_creates_a_study_and_sees_a_participant_live(browser: Browser
     with res.expect_download() as got:
         res.click("#export-download")
     assert got.value.suggested_filename == f"{slug}-lerobot.zip"
+    # and the same frames as one CSV file
+    res.click("#export-csv")
+    expect(res.locator("#export-status")).to_contain_text("(csv) done", timeout=60_000)
+    with res.expect_download() as got:
+        res.click("#export-download")
+    assert got.value.suggested_filename == f"{slug}-frames.csv"
+    assert "rgame/participant_index" in Path(got.value.path()).read_text().splitlines()[0]
     res.context.close()

@@ -4,9 +4,9 @@
 // arrivals and completions over time, the participant table (filter, sort, paging) with
 // exclude, end session and a read-only live view, the CSV downloads, the study's crowd
 // policy (its versions' field-test rate against the demonstrated pairs: /api/crowd/
-// study/<id>/curve) and the LeRobot dataset as a background export with its progress and a
-// download. The page polls, so a participant appears while they take part. Platform ids
-// are shown as text only.
+// study/<id>/curve) and the dataset (LeRobot, or every frame as one Parquet or CSV file) as
+// a background export with its progress and a download. The page polls, so a participant
+// appears while they take part. Platform ids are shown as text only.
 
 import { api, download, loadAuth, ApiError } from "../net/api.ts";
 import type { Frame } from "../net/protocol.ts";
@@ -52,6 +52,7 @@ interface CurvePoint {
 
 interface ExportJob {
   id: number;
+  format: "lerobot" | "parquet" | "csv";
   state: string;
   done: number;
   total: number;
@@ -208,6 +209,10 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
   const crowdInfo = el("p", { id: "crowd-info", class: "muted" }, "no crowd policy yet");
   const exportInfo = el("span", { id: "export-status" });
   const exportButton = el("button", { type: "button", id: "export-lerobot" }, "Export LeRobot dataset");
+  // the same frames as one file (backend/studies/table_export.py)
+  const exportParquet = el("button", { type: "button", id: "export-parquet" }, "Export Parquet");
+  const exportCsv = el("button", { type: "button", id: "export-csv" }, "Export CSV");
+  const exportButtons = [exportButton, exportParquet, exportCsv];
   const table = el("div", { id: "participants", class: "scroll" });
   const watch = el("div", { id: "participant-live" });
   const filterStatus = el("select", { id: "filter-status", "aria-label": "status" }, el("option", { value: "" }, "any status"),
@@ -312,18 +317,22 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
       }))));
   };
   const showExport = (job: ExportJob | undefined): void => {
-    exportButton.disabled = job?.state === "running";
+    for (const b of exportButtons) b.disabled = job?.state === "running";
     if (job === undefined) { exportInfo.replaceChildren(); return; }
-    if (job.state === "running") { exportInfo.textContent = `exporting… ${Math.round(100 * job.progress)} % (${job.done} / ${job.total} frames)`; return; }
+    if (job.state === "running") { exportInfo.textContent = `exporting ${job.format}… ${Math.round(100 * job.progress)} % (${job.done} / ${job.total} frames)`; return; }
     if (job.state === "error") { exportInfo.textContent = `export failed: ${job.error ?? "?"}`; return; }
     const get = el("button", { type: "button", id: "export-download" }, `Download (${Math.round((job.bytes ?? 0) / 1e6)} MB)`);
-    get.addEventListener("click", () => void download(`/api/studies/${id}/exports/${job.id}/download`, `${study.slug}-lerobot.zip`).catch(report));
-    exportInfo.replaceChildren(`export ${job.id} done `, get);
+    const file = { lerobot: "lerobot.zip", parquet: "frames.parquet", csv: "frames.csv" }[job.format];
+    get.addEventListener("click", () => void download(`/api/studies/${id}/exports/${job.id}/download`, `${study.slug}-${file}`).catch(report));
+    exportInfo.replaceChildren(`export ${job.id} (${job.format}) done `, get);
   };
-  exportButton.addEventListener("click", () => {
-    api<ExportJob>(`/api/studies/${id}/exports`, { method: "POST", body: JSON.stringify({ include_excluded: false }) })
+  const startExport = (format: ExportJob["format"]) => (): void => {
+    api<ExportJob>(`/api/studies/${id}/exports`, { method: "POST", body: JSON.stringify({ format, include_excluded: false }) })
       .then((job) => showExport(job), report);
-  });
+  };
+  exportButton.addEventListener("click", startExport("lerobot"));
+  exportParquet.addEventListener("click", startExport("parquet"));
+  exportCsv.addEventListener("click", startExport("csv"));
   const again = (): void => { offset = 0; void refresh().catch(report); };
   for (const c of [filterStatus, filterCond, sort, order]) c.addEventListener("change", again);
   search.addEventListener("input", again);
@@ -344,7 +353,7 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
     el("h3", {}, "Participants per condition"), counts,
     el("h3", {}, "Over time (minutes since the first arrival)"), plot,
     el("h3", {}, "Crowd policy (field-test rate against demonstrated pairs)"), crowdPlot, crowdInfo,
-    el("div", { class: "row" }, exportButton, exportInfo),
+    el("div", { class: "row" }, ...exportButtons, exportInfo),
     el("h3", {}, "Participants"),
     el("div", { class: "row" }, filterStatus, filterCond, search, sort, order, prev, pageInfo, next),
     table, watch,
