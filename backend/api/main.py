@@ -16,6 +16,7 @@ from backend.api.routes import (
     policies,
     samples,
     sessions,
+    shootouts,
     studies,
     tasks,
     users,
@@ -38,6 +39,7 @@ for module in (
     studies,
     participate,
     crowd,
+    shootouts,
     ws,
 ):
     api_router.include_router(module.router)

@@ -34,6 +34,7 @@ from backend.storage.models import (
     ParticipantStatus,
     ParticipantTrial,
     PlaySession,
+    Shootout,
     StartPolicy,
     Study,
     StudyCondition,
@@ -78,11 +79,13 @@ class TaskScope(Scope):
 
     def sessions(self) -> Select[tuple[int]]:
         trials = select(ParticipantTrial.session_id).where(ParticipantTrial.session_id.is_not(None))
+        shootouts = select(Shootout.session_id).where(Shootout.session_id.is_not(None))
         q = select(PlaySession.id).where(
             PlaySession.platform == self.platform,
             PlaySession.demonstrator.in_(HUMAN_DEMONSTRATORS),
             PlaySession.user_id.is_not(None),
             PlaySession.id.not_in(trials),
+            PlaySession.id.not_in(shootouts),
         )
         if self.task is None:
             return q.where(PlaySession.task.is_(None))
@@ -160,6 +163,13 @@ def study_scope_key(study_id: int) -> str:
 def task_scope_key(platform: str, task: str | None) -> str:
     """``aibo/ugs``; a platform without tasks is just its name."""
     return platform if task is None else f"{platform}/{task}"
+
+
+def robot_name(scope: str, number: int) -> str:
+    """How the leaderboard names a scope's crowd policy: ``crowd robot (ugs, version 3)``,
+    ``crowd robot (study 12, version 1)``."""
+    where = scope.split("/", 1)[1] if scope.startswith("aibo/") else scope.replace("/", " ")
+    return f"crowd robot ({where}, version {number})"
 
 
 def parse_task_scope(key: str) -> tuple[str, str | None]:

@@ -5,7 +5,10 @@ A :class:`SessionSpec` names the platform (``aibo`` or ``virtual``), the task (a
 session plays, its hand-coded controller drives the HGC/HCC demonstrators, its start
 locations and shot set-up start the episodes), the demonstrator kind, the learner kind and
 hyper-parameters, whether it learns at all, τ, learn-from-default, the seed and the default
-start location (1-based, as everywhere).
+start location (1-based, as everywhere). A shootout challenge's session also carries its
+:class:`ShootoutSetup` (the plan and the crowd policy it plays against): its platform is a
+:class:`~backend.sim.shootout.ShootoutSoccer` with that policy driving the second robot,
+and its episodes are the plan's shots.
 :func:`build_loop` turns it into a ready :class:`~backend.loop.DoggedLoop` (reset to the
 first episode); :func:`episode_start` gives the start configuration of each episode,
 :func:`episode_location` the location it started from and :func:`episode_verdict` the
@@ -28,11 +31,13 @@ from backend.loop import (
     HumanGatedController,
     NullDemonstrator,
 )
+from backend.loop.policy import LearnedPolicy
 from backend.sessions.learner_process import ProcessLearner
 from backend.sessions.snapshot import learner_from_bytes
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
 from backend.sim.field import Start
 from backend.sim.platform import Platform
+from backend.sim.shootout import ShootoutPlan, ShootoutSoccer
 from backend.sim.spaces import Space
 from backend.sim.task import TASKS, TRIAL_SECONDS, TaskSoccer, get_task, location
 from backend.sim.virtual import VIRTUAL_ACTUATION, VIRTUAL_PERCEPTION, VirtualPlatform
@@ -43,6 +48,21 @@ DEMONSTRATORS = ("human", "hgc", "hcc", "none")
 # each one (LiveSession).
 DEFAULT_TRIAL_SECONDS = TRIAL_SECONDS
 TRIAL_SECONDS_RANGE = (1.0, 3600.0)
+
+
+@dataclass(frozen=True)
+class ShootoutSetup:
+    """A shootout challenge: its shots, and the saved learner (``snapshot()`` bytes) of
+    the crowd policy that drives the second robot."""
+
+    plan: ShootoutPlan
+    opponent: bytes = field(repr=False)
+
+    @property
+    def task(self) -> str:
+        """The session's task: the person's game (a scorer plays UGS's, a goalie the
+        goalie's)."""
+        return "ugs" if self.plan.human_role == "scorer" else "goalie"
 
 
 @dataclass(frozen=True)
@@ -62,6 +82,7 @@ class SessionSpec:
     snapshot_every: int = 30
     trial_seconds: float = DEFAULT_TRIAL_SECONDS
     learning: bool = True  # off: the learner only predicts (DoggedLoop ``learning``)
+    shootout: ShootoutSetup | None = None
 
     def check(self) -> None:
         """Raise ValueError naming the first bad field."""
@@ -83,10 +104,22 @@ class SessionSpec:
                 raise ValueError(f"the {self.platform} platform has no start locations")
             location(self.start)  # ValueError: "start location must be 1..13"
         live_config(self.learner_kind, self.learner_params)  # bounds: learners/registry.py
+        if self.shootout is not None:
+            so = self.shootout
+            if (self.platform, self.task, self.demonstrator) != ("aibo", so.task, "human"):
+                raise ValueError(f"a shootout is played on aibo/{so.task} by a human")
+            if self.start is not None or self.learning:
+                raise ValueError("a shootout's shots are its plan's, and nothing is learned")
+            if self.trial_seconds != so.plan.shot_seconds:
+                raise ValueError("a shootout's trial is its shot")
 
 
 def build_platform(spec: SessionSpec) -> Platform:
-    """The session's simulator: its task's game on aibo (:class:`TaskSoccer`)."""
+    """The session's simulator: its task's game on aibo (:class:`TaskSoccer`), or the
+    shootout against the crowd policy (:class:`ShootoutSoccer`)."""
+    if spec.shootout is not None:
+        opponent = learner_from_bytes(spec.shootout.opponent)
+        return ShootoutSoccer(LearnedPolicy(opponent, name="crowd"))
     if spec.platform == "aibo":
         assert spec.task is not None
         return get_task(spec.task).make_platform()
@@ -135,6 +168,11 @@ def episode_location(spec: SessionSpec, episode: int, start: int | None) -> int 
         if start is not None:
             raise ValueError(f"the {spec.platform} platform has no start locations")
         return None
+    if spec.shootout is not None:
+        if start is not None:
+            raise ValueError("a shootout's shots start where its plan says")
+        plan = spec.shootout.plan
+        return plan.locations[min(episode, plan.shots - 1)]
     assert spec.task is not None
     return get_task(spec.task).episode_location(episode, spec.start if start is None else start)
 
@@ -150,13 +188,19 @@ def episode_start(spec: SessionSpec, episode: int, start: int | None, seed: int)
     loc = episode_location(spec, episode, start)
     if spec.platform != "aibo":
         return None
+    if spec.shootout is not None:
+        plan = spec.shootout.plan
+        return plan.start(min(episode, plan.shots - 1))
     assert spec.task is not None
     return get_task(spec.task).episode_start(episode, loc)
 
 
 def episode_verdict(spec: SessionSpec, platform: Platform) -> bool | None:
     """The task's verdict on the episode ``platform`` is playing (its referee's: a goal for
-    the scorers, a shot held out for the goalie), or None where no task judges it."""
+    the scorers, a shot held out for the goalie; in a shootout the person's: a goal when
+    they shoot, a save when they keep goal), or None where no task judges it."""
+    if isinstance(platform, ShootoutSoccer) and spec.shootout is not None:
+        return platform.goal == (spec.shootout.plan.human_role == "scorer")
     if isinstance(platform, TaskSoccer):
         return platform.referee.verdict()[0]
     return None

@@ -58,6 +58,13 @@ client a fatal ``error`` with the code it was given. The server ends sessions it
 saving the learner, in three cases: shutdown (``server_shutting_down``), idle end (no client
 for the registry's idle period) and a failed learner (``learner_failed``).
 
+Shootouts. A session with a :attr:`LiveSession.match` (a :class:`~backend.loop.shootout.
+ShootoutMatch`, set by the shootout service before the first join) asks it after every tick
+whether the shot is over: a shot that ends (a goal, or its time up) closes its episode with
+the person's verdict at the top of the next tick and starts the next shot from its seed;
+its frame carries a ``shot_over`` event. After the last shot the session ends itself
+(reason ``shootout_over``). Its episodes are the plan's: a client may not ask for one.
+
 Failures. An exception from the learner (``predict``, ``update``; on the event loop, in the
 thread pool or in a worker process, where a failed update is reported at the next
 ``predict``) or the platform ends only this session: ``error`` in its status, the clients
@@ -95,6 +102,7 @@ from backend.loop import (
     Tick,
     TickInput,
 )
+from backend.loop.shootout import SHOT_OVER_EVENT, ShootoutMatch
 from backend.protocol import (
     Action,
     DimInfo,
@@ -129,6 +137,7 @@ LATENESS_BUDGET_MS = 5.0  # status() counts the ticks that started later than th
 WORK_EMA_ALPHA = 0.1
 HISTORY_LEN = 3600  # learner-history entries kept (an hour at one a second)
 TIME_UP_EVENT = "time_up"
+SHOOTOUT_OVER = "shootout_over"  # the end reason of a shootout whose last shot was played
 STORAGE_RESUMED_EVENT = "storage_resumed"
 SNAPSHOT_TIMEOUT_S = 10.0  # a learner that does not answer a snapshot in time is given up
 
@@ -285,6 +294,7 @@ class LiveSession:
         self._stop = False
         self._task: asyncio.Task[None] | None = None
         self._failing: asyncio.Task[None] | None = None  # the end after a failure
+        self._ending: asyncio.Task[None] | None = None  # a shootout's end after its last shot
         self._grace: asyncio.Future[None] | None = None
         self._paused_by_disconnect = False
         self._commands: list[tuple[str, dict[str, Any]]] = []
@@ -302,6 +312,8 @@ class LiveSession:
         # The server tick of the newest input: an action in ``hold`` mode (demonstrating)
         # or an HGC switch. A study's idle rule counts from it (docs/studies.md).
         self.last_input_tick: int | None = None
+        # A shootout challenge's shots (module docstring: Shootouts); None for play.
+        self.match: ShootoutMatch | None = None
         self.newest_frame = loop.frame
         self._frame_text = encode(self._start_frame(()))
 
@@ -623,6 +635,8 @@ class LiveSession:
             raise ProtocolError(ErrorCode.SESSION_ENDED, "the session has ended")
         if self.blind:
             raise ProtocolError(ErrorCode.FORBIDDEN, "a study trial starts and ends by itself")
+        if self.match is not None:
+            raise ProtocolError(ErrorCode.FORBIDDEN, "a shootout's shots follow one another")
         try:
             episode_start(self.spec, self.loop.episode + 1, start, 0)
         except ValueError as exc:
@@ -748,7 +762,9 @@ class LiveSession:
             self._record_lag(tick)
         if not self.recorder.record(tick):
             self._stop = True  # the writer is closed, shutting down: the registry ends us
-        if self.recorder.ran_out():
+        if self.match is not None:
+            self._shootout_step(tick)
+        elif self.recorder.ran_out():
             if not any(kind == "episode" for kind, _ in self._commands):
                 verdict = self.recorder.verdict_out_of_time(tick)
                 self._commands.append(
@@ -759,6 +775,28 @@ class LiveSession:
             self._publish(tick)
         if self._tick_waiters:
             self._wake_tick_waiters()
+
+    def _shootout_step(self, tick: Tick) -> None:
+        """After a shootout's tick: end the shot if it is decided (module docstring)."""
+        assert self.match is not None
+        time_up = self.recorder.ran_out()
+        ticks = self.loop.frame - self.recorder.episode_start_frame
+        end = self.match.after_tick(self.loop.platform, ticks, time_up)  # type: ignore[arg-type]
+        events = (TIME_UP_EVENT,) if time_up else ()
+        if end is None:
+            self._publish(tick, events)
+            return
+        self._publish(tick, (*events, SHOT_OVER_EVENT))
+        if not end.over:
+            self._commands.append(
+                ("episode", {"start": None, "seed": end.next_seed, "success": end.success})
+            )
+            return
+        # The last shot: no more ticks; end() closes its episode with the same verdict.
+        self._stop = True
+        s = self.match.score
+        text = f"the shootout is over: you {s.human_points}, the robot {s.robot_points}"
+        self._ending = asyncio.get_running_loop().create_task(self.end(SHOOTOUT_OVER, message=text))
 
     def _tick_inline(self, introspect: bool) -> tuple[Tick, dict[str, Any] | None]:
         t = time.thread_time()

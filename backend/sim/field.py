@@ -103,10 +103,15 @@ def in_goal(x: float, y: float) -> bool:
     return x > GOAL_LINE_X + BALL_RADIUS and abs(y) < GOAL_HALF_WIDTH
 
 
+OTHER_ROLES = ("goalie", "shooter", "scorer")
+"""The second robot's roles: the research shootout's goalie, the goalie task's scripted
+shooter, the shootout challenge's learned scorer (``backend/sim/shootout.py``)."""
+
+
 @dataclass(frozen=True, slots=True)
 class Start:
     """A start configuration: robot pose, ball position (and velocity, for shots at a
-    goalie), and an optional second robot with its role (``"goalie"`` or ``"shooter"``).
+    goalie), and an optional second robot with its role (:data:`OTHER_ROLES`).
 
     Positions in metres, headings in radians (counter-clockwise from +x, the goal
     direction). Placement noise, if configured, is added by the platform at reset.
@@ -128,8 +133,8 @@ class Start:
         for f in fields(self):
             v = getattr(self, f.name)
             if f.name == "other_role":
-                if v is not None and v not in ("goalie", "shooter"):
-                    raise ValueError("other_role must be 'goalie', 'shooter' or None")
+                if v is not None and v not in OTHER_ROLES:
+                    raise ValueError(f"other_role must be one of {OTHER_ROLES} or None")
                 continue
             if v is not None and not (isinstance(v, int | float) and abs(v) < 1e6):
                 raise ValueError(f"Start.{f.name} must be a finite number, got {v!r}")

@@ -6,9 +6,10 @@ A human's attempt is an ended episode of a session they demonstrated (``demonstr
 start locations (``Episode.start["start_location"]``, the 1-based location the episode
 used, as everywhere; rows written before locations were 1-based carry the 0-based
 ``"location"`` or only ``"start"``, the requested 0-based index). It is a goal when the
-episode's verdict ``success`` is true. A policy's attempts are the trials of its field
-evaluations on the score task. Both are ranked by goals (more first), then attempts
-(fewer first), then the seconds the attempts took (fewer first).
+episode's verdict ``success`` is true (a shootout challenge's session is not an attempt:
+it plays against a crowd robot, see :func:`shootout_rows`). A policy's attempts are the
+trials of its field evaluations on the score task. Both are ranked by goals (more first),
+then attempts (fewer first), then the seconds the attempts took (fewer first).
 
 Pure aggregation over rows; the API route decides who sees which names.
 """
@@ -22,7 +23,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from backend.storage.models import Episode, PlaySession, User
+from backend.storage.models import Episode, PlaySession, Shootout, ShootoutState, User
 
 SCORE_TASKS = ("ugs", "mgs")
 N_LOCATIONS = 13
@@ -87,6 +88,9 @@ def human_standings(db: Session) -> dict[int, Standing]:
             PlaySession.task.in_(SCORE_TASKS),
             PlaySession.demonstrator == "human",
             Episode.success.is_not(None),
+            PlaySession.id.not_in(
+                select(Shootout.session_id).where(Shootout.session_id.is_not(None))
+            ),
         )
     )
     out: dict[int, Standing] = {}
@@ -125,3 +129,29 @@ def users_by_id(db: Session, ids: Iterable[int]) -> dict[int, User]:
     if not ids:
         return {}
     return {u.id: u for u in db.scalars(select(User).where(User.id.in_(ids)))}
+
+
+def shootout_rows(db: Session, limit: int) -> list[Shootout]:
+    """The newest finished shootout challenges (person against crowd robot), newest
+    first."""
+    return list(
+        db.scalars(
+            select(Shootout)
+            .where(Shootout.state == ShootoutState.FINISHED)
+            .order_by(Shootout.finished_at.desc(), Shootout.id.desc())
+            .limit(limit)
+        )
+    )
+
+
+def shootout_totals(db: Session) -> dict[str, int]:
+    """Finished shootouts won by the person, by the robot, and drawn."""
+    out = {"human": 0, "robot": 0, "draw": 0}
+    rows = db.execute(
+        select(Shootout.human_points, Shootout.robot_points).where(
+            Shootout.state == ShootoutState.FINISHED
+        )
+    )
+    for h, r in rows:
+        out["human" if h > r else "robot" if r > h else "draw"] += 1
+    return out

@@ -663,3 +663,46 @@ class CrowdLease(Base):
     name: Mapped[str] = mapped_column(String(64), primary_key=True)
     holder: Mapped[str] = mapped_column(String(128))
     expires_at: Mapped[float] = mapped_column(Float(precision=53))
+
+
+class ShootoutState(StrEnum):
+    PLAYING = "playing"
+    FINISHED = "finished"  # every shot played
+    ABANDONED = "abandoned"  # its session ended before the last shot
+
+
+class Shootout(Base):
+    """A person's shootout challenge against a scope's current crowd policy
+    (``backend/sim/shootout.py``, docs/crowd.md): the crowd policy plays the role it
+    learned (``human_role`` is the other one), ``locations`` the 1-based start location of
+    each shot, its session the live play (its episodes are the shots). ``shots`` lists
+    ``{"location", "seed", "goal", "ticks"}`` per shot played; the points are the scorer's
+    goals against the goalie's saves, counted for the person and the robot. The session's
+    demonstrations are the challenge's, not a task's: the crowd trainer and the score
+    leaderboard leave shootout sessions out."""
+
+    __tablename__ = "shootouts"
+    __table_args__ = (Index("ix_shootouts_state_finished_at", "state", "finished_at"),)
+
+    id: Mapped[int] = mapped_column(primary_key=True)
+    user_id: Mapped[int] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), index=True)
+    session_id: Mapped[int | None] = mapped_column(
+        ForeignKey("sessions.id", ondelete="SET NULL"), unique=True
+    )
+    scope: Mapped[str] = mapped_column(String(64))
+    version_number: Mapped[int] = mapped_column(Integer, doc="the crowd version played")
+    policy_id: Mapped[int | None] = mapped_column(ForeignKey("policies.id", ondelete="SET NULL"))
+    human_role: Mapped[str] = mapped_column(String(16), doc="scorer or goalie")
+    locations: Mapped[list[Any]] = mapped_column(JSONDoc, default=list)
+    seed: Mapped[int] = mapped_column(BigInteger)
+    shot_seconds: Mapped[float] = mapped_column(Float)
+    state: Mapped[ShootoutState] = mapped_column(
+        _str_enum(ShootoutState), default=ShootoutState.PLAYING
+    )
+    shots: Mapped[list[Any]] = mapped_column(JSONDoc, default=list)
+    human_points: Mapped[int] = mapped_column(Integer, default=0)
+    robot_points: Mapped[int] = mapped_column(Integer, default=0)
+    created_at: Mapped[datetime] = mapped_column(
+        DateTime(timezone=True), default=utcnow, server_default=func.now()
+    )
+    finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))

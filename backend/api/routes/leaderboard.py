@@ -4,7 +4,9 @@
 standard start locations) and saved policies (goals in their finished field evaluations)
 by goals, then fewest attempts, then least time (:mod:`backend.storage.leaderboard`), and
 beside them every scope's current crowd policy (``kind`` ``robot``: the crowd trainer's
-field test of it, the same 13 start locations; ``docs/crowd.md``).
+field test of it, the same 13 start locations; ``docs/crowd.md``); below them the newest
+finished shootout challenges, a person against a crowd robot (``shootouts``, newest first,
+with the tally of who won: ``shootout_totals``).
 
 Who sees what: any logged-in user (guest or registered) may read it. Registered users
 appear under their username, guests as ``guest`` (their generated names say nothing and
@@ -22,6 +24,8 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from backend.api.deps import CurrentUser, SessionDep
+from backend.api.timestamps import UtcDateTime
+from backend.crowd.scope import robot_name
 from backend.crowd.versions import current_version
 from backend.storage.leaderboard import (
     N_LOCATIONS,
@@ -29,6 +33,8 @@ from backend.storage.leaderboard import (
     human_standings,
     policy_standings,
     ranked,
+    shootout_rows,
+    shootout_totals,
     users_by_id,
 )
 from backend.storage.models import CrowdVersion, Evaluation, Policy, User, UserKind
@@ -52,12 +58,40 @@ class LeaderboardEntry(BaseModel):
     attempts_per_location: list[int]
 
 
+class ShootoutRow(BaseModel):
+    """One finished shootout challenge: a person against a crowd robot."""
+
+    id: int
+    name: str = Field(description="the person, named as in the entries")
+    you: bool
+    robot: str
+    scope: str
+    human_role: Literal["scorer", "goalie"]
+    human_points: int
+    robot_points: int
+    shots: int
+    winner: Literal["human", "robot", "draw"]
+    finished_at: UtcDateTime | None
+
+
+class ShootoutTotals(BaseModel):
+    human: int = Field(description="shootouts the person won")
+    robot: int
+    draw: int
+
+
 class Leaderboard(BaseModel):
     task: Literal["score"]
     locations: int = N_LOCATIONS
     total: int = Field(description="entries before the limit")
     entries: list[LeaderboardEntry]
     me: LeaderboardEntry | None = Field(None, description="the viewer's entry, if any")
+    shootouts: list[ShootoutRow] = Field(
+        default_factory=list, description="the newest finished shootout challenges"
+    )
+    shootout_totals: ShootoutTotals = Field(
+        default_factory=lambda: ShootoutTotals(human=0, robot=0, draw=0)
+    )
 
 
 def crowd_robots(db: Session) -> dict[int, tuple[str, dict]]:
@@ -69,8 +103,7 @@ def crowd_robots(db: Session) -> dict[int, tuple[str, dict]]:
         ev = None if v is None or v.evaluation_id is None else db.get(Evaluation, v.evaluation_id)
         if v is None or ev is None or not ev.result or ev.result.get("task") != "score":
             continue
-        where = scope.split("/", 1)[1] if scope.startswith("aibo/") else scope.replace("/", " ")
-        out[v.policy_id] = (f"crowd robot ({where}, version {v.number})", ev.result)
+        out[v.policy_id] = (robot_name(scope, v.number), ev.result)
     return out
 
 
@@ -78,10 +111,37 @@ def _name(s: Standing, users: dict[int, User], policies: dict[int, Policy]) -> s
     if s.kind == "policy":
         p = policies.get(s.key)
         return f"policy {s.key}" + ("" if p is None else f" ({p.kind})")
-    u = users.get(s.key)
-    if u is None or u.kind is UserKind.GUEST:
-        return "guest"
-    return u.username
+    return _person(users.get(s.key))
+
+
+def _person(u: User | None) -> str:
+    return "guest" if u is None or u.kind is UserKind.GUEST else u.username
+
+
+def shootout_board(db: Session, viewer: User, limit: int) -> list[ShootoutRow]:
+    """The newest finished shootouts, the people named as on the board."""
+    rows = shootout_rows(db, limit)
+    users = users_by_id(db, list({r.user_id for r in rows}))
+    return [
+        ShootoutRow(
+            id=r.id,
+            name=_person(users.get(r.user_id)),
+            you=r.user_id == viewer.id,
+            robot=robot_name(r.scope, r.version_number),
+            scope=r.scope,
+            human_role=r.human_role,  # type: ignore[arg-type]
+            human_points=r.human_points,
+            robot_points=r.robot_points,
+            shots=len(r.shots),
+            winner="human"
+            if r.human_points > r.robot_points
+            else "robot"
+            if r.robot_points > r.human_points
+            else "draw",
+            finished_at=r.finished_at,
+        )
+        for r in rows
+    ]
 
 
 @router.get("")
@@ -124,4 +184,11 @@ def leaderboard(
         for rank, s in enumerate(standings, start=1)
     ]
     me = next((e for e in entries if e.you), None)
-    return Leaderboard(task=task, total=len(entries), entries=entries[:limit], me=me)
+    return Leaderboard(
+        task=task,
+        total=len(entries),
+        entries=entries[:limit],
+        me=me,
+        shootouts=shootout_board(db, user, min(limit, 50)),
+        shootout_totals=ShootoutTotals(**shootout_totals(db)),
+    )
