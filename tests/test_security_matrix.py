@@ -97,6 +97,7 @@ class World:
     study_slug: str = ""
     export_id: int = 0
     participant_id: int = 0  # an anonymous participant of it
+    shootout_id: int = 0  # the user's shootout challenge
 
     def login(self, name: str) -> None:
         """New credentials for ``name`` (after a revoking call)."""
@@ -219,9 +220,34 @@ def world(sqlite_url: str) -> Iterator[World]:
         assert r.status_code == 202, r.text
         w.export_id = r.json()["id"]
         w.wait_exports()
+        w.shootout_id = _add_shootout(sqlite_url, w.user_id)
         yield w
     finally:
         c.__exit__(None, None, None)
+
+
+def _add_shootout(url: str, user_id: int) -> int:
+    """An abandoned shootout of ``user_id`` (its row only: no crowd policy in this world).
+    Not a finished one: the leaderboard publishes registered users' names by design (its
+    shootout rows as its entries), which the leak check here would count."""
+    from sqlalchemy import create_engine
+    from sqlalchemy.orm import Session
+
+    from backend.storage.models import Shootout, ShootoutState
+
+    engine = create_engine(url)
+    try:
+        with Session(engine) as db, db.begin():
+            row = Shootout(user_id=user_id, scope="aibo/goalie", version_number=1,
+                           human_role="scorer", locations=[3], seed=1, shot_seconds=5.0,
+                           state=ShootoutState.ABANDONED, human_points=1, robot_points=0,
+                           shots=[{"location": 3, "seed": 7, "goal": True,
+                                   "ticks": 40}])  # fmt: skip
+            db.add(row)
+            db.flush()
+            return row.id
+    finally:
+        engine.dispose()
 
 
 Body = Callable[[World, str], Any]
@@ -311,6 +337,12 @@ MATRIX: dict[tuple[str, str], list[Case]] = {
     ("POST", "/api/policies"): [Case(owner(201), lambda w, n: {"session_id": w.session_id})],
     ("GET", "/api/policies"): [Case(authed())],
     ("GET", "/api/leaderboard"): [Case(authed())],
+    ("GET", "/api/shootouts/opponents"): [Case(authed())],
+    ("POST", "/api/shootouts"): [
+        Case(authed(409), lambda w, n: {"scope": "aibo/goalie"}, label="no crowd policy yet")
+    ],
+    ("GET", "/api/shootouts"): [Case(authed())],
+    ("GET", "/api/shootouts/{shootout_id}"): [Case(owner())],
     ("GET", "/api/policies/{policy_id}"): [Case(owner())],
     ("DELETE", "/api/policies/{policy_id}"): [Case(owner(204), fresh="policy")],
     ("GET", "/api/admin/users"): [Case(admin_only())],
@@ -438,6 +470,7 @@ def _call(w: World, method: str, path: str, case: Case, name: str) -> tuple[int,
         "export_id": w.export_id,
         "slug": w.study_slug,
         "participant_id": w.participant_id,
+        "shootout_id": w.shootout_id,
         "index": 1,
         "platform": "aibo",
         "name": "ugs",
