@@ -1,8 +1,10 @@
-// Home: log in (guest in one click, or a user) and pick a task and a learner.
+// Home: log in (guest in one click, or a user) and pick a task and a learner, or challenge
+// a crowd robot to a shootout.
 
 import { api, loadAuth, login, loginGuest, logout as logoutEverywhere, saveAuth, ApiError } from "./net/api.ts";
 import { retryText, sessionRefusal } from "./net/refusal.ts";
 import { el } from "./ui/dom.ts";
+import { challengePanel } from "./shootout/shootout.ts";
 
 // The tasks come from the server (GET /api/tasks, backend/sim/task.py): one definition of
 // titles, goals and the 1-based, named start locations.
@@ -72,13 +74,17 @@ export async function mountHome(root: HTMLElement, onAuth: () => void): Promise<
     el("label", { for: "start" }, "Start location"), start,
     el("div", { class: "row" }, go, logout),
   );
+  // The shootout against the crowd robots (none listed for a study's participant).
+  const challenge = challengePanel(auth, (s) => { location.hash = `#/shootout/${s.id}`; });
   root.replaceChildren(
     el("section", { class: "home" },
       el("p", { id: "whoami" }, `Logged in as ${auth.user.username} (${auth.user.role})`),
       form,
+      challenge.node,
       status,
     ),
   );
+  void challenge.load().catch(() => undefined);
   logout.addEventListener("click", () => {
     logout.setAttribute("disabled", "");
     void logoutEverywhere(auth).then(onAuth);

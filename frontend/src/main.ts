@@ -1,5 +1,6 @@
-// Hash routes: #/ (log in, new session), #/play/<session id>, #/admin, #/studies and
-// #/studies/<id> (crowd studies: researchers and admins). A study's participants have a
+// Hash routes: #/ (log in, new session, the shootout challenge), #/play/<session id>,
+// #/leaderboard, #/shootout/<id>, #/admin, #/studies and #/studies/<id> (crowd studies:
+// researchers and admins). A study's participants have a
 // page of their own at /s/<slug> (participate.html, src/study/).
 
 import "./style.css";
@@ -7,6 +8,7 @@ import { mountDashboard } from "./admin/dashboard.ts";
 import { mountStudies, mountStudy } from "./admin/studies.ts";
 import { mountPlay } from "./game/play.ts";
 import { mountHome } from "./home.ts";
+import { mountLeaderboard, mountShootout } from "./shootout/pages.ts";
 import { loadAuth } from "./net/api.ts";
 import { el } from "./ui/dom.ts";
 
@@ -18,6 +20,7 @@ function renderNav(): void {
   const auth = loadAuth();
   nav.replaceChildren(
     el("a", { href: "#/" }, "Play"),
+    ...(auth !== null ? [el("a", { href: "#/leaderboard", id: "nav-leaderboard" }, "Leaderboard")] : []),
     ...(auth?.user.role === "admin" ? [el("a", { href: "#/admin", id: "nav-admin" }, "Dashboard")] : []),
     ...(auth?.user.role === "admin" || auth?.user.role === "researcher"
       ? [el("a", { href: "#/studies", id: "nav-studies" }, "Studies")]
@@ -35,6 +38,10 @@ async function route(): Promise<void> {
     if (hash.startsWith("/play/")) {
       const h = await mountPlay(root, decodeURIComponent(hash.slice("/play/".length)));
       cleanup = () => h.stop();
+    } else if (hash === "/leaderboard") {
+      await mountLeaderboard(root);
+    } else if (hash.startsWith("/shootout/")) {
+      await mountShootout(root, Number(hash.slice("/shootout/".length)));
     } else if (hash === "/admin") {
       cleanup = await mountDashboard(root);
     } else if (hash === "/studies") {

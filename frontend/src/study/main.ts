@@ -1,6 +1,7 @@
 // The participant's page at /s/<slug>?PROLIFIC_PID=… (or MTurk's parameters, or none):
 // it follows the server's next step — landing, consent, instructions, the practice and
-// the trials, the questionnaire, thanks with the completion code — and resumes where the
+// the trials, the questionnaire, thanks with the completion code (and the shootout against
+// the study's crowd robot, src/study/challenge.ts) — and resumes where the
 // participant left off when they come back (the study token in localStorage, or the same
 // platform id). A heartbeat every half minute keeps the assignment from timing out.
 
@@ -8,6 +9,7 @@ import "../style.css";
 import { el } from "../ui/dom.ts";
 import { StudyApi, StudyError, type AssignmentView, type Device, type PublicStudy } from "./api.ts";
 import { detectDevice } from "./device.ts";
+import { offerChallenge } from "./challenge.ts";
 import { consent, ended, instructions, landing, questionnaire, refused, thanks } from "./pages.ts";
 import { playTrial, trialResult } from "./trial.ts";
 
@@ -86,6 +88,7 @@ async function follow(first: AssignmentView): Promise<void> {
       case "complete": {
         try {
           thanks(root, await api.complete());
+          offerChallenge(root, api.bearer);
           return;
         } catch (e) {
           if (!(e instanceof StudyError) || e.status !== 409) throw e;
@@ -96,6 +99,7 @@ async function follow(first: AssignmentView): Promise<void> {
       case "done":
         if (a.completion !== null) thanks(root, a.completion);
         else ended(root, "done", "Thank you", a.detail);
+        offerChallenge(root, api.bearer);
         return;
       case "declined":
         ended(root, "declined", "Thank you", a.detail);
