@@ -197,6 +197,9 @@ class Settings(BaseSettings):
     crowd_eval_trials, crowd_eval_locations, crowd_eval_max_ticks, crowd_eval_seed
         The field test every version is scored on: trials per location, 1-based locations
         (None: all 13), trial length in ticks (None: the task's 4500), seed.
+    shootout_shots, shootout_shot_seconds
+        A shootout challenge's shots and a shot's time limit when its request gives none
+        (``backend/sim/shootout.py``: 1–13 shots, 5–60 s).
     crowd_gate_z
         The promotion gate's one-sided z (``backend/crowd/gate.py``; 1.645: α = 5 %).
     crowd_poll_seconds, crowd_lease_seconds
@@ -311,6 +314,8 @@ class Settings(BaseSettings):
     crowd_eval_max_ticks: int | None = Field(default=None, ge=1, le=4500)
     crowd_eval_seed: int = Field(default=0, ge=0, lt=2**31)
     crowd_gate_z: float = Field(default=1.6448536269514722, ge=0, le=5)
+    shootout_shots: int = Field(default=5, ge=1, le=13)
+    shootout_shot_seconds: float = Field(default=30.0, ge=5.0, le=60.0)
     crowd_poll_seconds: float = Field(default=10.0, gt=0)
     crowd_lease_seconds: float = Field(default=600.0, gt=0)
     crowd_seed: int = Field(default=0, ge=0, lt=2**31)

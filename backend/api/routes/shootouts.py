@@ -2,10 +2,10 @@
 
 ``GET /api/shootouts/opponents`` lists the crowd robots the user may challenge;
 ``POST /api/shootouts`` starts a shootout (``scope``, ``shots`` 1–13, ``shot_seconds``
-5–60, optional ``seed``) and answers with its live session to join over the websocket
-(``/ws/sessions/{id}``, as any play session); ``GET /api/shootouts/{id}`` is its score,
-live while it is played; ``GET /api/shootouts`` lists mine. The leaderboard shows the
-finished ones, person against robot.
+5–60, defaults from the settings: 5 shots of 30 s; optional ``seed``) and answers with its
+live session to join over the websocket (``/ws/sessions/{id}``, as any play session);
+``GET /api/shootouts/{id}`` is its score, live while it is played; ``GET /api/shootouts``
+lists mine. The leaderboard shows the finished ones, person against robot.
 
 The crowd policy plays the role it learned: a goalie scope's (``aibo/goalie``, a goalie
 study) keeps goal while the person shoots; a scorer scope's (``aibo/ugs``, ``aibo/mgs``, a
@@ -39,8 +39,6 @@ from backend.sessions.registry import SessionRegistry, account_class
 from backend.sessions.shootouts import start_shootout
 from backend.sim.platform import TICK_HZ
 from backend.sim.shootout import (
-    DEFAULT_SHOT_SECONDS,
-    DEFAULT_SHOTS,
     SHOT_SECONDS_RANGE,
     SHOTS_RANGE,
     ShootoutPlan,
@@ -75,9 +73,14 @@ class ShootoutCreate(BaseModel):
         pattern=SCOPE_PATTERN,
         description="whose crowd policy: aibo/ugs, aibo/mgs, aibo/goalie or study/<id>",
     )
-    shots: int = Field(DEFAULT_SHOTS, ge=SHOTS_RANGE[0], le=SHOTS_RANGE[1])
-    shot_seconds: float = Field(
-        DEFAULT_SHOT_SECONDS, ge=SHOT_SECONDS_RANGE[0], le=SHOT_SECONDS_RANGE[1]
+    shots: int | None = Field(
+        None, ge=SHOTS_RANGE[0], le=SHOTS_RANGE[1], description="default: shootout_shots (5)"
+    )
+    shot_seconds: float | None = Field(
+        None,
+        ge=SHOT_SECONDS_RANGE[0],
+        le=SHOT_SECONDS_RANGE[1],
+        description="a shot's time limit; default: shootout_shot_seconds (30)",
     )
     seed: int | None = Field(None, ge=0, lt=2**62, description="the same seed, the same shots")
 
@@ -269,7 +272,12 @@ async def create_shootout(
     version, policy, robot_role = await run_in_threadpool(prepare)
     seed = secrets.randbelow(2**31) if body.seed is None else body.seed
     try:
-        plan = ShootoutPlan.draw(crowd_role(robot_role), body.shots, seed, body.shot_seconds)
+        plan = ShootoutPlan.draw(
+            crowd_role(robot_role),
+            settings.shootout_shots if body.shots is None else body.shots,
+            seed,
+            settings.shootout_shot_seconds if body.shot_seconds is None else body.shot_seconds,
+        )
     except ValueError as exc:
         raise unprocessable(str(exc)) from None
     version_number, policy_id, snapshot = version.number, policy.id, policy.snapshot

@@ -54,8 +54,6 @@ export interface ShootoutOut {
   websocket: string | null;
 }
 
-export const DEFAULT_SHOTS = 5;
-
 /** "Shoot past the crowd goalie" or "Keep goal against the crowd scorer". */
 export function challengeLabel(o: Opponent): string {
   return o.human_role === "scorer" ? `Shoot past the ${o.robot}` : `Keep goal against the ${o.robot}`;
@@ -89,7 +87,7 @@ export function challengePanel(auth: Auth, onStart: (s: ShootoutOut) => void): {
   const status = el("p", { id: "challenge-status", role: "status" });
   const node = el("section", { id: "challenge", class: "card", "aria-label": "challenge the crowd robot", hidden: "" },
     el("h2", {}, "Challenge the crowd robot"),
-    el("p", { class: "hint" }, `${DEFAULT_SHOTS} shots: the robot everybody taught plays the part it learned, you play the other.`),
+    el("p", { class: "hint" }, "A few shots: the robot everybody taught plays the part it learned, you play the other."),
     list, status);
   const load = async (): Promise<void> => {
     const opponents = await api<Opponent[]>("/api/shootouts/opponents", {}, auth);
@@ -99,7 +97,7 @@ export function challengePanel(auth: Auth, onStart: (s: ShootoutOut) => void): {
       b.addEventListener("click", () => {
         for (const x of list.querySelectorAll("button")) x.setAttribute("disabled", "");
         status.textContent = "starting…";
-        api<ShootoutOut>("/api/shootouts", { method: "POST", body: JSON.stringify({ scope: o.scope, shots: DEFAULT_SHOTS }) }, auth).then(onStart, (e: unknown) => {
+        api<ShootoutOut>("/api/shootouts", { method: "POST", body: JSON.stringify({ scope: o.scope }) }, auth).then(onStart, (e: unknown) => {
           status.textContent = `Could not start the shootout: ${e instanceof Error ? e.message : String(e)}`;
           for (const x of list.querySelectorAll("button")) x.removeAttribute("disabled");
         });
