@@ -133,7 +133,7 @@ export async function playShootout(root: HTMLElement, start: ShootoutOut, auth: 
   const timeLeft = el("output", { id: "time-left" }, `${Math.ceil(so.shot_seconds)}s`);
   const banner = el("div", { id: "shot-banner", class: "banner event", role: "status", hidden: "" });
   const role = so.human_role === "scorer"
-    ? `You shoot: score past the ${so.robot} (it keeps goal).`
+    ? `You shoot: score past the ${so.robot}, which keeps goal.`
     : `You keep goal: stop the ${so.robot}'s shots.`;
   const touch = new TouchInput();
   const touchUi = new TouchControls(touch);
