@@ -21,14 +21,17 @@ from typing import Any
 import pytest
 from playwright.sync_api import Browser, Page, Playwright, expect
 from service_client import ADMIN, REPO, TEST_SECRET, migrate
+from sqlalchemy import create_engine
 from test_browser import SHOTS, browser, pw
 from test_browser_touch import DEVICE, PORTRAIT, Fingers, _box, _centre, _check_layout
+from test_shootout_api import add_crowd_version
 
 from backend.local_server import local_server
 
 __all__ = ["browser", "pw"]  # fixtures
 
 XSS = '<img src=x onerror="window.__xss=1">'
+DB: dict[str, str] = {}  # the server's database (a crowd policy is put in directly)
 
 
 @pytest.fixture(scope="module")
@@ -43,7 +46,11 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
         "RGAME_LEARNER_KIND": "sogp",
         # every participant here is a guest account from one address
         "RGAME_RATE_LIMIT_GUEST_IP": '{"burst": 1000, "per_minute": 1000}',
+        # the thanks page's shootout: one short shot
+        "RGAME_SHOOTOUT_SHOTS": "1",
+        "RGAME_SHOOTOUT_SHOT_SECONDS": "5",
     }
+    DB["url"] = url
     with local_server(url, tmp / "server.log", env=env, lifetime_s=400) as srv:
         yield srv.base
 
@@ -180,6 +187,21 @@ def test_whole_journey_by_keyboard_to_the_completion_code(page: Page, server: st
     # reloading the finished study shows the code again, never a second run
     page.reload()
     expect(page.locator("#completion-code")).to_have_text("KEYS2027")
+    # a study with a crowd policy: the finished participant may challenge it from the
+    # thanks page (a score study's robot shoots, the participant keeps goal)
+    engine = create_engine(DB["url"])
+    add_crowd_version(engine, f"study/{s['id']}", "ugs")
+    engine.dispose()
+    page.reload()
+    challenge = page.locator(f"#challenge-study-{s['id']}")
+    robot = f"crowd robot (study {s['id']}, version 1)"
+    expect(challenge).to_have_text(f"Keep goal against the {robot}")
+    challenge.click()
+    expect(page.locator("#shootout-role")).to_contain_text("You keep goal")
+    expect(page.locator("#shootout-result")).to_be_visible(timeout=30_000)
+    expect(page.locator("#shootout-shots li")).to_have_count(1)
+    expect(page.locator("#completion-code")).to_have_text("KEYS2027")  # still there, above
+    _shot(page, "study-thanks-shootout.png")
 
 
 def test_one_trial_on_a_phone_by_touch(browser: Browser, pw: Playwright, server: str):

@@ -140,7 +140,8 @@ export async function playShootout(root: HTMLElement, start: ShootoutOut, auth: 
   const onTouch = prefersTouch();
   touchUi.setVisible(onTouch);
   root.replaceChildren(
-    el("section", { class: onTouch ? "shootout play touch" : "shootout", id: "shootout", "data-shootout": String(so.id) },
+    // the study trial's layout (a phone's thumbs included): the same view and controls
+    el("section", { class: onTouch ? "shootout study-trial play touch" : "shootout study-trial", id: "shootout", "data-shootout": String(so.id) },
       el("p", { class: "goal", id: "shootout-role" }, role),
       el("div", { class: "stage" },
         el("div", { class: "hud", "aria-label": "shootout" },
