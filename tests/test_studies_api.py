@@ -429,6 +429,13 @@ def test_researcher_routes_and_authorisation(client: TestClient):
     # a draft's conditions change; an open study's do not
     r = client.patch(f"/api/studies/{sid}", json={"conditions": [{"name": "solo"}]}, headers=h)
     assert r.status_code == 200 and [c["name"] for c in r.json()["conditions"]] == ["solo"]
+    # null clears only what may be empty; any other null is a 422 naming it, nothing applied
+    for field in ("conditions", "entry_params", "locations", "slug", "trial_seconds", "title"):
+        r = client.patch(f"/api/studies/{sid}", json={field: None, "description": "x"}, headers=h)
+        assert r.status_code == 422 and r.json()["detail"][0]["loc"] == ["body", field], r.text
+    r = client.patch(f"/api/studies/{sid}", json={"questionnaire": None}, headers=h)
+    assert r.status_code == 200 and r.json()["questionnaire"] is None
+    assert r.json()["description"] == s["description"]
     client.post(f"/api/studies/{sid}/state", json={"state": "open"}, headers=h)
     r = client.patch(f"/api/studies/{sid}", json={"trials_per_participant": 9}, headers=h)
     assert r.status_code == 409

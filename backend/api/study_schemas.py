@@ -116,8 +116,8 @@ class StudyFields(_In):
 
     @field_validator("entry_params")
     @classmethod
-    def _names(cls, v: list[str]) -> list[str]:
-        for name in v:
+    def _names(cls, v: list[str] | None) -> list[str] | None:
+        for name in v or ():
             if not re.fullmatch(r"[A-Za-z0-9_]{1,32}", name):
                 raise ValueError(f"not a parameter name: {name!r}")
         return v

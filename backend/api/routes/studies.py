@@ -69,6 +69,9 @@ from backend.studies.trials import n_locations, plan_trial, trial_spec
 
 router = APIRouter(prefix="/api/studies", tags=["studies"])
 
+# What an edit may set to null (it clears them); any other field given as null is a 422,
+# never a half-applied edit (a null list or count would break every later read).
+CLEARABLE = frozenset({"questionnaire", "opens_at", "closes_at", "completion_redirect", "task"})
 DRAFT_ONLY = (
     "slug", "platform", "task", "trials_per_participant", "trial_seconds", "locations",
     "practice", "practice_seconds", "questionnaire", "conditions",
@@ -255,11 +258,13 @@ def edit_study(
             status.HTTP_409_CONFLICT, f"only a draft study's {', '.join(late)} can change"
         )
     conditions = given.pop("conditions", None)
+    if conditions is None and "conditions" in body.model_fields_set:
+        raise unprocessable("conditions cannot be null: leave it out to keep them", "conditions")
     for name, value in given.items():
         if name == "completion_codes" and value is None:
             raise unprocessable("a study needs completion codes", name)
-        if name in ("title", "min_active_share", "abandon_after_seconds") and value is None:
-            continue
+        if value is None and name not in CLEARABLE:
+            raise unprocessable(f"{name} cannot be null: leave it out to keep it", name)
         setattr(study, name, value)
     if study.platform != "aibo":
         study.task = None
