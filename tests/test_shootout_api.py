@@ -242,3 +242,33 @@ def test_bounds_and_refusals(client: TestClient, engine: Engine):
     # anyone else: 403; the admin may
     assert c.post("/api/shootouts", json=scope, headers=h).status_code == 403
     assert c.post("/api/shootouts", json=scope, headers=admin_headers(c)).status_code == 201
+
+
+def test_a_shootout_left_early_is_stored_as_abandoned(client: TestClient):
+    tok, h = guest(client)
+    r = client.post("/api/shootouts", json={"scope": "aibo/goalie", "shots": 3, "shot_seconds": 30,
+                                            "seed": 2}, headers=h)  # fmt: skip
+    assert r.status_code == 201, r.text
+    out = r.json()
+    # a shot played, then the person ends the session (the clock runs free: the second shot
+    # may be decided too before the end arrives, never the third, 1800 ticks later)
+    live = client.app.state.registry.get(out["session_id"])
+    with client.websocket_connect(out["websocket"]) as ws:
+        ws.send_text(hello(tok))
+        waits.client_tick_until(client, out["session_id"], lambda s: s.match.score.played == 1)
+        mid = client.get(f"/api/shootouts/{out['id']}", headers=h).json()
+        assert mid["state"] == "playing" and mid["played"] >= 1  # the live score
+        assert client.post(f"/api/sessions/{out['session_id']}/end", headers=h).status_code == 200
+    assert live is not None and live.end_reason == "ended"
+    waits.until_sync(
+        lambda: client.get(f"/api/shootouts/{out['id']}", headers=h).json()["state"] == "abandoned",
+        what="the abandoned shootout stored",
+    )
+    got = client.get(f"/api/shootouts/{out['id']}", headers=h).json()
+    played = live.match.score.played
+    assert 1 <= played < 3 and got["played"] == len(got["shots"]) == played
+    assert got["winner"] is None
+    # not on the leaderboard: only finished shootouts are
+    assert all(
+        s["id"] != out["id"] for s in client.get("/api/leaderboard", headers=h).json()["shootouts"]
+    )
