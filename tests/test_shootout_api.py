@@ -7,6 +7,7 @@ of seconds takes milliseconds."""
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -14,7 +15,15 @@ from typing import Any
 import pytest
 import waits
 from fastapi.testclient import TestClient
-from service_client import admin_headers, guest, hello, is_error, migrate, open_client
+from service_client import (
+    admin_headers,
+    guest,
+    hello,
+    is_error,
+    migrate,
+    open_client,
+    recv_until,
+)
 from shootout_crowd import Still, crowd_learner, crowd_snapshot
 from sqlalchemy import Engine, create_engine, select, update
 from sqlalchemy.orm import Session
@@ -255,6 +264,10 @@ def test_a_shootout_left_early_is_stored_as_abandoned(client: TestClient):
     live = client.app.state.registry.get(out["session_id"])
     with client.websocket_connect(out["websocket"]) as ws:
         ws.send_text(hello(tok))
+        # the shots follow the plan: a client may not start an episode of its own
+        ws.send_text(json.dumps({"type": "episode_start", "start": 2, "seed": 1, "seq": 1}))
+        refused = recv_until(ws, is_error("forbidden"), limit=100_000)
+        assert not refused.fatal and "shots follow one another" in refused.message
         waits.client_tick_until(client, out["session_id"], lambda s: s.match.score.played == 1)
         mid = client.get(f"/api/shootouts/{out['id']}", headers=h).json()
         assert mid["state"] == "playing" and mid["played"] >= 1  # the live score

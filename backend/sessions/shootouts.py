@@ -96,8 +96,7 @@ async def start_shootout(
     ``SessionLimitError`` / ``ServerFullError``; ``ValueError``; ``RuntimeError``)."""
     spec = shootout_spec(plan, opponent, hold_max_age=hold_max_age)
     live = await registry.create(spec, user_id, None, None, account=account)
-    live.match = ShootoutMatch(plan)
-    live.policy_id = None  # the person's learner started from nothing
+    live.match = ShootoutMatch(plan)  # before the first join: the first tick is a shot's
     try:
         shootout_id = await run_db(_insert, make, row(live.db_id))
     except BaseException:

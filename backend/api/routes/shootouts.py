@@ -63,7 +63,7 @@ from backend.storage.models import (
 
 router = APIRouter(prefix="/api/shootouts", tags=["shootouts"])
 
-SCOPE_PATTERN = r"^(aibo/(ugs|mgs|goalie)|study/[0-9]{1,12})$"
+SCOPE_PATTERN = r"^(aibo/(ugs|mgs|goalie)|study/[0-9]{1,9})$"
 
 
 class ShootoutCreate(BaseModel):
