@@ -2,8 +2,8 @@
 one may challenge, a shootout started and played over the websocket (the person idle: the
 robot's shots and saves decide it), its result stored and shown on the leaderboard (and
 not counted as score attempts nor as crowd demonstrations), bounded parameters, and the
-403 / 404 / 409 cases. Sessions tick on a manual clock run free (waits.drive), so a shot
-of seconds takes milliseconds."""
+403 / 404 / 409 cases; on SQLite and PostgreSQL. Sessions tick on a manual clock run free
+(waits.drive), so a shot of seconds takes milliseconds."""
 
 from __future__ import annotations
 
@@ -22,6 +22,7 @@ from service_client import (
     is_error,
     migrate,
     open_client,
+    pg_server,
     recv_until,
 )
 from shootout_crowd import Still, crowd_learner, crowd_snapshot
@@ -49,6 +50,7 @@ from backend.storage.models import (
 )
 
 pytestmark = pytest.mark.filterwarnings("ignore::DeprecationWarning")
+__all__ = ["pg_server"]  # fixture
 
 
 def add_crowd_version(engine: Engine, scope: str, task: str, number: int = 1) -> int:
@@ -70,9 +72,11 @@ def add_crowd_version(engine: Engine, scope: str, task: str, number: int = 1) ->
         return p.id
 
 
-@pytest.fixture
-def url(tmp_path: Path) -> str:
-    return migrate(f"sqlite:///{tmp_path / 'shootout.db'}")
+@pytest.fixture(params=["sqlite", "postgresql"])
+def url(request: pytest.FixtureRequest, tmp_path: Path) -> str:
+    if request.param == "sqlite":
+        return migrate(f"sqlite:///{tmp_path / 'shootout.db'}")
+    return migrate(request.getfixturevalue("pg_server").create_database("rgame_shootout"))
 
 
 @pytest.fixture
