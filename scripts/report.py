@@ -273,6 +273,58 @@ def sample_writer_table(result: dict[str, Any]) -> str:
     return table_rows(["figure", "SQLite", "PostgreSQL"] * 2, rows)
 
 
+def shootout_table(result: dict[str, Any]) -> str:
+    rows = [
+        [p["scorer"], p["goalie"], p["goals"], p["saves"], p["attempts"], p.get("rate", "–")]
+        for p in result.get("pooled", result.get("pairings", []))
+    ]
+    return table_rows(["scorer", "goalie", "goals", "saves", "shots", "goal rate"], rows)
+
+
+SWITCHING_REPRESENTATIONS = {
+    "ba": "BA: ball approach alone",
+    "tr": "TR: trap alone",
+    "aq": "AQ: approach then trap, one policy",
+    "chained": "chained: BA and TR policies under the coded transitioner",
+    "aq+": "AQ+: AQ with the subtask as explicit state",
+    "aq+x4": "AQ+, the state's kernel width ÷ 4",
+}
+
+
+def subtask_switching_table(result: dict[str, Any]) -> str:
+    success = result.get("success", {})
+    rows = []
+    for key, label in SWITCHING_REPRESENTATIONS.items():
+        if key not in success:
+            continue
+        row: list[Any] = [label]
+        for protocol in ("hcc", "batch", "hgc"):
+            cell = success[key].get(protocol)
+            row.append(
+                "–"
+                if cell is None
+                else f"{fmt(cell['mean'])} ({cell['successes']}/{cell['trials']})"
+            )
+        rows.append(row)
+    return table_rows(["task (success rate, trials)", "HCC", "batch", "HGC tutelage"], rows)
+
+
+def crowd_table(result: dict[str, Any]) -> str:
+    summary = result.get("summary", {})
+    rows = []
+    for variant in ("pooled", "weighted", "filtered", "oracle", "hcc"):
+        if variant not in summary:
+            continue
+        v = summary[variant]
+        rows.append([
+            variant,
+            fmt(v["success_rate"]["mean"]),
+            fmt(v["mse"]["mean"]) if "mse" in v else "–",
+            fmt(v["training_points"]["mean"]) if "training_points" in v else "–",
+        ])  # fmt: skip
+    return table_rows(["training set", "field-test rate", "MSE", "training points"], rows)
+
+
 RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "growth": growth_table,
     "sample_writer_pg": sample_writer_table,
@@ -283,6 +335,9 @@ RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "soccer": soccer_table,
     "soccer_quick": soccer_table,
     "sim_speed": sim_speed_table,
+    "shootout": shootout_table,
+    "subtask_switching": subtask_switching_table,
+    "crowd": crowd_table,
 }
 
 
