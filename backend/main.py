@@ -183,6 +183,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             flush_interval=cfg.write_interval_seconds,
             max_pending=cfg.write_max_pending_rows,
             max_backlog_seconds=cfg.write_max_backlog_seconds,
+            process=cfg.write_sqlite_process,
         )
         registry = SessionRegistry(
             engine,

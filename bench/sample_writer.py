@@ -181,13 +181,22 @@ def _server_cpu(before: dict[int, float], after: dict[int, float]) -> float:
 
 
 def _sustained(
-    engine: Engine, samples: list[Sample], sessions: int, server: int | None
+    engine: Engine,
+    samples: list[Sample],
+    sessions: int,
+    server: int | None,
+    process: bool | None = None,
 ) -> dict[str, Any]:
     """The service's arrangement: ``add`` here for ``sessions`` interleaved sessions, a
     worker thread flushing whenever due at the registry's poll and with its GIL switch
-    interval, until every row is committed."""
+    interval, until every row is committed. ``process``: the SQLite writer process
+    (None: the service's ``write_sqlite_process``; an older commit's writer has none)."""
     sids = _new_sessions(engine, sessions)
-    w = SampleWriter(engine)  # the service's batch size, interval and bound
+    if process is None:
+        process = bool(getattr(_SERVICE.get("write_sqlite_process"), "default", False))
+    kw = {"process": process} if "process" in inspect.signature(SampleWriter).parameters else {}
+    w = SampleWriter(engine, **kw)  # the service's batch size, interval and bound
+    child = getattr(w, "_process", None)
     done = threading.Event()
     errors: list[BaseException] = []
 
@@ -196,6 +205,8 @@ def _sustained(
             while not done.wait(FLUSH_POLL):
                 if w.due():
                     w.flush()
+                    while getattr(w, "eager", False) and w.due():  # as the registry does
+                        w.flush()
             w.close()
         except BaseException as exc:  # reported below
             errors.append(exc)
@@ -206,6 +217,7 @@ def _sustained(
     sys.setswitchinterval(SWITCH_INTERVAL)
     try:
         c0, s0 = time.process_time(), _cpu_seconds(server)
+        k0 = _children_cpu()
         t0 = time.perf_counter()
         t.start()
         for s in samples:
@@ -218,6 +230,8 @@ def _sustained(
         t.join()
         wall = time.perf_counter() - t0
         cpu, server_cpu = time.process_time() - c0, _server_cpu(s0, _cpu_seconds(server))
+        writer_cpu = _children_cpu() - k0  # the writer process, ended (and waited) by close
+
     finally:
         sys.setswitchinterval(switch)
     if errors:
@@ -234,7 +248,16 @@ def _sustained(
         "client_cpu_us": cpu / rows * 1e6,
         "server_cpu_us": None if server is None else server_cpu / rows * 1e6,
         "held_waits": held,
+        "writer_process_cpu_us": None
+        if child is None or child.started == 0
+        else writer_cpu / rows * 1e6,
     }
+
+
+def _children_cpu() -> float:
+    # CPU seconds of this process's waited-for children (the SQLite writer process).
+    t = os.times()
+    return t.children_user + t.children_system
 
 
 def _held_memory(engine: Engine, samples: list[Sample]) -> dict[str, Any]:
@@ -349,6 +372,13 @@ def measure(
             else _previous(previous_rev, previous_url, per, sessions, server)
         )
         sus = _sustained(engine, pool[:per], sessions, server)
+        # The same run by the in-process writer (the lever's baseline), when the service
+        # uses the SQLite writer process.
+        inproc = (
+            _sustained(engine, pool[:per], sessions, server, process=False)
+            if sus["writer_process_cpu_us"] is not None
+            else None
+        )
         held = _held_memory(engine, head)
         method = SampleWriter(engine).method
         durability = _durability(engine)
@@ -384,6 +414,14 @@ def measure(
         if sus["server_cpu_us"] is None
         else round(sus["server_cpu_us"], 2),
         "held_waits": sus["held_waits"],
+        "writer_process": sus["writer_process_cpu_us"] is not None,
+        "writer_process_cpu_us_per_row": None
+        if sus["writer_process_cpu_us"] is None
+        else round(sus["writer_process_cpu_us"], 2),
+        "in_process_rows_per_s": None if inproc is None else round(inproc["rate"]),
+        "in_process_client_cpu_us_per_row": None
+        if inproc is None
+        else round(inproc["client_cpu_us"], 2),
         "sessions_at_30hz": round(rate / TICK_HZ),
         "held_at_rows": held["held_at_rows"],
         "held_buffer_mb": round(held["bytes"] / 2**20, 1),
@@ -430,6 +468,12 @@ def _print(r: dict[str, Any]) -> None:
         f"{r['client_cpu_us_per_row']} us/row here"
         + ("" if server is None else f", {server} us/row in the server")
     )
+    if r["writer_process"]:
+        print(
+            f"  of which in the SQLite writer process {r['writer_process_cpu_us_per_row']} "
+            f"us/row; in-process writer (same run) {r['in_process_rows_per_s']:>9} rows/s, "
+            f"CPU {r['in_process_client_cpu_us_per_row']} us/row"
+        )
     print(
         f"held at {r['held_at_rows']} rows: buffer {r['held_buffer_mb']} MB "
         f"({r['held_bytes_per_row']} B/row)"

@@ -292,7 +292,15 @@ def test_writer_bound_and_back_off_on_an_injected_clock(tmp_path: Path):
 
 def test_clients_see_the_hold_health_degrades_and_rest_writes_get_503(tmp_path: Path):
     url = migrate(f"sqlite:///{tmp_path / 'app.db'}")
-    c = open_client(url, write_batch_size=8, write_interval_seconds=0.05, write_max_pending_rows=30)
+    # DiskFull acts on the app engine's connections: the samples written in this process
+    # (the writer process's faults: tests/test_writer_process.py).
+    c = open_client(
+        url,
+        write_batch_size=8,
+        write_interval_seconds=0.05,
+        write_max_pending_rows=30,
+        write_sqlite_process=False,
+    )
     try:
         full = DiskFull(c.app.state.engine, readonly=True)
         token, headers = guest(c)

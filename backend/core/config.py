@@ -96,6 +96,11 @@ class Settings(BaseSettings):
         (stops ticking, clients get a ``storage_unavailable`` error) until a flush succeeds
         and the backlog is below half the row bound; nothing taken in is dropped and the
         buffer's memory stays bounded (≈ 0.6 kB a row).
+    write_sqlite_process
+        On an SQLite database file, the sample writer's INSERTs run in a dedicated writer
+        process fed whole column blocks (``backend.storage.sqlite_process``): the row
+        binding and B-tree work use the other core instead of the sessions' GIL. Same
+        durability, rows and acknowledgement; False keeps them in the server's process.
     idle_end_seconds
         A session with no client for this long (paused by the grace period or over REST,
         never joined, or running without one) is ended (its learner worker process, if
@@ -240,6 +245,7 @@ class Settings(BaseSettings):
     write_interval_seconds: float = Field(default=1.0, gt=0)
     write_max_pending_rows: int = Field(default=50_000, ge=1)
     write_max_backlog_seconds: float = Field(default=30.0, gt=0)
+    write_sqlite_process: bool = True
     idle_end_seconds: float = Field(default=300.0, gt=0)
     shutdown_drain_seconds: float = Field(default=8.0, gt=0)
     gc_freeze: bool = True

@@ -47,6 +47,7 @@ from sqlalchemy.orm import DeclarativeBase, Mapped, mapped_column, relationship
 from sqlalchemy.types import TypeDecorator
 
 from backend.protocol import Source
+from backend.storage.vector_dtype import VECTOR_DTYPE
 
 NAMING_CONVENTION = {
     "ix": "ix_%(column_0_label)s",
@@ -56,7 +57,6 @@ NAMING_CONVENTION = {
     "pk": "pk_%(table_name)s",
 }
 
-VECTOR_DTYPE = np.dtype("<f4")
 
 # JSONB on PostgreSQL (indexable, compact), plain JSON text elsewhere.
 JSONDoc = JSON().with_variant(postgresql.JSONB(), "postgresql")

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.storage.models import VECTOR_DTYPE
+from backend.storage.vector_dtype import VECTOR_DTYPE
 
 # Column order of a row (the ``samples`` columns the writer fills; ``id`` is the database's).
 COLUMNS: tuple[str, ...] = (
@@ -388,6 +388,30 @@ class SampleBatch:
         vec = np.empty(max(need, 2 * self.vec.size), dtype=VECTOR_DTYPE)
         vec[: self.used] = self.vec[: self.used]
         self.vec = vec
+
+    def state(self) -> tuple[Any, ...]:
+        """What :meth:`from_state` rebuilds the block from (its rows only, not its spare
+        capacity): a few arrays and lists of strings, cheap to pickle in bulk (the SQLite
+        writer process, :mod:`backend.storage.sqlite_process`)."""
+        n = self.n
+        return (
+            self.rec[:n],
+            self.vec[: self.used],
+            self.source,
+            self.sim_version,
+            self.sim_state,
+            self.info,
+        )
+
+    @classmethod
+    def from_state(cls, state: tuple[Any, ...]) -> SampleBatch:
+        """The block :meth:`state` described (full: for encoding, not appending)."""
+        rec, vec, source, sim_version, sim_state, info = state
+        b = cls.__new__(cls)
+        b.capacity = b.n = len(rec)
+        b.rec, b.vec, b.used = rec, vec, len(vec)
+        b.source, b.sim_version, b.sim_state, b.info = source, sim_version, sim_state, info
+        return b
 
     # -- encodings -------------------------------------------------------------------------
     def _vector_columns(self) -> tuple[np.ndarray, list[np.ndarray | list[bytes]]]:

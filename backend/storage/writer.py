@@ -43,6 +43,8 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
+import sqlite3
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -67,6 +69,7 @@ from backend.storage.sample_batch import (
     SampleBatch,
     json_text,
 )
+from backend.storage.sqlite_process import SqliteProcess, WriterProcessError
 
 __all__ = [
     "COLUMNS",
@@ -247,6 +250,14 @@ class SampleWriter:
     retry_base, retry_max
         Back-off after a failed flush: the n-th consecutive failure makes :meth:`due` wait
         ``min(retry_max, retry_base · 2**(n-1))`` seconds.
+    process
+        With the ``"sqlite"`` method on a database file: run the flushes' INSERTs in a
+        dedicated writer process (:mod:`backend.storage.sqlite_process`, started on the
+        first flush), which gets whole blocks, so the row binding and B-tree work run on
+        another core outside this process's GIL; same transaction, rows and
+        acknowledgement. Ignored for other methods and in-memory databases. The service
+        sets it (``write_sqlite_process``); engine events (``checkout``,
+        ``before_cursor_execute``) do not see the process's connection.
 
     Examples
     --------
@@ -266,6 +277,7 @@ class SampleWriter:
         max_backlog_seconds: float = _DEFAULTS["write_max_backlog_seconds"].default,
         retry_base: float = 0.1,
         retry_max: float = 1.0,
+        process: bool = False,
     ) -> None:
         if batch_size < 1 or flush_interval <= 0:
             raise ValueError("batch_size must be >= 1 and flush_interval > 0")
@@ -326,6 +338,33 @@ class SampleWriter:
         # acknowledgement did not): the retry goes through the staging table.
         self._retrying = False
         self._text_items: dict[str, bytes] = {}  # encoded source / sim_version strings
+        self._process: SqliteProcess | None = None
+        db = engine.url.database or ""
+        # (a "file:" URI may carry options the writer process would not apply)
+        if (
+            process
+            and self.method == "sqlite"
+            and not self._in_memory
+            and db
+            and not db.startswith("file:")
+        ):
+            self._process = SqliteProcess(
+                os.path.abspath(db), self._sqlite_sql, busy_ms=_busy_ms(engine)
+            )
+            self._process.start()  # it imports while the service starts up
+
+    @property
+    def eager(self) -> bool:
+        """A flush costs this process little (it pickles blocks for the writer process
+        and waits with the GIL released), so a flush loop should run the next one as soon
+        as :meth:`due` says so rather than after its poll: the writer process then never
+        idles while rows wait."""
+        return self._process is not None
+
+    @property
+    def in_process(self) -> bool:
+        """Whether flushes run in this process (False: in the SQLite writer process)."""
+        return self._process is None
 
     def _pick(self, method: str) -> str:
         d = self.engine.dialect
@@ -476,7 +515,21 @@ class SampleWriter:
         else:
             conn.execute(self._stmt, [_row_dict(r) for b in blocks for r in b.rows()])
 
+    def _attempt_process(self, proc: SqliteProcess, blocks: list[SampleBatch]) -> None:
+        sql = self._sqlite_sql
+        try:
+            proc.write([b.state() for b in blocks])
+        except sqlite3.Error as exc:
+            # Wrapped as SQLAlchemy wraps what the in-process path runs (OperationalError,
+            # IntegrityError, ...), so is_transient() and the callers see the same errors.
+            raise sa_exc.DBAPIError.instance(sql, None, exc, sqlite3.Error) from exc
+        except WriterProcessError as exc:
+            raise sa_exc.OperationalError(sql, None, exc) from exc
+
     def _attempt(self, blocks: list[SampleBatch], safe: bool) -> None:
+        if self._process is not None:
+            self._attempt_process(self._process, blocks)
+            return
         conn: Connection | None = None
         try:
             conn = self.engine.connect()
@@ -566,12 +619,20 @@ class SampleWriter:
             with self._lock:
                 self._closed = False
             raise
+        if self._process is not None:
+            self._process.close()
 
     def __enter__(self) -> SampleWriter:
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def _busy_ms(engine: Engine) -> int:
+    # The writer process waits for the database's lock as the engine's connections do.
+    with engine.connect() as conn:
+        return int(conn.exec_driver_sql("PRAGMA busy_timeout").scalar() or 0)
 
 
 def _check_copy_types(engine: Engine) -> None:

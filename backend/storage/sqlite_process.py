@@ -1,0 +1,250 @@
+"""A dedicated SQLite writer process for :class:`~backend.storage.writer.SampleWriter`.
+
+Why a process: on SQLite a flush's cost is the driver binding ~20 parameters per row and
+the B-tree inserts into the table and its two indexes, ≈ 8 µs a row, and in the server's
+process all of it but ``sqlite3_step`` holds the GIL the sessions tick under (and the GIL
+changes hands once per row of an ``executemany``). Here the server only pickles whole
+column blocks (:meth:`~backend.storage.sample_batch.SampleBatch.state`: a few numpy arrays
+and lists of strings, ≈ 0.3 µs a row) down a pipe; this process rebuilds the blocks, runs
+the same prepared ``INSERT … ON CONFLICT (session_id, tick) DO NOTHING`` over them in one
+transaction with the same connection pragmas (``backend.core.db``: WAL,
+``synchronous=NORMAL``, foreign keys, busy timeout) and answers once it committed, so the
+server's rows and their acknowledgement are exactly those of the in-process path.
+
+Protocol (:class:`SqliteProcess`, one request at a time): the parent writes a pickled
+``(blocks, )`` request, length-prefixed, on the child's stdin; the child answers
+``("ok", rows)`` after the commit or ``("error", kind, message)`` after a rollback (``kind``
+is the ``sqlite3`` exception class name). End of stdin ends the child, so it never outlives
+its server. A child that died or a broken pipe is reported as a transient
+:class:`WriterProcessError` and the next request starts a new child: the rows stay in the
+writer's buffer and the retry's ``ON CONFLICT DO NOTHING`` skips any the dead child had
+committed.
+
+Run as ``python -m backend.storage.sqlite_process DATABASE BUSY_MS`` (by
+:class:`SqliteProcess` only).
+"""
+
+from __future__ import annotations
+
+import gc
+import json
+import os
+import pickle
+import sqlite3
+import struct
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any, BinaryIO
+
+_LEN = struct.Struct("<Q")
+_REPO = str(Path(__file__).resolve().parents[2])  # the directory holding ``backend``
+
+
+class WriterProcessError(RuntimeError):
+    """The writer process died or its pipe broke (transient: the next flush starts a new
+    one)."""
+
+
+def _read(f: BinaryIO, n: int) -> bytes:
+    out = bytearray()
+    while len(out) < n:
+        chunk = f.read(n - len(out))
+        if not chunk:
+            raise EOFError
+        out += chunk
+    return bytes(out)
+
+
+def _send(f: BinaryIO, obj: Any) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    f.write(_LEN.pack(len(data)))
+    f.write(data)
+    f.flush()
+
+
+def _recv(f: BinaryIO) -> Any:
+    (n,) = _LEN.unpack(_read(f, _LEN.size))
+    return pickle.loads(_read(f, n))
+
+
+class SqliteProcess:
+    """The parent's handle on a writer process for the SQLite file ``database``: started
+    on the first :meth:`write` (so never on the event loop: flushes run in a worker
+    thread), restarted after it died. Not thread-safe (the writer's flush lock serialises
+    it)."""
+
+    def __init__(self, database: str, sql: str, busy_ms: int = 5000) -> None:
+        self.database = database
+        self.sql = sql
+        self.busy_ms = int(busy_ms)
+        self.proc: subprocess.Popen[bytes] | None = None
+        self.started = 0  # children started so far
+
+    def _start(self) -> subprocess.Popen[bytes]:
+        env = {**os.environ, "PYTHONPATH": os.pathsep.join(
+            p for p in (_REPO, os.environ.get("PYTHONPATH")) if p
+        ), "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}  # fmt: skip
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "backend.storage.sqlite_process", self.database,
+             str(self.busy_ms), self.sql],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            env=env,
+            cwd=_REPO,
+        )  # fmt: skip
+        self.started += 1
+        return proc
+
+    def start(self) -> None:
+        """Start the child now if none runs (it imports and opens the database while the
+        caller goes on)."""
+        if self.proc is None or self.proc.poll() is not None:
+            self.proc = self._start()
+
+    def write(self, states: list[tuple[Any, ...]]) -> int:
+        """Insert the blocks (their :meth:`SampleBatch.state`) in one transaction in the
+        child; returns the rows sent once it committed.
+
+        Raises
+        ------
+        sqlite3.Error
+            What the child's ``executemany`` or commit raised (a new instance of the same
+            class; the transaction was rolled back).
+        WriterProcessError
+            The child died or the pipe broke (it is discarded).
+        """
+        self.start()
+        proc = self.proc
+        assert proc is not None
+        assert proc.stdin is not None and proc.stdout is not None
+        try:
+            _send(proc.stdin, states)
+            reply = _recv(proc.stdout)
+        except (OSError, EOFError, pickle.UnpicklingError, struct.error) as exc:
+            self.kill()
+            raise WriterProcessError(f"the SQLite writer process is gone ({exc!r})") from exc
+        if reply[0] == "ok":
+            return int(reply[1])
+        _, kind, message = reply
+        cls = getattr(sqlite3, kind, None)
+        if not (isinstance(cls, type) and issubclass(cls, sqlite3.Error)):
+            cls = sqlite3.OperationalError
+        raise cls(message)
+
+    def kill(self) -> None:
+        """Stop the child now (a flush in flight is lost to it; the rows stay buffered)."""
+        proc, self.proc = self.proc, None
+        if proc is not None:
+            proc.kill()
+            proc.wait()
+            for f in (proc.stdin, proc.stdout):
+                if f is not None:
+                    f.close()
+
+    def close(self) -> None:
+        """End the child (end of its stdin) and wait for it."""
+        proc, self.proc = self.proc, None
+        if proc is None:
+            return
+        try:
+            if proc.stdin is not None:
+                proc.stdin.close()
+            proc.wait(timeout=10)
+        except (OSError, subprocess.TimeoutExpired):
+            proc.kill()
+            proc.wait()
+        if proc.stdout is not None:
+            proc.stdout.close()
+
+
+# The references of ``samples``, checked once per transaction (see _check_references).
+_REFERENCES = (("session_id", None, "sessions"), ("episode_id", "has_episode", "episodes"))
+
+
+def _check_references(conn: sqlite3.Connection, blocks: list[Any]) -> None:
+    """What the foreign keys of ``samples`` check per row, once for the batch: every
+    ``session_id`` in ``sessions``, every non-NULL ``episode_id`` in ``episodes``. Inside
+    the write transaction (``BEGIN IMMEDIATE``: no other writer can delete a parent between
+    this check and the INSERT), so the guarantee is the per-row foreign key's; deletes of a
+    session or an episode still cascade / unlink by the foreign keys, which the deleting
+    connection enforces.
+
+    Raises
+    ------
+    sqlite3.IntegrityError
+        As SQLite's own, naming the column and the missing ids.
+    """
+    import numpy as np
+
+    for col, has, table in _REFERENCES:
+        parts = [b.rec[col][b.rec[has]] if has else b.rec[col] for b in blocks]
+        ids = np.unique(np.concatenate(parts)).tolist() if parts else []
+        if not ids:
+            continue
+        found = {
+            i
+            for (i,) in conn.execute(
+                f"SELECT id FROM {table} WHERE id IN (SELECT value FROM json_each(?))",
+                (json.dumps(ids),),
+            )
+        }
+        if len(found) != len(ids):
+            missing = sorted(set(ids) - found)[:5]
+            raise sqlite3.IntegrityError(
+                f"FOREIGN KEY constraint failed (samples.{col} {missing} not in {table})"
+            )
+
+
+def _child(database: str, busy_ms: int, sql: str) -> None:
+    # The protocol owns fd 1: anything printed goes to stderr instead.
+    out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    inp = sys.stdin.buffer
+
+    from backend.storage.sample_batch import COLUMNS, SampleBatch
+
+    # Nothing here makes reference cycles; a collection every 700 row tuples (scanning
+    # the batch held) cost as much as building them.
+    gc.disable()
+    conn = sqlite3.connect(database, isolation_level=None, check_same_thread=False)
+    for pragma in (
+        # Checked per transaction instead of per row (_check_references): half the
+        # INSERT's cost was the per-row parent lookup.
+        "foreign_keys=OFF",
+        f"busy_timeout={busy_ms}",
+        "journal_mode=WAL",
+        "synchronous=NORMAL",
+    ):
+        conn.execute(f"PRAGMA {pragma}")
+    while True:
+        try:
+            states = _recv(inp)
+        except EOFError:
+            break
+        try:
+            blocks = [SampleBatch.from_state(s) for s in states]
+            n = sum(b.n for b in blocks)
+            conn.execute("BEGIN IMMEDIATE")
+            try:
+                _check_references(conn, blocks)
+                for b in blocks:
+                    cols = b.columns()
+                    # Row tuples made as the driver binds them, none held.
+                    conn.executemany(sql, zip(*(cols[c] for c in COLUMNS), strict=True))
+                conn.execute("COMMIT")
+            except BaseException:
+                if conn.in_transaction:
+                    conn.execute("ROLLBACK")
+                raise
+            reply: tuple[Any, ...] = ("ok", n)
+        except sqlite3.Error as exc:
+            reply = ("error", type(exc).__name__, str(exc))
+        except Exception as exc:  # a bug: reported, not retried forever as transient
+            reply = ("error", "ProgrammingError", f"{type(exc).__name__}: {exc}")
+        _send(out, reply)
+    conn.close()
+
+
+if __name__ == "__main__":
+    _child(sys.argv[1], int(sys.argv[2]), sys.argv[3])
