@@ -205,7 +205,7 @@ def _sustained(
             while not done.wait(FLUSH_POLL):
                 if w.due():
                     w.flush()
-                    while getattr(w, "eager", False) and w.due():  # as the registry does
+                    while hasattr(w, "due_again") and w.due_again():  # as the registry does
                         w.flush()
             w.close()
         except BaseException as exc:  # reported below

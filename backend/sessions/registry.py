@@ -257,7 +257,7 @@ class SessionRegistry:
                 if self.writer.due():
                     await self.flush()
                     # A writer process does the work: keep it busy while rows wait.
-                    while self.writer.eager and self.writer.due() and not self._closing:
+                    while self.writer.due_again() and not self._closing:
                         await self.flush()
                 if self._row_writes and time.monotonic() >= self._row_retry_at:
                     await self.retry_row_writes()

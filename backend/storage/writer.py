@@ -216,6 +216,7 @@ def discard_connections_on_outage(engine: Engine) -> None:
 METHODS = ("auto", "sqlite", "copy", "core")
 _STAGE = "rgame_samples_stage2"
 _BLOCK_ROWS = 1024  # rows per buffer block (SampleBatch)
+_EAGER_ROWS = 2048  # due_again(): the least rows of a flush run without waiting for the poll
 _SPARE_BLOCKS = 4  # emptied blocks kept for reuse, so a steady stream allocates nothing
 _UNIQUE_VIOLATION = "23505"
 
@@ -355,11 +356,17 @@ class SampleWriter:
 
     @property
     def eager(self) -> bool:
-        """A flush costs this process little (it pickles blocks for the writer process
-        and waits with the GIL released), so a flush loop should run the next one as soon
-        as :meth:`due` says so rather than after its poll: the writer process then never
-        idles while rows wait."""
+        """Flushes run in the writer process: one costs this process little (it pickles
+        blocks and waits with the GIL released), so a flush loop should not leave the
+        process idle for a whole poll while rows wait (:meth:`due_again`)."""
         return self._process is not None
+
+    def due_again(self) -> bool:
+        """After a flush: whether to run the next one at once instead of after the flush
+        loop's poll — with the writer process (:attr:`eager`), when :data:`_EAGER_ROWS`
+        rows already wait (fewer a transaction cost more per row: each commit rewrites
+        the hot index pages into the WAL)."""
+        return self.eager and self._n >= _EAGER_ROWS and self.due()
 
     @property
     def in_process(self) -> bool:
