@@ -160,3 +160,16 @@ def test_in_memory_databases_and_other_methods_stay_in_process(tmp_path: Path):
     assert SampleWriter(file).in_process and not SampleWriter(file).eager
     mem.dispose()
     file.dispose()
+
+
+def test_a_new_database_file_gets_16_kib_pages_an_old_one_keeps_its_own(tmp_path: Path):
+    old = tmp_path / "old.db"
+    c = sqlite3.connect(old)
+    c.execute("CREATE TABLE t (x)")  # created with SQLite's default 4 KiB pages
+    c.close()
+    for path, size in ((tmp_path / "new.db", 16384), (old, 4096)):
+        eng = make_engine(f"sqlite:///{path}")
+        with eng.connect() as conn:
+            assert conn.exec_driver_sql("PRAGMA page_size").scalar() == size
+            assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
+        eng.dispose()

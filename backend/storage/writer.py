@@ -11,7 +11,9 @@ prepared INSERT run by the driver's ``executemany``; on PostgreSQL (psycopg 3) o
 ``COPY`` straight into ``samples``, its payload built by numpy, or — for a retry, or a batch
 holding rows already stored — a ``COPY`` into a per-connection temporary staging table and
 one ``INSERT … SELECT … ORDER BY … ON CONFLICT DO NOTHING`` (tick order kept); elsewhere
-SQLAlchemy Core executemany (``method="core"``, also the benchmarks' baseline).
+SQLAlchemy Core executemany (``method="core"``, also the benchmarks' baseline). With
+``process=True`` (the service's default) the SQLite INSERTs run in a dedicated writer
+process fed whole blocks (:mod:`backend.storage.sqlite_process`), off this process's GIL.
 
 Durability: a row is *acknowledged* when the flush that carried it returns. A flush that
 fails puts its rows back at the head of the buffer, in order, and re-raises, so nothing is
