@@ -23,6 +23,7 @@ from backend.core.config import Settings
 from backend.core.db import make_engine
 from backend.sessions.factory import SessionSpec
 from backend.sessions.registry import ServerFullError, SessionLimitError, SessionRegistry
+from backend.sessions.ticker import ManualTicker
 from backend.storage.models import PlaySession
 from backend.storage.writer import SampleWriter
 
@@ -111,11 +112,13 @@ def test_one_guest_asking_for_ten_sessions_gets_one(sqlite_url: str):
                 assert body["detail"] == GUEST_SENTENCE
                 assert body["code"] == "session_limit"
                 assert r.headers["Retry-After"] == str(body["retry_after"]) != "0"
+                # Truthful from the first refusal on, also while the one session is still
+                # being built: it ends idle (never joined) 120 s after it was made, at
+                # the next idle check (5 s apart) — never the 30 s default retry.
+                assert 100 <= body["retry_after"] <= 125, body
         assert _rows(c, uid) == 1  # nothing half-created
-        # Once built, the one live session (never joined) ends idle within 120 s: so soon
-        # may the guest try again (while it was being built the default retry was given).
         r = c.post("/api/sessions", json=SPEC, headers=h)
-        assert r.status_code == 429 and 100 <= r.json()["retry_after"] <= 120
+        assert r.status_code == 429 and 100 <= r.json()["retry_after"] <= 125
         assert sum(s.user_id == uid for s in c.app.state.registry.live()) == 1  # type: ignore[attr-defined]
         # ending it frees the place
         sid = next(r.json()["id"] for r in answers if r.status_code == 201)
@@ -225,6 +228,60 @@ def test_concurrent_creates_at_the_registry_hold_their_place(sqlite_url: str):
     assert all(isinstance(x, SessionLimitError) for x in mine if isinstance(x, Exception))
     assert sum(not isinstance(x, Exception) for x in others) == 1  # 3 in all
     assert sum(isinstance(x, ServerFullError) for x in others) == 2
+    engine.dispose()
+
+
+def test_the_session_limit_says_when_the_first_session_could_end_idle(sqlite_url: str):
+    """The ``Retry-After`` of a ``session_limit`` refusal, on the registry's own clock: the
+    idle end of a session without a client counts down; one being played or still being
+    built holds for at least the idle end from now (plus the grace period of a client that
+    leaves); the idle check's period is added, as that is when the end happens."""
+    engine = make_engine(sqlite_url)
+    writer = SampleWriter(engine)
+    idle, grace = 300.0, 10.0
+
+    async def main() -> dict[str, int]:
+        reg = SessionRegistry(
+            engine,
+            writer,
+            idle_end_seconds=idle,
+            grace_seconds=grace,
+            flush_poll=0.05,
+            sessions_per_account={"guest": 1},
+            retry_after_seconds=30,
+        )
+        reg.ticker = clock = ManualTicker(1000.0)
+        await reg.start()
+        with reg.db() as db:
+            me = create_guest(db).id
+        spec = SessionSpec(platform="virtual", task=None, learner_kind="sogp")
+        check = 5.0  # min(5, idle / 4)
+        got: dict[str, int] = {}
+
+        def refusal() -> int:
+            with pytest.raises(SessionLimitError) as info:
+                reg._admit("sogp", me, "guest")
+            return info.value.retry_after
+
+        building = asyncio.ensure_future(reg.create(spec, me, account="guest"))
+        await asyncio.sleep(0)  # its place is held from the first instant
+        got["building"] = refusal()
+        live = await building
+        clock.advance(100)  # made, never joined: 200 s of its idle time left
+        got["never joined"] = refusal()
+        client = _Client()
+        await live.attach(client)
+        got["played"] = refusal()
+        await reg.end(live.public_id)
+        await reg.shutdown()
+        assert got == {
+            "building": idle + check,
+            "never joined": idle - 100 + check,
+            "played": grace + idle + check,
+        }, got
+        return got
+
+    asyncio.run(main())
     engine.dispose()
 
 

@@ -253,8 +253,20 @@ def test_declined_consent(page: Page, server: str):
     expect(page.locator("#declined")).to_contain_text("You declined to take part")
     expect(page.locator("#completion-code")).to_have_text("NOPE2027")
     _shot(page, "study-declined.png")
-    page.reload()
-    expect(page.locator("#declined")).to_be_visible()  # recorded: no second chance to play
+    page.reload()  # recorded on the server: the same page, sentence and code, no replay
+    expect(page.locator("#declined")).to_be_visible()
+    expect(page.locator("#ended-detail")).to_contain_text("You declined to take part")
+    expect(page.locator("#completion-code")).to_have_text("NOPE2027")
+    expect(page.locator("#redirect")).to_have_attribute(
+        "href", "https://app.prolific.com/submissions/complete?cc=NOPE2027"
+    )
+    expect(page.locator("#consent-yes")).to_have_count(0)
+    # a new tab of the same link (the same Prolific id, no token) is the same decline
+    fresh = page.context.browser.new_context().new_page()
+    fresh.goto(_link(server, s["slug"], "decliner"))
+    fresh.click("#start")
+    expect(fresh.locator("#declined #completion-code")).to_have_text("NOPE2027")
+    fresh.context.close()
     counts = _call(server, f"/api/studies/{s['id']}/counts", token=_admin(server))
     assert counts["totals"]["declined"] == 1
 

@@ -274,12 +274,14 @@ def test_declined_consent(client: TestClient):
     assert p.call("POST", "/consent", {"accept": True}, expect=409)["reason"] == "conflict"
     assert p.call("POST", "/practice", expect=409)["reason"] == "conflict"
     assert p.call("POST", "/complete", expect=409)["detail"].startswith("You declined")
-    assert (
-        Participant(client, s["slug"]).enter({"PROLIFIC_PID": "decliner"})["assignment"][
-            "next_step"
-        ]
-        == "declined"
-    )
+    # coming back (the same token, or the same platform id) shows the same page and code
+    for a in (
+        p.call("GET", "/me"),
+        Participant(client, s["slug"]).enter({"PROLIFIC_PID": "decliner"})["assignment"],
+    ):
+        assert a["next_step"] == "declined" and a["detail"].startswith("You declined")
+        assert a["completion"]["code"] == "NOPE7"
+        assert a["completion"]["redirect_url"].endswith("cc=NOPE7")
     counts = client.get(f"/api/studies/{s['id']}/counts", headers=h).json()
     assert counts["totals"]["declined"] == 1
     assert sum(c["holding"] for c in counts["conditions"]) == 0  # a decline frees the slot

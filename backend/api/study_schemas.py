@@ -375,7 +375,10 @@ class AssignmentView(BaseModel):
     questionnaire_done: bool
     current: TrialView | None
     trials: list[TrialView]
-    completion: CompletionView | None
+    completion: CompletionView | None = Field(
+        description="the completion code once completed; a declined participant's is the "
+        "study's declined code, if it has one"
+    )
 
 
 class EntryOut(BaseModel):

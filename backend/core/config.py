@@ -123,8 +123,9 @@ class Settings(BaseSettings):
         ``max_rfs`` bound) against SOGP's ≈ 1 ms, so it gets a fifth of SOGP's figure (4).
         Measure the deployment's own machine and set this (JSON object).
     admission_retry_seconds
-        The ``Retry-After`` of a ``server_full`` refusal, and of a ``session_limit`` one
-        when none of the user's sessions is due to end idle sooner.
+        The ``Retry-After`` of a ``server_full`` refusal. A ``session_limit`` refusal's is
+        when the user's first live session could be ended idle (``idle_end_seconds`` after
+        it lost its client, or from now if it has one or is being built).
     max_body_bytes
         Largest request body accepted (413 beyond it, checked on ``Content-Length`` first
         and counted as a streamed body arrives, before anything parses it;

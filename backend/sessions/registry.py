@@ -165,8 +165,8 @@ class SessionRegistry:
         Live sessions of each learner kind this process holds at the tick rate (a kind not
         listed is not counted); mixes share it (module docstring).
     retry_after_seconds
-        ``Retry-After`` of a :class:`ServerFullError`, and of a :class:`SessionLimitError` when
-        none of the account's sessions is due to end idle sooner.
+        ``Retry-After`` of a :class:`ServerFullError` (a :class:`SessionLimitError` says
+        when the account's first session could end idle: :meth:`_soonest_idle_end`).
     """
 
     def __init__(
@@ -519,9 +519,11 @@ class SessionRegistry:
         limit = None if account is None else self.sessions_per_account.get(account)
         if limit is not None:
             mine = [s for s in self._live_sessions() if s.user_id == user_id]
-            held = len(mine) + sum(u == user_id for u, _ in self._admitting)
-            if held >= limit:
-                raise SessionLimitError(self._limit_sentence(limit), self._soonest_idle_end(mine))
+            building = sum(u == user_id for u, _ in self._admitting)
+            if len(mine) + building >= limit:
+                raise SessionLimitError(
+                    self._limit_sentence(limit), self._soonest_idle_end(mine, building)
+                )
         if kind in self.capacity and self.load() + Fraction(1, self.capacity[kind]) > 1:
             raise ServerFullError(
                 "The server is running as many sessions as it can; "
@@ -543,16 +545,29 @@ class SessionRegistry:
             "end one or wait for one to finish."
         )
 
-    def _soonest_idle_end(self, sessions: list[LiveSession]) -> int:
-        """Seconds until the first of ``sessions`` without a client ends idle (else the
-        default retry)."""
+    def _soonest_idle_end(self, sessions: list[LiveSession], building: int) -> int:
+        """Seconds until the first of the user's sessions could be ended idle, so trying
+        again then can succeed without the user doing anything: one without a client ends
+        ``idle_end_seconds`` after it lost it (or was made); one with a client, or still
+        being built (``building`` of them), no sooner than that from now (plus the grace
+        period before a left session pauses); each at the first idle check after that.
+        Only an account that holds none at all (a limit of 0) gets the default retry."""
         now = self.ticker.now()  # the clock the idle times are on
-        due = [
-            since + self.idle_end_seconds - now
-            for s in sessions
-            if (since := self._idle_since(s)) is not None
-        ]
-        return max(1, math.ceil(min(due))) if due else self.retry_after_seconds
+        check = self._idle_every * self.flush_poll
+        due = []
+        for s in sessions:
+            since = self._idle_since(s)
+            if since is not None:
+                due.append(since + self.idle_end_seconds - now)
+            elif s.clients:
+                due.append(self.grace_seconds + self.idle_end_seconds)
+            else:  # running without a client, not yet noticed by the idle check
+                due.append(self.idle_end_seconds)
+        if building:
+            due.append(self.idle_end_seconds)
+        if not due:
+            return self.retry_after_seconds
+        return max(1, math.ceil(min(due) + check))
 
     async def _build(
         self,

@@ -207,6 +207,9 @@ def assignment_view(
     completion = None
     if p.status is P.COMPLETED and p.completion_code:
         completion = completion_view(p, study, p.completion_code)
+    elif p.status is P.DECLINED and (declined := (study.completion_codes or {}).get("declined")):
+        # a reload of the declined page shows the same code (the state is the server's)
+        completion = completion_view(p, study, declined)
     detail = journey.FINAL_SENTENCES.get(p.status, prog.detail)
     return AssignmentView(
         study=public_study(study, now, settings),

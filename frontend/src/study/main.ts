@@ -97,8 +97,8 @@ async function follow(first: AssignmentView): Promise<void> {
         if (a.completion !== null) thanks(root, a.completion);
         else ended(root, "done", "Thank you", a.detail);
         return;
-      case "declined":
-        ended(root, "declined", "Thank you", a.detail);
+      case "declined": // a reload: the server keeps the decline and its code
+        ended(root, "declined", "Thank you", a.detail, a.completion);
         return;
       case "ended":
         ended(root, "ended", "This study has ended for you", a.detail);
