@@ -177,7 +177,7 @@ class Spaces(_Message):
 class SessionInfo(_Message):
     session_id: str
     platform: str
-    task: str | None = None
+    task: str | None = Field(None, description="null in a crowd study's trial, too")
     learner_kind: str = Field(description="'hidden' in a crowd study's trial")
     tau: float | None = Field(
         ge=0, le=1, description="null in a crowd study's trial (participants are not shown it)"

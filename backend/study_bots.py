@@ -137,13 +137,14 @@ def entry_params(cfg: StudyBotConfig, index: int) -> dict[str, str]:
 class _Hands:
     """What a profile sends for a frame: the task's controller, maybe noisy, or nothing."""
 
-    def __init__(self, profile: str, welcome: Welcome, rng: np.random.Generator) -> None:
+    def __init__(
+        self, profile: str, welcome: Welcome, task: str | None, rng: np.random.Generator
+    ) -> None:
         act = welcome.spaces.actuation
         self.low = np.array([d.low for d in act])
         self.high = np.array([d.high for d in act])
         self.continuous = np.array([d.kind == "continuous" for d in act])
         self.profile, self.rng = profile, rng
-        task = welcome.session.task
         self.hcc = make_controller(task) if welcome.session.platform == "aibo" and task else None
         self.episode: int | None = None
         self.segment: int | None = None
@@ -176,9 +177,15 @@ class _Hands:
 
 
 async def _play(
-    cfg: StudyBotConfig, r: ParticipantResult, token: str, view: dict[str, Any], rng: Any
+    cfg: StudyBotConfig,
+    r: ParticipantResult,
+    token: str,
+    view: dict[str, Any],
+    task: str | None,
+    rng: Any,
 ) -> None:
-    """Play one trial to its time up over the websocket."""
+    """Play one trial to its time up over the websocket (``task``: the name whose
+    hand-coded controller the bot plays like)."""
     r.session_ids.append(view["session_id"])
     async with websockets.connect(_ws_url(cfg.url, view["websocket"])) as ws:
         hello = {"type": "hello", "version": PROTOCOL_VERSION, "token": token}
@@ -186,7 +193,7 @@ async def _play(
         welcome = parse_server_message(await ws.recv())
         if not isinstance(welcome, Welcome):
             raise RuntimeError(f"expected welcome, got {welcome!r}")
-        hands = _Hands(r.profile, welcome, rng)
+        hands = _Hands(r.profile, welcome, task, rng)
         deadline = time.monotonic() + cfg.trial_timeout_s
         seq = 0
         while True:
@@ -241,6 +248,15 @@ async def _start_trial(
             waited += max(1.0, wait)
 
 
+async def _task_name(cfg: StudyBotConfig, title: str | None) -> str | None:
+    """The task a participant is shown by its title only, by name (``GET /api/tasks``,
+    public), so the bot can play like the task's hand-coded controller."""
+    if title is None:
+        return None
+    tasks = await rest_json(f"{cfg.url.rstrip('/')}/api/tasks")
+    return next((t["name"] for t in tasks if t["title"] == title), None)
+
+
 async def run_participant(cfg: StudyBotConfig, index: int) -> ParticipantResult:
     """One participant's whole journey; errors are counted in the result, not raised."""
     profile = cfg.profiles[index % len(cfg.profiles)]
@@ -262,7 +278,8 @@ async def _journey(cfg: StudyBotConfig, r: ParticipantResult) -> None:
     prng = random.Random(cfg.seed * 100_003 + r.index)
     params = entry_params(cfg, r.index)
     r.platform_id = params.get("PROLIFIC_PID") or params.get("workerId")
-    await rest_json(api)  # the landing page
+    study = await rest_json(api)  # the landing page
+    task = await _task_name(cfg, study.get("task_title"))
     waited = 0.0
     while True:
         try:
@@ -294,7 +311,7 @@ async def _journey(cfg: StudyBotConfig, r: ParticipantResult) -> None:
                 return  # closes the tab
             path = "/practice" if step == "practice" else "/trials"
             view = await _start_trial(cfg, r, f"{api}{path}", token)
-            await _play(cfg, r, token, view, rng)
+            await _play(cfg, r, token, view, task, rng)
             done = await rest_json(f"{api}/trials/{view['index']}/end", "POST", None, token)
             r.trials.append(done)
             a = await rest_json(f"{api}/me", token=token)

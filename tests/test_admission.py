@@ -247,6 +247,7 @@ def test_the_session_limit_says_when_the_first_session_could_end_idle(sqlite_url
             idle_end_seconds=idle,
             grace_seconds=grace,
             flush_poll=0.05,
+            idle_check_seconds=5.0,
             sessions_per_account={"guest": 1},
             retry_after_seconds=30,
         )
@@ -255,7 +256,7 @@ def test_the_session_limit_says_when_the_first_session_could_end_idle(sqlite_url
         with reg.db() as db:
             me = create_guest(db).id
         spec = SessionSpec(platform="virtual", task=None, learner_kind="sogp")
-        check = 5.0  # min(5, idle / 4)
+        check = 5.0  # idle_check_seconds
         got: dict[str, int] = {}
 
         def refusal() -> int:
@@ -272,8 +273,10 @@ def test_the_session_limit_says_when_the_first_session_could_end_idle(sqlite_url
         client = _Client()
         await live.attach(client)
         got["played"] = refusal()
+        driver = asyncio.ensure_future(waits.drive(clock))  # it ticks on to its end
         await reg.end(live.public_id)
         await reg.shutdown()
+        driver.cancel()
         assert got == {
             "building": idle + check,
             "never joined": idle - 100 + check,

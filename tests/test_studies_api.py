@@ -150,9 +150,12 @@ class Participant:
     def blinded(self) -> None:
         """Nothing of the condition was ever sent to this participant."""
         text = "\n".join(self.seen)
-        for word in (*SECRET_NAMES, str(SECRET_TAU), "sogp", '"seed"', "start_loc", "learner_p"):
+        for word in (*SECRET_NAMES, str(SECRET_TAU), '"seed"', "start_loc", "learner_p"):
             assert word not in text, word
+        # learner kinds and task codes (the task by its title only)
+        assert not re.search(r"\b(sogp|roger|lwpr|ugs|mgs)\b", text, re.I), text
         assert not re.search(r'"tau":\s*[^n\s]', text)  # the welcome's tau is null
+        assert not re.search(r'"task":\s*"', text)  # nor its task
 
 
 @pytest.fixture
@@ -168,7 +171,13 @@ def test_whole_journey_to_the_code_and_no_retake(journey_client: TestClient):
     s = new_study(c, h)
     pid = {"PROLIFIC_PID": XSS, "STUDY_ID": "st1", "SESSION_ID": "se1"}
     p = Participant(c, s["slug"])
-    assert p.call("GET", "")["accepting"] is True
+    info = p.call("GET", "")
+    assert info["accepting"] is True and info["task_title"] is None  # virtual: no task
+    # a soccer study's task is shown by its title, never by its code
+    soccer = Participant(c, new_study(c, h, platform="aibo", task="mgs")["slug"])
+    assert soccer.call("GET", "")["task_title"] == "Multimap goal scorer"
+    assert soccer.enter({"PROLIFIC_PID": "soc"})["study"]["task_title"] == "Multimap goal scorer"
+    soccer.blinded()
     first = p.enter(pid)
     a = first["assignment"]
     assert not first["resumed"] and a["status"] == "arrived" and a["next_step"] == "consent"

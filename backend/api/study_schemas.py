@@ -2,10 +2,11 @@
 participant's (``/api/participate``).
 
 The participant's views carry only what a participant may see: never the learner kind,
-its parameters, τ, seeds, start-location indices or the condition's name
-(``tests/test_studies_api.py`` searches the JSON for them). Text fields are returned as
-stored (JSON-escaped by the encoder); a page shows platform ids as text, never as HTML,
-and renders the Markdown texts through a sanitiser.
+its parameters, τ, seeds, start-location indices, the task's code (its human title
+instead) or the condition's name (``tests/test_studies_api.py`` searches the JSON for
+them, ``tests/test_browser_study.py`` the pages and every answer they were sent). Text
+fields are returned as stored (JSON-escaped by the encoder); a page shows platform ids as
+text, never as HTML, and renders the Markdown texts through a sanitiser.
 """
 
 from __future__ import annotations
@@ -303,7 +304,9 @@ class PublicStudy(BaseModel):
     description: str
     expected_minutes: int
     platform: str
-    task: str | None
+    task_title: str | None = Field(
+        description="the task's human title (GET /api/tasks), never its code"
+    )
     goal: str | None = Field(description="what to do in a trial, in one sentence (the task's)")
     accepting: bool = Field(description="takes new participants now")
     trials: int

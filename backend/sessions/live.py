@@ -359,7 +359,7 @@ class LiveSession:
             session=SessionInfo(
                 session_id=self.public_id,
                 platform=self.spec.platform,
-                task=self.spec.task,
+                task=None if self.blind else self.spec.task,
                 learner_kind="hidden" if self.blind else self.spec.learner_kind,
                 tau=None if self.blind else self.spec.tau,
                 tick_hz=self.tick_hz,

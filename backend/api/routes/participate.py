@@ -24,6 +24,7 @@ async ones that talk to the session registry).
 from __future__ import annotations
 
 import asyncio
+import logging
 from datetime import datetime
 from typing import Annotated
 
@@ -86,6 +87,7 @@ router = APIRouter(
     prefix="/api/participate", tags=["participate"], route_class=RefusalRoute, responses=REFUSALS
 )
 _bearer = HTTPBearer(auto_error=False)
+log = logging.getLogger(__name__)
 P = ParticipantStatus
 
 
@@ -102,7 +104,7 @@ def public_study(study: Study, now: datetime, settings: Settings) -> PublicStudy
         description=study.description,
         expected_minutes=study.expected_minutes,
         platform=study.platform,
-        task=study.task,
+        task_title=get_task(study.task).title if study.task in TASKS else None,
         goal=get_task(study.task).description if study.task in TASKS else None,
         accepting=accepting,
         trials=study.trials_per_participant,
@@ -541,7 +543,7 @@ async def _start(
             # No per-account limit: the study plays one trial at a time per participant
             # (the lock above); the server's capacity applies as to every session.
             live = await registry.create(spec, user_id, snapshot, policy_id, account=None)
-            live.blind = True  # before anyone joins: the welcome hides learner and tau
+            live.blind = True  # before anyone joins: the welcome hides learner, τ and task
         except AdmissionError as exc:
             await run_in_threadpool(_drop_trial, make, trial_id, ref.participant_id)
             raise StudyRefusalError(
@@ -550,18 +552,23 @@ async def _start(
                 "in a moment.",
                 float(exc.retry_after),
             ) from None
+        # The reasons below name learners and settings: logged for the researcher, never
+        # sent to the participant.
         except RuntimeError as exc:
             await run_in_threadpool(_drop_trial, make, trial_id, ref.participant_id)
+            log.warning("study trial of participant %s refused: %s", ref.participant_id, exc)
             raise StudyRefusalError(
                 "capacity",
-                f"The game server is busy right now ({exc}). Please try again in a minute.",
+                "The game server is busy right now. Please try again in a minute.",
                 60.0,
             ) from None
         except ValueError as exc:  # a saved policy that no longer fits, a bad setting
             await run_in_threadpool(_drop_trial, make, trial_id, ref.participant_id)
+            log.error("study trial of participant %s not built: %s", ref.participant_id, exc)
             raise HTTPException(
                 status.HTTP_500_INTERNAL_SERVER_ERROR,
-                f"this study's trial could not be built ({exc}); the researcher is told",
+                "This study's game could not be started; the researcher has been told. "
+                "Please try again later.",
             ) from None
         await run_in_threadpool(_attach_session, make, trial_id, live.db_id)
         return await run_in_threadpool(_view_of, make, trial_id, registry, settings)

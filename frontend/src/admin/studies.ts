@@ -1,6 +1,7 @@
 // The researcher's crowd studies (/api/studies; admins and researchers): #/studies lists
-// them and creates one (a draft with its conditions), #/studies/<id> is a study's page —
-// its link for Prolific and MTurk, open / pause / close, counts per condition and status,
+// them and creates one (a draft with its conditions; the form is ./study_form.ts),
+// #/studies/<id> is a study's page — its link for Prolific and MTurk, open / pause /
+// close, the same form to edit it, counts per condition and status,
 // arrivals and completions over time, the participant table (filter, sort, paging) with
 // exclude, end session and a read-only live view, the CSV downloads, the study's crowd
 // policy (its versions' field-test rate against the demonstrated pairs: /api/crowd/
@@ -13,31 +14,7 @@ import type { Frame } from "../net/protocol.ts";
 import { drawCamera } from "../game/view.ts";
 import { lineChart } from "../ui/chart.ts";
 import { el } from "../ui/dom.ts";
-
-interface Condition {
-  id?: number;
-  name: string;
-  learner_kind: string;
-  tau: number;
-  hgc_offered: boolean;
-}
-
-interface Study {
-  id: number;
-  slug: string;
-  link: string;
-  state: string;
-  title: string;
-  description: string;
-  platform: string;
-  task: string | null;
-  trials_per_participant: number;
-  trial_seconds: number;
-  target_per_condition: number;
-  completion_codes: { completed: string; declined: string | null };
-  completion_redirect: string | null;
-  conditions: Condition[];
-}
+import { studyForm, type Study } from "./study_form.ts";
 
 interface CurvePoint {
   number: number;
@@ -113,10 +90,6 @@ function forbidden(root: HTMLElement): () => void {
   return () => undefined;
 }
 
-function field(label: string, input: HTMLElement): HTMLElement {
-  return el("label", {}, label, input);
-}
-
 function pct(v: number | null): string {
   return v === null ? "—" : `${Math.round(100 * v)}%`;
 }
@@ -126,42 +99,6 @@ export async function mountStudies(root: HTMLElement): Promise<() => void> {
   if (!manager()) return forbidden(root);
   const status = el("p", { role: "status", id: "studies-status" });
   const list = el("div", { id: "study-list", class: "scroll" });
-  const title = el("input", { id: "study-title", required: "", maxlength: "200" });
-  const slug = el("input", { id: "study-slug", required: "", pattern: "[a-z0-9][a-z0-9\\-]{1,62}", placeholder: "my-study" });
-  const description = el("textarea", { id: "study-description", rows: "3" });
-  const task = el("select", { id: "study-task" }, ...["ugs", "mgs", "goalie"].map((t) => el("option", { value: t }, t)));
-  const trials = el("input", { id: "study-trials", type: "number", min: "1", max: "50", value: "3" });
-  const seconds = el("input", { id: "study-seconds", type: "number", min: "1", max: "1800", value: "60" });
-  const practice = el("input", { id: "study-practice", type: "checkbox", checked: "" });
-  const consent = el("textarea", { id: "study-consent", rows: "3" }, "I agree to take part in this study. My play is recorded anonymously.");
-  const instructions = el("textarea", { id: "study-instructions", rows: "2" });
-  const target = el("input", { id: "study-target", type: "number", min: "1", value: "10" });
-  const code = el("input", { id: "study-code", required: "", pattern: "[A-Za-z0-9_\\-]{1,64}" });
-  const redirect = el("input", { id: "study-redirect", value: "https://app.prolific.com/submissions/complete?cc={code}" });
-  const condRows = el("tbody", { id: "conditions" });
-  const addCondition = (name: string, tau: number): void => {
-    condRows.append(el("tr", {},
-      el("td", {}, el("input", { class: "cond-name", value: name, "aria-label": "condition name" })),
-      el("td", {}, el("select", { class: "cond-learner", "aria-label": "learner" }, ...["sogp", "roger", "lwpr"].map((k) => el("option", { value: k }, k)))),
-      el("td", {}, el("input", { class: "cond-tau", type: "number", min: "0", max: "1", step: "0.05", value: String(tau), "aria-label": "tau" })),
-      el("td", {}, el("input", { class: "cond-hgc", type: "checkbox", "aria-label": "helper offered" })),
-    ));
-  };
-  addCondition("A", 0.1);
-  addCondition("B", 0.3);
-  const more = el("button", { type: "button", id: "add-condition" }, "Add a condition");
-  more.addEventListener("click", () => addCondition(String.fromCharCode(65 + condRows.children.length), 0.1));
-  const create = el("button", { type: "submit", class: "primary", id: "create-study" }, "Create the study");
-  const form = el("form", { id: "new-study", class: "card wide" },
-    el("h2", {}, "New study"),
-    field("Title", title), field("Link name (/s/…)", slug), field("Description shown to participants", description),
-    field("Task", task), field("Trials per participant", trials), field("Seconds per trial", seconds),
-    el("label", {}, practice, " a practice trial first"),
-    field("Consent text (Markdown)", consent), field("Instructions (Markdown)", instructions),
-    field("Participants per condition", target), field("Completion code", code), field("Completion redirect ({code})", redirect),
-    el("table", { class: "data" }, el("thead", {}, el("tr", {}, ...["Condition", "Learner", "τ", "Helper"].map((h) => el("th", {}, h)))), condRows),
-    el("div", { class: "row" }, more, create),
-  );
   const refresh = async (): Promise<void> => {
     const studies = await api<Study[]>("/api/studies");
     list.replaceChildren(studies.length === 0 ? el("p", {}, "No studies yet.") : el("table", { class: "data" },
@@ -170,24 +107,12 @@ export async function mountStudies(root: HTMLElement): Promise<() => void> {
         el("td", {}, el("a", { href: `#/studies/${s.id}` }, s.title)), el("td", {}, s.link), el("td", {}, s.state),
         el("td", {}, s.conditions.map((c) => c.name).join(", ")))))));
   };
-  form.addEventListener("submit", (e) => {
-    e.preventDefault();
-    const conditions = [...condRows.children].map((tr) => ({
-      name: (tr.querySelector(".cond-name") as HTMLInputElement).value,
-      learner_kind: (tr.querySelector(".cond-learner") as HTMLSelectElement).value,
-      tau: Number((tr.querySelector(".cond-tau") as HTMLInputElement).value),
-      hgc_offered: (tr.querySelector(".cond-hgc") as HTMLInputElement).checked,
-    }));
-    const body = {
-      title: title.value, slug: slug.value, description: description.value, platform: "aibo", task: task.value,
-      trials_per_participant: Number(trials.value), trial_seconds: Number(seconds.value), practice: practice.checked,
-      practice_seconds: Math.min(30, Number(seconds.value)), consent_md: consent.value, instructions_md: instructions.value,
-      target_per_condition: Number(target.value), completion_codes: { completed: code.value },
-      completion_redirect: redirect.value || null, conditions,
-    };
-    api<Study>("/api/studies", { method: "POST", body: JSON.stringify(body) }).then((s) => {
-      location.hash = `#/studies/${s.id}`;
-    }, (err: unknown) => { status.textContent = err instanceof ApiError ? err.message : String(err); });
+  const form = await studyForm({
+    submitLabel: "Create the study",
+    submit: async (body) => {
+      const made = await api<Study>("/api/studies", { method: "POST", body: JSON.stringify(body) });
+      location.hash = `#/studies/${made.id}`;
+    },
   });
   root.replaceChildren(el("section", { class: "dashboard", id: "studies" }, el("h2", {}, "Studies"), status, list, form));
   await refresh();
@@ -334,13 +259,36 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
     b.addEventListener("click", () => void download(`/api/studies/${id}/${what}.csv`, `${study.slug}-${what}.csv`).catch(report));
     return b;
   };
+  const titleText = el("span", { id: "study-title-text" }, study.title);
+  const linkText = el("code", { id: "study-link" }, link);
+  const editBox = el("details", { id: "edit-study" }, el("summary", {}, "Edit the study"));
+  const mountEdit = async (current: Study): Promise<void> => {
+    const form = await studyForm({
+      study: current,
+      submitLabel: "Save changes",
+      submit: async (body) => {
+        const saved = await api<Study>(`/api/studies/${id}`, { method: "PATCH", body: JSON.stringify(body) });
+        Object.assign(study, saved);
+        titleText.textContent = saved.title;
+        linkText.textContent = `${location.origin}/s/${saved.slug}`;
+        filterCond.replaceChildren(el("option", { value: "" }, "any condition"),
+          ...saved.conditions.map((c) => el("option", { value: String(c.id) }, c.name)));
+      },
+    });
+    editBox.replaceChildren(editBox.firstChild as Node, form);
+  };
+  // Re-read on opening: the state may have changed (an open study's trial fields are fixed).
+  editBox.addEventListener("toggle", () => {
+    if (editBox.open) void api<Study>(`/api/studies/${id}`).then(mountEdit, report);
+  });
   root.replaceChildren(el("section", { class: "dashboard", id: "study-page", "data-study": String(id) },
-    el("h2", {}, study.title, " · ", state),
-    el("p", {}, "Link: ", el("code", { id: "study-link" }, link)),
+    el("h2", {}, titleText, " · ", state),
+    el("p", {}, "Link: ", linkText),
     el("p", { class: "muted" }, "Prolific: ", el("code", {}, `${link}?PROLIFIC_PID={{%PROLIFIC_PID%}}&STUDY_ID={{%STUDY_ID%}}&SESSION_ID={{%SESSION_ID%}}`),
       " · MTurk: the link as an external question (workerId, assignmentId, hitId and turkSubmitTo are added)."),
     el("div", { class: "row" }, ...stateButtons, csv("participants", "Participants CSV"), csv("answers", "Answers CSV")),
     status,
+    editBox,
     el("h3", {}, "Participants per condition"), counts,
     el("h3", {}, "Over time (minutes since the first arrival)"), plot,
     el("h3", {}, "Crowd policy (field-test rate against demonstrated pairs)"), crowdPlot, crowdInfo,

@@ -23,6 +23,9 @@ export class ApiError extends Error {
     readonly code: string | null = null,
     /** Seconds to wait before trying again (body ``retry_after`` or ``Retry-After``). */
     readonly retryAfterS: number | null = null,
+    /** The body's ``detail`` as sent (a 422's list of ``{loc, msg, type}``: a form shows
+     * each message next to the field it names). */
+    readonly detail: unknown = undefined,
   ) {
     super(message);
   }
@@ -83,8 +86,10 @@ export async function api<T>(path: string, init: RequestInit = {}, auth: Auth | 
     let detail = r.statusText || `HTTP ${r.status}`;
     let code: string | null = null;
     let retryAfter = parseRetryAfter(r.headers.get("Retry-After"));
+    let raw: unknown = undefined;
     try {
       const body = (await r.json()) as { detail?: unknown; code?: unknown; retry_after?: unknown };
+      raw = body.detail;
       if (body.detail !== undefined) detail = describeDetail(body.detail);
       if (typeof body.code === "string") code = body.code;
       if (typeof body.retry_after === "number" && Number.isFinite(body.retry_after) && body.retry_after >= 0) {
@@ -93,7 +98,7 @@ export async function api<T>(path: string, init: RequestInit = {}, auth: Auth | 
     } catch {
       // not JSON
     }
-    throw new ApiError(r.status, detail, code, retryAfter);
+    throw new ApiError(r.status, detail, code, retryAfter, raw);
   }
   return (await r.json()) as T;
 }

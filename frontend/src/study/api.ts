@@ -22,7 +22,8 @@ export interface PublicStudy {
   description: string;
   expected_minutes: number;
   platform: string;
-  task: string | null;
+  /** The task's human title (never its code). */
+  task_title: string | null;
   goal: string | null;
   accepting: boolean;
   trials: number;
