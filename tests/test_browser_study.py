@@ -1,16 +1,23 @@
 """Browser tests of a crowd study (frontend/dist in real Chromium against a real server):
 one participant's whole journey from the study link to the completion code by keyboard
-alone; one trial on a phone in mobile emulation driven by touch events on the on-screen
-controls; resume after closing the tab; a declined consent; an XSS payload as the Prolific
-id shown as text on the researcher's page; and a researcher creating a study in the
-dashboard and seeing a participant appear while they take part.
+alone, never shown an internal name (learner kinds, task codes, τ, seeds, locations: in
+the page text and in every answer and websocket message the page got); one trial on a
+phone in mobile emulation driven by touch events on the on-screen controls, its countdown
+naming the trial and its time-up banner readable on the 393 x 727 screen; resume after
+closing the tab; a declined consent that a reload shows again with its code; an XSS
+payload as the Prolific id shown as text on the researcher's page; a researcher creating
+a study with a questionnaire and fixed start locations in the dashboard (the server's 422
+messages next to the fields), editing it, and its participant answering that
+questionnaire; and a researcher seeing a participant appear while they take part.
 
 ``RGAME_SCREENSHOTS=<dir>`` saves the pages docs/studies.md shows.
 """
 
 from __future__ import annotations
 
+import io
 import json
+import re
 import secrets
 import urllib.parse
 import urllib.request
@@ -19,10 +26,11 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from playwright.sync_api import Browser, Page, Playwright, expect
+from PIL import Image
+from playwright.sync_api import Browser, Page, Playwright, WebSocket, expect
 from service_client import ADMIN, REPO, TEST_SECRET, migrate
 from test_browser import SHOTS, browser, pw
-from test_browser_touch import DEVICE, PORTRAIT, Fingers, _box, _centre, _check_layout
+from test_browser_touch import DEVICE, PORTRAIT, Fingers, _box, _centre, _check_layout, _overlap
 
 from backend.local_server import local_server
 
@@ -118,6 +126,47 @@ def _shot(page: Page, name: str) -> None:
         page.screenshot(path=str(Path(SHOTS) / name), full_page=True)
 
 
+# What a participant must never see (the task by its title only; the condition's learner
+# and its settings not at all).
+INTERNAL = re.compile(r"\b(sogp|roger|lwpr|ugs|mgs|tau|seeds?|start_loc\w*|locations?)\b|τ", re.I)
+
+
+class Blind:
+    """Everything a participant's page was given: each answer of /api/participate and each
+    websocket message other than the frames (numbers and events); :meth:`check` looks at
+    those and at the page's text for :data:`INTERNAL` names."""
+
+    def __init__(self, page: Page) -> None:
+        self.texts: list[str] = []
+        self.unread: list[str] = []
+        page.on("response", self._response)
+        page.on("websocket", self._websocket)
+
+    def _response(self, r: Any) -> None:
+        if "/api/participate/" in r.url:
+            try:
+                self.texts.append(r.text())
+            except Exception as exc:  # a body gone with a navigation: said in check()
+                self.unread.append(f"{r.url}: {exc}")
+
+    def _websocket(self, ws: WebSocket) -> None:
+        def got(payload: str | bytes) -> None:
+            text = payload if isinstance(payload, str) else payload.decode(errors="replace")
+            if not text.startswith('{"type":"frame"'):
+                self.texts.append(text)
+
+        ws.on("framereceived", got)
+
+    def check(self, page: Page) -> None:
+        shown = page.evaluate("document.body.innerText + ' ' + document.title")
+        assert not self.unread, self.unread
+        assert not INTERNAL.search(shown), (INTERNAL.search(shown), shown)
+        for text in self.texts:
+            # the one key of that name in the welcome, always null in a study's trial
+            bare = text.replace('"tau":null', "")
+            assert not INTERNAL.search(bare), (INTERNAL.search(bare), text[:400])
+
+
 def _play_by_keyboard(page: Page, label: str, shot: str | None = None) -> None:
     """Hold W (walk forward) through a trial until its result shows."""
     expect(page.locator("#trial-label")).to_have_text(label)
@@ -132,8 +181,10 @@ def _play_by_keyboard(page: Page, label: str, shot: str | None = None) -> None:
 
 def test_whole_journey_by_keyboard_to_the_completion_code(page: Page, server: str):
     s = _study(server)
+    blind = Blind(page)
     page.goto(_link(server, s["slug"], "kbd-1"))
     expect(page.locator("#landing h2")).to_have_text("Teach the robot dog")
+    blind.check(page)
     expect(page.locator("#landing strong")).to_have_text("game")  # the description's Markdown
     expect(page.locator("#device")).to_contain_text("the keyboard")
     _shot(page, "study-landing.png")
@@ -141,20 +192,28 @@ def test_whole_journey_by_keyboard_to_the_completion_code(page: Page, server: st
     expect(page.locator("#consent h3")).to_have_text("Consent")
     expect(page.locator("#consent li")).to_have_text("It is voluntary.")
     _shot(page, "study-consent.png")
+    blind.check(page)
     page.keyboard.press("Enter")  # I agree (focused)
     expect(page.locator("#controls-figure")).to_have_attribute("data-device", "keyboard")
     expect(page.locator("#colour-key")).to_contain_text("you are moving the robot")
     expect(page.locator("#goal")).to_contain_text("Score a goal")
     _shot(page, "study-instructions.png")
+    blind.check(page)
     page.keyboard.press("Enter")  # Begin the practice
-    expect(page.locator("#countdown")).to_have_text("3")
-    _play_by_keyboard(page, "Practice trial")
+    expect(page.locator("#countdown-number")).to_have_text("3")
+    expect(page.locator("#countdown-label")).to_have_text("Practice (not counted)")
+    blind.check(page)
+    _play_by_keyboard(page, "Practice (not counted)")
     expect(page.locator("#trial-result")).to_contain_text("That was the practice")
+    blind.check(page)
     page.keyboard.press("Enter")  # Continue
+    expect(page.locator("#countdown-label")).to_have_text("Trial 1 of 1")
     _play_by_keyboard(page, "Trial 1 of 1", shot="study-trial.png")
     expect(page.locator("#trial-result")).to_have_attribute("data-counted", "true")
+    blind.check(page)
     page.keyboard.press("Enter")
     expect(page.locator("#questionnaire legend")).to_have_text("The robot learned from me")
+    blind.check(page)
     page.keyboard.press("ArrowRight")  # the first choice is focused: move to (and check) 2
     page.keyboard.press("ArrowRight")
     page.keyboard.press("Tab")
@@ -168,6 +227,8 @@ def test_whole_journey_by_keyboard_to_the_completion_code(page: Page, server: st
     )
     expect(page.locator("#redirect")).to_be_focused()
     _shot(page, "study-thanks.png")
+    blind.check(page)
+    assert any('"type":"welcome"' in t for t in blind.texts)  # the websocket was heard
     # the server agrees: completed, and the answers are the ones typed
     tok = _admin(server)
     rows = _call(server, f"/api/studies/{s['id']}/participants", token=tok)["items"]
@@ -180,6 +241,60 @@ def test_whole_journey_by_keyboard_to_the_completion_code(page: Page, server: st
     # reloading the finished study shows the code again, never a second run
     page.reload()
     expect(page.locator("#completion-code")).to_have_text("KEYS2027")
+
+
+def _check_banner(page: Page, size: dict[str, int]) -> None:
+    """The time-up banner as shown on a phone: on screen over the camera view (not under
+    the thumbs' controls), its text whole on one or two lines in a large bold type, and in
+    the screenshot light text on the banner's dark blue (the pixels say it is legible)."""
+    # one read of everything, then the screenshot: the banner shows for 1.5 s
+    m = page.evaluate(
+        """() => {
+        const b = document.getElementById('trial-banner');
+        const box = (s) => { const r = document.querySelector(s).getBoundingClientRect();
+            return {x: r.x, y: r.y, width: r.width, height: r.height}; };
+        const cs = getComputedStyle(b);
+        return {box: box('#trial-banner'), camera: box('#camera'), stick: box('#touch-stick .base'),
+            pad: box('#touch-pad'), font: parseFloat(cs.fontSize), weight: Number(cs.fontWeight),
+            line: parseFloat(cs.lineHeight) || 1.2 * parseFloat(cs.fontSize),
+            overflow: b.scrollWidth - b.clientWidth, hidden: b.hidden, text: b.textContent};
+        }"""
+    )
+    png = page.screenshot()
+    assert not page.locator("#trial-result").is_visible(), "the banner went before it was seen"
+    _shot(page, "study-trial-phone-time-up.png")
+    box, cam = m["box"], m["camera"]
+    assert not m["hidden"] and m["text"] == "Time is up"
+    assert box["x"] >= 0 and box["y"] >= 0, box
+    assert box["x"] + box["width"] <= size["width"] and box["y"] + box["height"] <= size["height"]
+    assert _inside(box, cam), (box, cam)  # over the view: the layout did not move
+    assert not _overlap(box, m["stick"]) and not _overlap(box, m["pad"])
+    assert m["font"] >= 22 and m["weight"] >= 700, m
+    assert m["overflow"] <= 0 and box["height"] <= 3 * m["line"], m  # whole, at most 2 lines
+    shot = Image.open(io.BytesIO(png)).convert("RGB")
+    k = shot.width / size["width"]  # device pixels per CSS pixel
+    inner = shot.crop(
+        (
+            round((box["x"] + 6) * k),
+            round((box["y"] + 6) * k),
+            round((box["x"] + box["width"] - 6) * k),
+            round((box["y"] + box["height"] - 6) * k),
+        )
+    )
+    px = list(inner.getdata())
+    blue = sum(abs(r - 0x01) + abs(g - 0x57) + abs(b - 0x9B) < 40 for r, g, b in px) / len(px)
+    light = sum(min(r, g, b) > 200 for r, g, b in px) / len(px)
+    assert blue > 0.5, f"{blue:.2f} of the banner is its background"
+    assert light > 0.02, f"{light:.3f} of the banner is light text"
+
+
+def _inside(a: dict[str, float], b: dict[str, float]) -> bool:
+    return (
+        a["x"] >= b["x"] - 0.5
+        and a["y"] >= b["y"] - 0.5
+        and a["x"] + a["width"] <= b["x"] + b["width"] + 0.5
+        and a["y"] + a["height"] <= b["y"] + b["height"] + 0.5
+    )
 
 
 def test_one_trial_on_a_phone_by_touch(browser: Browser, pw: Playwright, server: str):
@@ -195,6 +310,8 @@ def test_one_trial_on_a_phone_by_touch(browser: Browser, pw: Playwright, server:
     expect(phone.locator("#controls-figure")).to_have_attribute("data-device", "touch")
     phone.tap("#begin")
     expect(phone.locator("#touch-stick")).to_be_visible()
+    expect(phone.locator("#countdown-label")).to_have_text("Trial 1 of 1")
+    expect(phone.locator("#trial-label")).to_have_text("Trial 1 of 1")
     # the thumb goes down during the countdown, as a player's would: the trial's clock
     # starts when the page joins after it
     fingers = Fingers(phone)
@@ -205,7 +322,11 @@ def test_one_trial_on_a_phone_by_touch(browser: Browser, pw: Playwright, server:
     expect(phone.locator("#control-source")).to_have_attribute("data-source", "demonstrator")
     _check_layout(phone, PORTRAIT)
     _shot(phone, "study-trial-phone.png")
+    # time up: the banner over the view, readable on the phone's screen
+    expect(phone.locator("#trial-banner")).to_have_text("Time is up", timeout=30_000)
+    _check_banner(phone, PORTRAIT)
     expect(phone.locator("#trial-result")).to_be_visible(timeout=30_000)
+    assert phone.evaluate("window.__rgameStudy.banners").count("Time is up") == 1
     fingers.lift(1)
     expect(phone.locator("#trial-result")).to_have_attribute("data-counted", "true")
     ctx.close()
@@ -230,7 +351,7 @@ def test_resume_after_closing_the_tab(browser: Browser, server: str):
     again.click("#begin")  # the instructions once more, then the same practice
     again.wait_for_function("window.__rgameStudy && window.__rgameStudy.framesSeen > 2")
     assert again.evaluate("window.__rgameStudy.sessionId") == first
-    expect(again.locator("#trial-label")).to_have_text("Practice trial")
+    expect(again.locator("#trial-label")).to_have_text("Practice (not counted)")
     ctx.close()
     # another browser with the same Prolific id is the same participant, not a new one
     other = browser.new_context()
@@ -357,3 +478,119 @@ def test_researcher_creates_a_study_and_sees_a_participant_live(browser: Browser
         res.click("#export-download")
     assert got.value.suggested_filename == f"{slug}-lerobot.zip"
     res.context.close()
+
+
+def test_researcher_makes_a_study_with_a_questionnaire_and_locations_in_the_dashboard(
+    browser: Browser, server: str
+):
+    res = browser.new_context(viewport={"width": 1280, "height": 1000}).new_page()
+    res.set_default_timeout(30_000)
+    _login_admin(res, server)
+    res.click("#nav-studies")
+    slug = f"q-{secrets.token_hex(3)}"
+    res.fill("#study-title", "Questions after play")
+    res.fill("#study-slug", slug)
+    res.fill("#study-expected-minutes", "4")
+    res.select_option("#study-task", label="Unimap goal scorer")  # tasks by their titles
+    res.fill("#study-trials", "1")
+    res.fill("#study-seconds", "3")
+    res.fill("#study-practice-seconds", "2")
+    res.select_option("#study-loc-scheme", "fixed")
+    expect(res.locator("#study-loc-seed")).to_be_hidden()
+    res.fill("#study-loc-indices", "4, 0")  # 0: locations are numbered from 1
+    res.click("#add-likert")
+    expect(res.locator(".likert-item .q-prompt")).to_be_focused()  # left empty
+    res.fill("#study-free-text", "What would you change?")
+    res.fill("#study-code", "QUEST2027")
+    res.click("#create-study")
+    # the server's 422, each message next to its field, the first one focused
+    expect(res.locator("#err-locations")).to_contain_text("numbered from 1")
+    expect(res.locator("#err-questionnaire-likert-0")).to_contain_text("at least 1 character")
+    expect(res.locator("#study-loc-scheme")).to_have_attribute("aria-invalid", "true")
+    assert res.locator("#err-title").inner_text() == ""
+    _shot(res, "study-new-errors.png")
+    res.fill("#study-loc-indices", "4, 99")  # past the last location: the route's own check
+    res.fill(".likert-item .q-prompt", "The robot understood me")
+    res.fill(".likert-item .q-points", "7")
+    res.fill(".likert-item .q-low", "Not at all")
+    res.fill(".likert-item .q-high", "Completely")
+    res.click("#create-study")
+    expect(res.locator("#err-locations")).to_contain_text("1..13")
+    expect(res.locator("#err-questionnaire-likert-0")).to_have_text("")
+    res.fill("#study-loc-indices", "4, 7")
+    res.click("#create-study")
+    expect(res.locator("#study-page h2")).to_contain_text("Questions after play")
+    sid = int(res.locator("#study-page").get_attribute("data-study") or 0)
+    tok = _admin(server)
+    made = _call(server, f"/api/studies/{sid}", token=tok)
+    assert made["expected_minutes"] == 4 and made["practice_seconds"] == 2
+    assert made["locations"]["scheme"] == "fixed" and made["locations"]["indices"] == [4, 7]
+    assert made["questionnaire"] == {
+        "likert": [
+            {
+                "prompt": "The robot understood me",
+                "points": 7,
+                "low": "Not at all",
+                "high": "Completely",
+            }
+        ],
+        "free_text": "What would you change?",
+    }
+    # the edit form shows what was saved; a draft's questionnaire can still change
+    res.click("#edit-study summary")
+    expect(res.locator("#study-edit-form #study-loc-indices")).to_have_value("4, 7")
+    expect(res.locator("#study-edit-form .q-prompt")).to_have_value("The robot understood me")
+    res.fill("#study-edit-form #study-expected-minutes", "0")
+    res.click("#save-study")
+    expect(res.locator("#study-edit-form #err-expected_minutes")).to_contain_text(
+        "greater than or equal to 1"
+    )
+    res.fill("#study-edit-form #study-expected-minutes", "6")
+    res.click("#study-edit-form #add-likert")
+    res.fill("#study-edit-form .likert-item[data-item='1'] .q-prompt", "It was fun")
+    res.click("#save-study")
+    expect(res.locator("#study-edit-form .form-status")).to_have_text("Saved.")
+    edited = _call(server, f"/api/studies/{sid}", token=tok)
+    assert edited["expected_minutes"] == 6
+    assert [i["prompt"] for i in edited["questionnaire"]["likert"]] == [
+        "The robot understood me",
+        "It was fun",
+    ]
+    res.click("#state-open")
+    expect(res.locator("#study-state")).to_have_text("open")
+    # once open, what shapes a trial is fixed: shown disabled, and not sent
+    res.click("#edit-study summary")
+    res.click("#edit-study summary")
+    expect(res.locator("#study-edit-form #study-loc-indices")).to_be_disabled()
+    res.fill("#study-edit-form #study-title", "Questions after play (open)")
+    res.click("#save-study")
+    expect(res.locator("#study-edit-form .form-status")).to_have_text("Saved.")
+    expect(res.locator("#study-title-text")).to_have_text("Questions after play (open)")
+    res.context.close()
+
+    # the participant is told the length, plays, and gets that questionnaire
+    part = browser.new_context().new_page()
+    part.set_default_timeout(30_000)
+    part.goto(_link(server, slug, "q-1"))
+    expect(part.locator("#landing")).to_contain_text("about 6 minutes")
+    expect(part.locator("#landing")).to_contain_text("a few questions at the end")
+    part.click("#start")
+    part.click("#consent-yes")
+    part.click("#begin")
+    _play_by_keyboard(part, "Practice (not counted)")
+    part.click("#continue")
+    _play_by_keyboard(part, "Trial 1 of 1")
+    part.click("#continue")
+    legends = part.locator("#questionnaire legend")
+    expect(legends).to_have_text(["The robot understood me", "It was fun"])
+    first = part.locator("fieldset.likert[data-item='0']")
+    expect(first.locator("input[type=radio]")).to_have_count(7)
+    expect(first).to_contain_text("Not at all")
+    expect(first).to_contain_text("Completely")
+    expect(part.locator("label[for=free-text]")).to_have_text("What would you change?")
+    part.check("#q0-6")
+    part.check("#q1-2")
+    part.fill("#free-text", "Nothing.")
+    part.click("#send-answers")
+    expect(part.locator("#completion-code")).to_have_text("QUEST2027")
+    part.context.close()

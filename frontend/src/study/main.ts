@@ -47,7 +47,7 @@ async function enter(): Promise<AssignmentView | null> {
 }
 
 function trialLabel(a: AssignmentView, practice: boolean): string {
-  return practice ? "Practice trial" : `Trial ${Math.min(a.trials_counted + 1, a.trials_needed)} of ${a.trials_needed}`;
+  return practice ? "Practice (not counted)" : `Trial ${Math.min(a.trials_counted + 1, a.trials_needed)} of ${a.trials_needed}`;
 }
 
 async function follow(first: AssignmentView): Promise<void> {

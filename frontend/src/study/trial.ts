@@ -1,7 +1,8 @@
-// One trial of a participant: a start countdown, "Trial k of N" (or the practice), the
-// score and the server's clock, who is in control by colour, a banner when a goal is
-// scored or the time is up, a nudge when the participant has been idle, and the trial's
-// outcome at the end. Input is the keyboard, a gamepad and, on a touch device, the play
+// One trial of a participant: a 3-2-1 start countdown over the view naming the trial
+// ("Trial k of N", or "Practice (not counted)"), the same label in the bar above with the
+// score, the server's clock and who is in control by colour, a banner over the view when
+// a goal is scored or the time is up (over it, so nothing moves under a phone player's
+// thumbs), a nudge when the participant has been idle, and the trial's outcome at the end. Input is the keyboard, a gamepad and, on a touch device, the play
 // page's on-screen controls (src/input/touch_controls.ts); the participant never sees the
 // learner, τ, the seed or the start location.
 
@@ -20,12 +21,13 @@ import { StudyError, type Device, type StudyApi, type TrialView } from "./api.ts
 const COUNTDOWN_S = 3;
 const POLL_MS = 2000;
 const BANNER_MS = 2500;
+const TIME_UP_MS = 1500; // "Time is up" stays this long before the outcome
 
 const IN_CONTROL: Record<Source, string> = { demonstrator: "You", learner: "Robot", default: "Nobody" };
 
 export interface TrialOptions {
   practice: boolean;
-  /** "Practice trial" or "Trial 2 of 3". */
+  /** "Practice (not counted)" or "Trial 2 of 3". */
   label: string;
   goal: string | null;
   helperAvailable: boolean;
@@ -40,6 +42,8 @@ export interface TrialDebug {
   lastFrame: Frame | null;
   sessionId: string | null;
   touch: TouchInput;
+  /** The banners shown, in order ("Goal!", "Time is up"). */
+  banners: string[];
 }
 
 declare global {
@@ -84,7 +88,9 @@ export async function playTrial(root: HTMLElement, api: StudyApi, opts: TrialOpt
   const banner = el("div", { id: "trial-banner", class: "banner event", role: "status", hidden: "" });
   const nudge = el("div", { id: "nudge", class: "banner", role: "alert", hidden: "" },
     "Are you still there? Move the robot to keep teaching it, or this trial will not count.");
-  const countdown = el("div", { id: "countdown", class: "countdown", "aria-live": "assertive" }, "");
+  const countNumber = el("span", { id: "countdown-number" }, "");
+  const countdown = el("div", { id: "countdown", class: "countdown", "aria-live": "assertive" },
+    el("span", { id: "countdown-label" }, opts.label), countNumber);
   const helper = el("button", { id: "helper", type: "button", "aria-pressed": "false" }, "Helper: off");
   const touch = new TouchInput();
   const touchUi = new TouchControls(touch);
@@ -101,8 +107,7 @@ export async function playTrial(root: HTMLElement, api: StudyApi, opts: TrialOpt
           el("span", {}, "Time left ", timeLeft),
           el("span", { class: "in-control" }, "In control ", control),
         ),
-        el("div", { class: "banners" }, banner, nudge),
-        el("div", { class: "view" }, camera, countdown),
+        el("div", { class: "view" }, camera, countdown, banner, nudge),
         touchUi.stick,
         touchUi.pad,
         robot,
@@ -110,18 +115,18 @@ export async function playTrial(root: HTMLElement, api: StudyApi, opts: TrialOpt
       opts.helperAvailable ? el("p", {}, helper, " (H) a helper that plays the task for you while it is on") : null,
     ),
   );
-  const debug: TrialDebug = { framesSeen: 0, actionsSent: 0, lastFrame: null, sessionId: view.session_id, touch };
+  const debug: TrialDebug = { framesSeen: 0, actionsSent: 0, lastFrame: null, sessionId: view.session_id, touch, banners: [] };
   window.__rgameStudy = debug;
 
   // --- countdown (the trial's clock starts when the page joins) -------------------------
   if (view.time_left === null || view.time_left >= view.seconds - 0.1) {
     for (let s = COUNTDOWN_S; s > 0; s--) {
-      countdown.textContent = String(s);
+      countNumber.textContent = String(s);
       await wait(1000);
     }
   }
-  countdown.textContent = "Go!";
-  setTimeout(() => { countdown.textContent = ""; countdown.hidden = true; }, 700);
+  countNumber.textContent = "Go!";
+  setTimeout(() => { countdown.hidden = true; }, 700);
 
   // --- play --------------------------------------------------------------------------
   const token = api.bearer;
@@ -140,6 +145,7 @@ export async function playTrial(root: HTMLElement, api: StudyApi, opts: TrialOpt
     banner.textContent = text;
     banner.dataset.kind = kind;
     banner.hidden = false;
+    debug.banners.push(text);
     clearTimeout(bannerTimer);
     if (kind !== "time_up") bannerTimer = setTimeout(() => { banner.hidden = true; }, BANNER_MS);
   };
@@ -248,7 +254,7 @@ export async function playTrial(root: HTMLElement, api: StudyApi, opts: TrialOpt
   client.close();
   nudge.hidden = true;
   const outcome = await api.endTrial(index);
-  await wait(600); // let "Time is up" be read
+  await wait(TIME_UP_MS); // let "Time is up" be read
   return outcome;
 }
 
@@ -264,7 +270,7 @@ export function trialResult(root: HTMLElement, t: TrialView, label: string): Pro
   const next = el("button", { type: "button", class: "primary", id: "continue" }, "Continue");
   root.replaceChildren(
     el("section", { class: "card study", id: "trial-result", "data-counted": String(t.counted) },
-      el("h2", {}, `${label}: done`),
+      el("h2", {}, t.practice ? "Practice done" : `${label}: done`),
       ...lines.map((l) => el("p", {}, l)),
       next,
     ),
