@@ -542,7 +542,7 @@ def test_researcher_makes_a_study_with_a_questionnaire_and_locations_in_the_dash
     expect(res.locator("#study-edit-form .q-prompt")).to_have_value("The robot understood me")
     res.fill("#study-edit-form #study-expected-minutes", "0")
     res.click("#save-study")
-    expect(res.locator("#study-edit-form #err-expected_minutes")).to_contain_text(
+    expect(res.locator("#study-edit-form #err-expected-minutes")).to_contain_text(
         "greater than or equal to 1"
     )
     res.fill("#study-edit-form #study-expected-minutes", "6")

@@ -126,6 +126,8 @@ export function fieldErrors(detail: unknown, known: ReadonlySet<string>): { byKe
   return { byKey, rest };
 }
 
+const GROUPS = ["locations", "questionnaire", "conditions"];
+
 const domId = (key: string): string => `err-${key.replace(/[^A-Za-z0-9]+/g, "-")}`;
 
 export interface StudyFormOptions {
@@ -153,8 +155,14 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
     errors.set(key, span);
     return span;
   };
+  // An input is described by its own message and by its group's (the start locations, the
+  // questionnaire, the conditions), so a message on the group marks every input in it.
+  const describe = (input: HTMLElement, key: string): void => {
+    const group = key.split(".")[0];
+    input.setAttribute("aria-describedby", group === key || !GROUPS.includes(group) ? domId(key) : `${domId(key)} ${domId(group)}`);
+  };
   const field = (key: string, label: string, input: HTMLElement, hint?: string): HTMLElement => {
-    input.setAttribute("aria-describedby", domId(key));
+    describe(input, key);
     if (!draft && DRAFT_ONLY.includes(key.split(".")[0])) input.setAttribute("disabled", "");
     return el("label", { "data-field": key }, label, hint ? el("span", { class: "muted" }, ` ${hint}`) : null, input, errorSpan(key));
   };
@@ -220,7 +228,7 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
     const remove = el("button", { type: "button", class: "q-remove" }, "Remove");
     const key = `questionnaire.likert.${i}`;
     for (const input of [prompt, points, low, high]) {
-      input.setAttribute("aria-describedby", domId(key));
+      describe(input, key);
       if (!draft) input.setAttribute("disabled", "");
     }
     if (!draft) remove.setAttribute("disabled", "");
@@ -271,7 +279,7 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
     ];
     const key = `conditions.${i}`;
     for (const input of inputs) {
-      input.setAttribute("aria-describedby", domId(key));
+      describe(input, key);
       if (!draft) input.setAttribute("disabled", "");
     }
     const tr = el("tr", { "data-condition": String(i) }, ...inputs.map((x) => el("td", {}, x)), el("td", {}, errorSpan(key)));
@@ -346,7 +354,7 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
       const span = errors.get(key);
       if (span === undefined) continue;
       span.textContent = msgs.join("; ");
-      for (const x of form.querySelectorAll(`[aria-describedby="${domId(key)}"]`)) {
+      for (const x of form.querySelectorAll(`[aria-describedby~="${domId(key)}"]`)) {
         x.setAttribute("aria-invalid", "true");
         first ??= x as HTMLElement;
       }
