@@ -205,7 +205,7 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
   const n = tasks[0]?.start_locations.length || 13;
   const indices = el("input", { id: "study-loc-indices", placeholder: "e.g. 4, 7, 1", value: loc.indices.join(", ") });
   const seed = num("study-loc-seed", loc.seed, "0", String(2 ** 53));
-  const indicesRow = field("locations.indices", "Start locations", indices, `(numbers 1–${n}, comma-separated)`);
+  const indicesRow = field("locations.indices", "Locations in order", indices, `(numbers 1–${n}, comma-separated)`);
   const seedRow = field("locations.seed", "Seed of the draws", seed);
   const showScheme = (): void => {
     indicesRow.hidden = scheme.value !== "fixed";
