@@ -174,6 +174,7 @@ def _play_by_keyboard(page: Page, label: str, shot: str | None = None) -> None:
     page.keyboard.down("w")
     expect(page.locator("#control-source")).to_have_attribute("data-source", "demonstrator")
     if shot:
+        expect(page.locator("#countdown")).to_be_hidden()  # "Go!" gone: the view alone
         _shot(page, shot)
     expect(page.locator("#trial-result")).to_be_visible(timeout=30_000)
     page.keyboard.up("w")

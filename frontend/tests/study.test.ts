@@ -1,6 +1,7 @@
 import { describe, expect, it } from "vitest";
 import { chooseDevice } from "../src/study/device.ts";
 import { parseInline, parseMarkdown } from "../src/study/markdown.ts";
+import { comeBack } from "../src/study/pages.ts";
 
 describe("study markdown", () => {
   it("parses blocks and inline markup", () => {
@@ -38,5 +39,14 @@ describe("device detection", () => {
     expect(chooseDevice({ ...none, gamepadConnected: true })).toBe("gamepad");
     expect(chooseDevice({ ...none, coarsePointer: true, finePointer: false, maxTouchPoints: 5 })).toBe("touch");
     expect(chooseDevice({ ...none, maxTouchPoints: 10 })).toBe("keyboard"); // a touch laptop with a mouse
+  });
+});
+
+describe("come back", () => {
+  it("says the server's wait in words a participant reads at a glance", () => {
+    expect(comeBack(30)).toBe("Please come back in a minute.");
+    expect(comeBack(300)).toBe("Please come back in about 5 minutes.");
+    expect(comeBack(600)).toBe("Please come back in about 10 minutes.");
+    expect(comeBack(3 * 3600)).toBe("Please come back in about 3 hours.");
   });
 });

@@ -135,11 +135,17 @@ export function ended(root: HTMLElement, id: string, title: string, sentence: st
   show(root, card(id, el("h2", {}, title), el("p", { id: "ended-detail" }, sentence), extra), null);
 }
 
+/** When to come back, in words, from the server's ``retry_after`` seconds. */
+export function comeBack(retryAfter: number): string {
+  if (retryAfter < 90) return "Please come back in a minute.";
+  if (retryAfter < 90 * 60) return `Please come back in about ${Math.round(retryAfter / 60)} minutes.`;
+  return `Please come back in about ${Math.round(retryAfter / 3600)} hours.`;
+}
+
 /** A refusal (closed, paused, full, server busy) with when to come back; resolves on Try again. */
 export function refused(root: HTMLElement, sentence: string, retryAfter: number | null): Promise<void> {
   const again = el("button", { type: "button", class: "primary", id: "retry" }, "Try again");
-  const when = retryAfter === null ? null
-    : el("p", { id: "come-back" }, retryAfter < 90 ? "Please come back in a minute." : `Please come back in about ${Math.round(retryAfter / 60)} minutes.`);
+  const when = retryAfter === null ? null : el("p", { id: "come-back" }, comeBack(retryAfter));
   show(root, card("refused", el("h2", {}, "Not right now"), el("p", { id: "refusal" }, sentence), when, again), again);
   return clicked(again);
 }

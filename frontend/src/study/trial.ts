@@ -17,6 +17,7 @@ import { ReconnectingClient } from "../net/reconnecting.ts";
 import { drawCamera, drawRobot, motorsOf } from "../game/view.ts";
 import { el } from "../ui/dom.ts";
 import { StudyError, type Device, type StudyApi, type TrialView } from "./api.ts";
+import { comeBack } from "./pages.ts";
 
 const COUNTDOWN_S = 3;
 const POLL_MS = 2000;
@@ -59,8 +60,8 @@ function wait(ms: number): Promise<void> {
 /** A message with a "Try again" button; resolves when it is pressed. */
 function retryCard(root: HTMLElement, e: StudyError): Promise<void> {
   const again = el("button", { type: "button", class: "primary", id: "retry" }, "Try again");
-  const wait_ = e.retryAfter !== null ? ` Please try again in about ${Math.max(1, Math.round(e.retryAfter / 60))} minute(s).` : "";
-  root.replaceChildren(el("section", { class: "card study" }, el("p", { role: "alert", id: "refusal" }, e.message + wait_), again));
+  root.replaceChildren(el("section", { class: "card study" }, el("p", { role: "alert", id: "refusal" }, e.message),
+    e.retryAfter !== null ? el("p", { id: "come-back" }, comeBack(e.retryAfter)) : null, again));
   again.focus();
   return new Promise((resolve) => again.addEventListener("click", () => resolve(), { once: true }));
 }
