@@ -49,7 +49,7 @@ async function enter(): Promise<AssignmentView | null> {
 }
 
 function trialLabel(a: AssignmentView, practice: boolean): string {
-  return practice ? "Practice trial" : `Trial ${Math.min(a.trials_counted + 1, a.trials_needed)} of ${a.trials_needed}`;
+  return practice ? "Practice (not counted)" : `Trial ${Math.min(a.trials_counted + 1, a.trials_needed)} of ${a.trials_needed}`;
 }
 
 async function follow(first: AssignmentView): Promise<void> {
@@ -101,8 +101,8 @@ async function follow(first: AssignmentView): Promise<void> {
         else ended(root, "done", "Thank you", a.detail);
         offerChallenge(root, api.bearer);
         return;
-      case "declined":
-        ended(root, "declined", "Thank you", a.detail);
+      case "declined": // a reload: the server keeps the decline and its code
+        ended(root, "declined", "Thank you", a.detail, a.completion);
         return;
       case "ended":
         ended(root, "ended", "This study has ended for you", a.detail);
