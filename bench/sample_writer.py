@@ -26,7 +26,11 @@ a database migrated to head — default a fresh SQLite file in a temp directory,
   tick while the writer is :attr:`~SampleWriter.held`), flushes in a worker thread whenever
   due as the registry runs them (its poll, 0.1 s, and GIL switch interval, 1 ms; the
   service's batch size and bound), until every row is committed. Also the CPU it took per
-  row in this process and, for the throw-away PostgreSQL server, in the server.
+  row in this process and, for the throw-away PostgreSQL server, in the server. On SQLite
+  the service's writer runs its INSERTs in the SQLite writer process
+  (``write_sqlite_process``; its CPU per row is ``writer_process_cpu_us_per_row``), and the
+  same run is repeated by the writer in this process (``in_process_*``), the lever's
+  baseline in the same bench run.
 
 The ticks are those of a real AIBO + UGS loop (24-D perception, 10-D actions, its ``info``
 every tick and its ``sim_state`` snapshot every 30th), a demonstration on two ticks of
@@ -43,7 +47,9 @@ object as the last line::
      "previous_rows_per_s", "previous_client_cpu_us_per_row",
      "previous_server_cpu_us_per_row", "sustained_rows_per_s", "sustained_vs_previous",
      "sustained_vs_unbatched", "sqlite_samples_per_s" | "postgres_samples_per_s",
-     "client_cpu_us_per_row", "server_cpu_us_per_row", "sessions_at_30hz",
+     "client_cpu_us_per_row", "server_cpu_us_per_row", "held_waits", "writer_process",
+     "writer_process_cpu_us_per_row", "in_process_rows_per_s",
+     "in_process_client_cpu_us_per_row", "sessions_at_30hz",
      "held_at_rows", "held_buffer_mb", "held_bytes_per_row", "load_1min", "target_met"}
 """
 
