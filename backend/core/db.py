@@ -4,8 +4,7 @@ SQLite (the default) gets the pragmas a small always-on service needs on every c
 write-ahead logging so readers (dashboard, exports) never block the sample writer, enforced
 foreign keys (off by default in SQLite), ``synchronous=NORMAL`` (safe under WAL) and a busy
 timeout so a concurrent writer waits instead of failing; a new database file gets 16 KiB
-pages. The directory of a file database
-is created on demand.
+pages. The directory of a file database is created on demand.
 """
 
 from __future__ import annotations

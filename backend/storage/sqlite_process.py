@@ -7,12 +7,16 @@ changes hands once per row of an ``executemany``). Here the server only pickles 
 column blocks (:meth:`~backend.storage.sample_batch.SampleBatch.state`: a few numpy arrays
 and lists of strings, ≈ 0.3 µs a row) down a pipe; this process rebuilds the blocks, runs
 the same prepared ``INSERT … ON CONFLICT (session_id, tick) DO NOTHING`` over them in one
-transaction with the same connection pragmas (``backend.core.db``: WAL,
-``synchronous=NORMAL``, foreign keys, busy timeout) and answers once it committed, so the
-server's rows and their acknowledgement are exactly those of the in-process path.
+``BEGIN IMMEDIATE`` transaction with the durability of ``backend.core.db`` (WAL,
+``synchronous=NORMAL``, the engine's busy timeout; the references to ``sessions`` and
+``episodes`` checked once per transaction rather than per row, :func:`_check_references`)
+and answers once it committed, so the server's rows and their acknowledgement are exactly
+those of the in-process path. The parent's memory for it is one request at a time (the
+flush in flight, whose rows the writer's bound already counts).
 
 Protocol (:class:`SqliteProcess`, one request at a time): the parent writes a pickled
-``(blocks, )`` request, length-prefixed, on the child's stdin; the child answers
+list of block states (:meth:`~backend.storage.sample_batch.SampleBatch.state`),
+length-prefixed, on the child's stdin; the child answers
 ``("ok", rows)`` after the commit or ``("error", kind, message)`` after a rollback (``kind``
 is the ``sqlite3`` exception class name). End of stdin ends the child, so it never outlives
 its server. A child that died or a broken pipe is reported as a transient
@@ -20,7 +24,7 @@ its server. A child that died or a broken pipe is reported as a transient
 writer's buffer and the retry's ``ON CONFLICT DO NOTHING`` skips any the dead child had
 committed.
 
-Run as ``python -m backend.storage.sqlite_process DATABASE BUSY_MS`` (by
+Run as ``python -m backend.storage.sqlite_process DATABASE BUSY_MS INSERT_SQL`` (by
 :class:`SqliteProcess` only).
 """
 

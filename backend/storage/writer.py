@@ -255,8 +255,8 @@ class SampleWriter:
         ``min(retry_max, retry_base · 2**(n-1))`` seconds.
     process
         With the ``"sqlite"`` method on a database file: run the flushes' INSERTs in a
-        dedicated writer process (:mod:`backend.storage.sqlite_process`, started on the
-        first flush), which gets whole blocks, so the row binding and B-tree work run on
+        dedicated writer process (:mod:`backend.storage.sqlite_process`, started with the
+        writer, restarted after it died), which gets whole blocks, so the row binding and B-tree work run on
         another core outside this process's GIL; same transaction, rows and
         acknowledgement. Ignored for other methods and in-memory databases. The service
         sets it (``write_sqlite_process``); engine events (``checkout``,
@@ -366,7 +366,7 @@ class SampleWriter:
     def due_again(self) -> bool:
         """After a flush: whether to run the next one at once instead of after the flush
         loop's poll — with the writer process (:attr:`eager`), when :data:`_EAGER_ROWS`
-        rows already wait (fewer a transaction cost more per row: each commit rewrites
+        rows already wait (smaller transactions cost more per row: each commit rewrites
         the hot index pages into the WAL)."""
         return self.eager and self._n >= _EAGER_ROWS and self.due()
 
