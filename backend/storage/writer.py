@@ -256,9 +256,9 @@ class SampleWriter:
     process
         With the ``"sqlite"`` method on a database file: run the flushes' INSERTs in a
         dedicated writer process (:mod:`backend.storage.sqlite_process`, started with the
-        writer, restarted after it died), which gets whole blocks, so the row binding and B-tree work run on
-        another core outside this process's GIL; same transaction, rows and
-        acknowledgement. Ignored for other methods and in-memory databases. The service
+        writer, restarted after it died), which gets whole blocks, so the row binding and
+        B-tree work run on another core outside this process's GIL; same transaction,
+        rows and acknowledgement. Ignored for other methods and in-memory databases. The service
         sets it (``write_sqlite_process``); engine events (``checkout``,
         ``before_cursor_execute``) do not see the process's connection.
 
