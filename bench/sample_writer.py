@@ -203,6 +203,8 @@ def _sustained(
     kw = {"process": process} if "process" in inspect.signature(SampleWriter).parameters else {}
     w = SampleWriter(engine, **kw)  # the service's batch size, interval and bound
     child = getattr(w, "_process", None)
+    if child is not None:
+        w.wait_ready()  # as in the service, started long before the sessions log
     done = threading.Event()
     errors: list[BaseException] = []
 
@@ -223,7 +225,6 @@ def _sustained(
     sys.setswitchinterval(SWITCH_INTERVAL)
     try:
         c0, s0 = time.process_time(), _cpu_seconds(server)
-        k0 = _children_cpu()
         t0 = time.perf_counter()
         t.start()
         for s in samples:
@@ -236,7 +237,8 @@ def _sustained(
         t.join()
         wall = time.perf_counter() - t0
         cpu, server_cpu = time.process_time() - c0, _server_cpu(s0, _cpu_seconds(server))
-        writer_cpu = _children_cpu() - k0  # the writer process, ended (and waited) by close
+        # the writer process's, as it reported after its last commit, start-up excluded
+        writer_cpu = 0.0 if child is None else child.cpu_seconds - child.ready_cpu_seconds
 
     finally:
         sys.setswitchinterval(switch)
@@ -258,12 +260,6 @@ def _sustained(
         if child is None or child.started == 0
         else writer_cpu / rows * 1e6,
     }
-
-
-def _children_cpu() -> float:
-    # CPU seconds of this process's waited-for children (the SQLite writer process).
-    t = os.times()
-    return t.children_user + t.children_system
 
 
 def _held_memory(engine: Engine, samples: list[Sample]) -> dict[str, Any]:

@@ -47,6 +47,7 @@ def test_the_service_uses_it_and_it_stores_what_the_other_paths_store(
         for s in _samples(300, seed=2)
     ]
     proc, inproc, core = _writer(engine), SampleWriter(engine), SampleWriter(engine, method="core")
+    proc.wait_ready()  # started with the writer; here until it has opened the database
     sids = {w: (_session(engine), _session(engine)) for w in (proc, inproc, core)}
     for i, (a, b) in enumerate(zip(wide, narrow, strict=True)):
         for w in (proc, inproc, core):
@@ -57,6 +58,8 @@ def test_the_service_uses_it_and_it_stores_what_the_other_paths_store(
     for w in (proc, inproc, core):
         w.close()
     assert proc.written == 600 and proc._process.proc is None  # closed with the writer
+    handle = proc._process  # its CPU as it reported it: start-up, then after its commits
+    assert 0 < handle.ready_cpu_seconds < handle.cpu_seconds and handle.started == 1
     for k in (0, 1):
         a, b, c = (_stored(engine, sids[w][k]) for w in (proc, inproc, core))
         assert len(a) == 300 and a == b == c

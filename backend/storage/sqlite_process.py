@@ -17,12 +17,13 @@ flush in flight, whose rows the writer's bound already counts).
 Protocol (:class:`SqliteProcess`, one request at a time): the parent writes a pickled
 list of block states (:meth:`~backend.storage.sample_batch.SampleBatch.state`),
 length-prefixed, on the child's stdin; the child answers
-``("ok", rows)`` after the commit or ``("error", kind, message)`` after a rollback (``kind``
-is the ``sqlite3`` exception class name). End of stdin ends the child, so it never outlives
-its server. A child that died or a broken pipe is reported as a transient
-:class:`WriterProcessError` and the next request starts a new child: the rows stay in the
-writer's buffer and the retry's ``ON CONFLICT DO NOTHING`` skips any the dead child had
-committed.
+``("ok", rows, cpu)`` after the commit or ``("error", kind, message, cpu)`` after a
+rollback (``kind``: the ``sqlite3`` exception class name; ``cpu``: its CPU seconds so far),
+and once, when it has opened the database, ``("ready", cpu)``. End of stdin ends the
+child, so it never outlives its server. A child that died or a broken pipe is reported
+as a transient :class:`WriterProcessError` and the next request starts a new child: the
+rows stay in the writer's buffer and the retry's ``ON CONFLICT DO NOTHING`` skips any the
+dead child had committed.
 
 Run as ``python -m backend.storage.sqlite_process DATABASE BUSY_MS INSERT_SQL`` (by
 :class:`SqliteProcess` only).
@@ -38,6 +39,7 @@ import sqlite3
 import struct
 import subprocess
 import sys
+import time
 from pathlib import Path
 from typing import Any, BinaryIO
 
@@ -74,9 +76,10 @@ def _recv(f: BinaryIO) -> Any:
 
 class SqliteProcess:
     """The parent's handle on a writer process for the SQLite file ``database``: started
-    on the first :meth:`write` (so never on the event loop: flushes run in a worker
-    thread), restarted after it died. Not thread-safe (the writer's flush lock serialises
-    it)."""
+    by :meth:`start` (without waiting for it) or the first :meth:`write`, restarted by the
+    next :meth:`write` after it died. Not thread-safe (the writer's flush lock serialises
+    it). :attr:`cpu_seconds`: the CPU the current child has used, as of its last answer
+    (:attr:`ready_cpu_seconds` of it before it was ready: its start-up)."""
 
     def __init__(self, database: str, sql: str, busy_ms: int = 5000) -> None:
         self.database = database
@@ -84,6 +87,9 @@ class SqliteProcess:
         self.busy_ms = int(busy_ms)
         self.proc: subprocess.Popen[bytes] | None = None
         self.started = 0  # children started so far
+        self._ready = False  # the current child's "ready" has been read
+        self.cpu_seconds = 0.0
+        self.ready_cpu_seconds = 0.0
 
     def _start(self) -> subprocess.Popen[bytes]:
         env = {**os.environ, "PYTHONPATH": os.pathsep.join(
@@ -98,6 +104,7 @@ class SqliteProcess:
             cwd=_REPO,
         )  # fmt: skip
         self.started += 1
+        self._ready = False
         return proc
 
     def start(self) -> None:
@@ -105,6 +112,28 @@ class SqliteProcess:
         caller goes on)."""
         if self.proc is None or self.proc.poll() is not None:
             self.proc = self._start()
+
+    def wait_ready(self) -> None:
+        """Start the child if none runs and wait until it has imported and opened the
+        database (blocking: not on the event loop).
+
+        Raises
+        ------
+        WriterProcessError
+            It died on the way.
+        """
+        self.start()
+        proc = self.proc
+        assert proc is not None and proc.stdout is not None
+        if self._ready:
+            return
+        try:
+            reply = _recv(proc.stdout)
+        except (OSError, EOFError, pickle.UnpicklingError, struct.error) as exc:
+            self.kill()
+            raise WriterProcessError(f"the SQLite writer process is gone ({exc!r})") from exc
+        self._ready = True
+        self.cpu_seconds = self.ready_cpu_seconds = float(reply[-1])
 
     def write(self, states: list[tuple[Any, ...]]) -> int:
         """Insert the blocks (their :meth:`SampleBatch.state`) in one transaction in the
@@ -118,7 +147,7 @@ class SqliteProcess:
         WriterProcessError
             The child died or the pipe broke (it is discarded).
         """
-        self.start()
+        self.wait_ready()
         proc = self.proc
         assert proc is not None
         assert proc.stdin is not None and proc.stdout is not None
@@ -128,9 +157,10 @@ class SqliteProcess:
         except (OSError, EOFError, pickle.UnpicklingError, struct.error) as exc:
             self.kill()
             raise WriterProcessError(f"the SQLite writer process is gone ({exc!r})") from exc
+        self.cpu_seconds = float(reply[-1])
         if reply[0] == "ok":
             return int(reply[1])
-        _, kind, message = reply
+        _, kind, message, _cpu = reply
         cls = getattr(sqlite3, kind, None)
         if not (isinstance(cls, type) and issubclass(cls, sqlite3.Error)):
             cls = sqlite3.OperationalError
@@ -221,6 +251,7 @@ def _child(database: str, busy_ms: int, sql: str) -> None:
         "synchronous=NORMAL",
     ):
         conn.execute(f"PRAGMA {pragma}")
+    _send(out, ("ready", time.process_time()))
     while True:
         try:
             states = _recv(inp)
@@ -246,7 +277,7 @@ def _child(database: str, busy_ms: int, sql: str) -> None:
             reply = ("error", type(exc).__name__, str(exc))
         except Exception as exc:  # a bug: reported, not retried forever as transient
             reply = ("error", "ProgrammingError", f"{type(exc).__name__}: {exc}")
-        _send(out, reply)
+        _send(out, (*reply, time.process_time()))
     conn.close()
 
 

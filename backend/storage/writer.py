@@ -370,6 +370,18 @@ class SampleWriter:
         the hot index pages into the WAL)."""
         return self.eager and self._n >= _EAGER_ROWS and self.due()
 
+    def wait_ready(self) -> None:
+        """Block until the writer process (if any) has started and opened the database
+        (benchmarks: so its start-up is not timed; the service never waits for it).
+
+        Raises
+        ------
+        WriterProcessError
+            It died on the way (the next flush starts another).
+        """
+        if self._process is not None:
+            self._process.wait_ready()
+
     @property
     def in_process(self) -> bool:
         """Whether flushes run in this process (False: in the SQLite writer process)."""
