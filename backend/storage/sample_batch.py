@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from enum import Enum
 from itertools import chain
 from json.encoder import c_make_encoder, encode_basestring_ascii
@@ -61,6 +61,8 @@ COLUMNS: tuple[str, ...] = (
     "info",
 )
 JSON_COLUMNS = ("sim_state", "info")
+_FLAGS = ("intervention", "demonstration_requested", "learned")
+_BLOBS = ("perception", "learner_action", "applied_action")  # never NULL
 
 # The fixed-width, never-NULL columns first (one structured array holds them and their
 # length words), then the rest, each encoded as its own (length word + bytes) item.
@@ -480,6 +482,25 @@ class SampleBatch:
         """The rows as tuples in :data:`COLUMNS` order."""
         cols = self.columns()
         return list(zip(*(cols[c] for c in COLUMNS), strict=True))
+
+    def sqlite_rows(self) -> Iterator[tuple[Any, ...]]:
+        """The rows as :meth:`rows` has them, made for sqlite3 to bind: flags as ints and
+        vectors as ``bytearray`` (SQLite stores the same integer 0/1 and the same BLOB).
+        The driver binds an exact int, float, str or bytearray directly but sends a
+        ``bool``, ``bytes`` or None through its adapter lookup first (a tuple key, a dict
+        lookup and two attribute lookups each): that was a third of the INSERT's cost for
+        a row's three flags and four vectors. An iterator, so the driver can bind each
+        row tuple as it is made and none is held (nor counted by the garbage collector)."""
+        cols = self.columns()
+        r = self.rec[: self.n]
+        for c in _FLAGS:
+            cols[c] = r[c].view(np.uint8).tolist()
+        for c in _BLOBS:
+            cols[c] = list(map(bytearray, cols[c]))
+        cols["demonstrator_action"] = [
+            None if b is None else bytearray(b) for b in cols["demonstrator_action"]
+        ]
+        return zip(*(cols[c] for c in COLUMNS), strict=True)
 
     def copy_binary(self, text_cache: dict[str, bytes]) -> bytes:
         """The rows as PostgreSQL binary ``COPY`` tuples, columns in :data:`COPY_COLUMNS`

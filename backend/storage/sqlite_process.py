@@ -236,7 +236,7 @@ def _child(database: str, busy_ms: int, sql: str) -> None:
     os.dup2(2, 1)
     inp = sys.stdin.buffer
 
-    from backend.storage.sample_batch import COLUMNS, SampleBatch
+    from backend.storage.sample_batch import SampleBatch
 
     # Nothing here makes reference cycles; a collection every 700 row tuples (scanning
     # the batch held) cost as much as building them.
@@ -264,9 +264,7 @@ def _child(database: str, busy_ms: int, sql: str) -> None:
             try:
                 _check_references(conn, blocks)
                 for b in blocks:
-                    cols = b.columns()
-                    # Row tuples made as the driver binds them, none held.
-                    conn.executemany(sql, zip(*(cols[c] for c in COLUMNS), strict=True))
+                    conn.executemany(sql, b.sqlite_rows())
                 conn.execute("COMMIT")
             except BaseException:
                 if conn.in_transaction:

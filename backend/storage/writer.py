@@ -524,7 +524,7 @@ class SampleWriter:
 
     def _write(self, conn: Connection, blocks: list[SampleBatch], safe: bool) -> None:
         if self.method == "sqlite":
-            rows = [r for b in blocks for r in b.rows()]
+            rows = [r for b in blocks for r in b.sqlite_rows()]
             conn.exec_driver_sql(self._sqlite_sql, rows)
         elif self.method == "copy":
             if safe:
