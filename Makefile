@@ -11,7 +11,7 @@ FRONTEND_SRC := $(shell find $(FRONTEND)/src -type f 2>/dev/null) \
 	$(FRONTEND)/index.html $(FRONTEND)/vite.config.ts $(FRONTEND)/tsconfig.json
 DIST         := $(FRONTEND)/dist/index.html
 
-.PHONY: install run test test-fast lint bench clean frontend screenshots report lerobot-venv
+.PHONY: install run run-sharded test test-fast lint bench clean frontend screenshots report lerobot-venv
 
 $(STAMP): pyproject.toml
 	test -x $(PY) || python3 -m venv $(VENV)
@@ -47,6 +47,13 @@ frontend: $(DIST)
 run: install frontend
 	$(PY) -m alembic upgrade head
 	HOST=$(HOST) PORT=$(PORT) $(PY) -m backend
+
+# The sharded service on one machine: a session process per core (SHARDS), an API-only
+# process and nginx on HOST:PORT (backend/cluster.py, docs/scaling.md); Ctrl-C stops all.
+SHARDS ?= $(shell nproc 2>/dev/null || echo 2)
+run-sharded: install frontend
+	scripts/ensure_proxy.sh
+	HOST=$(HOST) PORT=$(PORT) $(PY) -m backend.cluster --shards $(SHARDS)
 
 # pytest exits 5 when it collects nothing; that is not a failure of the suite.
 # One BLAS thread for the in-process learner tests, as the server pins itself

@@ -200,6 +200,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             },
             capacity=cfg.session_capacity,
             retry_after_seconds=cfg.admission_retry_seconds,
+            hosts_sessions=cfg.role != "api",
         )
         app.state.settings = cfg
         app.state.engine = engine
@@ -217,7 +218,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # /openapi.json or /docs, inside its async route, and that takes 0.1-0.2 s.
         app.openapi()
         await registry.start()
-        crowd = CrowdWorkerProcess(cfg) if cfg.crowd_trainer else None
+        # A session shard leaves the trainer's CPU to the API process (docs/scaling.md).
+        crowd = CrowdWorkerProcess(cfg) if cfg.crowd_trainer and cfg.role != "sessions" else None
         app.state.crowd_worker = crowd
         if crowd is not None:  # after the migration: the trainer needs the schema at head
             await crowd.start()
@@ -281,6 +283,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "storage": storage,
             # which process answered (several replicas behind a proxy: docs/scaling.md)
             "replica": app.state.settings.replica_id if hasattr(app.state, "settings") else "",
+            "role": app.state.settings.role if hasattr(app.state, "settings") else "all",
         }
 
     @app.exception_handler(SQLAlchemyError)

@@ -69,10 +69,11 @@ def _bound(error: Any) -> dict[str, Any]:
 class AdmissionRefusal(BaseModel):
     """Why a new session was refused: ``detail`` is a sentence for the page, ``code`` which
     limit (``session_limit``: the account's, 429; ``server_full``: the process's capacity,
-    503), ``retry_after`` the seconds to wait (also the ``Retry-After`` header)."""
+    503; ``no_live_sessions``: an API-only process, 503), ``retry_after`` the seconds to
+    wait (also the ``Retry-After`` header)."""
 
     detail: str
-    code: Literal["session_limit", "server_full"]
+    code: Literal["session_limit", "server_full", "no_live_sessions"]
     retry_after: int
 
 
@@ -86,7 +87,10 @@ ADMISSION_RESPONSES: dict[int | str, dict[str, Any]] = {
     },
     503: {
         "model": AdmissionRefusal,
-        "description": "The server is full (`server_full`), or shutting down",
+        "description": (
+            "The server is full (`server_full`), shutting down, or an API-only process "
+            "(`no_live_sessions`)"
+        ),
         "headers": _RETRY_AFTER,
     },
 }

@@ -169,6 +169,15 @@ class Settings(BaseSettings):
         only one). Session ids then start with ``<replica_id>-``, which the proxy routes
         by (``deploy/nginx.conf``), and at start-up only this replica's stale sessions are
         ended. Lower-case letters and digits, at most 8; distinct per replica.
+    role
+        What this process serves. ``all`` (the default: one process serves everything, as
+        ``make run`` and the tests run it); ``sessions`` (a session shard: hosts live
+        sessions; behind the proxy only requests about its sessions reach it, and it
+        never starts the crowd trainer); ``api`` (REST only: the dashboard, exports,
+        studies, crowd, accounts; it refuses to host a live session — 503
+        ``no_live_sessions`` — so that no request it serves shares a process, and its
+        GIL, with ticking sessions). ``python -m backend.cluster`` runs one ``api`` and a
+        ``sessions`` process per core behind nginx (``docs/scaling.md``).
     crowd_trainer
         Start the crowd trainer (``backend/crowd/``, ``docs/crowd.md``) as a worker process
         with the server (restarted if it dies); off by default (and in tests). Several
@@ -280,6 +289,7 @@ class Settings(BaseSettings):
         return v
 
     replica_id: str = Field(default="", pattern=r"^[a-z0-9]{0,8}$")
+    role: Literal["all", "api", "sessions"] = "all"
 
     # Crowd studies (backend/studies/, docs/studies.md): the defaults a new study takes
     # (an unfinished participant unseen this long is abandoned and frees the slot; the share

@@ -107,6 +107,12 @@ class ServerFullError(AdmissionError):
     code = "server_full"
 
 
+class NoLiveSessionsError(AdmissionError):
+    """This process does not host live sessions (an API-only process, ``RGAME_ROLE=api``)."""
+
+    code = "no_live_sessions"
+
+
 def account_class(user: User) -> str:
     """``admin``, ``registered`` or ``guest``: the key of the per-account session limits."""
     return "admin" if user.role is Role.ADMIN else user.kind.value
@@ -167,6 +173,9 @@ class SessionRegistry:
     retry_after_seconds
         ``Retry-After`` of a :class:`ServerFullError`, and of a :class:`SessionLimitError` when
         none of the account's sessions is due to end idle sooner.
+    hosts_sessions
+        False on an API-only process: every :meth:`create` is refused
+        (:class:`NoLiveSessionsError`) before anything is built.
     """
 
     def __init__(
@@ -187,6 +196,7 @@ class SessionRegistry:
         sessions_per_account: Mapping[str, int | None] | None = None,
         capacity: Mapping[str, int] | None = None,
         retry_after_seconds: int = _DEFAULTS["admission_retry_seconds"].default,
+        hosts_sessions: bool = True,
     ) -> None:
         self.engine = engine
         self.writer = writer
@@ -221,6 +231,7 @@ class SessionRegistry:
         self.sessions_per_account = dict(sessions_per_account or {})
         self.capacity = dict(capacity or {})
         self.retry_after_seconds = retry_after_seconds
+        self.hosts_sessions = hosts_sessions
         self._admitting: list[tuple[int | None, str]] = []  # (user id, kind) being built
         self._clientless: dict[str, float] = {}  # running sessions seen with no client: since
 
@@ -489,7 +500,7 @@ class SessionRegistry:
 
         Raises
         ------
-        SessionLimitError, ServerFullError
+        SessionLimitError, ServerFullError, NoLiveSessionsError
             Admission control (module docstring); checked before anything is built.
         ValueError
             Bad spec, or a policy snapshot that does not fit it.
@@ -516,6 +527,13 @@ class SessionRegistry:
         return sum((Fraction(1, self.capacity[k]) for k in kinds if k in self.capacity), Fraction())
 
     def _admit(self, kind: str, user_id: int | None, account: str | None) -> tuple[int | None, str]:
+        if not self.hosts_sessions:
+            raise NoLiveSessionsError(
+                "This server process only answers the API (RGAME_ROLE=api) and does not run "
+                "live sessions; start sessions through the proxy, which sends them to a "
+                "session process.",
+                self.retry_after_seconds,
+            )
         limit = None if account is None else self.sessions_per_account.get(account)
         if limit is not None:
             mine = [s for s in self._live_sessions() if s.user_id == user_id]

@@ -1,0 +1,278 @@
+"""``python -m backend.cluster``: the sharded service on one machine.
+
+One event loop per core for the live sessions, and none of them shared with the dashboard:
+
+- ``--shards N`` session processes (``RGAME_ROLE=sessions``, replica ids ``s1`` … ``sN``;
+  default one per core). A session lives in the shard that created it, and its id starts
+  with the shard's id (``s2-3f…``), which the proxy routes by;
+- one API-only process (``RGAME_ROLE=api``, replica id ``api``): the admin dashboard,
+  exports, studies, crowd, accounts; it refuses to host a live session;
+- nginx on ``HOST``:``PORT`` with ``deploy/nginx.conf`` unchanged and the upstream file of
+  this layout (:func:`backend.proxy.replicas_conf`), in ``--run-dir`` (default
+  ``var/cluster``) next to every process's log.
+
+The launcher migrates the database first (``alembic upgrade head``, then the coming months'
+partitions on PostgreSQL), so the processes never race to migrate; then it starts the app
+processes on free loopback ports, waits until each answers ``/api/health``, starts nginx,
+and prints one line ``rgame cluster ready {json}`` (the proxy's URL and every process's
+pid). It stops them all together: on SIGTERM or SIGINT, or when any of them exits, the app
+processes get SIGTERM at once (each drains its sessions, ``shutdown_drain_seconds``), then
+nginx, and whatever has not exited after ``--stop-timeout`` seconds is killed. Children
+are in their own process group (a Ctrl-C reaches the launcher only, which stops them in
+that order) and get SIGTERM from the kernel if the launcher dies without stopping them
+(``PR_SET_PDEATHSIG``).
+
+SQLite works for a few processes (WAL, a 5 s busy timeout: ``backend/core/db.py``; each
+process's writer commits a batch about once a second); PostgreSQL is the production choice
+(``DATABASE_URL``). ``make run-sharded`` runs this with the built frontend.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import urllib.request
+from collections.abc import Iterator, Mapping
+from contextlib import contextmanager, suppress
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import FrameType
+from typing import Any
+
+from backend.core.config import REPO_ROOT, get_settings
+from backend.local_server import free_port
+from backend.proxy import nginx_command, wait_listening, write_prefix
+
+READY = "rgame cluster ready "
+API_ID = "api"
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
+    """In the child: SIGTERM when the launcher dies, and a process group of its own."""
+    with suppress(OSError, AttributeError):
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+@dataclass
+class Member:
+    """One process of the cluster."""
+
+    name: str
+    role: str
+    port: int
+    log: Path
+    proc: subprocess.Popen[bytes]
+
+    @property
+    def address(self) -> str:
+        return f"127.0.0.1:{self.port}"
+
+
+@dataclass
+class Cluster:
+    """N session shards, an API process and nginx (module docstring); :meth:`start`, then
+    :meth:`stop` (also on any failure to start)."""
+
+    shards: int
+    database_url: str
+    run_dir: Path
+    host: str = "127.0.0.1"
+    port: int = 8000
+    env: Mapping[str, str] = field(default_factory=dict)
+    uvicorn_args: tuple[str, ...] = ()
+    start_timeout_s: float = 90.0
+    members: list[Member] = field(default_factory=list)
+    nginx: Member | None = None
+
+    def __post_init__(self) -> None:
+        if not 1 <= self.shards <= 64:
+            raise ValueError("shards must be within [1, 64]")
+
+    @property
+    def base(self) -> str:
+        """The proxy's URL."""
+        shown = "127.0.0.1" if self.host in ("0.0.0.0", "") else self.host
+        return f"http://{shown}:{self.port}"
+
+    def processes(self) -> dict[str, int]:
+        """Every process's pid by name (``s1`` …, ``api``, ``nginx``)."""
+        every = [*self.members, *([self.nginx] if self.nginx else [])]
+        return {m.name: m.proc.pid for m in every}
+
+    def _child_env(self, role: str, replica_id: str) -> dict[str, str]:
+        return {
+            **os.environ,
+            **self.env,
+            "DATABASE_URL": self.database_url,
+            "RGAME_ROLE": role,
+            "RGAME_REPLICA_ID": replica_id,
+        }
+
+    def migrate(self) -> None:
+        """Bring the schema to head (and, on PostgreSQL, make the coming months'
+        partitions) before any app process starts."""
+        env = {**os.environ, **self.env, "DATABASE_URL": self.database_url}
+        steps = [[sys.executable, "-m", "alembic", "upgrade", "head"]]
+        if self.database_url.startswith("postgresql"):
+            steps.append([sys.executable, "-m", "backend.storage.partitions", "--months-ahead", "3"])
+        for cmd in steps:
+            subprocess.run(cmd, cwd=REPO_ROOT, env=env, check=True, timeout=300)
+
+    def _spawn(self, name: str, role: str, cmd: list[str], env: dict[str, str] | None) -> Member:
+        log = self.run_dir / f"{name}.log"
+        with open(log, "wb") as out:
+            proc = subprocess.Popen(
+                cmd,
+                cwd=REPO_ROOT,
+                env=env,
+                stdout=out,
+                stderr=subprocess.STDOUT,
+                process_group=0,
+                preexec_fn=_die_with_parent,
+            )
+        return Member(name, role, 0, log, proc)
+
+    def start(self) -> None:
+        """Migrate, start the app processes and nginx, return when all answer."""
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        self.migrate()
+        try:
+            roles = [(f"s{i + 1}", "sessions") for i in range(self.shards)] + [(API_ID, "api")]
+            for name, role in roles:
+                port = free_port()
+                cmd = [
+                    sys.executable, "-m", "uvicorn", "backend.main:app",
+                    "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning",
+                    *self.uvicorn_args,
+                ]  # fmt: skip
+                member = self._spawn(name, role, cmd, self._child_env(role, name))
+                member.port = port
+                self.members.append(member)
+            deadline = time.monotonic() + self.start_timeout_s
+            for m in self.members:
+                self._wait_healthy(m, deadline)
+            shards = [(m.name, m.address) for m in self.members if m.role == "sessions"]
+            api = [(m.name, m.address) for m in self.members if m.role == "api"]
+            prefix = self.run_dir / "nginx"
+            write_prefix(prefix, shards, self.port, api=api, host=self.host)
+            self.nginx = self._spawn("nginx", "proxy", nginx_command(prefix), None)
+            self.nginx.port = self.port
+            wait_listening(self.port, self.nginx.proc, 20, self.nginx.log)
+        except BaseException:
+            self.stop()
+            raise
+
+    def _wait_healthy(self, m: Member, deadline: float) -> None:
+        url = f"http://{m.address}/api/health"
+        while True:
+            try:
+                with urllib.request.urlopen(url, timeout=2) as r:
+                    if r.status == 200:
+                        return
+            except OSError:
+                pass
+            if m.proc.poll() is not None or time.monotonic() > deadline:
+                raise RuntimeError(f"{m.name} did not start: {m.log.read_text()[-4000:]}")
+            time.sleep(0.2)
+
+    def exited(self) -> Member | None:
+        """A process of the cluster that has exited, if any."""
+        every = [*self.members, *([self.nginx] if self.nginx else [])]
+        return next((m for m in every if m.proc.poll() is not None), None)
+
+    def stop(self, timeout_s: float = 25.0) -> dict[str, int | None]:
+        """SIGTERM every app process at once (they drain in parallel), then nginx; kill
+        what is left after ``timeout_s``. Returns each process's exit code."""
+        deadline = time.monotonic() + timeout_s
+        for m in self.members:
+            _signal(m.proc, signal.SIGTERM)
+        for m in self.members:
+            _wait_or_kill(m.proc, deadline)
+        if self.nginx is not None:
+            _signal(self.nginx.proc, signal.SIGTERM)
+            _wait_or_kill(self.nginx.proc, time.monotonic() + 10)
+        every = [*self.members, *([self.nginx] if self.nginx else [])]
+        return {m.name: m.proc.returncode for m in every}
+
+
+def _signal(proc: subprocess.Popen[bytes], sig: int) -> None:
+    if proc.poll() is None:
+        with suppress(ProcessLookupError):
+            proc.send_signal(sig)
+
+
+def _wait_or_kill(proc: subprocess.Popen[bytes], deadline: float) -> None:
+    try:
+        proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=10)
+
+
+@contextmanager
+def cluster(**kwargs: Any) -> Iterator[Cluster]:
+    """A started :class:`Cluster` (keyword arguments: its fields), stopped at the end."""
+    c = Cluster(**kwargs)
+    c.start()
+    try:
+        yield c
+    finally:
+        c.stop()
+
+
+def main(argv: list[str] | None = None) -> int:
+    cfg = get_settings()
+    ap = argparse.ArgumentParser(prog="python -m backend.cluster", description=__doc__)
+    ap.add_argument("--shards", type=int, default=os.cpu_count() or 1, help="session processes")
+    ap.add_argument("--host", default=cfg.host, help="the proxy's address (HOST)")
+    ap.add_argument("--port", type=int, default=cfg.port, help="the proxy's port (PORT)")
+    ap.add_argument("--database-url", default=cfg.database_url, help="(DATABASE_URL)")
+    ap.add_argument("--run-dir", type=Path, default=REPO_ROOT / "var" / "cluster")
+    ap.add_argument("--stop-timeout", type=float, default=25.0)
+    ap.add_argument(
+        "--uvicorn-arg", action="append", default=[], help="passed to every app process"
+    )
+    args = ap.parse_args(argv)
+    stopping: list[int] = []
+
+    def on_signal(sig: int, _frame: FrameType | None) -> None:
+        stopping.append(sig)
+
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, on_signal)
+    c = Cluster(
+        shards=args.shards,
+        database_url=args.database_url,
+        run_dir=args.run_dir,
+        host=args.host,
+        port=args.port,
+        uvicorn_args=tuple(args.uvicorn_arg),
+        # the secret must be one for all: a token from one process is checked by another
+        env={"SECRET_KEY": cfg.secret_key.get_secret_value()},
+    )
+    c.start()
+    ready = {"base": c.base, "processes": c.processes(), "run_dir": str(args.run_dir)}
+    print(READY + json.dumps(ready), flush=True)
+    print(f"RGame ({args.shards} session shards + API) on {c.base}/", flush=True)
+    code = 0
+    while not stopping:
+        gone = c.exited()
+        if gone is not None:
+            print(f"{gone.name} exited ({gone.proc.returncode}): stopping all", flush=True)
+            code = 1
+            break
+        time.sleep(0.2)
+    codes = c.stop(args.stop_timeout)
+    print("rgame cluster stopped " + json.dumps(codes), flush=True)
+    return code
+
+
+if __name__ == "__main__":
+    sys.exit(main())
