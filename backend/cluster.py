@@ -121,7 +121,8 @@ class Cluster:
         env = {**os.environ, **self.env, "DATABASE_URL": self.database_url}
         steps = [[sys.executable, "-m", "alembic", "upgrade", "head"]]
         if self.database_url.startswith("postgresql"):
-            steps.append([sys.executable, "-m", "backend.storage.partitions", "--months-ahead", "3"])
+            partitions = ["backend.storage.partitions", "--months-ahead", "3"]
+            steps.append([sys.executable, "-m", *partitions])
         for cmd in steps:
             subprocess.run(cmd, cwd=REPO_ROOT, env=env, check=True, timeout=300)
 

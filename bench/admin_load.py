@@ -1,5 +1,5 @@
 """Admin load against live sessions: ``python -m bench.admin_load [--json] [--sessions N]
-[--rounds R] [--windows W] [--history-rows N]``.
+[--rounds R] [--windows W] [--history-rows N] [--shards N [--no-baseline]]``.
 
 A real ``uvicorn backend.main:app`` runs in a subprocess on a fresh SQLite file that
 already holds one long ended session (``--history-rows`` logged ticks, :func:`seed_history`),
@@ -19,6 +19,13 @@ ticks (3 s), and the polls are 3 s apart, so the windows tile the phase. A phase
 after a phase change is discarded (it straddles the change) and an admin phase ends only
 when its last request has finished. ``ticks_over_5ms_pct`` is the exact pooled share of
 ticks more than 5 ms late. ``ratio`` is admin over quiet (target ≤ 1.2, and p99 ≤ 5 ms).
+
+With ``--shards N`` the same run is made against the sharded layout (``python -m
+backend.cluster``: N session processes, an API-only process and nginx; bots, polls and the
+admin client all go through the proxy, which sends the dashboard to the API process and
+each session's requests to its shard) after the single process (``baseline`` in the detail
+line; ``--no-baseline`` skips it), each layout on a database of its own seeded alike. The
+last line is then the sharded layout's.
 
 With ``--json`` the last line is exactly ``{"sessions", "lateness_p99_ms_quiet",
 "lateness_p99_ms_admin", "ratio", "admin_requests", "admin_errors"}``; the line before it,
@@ -59,7 +66,7 @@ from backend.storage.models import (
     User,
     UserKind,
 )
-from bench.session_ramp import SERVER_ENV, migrate, serve
+from bench.session_ramp import SERVER_ENV, migrate, serve, serve_sharded
 
 HISTORY_USER = "history"
 SEED_BATCH = 5000
@@ -369,29 +376,55 @@ async def run(
     }
 
 
+def _layout(tmp: Path, shards: int, args: argparse.Namespace) -> dict[str, Any]:
+    """One layout's run on a database of its own (``shards`` 0: the single process)."""
+    url = migrate(f"sqlite:///{tmp / f'service-{shards}.db'}")
+    t = time.monotonic()
+    history = seed_history(url, args.history_rows)
+    print(f"seeded {args.history_rows} ticks in {time.monotonic() - t:.1f} s", flush=True)
+    name = "one process" if not shards else f"{shards} session shards + API process + nginx"
+    print(f"layout: {name}", flush=True)
+    server_cm = serve_sharded(tmp, shards, url) if shards else serve(tmp, url)
+    with server_cm as server:
+        out = asyncio.run(run(server.base, history, args.sessions, args.rounds, args.windows))
+    out["history_rows"] = args.history_rows
+    out["shards"] = shards
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--sessions", type=int, default=16)
     ap.add_argument("--rounds", type=int, default=3, help="quiet + admin phases")
     ap.add_argument("--windows", type=int, default=3, help="3-s windows measured per phase")
     ap.add_argument("--history-rows", type=int, default=100_000)
+    ap.add_argument("--shards", type=int, default=0, help="run the sharded layout (N shards)")
+    ap.add_argument(
+        "--no-baseline", action="store_true", help="with --shards: skip the single process"
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args()
+    if not 0 <= args.shards <= 16:
+        ap.error("--shards must be within [0, 16]")
     with tempfile.TemporaryDirectory(prefix="rgame-admin-load-") as d:
         tmp = Path(d)
-        url = migrate(f"sqlite:///{tmp / 'service.db'}")
-        t = time.monotonic()
-        history = seed_history(url, args.history_rows)
-        print(f"seeded {args.history_rows} ticks in {time.monotonic() - t:.1f} s", flush=True)
-        with serve(tmp, url) as server:
-            out = asyncio.run(run(server.base, history, args.sessions, args.rounds, args.windows))
-    out["history_rows"] = args.history_rows
+        baseline = None
+        if args.shards and not args.no_baseline:
+            baseline = _layout(tmp, 0, args)
+            _show(baseline)
+        out = _layout(tmp, args.shards, args)
+    if baseline is not None:
+        out["baseline"] = baseline
+    _show(out)
     if args.json:
         print("detail: " + json.dumps(out))
         print(json.dumps({k: out[k] for k in SUMMARY_KEYS}))
-    else:
-        for k, v in out.items():
-            print(f"{k:32s} {v}")
+
+
+def _show(out: dict[str, Any]) -> None:
+    for k, v in out.items():
+        if k != "baseline":
+            print(f"{k:32s} {v}", flush=True)
 
 
 if __name__ == "__main__":

@@ -27,6 +27,14 @@ server with production durability (``fsync``, ``synchronous_commit``, ``full_pag
 on; ``tests/db_servers.py``; skipped when PostgreSQL is not installed or with
 ``--no-postgres``).
 
+With ``--shards N`` the ramps run against the sharded layout (``python -m backend.cluster``:
+N session processes, an API-only process, nginx; the bots and the probes go through the
+proxy) and, first in the same run, against the single process (``baseline``; skip it with
+``--no-baseline``); the top-level figures are then the sharded layout's. Server CPU and
+memory are those of every process of the layout (nginx and the API process included).
+``cost_per_session`` gives, at one session and at the largest step that held, the server's
+CPU (% of a core) and resident memory (proportional set size, MB) per session.
+
 With ``--json`` the last line is one object: ``{"max_sogp_sessions", "max_roger_sessions",
 "rtt_p50_ms", "rtt_p99_ms", "sqlite_samples_per_s", "postgres_samples_per_s", "steps",
 ...}``. Bots share the machine with the server, so the figures are a lower bound.
@@ -51,11 +59,15 @@ from bench.session_ramp import (
     postgres_available,
     ramp,
     serve,
+    serve_sharded,
 )
 from bench.session_ramp import last_held as _last_ok
 
-SOGP_STEPS = (1, 4, 8, 12, 16, 20, 24, 28, 32)
-ROGER_STEPS = (1, 2, 3, 4, 5, 6, 8)
+SOGP_STEPS = (1, 4, 8, 12, 16, 20, 24, 28, 32, 40, 48, 56, 64)
+ROGER_STEPS = (1, 2, 3, 4, 5, 6, 8, 10, 12, 14, 16, 20)
+# The tops of the ramps: one process; the sharded layout.
+MAX_SINGLE = {"sogp": 32, "roger": 8}
+MAX_SHARDED = {"sogp": 64, "roger": 20}
 
 
 def _print_step(r: dict[str, Any], baseline: dict[str, Any] | None) -> None:
@@ -103,62 +115,147 @@ def _print_writer(r: dict[str, Any]) -> None:
     )
 
 
-def main() -> None:
-    ap = argparse.ArgumentParser(prog="python -m bench.service", description=__doc__)
-    ap.add_argument("--step-seconds", type=float, default=6.0, help="bots' run per step")
-    ap.add_argument("--max-sogp", type=int, default=SOGP_STEPS[-1])
-    ap.add_argument("--max-roger", type=int, default=ROGER_STEPS[-1])
-    ap.add_argument("--rows", type=int, default=120_000, help="samples per writer measure")
-    ap.add_argument("--no-postgres", action="store_true")
-    ap.add_argument(
-        "--no-deflate", action="store_true", help="serve without websocket permessage-deflate"
-    )
-    ap.add_argument("--json", action="store_true", help="print one JSON object last")
-    args = ap.parse_args()
-    if not 5.0 <= args.step_seconds <= 30.0:
-        ap.error("--step-seconds must be within [5, 30]")
-    sogp = tuple(n for n in SOGP_STEPS if n <= args.max_sogp)
-    roger = tuple(n for n in ROGER_STEPS if n <= args.max_roger)
-    t0 = time.monotonic()
-    with tempfile.TemporaryDirectory() as tmp:
-        print(f"sessions at 30 Hz, tick lateness p99 <= {LATENESS_P99_MS} ms (AIBO, UGS bots)")
-        with serve(Path(tmp), deflate=not args.no_deflate) as server:
-            base, pid, s = server.base, server.pid, args.step_seconds
-            sogp_steps = (
-                asyncio.run(ramp(base, pid, "sogp", sogp, s, show=_print_step)) if sogp else []
-            )
-            roger_steps = (
-                asyncio.run(ramp(base, pid, "roger", roger, s, show=_print_step)) if roger else []
-            )
-        print("logging throughput (bench.sample_writer)")
-        r = measure_writer(f"sqlite:///{Path(tmp) / 'writer.db'}", args.rows)
-        _print_writer(r)
-        sqlite_rate = r["sustained_rows_per_s"]
-    pg_rate = None if args.no_postgres else _postgres_rate(args.rows)
-    max_sogp, max_roger = _last_ok(sogp_steps), _last_ok(roger_steps)
+def _layout(
+    tmp: Path, shards: int, sogp: tuple[int, ...], roger: tuple[int, ...], seconds: float,
+    deflate: bool,
+) -> list[dict[str, Any]]:  # fmt: skip
+    """The SOGP and ROGER ramps against one layout (``shards`` 0: the single process)."""
+    name = "one process" if not shards else f"{shards} session shards + API process + nginx"
+    print(f"layout: {name}", flush=True)
+    if shards:
+        server_cm = serve_sharded(tmp, shards, deflate=deflate)
+    else:
+        server_cm = serve(tmp, deflate=deflate)
+    with server_cm as server:
+        base, pid = server.base, server.pid
+        steps = []
+        if sogp:
+            steps += asyncio.run(ramp(base, pid, "sogp", sogp, seconds, show=_print_step))
+        if roger:
+            steps += asyncio.run(ramp(base, pid, "roger", roger, seconds, show=_print_step))
+    for st in steps:
+        st["shards"] = shards
+    return steps
+
+
+def _summary(steps: list[dict[str, Any]]) -> dict[str, Any]:
+    sogp = [s for s in steps if s["learner"] == "sogp"]
+    roger = [s for s in steps if s["learner"] == "roger"]
+    max_sogp, max_roger = _last_ok(sogp), _last_ok(roger)
     # Round trip at the largest SOGP load that held the schedule (else the first step).
-    ok_steps = [s for s in sogp_steps if s["ok"]] or sogp_steps[:1]
+    ok_steps = [s for s in sogp if s["ok"]] or sogp[:1]
     rtt = ok_steps[-1] if ok_steps else {"rtt_p50_ms": None, "rtt_p99_ms": None}
-    result = {
+    return {
         "max_sogp_sessions": max_sogp,
         "max_roger_sessions": max_roger,
         "rtt_p50_ms": rtt["rtt_p50_ms"],
         "rtt_p99_ms": rtt["rtt_p99_ms"],
         "rtt_at_sessions": rtt.get("sessions"),
+        "cost_per_session": {
+            "sogp": _cost(sogp),
+            "roger": _cost(roger),
+        },
+    }
+
+
+def _cost(steps: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """CPU (% of a core) and memory (MB) per session at one session and at the largest
+    step that held; ``marginal_mb``: memory added per session between the two."""
+    held = [s for s in steps if s["ok"]]
+    if not held:
+        return None
+
+    def at(s: dict[str, Any]) -> dict[str, Any]:
+        mem = s["server_pss_mb"] if s["server_pss_mb"] is not None else s["server_rss_mb"]
+        return {
+            "sessions": s["sessions"],
+            "cpu_core_pct": s["cpu_core_pct_per_session"],
+            "mb": round(mem / s["sessions"], 1),
+            "server_mb": mem,
+            "server_processes": s["server_processes"],
+        }
+
+    first, top = at(held[0]), at(held[-1])
+    out = {"first": first, "largest": top}
+    if top["sessions"] > first["sessions"]:
+        out["marginal_mb"] = round(
+            (top["server_mb"] - first["server_mb"]) / (top["sessions"] - first["sessions"]), 1
+        )
+    return out
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(prog="python -m bench.service", description=__doc__)
+    ap.add_argument("--step-seconds", type=float, default=6.0, help="bots' run per step")
+    ap.add_argument("--max-sogp", type=int, default=None, help="top of the SOGP ramp")
+    ap.add_argument("--max-roger", type=int, default=None, help="top of the ROGER ramp")
+    ap.add_argument("--rows", type=int, default=120_000, help="samples per writer measure")
+    ap.add_argument("--no-postgres", action="store_true")
+    ap.add_argument(
+        "--no-deflate", action="store_true", help="serve without websocket permessage-deflate"
+    )
+    ap.add_argument("--shards", type=int, default=0, help="run the sharded layout (N shards)")
+    ap.add_argument(
+        "--no-baseline", action="store_true", help="with --shards: skip the single process"
+    )
+    ap.add_argument("--json", action="store_true", help="print one JSON object last")
+    args = ap.parse_args()
+    if not 5.0 <= args.step_seconds <= 30.0:
+        ap.error("--step-seconds must be within [5, 30]")
+    if not 0 <= args.shards <= 16:
+        ap.error("--shards must be within [0, 16]")
+    tops = MAX_SHARDED if args.shards else MAX_SINGLE
+    max_sogp = tops["sogp"] if args.max_sogp is None else args.max_sogp
+    max_roger = tops["roger"] if args.max_roger is None else args.max_roger
+    sogp = tuple(n for n in SOGP_STEPS if n <= max_sogp)
+    roger = tuple(n for n in ROGER_STEPS if n <= max_roger)
+    deflate = not args.no_deflate
+    t0 = time.monotonic()
+    baseline: dict[str, Any] | None = None
+    base_steps: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        print(f"sessions at 30 Hz, tick lateness p99 <= {LATENESS_P99_MS} ms (AIBO, UGS bots)")
+        if args.shards and not args.no_baseline:
+            single = (
+                tuple(n for n in sogp if n <= MAX_SINGLE["sogp"]),
+                tuple(n for n in roger if n <= MAX_SINGLE["roger"]),
+            )
+            base_steps = _layout(Path(tmp), 0, *single, args.step_seconds, deflate)
+            baseline = _summary(base_steps)
+        steps = _layout(Path(tmp), args.shards, sogp, roger, args.step_seconds, deflate)
+        print("logging throughput (bench.sample_writer)")
+        r = measure_writer(f"sqlite:///{Path(tmp) / 'writer.db'}", args.rows)
+        _print_writer(r)
+        sqlite_rate = r["sustained_rows_per_s"]
+    pg_rate = None if args.no_postgres else _postgres_rate(args.rows)
+    summary = _summary(steps)
+    result = {
+        **{k: summary[k] for k in ("max_sogp_sessions", "max_roger_sessions")},
+        **{k: summary[k] for k in ("rtt_p50_ms", "rtt_p99_ms", "rtt_at_sessions")},
         "sqlite_samples_per_s": round(sqlite_rate),
         "postgres_samples_per_s": None if pg_rate is None else round(pg_rate),
+        "shards": args.shards,
+        "cost_per_session": summary["cost_per_session"],
+        "baseline": baseline,
         "targets_met": {
-            "sogp_16": max_sogp >= 16,
-            "roger_4": max_roger >= 4,
+            "sogp_50": summary["max_sogp_sessions"] >= 50,
+            "roger_16": summary["max_roger_sessions"] >= 16,
+            "rtt_p99_5ms": summary["rtt_p99_ms"] is not None and summary["rtt_p99_ms"] <= 5.0,
             "sqlite_100k": sqlite_rate >= WRITER_TARGET,
             "postgres_100k": pg_rate is not None and pg_rate >= WRITER_TARGET,
         },
         "load_1min": round(os.getloadavg()[0], 2),
         "seconds": round(time.monotonic() - t0, 1),
-        "steps": sogp_steps + roger_steps,
+        "steps": base_steps + steps,
     }
+    if baseline is not None:
+        print(
+            f"single process: SOGP {baseline['max_sogp_sessions']}, ROGER "
+            f"{baseline['max_roger_sessions']}; round trip p99 {_ms(baseline['rtt_p99_ms'])} ms"
+        )
     print(
-        f"max sessions: SOGP {max_sogp}, ROGER {max_roger}; round trip p50 "
+        f"max sessions{f' ({args.shards} shards)' if args.shards else ''}: SOGP "
+        f"{result['max_sogp_sessions']}, ROGER {result['max_roger_sessions']}; round trip p50 "
         f"{_ms(result['rtt_p50_ms'])} ms, p99 {_ms(result['rtt_p99_ms'])} ms; load "
         f"{result['load_1min']}; {result['seconds']} s"
     )

@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import asyncio
 import importlib.util
+import json
 import os
+import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -32,7 +34,8 @@ from alembic.config import Config
 from sqlalchemy import Engine, create_engine, func, select
 
 from backend.bots import BotConfig, BotResult, rest, run_bots
-from backend.local_server import LocalServer, local_server
+from backend.cluster import READY
+from backend.local_server import LocalServer, free_port, local_server
 from backend.storage.models import SampleRecord
 from bench.process_tree import cpu_seconds, descendants, tree_cpu_seconds, tree_memory
 
@@ -86,6 +89,55 @@ def serve(
         uvicorn_args=args,
     ) as server:
         yield server
+
+
+@contextmanager
+def serve_sharded(
+    tmp: Path,
+    shards: int,
+    database_url: str | None = None,
+    *,
+    deflate: bool = True,
+    env: dict[str, str] | None = None,
+    lifetime_s: float = SERVER_LIFETIME_S,
+    start_timeout_s: float = 120,
+) -> Iterator[LocalServer]:
+    """The sharded layout (``python -m backend.cluster``: ``shards`` session processes, an
+    API-only process and nginx) on ``database_url`` (default: a fresh SQLite file in
+    ``tmp``). The :class:`LocalServer` names the proxy's URL and the pid of the launcher's
+    ``timeout`` wrapper, whose descendants are every process of the layout."""
+    url = migrate(database_url or f"sqlite:///{tmp / f'sharded-{time.monotonic_ns()}.db'}")
+    run_dir = tmp / f"cluster-{time.monotonic_ns()}"
+    run_dir.mkdir(parents=True)
+    log = run_dir / "launcher.log"
+    cmd = [
+        "timeout", str(int(lifetime_s)),
+        sys.executable, "-m", "backend.cluster", "--shards", str(shards),
+        "--host", "127.0.0.1", "--port", str(free_port()), "--database-url", url,
+        "--run-dir", str(run_dir),
+        *([] if deflate else ["--uvicorn-arg=--ws-per-message-deflate", "--uvicorn-arg=false"]),
+    ]  # fmt: skip
+    full_env = {**os.environ, **SERVER_ENV, **(env or {})}
+    with open(log, "w") as out:
+        proc = subprocess.Popen(cmd, cwd=REPO, env=full_env, stdout=out, stderr=subprocess.STDOUT)
+        try:
+            deadline = time.monotonic() + start_timeout_s
+            while True:
+                ready = [ln for ln in log.read_text().splitlines() if ln.startswith(READY)]
+                if ready:
+                    base = json.loads(ready[0].removeprefix(READY))["base"]
+                    break
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"the cluster did not start: {log.read_text()[-4000:]}")
+                time.sleep(0.2)
+            yield LocalServer(base, proc.pid, log)
+        finally:
+            proc.terminate()  # timeout(1) passes SIGTERM on to the launcher
+            try:
+                proc.wait(timeout=45)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=10)
 
 
 def db_servers() -> ModuleType:
