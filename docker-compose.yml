@@ -5,11 +5,17 @@
 #   docker compose up                   one app process on :8000
 #   docker compose --profile scale up   + replicas app2, app3 and nginx on :8080, which
 #                                       routes each session to its replica (docs/scaling.md)
+#   docker compose --profile sharded up + the one-machine sharded layout on :8080: session
+#                                       shards shard1, shard2 (RGAME_ROLE=sessions), the
+#                                       API-only process api (RGAME_ROLE=api) and nginx
+#                                       (what `python -m backend.cluster` runs without Docker)
+# Use one of the two profiles at a time (both proxies listen on :8080).
 #
 # Every app process is a replica with its own RGAME_REPLICA_ID (session ids start with it;
-# deploy/nginx.conf routes by it). To add one: copy app3 with a new id and service name and
-# add it to COMPOSE_REPLICAS in bench/nginx_proxy.py, then
-# `python -m bench.nginx_proxy > deploy/nginx-replicas.conf`.
+# deploy/nginx.conf routes by it). To add one: copy app3 (or shard2) with a new id and
+# service name and add it to COMPOSE_REPLICAS (COMPOSE_SHARDS) in backend/proxy.py, then
+# `python -m backend.proxy > deploy/nginx-replicas.conf`
+# (`python -m backend.proxy --sharded > deploy/nginx-sharded.conf`).
 
 x-app: &app
   build: .
@@ -98,6 +104,64 @@ services:
       app2:
         condition: service_healthy
       app3:
+        condition: service_healthy
+    ports:
+      - "8080:8080"
+    restart: unless-stopped
+
+  # -- profile "sharded": one machine, a session process per core, the API apart -------
+  shard1:
+    <<: *app
+    profiles: [sharded]
+    depends_on:
+      app:
+        condition: service_healthy
+    environment:
+      <<: *app-env
+      RGAME_REPLICA_ID: s1
+      RGAME_ROLE: sessions
+
+  shard2:
+    <<: *app
+    profiles: [sharded]
+    depends_on:
+      app:
+        condition: service_healthy
+    environment:
+      <<: *app-env
+      RGAME_REPLICA_ID: s2
+      RGAME_ROLE: sessions
+
+  # Dashboard, exports, studies, crowd, accounts: never in a process with ticking sessions;
+  # a lower CPU priority than the shards (backend/cluster.py gives it nice 10 likewise).
+  api:
+    <<: *app
+    profiles: [sharded]
+    depends_on:
+      app:
+        condition: service_healthy
+    environment:
+      <<: *app-env
+      RGAME_REPLICA_ID: api
+      RGAME_ROLE: api
+    command: >-
+      sh -c "exec nice -n 10 python -m backend"
+
+  proxy-sharded:
+    image: nginx:1.27
+    profiles: [sharded]
+    command: ["nginx", "-p", "/etc/nginx/", "-c", "/etc/nginx/rgame/nginx.conf",
+              "-g", "daemon off;"]
+    volumes:
+      - ./deploy/nginx.conf:/etc/nginx/rgame/nginx.conf:ro
+      - ./deploy/nginx-sharded.conf:/etc/nginx/rgame/nginx-replicas.conf:ro
+      - ./deploy/nginx-listen.conf:/etc/nginx/rgame/nginx-listen.conf:ro
+    depends_on:
+      shard1:
+        condition: service_healthy
+      shard2:
+        condition: service_healthy
+      api:
         condition: service_healthy
     ports:
       - "8080:8080"

@@ -6,7 +6,10 @@ One event loop per core for the live sessions, and none of them shared with the 
   default one per core). A session lives in the shard that created it, and its id starts
   with the shard's id (``s2-3f…``), which the proxy routes by;
 - one API-only process (``RGAME_ROLE=api``, replica id ``api``): the admin dashboard,
-  exports, studies, crowd, accounts; it refuses to host a live session;
+  exports, studies, crowd, accounts; it refuses to host a live session. It runs at a lower
+  CPU priority (``--api-nice``, default 10): separate processes no longer share a GIL, but
+  they share the cores, and a CSV export or a reliability estimate must yield the core to a
+  tick that is due, not the other way round;
 - nginx on ``HOST``:``PORT`` with ``deploy/nginx.conf`` unchanged and the upstream file of
   this layout (:func:`backend.proxy.replicas_conf`), in ``--run-dir`` (default
   ``var/cluster``) next to every process's log.
@@ -38,7 +41,7 @@ import subprocess
 import sys
 import time
 import urllib.request
-from collections.abc import Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping
 from contextlib import contextmanager, suppress
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -54,10 +57,15 @@ API_ID = "api"
 PR_SET_PDEATHSIG = 1
 
 
-def _die_with_parent() -> None:  # pragma: no cover - runs in the child before exec
-    """In the child: SIGTERM when the launcher dies, and a process group of its own."""
-    with suppress(OSError, AttributeError):
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+def _child_setup(nice: int) -> Callable[[], None]:
+    def setup() -> None:  # pragma: no cover - runs in the child before exec
+        """SIGTERM when the launcher dies; a lower CPU priority (threads inherit it)."""
+        with suppress(OSError, AttributeError):
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        if nice:
+            os.nice(nice)
+
+    return setup
 
 
 @dataclass
@@ -88,12 +96,15 @@ class Cluster:
     env: Mapping[str, str] = field(default_factory=dict)
     uvicorn_args: tuple[str, ...] = ()
     start_timeout_s: float = 90.0
+    api_nice: int = 10
     members: list[Member] = field(default_factory=list)
     nginx: Member | None = None
 
     def __post_init__(self) -> None:
         if not 1 <= self.shards <= 64:
             raise ValueError("shards must be within [1, 64]")
+        if not 0 <= self.api_nice <= 19:
+            raise ValueError("api_nice must be within [0, 19]")
 
     @property
     def base(self) -> str:
@@ -126,7 +137,9 @@ class Cluster:
         for cmd in steps:
             subprocess.run(cmd, cwd=REPO_ROOT, env=env, check=True, timeout=300)
 
-    def _spawn(self, name: str, role: str, cmd: list[str], env: dict[str, str] | None) -> Member:
+    def _spawn(
+        self, name: str, role: str, cmd: list[str], env: dict[str, str] | None, nice: int = 0
+    ) -> Member:
         log = self.run_dir / f"{name}.log"
         with open(log, "wb") as out:
             proc = subprocess.Popen(
@@ -136,7 +149,7 @@ class Cluster:
                 stdout=out,
                 stderr=subprocess.STDOUT,
                 process_group=0,
-                preexec_fn=_die_with_parent,
+                preexec_fn=_child_setup(nice),
             )
         return Member(name, role, 0, log, proc)
 
@@ -153,7 +166,8 @@ class Cluster:
                     "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning",
                     *self.uvicorn_args,
                 ]  # fmt: skip
-                member = self._spawn(name, role, cmd, self._child_env(role, name))
+                nice = self.api_nice if role == "api" else 0
+                member = self._spawn(name, role, cmd, self._child_env(role, name), nice)
                 member.port = port
                 self.members.append(member)
             deadline = time.monotonic() + self.start_timeout_s
@@ -237,6 +251,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--database-url", default=cfg.database_url, help="(DATABASE_URL)")
     ap.add_argument("--run-dir", type=Path, default=REPO_ROOT / "var" / "cluster")
     ap.add_argument("--stop-timeout", type=float, default=25.0)
+    ap.add_argument("--api-nice", type=int, default=10, help="the API process's niceness (0-19)")
     ap.add_argument(
         "--uvicorn-arg", action="append", default=[], help="passed to every app process"
     )
@@ -255,6 +270,7 @@ def main(argv: list[str] | None = None) -> int:
         host=args.host,
         port=args.port,
         uvicorn_args=tuple(args.uvicorn_arg),
+        api_nice=args.api_nice,
         # the secret must be one for all: a token from one process is checked by another
         env={"SECRET_KEY": cfg.secret_key.get_secret_value()},
     )

@@ -40,6 +40,7 @@ _SERVER_MARKS = (
     "sigkill_run(",
     "FaultClient(",
     '"uvicorn"',
+    '"backend.cluster"',
 )
 
 _sources: dict[Path, str] = {}

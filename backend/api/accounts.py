@@ -18,6 +18,7 @@ import sys
 from datetime import UTC, datetime
 
 from sqlalchemy import select, update
+from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from backend.core.config import Settings
@@ -154,7 +155,15 @@ def ensure_admin(db: Session, settings: Settings) -> str | None:
             password_hash=hash_password(password),
         )
     )
-    db.commit()
+    try:
+        db.commit()
+    except IntegrityError:
+        # Another process on the same database (a replica or shard starting at the same
+        # moment: backend/cluster.py) made the admin first.
+        db.rollback()
+        if db.scalar(select(User.id).where(User.role == Role.ADMIN).limit(1)) is not None:
+            return None
+        raise
     if given is None:
         print(
             f"RGame: created admin {name!r} with password {password!r} (shown once; set "
