@@ -165,12 +165,14 @@ def test_sessions_go_to_both_shards_and_the_dashboard_to_the_api_process(
         creds = {"username": ADMIN[0], "password": ADMIN[1]}
         _, login = _call(base, "/api/auth/login", "POST", creds)
         admin = login["access_token"]
-        assert _call(base, "/api/admin/stats", token=admin)[0] == 200
+        # a session is live on a shard: the API process counts it from the database
+        live_sid = _call(base, "/api/sessions", "POST", {"platform": "virtual"}, tok)[1]["id"]
+        status, stats = _call(base, "/api/admin/stats", token=admin)
+        assert status == 200 and stats["live_sessions"] == 1, stats
         assert _call(base, "/api/admin/sessions?limit=50", token=admin)[0] == 200
         assert _call(base, "/api/leaderboard?task=score&limit=5", token=tok)[0] == 200
         assert _call(base, "/api/health")[1]["replica"] == "api"
         # A session's own routes reach its shard (it answers with the live status).
-        live_sid = _call(base, "/api/sessions", "POST", {"platform": "virtual"}, tok)[1]["id"]
         status, sess = _call(base, f"/api/sessions/{live_sid}", token=tok)
         assert status == 200 and sess["live"] is not None, sess
         _call(base, f"/api/sessions/{live_sid}/end", "POST", {}, tok)

@@ -11,7 +11,7 @@ from backend.api.ids import Offset, PathRowId
 from backend.api.routes.sessions import SessionOut, session_out
 from backend.api.routes.users import UserOut
 from backend.storage.lag import UserLag, user_lag
-from backend.storage.models import PlaySession, SampleRecord, User
+from backend.storage.models import PlaySession, SampleRecord, SessionState, User
 
 router = APIRouter(prefix="/api/admin", tags=["admin"])
 
@@ -19,7 +19,10 @@ router = APIRouter(prefix="/api/admin", tags=["admin"])
 class Stats(BaseModel):
     users: int
     sessions: int
-    live_sessions: int
+    live_sessions: int = Field(
+        description="live sessions of this process; on an API-only process (RGAME_ROLE=api), "
+        "the sessions every shard holds, as the database records them (not ended)"
+    )
     samples: int = Field(description="logged ticks in the database")
     samples_pending: int = Field(description="ticks buffered, not yet written")
     flush_errors: int
@@ -59,7 +62,14 @@ def stats(_: AdminUser, db: SessionDep, registry: RegistryDep) -> Stats:
     return Stats(
         users=db.scalar(select(func.count(User.id))) or 0,
         sessions=db.scalar(select(func.count(PlaySession.id))) or 0,
-        live_sessions=len(registry),
+        live_sessions=(
+            len(registry)
+            if registry.hosts_sessions
+            else db.scalar(
+                select(func.count(PlaySession.id)).where(PlaySession.state != SessionState.ENDED)
+            )
+            or 0
+        ),
         samples=db.scalar(select(func.count(SampleRecord.id))) or 0,
         samples_pending=registry.writer.pending,
         flush_errors=registry.flush_errors,
