@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from service_client import ADMIN, TEST_SECRET, migrate, pg_server
+from service_client import ADMIN, TEST_SECRET, migrate, open_client, pg_server, sqlite_url
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
@@ -39,7 +39,7 @@ from backend.sessions.registry import NoLiveSessionsError, SessionRegistry
 from backend.storage.models import PlaySession
 from backend.storage.writer import SampleWriter
 
-__all__ = ["pg_server"]  # fixture
+__all__ = ["pg_server", "sqlite_url"]  # fixtures
 
 LIFETIME_S = 150  # the launcher (and with it every process) stops by itself
 START_TIMEOUT_S = 90
@@ -260,3 +260,20 @@ def test_the_sharded_compose_upstreams_are_rendered_from_its_services():
     for conf in (committed, (REPO_ROOT / "deploy" / "nginx-replicas.conf").read_text()):
         for group in ("rgame_any", "rgame_rest", "rgame_admin"):
             assert f"upstream {group} {{" in conf
+
+
+def test_a_participants_requests_are_pinned_to_the_shard_of_their_trials(sqlite_url: str):
+    """Behind the proxy a participant's requests follow the ``rgame_replica`` cookie: the
+    shard that answers their first request names itself, so their trials (live sessions
+    of that shard) and every later request meet in one process."""
+    from test_studies_api import Participant, new_study, researcher
+
+    c = open_client(sqlite_url, replica_id="s2", role="sessions")
+    try:
+        study = new_study(c, researcher(c))
+        p = Participant(c, study["slug"])
+        r = c.post(f"/api/participate/{p.slug}", json={"params": {}, "device": "keyboard"})
+        assert r.status_code == 200, r.text
+        assert re.search(r"rgame_replica=s2\b", r.headers["set-cookie"])
+    finally:
+        c.__exit__(None, None, None)

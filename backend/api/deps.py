@@ -13,7 +13,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request, status
+from fastapi import Depends, HTTPException, Request, Response, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 from sqlalchemy import select
 from sqlalchemy.orm import Session
@@ -72,6 +72,26 @@ def get_admin(user: CurrentUser) -> User:
 
 
 AdminUser = Annotated[User, Depends(get_admin)]
+
+
+REPLICA_COOKIE = "rgame_replica"
+"""The cookie that names the replica holding the client's live session (the proxy routes
+requests that name no session by it: ``deploy/nginx.conf``)."""
+
+
+def set_replica_cookie(response: Response, settings: Settings) -> None:
+    """Send :data:`REPLICA_COOKIE` naming this process (nothing when it is the only one)."""
+    if settings.replica_id and settings.role != "api":
+        response.set_cookie(
+            REPLICA_COOKIE, settings.replica_id, max_age=86_400, httponly=True, samesite="lax"
+        )
+
+
+def stick_to_replica(request: Request, response: Response, settings: SettingsDep) -> None:
+    """Router dependency: a flow whose later requests need this process's live session
+    (a study participant's trials) is pinned to it by the cookie from its first request."""
+    if request.cookies.get(REPLICA_COOKIE) != settings.replica_id:
+        set_replica_cookie(response, settings)
 
 
 def client_address(request: Request) -> str:

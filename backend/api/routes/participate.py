@@ -34,7 +34,13 @@ from sqlalchemy.orm import Session, sessionmaker
 from starlette.concurrency import run_in_threadpool
 
 from backend.api import accounts
-from backend.api.deps import RegistryDep, SessionDep, SettingsDep, client_address
+from backend.api.deps import (
+    RegistryDep,
+    SessionDep,
+    SettingsDep,
+    client_address,
+    stick_to_replica,
+)
 from backend.api.errors import unprocessable
 from backend.api.study_deps import (
     REFUSALS,
@@ -82,8 +88,14 @@ from backend.studies.entry import EntryError, mturk_submit_url, parse_entry
 from backend.studies.lifecycle import StudyRefusalError, check_accepting
 from backend.studies.trials import plan_trial, trial_spec
 
+# A participant's trials are live sessions of the process that started them: the cookie
+# keeps the participant's requests there behind the proxy (docs/scaling.md).
 router = APIRouter(
-    prefix="/api/participate", tags=["participate"], route_class=RefusalRoute, responses=REFUSALS
+    prefix="/api/participate",
+    tags=["participate"],
+    route_class=RefusalRoute,
+    responses=REFUSALS,
+    dependencies=[Depends(stick_to_replica)],
 )
 _bearer = HTTPBearer(auto_error=False)
 P = ParticipantStatus

@@ -24,6 +24,7 @@ from backend.api.deps import (
     SettingsDep,
     is_study_participant,
     owned_session,
+    set_replica_cookie,
     visible_policy,
 )
 from backend.api.errors import (
@@ -48,7 +49,6 @@ router = APIRouter(prefix="/api/sessions", tags=["sessions"])
 # Set at creation when the app runs as one of several replicas: a proxy sends the requests
 # that name no session (e.g. POST /api/policies, whose session is in the body) to the
 # replica of the client's newest session (deploy/nginx.conf).
-REPLICA_COOKIE = "rgame_replica"
 
 
 class SessionCreate(BaseModel):
@@ -220,10 +220,7 @@ async def create_session(
         raise HTTPException(status.HTTP_503_SERVICE_UNAVAILABLE, str(exc)) from None
     row = await run_in_threadpool(db.get, PlaySession, live.db_id)
     assert row is not None
-    if settings.replica_id:
-        response.set_cookie(
-            REPLICA_COOKIE, settings.replica_id, max_age=86_400, httponly=True, samesite="lax"
-        )
+    set_replica_cookie(response, settings)
     return session_out(row, registry)
 
 
