@@ -201,6 +201,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             capacity=cfg.session_capacity,
             retry_after_seconds=cfg.admission_retry_seconds,
             hosts_sessions=cfg.role != "api",
+            switch_interval=cfg.gil_switch_ms / 1000,
         )
         app.state.settings = cfg
         app.state.engine = engine

@@ -169,6 +169,12 @@ class Settings(BaseSettings):
         only one). Session ids then start with ``<replica_id>-``, which the proxy routes
         by (``deploy/nginx.conf``), and at start-up only this replica's stale sessions are
         ended. Lower-case letters and digits, at most 8; distinct per replica.
+    gil_switch_ms
+        The interpreter's GIL switch interval on a process that hosts sessions
+        (``sys.setswitchinterval``; Python's own default is 5 ms). When a tick releases the
+        GIL inside a numpy call while a request thread runs Python, it waits up to this
+        long to get it back, once per such call: the bound on how far a database flush or a
+        dashboard request in a thread can delay a tick.
     role
         What this process serves. ``all`` (the default: one process serves everything, as
         ``make run`` and the tests run it); ``sessions`` (a session shard: hosts live
@@ -290,6 +296,7 @@ class Settings(BaseSettings):
 
     replica_id: str = Field(default="", pattern=r"^[a-z0-9]{0,8}$")
     role: Literal["all", "api", "sessions"] = "all"
+    gil_switch_ms: float = Field(default=1.0, ge=0.05, le=50)
 
     # Crowd studies (backend/studies/, docs/studies.md): the defaults a new study takes
     # (an unfinished participant unseen this long is abandoned and frees the slot; the share
