@@ -172,6 +172,12 @@ def test_sessions_go_to_both_shards_and_the_dashboard_to_the_api_process(
         assert _call(base, "/api/admin/sessions?limit=50", token=admin)[0] == 200
         assert _call(base, "/api/leaderboard?task=score&limit=5", token=tok)[0] == 200
         assert _call(base, "/api/health")[1]["replica"] == "api"
+        # A shard's session's export is made by the API process, from the database.
+        req = urllib.request.Request(f"{base}/api/sessions/{sids[0]}/samples.csv")
+        req.add_header("Authorization", f"Bearer {admin}")
+        with urllib.request.urlopen(req, timeout=30) as r:
+            csv_lines = r.read().decode().splitlines()
+        assert len(csv_lines) > 1 and csv_lines[0].startswith(("session", "tick", "id"))
         # A session's own routes reach its shard (it answers with the live status).
         status, sess = _call(base, f"/api/sessions/{live_sid}", token=tok)
         assert status == 200 and sess["live"] is not None, sess
@@ -184,13 +190,16 @@ def test_sessions_go_to_both_shards_and_the_dashboard_to_the_api_process(
     for method, path, up in routes:
         target = name_of.get(up)
         sid = re.match(r"/(?:api|ws)/sessions/(s\d)-", path)
-        if sid:
+        if path.endswith("/samples.csv"):
+            assert target == "api", (method, path, up)
+        elif sid:
             assert target == sid.group(1), (method, path, up)
         elif path.startswith(("/api/admin/", "/api/auth/", "/api/leaderboard", "/api/health")):
             assert target == "api", (method, path, up)
         elif method == "POST" and path == "/api/sessions":
             assert target in ("s1", "s2"), (method, path, up)
     assert any(p.startswith("/api/admin/") for _, p, _ in routes)
+    assert any(p.endswith("/samples.csv") for _, p, _ in routes)
     engine = make_engine(url)
     try:
         with Session(engine) as db:
