@@ -179,7 +179,7 @@ class Cluster:
             write_prefix(prefix, shards, self.port, api=api, host=self.host)
             self.nginx = self._spawn("nginx", "proxy", nginx_command(prefix), None)
             self.nginx.port = self.port
-            wait_listening(self.port, self.nginx.proc, 20, self.nginx.log)
+            wait_listening(self.port, self.nginx.proc, 20, self.nginx.log, self.host)
         except BaseException:
             self.stop()
             raise

@@ -145,13 +145,16 @@ def nginx_command(prefix: Path) -> list[str]:
     return [_binary(), "-p", str(prefix), "-c", str(prefix / "nginx.conf"), "-g", "daemon off;"]
 
 
-def wait_listening(port: int, proc: subprocess.Popen[bytes], timeout_s: float, log: Path) -> None:
-    """Return once something accepts on loopback ``port``; raise if ``proc`` exits first
-    or ``timeout_s`` passes (the message carries ``log``)."""
+def wait_listening(
+    port: int, proc: subprocess.Popen[bytes], timeout_s: float, log: Path, host: str = "127.0.0.1"
+) -> None:
+    """Return once something accepts on ``host:port`` (loopback for a wildcard ``host``);
+    raise if ``proc`` exits first or ``timeout_s`` passes (the message carries ``log``)."""
     deadline = time.monotonic() + timeout_s
+    target = "127.0.0.1" if host in ("0.0.0.0", "", "::") else host
     while True:
         try:
-            with socket.create_connection(("127.0.0.1", port), timeout=1):
+            with socket.create_connection((target, port), timeout=1):
                 return
         except OSError:
             pass
@@ -196,7 +199,7 @@ def run_nginx(
     with open(log, "w") as out:
         proc = subprocess.Popen(cmd, stdout=out, stderr=subprocess.STDOUT)
         try:
-            wait_listening(port, proc, start_timeout_s, log)
+            wait_listening(port, proc, start_timeout_s, log, host)
             shown = "127.0.0.1" if host in ("0.0.0.0", "") else host
             yield NginxProxy(f"http://{shown}:{port}", log, prefix, proc.pid)
         finally:
