@@ -106,3 +106,44 @@ def tree_cpu_seconds(pid: int) -> float | None:
 def tree_memory(pid: int) -> TreeMemory:
     """Memory of ``pid``'s descendants (the server and its learner processes)."""
     return memory(descendants(pid))
+
+
+def _kind(pid: int, parent_kind: str | None) -> str:
+    """What a process of a server tree is: ``nginx``, ``api`` / ``sessions`` (an app
+    process by its ``RGAME_ROLE``; ``all`` counts as ``sessions``), ``learner`` (a worker
+    process under an app process) or ``other`` (``timeout``, the launcher)."""
+    try:
+        cmd = Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ")
+    except OSError:
+        return "other"
+    if b"nginx" in cmd and b"backend.cluster" not in cmd:
+        return "nginx"
+    if parent_kind in ("api", "sessions"):
+        return "learner"
+    if b"uvicorn" in cmd and b"timeout" not in cmd.split(b" ", 1)[0]:
+        try:
+            env = Path(f"/proc/{pid}/environ").read_bytes().split(b"\0")
+        except OSError:
+            env = []
+        role = next((e.split(b"=", 1)[1] for e in env if e.startswith(b"RGAME_ROLE=")), b"all")
+        return "api" if role == b"api" else "sessions"
+    return parent_kind if parent_kind in ("nginx", "learner") else "other"
+
+
+def tree_cpu_by_kind(pid: int) -> dict[str, float]:
+    """CPU seconds so far of ``pid``'s descendants, summed by :func:`_kind`."""
+    out: dict[str, float] = {}
+    todo: list[tuple[int, str | None]] = [(pid, None)]
+    while todo:
+        p, parent = todo.pop()
+        kids: list[int] = []
+        for task in Path(f"/proc/{p}/task").glob("*"):
+            try:
+                kids += [int(k) for k in (task / "children").read_text().split()]
+            except OSError:
+                continue
+        for k in kids:
+            kind = _kind(k, parent)
+            out[kind] = out.get(kind, 0.0) + (cpu_seconds([k]) or 0.0)
+            todo.append((k, kind))
+    return out

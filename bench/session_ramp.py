@@ -37,7 +37,13 @@ from backend.bots import BotConfig, BotResult, rest, run_bots
 from backend.cluster import READY
 from backend.local_server import LocalServer, free_port, local_server
 from backend.storage.models import SampleRecord
-from bench.process_tree import cpu_seconds, descendants, tree_cpu_seconds, tree_memory
+from bench.process_tree import (
+    cpu_seconds,
+    descendants,
+    tree_cpu_by_kind,
+    tree_cpu_seconds,
+    tree_memory,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 LATENESS_P99_MS = 5.0  # a step holds when the pooled tick lateness p99 is within this
@@ -251,10 +257,12 @@ async def run_step(
     db_pids = extra_pids() if extra_pids else []
     rows1 = await asyncio.to_thread(counter.count) if counter else None
     t1, wall1, cpu1 = time.monotonic(), time.time(), tree_cpu_seconds(pid)
+    kinds1, bots1 = tree_cpu_by_kind(pid), time.process_time()
     db_cpu1 = _cpu(db_pids)
     before = await asyncio.gather(*(live_status(base, r) for r in bots))
     await asyncio.sleep(max(0.0, t1 + window_s - time.monotonic()))
     t2, wall2, cpu2 = time.monotonic(), time.time(), tree_cpu_seconds(pid)
+    kinds2, bots2 = tree_cpu_by_kind(pid), time.process_time()
     db_cpu2 = _cpu(db_pids)
     mem = tree_memory(pid)
     rows2 = await asyncio.to_thread(counter.count) if counter else None
@@ -298,6 +306,12 @@ async def run_step(
         "server_cpu_cores": None if cpu is None else round(cpu / dt, 3),
         "cpu_core_pct_per_session": None if cpu is None else round(100 * cpu / dt / n, 2),
         "db_cpu_cores": None if db_cpu is None else round(db_cpu / dt, 3),
+        # where the server's CPU went (app processes by role, learner workers, nginx), and
+        # the bots' own (this process: they share the machine)
+        "server_cpu_cores_by_kind": {
+            k: round((kinds2[k] - kinds1.get(k, 0.0)) / dt, 3) for k in sorted(kinds2)
+        },
+        "bots_cpu_cores": round((bots2 - bots1) / dt, 3),
         "server_processes": mem.processes,
         "server_rss_mb": round(mem.rss_mb, 1),
         "server_pss_mb": None if mem.pss_mb is None else round(mem.pss_mb, 1),
