@@ -418,7 +418,10 @@ def main() -> None:
     _show(out)
     if args.json:
         print("detail: " + json.dumps(out))
-        print(json.dumps({k: out[k] for k in SUMMARY_KEYS}))
+        last = {k: out[k] for k in SUMMARY_KEYS}
+        if baseline is not None:  # --shards: the same keys of the single process beside
+            last["baseline"] = {k: baseline[k] for k in SUMMARY_KEYS}
+        print(json.dumps(last))
 
 
 def _show(out: dict[str, Any]) -> None:

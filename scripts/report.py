@@ -232,7 +232,49 @@ def log_growth_table(result: dict[str, Any]) -> str:
     return table_rows(header, rows) + "\n\n" + generic_table(headline)
 
 
+def service_table(result: dict[str, Any]) -> str:
+    """``bench.service``: the figures of each layout, then one row per ramp step."""
+    layouts = [("sharded" if result.get("shards") else "one process", result)]
+    if result.get("baseline"):
+        layouts.insert(0, ("one process", result["baseline"]))
+    head = [
+        [
+            name,
+            r["max_sogp_sessions"],
+            r["max_roger_sessions"],
+            r["rtt_p50_ms"],
+            r["rtt_p99_ms"],
+        ]
+        for name, r in layouts
+    ]
+    out = table_rows(["layout", "max SOGP", "max ROGER", "rtt p50 ms", "rtt p99 ms"], head)
+    out += "\n\n"
+    rows = [
+        [
+            f"{st.get('shards') or 1} {'shards' if st.get('shards') else 'process'}",
+            st["learner"],
+            st["sessions"],
+            "ok" if st["ok"] else "fail",
+            st["lateness_p99_ms_worst"],
+            st["rtt_p99_ms"],
+            st["server_cpu_cores"],
+            st.get("bots_cpu_cores"),
+            st["server_pss_mb"],
+        ]
+        for st in result.get("steps", [])
+    ]
+    header = ["layout", "learner", "sessions", "held", "lateness p99 ms", "rtt p99 ms",
+              "server cores", "bots cores", "server PSS MB"]  # fmt: skip
+    out += table_rows(header, rows)
+    writer = [
+        ["SQLite samples/s", result.get("sqlite_samples_per_s")],
+        ["PostgreSQL samples/s", result.get("postgres_samples_per_s")],
+    ]
+    return out + "\n\n" + table_rows(["logging", "value"], writer)
+
+
 RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
+    "service": service_table,
     "log_growth": log_growth_table,
     "functions": functions_table,
     "learners": learners_table,
