@@ -249,6 +249,7 @@ def service_table(result: dict[str, Any]) -> str:
     ]
     out = table_rows(["layout", "max SOGP", "max ROGER", "rtt p50 ms", "rtt p99 ms"], head)
     out += "\n\n"
+    steps = result.get("steps", [])
     rows = [
         [
             f"{st.get('shards') or 1} {'shards' if st.get('shards') else 'process'}",
@@ -261,16 +262,21 @@ def service_table(result: dict[str, Any]) -> str:
             st.get("bots_cpu_cores"),
             st["server_pss_mb"],
         ]
-        for st in result.get("steps", [])
+        for i, st in enumerate(steps)
+        # a step tried twice: its last attempt
+        if i + 1 == len(steps) or _step_key(steps[i + 1]) != _step_key(st)
     ]
     header = ["layout", "learner", "sessions", "held", "lateness p99 ms", "rtt p99 ms",
               "server cores", "bots cores", "server PSS MB"]  # fmt: skip
     out += table_rows(header, rows)
-    writer = [
-        ["SQLite samples/s", result.get("sqlite_samples_per_s")],
-        ["PostgreSQL samples/s", result.get("postgres_samples_per_s")],
-    ]
-    return out + "\n\n" + table_rows(["logging", "value"], writer)
+    return out + (
+        f"\n\nLogging: SQLite {fmt(result.get('sqlite_samples_per_s'))} samples/s, "
+        f"PostgreSQL {fmt(result.get('postgres_samples_per_s'))} samples/s."
+    )
+
+
+def _step_key(st: dict[str, Any]) -> tuple[Any, ...]:
+    return (st.get("shards"), st["learner"], st["sessions"])
 
 
 RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
