@@ -35,8 +35,8 @@ from backend.core.db import make_engine
 from backend.local_server import free_port
 from backend.proxy import COMPOSE_API, COMPOSE_SHARDS, REPO_ROOT, replicas_conf
 from backend.sessions.factory import SessionSpec
-from backend.sessions.registry import NoLiveSessionsError, SessionRegistry
-from backend.storage.models import PlaySession
+from backend.sessions.registry import NoLiveSessionsError, SessionLimitError, SessionRegistry
+from backend.storage.models import PlaySession, Role, SessionState, User, UserKind
 from backend.storage.writer import SampleWriter
 
 __all__ = ["pg_server", "sqlite_url"]  # fixtures
@@ -286,3 +286,49 @@ def test_a_participants_requests_are_pinned_to_the_shard_of_their_trials(sqlite_
         assert re.search(r"rgame_replica=s2\b", r.headers["set-cookie"])
     finally:
         c.__exit__(None, None, None)
+
+
+def test_an_accounts_session_limit_counts_its_sessions_on_other_shards(tmp_path: Path):
+    """A guest (one live session) holding a session on shard s1 is refused one on s2 —
+    from the database, where s1's rows say the session is live — and may start one there
+    once it has ended."""
+    url = migrate(f"sqlite:///{tmp_path / 'rgame.db'}")
+    engine = make_engine(url)
+    with Session(engine) as db:
+        user = User(username="g-shards", kind=UserKind.GUEST, role=Role.DEMONSTRATOR)
+        db.add(user)
+        db.flush()
+        uid = user.id
+        other = PlaySession(
+            public_id="s1-" + "a" * 29, user_id=uid, platform="virtual", learner_kind="sogp",
+            state=SessionState.RUNNING,
+        )  # fmt: skip
+        db.add(other)
+        db.commit()
+        other_id = other.id
+    spec = SessionSpec(platform="virtual", task=None, learner_kind="sogp", seed=1)
+
+    async def on_s2() -> tuple[bool, str | None]:
+        reg = SessionRegistry(
+            engine, SampleWriter(engine), replica_id="s2", switch_interval=None,
+            sessions_per_account={"guest": 1},
+        )  # fmt: skip
+        await reg.start()
+        try:
+            refused = False
+            try:
+                await reg.create(spec, uid, account="guest")
+            except SessionLimitError as exc:
+                refused = "already have a live session" in exc.detail
+            assert len(reg) == 0
+            with Session(engine) as db:  # s1's session ends
+                db.get(PlaySession, other_id).state = SessionState.ENDED
+                db.commit()
+            live = await reg.create(spec, uid, account="guest")
+            return refused, live.public_id
+        finally:
+            await reg.shutdown()
+
+    refused, created = asyncio.run(on_s2())
+    engine.dispose()
+    assert refused and created is not None and created.startswith("s2-")

@@ -103,8 +103,9 @@ class Settings(BaseSettings):
         enough to reload a page or change networks, short enough that abandoned tabs do not
         hold the server's capacity.
     sessions_per_guest, sessions_per_registered, sessions_per_admin
-        Live sessions one user may hold at once on this process, by account (None: no
-        limit; in the environment ``none``, ``null`` or empty). Beyond it
+        Live sessions one user may hold at once, by account (None: no limit; in the
+        environment ``none``, ``null`` or empty); with replicas or shards sharing the
+        database their live sessions count too (``docs/scaling.md``). Beyond it
         ``POST /api/sessions`` answers 429 ``session_limit`` (``docs/service.md``,
         Admission control).
     session_capacity

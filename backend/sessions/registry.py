@@ -19,7 +19,8 @@ sessions not ended by then are reported in :attr:`drain_report`); the final flus
 Admission control (:meth:`SessionRegistry.create`, ``docs/service.md``): before anything
 is built, a new session must fit two limits, or :class:`SessionLimitError` /
 :class:`ServerFullError` is raised (the API answers 429 / 503 with ``Retry-After``): the
-account's live sessions (by account class: guest, registered, admin; None = no limit), and
+account's live sessions (by account class: guest, registered, admin; None = no limit; with
+replicas sharing the database, its live sessions on the others count too), and
 the process's capacity, where a live session of learner kind ``k`` takes
 ``1/capacity[k]`` of the machine and the sum must stay ≤ 1. A session being built holds
 its place from the first instant (before the first ``await``), so concurrent requests
@@ -54,7 +55,7 @@ from datetime import UTC, datetime
 from fractions import Fraction
 from typing import Any, ClassVar
 
-from sqlalchemy import Engine, update
+from sqlalchemy import Engine, func, select, update
 from sqlalchemy.exc import SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -166,7 +167,7 @@ class SessionRegistry:
         of this replica, not the live sessions of the others.
     sessions_per_account
         Live sessions an account may hold, by :func:`account_class` (a class not listed, or
-        None: no limit). The count is this process's: with several replicas each has its own.
+        None: no limit), counting its live sessions on the other replicas from the database.
     capacity
         Live sessions of each learner kind this process holds at the tick rate (a kind not
         listed is not counted); mixes share it (module docstring).
@@ -512,9 +513,33 @@ class SessionRegistry:
         # Synchronously, before the first await: the place is held from here on.
         ticket = self._admit(spec.learner_kind, user_id, account)
         try:
+            await self._admit_across_replicas(user_id, account)
             return await self._build(spec, user_id, snapshot, policy_id)
         finally:
             self._admitting.remove(ticket)
+
+    async def _admit_across_replicas(self, user_id: int | None, account: str | None) -> None:
+        """With replicas (shards) sharing the database, the account's limit counts its
+        live sessions on the others too, as their rows say (not ended). Two replicas
+        admitting the same account at the same instant can each let one through: the
+        limit is exact per process, and across processes up to one over per replica."""
+        limit = None if account is None else self.sessions_per_account.get(account)
+        if limit is None or not self.replica_id or user_id is None:
+            return
+        elsewhere = await self.run_db(self._live_elsewhere, user_id)
+        mine = [s for s in self._live_sessions() if s.user_id == user_id]
+        held = len(mine) + sum(u == user_id for u, _ in self._admitting) - 1  # minus this one
+        if held + elsewhere >= limit:
+            raise SessionLimitError(self._limit_sentence(limit), self._soonest_idle_end(mine))
+
+    def _live_elsewhere(self, user_id: int) -> int:
+        q = select(func.count(PlaySession.id)).where(
+            PlaySession.user_id == user_id,
+            PlaySession.state != SessionState.ENDED,
+            ~PlaySession.public_id.startswith(f"{self.replica_id}-"),
+        )
+        with Session(self.engine) as db:
+            return int(db.scalar(q) or 0)
 
     def _live_sessions(self) -> list[LiveSession]:
         return [s for s in self._sessions.values() if s.state is not SessionState.ENDED]
