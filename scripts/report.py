@@ -262,9 +262,7 @@ def service_table(result: dict[str, Any]) -> str:
             st.get("bots_cpu_cores"),
             st["server_pss_mb"],
         ]
-        for i, st in enumerate(steps)
-        # a step tried twice: its last attempt
-        if i + 1 == len(steps) or _step_key(steps[i + 1]) != _step_key(st)
+        for st in _telling_steps(steps)
     ]
     header = ["layout", "learner", "sessions", "held", "lateness p99 ms", "rtt p99 ms",
               "server cores", "bots cores", "server PSS MB"]  # fmt: skip
@@ -275,8 +273,20 @@ def service_table(result: dict[str, Any]) -> str:
     )
 
 
-def _step_key(st: dict[str, Any]) -> tuple[Any, ...]:
-    return (st.get("shards"), st["learner"], st["sessions"])
+def _telling_steps(steps: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Of each ramp (layout, learner): its first step, the largest that held and the one
+    that failed (last attempts); the record keeps them all."""
+    out: list[dict[str, Any]] = []
+    ramps: dict[tuple[Any, str], list[dict[str, Any]]] = {}
+    for st in steps:
+        ramps.setdefault((st.get("shards"), st["learner"]), []).append(st)
+    for ramp in ramps.values():
+        last = {st["sessions"]: st for st in ramp}  # a step tried twice: its last attempt
+        held = [st for st in last.values() if st["ok"]]
+        failed = [st for st in last.values() if not st["ok"]]
+        pick = [next(iter(last.values())), *held[-1:], *failed[:1]]
+        out += [st for i, st in enumerate(pick) if st not in pick[:i]]
+    return out
 
 
 RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
