@@ -23,13 +23,19 @@ from __future__ import annotations
 import secrets
 from typing import Literal
 
-from fastapi import APIRouter, HTTPException, Query, status
+from fastapi import APIRouter, HTTPException, Query, Response, status
 from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 from starlette.concurrency import run_in_threadpool
 
-from backend.api.deps import CurrentUser, RegistryDep, SessionDep, SettingsDep
+from backend.api.deps import (
+    CurrentUser,
+    RegistryDep,
+    SessionDep,
+    SettingsDep,
+    set_replica_cookie,
+)
 from backend.api.errors import ADMISSION_RESPONSES, unprocessable
 from backend.api.ids import PathRowId
 from backend.api.timestamps import UtcDateTime
@@ -256,6 +262,7 @@ def list_opponents(user: CurrentUser, db: SessionDep, settings: SettingsDep) -> 
 @router.post("", status_code=status.HTTP_201_CREATED, responses=ADMISSION_RESPONSES)
 async def create_shootout(
     body: ShootoutCreate,
+    response: Response,
     user: CurrentUser,
     db: SessionDep,
     registry: RegistryDep,
@@ -322,6 +329,8 @@ async def create_shootout(
         assert stored is not None
         return shootout_out(db, stored, registry)
 
+    # behind the proxy the shootout's later requests follow this process (its live match)
+    set_replica_cookie(response, settings)
     return await run_in_threadpool(view)
 
 
