@@ -357,6 +357,16 @@ CALLS: dict[tuple[str, str], Callable[[World], Any]] = {
         w.admin,
         {"reason": "probe"},
     ),
+    # shootouts: the reads, and a challenge of a scope with no crowd policy yet (409: it
+    # reads the scope's versions as a start does)
+    ("GET", "/api/shootouts"): _get("/api/shootouts"),
+    ("GET", "/api/shootouts/opponents"): _get("/api/shootouts/opponents"),
+    ("GET", "/api/shootouts/{shootout_id}"): lambda w: w.call(
+        "GET", "/api/shootouts/999999", w.admin, ok=(404,)
+    ),
+    ("POST", "/api/shootouts"): lambda w: w.call(
+        "POST", "/api/shootouts", w.admin, {"scope": "aibo/ugs"}, ok=(409,)
+    ),
     ("GET", "/api/crowd/trainer"): _get("/api/crowd/trainer"),
     ("GET", "/api/crowd/scopes"): _get("/api/crowd/scopes"),
     ("GET", "/api/crowd/{platform}/{name}/current"): lambda w: w.call(
