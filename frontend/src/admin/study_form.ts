@@ -1,12 +1,14 @@
 // The researcher's study form, for a new study (#/studies) and for editing one (its page,
 // #/studies/<id>): the texts, the expected minutes, the platform and task (by title, from
-// GET /api/tasks), trials and their length, the practice trial and its length, the start
-// locations (a fixed list or seeded random draws), the end questionnaire (Likert items and
-// one free-text box), participants per condition, the completion codes and redirect, and
-// the conditions. The server validates (the schemas in backend/api/study_schemas.py): a
-// 422's messages are shown next to the field each names, a 409 on the slug next to the
-// slug. Once a study has opened, what shapes a trial is fixed (the server's DRAFT_ONLY):
-// those fields are shown disabled and not sent.
+// GET /api/tasks), trials and their length, the extra trials, the practice trial and its
+// length, the start locations (a fixed list or seeded random draws), the end questionnaire
+// (Likert items and one free-text box), participants per condition, the open/close window
+// (in the researcher's local time), the entry parameters to record (with Prolific's and
+// MTurk's names one click away), the completion rule and the abandon timeout, the
+// completion codes and redirect, and the conditions. The server validates (the schemas in
+// backend/api/study_schemas.py): a 422's messages are shown next to the field each names,
+// a 409 on the slug next to the slug. Once a study has opened, what shapes a trial is fixed
+// (the server's DRAFT_ONLY): those fields are shown disabled and not sent.
 
 import { api, ApiError } from "../net/api.ts";
 import { el } from "../ui/dom.ts";
@@ -52,6 +54,7 @@ export interface Study {
   task: string | null;
   trials_per_participant: number;
   trial_seconds: number;
+  extra_trials: number;
   locations: Locations;
   practice: boolean;
   practice_seconds: number;
@@ -59,6 +62,11 @@ export interface Study {
   instructions_md: string;
   questionnaire: Questionnaire | null;
   target_per_condition: number;
+  opens_at: string | null;
+  closes_at: string | null;
+  entry_params: string[];
+  min_active_share: number;
+  abandon_after_seconds: number;
   completion_codes: { completed: string; declined: string | null };
   completion_redirect: string | null;
   conditions: Condition[];
@@ -87,6 +95,84 @@ const FALLBACK_TASKS: TaskInfo[] = [
  * integer") rather than the form guessing. */
 export function parseIndices(text: string): number[] {
   return text.split(/[\s,;]+/).filter((t) => t.length > 0).map((t) => (/^\d+$/.test(t) ? Number(t) : Number.NaN));
+}
+
+/** The URL parameters each crowd platform puts in the study link (backend/studies/entry.py). */
+export const ENTRY_PRESETS: Readonly<Record<"prolific" | "mturk", readonly string[]>> = {
+  prolific: ["PROLIFIC_PID", "STUDY_ID", "SESSION_ID"],
+  mturk: ["workerId", "assignmentId", "hitId", "turkSubmitTo"],
+};
+
+/** "PROLIFIC_PID, STUDY_ID SESSION_ID" → the names, each once, in order. A name the server
+ * would refuse is kept, so its 422 names it next to the field. */
+export function parseParams(text: string): string[] {
+  return [...new Set(text.split(/[\s,;]+/).filter((t) => t.length > 0))];
+}
+
+/** The field's text with a preset's names added after the ones already there (a custom
+ * name the researcher typed stays). */
+export function withPreset(text: string, preset: readonly string[]): string {
+  return parseParams(`${text} ${preset.join(" ")}`).join(", ");
+}
+
+const pad = (n: number): string => String(n).padStart(2, "0");
+
+/** An instant (the API's ISO string) as a datetime-local input's value in this browser's
+ * time zone, to the minute; "" for none. */
+export function toLocalInput(iso: string | null | undefined): string {
+  if (!iso) return "";
+  const d = new Date(iso);
+  if (Number.isNaN(d.getTime())) return "";
+  return `${d.getFullYear()}-${pad(d.getMonth() + 1)}-${pad(d.getDate())}T${pad(d.getHours())}:${pad(d.getMinutes())}`;
+}
+
+/** A datetime-local value (a wall-clock time in this browser's zone) as an aware ISO
+ * timestamp; null for an empty input. What no Date can read is sent as typed, so the
+ * server's 422 names the field. */
+export function fromLocalInput(value: string): string | null {
+  const v = value.trim();
+  if (v === "") return null;
+  const d = new Date(v); // a date-time without an offset is local time (ECMA-262)
+  return Number.isNaN(d.getTime()) ? v : d.toISOString();
+}
+
+/** The inputs of the window, the extra trials, the entry parameters and the completion
+ * rule's overrides, as typed. */
+export interface CrowdInputs {
+  opensAt: string;
+  closesAt: string;
+  extraTrials: string;
+  entryParams: string;
+  minActiveShare: string;
+  abandonMinutes: string;
+}
+
+/** Those fields of the body. An empty bound of the window is null (none; an edit clears
+ * it); a bound left as the edit showed it is sent as saved (the input holds minutes, the
+ * study may have seconds). The completion rule and the timeout are sent only when filled
+ * in (an edit's null would be a 422: they cannot be empty); blank: the server's default for
+ * a new study, unchanged for an edit. The timeout is typed in minutes and sent in seconds. */
+export function crowdFields(v: CrowdInputs, was?: Pick<Study, "opens_at" | "closes_at">): Record<string, unknown> {
+  const bound = (typed: string, saved: string | null | undefined): string | null =>
+    was !== undefined && saved && typed === toLocalInput(saved) ? saved : fromLocalInput(typed);
+  const out: Record<string, unknown> = {
+    opens_at: bound(v.opensAt, was?.opens_at),
+    closes_at: bound(v.closesAt, was?.closes_at),
+    entry_params: parseParams(v.entryParams),
+  };
+  if (v.extraTrials.trim() !== "") out.extra_trials = Number(v.extraTrials);
+  if (v.minActiveShare.trim() !== "") out.min_active_share = Number(v.minActiveShare);
+  if (v.abandonMinutes.trim() !== "") out.abandon_after_seconds = Number(v.abandonMinutes) * 60;
+  return out;
+}
+
+/** The server bounds the timeout in seconds; the form asks for minutes: "greater than or
+ * equal to 60" → "greater than or equal to 1 minute". */
+export function inMinutes(msg: string): string {
+  return msg.replace(/(than(?: or equal to)?) (\d+(?:\.\d+)?)$/, (_, rel: string, n: string) => {
+    const m = Number(n) / 60;
+    return `${rel} ${Number.isInteger(m) ? m : m.toFixed(2)} minute${m === 1 ? "" : "s"}`;
+  });
 }
 
 /** pydantic's "Value error, " prefix is noise next to a field. */
@@ -194,6 +280,34 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
   const target = num("study-target", s?.target_per_condition ?? 10, "1", "10000");
   const code = el("input", { id: "study-code", value: s?.completion_codes.completed ?? "" });
   const declinedCode = el("input", { id: "study-declined-code", value: s?.completion_codes.declined ?? "", placeholder: "none" });
+  const extraTrials = num("study-extra-trials", s?.extra_trials ?? 1, "0", "10");
+
+  // -- the window, the entry parameters, the completion rule ------------------------------
+  const zone = Intl.DateTimeFormat().resolvedOptions().timeZone || "your time zone";
+  const opensAt = el("input", { id: "study-opens-at", type: "datetime-local", value: toLocalInput(s?.opens_at) });
+  const closesAt = el("input", { id: "study-closes-at", type: "datetime-local", value: toLocalInput(s?.closes_at) });
+  const entryParams = el("input", { id: "study-entry-params", placeholder: "e.g. PROLIFIC_PID STUDY_ID SESSION_ID", value: (s?.entry_params ?? []).join(", ") });
+  const preset = (id: string, label: string, names: readonly string[]): HTMLButtonElement => {
+    const b = el("button", { type: "button", id, title: names.join(", ") }, label);
+    b.addEventListener("click", () => {
+      entryParams.value = withPreset(entryParams.value, names);
+      entryParams.focus();
+    });
+    return b;
+  };
+  const entryBox = el("fieldset", { id: "study-entry", class: "group" }, el("legend", {}, "Link parameters to record"),
+    field("entry_params", "Parameter names", entryParams, "(comma or space separated)"),
+    el("div", { class: "row" }, el("span", { class: "muted" }, "add the names of"),
+      preset("preset-prolific", "Prolific", ENTRY_PRESETS.prolific), preset("preset-mturk", "MTurk", ENTRY_PRESETS.mturk)));
+  const share = el("input", { id: "study-min-active-share", type: "number", min: "0", max: "1", step: "0.05",
+    value: s === undefined ? "" : String(s.min_active_share), placeholder: "server default" });
+  const abandon = el("input", { id: "study-abandon-minutes", type: "number", min: "1", max: String(7 * 24 * 60), step: "any",
+    value: s === undefined ? "" : String(s.abandon_after_seconds / 60), placeholder: "server default" });
+  const rulesBox = el("fieldset", { id: "study-rules", class: "group" }, el("legend", {}, "Window and completion rule"),
+    field("opens_at", "Opens at", opensAt, `(${zone}; blank: open at once)`),
+    field("closes_at", "Closes at", closesAt, `(${zone}; blank: no end)`),
+    field("min_active_share", "Share of a trial's ticks with input for it to count", share, "(0–1; blank: the server's default)"),
+    field("abandon_after_seconds", "Minutes without a sign of life before a participant's slot is freed", abandon, "(blank: the server's default)"));
   const redirect = el("input", { id: "study-redirect", value: s === undefined ? "https://app.prolific.com/submissions/complete?cc={code}" : s.completion_redirect ?? "" });
 
   // -- start locations ------------------------------------------------------------------
@@ -330,6 +444,10 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
       completion_codes: { completed: code.value, declined: declinedCode.value.trim() === "" ? null : declinedCode.value.trim() },
       completion_redirect: redirect.value.trim() === "" ? null : redirect.value.trim(),
       conditions,
+      ...crowdFields({
+        opensAt: opensAt.value, closesAt: closesAt.value, extraTrials: extraTrials.value,
+        entryParams: entryParams.value, minActiveShare: share.value, abandonMinutes: abandon.value,
+      }, s),
     };
     if (!draft) for (const k of DRAFT_ONLY) delete all[k];
     return all;
@@ -353,7 +471,7 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
     for (const [key, msgs] of byKey) {
       const span = errors.get(key);
       if (span === undefined) continue;
-      span.textContent = msgs.join("; ");
+      span.textContent = (key === "abandon_after_seconds" ? msgs.map(inMinutes) : msgs).join("; ");
       for (const x of form.querySelectorAll(`[aria-describedby~="${domId(key)}"]`)) {
         x.setAttribute("aria-invalid", "true");
         first ??= x as HTMLElement;
@@ -373,12 +491,14 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
     field("expected_minutes", "Expected minutes (told to participants)", minutes),
     field("platform", "Platform", platform), field("task", "Task", task),
     field("trials_per_participant", "Trials per participant", trials), field("trial_seconds", "Seconds per trial", seconds),
+    field("extra_trials", "Extra trials allowed", extraTrials, "(to make up for trials that did not count)"),
     check("practice", "a practice trial first (never counted, never learned from)", practice),
     field("practice_seconds", "Seconds of the practice trial", practiceSeconds),
     locationsBox,
     field("consent_md", "Consent text (Markdown)", consent), field("instructions_md", "Instructions (Markdown)", instructions),
     questionnaireBox,
     field("target_per_condition", "Participants per condition", target),
+    rulesBox, entryBox,
     field("completion_codes.completed", "Completion code", code),
     field("completion_codes.declined", "Code for a declined consent", declinedCode, "(blank: none)"),
     field("completion_redirect", "Completion redirect ({code})", redirect),
