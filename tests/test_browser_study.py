@@ -8,13 +8,16 @@ closing the tab; a declined consent that a reload shows again with its code; an 
 payload as the Prolific id shown as text on the researcher's page; a researcher creating
 a study with a questionnaire and fixed start locations in the dashboard (the server's 422
 messages next to the fields), editing it, and its participant answering that
-questionnaire; and a researcher seeing a participant appear while they take part.
+questionnaire; a researcher setting the window in local time (a future one refused
+kindly), then opening it and recording entry parameters in an edit; and a researcher
+seeing a participant appear while they take part.
 
 ``RGAME_SCREENSHOTS=<dir>`` saves the pages docs/studies.md shows.
 """
 
 from __future__ import annotations
 
+import csv
 import io
 import json
 import re
@@ -22,8 +25,10 @@ import secrets
 import urllib.parse
 import urllib.request
 from collections.abc import Iterator
+from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
+from zoneinfo import ZoneInfo
 
 import pytest
 from PIL import Image
@@ -624,3 +629,104 @@ def test_researcher_makes_a_study_with_a_questionnaire_and_locations_in_the_dash
     part.click("#send-answers")
     expect(part.locator("#completion-code")).to_have_text("QUEST2027")
     part.context.close()
+
+
+def test_researcher_sets_the_window_and_entry_params_in_the_dashboard(
+    browser: Browser, server: str
+):
+    """The window in the researcher's local time (a zone 5 h 30 ahead of UTC, so the hour
+    and the minute both move), the completion rule and timeout (a 422 in the form's own
+    minutes), a window opening tomorrow refusing a participant kindly; then an edit opening
+    it now, clearing the close and recording Prolific's parameters plus one of the
+    researcher's, and a participant's link parameters in the participants CSV."""
+    zone = ZoneInfo("Asia/Kolkata")
+    res = browser.new_context(
+        viewport={"width": 1280, "height": 1000}, timezone_id="Asia/Kolkata"
+    ).new_page()
+    res.set_default_timeout(30_000)
+    _login_admin(res, server)
+    res.click("#nav-studies")
+    slug = f"w-{secrets.token_hex(3)}"
+    now = datetime.now(zone).replace(second=0, microsecond=0)
+    opens, closes = now + timedelta(days=1), now + timedelta(days=2)
+    local = "%Y-%m-%dT%H:%M"
+    res.fill("#study-title", "Opens tomorrow")
+    res.fill("#study-slug", slug)
+    res.fill("#study-trials", "1")
+    res.fill("#study-seconds", "3")
+    res.fill("#study-code", "WIND2027")
+    res.fill("#study-opens-at", opens.strftime(local))
+    res.fill("#study-closes-at", closes.strftime(local))
+    res.fill("#study-extra-trials", "2")
+    res.fill("#study-min-active-share", "0.25")
+    res.fill("#study-abandon-minutes", "0.5")  # 30 s: under the server's 60 s
+    res.click("#create-study")
+    expect(res.locator("#err-abandon-after-seconds")).to_have_text(
+        "Input should be greater than or equal to 1 minute"
+    )
+    expect(res.locator("#study-abandon-minutes")).to_have_attribute("aria-invalid", "true")
+    res.fill("#study-abandon-minutes", "45")
+    res.click("#create-study")
+    expect(res.locator("#study-page h2")).to_contain_text("Opens tomorrow")
+    sid = int(res.locator("#study-page").get_attribute("data-study") or 0)
+    tok = _admin(server)
+    made = _call(server, f"/api/studies/{sid}", token=tok)
+    assert datetime.fromisoformat(made["opens_at"]) == opens.astimezone(UTC)
+    assert datetime.fromisoformat(made["closes_at"]) == closes.astimezone(UTC)
+    assert (made["extra_trials"], made["min_active_share"]) == (2, 0.25)
+    assert made["abandon_after_seconds"] == 45 * 60 and made["entry_params"] == []
+    res.click("#state-open")
+    expect(res.locator("#study-state")).to_have_text("open")
+
+    # before the window: a friendly page with when to come back, no Start button
+    part = browser.new_context().new_page()
+    part.set_default_timeout(30_000)
+    link = f"{server}/s/{slug}?PROLIFIC_PID=x&STUDY_ID=y&ref=ad&utm=z"
+    part.goto(link)
+    expect(part.locator("#refusal")).to_contain_text(
+        f"opens at {opens.astimezone(UTC):%Y-%m-%d %H:%M} UTC"
+    )
+    expect(part.locator("#come-back")).to_contain_text("come back in about 24 hours")
+    expect(part.locator("#start")).to_have_count(0)
+    _shot(part, "study-not-open.png")
+
+    # the edit shows the saved window in local time; open it now, no end, and record
+    # Prolific's names and the researcher's own ``ref``
+    res.click("#edit-study summary")
+    form = res.locator("#study-edit-form")
+    expect(form.locator("#study-opens-at")).to_have_value(opens.strftime(local))
+    expect(form.locator("#study-abandon-minutes")).to_have_value("45")
+    expect(form.locator("#study-opens-at")).to_be_enabled()  # not draft-only
+    form.locator("#study-opens-at").fill(now.strftime(local))
+    form.locator("#study-closes-at").fill("")
+    form.locator("#preset-prolific").click()
+    params = form.locator("#study-entry-params")
+    expect(params).to_have_value("PROLIFIC_PID, STUDY_ID, SESSION_ID")
+    expect(params).to_be_focused()
+    params.press("End")
+    params.type(", ref")
+    _shot(res, "study-edit-window.png")
+    res.click("#save-study")
+    expect(form.locator(".form-status")).to_have_text("Saved.")
+    edited = _call(server, f"/api/studies/{sid}", token=tok)
+    assert datetime.fromisoformat(edited["opens_at"]) == now.astimezone(UTC)
+    assert edited["closes_at"] is None
+    assert edited["entry_params"] == ["PROLIFIC_PID", "STUDY_ID", "SESSION_ID", "ref"]
+    assert edited["min_active_share"] == 0.25  # sent as shown, unchanged
+
+    # the participant tries again: in, and recorded with the link's named parameters
+    part.click("#retry")
+    expect(part.locator("#consent")).to_be_visible()
+    row = res.locator('#participant-table tr:has(td.pid:text-is("x"))')
+    expect(row.locator("td.status")).to_have_text("arrived")
+    with res.expect_download() as got:
+        res.click("#download-participants")
+    rows = list(csv.DictReader(io.StringIO(Path(got.value.path()).read_text())))
+    assert [r["platform_pid"] for r in rows] == ["x"]
+    assert json.loads(rows[0]["entry_params"]) == {
+        "PROLIFIC_PID": "x",
+        "STUDY_ID": "y",
+        "ref": "ad",
+    }
+    part.context.close()
+    res.context.close()
