@@ -705,7 +705,16 @@ def test_researcher_sets_the_window_and_entry_params_in_the_dashboard(
     expect(params).to_be_focused()
     params.press("End")
     params.type(", ref")
-    _shot(res, "study-edit-window.png")
+    if SHOTS:  # the window and the entry parameters, as docs/studies.md shows them
+        Path(SHOTS).mkdir(parents=True, exist_ok=True)
+        res.evaluate("document.querySelector('#study-edit-form #study-rules').scrollIntoView()")
+        top, bottom = (
+            _box(res, "#study-edit-form #study-rules"),
+            _box(res, "#study-edit-form #study-entry"),
+        )
+        clip = {"x": top["x"] - 8, "y": top["y"] - 8, "width": top["width"] + 16}
+        clip["height"] = bottom["y"] + bottom["height"] + 8 - clip["y"]
+        res.screenshot(path=str(Path(SHOTS) / "study-edit-window.png"), clip=clip)
     res.click("#save-study")
     expect(form.locator(".form-status")).to_have_text("Saved.")
     edited = _call(server, f"/api/studies/{sid}", token=tok)
