@@ -1,7 +1,7 @@
 import { afterAll, describe, expect, it, vi } from "vitest";
 import {
   cleanMessage, crowdFields, ENTRY_PRESETS, errorKey, fieldErrors, fromLocalInput, inMinutes,
-  parseIndices, parseParams, toLocalInput, withPreset, type CrowdInputs,
+  parseIndices, parseParams, toLocalInput, toMinutes, withPreset, type CrowdInputs,
 } from "../src/admin/study_form.ts";
 
 // The researcher's clock for the window's conversions: a zone with a half-hour offset and
@@ -65,7 +65,7 @@ describe("study form", () => {
   });
 
   it("clears an edited study's window with null and keeps a bound it left alone as saved", () => {
-    const was = { opens_at: "2027-01-05T04:00:30Z", closes_at: "2027-01-12T12:30:00Z" };
+    const was = { opens_at: "2027-01-05T04:00:30Z", closes_at: "2027-01-12T12:30:00Z", abandon_after_seconds: 1800 };
     // the edit form shows what was saved, to the minute; left alone it is sent as it was
     const shown = { ...BLANK, opensAt: toLocalInput(was.opens_at), closesAt: toLocalInput(was.closes_at) };
     expect(shown.opensAt).toBe("2027-01-05T09:30");
@@ -95,13 +95,20 @@ describe("study form", () => {
     const blank = crowdFields({ ...BLANK, extraTrials: "" });
     for (const k of ["min_active_share", "abandon_after_seconds", "extra_trials"]) expect(k in blank).toBe(false);
     // an edit's blank is "unchanged", never a null (a 422 for these)
-    const was = { opens_at: null, closes_at: null };
+    const was = { opens_at: null, closes_at: null, abandon_after_seconds: 1800 };
     expect("min_active_share" in crowdFields(BLANK, was)).toBe(false);
+    expect("abandon_after_seconds" in crowdFields(BLANK, was)).toBe(false);
     expect(crowdFields({ ...BLANK, extraTrials: "2", minActiveShare: "0.25", abandonMinutes: "45" })).toMatchObject({
       extra_trials: 2, min_active_share: 0.25, abandon_after_seconds: 2700,
     });
     expect(crowdFields({ ...BLANK, minActiveShare: "0" }).min_active_share).toBe(0); // 0 is a value, not blank
     expect(crowdFields({ ...BLANK, abandonMinutes: "1.5" }).abandon_after_seconds).toBe(90);
+    expect(crowdFields({ ...BLANK, abandonMinutes: "1.1" }).abandon_after_seconds).toBe(66); // not 66.00000000000001
+    // an edit shows 100 s as 1.67 minutes; left alone it stays 100 s, changed it is the new value
+    const odd = { opens_at: null, closes_at: null, abandon_after_seconds: 100 };
+    expect(toMinutes(100)).toBe("1.67");
+    expect(crowdFields({ ...BLANK, abandonMinutes: toMinutes(100) }, odd).abandon_after_seconds).toBe(100);
+    expect(crowdFields({ ...BLANK, abandonMinutes: "2" }, odd).abandon_after_seconds).toBe(120);
   });
 
   it("tells the timeout's bounds in minutes, as the field asks", () => {

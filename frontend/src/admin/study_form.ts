@@ -136,6 +136,11 @@ export function fromLocalInput(value: string): string | null {
   return Number.isNaN(d.getTime()) ? v : d.toISOString();
 }
 
+/** Seconds as the timeout's input shows them: minutes, to the hundredth. */
+export function toMinutes(seconds: number): string {
+  return String(Math.round((seconds / 60) * 100) / 100);
+}
+
 /** The inputs of the window, the extra trials, the entry parameters and the completion
  * rule's overrides, as typed. */
 export interface CrowdInputs {
@@ -148,13 +153,15 @@ export interface CrowdInputs {
 }
 
 /** Those fields of the body. An empty bound of the window is null (none; an edit clears
- * it); a bound left as the edit showed it is sent as saved (the input holds minutes, the
- * study may have seconds). The completion rule and the timeout are sent only when filled
- * in (an edit's null would be a 422: they cannot be empty); blank: the server's default for
- * a new study, unchanged for an edit. The timeout is typed in minutes and sent in seconds. */
-export function crowdFields(v: CrowdInputs, was?: Pick<Study, "opens_at" | "closes_at">): Record<string, unknown> {
+ * it). The completion rule and the timeout are sent only when filled in (an edit's null
+ * would be a 422: they cannot be empty); blank: the server's default for a new study,
+ * unchanged for an edit. The timeout is typed in minutes and sent in seconds. What an edit
+ * left as it showed it (a bound to the minute, the timeout to a hundredth of a minute) is
+ * sent as saved, so saving another field never rounds these. */
+export function crowdFields(v: CrowdInputs, was?: Pick<Study, "opens_at" | "closes_at" | "abandon_after_seconds">): Record<string, unknown> {
   const bound = (typed: string, saved: string | null | undefined): string | null =>
     was !== undefined && saved && typed === toLocalInput(saved) ? saved : fromLocalInput(typed);
+  const minutes = v.abandonMinutes.trim();
   const out: Record<string, unknown> = {
     opens_at: bound(v.opensAt, was?.opens_at),
     closes_at: bound(v.closesAt, was?.closes_at),
@@ -162,7 +169,8 @@ export function crowdFields(v: CrowdInputs, was?: Pick<Study, "opens_at" | "clos
   };
   if (v.extraTrials.trim() !== "") out.extra_trials = Number(v.extraTrials);
   if (v.minActiveShare.trim() !== "") out.min_active_share = Number(v.minActiveShare);
-  if (v.abandonMinutes.trim() !== "") out.abandon_after_seconds = Number(v.abandonMinutes) * 60;
+  if (was !== undefined && minutes === toMinutes(was.abandon_after_seconds)) out.abandon_after_seconds = was.abandon_after_seconds;
+  else if (minutes !== "") out.abandon_after_seconds = Math.round(Number(minutes) * 60 * 1000) / 1000;
   return out;
 }
 
@@ -302,7 +310,7 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
   const share = el("input", { id: "study-min-active-share", type: "number", min: "0", max: "1", step: "0.05",
     value: s === undefined ? "" : String(s.min_active_share), placeholder: "server default" });
   const abandon = el("input", { id: "study-abandon-minutes", type: "number", min: "1", max: String(7 * 24 * 60), step: "any",
-    value: s === undefined ? "" : String(s.abandon_after_seconds / 60), placeholder: "server default" });
+    value: s === undefined ? "" : toMinutes(s.abandon_after_seconds), placeholder: "server default" });
   const rulesBox = el("fieldset", { id: "study-rules", class: "group" }, el("legend", {}, "Window and completion rule"),
     field("opens_at", "Opens at", opensAt, `(${zone}; blank: open at once)`),
     field("closes_at", "Closes at", closesAt, `(${zone}; blank: no end)`),
