@@ -656,7 +656,7 @@ def test_researcher_sets_the_window_and_entry_params_in_the_dashboard(
     res.fill("#study-seconds", "3")
     res.fill("#study-code", "WIND2027")
     res.fill("#study-opens-at", opens.strftime(local))
-    res.fill("#study-closes-at", closes.strftime(local))
+    res.fill("#study-closes-at", now.strftime(local))  # before it opens: the route's check
     res.fill("#study-extra-trials", "2")
     res.fill("#study-min-active-share", "0.25")
     res.fill("#study-abandon-minutes", "0.5")  # 30 s: under the server's 60 s
@@ -666,6 +666,10 @@ def test_researcher_sets_the_window_and_entry_params_in_the_dashboard(
     )
     expect(res.locator("#study-abandon-minutes")).to_have_attribute("aria-invalid", "true")
     res.fill("#study-abandon-minutes", "45")
+    res.click("#create-study")
+    expect(res.locator("#err-closes-at")).to_have_text("closes_at must be after opens_at")
+    expect(res.locator("#err-abandon-after-seconds")).to_have_text("")
+    res.fill("#study-closes-at", closes.strftime(local))
     res.click("#create-study")
     expect(res.locator("#study-page h2")).to_contain_text("Opens tomorrow")
     sid = int(res.locator("#study-page").get_attribute("data-study") or 0)

@@ -312,8 +312,8 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
   const abandon = el("input", { id: "study-abandon-minutes", type: "number", min: "1", max: String(7 * 24 * 60), step: "any",
     value: s === undefined ? "" : toMinutes(s.abandon_after_seconds), placeholder: "server default" });
   const rulesBox = el("fieldset", { id: "study-rules", class: "group" }, el("legend", {}, "Window and completion rule"),
-    field("opens_at", "Opens at", opensAt, `(${zone}; blank: open at once)`),
-    field("closes_at", "Closes at", closesAt, `(${zone}; blank: no end)`),
+    field("opens_at", "Opens at", opensAt, `(${zone}; blank: from when it is opened)`),
+    field("closes_at", "Closes at", closesAt, `(${zone}; blank: until it is closed)`),
     field("min_active_share", "Share of a trial's ticks with input for it to count", share, "(0–1; blank: the server's default)"),
     field("abandon_after_seconds", "Minutes without a sign of life before a participant's slot is freed", abandon, "(blank: the server's default)"));
   const redirect = el("input", { id: "study-redirect", value: s === undefined ? "https://app.prolific.com/submissions/complete?cc={code}" : s.completion_redirect ?? "" });
