@@ -17,7 +17,9 @@ from __future__ import annotations
 
 import asyncio
 import importlib.util
+import json
 import os
+import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
@@ -32,9 +34,16 @@ from alembic.config import Config
 from sqlalchemy import Engine, create_engine, func, select
 
 from backend.bots import BotConfig, BotResult, rest, run_bots
-from backend.local_server import LocalServer, local_server
+from backend.cluster import READY
+from backend.local_server import LocalServer, free_port, local_server
 from backend.storage.models import SampleRecord
-from bench.process_tree import cpu_seconds, descendants, tree_cpu_seconds, tree_memory
+from bench.process_tree import (
+    cpu_seconds,
+    descendants,
+    tree_cpu_by_kind,
+    tree_cpu_seconds,
+    tree_memory,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 LATENESS_P99_MS = 5.0  # a step holds when the pooled tick lateness p99 is within this
@@ -86,6 +95,55 @@ def serve(
         uvicorn_args=args,
     ) as server:
         yield server
+
+
+@contextmanager
+def serve_sharded(
+    tmp: Path,
+    shards: int,
+    database_url: str | None = None,
+    *,
+    deflate: bool = True,
+    env: dict[str, str] | None = None,
+    lifetime_s: float = SERVER_LIFETIME_S,
+    start_timeout_s: float = 120,
+) -> Iterator[LocalServer]:
+    """The sharded layout (``python -m backend.cluster``: ``shards`` session processes, an
+    API-only process and nginx) on ``database_url`` (default: a fresh SQLite file in
+    ``tmp``). The :class:`LocalServer` names the proxy's URL and the pid of the launcher's
+    ``timeout`` wrapper, whose descendants are every process of the layout."""
+    url = migrate(database_url or f"sqlite:///{tmp / f'sharded-{time.monotonic_ns()}.db'}")
+    run_dir = tmp / f"cluster-{time.monotonic_ns()}"
+    run_dir.mkdir(parents=True)
+    log = run_dir / "launcher.log"
+    cmd = [
+        "timeout", str(int(lifetime_s)),
+        sys.executable, "-m", "backend.cluster", "--shards", str(shards),
+        "--host", "127.0.0.1", "--port", str(free_port()), "--database-url", url,
+        "--run-dir", str(run_dir),
+        *([] if deflate else ["--uvicorn-arg=--ws-per-message-deflate", "--uvicorn-arg=false"]),
+    ]  # fmt: skip
+    full_env = {**os.environ, **SERVER_ENV, **(env or {})}
+    with open(log, "w") as out:
+        proc = subprocess.Popen(cmd, cwd=REPO, env=full_env, stdout=out, stderr=subprocess.STDOUT)
+        try:
+            deadline = time.monotonic() + start_timeout_s
+            while True:
+                ready = [ln for ln in log.read_text().splitlines() if ln.startswith(READY)]
+                if ready:
+                    base = json.loads(ready[0].removeprefix(READY))["base"]
+                    break
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise RuntimeError(f"the cluster did not start: {log.read_text()[-4000:]}")
+                time.sleep(0.2)
+            yield LocalServer(base, proc.pid, log)
+        finally:
+            proc.terminate()  # timeout(1) passes SIGTERM on to the launcher
+            try:
+                proc.wait(timeout=45)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait(timeout=10)
 
 
 def db_servers() -> ModuleType:
@@ -199,10 +257,12 @@ async def run_step(
     db_pids = extra_pids() if extra_pids else []
     rows1 = await asyncio.to_thread(counter.count) if counter else None
     t1, wall1, cpu1 = time.monotonic(), time.time(), tree_cpu_seconds(pid)
+    kinds1, bots1 = tree_cpu_by_kind(pid), time.process_time()
     db_cpu1 = _cpu(db_pids)
     before = await asyncio.gather(*(live_status(base, r) for r in bots))
     await asyncio.sleep(max(0.0, t1 + window_s - time.monotonic()))
     t2, wall2, cpu2 = time.monotonic(), time.time(), tree_cpu_seconds(pid)
+    kinds2, bots2 = tree_cpu_by_kind(pid), time.process_time()
     db_cpu2 = _cpu(db_pids)
     mem = tree_memory(pid)
     rows2 = await asyncio.to_thread(counter.count) if counter else None
@@ -246,6 +306,12 @@ async def run_step(
         "server_cpu_cores": None if cpu is None else round(cpu / dt, 3),
         "cpu_core_pct_per_session": None if cpu is None else round(100 * cpu / dt / n, 2),
         "db_cpu_cores": None if db_cpu is None else round(db_cpu / dt, 3),
+        # where the server's CPU went (app processes by role, learner workers, nginx), and
+        # the bots' own (this process: they share the machine)
+        "server_cpu_cores_by_kind": {
+            k: round((kinds2[k] - kinds1.get(k, 0.0)) / dt, 3) for k in sorted(kinds2)
+        },
+        "bots_cpu_cores": round((bots2 - bots1) / dt, 3),
         "server_processes": mem.processes,
         "server_rss_mb": round(mem.rss_mb, 1),
         "server_pss_mb": None if mem.pss_mb is None else round(mem.pss_mb, 1),

@@ -108,8 +108,9 @@ class Settings(BaseSettings):
         enough to reload a page or change networks, short enough that abandoned tabs do not
         hold the server's capacity.
     sessions_per_guest, sessions_per_registered, sessions_per_admin
-        Live sessions one user may hold at once on this process, by account (None: no
-        limit; in the environment ``none``, ``null`` or empty). Beyond it
+        Live sessions one user may hold at once, by account (None: no limit; in the
+        environment ``none``, ``null`` or empty); with replicas or shards sharing the
+        database their live sessions count too (``docs/scaling.md``). Beyond it
         ``POST /api/sessions`` answers 429 ``session_limit`` (``docs/service.md``,
         Admission control).
     session_capacity
@@ -175,6 +176,21 @@ class Settings(BaseSettings):
         only one). Session ids then start with ``<replica_id>-``, which the proxy routes
         by (``deploy/nginx.conf``), and at start-up only this replica's stale sessions are
         ended. Lower-case letters and digits, at most 8; distinct per replica.
+    gil_switch_ms
+        The interpreter's GIL switch interval on a process that hosts sessions
+        (``sys.setswitchinterval``; Python's own default is 5 ms). When a tick releases the
+        GIL inside a numpy call while a request thread runs Python, it waits up to this
+        long to get it back, once per such call: the bound on how far a database flush or a
+        dashboard request in a thread can delay a tick.
+    role
+        What this process serves. ``all`` (the default: one process serves everything, as
+        ``make run`` and the tests run it); ``sessions`` (a session shard: hosts live
+        sessions; behind the proxy only requests about its sessions reach it, and it
+        never starts the crowd trainer); ``api`` (REST only: the dashboard, exports,
+        studies, crowd, accounts; it refuses to host a live session — 503
+        ``no_live_sessions`` — so that no request it serves shares a process, and its
+        GIL, with ticking sessions). ``python -m backend.cluster`` runs one ``api`` and a
+        ``sessions`` process per core behind nginx (``docs/scaling.md``).
     crowd_trainer
         Start the crowd trainer (``backend/crowd/``, ``docs/crowd.md``) as a worker process
         with the server (restarted if it dies); off by default (and in tests). Several
@@ -290,6 +306,8 @@ class Settings(BaseSettings):
         return v
 
     replica_id: str = Field(default="", pattern=r"^[a-z0-9]{0,8}$")
+    role: Literal["all", "api", "sessions"] = "all"
+    gil_switch_ms: float = Field(default=1.0, ge=0.05, le=50)
 
     # Crowd studies (backend/studies/, docs/studies.md): the defaults a new study takes
     # (an unfinished participant unseen this long is abandoned and frees the slot; the share
