@@ -176,3 +176,18 @@ def test_a_new_database_file_gets_16_kib_pages_an_old_one_keeps_its_own(tmp_path
             assert conn.exec_driver_sql("PRAGMA page_size").scalar() == size
             assert conn.exec_driver_sql("PRAGMA journal_mode").scalar() == "wal"
         eng.dispose()
+
+
+def test_references_of_many_sessions_in_one_batch(engine: Engine):
+    # More distinct ids than one reference query takes (sqlite_process._IDS_PER_QUERY).
+    sids = [_session(engine) for _ in range(620)]
+    sample = _samples(1, seed=8)[0]
+    w = _writer(engine)
+    for sid in [*sids, 987_654_321]:
+        w.add(sample, session_id=sid)
+    with pytest.raises(IntegrityError, match=r"session_id \[987654321\]"):
+        w.flush()
+    ok = _writer(engine)
+    for sid in sids:
+        ok.add(sample, session_id=sid)
+    assert ok.flush() == 620 and all(len(_stored(engine, sid)) == 1 for sid in sids[::97])

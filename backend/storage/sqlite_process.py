@@ -32,7 +32,6 @@ Run as ``python -m backend.storage.sqlite_process DATABASE BUSY_MS INSERT_SQL`` 
 from __future__ import annotations
 
 import gc
-import json
 import os
 import pickle
 import sqlite3
@@ -194,6 +193,7 @@ class SqliteProcess:
 
 # The references of ``samples``, checked once per transaction (see _check_references).
 _REFERENCES = (("session_id", None, "sessions"), ("episode_id", "has_episode", "episodes"))
+_IDS_PER_QUERY = 500  # below SQLite's oldest bound on parameters a statement (999)
 
 
 def _check_references(conn: sqlite3.Connection, blocks: list[Any]) -> None:
@@ -216,13 +216,12 @@ def _check_references(conn: sqlite3.Connection, blocks: list[Any]) -> None:
         ids = np.unique(np.concatenate(parts)).tolist() if parts else []
         if not ids:
             continue
-        found = {
-            i
-            for (i,) in conn.execute(
-                f"SELECT id FROM {table} WHERE id IN (SELECT value FROM json_each(?))",
-                (json.dumps(ids),),
-            )
-        }
+        found: set[int] = set()
+        for k in range(0, len(ids), _IDS_PER_QUERY):
+            chunk = ids[k : k + _IDS_PER_QUERY]
+            marks = ",".join("?" * len(chunk))
+            sql = f"SELECT id FROM {table} WHERE id IN ({marks})"
+            found.update(i for (i,) in conn.execute(sql, chunk))
         if len(found) != len(ids):
             missing = sorted(set(ids) - found)[:5]
             raise sqlite3.IntegrityError(
