@@ -263,7 +263,7 @@ export async function playShootout(root: HTMLElement, start: ShootoutOut, auth: 
       el("h2", {}, so.winner === "human" ? "You won!" : so.winner === "robot" ? "The robot won" : so.state === "abandoned" ? "Shootout left" : "A draw"),
       el("p", { id: "shootout-result-text" }, resultText(so)),
       el("ol", { id: "shootout-shots" }, ...so.shots.map((s, i) =>
-        el("li", { "data-goal": String(s.goal) }, `Shot ${i + 1} from location ${s.location}: ${s.goal ? "goal" : "saved"} (${s.seconds.toFixed(1)} s)`))),
+        el("li", { "data-goal": String(s.goal) }, `Shot ${i + 1}: ${s.goal ? "goal" : "saved"} (${s.seconds.toFixed(1)} s)`))),
       extra,
     ),
   );
