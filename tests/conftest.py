@@ -45,6 +45,15 @@ _SERVER_MARKS = (
 _sources: dict[Path, str] = {}
 
 
+@pytest.fixture(scope="session")
+def sqlite_template(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The migrated SQLite file with the test admin that ``service_client.sqlite_url``
+    copies for each module (made once per run)."""
+    from service_client import sqlite_template as make
+
+    return make(tmp_path_factory.mktemp("db-template"))
+
+
 def _source(item: pytest.Item) -> str:
     path = Path(str(item.fspath))
     if path not in _sources:

@@ -3,7 +3,9 @@ and reading server messages until one matches."""
 
 from __future__ import annotations
 
+import contextlib
 import json
+import sqlite3
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -14,9 +16,12 @@ from alembic.config import Config
 from db_servers import PostgresServer, running_postgres
 from fastapi.routing import iter_route_contexts
 from fastapi.testclient import TestClient
+from sqlalchemy.orm import sessionmaker
 from starlette.routing import Mount, Route, WebSocketRoute
 
+from backend.api.accounts import ensure_admin
 from backend.core.config import Settings
+from backend.core.db import make_engine
 from backend.main import create_app
 from backend.protocol import parse_server_message
 
@@ -42,10 +47,38 @@ def pg_server() -> Iterator[PostgresServer]:
         yield server
 
 
+def sqlite_template(directory: Path) -> Path:
+    """A SQLite file in ``directory`` at the head revision with the test admin
+    (:data:`ADMIN`) in it; the ``sqlite_template`` fixture (``conftest.py``) makes it once
+    per test run and the modules' databases are copies of it, so each module pays neither
+    the migration nor the admin's argon2 hash at its first app start."""
+    path = directory / "rgame.db"
+    url = migrate(f"sqlite:///{path}")
+    engine = make_engine(url)
+    try:
+        with sessionmaker(engine)() as db:
+            assert ensure_admin(db, settings_for(url)) == ADMIN[0]
+    finally:
+        engine.dispose()
+    return path
+
+
+def copy_sqlite(src: Path, dst: Path) -> str:
+    """``dst`` as a copy of the SQLite database ``src`` (SQLite's online backup, so pages
+    still in a write-ahead log come along); its URL."""
+    with (
+        contextlib.closing(sqlite3.connect(src)) as a,
+        contextlib.closing(sqlite3.connect(dst)) as b,
+    ):
+        a.backup(b)
+    return f"sqlite:///{dst}"
+
+
 @pytest.fixture(scope="module")
-def sqlite_url(tmp_path_factory: pytest.TempPathFactory) -> str:
-    """A migrated SQLite file shared by a module's tests (each test makes its own users)."""
-    return migrate(f"sqlite:///{tmp_path_factory.mktemp('db') / 'rgame.db'}")
+def sqlite_url(tmp_path_factory: pytest.TempPathFactory, sqlite_template: Path) -> str:
+    """A migrated SQLite file shared by a module's tests (each test makes its own users),
+    with the admin of :data:`ADMIN` already in it."""
+    return copy_sqlite(sqlite_template, tmp_path_factory.mktemp("db") / "rgame.db")
 
 
 NO_ADMISSION_LIMITS: dict[str, Any] = {
@@ -65,6 +98,11 @@ def settings_for(url: str, **overrides: Any) -> Settings:
         # Admission control is tested with explicit limits (test_admission.py); the other
         # tests make several sessions per guest and per app, so the limits are lifted here.
         **NO_ADMISSION_LIMITS,
+        # The freeze is for a server process: in the test process, whose heap holds every
+        # test module and library, its two full collections cost 0.3-0.7 s per app start
+        # (a third of the fast lane). test_gc_freeze.py and test_heap_trim.py turn it on,
+        # and the server-lane tests run the service with its defaults.
+        "gc_freeze": False,
     }
     return Settings(**{**base, **overrides})
 

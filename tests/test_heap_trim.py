@@ -37,7 +37,7 @@ def test_malloc_trim_returns_freed_holes_to_the_kernel() -> None:
 
 
 def test_app_trims_periodically_and_stops_at_shutdown(sqlite_url: str) -> None:  # noqa: F811
-    c = open_client(sqlite_url, malloc_trim_seconds=0.05)
+    c = open_client(sqlite_url, malloc_trim_seconds=0.05, gc_freeze=True)  # as served
     try:
         trimmer = c.app.state.heap_trimmer
         c.portal.call(lambda: asyncio.wait_for(trimmer.wait_trims(2), 10))
