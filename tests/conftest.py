@@ -22,6 +22,7 @@ tests, in about a minute on the 2-core machine.
 from __future__ import annotations
 
 import sys
+from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
@@ -43,6 +44,15 @@ _SERVER_MARKS = (
 )
 
 _sources: dict[Path, str] = {}
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _openapi_once_per_route_set() -> Iterator[None]:
+    """Each in-process app's start-up schema from a memo (``openapi_memo.py``)."""
+    from openapi_memo import memoised
+
+    with memoised():
+        yield
 
 
 @pytest.fixture(scope="session")
