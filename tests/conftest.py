@@ -26,6 +26,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from argon2 import PasswordHasher
 
 TESTS = Path(__file__).resolve().parent
 if str(TESTS) not in sys.path:  # the support modules (db_servers, service_client) import flat
@@ -44,6 +45,29 @@ _SERVER_MARKS = (
 )
 
 _sources: dict[Path, str] = {}
+
+
+# Modules about the password hashing itself, which keep argon2-cffi's default parameters.
+_REAL_ARGON2 = ("test_security_tokens.py", "test_api_auth.py")
+# What the other tests hash with: argon2id all the same, at about a millisecond instead of
+# the defaults' 64 MiB x 3 passes (0.1-0.2 s of both cores per hash; 150 of them made a
+# quarter of the fast lane). A test's own logins and registrations work as served;
+# only the work factor is lower, as Django's test settings lower theirs.
+_CHEAP_HASHER = PasswordHasher(time_cost=1, memory_cost=1024, parallelism=1)
+
+
+@pytest.fixture(autouse=True)
+def _cheap_argon2(request: pytest.FixtureRequest, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Outside :data:`_REAL_ARGON2`, a test's password hashes are made and checked with
+    :data:`_CHEAP_HASHER` (and so is its dummy hash, reset for the test). Module and
+    session fixtures (the template database's admin) set up before this one, with the
+    defaults; a login upgrades such a hash to the current parameters, as in production."""
+    if Path(str(request.node.fspath)).name in _REAL_ARGON2:
+        return
+    from backend.core import security
+
+    monkeypatch.setattr(security, "_hasher", _CHEAP_HASHER)
+    monkeypatch.setattr(security, "_dummy_hash", None)
 
 
 @pytest.fixture(scope="session", autouse=True)
