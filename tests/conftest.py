@@ -12,7 +12,8 @@ file has to remember them:
 ``server``
     starts the service (or nginx, or a bench's server) as a separate process on loopback;
 ``slow``
-    longer statistical or soak runs (set by hand with ``@pytest.mark.slow``).
+    longer statistical or soak runs (set by hand with ``@pytest.mark.slow``), and the
+    modules of :data:`_SLOW_MODULES`.
 
 ``make test`` runs everything; ``make test-fast`` runs
 ``-m "not browser and not postgres and not server and not slow"``: the unit and in-process
@@ -43,6 +44,13 @@ _SERVER_MARKS = (
     "FaultClient(",
     '"uvicorn"',
 )
+
+# Whole modules out of the fast lane, and why (they run in ``make test``).
+_SLOW_MODULES = {
+    # LeRobot's loader in its own interpreter (torch, torchvision): ``make test`` makes
+    # .venv-lerobot first, ``make test-fast`` does not.
+    "test_study_lerobot_load.py": "needs make lerobot-venv",
+}
 
 _sources: dict[Path, str] = {}
 
@@ -125,3 +133,5 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.postgres)
         if any(mark in source for mark in _SERVER_MARKS):
             item.add_marker(pytest.mark.server)
+        if Path(str(item.fspath)).name in _SLOW_MODULES:
+            item.add_marker(pytest.mark.slow)
