@@ -61,9 +61,13 @@ test: install frontend lerobot-venv
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -q || [ $$? -eq 5 ]
 
 # The quick lane while working: unit and in-process tests, no browser, PostgreSQL, server
-# processes or slow runs (markers set by tests/conftest.py); about a minute on 2 cores.
+# processes or slow runs (markers set by tests/conftest.py), in two pytest-xdist workers
+# (a test waiting on the session clock leaves its core to the other worker); under 90 s
+# on 2 cores. The whole suite (make test) stays in one process: its servers, browsers and
+# timings expect the machine to themselves.
 test-fast: install
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest -q \
+		-n 2 --dist worksteal \
 		-m "not browser and not postgres and not server and not slow" || [ $$? -eq 5 ]
 
 lint: install
