@@ -17,7 +17,13 @@ file has to remember them:
 
 ``make test`` runs everything; ``make test-fast`` runs
 ``-m "not browser and not postgres and not server and not slow"``: the unit and in-process
-tests, in about a minute on the 2-core machine.
+tests, in two pytest-xdist workers, in under 90 s on the 2-core machine.
+
+What keeps the in-process tests cheap (the fixtures below and ``service_client.py``): each
+module's SQLite database is a copy of one migrated template that already holds the test
+admin; the apps start without the server's gc freeze; an app's start-up OpenAPI schema is
+built once per route set (``openapi_memo.py``); passwords outside the hashing tests are
+hashed with a low argon2 work factor.
 """
 
 from __future__ import annotations
