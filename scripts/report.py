@@ -222,17 +222,112 @@ def sim_speed_table(result: dict[str, Any]) -> str:
 
 
 def log_growth_table(result: dict[str, Any]) -> str:
-    """One row per table size, then the headline figures."""
+    """One row per table size (the headline figures go in the prose)."""
     cols = ("table_rows", "samples_per_s", "server_cpu_us_per_row", "client_cpu_us_per_row",
             "table_mb", "client_rss_mb", "load_1min")  # fmt: skip
     header = ["rows in samples", "samples/s", "server CPU µs/row", "client CPU µs/row",
               "table MB", "client RSS MB", "load"]  # fmt: skip
     rows = [[s.get(c) for c in cols] for s in result.get("steps") or []]
-    headline = {k: v for k, v in result.items() if not isinstance(v, dict | list)}
-    return table_rows(header, rows) + "\n\n" + generic_table(headline)
+    return table_rows(header, rows)
+
+
+def growth_table(result: dict[str, Any]) -> str:
+    """One row per size: each learner's tick p99 and state, ROGER's experts and RSS growth
+    (the headline figures go in the prose, ``{{ value growth ... }}``)."""
+    learners = result.get("learners") or {}
+    sogp, roger = learners.get("sogp") or {}, learners.get("roger") or {}
+    by_size: dict[int, dict[str, Any]] = {}
+    for kind, r in (("sogp", sogp), ("roger", roger)):
+        for s in r.get("steps") or []:
+            row = by_size.setdefault(s["points"], {})
+            row[kind] = s
+            row[f"{kind}_rss_growth"] = s["rss_mb"] - r["rss_baseline_mb"]
+    header = ["points seen", "SOGP p50 ms", "SOGP p99 ms", "SOGP state MB", "ROGER p50 ms",
+              "ROGER p99 ms", "ROGER state MB", "ROGER RSS +MiB", "experts / distinct"]  # fmt: skip
+    rows = []
+    for size in sorted(by_size):
+        row = by_size[size]
+        a, b = row.get("sogp") or {}, row.get("roger") or {}
+        rows.append([size, a.get("median_ms"), a.get("p99_ms"), a.get("mem_mb"),
+                     b.get("median_ms"), b.get("p99_ms"), b.get("mem_mb"),
+                     row.get("roger_rss_growth"),
+                     f"{b.get('experts')} / {b.get('distinct_experts', '–')}"])  # fmt: skip
+    return table_rows(header, rows)
+
+
+SAMPLE_WRITER_SKIP = ("backend", "sqlite_samples_per_s", "postgres_samples_per_s")
+
+
+def sample_writer_table(result: dict[str, Any]) -> str:
+    """SQLite (``docs/data/sample_writer.json``) beside PostgreSQL (this record), figure by
+    figure: one table for the two runs."""
+    rec = load("sample_writer")
+    sqlite = rec["result"] if rec else {}
+    keys = [k for k in (*sqlite, *(k for k in result if k not in sqlite))
+            if k not in SAMPLE_WRITER_SKIP]  # fmt: skip
+    cells = [[f"`{k}`", sqlite.get(k), result.get(k)] for k in keys]
+    if len(cells) % 2:
+        cells.append(["", "", ""])
+    half = len(cells) // 2  # two figures a row, the first half down the left
+    rows = [cells[i] + cells[half + i] for i in range(half)]
+    return table_rows(["figure", "SQLite", "PostgreSQL"] * 2, rows)
+
+
+def shootout_table(result: dict[str, Any]) -> str:
+    rows = [
+        [p["scorer"], p["goalie"], p["goals"], p["saves"], p["attempts"], p.get("rate", "–")]
+        for p in result.get("pooled", result.get("pairings", []))
+    ]
+    return table_rows(["scorer", "goalie", "goals", "saves", "shots", "goal rate"], rows)
+
+
+SWITCHING_REPRESENTATIONS = {
+    "ba": "BA: ball approach alone",
+    "tr": "TR: trap alone",
+    "aq": "AQ: approach then trap, one policy",
+    "chained": "chained: BA and TR policies under the coded transitioner",
+    "aq+": "AQ+: AQ with the subtask as explicit state",
+    "aq+x4": "AQ+, the state's kernel width ÷ 4",
+}
+
+
+def subtask_switching_table(result: dict[str, Any]) -> str:
+    success = result.get("success", {})
+    rows = []
+    for key, label in SWITCHING_REPRESENTATIONS.items():
+        if key not in success:
+            continue
+        row: list[Any] = [label]
+        for protocol in ("hcc", "batch", "hgc"):
+            cell = success[key].get(protocol)
+            row.append(
+                "–"
+                if cell is None
+                else f"{fmt(cell['mean'])} ({cell['successes']}/{cell['trials']})"
+            )
+        rows.append(row)
+    return table_rows(["task (success rate, trials)", "HCC", "batch", "HGC tutelage"], rows)
+
+
+def crowd_table(result: dict[str, Any]) -> str:
+    summary = result.get("summary", {})
+    rows = []
+    for variant in ("pooled", "weighted", "filtered", "oracle", "hcc"):
+        if variant not in summary:
+            continue
+        v = summary[variant]
+        rows.append([
+            variant,
+            fmt(v["success_rate"]["mean"]),
+            fmt(v["mse"]["mean"]) if "mse" in v else "–",
+            fmt(v["training_points"]["mean"]) if "training_points" in v else "–",
+        ])  # fmt: skip
+    return table_rows(["training set", "field-test rate", "MSE", "training points"], rows)
 
 
 RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
+    "growth": growth_table,
+    "sample_writer_pg": sample_writer_table,
     "log_growth": log_growth_table,
     "functions": functions_table,
     "learners": learners_table,
@@ -240,6 +335,9 @@ RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "soccer": soccer_table,
     "soccer_quick": soccer_table,
     "sim_speed": sim_speed_table,
+    "shootout": shootout_table,
+    "subtask_switching": subtask_switching_table,
+    "crowd": crowd_table,
 }
 
 

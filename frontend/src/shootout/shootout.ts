@@ -146,8 +146,7 @@ export async function playShootout(root: HTMLElement, start: ShootoutOut, auth: 
       el("div", { class: "stage" },
         el("div", { class: "hud", "aria-label": "shootout" },
           el("strong", {}, shot), el("span", {}, score), el("span", {}, "Time ", timeLeft)),
-        el("div", { class: "banners" }, banner),
-        el("div", { class: "view" }, camera),
+        el("div", { class: "view" }, camera, banner), // the banner over the view, as in a trial
         touchUi.stick,
         touchUi.pad,
       ),
