@@ -13,7 +13,7 @@ file has to remember them:
     starts the service (or nginx, or a bench's server) as a separate process on loopback;
 ``slow``
     longer statistical or soak runs (set by hand with ``@pytest.mark.slow``), and the
-    modules of :data:`_SLOW_MODULES`.
+    modules of :data:`_SLOW_MODULES` and tests of :data:`_SLOW_TESTS`.
 
 ``make test`` runs everything; ``make test-fast`` runs
 ``-m "not browser and not postgres and not server and not slow"``: the unit and in-process
@@ -56,6 +56,20 @@ _SLOW_MODULES = {
     # LeRobot's loader in its own interpreter (torch, torchvision): ``make test`` makes
     # .venv-lerobot first, ``make test-fast`` does not.
     "test_study_lerobot_load.py": "needs make lerobot-venv",
+}
+
+# Single tests out of the fast lane, and why: each waits seconds on real time or runs a whole
+# bench, and the lane keeps faster tests of the same code. They run in ``make test``.
+_SLOW_TESTS = {
+    # 140 frames played at the service's 30 Hz over the websocket, then a statistical
+    # estimate (5 s); test_reliability.py and test_crowd_*.py test the estimate itself.
+    "test_crowd_api.py::test_the_random_demonstrator_gets_the_lowest_data_reliability",
+    # 100 ticks at 30 Hz with a learner worker process (4 s); the sogp case stays in the
+    # lane, and test_learner_process.py and test_tick.py test the worker process.
+    "test_trial_clock.py::test_learner_history_grows[roger]",
+    # whole bench runs (2-3 s each); the benches' own functions stay in the lane
+    "test_bench_crowd.py::test_the_export_bench_reports_rows_and_memory",
+    "test_bench_growth.py::test_main_prints_one_json_summary_last",
 }
 
 _sources: dict[Path, str] = {}
@@ -139,5 +153,6 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
             item.add_marker(pytest.mark.postgres)
         if any(mark in source for mark in _SERVER_MARKS):
             item.add_marker(pytest.mark.server)
-        if Path(str(item.fspath)).name in _SLOW_MODULES:
+        name = Path(str(item.fspath)).name
+        if name in _SLOW_MODULES or f"{name}::{item.name}" in _SLOW_TESTS:
             item.add_marker(pytest.mark.slow)
