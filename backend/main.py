@@ -183,6 +183,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             flush_interval=cfg.write_interval_seconds,
             max_pending=cfg.write_max_pending_rows,
             max_backlog_seconds=cfg.write_max_backlog_seconds,
+            process=cfg.write_sqlite_process,
         )
         registry = SessionRegistry(
             engine,
@@ -200,6 +201,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             },
             capacity=cfg.session_capacity,
             retry_after_seconds=cfg.admission_retry_seconds,
+            hosts_sessions=cfg.role != "api",
+            switch_interval=cfg.gil_switch_ms / 1000,
         )
         app.state.settings = cfg
         app.state.engine = engine
@@ -217,7 +220,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # /openapi.json or /docs, inside its async route, and that takes 0.1-0.2 s.
         app.openapi()
         await registry.start()
-        crowd = CrowdWorkerProcess(cfg) if cfg.crowd_trainer else None
+        # A session shard leaves the trainer's CPU to the API process (docs/scaling.md).
+        crowd = CrowdWorkerProcess(cfg) if cfg.crowd_trainer and cfg.role != "sessions" else None
         app.state.crowd_worker = crowd
         if crowd is not None:  # after the migration: the trainer needs the schema at head
             await crowd.start()
@@ -281,6 +285,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             "storage": storage,
             # which process answered (several replicas behind a proxy: docs/scaling.md)
             "replica": app.state.settings.replica_id if hasattr(app.state, "settings") else "",
+            "role": app.state.settings.role if hasattr(app.state, "settings") else "all",
         }
 
     @app.exception_handler(SQLAlchemyError)

@@ -26,7 +26,11 @@ a database migrated to head — default a fresh SQLite file in a temp directory,
   tick while the writer is :attr:`~SampleWriter.held`), flushes in a worker thread whenever
   due as the registry runs them (its poll, 0.1 s, and GIL switch interval, 1 ms; the
   service's batch size and bound), until every row is committed. Also the CPU it took per
-  row in this process and, for the throw-away PostgreSQL server, in the server.
+  row in this process and, for the throw-away PostgreSQL server, in the server. On SQLite
+  the service's writer runs its INSERTs in the SQLite writer process
+  (``write_sqlite_process``; its CPU per row is ``writer_process_cpu_us_per_row``), and the
+  same run is repeated by the writer in this process (``in_process_*``), the lever's
+  baseline in the same bench run.
 
 The ticks are those of a real AIBO + UGS loop (24-D perception, 10-D actions, its ``info``
 every tick and its ``sim_state`` snapshot every 30th), a demonstration on two ticks of
@@ -43,7 +47,9 @@ object as the last line::
      "previous_rows_per_s", "previous_client_cpu_us_per_row",
      "previous_server_cpu_us_per_row", "sustained_rows_per_s", "sustained_vs_previous",
      "sustained_vs_unbatched", "sqlite_samples_per_s" | "postgres_samples_per_s",
-     "client_cpu_us_per_row", "server_cpu_us_per_row", "sessions_at_30hz",
+     "client_cpu_us_per_row", "server_cpu_us_per_row", "held_waits", "writer_process",
+     "writer_process_cpu_us_per_row", "in_process_rows_per_s",
+     "in_process_client_cpu_us_per_row", "sessions_at_30hz",
      "held_at_rows", "held_buffer_mb", "held_bytes_per_row", "load_1min", "target_met"}
 """
 
@@ -181,13 +187,24 @@ def _server_cpu(before: dict[int, float], after: dict[int, float]) -> float:
 
 
 def _sustained(
-    engine: Engine, samples: list[Sample], sessions: int, server: int | None
+    engine: Engine,
+    samples: list[Sample],
+    sessions: int,
+    server: int | None,
+    process: bool | None = None,
 ) -> dict[str, Any]:
     """The service's arrangement: ``add`` here for ``sessions`` interleaved sessions, a
     worker thread flushing whenever due at the registry's poll and with its GIL switch
-    interval, until every row is committed."""
+    interval, until every row is committed. ``process``: the SQLite writer process
+    (None: the service's ``write_sqlite_process``; an older commit's writer has none)."""
     sids = _new_sessions(engine, sessions)
-    w = SampleWriter(engine)  # the service's batch size, interval and bound
+    if process is None:
+        process = bool(getattr(_SERVICE.get("write_sqlite_process"), "default", False))
+    kw = {"process": process} if "process" in inspect.signature(SampleWriter).parameters else {}
+    w = SampleWriter(engine, **kw)  # the service's batch size, interval and bound
+    child = getattr(w, "_process", None)
+    if child is not None:
+        w.wait_ready()  # as in the service, started long before the sessions log
     done = threading.Event()
     errors: list[BaseException] = []
 
@@ -196,6 +213,8 @@ def _sustained(
             while not done.wait(FLUSH_POLL):
                 if w.due():
                     w.flush()
+                    while hasattr(w, "due_again") and w.due_again():  # as the registry does
+                        w.flush()
             w.close()
         except BaseException as exc:  # reported below
             errors.append(exc)
@@ -218,6 +237,9 @@ def _sustained(
         t.join()
         wall = time.perf_counter() - t0
         cpu, server_cpu = time.process_time() - c0, _server_cpu(s0, _cpu_seconds(server))
+        # the writer process's, as it reported after its last commit, start-up excluded
+        writer_cpu = 0.0 if child is None else child.cpu_seconds - child.ready_cpu_seconds
+
     finally:
         sys.setswitchinterval(switch)
     if errors:
@@ -234,6 +256,9 @@ def _sustained(
         "client_cpu_us": cpu / rows * 1e6,
         "server_cpu_us": None if server is None else server_cpu / rows * 1e6,
         "held_waits": held,
+        "writer_process_cpu_us": None
+        if child is None or child.started == 0
+        else writer_cpu / rows * 1e6,
     }
 
 
@@ -349,6 +374,13 @@ def measure(
             else _previous(previous_rev, previous_url, per, sessions, server)
         )
         sus = _sustained(engine, pool[:per], sessions, server)
+        # The same run by the in-process writer (the lever's baseline), when the service
+        # uses the SQLite writer process.
+        inproc = (
+            _sustained(engine, pool[:per], sessions, server, process=False)
+            if sus["writer_process_cpu_us"] is not None
+            else None
+        )
         held = _held_memory(engine, head)
         method = SampleWriter(engine).method
         durability = _durability(engine)
@@ -384,6 +416,14 @@ def measure(
         if sus["server_cpu_us"] is None
         else round(sus["server_cpu_us"], 2),
         "held_waits": sus["held_waits"],
+        "writer_process": sus["writer_process_cpu_us"] is not None,
+        "writer_process_cpu_us_per_row": None
+        if sus["writer_process_cpu_us"] is None
+        else round(sus["writer_process_cpu_us"], 2),
+        "in_process_rows_per_s": None if inproc is None else round(inproc["rate"]),
+        "in_process_client_cpu_us_per_row": None
+        if inproc is None
+        else round(inproc["client_cpu_us"], 2),
         "sessions_at_30hz": round(rate / TICK_HZ),
         "held_at_rows": held["held_at_rows"],
         "held_buffer_mb": round(held["bytes"] / 2**20, 1),
@@ -430,6 +470,12 @@ def _print(r: dict[str, Any]) -> None:
         f"{r['client_cpu_us_per_row']} us/row here"
         + ("" if server is None else f", {server} us/row in the server")
     )
+    if r["writer_process"]:
+        print(
+            f"  of which in the SQLite writer process {r['writer_process_cpu_us_per_row']} "
+            f"us/row; in-process writer (same run) {r['in_process_rows_per_s']:>9} rows/s, "
+            f"CPU {r['in_process_client_cpu_us_per_row']} us/row"
+        )
     print(
         f"held at {r['held_at_rows']} rows: buffer {r['held_buffer_mb']} MB "
         f"({r['held_bytes_per_row']} B/row)"

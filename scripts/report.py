@@ -325,7 +325,65 @@ def crowd_table(result: dict[str, Any]) -> str:
     return table_rows(["training set", "field-test rate", "MSE", "training points"], rows)
 
 
+def service_table(result: dict[str, Any]) -> str:
+    """``bench.service``: the figures of each layout, then one row per ramp step."""
+    layouts = [("sharded" if result.get("shards") else "one process", result)]
+    if result.get("baseline"):
+        layouts.insert(0, ("one process", result["baseline"]))
+    head = [
+        [
+            name,
+            r["max_sogp_sessions"],
+            r["max_roger_sessions"],
+            r["rtt_p50_ms"],
+            r["rtt_p99_ms"],
+        ]
+        for name, r in layouts
+    ]
+    out = table_rows(["layout", "max SOGP", "max ROGER", "rtt p50 ms", "rtt p99 ms"], head)
+    out += "\n\n"
+    steps = result.get("steps", [])
+    rows = [
+        [
+            f"{st.get('shards') or 1} {'shards' if st.get('shards') else 'process'}",
+            st["learner"],
+            st["sessions"],
+            "ok" if st["ok"] else "fail",
+            st["lateness_p99_ms_worst"],
+            st["rtt_p99_ms"],
+            st["server_cpu_cores"],
+            st.get("bots_cpu_cores"),
+            st["server_pss_mb"],
+        ]
+        for st in _telling_steps(steps)
+    ]
+    header = ["layout", "learner", "sessions", "held", "lateness p99 ms", "rtt p99 ms",
+              "server cores", "bots cores", "server PSS MB"]  # fmt: skip
+    out += table_rows(header, rows)
+    return out + (
+        f"\n\nLogging: SQLite {fmt(result.get('sqlite_samples_per_s'))} samples/s, "
+        f"PostgreSQL {fmt(result.get('postgres_samples_per_s'))} samples/s."
+    )
+
+
+def _telling_steps(steps: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Of each ramp (layout, learner): its first step, the largest that held and the one
+    that failed (last attempts); the record keeps them all."""
+    out: list[dict[str, Any]] = []
+    ramps: dict[tuple[Any, str], list[dict[str, Any]]] = {}
+    for st in steps:
+        ramps.setdefault((st.get("shards"), st["learner"]), []).append(st)
+    for ramp in ramps.values():
+        last = {st["sessions"]: st for st in ramp}  # a step tried twice: its last attempt
+        held = [st for st in last.values() if st["ok"]]
+        failed = [st for st in last.values() if not st["ok"]]
+        pick = [next(iter(last.values())), *held[-1:], *failed[:1]]
+        out += [st for i, st in enumerate(pick) if st not in pick[:i]]
+    return out
+
+
 RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
+    "service": service_table,
     "growth": growth_table,
     "sample_writer_pg": sample_writer_table,
     "log_growth": log_growth_table,

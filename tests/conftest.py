@@ -49,6 +49,7 @@ _SERVER_MARKS = (
     "sigkill_run(",
     "FaultClient(",
     '"uvicorn"',
+    '"backend.cluster"',
 )
 
 # Whole modules out of the fast lane, and why (they run in ``make test``).

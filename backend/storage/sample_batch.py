@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import math
 import struct
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from enum import Enum
 from itertools import chain
 from json.encoder import c_make_encoder, encode_basestring_ascii
@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from backend.storage.models import VECTOR_DTYPE
+from backend.storage.vector_dtype import VECTOR_DTYPE
 
 # Column order of a row (the ``samples`` columns the writer fills; ``id`` is the database's).
 COLUMNS: tuple[str, ...] = (
@@ -61,6 +61,8 @@ COLUMNS: tuple[str, ...] = (
     "info",
 )
 JSON_COLUMNS = ("sim_state", "info")
+_FLAGS = ("intervention", "demonstration_requested", "learned")
+_BLOBS = ("perception", "learner_action", "applied_action")  # never NULL
 
 # The fixed-width, never-NULL columns first (one structured array holds them and their
 # length words), then the rest, each encoded as its own (length word + bytes) item.
@@ -389,6 +391,30 @@ class SampleBatch:
         vec[: self.used] = self.vec[: self.used]
         self.vec = vec
 
+    def state(self) -> tuple[Any, ...]:
+        """What :meth:`from_state` rebuilds the block from (its rows only, not its spare
+        capacity): a few arrays and lists of strings, cheap to pickle in bulk (the SQLite
+        writer process, :mod:`backend.storage.sqlite_process`)."""
+        n = self.n
+        return (
+            self.rec[:n],
+            self.vec[: self.used],
+            self.source,
+            self.sim_version,
+            self.sim_state,
+            self.info,
+        )
+
+    @classmethod
+    def from_state(cls, state: tuple[Any, ...]) -> SampleBatch:
+        """The block :meth:`state` described (full: for encoding, not appending)."""
+        rec, vec, source, sim_version, sim_state, info = state
+        b = cls.__new__(cls)
+        b.capacity = b.n = len(rec)
+        b.rec, b.vec, b.used = rec, vec, len(vec)
+        b.source, b.sim_version, b.sim_state, b.info = source, sim_version, sim_state, info
+        return b
+
     # -- encodings -------------------------------------------------------------------------
     def _vector_columns(self) -> tuple[np.ndarray, list[np.ndarray | list[bytes]]]:
         """Per vector column (perception, learner, applied, demo): a 2-D float32 array of
@@ -456,6 +482,25 @@ class SampleBatch:
         """The rows as tuples in :data:`COLUMNS` order."""
         cols = self.columns()
         return list(zip(*(cols[c] for c in COLUMNS), strict=True))
+
+    def sqlite_rows(self) -> Iterator[tuple[Any, ...]]:
+        """The rows as :meth:`rows` has them, made for sqlite3 to bind: flags as ints and
+        vectors as ``bytearray`` (SQLite stores the same integer 0/1 and the same BLOB).
+        The driver binds an exact int, float, str or bytearray directly but sends a
+        ``bool``, ``bytes`` or None through its adapter lookup first (a tuple key, a dict
+        lookup and two attribute lookups each): that was a third of the INSERT's cost for
+        a row's three flags and four vectors. An iterator, so the driver can bind each
+        row tuple as it is made and none is held (nor counted by the garbage collector)."""
+        cols = self.columns()
+        r = self.rec[: self.n]
+        for c in _FLAGS:
+            cols[c] = r[c].view(np.uint8).tolist()
+        for c in _BLOBS:
+            cols[c] = list(map(bytearray, cols[c]))
+        cols["demonstrator_action"] = [
+            None if b is None else bytearray(b) for b in cols["demonstrator_action"]
+        ]
+        return zip(*(cols[c] for c in COLUMNS), strict=True)
 
     def copy_binary(self, text_cache: dict[str, bytes]) -> bytes:
         """The rows as PostgreSQL binary ``COPY`` tuples, columns in :data:`COPY_COLUMNS`
