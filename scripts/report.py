@@ -187,12 +187,24 @@ ROGER_EXPERTS_ROWS = [
 ]
 
 
+ROGER_EXPERTS_EXTRA = [
+    ("experts", "experts in the best particle"),
+    ("distinct_experts", "distinct experts over the particles"),
+    ("p99_over_sogp", "tick p99 / one SOGP's (same stream)"),
+    ("rss_imports_mb", "process RSS after the imports, MiB"),
+    ("rss_growth_mb", "RSS the learners added, MiB"),
+    ("rss_mb", "process peak RSS, MiB"),
+]
+
+
 def roger_experts_table(result: dict[str, Any]) -> str:
     """ROGER now beside the pre-optimisation ROGER loaded from the same state (same run)."""
     rows = [[label, result.get(now), result.get(before)] for now, before, label in
             ROGER_EXPERTS_ROWS if now in result]  # fmt: skip
-    table = table_rows(["figure", "this commit", "before (same state, same run)"], rows)
-    return table + "\n\n" + generic_table(result) if rows else generic_table(result)
+    if not rows:
+        return generic_table(result)
+    rows += [[label, result.get(key), "–"] for key, label in ROGER_EXPERTS_EXTRA if key in result]
+    return table_rows(["figure", "this commit", "before (same state, same run)"], rows)
 
 
 SIM_SPEED_ROWS = [
