@@ -63,6 +63,7 @@ def test_a_load_step_measures_the_server_tree_and_the_log(tmp_path: Path) -> Non
         json.dumps(r)
     assert hcc["sessions"] == 2 and hcc["learning"] is False
     assert hcc["learner_updates"] == 0  # learning off, through the API
-    assert hcc["server_processes"] == 1  # SOGP sessions live in the server process
+    # SOGP sessions live in the server process; its one child is the SQLite writer process
+    assert hcc["server_processes"] == 2
     assert roger["learner_updates"] > 0
-    assert roger["server_processes"] >= 2  # ROGER's worker process is in the tree
+    assert roger["server_processes"] > hcc["server_processes"]  # + ROGER's worker processes
