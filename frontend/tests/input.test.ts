@@ -10,7 +10,8 @@ import {
   saveBindings,
   type KeyValueStore,
 } from "../src/input/keyboard.ts";
-import type { DimInfo } from "../src/net/protocol.ts";
+import { HoldSender } from "../src/net/hold_sender.ts";
+import type { ActionMessage, DimInfo, Frame } from "../src/net/protocol.ts";
 
 const deg = (a: number): number => (a * Math.PI) / 180;
 const dim = (name: string, low: number, high: number, kind: "continuous" | "discrete" = "continuous"): DimInfo =>
@@ -167,5 +168,35 @@ describe("actuation", () => {
     expect(m.forward).toBe(-0.9);
     expect(m.kick).toBe(true);
     expect(() => new ActionBuilder(ACTUATION.slice(0, 3))).toThrow();
+  });
+});
+
+describe("HoldSender", () => {
+  const frame = (n: number): Frame => ({
+    type: "frame", frame: n, t: n / 30, perception: new Array(24).fill(0), source: "default",
+    confidence: 0, learner_confidence: 0, demonstration_requested: false, intervention: false,
+    episode: 1, events: [], score: 0,
+  });
+  const forward = { ...neutralControl(), forward: 1 };
+
+  it("holds once per new frame, releases once on letting go, and sends nothing while closed", () => {
+    const sent: ActionMessage[] = [];
+    let seq = 0;
+    const hold = new HoldSender((m) => sent.push(m), () => ++seq);
+    const b = new ActionBuilder(ACTUATION);
+    expect(hold.step(frame(1), b, true, forward, 1 / 60, true)).toBe(true);
+    expect(hold.step(frame(1), b, true, forward, 1 / 60, true)).toBe(false); // same frame: answered
+    expect(hold.step(frame(2), b, true, forward, 1 / 60, true)).toBe(true);
+    expect(hold.step(frame(2), b, true, neutralControl(), 1 / 60, false)).toBe(false);
+    expect(hold.step(frame(3), b, true, neutralControl(), 1 / 60, false)).toBe(false); // one release
+    expect(sent.map((m) => [m.mode, m.frame, m.seq])).toEqual([["hold", 1, 1], ["hold", 2, 2], ["release", 2, 3]]);
+    expect(sent[0].action?.[0]).toBeCloseTo(0.3);
+    expect(sent[2].action).toBeNull();
+    // a closed socket sends nothing but still follows the player; a new welcome answers afresh
+    expect(hold.step(frame(4), b, false, forward, 1 / 60, true)).toBe(false);
+    expect(hold.active).toBe(true);
+    hold.restart();
+    expect(hold.step(frame(1), b, true, forward, 1 / 60, true)).toBe(true);
+    expect(sent.at(-1)?.frame).toBe(1);
   });
 });

@@ -4,7 +4,7 @@
 import { ActionBuilder, isActive, mergeControls } from "../input/control.ts";
 import { TouchInput } from "../input/touch.ts";
 import { TouchControls, prefersTouch } from "../input/touch_controls.ts";
-import { GAMEPAD_HELP, GamepadInput, Button, type GamepadProvider } from "../input/gamepad.ts";
+import { GAMEPAD_HELP, GamepadInput, Button, browserGamepads } from "../input/gamepad.ts";
 import {
   KEY_ACTIONS,
   KeyboardInput,
@@ -286,9 +286,7 @@ export async function mountPlay(root: HTMLElement, sessionId: string): Promise<P
 
   // --- input -------------------------------------------------------------------------
   const keyboard = new KeyboardInput();
-  const provider: GamepadProvider | null =
-    typeof navigator.getGamepads === "function" ? { getGamepads: () => navigator.getGamepads() } : null;
-  const gamepad = new GamepadInput(provider);
+  const gamepad = new GamepadInput(browserGamepads());
   const boundCodes = (): Set<string> => new Set(Object.values(bindings));
   const onKeyDown = (e: KeyboardEvent): void => {
     if (remapping !== null) {

@@ -33,6 +33,13 @@ export interface GamepadProvider {
   getGamepads(): readonly (PadLike | null)[];
 }
 
+/** The browser's gamepads, or null where the Gamepad API is missing. */
+export function browserGamepads(): GamepadProvider | null {
+  return typeof navigator !== "undefined" && typeof navigator.getGamepads === "function"
+    ? { getGamepads: () => navigator.getGamepads() }
+    : null;
+}
+
 export const DEFAULT_DEAD_ZONE = 0.15;
 
 /** Radial dead-zone: inside ``dz`` reads 0, outside rescales so the edge is still 1. */

@@ -144,3 +144,25 @@ export class KeyboardInput {
     return this.edges.splice(0, this.edges.length);
   }
 }
+
+/** Feed ``keyboard`` from the window's key events for the codes ``bindings`` uses (their
+ * default action suppressed: Space and the arrows would scroll or press a focused button);
+ * a lost focus releases every key. The returned function stops listening. */
+export function listenForKeys(keyboard: KeyboardInput, bindings: Readonly<Bindings> = DEFAULT_BINDINGS): () => void {
+  const bound = new Set(Object.values(bindings));
+  const onKeyDown = (e: KeyboardEvent): void => {
+    if (!bound.has(e.code)) return;
+    e.preventDefault();
+    keyboard.keyDown(e.code, e.repeat);
+  };
+  const onKeyUp = (e: KeyboardEvent): void => keyboard.keyUp(e.code);
+  const onBlur = (): void => keyboard.clear();
+  window.addEventListener("keydown", onKeyDown);
+  window.addEventListener("keyup", onKeyUp);
+  window.addEventListener("blur", onBlur);
+  return () => {
+    window.removeEventListener("keydown", onKeyDown);
+    window.removeEventListener("keyup", onKeyUp);
+    window.removeEventListener("blur", onBlur);
+  };
+}

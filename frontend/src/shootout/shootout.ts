@@ -7,12 +7,13 @@
 // they play with (the app's login, or a participant's study token).
 
 import { ActionBuilder, isActive, mergeControls } from "../input/control.ts";
-import { GamepadInput, type GamepadProvider } from "../input/gamepad.ts";
-import { DEFAULT_BINDINGS, KeyboardInput, keyboardControl } from "../input/keyboard.ts";
+import { GamepadInput, browserGamepads } from "../input/gamepad.ts";
+import { DEFAULT_BINDINGS, KeyboardInput, keyboardControl, listenForKeys } from "../input/keyboard.ts";
 import { TouchInput } from "../input/touch.ts";
 import { TouchControls, prefersTouch } from "../input/touch_controls.ts";
 import { api, wsUrl, type Auth } from "../net/api.ts";
 import type { Frame, ServerMessage } from "../net/protocol.ts";
+import { HoldSender } from "../net/hold_sender.ts";
 import { ReconnectingClient } from "../net/reconnecting.ts";
 import { drawCamera } from "../game/view.ts";
 import { el } from "../ui/dom.ts";
@@ -160,8 +161,7 @@ export async function playShootout(root: HTMLElement, start: ShootoutOut, auth: 
   let builder: ActionBuilder | null = null;
   let latest: Frame | null = null;
   let seq = 0;
-  let lastSent = -1;
-  let active = false;
+  const hold = new HoldSender((m) => client.send(m), () => ++seq);
   let over = false;
   let bannerTimer: ReturnType<typeof setTimeout> | undefined;
   const refresh = (): void => {
@@ -176,7 +176,7 @@ export async function playShootout(root: HTMLElement, start: ShootoutOut, auth: 
   client.onMessage((m: ServerMessage) => {
     if (m.type === "welcome") {
       builder = new ActionBuilder(m.spaces.actuation);
-      lastSent = -1;
+      hold.restart();
     } else if (m.type === "frame" && !over) {
       latest = m;
       debug.lastFrame = m;
@@ -198,20 +198,8 @@ export async function playShootout(root: HTMLElement, start: ShootoutOut, auth: 
   client.start();
 
   const keyboard = new KeyboardInput();
-  const provider: GamepadProvider | null =
-    typeof navigator.getGamepads === "function" ? { getGamepads: () => navigator.getGamepads() } : null;
-  const gamepad = new GamepadInput(provider);
-  const bound = new Set(Object.values(DEFAULT_BINDINGS));
-  const onKeyDown = (e: KeyboardEvent): void => {
-    if (!bound.has(e.code)) return;
-    e.preventDefault();
-    keyboard.keyDown(e.code, e.repeat);
-  };
-  const onKeyUp = (e: KeyboardEvent): void => keyboard.keyUp(e.code);
-  const onBlur = (): void => keyboard.clear();
-  window.addEventListener("keydown", onKeyDown);
-  window.addEventListener("keyup", onKeyUp);
-  window.addEventListener("blur", onBlur);
+  const gamepad = new GamepadInput(browserGamepads());
+  const stopKeys = listenForKeys(keyboard);
   const cctx = camera.getContext("2d");
   let last = performance.now();
   let raf = 0;
@@ -222,17 +210,7 @@ export async function playShootout(root: HTMLElement, start: ShootoutOut, auth: 
     if (onTouch) touchUi.render();
     const nowActive = isActive(c) && !over;
     const f = latest;
-    if (f !== null && builder !== null && client.state === "open") {
-      if (nowActive && f.frame > lastSent) {
-        client.send({ type: "action", frame: f.frame, action: builder.build(c, dt, f.perception), mode: "hold", hgc: null, seq: ++seq });
-        debug.actionsSent += 1;
-        lastSent = f.frame;
-      } else if (!nowActive && active) {
-        builder.release();
-        client.send({ type: "action", frame: f.frame, action: null, mode: "release", hgc: null, seq: ++seq });
-      }
-    }
-    active = nowActive;
+    if (hold.step(f, builder, client.state === "open", c, dt, nowActive)) debug.actionsSent += 1;
     if (f !== null) {
       timeLeft.textContent = f.time_left == null ? "—" : `${Math.ceil(f.time_left)}s`;
       if (cctx !== null) drawCamera(cctx, camera.width, camera.height, f.perception);
@@ -243,9 +221,7 @@ export async function playShootout(root: HTMLElement, start: ShootoutOut, auth: 
 
   await finished;
   cancelAnimationFrame(raf);
-  window.removeEventListener("keydown", onKeyDown);
-  window.removeEventListener("keyup", onKeyUp);
-  window.removeEventListener("blur", onBlur);
+  stopKeys();
   touchUi.setVisible(false);
   client.close();
   // the result is stored as the session ends: ask until it is (a few tries)

@@ -7,12 +7,13 @@
 // learner, τ, the seed or the start location.
 
 import { ActionBuilder, isActive, mergeControls } from "../input/control.ts";
-import { GamepadInput, Button, type GamepadProvider } from "../input/gamepad.ts";
-import { DEFAULT_BINDINGS, KeyboardInput, keyboardControl } from "../input/keyboard.ts";
+import { GamepadInput, Button, browserGamepads } from "../input/gamepad.ts";
+import { DEFAULT_BINDINGS, KeyboardInput, keyboardControl, listenForKeys } from "../input/keyboard.ts";
 import { TouchInput } from "../input/touch.ts";
 import { TouchControls } from "../input/touch_controls.ts";
 import { wsUrl } from "../net/api.ts";
 import type { Frame, ServerMessage, Source } from "../net/protocol.ts";
+import { HoldSender } from "../net/hold_sender.ts";
 import { ReconnectingClient } from "../net/reconnecting.ts";
 import { drawCamera, drawRobot, motorsOf } from "../game/view.ts";
 import { el } from "../ui/dom.ts";
@@ -137,8 +138,7 @@ export async function playTrial(root: HTMLElement, api: StudyApi, opts: TrialOpt
   let builder: ActionBuilder | null = null;
   let latest: Frame | null = null;
   let seq = 0;
-  let lastSent = -1;
-  let active = false;
+  const hold = new HoldSender((m) => client.send(m), () => ++seq);
   let helperOn = false;
   let over = false;
   let bannerTimer: ReturnType<typeof setTimeout> | undefined;
@@ -155,7 +155,7 @@ export async function playTrial(root: HTMLElement, api: StudyApi, opts: TrialOpt
   client.onMessage((m: ServerMessage) => {
     if (m.type === "welcome") {
       builder = new ActionBuilder(m.spaces.actuation);
-      lastSent = -1;
+      hold.restart();
     } else if (m.type === "frame" && !over) {
       latest = m;
       debug.lastFrame = m;
@@ -174,26 +174,14 @@ export async function playTrial(root: HTMLElement, api: StudyApi, opts: TrialOpt
   client.start();
 
   const keyboard = new KeyboardInput();
-  const provider: GamepadProvider | null =
-    typeof navigator.getGamepads === "function" ? { getGamepads: () => navigator.getGamepads() } : null;
-  const gamepad = new GamepadInput(provider);
-  const bound = new Set(Object.values(DEFAULT_BINDINGS));
-  const onKeyDown = (e: KeyboardEvent): void => {
-    if (!bound.has(e.code)) return;
-    e.preventDefault(); // Space / arrows would scroll or press a focused button
-    keyboard.keyDown(e.code, e.repeat);
-  };
-  const onKeyUp = (e: KeyboardEvent): void => keyboard.keyUp(e.code);
-  const onBlur = (): void => keyboard.clear();
-  window.addEventListener("keydown", onKeyDown);
-  window.addEventListener("keyup", onKeyUp);
-  window.addEventListener("blur", onBlur);
+  const gamepad = new GamepadInput(browserGamepads());
+  const stopKeys = listenForKeys(keyboard);
   const setHelper = (on: boolean): void => {
     if (!opts.helperAvailable) return;
     helperOn = on;
     helper.setAttribute("aria-pressed", String(on));
     helper.textContent = `Helper: ${on ? "on" : "off"}`;
-    client.send({ type: "action", frame: Math.max(0, latest?.frame ?? 0), action: null, mode: active ? "hold" : "release", hgc: on, seq: ++seq });
+    client.send({ type: "action", frame: Math.max(0, latest?.frame ?? 0), action: null, mode: hold.active ? "hold" : "release", hgc: on, seq: ++seq });
   };
   helper.addEventListener("click", () => setHelper(!helperOn));
 
@@ -211,17 +199,7 @@ export async function playTrial(root: HTMLElement, api: StudyApi, opts: TrialOpt
     if (onTouch) touchUi.render();
     const nowActive = isActive(c) && !over;
     const f = latest;
-    if (f !== null && builder !== null && client.state === "open") {
-      if (nowActive && f.frame > lastSent) {
-        client.send({ type: "action", frame: f.frame, action: builder.build(c, dt, f.perception), mode: "hold", hgc: null, seq: ++seq });
-        debug.actionsSent += 1;
-        lastSent = f.frame;
-      } else if (!nowActive && active) {
-        builder.release();
-        client.send({ type: "action", frame: f.frame, action: null, mode: "release", hgc: null, seq: ++seq });
-      }
-    }
-    active = nowActive;
+    if (hold.step(f, builder, client.state === "open", c, dt, nowActive)) debug.actionsSent += 1;
     if (f !== null) {
       control.textContent = IN_CONTROL[f.source];
       control.dataset.source = f.source;
@@ -248,9 +226,7 @@ export async function playTrial(root: HTMLElement, api: StudyApi, opts: TrialOpt
   await finished;
   clearInterval(poller);
   cancelAnimationFrame(raf);
-  window.removeEventListener("keydown", onKeyDown);
-  window.removeEventListener("keyup", onKeyUp);
-  window.removeEventListener("blur", onBlur);
+  stopKeys();
   touchUi.setVisible(false);
   client.close();
   nudge.hidden = true;
