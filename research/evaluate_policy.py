@@ -38,7 +38,6 @@ import numpy as np
 from backend.learners.base import Learner
 from backend.learners.roger import ROGER
 from backend.learners.sogp import SOGPConfig
-from backend.loop.policy import LearnedPolicy
 from backend.sim.controllers import make_controller
 from backend.sim.evaluate import parse_locations
 from backend.sim.field_test import (
@@ -49,6 +48,7 @@ from backend.sim.field_test import (
     run_field_test,
 )
 from research.hyperparams import training_settings
+from research.learners.prev_action import SOGPPrevAction, policy_for
 from research.learners.roger_gibbs import refine_splits
 from research.meta_experts import (
     SHARED_MIN_SHARE,
@@ -145,9 +145,10 @@ def field_test_policy(
     *,
     max_ticks: int = TRIAL_TICKS,
 ) -> FieldTestResult:
-    """Field-test a trained learner as a policy (fresh adapter per trial)."""
+    """Field-test a trained learner as a policy (fresh adapter per trial,
+    :func:`~research.learners.prev_action.policy_for`)."""
     return _field_test(
-        lambda: LearnedPolicy(learner), learner.kind, task, seed, trials, locations, max_ticks
+        lambda: policy_for(learner), learner.kind, task, seed, trials, locations, max_ticks
     )
 
 
@@ -201,9 +202,13 @@ def meta_action_mse(meta: MetaExperts, heldout: Demonstrations) -> float:
 
 def action_mse(learner: Learner, heldout: Demonstrations) -> float:
     """Mean squared error of the learner's [-1, 1]-scaled actions against the held-out
-    demonstrated ones (all 10 dimensions, all held-out ticks)."""
+    demonstrated ones (all 10 dimensions, all held-out ticks; the previous-action SOGP is
+    given the demonstrated previous action, one-step ahead)."""
     X, Y = heldout.unit()
-    Y_hat, _ = learner.predict_many(X)
+    if isinstance(learner, SOGPPrevAction):
+        Y_hat = learner.predict_demonstrations(X, Y, heldout.episodes)
+    else:
+        Y_hat, _ = learner.predict_many(X)
     return float(np.mean((np.asarray(Y_hat) - Y) ** 2))
 
 

@@ -139,6 +139,11 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
         thin_by_state=False,
     ),
     ("goalie", "roger_temporal"): TrainingSettings({"w": 0.2}, 2000 * 4, thin_by_state=False),
+    # The cheap temporal baseline (issue 20): SOGP's settings and training set, the previous
+    # applied action appended to the input (research/learners/prev_action.py).
+    ("ugs", "sogp_prev_action"): TrainingSettings({"w": 0.2}, 3000),
+    ("mgs", "sogp_prev_action"): TrainingSettings({"w": 0.2}, 4000, True),
+    ("goalie", "sogp_prev_action"): TrainingSettings({"w": 0.2}, 2000),
     ("ugs", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1500),
     ("mgs", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1000, True),
     ("goalie", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1000),

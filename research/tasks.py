@@ -10,9 +10,11 @@ from __future__ import annotations
 
 from backend.sim.task import TASKS, Task, get_task
 
-LEARNERS: tuple[str, ...] = ("sogp", "roger", "lwpr", "roger_temporal")
+LEARNERS: tuple[str, ...] = ("sogp", "roger", "lwpr", "roger_temporal", "sogp_prev_action")
 """Learner kinds of the study, in the order of the results table (``roger_temporal``: the
-temporal ROGER of issue 20, :mod:`backend.learners.roger_temporal`)."""
+temporal ROGER of issue 20, :mod:`backend.learners.roger_temporal`; ``sogp_prev_action``:
+its cheap baseline, SOGP with the previous applied action appended to its input,
+:mod:`research.learners.prev_action`)."""
 
 # Thesis Table 5.1, % success over the 13 locations ("–": not reported).
 THESIS_PERCENT: dict[str, dict[str, int]] = {

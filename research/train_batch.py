@@ -30,6 +30,7 @@ from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION, KICK_INDEX
 from backend.sim.controllers import make_controller
 from backend.sim.field_test import TRIAL_TICKS, run_field_test
 from research.hyperparams import training_settings
+from research.learners.prev_action import RESEARCH_KINDS, SOGPPrevAction
 from research.learners.roger_gibbs import refine_splits
 from research.tasks import get_task
 from research.training_cli import add_output_args, finish, training_parser
@@ -159,7 +160,7 @@ def thin_per_state(states: np.ndarray, per_state: int) -> np.ndarray:
 def make_learner(task: str, kind: str, seed: int, **overrides: Any) -> Learner:
     """A fresh learner of ``kind`` with the study's settings for ``task`` (24 → 10)."""
     cfg = {**training_settings(task, kind).config, **overrides}
-    klass = learner_class(kind)
+    klass = RESEARCH_KINDS.get(kind) or learner_class(kind)
     return klass(len(AIBO_PERCEPTION), len(AIBO_ACTUATION), config=klass.Config(**cfg), seed=seed)
 
 
@@ -249,7 +250,10 @@ def train_on(
         idx = thin_per_state(demos.states, max_points_per_state)
     learner = make_learner(demos.task, kind, seed, **overrides)
     t0 = time.perf_counter()
-    if len(idx):
+    if len(idx) and isinstance(learner, SOGPPrevAction):
+        # each kept tick with the action recorded before it, not the previous kept tick's
+        learner.update_demonstrations(X, Y, demos.episodes, idx)
+    elif len(idx):
         learner.update_many(X[idx], Y[idx])
         if settings.refine is not None and isinstance(learner, ROGER):
             refine_splits(learner, **settings.refine)
