@@ -48,7 +48,8 @@ from backend.sim.field_test import (
     run_field_test,
 )
 from research.hyperparams import training_settings
-from research.learners.prev_action import SOGPPrevAction, policy_for
+from research.learners.episodes import policy_for
+from research.learners.prev_action import SOGPPrevAction
 from research.learners.roger_gibbs import refine_splits
 from research.meta_experts import (
     SHARED_MIN_SHARE,

@@ -140,10 +140,13 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
     ),
     ("goalie", "roger_temporal"): TrainingSettings({"w": 0.2}, 2000 * 4, thin_by_state=False),
     # The cheap temporal baseline (issue 20): SOGP's settings and training set, the previous
-    # applied action appended to the input (research/learners/prev_action.py).
-    ("ugs", "sogp_prev_action"): TrainingSettings({"w": 0.2}, 3000),
-    ("mgs", "sogp_prev_action"): TrainingSettings({"w": 0.2}, 4000, True),
-    ("goalie", "sogp_prev_action"): TrainingSettings({"w": 0.2}, 2000),
+    # applied action appended to the input (research/learners/prev_action.py) under its own
+    # width. Tuning seed 10 (13 x 1), action_w in {0.2, 0.5, 1, 2, 4}: MGS 0, 0, 1, 0, 0 of
+    # 13 (SOGP 0); UGS 0, 0, 4, 5, 9 (SOGP 9): the closer the action's kernel, the more the
+    # closed loop repeats its own last action. The goalie takes MGS's width, untuned.
+    ("ugs", "sogp_prev_action"): TrainingSettings({"w": 0.2, "action_w": 4.0}, 3000),
+    ("mgs", "sogp_prev_action"): TrainingSettings({"w": 0.2, "action_w": 1.0}, 4000, True),
+    ("goalie", "sogp_prev_action"): TrainingSettings({"w": 0.2, "action_w": 1.0}, 2000),
     ("ugs", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1500),
     ("mgs", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1000, True),
     ("goalie", "lwpr"): TrainingSettings({"init_D": 4.0, "w_gen": 0.2}, 1000),

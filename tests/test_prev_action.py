@@ -8,10 +8,10 @@ import numpy as np
 from backend.learners.kernels import RBF
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION, KICK_INDEX
 from research.evaluate_policy import default_rows
+from research.learners.episodes import policy_for
 from research.learners.prev_action import (
     PrevActionPolicy,
     SOGPPrevAction,
-    policy_for,
     previous_actions,
 )
 from research.tasks import TASKS

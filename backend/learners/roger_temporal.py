@@ -48,10 +48,12 @@ pruned below ``10⁻⁴`` of the best, so they hold a few experts).
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from typing import Annotated, Any, ClassVar
 
 import numpy as np
-from pydantic import Field
+from pydantic import BeforeValidator, Field
+from scipy.linalg import cholesky, solve_triangular
+from scipy.special import gammaln
 
 from backend.learners.base import LearnerFormatError, confidence_from_variance
 from backend.learners.registry import register
@@ -77,11 +79,24 @@ class ROGERTemporalConfig(ROGERConfig):
         on most inputs, which swamps any transition probability: the learner then answers
         with the expert of the best gate every tick, as if it had no memory. ``h < 1``
         lets the learned transitions and the persistence decide where the gates are close.
+
+    switch_gate_dims : tuple of int or None
+        Input dimensions the gates read in prediction's Viterbi step (the marginal of each
+        expert's Student-t over them); None: all. Inference always reads all.
+    max_run : float
+        In prediction an expert may stay active for at most ``max_run`` times its longest
+        run in the learned stream (the best particle's window labels, in arrival order);
+        then the best path must leave it (a truncated duration, semi-Markov). 0: no limit.
     """
 
     persistence: float = Field(20.0, ge=0, le=1e6)
     transition_beta: float = Field(1.0, ge=1e-6, le=1e6)
     switch_gate_power: float = Field(1.0, gt=0, le=1)
+    switch_gate_dims: Annotated[
+        tuple[Annotated[int, Field(ge=0, le=100_000)], ...] | None,
+        BeforeValidator(lambda v: tuple(v) if isinstance(v, list) else v),
+    ] = None
+    max_run: float = Field(0.0, ge=0, le=1e6)
 
 
 def _lineages(p: _Particle) -> dict[int, int]:
@@ -117,6 +132,14 @@ class ROGERTemporal(ROGER):
         for p in self.particles_:
             p.trans = {}
         self.belief_: dict[int, float] = {}  # lineage -> probability of being active
+        self.run_: dict[int, int] = {}  # lineage -> ticks its best path has stayed in it
+        self._pred_cache: dict[Any, Any] = {}
+
+    def begin_episode(self) -> None:
+        """Forget which expert is active (a new episode: the next prediction starts from
+        the experts' sizes and the gates, not from where the last episode ended)."""
+        self.belief_ = {}
+        self.run_ = {}
 
     # -- inference -----------------------------------------------------------------------
     def _crp_log(self, p: _Particle, sticky_uid: int) -> np.ndarray:
@@ -177,6 +200,7 @@ class ROGERTemporal(ROGER):
         # The demonstrated pair says which expert is active now.
         best = self.particles_[self.best_particle()]
         self.belief_ = {_lineages(best)[best.last]: 1.0}
+        self.run_ = {}
 
     def recount_transitions(self) -> None:
         """Rebuild every particle's transition counts from its window labels in arrival
@@ -216,36 +240,120 @@ class ROGERTemporal(ROGER):
         T = np.array([np.exp(self._row_log(p, e.lineage, base)[:-1]) for e in p.experts])
         return [e.lineage for e in p.experts], T.reshape(len(p.experts), len(p.experts))
 
-    def _expert_probs(self, x: np.ndarray, p: _Particle) -> np.ndarray:
+    def _switch_gates(self, x: np.ndarray, p: _Particle) -> np.ndarray:
+        """Each expert's tempered gate log density of ``x`` for the Viterbi step: all input
+        dimensions, or the marginal over ``switch_gate_dims`` (cached per expert)."""
+        dims = self.config.switch_gate_dims
+        if dims is None:
+            return self._gate_rows(x)[p.rows]
+        S = np.asarray(dims, dtype=np.int64)
+        if S.max() >= self.in_dim:
+            raise ValueError(f"switch_gate_dims name a dimension >= {self.in_dim}")
+        prior = self.prior_
+        D, d = prior.dim, len(S)
+        out = np.empty(len(p.experts))
+        cache = self._pred_cache.setdefault("marginal", {})
+        if len(cache) > 4096:
+            cache.clear()
+        for i, e in enumerate(p.experts):
+            g = e.gate
+            key = (e.uid, g.n)
+            f = cache.get(key)
+            if f is None:
+                lam = (g.chol @ g.chol.T)[np.ix_(S, S)]
+                L = cholesky(lam, lower=True)
+                inv = solve_triangular(L, np.eye(d), lower=True)
+                kappa = prior.kappa0 + g.n
+                dof = prior.nu0 + g.n - D + 1.0  # a marginal of a Student-t keeps its dof
+                ratio = (kappa + 1.0) / (kappa * dof)
+                logdet_b = 2.0 * float(np.log(L.diagonal()).sum()) + d * math.log(ratio)
+                head = (
+                    gammaln(0.5 * (dof + d))
+                    - gammaln(0.5 * dof)
+                    - 0.5 * d * math.log(dof * math.pi)
+                    - 0.5 * logdet_b
+                )
+                f = (g.mu[S].copy(), inv, float(head), 0.5 * (dof + d), ratio * dof)
+                cache[key] = f
+            z = f[1] @ (x[S] - f[0])
+            out[i] = f[2] - f[3] * math.log1p(float(z @ z) / f[4])
+        return self.config.gate_power * out
+
+    def longest_runs(self) -> dict[int, int]:
+        """The best particle's longest run of each expert (lineage) in its window labels,
+        in arrival order (consecutive arrivals only); cached per model version."""
+        best = self.best_particle()
+        key = ("runs", best, self.version_)
+        if key in self._pred_cache:
+            return self._pred_cache[key]
+        self._pred_cache = {k: v for k, v in self._pred_cache.items() if k[0] != "runs"}
+        p = self.particles_[best]
+        valid = np.flatnonzero(self.win_t_ >= 0)
+        order = valid[np.argsort(self.win_t_[valid])]
+        t = self.win_t_[order]
+        lin = _lineages(p)
+        z = np.array([lin.get(int(u), -1) for u in p.z[order]], dtype=np.int64)
+        runs: dict[int, int] = {}
+        if len(z):
+            cut = np.flatnonzero((np.diff(z) != 0) | (np.diff(t) != 1)) + 1
+            starts = np.concatenate([[0], cut])
+            ends = np.concatenate([cut, [len(z)]])
+            for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
+                k = int(z[a])
+                if k >= 0 and b - a > runs.get(k, 0):
+                    runs[k] = b - a
+        self._pred_cache[key] = runs
+        return runs
+
+    def _viterbi_step(self, x: np.ndarray, p: _Particle) -> tuple[np.ndarray, np.ndarray]:
         """Score of each expert of ``p`` being the active one at ``x``: the best path's,
         ``max_j δ(j) p(k | j) · St(x | gate_k)^g`` (online Viterbi, max-product), scaled to
-        sum to 1; does not store it."""
+        sum to 1, and for each expert whether its best path stays in it (its run goes on);
+        does not store them. With ``max_run`` a path whose run in ``k`` has reached its
+        limit cannot stay in ``k``."""
         self._use_cache(x)
         base = super()._crp_log(p, -1)
         K = len(p.experts)
         index = {e.lineage: i for i, e in enumerate(p.experts)}
         prior = np.full(K, -np.inf)
+        stay = np.zeros(K, dtype=bool)
+        cap = self.config.max_run
+        longest = self.longest_runs() if cap > 0 and self.belief_ else {}
         for j, d in self.belief_.items():
-            if j in index:
-                prior = np.maximum(prior, math.log(d) + self._row_log(p, j, base)[:-1])
+            if j not in index:
+                continue
+            row = math.log(d) + self._row_log(p, j, base)[:-1]
+            i = index[j]
+            if cap > 0 and self.run_.get(j, 1) >= cap * max(longest.get(j, 1), 1):
+                row[i] = -np.inf  # its run is over: the path must switch
+            better = row > prior
+            prior = np.where(better, row, prior)
+            stay[better] = False
+            if better[i]:
+                stay[i] = True
         if not np.isfinite(prior).any():  # no active expert known (nothing learned yet)
             prior = base[:-1]
-        logit = prior + self.config.switch_gate_power * self._gate_rows(x)[p.rows]
+        logit = prior + self.config.switch_gate_power * self._switch_gates(x, p)
         prob = np.exp(logit - logit.max())
-        return prob / prob.sum()
+        return prob / prob.sum(), stay
+
+    def _expert_probs(self, x: np.ndarray, p: _Particle) -> np.ndarray:
+        return self._viterbi_step(x, p)[0]
 
     def _predict(self, x: np.ndarray) -> tuple[np.ndarray, float]:
         p = self.particles_[self.best_particle()]
         if not p.experts:
             return np.zeros(self.out_dim), 0.0
-        prob = self._expert_probs(x, p)
+        prob, stay = self._viterbi_step(x, p)
         k = int(np.argmax(prob))
         keep = prob >= _PRUNE * prob[k]
-        self.belief_ = {
-            e.lineage: float(q / prob[k])
-            for e, q, on in zip(p.experts, prob, keep, strict=True)
-            if on
-        }
+        runs = self.run_
+        self.belief_ = {}
+        self.run_ = {}
+        for e, q, on, st in zip(p.experts, prob, keep, stay, strict=True):
+            if on:
+                self.belief_[e.lineage] = float(q / prob[k])
+                self.run_[e.lineage] = runs.get(e.lineage, 1) + 1 if st else 1
         e = p.experts[k]
         self.last_predicted_ = e.lineage
         if self.config.blend > 0 and len(prob) > 1:
@@ -305,6 +413,8 @@ class ROGERTemporal(ROGER):
             assert trans is not None
             trans.setdefault(j, {})[k] = float(c)
         self.belief_ = {int(j): float(b) for j, b in zip(bl, bp, strict=True)}
+        self.run_ = {}  # not saved: a loaded learner's runs start afresh
+        self._pred_cache = {}
 
     # -- dashboard -----------------------------------------------------------------------
     def introspect(self) -> dict[str, Any]:

@@ -17,7 +17,8 @@ applied on the previous tick of the episode (unit-scaled), a constant at an epis
   field test's adapter) told it the robot did — the learner's output after the policy's
   clipping and kick thresholding — or, without a policy, its own last output clipped to
   [-1, 1]. :meth:`SOGPPrevAction.begin_episode` (the policy's ``reset``, at each trial's
-  start) sets it back to the start constant.
+  start, :func:`research.learners.episodes.policy_for`) sets it back to the start
+  constant.
 
 The kernel is the product of SOGP's kernel on the perception, unchanged (same ``w``), and an
 RBF of width ``action_w`` on the action (each with its own ``/d``,
@@ -37,7 +38,7 @@ from pydantic import Field
 from backend.learners.base import Learner
 from backend.learners.bounds import BoundedWidth
 from backend.learners.sogp import SOGP, SOGPConfig
-from backend.loop.policy import LearnedPolicy
+from research.learners.episodes import EpisodicPolicy
 
 
 class PrevActionConfig(SOGPConfig):
@@ -172,28 +173,16 @@ class SOGPPrevAction(Learner):
         return info
 
 
-class PrevActionPolicy(LearnedPolicy):
-    """:class:`~backend.loop.policy.LearnedPolicy` that tells an :class:`SOGPPrevAction`
-    when an episode starts and which action was applied (after clipping and thresholds)."""
+class PrevActionPolicy(EpisodicPolicy):
+    """:class:`~research.learners.episodes.EpisodicPolicy` that also tells an
+    :class:`SOGPPrevAction` which action was applied (after clipping and thresholds)."""
 
     learner: SOGPPrevAction
-
-    def reset(self) -> None:
-        super().reset()
-        self.learner.begin_episode()
 
     def act(self, perception: np.ndarray) -> np.ndarray:
         a = super().act(perception)
         self.learner.observe_applied(self.actuation.to_unit(a))
         return a
-
-
-def policy_for(learner: Learner) -> LearnedPolicy:
-    """The field test's adapter for ``learner``: :class:`PrevActionPolicy` for the
-    previous-action SOGP, else the plain :class:`~backend.loop.policy.LearnedPolicy`."""
-    if isinstance(learner, SOGPPrevAction):
-        return PrevActionPolicy(learner)
-    return LearnedPolicy(learner)
 
 
 RESEARCH_KINDS: dict[str, type[Learner]] = {SOGPPrevAction.kind: SOGPPrevAction}
@@ -204,6 +193,5 @@ __all__ = [
     "PrevActionConfig",
     "PrevActionPolicy",
     "SOGPPrevAction",
-    "policy_for",
     "previous_actions",
 ]
