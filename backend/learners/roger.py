@@ -165,7 +165,7 @@ class _Particle:
     order), weight, last expert and window labels. ``experts`` and ``rows`` are never changed
     in place, so survivors of one parent can share them."""
 
-    __slots__ = ("experts", "last", "log_w", "rows", "trans", "z")
+    __slots__ = ("experts", "last", "log_w", "longest", "rows", "run", "trans", "z")
 
     def __init__(
         self, experts: list[_Expert], rows: np.ndarray, log_w: float, last: int, z: np.ndarray
@@ -178,6 +178,9 @@ class _Particle:
         # Transition counts between experts' lineages {from: {to: count}}, kept by the
         # temporal ROGER (:mod:`backend.learners.roger_temporal`); None here.
         self.trans: dict[int, dict[int, float]] | None = None
+        # The temporal ROGER's run lengths: of ``last`` so far, and each lineage's longest.
+        self.run = 0
+        self.longest: dict[int, int] | None = None
 
 
 @register

@@ -85,8 +85,9 @@ class ROGERTemporalConfig(ROGERConfig):
         expert's Student-t over them); None: all. Inference always reads all.
     max_run : float
         In prediction an expert may stay active for at most ``max_run`` times its longest
-        run in the learned stream (the best particle's window labels, in arrival order);
-        then the best path must leave it (a truncated duration, semi-Markov). 0: no limit.
+        run in the learned stream (consecutive points it absorbed, counted per particle
+        online); then the best path must leave it (a truncated duration, semi-Markov).
+        0: no limit.
     """
 
     persistence: float = Field(20.0, ge=0, le=1e6)
@@ -131,6 +132,7 @@ class ROGERTemporal(ROGER):
         super().reset()
         for p in self.particles_:
             p.trans = {}
+            p.longest = {}
         self.belief_: dict[int, float] = {}  # lineage -> probability of being active
         self.run_: dict[int, int] = {}  # lineage -> ticks its best path has stayed in it
         self._pred_cache: dict[Any, Any] = {}
@@ -197,15 +199,22 @@ class ROGERTemporal(ROGER):
                 row[k] = row.get(k, 0.0) + 1.0
                 trans[j] = row
             s.trans = trans
+            # Run lengths (max_run): the run goes on if the same lineage absorbed the point.
+            k = _lineages(s)[s.last]
+            s.run = parent.run + 1 if k == j else 1
+            longest = parent.longest or {}
+            if s.run > longest.get(k, 0):
+                longest = {**longest, k: s.run}
+            s.longest = longest
         # The demonstrated pair says which expert is active now.
         best = self.particles_[self.best_particle()]
         self.belief_ = {_lineages(best)[best.last]: 1.0}
         self.run_ = {}
 
     def recount_transitions(self) -> None:
-        """Rebuild every particle's transition counts from its window labels in arrival
-        order (after a batch move such as :meth:`gibbs_refine` changed the labels). Points
-        older than the window keep no count."""
+        """Rebuild every particle's transition counts and longest runs from its window
+        labels in arrival order (after a batch move such as :meth:`gibbs_refine` changed
+        the labels). Points older than the window keep no count."""
         valid = np.flatnonzero(self.win_t_ >= 0)
         order = valid[np.argsort(self.win_t_[valid])]
         t = self.win_t_[order]
@@ -213,12 +222,23 @@ class ROGERTemporal(ROGER):
             lin = _lineages(p)
             z = [lin.get(int(u), -1) for u in p.z[order]]
             trans: dict[int, dict[int, float]] = {}
+            longest: dict[int, int] = {}
+            run = 1 if z else 0
             for i in range(1, len(z)):
                 if t[i] != t[i - 1] + 1 or z[i - 1] < 0 or z[i] < 0:
+                    run = 1
                     continue
                 row = trans.setdefault(z[i - 1], {})
                 row[z[i]] = row.get(z[i], 0.0) + 1.0
+                run = run + 1 if z[i] == z[i - 1] else 1
+                if run > longest.get(z[i], 0):
+                    longest[z[i]] = run
+            for k in z:
+                if k >= 0:
+                    longest.setdefault(k, 1)
             p.trans = trans
+            p.longest = longest
+            p.run = run
 
     def gibbs_refine(
         self,
@@ -280,30 +300,9 @@ class ROGERTemporal(ROGER):
         return self.config.gate_power * out
 
     def longest_runs(self) -> dict[int, int]:
-        """The best particle's longest run of each expert (lineage) in its window labels,
-        in arrival order (consecutive arrivals only); cached per model version."""
-        best = self.best_particle()
-        key = ("runs", best, self.version_)
-        if key in self._pred_cache:
-            return self._pred_cache[key]
-        self._pred_cache = {k: v for k, v in self._pred_cache.items() if k[0] != "runs"}
-        p = self.particles_[best]
-        valid = np.flatnonzero(self.win_t_ >= 0)
-        order = valid[np.argsort(self.win_t_[valid])]
-        t = self.win_t_[order]
-        lin = _lineages(p)
-        z = np.array([lin.get(int(u), -1) for u in p.z[order]], dtype=np.int64)
-        runs: dict[int, int] = {}
-        if len(z):
-            cut = np.flatnonzero((np.diff(z) != 0) | (np.diff(t) != 1)) + 1
-            starts = np.concatenate([[0], cut])
-            ends = np.concatenate([cut, [len(z)]])
-            for a, b in zip(starts.tolist(), ends.tolist(), strict=True):
-                k = int(z[a])
-                if k >= 0 and b - a > runs.get(k, 0):
-                    runs[k] = b - a
-        self._pred_cache[key] = runs
-        return runs
+        """The best particle's longest run of each expert (lineage) in the stream it
+        learned, counted online (and recounted from the window after a batch move)."""
+        return dict(self.particles_[self.best_particle()].longest or {})
 
     def _viterbi_step(self, x: np.ndarray, p: _Particle) -> tuple[np.ndarray, np.ndarray]:
         """Score of each expert of ``p`` being the active one at ``x``: the best path's,
@@ -318,7 +317,7 @@ class ROGERTemporal(ROGER):
         prior = np.full(K, -np.inf)
         stay = np.zeros(K, dtype=bool)
         cap = self.config.max_run
-        longest = self.longest_runs() if cap > 0 and self.belief_ else {}
+        longest = (p.longest or {}) if cap > 0 else {}
         for j, d in self.belief_.items():
             if j not in index:
                 continue
@@ -382,6 +381,13 @@ class ROGERTemporal(ROGER):
         arrays["trans_from"] = np.array([r[1] for r in rows], dtype=np.int64)
         arrays["trans_to"] = np.array([r[2] for r in rows], dtype=np.int64)
         arrays["trans_count"] = np.array([r[3] for r in rows], dtype=float)
+        runs = [
+            (pi, k, n) for pi, p in enumerate(self.particles_) for k, n in (p.longest or {}).items()
+        ]
+        arrays["longest_particle"] = np.array([r[0] for r in runs], dtype=np.int64)
+        arrays["longest_lineage"] = np.array([r[1] for r in runs], dtype=np.int64)
+        arrays["longest_run"] = np.array([r[2] for r in runs], dtype=np.int64)
+        arrays["current_run"] = np.array([p.run for p in self.particles_], dtype=np.int64)
         arrays["belief_lineage"] = np.array(list(self.belief_), dtype=np.int64)
         arrays["belief_p"] = np.array(list(self.belief_.values()), dtype=float)
         return meta, arrays
@@ -413,8 +419,36 @@ class ROGERTemporal(ROGER):
             assert trans is not None
             trans.setdefault(j, {})[k] = float(c)
         self.belief_ = {int(j): float(b) for j, b in zip(bl, bp, strict=True)}
+        self._set_runs(arrays)
         self.run_ = {}  # not saved: a loaded learner's runs start afresh
         self._pred_cache = {}
+
+    def _set_runs(self, arrays: dict[str, np.ndarray]) -> None:
+        names = ("longest_particle", "longest_lineage", "longest_run", "current_run")
+        if not all(k in arrays for k in names):  # a file from before run lengths: recount
+            trans = [p.trans for p in self.particles_]
+            self.recount_transitions()
+            for p, t in zip(self.particles_, trans, strict=True):
+                p.trans = t
+            return
+        lp, ll, lr, cur = (arrays[k] for k in names)
+        n = lp.shape[0]
+        if (
+            ll.shape != (n,)
+            or lr.shape != (n,)
+            or cur.shape != (len(self.particles_),)
+            or any(a.dtype.kind != "i" for a in (lp, ll, lr, cur))
+            or (n and (lp.min() < 0 or lp.max() >= len(self.particles_) or lr.min() < 1))
+        ):
+            self.reset()
+            raise LearnerFormatError("temporal ROGER state malformed: bad run lengths")
+        for p, r in zip(self.particles_, cur.tolist(), strict=True):
+            p.longest = {}
+            p.run = int(r)
+        for pi, k, r in zip(lp.tolist(), ll.tolist(), lr.tolist(), strict=True):
+            longest = self.particles_[pi].longest
+            assert longest is not None
+            longest[int(k)] = int(r)
 
     # -- dashboard -----------------------------------------------------------------------
     def introspect(self) -> dict[str, Any]:
