@@ -78,7 +78,10 @@ def test_prediction_follows_a_coherent_expert_sequence() -> None:
     leaves the first behaviour's range, and the way back switches once too; ROGER samples
     an expert every tick and jumps between them in the overlap."""
     x, y = _overlapping()
-    temporal = ROGERTemporal(1, 1, ROGERTemporalConfig(w=0.5, noise=0.01), seed=0)
+    # No run-length limit here: the sweep stays on A for longer than A's runs of 40 (with
+    # the default limit it would leave A after 40 ticks, the next test).
+    cfg = ROGERTemporalConfig(w=0.5, noise=0.01, max_run=0.0)
+    temporal = ROGERTemporal(1, 1, cfg, seed=0)
     temporal.update_many(x, y)
     plain = ROGER(1, 1, ROGER.Config(w=0.5, noise=0.01), seed=0)
     plain.update_many(x, y)
@@ -89,6 +92,34 @@ def test_prediction_follows_a_coherent_expert_sequence() -> None:
     sweep = np.linspace(-0.4, 0.4, 80)
     jumps = np.diff(np.sign([plain.predict([v])[0][0] for v in sweep]))
     assert np.count_nonzero(jumps) > 5
+
+
+def test_an_expert_runs_no_longer_than_its_longest_demonstrated_run() -> None:
+    """The truncated duration (``max_run``): in the aliased zone, where only the memory
+    says which behaviour runs, the learner leaves an expert once it has run as long as its
+    longest run in the stream (40 ticks), and without the limit it stays."""
+    x, y = _overlapping()
+    m = ROGERTemporal(1, 1, ROGERTemporalConfig(w=0.5, noise=0.01), seed=0)
+    m.update_many(x, y)
+    runs = m.longest_runs()
+    assert len(runs) == 2 and all(35 <= r <= 40 for r in runs.values())
+    for cap, switches in ((1.0, (3, 7)), (0.0, (0, 0))):
+        m.config = m.config.model_copy(update={"max_run": cap})
+        m.update([-0.9], [0.6 - 0.27])  # start on A
+        out = np.sign([m.predict([0.0])[0][0] for _ in range(200)])
+        first = int(np.argmax(out != out[0])) if np.any(out != out[0]) else 200
+        n = np.count_nonzero(np.diff(out))
+        assert switches[0] <= n <= switches[1], (cap, n)
+        if cap:
+            assert 30 <= first <= 41  # A's run ends at its longest, not before
+
+
+def test_begin_episode_forgets_the_active_expert() -> None:
+    m = _trained()
+    m.predict([0.2])
+    assert m.belief_
+    m.begin_episode()
+    assert m.belief_ == {} and m.run_ == {} and m.active_expert() == -1
 
 
 def test_a_demonstrated_pair_sets_the_active_expert() -> None:

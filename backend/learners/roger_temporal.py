@@ -48,12 +48,10 @@ pruned below ``10⁻⁴`` of the best, so they hold a few experts).
 from __future__ import annotations
 
 import math
-from typing import Annotated, Any, ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
-from pydantic import BeforeValidator, Field
-from scipy.linalg import cholesky, solve_triangular
-from scipy.special import gammaln
+from pydantic import Field
 
 from backend.learners.base import LearnerFormatError, confidence_from_variance
 from backend.learners.registry import register
@@ -80,9 +78,6 @@ class ROGERTemporalConfig(ROGERConfig):
         with the expert of the best gate every tick, as if it had no memory. ``h < 1``
         lets the learned transitions and the persistence decide where the gates are close.
 
-    switch_gate_dims : tuple of int or None
-        Input dimensions the gates read in prediction's Viterbi step (the marginal of each
-        expert's Student-t over them); None: all. Inference always reads all.
     max_run : float
         In prediction an expert may stay active for at most ``max_run`` times its longest
         run in the learned stream (consecutive points it absorbed, counted per particle
@@ -92,12 +87,8 @@ class ROGERTemporalConfig(ROGERConfig):
 
     persistence: float = Field(20.0, ge=0, le=1e6)
     transition_beta: float = Field(1.0, ge=1e-6, le=1e6)
-    switch_gate_power: float = Field(1.0, gt=0, le=1)
-    switch_gate_dims: Annotated[
-        tuple[Annotated[int, Field(ge=0, le=100_000)], ...] | None,
-        BeforeValidator(lambda v: tuple(v) if isinstance(v, list) else v),
-    ] = None
-    max_run: float = Field(0.0, ge=0, le=1e6)
+    switch_gate_power: float = Field(0.3, gt=0, le=1)
+    max_run: float = Field(1.0, ge=0, le=1e6)
 
 
 def _lineages(p: _Particle) -> dict[int, int]:
@@ -135,7 +126,6 @@ class ROGERTemporal(ROGER):
             p.longest = {}
         self.belief_: dict[int, float] = {}  # lineage -> probability of being active
         self.run_: dict[int, int] = {}  # lineage -> ticks its best path has stayed in it
-        self._pred_cache: dict[Any, Any] = {}
 
     def begin_episode(self) -> None:
         """Forget which expert is active (a new episode: the next prediction starts from
@@ -260,45 +250,6 @@ class ROGERTemporal(ROGER):
         T = np.array([np.exp(self._row_log(p, e.lineage, base)[:-1]) for e in p.experts])
         return [e.lineage for e in p.experts], T.reshape(len(p.experts), len(p.experts))
 
-    def _switch_gates(self, x: np.ndarray, p: _Particle) -> np.ndarray:
-        """Each expert's tempered gate log density of ``x`` for the Viterbi step: all input
-        dimensions, or the marginal over ``switch_gate_dims`` (cached per expert)."""
-        dims = self.config.switch_gate_dims
-        if dims is None:
-            return self._gate_rows(x)[p.rows]
-        S = np.asarray(dims, dtype=np.int64)
-        if S.max() >= self.in_dim:
-            raise ValueError(f"switch_gate_dims name a dimension >= {self.in_dim}")
-        prior = self.prior_
-        D, d = prior.dim, len(S)
-        out = np.empty(len(p.experts))
-        cache = self._pred_cache.setdefault("marginal", {})
-        if len(cache) > 4096:
-            cache.clear()
-        for i, e in enumerate(p.experts):
-            g = e.gate
-            key = (e.uid, g.n)
-            f = cache.get(key)
-            if f is None:
-                lam = (g.chol @ g.chol.T)[np.ix_(S, S)]
-                L = cholesky(lam, lower=True)
-                inv = solve_triangular(L, np.eye(d), lower=True)
-                kappa = prior.kappa0 + g.n
-                dof = prior.nu0 + g.n - D + 1.0  # a marginal of a Student-t keeps its dof
-                ratio = (kappa + 1.0) / (kappa * dof)
-                logdet_b = 2.0 * float(np.log(L.diagonal()).sum()) + d * math.log(ratio)
-                head = (
-                    gammaln(0.5 * (dof + d))
-                    - gammaln(0.5 * dof)
-                    - 0.5 * d * math.log(dof * math.pi)
-                    - 0.5 * logdet_b
-                )
-                f = (g.mu[S].copy(), inv, float(head), 0.5 * (dof + d), ratio * dof)
-                cache[key] = f
-            z = f[1] @ (x[S] - f[0])
-            out[i] = f[2] - f[3] * math.log1p(float(z @ z) / f[4])
-        return self.config.gate_power * out
-
     def longest_runs(self) -> dict[int, int]:
         """The best particle's longest run of each expert (lineage) in the stream it
         learned, counted online (and recounted from the window after a batch move)."""
@@ -332,7 +283,7 @@ class ROGERTemporal(ROGER):
                 stay[i] = True
         if not np.isfinite(prior).any():  # no active expert known (nothing learned yet)
             prior = base[:-1]
-        logit = prior + self.config.switch_gate_power * self._switch_gates(x, p)
+        logit = prior + self.config.switch_gate_power * self._gate_rows(x)[p.rows]
         prob = np.exp(logit - logit.max())
         return prob / prob.sum(), stay
 
@@ -421,7 +372,6 @@ class ROGERTemporal(ROGER):
         self.belief_ = {int(j): float(b) for j, b in zip(bl, bp, strict=True)}
         self._set_runs(arrays)
         self.run_ = {}  # not saved: a loaded learner's runs start afresh
-        self._pred_cache = {}
 
     def _set_runs(self, arrays: dict[str, np.ndarray]) -> None:
         names = ("longest_particle", "longest_lineage", "longest_run", "current_run")
