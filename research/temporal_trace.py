@@ -32,10 +32,10 @@ from typing import Any
 
 import numpy as np
 
-from backend.loop.policy import LearnedPolicy
 from backend.sim.controllers import make_controller
 from backend.sim.field_test import run_trial
 from backend.sim.task import get_task, trial_seed
+from research.learners.episodes import policy_for
 from research.train_batch import (
     DEMO_SEED_OFFSET,
     HELDOUT_SEED_OFFSET,
@@ -49,10 +49,11 @@ COLOURS = ("#1f77b4", "#ff7f0e", "#2ca02c", "#d62728", "#9467bd", "#8c564b")
 
 
 class _Tracking:
-    """The learned policy, recording the learner's active expert after every action."""
+    """The learned policy (a new episode at the trial's start, as in the field test),
+    recording the learner's active expert after every action."""
 
     def __init__(self, learner: Any) -> None:
-        self.policy = LearnedPolicy(learner)
+        self.policy = policy_for(learner)
         self.learner = learner
         self.experts: list[int] = []
 
