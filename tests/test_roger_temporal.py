@@ -138,6 +138,7 @@ def test_save_load_keeps_transitions_and_the_active_expert(tmp_path: Path) -> No
     assert isinstance(back, ROGERTemporal)
     np.testing.assert_array_equal(m.transition_matrix()[1], back.transition_matrix()[1])
     assert back.belief_ == m.belief_
+    assert back.longest_runs() == m.longest_runs() and back.longest_runs()
     probe = np.linspace(-1, 1, 15)
     np.testing.assert_array_equal(
         [m.predict([v])[0] for v in probe], [back.predict([v])[0] for v in probe]
