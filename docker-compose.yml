@@ -133,10 +133,13 @@ services:
       RGAME_ROLE: sessions
 
   # Dashboard, exports, studies, crowd, accounts: never in a process with ticking sessions;
-  # a lower CPU priority than the shards (backend/cluster.py gives it nice 10 likewise).
+  # the lowest CPU priority (backend/cluster.py likewise): SCHED_IDLE inside the container,
+  # and the least CPU weight between containers (each container is a cgroup, and a policy
+  # only orders the tasks within one), so a shard waking for a tick always comes first.
   api:
     <<: *app
     profiles: [sharded]
+    cpu_shares: 2
     depends_on:
       app:
         condition: service_healthy
@@ -145,7 +148,7 @@ services:
       RGAME_REPLICA_ID: api
       RGAME_ROLE: api
     command: >-
-      sh -c "exec nice -n 10 python -m backend"
+      sh -c "exec chrt --idle 0 python -m backend"
 
   proxy-sharded:
     image: nginx:1.27

@@ -352,18 +352,23 @@ async def run_bots(
     n_sessions: int,
     progress: Callable[[str], None] | None = None,
     results: list[BotResult] | None = None,
+    first_index: int = 0,
 ) -> Summary:
     """Run ``n_sessions`` bots concurrently for ``cfg.seconds``; errors are counted, not
     raised (a bot that fails to connect counts one ``connect`` error). ``results``, when
     given (empty), receives the bots' live :class:`BotResult` objects at once, so a caller
-    can watch the sessions (``session_id``, ``token``) while they run."""
+    can watch the sessions (``session_id``, ``token``) while they run. ``first_index``
+    numbers the bots (their seeds) from there: several runs make one crowd."""
     if n_sessions < 1:
         raise ValueError("need at least one session")
     if results is None:
         results = []
     results[:] = [BotResult() for _ in range(n_sessions)]
     stop_at = time.monotonic() + cfg.seconds
-    tasks = [asyncio.create_task(run_bot(i, cfg, stop_at, r)) for i, r in enumerate(results)]
+    tasks = [
+        asyncio.create_task(run_bot(first_index + i, cfg, stop_at, r))
+        for i, r in enumerate(results)
+    ]
 
     async def report() -> None:
         t0 = time.monotonic()
@@ -386,6 +391,11 @@ async def run_bots(
             r.errors[kind] += 1
             if progress is not None:
                 progress(f"bot error: {type(out).__name__}: {out}")
+    return summarize(results)
+
+
+def summarize(results: list[BotResult]) -> Summary:
+    """The :class:`Summary` of finished bots' results."""
     lags = np.array([x for r in results for x in r.lags_ms])
     frames = np.array([x for r in results for x in r.ack_lag_frames])
     codes: Counter[str] = Counter()

@@ -6,10 +6,13 @@ One event loop per core for the live sessions, and none of them shared with the 
   default one per core). A session lives in the shard that created it, and its id starts
   with the shard's id (``s2-3f…``), which the proxy routes by;
 - one API-only process (``RGAME_ROLE=api``, replica id ``api``): the admin dashboard,
-  exports, studies, crowd, accounts; it refuses to host a live session. It runs at a lower
-  CPU priority (``--api-nice``, default 10): separate processes no longer share a GIL, but
-  they share the cores, and a CSV export or a reliability estimate must yield the core to a
-  tick that is due, not the other way round;
+  exports, studies, crowd, accounts; it refuses to host a live session. It runs at the
+  lowest CPU priority there is (``--api-priority idle``, Linux's ``SCHED_IDLE``: it gets only
+  the cycles the shards leave, and a shard waking for a tick preempts it at once; ``nice``
+  is ``--api-nice`` instead, default 10): separate processes no longer share a GIL, but they
+  share the cores, and a CSV export or a reliability estimate must yield the core to a tick
+  that is due, not the other way round. The session capacity leaves a share of the cores
+  free, so the API process is slowed by live sessions, never stopped;
 - nginx on ``HOST``:``PORT`` with ``deploy/nginx.conf`` unchanged and the upstream file of
   this layout (:func:`backend.proxy.replicas_conf`), in ``--run-dir`` (default
   ``var/cluster``) next to every process's log.
@@ -57,15 +60,26 @@ API_ID = "api"
 PR_SET_PDEATHSIG = 1
 
 
-def _child_setup(nice: int) -> Callable[[], None]:
+def _child_setup(nice: int, idle: bool = False) -> Callable[[], None]:
     def setup() -> None:  # pragma: no cover - runs in the child before exec
-        """SIGTERM when the launcher dies; a lower CPU priority (threads inherit it)."""
+        """SIGTERM when the launcher dies; a lower CPU priority (threads and child
+        processes inherit it): ``SCHED_IDLE`` if ``idle`` (niceness ``nice`` where the
+        kernel has no such policy), else niceness ``nice``."""
         with suppress(OSError, AttributeError):
             ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+        if idle:
+            try:
+                os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0))
+                return
+            except (OSError, AttributeError):
+                pass
         if nice:
             os.nice(nice)
 
     return setup
+
+
+API_PRIORITIES = ("idle", "nice")
 
 
 @dataclass
@@ -96,6 +110,7 @@ class Cluster:
     env: Mapping[str, str] = field(default_factory=dict)
     uvicorn_args: tuple[str, ...] = ()
     start_timeout_s: float = 90.0
+    api_priority: str = "idle"
     api_nice: int = 10
     members: list[Member] = field(default_factory=list)
     nginx: Member | None = None
@@ -105,6 +120,8 @@ class Cluster:
             raise ValueError("shards must be within [1, 64]")
         if not 0 <= self.api_nice <= 19:
             raise ValueError("api_nice must be within [0, 19]")
+        if self.api_priority not in API_PRIORITIES:
+            raise ValueError(f"api_priority must be one of {API_PRIORITIES}")
 
     @property
     def base(self) -> str:
@@ -138,8 +155,9 @@ class Cluster:
             subprocess.run(cmd, cwd=REPO_ROOT, env=env, check=True, timeout=300)
 
     def _spawn(
-        self, name: str, role: str, cmd: list[str], env: dict[str, str] | None, nice: int = 0
-    ) -> Member:
+        self, name: str, role: str, cmd: list[str], env: dict[str, str] | None, nice: int = 0,
+        idle: bool = False,
+    ) -> Member:  # fmt: skip
         log = self.run_dir / f"{name}.log"
         with open(log, "wb") as out:
             proc = subprocess.Popen(
@@ -149,7 +167,7 @@ class Cluster:
                 stdout=out,
                 stderr=subprocess.STDOUT,
                 process_group=0,
-                preexec_fn=_child_setup(nice),
+                preexec_fn=_child_setup(nice, idle),
             )
         return Member(name, role, 0, log, proc)
 
@@ -166,8 +184,11 @@ class Cluster:
                     "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning",
                     *self.uvicorn_args,
                 ]  # fmt: skip
-                nice = self.api_nice if role == "api" else 0
-                member = self._spawn(name, role, cmd, self._child_env(role, name), nice)
+                api = role == "api"
+                member = self._spawn(
+                    name, role, cmd, self._child_env(role, name),
+                    nice=self.api_nice if api else 0, idle=api and self.api_priority == "idle",
+                )  # fmt: skip
                 member.port = port
                 self.members.append(member)
             deadline = time.monotonic() + self.start_timeout_s
@@ -251,6 +272,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--database-url", default=cfg.database_url, help="(DATABASE_URL)")
     ap.add_argument("--run-dir", type=Path, default=REPO_ROOT / "var" / "cluster")
     ap.add_argument("--stop-timeout", type=float, default=25.0)
+    ap.add_argument(
+        "--api-priority", choices=API_PRIORITIES, default="idle",
+        help="the API process's CPU priority: SCHED_IDLE, or niceness --api-nice",
+    )  # fmt: skip
     ap.add_argument("--api-nice", type=int, default=10, help="the API process's niceness (0-19)")
     ap.add_argument(
         "--uvicorn-arg", action="append", default=[], help="passed to every app process"
@@ -270,6 +295,7 @@ def main(argv: list[str] | None = None) -> int:
         host=args.host,
         port=args.port,
         uvicorn_args=tuple(args.uvicorn_arg),
+        api_priority=args.api_priority,
         api_nice=args.api_nice,
         # the secret must be one for all: a token from one process is checked by another
         env={"SECRET_KEY": cfg.secret_key.get_secret_value()},

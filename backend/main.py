@@ -203,6 +203,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             retry_after_seconds=cfg.admission_retry_seconds,
             hosts_sessions=cfg.role != "api",
             switch_interval=cfg.gil_switch_ms / 1000,
+            # another process may serve this one's sessions to the dashboard
+            publish_snapshots=cfg.live_snapshots and bool(cfg.replica_id) and cfg.role != "api",
         )
         app.state.settings = cfg
         app.state.engine = engine

@@ -8,13 +8,15 @@ applies; the UGS hand-coded controller answering every frame) teach SOGP session
 While they tick, the run alternates *quiet* and *admin* phases, ``--rounds`` of each. In an
 admin phase one admin client (its own thread, sequential requests) loops over every
 dashboard route: stats, users, sessions, demonstrators (with the reliability estimate),
-evaluations, leaderboard, policies, every user's and session's reaction lag, the live
-learners' internals and history, and a full CSV export of the long session, read to its
-end. A quiet phase has no admin requests.
+evaluations, leaderboard, policies, every user's and the long session's reaction lag, each
+live session's watch view (``/api/admin/sessions/{id}/live``: its status, lag, learner
+internals and history), and a full CSV export of the long session, read to its end. A quiet
+phase has no admin requests.
 
 Tick lateness comes from the sessions' own status (``GET /api/sessions/{id}``, polled by
-the bots' owners in both phases alike): each poll gives a session's p99 over its last 90
-ticks (3 s), and the polls are 3 s apart, so the windows tile the phase. A phase's
+the bots' owners in both phases alike, one session after another over 1.5 s, not as one
+burst the sessions would feel): each poll gives a session's p99 over its last 90 ticks
+(3 s), and each session's polls are 3 s apart, so its windows tile the phase. A phase's
 ``lateness_p99_ms`` is the mean over sessions and windows of those p99s; the first window
 after a phase change is discarded (it straddles the change) and an admin phase ends only
 when its last request has finished. ``ticks_over_5ms_pct`` is the exact pooled share of
@@ -22,8 +24,9 @@ ticks more than 5 ms late. ``ratio`` is admin over quiet (target ≤ 1.2, and p9
 
 With ``--shards N`` the same run is made against the sharded layout (``python -m
 backend.cluster``: N session processes, an API-only process and nginx; bots, polls and the
-admin client all go through the proxy, which sends the dashboard to the API process and
-each session's requests to its shard) after the single process (``baseline`` in the detail
+admin client all go through the proxy, which sends the dashboard — the watch views too,
+answered from the snapshots the shards publish — to the API process and each session's own
+requests, the bots' status polls, to its shard) after the single process (``baseline`` in the detail
 line; ``--no-baseline`` skips it), each layout on a database of its own seeded alike. The
 last line is then the sharded layout's.
 
@@ -66,7 +69,7 @@ from backend.storage.models import (
     User,
     UserKind,
 )
-from bench.session_ramp import SERVER_ENV, migrate, serve, serve_sharded
+from bench.session_ramp import SERVER_ENV, migrate, serve, serve_sharded, spread_statuses
 
 HISTORY_USER = "history"
 SEED_BATCH = 5000
@@ -225,13 +228,9 @@ class AdminClient:
             *(f"/api/admin/users/{u}/lag" for u in user_ids),
             f"/api/sessions/{self.history_id}/lag",
         ]
-        for sid in self.sessions:
-            paths += [
-                f"/api/sessions/{sid}",
-                f"/api/sessions/{sid}/lag",
-                f"/api/sessions/{sid}/learner",
-                f"/api/sessions/{sid}/learner/history",
-            ]
+        # the dashboard's watch view of each live session: status, lag, learner
+        # internals and history in one request (from the API process when sharded)
+        paths += [f"/api/admin/sessions/{sid}/live" for sid in self.sessions]
         paths.append(f"/api/sessions/{self.history_id}/samples.csv")
         return paths
 
@@ -273,17 +272,12 @@ def _route(path: str) -> str:
     return "/".join("{id}" if p.isdigit() or len(p) >= 16 else p for p in parts)
 
 
-async def _statuses(base: str, bots: list[BotResult]) -> list[dict[str, Any]]:
-    async def one(r: BotResult) -> dict[str, Any] | None:
-        try:
-            out = await rest(f"{base}/api/sessions/{r.session_id}", token=r.token)
-        except OSError:
-            return None
-        live = out.get("live")
-        return None if live is None else live["tick_lateness_ms"]
-
-    found = await asyncio.gather(*(one(r) for r in bots))
-    return [s for s in found if s is not None and s["n"]]
+async def _statuses(
+    base: str, bots: list[BotResult], spread_s: float = 0.0
+) -> list[dict[str, Any]]:
+    """The ticking sessions' lateness, the requests spread over ``spread_s``."""
+    found = await spread_statuses(base, bots, spread_s)
+    return [s["tick_lateness_ms"] for s in found if s and s["tick_lateness_ms"]["n"]]
 
 
 async def _windows(base: str, bots: list[BotResult], n: int) -> list[dict[str, Any]]:
@@ -293,7 +287,7 @@ async def _windows(base: str, bots: list[BotResult], n: int) -> list[dict[str, A
     for _ in range(n):
         t += WINDOW_S
         await asyncio.sleep(max(0.0, t - time.monotonic()))
-        out += await _statuses(base, bots)
+        out += await _statuses(base, bots, WINDOW_S / 2)
     return out
 
 

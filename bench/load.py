@@ -29,7 +29,7 @@ the sessions ran), and the round trip frame → action: the bots' frame received
 received, p50 / p99. Ratios are against the 1-session step of the same ramp. With ``--json``
 the last line is one object ``{"results": [...], "steps": [...], "load_1min", ...}``.
 
-``--quick`` (development, ≈ 2 min): 5 s steps of 1 and 8 (ROGER 1 and 2) sessions, both
+``--quick`` (development, ≈ 2 min): 6 s steps of 1 and 8 (ROGER 1 and 2) sessions, both
 run even if the first fails (then "held" is the largest step that held).
 The full run (≈ 15–30 min) ramps each kind to failure. Bots share the machine with the
 server, so the capacities are lower bounds.
@@ -279,10 +279,11 @@ def main() -> None:
     ap.add_argument("--no-postgres", action="store_true")
     ap.add_argument("--json", action="store_true", help="print one JSON object last")
     args = ap.parse_args()
-    seconds = args.step_seconds or (5.0 if args.quick else 12.0)
-    if not 5.0 <= seconds <= 60.0:
-        ap.error("--step-seconds must be within [5, 60]")
-    window = min(seconds - 3.0, 6.0)  # probes after ≥ 2.4 s of joining, 0.6 s before the end
+    seconds = args.step_seconds or (6.0 if args.quick else 12.0)
+    if not 6.0 <= seconds <= 60.0:
+        ap.error("--step-seconds must be within [6, 60]")
+    # probes (each spread over 1 s) after ≥ 2.4 s of joining, ending 0.6 s before the end
+    window = min(seconds - 4.0, 6.0)
     steps_for = QUICK_STEPS if args.quick else FULL_STEPS
     t0, load0 = time.monotonic(), os.getloadavg()
     print(

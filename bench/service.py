@@ -186,7 +186,7 @@ def _cost(steps: list[dict[str, Any]]) -> dict[str, Any] | None:
 
 def main() -> None:
     ap = argparse.ArgumentParser(prog="python -m bench.service", description=__doc__)
-    ap.add_argument("--step-seconds", type=float, default=6.0, help="bots' run per step")
+    ap.add_argument("--step-seconds", type=float, default=8.0, help="bots' run per step")
     ap.add_argument("--max-sogp", type=int, default=None, help="top of the SOGP ramp")
     ap.add_argument("--max-roger", type=int, default=None, help="top of the ROGER ramp")
     ap.add_argument("--rows", type=int, default=120_000, help="samples per writer measure")
@@ -200,8 +200,8 @@ def main() -> None:
     )
     ap.add_argument("--json", action="store_true", help="print one JSON object last")
     args = ap.parse_args()
-    if not 5.0 <= args.step_seconds <= 30.0:
-        ap.error("--step-seconds must be within [5, 30]")
+    if not 7.0 <= args.step_seconds <= 30.0:
+        ap.error("--step-seconds must be within [7, 30]")
     if not 0 <= args.shards <= 16:
         ap.error("--shards must be within [0, 16]")
     tops = MAX_SHARDED if args.shards else MAX_SINGLE

@@ -4,8 +4,9 @@
 :func:`serve` starts ``uvicorn backend.main:app`` in a subprocess (``backend.local_server``)
 on a migrated database: a fresh SQLite file, or any URL (a throw-away PostgreSQL database
 from :func:`throwaway_postgres`). :func:`run_step` runs ``n`` headless bots
-(:mod:`backend.bots`, public protocol only, in this process) for a few seconds and reads,
-near the end, every session's live status twice (``GET /api/sessions/{id}``), the server
+(:mod:`backend.bots`, public protocol only; in this process, or in the worker processes of
+a :class:`~bench.bot_pool.BotPool`) for a few seconds and reads, near the end, every
+session's live status twice (``GET /api/sessions/{id}``, spread out), the server
 process tree's CPU time and memory (:mod:`bench.process_tree`) and, with a
 :class:`SampleCounter`, the ``samples`` rows committed between the two probes. A step
 *holds* when the pooled tick lateness of all its sessions' last 90 ticks has p99 ≤ 5 ms
@@ -37,6 +38,7 @@ from backend.bots import BotConfig, BotResult, rest, run_bots
 from backend.cluster import READY
 from backend.local_server import LocalServer, free_port, local_server
 from backend.storage.models import SampleRecord
+from bench.bot_pool import BotPool
 from bench.process_tree import (
     cpu_seconds,
     descendants,
@@ -218,8 +220,32 @@ async def live_status(base: str, r: BotResult) -> dict[str, Any] | None:
     return out.get("live")
 
 
+async def spread_statuses(
+    base: str, bots: list[BotResult], over_s: float
+) -> list[dict[str, Any] | None]:
+    """Every bot's :func:`live_status`, one request at a time, the ``i``-th
+    ``i * over_s / len(bots)`` seconds after the first. A burst of status requests would
+    land on the server as one queue of threadpool work (GIL and CPU beside the ticks) and
+    show in the very lateness and round trip it reads; spread out, the probe costs each
+    session about one request's worth of interference."""
+    out: list[dict[str, Any] | None] = []
+    t0 = time.monotonic()
+    step = over_s / max(1, len(bots))
+    for i, r in enumerate(bots):
+        await asyncio.sleep(max(0.0, t0 + i * step - time.monotonic()))
+        out.append(await live_status(base, r))
+    return out
+
+
 def _pool(statuses: list[dict[str, Any]], key: str, stat: str) -> list[float]:
     return [s[key][stat] for s in statuses if s[key]["n"]]
+
+
+def _pooled_over_pct(statuses: list[dict[str, Any]], key: str) -> float | None:
+    """The pooled share (%) of every session's window over its budget."""
+    n = sum(s[key]["n"] for s in statuses)
+    over = sum(s[key].get("over_budget", 0) for s in statuses)
+    return round(100 * over / n, 3) if n else None
 
 
 def _median(xs: list[float]) -> float | None:
@@ -235,38 +261,49 @@ async def run_step(
     seed: int,
     *,
     learning: bool = True,
-    window_s: float = 2.0,
+    window_s: float = 3.3,
+    spread_s: float = 1.0,
     counter: SampleCounter | None = None,
     extra_pids: Callable[[], list[int]] | None = None,
+    pool: BotPool | None = None,
 ) -> dict[str, Any]:
-    """Run ``n`` bots for ``seconds``; probe twice, ``window_s`` apart, the second probe
-    :data:`PROBE_END_S` before the bots stop (the timing window of the statuses then
-    covers the steady part of the step, after all bots joined).
+    """Run ``n`` bots for ``seconds``; probe twice, ``window_s`` apart, each probe's
+    requests spread over ``spread_s`` (:func:`spread_statuses`), the second probe ending
+    :data:`PROBE_END_S` before the bots stop. The statuses' timing windows (the last 3 s)
+    then cover the steady part of the step, after all bots joined, and, with ``window_s``
+    over 3 s, not the first probe's requests.
 
     ``pid`` is the server's ``timeout`` wrapper; ``extra_pids`` (e.g. the database
-    server's processes) are measured separately as ``db_*``.
+    server's processes) are measured separately as ``db_*``. With ``pool`` the bots run in
+    its worker processes (:class:`~bench.bot_pool.BotPool`), not on this event loop.
     """
-    if seconds - window_s - PROBE_END_S < 2.0:
+    if seconds - window_s - spread_s - PROBE_END_S < 2.0:
         raise ValueError("a step needs at least 2 s before its first probe")
     cfg = BotConfig(
         url=base, controller="ugs", seconds=seconds, learner=learner, seed=seed, learning=learning
     )
     bots: list[BotResult] = []
-    task = asyncio.create_task(run_bots(cfg, n, results=bots))
-    await asyncio.sleep(seconds - window_s - PROBE_END_S)
+    task = asyncio.create_task(
+        pool.run(cfg, n, bots) if pool is not None else run_bots(cfg, n, results=bots)
+    )
+
+    def bots_cpu() -> float:
+        return pool.cpu_seconds() if pool is not None else time.process_time()
+
+    await asyncio.sleep(seconds - window_s - spread_s - PROBE_END_S)
     db_pids = extra_pids() if extra_pids else []
     rows1 = await asyncio.to_thread(counter.count) if counter else None
     t1, wall1, cpu1 = time.monotonic(), time.time(), tree_cpu_seconds(pid)
-    kinds1, bots1 = tree_cpu_by_kind(pid), time.process_time()
+    kinds1, bots1 = tree_cpu_by_kind(pid), bots_cpu()
     db_cpu1 = _cpu(db_pids)
-    before = await asyncio.gather(*(live_status(base, r) for r in bots))
+    before = await spread_statuses(base, bots, spread_s)
     await asyncio.sleep(max(0.0, t1 + window_s - time.monotonic()))
     t2, wall2, cpu2 = time.monotonic(), time.time(), tree_cpu_seconds(pid)
-    kinds2, bots2 = tree_cpu_by_kind(pid), time.process_time()
+    kinds2, bots2 = tree_cpu_by_kind(pid), bots_cpu()
     db_cpu2 = _cpu(db_pids)
     mem = tree_memory(pid)
     rows2 = await asyncio.to_thread(counter.count) if counter else None
-    found = await asyncio.gather(*(live_status(base, r) for r in bots))
+    found = await spread_statuses(base, bots, spread_s)  # session i: window_s after its first
     summary = await task
     statuses = [s for s in found if s]
     dt = t2 - t1
@@ -295,6 +332,8 @@ async def run_step(
         "lateness_p99_ms_median": _median(late_p99),
         "rtt_p50_ms": _median(_pool(statuses, "frame_rtt_ms", "p50")),
         "rtt_p99_ms": max(_pool(statuses, "frame_rtt_ms", "p99"), default=None),
+        "rtt_p99_ms_median": _median(_pool(statuses, "frame_rtt_ms", "p99")),
+        "rtt_over_5ms_pct": _pooled_over_pct(statuses, "frame_rtt_ms"),
         "client_frame_to_ack_p50_ms": summary.lag_p50_ms,
         "client_frame_to_ack_p99_ms": summary.lag_p99_ms,
         "min_ticks_per_s": round(min(rates), 2) if rates else None,
@@ -307,7 +346,7 @@ async def run_step(
         "cpu_core_pct_per_session": None if cpu is None else round(100 * cpu / dt / n, 2),
         "db_cpu_cores": None if db_cpu is None else round(db_cpu / dt, 3),
         # where the server's CPU went (app processes by role, learner workers, nginx), and
-        # the bots' own (this process: they share the machine)
+        # the bots' own (their worker processes, or this one: they share the machine)
         "server_cpu_cores_by_kind": {
             k: round((kinds2[k] - kinds1.get(k, 0.0)) / dt, 3) for k in sorted(kinds2)
         },
@@ -340,11 +379,12 @@ async def ramp(
     *,
     show: Callable[[dict[str, Any], dict[str, Any] | None], None],
     learning: bool = True,
-    window_s: float = 2.0,
+    window_s: float = 3.3,
     counter: SampleCounter | None = None,
     extra_pids: Callable[[], list[int]] | None = None,
     settle_s: float = 1.0,
     stop_on_failure: bool = True,
+    pool: BotPool | None = None,
 ) -> list[dict[str, Any]]:
     """Steps of growing session counts until one fails twice (or the list ends; with
     ``stop_on_failure`` off, every step runs); ``show`` gets each step and the first step
@@ -363,6 +403,7 @@ async def ramp(
                 window_s=window_s,
                 counter=counter,
                 extra_pids=extra_pids,
+                pool=pool,
             )
             r["attempt"] = attempt + 1
             # Let the ended sessions' learners and rows settle (and be counted).

@@ -45,10 +45,11 @@ def test_a_load_step_measures_the_server_tree_and_the_log(tmp_path: Path) -> Non
         with serve(tmp_path, url, lifetime_s=120) as server:
 
             async def steps() -> tuple[dict, dict]:
+                short = {"window_s": 2.0, "spread_s": 0.3, "counter": counter}
                 hcc = await run_step(
-                    server.base, server.pid, "sogp", 2, 5.0, 1, learning=False, counter=counter
+                    server.base, server.pid, "sogp", 2, 5.0, 1, learning=False, **short
                 )
-                roger = await run_step(server.base, server.pid, "roger", 1, 5.0, 2, counter=counter)
+                roger = await run_step(server.base, server.pid, "roger", 1, 5.0, 2, **short)
                 return hcc, roger
 
             hcc, roger = asyncio.run(steps())

@@ -138,6 +138,11 @@ def test_sessions_go_to_both_shards_and_the_dashboard_to_the_api_process(
         addr = _ports(run_dir)
         name_of = {a: n for n, a in addr.items()}
         assert set(ready["processes"]) == {"s1", "s2", "api", "nginx"}
+        # The API process takes only the cycles the shards leave (SCHED_IDLE), the shards
+        # and nginx the normal policy.
+        pids = ready["processes"]
+        assert os.sched_getscheduler(pids["api"]) == os.SCHED_IDLE
+        assert {os.sched_getscheduler(pids[n]) for n in ("s1", "s2", "nginx")} == {os.SCHED_OTHER}
 
         # The API process never hosts a live session, with a sentence saying why.
         _, guest = _call(base, "/api/auth/guest", "POST", {})
@@ -162,10 +167,23 @@ def test_sessions_go_to_both_shards_and_the_dashboard_to_the_api_process(
         _, login = _call(base, "/api/auth/login", "POST", creds)
         admin = login["access_token"]
         # a session is live on a shard: the API process counts it from the database
-        live_sid = _call(base, "/api/sessions", "POST", {"platform": "virtual"}, tok)[1]["id"]
+        created = _call(base, "/api/sessions", "POST", {"platform": "virtual"}, tok)[1]
+        live_sid = created["id"]
         status, stats = _call(base, "/api/admin/stats", token=admin)
         assert status == 200 and stats["live_sessions"] == 1, stats
         assert _call(base, "/api/admin/sessions?limit=50", token=admin)[0] == 200
+        # The dashboard's watch view of that session comes from the API process, out of
+        # the snapshot its shard publishes once a second (ticking once resumed).
+        assert _call(base, f"/api/sessions/{live_sid}/resume", "POST", {}, tok)[0] == 200
+        deadline, view = time.monotonic() + 15, {}
+        while time.monotonic() < deadline:
+            status, view = _call(base, f"/api/admin/sessions/{live_sid}/live", token=admin)
+            if status == 200 and view["status"]["ticks"] >= 30:
+                break
+            time.sleep(0.2)
+        assert view.get("source") == "snapshot" and view["status"]["ticks"] >= 30, view
+        assert view["learner"]["kind"] == created["learner_kind"], view
+        assert view["history"]["entries"], view
         assert _call(base, "/api/leaderboard?task=score&limit=5", token=tok)[0] == 200
         assert _call(base, "/api/health")[1]["replica"] == "api"
         # A shard's session's export is made by the API process, from the database.

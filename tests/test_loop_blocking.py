@@ -291,6 +291,7 @@ CALLS: dict[tuple[str, str], Callable[[World], Any]] = {
     ("GET", "/api/admin/users"): _get("/api/admin/users?limit=1000"),
     ("GET", "/api/admin/users/{user_id}/lag"): _get("/api/admin/users/{history_user_id}/lag"),
     ("GET", "/api/admin/sessions"): _get("/api/admin/sessions?limit=200"),
+    ("GET", "/api/admin/sessions/{session_id}/live"): _get("/api/admin/sessions/{live_id}/live"),
     ("GET", "/api/admin/stats"): _get("/api/admin/stats"),
     ("GET", "/api/admin/demonstrators"): _get("/api/admin/demonstrators?limit=1000"),
     ("POST", "/api/admin/evaluations"): _evaluate,

@@ -348,6 +348,7 @@ MATRIX: dict[tuple[str, str], list[Case]] = {
     ("GET", "/api/admin/users"): [Case(admin_only())],
     ("GET", "/api/admin/users/{user_id}/lag"): [Case(admin_only())],
     ("GET", "/api/admin/sessions"): [Case(admin_only())],
+    ("GET", "/api/admin/sessions/{session_id}/live"): [Case(admin_only())],
     ("GET", "/api/admin/stats"): [Case(admin_only())],
     ("GET", "/api/admin/demonstrators"): [Case(admin_only())],
     ("POST", "/api/admin/evaluations"): [

@@ -211,6 +211,7 @@ def test_live_status_reports_tick_lateness_and_round_trip(client):
     assert 0 <= late["over_budget"] <= late["n"]
     assert late["p50"] <= late["p99"] <= late["max"]
     assert 0 < rtt["n"] <= 60 and 0 < rtt["p50"] <= rtt["max"]
+    assert rtt["budget"] == 5.0 and 0 <= rtt["over_budget"] <= rtt["n"]
     # the virtual platform + SOGP is tiny work: the session moved onto the event loop
     assert live["inline"] is True and 0 < live["work_ms"] < 1.5
 

@@ -191,6 +191,11 @@ class Settings(BaseSettings):
         ``no_live_sessions`` — so that no request it serves shares a process, and its
         GIL, with ticking sessions). ``python -m backend.cluster`` runs one ``api`` and a
         ``sessions`` process per core behind nginx (``docs/scaling.md``).
+    live_snapshots
+        On a process with a ``replica_id`` that hosts sessions: publish each live
+        session's figures to the database once a second
+        (``backend/sessions/publisher.py``), from which any process answers the dashboard's
+        watch view (``GET /api/admin/sessions/{id}/live``) without reaching this one.
     crowd_trainer
         Start the crowd trainer (``backend/crowd/``, ``docs/crowd.md``) as a worker process
         with the server (restarted if it dies); off by default (and in tests). Several
@@ -308,6 +313,7 @@ class Settings(BaseSettings):
     replica_id: str = Field(default="", pattern=r"^[a-z0-9]{0,8}$")
     role: Literal["all", "api", "sessions"] = "all"
     gil_switch_ms: float = Field(default=1.0, ge=0.05, le=50)
+    live_snapshots: bool = True
 
     # Crowd studies (backend/studies/, docs/studies.md): the defaults a new study takes
     # (an unfinished participant unseen this long is abandoned and frees the slot; the share

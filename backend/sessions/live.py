@@ -27,9 +27,9 @@ always runs off the loop; a learner that grows slow moves to the pool by itself.
 
 Timing. ``lateness_ms`` holds how late each of the last :data:`TIMING_WINDOW` ticks started
 against its deadline, ``rtt_ms`` the time from a frame being published to the first action
-answering it arriving; ``status()`` reports both (p50, p99, max; for lateness also how many
-ticks were later than :data:`LATENESS_BUDGET_MS`, so a pooled p99 over sessions can be
-checked against it).
+answering it arriving; ``status()`` reports both (p50, p99, max, and how many ticks were
+later than :data:`LATENESS_BUDGET_MS` and round trips longer than :data:`RTT_BUDGET_MS`, so
+a pooled p99 over sessions can be checked against each).
 
 Reaction lag. The loop gives each tick that first applies a newly received human action its
 lag (``Tick.reaction_lag``: the tick minus the frame it answered); the session keeps the
@@ -134,6 +134,7 @@ TIMING_WINDOW = 90  # ticks (3 s at 30 Hz) over which status() reports lateness 
 SENT_FRAMES_KEPT = 64  # frames whose publish time is kept for the round trip
 INLINE_MAX_S = 0.003  # a tick's learner + platform work below this runs on the event loop
 LATENESS_BUDGET_MS = 5.0  # status() counts the ticks that started later than this
+RTT_BUDGET_MS = 5.0  # ... and the round trips that took longer than this
 WORK_EMA_ALPHA = 0.1
 HISTORY_LEN = 3600  # learner-history entries kept (an hour at one a second)
 TIME_UP_EVENT = "time_up"
@@ -301,6 +302,9 @@ class LiveSession:
         self._tick_waiters: list[tuple[int, asyncio.Future[None]]] = []
         self.history_every_seconds = 1.0
         self._history: deque[dict[str, Any]] = deque(maxlen=HISTORY_LEN)
+        # Called once a second with (db id, status, lag, learner internals, history entry)
+        # when the registry publishes live snapshots (backend/sessions/publisher.py).
+        self.on_second: Callable[..., None] | None = None
         self._ended = asyncio.Event()
         self._tick_lock = asyncio.Lock()  # held for the duration of one tick
         # On the session's clock (the registry's idle check compares with its ticker).
@@ -417,7 +421,7 @@ class LiveSession:
             "inline": self._inline,
             "work_ms": round(self._work_ema * 1000, 3),
             "tick_lateness_ms": _percentiles(self.lateness_ms, LATENESS_BUDGET_MS),
-            "frame_rtt_ms": _percentiles(self.rtt_ms),
+            "frame_rtt_ms": _percentiles(self.rtt_ms, RTT_BUDGET_MS),
             "trial_seconds": self.spec.trial_seconds,
             "time_left": rec.time_left,
             "learner_history_entries": len(self._history),
@@ -758,6 +762,8 @@ class LiveSession:
         self.ticks += 1
         if info is not None:
             self._record_history(info)
+            if self.on_second is not None:
+                self._publish_snapshot(info)
         if tick.reaction_lag is not None and self.human is not None:
             self._record_lag(tick)
         if not self.recorder.record(tick):
@@ -848,6 +854,14 @@ class LiveSession:
                 "memory_bytes": None if mem is None else int(mem),
             }
         )
+
+    def _publish_snapshot(self, info: dict[str, Any]) -> None:
+        assert self.on_second is not None
+        try:
+            learner = {"kind": self.spec.learner_kind, **info}
+            self.on_second(self.db_id, self.status(), self.lag_stats(), learner, self._history[-1])
+        except Exception:  # a view's figures must never stop the session
+            log.exception("session %s: publishing its snapshot failed", self.public_id)
 
     def _record_lag(self, tick: Tick) -> None:
         lag = tick.reaction_lag

@@ -63,6 +63,7 @@ from backend.core.config import Settings
 from backend.protocol import ErrorCode
 from backend.sessions.factory import SessionSpec, build_loop
 from backend.sessions.live import LiveSession
+from backend.sessions.publisher import SnapshotPublisher
 from backend.sessions.ticker import MonotonicTicker, Ticker
 from backend.storage.models import PlaySession, Role, SessionState, User, new_public_id
 from backend.storage.writer import SampleWriter, is_transient
@@ -177,6 +178,10 @@ class SessionRegistry:
     hosts_sessions
         False on an API-only process: every :meth:`create` is refused
         (:class:`NoLiveSessionsError`) before anything is built.
+    publish_snapshots
+        Write the live sessions' figures to the database once a second
+        (:class:`~backend.sessions.publisher.SnapshotPublisher`), for another process that
+        serves the dashboard; needs ``replica_id``.
     """
 
     def __init__(
@@ -198,6 +203,7 @@ class SessionRegistry:
         capacity: Mapping[str, int] | None = None,
         retry_after_seconds: int = _DEFAULTS["admission_retry_seconds"].default,
         hosts_sessions: bool = True,
+        publish_snapshots: bool = False,
     ) -> None:
         self.engine = engine
         self.writer = writer
@@ -235,6 +241,9 @@ class SessionRegistry:
         self.hosts_sessions = hosts_sessions
         self._admitting: list[tuple[int | None, str]] = []  # (user id, kind) being built
         self._clientless: dict[str, float] = {}  # running sessions seen with no client: since
+        if publish_snapshots and not replica_id:
+            raise ValueError("publishing live snapshots needs a replica id")
+        self.publisher = SnapshotPublisher(engine, replica_id) if publish_snapshots else None
 
     # -- running work off the event loop -------------------------------------------------
     async def run_learner(self, fn: Callable[..., Any], *args: Any) -> Any:
@@ -252,6 +261,8 @@ class SessionRegistry:
         if self.switch_interval is not None:
             sys.setswitchinterval(self.switch_interval)
         await self.run_db(self._end_stale_rows)
+        if self.publisher is not None:
+            await self.run_db(self.publisher.clear)
         self._flusher = asyncio.create_task(self._flush_loop(), name="rgame-writer-flush")
 
     def _end_stale_rows(self) -> None:
@@ -271,6 +282,8 @@ class SessionRegistry:
                     # A writer process does the work: keep it busy while rows wait.
                     while self.writer.due_again() and not self._closing:
                         await self.flush()
+                if self.publisher is not None and self.publisher.due() and not self._closing:
+                    await self.publish_snapshots()
                 if self._row_writes and time.monotonic() >= self._row_retry_at:
                     await self.retry_row_writes()
                 polls += 1
@@ -278,6 +291,14 @@ class SessionRegistry:
                     await self.end_idle()
             except Exception:  # this loop must outlive any one failure
                 log.exception("writer flush loop: unexpected error")
+
+    async def publish_snapshots(self) -> None:
+        """Write the sessions' pending snapshots (and drop the ended ones') now."""
+        assert self.publisher is not None
+        live = {s.db_id for s in self._sessions.values() if s.state is not SessionState.ENDED}
+        batch, gone = self.publisher.take(live)
+        if batch or gone:
+            await self.run_db(self.publisher.write, batch, gone)
 
     async def end_idle(self) -> list[str]:
         """End sessions without a client for ``idle_end_seconds`` (paused, never joined,
@@ -467,6 +488,8 @@ class SessionRegistry:
             self._flusher.cancel()
             with contextlib.suppress(asyncio.CancelledError):
                 await self._flusher
+        if self.publisher is not None:
+            await self.run_db(self.publisher.clear)
         for attempt in range(5):
             try:
                 await self.run_db(self.writer.close)
@@ -657,6 +680,8 @@ class SessionRegistry:
             ticker=self.ticker,
         )
         live.policy_id = policy_id  # the saved policy it started from (lineage)
+        if self.publisher is not None:
+            live.on_second = self.publisher.on_second
         if self._closing:  # the drain began while this one was being built
             await live.end("refused: the server is shutting down")
             raise RuntimeError("the server is shutting down")

@@ -706,3 +706,35 @@ class Shootout(Base):
         DateTime(timezone=True), default=utcnow, server_default=func.now()
     )
     finished_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+
+
+class LiveSnapshot(Base):
+    """A live session's latest figures (its ``status()``, reaction lag and learner
+    internals), published about once a second by the process that ticks it when other
+    processes serve the dashboard (``RGAME_REPLICA_ID`` set: shards, replicas), so that an
+    API process answers the dashboard from the database instead of reaching into the
+    session's process. Deleted when the session ends."""
+
+    __tablename__ = "live_snapshots"
+
+    session_id: Mapped[int] = mapped_column(
+        ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True
+    )
+    replica: Mapped[str] = mapped_column(String(8))
+    published_at: Mapped[datetime] = mapped_column(DateTime(timezone=True))
+    status: Mapped[dict[str, Any]] = mapped_column(JSONDoc)
+    lag: Mapped[dict[str, Any]] = mapped_column(JSONDoc)
+    learner: Mapped[dict[str, Any]] = mapped_column(JSONDoc)
+
+
+class LearnerHistoryEntry(Base):
+    """One entry of a session's learner history (``LiveSession.learner_history``: one a
+    second), published with the snapshots; kept after the session ends."""
+
+    __tablename__ = "learner_history"
+
+    session_id: Mapped[int] = mapped_column(
+        ForeignKey("sessions.id", ondelete="CASCADE"), primary_key=True
+    )
+    tick: Mapped[int] = mapped_column(BigInteger, primary_key=True)
+    entry: Mapped[dict[str, Any]] = mapped_column(JSONDoc)

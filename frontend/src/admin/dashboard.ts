@@ -68,6 +68,15 @@ interface LearnerHistory {
   entries: { tick: number; t: number; episode: number; points_seen: number; experts: number | null; memory_bytes: number | null }[];
 }
 
+/** GET /api/admin/sessions/{id}/live: a live session's whole watch view. */
+interface LiveView {
+  source: "process" | "snapshot";
+  age_seconds: number;
+  status: Record<string, unknown>;
+  learner: Record<string, unknown>;
+  history: LearnerHistory;
+}
+
 const EXPERTS_LABEL: Record<string, string> = {
   roger: "experts (best particle)",
   sogp: "basis vectors",
@@ -229,7 +238,6 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
       el("p", {}, "Share of control"), share,
       el("p", {}, "Experts / basis vectors over time (recorded by the server once a second)"), exp, live);
     try {
-      await api(`/api/sessions/${sid}/lag`); // flushes the writer so the CSV is current
       const s = summarise(parseCsv(await fetchText(`/api/sessions/${sid}/samples.csv`)));
       lineChart(conf, [{ label: "learner confidence", colour: COLOURS.learner, xs: s.ticks, ys: s.learnerConfidence }], 1);
       shareBar(share, (["demonstrator", "learner", "default"] as const).map((k) => ({ label: k, colour: COLOURS[k], value: s.share[k] ?? 0 })));
@@ -237,10 +245,10 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
       report(e);
     }
     try {
-      const [li, hist] = await Promise.all([
-        api<Record<string, unknown>>(`/api/sessions/${sid}/learner`),
-        api<LearnerHistory>(`/api/sessions/${sid}/learner/history`),
-      ]);
+      // One request, answered by the dashboard's own process (from the snapshot the
+      // session's shard publishes, when sessions run elsewhere).
+      const view = await api<LiveView>(`/api/admin/sessions/${sid}/live`);
+      const li = view.learner, hist = view.history;
       const rows = hist.entries.filter((e) => e.experts !== null);
       lineChart(exp, [
         { label: EXPERTS_LABEL[hist.kind] ?? "model size", colour: "#ce93d8", xs: rows.map((e) => e.t), ys: rows.map((e) => e.experts as number) },
@@ -256,7 +264,6 @@ export async function mountDashboard(root: HTMLElement): Promise<() => void> {
     stopReplay();
     inspected = null; // keep the panel still while replaying
     try {
-      await api(`/api/sessions/${sid}/lag`);
       const ticks = replayTicks(parseCsv(await fetchText(`/api/sessions/${sid}/samples.csv`)));
       stopReplay = mountReplay(replay, ticks);
     } catch (e) {
