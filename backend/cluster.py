@@ -51,7 +51,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from backend.core.config import REPO_ROOT, get_settings
+from backend.core.config import REPO_ROOT, get_settings, uvicorn_ws_args
 from backend.local_server import free_port
 from backend.proxy import nginx_command, wait_listening, write_prefix
 
@@ -182,7 +182,7 @@ class Cluster:
                 cmd = [
                     sys.executable, "-m", "uvicorn", "backend.main:app",
                     "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning",
-                    *self.uvicorn_args,
+                    *uvicorn_ws_args(), *self.uvicorn_args,
                 ]  # fmt: skip
                 api = role == "api"
                 member = self._spawn(

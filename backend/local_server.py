@@ -19,6 +19,8 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 
+from backend.core.config import uvicorn_ws_args
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -57,7 +59,7 @@ def local_server(
         "timeout", str(int(lifetime_s)),
         sys.executable, "-m", "uvicorn", "backend.main:app",
         "--host", "127.0.0.1", "--port", str(port), "--log-level", "warning",
-        *uvicorn_args,
+        *uvicorn_ws_args(), *uvicorn_args,
     ]  # fmt: skip
     with open(log_path, "w") as log:
         proc = subprocess.Popen(cmd, cwd=REPO, env=full_env, stdout=log, stderr=subprocess.STDOUT)

@@ -1,22 +1,27 @@
 """How many live sessions the service holds at 30 Hz, its loopback round trip, and its
 logging throughput: ``python -m bench.service [--json] [--step-seconds S] [--max-sogp N]
-[--max-roger N] [--no-postgres]``.
+[--max-roger N] [--bot-processes K] [--deflate] [--no-postgres] [--shards N [--no-baseline]]``.
 
 A real ``uvicorn backend.main:app`` is started on 127.0.0.1 (free port, SQLite in a temp
 directory, wrapped in ``timeout`` so it stops by itself), then the headless bots
-(:mod:`backend.bots`, public protocol only, in this process) ramp concurrent AIBO + UGS
-sessions, separately for SOGP (in the server's threads) and ROGER (a worker process per
-session). Each ramp step runs its bots for ``--step-seconds`` (default 6); near the end
-of the step, twice 2 s apart, every session's live status (``GET /api/sessions/{id}``)
-gives its **tick lateness** — how late each tick started against its own deadline on the
-drift-free schedule, over the last 90 ticks (``LiveSession.lateness_ms``) — and the
-**round trip** from a frame being published to the first action answering it arriving
-(``LiveSession.rtt_ms``). A step passes when the pooled lateness p99 of all its sessions'
-ticks is ≤ 5 ms (at most 1 % of them later), every session ticked at ≥ 28.5 Hz (tick
-counters between the probes) and no bot saw an error; a failing step is tried once more
-(other work on the shared machine causes spikes), and the ramp stops at a step that fails
-twice or at the maximum count. The baseline is the first step
-(one session), measured in the same run: lateness p99 is also shown as a ratio to it.
+(:mod:`backend.bots`, public protocol only; in ``--bot-processes`` worker processes,
+default 2, :class:`bench.bot_pool.BotPool`, so that the bench's own probing never pauses
+them) ramp concurrent AIBO + UGS sessions, separately for SOGP (in the server's threads)
+and ROGER (a worker process per session). Each ramp step runs its bots for
+``--step-seconds`` (default 8); near the end of the step, twice 3.3 s apart (each probe
+spread over 1 s), every session's live status (``GET /api/sessions/{id}``) gives its **tick
+lateness** — how late each tick started against its own deadline on the drift-free
+schedule, over the last 90 ticks (``LiveSession.lateness_ms``) — and the **round trip** from
+a frame being published to the first action answering it arriving (``LiveSession.rtt_ms``),
+each with the count over 5 ms. A step passes when the pooled lateness p99 of all its
+sessions' ticks is ≤ 5 ms (at most 1 % of them later), every session ticked at ≥ 28.5 Hz
+(tick counters between the probes) and no bot saw an error; a failing step is tried once
+more (other work on the shared machine causes spikes), and the ramp stops at a step that
+fails twice or at the maximum count. The baseline is the first step (one session),
+measured in the same run: lateness p99 is also shown as a ratio to it. Round trips are
+reported three ways: ``rtt_p99_ms`` (the worst session's p99, over its last 90), the
+median session's p99, and ``rtt_over_5ms_pct``, the pooled share of every session's round
+trips over 5 ms (at most 1 %: a pooled p99 within 5 ms).
 
 Logging throughput reuses :func:`bench.sample_writer.measure` (its ``sustained`` figure:
 ``add`` for interleaved sessions on one thread, flushes in a worker thread at the registry's
@@ -51,6 +56,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+from bench.bot_pool import BotPool
 from bench.sample_writer import TARGET as WRITER_TARGET
 from bench.sample_writer import durable_postgres
 from bench.sample_writer import measure as measure_writer
@@ -70,6 +76,10 @@ MAX_SINGLE = {"sogp": 32, "roger": 8}
 MAX_SHARDED = {"sogp": 64, "roger": 20}
 
 
+RTT_KEYS = ("rtt_p50_ms", "rtt_p99_ms", "rtt_p99_ms_median", "rtt_over_5ms_pct")
+"""The round-trip figures of a step (bench.session_ramp.run_step) the summary carries."""
+
+
 def _print_step(r: dict[str, Any], baseline: dict[str, Any] | None) -> None:
     base_p99 = None if baseline is None else baseline["lateness_p99_ms_worst"]
     ratio = (
@@ -83,6 +93,7 @@ def _print_step(r: dict[str, Any], baseline: dict[str, Any] | None) -> None:
         f"{_ms(r['lateness_p50_ms'])} >5ms {over or 0:5.2f}%"
         f"  p99 worst {_ms(r['lateness_p99_ms_worst'])} ({ratio})"
         f"  rtt p50 {_ms(r['rtt_p50_ms'])} p99 {_ms(r['rtt_p99_ms'])}"
+        f" >5ms {r['rtt_over_5ms_pct'] or 0:5.2f}%"
         f"  min {r['min_ticks_per_s'] or 0:5.1f} Hz  cpu/tick {_ms(r['server_cpu_ms_per_tick'])}"
         f" ms  overruns {r['overruns']}"
         f"  inline {r['inline_sessions']}  work {_ms(r['work_ms_median'])} ms"
@@ -117,7 +128,7 @@ def _print_writer(r: dict[str, Any]) -> None:
 
 def _layout(
     tmp: Path, shards: int, sogp: tuple[int, ...], roger: tuple[int, ...], seconds: float,
-    deflate: bool,
+    deflate: bool, bot_processes: int,
 ) -> list[dict[str, Any]]:  # fmt: skip
     """The SOGP and ROGER ramps against one layout (``shards`` 0: the single process)."""
     name = "one process" if not shards else f"{shards} session shards + API process + nginx"
@@ -126,13 +137,19 @@ def _layout(
         server_cm = serve_sharded(tmp, shards, deflate=deflate)
     else:
         server_cm = serve(tmp, deflate=deflate)
-    with server_cm as server:
-        base, pid = server.base, server.pid
-        steps = []
-        if sogp:
-            steps += asyncio.run(ramp(base, pid, "sogp", sogp, seconds, show=_print_step))
-        if roger:
-            steps += asyncio.run(ramp(base, pid, "roger", roger, seconds, show=_print_step))
+    pool = BotPool(bot_processes) if bot_processes else None
+    try:
+        with server_cm as server:
+            base, pid = server.base, server.pid
+            steps = []
+            for learner, counts in (("sogp", sogp), ("roger", roger)):
+                if counts:
+                    steps += asyncio.run(
+                        ramp(base, pid, learner, counts, seconds, show=_print_step, pool=pool)
+                    )
+    finally:
+        if pool is not None:
+            pool.close()
     for st in steps:
         st["shards"] = shards
     return steps
@@ -144,12 +161,11 @@ def _summary(steps: list[dict[str, Any]]) -> dict[str, Any]:
     max_sogp, max_roger = _last_ok(sogp), _last_ok(roger)
     # Round trip at the largest SOGP load that held the schedule (else the first step).
     ok_steps = [s for s in sogp if s["ok"]] or sogp[:1]
-    rtt = ok_steps[-1] if ok_steps else {"rtt_p50_ms": None, "rtt_p99_ms": None}
+    rtt = ok_steps[-1] if ok_steps else {}
     return {
         "max_sogp_sessions": max_sogp,
         "max_roger_sessions": max_roger,
-        "rtt_p50_ms": rtt["rtt_p50_ms"],
-        "rtt_p99_ms": rtt["rtt_p99_ms"],
+        **{k: rtt.get(k) for k in RTT_KEYS},
         "rtt_at_sessions": rtt.get("sessions"),
         "cost_per_session": {
             "sogp": _cost(sogp),
@@ -192,14 +208,21 @@ def main() -> None:
     ap.add_argument("--rows", type=int, default=120_000, help="samples per writer measure")
     ap.add_argument("--no-postgres", action="store_true")
     ap.add_argument(
-        "--no-deflate", action="store_true", help="serve without websocket permessage-deflate"
-    )
+        "--deflate", action="store_true",
+        help="offer websocket permessage-deflate (off in the product: ws_deflate)",
+    )  # fmt: skip
     ap.add_argument("--shards", type=int, default=0, help="run the sharded layout (N shards)")
     ap.add_argument(
         "--no-baseline", action="store_true", help="with --shards: skip the single process"
     )
+    ap.add_argument(
+        "--bot-processes", type=int, default=2,
+        help="worker processes for the bots (0: in this process, beside the probes)",
+    )  # fmt: skip
     ap.add_argument("--json", action="store_true", help="print one JSON object last")
     args = ap.parse_args()
+    if not 0 <= args.bot_processes <= 16:
+        ap.error("--bot-processes must be within [0, 16]")
     if not 7.0 <= args.step_seconds <= 30.0:
         ap.error("--step-seconds must be within [7, 30]")
     if not 0 <= args.shards <= 16:
@@ -209,7 +232,7 @@ def main() -> None:
     max_roger = tops["roger"] if args.max_roger is None else args.max_roger
     sogp = tuple(n for n in SOGP_STEPS if n <= max_sogp)
     roger = tuple(n for n in ROGER_STEPS if n <= max_roger)
-    deflate = not args.no_deflate
+    deflate = args.deflate
     t0 = time.monotonic()
     baseline: dict[str, Any] | None = None
     base_steps: list[dict[str, Any]] = []
@@ -220,9 +243,13 @@ def main() -> None:
                 tuple(n for n in sogp if n <= MAX_SINGLE["sogp"]),
                 tuple(n for n in roger if n <= MAX_SINGLE["roger"]),
             )
-            base_steps = _layout(Path(tmp), 0, *single, args.step_seconds, deflate)
+            base_steps = _layout(
+                Path(tmp), 0, *single, args.step_seconds, deflate, args.bot_processes
+            )
             baseline = _summary(base_steps)
-        steps = _layout(Path(tmp), args.shards, sogp, roger, args.step_seconds, deflate)
+        steps = _layout(
+            Path(tmp), args.shards, sogp, roger, args.step_seconds, deflate, args.bot_processes
+        )
         print("logging throughput (bench.sample_writer)")
         r = measure_writer(f"sqlite:///{Path(tmp) / 'writer.db'}", args.rows)
         _print_writer(r)
@@ -231,7 +258,7 @@ def main() -> None:
     summary = _summary(steps)
     result = {
         **{k: summary[k] for k in ("max_sogp_sessions", "max_roger_sessions")},
-        **{k: summary[k] for k in ("rtt_p50_ms", "rtt_p99_ms", "rtt_at_sessions")},
+        **{k: summary[k] for k in (*RTT_KEYS, "rtt_at_sessions")},
         "sqlite_samples_per_s": round(sqlite_rate),
         "postgres_samples_per_s": None if pg_rate is None else round(pg_rate),
         "shards": args.shards,
@@ -241,6 +268,9 @@ def main() -> None:
             "sogp_50": summary["max_sogp_sessions"] >= 50,
             "roger_16": summary["max_roger_sessions"] >= 16,
             "rtt_p99_5ms": summary["rtt_p99_ms"] is not None and summary["rtt_p99_ms"] <= 5.0,
+            # the pooled p99 (every round trip of every session) within 5 ms
+            "rtt_pooled_p99_5ms": summary["rtt_over_5ms_pct"] is not None
+            and summary["rtt_over_5ms_pct"] <= 1.0,
             "sqlite_100k": sqlite_rate >= WRITER_TARGET,
             "postgres_100k": pg_rate is not None and pg_rate >= WRITER_TARGET,
         },
@@ -251,12 +281,14 @@ def main() -> None:
     if baseline is not None:
         print(
             f"single process: SOGP {baseline['max_sogp_sessions']}, ROGER "
-            f"{baseline['max_roger_sessions']}; round trip p99 {_ms(baseline['rtt_p99_ms'])} ms"
+            f"{baseline['max_roger_sessions']}; round trip p99 {_ms(baseline['rtt_p99_ms'])} ms, "
+            f"{baseline['rtt_over_5ms_pct']}% over 5 ms"
         )
     print(
         f"max sessions{f' ({args.shards} shards)' if args.shards else ''}: SOGP "
         f"{result['max_sogp_sessions']}, ROGER {result['max_roger_sessions']}; round trip p50 "
-        f"{_ms(result['rtt_p50_ms'])} ms, p99 {_ms(result['rtt_p99_ms'])} ms; load "
+        f"{_ms(result['rtt_p50_ms'])} ms, p99 {_ms(result['rtt_p99_ms'])} ms, "
+        f"{result['rtt_over_5ms_pct']}% over 5 ms; load "
         f"{result['load_1min']}; {result['seconds']} s"
     )
     if args.json:

@@ -81,14 +81,15 @@ def serve(
     tmp: Path,
     database_url: str | None = None,
     *,
-    deflate: bool = True,
+    deflate: bool = False,
     env: dict[str, str] | None = None,
     lifetime_s: float = SERVER_LIFETIME_S,
 ) -> Iterator[LocalServer]:
     """A uvicorn server on ``database_url`` (default: a fresh SQLite file in ``tmp``),
-    migrated here; ``env`` adds settings to :data:`SERVER_ENV`."""
+    migrated here; ``env`` adds settings to :data:`SERVER_ENV`; ``deflate`` offers
+    permessage-deflate (the product's default, ``ws_deflate``, does not)."""
     url = migrate(database_url or f"sqlite:///{tmp / 'service.db'}")
-    args = [] if deflate else ["--ws-per-message-deflate", "false"]
+    args = ["--ws-per-message-deflate", "true" if deflate else "false"]
     with local_server(
         url,
         tmp / f"server-{time.monotonic_ns()}.log",
@@ -105,7 +106,7 @@ def serve_sharded(
     shards: int,
     database_url: str | None = None,
     *,
-    deflate: bool = True,
+    deflate: bool = False,
     env: dict[str, str] | None = None,
     lifetime_s: float = SERVER_LIFETIME_S,
     start_timeout_s: float = 120,
@@ -123,7 +124,7 @@ def serve_sharded(
         sys.executable, "-m", "backend.cluster", "--shards", str(shards),
         "--host", "127.0.0.1", "--port", str(free_port()), "--database-url", url,
         "--run-dir", str(run_dir),
-        *([] if deflate else ["--uvicorn-arg=--ws-per-message-deflate", "--uvicorn-arg=false"]),
+        "--uvicorn-arg=--ws-per-message-deflate", f"--uvicorn-arg={'true' if deflate else 'false'}",
     ]  # fmt: skip
     full_env = {**os.environ, **SERVER_ENV, **(env or {})}
     with open(log, "w") as out:

@@ -349,10 +349,16 @@ def service_table(result: dict[str, Any]) -> str:
             r["max_roger_sessions"],
             r["rtt_p50_ms"],
             r["rtt_p99_ms"],
+            r.get("rtt_p99_ms_median"),
+            r.get("rtt_over_5ms_pct"),
         ]
         for name, r in layouts
     ]
-    out = table_rows(["layout", "max SOGP", "max ROGER", "rtt p50 ms", "rtt p99 ms"], head)
+    out = table_rows(
+        ["layout", "max SOGP", "max ROGER", "rtt p50 ms", "rtt p99 ms (worst session)",
+         "median session's", "rtt > 5 ms (pooled) %"],
+        head,
+    )  # fmt: skip
     out += "\n\n"
     steps = result.get("steps", [])
     rows = [
@@ -363,6 +369,7 @@ def service_table(result: dict[str, Any]) -> str:
             "ok" if st["ok"] else "fail",
             st["lateness_p99_ms_worst"],
             st["rtt_p99_ms"],
+            st.get("rtt_over_5ms_pct"),
             st["server_cpu_cores"],
             st.get("bots_cpu_cores"),
             st["server_pss_mb"],
@@ -370,7 +377,7 @@ def service_table(result: dict[str, Any]) -> str:
         for st in _telling_steps(steps)
     ]
     header = ["layout", "learner", "sessions", "held", "lateness p99 ms", "rtt p99 ms",
-              "server cores", "bots cores", "server PSS MB"]  # fmt: skip
+              "rtt > 5 ms %", "server cores", "bots cores", "server PSS MB"]  # fmt: skip
     out += table_rows(header, rows)
     return out + (
         f"\n\nLogging: SQLite {fmt(result.get('sqlite_samples_per_s'))} samples/s, "

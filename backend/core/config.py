@@ -72,6 +72,13 @@ class Settings(BaseSettings):
         ``var/secret_key``, so tokens survive a restart; set it in any real deployment.
     tick_hz, tau
         Loop rate and the default controller's fixed confidence (thesis Table 3.1, τ = 0.1).
+    ws_deflate
+        Offer websocket permessage-deflate (``RGAME_WS_DEFLATE``; every launcher passes it
+        to uvicorn: ``uvicorn_ws_args``). Off: a frame is ≈ 400 B of JSON, 12 KB/s at
+        30 Hz, which any phone link carries, while compressing every frame and action costs
+        the server CPU on the tick's path and a compression window per connection;
+        ``bench.service`` measured the round trip's p99 over 5 ms on 1.2 % of round trips
+        with it and 0.1 % without, at 48 sessions on two cores.
     learner_kind, learner_params
         Default learner for new sessions and its hyper-parameters as the learner's ``Config``
         fields; empty means the learner's own defaults, which are the thesis settings.
@@ -253,6 +260,7 @@ class Settings(BaseSettings):
     port: int = Field(default=8000, ge=1, le=65535, validation_alias=_alias("PORT"))
 
     tick_hz: int = Field(default=30, ge=1, le=240)
+    ws_deflate: bool = False
     tau: float = Field(default=0.1, ge=0.0, le=1.0)
     learner_kind: str = "roger"
     learner_params: dict[str, Any] = Field(default_factory=dict)
@@ -363,3 +371,10 @@ class Settings(BaseSettings):
 def get_settings() -> Settings:
     """The process-wide settings (cached; ``get_settings.cache_clear()`` re-reads the env)."""
     return Settings()
+
+
+def uvicorn_ws_args(cfg: Settings | None = None) -> list[str]:
+    """uvicorn's command-line options that the settings decide (``ws_deflate``), for the
+    launchers that start ``uvicorn backend.main:app`` as a command."""
+    cfg = cfg or get_settings()
+    return ["--ws-per-message-deflate", "true" if cfg.ws_deflate else "false"]
