@@ -8,7 +8,8 @@ directory, wrapped in ``timeout`` so it stops by itself), then the headless bots
 default 2, :class:`bench.bot_pool.BotPool`, so that the bench's own probing never pauses
 them) ramp concurrent AIBO + UGS sessions, separately for SOGP (in the server's threads)
 and ROGER (a worker process per session). Each ramp step runs its bots for
-``--step-seconds`` (default 8); near the end of the step, twice 3.3 s apart (each probe
+``--step-seconds`` (default 8; ROGER 3 s more: its sessions' worker processes start
+first); near the end of the step, twice 3.3 s apart (each probe
 spread over 1 s), every session's live status (``GET /api/sessions/{id}``) gives its **tick
 lateness** — how late each tick started against its own deadline on the drift-free
 schedule, over the last 90 ticks (``LiveSession.lateness_ms``) — and the **round trip** from
@@ -21,7 +22,8 @@ fails twice or at the maximum count. The baseline is the first step (one session
 measured in the same run: lateness p99 is also shown as a ratio to it. Round trips are
 reported three ways: ``rtt_p99_ms`` (the worst session's p99, over its last 90), the
 median session's p99, and ``rtt_over_5ms_pct``, the pooled share of every session's round
-trips over 5 ms (at most 1 %: a pooled p99 within 5 ms).
+trips over 5 ms (at most 1 %: a pooled p99 within 5 ms), at the first SOGP step of ≥ 50
+sessions that held (the target load; ``rtt_at_sessions``), else the largest that held.
 
 Logging throughput reuses :func:`bench.sample_writer.measure` (its ``sustained`` figure:
 ``add`` for interleaved sessions on one thread, flushes in a worker thread at the registry's
@@ -76,6 +78,8 @@ MAX_SINGLE = {"sogp": 32, "roger": 8}
 MAX_SHARDED = {"sogp": 64, "roger": 20}
 
 
+ROGER_EXTRA_S = 3.0  # added to --step-seconds for the ROGER ramp (their set-up is slower)
+SOGP_TARGET = 50  # sessions (issue 21): the round trip is reported at this load
 RTT_KEYS = ("rtt_p50_ms", "rtt_p99_ms", "rtt_p99_ms_median", "rtt_over_5ms_pct")
 """The round-trip figures of a step (bench.session_ramp.run_step) the summary carries."""
 
@@ -142,10 +146,15 @@ def _layout(
         with server_cm as server:
             base, pid = server.base, server.pid
             steps = []
-            for learner, counts in (("sogp", sogp), ("roger", roger)):
+            # A ROGER session starts a worker process: at 16 of them on two cores the last
+            # bots join ~4 s in, after the 8-s step's first probe; their steps run longer.
+            for learner, counts, secs in (
+                ("sogp", sogp, seconds),
+                ("roger", roger, seconds + ROGER_EXTRA_S),
+            ):
                 if counts:
                     steps += asyncio.run(
-                        ramp(base, pid, learner, counts, seconds, show=_print_step, pool=pool)
+                        ramp(base, pid, learner, counts, secs, show=_print_step, pool=pool)
                     )
     finally:
         if pool is not None:
@@ -159,9 +168,11 @@ def _summary(steps: list[dict[str, Any]]) -> dict[str, Any]:
     sogp = [s for s in steps if s["learner"] == "sogp"]
     roger = [s for s in steps if s["learner"] == "roger"]
     max_sogp, max_roger = _last_ok(sogp), _last_ok(roger)
-    # Round trip at the largest SOGP load that held the schedule (else the first step).
+    # Round trip at the target load: the first SOGP step of at least SOGP_TARGET sessions
+    # that held the schedule, else the largest that held (else the first step).
     ok_steps = [s for s in sogp if s["ok"]] or sogp[:1]
-    rtt = ok_steps[-1] if ok_steps else {}
+    at_target = [s for s in ok_steps if s["sessions"] >= SOGP_TARGET]
+    rtt = at_target[0] if at_target else ok_steps[-1] if ok_steps else {}
     return {
         "max_sogp_sessions": max_sogp,
         "max_roger_sessions": max_roger,
