@@ -1,6 +1,8 @@
 """``bench.load``'s parts: sessions with learning off (the HCC-only kind) never update their
 learner, in the loop and through the real server; a load step's figures come from the
-server's process tree (a ROGER session's learner process included) and its database."""
+server's process tree (a ROGER session's learner process included) and its database; the
+bots of a step can run in worker processes (``bench.bot_pool``), which report each
+session as it starts and every bot's result at the end."""
 
 from __future__ import annotations
 
@@ -16,6 +18,7 @@ from backend.loop import ControllerDemonstrator, DoggedLoop
 from backend.protocol import Source
 from backend.sim.aibo import AiboSoccer
 from backend.sim.controllers import make_controller
+from bench.bot_pool import BotPool
 from bench.session_ramp import SampleCounter, run_step, serve
 
 
@@ -68,3 +71,22 @@ def test_a_load_step_measures_the_server_tree_and_the_log(tmp_path: Path) -> Non
     assert hcc["server_processes"] == 2
     assert roger["learner_updates"] > 0
     assert roger["server_processes"] > hcc["server_processes"]  # + ROGER's worker processes
+
+
+def test_a_step_with_its_bots_in_worker_processes(tmp_path: Path) -> None:
+    url = migrate(f"sqlite:///{tmp_path / 'pool.db'}")
+    with serve(tmp_path, url, lifetime_s=120) as server, BotPool(2) as pool:
+
+        async def step() -> dict:
+            return await run_step(
+                server.base, server.pid, "sogp", 3, 5.0, 4, window_s=2.0, spread_s=0.3, pool=pool
+            )
+
+        r = asyncio.run(step())
+        again = asyncio.run(step())  # the workers stay up across steps
+    for x in (r, again):
+        # every session was seen by both probes (the workers told the bench its id and
+        # token while it ran) and ticked; the bots' CPU is the workers'
+        assert x["errors"] == 0 and x["ticks_per_s"] >= 3 * 25, x
+        assert x["bots_cpu_cores"] > 0 and x["rtt_p50_ms"] is not None
+        assert 0 <= x["rtt_over_5ms_pct"] <= 100
