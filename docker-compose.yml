@@ -110,9 +110,13 @@ services:
     restart: unless-stopped
 
   # -- profile "sharded": one machine, a session process per core, the API apart -------
+  # The tick path (the shards and the proxy relaying their websockets) gets the most CPU
+  # weight between containers, the API the least (backend/cluster.py does the same with
+  # niceness and SCHED_IDLE inside one cgroup).
   shard1:
     <<: *app
     profiles: [sharded]
+    cpu_shares: 4096
     depends_on:
       app:
         condition: service_healthy
@@ -124,6 +128,7 @@ services:
   shard2:
     <<: *app
     profiles: [sharded]
+    cpu_shares: 4096
     depends_on:
       app:
         condition: service_healthy
@@ -153,6 +158,7 @@ services:
   proxy-sharded:
     image: nginx:1.27
     profiles: [sharded]
+    cpu_shares: 4096
     command: ["nginx", "-p", "/etc/nginx/", "-c", "/etc/nginx/rgame/nginx.conf",
               "-g", "daemon off;"]
     volumes:

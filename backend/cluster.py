@@ -12,7 +12,12 @@ One event loop per core for the live sessions, and none of them shared with the 
   is ``--api-nice`` instead, default 10): separate processes no longer share a GIL, but they
   share the cores, and a CSV export or a reliability estimate must yield the core to a tick
   that is due, not the other way round. The session capacity leaves a share of the cores
-  free, so the API process is slowed by live sessions, never stopped;
+  free, so the API process is slowed by live sessions, never stopped. The tick path — the
+  shards and nginx, which relays their websockets — runs at ``--tick-nice`` (default -5,
+  where the launcher may raise priorities: root or ``CAP_SYS_NICE``; else 0, and it says
+  so): the kernel's scheduler lets a waking task of a heavier weight preempt sooner, so a
+  tick that is due does not wait out the slice of the proxy relaying an export or of a
+  client on the same machine;
 - nginx on ``HOST``:``PORT`` with ``deploy/nginx.conf`` unchanged and the upstream file of
   this layout (:func:`backend.proxy.replicas_conf`), in ``--run-dir`` (default
   ``var/cluster``) next to every process's log.
@@ -74,7 +79,8 @@ def _child_setup(nice: int, idle: bool = False) -> Callable[[], None]:
             except (OSError, AttributeError):
                 pass
         if nice:
-            os.nice(nice)
+            with suppress(OSError):  # a negative niceness needs the privilege
+                os.nice(nice)
 
     return setup
 
@@ -112,7 +118,9 @@ class Cluster:
     start_timeout_s: float = 90.0
     api_priority: str = "idle"
     api_nice: int = 10
+    tick_nice: int = -5
     members: list[Member] = field(default_factory=list)
+    tick_priority_applied: bool = False
     nginx: Member | None = None
 
     def __post_init__(self) -> None:
@@ -120,6 +128,8 @@ class Cluster:
             raise ValueError("shards must be within [1, 64]")
         if not 0 <= self.api_nice <= 19:
             raise ValueError("api_nice must be within [0, 19]")
+        if not -20 <= self.tick_nice <= 0:
+            raise ValueError("tick_nice must be within [-20, 0]")
         if self.api_priority not in API_PRIORITIES:
             raise ValueError(f"api_priority must be one of {API_PRIORITIES}")
 
@@ -171,6 +181,19 @@ class Cluster:
             )
         return Member(name, role, 0, log, proc)
 
+    def _check_tick_priority(self) -> bool:
+        """Whether the shards and nginx got ``tick_nice`` (it needs the privilege)."""
+        tick = [m for m in self.members if m.role == "sessions"] + [self.nginx]
+        got = {os.getpriority(os.PRIO_PROCESS, m.proc.pid) for m in tick if m is not None}
+        if got != {self.tick_nice}:
+            print(
+                f"note: the shards and nginx run at niceness {sorted(got)}, not "
+                f"{self.tick_nice} (raising a priority needs root or CAP_SYS_NICE)",
+                flush=True,
+            )
+            return False
+        return True
+
     def start(self) -> None:
         """Migrate, start the app processes and nginx, return when all answer."""
         self.run_dir.mkdir(parents=True, exist_ok=True)
@@ -187,7 +210,8 @@ class Cluster:
                 api = role == "api"
                 member = self._spawn(
                     name, role, cmd, self._child_env(role, name),
-                    nice=self.api_nice if api else 0, idle=api and self.api_priority == "idle",
+                    nice=self.api_nice if api else self.tick_nice,
+                    idle=api and self.api_priority == "idle",
                 )  # fmt: skip
                 member.port = port
                 self.members.append(member)
@@ -198,7 +222,10 @@ class Cluster:
             api = [(m.name, m.address) for m in self.members if m.role == "api"]
             prefix = self.run_dir / "nginx"
             write_prefix(prefix, shards, self.port, api=api, host=self.host)
-            self.nginx = self._spawn("nginx", "proxy", nginx_command(prefix), None)
+            self.nginx = self._spawn(
+                "nginx", "proxy", nginx_command(prefix), None, nice=self.tick_nice
+            )
+            self.tick_priority_applied = self._check_tick_priority()
             self.nginx.port = self.port
             wait_listening(self.port, self.nginx.proc, 20, self.nginx.log, self.host)
         except BaseException:
@@ -278,6 +305,10 @@ def main(argv: list[str] | None = None) -> int:
     )  # fmt: skip
     ap.add_argument("--api-nice", type=int, default=10, help="the API process's niceness (0-19)")
     ap.add_argument(
+        "--tick-nice", type=int, default=-5,
+        help="the shards' and nginx's niceness (-20-0; below 0 needs root or CAP_SYS_NICE)",
+    )  # fmt: skip
+    ap.add_argument(
         "--uvicorn-arg", action="append", default=[], help="passed to every app process"
     )
     args = ap.parse_args(argv)
@@ -297,6 +328,7 @@ def main(argv: list[str] | None = None) -> int:
         uvicorn_args=tuple(args.uvicorn_arg),
         api_priority=args.api_priority,
         api_nice=args.api_nice,
+        tick_nice=args.tick_nice,
         # the secret must be one for all: a token from one process is checked by another
         env={"SECRET_KEY": cfg.secret_key.get_secret_value()},
     )

@@ -143,6 +143,9 @@ def test_sessions_go_to_both_shards_and_the_dashboard_to_the_api_process(
         pids = ready["processes"]
         assert os.sched_getscheduler(pids["api"]) == os.SCHED_IDLE
         assert {os.sched_getscheduler(pids[n]) for n in ("s1", "s2", "nginx")} == {os.SCHED_OTHER}
+        # ... at a raised priority (the tick path), which root may set: CI and this machine
+        tick = {os.getpriority(os.PRIO_PROCESS, pids[n]) for n in ("s1", "s2", "nginx")}
+        assert tick == ({-5} if os.geteuid() == 0 else {0}), tick
 
         # The API process never hosts a live session, with a sentence saying why.
         _, guest = _call(base, "/api/auth/guest", "POST", {})
