@@ -110,9 +110,13 @@ services:
     restart: unless-stopped
 
   # -- profile "sharded": one machine, a session process per core, the API apart -------
+  # The tick path (the shards and the proxy relaying their websockets) gets the most CPU
+  # weight between containers, the API the least (backend/cluster.py does the same with
+  # niceness and SCHED_IDLE inside one cgroup).
   shard1:
     <<: *app
     profiles: [sharded]
+    cpu_shares: 4096
     depends_on:
       app:
         condition: service_healthy
@@ -124,6 +128,7 @@ services:
   shard2:
     <<: *app
     profiles: [sharded]
+    cpu_shares: 4096
     depends_on:
       app:
         condition: service_healthy
@@ -133,10 +138,13 @@ services:
       RGAME_ROLE: sessions
 
   # Dashboard, exports, studies, crowd, accounts: never in a process with ticking sessions;
-  # a lower CPU priority than the shards (backend/cluster.py gives it nice 10 likewise).
+  # the lowest CPU priority (backend/cluster.py likewise): SCHED_IDLE inside the container,
+  # and the least CPU weight between containers (each container is a cgroup, and a policy
+  # only orders the tasks within one), so a shard waking for a tick always comes first.
   api:
     <<: *app
     profiles: [sharded]
+    cpu_shares: 2
     depends_on:
       app:
         condition: service_healthy
@@ -145,11 +153,12 @@ services:
       RGAME_REPLICA_ID: api
       RGAME_ROLE: api
     command: >-
-      sh -c "exec nice -n 10 python -m backend"
+      sh -c "exec chrt --idle 0 python -m backend"
 
   proxy-sharded:
     image: nginx:1.27
     profiles: [sharded]
+    cpu_shares: 4096
     command: ["nginx", "-p", "/etc/nginx/", "-c", "/etc/nginx/rgame/nginx.conf",
               "-g", "daemon off;"]
     volumes:
