@@ -351,12 +351,13 @@ def service_table(result: dict[str, Any]) -> str:
             r["rtt_p99_ms"],
             r.get("rtt_p99_ms_median"),
             r.get("rtt_over_5ms_pct"),
+            r.get("rtt_at_sessions"),
         ]
         for name, r in layouts
     ]
     out = table_rows(
         ["layout", "max SOGP", "max ROGER", "rtt p50 ms", "rtt p99 ms (worst session)",
-         "median session's", "rtt > 5 ms (pooled) %"],
+         "median session's", "rtt > 5 ms (pooled) %", "rtt at sessions"],
         head,
     )  # fmt: skip
     out += "\n\n"
