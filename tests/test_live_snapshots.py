@@ -78,6 +78,10 @@ def test_the_api_process_serves_a_shards_session_from_its_snapshot(sqlite_url: s
             assert len(ticks) >= 2 and ticks == sorted(set(ticks))
             assert view["lag"]["live"]["n"] > 0
             assert view["lag"]["stored"]["n"] > 0  # from the logged ticks (the shard's writer)
+            # The dashboard's session list shows it live too, from the same snapshot.
+            listed = api.get("/api/admin/sessions?limit=50", headers=admin_api).json()
+            row = next(r for r in listed if r["id"] == sid)
+            assert row["live"] is not None and row["live"]["ticks"] >= 60, row
             limited = api.get(url + "?history=1", headers=admin_api).json()
             assert len(limited["history"]["entries"]) == 1
 

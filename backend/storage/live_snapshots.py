@@ -115,6 +115,18 @@ def load_snapshot(db: Session, session_id: int) -> LiveSnapshot | None:
     return None if state is SessionState.ENDED else row
 
 
+def load_statuses(db: Session, session_ids: list[int]) -> dict[int, dict[str, Any]]:
+    """The published ``status`` of those sessions that have a snapshot, by session id."""
+    if not session_ids:
+        return {}
+    rows = db.execute(
+        select(LiveSnapshot.session_id, LiveSnapshot.status).where(
+            LiveSnapshot.session_id.in_(session_ids)
+        )
+    )
+    return {sid: status for sid, status in rows}
+
+
 def load_history(db: Session, session_id: int, limit: int) -> list[dict[str, Any]]:
     """The session's newest ``limit`` learner-history entries, oldest first."""
     rows = db.scalars(

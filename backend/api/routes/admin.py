@@ -24,7 +24,7 @@ from backend.api.routes.sessions import (
 from backend.api.routes.users import UserOut
 from backend.sessions.live import HISTORY_LEN
 from backend.storage.lag import LagSummary, UserLag, session_lag, user_lag
-from backend.storage.live_snapshots import load_history, load_snapshot
+from backend.storage.live_snapshots import load_history, load_snapshot, load_statuses
 from backend.storage.models import PlaySession, SampleRecord, SessionState, User
 
 router = APIRouter(prefix="/api/admin", tags=["admin"])
@@ -65,10 +65,17 @@ def sessions(
     limit: int = Query(200, ge=1, le=1000),
     offset: Offset = 0,
 ) -> list[SessionOut]:
-    rows = db.scalars(
-        select(PlaySession).order_by(PlaySession.id.desc()).limit(limit).offset(offset)
+    rows = list(
+        db.scalars(select(PlaySession).order_by(PlaySession.id.desc()).limit(limit).offset(offset))
     )
-    return [session_out(r, registry) for r in rows]
+    # sessions ticking in another process: their live figures from its snapshots
+    elsewhere = [
+        r.id
+        for r in rows
+        if r.state is not SessionState.ENDED and registry.get(r.public_id) is None
+    ]
+    snapshots = load_statuses(db, elsewhere)
+    return [session_out(r, registry, snapshots.get(r.id)) for r in rows]
 
 
 @router.get("/stats")

@@ -127,7 +127,12 @@ class LearnerHistory(BaseModel):
     )
 
 
-def session_out(row: PlaySession, registry: SessionRegistry) -> SessionOut:
+def session_out(
+    row: PlaySession, registry: SessionRegistry, snapshot: dict[str, Any] | None = None
+) -> SessionOut:
+    """The row as the API shows it; ``live`` from this process's session, else from
+    ``snapshot`` (the ``status`` its own process published, for a dashboard served
+    elsewhere), else None."""
     live = registry.get(row.public_id)
     return SessionOut(
         id=row.public_id,
@@ -144,7 +149,7 @@ def session_out(row: PlaySession, registry: SessionRegistry) -> SessionOut:
         ended_at=row.ended_at,
         user_id=row.user_id,
         start_policy_id=row.start_policy_id,
-        live=None if live is None else live.status(),
+        live=live.status() if live is not None else snapshot,
         websocket=f"/ws/sessions/{row.public_id}",
     )
 
