@@ -57,7 +57,7 @@ from types import FrameType
 from typing import Any
 
 from backend.core.config import REPO_ROOT, get_settings, uvicorn_ws_args
-from backend.local_server import free_port
+from backend.local_server import free_port, stop_process, wait_or_kill
 from backend.proxy import nginx_command, wait_listening, write_prefix
 
 READY = "rgame cluster ready "
@@ -257,10 +257,9 @@ class Cluster:
         for m in self.members:
             _signal(m.proc, signal.SIGTERM)
         for m in self.members:
-            _wait_or_kill(m.proc, deadline)
+            wait_or_kill(m.proc, deadline - time.monotonic())
         if self.nginx is not None:
-            _signal(self.nginx.proc, signal.SIGTERM)
-            _wait_or_kill(self.nginx.proc, time.monotonic() + 10)
+            stop_process(self.nginx.proc, 10)
         every = [*self.members, *([self.nginx] if self.nginx else [])]
         return {m.name: m.proc.returncode for m in every}
 
@@ -271,12 +270,18 @@ def _signal(proc: subprocess.Popen[bytes], sig: int) -> None:
             proc.send_signal(sig)
 
 
-def _wait_or_kill(proc: subprocess.Popen[bytes], deadline: float) -> None:
-    try:
-        proc.wait(timeout=max(0.1, deadline - time.monotonic()))
-    except subprocess.TimeoutExpired:
-        proc.kill()
-        proc.wait(timeout=10)
+def wait_ready(log: Path, proc: subprocess.Popen[Any], timeout_s: float) -> dict[str, Any]:
+    """The object of the ``rgame cluster ready`` line a launcher (``proc``, writing
+    ``log``) prints; RuntimeError with the log's tail if it exits or ``timeout_s`` passes
+    first."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        ready = [ln for ln in log.read_text().splitlines() if ln.startswith(READY)]
+        if ready:
+            return json.loads(ready[0].removeprefix(READY))
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"the cluster did not start: {log.read_text()[-4000:]}")
+        time.sleep(0.2)
 
 
 @contextmanager

@@ -15,9 +15,10 @@ import sys
 import time
 import urllib.request
 from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from backend.core.config import uvicorn_ws_args
 
@@ -29,6 +30,23 @@ def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def wait_or_kill(proc: subprocess.Popen[Any], timeout_s: float, kill_wait_s: float = 10) -> None:
+    """Wait up to ``timeout_s`` for ``proc`` to exit, then SIGKILL and reap it."""
+    try:
+        proc.wait(timeout=max(0.1, timeout_s))
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(timeout=kill_wait_s)
+
+
+def stop_process(proc: subprocess.Popen[Any], timeout_s: float) -> None:
+    """SIGTERM ``proc`` if it still runs (a graceful stop), then :func:`wait_or_kill`."""
+    if proc.poll() is None:
+        with suppress(ProcessLookupError):
+            proc.terminate()
+    wait_or_kill(proc, timeout_s)
 
 
 @dataclass(frozen=True)
@@ -78,9 +96,4 @@ def local_server(
                 time.sleep(0.2)
             yield LocalServer(base, proc.pid, log_path)
         finally:
-            proc.terminate()
-            try:
-                proc.wait(timeout=30)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=10)
+            stop_process(proc, 30)

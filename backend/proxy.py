@@ -27,6 +27,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from backend.core.config import REPO_ROOT
+from backend.local_server import stop_process
 
 NGINX_CONF = REPO_ROOT / "deploy" / "nginx.conf"
 # The replicas of ``docker compose --profile scale`` (service name: port), in order.
@@ -204,12 +205,7 @@ def run_nginx(
             yield NginxProxy(f"http://{shown}:{port}", log, prefix, proc.pid)
         finally:
             # timeout(1) passes SIGTERM on; nginx's fast shutdown still writes its logs.
-            proc.terminate()
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=10)
+            stop_process(proc, 15)
 
 
 def main() -> None:

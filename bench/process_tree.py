@@ -21,18 +21,23 @@ def descendants(pid: int) -> list[int]:
     """Every live descendant of ``pid`` (children, their children, ...)."""
     out, todo = [], [pid]
     while todo:
-        p = todo.pop()
-        kids: list[int] = []
-        # Each thread lists the children it started (a learner process is spawned from a
-        # worker thread of the server, not its main thread), so read every thread's list.
-        for task in Path(f"/proc/{p}/task").glob("*"):
-            try:
-                kids += [int(k) for k in (task / "children").read_text().split()]
-            except OSError:
-                continue
+        kids = _children(todo.pop())
         out.extend(kids)
         todo.extend(kids)
     return out
+
+
+def _children(pid: int) -> list[int]:
+    """``pid``'s live children. Each thread lists the children it started (a learner
+    process is spawned from a worker thread of the server, not its main thread), so every
+    thread's list is read."""
+    kids: list[int] = []
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            kids += [int(k) for k in (task / "children").read_text().split()]
+        except OSError:
+            continue
+    return kids
 
 
 def cpu_seconds(pids: list[int]) -> float | None:
@@ -136,13 +141,7 @@ def tree_cpu_by_kind(pid: int) -> dict[str, float]:
     todo: list[tuple[int, str | None]] = [(pid, None)]
     while todo:
         p, parent = todo.pop()
-        kids: list[int] = []
-        for task in Path(f"/proc/{p}/task").glob("*"):
-            try:
-                kids += [int(k) for k in (task / "children").read_text().split()]
-            except OSError:
-                continue
-        for k in kids:
+        for k in _children(p):
             kind = _kind(k, parent)
             out[kind] = out.get(kind, 0.0) + (cpu_seconds([k]) or 0.0)
             todo.append((k, kind))

@@ -18,7 +18,6 @@ from __future__ import annotations
 
 import asyncio
 import importlib.util
-import json
 import os
 import subprocess
 import sys
@@ -35,8 +34,8 @@ from alembic.config import Config
 from sqlalchemy import Engine, create_engine, func, select
 
 from backend.bots import BotConfig, BotResult, rest, run_bots
-from backend.cluster import READY
-from backend.local_server import LocalServer, free_port, local_server
+from backend.cluster import wait_ready
+from backend.local_server import LocalServer, free_port, local_server, stop_process
 from backend.storage.models import SampleRecord
 from bench.bot_pool import BotPool
 from bench.process_tree import (
@@ -130,23 +129,10 @@ def serve_sharded(
     with open(log, "w") as out:
         proc = subprocess.Popen(cmd, cwd=REPO, env=full_env, stdout=out, stderr=subprocess.STDOUT)
         try:
-            deadline = time.monotonic() + start_timeout_s
-            while True:
-                ready = [ln for ln in log.read_text().splitlines() if ln.startswith(READY)]
-                if ready:
-                    base = json.loads(ready[0].removeprefix(READY))["base"]
-                    break
-                if proc.poll() is not None or time.monotonic() > deadline:
-                    raise RuntimeError(f"the cluster did not start: {log.read_text()[-4000:]}")
-                time.sleep(0.2)
+            base = wait_ready(log, proc, start_timeout_s)["base"]
             yield LocalServer(base, proc.pid, log)
         finally:
-            proc.terminate()  # timeout(1) passes SIGTERM on to the launcher
-            try:
-                proc.wait(timeout=45)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=10)
+            stop_process(proc, 45)  # timeout(1) passes SIGTERM on to the launcher
 
 
 def db_servers() -> ModuleType:

@@ -29,9 +29,9 @@ from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from backend.bots import BotConfig, run_bots
-from backend.cluster import READY
+from backend.cluster import wait_ready
 from backend.core.db import make_engine
-from backend.local_server import free_port
+from backend.local_server import free_port, stop_process
 from backend.proxy import REPO_ROOT
 from backend.storage.models import PlaySession
 
@@ -88,20 +88,9 @@ def launcher(
             cmd, cwd=REPO_ROOT, env={**os.environ, **ENV}, stdout=f, stderr=subprocess.STDOUT
         )
     try:
-        deadline = time.monotonic() + START_TIMEOUT_S
-        while not (ready := [ln for ln in out.read_text().splitlines() if ln.startswith(READY)]):
-            assert proc.poll() is None, out.read_text()
-            assert time.monotonic() < deadline, out.read_text()
-            time.sleep(0.2)
-        yield proc, json.loads(ready[0].removeprefix(READY)), out
+        yield proc, wait_ready(out, proc, START_TIMEOUT_S), out
     finally:
-        if proc.poll() is None:
-            proc.terminate()
-            try:
-                proc.wait(timeout=40)
-            except subprocess.TimeoutExpired:
-                proc.kill()
-                proc.wait(timeout=10)
+        stop_process(proc, 40)
 
 
 def _upstreams(access_log: str) -> list[tuple[str, str, str]]:
