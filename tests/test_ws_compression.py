@@ -5,13 +5,12 @@ does not negotiate permessage-deflate unless the setting asks for it (a ~400-byt
 from __future__ import annotations
 
 import asyncio
-import json
-import urllib.request
 from pathlib import Path
 
 import websockets
 from service_client import migrate
 
+from backend.bots import rest, ws_url
 from backend.core.config import Settings, uvicorn_ws_args
 from backend.local_server import local_server
 
@@ -21,21 +20,14 @@ def _extensions(args: tuple[str, ...], tmp: Path) -> str | None:
     that offers permessage-deflate (websockets' default) with."""
     url = migrate(f"sqlite:///{tmp / 'ws.db'}")
     with local_server(url, tmp / "server.log", lifetime_s=60, uvicorn_args=args) as srv:
-        req = urllib.request.Request(f"{srv.base}/api/auth/guest", data=b"{}", method="POST")
-        req.add_header("Content-Type", "application/json")
-        with urllib.request.urlopen(req, timeout=10) as r:
-            token = json.loads(r.read())["access_token"]
-        req = urllib.request.Request(
-            f"{srv.base}/api/sessions", data=json.dumps({"platform": "virtual"}).encode()
-        )
-        req.add_header("Content-Type", "application/json")
-        req.add_header("Authorization", f"Bearer {token}")
-        with urllib.request.urlopen(req, timeout=10) as r:
-            sid = json.loads(r.read())["id"]
 
         async def handshake() -> str | None:
-            ws_url = srv.base.replace("http://", "ws://") + f"/ws/sessions/{sid}"
-            async with websockets.connect(ws_url, compression="deflate") as ws:
+            token = (await rest(f"{srv.base}/api/auth/guest", "POST", {}))["access_token"]
+            body = {"platform": "virtual"}
+            sid = (await rest(f"{srv.base}/api/sessions", "POST", body, token))["id"]
+            async with websockets.connect(
+                ws_url(srv.base, f"/ws/sessions/{sid}"), compression="deflate"
+            ) as ws:
                 return ws.response.headers.get("Sec-WebSocket-Extensions")
 
         return asyncio.run(handshake())

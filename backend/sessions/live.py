@@ -137,6 +137,7 @@ LATENESS_BUDGET_MS = 5.0  # status() counts the ticks that started later than th
 RTT_BUDGET_MS = 5.0  # ... and the round trips that took longer than this
 WORK_EMA_ALPHA = 0.1
 HISTORY_LEN = 3600  # learner-history entries kept (an hour at one a second)
+HISTORY_EVERY_SECONDS = 1.0  # one learner-history entry a second (every tick_hz ticks)
 TIME_UP_EVENT = "time_up"
 SHOOTOUT_OVER = "shootout_over"  # the end reason of a shootout whose last shot was played
 STORAGE_RESUMED_EVENT = "storage_resumed"
@@ -300,7 +301,7 @@ class LiveSession:
         self._paused_by_disconnect = False
         self._commands: list[tuple[str, dict[str, Any]]] = []
         self._tick_waiters: list[tuple[int, asyncio.Future[None]]] = []
-        self.history_every_seconds = 1.0
+        self.history_every_seconds = HISTORY_EVERY_SECONDS
         self._history: deque[dict[str, Any]] = deque(maxlen=HISTORY_LEN)
         # Called once a second with (db id, status, lag, learner internals, history entry)
         # when the registry publishes live snapshots (backend/sessions/publisher.py).

@@ -48,6 +48,17 @@ def plain_json(doc: dict[str, Any]) -> dict[str, Any]:
     return json.loads(json.dumps(doc, default=_plain))
 
 
+def _plain_batch(batch: PendingSnapshots) -> PendingSnapshots:
+    out = PendingSnapshots()
+    for s in batch.snapshots.values():
+        out.snapshots[s.session_id] = Snapshot(
+            s.session_id, s.published_at, plain_json(s.status), plain_json(s.lag),
+            plain_json(s.learner),
+        )  # fmt: skip
+    out.history = [(sid, tick, plain_json(entry)) for sid, tick, entry in batch.history]
+    return out
+
+
 class SnapshotPublisher:
     """Collects the sessions' once-a-second figures on the event loop (:meth:`on_second`)
     and writes them in batches (:meth:`take` on the loop, :meth:`write` in a thread)."""
@@ -69,15 +80,10 @@ class SnapshotPublisher:
         learner: dict[str, Any],
         history_entry: dict[str, Any] | None,
     ) -> None:
-        """A session's figures (on the event loop; cheap: no database)."""
-        snap = Snapshot(
-            session_id=session_id,
-            published_at=datetime.now(UTC),
-            status=plain_json(status),
-            lag=plain_json(lag),
-            learner=plain_json(learner),
-        )
-        self._pending.add(snap, None if history_entry is None else plain_json(history_entry))
+        """A session's figures (on the event loop: kept as they are, made JSON in the
+        database thread; the session builds fresh dicts each time and never changes them)."""
+        snap = Snapshot(session_id, datetime.now(UTC), status, lag, learner)
+        self._pending.add(snap, history_entry)
 
     def due(self) -> bool:
         return time.monotonic() - self._last >= self.every_seconds
@@ -97,7 +103,7 @@ class SnapshotPublisher:
         the batch dropped (its history entries with it): snapshots are figures for a view,
         never a reason to disturb the sessions, and the next second brings new ones."""
         try:
-            write_snapshots(self.engine, self.replica, batch)
+            write_snapshots(self.engine, self.replica, _plain_batch(batch))
             delete_snapshots(self.engine, gone)
         except Exception:
             self.errors += 1

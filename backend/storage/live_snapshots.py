@@ -52,7 +52,7 @@ class PendingSnapshots:
 
 def write_snapshots(engine: Engine, replica: str, pending: PendingSnapshots) -> None:
     """Replace the sessions' snapshot rows and append their history entries, in one
-    transaction (an entry already stored, e.g. after a retry, is skipped). Core
+    transaction (a failed batch is dropped, not retried: each entry is written once). Core
     statements, no ORM objects: this runs every second beside ticking sessions."""
     ids = list(pending.snapshots)
     with engine.begin() as conn:
@@ -73,24 +73,13 @@ def write_snapshots(engine: Engine, replica: str, pending: PendingSnapshots) -> 
                 ],
             )
         if pending.history:
-            sessions = {sid for sid, _, _ in pending.history}
-            lo = min(tick for _, tick, _ in pending.history)
-            have = {
-                (sid, tick)
-                for sid, tick in conn.execute(
-                    select(LearnerHistoryEntry.session_id, LearnerHistoryEntry.tick).where(
-                        LearnerHistoryEntry.session_id.in_(sessions),
-                        LearnerHistoryEntry.tick >= lo,
-                    )
-                )
-            }
-            rows = [
-                {"session_id": sid, "tick": tick, "entry": entry}
-                for sid, tick, entry in pending.history
-                if (sid, tick) not in have
-            ]
-            if rows:
-                conn.execute(insert(LearnerHistoryEntry), rows)
+            conn.execute(
+                insert(LearnerHistoryEntry),
+                [
+                    {"session_id": sid, "tick": tick, "entry": entry}
+                    for sid, tick, entry in pending.history
+                ],
+            )
 
 
 def delete_snapshots(engine: Engine, session_ids: list[int]) -> None:

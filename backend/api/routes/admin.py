@@ -22,7 +22,8 @@ from backend.api.routes.sessions import (
     session_out,
 )
 from backend.api.routes.users import UserOut
-from backend.sessions.live import HISTORY_LEN
+from backend.api.timestamps import as_utc
+from backend.sessions.live import HISTORY_EVERY_SECONDS, HISTORY_LEN
 from backend.storage.lag import LagSummary, UserLag, session_lag, user_lag
 from backend.storage.live_snapshots import load_history, load_snapshot, load_statuses
 from backend.storage.models import PlaySession, SampleRecord, SessionState, User
@@ -120,20 +121,20 @@ def _remote_view(db: Session, row: PlaySession, history: int) -> LiveView | None
     snap = load_snapshot(db, row.id)
     if snap is None:
         return None
-    published = snap.published_at
-    if published.tzinfo is None:  # SQLite keeps no offset: written in UTC
-        published = published.replace(tzinfo=UTC)
+    age = (datetime.now(UTC) - as_utc(snap.published_at)).total_seconds()
     return LiveView(
         session=row.public_id,
         source="snapshot",
-        age_seconds=round(max(0.0, (datetime.now(UTC) - published).total_seconds()), 3),
+        age_seconds=round(max(0.0, age), 3),
         status=snap.status,
         lag=SessionLag(
             session=row.public_id, stored=_stored_lag(db, row.id), live=LagSummary(**snap.lag)
         ),
         learner=LearnerInternals(**snap.learner),
         history=LearnerHistory(
-            kind=row.learner_kind, every_seconds=1.0, entries=load_history(db, row.id, history)
+            kind=row.learner_kind,
+            every_seconds=HISTORY_EVERY_SECONDS,
+            entries=load_history(db, row.id, history),
         ),
     )
 
