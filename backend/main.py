@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import functools
 import gc
 import logging
 import signal
@@ -58,6 +59,7 @@ from backend.api.evaluations import EvaluationRunner
 from backend.api.finite_json import FiniteJson
 from backend.api.main import api_router
 from backend.api.rate_limits import AuthRateLimits
+from backend.api.routes.participate import end_requested_session
 from backend.api.study_exports import StudyExportRunner
 from backend.api.watch import WatchRunner
 from backend.core.config import REPO_ROOT, Settings, get_settings
@@ -210,6 +212,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.engine = engine
         app.state.sessionmaker = sessionmaker(engine, expire_on_commit=False)
         app.state.registry = registry
+        # A session another process asked to end (e.g. a researcher's "end their trial" on
+        # the API process) ends here with its trial's outcome recorded.
+        registry.on_end_request = functools.partial(
+            end_requested_session, app.state.sessionmaker, registry
+        )
         app.state.evaluations = EvaluationRunner()
         app.state.study_exports = StudyExportRunner(engine)
         app.state.watches = WatchRunner()

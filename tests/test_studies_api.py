@@ -11,6 +11,7 @@ import io
 import json
 import re
 import secrets
+import time
 from collections.abc import Iterator
 from datetime import UTC, datetime, timedelta
 from typing import Any
@@ -30,6 +31,7 @@ from service_client import (
     sqlite_url,
 )
 
+from backend.api.routes.participate import REMOTE_END_WAIT_S
 from backend.api.study_deps import study_clock
 
 __all__ = ["pg_server", "sqlite_url"]  # fixtures
@@ -593,3 +595,59 @@ def test_mturk_worker_gets_the_hit_submit_form_for_mturk_hosts_only(client: Test
             assert done["mturk_submit"] is None
         else:
             assert done["mturk_submit"] == {"action": action, "assignment_id": "ASG1"}
+
+
+def test_a_researcher_on_the_api_process_watches_and_ends_a_trial_on_a_shard(sqlite_url: str):
+    """The sharded layout: the participant's trial ticks on a shard, the researcher's
+    requests reach the API process. The watch view comes from the shard's published
+    snapshot (with the newest frame); "end their trial" asks the shard through the
+    database, and the shard ends the live session and records the outcome."""
+    shard = open_client(sqlite_url, replica_id="s1", role="sessions")
+    api = open_client(sqlite_url, replica_id="api", role="api")
+    try:
+        h = researcher(api)
+        s = new_study(api, h, practice=False, trial_seconds=60)
+        p = Participant(shard, s["slug"])  # nginx sends a participant's calls to a shard
+        p.enter({"PROLIFIC_PID": "on-a-shard"})
+        p.call("POST", "/consent", {"accept": True})
+        view = p.call("POST", "/trials", expect=201)
+        sid = view["session_id"]
+        assert sid.startswith("s1-") and shard.app.state.registry.get(sid) is not None
+        base = f"/api/studies/{s['id']}/participants"
+        row = api.get(base, headers=h).json()["items"][0]
+        with shard.websocket_connect(view["websocket"]) as ws:
+            ws.send_text(hello(p.token))
+            recv_until(ws, is_type("welcome"))
+            seen = 0
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 20:
+                fr = recv_until(ws, is_type("frame"))
+                ws.send_text(json.dumps({"type": "action", "frame": fr.frame, "action": [0.4]}))
+                if fr.frame % 15 == 0:
+                    live = api.get(f"{base}/{row['id']}/live", headers=h).json()
+                    if live["frame"] is not None and live["frame"]["frame"] > 0:
+                        seen += 1
+                        if seen == 2:
+                            break
+            assert seen == 2, live  # the API process never held the session
+            assert live["session_id"] == sid and live["state"] == "running"
+            assert live["clients"] == 1 and 0 < live["time_left"] < 60
+            assert live["age_seconds"] is not None and 0 <= live["age_seconds"] < 10
+            assert api.app.state.registry.get(sid) is None
+
+            t0 = time.monotonic()
+            r = api.post(f"{base}/{row['id']}/end-session", headers=h)
+            took = time.monotonic() - t0
+            assert r.status_code == 200 and r.json()["session_id"] is None, r.text
+        # the shard ended its live session itself, in less time than the API process
+        # would have waited before recording the outcome on its own
+        assert took < REMOTE_END_WAIT_S and shard.app.state.registry.get(sid) is None
+        ended = p.call("GET", "/trials/1")
+        assert ended["ended_at"] is not None and not ended["live"]
+        session = shard.get(f"/api/sessions/{sid}", headers=admin_headers(shard)).json()
+        assert session["state"] == "ended"
+        # nothing of it is live any more, on either side
+        assert api.get(f"{base}/{row['id']}/live", headers=h).json()["session_id"] is None
+    finally:
+        api.__exit__(None, None, None)
+        shard.__exit__(None, None, None)

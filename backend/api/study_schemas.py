@@ -267,6 +267,11 @@ class LiveTrial(BaseModel):
     time_left: float | None
     clients: int = Field(0, description="connections of the participant's page")
     frame: Frame | None = Field(description="the newest frame, as the websocket sends it")
+    age_seconds: float | None = Field(
+        None,
+        description="set when another process ticks the trial (a shard): the age of the "
+        "snapshot it publishes about once a second, which this view was read from",
+    )
 
 
 class ExcludeBody(_In):

@@ -860,7 +860,14 @@ class LiveSession:
         assert self.on_second is not None
         try:
             learner = {"kind": self.spec.learner_kind, **info}
-            self.on_second(self.db_id, self.status(), self.lag_stats(), learner, self._history[-1])
+            self.on_second(
+                self.db_id,
+                self.status(),
+                self.lag_stats(),
+                learner,
+                self._history[-1],
+                self.last_frame or None,
+            )
         except Exception:  # a view's figures must never stop the session
             log.exception("session %s: publishing its snapshot failed", self.public_id)
 

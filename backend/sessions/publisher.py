@@ -53,7 +53,7 @@ def _plain_batch(batch: PendingSnapshots) -> PendingSnapshots:
     for s in batch.snapshots.values():
         out.snapshots[s.session_id] = Snapshot(
             s.session_id, s.published_at, plain_json(s.status), plain_json(s.lag),
-            plain_json(s.learner),
+            plain_json(s.learner), s.frame,
         )  # fmt: skip
     out.history = [(sid, tick, plain_json(entry)) for sid, tick, entry in batch.history]
     return out
@@ -79,10 +79,12 @@ class SnapshotPublisher:
         lag: dict[str, Any],
         learner: dict[str, Any],
         history_entry: dict[str, Any] | None,
+        frame: str | None = None,
     ) -> None:
         """A session's figures (on the event loop: kept as they are, made JSON in the
-        database thread; the session builds fresh dicts each time and never changes them)."""
-        snap = Snapshot(session_id, datetime.now(UTC), status, lag, learner)
+        database thread; the session builds fresh dicts each time and never changes them)
+        and its newest frame (already the JSON text the websocket sent)."""
+        snap = Snapshot(session_id, datetime.now(UTC), status, lag, learner, frame)
         self._pending.add(snap, history_entry)
 
     def due(self) -> bool:

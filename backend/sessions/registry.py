@@ -49,7 +49,7 @@ import os
 import sys
 import time
 from collections import Counter
-from collections.abc import Callable, Collection, Mapping
+from collections.abc import Awaitable, Callable, Collection, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from datetime import UTC, datetime
 from fractions import Fraction
@@ -65,6 +65,7 @@ from backend.sessions.factory import SessionSpec, build_loop
 from backend.sessions.live import LiveSession
 from backend.sessions.publisher import SnapshotPublisher
 from backend.sessions.ticker import MonotonicTicker, Ticker
+from backend.storage.end_requests import take_end_requests
 from backend.storage.models import PlaySession, Role, SessionState, User, new_public_id
 from backend.storage.writer import SampleWriter, is_transient
 
@@ -244,6 +245,10 @@ class SessionRegistry:
         if publish_snapshots and not replica_id:
             raise ValueError("publishing live snapshots needs a replica id")
         self.publisher = SnapshotPublisher(engine, replica_id) if publish_snapshots else None
+        # Who ends a session another process asked to end (backend/storage/end_requests.py):
+        # the app sets a handler that also records a study trial's outcome; by default
+        # the session just ends. Only where other processes exist (publishing snapshots).
+        self.on_end_request: Callable[[str, str], Awaitable[None]] | None = None
 
     # -- running work off the event loop -------------------------------------------------
     async def run_learner(self, fn: Callable[..., Any], *args: Any) -> Any:
@@ -284,6 +289,7 @@ class SessionRegistry:
                         await self.flush()
                 if self.publisher is not None and self.publisher.due() and not self._closing:
                     await self.publish_snapshots()
+                    await self.serve_end_requests()
                 if self._row_writes and time.monotonic() >= self._row_retry_at:
                     await self.retry_row_writes()
                 polls += 1
@@ -299,6 +305,28 @@ class SessionRegistry:
         batch, gone = self.publisher.take(live)
         if batch or gone:
             await self.run_db(self.publisher.write, batch, gone)
+
+    async def serve_end_requests(self) -> list[str]:
+        """End the live sessions that another process asked to end (each request taken
+        once); their public ids."""
+        by_db = {s.db_id: p for p, s in self._sessions.items() if s.state is not SessionState.ENDED}
+        asked = await self.run_db(take_end_requests, self.engine, list(by_db))
+        ended = []
+        for db_id, reason in asked.items():
+            public_id = by_db[db_id]
+            if public_id not in self._sessions:  # ended meanwhile
+                continue
+            log.info("session %s: ending it as another process asked (%s)", public_id, reason)
+            try:
+                if self.on_end_request is not None:
+                    await self.on_end_request(public_id, reason)
+                else:
+                    await self.end(public_id, reason=reason)
+            except Exception:  # one failed request must not stop the others
+                log.exception("session %s: the requested end failed", public_id)
+                await self.end(public_id, reason=reason)
+            ended.append(public_id)
+        return ended
 
     async def end_idle(self) -> list[str]:
         """End sessions without a client for ``idle_end_seconds`` (paused, never joined,

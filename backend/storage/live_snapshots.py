@@ -24,6 +24,7 @@ class Snapshot:
     status: dict[str, Any]
     lag: dict[str, Any]
     learner: dict[str, Any]
+    frame: str | None = None  # the newest frame, as the websocket sent it
 
 
 @dataclass
@@ -68,6 +69,7 @@ def write_snapshots(engine: Engine, replica: str, pending: PendingSnapshots) -> 
                         "status": s.status,
                         "lag": s.lag,
                         "learner": s.learner,
+                        "frame": s.frame,
                     }
                     for s in pending.snapshots.values()
                 ],

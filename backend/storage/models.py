@@ -207,6 +207,12 @@ class PlaySession(Base):
         DateTime(timezone=True), default=utcnow, server_default=func.now()
     )
     ended_at: Mapped[datetime | None] = mapped_column(DateTime(timezone=True))
+    end_request: Mapped[str | None] = mapped_column(
+        String(200),
+        doc="set by a process that does not hold the live session and wants it ended (the "
+        "reason); the session's own process ends it within about a second "
+        "(backend/storage/end_requests.py)",
+    )
 
     user: Mapped[User | None] = relationship(back_populates="sessions")
     episodes: Mapped[list[Episode]] = relationship(
@@ -725,6 +731,9 @@ class LiveSnapshot(Base):
     status: Mapped[dict[str, Any]] = mapped_column(JSONDoc)
     lag: Mapped[dict[str, Any]] = mapped_column(JSONDoc)
     learner: Mapped[dict[str, Any]] = mapped_column(JSONDoc)
+    frame: Mapped[str | None] = mapped_column(
+        Text, doc="the newest frame the session sent, as the websocket sent it (JSON)"
+    )
 
 
 class LearnerHistoryEntry(Base):

@@ -25,7 +25,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Annotated
 
 from fastapi import APIRouter, Depends, HTTPException, Request, status
@@ -70,6 +70,7 @@ from backend.crowd.versions import current_version
 from backend.sessions.live import LiveSession
 from backend.sessions.registry import AdmissionError, SessionRegistry
 from backend.sim.task import TASKS, get_task
+from backend.storage.end_requests import request_end
 from backend.storage.models import (
     Participant,
     ParticipantStatus,
@@ -469,6 +470,11 @@ def _participant_lock(request: Request, pid: int) -> asyncio.Lock:
     return locks.setdefault(pid, asyncio.Lock())
 
 
+REMOTE_END_WAIT_S = 5.0
+"""How long a process that asked another to end a trial's session waits for that process to
+record the outcome before recording it itself (without the score only the session has)."""
+
+
 async def finish_trial(
     request: Request,
     registry: SessionRegistry,
@@ -479,7 +485,27 @@ async def finish_trial(
     reason: str = "trial over",
 ) -> None:
     """End a trial's live session (if still live) and record its outcome."""
-    make = _sessions(request)
+    await finish_trial_with(
+        _sessions(request), registry, trial_id, now, inactive=inactive, reason=reason
+    )
+
+
+async def finish_trial_with(
+    make: sessionmaker[Session],
+    registry: SessionRegistry,
+    trial_id: int,
+    now: datetime,
+    *,
+    inactive: bool = False,
+    reason: str = "trial over",
+) -> None:
+    """:func:`finish_trial` with the database's sessionmaker instead of a request.
+
+    Where the trial's session ticks in another process (a shard, when this is the API
+    process or another replica), that process is asked to end it
+    (:mod:`backend.storage.end_requests`) and records the outcome with the session's score
+    (:func:`end_requested_session`); if it has not within :data:`REMOTE_END_WAIT_S` (it is
+    gone), the outcome is recorded here, without a score."""
 
     def session_of() -> str | None:
         with make() as db:
@@ -494,6 +520,10 @@ async def finish_trial(
             await registry.end(sid, reason=reason)
             # the trial is the session's first episode (it runs on after time up)
             score = live.episode_scores.get(0) if live.spec.platform == "aibo" else None
+        elif registry.replica_id and await run_in_threadpool(_ask_to_end, make, sid, reason):
+            if await _trial_ended_within(make, trial_id, REMOTE_END_WAIT_S):
+                return
+            log.warning("trial %d: session %s did not end when asked; recorded here", trial_id, sid)
         else:
             await registry.flush()
 
@@ -513,6 +543,48 @@ async def finish_trial(
             )
 
     await run_in_threadpool(record)
+
+
+def _ask_to_end(make: sessionmaker[Session], public_id: str, reason: str) -> bool:
+    with make() as db:
+        row = db.scalar(select(PlaySession).where(PlaySession.public_id == public_id))
+        return row is not None and request_end(db, row.id, reason)
+
+
+async def _trial_ended_within(make: sessionmaker[Session], trial_id: int, seconds: float) -> bool:
+    def ended() -> bool:
+        with make() as db:
+            trial = db.get(ParticipantTrial, trial_id)
+            return trial is None or trial.ended_at is not None
+
+    deadline = asyncio.get_running_loop().time() + seconds
+    while not await run_in_threadpool(ended):
+        if asyncio.get_running_loop().time() >= deadline:
+            return False
+        await asyncio.sleep(0.1)
+    return True
+
+
+async def end_requested_session(
+    make: sessionmaker[Session], registry: SessionRegistry, public_id: str, reason: str
+) -> None:
+    """End a live session that another process asked to end (the registry's
+    ``on_end_request``): a study trial's session through :func:`finish_trial_with`, so its
+    outcome is recorded with the session's score; any other session plainly."""
+
+    def trial_of() -> int | None:
+        with make() as db:
+            return db.scalar(
+                select(ParticipantTrial.id)
+                .join(PlaySession, ParticipantTrial.session_id == PlaySession.id)
+                .where(PlaySession.public_id == public_id, ParticipantTrial.ended_at.is_(None))
+            )
+
+    trial_id = await run_in_threadpool(trial_of)
+    if trial_id is None:
+        await registry.end(public_id, reason=reason)
+    else:
+        await finish_trial_with(make, registry, trial_id, datetime.now(UTC), reason=reason)
 
 
 async def _start(

@@ -13,7 +13,7 @@ from __future__ import annotations
 import csv
 import io
 from collections.abc import Iterable, Sequence
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Query, Request, status
@@ -50,7 +50,9 @@ from backend.core.config import Settings
 from backend.learners.base import LearnerFormatError
 from backend.protocol import Frame
 from backend.sessions.registry import SessionRegistry
+from backend.storage.live_snapshots import load_snapshot
 from backend.storage.models import (
+    LiveSnapshot,
     Participant,
     ParticipantStatus,
     PlaySession,
@@ -419,6 +421,21 @@ def watch_participant(
     current = journey.unfinished_trial(p)
     sid = _live_trial_session(db, p)
     live = None if sid is None else registry.get(sid)
+    snap = None if live is not None or sid is None else _published(db, sid)
+    if snap is not None:  # the trial ticks in another process (a shard): its snapshot
+        st = snap.status
+        age = (datetime.now(UTC) - as_utc(snap.published_at)).total_seconds()
+        return LiveTrial(
+            participant_id=p.id,
+            trial_index=None if current is None else current.index,
+            practice=None if current is None else current.practice,
+            session_id=sid,
+            state=st.get("state"),
+            time_left=st.get("time_left"),
+            clients=int(st.get("clients") or 0),
+            frame=None if not snap.frame else Frame.model_validate_json(snap.frame),
+            age_seconds=round(max(0.0, age), 3),
+        )
     frame = None
     if live is not None and live.last_frame:
         frame = Frame.model_validate_json(live.last_frame)
@@ -432,6 +449,11 @@ def watch_participant(
         clients=0 if live is None else live.clients,
         frame=frame,
     )
+
+
+def _published(db: Session, public_id: str) -> LiveSnapshot | None:
+    row_id = db.scalar(select(PlaySession.id).where(PlaySession.public_id == public_id))
+    return None if row_id is None else load_snapshot(db, row_id)
 
 
 async def _end_live(

@@ -75,6 +75,7 @@ interface Live {
   trial_index: number | null;
   clients: number;
   frame: Frame | null;
+  age_seconds?: number | null;
 }
 
 const STATUSES = ["arrived", "consented", "declined", "practising", "trial", "completed", "abandoned", "excluded"];
@@ -175,7 +176,8 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
     const t = setInterval(() => {
       api<Live>(`/api/studies/${id}/participants/${r.id}/live`).then((l) => {
         info.textContent = l.session_id === null ? "no trial being played"
-          : `trial ${l.trial_index} · ${l.state} · ${l.time_left === null ? "—" : Math.ceil(l.time_left)} s left · ${l.clients} page(s)`;
+          : `trial ${l.trial_index} · ${l.state} · ${l.time_left === null ? "—" : Math.ceil(l.time_left)} s left · ${l.clients} page(s)`
+            + (l.age_seconds == null ? "" : ` · as of ${l.age_seconds.toFixed(1)} s ago`);
         if (l.frame !== null && ctx !== null) drawCamera(ctx, cam.width, cam.height, l.frame.perception);
       }, report);
     }, 250);
