@@ -13,10 +13,9 @@ to new sessions, through ``samples`` so its triggers and indexes do their work),
 ``CHECKPOINT``, so every window starts alike. All rows are this month's: they land in one
 monthly partition, the live one, which is what grows in production.
 
-Why not 10⁸: at ≈ 0.65 kB a row with its indexes, 10⁸ rows are ≈ 63 GB, more than the
-≈ 45 GB this machine's disk has free; 3·10⁷ rows (≈ 19 GB, ``--max-rows 30000000``, ≈ 15
-minutes here) is the largest size run, 150 times what the server caches (``shared_buffers``
-128 MB).
+Disk: ≈ 0.65 kB a row with its indexes, so 10⁸ rows (``--max-rows 100000000``, ≈ 12
+minutes here) are ≈ 63 GB and the run needs ≈ 70 GB free; 3·10⁷ rows ≈ 19 GB. Both are far
+beyond what the server caches (``shared_buffers`` 128 MB).
 
 With ``--json`` the last line is one object: ``{"max_rows", "steps": [{"table_rows",
 "samples_per_s", "client_cpu_us_per_row", "server_cpu_us_per_row", "table_mb",
