@@ -135,7 +135,7 @@ def functions_table(result: dict[str, Any]) -> str:
 
 
 SOCCER_ROWS = ["hcc", "sogp", "roger", "lwpr", "roger_meta", "roger_meta_shared", "subtask_meta",
-               "sogp_hgc", "roger_temporal"]  # fmt: skip
+               "sogp_hgc", "roger_temporal", "sogp_prev_action"]  # fmt: skip
 THESIS_51 = {
     "ugs": {"hcc": 0.46, "sogp": 0.38},
     "mgs": {"hcc": 0.69, "sogp": 0.0, "roger_meta": 0.31},
