@@ -22,12 +22,12 @@ from backend.storage.models import PlaySession, SessionState
 REASON_MAX = 200  # the column's width
 
 
-def request_end(db: Session, session_id: int, reason: str) -> bool:
-    """Ask the session's process to end the live session ``session_id`` (committed);
-    False if it has already ended."""
+def request_end(db: Session, public_id: str, reason: str) -> bool:
+    """Ask the session's process to end the live session ``public_id`` (committed); False
+    if there is none by that id or it has already ended."""
     done = db.execute(
         update(PlaySession)
-        .where(PlaySession.id == session_id, PlaySession.state != SessionState.ENDED)
+        .where(PlaySession.public_id == public_id, PlaySession.state != SessionState.ENDED)
         .values(end_request=(reason or "ended remotely")[:REASON_MAX])
     )
     db.commit()

@@ -476,21 +476,6 @@ record the outcome before recording it itself (without the score only the sessio
 
 
 async def finish_trial(
-    request: Request,
-    registry: SessionRegistry,
-    trial_id: int,
-    now: datetime,
-    *,
-    inactive: bool = False,
-    reason: str = "trial over",
-) -> None:
-    """End a trial's live session (if still live) and record its outcome."""
-    await finish_trial_with(
-        _sessions(request), registry, trial_id, now, inactive=inactive, reason=reason
-    )
-
-
-async def finish_trial_with(
     make: sessionmaker[Session],
     registry: SessionRegistry,
     trial_id: int,
@@ -499,7 +484,7 @@ async def finish_trial_with(
     inactive: bool = False,
     reason: str = "trial over",
 ) -> None:
-    """:func:`finish_trial` with the database's sessionmaker instead of a request.
+    """End a trial's live session (if still live) and record its outcome.
 
     Where the trial's session ticks in another process (a shard, when this is the API
     process or another replica), that process is asked to end it
@@ -547,8 +532,7 @@ async def finish_trial_with(
 
 def _ask_to_end(make: sessionmaker[Session], public_id: str, reason: str) -> bool:
     with make() as db:
-        row = db.scalar(select(PlaySession).where(PlaySession.public_id == public_id))
-        return row is not None and request_end(db, row.id, reason)
+        return request_end(db, public_id, reason)
 
 
 async def _trial_ended_within(make: sessionmaker[Session], trial_id: int, seconds: float) -> bool:
@@ -569,7 +553,7 @@ async def end_requested_session(
     make: sessionmaker[Session], registry: SessionRegistry, public_id: str, reason: str
 ) -> None:
     """End a live session that another process asked to end (the registry's
-    ``on_end_request``): a study trial's session through :func:`finish_trial_with`, so its
+    ``on_end_request``): a study trial's session through :func:`finish_trial`, so its
     outcome is recorded with the session's score; any other session plainly."""
 
     def trial_of() -> int | None:
@@ -584,7 +568,7 @@ async def end_requested_session(
     if trial_id is None:
         await registry.end(public_id, reason=reason)
     else:
-        await finish_trial_with(make, registry, trial_id, datetime.now(UTC), reason=reason)
+        await finish_trial(make, registry, trial_id, datetime.now(UTC), reason=reason)
 
 
 async def _start(
@@ -607,7 +591,7 @@ async def _start(
             if live is not None and live.state is not SessionState.ENDED:
                 return await run_in_threadpool(_view_of, make, trial_id, registry, settings)
             # its session is gone (ended idle, a restart): close it and reserve the next
-            await finish_trial(request, registry, trial_id, clock())
+            await finish_trial(make, registry, trial_id, clock())
         else:
             raise StudyRefusalError("conflict", "That trial could not be started; try again.")
         spec, snapshot, policy_id, user_id = await run_in_threadpool(
@@ -727,7 +711,7 @@ async def trial_state(
             if trial_time_up(live) or verdict is Idle.INACTIVE:
                 async with _participant_lock(request, ref.participant_id):
                     await finish_trial(
-                        request, registry, trial_id, clock(), inactive=verdict is Idle.INACTIVE
+                        make, registry, trial_id, clock(), inactive=verdict is Idle.INACTIVE
                     )
                 view = await run_in_threadpool(_view_of, make, trial_id, registry, settings)
     return view
@@ -747,7 +731,7 @@ async def end_trial(
     make = _sessions(request)
     trial_id = await run_in_threadpool(_my_trial, make, ref.participant_id, index)
     async with _participant_lock(request, ref.participant_id):
-        await finish_trial(request, registry, trial_id, clock())
+        await finish_trial(make, registry, trial_id, clock())
     return await run_in_threadpool(_view_of, make, trial_id, registry, settings)
 
 
