@@ -7,14 +7,11 @@ as local time. Naive values are UTC by construction (``backend.storage.models.ut
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
+from datetime import datetime
 from typing import Annotated
 
 from pydantic import AfterValidator
 
-
-def as_utc(value: datetime) -> datetime:
-    return value.replace(tzinfo=UTC) if value.tzinfo is None else value
-
+from backend.storage.models import as_utc
 
 UtcDateTime = Annotated[datetime, AfterValidator(as_utc)]

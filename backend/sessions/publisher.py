@@ -21,7 +21,6 @@ import time
 from datetime import UTC, datetime
 from typing import Any
 
-import numpy as np
 from sqlalchemy import Engine
 
 from backend.storage.live_snapshots import (
@@ -31,21 +30,14 @@ from backend.storage.live_snapshots import (
     delete_snapshots,
     write_snapshots,
 )
+from backend.storage.sample_batch import numpy_json_default
 
 log = logging.getLogger(__name__)
 
 
-def _plain(x: Any) -> Any:
-    if isinstance(x, np.generic):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    raise TypeError(f"not JSON: {type(x).__name__}")
-
-
 def plain_json(doc: dict[str, Any]) -> dict[str, Any]:
     """``doc`` with numpy scalars and arrays as Python values (a JSON column's content)."""
-    return json.loads(json.dumps(doc, default=_plain))
+    return json.loads(json.dumps(doc, default=numpy_json_default))
 
 
 def _plain_batch(batch: PendingSnapshots) -> PendingSnapshots:

@@ -6,13 +6,19 @@ registry calls them in a thread."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from datetime import datetime
+from datetime import UTC, datetime
 from typing import Any
 
 from sqlalchemy import Engine, delete, insert, select
 from sqlalchemy.orm import Session
 
-from backend.storage.models import LearnerHistoryEntry, LiveSnapshot, PlaySession, SessionState
+from backend.storage.models import (
+    LearnerHistoryEntry,
+    LiveSnapshot,
+    PlaySession,
+    SessionState,
+    as_utc,
+)
 
 
 @dataclass(frozen=True)
@@ -104,6 +110,11 @@ def load_snapshot(db: Session, session_id: int) -> LiveSnapshot | None:
         return None
     state = db.scalar(select(PlaySession.state).where(PlaySession.id == session_id))
     return None if state is SessionState.ENDED else row
+
+
+def snapshot_age_seconds(row: LiveSnapshot) -> float:
+    """How long ago the snapshot was published, in seconds (≥ 0, to the millisecond)."""
+    return round(max(0.0, (datetime.now(UTC) - as_utc(row.published_at)).total_seconds()), 3)
 
 
 def load_statuses(db: Session, session_ids: list[int]) -> dict[int, dict[str, Any]]:

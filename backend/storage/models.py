@@ -106,6 +106,12 @@ def utcnow() -> datetime:
     return datetime.now(UTC)
 
 
+def as_utc(value: datetime) -> datetime:
+    """A stored time as timezone-aware UTC: SQLite hands ``DateTime(timezone=True)``
+    columns back naive, and they are UTC by construction (:func:`utcnow`)."""
+    return value.replace(tzinfo=UTC) if value.tzinfo is None else value
+
+
 def new_public_id(replica_id: str = "") -> str:
     """A random session id (32 characters); with ``replica_id`` it is
     ``<replica_id>-<hex>``, so a proxy can route the session's requests to its replica."""

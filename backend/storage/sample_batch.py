@@ -152,7 +152,9 @@ _FIXED_DTYPE = np.dtype(
 _NFIELDS = len(COPY_COLUMNS)
 
 
-def _np_default(o: Any) -> Any:
+def numpy_json_default(o: Any) -> Any:
+    """``default`` for the JSON encoders: numpy scalars and arrays as Python numbers and
+    lists; anything else is not serialisable (``TypeError``)."""
     if isinstance(o, np.generic):
         return o.item()
     if isinstance(o, np.ndarray):
@@ -164,7 +166,7 @@ def _np_default(o: Any) -> Any:
 # call, a third of the cost for a tick's small ``info``. Without the circular-reference
 # check (its memo would be shared between threads); a cycle ends in RecursionError.
 _C_ENCODE = c_make_encoder(
-    None, _np_default, encode_basestring_ascii, None, ":", ",", False, False, False
+    None, numpy_json_default, encode_basestring_ascii, None, ":", ",", False, False, False
 )
 
 

@@ -31,9 +31,10 @@ from backend.storage.models import (
     StudyCondition,
     User,
     UserKind,
+    as_utc,
 )
 from backend.studies.entry import Entry
-from backend.studies.lifecycle import UNFINISHED, StudyRefusalError, as_utc, check_accepting
+from backend.studies.lifecycle import UNFINISHED, StudyRefusalError, check_accepting
 
 
 @dataclass(frozen=True)

@@ -14,9 +14,9 @@ participant may be ``excluded`` by the researcher (data kept, flagged). ``declin
 from __future__ import annotations
 
 from dataclasses import dataclass
-from datetime import UTC, datetime
+from datetime import datetime
 
-from backend.storage.models import ParticipantStatus, Study, StudyState
+from backend.storage.models import ParticipantStatus, Study, StudyState, as_utc
 
 S, P = StudyState, ParticipantStatus
 
@@ -75,11 +75,6 @@ class StudyRefusalError(Exception):
 
     def __str__(self) -> str:
         return self.detail
-
-
-def as_utc(t: datetime) -> datetime:
-    """SQLite hands back naive datetimes; they are UTC by construction."""
-    return t.replace(tzinfo=UTC) if t.tzinfo is None else t
 
 
 def check_accepting(study: Study, now: datetime, paused_retry_seconds: float) -> None:

@@ -23,9 +23,9 @@ from backend.storage.models import (
     QuestionnaireAnswer,
     Study,
     StudyCondition,
+    as_utc,
 )
 from backend.studies.assignment import condition_counts
-from backend.studies.lifecycle import as_utc
 
 SORTS = {
     "id": Participant.id,

@@ -3,7 +3,6 @@ whole watch view (403 to others)."""
 
 from __future__ import annotations
 
-from datetime import UTC, datetime
 from typing import Any, Literal
 
 from fastapi import APIRouter, HTTPException, Query, status
@@ -22,10 +21,14 @@ from backend.api.routes.sessions import (
     session_out,
 )
 from backend.api.routes.users import UserOut
-from backend.api.timestamps import as_utc
 from backend.sessions.live import HISTORY_EVERY_SECONDS, HISTORY_LEN
 from backend.storage.lag import LagSummary, UserLag, session_lag, user_lag
-from backend.storage.live_snapshots import load_history, load_snapshot, load_statuses
+from backend.storage.live_snapshots import (
+    load_history,
+    load_snapshot,
+    load_statuses,
+    snapshot_age_seconds,
+)
 from backend.storage.models import PlaySession, SampleRecord, SessionState, User
 
 router = APIRouter(prefix="/api/admin", tags=["admin"])
@@ -121,11 +124,10 @@ def _remote_view(db: Session, row: PlaySession, history: int) -> LiveView | None
     snap = load_snapshot(db, row.id)
     if snap is None:
         return None
-    age = (datetime.now(UTC) - as_utc(snap.published_at)).total_seconds()
     return LiveView(
         session=row.public_id,
         source="snapshot",
-        age_seconds=round(max(0.0, age), 3),
+        age_seconds=snapshot_age_seconds(snap),
         status=snap.status,
         lag=SessionLag(
             session=row.public_id, stored=_stored_lag(db, row.id), live=LagSummary(**snap.lag)

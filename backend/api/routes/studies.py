@@ -13,7 +13,7 @@ from __future__ import annotations
 import csv
 import io
 from collections.abc import Iterable, Sequence
-from datetime import UTC, datetime
+from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, HTTPException, Query, Request, status
@@ -50,9 +50,8 @@ from backend.core.config import Settings
 from backend.learners.base import LearnerFormatError
 from backend.protocol import Frame
 from backend.sessions.registry import SessionRegistry
-from backend.storage.live_snapshots import load_snapshot
+from backend.storage.live_snapshots import load_snapshot, snapshot_age_seconds
 from backend.storage.models import (
-    LiveSnapshot,
     Participant,
     ParticipantStatus,
     PlaySession,
@@ -63,10 +62,11 @@ from backend.storage.models import (
     StudyState,
     User,
     UserKind,
+    as_utc,
 )
 from backend.studies import journey, reports
 from backend.studies import reliability as study_reliability
-from backend.studies.lifecycle import TransitionError, as_utc, check_study_transition
+from backend.studies.lifecycle import TransitionError, check_study_transition
 from backend.studies.trials import n_locations, plan_trial, trial_spec
 
 router = APIRouter(prefix="/api/studies", tags=["studies"])
@@ -421,39 +421,31 @@ def watch_participant(
     current = journey.unfinished_trial(p)
     sid = _live_trial_session(db, p)
     live = None if sid is None else registry.get(sid)
-    snap = None if live is not None or sid is None else _published(db, sid)
-    if snap is not None:  # the trial ticks in another process (a shard): its snapshot
+    row_id = None if current is None else current.session_id
+    snap = None
+    if live is None and sid is not None and row_id is not None:
+        snap = load_snapshot(db, row_id)  # the trial ticks in another process (a shard)
+    state, time_left, clients, frame, age = None, None, 0, None, None
+    if snap is not None:
         st = snap.status
-        age = (datetime.now(UTC) - as_utc(snap.published_at)).total_seconds()
-        return LiveTrial(
-            participant_id=p.id,
-            trial_index=None if current is None else current.index,
-            practice=None if current is None else current.practice,
-            session_id=sid,
-            state=st.get("state"),
-            time_left=st.get("time_left"),
-            clients=int(st.get("clients") or 0),
-            frame=None if not snap.frame else Frame.model_validate_json(snap.frame),
-            age_seconds=round(max(0.0, age), 3),
-        )
-    frame = None
-    if live is not None and live.last_frame:
-        frame = Frame.model_validate_json(live.last_frame)
+        state, time_left, frame = st.get("state"), st.get("time_left"), snap.frame
+        clients = int(st.get("clients") or 0)
+        age = snapshot_age_seconds(snap)
+    elif live is not None:
+        state, time_left, clients, frame = (
+            live.state.value, live.time_left, live.clients, live.last_frame,
+        )  # fmt: skip
     return LiveTrial(
         participant_id=p.id,
         trial_index=None if current is None else current.index,
         practice=None if current is None else current.practice,
         session_id=sid,
-        state=None if live is None else live.state.value,
-        time_left=None if live is None else live.time_left,
-        clients=0 if live is None else live.clients,
-        frame=frame,
+        state=state,
+        time_left=time_left,
+        clients=clients,
+        frame=Frame.model_validate_json(frame) if frame else None,
+        age_seconds=age,
     )
-
-
-def _published(db: Session, public_id: str) -> LiveSnapshot | None:
-    row_id = db.scalar(select(PlaySession.id).where(PlaySession.public_id == public_id))
-    return None if row_id is None else load_snapshot(db, row_id)
 
 
 async def _end_live(
@@ -473,7 +465,7 @@ async def _end_live(
 
     trial_id = await run_in_threadpool(find)
     if trial_id is not None:
-        await finish_trial(request, registry, trial_id, now, reason="ended by the researcher")
+        await finish_trial(make, registry, trial_id, now, reason="ended by the researcher")
 
     def finish() -> ParticipantRow:
         with make() as db:
