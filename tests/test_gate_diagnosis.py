@@ -1,0 +1,56 @@
+"""research.gate_diagnosis: the three readings of the robot's subtask over a tick range."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from research import gate_diagnosis
+from research.train_batch import record_demonstrations
+
+
+@pytest.fixture
+def few_demonstrations(monkeypatch: pytest.MonkeyPatch) -> None:
+    # Two demonstrated trials instead of thirteen: the same pipeline, trained in seconds.
+    def two(task: str, seed: int):
+        return record_demonstrations(task, seed, locations=[1, 5], max_ticks=900)
+
+    monkeypatch.setattr(gate_diagnosis, "record_demonstrations", two)
+
+
+def test_the_diagnosis_reads_rule_demonstrations_and_gates_over_the_range(
+    few_demonstrations: None, capsys: pytest.CaptureFixture[str]
+) -> None:
+    assert (
+        gate_diagnosis.main(
+            [
+                "--seed",
+                "0",
+                "--location",
+                "5",
+                "--first",
+                "0",
+                "--last",
+                "120",
+                "--neighbours",
+                "5",
+                "--json",
+            ]
+        )
+        == 0
+    )
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["ticks"] == [0, 119]
+    for shares in (res["neighbour_subtasks"], res["answered_by"]):
+        assert sum(shares.values()) == pytest.approx(1.0, abs=2e-3)
+    # Seek is where every MGS trial starts, so its experts and neighbours are there.
+    assert "seek" in res["neighbour_subtasks"] and "seek" in res["gate_best_median"]
+    assert set(res["neighbour_subtasks"]) <= {"seek", "trap", "aim", "kick"}
+    assert 0.0 <= res["hcc_trap_condition_share"] <= res["ball_visible_share"] <= 1.0
+
+
+def test_the_range_is_checked(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        gate_diagnosis.main(["--first", "600", "--last", "600"])
+    assert "--first" in capsys.readouterr().err
