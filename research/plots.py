@@ -75,7 +75,15 @@ ROW_COLOURS = {
     "sogp_hgc": "#17becf",
     "roger_hgc": "#e377c2",
     "lwpr_hgc": "#bcbd22",
+    "roger_temporal": "#ff1493",
+    "sogp_prev_action": "#9ecae1",
+    "roger_temporal_hgc": "#7b2d4f",
+    "sogp_prev_action_hgc": "#08519c",
+    "subtask_meta_hgc": "#c5b0d5",
+    "roger_meta_hgc": "#ffbb78",
 }
+"""One colour per row of :mod:`research.evaluate_policy` (``KNOWN_ROWS``), none shared, so a
+row keeps its colour across the three tasks' figures."""
 
 Log = Callable[[str], None]
 

@@ -152,3 +152,12 @@ def test_rows_split_per_seed_pool_to_the_joint_run(results_json: Path, tmp_path:
     # without --pool the later file's row replaces the earlier one
     (only,) = load_results(files)["goalie"]
     assert only.rates == joint["rates"][1:]
+
+
+def test_every_known_row_has_a_colour_of_its_own() -> None:
+    from research.evaluate_policy import KNOWN_ROWS
+    from research.plots import ROW_COLOURS
+
+    assert set(KNOWN_ROWS) <= set(ROW_COLOURS)
+    colours = [ROW_COLOURS[r] for r in KNOWN_ROWS]
+    assert len(set(colours)) == len(colours)
