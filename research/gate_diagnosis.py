@@ -5,7 +5,7 @@
 
 Trains the study's ``roger_temporal`` by the batch protocol, as
 :mod:`research.temporal_trace` does, runs the field test's first closed-loop trial from
-one start location and, over the ticks ``first`` … ``last``, compares three readings of
+one start location and, over its ticks ``first`` ≤ t < ``last``, compares three readings of
 "which subtask is the robot in":
 
 * **the HCC's own rule**: the share of ticks on which the scorer's seek → trap condition
@@ -19,6 +19,11 @@ one start location and, over the ticks ``first`` … ``last``, compares three re
 Subtasks are the demonstrator's FSM states, read by this diagnostic only: an expert's is
 the plurality of its training points' (:func:`research.temporal_trace.expert_subtasks`).
 The learner is given no label. With ``--json`` the last line is one object.
+
+Run it with one BLAS thread (``OPENBLAS_NUM_THREADS=1``, as ``bench.soccer`` sets it) for
+figures that repeat: with several, the summation order moves the trained gates by a few
+nats from run to run. It cannot pin the threads itself: importing :mod:`research` loads
+numpy first.
 """
 
 from __future__ import annotations
@@ -48,7 +53,7 @@ def _closed_loop(
     learner: ROGERTemporal, task: str, seed: int, location: int, last: int
 ) -> tuple[np.ndarray, np.ndarray, list[int], str]:
     """The trial's physical perceptions, the learner's unit inputs and its active expert,
-    tick by tick, up to ``last``."""
+    tick by tick, for its first ``last`` ticks."""
     policy = policy_for(learner)
     space = policy.perception
     perceptions: list[np.ndarray] = []
@@ -64,7 +69,7 @@ def _closed_loop(
         t,
         t.start(location),
         trial_seed(seed, location, 0),
-        max_ticks=last + 1,
+        max_ticks=last,
         recorder=record,
     )
     units = np.array([space.to_unit(p) for p in perceptions])
@@ -81,7 +86,7 @@ def diagnose(
     colour = expert_subtasks(learner, states)
 
     perceptions, units, experts, outcome = _closed_loop(learner, task, seed, location, last)
-    span = slice(first, min(last, len(units)))
+    span = slice(first, len(units))
     P, X, active = perceptions[span], units[span], experts[span]
     if len(X) == 0:
         raise ValueError(f"the trial ended before tick {first}")
@@ -130,7 +135,8 @@ def diagnose(
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="python -m research.gate_diagnosis", description=__doc__)
-    ap.add_argument("--task", default="mgs")
+    # The seek → trap rule read here is the multimap scorer's.
+    ap.add_argument("--task", default="mgs", choices=["mgs"])
     ap.add_argument("--seed", type=int, default=2)
     ap.add_argument("--location", type=int, default=11, choices=range(1, 14))
     ap.add_argument("--first", type=int, default=150)

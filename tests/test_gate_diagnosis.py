@@ -54,3 +54,9 @@ def test_the_range_is_checked(capsys: pytest.CaptureFixture[str]) -> None:
     with pytest.raises(SystemExit):
         gate_diagnosis.main(["--first", "600", "--last", "600"])
     assert "--first" in capsys.readouterr().err
+
+
+def test_only_the_multimap_scorer_has_the_rule(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        gate_diagnosis.main(["--task", "ugs"])
+    assert "invalid choice" in capsys.readouterr().err
