@@ -38,6 +38,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import contextlib
 import json
 import math
 import sys
@@ -249,71 +250,78 @@ async def run_bot(index: int, cfg: BotConfig, stop_at: float, result: BotResult)
             await asyncio.sleep(delay)
             await ws.send(text)
 
-        while (left := stop_at - time.monotonic()) > 0:
-            try:
-                raw = await asyncio.wait_for(ws.recv(), timeout=left)
-            except TimeoutError:
-                break
-            msg = parse_server_message(raw)
-            now = time.monotonic()
-            if isinstance(msg, Frame):
-                result.ticks += 1
-                result.last_frame = max(result.last_frame, msg.frame)
-                if episode is None or msg.episode != episode[0]:
-                    episode, asked = (msg.episode, msg.frame), False
-                if (
-                    cfg.starts
-                    and not asked
-                    and ("goal" in msg.events or msg.frame - episode[1] >= cfg.episode_frames)
-                ):
-                    trial += 1
+        async def demonstrate() -> None:
+            nonlocal seq, trial, episode, asked
+            while True:
+                raw = await ws.recv()
+                msg = parse_server_message(raw)
+                now = time.monotonic()
+                if isinstance(msg, Frame):
+                    result.ticks += 1
+                    result.last_frame = max(result.last_frame, msg.frame)
+                    if episode is None or msg.episode != episode[0]:
+                        episode, asked = (msg.episode, msg.frame), False
+                    if (
+                        cfg.starts
+                        and not asked
+                        and ("goal" in msg.events or msg.frame - episode[1] >= cfg.episode_frames)
+                    ):
+                        trial += 1
+                        seq += 1
+                        asked = True
+                        start = cfg.starts[trial % len(cfg.starts)]
+                        await ws.send(
+                            json.dumps({"type": "episode_start", "start": start, "seq": seq})
+                        )
+                    if cfg.record:
+                        result.perceptions[msg.frame] = list(msg.perception)
+                    if cfg.dropout > 0 and rng.random() < cfg.dropout:
+                        continue
+                    action = teacher.act(msg)
                     seq += 1
-                    asked = True
-                    start = cfg.starts[trial % len(cfg.starts)]
-                    await ws.send(json.dumps({"type": "episode_start", "start": start, "seq": seq}))
-                if cfg.record:
-                    result.perceptions[msg.frame] = list(msg.perception)
-                if cfg.dropout > 0 and rng.random() < cfg.dropout:
-                    continue
-                action = teacher.act(msg)
-                seq += 1
-                sent_at[seq] = frame_at[msg.frame] = now
-                for pending_at in (frame_at, sent_at):  # unacked (refused): drop the oldest
-                    if len(pending_at) > 256:
-                        pending_at.pop(next(iter(pending_at)))
-                if cfg.record:
-                    result.actions[msg.frame] = action
-                    result.clean_actions[msg.frame] = teacher.last_clean
-                text = json.dumps(
-                    {
-                        "type": "action",
-                        "frame": msg.frame,
-                        "action": action,
-                        "mode": "hold",
-                        "seq": seq,
-                    }
-                )
-                result.actions_sent += 1
-                if cfg.lag_ms > 0:
-                    task = asyncio.create_task(send_later(text, cfg.lag_ms / 1000))
-                    pending.add(task)
-                    task.add_done_callback(pending.discard)
-                else:
-                    await ws.send(text)
-            elif isinstance(msg, Ack):
-                if cfg.record_acks:
-                    result.acks.append((msg.seq, msg.tick, msg.frame))
-                t = sent_at.pop(msg.seq, None)
-                if msg.frame is not None:  # the server names the frame the action answered
-                    t = frame_at.pop(msg.frame, t)
-                    result.ack_lag_frames.append(msg.tick - msg.frame)
-                if t is not None:
-                    result.actions_acked += 1
-                    result.lags_ms.append((now - t) * 1000)
-            elif isinstance(msg, ErrorMessage):
-                result.errors[msg.code.value] += 1
-                if msg.fatal:
-                    break
+                    sent_at[seq] = frame_at[msg.frame] = now
+                    for pending_at in (frame_at, sent_at):  # unacked (refused): drop the oldest
+                        if len(pending_at) > 256:
+                            pending_at.pop(next(iter(pending_at)))
+                    if cfg.record:
+                        result.actions[msg.frame] = action
+                        result.clean_actions[msg.frame] = teacher.last_clean
+                    text = json.dumps(
+                        {
+                            "type": "action",
+                            "frame": msg.frame,
+                            "action": action,
+                            "mode": "hold",
+                            "seq": seq,
+                        }
+                    )
+                    result.actions_sent += 1
+                    if cfg.lag_ms > 0:
+                        task = asyncio.create_task(send_later(text, cfg.lag_ms / 1000))
+                        pending.add(task)
+                        task.add_done_callback(pending.discard)
+                    else:
+                        await ws.send(text)
+                elif isinstance(msg, Ack):
+                    if cfg.record_acks:
+                        result.acks.append((msg.seq, msg.tick, msg.frame))
+                    t = sent_at.pop(msg.seq, None)
+                    if msg.frame is not None:  # the server names the frame the action answered
+                        t = frame_at.pop(msg.frame, t)
+                        result.ack_lag_frames.append(msg.tick - msg.frame)
+                    if t is not None:
+                        result.actions_acked += 1
+                        result.lags_ms.append((now - t) * 1000)
+                elif isinstance(msg, ErrorMessage):
+                    result.errors[msg.code.value] += 1
+                    if msg.fatal:
+                        return
+
+        # One deadline for the whole loop: asyncio.wait_for around each recv would cost a
+        # task and a timer per message (18 µs here), a tenth of a bot's CPU per frame.
+        with contextlib.suppress(TimeoutError):
+            async with asyncio.timeout(max(0.0, stop_at - time.monotonic())):
+                await demonstrate()
         for task in pending:
             task.cancel()
     if cfg.end_sessions:
