@@ -125,6 +125,12 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
             "lambda0": 0.01,
             "noise": 0.02,
             "max_experts": 40,
+            # Prediction scores the experts with a softmax fitted to the refined labels
+            # (recount_transitions refits it): the gates' densities put the approach's
+            # expert 15 nats above the trap's at the ball (research.gate_diagnosis).
+            # Tuning seeds 10-13 (13 x 1): 31 of 52 against 25 with the densities;
+            # power 0.5: 28, 2: 12 of 26 on seeds 10-11, the posterior alone 11 of 26.
+            "switch_gate": "softmax",
         },
         16000,
         True,

@@ -152,14 +152,18 @@ def test_recount_after_gibbs_matches_the_window_sequence() -> None:
     np.testing.assert_allclose(m.transition_matrix()[1], before)
 
 
-@pytest.mark.parametrize("kind", ["roger", "roger_temporal"])
-def test_tick_stays_within_bound(kind: str) -> None:
+@pytest.mark.parametrize(
+    ("kind", "params"),
+    [("roger", {}), ("roger_temporal", {}), ("roger_temporal", {"switch_gate": "softmax"})],
+)
+def test_tick_stays_within_bound(kind: str, params: dict[str, str]) -> None:
     """Predict + update on the service's worst-case shape (24 -> 10, P = 10, β = 300), CPU
-    time of this thread: p99 within the live loop's tick, and the temporal learner within
-    1.5 ms or 1.5x of ROGER's own p99 (its transition prior and Viterbi step on top)."""
+    time of this thread: p99 within the live loop's tick, and the temporal learner (with
+    either switch gate) within 1.5 ms or 1.5x of ROGER's own p99 (its transition prior,
+    Viterbi step and softmax step on top)."""
     X, Y = roger_experts.stream(1400, clusters=12, seed=1)
     klass = learner_class(kind)
-    m = klass(24, 10, klass.Config(lambda0=0.02), seed=0)
+    m = klass(24, 10, klass.Config(lambda0=0.02, **params), seed=0)
     m.update_many(X[:1000], Y[:1000])
     ms = roger_experts.time_ticks(m, X[1000:], Y[1000:])
     p99 = float(np.percentile(ms, 99))

@@ -48,7 +48,7 @@ pruned below ``10⁻⁴`` of the best, so they hold a few experts).
 from __future__ import annotations
 
 import math
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Literal
 
 import numpy as np
 from pydantic import Field
@@ -56,8 +56,10 @@ from pydantic import Field
 from backend.learners.base import LearnerFormatError, confidence_from_variance
 from backend.learners.registry import register
 from backend.learners.roger import ROGER, ROGERConfig, _Particle
+from backend.learners.switch_gate import SwitchGate
 
 _PRUNE = 1e-4
+_SWITCH_PRUNE_EVERY = 256  # updates between dropping the switch gate's dead lineages
 
 
 class ROGERTemporalConfig(ROGERConfig):
@@ -83,12 +85,31 @@ class ROGERTemporalConfig(ROGERConfig):
         run in the learned stream (consecutive points it absorbed, counted per particle
         online); then the best path must leave it (a truncated duration, semi-Markov).
         0: no limit.
+    switch_gate : {"softmax", "density"}
+        What scores the experts against the input in prediction's Viterbi step.
+        ``"softmax"``: a multinomial logistic regression from the input to the expert
+        holding it (:class:`~backend.learners.switch_gate.SwitchGate`, learned online from
+        the best particle's labels and refit on the window after a batch move), as a scaled
+        likelihood ``(log p(k | x) − log p(k))^·switch_power``; it draws the boundary
+        between two experts where their points meet, where the gates' densities put it
+        where one expert's cloud thins out. ``"density"``: the gates' densities
+        ``St(x | gate)^{g h}`` (``switch_gate_power``).
+    switch_power : float
+        Exponent on the softmax's scaled likelihood.
+    switch_l2 : float
+        The softmax's ridge penalty per point.
+    switch_lr : float
+        AdaGrad's step size for the softmax's online updates.
     """
 
     persistence: float = Field(20.0, ge=0, le=1e6)
     transition_beta: float = Field(1.0, ge=1e-6, le=1e6)
     switch_gate_power: float = Field(0.3, gt=0, le=1)
     max_run: float = Field(1.0, ge=0, le=1e6)
+    switch_gate: Literal["softmax", "density"] = "density"
+    switch_power: float = Field(1.0, gt=0, le=100)
+    switch_l2: float = Field(1e-3, gt=0, le=1e3)
+    switch_lr: float = Field(0.1, gt=0, le=10)
 
 
 def _lineages(p: _Particle) -> dict[int, int]:
@@ -126,6 +147,8 @@ class ROGERTemporal(ROGER):
             p.longest = {}
         self.belief_: dict[int, float] = {}  # lineage -> probability of being active
         self.run_: dict[int, int] = {}  # lineage -> ticks its best path has stayed in it
+        cfg = self.config
+        self.switch_ = SwitchGate(self.in_dim, cfg.switch_l2, cfg.switch_lr)
 
     def begin_episode(self) -> None:
         """Forget which expert is active (a new episode: the next prediction starts from
@@ -198,13 +221,20 @@ class ROGERTemporal(ROGER):
             s.longest = longest
         # The demonstrated pair says which expert is active now.
         best = self.particles_[self.best_particle()]
-        self.belief_ = {_lineages(best)[best.last]: 1.0}
+        active = _lineages(best)[best.last]
+        self.belief_ = {active: 1.0}
         self.run_ = {}
+        if self.config.switch_gate == "softmax":
+            self.switch_.update(x, active, [e.lineage for e in best.experts])
+            if self.n_seen_ % _SWITCH_PRUNE_EVERY == 0:
+                self.switch_.prune({e.lineage for q in self.particles_ for e in q.experts})
 
     def recount_transitions(self) -> None:
         """Rebuild every particle's transition counts and longest runs from its window
-        labels in arrival order (after a batch move such as :meth:`gibbs_refine` changed
-        the labels). Points older than the window keep no count."""
+        labels in arrival order, and refit the switch gate on the best particle's (after a
+        batch move such as :meth:`gibbs_refine` changed the labels). Points older than the
+        window keep no count."""
+        self.refit_switch_gate()
         valid = np.flatnonzero(self.win_t_ >= 0)
         order = valid[np.argsort(self.win_t_[valid])]
         t = self.win_t_[order]
@@ -229,6 +259,21 @@ class ROGERTemporal(ROGER):
             p.trans = trans
             p.longest = longest
             p.run = run
+
+    def refit_switch_gate(self) -> float:
+        """Refit the softmax switch gate on the window, labelled by the best particle's
+        experts (the online steps' labels are the ones each point got on arrival; a batch
+        move may have changed them since). Returns the share of the window it labels as
+        the particle does (0 with the density gate, which has nothing to fit)."""
+        if self.config.switch_gate != "softmax":
+            return 0.0
+        p = self.particles_[self.best_particle()]
+        lin = _lineages(p)
+        slots = np.flatnonzero(self.win_t_ >= 0)
+        labels = np.array([lin.get(int(u), -1) for u in p.z[slots]], dtype=np.int64)
+        held = labels >= 0
+        self.switch_.prune(set(lin.values()))
+        return self.switch_.fit(self.win_X_[slots[held]], labels[held])
 
     def gibbs_refine(
         self,
@@ -283,9 +328,20 @@ class ROGERTemporal(ROGER):
                 stay[i] = True
         if not np.isfinite(prior).any():  # no active expert known (nothing learned yet)
             prior = base[:-1]
-        logit = prior + self.config.switch_gate_power * self._gate_rows(x)[p.rows]
+        logit = prior + self._switch_scores(x, p)
         prob = np.exp(logit - logit.max())
         return prob / prob.sum(), stay
+
+    def _switch_scores(self, x: np.ndarray, p: _Particle) -> np.ndarray:
+        """How well each expert of ``p`` explains ``x``, in the Viterbi step's log units
+        (``switch_gate``)."""
+        cfg = self.config
+        if cfg.switch_gate == "density":
+            return cfg.switch_gate_power * self._gate_rows(x)[p.rows]
+        sizes = self.bank_.n[p.rows] + 1.0
+        log_prior = np.log(sizes / sizes.sum())
+        post = self.switch_.log_posterior(x, [e.lineage for e in p.experts])
+        return cfg.switch_power * (post - log_prior)
 
     def _expert_probs(self, x: np.ndarray, p: _Particle) -> np.ndarray:
         return self._viterbi_step(x, p)[0]
@@ -341,6 +397,7 @@ class ROGERTemporal(ROGER):
         arrays["current_run"] = np.array([p.run for p in self.particles_], dtype=np.int64)
         arrays["belief_lineage"] = np.array(list(self.belief_), dtype=np.int64)
         arrays["belief_p"] = np.array(list(self.belief_.values()), dtype=float)
+        arrays.update(self.switch_.arrays())
         return meta, arrays
 
     def _set_state(self, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
@@ -372,6 +429,19 @@ class ROGERTemporal(ROGER):
         self.belief_ = {int(j): float(b) for j, b in zip(bl, bp, strict=True)}
         self._set_runs(arrays)
         self.run_ = {}  # not saved: a loaded learner's runs start afresh
+        self._set_switch(arrays)
+
+    def _set_switch(self, arrays: dict[str, np.ndarray]) -> None:
+        cfg = self.config
+        self.switch_ = SwitchGate(self.in_dim, cfg.switch_l2, cfg.switch_lr)
+        if "switch_W" not in arrays:  # a file from before the switch gate: fit it
+            self.refit_switch_gate()
+            return
+        try:
+            self.switch_.load(arrays)
+        except (KeyError, ValueError) as exc:
+            self.reset()
+            raise LearnerFormatError(f"temporal ROGER state malformed: {exc}") from exc
 
     def _set_runs(self, arrays: dict[str, np.ndarray]) -> None:
         names = ("longest_particle", "longest_lineage", "longest_run", "current_run")
