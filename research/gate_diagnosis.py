@@ -1,7 +1,7 @@
 """Why the temporal ROGER stays in an expert: its gates against the demonstrations (issue 20).
 
 ``python -m research.gate_diagnosis [--task mgs] [--seed 2] [--location 11] [--first 150]
-[--last 600] [--neighbours 20] [--json]``
+[--last 600] [--neighbours 20] [--switch-gate softmax|density] [--json]``
 
 Trains the study's ``roger_temporal`` by the batch protocol, as
 :mod:`research.temporal_trace` does, runs the field test's first closed-loop trial from
@@ -14,7 +14,12 @@ one start location and, over its ticks ``first`` ≤ t < ``last``, compares thre
   the robot's perception (each dimension scaled by its spread in the learner's window),
   pooled over every tenth tick;
 * **the learner's gates**: the best gate log density among the experts of each subtask
-  (median over the same ticks), and the subtask of the expert it answered with.
+  (median over the same ticks), the best of the scores its Viterbi step reads
+  (``switch_gate``: the softmax's scaled likelihood, or the tempered density), and the
+  subtask of the expert it answered with.
+
+``--switch-gate`` overrides the study's setting (the softmax on the multimap scorer;
+``density`` is the trial docs/results.md dissects).
 
 Subtasks are the demonstrator's FSM states, read by this diagnostic only: an expert's is
 the plurality of its training points' (:func:`research.temporal_trace.expert_subtasks`).
@@ -77,10 +82,18 @@ def _closed_loop(
 
 
 def diagnose(
-    task: str, seed: int, location: int, first: int, last: int, neighbours: int
+    task: str,
+    seed: int,
+    location: int,
+    first: int,
+    last: int,
+    neighbours: int,
+    switch_gate: str | None = None,
 ) -> dict[str, Any]:
     demos = record_demonstrations(task, seed + DEMO_SEED_OFFSET)
-    learner, n, _ = train_on(demos, KIND, seed)
+    overrides = {} if switch_gate is None else {"switch_gate": switch_gate}
+    learner, n, _ = train_on(demos, KIND, seed, **overrides)
+    assert isinstance(learner, ROGERTemporal)
     _, _, states = training_set(demos, KIND)
     names = make_controller(get_task(task).controller).states
     colour = expert_subtasks(learner, states)
@@ -109,11 +122,14 @@ def diagnose(
     # The gates: the best expert of each subtask, per tick.
     cols = np.array([colour.get(e.lineage, -1) for e in p.experts])
     best: dict[str, list[float]] = {names[c]: [] for c in sorted(set(cols.tolist())) if c >= 0}
+    scored: dict[str, list[float]] = {name: [] for name in best}
     for x in X:
         g = learner._gate_rows(x)[p.rows]
+        v = learner._switch_scores(x, p)
         for c, name in enumerate(names):
             if name in best:
                 best[name].append(float(g[cols == c].max()))
+                scored[name].append(float(v[cols == c].max()))
     answered = Counter(names[colour[e]] if e in colour else "none" for e in active)
     total_near = sum(near.values())
     return {
@@ -129,6 +145,8 @@ def diagnose(
         "neighbours": neighbours,
         "neighbour_subtasks": {names[c]: round(k / total_near, 3) for c, k in sorted(near.items())},
         "gate_best_median": {k: round(float(np.median(v)), 1) for k, v in best.items()},
+        "switch_gate": learner.config.switch_gate,
+        "switch_best_median": {k: round(float(np.median(v)), 2) for k, v in scored.items()},
         "answered_by": {k: round(v / len(active), 3) for k, v in answered.most_common()},
     }
 
@@ -142,13 +160,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--first", type=int, default=150)
     ap.add_argument("--last", type=int, default=600)
     ap.add_argument("--neighbours", type=int, default=20)
+    ap.add_argument(
+        "--switch-gate", choices=["softmax", "density"], help="default: the study's setting"
+    )
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     if not 0 <= args.first < args.last <= 100_000:
         ap.error("need 0 <= --first < --last <= 100000")
     if not 1 <= args.neighbours <= 1000:
         ap.error("--neighbours must be in 1..1000")
-    res = diagnose(args.task, args.seed, args.location, args.first, args.last, args.neighbours)
+    res = diagnose(
+        args.task, args.seed, args.location, args.first, args.last, args.neighbours,
+        args.switch_gate,
+    )  # fmt: skip
     for k, v in res.items():
         print(f"{k}: {v}")
     if args.json:

@@ -48,6 +48,22 @@ def test_the_diagnosis_reads_rule_demonstrations_and_gates_over_the_range(
     assert "seek" in res["neighbour_subtasks"] and "seek" in res["gate_best_median"]
     assert set(res["neighbour_subtasks"]) <= {"seek", "trap", "aim", "kick"}
     assert 0.0 <= res["hcc_trap_condition_share"] <= res["ball_visible_share"] <= 1.0
+    # the study's MGS setting scores the experts with the softmax, read beside the densities
+    assert res["switch_gate"] == "softmax" and set(res["switch_best_median"]) == set(
+        res["gate_best_median"]
+    )
+
+
+def test_the_switch_gate_can_be_overridden(
+    few_demonstrations: None, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args = ["--seed", "0", "--location", "5", "--first", "0", "--last", "60", "--json"]
+    assert gate_diagnosis.main([*args, "--switch-gate", "density"]) == 0
+    res = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert res["switch_gate"] == "density"
+    # the density's Viterbi scores are its gate densities, tempered by switch_gate_power
+    for name, g in res["gate_best_median"].items():
+        assert res["switch_best_median"][name] == pytest.approx(0.3 * g, abs=0.06)
 
 
 def test_the_range_is_checked(capsys: pytest.CaptureFixture[str]) -> None:
