@@ -1,9 +1,10 @@
 """ROGER tick time and memory with many experts: the service's worst case (24-D → 10-D, P = 10,
 β = 300, up to 100 experts).
 
-Run ``python -m bench.roger_experts [--clusters 100] [--points 12000] [--kind roger] [--json]``
-(``--kind roger_temporal``: the temporal ROGER, :mod:`backend.learners.roger_temporal`, with
-the same settings plus its transition prior at its defaults; its reference baseline is the
+Run ``python -m bench.roger_experts [--clusters 100] [--points 12000] [--kind roger]
+[--switch-gate density|softmax] [--json]`` (``--kind roger_temporal``: the temporal ROGER,
+:mod:`backend.learners.roger_temporal`, with the same settings plus its transition prior at
+its defaults, and ``--switch-gate`` its Viterbi step's gate; its reference baseline is the
 pre-optimisation ROGER loaded from the same experts and particles, without the transition
 counts).
 
@@ -157,14 +158,20 @@ ROGER_KINDS = ("roger", "roger_temporal")
 
 
 def measure(
-    points: int, clusters: int, lambda0: float, seed: int = 0, kind: str = "roger"
+    points: int,
+    clusters: int,
+    lambda0: float,
+    seed: int = 0,
+    kind: str = "roger",
+    switch_gate: str | None = None,
 ) -> dict[str, Any]:
     rss_imports = rss_now_mb()
     X, Y = stream(points + WINDOW, clusters, seed)
     rss_baseline = rss_now_mb()
     sizes = sorted({min(1000, points), points})
     klass = learner_class(kind)
-    roger = klass(IN_DIM, OUT_DIM, klass.Config(lambda0=lambda0), seed=seed)
+    extra = {} if switch_gate is None else {"switch_gate": switch_gate}
+    roger = klass(IN_DIM, OUT_DIM, klass.Config(lambda0=lambda0, **extra), seed=seed)
     sogp = SOGP(IN_DIM, OUT_DIM, seed=seed)
     rows: list[dict[str, Any]] = []
     done = 0
@@ -218,11 +225,18 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--lambda0", type=float, default=0.02, help="ROGER NIW prior scale")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--kind", choices=ROGER_KINDS, default="roger", help="the ROGER to time")
+    ap.add_argument(
+        "--switch-gate", choices=("density", "softmax"), help="roger_temporal: its gate"
+    )
     ap.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     args = ap.parse_args(argv)
     if args.points < 1 or args.clusters < 1 or not args.lambda0 > 0:
         ap.error("--points and --clusters must be positive, --lambda0 > 0")
-    result = measure(args.points, args.clusters, args.lambda0, args.seed, args.kind)
+    if args.switch_gate is not None and args.kind != "roger_temporal":
+        ap.error("--switch-gate is a setting of --kind roger_temporal")
+    result = measure(
+        args.points, args.clusters, args.lambda0, args.seed, args.kind, args.switch_gate
+    )
     print(f"ROGER (P = 10, β = 300, Λ0 = {args.lambda0} I) vs one SOGP, {args.clusters} regions;")
     print("tick = predict + update, CPU ms of this thread")
     head = (
@@ -263,6 +277,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.json:
         summary = {
             "kind": args.kind,
+            "switch_gate": args.switch_gate,
             "points": top["points"],
             "roger_p99_ms": top["roger_p99_ms"],
             "roger_median_ms": top["roger_median_ms"],

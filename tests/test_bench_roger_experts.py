@@ -37,3 +37,16 @@ def test_main_prints_one_json_summary_last(capsys: pytest.CaptureFixture[str]) -
     # are built and what they added to the peak.
     assert summary["rss_imports_mb"] > 0 and 0 < summary["rss_baseline_mb"] <= summary["rss_mb"]
     assert summary["rss_growth_mb"] == pytest.approx(summary["rss_mb"] - summary["rss_baseline_mb"])
+
+
+def test_the_temporal_learners_switch_gate_is_a_setting_of_its_kind(
+    capsys: pytest.CaptureFixture[str],
+) -> None:
+    args = ["--points", "300", "--clusters", "4", "--json", "--kind", "roger_temporal"]
+    assert roger_experts.main([*args, "--switch-gate", "softmax"]) == 0
+    summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert summary["kind"] == "roger_temporal" and summary["switch_gate"] == "softmax"
+    assert summary["roger_p99_ms"] > 0
+    with pytest.raises(SystemExit):
+        roger_experts.main(["--points", "300", "--switch-gate", "softmax"])  # plain ROGER
+    assert "--switch-gate" in capsys.readouterr().err
