@@ -95,14 +95,16 @@ class SwitchGate:
             return
         idx = self._row_indices(lineages)
         f = self._features(x)[0]
-        z = self.W[idx] @ f
+        W = self.W[idx]  # the competing rows, gathered once
+        z = W @ f
         p = np.exp(z - z.max())
         p /= p.sum()
         p[list(lineages).index(lineage)] -= 1.0
         g = np.outer(p, f)
-        g[:, :-1] += self.l2 * self.W[idx, :-1]
-        self.G2[idx] += g * g
-        self.W[idx] -= self.lr * g / (np.sqrt(self.G2[idx]) + ADAGRAD_EPS)
+        g[:, :-1] += self.l2 * W[:, :-1]
+        G2 = self.G2[idx] + g * g
+        self.G2[idx] = G2
+        self.W[idx] = W - self.lr * g / (np.sqrt(G2) + ADAGRAD_EPS)
 
     def fit(self, X: np.ndarray, labels: np.ndarray, max_iter: int = 300) -> float:
         """Refit on the points ``X`` held by ``labels`` (lineages), warm-started from the
