@@ -163,3 +163,24 @@ def test_the_softmax_stays_finite_at_its_bounds(params: dict[str, float]) -> Non
         mean, conf = m.predict([v])
         assert np.all(np.isfinite(mean)) and 0.0 <= conf <= 1.0
     assert np.all(np.isfinite(m.switch_.W))
+
+
+def test_a_file_from_before_the_switch_gate_gets_it_fitted_once(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    m = _softmax_learner()
+    m.refit_switch_gate()
+    m.save(tmp_path / "new.npz")
+    with np.load(tmp_path / "new.npz") as f:
+        old = {k: f[k] for k in f.files if not k.startswith(("switch_", "longest_", "current_"))}
+    np.savez(tmp_path / "old.npz", **old)  # before the switch gate and the run lengths
+    fits: list[int] = []
+    real_fit = SwitchGate.fit
+    monkeypatch.setattr(
+        SwitchGate, "fit", lambda self, *a, **k: fits.append(1) or real_fit(self, *a, **k)
+    )
+    back = load_learner(tmp_path / "old.npz")
+    assert isinstance(back, ROGERTemporal) and len(fits) == 1
+    assert back.longest_runs() == m.longest_runs()  # recounted from the window
+    # the same fit as the saved one, up to L-BFGS's stopping tolerance (cold against warm start)
+    np.testing.assert_allclose(back.switch_.W, m.switch_.W, rtol=1e-3)

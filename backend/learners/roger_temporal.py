@@ -235,6 +235,10 @@ class ROGERTemporal(ROGER):
         batch move such as :meth:`gibbs_refine` changed the labels). Points older than the
         window keep no count."""
         self.refit_switch_gate()
+        self._recount_runs()
+
+    def _recount_runs(self) -> None:
+        """The transition counts and run lengths of :meth:`recount_transitions`."""
         valid = np.flatnonzero(self.win_t_ >= 0)
         order = valid[np.argsort(self.win_t_[valid])]
         t = self.win_t_[order]
@@ -447,7 +451,7 @@ class ROGERTemporal(ROGER):
         names = ("longest_particle", "longest_lineage", "longest_run", "current_run")
         if not all(k in arrays for k in names):  # a file from before run lengths: recount
             trans = [p.trans for p in self.particles_]
-            self.recount_transitions()
+            self._recount_runs()  # the switch gate is _set_switch's
             for p, t in zip(self.particles_, trans, strict=True):
                 p.trans = t
             return
