@@ -67,6 +67,7 @@ from backend.core.db import make_engine
 from backend.core.heap_trim import HeapTrimmer
 from backend.crowd.process import CrowdWorkerProcess
 from backend.learners import kinds
+from backend.sessions.consolidation import ConsolidationSlots
 from backend.sessions.registry import AdmissionError, SessionRegistry
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
 from backend.storage.writer import SampleWriter, is_transient
@@ -193,6 +194,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             tick_hz=cfg.tick_hz,
             grace_seconds=cfg.reconnect_grace_seconds,
             process_kinds=cfg.learner_process_kinds,
+            consolidation=ConsolidationSlots(
+                cfg.consolidate_every_pairs,
+                cfg.max_consolidations,
+                idle_seconds=cfg.consolidate_idle_seconds,
+            ),
             idle_end_seconds=cfg.idle_end_seconds,
             drain_seconds=cfg.shutdown_drain_seconds,
             replica_id=cfg.replica_id,

@@ -38,6 +38,7 @@ import numpy as np
 from backend.learners.base import Learner
 from backend.learners.roger import ROGER
 from backend.learners.sogp import SOGPConfig
+from backend.learners.split_refinement import refine_splits
 from backend.sim.controllers import make_controller
 from backend.sim.evaluate import parse_locations
 from backend.sim.field_test import (
@@ -50,7 +51,6 @@ from backend.sim.field_test import (
 from research.hyperparams import training_settings
 from research.learners.episodes import policy_for
 from research.learners.prev_action import SOGPPrevAction
-from research.learners.roger_gibbs import refine_splits
 from research.meta_experts import (
     SHARED_MIN_SHARE,
     MetaExpertPolicy,

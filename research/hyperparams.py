@@ -31,8 +31,10 @@ class TrainingSettings:
     max_points_per_state: int = 4000
     drop_motion_ticks: bool = False
     refine: dict[str, Any] | None = None
-    """ROGER only: keyword arguments of :func:`research.learners.roger_gibbs.refine_splits`,
-    run once after training (split moves on the stored window); ``None`` skips it."""
+    """Plain ROGER only: keyword arguments of
+    :func:`backend.learners.split_refinement.refine_splits`, run once after training (split
+    moves on the stored window); ``None`` skips it. The temporal ROGER holds the same
+    settings in its config (``consolidation``) and runs them itself."""
     meta_config: dict[str, Any] = field(default_factory=dict)
     """ROGER only: overrides of its experts' SOGP settings (``w``, ``noise``, ``capacity``)
     for the meta-experts of the §5.3.2 protocol (:mod:`research.meta_experts`), which
@@ -114,9 +116,9 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
     ("goalie", "roger"): TrainingSettings({"w": 0.2, "sticky": 20.0}, 2000),
     # The temporal ROGER (issue 20): ROGER's settings per task, its transition prior (the
     # sticky CRP's pseudo-counts move into ``persistence``) and label-free thinning to the
-    # same number of points in all. On MGS the same split refinement, whose run prior is
-    # the sticky HDP-HMM's; the learner then recounts its transitions from the refined
-    # labels.
+    # same number of points in all. On MGS the same split refinement as its consolidation
+    # step, whose run prior is the sticky HDP-HMM's; the learner then recounts its
+    # transitions from the refined labels.
     ("ugs", "roger_temporal"): TrainingSettings({"w": 0.2}, 6000 * 4, thin_by_state=False),
     ("mgs", "roger_temporal"): TrainingSettings(
         {
@@ -131,16 +133,18 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
             # Tuning seeds 10-13 (13 x 1): 31 of 52 against 25 with the densities;
             # power 0.5: 28, 2: 12 of 26 on seeds 10-11, the posterior alone 11 of 26.
             "switch_gate": "softmax",
+            # Its consolidation step: plain ROGER's refinement above, which the learner
+            # runs itself (after training here; in the background in a live session).
+            "consolidation": {
+                "gate_power": 0.05,
+                "stay": 0.9,
+                "max_experts": 80,
+                "transition_beta": 1.0,
+                "context_splits": True,
+            },
         },
         16000,
         True,
-        {
-            "gate_power": 0.05,
-            "stay": 0.9,
-            "max_experts": 80,
-            "transition_beta": 1.0,
-            "context_splits": True,
-        },
         meta_config={"w": 0.2},
         thin_by_state=False,
     ),

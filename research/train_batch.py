@@ -25,13 +25,13 @@ from backend.learners.base import Learner
 from backend.learners.registry import learner_class
 from backend.learners.roger import ROGER
 from backend.learners.roger_temporal import ROGERTemporal
+from backend.learners.split_refinement import refine_splits
 from backend.sim.aibo import MOTION_TICKS, motion_for
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION, KICK_INDEX
 from backend.sim.controllers import make_controller
 from backend.sim.field_test import TRIAL_TICKS, run_field_test
 from research.hyperparams import training_settings
 from research.learners.prev_action import RESEARCH_KINDS, SOGPPrevAction
-from research.learners.roger_gibbs import refine_splits
 from research.tasks import get_task
 from research.training_cli import add_output_args, finish, training_parser
 
@@ -241,7 +241,9 @@ def train_on(
     """Train a fresh learner on (thinned) demonstrations; returns (learner, points, seconds).
 
     A ROGER whose task settings name a ``refine`` is refined after training
-    (:func:`~research.learners.roger_gibbs.refine_splits`); the seconds include it."""
+    (:func:`~backend.learners.split_refinement.refine_splits`), and a learner with a
+    consolidation step runs it (:meth:`~backend.learners.base.Learner.consolidate`); the
+    seconds include them."""
     X, Y = demos.unit()
     settings = training_settings(demos.task, kind)
     if max_points_per_state is None:
@@ -259,6 +261,8 @@ def train_on(
             refine_splits(learner, **settings.refine)
             if isinstance(learner, ROGERTemporal):  # its transitions follow the new labels
                 learner.recount_transitions()
+        if learner.consolidates:
+            learner.consolidate()
     return learner, len(idx), time.perf_counter() - t0
 
 

@@ -59,6 +59,7 @@ from sqlalchemy.orm import Session
 
 from backend.bots import BotConfig, BotResult, run_bot
 from backend.crowd import training_set
+from backend.crowd.learning import train
 from backend.crowd.reliability import ReliabilityEstimate, estimate_reliability
 from backend.local_server import local_server
 from backend.sessions.snapshot import learner_to_bytes
@@ -390,10 +391,8 @@ def run_seed(
     for variant in VARIANTS:
         idx = training_indices(variant, users, est, reliable, n, threshold)
         learner = make_learner(task, kind, seed)
-        t0 = time.perf_counter()
-        if len(idx):
-            learner.update_many(X[idx], Y[idx])
-        train_s = time.perf_counter() - t0
+        # The crowd trainer's own training step (it consolidates a learner that can).
+        train_s = train(learner, X[idx], Y[idx])
         ids, n_per = np.unique(users[idx], return_counts=True)
         used = {str(int(u)): int(c) for u, c in zip(ids, n_per, strict=True)}
         row: dict[str, Any] = {

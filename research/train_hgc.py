@@ -40,6 +40,7 @@ from typing import Any
 
 import numpy as np
 
+from backend.core.config import Settings
 from backend.learners.base import Learner
 from backend.loop.demonstrator import Controller, Demonstration, Demonstrator, HumanGatedController
 from backend.loop.dogged import DoggedLoop, Prediction
@@ -198,6 +199,40 @@ class HGCResult(RoundTotals):
         return d
 
 
+@dataclass
+class Consolidation:
+    """A live session's worker's schedule, in ticks: the learner's consolidation step after
+    every ``every`` demonstrated pairs (0: never), and after ``idle_ticks`` ticks without
+    one once at least ``idle_min_pairs`` arrived since the last (0: not then). The worker
+    runs it in the background and replays the pairs that arrived meanwhile onto the result,
+    which leaves the learner this in-line step leaves."""
+
+    learner: Learner
+    every: int
+    idle_ticks: int = 0
+    idle_min_pairs: int = 30
+    since: int = 0
+    idle: int = 0
+    reports: list[dict[str, Any] | None] = field(default_factory=list)
+
+    def learned(self, n: int) -> None:
+        """One tick, in which ``n`` pairs (0 or 1) were learned."""
+        if not (self.every and self.learner.consolidates):
+            return
+        self.since += n
+        self.idle = 0 if n else self.idle + 1
+        idle = self.idle_ticks and self.idle >= self.idle_ticks
+        if self.since >= self.every or (idle and self.since >= self.idle_min_pairs):
+            self.since = 0
+            self.reports.append(self.learner.consolidate())
+
+
+CONSOLIDATE_EVERY: int = Settings.model_fields["consolidate_every_pairs"].default
+"""A live server's default: demonstrated pairs between consolidations."""
+CONSOLIDATE_IDLE_TICKS = round(Settings.model_fields["consolidate_idle_seconds"].default * 30)
+"""A live server's default: ticks without a pair after which it consolidates (30 Hz)."""
+
+
 def _episode(
     loop: DoggedLoop,
     gate: Gate,
@@ -205,6 +240,7 @@ def _episode(
     start: Any,
     seed: int,
     max_ticks: int,
+    schedule: Consolidation | None = None,
 ) -> dict[str, int]:
     """One tutelage episode on the task's game (its shooter, its referee); returns its
     tick counts and whether it succeeded."""
@@ -221,7 +257,10 @@ def _episode(
             hgc.set_enabled(on)
             switches += 1
         decision = loop.decide(pred)
-        demo += loop.learn(decision)
+        learned = loop.learn(decision)
+        demo += learned
+        if schedule is not None:
+            schedule.learned(learned)
         loop.apply(decision)
         if env.referee.outcome is not None:
             break
@@ -240,9 +279,14 @@ def train_hgc(
     stop_share: float = 0.05,
     gate: Gate | str | None = None,
     learner: Learner | None = None,
+    consolidate_every: int = CONSOLIDATE_EVERY,
     **overrides: Any,
 ) -> HGCResult:
     """Tutelage of a fresh learner by the task's HCC through a scripted gate.
+
+    A learner with a consolidation step runs it after every ``consolidate_every``
+    demonstrated pairs and when the teacher has let go for a while, as a live session's
+    worker does (:class:`Consolidation`, the server's defaults; 0: never).
 
     ``gate`` is a gate object, or ``"confidence"`` (the default) / ``"correction"`` for
     one with its default settings. ``learner`` continues the tutelage of an already
@@ -269,6 +313,7 @@ def train_hgc(
     else:
         hgc = HumanGatedController(t.make_controller())
     loop = DoggedLoop(env, learner, hgc)
+    schedule = Consolidation(learner, consolidate_every, CONSOLIDATE_IDLE_TICKS)
     rounds: list[dict[str, int]] = []
     t0 = time.perf_counter()
     for r in range(max_rounds):
@@ -284,6 +329,7 @@ def train_hgc(
                 start,
                 trial_seed(seed + HGC_SEED_OFFSET, i, r),
                 episode_ticks,
+                schedule,
             )
             tally["ticks"] += loop.frame - f0
             tally["demonstration_ticks"] += ep["demonstration_ticks"]

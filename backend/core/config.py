@@ -87,6 +87,13 @@ class Settings(BaseSettings):
     learner_process_kinds
         Learner kinds whose sessions run the learner in a worker process of its own (heavy
         learners then use other cores instead of sharing the GIL); JSON list, ``[]`` = none.
+    consolidate_every_pairs, consolidate_idle_seconds, max_consolidations
+        A learner with a consolidation step (the temporal ROGER with ``consolidation`` set)
+        that runs in a worker process runs it in the background after every
+        ``consolidate_every_pairs`` demonstrated pairs (0: never), and when nobody has
+        demonstrated for ``consolidate_idle_seconds`` after at least 30 new pairs (0: not
+        then), at most ``max_consolidations`` at once over the server (each takes a core
+        for seconds); :mod:`backend.sessions.consolidation`.
     hold_max_age_ticks
         A held human action older than this many ticks stops being applied (a stalled
         client must not steer the robot); None holds it indefinitely
@@ -266,6 +273,9 @@ class Settings(BaseSettings):
     learner_params: dict[str, Any] = Field(default_factory=dict)
     learn_from_default: bool = False
     learner_process_kinds: list[str] = Field(default_factory=lambda: ["roger", "roger_temporal"])
+    consolidate_every_pairs: int = Field(default=900, ge=0, le=10_000_000)
+    consolidate_idle_seconds: float = Field(default=3.0, ge=0, le=3600)
+    max_consolidations: int = Field(default=1, ge=1, le=64)
 
     hold_max_age_ticks: int | None = Field(default=30, ge=0)
     max_message_bytes: int = Field(default=16_384, ge=256)

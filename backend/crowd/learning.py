@@ -61,8 +61,11 @@ def make_learner(spec: LearnerSpec, d_in: int, d_out: int, seed: int) -> Learner
 
 
 def train(learner: Learner, X: np.ndarray, Y: np.ndarray) -> float:
-    """Update ``learner`` on the unit-scaled pairs in order; returns the seconds it took."""
+    """Update ``learner`` on the unit-scaled pairs in order, then run its consolidation
+    step if it has one (the temporal ROGER's split moves); returns the seconds it took."""
     t0 = time.perf_counter()
     if len(X):
         learner.update_many(np.asarray(X, dtype=float), np.asarray(Y, dtype=float))
+        if learner.consolidates:
+            learner.consolidate()
     return time.perf_counter() - t0

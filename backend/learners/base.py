@@ -67,6 +67,11 @@ class LearnerHandle(ABC):
     """True when a prediction depends on the calls before it (the learner tracks which of
     its experts is active, :mod:`~backend.learners.roger_temporal`): predict the ticks of
     an episode in their order, never shuffled."""
+    consolidates: bool = False
+    """True when the learner has a consolidation step, :meth:`Learner.consolidate`: a batch
+    reorganisation of what it learned (seconds of CPU, never on a tick), which the crowd
+    trainer runs after training and a live session's worker process runs in the background
+    (:mod:`~backend.sessions.consolidation`)."""
 
     config: LearnerConfig
     in_dim: int
@@ -217,6 +222,11 @@ class Learner(LearnerHandle):
             buf, __header__=np.frombuffer(json.dumps(header).encode(), dtype=np.uint8), **arrays
         )
         return buf.getvalue()
+
+    def consolidate(self) -> dict[str, Any] | None:
+        """Run the consolidation step (see ``consolidates``) now; a summary of what it did,
+        or None when there was nothing to do. The default has none."""
+        return None
 
     # -- for subclasses ------------------------------------------------------------------
     @abstractmethod

@@ -47,6 +47,7 @@ pruned below ``10⁻⁴`` of the best, so they hold a few experts).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from typing import Any, ClassVar, Literal
 
@@ -56,6 +57,11 @@ from pydantic import Field
 from backend.learners.base import LearnerFormatError, confidence_from_variance
 from backend.learners.registry import register
 from backend.learners.roger import ROGER, ROGERConfig, _Particle
+from backend.learners.split_refinement import (
+    SplitRefinementConfig,
+    refine_splits,
+    window_holds_all,
+)
 from backend.learners.switch_gate import SwitchGate
 
 _PRUNE = 1e-4
@@ -100,6 +106,11 @@ class ROGERTemporalConfig(ROGERConfig):
         The softmax's ridge penalty per point.
     switch_lr : float
         AdaGrad's step size for the softmax's online updates.
+    consolidation : SplitRefinementConfig or None
+        The consolidation step (:meth:`ROGERTemporal.consolidate`): split moves of the
+        predicting particle's experts on the window under a sticky HDP-HMM sequence prior
+        (:func:`~backend.learners.split_refinement.refine_splits`), then the transitions
+        and the switch gate recounted from the new labels. ``None``: no consolidation.
     """
 
     persistence: float = Field(20.0, ge=0, le=1e6)
@@ -110,6 +121,7 @@ class ROGERTemporalConfig(ROGERConfig):
     switch_power: float = Field(1.0, gt=0, le=100)
     switch_l2: float = Field(1e-3, gt=0, le=1e3)
     switch_lr: float = Field(0.1, gt=0, le=10)
+    consolidation: SplitRefinementConfig | None = None
 
 
 def _lineages(p: _Particle) -> dict[int, int]:
@@ -278,6 +290,26 @@ class ROGERTemporal(ROGER):
         held = labels >= 0
         self.switch_.prune(set(lin.values()))
         return self.switch_.fit(self.win_X_[slots[held]], labels[held])
+
+    @property
+    def consolidates(self) -> bool:  # type: ignore[override]
+        return self.config.consolidation is not None
+
+    def consolidate(self) -> dict[str, Any] | None:
+        """Split the predicting particle's experts where the sequence prior says a whole
+        expert holds two behaviours (``consolidation``), then recount the transitions and
+        refit the switch gate on the new labels (:meth:`recount_transitions`).
+
+        Returns the :class:`~backend.learners.split_refinement.SplitReport` as a dict, or
+        None when there is nothing to do: no ``consolidation`` setting, nothing learned, or
+        more points learned than the window holds (the split moves rebuild experts from all
+        of their points)."""
+        settings = self.config.consolidation
+        if settings is None or not window_holds_all(self):
+            return None
+        report = refine_splits(self, **settings.model_dump())
+        self.recount_transitions()
+        return dataclasses.asdict(report)
 
     def gibbs_refine(
         self,

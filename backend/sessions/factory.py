@@ -32,6 +32,7 @@ from backend.loop import (
     NullDemonstrator,
 )
 from backend.loop.policy import LearnedPolicy
+from backend.sessions.consolidation import ConsolidationSlots
 from backend.sessions.learner_process import ProcessLearner
 from backend.sessions.snapshot import learner_from_bytes
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION
@@ -207,15 +208,20 @@ def episode_verdict(spec: SessionSpec, platform: Platform) -> bool | None:
 
 
 def build_loop(
-    spec: SessionSpec, snapshot: bytes | None = None, *, own_process: bool = False
+    spec: SessionSpec,
+    snapshot: bytes | None = None,
+    *,
+    own_process: bool = False,
+    consolidation: ConsolidationSlots | None = None,
 ) -> tuple[DoggedLoop, HumanDemonstrator | None, HumanGatedController | None]:
     """A loop for ``spec`` (learner from ``snapshot`` if given), reset to episode 0;
-    with ``own_process`` the learner runs in a worker process (:class:`ProcessLearner`)."""
+    with ``own_process`` the learner runs in a worker process (:class:`ProcessLearner`),
+    which consolidates in the background as ``consolidation`` says."""
     spec.check()
     platform = build_platform(spec)
     learner: Any = build_learner(spec, platform, snapshot)
     if own_process:
-        learner = ProcessLearner(learner)
+        learner = ProcessLearner(learner, consolidation)
     demo, human, hgc = build_demonstrator(spec, platform)
     loop = DoggedLoop(
         platform,

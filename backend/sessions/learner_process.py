@@ -45,6 +45,7 @@ import logging
 import multiprocessing as mp
 import signal
 import threading
+import time
 import weakref
 from multiprocessing import resource_tracker
 from multiprocessing.connection import Connection
@@ -54,12 +55,20 @@ from typing import Any
 import numpy as np
 
 from backend.learners.base import Learner, LearnerConfig, LearnerHandle
+from backend.sessions.consolidation import (
+    BackgroundConsolidation,
+    ConsolidationSlots,
+    ConsolidationState,
+)
 from backend.sessions.snapshot import learner_from_bytes, learner_to_bytes
 
 log = logging.getLogger(__name__)
 STOP_TIMEOUT = 5.0
 READY_TIMEOUT = 60.0
 """Longest wait for a new worker to import its modules and load the learner."""
+IDLE_POLL_S = 0.05
+"""While a consolidation job runs: how long the worker waits for a request before it looks
+for the job's result again (once the result is in, it replays between requests at once)."""
 START_METHOD = "spawn"  # multiprocessing start method of the workers (see module docstring)
 _IGNORED_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 _OPEN: weakref.WeakSet[ProcessLearner] = weakref.WeakSet()  # workers whose pipe is open
@@ -81,23 +90,36 @@ def _serve(conn: Connection, snapshot: bytes) -> None:  # pragma: no cover - chi
         signal.signal(sig, signal.SIG_IGN)
     signal.pthread_sigmask(signal.SIG_UNBLOCK, _IGNORED_SIGNALS)
     learner = learner_from_bytes(snapshot)
+    background = BackgroundConsolidation()
     update_errors = 0
     last_error: str | None = None
-    conn.send(("ready", None, 0, None))
+    conn.send(("ready", None, 0, None, background.state))
     while True:
         try:
+            # While a consolidation runs, the idle turns between requests catch it up.
+            while background.running and not conn.poll(
+                0 if background.catching_up else IDLE_POLL_S
+            ):
+                swapped = background.step()
+                if swapped is not None:
+                    learner = swapped
             msg = conn.recv()
         except (EOFError, OSError):
+            background.cancel()
             return
         op = msg[0]
         try:
             if op == "update":
                 try:
                     learner.update(msg[1], msg[2])
+                    background.record(msg[1], msg[2])
                 except Exception as exc:
                     update_errors += 1
                     last_error = f"{type(exc).__name__}: {exc}"
                     logging.getLogger(__name__).exception("learner update failed")
+                continue
+            if op == "consolidate":  # no reply: the state rides on the next one
+                background.start(learner)
                 continue
             if op == "predict":
                 y, conf = learner.predict(msg[1])
@@ -106,15 +128,34 @@ def _serve(conn: Connection, snapshot: bytes) -> None:  # pragma: no cover - chi
                 reply = learner_to_bytes(learner)
             elif op == "introspect":
                 reply = learner.introspect()
+                if learner.consolidates:
+                    reply["consolidation"] = background.state.to_dict()
             elif op == "stop":
-                conn.send(("ok", None, update_errors, last_error))
+                background.cancel()
+                conn.send(("ok", None, update_errors, last_error, background.state))
                 return
             else:
-                conn.send(("error", f"unknown operation {op!r}", update_errors, last_error))
+                conn.send(
+                    (
+                        "error",
+                        f"unknown operation {op!r}",
+                        update_errors,
+                        last_error,
+                        background.state,
+                    )
+                )
                 continue
-            conn.send(("ok", reply, update_errors, last_error))
+            conn.send(("ok", reply, update_errors, last_error, background.state))
         except Exception as exc:
-            conn.send(("error", f"{type(exc).__name__}: {exc}", update_errors, last_error))
+            conn.send(
+                (
+                    "error",
+                    f"{type(exc).__name__}: {exc}",
+                    update_errors,
+                    last_error,
+                    background.state,
+                )
+            )
 
 
 def _close_open_pipes() -> None:
@@ -143,9 +184,16 @@ class ProcessLearner(LearnerHandle):
 
     in_own_process = True
 
-    def __init__(self, learner: Learner) -> None:
+    def __init__(self, learner: Learner, consolidation: ConsolidationSlots | None = None) -> None:
         self.kind = learner.kind  # type: ignore[misc]  # per instance: the proxied kind
         self.temporal = learner.temporal  # type: ignore[misc]  # per instance, as kind
+        self.consolidates = learner.consolidates
+        on = consolidation is not None and consolidation.every > 0 and learner.consolidates
+        self._slots = consolidation if on else None
+        self._since_consolidation = 0  # updates sent since the last request
+        self._last_update = 0.0  # time.monotonic() of the last update sent
+        self._holding_slot = False
+        self.consolidation_state = ConsolidationState()
         self.config: LearnerConfig = learner.config
         self.in_dim = learner.in_dim
         self.out_dim = learner.out_dim
@@ -213,9 +261,12 @@ class ProcessLearner(LearnerHandle):
         with self._lock:
             try:
                 self._conn.send(msg)
-                status, value, errors, last_error = self._conn.recv()
+                status, value, errors, last_error, consolidation = self._conn.recv()
             except (EOFError, OSError, BrokenPipeError) as exc:
                 raise self._gone(exc) from exc
+            self.consolidation_state = consolidation
+            if self._holding_slot and not consolidation.running:
+                self._give_back_slot()
         failed = errors > self.update_errors
         self.n_seen_ -= errors - self.update_errors  # counted when sent; they did not take
         self.update_errors, self.last_update_error = errors, last_error
@@ -227,6 +278,12 @@ class ProcessLearner(LearnerHandle):
 
     def predict(self, x: np.ndarray) -> tuple[np.ndarray, float]:
         xv = Learner._check(x, self.in_dim, "x")  # same validation, before anything is sent
+        if self._idle_since_teaching():
+            with self._lock:
+                try:
+                    self._request_consolidation()
+                except (OSError, BrokenPipeError) as exc:
+                    raise self._gone(exc) from exc
         y, conf = self._call("predict", xv, report_update_errors=True)
         return y, conf
 
@@ -236,9 +293,38 @@ class ProcessLearner(LearnerHandle):
         with self._lock:
             try:
                 self._conn.send(("update", xv, yv))
+                self._since_consolidation += 1
+                self._last_update = time.monotonic()
+                if self._slots is not None and self._since_consolidation >= self._slots.every:
+                    self._request_consolidation()
             except (OSError, BrokenPipeError) as exc:
                 raise self._gone(exc) from exc
         self.n_seen_ += 1
+
+    def _idle_since_teaching(self) -> bool:
+        # The teacher let go a while ago and taught something since the last request.
+        slots = self._slots
+        return (
+            slots is not None
+            and slots.idle_seconds > 0
+            and not self._holding_slot
+            and self._since_consolidation >= slots.idle_min_pairs
+            and time.monotonic() - self._last_update >= slots.idle_seconds
+        )
+
+    def _request_consolidation(self) -> None:
+        # If a server-wide slot is free (else at the next chance): the worker starts a
+        # background job; its state rides on the following replies.
+        if self._slots is None or self._holding_slot or not self._slots.try_take():
+            return
+        self._holding_slot = True
+        self._since_consolidation = 0
+        self._conn.send(("consolidate",))
+
+    def _give_back_slot(self) -> None:
+        if self._holding_slot and self._slots is not None:
+            self._holding_slot = False
+            self._slots.give_back()
 
     def snapshot(self) -> bytes:
         """The learner's ``Learner.save`` bytes."""
@@ -255,6 +341,7 @@ class ProcessLearner(LearnerHandle):
         with contextlib.suppress(Exception):
             self._proc.kill()
         self._proc.join(STOP_TIMEOUT)
+        self._give_back_slot()
 
     def close(self) -> None:
         """Stop the child: ``stop``, then SIGKILL (it ignores SIGTERM) if it does not end."""
@@ -266,4 +353,5 @@ class ProcessLearner(LearnerHandle):
                 self._proc.kill()
                 self._proc.join(STOP_TIMEOUT)
         self._conn.close()
+        self._give_back_slot()
         _OPEN.discard(self)

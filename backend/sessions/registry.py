@@ -61,6 +61,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from backend.core.config import Settings
 from backend.protocol import ErrorCode
+from backend.sessions.consolidation import ConsolidationSlots
 from backend.sessions.factory import SessionSpec, build_loop
 from backend.sessions.live import LiveSession
 from backend.sessions.publisher import SnapshotPublisher
@@ -148,6 +149,9 @@ class SessionRegistry:
         Learner kinds that run in a worker process of their own
         (:class:`~backend.sessions.learner_process.ProcessLearner`), so heavy learners use
         other cores instead of sharing the GIL.
+    consolidation
+        When such a learner consolidates in the background, and how many at once over the
+        server (:class:`~backend.sessions.consolidation.ConsolidationSlots`); None: never.
     idle_end_seconds
         A session with no client for this long is ended and dropped from memory (its rows
         stay; its learner, if it learned anything, is saved as a policy; a worker process
@@ -196,6 +200,7 @@ class SessionRegistry:
         flush_poll: float = 0.1,
         idle_end_seconds: float = _DEFAULTS["idle_end_seconds"].default,
         process_kinds: Collection[str] = (),
+        consolidation: ConsolidationSlots | None = None,
         switch_interval: float | None = 0.001,
         drain_seconds: float = _DEFAULTS["shutdown_drain_seconds"].default,
         idle_check_seconds: float | None = None,
@@ -214,6 +219,7 @@ class SessionRegistry:
         self.flush_poll = flush_poll
         self.idle_end_seconds = idle_end_seconds
         self.process_kinds = frozenset(process_kinds)
+        self.consolidation = consolidation
         self.switch_interval = switch_interval
         self.drain_seconds = drain_seconds
         if idle_check_seconds is None:
@@ -679,7 +685,9 @@ class SessionRegistry:
     ) -> LiveSession:
         own = spec.learner_kind in self.process_kinds
         loop, human, hgc = await self.run_learner(
-            functools.partial(build_loop, spec, snapshot, own_process=own)
+            functools.partial(
+                build_loop, spec, snapshot, own_process=own, consolidation=self.consolidation
+            )
         )
         try:
             db_id, public_id = await self.run_db(self._insert_row, spec, user_id, policy_id)

@@ -1,5 +1,10 @@
 """Batch refinement of a trained ROGER's assignment: split moves under a sticky sequence prior.
 
+The temporal ROGER runs it as its consolidation step
+(:meth:`~backend.learners.roger_temporal.ROGERTemporal.consolidate`, settings
+:class:`SplitRefinementConfig`): after a batch of demonstrations, in the crowd trainer, and
+in a live session's learner process in the background.
+
 ROGER's particle filter (:mod:`backend.learners.roger`) decides every point's expert once, on
 arrival, and a new expert opens only when an empty gate and the SOGP prior explain the point
 better than every existing expert do. In a 24-D input space an empty gate never does, so the
@@ -61,11 +66,39 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
+from pydantic import BaseModel, Field
 from scipy.special import multigammaln
 
+from backend.learners.bounds import CONFIG
 from backend.learners.niw import NIWGate, NIWPrior, student_t_logpdf
 from backend.learners.roger import _LOG_2PI, ROGER, _Expert
 from backend.learners.sogp import SOGP
+
+
+class SplitRefinementConfig(BaseModel):
+    """The settings of :func:`refine_splits` (its keyword arguments, documented there), as
+    a learner Config holds them: strict, finite, bounded."""
+
+    model_config = CONFIG
+
+    gate_power: float = Field(0.3, gt=0, le=1)
+    stay: float = Field(0.9, gt=0, lt=1)
+    min_points: int = Field(20, ge=2, le=100_000)
+    min_part: int = Field(5, ge=1, le=50_000)
+    max_splits: int | None = Field(None, ge=0, le=100_000)
+    max_experts: int | None = Field(-1, ge=-1, le=100_000)
+    rounds: int = Field(1, ge=0, le=10)
+    transition_beta: float | None = Field(None, gt=0, le=1e6)
+    context_splits: bool = False
+
+
+def window_holds_all(learner: ROGER) -> bool:
+    """Whether the window holds every point of the predicting particle (the condition of
+    :func:`refine_splits`): false once more points arrived than the window keeps."""
+    p = learner.particles_[learner.best_particle()]
+    valid = learner.win_t_ >= 0
+    held = sum(e.n for e in p.experts)
+    return held > 0 and held == int(np.sum(p.z[valid] >= 0))
 
 
 @dataclass(frozen=True)
@@ -551,9 +584,11 @@ def _rebuild(
 
 
 __all__ = [
+    "SplitRefinementConfig",
     "SplitReport",
     "context_halves",
     "niw_log_marginal",
     "refine_splits",
     "sticky_hmm_log_prior",
+    "window_holds_all",
 ]

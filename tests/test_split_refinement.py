@@ -1,4 +1,4 @@
-"""Split refinement of a trained ROGER (research/learners/roger_gibbs.py)."""
+"""Split refinement of a trained ROGER (backend/learners/split_refinement.py)."""
 
 from __future__ import annotations
 
@@ -11,14 +11,14 @@ import pytest
 from backend.learners.niw import NIWGate, NIWPrior
 from backend.learners.registry import load_learner
 from backend.learners.roger import ROGER
-from research.hyperparams import training_settings
-from research.learners.roger_gibbs import (
+from backend.learners.split_refinement import (
     _viterbi,
     context_halves,
     niw_log_marginal,
     refine_splits,
     sticky_hmm_log_prior,
 )
+from research.hyperparams import training_settings
 from research.train_batch import (
     make_learner,
     record_demonstrations,

@@ -1,0 +1,251 @@
+"""The temporal ROGER's consolidation step: in the learner (``consolidate``), in the
+background of a worker process (backend/sessions/consolidation.py), and its server-wide cap."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from backend.core.config import Settings
+from backend.crowd.learning import train
+from backend.learners.registry import learner_class, live_config, load_learner
+from backend.learners.roger_temporal import ROGERTemporal
+from backend.sessions import consolidation
+from backend.sessions.consolidation import BackgroundConsolidation, ConsolidationSlots
+from backend.sessions.learner_process import ProcessLearner
+
+SETTINGS = {"gate_power": 0.3, "stay": 0.9, "transition_beta": 1.0}
+
+
+def _aliased_stream(seed: int = 0, D: int = 8, runs: int = 12, run_len: int = 20):
+    """Two maps over the same inputs (y = sin(3 x0) ± 0.6) in alternating runs: online, the
+    first expert takes both (tests/test_split_refinement.py)."""
+    rng = np.random.default_rng(seed)
+    X, Y, B = [], [], []
+    for r in range(runs):
+        b = 0 if r < 2 else r % 2
+        x = 0.1 * rng.normal(size=(run_len, D))
+        y = np.sin(3 * x[:, :1]) + (0.6 if b == 0 else -0.6) + 0.02 * rng.normal(size=(run_len, 1))
+        X.append(x)
+        Y.append(y)
+        B += [b] * run_len
+    return np.vstack(X), np.vstack(Y), np.array(B)
+
+
+def _learner(window: int | None = None, settings: dict | None = SETTINGS) -> ROGERTemporal:
+    X, _, _ = _aliased_stream()
+    cfg = ROGERTemporal.Config(w=0.5, noise=0.3, window=window or len(X), consolidation=settings)
+    return ROGERTemporal(X.shape[1], 1, cfg, seed=0)
+
+
+def _experts(model: ROGERTemporal) -> int:
+    return len(model.particles_[model.best_particle()].experts)
+
+
+def test_consolidate_splits_the_merged_expert_and_recounts_its_transitions() -> None:
+    X, Y, _ = _aliased_stream()
+    model = _learner()
+    assert model.consolidates
+    model.update_many(X, Y)
+    assert _experts(model) == 1  # online, one expert holds both maps
+    report = model.consolidate()
+    assert report is not None and report["splits"] >= 1 and report["gain"] > 0
+    lineages, T = model.transition_matrix()
+    assert len(lineages) == _experts(model) >= 2 == T.shape[0]
+    # Both experts' rows now count the switches between the alternating runs.
+    counts = model.particles_[model.best_particle()].trans
+    assert all(sum(c for k, c in counts[j].items() if k != j) >= 4 for j in lineages)
+    model.begin_episode()
+    assert np.isfinite(model.predict(X[0])[0]).all()
+
+
+def test_no_consolidation_without_settings_data_or_a_full_window() -> None:
+    X, Y, _ = _aliased_stream()
+    plain = _learner(settings=None)
+    assert not plain.consolidates and plain.consolidate() is None
+    fresh = _learner()
+    assert fresh.consolidate() is None  # nothing learned yet
+    short = _learner(window=50)
+    short.update_many(X, Y)
+    before = _experts(short)
+    assert short.consolidate() is None  # older points than the window holds
+    assert _experts(short) == before
+
+
+def test_the_setting_is_a_bounded_config_that_saves_and_loads(tmp_path) -> None:
+    X, Y, _ = _aliased_stream()
+    model = _learner()
+    model.update_many(X, Y)
+    model.consolidate()
+    path = tmp_path / "m.npz"
+    model.save(path)
+    loaded = load_learner(path)
+    assert loaded.config.consolidation == model.config.consolidation
+    assert loaded.consolidates and _experts(loaded) == _experts(model)
+    # A stranger's settings are held to bounds like every other field.
+    live_config("roger_temporal", {"consolidation": SETTINGS})
+    for bad in ({"stay": 1.0}, {"gate_power": float("nan")}, {"rounds": 99}, {"nope": 1}):
+        with pytest.raises(ValueError):
+            live_config("roger_temporal", {"consolidation": bad})
+    with pytest.raises(ValueError):
+        learner_class("roger_temporal").Config(consolidation="yes")
+
+
+def _wait(bg: BackgroundConsolidation, live: ROGERTemporal, seconds: float = 60.0):
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        swapped = bg.step()
+        if swapped is not None or not bg.running:
+            return swapped
+        time.sleep(0.01)
+    raise AssertionError("the consolidation did not finish")
+
+
+def test_background_job_catches_up_the_updates_that_arrived_meanwhile() -> None:
+    X, Y, _ = _aliased_stream()
+    live = _learner(window=2 * len(X))
+    live.update_many(X[:200], Y[:200])
+    bg = BackgroundConsolidation()
+    assert bg.start(live) and bg.running
+    assert not bg.start(live)  # one job at a time
+    for x, y in zip(X[200:], Y[200:], strict=True):  # the session goes on meanwhile
+        live.update(x, y)
+        bg.record(x, y)
+    fresh = _wait(bg, live)
+    assert fresh is not None and fresh is not live
+    assert fresh.n_seen_ == live.n_seen_ == len(X)  # nothing lost, nothing twice
+    assert bg.state.done == 1 and bg.state.failed == 0 and not bg.running
+    assert bg.state.last["replayed"] == len(X) - 200
+    assert bg.state.last["splits"] >= 1 and _experts(fresh) > _experts(live)
+    assert np.array_equal(fresh.win_X_[: len(X)], live.win_X_[: len(X)])
+
+
+def test_a_failed_or_abandoned_job_leaves_the_live_learner_as_it_was(monkeypatch) -> None:
+    X, Y, _ = _aliased_stream()
+    live = _learner()
+    live.update_many(X, Y)
+    bg = BackgroundConsolidation()
+    monkeypatch.setattr(
+        consolidation, "_job_command", lambda: ([sys.executable, "-c", "raise SystemExit(3)"], None)
+    )
+    assert bg.start(live)
+    assert _wait(bg, live) is None
+    assert bg.state.failed == 1 and bg.state.done == 0 and not bg.running
+    monkeypatch.undo()
+    monkeypatch.setattr(consolidation, "MAX_BACKLOG", 3)
+    assert bg.start(live)
+    for x, y in zip(X[:4], Y[:4], strict=True):
+        bg.record(x, y)
+    assert bg.state.failed == 2 and not bg.running and bg.step() is None
+    assert not _learner(settings=None).consolidates
+    assert not bg.start(_learner(settings=None))  # nothing to consolidate
+
+
+def test_slots_cap_the_server_and_are_given_back() -> None:
+    with pytest.raises(ValueError):
+        ConsolidationSlots(-1)
+    slots = ConsolidationSlots(every=40, concurrent=1)
+    X, Y, _ = _aliased_stream()
+    a = b = None
+    try:
+        a = ProcessLearner(_learner(), slots)
+        b = ProcessLearner(_learner(), slots)
+        for x, y in zip(X[:40], Y[:40], strict=True):
+            a.update(x, y)
+            b.update(x, y)
+        a.predict(X[0])
+        b.predict(X[0])
+        assert a.consolidation_state.running  # a asked first and holds the one slot
+        assert not b.consolidation_state.running
+        deadline = time.monotonic() + 60
+        while a.consolidation_state.running and time.monotonic() < deadline:
+            a.predict(X[0])
+            time.sleep(0.02)
+        assert a.consolidation_state.done == 1
+        b.update(X[40], Y[40])  # the slot is free again: b's next update asks
+        b.predict(X[0])
+        assert b.consolidation_state.running
+        b.close()  # closing while it runs gives the slot back
+        assert slots.try_take()
+        slots.give_back()
+        info = a.introspect()
+        assert info["consolidation"]["done"] == 1
+        assert info["points_seen"] == a.n_seen_ == 40
+    finally:
+        for p in (a, b):
+            if p is not None:
+                p.close()
+
+
+def test_the_crowd_trainer_consolidates_what_it_trains() -> None:
+    X, Y, _ = _aliased_stream()
+    model, plain = _learner(), _learner(settings=None)
+    train(model, X, Y)
+    train(plain, X, Y)
+    assert _experts(plain) == 1 < _experts(model)
+
+
+def test_the_tutelage_protocol_consolidates_on_the_live_schedule() -> None:
+    from research.train_hgc import CONSOLIDATE_EVERY, Consolidation
+
+    assert Settings().consolidate_every_pairs == CONSOLIDATE_EVERY
+    X, Y, _ = _aliased_stream()
+    model = _learner()
+    schedule = Consolidation(model, every=100)
+    for i, (x, y) in enumerate(zip(X, Y, strict=True)):
+        model.update(x, y)
+        schedule.learned(True)
+        schedule.learned(False)  # a tick the learner drove: not a pair
+        if i == 98:
+            assert schedule.reports == []
+    assert len(schedule.reports) == len(X) // 100 == 2
+    assert all(r is not None for r in schedule.reports)
+    plain = Consolidation(_learner(settings=None), every=1)
+    plain.learned(True)
+    assert plain.reports == []
+
+
+def test_a_session_consolidates_when_the_teacher_lets_go() -> None:
+    X, Y, _ = _aliased_stream()
+    slots = ConsolidationSlots(every=10_000, idle_seconds=0.3, idle_min_pairs=30)
+    p = ProcessLearner(_learner(), slots)
+    try:
+        for x, y in zip(X[:29], Y[:29], strict=True):
+            p.update(x, y)
+        time.sleep(0.4)
+        p.predict(X[0])
+        p.predict(X[0])
+        assert not p.consolidation_state.running  # 29 pairs: too few to bother
+        p.update(X[29], Y[29])
+        p.predict(X[0])
+        p.predict(X[0])
+        assert not p.consolidation_state.running  # the teacher has only just let go
+        time.sleep(0.4)
+        p.predict(X[0])  # idle long enough: this asks, the next reply tells
+        p.predict(X[0])
+        assert p.consolidation_state.running
+    finally:
+        p.close()
+    assert slots.try_take()
+
+
+def test_the_tutelage_schedule_also_consolidates_when_the_teacher_lets_go() -> None:
+    from research.train_hgc import Consolidation
+
+    X, Y, _ = _aliased_stream()
+    model = _learner()
+    schedule = Consolidation(model, every=10_000, idle_ticks=5, idle_min_pairs=30)
+    for x, y in zip(X[:30], Y[:30], strict=True):
+        model.update(x, y)
+        schedule.learned(1)
+    for _ in range(4):
+        schedule.learned(0)
+    assert schedule.reports == []
+    schedule.learned(0)
+    assert len(schedule.reports) == 1
+    for _ in range(20):  # nothing new taught since: no more
+        schedule.learned(0)
+    assert len(schedule.reports) == 1
