@@ -42,6 +42,11 @@ class TrainingSettings:
     hgc_config: dict[str, Any] = field(default_factory=dict)
     """Overrides of ``config`` for a fresh learner of the Human-Gated protocol
     (:func:`research.train_hgc.train_hgc`); the batch protocol ignores them."""
+    consolidate_every: int = 0
+    """A learner with a consolidation step: 0 runs it once after training (the batch
+    step); N > 0 trains on the demonstrations as a live session's worker does, a
+    consolidation after every N pairs and one at the end
+    (:class:`~research.consolidation_schedule.Consolidation`)."""
     thin_by_state: bool = True
     """Thin the demonstrations per FSM state (the thesis' "1000 points of each subtask");
     False: evenly over the whole stream to ``max_points_per_state`` points in all, so that

@@ -13,7 +13,8 @@ schedules and field-tests each on seed ``s``:
 
 * ``online``: updates only (a learner with no consolidation step: what a live session
   learned before it had one);
-* ``live``: the live worker's schedule (:class:`~research.train_hgc.Consolidation`): a
+* ``live``: the live worker's schedule
+  (:class:`~research.consolidation_schedule.Consolidation`): a
   consolidation after every ``every`` pairs, and one when the teacher lets go after the
   last demonstration;
 * ``batch``: the batch protocol's one consolidation at the end.
@@ -31,6 +32,11 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from research.consolidation_schedule import (
+    CONSOLIDATE_EVERY,
+    CONSOLIDATE_IDLE_TICKS,
+    Consolidation,
+)
 from research.evaluate_policy import field_test_policy
 from research.train_batch import (
     DEMO_SEED_OFFSET,
@@ -38,7 +44,6 @@ from research.train_batch import (
     record_demonstrations,
     training_indices,
 )
-from research.train_hgc import CONSOLIDATE_EVERY, Consolidation
 
 SCHEDULES = ("online", "live", "batch")
 TASK = "mgs"
@@ -54,11 +59,12 @@ def train_scheduled(seed: int, schedule: str, every: int = CONSOLIDATE_EVERY) ->
     idx = training_indices(demos, KIND)
     learner = make_learner(TASK, KIND, seed)
     t0 = time.perf_counter()
-    plan = Consolidation(learner, every if schedule == "live" else 0)
+    plan = Consolidation(learner, every if schedule == "live" else 0, CONSOLIDATE_IDLE_TICKS)
     for i in idx:
         learner.update(X[i], Y[i])
         plan.learned(1)
-    if schedule in ("live", "batch") and plan.since:  # the teacher lets go at the end
+    plan.finish()  # live: the teacher lets go at the end
+    if schedule == "batch":
         plan.reports.append(learner.consolidate())
     return {
         "learner": learner,

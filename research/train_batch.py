@@ -30,6 +30,7 @@ from backend.sim.aibo import MOTION_TICKS, motion_for
 from backend.sim.aibo_spaces import AIBO_ACTUATION, AIBO_PERCEPTION, KICK_INDEX
 from backend.sim.controllers import make_controller
 from backend.sim.field_test import TRIAL_TICKS, run_field_test
+from research.consolidation_schedule import CONSOLIDATE_IDLE_TICKS, Consolidation
 from research.hyperparams import training_settings
 from research.learners.prev_action import RESEARCH_KINDS, SOGPPrevAction
 from research.tasks import get_task
@@ -242,8 +243,9 @@ def train_on(
 
     A ROGER whose task settings name a ``refine`` is refined after training
     (:func:`~backend.learners.split_refinement.refine_splits`), and a learner with a
-    consolidation step runs it (:meth:`~backend.learners.base.Learner.consolidate`); the
-    seconds include them."""
+    consolidation step runs it (:meth:`~backend.learners.base.Learner.consolidate`) once
+    at the end, or on a live session's schedule (``consolidate_every``); the seconds
+    include them."""
     X, Y = demos.unit()
     settings = training_settings(demos.task, kind)
     if max_points_per_state is None:
@@ -255,6 +257,12 @@ def train_on(
     if len(idx) and isinstance(learner, SOGPPrevAction):
         # each kept tick with the action recorded before it, not the previous kept tick's
         learner.update_demonstrations(X, Y, demos.episodes, idx)
+    elif len(idx) and learner.consolidates and settings.consolidate_every:
+        plan = Consolidation(learner, settings.consolidate_every, CONSOLIDATE_IDLE_TICKS)
+        for i in idx:
+            learner.update(X[i], Y[i])
+            plan.learned(1)
+        plan.finish()
     elif len(idx):
         learner.update_many(X[idx], Y[idx])
         if settings.refine is not None and isinstance(learner, ROGER):

@@ -189,7 +189,7 @@ def test_the_crowd_trainer_consolidates_what_it_trains() -> None:
 
 
 def test_the_tutelage_protocol_consolidates_on_the_live_schedule() -> None:
-    from research.train_hgc import CONSOLIDATE_EVERY, Consolidation
+    from research.consolidation_schedule import CONSOLIDATE_EVERY, Consolidation
 
     assert Settings().consolidate_every_pairs == CONSOLIDATE_EVERY
     X, Y, _ = _aliased_stream()
@@ -233,7 +233,7 @@ def test_a_session_consolidates_when_the_teacher_lets_go() -> None:
 
 
 def test_the_tutelage_schedule_also_consolidates_when_the_teacher_lets_go() -> None:
-    from research.train_hgc import Consolidation
+    from research.consolidation_schedule import Consolidation
 
     X, Y, _ = _aliased_stream()
     model = _learner()
@@ -249,3 +249,33 @@ def test_the_tutelage_schedule_also_consolidates_when_the_teacher_lets_go() -> N
     for _ in range(20):  # nothing new taught since: no more
         schedule.learned(0)
     assert len(schedule.reports) == 1
+
+
+@pytest.mark.parametrize("every", [0, 100])
+def test_the_batch_protocol_consolidates_once_or_on_the_live_schedule(monkeypatch, every):
+    import dataclasses
+
+    from research import train_batch
+
+    settings = dataclasses.replace(
+        train_batch.training_settings("mgs", "roger_temporal"), consolidate_every=every
+    )
+    monkeypatch.setattr(train_batch, "training_settings", lambda task, kind: settings)
+    calls = []
+    real = ROGERTemporal.consolidate
+
+    def counting(self):
+        calls.append(self.n_seen_)
+        return real(self)
+
+    monkeypatch.setattr(ROGERTemporal, "consolidate", counting)
+    demos = train_batch.record_demonstrations("mgs", 1005, locations=[5], max_ticks=450)
+    learner, n, _ = train_batch.train_on(demos, "roger_temporal", 0)
+    assert learner.n_seen_ == n > 300
+    if every == 0:
+        assert calls == [n]  # once, after everything
+    else:  # every 100 pairs, and once more at the end (at least 30 since the last)
+        expected = list(range(100, n + 1, 100))
+        if n - expected[-1] >= 30:
+            expected.append(n)
+        assert calls == expected
