@@ -87,7 +87,15 @@ def test_the_setting_is_a_bounded_config_that_saves_and_loads(tmp_path) -> None:
     assert loaded.consolidates and _experts(loaded) == _experts(model)
     # A stranger's settings are held to bounds like every other field.
     live_config("roger_temporal", {"consolidation": SETTINGS})
-    for bad in ({"stay": 1.0}, {"gate_power": float("nan")}, {"rounds": 99}, {"nope": 1}):
+    bad_settings = (
+        {"stay": 1.0},
+        {"gate_power": float("nan")},
+        {"rounds": 99},
+        {"nope": 1},
+        {"max_experts": 201},  # beyond the live cap on experts
+        {"max_experts": None},  # no cap at all
+    )
+    for bad in bad_settings:
         with pytest.raises(ValueError):
             live_config("roger_temporal", {"consolidation": bad})
     with pytest.raises(ValueError):

@@ -93,7 +93,10 @@ _ROGER_LIMITS = {
 LIVE_LIMITS: dict[str, dict[str, int]] = {
     "sogp": {"capacity": 1000},
     "roger": _ROGER_LIMITS,
-    "roger_temporal": _ROGER_LIMITS,  # the temporal ROGER holds ROGER's state, plus counts
+    # The temporal ROGER holds ROGER's state, plus counts; its consolidation may split up
+    # to as many experts as the particle filter may open (a dotted name: a nested field,
+    # bounded when it is set).
+    "roger_temporal": {**_ROGER_LIMITS, "consolidation.max_experts": 200},
     "lwpr": {"max_rfs": 1000},
 }
 
@@ -133,15 +136,28 @@ def live_config(kind: str, params: Mapping[str, Any]) -> LearnerConfig:
     klass = learner_class(kind)
     limits = LIVE_LIMITS.get(kind, {})
     for name, most in limits.items():
-        value = params.get(name)
+        value = _param(params, name)
         if _is_number(value) and value > most:
             raise LiveLimitError(name, most, value)
     cfg = klass.Config(**params)
     for name, most in limits.items():
-        value = getattr(cfg, name)
+        parent, _, leaf = name.rpartition(".")
+        holder = _param(cfg.model_dump(), parent) if parent else cfg.model_dump()
+        if holder is None:
+            continue  # the nested setting is off
+        value = holder[leaf]
         if value is None or value > most:
             raise LiveLimitError(name, most, value)
     return cfg
+
+
+def _param(params: Any, dotted: str) -> Any:
+    # ``a.b`` of nested mappings; None where a level is missing or not a mapping
+    for part in dotted.split("."):
+        if not isinstance(params, Mapping):
+            return None
+        params = params.get(part)
+    return params
 
 
 def _is_number(v: Any) -> bool:
