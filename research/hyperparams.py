@@ -20,6 +20,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from backend.sim.aibo_spaces import AIBO_PERCEPTION
+from research.consolidation_schedule import CONSOLIDATE_EVERY
 from research.tasks import check_learner, get_task
 
 
@@ -152,6 +153,10 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
         True,
         meta_config={"w": 0.2},
         thin_by_state=False,
+        # Trained as a live session's worker trains it: a consolidation after every 900
+        # pairs and one at the end (research.live_schedule). Tuning seeds 10-13 (13 x 1):
+        # 33 of 52 against 30 with one consolidation at the end.
+        consolidate_every=CONSOLIDATE_EVERY,
     ),
     ("goalie", "roger_temporal"): TrainingSettings({"w": 0.2}, 2000 * 4, thin_by_state=False),
     # The cheap temporal baseline (issue 20): SOGP's settings and training set, the previous
