@@ -67,6 +67,16 @@ def perception_widths(w: float, **dims: float) -> tuple[float, ...]:
     return tuple(float(dims.get(n, w)) for n in names)
 
 
+# Plain ROGER's split refinement on MGS (its settings below say why), which is also the
+# temporal ROGER's consolidation step.
+_MGS_CONSOLIDATION: dict[str, Any] = {
+    "gate_power": 0.05,
+    "stay": 0.9,
+    "max_experts": 80,
+    "transition_beta": 1.0,
+    "context_splits": True,
+}
+
 _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
     ("ugs", "sogp"): TrainingSettings({"w": 0.2}, 3000),
     ("mgs", "sogp"): TrainingSettings({"w": 0.2}, 4000, True),
@@ -103,13 +113,7 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
         # trap ticks in trap experts 78-81 % -> 93-100 %, meta-experts 22 -> 38 of 52
         # (gate power 0.1: 25); "seventh pass" in
         # the study notes (git: docs/results.md at fe7f5d8).
-        {
-            "gate_power": 0.05,
-            "stay": 0.9,
-            "max_experts": 80,
-            "transition_beta": 1.0,
-            "context_splits": True,
-        },
+        _MGS_CONSOLIDATION,
         # The meta-experts (fresh SOGPs on the grouped points) keep SOGP's width, as the
         # ceiling row's subtask-pure SOGPs do. The wide kernel that separates the subtasks
         # underfits a subtask learnt from little data (the shootout's scorer trained at
@@ -125,7 +129,13 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
     # same number of points in all. On MGS the same split refinement as its consolidation
     # step, whose run prior is the sticky HDP-HMM's; the learner then recounts its
     # transitions from the refined labels.
-    ("ugs", "roger_temporal"): TrainingSettings({"w": 0.2}, 6000 * 4, thin_by_state=False),
+    # UGS: the same consolidation once after training, on a window that holds every
+    # point. Tuning seeds 10-13 (13 x 1): 31 of 52 against 25 without.
+    ("ugs", "roger_temporal"): TrainingSettings(
+        {"w": 0.2, "window": 30000, "consolidation": _MGS_CONSOLIDATION},
+        6000 * 4,
+        thin_by_state=False,
+    ),
     ("mgs", "roger_temporal"): TrainingSettings(
         {
             "w": 0.8,
@@ -141,13 +151,7 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
             "switch_gate": "softmax",
             # Its consolidation step: plain ROGER's refinement above, which the learner
             # runs itself (after training here; in the background in a live session).
-            "consolidation": {
-                "gate_power": 0.05,
-                "stay": 0.9,
-                "max_experts": 80,
-                "transition_beta": 1.0,
-                "context_splits": True,
-            },
+            "consolidation": _MGS_CONSOLIDATION,
         },
         16000,
         True,
