@@ -1,7 +1,7 @@
 """Soccer study benchmark (thesis Table 5.1): HCC, SOGP, ROGER and LWPR on three tasks.
 
 Run ``python -m bench.soccer [--quick] [--seeds 0 1 2] [--task ugs mgs goalie] [--rows ..]
-[--json]``.
+[--rows-out FILE] [--json]``.
 
 For each task (unimap scorer ``ugs``, multimap scorer ``mgs``, ``goalie``) and seed, the HCC
 is field-tested and each learner is trained by the batch protocol (one HCC demonstration per
@@ -23,6 +23,10 @@ rates (mean over seeds) in [0, 1]; ``mgs_roger_experts`` is the mean over seeds 
 experts in ROGER's best particle. The ``mgs`` entry also carries ROGER's §5.3.2 rows
 (``roger_meta``: the thesis' plurality mapping; ``roger_meta_shared``: shared experts) and
 their ceiling ``subtask_meta`` (:mod:`research.meta_experts`).
+
+``--rows-out FILE`` also writes every row in full (per seed and per location, the JSON of
+``python -m research.evaluate_policy``), one line, so that the success-per-location plots
+come from the same run: ``python -m research.plots --results FILE --out docs/img``.
 """
 
 from __future__ import annotations
@@ -37,6 +41,7 @@ import json  # noqa: E402
 import sys  # noqa: E402
 import time  # noqa: E402
 from collections.abc import Sequence  # noqa: E402
+from pathlib import Path  # noqa: E402
 from typing import Any  # noqa: E402
 
 from backend.sim.field_test import TRIAL_TICKS  # noqa: E402
@@ -75,10 +80,12 @@ def run(
     tasks: Sequence[str] = tuple(TASKS),
     rows: Sequence[str] | None = None,
     log: bool = True,
+    full_rows: dict[str, Any] | None = None,
 ) -> tuple[dict[str, Any], list[str]]:
     """Evaluate; returns (the JSON summary, the printed tables). ``rows`` default to each
     task's :func:`~research.evaluate_policy.default_rows` (on the multimap scorer also
-    ROGER's §5.3.2 meta-expert rows, the thesis' measure for ROGER there)."""
+    ROGER's §5.3.2 meta-expert rows, the thesis' measure for ROGER there). A
+    ``full_rows`` dict receives each task's rows in full (evaluate_policy's JSON)."""
     locations = list(QUICK_LOCATIONS) if quick else None
     trials = 1 if quick else None
     max_ticks = QUICK_TICKS if quick else TRIAL_TICKS
@@ -100,6 +107,8 @@ def run(
         )
         tables.append(table(task, res))
         d = {name: row.to_dict() for name, row in res.items()}
+        if full_rows is not None:
+            full_rows[task] = d
         entry: dict[str, Any] = {name: v["mean"] for name, v in d.items()}
         entry["std"] = {name: v["std"] for name, v in d.items()}
         hcc = entry.get("hcc")
@@ -128,12 +137,24 @@ def main(argv: Sequence[str] | None = None) -> int:
         choices=KNOWN_ROWS,
         help="only these rows (default: each task's own; the goalie adds sogp_hgc)",
     )
+    ap.add_argument(
+        "--rows-out",
+        type=Path,
+        default=None,
+        help="also write every row in full (evaluate_policy's JSON) to this file",
+    )
     ap.add_argument("--json", action="store_true", help="print one JSON object last")
     args = ap.parse_args(argv)
+    full: dict[str, Any] = {}
     try:
-        summary, tables = run(quick=args.quick, seeds=args.seeds, tasks=args.task, rows=args.rows)
+        summary, tables = run(
+            quick=args.quick, seeds=args.seeds, tasks=args.task, rows=args.rows, full_rows=full
+        )
     except ValueError as exc:  # e.g. a meta-expert row asked of a task without subtasks
         ap.error(str(exc))
+    if args.rows_out is not None:
+        full["wall_seconds"] = summary["wall_seconds"]
+        args.rows_out.write_text(json.dumps(full) + "\n")
     for t in tables:
         print(t)
     for task in args.task:

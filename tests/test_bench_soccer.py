@@ -7,10 +7,13 @@ import json
 import pytest
 
 from bench import soccer
+from research.plots import load_results
 
 
-def test_quick_mgs_hcc_row_prints_its_table_and_json_last(capsys) -> None:
-    assert soccer.main(["--quick", "--task", "mgs", "--rows", "hcc", "--json"]) == 0
+def test_quick_mgs_hcc_row_prints_its_table_and_json_last(capsys, tmp_path) -> None:
+    rows_out = tmp_path / "rows.json"
+    args = ["--quick", "--task", "mgs", "--rows", "hcc", "--rows-out", str(rows_out), "--json"]
+    assert soccer.main(args) == 0
     out = capsys.readouterr().out.strip().splitlines()
     assert out[0] == "MULTIMAP GOAL SCORER"
     assert out[2].startswith("HCC ") and "1/1" in out[2]
@@ -21,6 +24,13 @@ def test_quick_mgs_hcc_row_prints_its_table_and_json_last(capsys) -> None:
     assert mgs["ratios"] == {}  # no learner rows, nothing to divide by the HCC
     assert 0.75 <= mgs["hcc"] <= 1.0 and mgs["target_ratio"] == 0.6
     assert "ugs" not in summary and "goalie" not in summary
+    # the same run's rows in full, which the per-location plots read
+    full = json.loads(rows_out.read_text())
+    assert set(full) == {"mgs", "wall_seconds"}
+    assert full["mgs"]["hcc"]["mean"] == mgs["hcc"]
+    assert len(full["mgs"]["hcc"]["per_location"]) == len(soccer.QUICK_LOCATIONS)
+    merged = load_results([rows_out])
+    assert [r.row for r in merged["mgs"]] == ["hcc"]
 
 
 def test_a_meta_expert_row_on_a_task_without_subtasks_is_a_usage_error(capsys) -> None:
