@@ -287,3 +287,53 @@ def test_the_batch_protocol_consolidates_once_or_on_the_live_schedule(monkeypatc
         if n - expected[-1] >= 30:
             expected.append(n)
         assert calls == expected
+
+
+def _two_regions(n: int = 120, D: int = 4, seed: int = 1):
+    """Inputs around x0 = -1 map to +0.8, around x0 = +1 to -0.8; runs of 30 alternate."""
+    rng = np.random.default_rng(seed)
+    X = 0.1 * rng.normal(size=(n, D))
+    side = np.repeat(np.arange(n // 30) % 2, 30)
+    X[:, 0] += np.where(side == 0, -1.0, 1.0)
+    Y = np.where(side == 0, 0.8, -0.8)[:, None] + 0.02 * rng.normal(size=(n, 1))
+    return X, Y, rng
+
+
+def _active_mean(model: ROGERTemporal, x: np.ndarray) -> float:
+    """The output the active expert (the belief's argmax) predicts at ``x``."""
+    experts = {e.lineage: e for e in model.particles_[model.best_particle()].experts}
+    active = model.active_expert()
+    assert active in experts, "the belief names no expert of the model"
+    return float(model._gp_mean_var(x, experts[active])[0][0])
+
+
+@pytest.mark.parametrize("recent", [consolidation.RELOCALISE_INPUTS, 0])
+def test_the_swapped_learner_relocalises_on_the_last_perceptions(monkeypatch, recent) -> None:
+    # The teacher let go with the robot at the +0.8 side; while the job runs the robot plays
+    # on its own at the -0.8 side (predictions only, no updates). The consolidated copy's
+    # belief is as old as the job: it must follow the last second before it serves.
+    monkeypatch.setattr(consolidation, "RELOCALISE_INPUTS", recent)
+    X, Y, rng = _two_regions()
+    live = ROGERTemporal(
+        X.shape[1],
+        1,
+        ROGERTemporal.Config(w=0.5, noise=0.1, window=4 * len(X), consolidation=SETTINGS),
+        seed=0,
+    )
+    live.update_many(X, Y)
+    x_here = X[0].copy()  # the +0.8 side
+    live.update(x_here, Y[0])
+    assert _active_mean(live, x_here) == pytest.approx(0.8, abs=0.2)
+    bg = BackgroundConsolidation()
+    assert bg.start(live)
+    x_there = X[30] + 0.02 * rng.normal(size=X.shape[1])  # the -0.8 side
+    for _ in range(40):
+        live.predict(x_there)
+        bg.observe(x_there)
+    assert _active_mean(live, x_there) == pytest.approx(-0.8, abs=0.2)
+    fresh = _wait(bg, live)
+    assert fresh is not None
+    if recent:
+        assert _active_mean(fresh, x_there) == pytest.approx(-0.8, abs=0.2)
+    else:  # without it the copy still believes what it did when the job started
+        assert fresh.active_expert() == -1 or _active_mean(fresh, x_there) > 0

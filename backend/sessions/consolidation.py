@@ -19,8 +19,11 @@ runs beside the session, never in its ticks:
   is also kept in a backlog.
 * **The swap.** When the job sends back the consolidated learner, the worker replays the
   backlog onto it between requests (a few updates at a time, so no tick waits for the
-  whole backlog) and then serves from it. No pair is lost and none is learned twice; the
-  session never waits.
+  whole backlog), then the last :data:`RELOCALISE_INPUTS` perceptions it was asked to
+  predict from (a learner that tracks its place in the task, as the temporal ROGER's
+  belief over its active expert does, finds it again: the copy's belief is as old as the
+  job, and the consolidation renames experts), and then serves from it. No pair is lost
+  and none is learned twice; the session never waits.
 * **Failures.** A job that fails or dies is counted and logged; the live learner goes on
   as it was. A backlog that outgrows :data:`MAX_BACKLOG` (a job slower than the session's
   stream by far) abandons the job.
@@ -56,6 +59,9 @@ abandoned."""
 REPLAY_PER_STEP = 2
 """Backlog updates replayed per idle turn of the worker's loop (each ~1 ms: a request that
 arrives meanwhile waits for at most this many)."""
+RELOCALISE_INPUTS = 30
+"""Recent perceptions (a second at 30 Hz) predicted from on the consolidated learner before
+it serves, so that its belief follows the session's last second, not the job's start."""
 JOB_NICE = 10
 """How much lower the job's CPU priority is than the worker's."""
 
@@ -157,7 +163,8 @@ class BackgroundConsolidation:
     """The worker's side (module docstring): at most one job, its backlog and the swap.
 
     The worker's loop calls :meth:`start`, :meth:`record` for every update it applies to
-    the live learner, and :meth:`step` whenever it is idle, which returns the learner to
+    the live learner, :meth:`observe` for every input it predicts from, and :meth:`step`
+    whenever it is idle, which returns the learner to
     serve from once the replay has caught up. A reader thread waits for the job's result
     and loads it (a large learner takes a while to read: never in the worker's loop).
     """
@@ -168,6 +175,7 @@ class BackgroundConsolidation:
         self._reader: threading.Thread | None = None
         self._result: tuple[Learner | None, dict[str, Any] | None, str | None] | None = None
         self._backlog: deque[tuple[np.ndarray, np.ndarray]] = deque()
+        self._recent: deque[np.ndarray] = deque(maxlen=RELOCALISE_INPUTS)
         self._fresh: Learner | None = None
         self._report: dict[str, Any] | None = None
         self._replayed = 0
@@ -196,6 +204,7 @@ class BackgroundConsolidation:
             self._epoch += 1
             self._result = None
         self._backlog.clear()
+        self._recent.clear()
         self._replayed = 0
         self._reader = threading.Thread(
             target=self._read, args=(proc, learner_to_bytes(learner), self._epoch), daemon=True
@@ -230,6 +239,13 @@ class BackgroundConsolidation:
             return
         self._backlog.append((x, y))
 
+    def observe(self, x: np.ndarray) -> None:
+        """An input the live learner was just asked to predict from: the last few are
+        predicted from again on the job's result before it serves (:data:`RELOCALISE_INPUTS`).
+        """
+        if self.running:
+            self._recent.append(x)
+
     def step(self) -> Learner | None:
         """Take the job's result once it is there and replay a few backlog updates onto
         it; the consolidated learner once it has caught up (serve from it from now on),
@@ -248,16 +264,19 @@ class BackgroundConsolidation:
             self._fresh = fresh
         fresh = self._fresh
         try:
-            for _ in range(min(REPLAY_PER_STEP, len(self._backlog))):
-                x, y = self._backlog.popleft()
-                fresh.update(x, y)
-                self._replayed += 1
+            for _ in range(REPLAY_PER_STEP):
+                if self._backlog:
+                    x, y = self._backlog.popleft()
+                    fresh.update(x, y)
+                    self._replayed += 1
+                elif self._recent:
+                    fresh.predict(self._recent.popleft())
         except Exception:
             log.exception("consolidation replay failed")
             self._fresh = None
             self._fail()
             return None
-        if self._backlog:
+        if self._backlog or self._recent:
             return None
         self._fresh = None
         last = {**(self._report or {}), "replayed": self._replayed}
@@ -275,6 +294,7 @@ class BackgroundConsolidation:
             self._proc = None
         self._fresh = None
         self._backlog.clear()
+        self._recent.clear()
         if failed:
             self._fail()
         elif self.running:
@@ -282,6 +302,7 @@ class BackgroundConsolidation:
 
     def _fail(self) -> None:
         self._backlog.clear()
+        self._recent.clear()
         self._set(running=False, failed=self.state.failed + 1)
 
     def _set(self, **changes: Any) -> None:
@@ -296,6 +317,7 @@ class BackgroundConsolidation:
 
 __all__ = [
     "MAX_BACKLOG",
+    "RELOCALISE_INPUTS",
     "BackgroundConsolidation",
     "ConsolidationSlots",
     "ConsolidationState",

@@ -123,6 +123,7 @@ def _serve(conn: Connection, snapshot: bytes) -> None:  # pragma: no cover - chi
                 continue
             if op == "predict":
                 y, conf = learner.predict(msg[1])
+                background.observe(msg[1])
                 reply: Any = (np.asarray(y), float(conf))
             elif op == "save":
                 reply = learner_to_bytes(learner)
