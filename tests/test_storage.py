@@ -329,9 +329,10 @@ def test_bad_sample_is_refused_and_changes_nothing(engine: Engine, session_id: i
 
 def test_the_buffer_stays_bounded_while_the_database_is_slow(engine: Engine, session_id: int):
     # A flush stuck in its commit (the database slow, e.g. a disk that stalls): the
-    # producer, stopping at held as the sessions do, fills the buffer to max_pending and no
-    # further; the buffer holds about a row's size per row; when the commit goes through
-    # every row is stored once, in order, and the emptied blocks are reused.
+    # producer, stopping at held as the sessions do, fills the buffer to max_pending rows
+    # counting the flush's own, and no further; the buffer holds about a row's size per
+    # row; when the commit goes through every row is stored once, in order, and the
+    # emptied blocks are reused.
     samples = make_samples(6000, seed=8)
     w = SampleWriter(engine, batch_size=1000, max_pending=3000)
     entered, release = threading.Event(), threading.Event()
@@ -352,21 +353,65 @@ def test_the_buffer_stays_bounded_while_the_database_is_slow(engine: Engine, ses
         while not w.held:
             w.add(samples[i], session_id=session_id)
             i += 1
-        assert i == 4000 and w.pending == 3000 and w.written == 0
+        assert i == 3000 and w.pending == 2000 and w.written == 0
         held_bytes = w.buffered_bytes()
-        # three 1024-row blocks (a ~100-byte record and room for 64 floats a row) + JSON
-        assert held_bytes / 3000 < 700
+        # two 1024-row blocks (a ~100-byte record and room for 64 floats a row) + JSON
+        assert held_bytes / 2000 < 700
     finally:
         release.set()
         flusher.join()
         event.remove(engine, "commit", stall)
-    assert w.written == 1000 and w.held  # until the backlog is written too
-    assert w.flush() == 3000 and not w.held
-    for s in samples[4000:]:  # the next rows fill the blocks emptied by the flushes
+    assert w.written == 1000 and not w.held  # the flushed rows left the bound
+    assert w.flush() == 2000 and not w.held
+    for s in samples[3000:]:  # the next rows fill the blocks emptied by the flushes
         w.add(s, session_id=session_id)
-    assert w.buffered_bytes() <= held_bytes * 1.5
+    assert w.buffered_bytes() <= held_bytes * 2
     w.close()
     assert_stored(read_rows(engine, session_id), samples)
+
+
+def test_held_does_not_lift_while_a_failing_flush_is_in_flight(
+    engine: Engine, session_id: int
+) -> None:
+    # The disk is full and the buffer at its bound: a flush takes the rows out, fails
+    # slowly and puts them back. Held must not lift meanwhile, or every held session
+    # resumes for the flush's duration, adds rows past the bound and holds again.
+    samples = make_samples(120, seed=9)
+    w = SampleWriter(engine, batch_size=8, max_pending=40)
+    for s in samples[:40]:
+        w.add(s, session_id=session_id)
+    assert w.held
+    entered, release = threading.Event(), threading.Event()
+    attempt = w._attempt
+
+    def full(blocks, safe):  # the write itself, as the disk refuses it after a while
+        entered.set()
+        release.wait(30)
+        raise OperationalError("INSERT", None, Exception("database or disk is full"))
+
+    w._attempt = full
+    errors: list[BaseException] = []
+
+    def flush() -> None:
+        try:
+            w.flush()
+        except OperationalError as exc:
+            errors.append(exc)
+
+    flusher = threading.Thread(target=flush)
+    flusher.start()
+    try:
+        assert entered.wait(30)
+        assert w.held and w.pending == 0  # the rows are in flight, and still count
+    finally:
+        release.set()
+        flusher.join()
+        w._attempt = attempt
+    assert len(errors) == 1
+    assert w.held and w.pending == 40 and w.written == 0
+    assert w.flush() == 40 and not w.held
+    w.close()
+    assert_stored(read_rows(engine, session_id), samples[:40])
 
 
 def test_sample_for_a_missing_session_is_an_integrity_error_and_is_kept(engine: Engine):

@@ -297,6 +297,7 @@ class SampleWriter:
         self._blocks: list[SampleBatch] = []  # oldest first; add() fills the last one
         self._spare: list[SampleBatch] = []
         self._n = 0  # rows in _blocks
+        self._in_flight = 0  # rows a flush has taken out of _blocks and not yet stored
         self._lock = threading.Lock()  # guards _blocks, _spare, _n and _closed
         self._flush_lock = threading.Lock()  # one flush at a time keeps rows in order
         self._last_flush = clock()
@@ -429,10 +430,12 @@ class SampleWriter:
 
     @property
     def held(self) -> bool:
-        """The buffer is at its bound: ``max_pending`` rows wait, or flushes have failed for
+        """The buffer is at its bound: ``max_pending`` rows wait (counting those of a flush
+        in flight, which go back to the buffer if it fails: a producer that resumed during
+        a failing flush would grow the buffer past its bound), or flushes have failed for
         ``max_backlog_seconds``. Producers should stop adding until it clears (the next
         successful flush clears it). Cheap: read once per session tick."""
-        if self._n >= self.max_pending:  # an int read is atomic under the GIL
+        if self._n + self._in_flight >= self.max_pending:  # int reads: atomic under the GIL
             return True
         since = self.failing_since
         return since is not None and self._clock() - since >= self.max_backlog_seconds
@@ -582,7 +585,7 @@ class SampleWriter:
         with self._flush_lock:
             with self._lock:
                 blocks, n = [b for b in self._blocks if b.n], self._n
-                self._blocks, self._n = [], 0
+                self._blocks, self._n, self._in_flight = [], 0, n
             if not n:
                 self._last_flush = self._clock()
                 return 0
@@ -601,10 +604,12 @@ class SampleWriter:
                 with self._lock:
                     self._blocks[:0] = blocks
                     self._n += n
+                    self._in_flight = 0
                 self._retrying = True
                 self._failed(exc)
                 raise
             with self._lock:
+                self._in_flight = 0
                 for b in blocks:
                     if len(self._spare) < _SPARE_BLOCKS:
                         b.clear()
