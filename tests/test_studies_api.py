@@ -651,3 +651,62 @@ def test_a_researcher_on_the_api_process_watches_and_ends_a_trial_on_a_shard(sql
     finally:
         api.__exit__(None, None, None)
         shard.__exit__(None, None, None)
+
+
+# The soccer study's multimap settings for the temporal ROGER (docs/studies.md).
+TEMPORAL_MGS = {
+    "w": 0.8,
+    "window": 16000,
+    "lambda0": 0.01,
+    "noise": 0.02,
+    "max_experts": 40,
+    "switch_gate": "softmax",
+    "consolidation": {
+        "gate_power": 0.05,
+        "stay": 0.9,
+        "max_experts": 80,
+        "transition_beta": 1.0,
+        "context_splits": True,
+    },
+}
+
+
+def test_a_condition_takes_every_live_learner_kind_and_bounds_its_settings(client: TestClient):
+    c = client
+    h = researcher(c)
+    kinds = c.get("/api/learners").json()
+    assert "roger_temporal" in kinds
+
+    def conditions(kind: str, params: dict[str, Any]) -> list[dict[str, Any]]:
+        return [{"name": "T", "learner_kind": kind, "learner_params": params}]
+
+    s = new_study(
+        c, h, platform="aibo", task="mgs", conditions=conditions("roger_temporal", TEMPORAL_MGS)
+    )
+    r = c.get(f"/api/studies/{s['id']}", headers=h)
+    (cond,) = r.json()["conditions"]
+    assert cond["learner_kind"] == "roger_temporal" and cond["learner_params"] == TEMPORAL_MGS
+    # a participant plays a trial of it (the trial session builds the learner); the kind
+    # stays hidden from them
+    p = Participant(c, s["slug"])
+    p.enter({"PROLIFIC_PID": "temporal"})
+    p.call("POST", "/consent", {"accept": True})
+    assert p.play("practice")["practice"] is True
+    p.blinded()
+
+    def refused(kind: str, params: dict[str, Any], field: tuple[str, ...] = ()) -> str:
+        body = study_body(platform="aibo", task="mgs", conditions=conditions(kind, params))
+        r = c.post("/api/studies", json=body, headers=h)
+        assert r.status_code == 422, r.text
+        (err,) = r.json()["detail"]
+        assert err["loc"] == ["body", "conditions", 0, *field]  # shown next to the condition
+        return err["msg"]
+
+    msg = refused("roger_tempral", {}, ("learner_kind",))
+    assert "unknown learner kind" in msg and "roger_temporal" in msg
+    over = {
+        **TEMPORAL_MGS,
+        "consolidation": {**TEMPORAL_MGS["consolidation"], "max_experts": 10**6},
+    }
+    assert "max_experts" in refused("roger_temporal", over)
+    assert "consolidation" in refused("roger", TEMPORAL_MGS)  # plain ROGER has no such setting

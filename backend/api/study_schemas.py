@@ -18,6 +18,7 @@ from pydantic import AwareDatetime, BaseModel, ConfigDict, Field, field_validato
 
 from backend.api.ids import RowId
 from backend.api.timestamps import UtcDateTime
+from backend.learners.registry import kinds
 from backend.protocol import Frame
 
 CODE_PATTERN = r"^[A-Za-z0-9_-]{1,64}$"
@@ -64,12 +65,20 @@ class CompletionCodes(_In):
 
 class ConditionIn(_In):
     name: str = Field(pattern=r"^[A-Za-z0-9][A-Za-z0-9 _.-]{0,63}$")
-    learner_kind: str = Field("sogp", pattern="^(sogp|roger|lwpr)$")
+    learner_kind: str = Field("sogp", max_length=32, description="a kind of GET /api/learners")
     learner_params: dict[str, Any] = Field(default_factory=dict)
     tau: float = Field(0.1, ge=0, le=1)
     hgc_offered: bool = Field(False, description="participants get the human-gated controller")
     start_policy: Literal["fresh", "policy", "crowd"] = "fresh"
     start_policy_id: RowId | None = None
+
+    @field_validator("learner_kind")
+    @classmethod
+    def _known_kind(cls, v: str) -> str:
+        # the registry's kinds, so a learner registered for live sessions is one for studies
+        if v not in kinds():
+            raise ValueError(f"unknown learner kind; known: {', '.join(kinds())}")
+        return v
 
 
 class StudyFields(_In):

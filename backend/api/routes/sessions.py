@@ -57,7 +57,7 @@ class SessionCreate(BaseModel):
     platform: str = Field("aibo", pattern="^(aibo|virtual)$")
     task: str | None = Field("ugs", pattern="^(ugs|mgs|goalie)$")
     demonstrator: str = Field("human", pattern="^(human|hgc|hcc|none)$")
-    learner_kind: str | None = Field(None, description="sogp, roger or lwpr; default: settings")
+    learner_kind: str | None = Field(None, description="see GET /api/learners; default: settings")
     learner_params: dict[str, Any] | None = None
     tau: float | None = Field(None, ge=0, le=1)
     learn_from_default: bool | None = None
