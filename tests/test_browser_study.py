@@ -515,6 +515,9 @@ def test_researcher_creates_a_study_and_sees_a_participant_live(browser: Browser
     res.context.close()
 
 
+TEMPORAL = {"w": 0.2, "consolidation": {"max_experts": 80}}
+
+
 def test_researcher_makes_a_study_with_a_questionnaire_and_locations_in_the_dashboard(
     browser: Browser, server: str
 ):
@@ -537,6 +540,16 @@ def test_researcher_makes_a_study_with_a_questionnaire_and_locations_in_the_dash
     expect(res.locator(".likert-item .q-prompt")).to_be_focused()  # left empty
     res.fill("#study-free-text", "What would you change?")
     res.fill("#study-code", "QUEST2027")
+    # condition A: the temporal ROGER with a setting of its consolidation; settings that
+    # are not JSON are named next to their condition and nothing is sent
+    cond = res.locator("#conditions tr[data-condition='0']")
+    cond.locator(".cond-learner").select_option("roger_temporal")
+    cond.locator(".cond-params").fill('{"w": 0.2,')
+    res.click("#create-study")
+    expect(res.locator("#err-conditions-0")).to_contain_text("not JSON")
+    expect(cond.locator(".cond-params")).to_have_attribute("aria-invalid", "true")
+    assert res.locator("#err-locations").inner_text() == ""  # the server was not asked
+    cond.locator(".cond-params").fill(json.dumps(TEMPORAL))
     res.click("#create-study")
     # the server's 422, each message next to its field, the first one focused
     expect(res.locator("#err-locations")).to_contain_text("numbered from 1")
@@ -560,6 +573,8 @@ def test_researcher_makes_a_study_with_a_questionnaire_and_locations_in_the_dash
     made = _call(server, f"/api/studies/{sid}", token=tok)
     assert made["expected_minutes"] == 4 and made["practice_seconds"] == 2
     assert made["locations"]["scheme"] == "fixed" and made["locations"]["indices"] == [4, 7]
+    assert made["conditions"][0]["learner_kind"] == "roger_temporal"
+    assert made["conditions"][0]["learner_params"] == TEMPORAL
     assert made["questionnaire"] == {
         "likert": [
             {
@@ -574,6 +589,8 @@ def test_researcher_makes_a_study_with_a_questionnaire_and_locations_in_the_dash
     # the edit form shows what was saved; a draft's questionnaire can still change
     res.click("#edit-study summary")
     expect(res.locator("#study-edit-form #study-loc-indices")).to_have_value("4, 7")
+    shown = res.locator("#study-edit-form .cond-params").first.input_value()
+    assert json.loads(shown) == TEMPORAL
     expect(res.locator("#study-edit-form .q-prompt")).to_have_value("The robot understood me")
     res.fill("#study-edit-form #study-expected-minutes", "0")
     res.click("#save-study")

@@ -1,7 +1,7 @@
 import { afterAll, describe, expect, it, vi } from "vitest";
 import {
   cleanMessage, crowdFields, ENTRY_PRESETS, errorKey, fieldErrors, fromLocalInput, inMinutes,
-  parseIndices, parseParams, toLocalInput, toMinutes, withPreset, type CrowdInputs,
+  parseIndices, parseLearnerParams, parseParams, toLocalInput, toMinutes, withPreset, type CrowdInputs,
 } from "../src/admin/study_form.ts";
 
 // The researcher's clock for the window's conversions: a zone with a half-hour offset and
@@ -14,6 +14,14 @@ const BLANK: CrowdInputs = { opensAt: "", closesAt: "", extraTrials: "1", entryP
 const KNOWN = new Set(["title", "locations", "locations.indices", "questionnaire", "questionnaire.likert.0", "questionnaire.free_text", "conditions.1", "completion_codes.completed"]);
 
 describe("study form", () => {
+  it("reads a condition's learner settings as a JSON object, blank as the defaults", () => {
+    expect(parseLearnerParams("  ")).toEqual({ params: {} });
+    expect(parseLearnerParams('{"w": 0.8, "consolidation": {"stay": 0.9}}')).toEqual({ params: { w: 0.8, consolidation: { stay: 0.9 } } });
+    for (const bad of ['{"w": 0.8,', "w=0.8", "[1, 2]", "3", "null", '"w"']) {
+      const out = parseLearnerParams(bad);
+      expect("error" in out && out.error.startsWith("learner settings:")).toBe(true);
+    }
+  });
   it("reads a fixed list of start locations, leaving a non-number for the server to name", () => {
     expect(parseIndices("4, 7 1;2")).toEqual([4, 7, 1, 2]);
     expect(parseIndices("  ")).toEqual([]);

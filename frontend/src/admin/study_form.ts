@@ -84,6 +84,23 @@ export const DRAFT_ONLY = [
   "practice", "practice_seconds", "questionnaire", "conditions",
 ];
 
+/** The learner kinds as built in, if GET /api/learners cannot be read. */
+const FALLBACK_KINDS = ["sogp", "roger", "roger_temporal", "lwpr"];
+
+/** A condition's learner settings as typed: blank is the learner's defaults; otherwise a
+ * JSON object, whose names and bounds the server checks (and names in its 422). */
+export function parseLearnerParams(text: string): { params: Record<string, unknown> } | { error: string } {
+  if (text.trim() === "") return { params: {} };
+  let v: unknown;
+  try {
+    v = JSON.parse(text);
+  } catch {
+    return { error: 'learner settings: not JSON (e.g. {"w": 0.3})' };
+  }
+  if (v === null || typeof v !== "object" || Array.isArray(v)) return { error: 'learner settings: a JSON object, e.g. {"w": 0.3}' };
+  return { params: v as Record<string, unknown> };
+}
+
 const FALLBACK_TASKS: TaskInfo[] = [
   { name: "ugs", title: "Unimap goal scorer", start_locations: [] },
   { name: "mgs", title: "Multimap goal scorer", start_locations: [] },
@@ -242,6 +259,12 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
   } catch {
     // the codes' titles as built in: the form still works
   }
+  let learnerKinds = FALLBACK_KINDS;
+  try {
+    learnerKinds = await api<string[]>("/api/learners");
+  } catch {
+    // as built in
+  }
   const errors = new Map<string, HTMLElement>();
   const status = el("p", { role: "status", class: "form-status" });
   const errorSpan = (key: string): HTMLElement => {
@@ -389,13 +412,19 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
   const kept = new Map<HTMLElement, Condition>(); // an edit keeps what the form does not show
   const addCondition = (c: Condition): void => {
     const i = condRows.children.length;
-    const learner = el("select", { class: "cond-learner", "aria-label": "learner" }, ...["sogp", "roger", "lwpr"].map((k) => el("option", { value: k }, k)));
+    const offered = learnerKinds.includes(c.learner_kind) ? learnerKinds : [...learnerKinds, c.learner_kind];
+    const learner = el("select", { class: "cond-learner", "aria-label": "learner" }, ...offered.map((k) => el("option", { value: k }, k)));
     learner.value = c.learner_kind;
+    const params = el("input", {
+      class: "cond-params", "aria-label": "learner settings (JSON)", placeholder: "defaults",
+      value: c.learner_params && Object.keys(c.learner_params).length > 0 ? JSON.stringify(c.learner_params) : "",
+    });
     const hgc = el("input", { class: "cond-hgc", type: "checkbox", "aria-label": "helper offered" });
     hgc.checked = c.hgc_offered;
     const inputs = [
       el("input", { class: "cond-name", value: c.name, "aria-label": "condition name" }),
       learner,
+      params,
       el("input", { class: "cond-tau", type: "number", min: "0", max: "1", step: "0.05", value: String(c.tau), "aria-label": "tau" }),
       hgc,
     ];
@@ -419,18 +448,23 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
   platform.addEventListener("change", showTask);
   showTask();
 
+  // Settings that are not JSON are named next to their condition before anything is sent.
+  const localErrors = new Map<string, string[]>();
   const body = (): Record<string, unknown> => {
+    localErrors.clear();
     const likert = readItems();
     const free = freeText.value.trim();
-    const conditions = [...condRows.children].map((tr) => {
+    const conditions = [...condRows.children].map((tr, i) => {
       const was = kept.get(tr as HTMLElement);
+      const parsed = parseLearnerParams((tr.querySelector(".cond-params") as HTMLInputElement).value);
+      if ("error" in parsed) localErrors.set(`conditions.${i}`, [parsed.error]);
       const c: Condition = {
         name: (tr.querySelector(".cond-name") as HTMLInputElement).value,
         learner_kind: (tr.querySelector(".cond-learner") as HTMLSelectElement).value,
         tau: Number((tr.querySelector(".cond-tau") as HTMLInputElement).value),
         hgc_offered: (tr.querySelector(".cond-hgc") as HTMLInputElement).checked,
       };
-      if (was?.learner_params !== undefined && was.learner_kind === c.learner_kind) c.learner_params = was.learner_params;
+      if ("params" in parsed) c.learner_params = parsed.params;
       if (was?.start_policy !== undefined) {
         c.start_policy = was.start_policy;
         c.start_policy_id = was.start_policy_id ?? null;
@@ -475,6 +509,9 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
     const { byKey, rest } = e.status === 409 && /slug/.test(e.message)
       ? { byKey: new Map([["slug", [e.message]]]), rest: [] as string[] }
       : fieldErrors(detail ?? e.message, new Set(errors.keys()));
+    mark(byKey, rest, `${e.status}: ${e.message}`);
+  };
+  const mark = (byKey: Map<string, string[]>, rest: string[], fallback: string): void => {
     let first: HTMLElement | null = null;
     for (const [key, msgs] of byKey) {
       const span = errors.get(key);
@@ -486,7 +523,7 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
       }
     }
     status.textContent = rest.length > 0 ? rest.join("; ")
-      : byKey.size > 0 ? "Please correct the fields marked below." : `${e.status}: ${e.message}`;
+      : byKey.size > 0 ? "Please correct the fields marked below." : fallback;
     first?.focus();
   };
 
@@ -510,15 +547,20 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
     field("completion_codes.completed", "Completion code", code),
     field("completion_codes.declined", "Code for a declined consent", declinedCode, "(blank: none)"),
     field("completion_redirect", "Completion redirect ({code})", redirect),
-    el("table", { class: "data" }, el("thead", {}, el("tr", {}, ...["Condition", "Learner", "τ", "Helper", ""].map((h) => el("th", {}, h)))), condRows),
+    el("table", { class: "data" }, el("thead", {}, el("tr", {}, ...["Condition", "Learner", "Learner settings (JSON)", "τ", "Helper", ""].map((h) => el("th", {}, h)))), condRows),
     errorSpan("conditions"),
     el("div", { class: "row" }, moreCond, save),
   );
   form.addEventListener("submit", (ev) => {
     ev.preventDefault();
     clear();
+    const sent = body();
+    if (localErrors.size > 0) {
+      mark(localErrors, [], "");
+      return;
+    }
     save.disabled = true;
-    opts.submit(body()).then(() => { status.textContent = "Saved."; }, show).finally(() => { save.disabled = false; });
+    opts.submit(sent).then(() => { status.textContent = "Saved."; }, show).finally(() => { save.disabled = false; });
   });
   return form;
 }
