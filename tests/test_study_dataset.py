@@ -112,6 +112,9 @@ def test_the_study_export_matches_the_samples_table(engine: Engine, tmp_path: Pa
     eps = pq.read_table(root / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
     assert len(eps) == info["total_episodes"] == 12
     assert [e["rgame/participant_index"] for e in eps] == [0] * 6 + [2] * 6
+    with Session(engine) as db:  # beside it, the participants CSV's ids to join the two
+        pids = dict(db.execute(select(Participant.user_id, Participant.id)).all())
+    assert [e["rgame/participant_id"] for e in eps] == [pids[users[0]]] * 6 + [pids[users[2]]] * 6
     assert [e["rgame/trial_index"] for e in eps[:6]] == [0, 0, 1, 1, 2, 2]
     assert [e["rgame/practice"] for e in eps[:6]] == [True, True, False, False, False, False]
     assert [e["rgame/start_location"] for e in eps[:6]] == [3, 3, 4, 4, 5, 5]

@@ -72,8 +72,8 @@ def test_parquet_and_csv_hold_the_lerobot_frames_and_the_episode_facts(
     cols = {c: table.column(c).to_pylist() for c, _ in EPISODE_COLUMNS}
     for k, e in enumerate(eps):
         lo, hi = e["dataset_from_index"], e["dataset_to_index"]
-        for c in ("participant_index", "condition", "trial_index", "practice",
-                  "start_location", "episode_number", "success"):  # fmt: skip
+        for c in ("participant_index", "participant_id", "condition", "trial_index",
+                  "practice", "start_location", "episode_number", "success"):  # fmt: skip
             assert set(cols[f"rgame/{c}"][lo:hi]) == {e[f"rgame/{c}"]}, (k, c)
         assert set(lerobot["episode_index"][lo:hi]) == {k}
     # the session column names the trial's session, by its public id
@@ -82,6 +82,8 @@ def test_parquet_and_csv_hold_the_lerobot_frames_and_the_episode_facts(
     lo = eps[2]["dataset_from_index"]
     assert cols["rgame/session"][lo] == first_real
     assert set(cols["rgame/participant_index"]) == {0, 2}  # the excluded one (1) left out
+    # the participants CSV's id beside it, to join the two
+    assert set(cols["rgame/participant_id"]) == {pids[users[0]], pids[users[2]]}
 
     # CSV: the same frames, a column per vector dimension named after it
     info_csv = write_study_table(engine, sid, tmp_path / "f.csv", "csv", batch_rows=16)

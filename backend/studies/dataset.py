@@ -45,7 +45,8 @@ feature                                dtype      what it is
 ``task_index``                                    in the dataset, 0
 =====================================  =========  ==============================================
 
-Per episode, beside LeRobot's columns: ``rgame/participant_index``, ``rgame/condition``,
+Per episode, beside LeRobot's columns: ``rgame/participant_index``, ``rgame/participant_id``
+(the participants CSV's ``participant``, to join the two), ``rgame/condition``,
 ``rgame/start_location`` (1-based), ``rgame/trial_index`` (0: the practice), ``rgame/practice``,
 ``rgame/success`` (the trial's outcome), ``rgame/episode_number`` (in its session).
 
@@ -115,6 +116,7 @@ class EpisodeRef:
     session_id: int
     number: int
     participant_index: int
+    participant_id: int  # the participants CSV's ``participant``
     user_id: int
     condition: str
     start_location: int | None
@@ -154,18 +156,18 @@ def study_episodes(
         index.setdefault(pid, len(index))
         if st is ParticipantStatus.EXCLUDED and not include_excluded:
             continue
-        trials.append((index[pid], uid, cond, k, practice, start, success, sid, demo))
+        trials.append((index[pid], pid, uid, cond, k, practice, start, success, sid, demo))
     if not trials:
         return []
     eps: dict[int, list[tuple[int, int]]] = {}
     for ep_id, sid, number in db.execute(
         select(Episode.id, Episode.session_id, Episode.number)
-        .where(Episode.session_id.in_([t[7] for t in trials]))
+        .where(Episode.session_id.in_([t[8] for t in trials]))
         .order_by(Episode.session_id, Episode.number)
     ):
         eps.setdefault(sid, []).append((ep_id, number))
     out = []
-    for pidx, uid, cond, k, practice, start, success, sid, demo in trials:
+    for pidx, pid, uid, cond, k, practice, start, success, sid, demo in trials:
         for ep_id, number in eps.get(sid, []):
             out.append(
                 EpisodeRef(
@@ -173,6 +175,7 @@ def study_episodes(
                     sid,
                     number,
                     pidx,
+                    pid,
                     uid,
                     cond,
                     start,
@@ -392,6 +395,7 @@ def write_study_lerobot(
                         "meta/episodes/chunk_index": 0,
                         "meta/episodes/file_index": 0,
                         "rgame/participant_index": ep.participant_index,
+                        "rgame/participant_id": ep.participant_id,
                         "rgame/condition": ep.condition,
                         "rgame/start_location": ep.start_location,
                         "rgame/trial_index": ep.trial_index,
@@ -526,6 +530,7 @@ def _episodes_table(rows: list[dict[str, Any]]) -> pa.Table:
             ("meta/episodes/chunk_index", pa.int64()),
             ("meta/episodes/file_index", pa.int64()),
             ("rgame/participant_index", pa.int64()),
+            ("rgame/participant_id", pa.int64()),
             ("rgame/condition", pa.string()),
             ("rgame/start_location", pa.int64()),
             ("rgame/trial_index", pa.int64()),

@@ -11,6 +11,7 @@ column                         type       what it is
 ``rgame/session``              string     the trial's session (its public id)
 ``rgame/participant_index``    int64      the participant, 0, 1, … in order of arrival (the
                                           same number as ``complementary_info.collector_id``)
+``rgame/participant_id``       int64      the participants CSV's ``participant``
 ``rgame/condition``            string     the participant's condition
 ``rgame/trial_index``          int64      the trial (0: the practice)
 ``rgame/practice``             bool       the practice trial
@@ -51,6 +52,7 @@ TABLE_FORMATS: tuple[TableFormat, ...] = ("parquet", "csv")
 EPISODE_COLUMNS: list[tuple[str, pa.DataType]] = [
     ("rgame/session", pa.string()),
     ("rgame/participant_index", pa.int64()),
+    ("rgame/participant_id", pa.int64()),
     ("rgame/condition", pa.string()),
     ("rgame/trial_index", pa.int64()),
     ("rgame/practice", pa.bool_()),
@@ -64,6 +66,7 @@ def _episode_arrays(ep: EpisodeRef, session: str, m: int) -> list[pa.Array]:
     values: list[Any] = [
         session,
         ep.participant_index,
+        ep.participant_id,
         ep.condition,
         ep.trial_index,
         ep.practice,
