@@ -346,6 +346,12 @@ CALLS: dict[tuple[str, str], Callable[[World], Any]] = {
         w.admin,
         ok=(404, 409),
     ),
+    ("GET", "/api/studies/{study_id}/participants/{participant_id}/learner"): lambda w: w.call(
+        "GET",
+        f"/api/studies/{w.study_id}/participants/{w.participant_id}/learner",
+        w.admin,
+        ok=(404, 409),
+    ),
     ("POST", "/api/studies/{study_id}/participants/{participant_id}/end-session"): lambda w: w.call(
         "POST",
         f"/api/studies/{w.study_id}/participants/{w.participant_id}/end-session",

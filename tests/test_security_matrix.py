@@ -391,6 +391,10 @@ MATRIX: dict[tuple[str, str], list[Case]] = {
     ("GET", "/api/studies/{study_id}/participants.csv"): [Case(study_owner())],
     ("GET", "/api/studies/{study_id}/answers.csv"): [Case(study_owner())],
     ("GET", "/api/studies/{study_id}/participants/{participant_id}/live"): [Case(study_owner())],
+    # the matrix's participant has no live trial: the owner gets past the checks to the 409
+    ("GET", "/api/studies/{study_id}/participants/{participant_id}/learner"): [
+        Case(study_owner(409))
+    ],
     ("POST", "/api/studies/{study_id}/participants/{participant_id}/end-session"): [
         Case(study_owner())
     ],

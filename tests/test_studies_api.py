@@ -264,8 +264,16 @@ def test_resume_by_token_one_live_trial_and_hidden_sessions(client: TestClient):
     live = client.get(f"/api/studies/{s['id']}/participants/{rows[0]['id']}/live", headers=h)
     assert live.status_code == 200 and live.json()["session_id"] == view["session_id"]
     assert live.json()["frame"] is not None and live.json()["state"] == "created"
+    # the trial's learner, for the study's researcher only (a SOGP in either condition)
+    learner = f"/api/studies/{s['id']}/participants/{rows[0]['id']}/learner"
+    got = client.get(learner, headers=h)
+    assert got.status_code == 200 and got.json()["kind"] == "sogp", got.text
+    assert "basis_vectors" in got.json()
+    assert client.get(learner, headers=researcher(client)).status_code == 404
+    assert client.get(learner, headers=p.h).status_code in (401, 403)
     r = client.post(f"/api/studies/{s['id']}/participants/{rows[0]['id']}/end-session", headers=h)
     assert r.status_code == 200 and r.json()["session_id"] is None
+    assert client.get(learner, headers=h).status_code == 409  # no live trial now
     ended = p.call("GET", "/trials/1")
     assert ended["ended_at"] is not None and ended["counted"] is False and not ended["live"]
     p.blinded()

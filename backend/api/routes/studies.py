@@ -28,6 +28,7 @@ from backend.api.deps import AdminUser, RegistryDep, SessionDep, SettingsDep, vi
 from backend.api.errors import unprocessable
 from backend.api.ids import Offset, PathRowId
 from backend.api.routes.participate import finish_trial
+from backend.api.routes.sessions import LearnerInternals
 from backend.api.study_deps import ClockDep, StudyManager, managed_study
 from backend.api.study_exports import MEDIA_TYPES, SUFFIXES, ExportJob, StudyExportRunner
 from backend.api.study_schemas import (
@@ -56,6 +57,7 @@ from backend.storage.models import (
     ParticipantStatus,
     PlaySession,
     Role,
+    SessionState,
     StartPolicy,
     Study,
     StudyCondition,
@@ -446,6 +448,30 @@ def watch_participant(
         frame=Frame.model_validate_json(frame) if frame else None,
         age_seconds=age,
     )
+
+
+@router.get("/{study_id}/participants/{participant_id}/learner")
+async def participant_learner(
+    study_id: PathRowId,
+    participant_id: PathRowId,
+    user: StudyManager,
+    db: SessionDep,
+    registry: RegistryDep,
+) -> LearnerInternals:
+    """The learner of the participant's live trial, as ``GET /api/sessions/{id}/learner``
+    shows it to a session's owner (its experts; the temporal ROGER's consolidations): 409
+    when no trial of theirs ticks in this process."""
+
+    def find() -> str | None:
+        return _live_trial_session(
+            db, _participant(db, managed_study(db, user, study_id), participant_id)
+        )
+
+    sid = await run_in_threadpool(find)
+    live = None if sid is None else registry.get(sid)
+    if live is None or live.state is SessionState.ENDED:
+        raise HTTPException(status.HTTP_409_CONFLICT, "no live trial of this participant here")
+    return LearnerInternals(**{"kind": live.spec.learner_kind, **(await live.learner_introspect())})
 
 
 async def _end_live(
