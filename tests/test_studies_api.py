@@ -33,6 +33,7 @@ from service_client import (
 
 from backend.api.routes.participate import REMOTE_END_WAIT_S
 from backend.api.study_deps import study_clock
+from research.hyperparams import training_settings
 
 __all__ = ["pg_server", "sqlite_url"]  # fixtures
 
@@ -661,22 +662,8 @@ def test_a_researcher_on_the_api_process_watches_and_ends_a_trial_on_a_shard(sql
         shard.__exit__(None, None, None)
 
 
-# The soccer study's multimap settings for the temporal ROGER (docs/studies.md).
-TEMPORAL_MGS = {
-    "w": 0.8,
-    "window": 16000,
-    "lambda0": 0.01,
-    "noise": 0.02,
-    "max_experts": 40,
-    "switch_gate": "softmax",
-    "consolidation": {
-        "gate_power": 0.05,
-        "stay": 0.9,
-        "max_experts": 80,
-        "transition_beta": 1.0,
-        "context_splits": True,
-    },
-}
+# The soccer study's multimap settings for the temporal ROGER (docs/studies.md's row).
+TEMPORAL_MGS = training_settings("mgs", "roger_temporal").config
 
 
 def test_a_condition_takes_every_live_learner_kind_and_bounds_its_settings(client: TestClient):

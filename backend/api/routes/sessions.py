@@ -119,6 +119,11 @@ class LearnerInternals(BaseModel):
     kind: str
 
 
+async def learner_internals_of(live: LiveSession) -> LearnerInternals:
+    """A live session's learner as the API shows it: ``kind`` and its ``introspect()``."""
+    return LearnerInternals(**{"kind": live.spec.learner_kind, **(await live.learner_introspect())})
+
+
 class LearnerHistory(BaseModel):
     kind: str
     every_seconds: float
@@ -310,7 +315,7 @@ async def learner_internals(
 ) -> LearnerInternals:
     """The live learner's ``introspect()`` figures."""
     _, live = await _live(session_id, user, db, registry)
-    return LearnerInternals(**{"kind": live.spec.learner_kind, **(await live.learner_introspect())})
+    return await learner_internals_of(live)
 
 
 @router.get("/{session_id}/learner/history")

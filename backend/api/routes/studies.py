@@ -28,7 +28,7 @@ from backend.api.deps import AdminUser, RegistryDep, SessionDep, SettingsDep, vi
 from backend.api.errors import unprocessable
 from backend.api.ids import Offset, PathRowId
 from backend.api.routes.participate import finish_trial
-from backend.api.routes.sessions import LearnerInternals
+from backend.api.routes.sessions import LearnerInternals, learner_internals_of
 from backend.api.study_deps import ClockDep, StudyManager, managed_study
 from backend.api.study_exports import MEDIA_TYPES, SUFFIXES, ExportJob, StudyExportRunner
 from backend.api.study_schemas import (
@@ -471,7 +471,7 @@ async def participant_learner(
     live = None if sid is None else registry.get(sid)
     if live is None or live.state is SessionState.ENDED:
         raise HTTPException(status.HTTP_409_CONFLICT, "no live trial of this participant here")
-    return LearnerInternals(**{"kind": live.spec.learner_kind, **(await live.learner_introspect())})
+    return await learner_internals_of(live)
 
 
 async def _end_live(
