@@ -30,9 +30,12 @@ from service_client import (
     recv_until,
     sqlite_url,
 )
+from sqlalchemy import create_engine, func, select
+from sqlalchemy.orm import Session
 
 from backend.api.routes.participate import REMOTE_END_WAIT_S
 from backend.api.study_deps import study_clock
+from backend.storage.models import Episode, PlaySession, SampleRecord
 from research.hyperparams import training_settings
 
 __all__ = ["pg_server", "sqlite_url"]  # fixtures
@@ -582,6 +585,46 @@ def test_abandoned_assignments_free_their_slots(client: TestClient):
         assert counts["totals"]["abandoned"] == 1 and counts["conditions"][0]["holding"] == 1
     finally:
         client.app.dependency_overrides.clear()  # type: ignore[attr-defined]
+
+
+def test_a_trial_stops_at_its_time_up_and_logs_only_the_trial(client: TestClient, sqlite_url: str):
+    """At its time up a trial's session closes its one episode and stops ticking, while
+    the participant is still joined and before anyone ends it: nothing after the trial is
+    learned or logged (a session that ran on logged a second episode the export kept)."""
+    h = researcher(client)
+    s = new_study(client, h, practice=False, trials_per_participant=1, questionnaire=None)
+    p = Participant(client, s["slug"])
+    p.enter({"PROLIFIC_PID": "on-time"})
+    p.call("POST", "/consent", {"accept": True})
+    view = p.call("POST", "/trials", expect=201)
+    live = client.app.state.registry.get(view["session_id"])
+    with client.websocket_connect(view["websocket"]) as ws:
+        ws.send_text(hello(p.token))
+        while True:
+            fr = recv_until(ws, is_type("frame"))
+            ws.send_text(json.dumps({"type": "action", "frame": fr.frame, "action": [0.4]}))
+            if "time_up" in fr.events:
+                break
+        for _ in range(200):  # bounded: the stop follows the time-up tick at once
+            if live.status()["stopped_at_time_up"]:
+                break
+            time.sleep(0.01)
+        st = live.status()
+        assert st["stopped_at_time_up"] and st["state"] == "running" and st["clients"] == 1
+        time.sleep(0.3)  # nine ticks' worth: none comes
+        assert live.status()["ticks"] == st["ticks"] == 30 and live.loop.frame == fr.frame
+    # the trial's page sees the time up and records the outcome itself
+    out = p.call("GET", "/trials/1")
+    assert out["ended_at"] is not None and not out["live"] and out["counted"] is True
+    with Session(create_engine(sqlite_url)) as db:
+        sess = db.scalar(select(PlaySession).where(PlaySession.public_id == view["session_id"]))
+        assert sess is not None
+        eps = list(db.scalars(select(Episode).where(Episode.session_id == sess.id)))
+        assert [(e.number, e.start_tick, e.end_tick, e.success) for e in eps] == [
+            (0, 0, 29, False)
+        ]  # out of time, not a goalie's: failed; closed at the time up and not again
+        n = db.scalar(select(func.count()).where(SampleRecord.session_id == sess.id))
+        assert n == 30
 
 
 def test_mturk_worker_gets_the_hit_submit_form_for_mturk_hosts_only(client: TestClient):

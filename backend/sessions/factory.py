@@ -83,6 +83,10 @@ class SessionSpec:
     snapshot_every: int = 30
     trial_seconds: float = DEFAULT_TRIAL_SECONDS
     learning: bool = True  # off: the learner only predicts (DoggedLoop ``learning``)
+    # On: the session is one trial. At its time up it closes episode 0 and stops ticking
+    # (live until ended) instead of starting the next episode, so nothing is logged or
+    # learned after the trial (a study's trial).
+    stop_at_time_up: bool = False
     shootout: ShootoutSetup | None = None
 
     def check(self) -> None:
@@ -113,6 +117,8 @@ class SessionSpec:
                 raise ValueError("a shootout's shots are its plan's, and nothing is learned")
             if self.trial_seconds != so.plan.shot_seconds:
                 raise ValueError("a shootout's trial is its shot")
+            if self.stop_at_time_up:
+                raise ValueError("a shootout ends after its last shot, not at a time up")
 
 
 def build_platform(spec: SessionSpec) -> Platform:

@@ -65,6 +65,11 @@ the person's verdict at the top of the next tick and starts the next shot from i
 its frame carries a ``shot_over`` event. After the last shot the session ends itself
 (reason ``shootout_over``). Its episodes are the plan's: a client may not ask for one.
 
+One trial. A session whose spec says ``stop_at_time_up`` (a study's trial) closes its
+episode with the game's verdict right after the tick that used the last of the trial and
+stops ticking (``stopped_at_time_up`` in its status): clients stay joined and see the final
+frame, nothing more is learned or logged, and it stays live until it is ended.
+
 Failures. An exception from the learner (``predict``, ``update``; on the event loop, in the
 thread pool or in a worker process, where a failed update is reported at the next
 ``predict``) or the platform ends only this session: ``error`` in its status, the clients
@@ -294,6 +299,8 @@ class LiveSession:
         self._subscribers: set[Subscriber] = set()
         self._running = asyncio.Event()
         self._stop = False
+        self._time_up_verdict: bool | None = None  # set at a time up that stops the session
+        self.stopped_at_time_up = False  # its trial is over; nothing ticks until it ends
         self._task: asyncio.Task[None] | None = None
         self._failing: asyncio.Task[None] | None = None  # the end after a failure
         self._ending: asyncio.Task[None] | None = None  # a shootout's end after its last shot
@@ -425,6 +432,7 @@ class LiveSession:
             "frame_rtt_ms": _percentiles(self.rtt_ms, RTT_BUDGET_MS),
             "trial_seconds": self.spec.trial_seconds,
             "time_left": rec.time_left,
+            "stopped_at_time_up": self.stopped_at_time_up,
             "learner_history_entries": len(self._history),
             "storage_held": rec.storage_held,
             "storage_holds": rec.storage_holds,
@@ -432,8 +440,9 @@ class LiveSession:
         }
 
     async def wait_ticks(self, n: int) -> None:
-        """Return once the session has run ``n`` ticks (``ticks >= n``) or has ended."""
-        if self.ticks >= n or self._ended.is_set():
+        """Return once the session has run ``n`` ticks (``ticks >= n``), has ended or has
+        stopped at its time up."""
+        if self.ticks >= n or self._ended.is_set() or self.stopped_at_time_up:
             return
         fut: asyncio.Future[None] = asyncio.get_running_loop().create_future()
         self._tick_waiters.append((n, fut))
@@ -687,6 +696,11 @@ class LiveSession:
                     if self._stop:  # ended while a command waited for the database
                         continue
                     await self._step()
+                    if self._time_up_verdict is not None:
+                        await self.recorder.close_trial(self._time_up_verdict)
+                        self.stopped_at_time_up = True
+                        self._wake_tick_waiters(everyone=True)  # no tick will come
+                        return  # live, not ticking, until ended (spec.stop_at_time_up)
                 k += 1
                 now = clock()
                 if now - (t0 + k * self.dt) > MAX_BEHIND * self.dt:
@@ -772,8 +786,11 @@ class LiveSession:
         if self.match is not None:
             self._shootout_step(tick)
         elif self.recorder.ran_out():
-            if not any(kind == "episode" for kind, _ in self._commands):
-                verdict = self.recorder.verdict_out_of_time(tick)
+            verdict = self.recorder.verdict_out_of_time(tick)
+            if self.spec.stop_at_time_up:
+                self._time_up_verdict = verdict
+                self._commands.clear()  # a next episode asked for meanwhile never comes
+            elif not any(kind == "episode" for kind, _ in self._commands):
                 self._commands.append(
                     ("episode", {"start": None, "seed": None, "success": verdict})
                 )

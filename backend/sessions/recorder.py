@@ -7,7 +7,9 @@ Trial clock. Each episode lasts ``spec.trial_seconds`` of ticks (the clock stops
 session is paused or held). The frame of the tick that uses the last of it carries a
 ``time_up`` event and ``time_left`` 0; at the top of the next tick the episode is closed with
 the game's verdict (a goalie that conceded nothing held out, anything else failed) and the
-next one starts. Every frame carries ``time_left``, so clients show the server's clock.
+next one starts (a session that stops at its time up closes it at once and starts none:
+:meth:`SessionRecorder.close_trial`). Every frame carries ``time_left``, so clients show
+the server's clock.
 
 Logging. Every tick's :class:`~backend.loop.Tick` goes as it is to the shared
 :class:`~backend.storage.writer.SampleWriter` (flushed by the registry in a worker thread),
@@ -221,6 +223,12 @@ class SessionRecorder:
                 datetime.now(UTC),
             ),
         )
+
+    async def close_trial(self, success: bool) -> None:
+        """Close the current episode for good: the session logs no more ticks (a session
+        that stops at its time up); ending the session later leaves the row as it is."""
+        await self.end_episode(success)
+        self.episode_id = None
 
     async def _insert_episode_retrying(
         self, start: int | None, stopping: Callable[[], bool]

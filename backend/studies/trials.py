@@ -59,8 +59,9 @@ def trial_spec(
     learner_params: dict | None = None,
     hold_max_age: int | None = 30,
 ) -> SessionSpec:
-    """The live session of a trial; a practice trial never learns. ``learner_kind`` and
-    ``learner_params`` override the condition's (a saved start policy brings its own)."""
+    """The live session of a trial (it stops at its time up); a practice trial never
+    learns. ``learner_kind`` and ``learner_params`` override the condition's (a saved start
+    policy brings its own)."""
     return SessionSpec(
         platform=study.platform,
         task=study.task if study.platform == "aibo" else None,
@@ -73,4 +74,5 @@ def trial_spec(
         hold_max_age=hold_max_age,
         trial_seconds=plan.seconds,
         learning=not plan.practice,
+        stop_at_time_up=True,
     )

@@ -256,8 +256,8 @@ def idle_seconds(live: LiveSession) -> float:
 
 def trial_time_up(live: LiveSession) -> bool:
     """Whether a live trial's time is up: the session's first episode (the trial) has
-    used its ticks, and the session has gone on to the next one or is about to."""
-    return live.loop.episode > 0 or live.time_left <= 0
+    used its ticks (the session has stopped, or is about to: ``stop_at_time_up``)."""
+    return live.stopped_at_time_up or live.time_left <= 0
 
 
 def _load(db: Session, ref_pid: int) -> tuple[Participant, Study]:
@@ -503,7 +503,7 @@ async def finish_trial(
         live = registry.get(sid)
         if live is not None:
             await registry.end(sid, reason=reason)
-            # the trial is the session's first episode (it runs on after time up)
+            # the trial is the session's first episode (it stops at its time up)
             score = live.episode_scores.get(0) if live.spec.platform == "aibo" else None
         elif registry.replica_id and await run_in_threadpool(_ask_to_end, make, sid, reason):
             if await _trial_ended_within(make, trial_id, REMOTE_END_WAIT_S):
