@@ -360,6 +360,62 @@ def test_one_trial_on_a_phone_by_touch(browser: Browser, pw: Playwright, server:
     ctx.close()
 
 
+SCREEN = """() => { const d = document.documentElement;
+    const box = (s) => { const e = document.querySelector(s); if (!e) return null;
+        const r = e.getBoundingClientRect();
+        return {x: r.x, y: r.y, width: r.width, height: r.height}; };
+    return {scroll: [d.scrollWidth - d.clientWidth, d.scrollHeight - innerHeight, scrollX, scrollY],
+        stick: box('#touch-stick .base'), helper: box('#helper'), camera: box('#camera')}; }"""
+
+
+@pytest.mark.parametrize(
+    ("device", "landscape"), [(DEVICE, False), ("iPhone SE", False), (DEVICE, True)]
+)
+def test_every_trial_fits_the_phone_screen_and_the_stick_stays_put(
+    browser: Browser, pw: Playwright, server: str, device: str, landscape: bool
+):
+    """With the helper's row (the tallest trial page), the practice and the trial each fit
+    the screen without scrolling either way, start scrolled to the top even after a
+    scrolled page, and put the stick in the same place; the camera keeps 4:3 and a size
+    worth playing on."""
+    s = _study(server, practice=True, trial_seconds=2, questionnaire=None,
+               conditions=[{"name": "a", "tau": 0.1, "hgc_offered": True}])  # fmt: skip
+    desc = {k: v for k, v in pw.devices[device].items() if k != "default_browser_type"}
+    if landscape:
+        w, h = desc["viewport"]["width"], desc["viewport"]["height"]
+        desc["viewport"] = {"width": h, "height": w}
+    ctx = browser.new_context(**desc)
+    phone = ctx.new_page()
+    phone.set_default_timeout(30_000)
+    phone.goto(_link(server, s["slug"], f"fits-{device}-{landscape}".replace(" ", "-")))
+    phone.tap("#start")
+    phone.tap("#consent-yes")
+    phone.evaluate("window.scrollTo(0, document.documentElement.scrollHeight)")
+    phone.tap("#begin")
+    seen = []
+    for k in range(2):
+        expect(phone.locator("#countdown-label")).to_have_text(
+            "Practice (not counted)" if k == 0 else "Trial 1 of 1"
+        )
+        expect(phone.locator("#helper")).to_be_visible()
+        m = phone.evaluate(SCREEN)
+        seen.append(m)
+        assert m["scroll"] == [0, 0, 0, 0], (device, landscape, k, m)
+        vw, vh = desc["viewport"]["width"], desc["viewport"]["height"]
+        for name in ("stick", "helper", "camera"):
+            b = m[name]
+            assert b["y"] >= 0 and b["y"] + b["height"] <= vh + 0.5, (name, b)
+            assert b["x"] >= 0 and b["x"] + b["width"] <= vw + 0.5, (name, b)
+        cam = m["camera"]
+        assert cam["width"] / cam["height"] == pytest.approx(4 / 3, abs=0.02), cam
+        assert cam["height"] >= 150, cam
+        expect(phone.locator("#trial-result")).to_be_visible(timeout=30_000)
+        phone.evaluate("window.scrollTo(0, document.documentElement.scrollHeight)")
+        phone.tap("#continue")
+    assert seen[0]["stick"] == seen[1]["stick"]
+    ctx.close()
+
+
 def test_resume_after_closing_the_tab(browser: Browser, server: str):
     s = _study(server, practice_seconds=30)
     ctx = browser.new_context()

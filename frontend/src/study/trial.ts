@@ -114,9 +114,12 @@ export async function playTrial(root: HTMLElement, api: StudyApi, opts: TrialOpt
         touchUi.pad,
         robot,
       ),
-      opts.helperAvailable ? el("p", {}, helper, " (H) a helper that plays the task for you while it is on") : null,
+      opts.helperAvailable
+        ? el("p", { class: "helper-row" }, helper, onTouch ? " plays the task for you while on" : " (H) a helper that plays the task for you while it is on")
+        : null,
     ),
   );
+  window.scrollTo(0, 0); // the page before may have been scrolled: start every trial alike
   const debug: TrialDebug = { framesSeen: 0, actionsSent: 0, lastFrame: null, sessionId: view.session_id, touch, banners: [] };
   window.__rgameStudy = debug;
 
