@@ -3,6 +3,7 @@ background of a worker process (backend/sessions/consolidation.py), and its serv
 
 from __future__ import annotations
 
+import logging
 import sys
 import time
 
@@ -216,7 +217,8 @@ def test_the_tutelage_protocol_consolidates_on_the_live_schedule() -> None:
     assert plain.reports == []
 
 
-def test_a_session_consolidates_when_the_teacher_lets_go() -> None:
+def test_a_session_consolidates_when_the_teacher_lets_go(caplog) -> None:
+    caplog.set_level(logging.INFO, logger="backend.sessions.learner_process")
     X, Y, _ = _aliased_stream()
     slots = ConsolidationSlots(every=10_000, idle_seconds=0.3, idle_min_pairs=30)
     p = ProcessLearner(_learner(), slots)
@@ -235,9 +237,19 @@ def test_a_session_consolidates_when_the_teacher_lets_go() -> None:
         p.predict(X[0])  # idle long enough: this asks, the next reply tells
         p.predict(X[0])
         assert p.consolidation_state.running
+        deadline = time.monotonic() + 60
+        while p.consolidation_state.running and time.monotonic() < deadline:
+            time.sleep(0.05)
+            p.predict(X[0])
+        assert p.consolidation_state.done == 1
     finally:
         p.close()
     assert slots.try_take()
+    # the server's log tells an operator (the worker process logs nowhere)
+    lines = [r.getMessage() for r in caplog.records]
+    assert any(m.endswith("consolidation started") for m in lines), lines
+    done = [m for m in lines if "consolidation 1 swapped in: experts " in m]
+    assert len(done) == 1 and "updates replayed" in done[0], lines
 
 
 def test_the_tutelage_schedule_also_consolidates_when_the_teacher_lets_go() -> None:

@@ -265,6 +265,8 @@ class ProcessLearner(LearnerHandle):
                 status, value, errors, last_error, consolidation = self._conn.recv()
             except (EOFError, OSError, BrokenPipeError) as exc:
                 raise self._gone(exc) from exc
+            if consolidation != self.consolidation_state:
+                self._log_consolidation(self.consolidation_state, consolidation)
             self.consolidation_state = consolidation
             if self._holding_slot and not consolidation.running:
                 self._give_back_slot()
@@ -312,6 +314,28 @@ class ProcessLearner(LearnerHandle):
             and self._since_consolidation >= slots.idle_min_pairs
             and time.monotonic() - self._last_update >= slots.idle_seconds
         )
+
+    def _log_consolidation(self, before: ConsolidationState, now: ConsolidationState) -> None:
+        # The server's log is where an operator sees the jobs (the worker logs nowhere).
+        pid = self._proc.pid
+        if now.running and not before.running:
+            log.info("learner process %s: consolidation started", pid)
+        if now.done > before.done:
+            last = now.last or {}
+            log.info(
+                "learner process %s: consolidation %d swapped in: experts %s -> %s, "
+                "%s splits, %s points moved, %s s, %s updates replayed",
+                pid,
+                now.done,
+                last.get("experts_before"),
+                last.get("experts_after"),
+                last.get("splits"),
+                last.get("moved"),
+                last.get("seconds"),
+                last.get("replayed"),
+            )
+        if now.failed > before.failed:
+            log.warning("learner process %s: consolidation failed (%d so far)", pid, now.failed)
 
     def _request_consolidation(self) -> None:
         # If a server-wide slot is free (else at the next chance): the worker starts a
