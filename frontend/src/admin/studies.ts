@@ -3,10 +3,11 @@
 // #/studies/<id> is a study's page — its link for Prolific and MTurk, open / pause /
 // close, the same form to edit it, counts per condition and status,
 // arrivals and completions over time, the participant table (filter, sort, paging) with
-// exclude, end session and a read-only live view, the CSV downloads, the study's crowd
-// policy (its versions' field-test rate against the demonstrated pairs: /api/crowd/
-// study/<id>/curve) and the dataset (LeRobot, or every frame as one Parquet or CSV file) as
-// a background export with its progress and a download. The page polls, so a participant
+// exclude, end session and a read-only live view (with the trial's learner in a line:
+// ./learner_summary.ts), the CSV downloads, the study's crowd policy (its versions'
+// field-test rate against the demonstrated pairs: /api/crowd/study/<id>/curve) and the
+// dataset (LeRobot, or every frame as one Parquet or CSV file) as a background export
+// with its progress and a download. The page polls, so a participant
 // appears while they take part. Platform ids are shown as text only.
 
 import { api, download, loadAuth, ApiError } from "../net/api.ts";
@@ -14,6 +15,7 @@ import type { Frame } from "../net/protocol.ts";
 import { drawCamera } from "../game/view.ts";
 import { lineChart } from "../ui/chart.ts";
 import { el } from "../ui/dom.ts";
+import { learnerSummary, type LearnerInfo } from "./learner_summary.ts";
 import { studyForm, type Study } from "./study_form.ts";
 
 interface CurvePoint {
@@ -171,9 +173,17 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
     stopWatch();
     const cam = el("canvas", { id: "live-camera", width: "320", height: "240", "aria-label": "what the participant sees" });
     const info = el("p", { id: "live-info" }, "…");
-    watch.replaceChildren(el("div", { class: "card" }, el("h3", {}, `Participant ${r.id} (read-only)`), cam, info));
+    const learner = el("p", { id: "live-learner", class: "muted" }, "learner: …");
+    watch.replaceChildren(el("div", { class: "card" }, el("h3", {}, `Participant ${r.id} (read-only)`), cam, info, learner));
     const ctx = cam.getContext("2d");
+    let polls = 0;
     const t = setInterval(() => {
+      // the learner's figures once every 2 s: an introspection costs the trial's session more than a frame
+      if (polls++ % 8 === 0) {
+        api<LearnerInfo>(`/api/studies/${id}/participants/${r.id}/learner`).then(
+          (l) => { learner.textContent = `learner: ${learnerSummary(l)}`; },
+          (e: unknown) => { learner.textContent = e instanceof ApiError && e.status === 409 ? "learner: no trial being played" : `learner: ${String(e)}`; });
+      }
       api<Live>(`/api/studies/${id}/participants/${r.id}/live`).then((l) => {
         info.textContent = l.session_id === null ? "no trial being played"
           : `trial ${l.trial_index} · ${l.state} · ${l.time_left === null ? "—" : Math.ceil(l.time_left)} s left · ${l.clients} page(s)`

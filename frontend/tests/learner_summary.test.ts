@@ -1,0 +1,18 @@
+import { describe, expect, it } from "vitest";
+import { learnerSummary } from "../src/admin/learner_summary.ts";
+
+describe("a participant's learner in one line", () => {
+  it("names the kind and what it has learned, per kind", () => {
+    expect(learnerSummary({ kind: "sogp", points_seen: 1, basis_vectors: 1, capacity: 300, memory_bytes: 2048 }))
+      .toBe("SOGP · 1 point learned · 1 / 300 basis vectors · 2 kB");
+    expect(learnerSummary({ kind: "roger_temporal", points_seen: 900, points_per_expert: [500, 400], distinct_experts: 7,
+      active_expert: 1, transitions: 12, consolidation: { running: true, done: 2, failed: 1 }, memory_bytes: 3 * (1 << 20) }))
+      .toBe("temporal ROGER · 900 points learned · 2 experts (best particle; 7 distinct) · active expert 1 · 12 transitions"
+        + " · consolidations: 2 done, 1 failed, one running · 3.0 MB");
+    expect(learnerSummary({ kind: "lwpr", points_seen: 0, receptive_fields: 0 })).toBe("LWPR · 0 points learned · 0 receptive fields");
+  });
+  it("shows what it does not know as nothing, never NaN or [object Object]", () => {
+    const s = learnerSummary({ kind: "mystery", points_seen: "many", memory_bytes: NaN, consolidation: null });
+    expect(s).toBe("mystery");
+  });
+});
