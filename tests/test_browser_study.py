@@ -551,12 +551,15 @@ def test_researcher_creates_a_study_and_sees_a_participant_live(browser: Browser
     expect(res.locator("#live-info")).to_contain_text("trial 0 · running")
     # the practice trial's learner: it predicts, never learns
     expect(res.locator("#live-learner")).to_have_text(
-        re.compile(r"^learner: SOGP · 0 points learned · 0 / \d+ basis vectors · \d+ kB$")
+        re.compile(
+            r"^learner: SOGP · trial 0, live · 0 points learned · 0 / \d+ basis vectors · \d+ kB$"
+        )
     )
     _shot(res, "study-dashboard.png")
     row.locator(".act-end").click()  # end the participant's session
     expect(part.locator("#trial-result")).to_be_visible(timeout=30_000)
-    expect(res.locator("#live-learner")).to_have_text("learner: no trial being played")
+    # a practice saves nothing
+    expect(res.locator("#live-learner")).to_have_text("learner: none yet (no trial being played)")
     part.keyboard.up("w")
     part.context.close()
     # the crowd policy's curve (none yet) and the LeRobot export: progress, then a download

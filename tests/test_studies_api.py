@@ -272,12 +272,14 @@ def test_resume_by_token_one_live_trial_and_hidden_sessions(client: TestClient):
     learner = f"/api/studies/{s['id']}/participants/{rows[0]['id']}/learner"
     got = client.get(learner, headers=h)
     assert got.status_code == 200 and got.json()["kind"] == "sogp", got.text
+    assert got.json()["live"] is True and got.json()["trial_index"] == 1
     assert "basis_vectors" in got.json()
     assert client.get(learner, headers=researcher(client)).status_code == 404
     assert client.get(learner, headers=p.h).status_code in (401, 403)
     r = client.post(f"/api/studies/{s['id']}/participants/{rows[0]['id']}/end-session", headers=h)
     assert r.status_code == 200 and r.json()["session_id"] is None
-    assert client.get(learner, headers=h).status_code == 409  # no live trial now
+    # no live trial now, and the ended one learned nothing (never joined), so kept none
+    assert client.get(learner, headers=h).status_code == 409
     ended = p.call("GET", "/trials/1")
     assert ended["ended_at"] is not None and ended["counted"] is False and not ended["live"]
     p.blinded()
@@ -625,6 +627,27 @@ def test_a_trial_stops_at_its_time_up_and_logs_only_the_trial(client: TestClient
         ]  # out of time, not a goalie's: failed; closed at the time up and not again
         n = db.scalar(select(func.count()).where(SampleRecord.session_id == sess.id))
         assert n == 30
+        taught = db.scalar(
+            select(func.count()).where(
+                SampleRecord.session_id == sess.id, SampleRecord.source == "demonstrator"
+            )
+        )
+    # what the participant taught is kept: the researcher reads it after the trial
+    pid = client.get(f"/api/studies/{s['id']}/participants", headers=h).json()["items"][0]["id"]
+    got = client.get(f"/api/studies/{s['id']}/participants/{pid}/learner", headers=h)
+    assert got.status_code == 200, got.text
+    kept = got.json()
+    assert kept["live"] is False and kept["trial_index"] == 1 and kept["kind"] == "sogp"
+    assert 0 < kept["points_seen"] == taught <= 30  # nothing learned after the time up
+    policy = client.get(f"/api/policies/{kept['policy_id']}", headers=admin_headers(client))
+    assert policy.status_code == 200, policy.text
+    assert policy.json()["name"] == f"study {s['id']} participant {pid} trial 1"
+    meta = policy.json()["meta"]
+    assert {k: meta[k] for k in ("study_id", "participant_id", "trial_index", "saved_by")} == {
+        "study_id": s["id"], "participant_id": pid, "trial_index": 1, "saved_by": "trial over"
+    }  # fmt: skip
+    assert meta["tick"] == 30 and meta["updates"] == taught
+    assert policy.json()["session_id"] == view["session_id"]
 
 
 def test_mturk_worker_gets_the_hit_submit_form_for_mturk_hosts_only(client: TestClient):

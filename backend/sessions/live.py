@@ -504,10 +504,14 @@ class LiveSession:
         message: str | None = None,
         save_policy: bool = False,
         snapshot_timeout: float = SNAPSHOT_TIMEOUT_S,
+        policy_name: str | None = None,
+        policy_meta: dict[str, Any] | None = None,
     ) -> None:
-        """Stop ticking, optionally save the learner as a policy, close the episode, mark
-        the row ended and tell the clients (a fatal ``error`` with ``code``; ``message``,
-        default "session <reason>", gets what happened to the learner appended).
+        """Stop ticking, optionally save the learner as a policy (named ``policy_name``,
+        default "<reason> snapshot", ``policy_meta`` added to its metadata), close the
+        episode, mark the row ended and tell the clients (a fatal ``error`` with ``code``;
+        ``message``, default "session <reason>", gets what happened to the learner
+        appended).
 
         Ending an ended session waits for the first ``end`` to finish and does nothing else.
         """
@@ -527,7 +531,12 @@ class LiveSession:
                     await self._task
             if save_policy:
                 text += "; " + await self.recorder.save_policy(
-                    reason, snapshot_timeout, self.learner_snapshot, self.error
+                    reason,
+                    snapshot_timeout,
+                    self.learner_snapshot,
+                    self.error,
+                    name=policy_name,
+                    meta=policy_meta,
                 )
             try:
                 await self._run_learner(self.loop.learner.close)  # a worker process ends

@@ -294,9 +294,13 @@ class SessionRecorder:
         timeout: float,
         snapshot: Callable[[], Awaitable[bytes]],
         error: str | None,
+        *,
+        name: str | None = None,
+        meta: dict[str, Any] | None = None,
     ) -> str:
-        """Snapshot the learner into a ``policies`` row; says what happened, for the
-        clients (see module docstring)."""
+        """Snapshot the learner into a ``policies`` row (``name``, default "<reason>
+        snapshot"; ``meta`` added to its metadata); says what happened, for the clients
+        (see module docstring)."""
         learner = self.loop.learner
         if not learner.alive:
             self.snapshot_error = f"the learner process died (exit code {learner.exitcode})"
@@ -309,10 +313,10 @@ class SessionRecorder:
             self.snapshot_error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
             log.warning("session %s: learner not saved: %s", self.name, self.snapshot_error)
             return f"the learner could not be saved ({self.snapshot_error})"
-        meta = {"saved_by": reason}
+        info: dict[str, Any] = {**(meta or {}), "saved_by": reason}
         if error is not None:
-            meta["error"] = error[:1000]
-        row = self.policy_row(data, name=f"{reason} snapshot", meta=meta)
+            info["error"] = error[:1000]
+        row = self.policy_row(data, name=name or f"{reason} snapshot", meta=info)
         try:
             self.saved_policy_id = await self._run_db(self._insert_policy, row)
         except Exception as exc:

@@ -766,13 +766,24 @@ class SessionRegistry:
     def live(self) -> list[LiveSession]:
         return list(self._sessions.values())
 
-    async def end(self, public_id: str, reason: str = "ended", save_policy: bool = False) -> None:
+    async def end(
+        self,
+        public_id: str,
+        reason: str = "ended",
+        save_policy: bool = False,
+        *,
+        policy_name: str | None = None,
+        policy_meta: dict[str, Any] | None = None,
+    ) -> None:
         """End a session and drop it from memory (its rows stay); ``save_policy`` saves
-        its learner first (see :meth:`LiveSession.end`)."""
+        its learner first, named ``policy_name`` with ``policy_meta`` (see
+        :meth:`LiveSession.end`)."""
         live = self._sessions.get(public_id)
         if live is None:
             return
-        await live.end(reason, save_policy=save_policy)
+        await live.end(
+            reason, save_policy=save_policy, policy_name=policy_name, policy_meta=policy_meta
+        )
         await self.flush()
         self._sessions.pop(public_id, None)
         self._slots.pop(public_id, None)

@@ -11,6 +11,11 @@ describe("a participant's learner in one line", () => {
         + " · consolidations: 2 done, 1 failed, one running · 3.0 MB");
     expect(learnerSummary({ kind: "lwpr", points_seen: 0, receptive_fields: 0 })).toBe("LWPR · 0 points learned · 0 receptive fields");
   });
+  it("says whether it is the live trial's or a saved one", () => {
+    expect(learnerSummary({ kind: "sogp", live: true, trial_index: 2, points_seen: 5 })).toBe("SOGP · trial 2, live · 5 points learned");
+    expect(learnerSummary({ kind: "sogp", live: false, trial_index: 1, policy_id: 7, points_seen: 5 }))
+      .toBe("SOGP · trial 1, ended (saved as policy 7) · 5 points learned");
+  });
   it("shows what it does not know as nothing, never NaN or [object Object]", () => {
     const s = learnerSummary({ kind: "mystery", points_seen: "many", memory_bytes: NaN, consolidation: null });
     expect(s).toBe("mystery");

@@ -26,7 +26,7 @@ from __future__ import annotations
 import asyncio
 import logging
 from datetime import UTC, datetime
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, Depends, HTTPException, Request, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
@@ -492,17 +492,37 @@ async def finish_trial(
     (:func:`end_requested_session`); if it has not within :data:`REMOTE_END_WAIT_S` (it is
     gone), the outcome is recorded here, without a score."""
 
-    def session_of() -> str | None:
+    def session_of() -> tuple[str | None, dict[str, Any]]:
         with make() as db:
             trial = db.get(ParticipantTrial, trial_id)
-            return None if trial is None or trial.ended_at is not None else _public_id(db, trial)
+            if trial is None or trial.ended_at is not None:
+                return None, {}
+            _, study = _load(db, trial.participant_id)
+            where = {
+                "study_id": study.id,
+                "participant_id": trial.participant_id,
+                "trial_index": trial.index,
+            }
+            return _public_id(db, trial), where
 
-    sid = await run_in_threadpool(session_of)
+    sid, where = await run_in_threadpool(session_of)
     score = None
     if sid is not None:
         live = registry.get(sid)
         if live is not None:
-            await registry.end(sid, reason=reason)
+            # What the participant taught is kept (the study's researcher reads it after
+            # the trial, an admin can field-test it); a practice learns nothing.
+            learned = live.spec.learning and live.loop.learner.n_seen_ > 0
+            await registry.end(
+                sid,
+                reason=reason,
+                save_policy=learned,
+                policy_name=(
+                    f"study {where['study_id']} participant {where['participant_id']} "
+                    f"trial {where['trial_index']}"
+                ),
+                policy_meta=where,
+            )
             # the trial is the session's first episode (it stops at its time up)
             score = live.episode_scores.get(0) if live.spec.platform == "aibo" else None
         elif registry.replica_id and await run_in_threadpool(_ask_to_end, make, sid, reason):

@@ -51,11 +51,14 @@ from backend.core.config import Settings
 from backend.learners.base import LearnerFormatError
 from backend.protocol import Frame
 from backend.sessions.registry import SessionRegistry
+from backend.sessions.snapshot import learner_from_bytes
 from backend.storage.live_snapshots import load_snapshot, snapshot_age_seconds
 from backend.storage.models import (
     Participant,
     ParticipantStatus,
+    ParticipantTrial,
     PlaySession,
+    Policy,
     Role,
     SessionState,
     StartPolicy,
@@ -450,6 +453,33 @@ def watch_participant(
     )
 
 
+class TrialLearner(LearnerInternals):
+    """A participant's learner: ``kind``, its ``introspect()`` figures and where it is."""
+
+    live: bool = Field(description="the live trial's learner; false: the one saved last")
+    trial_index: int | None = None
+    policy_id: int | None = Field(None, description="the saved learner's policy (not live)")
+
+
+def _saved_trial_learner(db: Session, p: Participant) -> TrialLearner | None:
+    """The learner of the participant's newest trial that saved one (at its end), read
+    back from its policy; None if no trial has."""
+    row = db.execute(
+        select(Policy, ParticipantTrial.index)
+        .join(ParticipantTrial, ParticipantTrial.session_id == Policy.session_id)
+        .where(ParticipantTrial.participant_id == p.id)
+        .order_by(Policy.id.desc())
+        .limit(1)
+    ).first()
+    if row is None:
+        return None
+    policy, index = row
+    info = learner_from_bytes(policy.snapshot).introspect()
+    return TrialLearner(
+        **{"kind": policy.kind, **info}, live=False, trial_index=index, policy_id=policy.id
+    )
+
+
 @router.get("/{study_id}/participants/{participant_id}/learner")
 async def participant_learner(
     study_id: PathRowId,
@@ -457,21 +487,33 @@ async def participant_learner(
     user: StudyManager,
     db: SessionDep,
     registry: RegistryDep,
-) -> LearnerInternals:
+) -> TrialLearner:
     """The learner of the participant's live trial, as ``GET /api/sessions/{id}/learner``
-    shows it to a session's owner (its experts; the temporal ROGER's consolidations): 409
-    when no trial of theirs ticks in this process."""
+    shows it to a session's owner (its experts; the temporal ROGER's consolidations);
+    between trials and after the last, the one their newest trial saved at its end (a
+    real trial that learned something saves it); 409 when there is neither (or the live
+    trial ticks in another process)."""
 
-    def find() -> str | None:
-        return _live_trial_session(
-            db, _participant(db, managed_study(db, user, study_id), participant_id)
-        )
+    def find() -> tuple[str | None, int | None]:
+        p = _participant(db, managed_study(db, user, study_id), participant_id)
+        current = journey.unfinished_trial(p)
+        return _live_trial_session(db, p), None if current is None else current.index
 
-    sid = await run_in_threadpool(find)
+    sid, index = await run_in_threadpool(find)
     live = None if sid is None else registry.get(sid)
-    if live is None or live.state is SessionState.ENDED:
-        raise HTTPException(status.HTTP_409_CONFLICT, "no live trial of this participant here")
-    return await learner_internals_of(live)
+    if live is not None and live.state is not SessionState.ENDED:
+        got = await learner_internals_of(live)
+        return TrialLearner(**got.model_dump(), live=True, trial_index=index)
+    if sid is None:
+
+        def saved() -> TrialLearner | None:
+            p = _participant(db, managed_study(db, user, study_id), participant_id)
+            return _saved_trial_learner(db, p)
+
+        kept = await run_in_threadpool(saved)
+        if kept is not None:
+            return kept
+    raise HTTPException(status.HTTP_409_CONFLICT, "no live trial of this participant here")
 
 
 async def _end_live(

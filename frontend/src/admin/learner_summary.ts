@@ -1,6 +1,7 @@
 // A live learner in one line for a researcher (GET .../learner: `kind` and the learner's
 // introspect() figures, which differ per kind): what it has learned and how big it is,
-// and for the temporal ROGER its consolidations. Pure, so the tests read it directly.
+// and for the temporal ROGER its consolidations; on the study route, whether it is the live
+// trial's or the one a trial saved at its end. Pure, so the tests read it directly.
 
 export type LearnerInfo = { kind: string } & Record<string, unknown>;
 
@@ -16,6 +17,11 @@ function count(n: number, one: string, many = `${one}s`): string {
 
 export function learnerSummary(info: LearnerInfo): string {
   const parts = [NAMES[info.kind] ?? info.kind];
+  // the study route says whose: the live trial's, or the one a trial saved at its end
+  const trial = num(info.trial_index);
+  const policy = num(info.policy_id);
+  if (info.live === false) parts.push(`trial ${trial ?? "?"}, ended (saved as policy ${policy ?? "?"})`);
+  else if (info.live === true && trial !== null) parts.push(`trial ${trial}, live`);
   const seen = num(info.points_seen);
   if (seen !== null) parts.push(`${count(seen, "point")} learned`);
   const bv = num(info.basis_vectors);

@@ -177,14 +177,22 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
     watch.replaceChildren(el("div", { class: "card" }, el("h3", {}, `Participant ${r.id} (read-only)`), cam, info, learner));
     const ctx = cam.getContext("2d");
     let polls = 0;
+    let session: string | null | undefined; // the live view's session last time
+    const showLearner = (): void => {
+      api<LearnerInfo>(`/api/studies/${id}/participants/${r.id}/learner`).then(
+        (l) => { learner.textContent = `learner: ${learnerSummary(l)}`; },
+        (e: unknown) => { learner.textContent = e instanceof ApiError && e.status === 409 ? "learner: none yet (no trial being played)" : `learner: ${String(e)}`; });
+    };
     const t = setInterval(() => {
-      // the learner's figures once every 2 s: an introspection costs the trial's session more than a frame
-      if (polls++ % 8 === 0) {
-        api<LearnerInfo>(`/api/studies/${id}/participants/${r.id}/learner`).then(
-          (l) => { learner.textContent = `learner: ${learnerSummary(l)}`; },
-          (e: unknown) => { learner.textContent = e instanceof ApiError && e.status === 409 ? "learner: no trial being played" : `learner: ${String(e)}`; });
-      }
+      // A live trial's learner every 2 s (an introspection costs its session more than a
+      // frame); the saved one (a trial's end) once, when the trial is over.
+      if (session !== null && polls++ % 8 === 0) showLearner();
       api<Live>(`/api/studies/${id}/participants/${r.id}/live`).then((l) => {
+        if (l.session_id !== session) {
+          if (l.session_id === null && session !== undefined) showLearner();
+          polls = 0;
+          session = l.session_id;
+        }
         info.textContent = l.session_id === null ? "no trial being played"
           : `trial ${l.trial_index} · ${l.state} · ${l.time_left === null ? "—" : Math.ceil(l.time_left)} s left · ${l.clients} page(s)`
             + (l.age_seconds == null ? "" : ` · as of ${l.age_seconds.toFixed(1)} s ago`);
