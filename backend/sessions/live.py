@@ -139,7 +139,9 @@ TIMING_WINDOW = 90  # ticks (3 s at 30 Hz) over which status() reports lateness 
 SENT_FRAMES_KEPT = 64  # frames whose publish time is kept for the round trip
 INLINE_MAX_S = 0.003  # a tick's learner + platform work below this runs on the event loop
 LATENESS_BUDGET_MS = 5.0  # status() counts the ticks that started later than this
-RTT_BUDGET_MS = 5.0  # ... and the round trips that took longer than this
+# ... and the round trips that took longer than this: the target for bots on the server's
+# machine (a browser's round trip also holds the network and its frame loop)
+RTT_BUDGET_MS = 5.0
 WORK_EMA_ALPHA = 0.1
 HISTORY_LEN = 3600  # learner-history entries kept (an hour at one a second)
 HISTORY_EVERY_SECONDS = 1.0  # one learner-history entry a second (every tick_hz ticks)
