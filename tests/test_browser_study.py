@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 from zoneinfo import ZoneInfo
 
+import numpy as np
 import pytest
 from PIL import Image
 from playwright.sync_api import Browser, Page, Playwright, WebSocket, expect
@@ -309,9 +310,9 @@ def _check_banner(page: Page, size: dict[str, int]) -> None:
             round((box["y"] + box["height"] - 6) * k),
         )
     )
-    px = list(inner.getdata())
-    blue = sum(abs(r - 0x01) + abs(g - 0x57) + abs(b - 0x9B) < 40 for r, g, b in px) / len(px)
-    light = sum(min(r, g, b) > 200 for r, g, b in px) / len(px)
+    px = np.asarray(inner, dtype=int).reshape(-1, 3)
+    blue = float(np.mean(np.abs(px - [0x01, 0x57, 0x9B]).sum(axis=1) < 40))
+    light = float(np.mean(px.min(axis=1) > 200))
     assert blue > 0.5, f"{blue:.2f} of the banner is its background"
     assert light > 0.02, f"{light:.3f} of the banner is light text"
 
