@@ -10,7 +10,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pytest
 
 from backend.learners.base import Learner, LearnerHandle
 from backend.learners.registry import kinds, learner_class, load_learner
@@ -152,28 +151,38 @@ def test_recount_after_gibbs_matches_the_window_sequence() -> None:
     np.testing.assert_allclose(m.transition_matrix()[1], before)
 
 
-@pytest.mark.parametrize(
-    ("kind", "params"),
-    [("roger", {}), ("roger_temporal", {}), ("roger_temporal", {"switch_gate": "softmax"})],
-)
-def test_tick_stays_within_bound(kind: str, params: dict[str, str]) -> None:
+TIMED = {
+    "roger": ("roger", {}),
+    "temporal": ("roger_temporal", {}),
+    "temporal_softmax": ("roger_temporal", {"switch_gate": "softmax"}),
+}
+BLOCK = 20  # ticks timed per learner in turn
+
+
+def test_tick_stays_within_bound() -> None:
     """Predict + update on the service's worst-case shape (24 -> 10, P = 10, β = 300), CPU
-    time of this thread: p99 within the live loop's tick, and the temporal learner (with
-    either switch gate) within 1.5 ms or 1.5x of ROGER's own p99 (its transition prior,
-    Viterbi step and softmax step on top)."""
+    time of this thread: p99 within the live loop's tick, and the temporal learner's
+    median tick (with either switch gate) within 1.5 ms or 1.5x of ROGER's (its transition
+    prior, Viterbi step and softmax step on top; the p99 of 400 ticks is the fourth
+    slowest, which a busy host moves by milliseconds: bench.roger_experts measures it).
+    The three are timed in alternating blocks of :data:`BLOCK` ticks, so that a busy or
+    slowed host weighs on each alike."""
     X, Y = roger_experts.stream(1400, clusters=12, seed=1)
-    klass = learner_class(kind)
-    m = klass(24, 10, klass.Config(lambda0=0.02, **params), seed=0)
-    m.update_many(X[:1000], Y[:1000])
-    ms = roger_experts.time_ticks(m, X[1000:], Y[1000:])
-    p99 = float(np.percentile(ms, 99))
-    assert p99 < LIVE_TICK_MS
-    _P99[kind] = p99
-    if kind == "roger_temporal" and "roger" in _P99:
-        assert p99 <= max(1.5 * _P99["roger"], _P99["roger"] + 1.5)
-
-
-_P99: dict[str, float] = {}
+    models = {}
+    for name, (kind, params) in TIMED.items():
+        klass = learner_class(kind)
+        models[name] = klass(24, 10, klass.Config(lambda0=0.02, **params), seed=0)
+        models[name].update_many(X[:1000], Y[:1000])
+    ms: dict[str, list[np.ndarray]] = {name: [] for name in TIMED}
+    for lo in range(1000, len(X), BLOCK):
+        for name, m in models.items():
+            ms[name].append(roger_experts.time_ticks(m, X[lo : lo + BLOCK], Y[lo : lo + BLOCK]))
+    p99 = {name: float(np.percentile(np.concatenate(t), 99)) for name, t in ms.items()}
+    median = {name: float(np.median(np.concatenate(t))) for name, t in ms.items()}
+    for name, v in p99.items():
+        assert v < LIVE_TICK_MS, (name, p99)
+    for name in ("temporal", "temporal_softmax"):
+        assert median[name] <= max(1.5 * median["roger"], median["roger"] + 1.5), (median, p99)
 
 
 def test_update_is_not_slowed_by_a_long_history() -> None:
