@@ -74,6 +74,38 @@ def test_no_consolidation_without_settings_data_or_a_full_window() -> None:
     before = _experts(short)
     assert short.consolidate() is None  # older points than the window holds
     assert _experts(short) == before
+    assert fresh.consolidates and not fresh.consolidation_ready()
+    assert short.consolidates and not short.consolidation_ready()
+    full = _learner()
+    full.update_many(X, Y)
+    assert full.consolidation_ready()
+
+
+def test_a_session_past_its_window_copies_nothing_and_says_so(caplog) -> None:
+    """Once a session has learned more than the window holds, a request starts no job
+    (no copy of the learner, no process), counts as skipped, frees its slot, and is
+    logged once."""
+    X, Y, _ = _aliased_stream()
+    bg = BackgroundConsolidation()
+    short = _learner(window=50)
+    short.update_many(X, Y)
+    assert not bg.start(short) and not bg.running and bg._proc is None
+    assert bg.state.skipped == 1 and bg.state.done == 0
+    caplog.set_level(logging.INFO, logger="backend.sessions.learner_process")
+    slots = ConsolidationSlots(every=60, concurrent=1)
+    p = ProcessLearner(_learner(window=50), slots)
+    try:
+        for x, y in zip(X[:180], Y[:180], strict=True):  # three requests, every 60 pairs
+            p.update(x, y)
+            p.predict(X[0])
+        state = p.consolidation_state
+        assert state.skipped == 3 and state.done == 0 and not state.running, state
+        assert p.introspect()["consolidation"]["skipped"] == 3
+    finally:
+        p.close()
+    assert slots.try_take()  # given back each time
+    skipped = [r for r in caplog.records if "consolidation skipped" in r.getMessage()]
+    assert len(skipped) == 1
 
 
 def test_the_setting_is_a_bounded_config_that_saves_and_loads(tmp_path) -> None:

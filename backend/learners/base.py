@@ -228,6 +228,12 @@ class Learner(LearnerHandle):
         or None when there was nothing to do. The default has none."""
         return None
 
+    def consolidation_ready(self) -> bool:
+        """Whether :meth:`consolidate` would do anything now: the learner has the step
+        and its state allows it (cheap: a live session asks before it copies the learner
+        into a job). The default: whenever it has the step."""
+        return self.consolidates
+
     # -- for subclasses ------------------------------------------------------------------
     @abstractmethod
     def reset(self) -> None:

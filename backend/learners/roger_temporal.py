@@ -305,11 +305,17 @@ class ROGERTemporal(ROGER):
         more points learned than the window holds (the split moves rebuild experts from all
         of their points)."""
         settings = self.config.consolidation
-        if settings is None or not window_holds_all(self):
+        if settings is None or not self.consolidation_ready():
             return None
         report = refine_splits(self, **settings.model_dump())
         self.recount_transitions()
         return dataclasses.asdict(report)
+
+    def consolidation_ready(self) -> bool:
+        """It has a ``consolidation`` setting, has learned something, and its window still
+        holds every point of the predicting particle (the split moves rebuild experts from
+        all of their points; false for good once a session outgrows ``window``)."""
+        return self.config.consolidation is not None and window_holds_all(self)
 
     def gibbs_refine(
         self,

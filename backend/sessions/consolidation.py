@@ -24,6 +24,10 @@ runs beside the session, never in its ticks:
   belief over its active expert does, finds it again: the copy's belief is as old as the
   job, and the consolidation renames experts), and then serves from it. No pair is lost
   and none is learned twice; the session never waits.
+* **Nothing to do.** A learner that cannot consolidate now
+  (:meth:`~backend.learners.base.Learner.consolidation_ready` is false: the temporal ROGER
+  once the session has learned more points than its window holds) starts no job and is not
+  copied; the request counts as ``skipped`` and the slot is given back at the next reply.
 * **Failures.** A job that fails or dies is counted and logged; the live learner goes on
   as it was. A backlog that outgrows :data:`MAX_BACKLOG` (a job slower than the session's
   stream by far) abandons the job.
@@ -76,6 +80,10 @@ class ConsolidationState:
         A job is running or its result is being caught up.
     done, failed : int
         Jobs swapped in, and jobs that failed or were abandoned.
+    skipped : int
+        Requests that started no job because the learner could not consolidate then
+        (:meth:`~backend.learners.base.Learner.consolidation_ready`: e.g. it has learned
+        more points than its window holds).
     last : dict or None
         The last swapped-in job's report (``Learner.consolidate``), with ``replayed``: the
         updates caught up after it.
@@ -85,12 +93,14 @@ class ConsolidationState:
     done: int = 0
     failed: int = 0
     last: dict[str, Any] | None = None
+    skipped: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "running": self.running,
             "done": self.done,
             "failed": self.failed,
+            "skipped": self.skipped,
             "last": self.last,
         }
 
@@ -192,8 +202,13 @@ class BackgroundConsolidation:
         return self._fresh is not None or self._result is not None
 
     def start(self, learner: Learner) -> bool:
-        """Start a job on a copy of ``learner``; False if one is running or it has none."""
+        """Start a job on a copy of ``learner``; False if one is running, it has no step,
+        or it cannot consolidate now (counted in ``skipped``: no copy is made for a job
+        that would do nothing)."""
         if self.running or not learner.consolidates:
+            return False
+        if not learner.consolidation_ready():
+            self._set(skipped=self.state.skipped + 1)
             return False
         cmd, env = _job_command()
         proc = subprocess.Popen(
@@ -312,6 +327,7 @@ class BackgroundConsolidation:
             done=changes.get("done", s.done),
             failed=changes.get("failed", s.failed),
             last=changes.get("last", s.last),
+            skipped=changes.get("skipped", s.skipped),
         )
 
 

@@ -336,6 +336,12 @@ class ProcessLearner(LearnerHandle):
             )
         if now.failed > before.failed:
             log.warning("learner process %s: consolidation failed (%d so far)", pid, now.failed)
+        if now.skipped > before.skipped == 0:  # once: it asks again every few hundred pairs
+            log.info(
+                "learner process %s: consolidation skipped: the learner cannot consolidate "
+                "now (e.g. it has learned more points than its window holds)",
+                pid,
+            )
 
     def _request_consolidation(self) -> None:
         # If a server-wide slot is free (else at the next chance): the worker starts a

@@ -11,6 +11,10 @@ describe("a participant's learner in one line", () => {
         + " · consolidations: 2 done, 1 failed, one running · 3.0 MB");
     expect(learnerSummary({ kind: "lwpr", points_seen: 0, receptive_fields: 0 })).toBe("LWPR · 0 points learned · 0 receptive fields");
   });
+  it("counts the consolidations a full window skipped", () => {
+    expect(learnerSummary({ kind: "roger_temporal", consolidation: { running: false, done: 3, failed: 0, skipped: 2 } }))
+      .toBe("temporal ROGER · consolidations: 3 done, 2 skipped (window full)");
+  });
   it("says whether it is the live trial's or a saved one", () => {
     expect(learnerSummary({ kind: "sogp", live: true, trial_index: 2, points_seen: 5 })).toBe("SOGP · trial 2, live · 5 points learned");
     expect(learnerSummary({ kind: "sogp", live: false, trial_index: 1, policy_id: 7, points_seen: 5 }))

@@ -40,11 +40,13 @@ export function learnerSummary(info: LearnerInfo): string {
   if (trans !== null) parts.push(count(trans, "transition"));
   const rfs = num(info.receptive_fields);
   if (rfs !== null) parts.push(count(rfs, "receptive field"));
-  const c = info.consolidation as { running?: unknown; done?: unknown; failed?: unknown } | undefined;
+  const c = info.consolidation as { running?: unknown; done?: unknown; failed?: unknown; skipped?: unknown } | undefined;
   if (c !== undefined && c !== null && typeof c === "object") {
     const done = num(c.done) ?? 0;
     const failed = num(c.failed) ?? 0;
-    parts.push(`consolidations: ${done} done${failed > 0 ? `, ${failed} failed` : ""}${c.running === true ? ", one running" : ""}`);
+    const skipped = num(c.skipped) ?? 0;
+    parts.push(`consolidations: ${done} done${failed > 0 ? `, ${failed} failed` : ""}`
+      + `${skipped > 0 ? `, ${skipped} skipped (window full)` : ""}${c.running === true ? ", one running" : ""}`);
   }
   const mem = num(info.memory_bytes);
   if (mem !== null) parts.push(mem >= 1 << 20 ? `${(mem / (1 << 20)).toFixed(1)} MB` : `${Math.round(mem / 1024)} kB`);
