@@ -285,6 +285,25 @@ def test_resume_by_token_one_live_trial_and_hidden_sessions(client: TestClient):
     p.blinded()
 
 
+def test_a_link_for_someone_else_is_their_entry_not_a_resume(client: TestClient):
+    """A shared or lab browser still holding the last person's token: a link with another
+    platform id enters that person; the same id, or a link without one, resumes."""
+    h = researcher(client)
+    s = new_study(client, h)
+    first = Participant(client, s["slug"])
+    a = first.enter({"PROLIFIC_PID": "first-person"})
+    assert not a["resumed"]
+    first.call("POST", "/consent", {"accept": False})  # done: the declined page
+    # the next person, in the same browser (the first one's token is still sent)
+    b = first.enter({"PROLIFIC_PID": "next-person"})
+    assert not b["resumed"] and b["assignment"]["next_step"] == "consent", b
+    rows = client.get(f"/api/studies/{s['id']}/participants", headers=h).json()["items"]
+    assert sorted(r["platform_pid"] for r in rows) == ["first-person", "next-person"]
+    # the same person again, and a link without an id, resume the token's participant
+    assert first.enter({"PROLIFIC_PID": "next-person"})["resumed"]
+    assert first.enter({})["resumed"]
+
+
 def test_declined_consent(client: TestClient):
     h = researcher(client)
     s = new_study(client, h)

@@ -313,6 +313,11 @@ def enter(
             mine = journey.participant_of(db, slug, user.id)
         except TokenError:
             mine = None  # a stale token: enter as anyone would
+    if mine is not None and entry.pid is not None:
+        # A link naming someone else (a shared or lab browser that kept the last person's
+        # token) is that person's entry, not a resume of the token's participant.
+        if (mine[0].platform, mine[0].platform_pid) != (entry.platform, entry.pid):
+            mine = None
     if mine is not None:
         p, resumed = mine[0], True
     else:

@@ -104,19 +104,27 @@ export class StudyError extends Error {
   }
 }
 
-const tokenKey = (slug: string): string => `rgame.study.${slug}`;
+/** Who the link is for (its Prolific or MTurk id), "" for an anonymous link: a browser
+ * keeps a token per study and person, so a shared or lab browser never hands the last
+ * person's place to the next one. */
+export function linkIdentity(params: Record<string, string>): string {
+  return (params.PROLIFIC_PID ?? params.workerId ?? "").slice(0, 128);
+}
 
-export function loadToken(slug: string): string | null {
+const tokenKey = (slug: string, who: string): string =>
+  who === "" ? `rgame.study.${slug}` : `rgame.study.${slug}.${encodeURIComponent(who)}`;
+
+export function loadToken(slug: string, who = ""): string | null {
   try {
-    return localStorage.getItem(tokenKey(slug));
+    return localStorage.getItem(tokenKey(slug, who));
   } catch {
     return null;
   }
 }
 
-export function saveToken(slug: string, token: string): void {
+export function saveToken(slug: string, token: string, who = ""): void {
   try {
-    localStorage.setItem(tokenKey(slug), token);
+    localStorage.setItem(tokenKey(slug, who), token);
   } catch {
     // private mode: the platform id still resumes the participant
   }
@@ -135,7 +143,8 @@ function sentence(detail: unknown, fallback: string): string {
 export class StudyApi {
   constructor(
     readonly slug: string,
-    private token: string | null = loadToken(slug),
+    readonly who = "",
+    private token: string | null = loadToken(slug, who),
   ) {}
 
   get hasToken(): boolean {
@@ -181,7 +190,7 @@ export class StudyApi {
     const out = await this.call<EntryOut>("POST", "", { params, device });
     if (out.token !== null) {
       this.token = out.token;
-      saveToken(this.slug, out.token);
+      saveToken(this.slug, out.token, this.who);
     }
     return out;
   }

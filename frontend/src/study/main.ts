@@ -2,12 +2,12 @@
 // it follows the server's next step — landing, consent, instructions, the practice and
 // the trials, the questionnaire, thanks with the completion code (and the shootout against
 // the study's crowd robot, src/study/challenge.ts) — and resumes where the
-// participant left off when they come back (the study token in localStorage, or the same
-// platform id). A heartbeat every half minute keeps the assignment from timing out.
+// participant left off when they come back (the study token in localStorage, kept per
+// study and platform id, or the same platform id). A heartbeat every half minute keeps the assignment from timing out.
 
 import "../style.css";
 import { el } from "../ui/dom.ts";
-import { StudyApi, StudyError, type AssignmentView, type Device, type PublicStudy } from "./api.ts";
+import { StudyApi, StudyError, linkIdentity, type AssignmentView, type Device, type PublicStudy } from "./api.ts";
 import { detectDevice } from "./device.ts";
 import { offerChallenge } from "./challenge.ts";
 import { consent, ended, instructions, landing, questionnaire, refused, thanks } from "./pages.ts";
@@ -20,7 +20,7 @@ const slug = decodeURIComponent(location.pathname.replace(/^\/s\//, "").split("/
 const params: Record<string, string> = {};
 new URLSearchParams(location.search).forEach((v, k) => { params[k] = v; });
 const device: Device = detectDevice();
-const api = new StudyApi(slug);
+const api = new StudyApi(slug, linkIdentity(params));
 let instructed = false;
 
 function fatal(e: unknown): void {
