@@ -35,7 +35,7 @@ from sqlalchemy.orm import Session
 
 from backend.api.routes.participate import REMOTE_END_WAIT_S
 from backend.api.study_deps import study_clock
-from backend.storage.models import Episode, PlaySession, SampleRecord
+from backend.storage.models import Episode, ParticipantTrial, PlaySession, SampleRecord
 from research.hyperparams import training_settings
 
 __all__ = ["pg_server", "sqlite_url"]  # fixtures
@@ -609,9 +609,10 @@ def test_abandoned_assignments_free_their_slots(client: TestClient):
 
 
 def test_a_trial_stops_at_its_time_up_and_logs_only_the_trial(client: TestClient, sqlite_url: str):
-    """At its time up a trial's session closes its one episode and stops ticking, while
-    the participant is still joined and before anyone ends it: nothing after the trial is
-    learned or logged (a session that ran on logged a second episode the export kept)."""
+    """At its time up a trial's session closes its one episode and stops ticking, and the
+    trial is ended and recorded then, before the page asks (a page closed at the last
+    second loses nothing): nothing after the trial is learned or logged (a session that
+    ran on logged a second episode the export kept)."""
     h = researcher(client)
     s = new_study(client, h, practice=False, trials_per_participant=1, questionnaire=None)
     p = Participant(client, s["slug"])
@@ -631,13 +632,24 @@ def test_a_trial_stops_at_its_time_up_and_logs_only_the_trial(client: TestClient
                 break
             time.sleep(0.01)
         st = live.status()
-        assert st["stopped_at_time_up"] and st["state"] == "running" and st["clients"] == 1
+        assert st["stopped_at_time_up"] and st["ticks"] == 30
         time.sleep(0.3)  # nine ticks' worth: none comes
-        assert live.status()["ticks"] == st["ticks"] == 30 and live.loop.frame == fr.frame
-    # the trial's page sees the time up and records the outcome itself
+        assert live.status()["ticks"] == 30 and live.loop.frame == fr.frame
+    engine = create_engine(sqlite_url)
+    for _ in range(500):  # bounded: the server ends the trial by itself, nobody asks
+        with Session(engine) as db:
+            ended = db.scalar(
+                select(ParticipantTrial.ended_at)
+                .join(PlaySession)
+                .where(PlaySession.public_id == view["session_id"])
+            )
+        if ended is not None:
+            break
+        time.sleep(0.01)
+    assert ended is not None and live.state.value == "ended"
     out = p.call("GET", "/trials/1")
     assert out["ended_at"] is not None and not out["live"] and out["counted"] is True
-    with Session(create_engine(sqlite_url)) as db:
+    with Session(engine) as db:
         sess = db.scalar(select(PlaySession).where(PlaySession.public_id == view["session_id"]))
         assert sess is not None
         eps = list(db.scalars(select(Episode).where(Episode.session_id == sess.id)))

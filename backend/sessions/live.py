@@ -68,7 +68,9 @@ its frame carries a ``shot_over`` event. After the last shot the session ends it
 One trial. A session whose spec says ``stop_at_time_up`` (a study's trial) closes its
 episode with the game's verdict right after the tick that used the last of the trial and
 stops ticking (``stopped_at_time_up`` in its status): clients stay joined and see the final
-frame, nothing more is learned or logged, and it stays live until it is ended.
+frame, nothing more is learned or logged, and it stays live until it is ended. Its
+``on_time_up`` hook, if set, then runs as a task (the study ends the trial and records its
+outcome, so a page closed at the last second loses nothing).
 
 Failures. An exception from the learner (``predict``, ``update``; on the event loop, in the
 thread pool or in a worker process, where a failed update is reported at the next
@@ -303,6 +305,10 @@ class LiveSession:
         self._stop = False
         self._time_up_verdict: bool | None = None  # set at a time up that stops the session
         self.stopped_at_time_up = False  # its trial is over; nothing ticks until it ends
+        # Called (as a task) once it has stopped at its time up: a study's trial records its
+        # outcome then, whether or not its page is still there to ask.
+        self.on_time_up: Callable[[], Awaitable[None]] | None = None
+        self._time_up_task: asyncio.Task[None] | None = None
         self._task: asyncio.Task[None] | None = None
         self._failing: asyncio.Task[None] | None = None  # the end after a failure
         self._ending: asyncio.Task[None] | None = None  # a shootout's end after its last shot
@@ -711,6 +717,10 @@ class LiveSession:
                         await self.recorder.close_trial(self._time_up_verdict)
                         self.stopped_at_time_up = True
                         self._wake_tick_waiters(everyone=True)  # no tick will come
+                        if self.on_time_up is not None:
+                            self._time_up_task = asyncio.get_running_loop().create_task(
+                                self._call_on_time_up(self.on_time_up)
+                            )
                         return  # live, not ticking, until ended (spec.stop_at_time_up)
                 k += 1
                 now = clock()
@@ -724,6 +734,12 @@ class LiveSession:
             log.exception("session %s failed at tick %d", self.public_id, self.loop.frame)
             self.error = f"{type(exc).__name__}: {exc}"
             self._failing = asyncio.get_running_loop().create_task(self._fail())
+
+    async def _call_on_time_up(self, hook: Callable[[], Awaitable[None]]) -> None:
+        try:
+            await hook()
+        except Exception:  # the session stays live; whoever ends it records the trial
+            log.exception("session %s: the time-up hook failed", self.public_id)
 
     async def _commands_due(self) -> None:
         while self._commands:

@@ -24,7 +24,9 @@ async ones that talk to the session registry).
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
+from collections.abc import Callable
 from datetime import UTC, datetime
 from typing import Annotated, Any
 
@@ -313,11 +315,14 @@ def enter(
             mine = journey.participant_of(db, slug, user.id)
         except TokenError:
             mine = None  # a stale token: enter as anyone would
-    if mine is not None and entry.pid is not None:
-        # A link naming someone else (a shared or lab browser that kept the last person's
-        # token) is that person's entry, not a resume of the token's participant.
-        if (mine[0].platform, mine[0].platform_pid) != (entry.platform, entry.pid):
-            mine = None
+    # A link naming someone else (a shared or lab browser that kept the last person's
+    # token) is that person's entry, not a resume of the token's participant.
+    if (
+        mine is not None
+        and entry.pid is not None
+        and (mine[0].platform, mine[0].platform_pid) != (entry.platform, entry.pid)
+    ):
+        mine = None
     if mine is not None:
         p, resumed = mine[0], True
     else:
@@ -664,7 +669,25 @@ async def _start(
                 "Please try again later.",
             ) from None
         await run_in_threadpool(_attach_session, make, trial_id, live.db_id)
+        live.on_time_up = functools.partial(
+            _finish_at_time_up, make, registry, request, ref.participant_id, trial_id, clock
+        )
         return await run_in_threadpool(_view_of, make, trial_id, registry, settings)
+
+
+async def _finish_at_time_up(
+    make: sessionmaker[Session],
+    registry: SessionRegistry,
+    request: Request,
+    pid: int,
+    trial_id: int,
+    clock: Callable[[], datetime],
+) -> None:
+    """A trial's session stopped at its time up: end it and record the outcome now, not
+    when the page asks (it may have been closed at the last second); idempotent with the
+    page's own end request."""
+    async with _participant_lock(request, pid):
+        await finish_trial(make, registry, trial_id, clock())
 
 
 def _view_of(

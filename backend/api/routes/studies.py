@@ -490,9 +490,9 @@ async def participant_learner(
 ) -> TrialLearner:
     """The learner of the participant's live trial, as ``GET /api/sessions/{id}/learner``
     shows it to a session's owner (its experts; the temporal ROGER's consolidations);
-    between trials and after the last, the one their newest trial saved at its end (a
-    real trial that learned something saves it); 409 when there is neither (or the live
-    trial ticks in another process)."""
+    otherwise (between trials, after the last, or while the live trial ticks in another
+    process) the one their newest trial saved at its end (a real trial that learned
+    something saves it); 409 when there is neither."""
 
     def find() -> tuple[str | None, int | None]:
         p = _participant(db, managed_study(db, user, study_id), participant_id)
@@ -504,15 +504,14 @@ async def participant_learner(
     if live is not None and live.state is not SessionState.ENDED:
         got = await learner_internals_of(live)
         return TrialLearner(**got.model_dump(), live=True, trial_index=index)
-    if sid is None:
 
-        def saved() -> TrialLearner | None:
-            p = _participant(db, managed_study(db, user, study_id), participant_id)
-            return _saved_trial_learner(db, p)
+    def saved() -> TrialLearner | None:
+        p = _participant(db, managed_study(db, user, study_id), participant_id)
+        return _saved_trial_learner(db, p)
 
-        kept = await run_in_threadpool(saved)
-        if kept is not None:
-            return kept
+    kept = await run_in_threadpool(saved)
+    if kept is not None:
+        return kept
     raise HTTPException(status.HTTP_409_CONFLICT, "no live trial of this participant here")
 
 
