@@ -370,17 +370,24 @@ SCREEN = """() => { const d = document.documentElement;
 
 
 @pytest.mark.parametrize(
-    ("device", "landscape"), [(DEVICE, False), ("iPhone SE", False), (DEVICE, True)]
+    ("device", "landscape", "helper"),
+    [
+        (DEVICE, False, True),
+        ("iPhone SE", False, True),
+        (DEVICE, True, True),
+        (DEVICE, True, False),
+    ],
 )
 def test_every_trial_fits_the_phone_screen_and_the_stick_stays_put(
-    browser: Browser, pw: Playwright, server: str, device: str, landscape: bool
+    browser: Browser, pw: Playwright, server: str, device: str, landscape: bool, helper: bool
 ):
-    """With the helper's row (the tallest trial page), the practice and the trial each fit
-    the screen without scrolling either way, start scrolled to the top even after a
-    scrolled page, and put the stick in the same place; the camera keeps 4:3 and a size
-    worth playing on."""
+    """With the helper's row (the tallest trial page) and without, the practice and the
+    trial each fit the screen without scrolling either way, start scrolled to the top even
+    after a scrolled page, and put the stick in the same place, where it stays at the time
+    up (whose bar says 0 s, nobody in control); the camera keeps 4:3 and a size worth
+    playing on."""
     s = _study(server, practice=True, trial_seconds=2, questionnaire=None,
-               conditions=[{"name": "a", "tau": 0.1, "hgc_offered": True}])  # fmt: skip
+               conditions=[{"name": "a", "tau": 0.1, "hgc_offered": helper}])  # fmt: skip
     desc = {k: v for k, v in pw.devices[device].items() if k != "default_browser_type"}
     if landscape:
         w, h = desc["viewport"]["width"], desc["viewport"]["height"]
@@ -398,18 +405,24 @@ def test_every_trial_fits_the_phone_screen_and_the_stick_stays_put(
         expect(phone.locator("#countdown-label")).to_have_text(
             "Practice (not counted)" if k == 0 else "Trial 1 of 1"
         )
-        expect(phone.locator("#helper")).to_be_visible()
+        if helper:
+            expect(phone.locator("#helper")).to_be_visible()
         m = phone.evaluate(SCREEN)
         seen.append(m)
         assert m["scroll"] == [0, 0, 0, 0], (device, landscape, k, m)
         vw, vh = desc["viewport"]["width"], desc["viewport"]["height"]
-        for name in ("stick", "helper", "camera"):
+        for name in ("stick", "helper", "camera") if helper else ("stick", "camera"):
             b = m[name]
             assert b["y"] >= 0 and b["y"] + b["height"] <= vh + 0.5, (name, b)
             assert b["x"] >= 0 and b["x"] + b["width"] <= vw + 0.5, (name, b)
         cam = m["camera"]
         assert cam["width"] / cam["height"] == pytest.approx(4 / 3, abs=0.02), cam
         assert cam["height"] >= 150, cam
+        expect(phone.locator("#trial-banner")).to_have_text("Time is up", timeout=30_000)
+        up = phone.evaluate(SCREEN)
+        assert up["stick"] == m["stick"] and up["camera"] == cam, (m, up)  # nothing moved
+        expect(phone.locator("#time-left")).to_have_text("0s")
+        expect(phone.locator("#control-source")).to_have_attribute("data-source", "default")
         expect(phone.locator("#trial-result")).to_be_visible(timeout=30_000)
         phone.evaluate("window.scrollTo(0, document.documentElement.scrollHeight)")
         phone.tap("#continue")
@@ -530,8 +543,11 @@ def test_researcher_creates_a_study_and_sees_a_participant_live(browser: Browser
     res.click("#create-study")
     expect(res.locator("#study-page h2")).to_contain_text("Dashboard study")
     expect(res.locator("#study-state")).to_have_text("draft")
+    expect(res.locator("#state-paused")).to_be_disabled()  # a draft opens or closes
     res.click("#state-open")
     expect(res.locator("#study-state")).to_have_text("open")
+    expect(res.locator("#state-open")).to_be_disabled()
+    expect(res.locator("#state-paused")).to_be_enabled()
     expect(res.locator("#study-link")).to_have_text(f"{server}/s/{slug}")
     expect(res.locator("#participant-table tbody tr")).to_have_count(0)
     # a participant arrives and plays; the page shows them without a reload

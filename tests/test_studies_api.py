@@ -506,6 +506,10 @@ def test_researcher_routes_and_authorisation(client: TestClient):
     ):
         r = client.post("/api/studies", json=study_body(**bad), headers=h)
         assert r.status_code == 422, (bad, r.text)
+    # a missing code is told in a sentence, not as a regular expression
+    r = client.post("/api/studies", json=study_body(completion_codes={"completed": ""}), headers=h)
+    (err,) = r.json()["detail"]
+    assert err["loc"][-1] == "completed" and "enter the code" in err["msg"], err
     # the researcher role is the admin's to grant, and only to registered users
     uid = client.get("/api/users/me", headers=guest_h).json()["id"]
     r = client.put(f"/api/studies/researchers/{uid}", json={"researcher": True}, headers=adm)

@@ -59,8 +59,20 @@ class Locations(_In):
 
 
 class CompletionCodes(_In):
-    completed: str = Field(pattern=CODE_PATTERN, description="shown when the rules hold")
-    declined: str | None = Field(None, pattern=CODE_PATTERN, description="shown on declining")
+    completed: str = Field(max_length=64, description="shown when the rules hold")
+    declined: str | None = Field(None, max_length=64, description="shown on declining")
+
+    @field_validator("completed", "declined")
+    @classmethod
+    def _a_code(cls, v: str | None) -> str | None:
+        # A sentence for the form (the pattern's own message is a regular expression).
+        if v is not None and not re.fullmatch(CODE_PATTERN, v):
+            raise ValueError(
+                "enter the code the platform gave you: 1-64 letters, digits, _ or -"
+                if v.strip() == ""
+                else "a code is 1-64 letters, digits, _ or - (no spaces)"
+            )
+        return v
 
 
 class ConditionIn(_In):

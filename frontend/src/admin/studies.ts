@@ -158,16 +158,22 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
   let offset = 0;
   let stopWatch: () => void = () => undefined;
 
-  const setState = (s: string): void => {
-    api<Study>(`/api/studies/${id}/state`, { method: "POST", body: JSON.stringify({ state: s }) }).then((st) => {
-      state.textContent = st.state;
-    }, report);
-  };
   const stateButtons = ["open", "paused", "closed"].map((s) => {
     const b = el("button", { type: "button", id: `state-${s}` }, { open: "Open", paused: "Pause", closed: "Close" }[s] ?? s);
     b.addEventListener("click", () => setState(s));
     return b;
   });
+  // Only the moves the server allows (backend/studies/lifecycle.py, STUDY_TRANSITIONS).
+  const NEXT: Record<string, string[]> = { draft: ["open", "closed"], open: ["paused", "closed"], paused: ["open", "closed"], closed: [] };
+  const showState = (s: string): void => {
+    state.textContent = s;
+    for (const b of stateButtons) b.disabled = !(NEXT[s] ?? []).includes(b.id.replace("state-", ""));
+  };
+  const setState = (s: string): void => {
+    api<Study>(`/api/studies/${id}/state`, { method: "POST", body: JSON.stringify({ state: s }) }).then((st) => {
+      showState(st.state);
+    }, report);
+  };
 
   const watchRow = (r: Row): void => {
     stopWatch();
@@ -215,7 +221,7 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
 
   const refresh = async (): Promise<void> => {
     const c = await api<Counts>(`/api/studies/${id}/counts`);
-    state.textContent = c.state;
+    showState(c.state);
     counts.replaceChildren(el("table", { class: "data", id: "counts-table" },
       el("thead", {}, el("tr", {}, el("th", {}, "Condition"), el("th", {}, "Holding / target"), ...STATUSES.map((s) => el("th", {}, s)))),
       el("tbody", {}, ...c.conditions.map((r) => el("tr", { "data-condition": r.name },

@@ -437,7 +437,8 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
     kept.set(tr, c);
     condRows.append(tr);
   };
-  (s?.conditions ?? [{ name: "A", learner_kind: "sogp", tau: 0.1, hgc_offered: false }, { name: "B", learner_kind: "sogp", tau: 0.3, hgc_offered: false }]).forEach(addCondition);
+  // Two arms alike: a researcher sets what differs (differing defaults would confound it).
+  (s?.conditions ?? [{ name: "A", learner_kind: "sogp", tau: 0.1, hgc_offered: false }, { name: "B", learner_kind: "sogp", tau: 0.1, hgc_offered: false }]).forEach(addCondition);
   const moreCond = el("button", { type: "button", id: "add-condition" }, "Add a condition");
   if (!draft) moreCond.setAttribute("disabled", "");
   moreCond.addEventListener("click", () => addCondition({ name: String.fromCharCode(65 + condRows.children.length), learner_kind: "sogp", tau: 0.1, hgc_offered: false }));

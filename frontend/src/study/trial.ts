@@ -166,6 +166,10 @@ export async function playTrial(root: HTMLElement, api: StudyApi, opts: TrialOpt
       if (m.events.includes("goal")) show(opts.practice ? "Goal! (practice)" : "Goal!", "goal");
       if (m.events.includes("time_up")) {
         over = true;
+        // the bar says it too: no time left, nobody in control (the page stops drawing)
+        timeLeft.textContent = "0s";
+        control.textContent = IN_CONTROL.default;
+        control.dataset.source = "default";
         show("Time is up", "time_up");
         finish();
       }
@@ -203,7 +207,7 @@ export async function playTrial(root: HTMLElement, api: StudyApi, opts: TrialOpt
     const nowActive = isActive(c) && !over;
     const f = latest;
     if (hold.step(f, builder, client.state === "open", c, dt, nowActive)) debug.actionsSent += 1;
-    if (f !== null) {
+    if (f !== null && !over) {
       control.textContent = IN_CONTROL[f.source];
       control.dataset.source = f.source;
       score.textContent = String(f.score);
@@ -230,11 +234,12 @@ export async function playTrial(root: HTMLElement, api: StudyApi, opts: TrialOpt
   clearInterval(poller);
   cancelAnimationFrame(raf);
   stopKeys();
-  touchUi.setVisible(false);
   client.close();
   nudge.hidden = true;
+  touch.clear(); // the controls stay in place (nothing moves under the banner) but inert
   const outcome = await api.endTrial(index);
   await wait(TIME_UP_MS); // let "Time is up" be read
+  touchUi.setVisible(false);
   return outcome;
 }
 
