@@ -446,17 +446,22 @@ def test_resume_after_closing_the_tab(browser: Browser, server: str):
     again = ctx.new_page()
     again.set_default_timeout(30_000)
     again.goto(link)
-    again.click("#begin")  # the instructions once more, then the same practice
+    # straight back into the same practice, still being played (not the instructions
+    # while its clock runs, and no countdown)
     again.wait_for_function("window.__rgameStudy && window.__rgameStudy.framesSeen > 2")
     assert again.evaluate("window.__rgameStudy.sessionId") == first
     expect(again.locator("#trial-label")).to_have_text("Practice (not counted)")
+    assert again.locator("#begin").count() == 0
+    expect(again.locator("#countdown")).to_be_hidden()
     ctx.close()
     # another browser with the same Prolific id is the same participant, not a new one
     other = browser.new_context()
     p2 = other.new_page()
+    p2.set_default_timeout(30_000)
     p2.goto(link)
-    p2.click("#start")
-    expect(p2.locator("#begin")).to_be_visible()  # past the consent already given
+    p2.click("#start")  # past the consent already given: into the practice
+    p2.wait_for_function("window.__rgameStudy && window.__rgameStudy.framesSeen > 2")
+    assert p2.evaluate("window.__rgameStudy.sessionId") == first
     other.close()
     rows = _call(server, f"/api/studies/{s['id']}/participants", token=_admin(server))["items"]
     assert [r["platform_pid"] for r in rows] == ["resumer"]
