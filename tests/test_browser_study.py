@@ -430,6 +430,28 @@ def test_every_trial_fits_the_phone_screen_and_the_stick_stays_put(
     ctx.close()
 
 
+def test_a_laptop_trial_fits_its_screen_with_the_helper(browser: Browser, server: str):
+    """On a 1366 x 768 laptop the trial page (the helper's row included) does not scroll,
+    and the instructions say how to switch the helper on."""
+    s = _study(server, practice=True, trial_seconds=2, questionnaire=None,
+               conditions=[{"name": "a", "tau": 0.1, "hgc_offered": True}])  # fmt: skip
+    ctx = browser.new_context(viewport={"width": 1366, "height": 768})
+    page = ctx.new_page()
+    page.set_default_timeout(30_000)
+    page.goto(_link(server, s["slug"], "laptop-1"))
+    page.click("#start")
+    page.click("#consent-yes")
+    expect(page.locator("#helper-note")).to_contain_text("press H")
+    page.click("#begin")
+    expect(page.locator("#helper")).to_be_visible()
+    m = page.evaluate(SCREEN)
+    assert m["scroll"] == [0, 0, 0, 0], m
+    b, cam = m["helper"], m["camera"]
+    assert b["y"] >= 0 and b["y"] + b["height"] <= 768, b
+    assert cam["width"] / cam["height"] == pytest.approx(4 / 3, abs=0.02) and cam["height"] >= 300
+    ctx.close()
+
+
 def test_resume_after_closing_the_tab(browser: Browser, server: str):
     s = _study(server, practice_seconds=30)
     ctx = browser.new_context()

@@ -89,9 +89,11 @@ function touchPicture(): SVGSVGElement {
 export function controlsFigure(device: Device): HTMLElement {
   const pic = device === "gamepad" ? gamepadPicture() : device === "touch" ? touchPicture() : keyboardPicture();
   const caption = {
-    keyboard: "Keyboard: W / S walk, A / D turn, Q / E step sideways, Space kicks. The arrow keys move the head.",
+    keyboard: "Keyboard: W / S walk, A / D turn, Q / E step sideways, Space kicks, B blocks. The arrow keys move the head; "
+      + "left Shift keeps the robot still while you hold it.",
     gamepad: "Gamepad: the left stick walks and turns, A kicks, the right stick moves the head.",
-    touch: "Touch: the stick under your left thumb walks and turns; the buttons under your right thumb kick and move the head.",
+    touch: "Touch: the stick under your left thumb walks and turns (Hold keeps the robot still while you hold it); "
+      + "under your right thumb the four arrows move the head, Kick kicks and Block blocks.",
   }[device];
   return el("figure", { class: "controls", id: "controls-figure", "data-device": device }, pic, el("figcaption", {}, caption));
 }

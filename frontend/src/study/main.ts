@@ -72,7 +72,7 @@ async function follow(first: AssignmentView): Promise<void> {
         const practice = a.next_step === "practice";
         // Coming back to a trial that is still being played (a reload, a closed tab): back
         // into it at once, not via the instructions while its clock runs.
-        if (!instructed && a.current?.live !== true) await instructions(root, s, device, practice);
+        if (!instructed && a.current?.live !== true) await instructions(root, s, device, practice, a.helper_available);
         instructed = true;
         const label = trialLabel(a, practice);
         const t = await playTrial(root, api, { practice, label, goal: s.goal, helperAvailable: a.helper_available, device });

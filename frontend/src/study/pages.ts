@@ -56,7 +56,7 @@ export function consent(root: HTMLElement, s: PublicStudy): Promise<boolean> {
 }
 
 /** How to play: the goal, the controls of the device, the colour key; resolves on Begin. */
-export function instructions(root: HTMLElement, s: PublicStudy, device: Device, practiceNext: boolean): Promise<void> {
+export function instructions(root: HTMLElement, s: PublicStudy, device: Device, practiceNext: boolean, helper = false): Promise<void> {
   const begin = el("button", { type: "button", class: "primary", id: "begin" }, practiceNext ? "Begin the practice" : "Begin");
   show(root, card("instructions",
     el("h2", {}, "How to play"),
@@ -67,6 +67,9 @@ export function instructions(root: HTMLElement, s: PublicStudy, device: Device, 
     el("h3", {}, "Who is in control"),
     colourKey(),
     s.instructions_md ? renderMarkdown(s.instructions_md) : null,
+    helper ? el("p", { id: "helper-note" }, device === "touch"
+      ? "A helper is offered: the Helper button under the game plays the task for you while it is on."
+      : "A helper is offered: press H (or the Helper button under the game) and it plays the task for you while it is on.") : null,
     el("p", {}, "Each game starts after a 3-second countdown and ends when its time is up."),
     begin,
   ), begin);
