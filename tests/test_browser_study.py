@@ -366,7 +366,9 @@ SCREEN = """() => { const d = document.documentElement;
         const r = e.getBoundingClientRect();
         return {x: r.x, y: r.y, width: r.width, height: r.height}; };
     return {scroll: [d.scrollWidth - d.clientWidth, d.scrollHeight - innerHeight, scrollX, scrollY],
-        stick: box('#touch-stick .base'), helper: box('#helper'), camera: box('#camera')}; }"""
+        stick: box('#touch-stick .base'), helper: box('#helper'), camera: box('#camera'),
+        banner: parseFloat(getComputedStyle(document.getElementById('trial-banner')).fontSize)};
+    }"""
 
 
 @pytest.mark.parametrize(
@@ -421,6 +423,7 @@ def test_every_trial_fits_the_phone_screen_and_the_stick_stays_put(
         expect(phone.locator("#trial-banner")).to_have_text("Time is up", timeout=30_000)
         up = phone.evaluate(SCREEN)
         assert up["stick"] == m["stick"] and up["camera"] == cam, (m, up)  # nothing moved
+        assert up["banner"] >= 22, up  # large type, on its side too
         expect(phone.locator("#time-left")).to_have_text("0s")
         expect(phone.locator("#control-source")).to_have_attribute("data-source", "default")
         expect(phone.locator("#trial-result")).to_be_visible(timeout=30_000)
