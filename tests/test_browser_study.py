@@ -676,7 +676,15 @@ def test_researcher_makes_a_study_with_a_questionnaire_and_locations_in_the_dash
     res.click("#create-study")
     expect(res.locator("#err-locations")).to_contain_text("1..13")
     expect(res.locator("#err-questionnaire-likert-0")).to_have_text("")
+    # what a condition's learner starts from: a saved policy needs its id
+    second = res.locator("#conditions tr[data-condition='1']")
+    expect(second.locator(".cond-policy-id")).to_be_hidden()
+    second.locator(".cond-start").select_option("policy")
+    expect(second.locator(".cond-policy-id")).to_be_visible()
     res.fill("#study-loc-indices", "4, 7")
+    res.click("#create-study")
+    expect(res.locator("#err-conditions-1")).not_to_have_text("")
+    second.locator(".cond-start").select_option("crowd")
     res.click("#create-study")
     expect(res.locator("#study-page h2")).to_contain_text("Questions after play")
     sid = int(res.locator("#study-page").get_attribute("data-study") or 0)
@@ -686,6 +694,7 @@ def test_researcher_makes_a_study_with_a_questionnaire_and_locations_in_the_dash
     assert made["locations"]["scheme"] == "fixed" and made["locations"]["indices"] == [4, 7]
     assert made["conditions"][0]["learner_kind"] == "roger_temporal"
     assert made["conditions"][0]["learner_params"] == TEMPORAL
+    assert [c["start_policy"] for c in made["conditions"]] == ["fresh", "crowd"]
     assert made["questionnaire"] == {
         "likert": [
             {

@@ -421,19 +421,32 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
     });
     const hgc = el("input", { class: "cond-hgc", type: "checkbox", "aria-label": "helper offered" });
     hgc.checked = c.hgc_offered;
+    // What the learner starts from: nothing, the study's crowd policy, or a saved policy (by id).
+    const start = el("select", { class: "cond-start", "aria-label": "learner starts from" },
+      el("option", { value: "fresh" }, "fresh"), el("option", { value: "crowd" }, "the crowd policy"),
+      el("option", { value: "policy" }, "a saved policy"));
+    start.value = c.start_policy ?? "fresh";
+    const policyId = el("input", { class: "cond-policy-id", type: "number", min: "1", step: "1", placeholder: "policy id",
+      "aria-label": "saved policy id", value: c.start_policy_id == null ? "" : String(c.start_policy_id) });
+    const showPolicyId = (): void => { policyId.hidden = start.value !== "policy"; };
+    start.addEventListener("change", showPolicyId);
+    showPolicyId();
     const inputs = [
       el("input", { class: "cond-name", value: c.name, "aria-label": "condition name" }),
       learner,
       params,
       el("input", { class: "cond-tau", type: "number", min: "0", max: "1", step: "0.05", value: String(c.tau), "aria-label": "tau" }),
       hgc,
+      start,
+      policyId,
     ];
     const key = `conditions.${i}`;
     for (const input of inputs) {
       describe(input, key);
       if (!draft) input.setAttribute("disabled", "");
     }
-    const tr = el("tr", { "data-condition": String(i) }, ...inputs.map((x) => el("td", {}, x)), el("td", {}, errorSpan(key)));
+    const cells = [...inputs.slice(0, 5).map((x) => el("td", {}, x)), el("td", {}, start, " ", policyId)];
+    const tr = el("tr", { "data-condition": String(i) }, ...cells, el("td", {}, errorSpan(key)));
     kept.set(tr, c);
     condRows.append(tr);
   };
@@ -466,9 +479,11 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
         hgc_offered: (tr.querySelector(".cond-hgc") as HTMLInputElement).checked,
       };
       if ("params" in parsed) c.learner_params = parsed.params;
-      if (was?.start_policy !== undefined) {
-        c.start_policy = was.start_policy;
-        c.start_policy_id = was.start_policy_id ?? null;
+      const start = (tr.querySelector(".cond-start") as HTMLSelectElement).value;
+      const id = (tr.querySelector(".cond-policy-id") as HTMLInputElement).value.trim();
+      if (start !== "fresh" || was?.start_policy !== undefined) {
+        c.start_policy = start;
+        c.start_policy_id = start === "policy" && id !== "" ? Number(id) : null;
       }
       return c;
     });
@@ -548,7 +563,7 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
     field("completion_codes.completed", "Completion code", code),
     field("completion_codes.declined", "Code for a declined consent", declinedCode, "(blank: none)"),
     field("completion_redirect", "Completion redirect ({code})", redirect),
-    el("table", { class: "data" }, el("thead", {}, el("tr", {}, ...["Condition", "Learner", "Learner settings (JSON)", "τ", "Helper", ""].map((h) => el("th", {}, h)))), condRows),
+    el("table", { class: "data" }, el("thead", {}, el("tr", {}, ...["Condition", "Learner", "Learner settings (JSON)", "τ", "Helper", "Starts from", ""].map((h) => el("th", {}, h)))), condRows),
     errorSpan("conditions"),
     el("div", { class: "row" }, moreCond, save),
   );
