@@ -378,6 +378,7 @@ SCREEN = """() => { const d = document.documentElement;
         ("iPhone SE", False, True),
         (DEVICE, True, True),
         (DEVICE, True, False),
+        ("iPhone SE", True, True),
     ],
 )
 def test_every_trial_fits_the_phone_screen_and_the_stick_stays_put(
