@@ -563,7 +563,7 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
     field("completion_codes.completed", "Completion code", code),
     field("completion_codes.declined", "Code for a declined consent", declinedCode, "(blank: none)"),
     field("completion_redirect", "Completion redirect ({code})", redirect),
-    el("table", { class: "data" }, el("thead", {}, el("tr", {}, ...["Condition", "Learner", "Learner settings (JSON)", "τ", "Helper", "Starts from", ""].map((h) => el("th", {}, h)))), condRows),
+    el("div", { class: "scroll" }, el("table", { class: "data" }, el("thead", {}, el("tr", {}, ...["Condition", "Learner", "Learner settings (JSON)", "τ", "Helper", "Starts from", ""].map((h) => el("th", {}, h)))), condRows)),
     errorSpan("conditions"),
     el("div", { class: "row" }, moreCond, save),
   );
