@@ -259,7 +259,7 @@ def idle_seconds(live: LiveSession) -> float:
 def trial_time_up(live: LiveSession) -> bool:
     """Whether a live trial's time is up: the session's first episode (the trial) has
     used its ticks (the session has stopped, or is about to: ``stop_at_time_up``)."""
-    return live.stopped_at_time_up or live.time_left <= 0
+    return live.time_left <= 0
 
 
 def _load(db: Session, ref_pid: int) -> tuple[Participant, Study]:

@@ -461,13 +461,13 @@ class TrialLearner(LearnerInternals):
     policy_id: int | None = Field(None, description="the saved learner's policy (not live)")
 
 
-def _saved_trial_learner(db: Session, p: Participant) -> TrialLearner | None:
+def _saved_trial_learner(db: Session, participant_id: int) -> TrialLearner | None:
     """The learner of the participant's newest trial that saved one (at its end), read
     back from its policy; None if no trial has."""
     row = db.execute(
         select(Policy, ParticipantTrial.index)
         .join(ParticipantTrial, ParticipantTrial.session_id == Policy.session_id)
-        .where(ParticipantTrial.participant_id == p.id)
+        .where(ParticipantTrial.participant_id == participant_id)
         .order_by(Policy.id.desc())
         .limit(1)
     ).first()
@@ -494,22 +494,17 @@ async def participant_learner(
     process) the one their newest trial saved at its end (a real trial that learned
     something saves it); 409 when there is neither."""
 
-    def find() -> tuple[str | None, int | None]:
+    def find() -> tuple[int, str | None, int | None]:
         p = _participant(db, managed_study(db, user, study_id), participant_id)
         current = journey.unfinished_trial(p)
-        return _live_trial_session(db, p), None if current is None else current.index
+        return p.id, _live_trial_session(db, p), None if current is None else current.index
 
-    sid, index = await run_in_threadpool(find)
+    pid, sid, index = await run_in_threadpool(find)
     live = None if sid is None else registry.get(sid)
     if live is not None and live.state is not SessionState.ENDED:
         got = await learner_internals_of(live)
         return TrialLearner(**got.model_dump(), live=True, trial_index=index)
-
-    def saved() -> TrialLearner | None:
-        p = _participant(db, managed_study(db, user, study_id), participant_id)
-        return _saved_trial_learner(db, p)
-
-    kept = await run_in_threadpool(saved)
+    kept = await run_in_threadpool(_saved_trial_learner, db, pid)
     if kept is not None:
         return kept
     raise HTTPException(status.HTTP_409_CONFLICT, "no live trial of this participant here")
