@@ -546,6 +546,8 @@ def test_report_table_exclude_and_csv(client: TestClient):
     assert page["total"] == 2 and [r["platform_pid"] for r in page["items"]] == ["pid-1", "pid-0"]
     # both played the same actions: as consistent with each other as can be
     assert [r["reliability"] for r in page["items"]] == [1.0, 1.0]
+    # beside it, the frames it rests on: each played their whole 2 s trial (60 ticks)
+    assert [r["reliability_frames"] for r in page["items"]] == [60, 60], page["items"]
     page = client.get(
         f"/api/studies/{sid}/participants", params={"limit": 2, "offset": 2}, headers=h
     ).json()
@@ -571,6 +573,7 @@ def test_report_table_exclude_and_csv(client: TestClient):
         client.get(f"/api/studies/{sid}/participants.csv", headers=h).text)))  # fmt: skip
     assert "pid-3" not in [r["platform_pid"] for r in rows] and len(rows) == 4
     assert [r["reliability"] for r in rows] == ["1.0", "1.0", "", ""]
+    assert [r["reliability_frames"] for r in rows] == ["60", "60", "", ""]
     every = client.get(
         f"/api/studies/{sid}/participants.csv", params={"include_excluded": True}, headers=h
     )

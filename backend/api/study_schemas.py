@@ -260,6 +260,9 @@ class ParticipantRow(BaseModel):
         description="data-based reliability in (0, 1]: agreement of their demonstrations "
         "with the other participants' (null: too few demonstrated frames, or alone)",
     )
+    reliability_frames: int | None = Field(
+        None, description="the demonstrated frames the reliability estimate rests on"
+    )
     flags: list[str]
     device: str | None
     arrived_at: UtcDateTime | None

@@ -200,7 +200,7 @@ def collector_reliability(db: Session, study: Study) -> dict[int, float]:
         }
     by_participant = participant_reliability.estimate(db, study)
     users = dict(db.execute(select(Participant.id, Participant.user_id)).all())
-    return {int(users[p]): float(r) for p, r in by_participant.items() if p in users}
+    return {int(users[p]): j.reliability for p, j in by_participant.items() if p in users}
 
 
 def _matrix(blobs: Sequence[bytes | None], dim: int) -> np.ndarray:

@@ -6,7 +6,9 @@ what a model of the *other* participants' demonstrations does in the same percep
 :func:`backend.storage.demonstrations.load_demonstrations`): 1 for a participant as
 consistent with the crowd as its better half, less for one who disagrees. A participant
 with fewer than :data:`MIN_PAIRS` demonstrated frames, or a study with fewer than two such
-participants, gets none. Only the newest :data:`PAIRS_PER_SESSION` frames of each trial are
+participants, gets none; the table shows beside each estimate the frames it rests on, since
+one made from a few seconds of play is 1 or not by chance more than by merit (the better half
+of any crowd gets 1). Only the newest :data:`PAIRS_PER_SESSION` frames of each trial are
 read, and the estimate of a study is refitted at most every :data:`CACHE_SECONDS` (when a
 trial has ended since), so that a researcher's page polling the table during a live study
 does not take CPU from the sessions ticking beside it.
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import dataclass
 
 import numpy as np
 from sqlalchemy import func, select
@@ -30,7 +33,17 @@ MIN_PAIRS = 30
 PAIRS_PER_SESSION = 600
 CACHE_SECONDS = 30.0
 
-_cache: dict[tuple[str, int], tuple[float, int, dict[int, float]]] = {}
+
+@dataclass(frozen=True)
+class Judgement:
+    """A participant's estimate: ``reliability`` in (0, 1] from ``frames`` demonstrated
+    frames (those the estimate read: at most PAIRS_PER_SESSION per trial, 1 000 in all)."""
+
+    reliability: float
+    frames: int
+
+
+_cache: dict[tuple[str, int], tuple[float, int, dict[int, Judgement]]] = {}
 _lock = threading.Lock()
 
 
@@ -45,8 +58,8 @@ def _ended_trials(db: Session, study_id: int) -> int:
     )
 
 
-def estimate(db: Session, study: Study) -> dict[int, float]:
-    """Participant id → reliability in (0, 1], for those who can be judged (uncached)."""
+def estimate(db: Session, study: Study) -> dict[int, Judgement]:
+    """Participant id → their judgement, for those who can be judged (uncached)."""
     rows = db.execute(
         select(ParticipantTrial.session_id, Participant.id, Participant.user_id)
         .join(Participant, Participant.id == ParticipantTrial.participant_id)
@@ -79,12 +92,12 @@ def estimate(db: Session, study: Study) -> dict[int, float]:
         max_per_demonstrator=1000,
     )
     return {
-        by_user[int(u)]: round(float(r), 4)
-        for u, r in zip(est.demonstrators, est.reliability, strict=True)
+        by_user[int(u)]: Judgement(round(float(r), 4), int(n))
+        for u, r, n in zip(est.demonstrators, est.reliability, est.samples, strict=True)
     }
 
 
-def cached_estimate(db: Session, study: Study) -> dict[int, float]:
+def cached_estimate(db: Session, study: Study) -> dict[int, Judgement]:
     """:func:`estimate`, refitted only when a trial has ended since the last fit and that
     fit is CACHE_SECONDS old."""
     now = time.monotonic()

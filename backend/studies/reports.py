@@ -26,6 +26,7 @@ from backend.storage.models import (
     as_utc,
 )
 from backend.studies.assignment import condition_counts
+from backend.studies.reliability import Judgement
 
 SORTS = {
     "id": Participant.id,
@@ -148,9 +149,9 @@ def timeline(db: Session, study: Study) -> list[dict[str, Any]]:
 PARTICIPANT_COLUMNS = (
     "participant", "platform", "platform_pid", "platform_study", "platform_session",
     "condition", "status", "current_trial", "trials_played", "trials_counted",
-    "active_share", "lag_p50", "reliability", "flags", "device", "arrived_at", "consented_at",
-    "declined_at", "completed_at", "abandoned_at", "excluded_at", "exclude_reason",
-    "completion_code", "entry_params",
+    "active_share", "lag_p50", "reliability", "reliability_frames", "flags", "device",
+    "arrived_at", "consented_at", "declined_at", "completed_at", "abandoned_at", "excluded_at",
+    "exclude_reason", "completion_code", "entry_params",
 )  # fmt: skip
 
 
@@ -158,7 +159,7 @@ def participant_rows(
     db: Session,
     study: Study,
     include_excluded: bool = False,
-    reliability: dict[int, float] | None = None,
+    reliability: dict[int, Judgement] | None = None,
 ) -> Iterator[Sequence[Any]]:
     """Rows of the participants CSV (:data:`PARTICIPANT_COLUMNS`), oldest first;
     ``reliability`` maps participant ids to their estimate (:mod:`.reliability`)."""
@@ -169,10 +170,12 @@ def participant_rows(
         q = q.where(Participant.status != ParticipantStatus.EXCLUDED)
     for p in db.scalars(q):
         f = _figures(db, p, names)
+        j = judged.get(p.id)
         yield (
             p.id, p.platform, p.platform_pid, p.platform_study, p.platform_session,
             f.condition, p.status.value, p.current_trial, f.trials_played, p.trials_counted,
-            f.active_share, f.lag_p50, judged.get(p.id), ";".join(f.flags), p.device, p.arrived_at,
+            f.active_share, f.lag_p50, None if j is None else j.reliability,
+            None if j is None else j.frames, ";".join(f.flags), p.device, p.arrived_at,
             p.consented_at, p.declined_at, p.completed_at, p.abandoned_at, p.excluded_at,
             p.exclude_reason, p.completion_code, json.dumps(p.entry_params, sort_keys=True),
         )  # fmt: skip

@@ -326,9 +326,10 @@ def _row(
     db: Session,
     f: reports.ParticipantFigures,
     registry: SessionRegistry,
-    reliability: dict[int, float] | None = None,
+    reliability: dict[int, study_reliability.Judgement] | None = None,
 ) -> ParticipantRow:
     p = f.participant
+    judged = (reliability or {}).get(p.id)
     current = journey.unfinished_trial(p)
     sid = None
     if current is not None and current.session_id is not None:
@@ -348,7 +349,8 @@ def _row(
         trials_counted=p.trials_counted,
         active_share=f.active_share,
         lag_p50=f.lag_p50,
-        reliability=(reliability or {}).get(p.id),
+        reliability=None if judged is None else judged.reliability,
+        reliability_frames=None if judged is None else judged.frames,
         flags=f.flags,
         device=p.device,
         arrived_at=p.arrived_at,

@@ -59,6 +59,7 @@ interface Row {
   active_share: number | null;
   lag_p50: number | null;
   reliability: number | null;
+  reliability_frames: number | null;
   flags: string[];
   session_id: string | null;
 }
@@ -96,6 +97,15 @@ function forbidden(root: HTMLElement): () => void {
 
 function pct(v: number | null): string {
   return v === null ? "—" : `${Math.round(100 * v)}%`;
+}
+
+/** The estimate and the frames it rests on: the better half of any crowd gets 100 %, and
+ * from a few seconds of play that says little. */
+function reliabilityCell(r: Row): HTMLElement {
+  if (r.reliability === null) return el("td", { title: "not judged: too few demonstrated frames, or nobody to compare with" }, "—");
+  const frames = r.reliability_frames ?? 0;
+  return el("td", { class: "reliability", title: `against the other participants' demonstrations, from ${frames} frames (${(frames / 30).toFixed(0)} s); 100% is the better half of the crowd` },
+    pct(r.reliability), el("small", { class: "muted" }, ` · ${frames} fr`));
 }
 
 // --- #/studies ------------------------------------------------------------------------
@@ -262,7 +272,7 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
           el("td", { class: "pid" }, r.platform_pid ?? "—"), // text, never HTML
           el("td", {}, r.condition), el("td", { class: "status" }, r.status === "trial" ? `trial ${r.current_trial}` : r.status),
           el("td", {}, String(r.trials_played)), el("td", {}, String(r.trials_counted)), el("td", {}, pct(r.active_share)),
-          el("td", {}, r.lag_p50 === null ? "—" : `${r.lag_p50} fr`), el("td", {}, pct(r.reliability)), el("td", {}, r.flags.join(", ")),
+          el("td", {}, r.lag_p50 === null ? "—" : `${r.lag_p50} fr`), reliabilityCell(r), el("td", {}, r.flags.join(", ")),
           el("td", {}, r.session_id !== null ? w : null, r.session_id !== null ? endSession(r) : null, r.status !== "excluded" ? exclude(r) : null),
         );
       }))));
