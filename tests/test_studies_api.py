@@ -688,6 +688,35 @@ def test_a_trial_stops_at_its_time_up_and_logs_only_the_trial(client: TestClient
     assert policy.json()["session_id"] == view["session_id"]
 
 
+def test_a_study_that_keeps_no_trial_learners_saves_none(client: TestClient):
+    """A large study can keep its trials' learners off the disk: the trial is recorded as
+    ever, its learner is not saved (the study page then has none to show); the choice can
+    change once the study has opened, and the next trial keeps its learner."""
+    h = researcher(client)
+    s = new_study(client, h, practice=False, trials_per_participant=2, questionnaire=None,
+                  keep_trial_learners=False, trial_seconds=1)  # fmt: skip
+    assert s["keep_trial_learners"] is False
+    p = Participant(client, s["slug"])
+    p.enter({"PROLIFIC_PID": "no-keep"})
+    p.call("POST", "/consent", {"accept": True})
+    policies = lambda: len(client.get("/api/policies", headers=admin_headers(client)).json())  # noqa: E731
+    before = policies()
+    out = p.play()
+    assert out["counted"] is True and out["ended_at"] is not None
+    assert policies() == before
+    pid = client.get(f"/api/studies/{s['id']}/participants", headers=h).json()["items"][0]["id"]
+    learner = f"/api/studies/{s['id']}/participants/{pid}/learner"
+    got = client.get(learner, headers=h)
+    assert got.status_code == 409 and "keeps no trial learners" in got.text, got.text
+    r = client.patch(f"/api/studies/{s['id']}", json={"keep_trial_learners": True}, headers=h)
+    assert r.status_code == 200 and r.json()["keep_trial_learners"] is True, r.text
+    p.play()
+    got = client.get(learner, headers=h)
+    assert got.status_code == 200 and got.json()["trial_index"] == 2, got.text
+    r = client.patch(f"/api/studies/{s['id']}", json={"keep_trial_learners": None}, headers=h)
+    assert r.status_code == 422, r.text
+
+
 def test_mturk_worker_gets_the_hit_submit_form_for_mturk_hosts_only(client: TestClient):
     h = researcher(client)
     s = new_study(client, h, practice=False, trials_per_participant=1, questionnaire=None,

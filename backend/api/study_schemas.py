@@ -123,6 +123,11 @@ class StudyFields(_In):
     entry_params: list[str] = Field(default_factory=list, max_length=20)
     min_active_share: float | None = Field(None, ge=0, le=1, description="default: settings")
     abandon_after_seconds: float | None = Field(None, ge=60, le=7 * 86400)
+    keep_trial_learners: bool = Field(
+        True,
+        description="save each real trial's learner as a policy at its end (off: a large "
+        "study's learners, up to tens of MB each, are not kept)",
+    )
 
     @field_validator("completion_redirect")
     @classmethod
@@ -177,6 +182,7 @@ class StudyUpdate(_In):
     entry_params: list[str] | None = Field(None, max_length=20)
     min_active_share: float | None = Field(None, ge=0, le=1)
     abandon_after_seconds: float | None = Field(None, ge=60, le=7 * 86400)
+    keep_trial_learners: bool | None = None
     conditions: list[ConditionIn] | None = Field(None, min_length=1, max_length=10)
 
     _redirect = field_validator("completion_redirect")(StudyFields._redirect.__func__)  # type: ignore[attr-defined]
@@ -219,6 +225,7 @@ class StudyOut(BaseModel):
     entry_params: list[str]
     min_active_share: float
     abandon_after_seconds: float
+    keep_trial_learners: bool
     conditions: list[ConditionOut]
 
 

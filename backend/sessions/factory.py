@@ -87,6 +87,9 @@ class SessionSpec:
     # (live until ended) instead of starting the next episode, so nothing is logged or
     # learned after the trial (a study's trial).
     stop_at_time_up: bool = False
+    # Off: the learner is never saved as a policy when the session ends (idle, shut down,
+    # failed, a trial over), whoever asks: a study that keeps no trial learners.
+    keep_learner: bool = True
     shootout: ShootoutSetup | None = None
 
     def check(self) -> None:

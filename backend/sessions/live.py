@@ -56,7 +56,8 @@ the learner as a policy (``save_policy``, see the recorder), then stops the lear
 (``close``: a worker process ends), closes the episode, marks the row ended and sends every
 client a fatal ``error`` with the code it was given. The server ends sessions itself,
 saving the learner, in three cases: shutdown (``server_shutting_down``), idle end (no client
-for the registry's idle period) and a failed learner (``learner_failed``).
+for the registry's idle period) and a failed learner (``learner_failed``); a spec that
+says not to ``keep_learner`` (a study keeping no trial learners) saves in none.
 
 Shootouts. A session with a :attr:`LiveSession.match` (a :class:`~backend.loop.shootout.
 ShootoutMatch`, set by the shootout service before the first join) asks it after every tick
@@ -516,7 +517,8 @@ class LiveSession:
         policy_meta: dict[str, Any] | None = None,
     ) -> None:
         """Stop ticking, optionally save the learner as a policy (named ``policy_name``,
-        default "<reason> snapshot", ``policy_meta`` added to its metadata), close the
+        default "<reason> snapshot", ``policy_meta`` added to its metadata; never when the
+        spec says not to ``keep_learner``), close the
         episode, mark the row ended and tell the clients (a fatal ``error`` with ``code``;
         ``message``, default "session <reason>", gets what happened to the learner
         appended).
@@ -537,7 +539,7 @@ class LiveSession:
             if self._task is not None:
                 with contextlib.suppress(asyncio.CancelledError):
                     await self._task
-            if save_policy:
+            if save_policy and self.spec.keep_learner:
                 text += "; " + await self.recorder.save_policy(
                     reason,
                     snapshot_timeout,

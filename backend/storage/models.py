@@ -40,6 +40,7 @@ from sqlalchemy import (
     Text,
     UniqueConstraint,
     func,
+    true,
 )
 from sqlalchemy.dialects import postgresql
 from sqlalchemy.engine import Dialect
@@ -451,6 +452,12 @@ class Study(Base):
     entry_params: Mapped[list[Any]] = mapped_column(JSONDoc, default=list)
     min_active_share: Mapped[float] = mapped_column(Float, default=0.5)
     abandon_after_seconds: Mapped[float] = mapped_column(Float, default=1800.0)
+    keep_trial_learners: Mapped[bool] = mapped_column(
+        Boolean,
+        default=True,
+        server_default=true(),
+        doc="save each real trial's learner as a policy at its end",
+    )
     state: Mapped[StudyState] = mapped_column(_str_enum(StudyState), default=StudyState.DRAFT)
     owner_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="SET NULL"))
     created_at: Mapped[datetime] = mapped_column(

@@ -75,4 +75,5 @@ def trial_spec(
         trial_seconds=plan.seconds,
         learning=not plan.practice,
         stop_at_time_up=True,
+        keep_learner=study.keep_trial_learners,
     )

@@ -116,6 +116,7 @@ def study_out(s: Study) -> StudyOut:
         entry_params=list(s.entry_params or []),
         min_active_share=s.min_active_share,
         abandon_after_seconds=s.abandon_after_seconds,
+        keep_trial_learners=s.keep_trial_learners,
         conditions=[
             ConditionOut(
                 id=c.id,
@@ -494,14 +495,16 @@ async def participant_learner(
     shows it to a session's owner (its experts; the temporal ROGER's consolidations);
     otherwise (between trials, after the last, or while the live trial ticks in another
     process) the one their newest trial saved at its end (a real trial that learned
-    something saves it); 409 when there is neither."""
+    something saves it, unless the study keeps none); 409 when there is neither."""
 
-    def find() -> tuple[int, str | None, int | None]:
-        p = _participant(db, managed_study(db, user, study_id), participant_id)
+    def find() -> tuple[int, str | None, int | None, bool]:
+        study = managed_study(db, user, study_id)
+        p = _participant(db, study, participant_id)
         current = journey.unfinished_trial(p)
-        return p.id, _live_trial_session(db, p), None if current is None else current.index
+        index = None if current is None else current.index
+        return p.id, _live_trial_session(db, p), index, study.keep_trial_learners
 
-    pid, sid, index = await run_in_threadpool(find)
+    pid, sid, index, keeps = await run_in_threadpool(find)
     live = None if sid is None else registry.get(sid)
     if live is not None and live.state is not SessionState.ENDED:
         got = await learner_internals_of(live)
@@ -509,7 +512,11 @@ async def participant_learner(
     kept = await run_in_threadpool(_saved_trial_learner, db, pid)
     if kept is not None:
         return kept
-    raise HTTPException(status.HTTP_409_CONFLICT, "no live trial of this participant here")
+    raise HTTPException(
+        status.HTTP_409_CONFLICT,
+        "no live trial of this participant here, and no learner kept"
+        + ("" if keeps else " (the study keeps no trial learners)"),
+    )
 
 
 async def _end_live(

@@ -67,6 +67,7 @@ export interface Study {
   entry_params: string[];
   min_active_share: number;
   abandon_after_seconds: number;
+  keep_trial_learners: boolean;
   completion_codes: { completed: string; declined: string | null };
   completion_redirect: string | null;
   conditions: Condition[];
@@ -312,6 +313,8 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
   const code = el("input", { id: "study-code", value: s?.completion_codes.completed ?? "" });
   const declinedCode = el("input", { id: "study-declined-code", value: s?.completion_codes.declined ?? "", placeholder: "none" });
   const extraTrials = num("study-extra-trials", s?.extra_trials ?? 1, "0", "10");
+  const keepLearners = el("input", { id: "study-keep-learners", type: "checkbox" });
+  keepLearners.checked = s?.keep_trial_learners ?? true;
 
   // -- the window, the entry parameters, the completion rule ------------------------------
   const zone = Intl.DateTimeFormat().resolvedOptions().timeZone || "your time zone";
@@ -499,6 +502,7 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
       consent_md: consent.value, instructions_md: instructions.value,
       questionnaire: likert.length === 0 && free === "" ? null : { likert, free_text: free === "" ? null : free },
       target_per_condition: Number(target.value),
+      keep_trial_learners: keepLearners.checked,
       completion_codes: { completed: code.value, declined: declinedCode.value.trim() === "" ? null : declinedCode.value.trim() },
       completion_redirect: redirect.value.trim() === "" ? null : redirect.value.trim(),
       conditions,
@@ -559,6 +563,7 @@ export async function studyForm(opts: StudyFormOptions): Promise<HTMLFormElement
     field("consent_md", "Consent text (Markdown)", consent), field("instructions_md", "Instructions (Markdown)", instructions),
     questionnaireBox,
     field("target_per_condition", "Participants per condition", target),
+    check("keep_trial_learners", "keep each trial's learner (saved as a policy at the trial's end: the study page shows it, an admin can field-test it; up to tens of MB each)", keepLearners),
     rulesBox, entryBox,
     field("completion_codes.completed", "Completion code", code),
     field("completion_codes.declined", "Code for a declined consent", declinedCode, "(blank: none)"),
