@@ -686,6 +686,8 @@ def test_researcher_makes_a_study_with_a_questionnaire_and_locations_in_the_dash
     res.click("#create-study")
     expect(res.locator("#err-conditions-1")).not_to_have_text("")
     second.locator(".cond-start").select_option("crowd")
+    expect(res.locator("#study-keep-learners")).to_be_checked()  # kept unless told
+    res.uncheck("#study-keep-learners")
     res.click("#create-study")
     expect(res.locator("#study-page h2")).to_contain_text("Questions after play")
     sid = int(res.locator("#study-page").get_attribute("data-study") or 0)
@@ -696,6 +698,7 @@ def test_researcher_makes_a_study_with_a_questionnaire_and_locations_in_the_dash
     assert made["conditions"][0]["learner_kind"] == "roger_temporal"
     assert made["conditions"][0]["learner_params"] == TEMPORAL
     assert [c["start_policy"] for c in made["conditions"]] == ["fresh", "crowd"]
+    assert made["keep_trial_learners"] is False
     assert made["questionnaire"] == {
         "likert": [
             {
@@ -710,6 +713,7 @@ def test_researcher_makes_a_study_with_a_questionnaire_and_locations_in_the_dash
     # the edit form shows what was saved; a draft's questionnaire can still change
     res.click("#edit-study summary")
     expect(res.locator("#study-edit-form #study-loc-indices")).to_have_value("4, 7")
+    expect(res.locator("#study-edit-form #study-keep-learners")).not_to_be_checked()
     shown = res.locator("#study-edit-form .cond-params").first.input_value()
     assert json.loads(shown) == TEMPORAL
     expect(res.locator("#study-edit-form .q-prompt")).to_have_value("The robot understood me")
