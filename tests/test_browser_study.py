@@ -252,6 +252,21 @@ def test_whole_journey_by_keyboard_to_the_completion_code(page: Page, server: st
     with urllib.request.urlopen(req, timeout=30) as r:
         answers = r.read().decode()
     assert ",likert_0,The robot learned from me,3," in answers and "It walked well." in answers
+    # the researcher sees the learner the trial saved, what it weighs, and deletes it
+    # (a first click arms the button, the second deletes)
+    res = page.context.browser.new_context(viewport={"width": 1280, "height": 1000}).new_page()
+    _login_admin(res, server)
+    res.goto(f"{server}/#/studies/{s['id']}")
+    kept = res.locator("#trial-learners")
+    expect(kept).to_have_text(re.compile(r"^Trial learners kept: 1, \d+\.\d MB$"))
+    drop = res.locator("#delete-trial-learners")
+    drop.click()
+    expect(drop).to_contain_text("Delete 1 learners")
+    drop.click()
+    expect(res.locator("#study-status")).to_contain_text("deleted 1 trial learners")
+    expect(kept).to_have_text("Trial learners kept: 0, 0.0 MB")
+    expect(drop).to_be_disabled()
+    res.context.close()
     # reloading the finished study shows the code again, never a second run
     page.reload()
     expect(page.locator("#completion-code")).to_have_text("KEYS2027")
@@ -771,6 +786,15 @@ def test_researcher_makes_a_study_with_a_questionnaire_and_locations_in_the_dash
     part.click("#send-answers")
     expect(part.locator("#completion-code")).to_have_text("QUEST2027")
     part.context.close()
+    # a study that keeps no trial learners kept none, and says so
+    res = browser.new_context(viewport={"width": 1280, "height": 1000}).new_page()
+    _login_admin(res, server)
+    res.goto(f"{server}/#/studies/{sid}")
+    expect(res.locator("#trial-learners")).to_have_text(
+        "Trial learners kept: 0, 0.0 MB · the study keeps no more"
+    )
+    expect(res.locator("#delete-trial-learners")).to_be_disabled()
+    res.context.close()
 
 
 def test_researcher_sets_the_window_and_entry_params_in_the_dashboard(

@@ -715,6 +715,28 @@ def test_a_study_that_keeps_no_trial_learners_saves_none(client: TestClient):
     assert got.status_code == 200 and got.json()["trial_index"] == 2, got.text
     r = client.patch(f"/api/studies/{s['id']}", json={"keep_trial_learners": None}, headers=h)
     assert r.status_code == 422, r.text
+    # what they weigh, and their deletion in one go: but not one a condition starts from
+    kept = f"/api/studies/{s['id']}/trial-learners"
+    t = client.get(kept, headers=h).json()
+    assert t["count"] == 1 and t["bytes"] > 1000 and t["in_use"] == 0, t
+    adm = admin_headers(client)  # a policy learned from a participant is the admin's to reuse
+    other = new_study(client, adm, state="draft", slug=f"from-{secrets.token_hex(3)}",
+                      conditions=[{"name": "A", "start_policy": "policy",
+                                   "start_policy_id": got.json()["policy_id"]}])  # fmt: skip
+    assert client.get(kept, headers=h).json()["in_use"] == 1
+    gone = client.delete(kept, headers=h).json()
+    assert gone["count"] == 0 and client.get(learner, headers=h).status_code == 200
+    r = client.patch(
+        f"/api/studies/{other['id']}", json={"conditions": [{"name": "A"}]}, headers=adm
+    )
+    assert r.status_code == 200, r.text
+    gone = client.delete(kept, headers=h).json()
+    assert gone["count"] == 1 and gone["bytes"] == t["bytes"], gone
+    assert client.get(kept, headers=h).json() == {
+        "count": 0, "bytes": 0, "in_use": 0, "keep_trial_learners": True
+    }  # fmt: skip
+    assert client.get(learner, headers=h).status_code == 409
+    assert p.call("GET", "/me")["trials_counted"] == 2  # the trials stay
 
 
 def test_mturk_worker_gets_the_hit_submit_form_for_mturk_hosts_only(client: TestClient):

@@ -444,3 +444,15 @@ class HeartbeatBody(_In):
 class QuestionnaireBody(_In):
     likert: list[int] = Field(default_factory=list, max_length=12)
     free_text: str | None = Field(None, max_length=5000)
+
+
+class TrialLearnersOut(BaseModel):
+    """The learners a study's trials saved (``GET``), or those just deleted (``DELETE``)."""
+
+    count: int = Field(description="saved trial learners (deleted ones, for DELETE)")
+    bytes: int = Field(description="their saved size")
+    in_use: int = Field(
+        description="of them, held by a study condition's start, a crowd version or a "
+        "shootout (never deleted here)"
+    )
+    keep_trial_learners: bool = Field(description="whether the study's trials save theirs")

@@ -46,6 +46,7 @@ from backend.api.study_schemas import (
     StudyStateChange,
     StudyUpdate,
     TimelinePoint,
+    TrialLearnersOut,
 )
 from backend.core.config import Settings
 from backend.learners.base import LearnerFormatError
@@ -69,7 +70,7 @@ from backend.storage.models import (
     UserKind,
     as_utc,
 )
-from backend.studies import journey, reports
+from backend.studies import journey, reports, trial_learners
 from backend.studies import reliability as study_reliability
 from backend.studies.lifecycle import TransitionError, check_study_transition
 from backend.studies.trials import n_locations, plan_trial, trial_spec
@@ -462,6 +463,32 @@ class TrialLearner(LearnerInternals):
     live: bool = Field(description="the live trial's learner; false: the one saved last")
     trial_index: int | None = None
     policy_id: int | None = Field(None, description="the saved learner's policy (not live)")
+
+
+@router.get("/{study_id}/trial-learners")
+def study_trial_learners(
+    study_id: PathRowId, user: StudyManager, db: SessionDep
+) -> TrialLearnersOut:
+    """How many learners the study's trials saved, and their size."""
+    study = managed_study(db, user, study_id)
+    t = trial_learners.totals(db, study)
+    return TrialLearnersOut(
+        count=t.count, bytes=t.bytes, in_use=t.in_use, keep_trial_learners=study.keep_trial_learners
+    )
+
+
+@router.delete("/{study_id}/trial-learners")
+def delete_study_trial_learners(
+    study_id: PathRowId, user: StudyManager, db: SessionDep
+) -> TrialLearnersOut:
+    """Delete the learners the study's trials saved, but those a condition starts from, a
+    crowd version or a shootout holds; what was deleted. Trials, samples and sessions stay;
+    a trial still being played saves its learner at its end unless the study keeps none."""
+    study = managed_study(db, user, study_id)
+    t = trial_learners.delete_unused(db, study)
+    return TrialLearnersOut(
+        count=t.count, bytes=t.bytes, in_use=0, keep_trial_learners=study.keep_trial_learners
+    )
 
 
 def _saved_trial_learner(db: Session, participant_id: int) -> TrialLearner | None:

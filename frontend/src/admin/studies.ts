@@ -95,6 +95,24 @@ function forbidden(root: HTMLElement): () => void {
   return () => undefined;
 }
 
+interface TrialLearners {
+  count: number;
+  bytes: number;
+  in_use: number;
+  keep_trial_learners: boolean;
+}
+
+function mb(bytes: number): string {
+  return `${(bytes / 1e6).toFixed(bytes < 1e7 ? 1 : 0)} MB`;
+}
+
+/** "Trial learners kept: 12, 3.4 MB (1 in use)", and whether more are being kept. */
+export function learnersLine(t: TrialLearners): string {
+  const held = t.in_use > 0 ? ` (${t.in_use} in use: a condition, crowd version or shootout holds it)` : "";
+  return `Trial learners kept: ${t.count}, ${mb(t.bytes)}${held}`
+    + (t.keep_trial_learners ? "" : " · the study keeps no more");
+}
+
 function pct(v: number | null): string {
   return v === null ? "—" : `${Math.round(100 * v)}%`;
 }
@@ -151,6 +169,10 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
   const exportParquet = el("button", { type: "button", id: "export-parquet" }, "Export Parquet");
   const exportCsv = el("button", { type: "button", id: "export-csv" }, "Export CSV");
   const exportButtons = [exportButton, exportParquet, exportCsv];
+  // the learners the trials saved: what they weigh, and deleting them (armed by a first click)
+  const learnersInfo = el("span", { id: "trial-learners" });
+  const dropLearners = el("button", { type: "button", id: "delete-trial-learners" }, "Delete the trial learners");
+  let learners: TrialLearners | null = null;
   const table = el("div", { id: "participants", class: "scroll" });
   const watch = el("div", { id: "participant-live" });
   const filterStatus = el("select", { id: "filter-status", "aria-label": "status" }, el("option", { value: "" }, "any status"),
@@ -254,6 +276,7 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
       : `current: version ${cur.number} of ${curve.points.length} · field test ${pct(cur.success_rate)} · learned / HCC ${cur.learned_over_hcc ?? "—"} · ${cur.participants} participants · ${cur.pairs_total} pairs`;
     const jobs = await api<ExportJob[]>(`/api/studies/${id}/exports`);
     showExport(jobs[0]);
+    showLearners(await api<TrialLearners>(`/api/studies/${id}/trial-learners`));
     const q = new URLSearchParams({ sort: sort.value, order: order.value, limit: String(limit), offset: String(offset) });
     if (filterStatus.value) q.set("status", filterStatus.value);
     if (filterCond.value) q.set("condition_id", filterCond.value);
@@ -287,6 +310,27 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
     get.addEventListener("click", () => void download(`/api/studies/${id}/exports/${job.id}/download`, `${study.slug}-${file}`).catch(report));
     exportInfo.replaceChildren(`export ${job.id} (${job.format}) done `, get);
   };
+  const showLearners = (t: TrialLearners): void => {
+    learners = t;
+    learnersInfo.textContent = learnersLine(t);
+    if (dropLearners.dataset.armed === undefined) dropLearners.disabled = t.count - t.in_use === 0;
+  };
+  dropLearners.addEventListener("click", () => {
+    const t = learners;
+    if (t === null) return;
+    if (dropLearners.dataset.armed === undefined) {
+      dropLearners.dataset.armed = "";
+      dropLearners.textContent = `Delete ${t.count - t.in_use} learners (${mb(t.bytes)}): sure?`;
+      setTimeout(() => { delete dropLearners.dataset.armed; dropLearners.textContent = "Delete the trial learners"; }, 5000);
+      return;
+    }
+    delete dropLearners.dataset.armed;
+    dropLearners.textContent = "Delete the trial learners";
+    api<TrialLearners>(`/api/studies/${id}/trial-learners`, { method: "DELETE" }).then((gone) => {
+      status.textContent = `deleted ${gone.count} trial learners (${mb(gone.bytes)})`;
+      return refresh();
+    }, report);
+  });
   const startExport = (format: ExportJob["format"]) => (): void => {
     api<ExportJob>(`/api/studies/${id}/exports`, { method: "POST", body: JSON.stringify({ format, include_excluded: false }) })
       .then((job) => showExport(job), report);
@@ -338,6 +382,7 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
     el("h3", {}, "Over time (minutes since the first arrival)"), plot,
     el("h3", {}, "Crowd policy (field-test rate against demonstrated pairs)"), crowdPlot, crowdInfo,
     el("div", { class: "row" }, ...exportButtons, exportInfo),
+    el("div", { class: "row" }, learnersInfo, dropLearners),
     el("h3", {}, "Participants"),
     el("div", { class: "row" }, filterStatus, filterCond, search, sort, order, prev, pageInfo, next),
     table, watch,
