@@ -688,10 +688,13 @@ def test_a_trial_stops_at_its_time_up_and_logs_only_the_trial(client: TestClient
     assert policy.json()["session_id"] == view["session_id"]
 
 
-def test_a_study_that_keeps_no_trial_learners_saves_none(client: TestClient):
+def test_a_study_that_keeps_no_trial_learners_saves_none(journey_client: TestClient):
     """A large study can keep its trials' learners off the disk: the trial is recorded as
     ever, its learner is not saved (the study page then has none to show); the choice can
-    change once the study has opened, and the next trial keeps its learner."""
+    change once the study has opened, and the next trial keeps its learner. Kept learners
+    are counted, weighed and deleted in one go (on both databases: the size is the
+    snapshots' length in SQL)."""
+    client = journey_client
     h = researcher(client)
     s = new_study(client, h, practice=False, trials_per_participant=2, questionnaire=None,
                   keep_trial_learners=False, trial_seconds=1)  # fmt: skip
