@@ -340,6 +340,12 @@ CALLS: dict[tuple[str, str], Callable[[World], Any]] = {
         "/api/studies/{study_id}/participants.csv"
     ),
     ("GET", "/api/studies/{study_id}/answers.csv"): _get("/api/studies/{study_id}/answers.csv"),
+    ("GET", "/api/studies/{study_id}/trial-learners"): _get(
+        "/api/studies/{study_id}/trial-learners"
+    ),
+    ("DELETE", "/api/studies/{study_id}/trial-learners"): lambda w: w.call(
+        "DELETE", f"/api/studies/{w.study_id}/trial-learners", w.admin
+    ),
     ("GET", "/api/studies/{study_id}/participants/{participant_id}/live"): lambda w: w.call(
         "GET",
         f"/api/studies/{w.study_id}/participants/{w.participant_id}/live",

@@ -390,6 +390,8 @@ MATRIX: dict[tuple[str, str], list[Case]] = {
     ("GET", "/api/studies/{study_id}/participants"): [Case(study_owner())],
     ("GET", "/api/studies/{study_id}/participants.csv"): [Case(study_owner())],
     ("GET", "/api/studies/{study_id}/answers.csv"): [Case(study_owner())],
+    ("GET", "/api/studies/{study_id}/trial-learners"): [Case(study_owner())],
+    ("DELETE", "/api/studies/{study_id}/trial-learners"): [Case(study_owner())],
     ("GET", "/api/studies/{study_id}/participants/{participant_id}/live"): [Case(study_owner())],
     # the matrix's participant has no live trial: the owner gets past the checks to the 409
     ("GET", "/api/studies/{study_id}/participants/{participant_id}/learner"): [

@@ -722,16 +722,25 @@ def test_a_study_that_keeps_no_trial_learners_saves_none(journey_client: TestCli
     kept = f"/api/studies/{s['id']}/trial-learners"
     t = client.get(kept, headers=h).json()
     assert t["count"] == 1 and t["bytes"] > 1000 and t["in_use"] == 0, t
-    adm = admin_headers(client)  # a policy learned from a participant is the admin's to reuse
-    other = new_study(client, adm, state="draft", slug=f"from-{secrets.token_hex(3)}",
+    # a participant's learner is the study's researcher's to reuse (a later study's start),
+    # and no other researcher's to see
+    saved = got.json()["policy_id"]
+    assert client.get(f"/api/policies/{saved}", headers=h).status_code == 200
+    assert saved in [q["id"] for q in client.get("/api/policies", headers=h).json()]
+    stranger = researcher(client)
+    assert client.get(f"/api/policies/{saved}", headers=stranger).status_code == 404
+    assert client.get("/api/policies", headers=stranger).json() == []
+    r = client.post("/api/studies", headers=stranger, json=study_body(
+        slug=f"not-{secrets.token_hex(3)}",
+        conditions=[{"name": "A", "start_policy": "policy", "start_policy_id": saved}]))  # fmt: skip
+    assert r.status_code == 404, r.text
+    other = new_study(client, h, state="draft", slug=f"from-{secrets.token_hex(3)}",
                       conditions=[{"name": "A", "start_policy": "policy",
                                    "start_policy_id": got.json()["policy_id"]}])  # fmt: skip
     assert client.get(kept, headers=h).json()["in_use"] == 1
     gone = client.delete(kept, headers=h).json()
     assert gone["count"] == 0 and client.get(learner, headers=h).status_code == 200
-    r = client.patch(
-        f"/api/studies/{other['id']}", json={"conditions": [{"name": "A"}]}, headers=adm
-    )
+    r = client.patch(f"/api/studies/{other['id']}", json={"conditions": [{"name": "A"}]}, headers=h)
     assert r.status_code == 200, r.text
     gone = client.delete(kept, headers=h).json()
     assert gone["count"] == 1 and gone["bytes"] == t["bytes"], gone

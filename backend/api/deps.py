@@ -15,14 +15,23 @@ from typing import Annotated
 
 from fastapi import Depends, HTTPException, Request, Response, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
-from sqlalchemy import select
+from sqlalchemy import ColumnElement, or_, select, true
 from sqlalchemy.orm import Session
 
 from backend.api.accounts import user_for_token
 from backend.core.config import Settings
 from backend.core.security import TokenError
 from backend.sessions.registry import SessionRegistry
-from backend.storage.models import Participant, PlaySession, Policy, Role, User, UserKind
+from backend.storage.models import (
+    Participant,
+    ParticipantTrial,
+    PlaySession,
+    Policy,
+    Role,
+    Study,
+    User,
+    UserKind,
+)
 
 _bearer = HTTPBearer(auto_error=False)
 
@@ -128,15 +137,28 @@ def owned_session(db: Session, user: User, public_id: str) -> PlaySession:
     return row
 
 
+def policies_visible_to(user: User) -> ColumnElement[bool]:
+    """Which policies ``user`` may see, as a condition on ``Policy``: every one for an
+    admin; otherwise those learned in ``user``'s own sessions and in the trials of the
+    studies ``user`` runs (a researcher reuses a participant's learner, e.g. as a later
+    study's start)."""
+    if user.role is Role.ADMIN:
+        return true()
+    own = select(PlaySession.id).where(PlaySession.user_id == user.id)
+    studied = (
+        select(ParticipantTrial.session_id)
+        .join(Participant, Participant.id == ParticipantTrial.participant_id)
+        .join(Study, Study.id == Participant.study_id)
+        .where(Study.owner_id == user.id, ParticipantTrial.session_id.is_not(None))
+    )
+    return or_(Policy.session_id.in_(own), Policy.session_id.in_(studied))
+
+
 def visible_policy(db: Session, user: User, policy_id: int) -> Policy:
-    """The saved policy if it came from one of ``user``'s sessions (or ``user`` is an
-    admin); 404 otherwise, also for another user's (policy ids are sequential: a 403 would
-    tell how many there are)."""
-    p = db.get(Policy, policy_id)
-    if p is not None and user.role is not Role.ADMIN:
-        sess = None if p.session_id is None else db.get(PlaySession, p.session_id)
-        if sess is None or sess.user_id != user.id:
-            p = None
+    """The saved policy if ``user`` may see it (:func:`policies_visible_to`); 404
+    otherwise, also for another user's (policy ids are sequential: a 403 would tell how
+    many there are)."""
+    p = db.scalar(select(Policy).where(Policy.id == policy_id, policies_visible_to(user)))
     if p is None:
         raise HTTPException(status.HTTP_404_NOT_FOUND, "no such policy")
     return p

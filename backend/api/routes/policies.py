@@ -21,12 +21,13 @@ from backend.api.deps import (
     RegistryDep,
     SessionDep,
     owned_session,
+    policies_visible_to,
     visible_policy,
 )
 from backend.api.ids import PathRowId
 from backend.api.timestamps import UtcDateTime
 from backend.sessions.snapshot import learner_from_bytes
-from backend.storage.models import PlaySession, Policy, Role, SessionState
+from backend.storage.models import PlaySession, Policy, SessionState
 
 router = APIRouter(prefix="/api/policies", tags=["policies"])
 
@@ -91,11 +92,9 @@ def _store(db: Session, p: Policy) -> PolicyOut:
 
 @router.get("")
 def list_policies(user: CurrentUser, db: SessionDep) -> list[PolicyOut]:
-    q = select(Policy).order_by(Policy.id.desc())
-    if user.role is not Role.ADMIN:
-        q = q.join(PlaySession, Policy.session_id == PlaySession.id).where(
-            PlaySession.user_id == user.id
-        )
+    """The policies the caller may see (:func:`~backend.api.deps.policies_visible_to`),
+    newest first."""
+    q = select(Policy).where(policies_visible_to(user)).order_by(Policy.id.desc())
     return [_out(p, db) for p in db.scalars(q)]
 
 
