@@ -738,6 +738,8 @@ def test_a_study_that_keeps_no_trial_learners_saves_none(journey_client: TestCli
                       conditions=[{"name": "A", "start_policy": "policy",
                                    "start_policy_id": got.json()["policy_id"]}])  # fmt: skip
     assert client.get(kept, headers=h).json()["in_use"] == 1
+    r = client.delete(f"/api/policies/{saved}", headers=h)  # not one by one either
+    assert r.status_code == 409 and other["slug"] in r.text, r.text
     gone = client.delete(kept, headers=h).json()
     assert gone["count"] == 0 and client.get(learner, headers=h).status_code == 200
     r = client.patch(f"/api/studies/{other['id']}", json={"conditions": [{"name": "A"}]}, headers=h)

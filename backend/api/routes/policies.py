@@ -27,7 +27,14 @@ from backend.api.deps import (
 from backend.api.ids import PathRowId
 from backend.api.timestamps import UtcDateTime
 from backend.sessions.snapshot import learner_from_bytes
-from backend.storage.models import PlaySession, Policy, SessionState
+from backend.storage.models import (
+    CrowdVersion,
+    PlaySession,
+    Policy,
+    SessionState,
+    Study,
+    StudyCondition,
+)
 
 router = APIRouter(prefix="/api/policies", tags=["policies"])
 
@@ -108,7 +115,23 @@ def get_policy(policy_id: PathRowId, user: CurrentUser, db: SessionDep) -> Polic
 
 @router.delete("/{policy_id}", status_code=status.HTTP_204_NO_CONTENT)
 def delete_policy(policy_id: PathRowId, user: CurrentUser, db: SessionDep) -> Response:
+    """Delete a saved policy; 409 while a study condition starts from it (its trials would
+    silently start fresh instead) or it is a crowd version's."""
     p = visible_policy(db, user, policy_id)
+    starts = db.scalars(
+        select(Study.slug)
+        .join(StudyCondition, StudyCondition.study_id == Study.id)
+        .where(StudyCondition.start_policy_id == p.id)
+        .distinct()
+    ).all()
+    if starts:
+        raise HTTPException(
+            status.HTTP_409_CONFLICT,
+            f"a condition of the studies {', '.join(sorted(starts))[:300]} starts from this "
+            "policy: change it first",
+        )
+    if db.scalar(select(CrowdVersion.id).where(CrowdVersion.policy_id == p.id).limit(1)):
+        raise HTTPException(status.HTTP_409_CONFLICT, "this policy is a crowd version's")
     db.delete(p)
     db.commit()
     return Response(status_code=status.HTTP_204_NO_CONTENT)
