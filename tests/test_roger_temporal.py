@@ -72,6 +72,38 @@ def _overlapping(seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
     return x, y
 
 
+def test_switch_confidence_adds_what_each_expert_knows_at_the_input() -> None:
+    """``switch_confidence`` c adds ``c · D/2 · log(σ²_prior / σ²_k(x))`` to each expert's
+    score in the Viterbi step, nothing else: the same training (it is a prediction
+    setting), the step's log-odds moved by exactly c times the experts' difference in
+    knowledge, towards the expert whose SOGP has seen inputs like ``x``."""
+    x, y = _overlapping()
+    plain = ROGERTemporal(1, 1, ROGERTemporalConfig(w=0.5, noise=0.01), seed=0)
+    sure = ROGERTemporal(
+        1, 1, ROGERTemporalConfig(w=0.5, noise=0.01, switch_confidence=2.0), seed=0
+    )
+    plain.update_many(x, y)
+    sure.update_many(x, y)
+    p, q = (m.particles_[m.best_particle()] for m in (plain, sure))
+    assert [e.n for e in p.experts] == [e.n for e in q.experts] and len(p.experts) == 2
+    for at in (-0.9, 0.9):  # only one behaviour was shown there
+        xv = np.array([at])
+        for m in (plain, sure):
+            m.begin_episode()
+        base, _ = plain._viterbi_step(xv, p)
+        moved, _ = sure._viterbi_step(xv, q)
+        know = sure._knowledge(xv, q, np.zeros(2))
+        shown = 0.3 * at + (0.6 if at < 0 else -0.6)  # A left, B right
+        holder = int(
+            np.argmin([abs(float(e.gp.predict_mean_var(xv)[0][0]) - shown) for e in q.experts])
+        )
+        assert np.all(know >= 0) and know[holder] > know[1 - holder] + 1.0, know
+        shift = np.log(moved[0] / moved[1]) - np.log(base[0] / base[1])
+        assert abs(shift - 2.0 * (know[0] - know[1])) < 1e-6
+        assert moved[holder] > base[holder]
+    assert plain.predict([0.0])[0].shape == (1,)  # off by default: the plain step
+
+
 def test_prediction_follows_a_coherent_expert_sequence() -> None:
     """A sweep across the aliased zone: the temporal learner switches once, where the input
     leaves the first behaviour's range, and the way back switches once too; ROGER samples

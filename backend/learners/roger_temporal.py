@@ -65,6 +65,7 @@ from backend.learners.split_refinement import (
 from backend.learners.switch_gate import SwitchGate
 
 _PRUNE = 1e-4
+_CONFIDENCE_TOP = 8  # experts whose predictive variance the Viterbi step reads (switch_confidence)
 _SWITCH_PRUNE_EVERY = 256  # updates between dropping the switch gate's dead lineages
 
 
@@ -106,6 +107,15 @@ class ROGERTemporalConfig(ROGERConfig):
         The softmax's ridge penalty per point.
     switch_lr : float
         AdaGrad's step size for the softmax's online updates.
+    switch_confidence : float
+        Weight ``c`` of what each expert knows at the input in prediction's Viterbi step:
+        ``c · D/2 · log(σ²_prior / σ²_k(x))`` added to the expert's score, ``σ²_k(x)`` its
+        SOGP's predictive variance (computed for the :data:`_CONFIDENCE_TOP` best-scored
+        experts; the others, as an expert with no data there, get 0). Where the robot has
+        drifted from the demonstrated states, an expert whose gate is broad because it holds
+        few points outscores the large experts' sharp gates, and its SOGP, knowing nothing
+        there, stops the robot; the term keeps the path with experts that have seen such
+        perceptions. 0: off.
     consolidation : SplitRefinementConfig or None
         The consolidation step (:meth:`ROGERTemporal.consolidate`): split moves of the
         predicting particle's experts on the window under a sticky HDP-HMM sequence prior
@@ -121,6 +131,7 @@ class ROGERTemporalConfig(ROGERConfig):
     switch_power: float = Field(1.0, gt=0, le=100)
     switch_l2: float = Field(1e-3, gt=0, le=1e3)
     switch_lr: float = Field(0.1, gt=0, le=10)
+    switch_confidence: float = Field(0.0, ge=0, le=100)
     consolidation: SplitRefinementConfig | None = None
 
 
@@ -371,8 +382,22 @@ class ROGERTemporal(ROGER):
         if not np.isfinite(prior).any():  # no active expert known (nothing learned yet)
             prior = base[:-1]
         logit = prior + self._switch_scores(x, p)
+        if self.config.switch_confidence > 0 and K > 1:
+            logit = logit + self.config.switch_confidence * self._knowledge(x, p, logit)
         prob = np.exp(logit - logit.max())
         return prob / prob.sum(), stay
+
+    def _knowledge(self, x: np.ndarray, p: _Particle, logit: np.ndarray) -> np.ndarray:
+        """``D/2 · log(σ²_prior / σ²_k(x))`` of the best-scored experts (0 for the rest):
+        how much more than the prior each expert's SOGP knows at ``x``, in nats of a
+        Gaussian predictive's normaliser."""
+        out = np.zeros(len(logit))
+        live = np.flatnonzero(np.isfinite(logit))
+        top = live[np.argsort(logit[live])[-_CONFIDENCE_TOP:]]
+        for j in top:
+            var = self._gp_mean_var(x, p.experts[j])[1]
+            out[j] = 0.5 * self.out_dim * math.log(self.prior_var_ / max(var, 1e-12))
+        return out
 
     def _switch_scores(self, x: np.ndarray, p: _Particle) -> np.ndarray:
         """How well each expert of ``p`` explains ``x``, in the Viterbi step's log units
