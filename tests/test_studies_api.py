@@ -730,9 +730,9 @@ def test_a_study_that_keeps_no_trial_learners_saves_none(journey_client: TestCli
     stranger = researcher(client)
     assert client.get(f"/api/policies/{saved}", headers=stranger).status_code == 404
     assert client.get("/api/policies", headers=stranger).json() == []
-    r = client.post("/api/studies", headers=stranger, json=study_body(
-        slug=f"not-{secrets.token_hex(3)}",
-        conditions=[{"name": "A", "start_policy": "policy", "start_policy_id": saved}]))  # fmt: skip
+    theirs = [{"name": "A", "start_policy": "policy", "start_policy_id": saved}]
+    body = study_body(slug=f"not-{secrets.token_hex(3)}", conditions=theirs)
+    r = client.post("/api/studies", headers=stranger, json=body)
     assert r.status_code == 404, r.text
     other = new_study(client, h, state="draft", slug=f"from-{secrets.token_hex(3)}",
                       conditions=[{"name": "A", "start_policy": "policy",
