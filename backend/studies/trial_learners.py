@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from sqlalchemy import CompoundSelect, Select, delete, func, select, union
+from sqlalchemy import CompoundSelect, Select, case, delete, func, select, union
 from sqlalchemy.orm import Session
 
 from backend.storage.models import (
@@ -36,10 +36,10 @@ class TrialLearnerTotals:
     in_use: int
 
 
-def _ids(study: Study) -> Select[tuple[int]]:
+def _of_study(q: Select, study: Study) -> Select:
+    """``q`` (over ``Policy``) narrowed to the policies learned in the study's trials."""
     return (
-        select(Policy.id)
-        .join(ParticipantTrial, ParticipantTrial.session_id == Policy.session_id)
+        q.join(ParticipantTrial, ParticipantTrial.session_id == Policy.session_id)
         .join(Participant, Participant.id == ParticipantTrial.participant_id)
         .where(Participant.study_id == study.id)
     )
@@ -60,36 +60,28 @@ CHUNK = 500
 
 def totals(db: Session, study: Study) -> TrialLearnerTotals:
     """How many learners the study's trials saved, their size, and how many are in use."""
-    ids = _ids(study).subquery()
-    count, size = db.execute(
-        select(
-            func.count(Policy.id), func.coalesce(func.sum(func.length(Policy.snapshot)), 0)
-        ).where(Policy.id.in_(select(ids.c.id)))
-    ).one()
-    held = 0
-    if count:
-        held = int(
-            db.scalar(
-                select(func.count(Policy.id)).where(
-                    Policy.id.in_(select(ids.c.id)),
-                    Policy.id.in_(_held()),
-                )
-            )
-            or 0
+    count, size, held = db.execute(
+        _of_study(
+            select(
+                func.count(Policy.id),
+                func.coalesce(func.sum(func.length(Policy.snapshot)), 0),
+                func.count(case((Policy.id.in_(_held()), 1))),
+            ),
+            study,
         )
-    return TrialLearnerTotals(int(count), int(size), held)
+    ).one()
+    return TrialLearnerTotals(int(count), int(size), int(held))
 
 
 def delete_unused(db: Session, study: Study) -> TrialLearnerTotals:
     """Delete the study's trial learners that nothing holds (commits); what was deleted."""
-    doomed = [int(i) for i in db.scalars(_ids(study).where(Policy.id.not_in(_held())))]
-    size = 0
-    for at in range(0, len(doomed), CHUNK):
-        part = doomed[at : at + CHUNK]
-        size += int(
-            db.scalar(select(func.sum(func.length(Policy.snapshot))).where(Policy.id.in_(part)))
-            or 0
+    doomed = db.execute(
+        _of_study(select(Policy.id, func.length(Policy.snapshot)), study).where(
+            Policy.id.not_in(_held())
         )
+    ).all()
+    for at in range(0, len(doomed), CHUNK):
+        part = [int(i) for i, _ in doomed[at : at + CHUNK]]
         db.execute(delete(Policy).where(Policy.id.in_(part)))
     db.commit()
-    return TrialLearnerTotals(len(doomed), size, 0)
+    return TrialLearnerTotals(len(doomed), sum(int(n or 0) for _, n in doomed), 0)

@@ -471,10 +471,7 @@ def study_trial_learners(
 ) -> TrialLearnersOut:
     """How many learners the study's trials saved, and their size."""
     study = managed_study(db, user, study_id)
-    t = trial_learners.totals(db, study)
-    return TrialLearnersOut(
-        count=t.count, bytes=t.bytes, in_use=t.in_use, keep_trial_learners=study.keep_trial_learners
-    )
+    return _trial_learners_out(study, trial_learners.totals(db, study))
 
 
 @router.delete("/{study_id}/trial-learners")
@@ -485,9 +482,12 @@ def delete_study_trial_learners(
     crowd version or a shootout holds; what was deleted. Trials, samples and sessions stay;
     a trial still being played saves its learner at its end unless the study keeps none."""
     study = managed_study(db, user, study_id)
-    t = trial_learners.delete_unused(db, study)
+    return _trial_learners_out(study, trial_learners.delete_unused(db, study))
+
+
+def _trial_learners_out(study: Study, t: trial_learners.TrialLearnerTotals) -> TrialLearnersOut:
     return TrialLearnersOut(
-        count=t.count, bytes=t.bytes, in_use=0, keep_trial_learners=study.keep_trial_learners
+        count=t.count, bytes=t.bytes, in_use=t.in_use, keep_trial_learners=study.keep_trial_learners
     )
 
 

@@ -107,7 +107,7 @@ function mb(bytes: number): string {
 }
 
 /** "Trial learners kept: 12, 3.4 MB (1 in use)", and whether more are being kept. */
-export function learnersLine(t: TrialLearners): string {
+function learnersLine(t: TrialLearners): string {
   const held = t.in_use > 0 ? ` (${t.in_use} in use: a condition, crowd version or shootout holds it)` : "";
   return `Trial learners kept: ${t.count}, ${mb(t.bytes)}${held}`
     + (t.keep_trial_learners ? "" : " · the study keeps no more");
@@ -173,6 +173,7 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
   const learnersInfo = el("span", { id: "trial-learners" });
   const dropLearners = el("button", { type: "button", id: "delete-trial-learners" }, "Delete the trial learners");
   let learners: TrialLearners | null = null;
+  let disarm: ReturnType<typeof setTimeout> | undefined;
   const table = el("div", { id: "participants", class: "scroll" });
   const watch = el("div", { id: "participant-live" });
   const filterStatus = el("select", { id: "filter-status", "aria-label": "status" }, el("option", { value: "" }, "any status"),
@@ -318,14 +319,15 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
   dropLearners.addEventListener("click", () => {
     const t = learners;
     if (t === null) return;
+    const unarm = (): void => { delete dropLearners.dataset.armed; dropLearners.textContent = "Delete the trial learners"; };
+    clearTimeout(disarm); // a disarm left from an earlier arming must not cut this one short
     if (dropLearners.dataset.armed === undefined) {
       dropLearners.dataset.armed = "";
       dropLearners.textContent = `Delete ${t.count - t.in_use} learners (${mb(t.bytes)}): sure?`;
-      setTimeout(() => { delete dropLearners.dataset.armed; dropLearners.textContent = "Delete the trial learners"; }, 5000);
+      disarm = setTimeout(unarm, 5000);
       return;
     }
-    delete dropLearners.dataset.armed;
-    dropLearners.textContent = "Delete the trial learners";
+    unarm();
     api<TrialLearners>(`/api/studies/${id}/trial-learners`, { method: "DELETE" }).then((gone) => {
       status.textContent = `deleted ${gone.count} trial learners (${mb(gone.bytes)})`;
       return refresh();
