@@ -351,7 +351,11 @@ class SessionRegistry:
             if live is None:  # ended meanwhile (over REST) while an earlier one was ending
                 continue
             learned = live.loop.learner.n_seen_ > 0
-            log.info("session %s idle: ending it (learner saved: %s)", public_id, learned)
+            log.info(
+                "session %s idle: ending it (learner saved: %s)",
+                public_id,
+                learned and live.spec.keep_learner,
+            )
             await self.end(public_id, reason="idle", save_policy=learned)
         ended = [k for k, s in self._sessions.items() if s.state is SessionState.ENDED]
         for public_id in ended:  # failed sessions end themselves; forget them too
