@@ -130,16 +130,15 @@ _SETTINGS: dict[tuple[str, str], TrainingSettings] = {
     # step, whose run prior is the sticky HDP-HMM's; the learner then recounts its
     # transitions from the refined labels.
     # UGS: the same consolidation once after training, on a window that holds every
-    # point. Tuning seeds 10-13 (13 x 1): 31 of 52 against 25 without. The Viterbi step
-    # weighs what each expert knows at the perception (switch_confidence 1): tuning seeds
-    # 10-15 (13 x 1), 52 of 78 against 46 without (SOGP 45): off the demonstrated states
-    # an expert of a few points, its gate broad, held the path and stopped the robot.
+    # point. Tuning seeds 10-13 (13 x 1): 31 of 52 against 25 without. On every task the
+    # Viterbi step weighs what each expert knows at the perception (the learner's default
+    # switch_confidence 1; tuning seeds in its docstring): off the demonstrated states an
+    # expert of a few points, its gate broad, held the path and stopped the robot.
     ("ugs", "roger_temporal"): TrainingSettings(
         {
             "w": 0.2,
             "window": 30000,
             "consolidation": _MGS_CONSOLIDATION,
-            "switch_confidence": 1.0,
         },
         6000 * 4,
         thin_by_state=False,

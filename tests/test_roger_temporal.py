@@ -78,7 +78,9 @@ def test_switch_confidence_adds_what_each_expert_knows_at_the_input() -> None:
     setting), the step's log-odds moved by exactly c times the experts' difference in
     knowledge, towards the expert whose SOGP has seen inputs like ``x``."""
     x, y = _overlapping()
-    plain = ROGERTemporal(1, 1, ROGERTemporalConfig(w=0.5, noise=0.01), seed=0)
+    plain = ROGERTemporal(
+        1, 1, ROGERTemporalConfig(w=0.5, noise=0.01, switch_confidence=0.0), seed=0
+    )
     sure = ROGERTemporal(
         1, 1, ROGERTemporalConfig(w=0.5, noise=0.01, switch_confidence=2.0), seed=0
     )
@@ -101,7 +103,7 @@ def test_switch_confidence_adds_what_each_expert_knows_at_the_input() -> None:
         shift = np.log(moved[0] / moved[1]) - np.log(base[0] / base[1])
         assert abs(shift - 2.0 * (know[0] - know[1])) < 1e-6
         assert moved[holder] > base[holder]
-    assert plain.predict([0.0])[0].shape == (1,)  # off by default: the plain step
+    assert plain.predict([0.0])[0].shape == (1,)  # off at 0: the plain step
 
 
 def test_prediction_follows_a_coherent_expert_sequence() -> None:
