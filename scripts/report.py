@@ -412,7 +412,6 @@ RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "roger_experts": roger_experts_table,
     "soccer": soccer_table,
     "soccer_quick": soccer_table,
-    "soccer_ugs": soccer_table,
     "sim_speed": sim_speed_table,
     "shootout": shootout_table,
     "subtask_switching": subtask_switching_table,
