@@ -505,6 +505,11 @@ class LiveSession:
         self.state = state
         await self.recorder.write_state(state)
 
+    def saves_learner(self, save_policy: bool) -> bool:
+        """Whether :meth:`end` with ``save_policy`` saves the learner: never when the spec
+        says not to ``keep_learner`` (a study keeping no trial learners)."""
+        return save_policy and self.spec.keep_learner
+
     async def end(
         self,
         reason: str = "ended",
@@ -539,7 +544,7 @@ class LiveSession:
             if self._task is not None:
                 with contextlib.suppress(asyncio.CancelledError):
                     await self._task
-            if save_policy and self.spec.keep_learner:
+            if self.saves_learner(save_policy):
                 text += "; " + await self.recorder.save_policy(
                     reason,
                     snapshot_timeout,

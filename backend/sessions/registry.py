@@ -354,7 +354,7 @@ class SessionRegistry:
             log.info(
                 "session %s idle: ending it (learner saved: %s)",
                 public_id,
-                learned and live.spec.keep_learner,
+                live.saves_learner(learned),
             )
             await self.end(public_id, reason="idle", save_policy=learned)
         ended = [k for k, s in self._sessions.items() if s.state is SessionState.ENDED]

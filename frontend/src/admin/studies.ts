@@ -174,6 +174,7 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
   const dropLearners = el("button", { type: "button", id: "delete-trial-learners" }, "Delete the trial learners");
   let learners: TrialLearners | null = null;
   let disarm: ReturnType<typeof setTimeout> | undefined;
+  const unarm = (): void => { delete dropLearners.dataset.armed; dropLearners.textContent = "Delete the trial learners"; };
   const table = el("div", { id: "participants", class: "scroll" });
   const watch = el("div", { id: "participant-live" });
   const filterStatus = el("select", { id: "filter-status", "aria-label": "status" }, el("option", { value: "" }, "any status"),
@@ -319,7 +320,6 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
   dropLearners.addEventListener("click", () => {
     const t = learners;
     if (t === null) return;
-    const unarm = (): void => { delete dropLearners.dataset.armed; dropLearners.textContent = "Delete the trial learners"; };
     clearTimeout(disarm); // a disarm left from an earlier arming must not cut this one short
     if (dropLearners.dataset.armed === undefined) {
       dropLearners.dataset.armed = "";
