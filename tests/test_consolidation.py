@@ -63,7 +63,43 @@ def test_consolidate_splits_the_merged_expert_and_recounts_its_transitions() -> 
     assert np.isfinite(model.predict(X[0])[0]).all()
 
 
-def test_no_consolidation_without_settings_data_or_a_full_window() -> None:
+def test_past_its_window_it_refines_the_experts_the_window_holds_and_keeps_the_rest() -> None:
+    """A long first behaviour (its expert's points mostly older than the window), then the
+    aliased stream: the new expert holding both maps is split as with a full window, the old
+    expert stays the same object, and the counts its older points taught survive."""
+    X, Y, _ = _aliased_stream()
+    rng = np.random.default_rng(1)
+    Xp = 3.0 + 0.1 * rng.normal(size=(150, X.shape[1]))
+    Yp = 1.5 + 0.02 * rng.normal(size=(150, 1))
+    cfg = ROGERTemporal.Config(w=0.5, noise=0.3, window=len(X) + 20, consolidation=SETTINGS)
+    model = ROGERTemporal(X.shape[1], 1, cfg, seed=0)
+    model.update_many(np.vstack([Xp, X]), np.vstack([Yp, Y]))
+    p = model.particles_[model.best_particle()]
+    old, new = sorted(p.experts, key=lambda e: e.uid)
+    assert (old.n, new.n) == (150, len(X))  # the first behaviour's expert, the aliased one's
+    assert model.consolidation_ready()
+    stay_old = p.trans[old.lineage][old.lineage]
+    assert stay_old == 149  # 129 of its 149 self-transitions lie before the window
+
+    report = model.consolidate()
+    assert report is not None and report["splits"] >= 1 and report["gain"] > 0
+    p = model.particles_[model.best_particle()]
+    assert len(p.experts) == 3 and old in p.experts  # kept as it was, not rebuilt
+    halves = [e for e in p.experts if e is not old]
+    assert sum(e.n for e in halves) == len(X)
+    means = sorted(float(np.mean(model.win_Y_[p.z == e.uid])) for e in halves)
+    assert means[0] < -0.3 and means[1] > 0.3  # one expert per map
+    # Older points' counts stay; the window's hand-over moved to the half it now enters.
+    assert p.trans[old.lineage][old.lineage] == stay_old
+    assert sum(p.trans[old.lineage].values()) == 150
+    lineages = {e.lineage for e in halves}
+    assert all(sum(c for k, c in p.trans[j].items() if k != j) >= 4 for j in lineages)
+    assert p.longest[old.lineage] == 150
+    model.begin_episode()
+    assert np.isfinite(model.predict(X[0])[0]).all()
+
+
+def test_no_consolidation_without_settings_data_or_an_expert_in_the_window() -> None:
     X, Y, _ = _aliased_stream()
     plain = _learner(settings=None)
     assert not plain.consolidates and plain.consolidate() is None
@@ -72,7 +108,7 @@ def test_no_consolidation_without_settings_data_or_a_full_window() -> None:
     short = _learner(window=50)
     short.update_many(X, Y)
     before = _experts(short)
-    assert short.consolidate() is None  # older points than the window holds
+    assert short.consolidate() is None  # its one expert holds points older than the window
     assert _experts(short) == before
     assert fresh.consolidates and not fresh.consolidation_ready()
     assert short.consolidates and not short.consolidation_ready()
