@@ -600,7 +600,8 @@ def _rebuild(
 ) -> None:
     """Replace the particle's experts by the refined partition (rebuilt where it changed)."""
     by_uid = {e.uid: e for e in p.experts}  # type: ignore[attr-defined]
-    experts: list[_Expert] = []
+    # Experts with no point in the window (all older than it) are not in z: kept as they are.
+    experts: list[_Expert] = [e for e in p.experts if not np.any(z == e.uid)]  # type: ignore[attr-defined]
     relabel: dict[int, int] = {}
     for u in np.unique(z):
         u = int(u)
