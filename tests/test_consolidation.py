@@ -63,43 +63,7 @@ def test_consolidate_splits_the_merged_expert_and_recounts_its_transitions() -> 
     assert np.isfinite(model.predict(X[0])[0]).all()
 
 
-@pytest.mark.parametrize("margin", [20, 0])
-def test_past_its_window_it_refines_the_experts_the_window_holds_and_keeps_the_rest(
-    margin: int,
-) -> None:
-    """A long first behaviour (its expert's points mostly or all older than the window),
-    then the aliased stream: the new expert holding both maps is split as with a full
-    window, the old expert stays the same object, and the counts its older points taught
-    survive."""
-    model, Xs, Ys = _past_the_window(margin)
-    X = Xs[150:]
-    model.update_many(Xs, Ys)
-    p = model.particles_[model.best_particle()]
-    old, new = sorted(p.experts, key=lambda e: e.uid)
-    assert (old.n, new.n) == (150, len(X))  # the first behaviour's expert, the aliased one's
-    assert model.consolidation_ready()
-    stay_old = p.trans[old.lineage][old.lineage]
-    assert stay_old == 149  # all but `margin` of them lie before the window
-
-    report = model.consolidate()
-    assert report is not None and report["splits"] >= 1 and report["gain"] > 0
-    p = model.particles_[model.best_particle()]
-    assert len(p.experts) == 3 and old in p.experts  # kept as it was, not rebuilt
-    halves = [e for e in p.experts if e is not old]
-    assert sum(e.n for e in halves) == len(X)
-    means = sorted(float(np.mean(model.win_Y_[p.z == e.uid])) for e in halves)
-    assert means[0] < -0.3 and means[1] > 0.3  # one expert per map
-    # Older points' counts stay; the window's hand-over moved to the half it now enters.
-    assert p.trans[old.lineage][old.lineage] == stay_old
-    assert sum(p.trans[old.lineage].values()) == 150
-    lineages = {e.lineage for e in halves}
-    assert all(sum(c for k, c in p.trans[j].items() if k != j) >= 4 for j in lineages)
-    assert p.longest[old.lineage] == 150
-    model.begin_episode()
-    assert np.isfinite(model.predict(X[0])[0]).all()
-
-
-def test_no_consolidation_without_settings_data_or_an_expert_in_the_window() -> None:
+def test_no_consolidation_without_settings_data_or_a_full_window() -> None:
     X, Y, _ = _aliased_stream()
     plain = _learner(settings=None)
     assert not plain.consolidates and plain.consolidate() is None
@@ -108,7 +72,7 @@ def test_no_consolidation_without_settings_data_or_an_expert_in_the_window() -> 
     short = _learner(window=50)
     short.update_many(X, Y)
     before = _experts(short)
-    assert short.consolidate() is None  # its one expert holds points older than the window
+    assert short.consolidate() is None  # older points than the window holds
     assert _experts(short) == before
     assert fresh.consolidates and not fresh.consolidation_ready()
     assert short.consolidates and not short.consolidation_ready()
@@ -142,34 +106,6 @@ def test_a_session_past_its_window_copies_nothing_and_says_so(caplog) -> None:
     assert slots.try_take()  # given back each time
     skipped = [r for r in caplog.records if "consolidation skipped" in r.getMessage()]
     assert len(skipped) == 1
-
-
-def _past_the_window(margin: int = 20) -> tuple[ROGERTemporal, np.ndarray, np.ndarray]:
-    """A learner and its stream: 150 pairs of one behaviour, then the aliased stream (one
-    new expert holds both maps); the window holds the aliased stream and ``margin`` more."""
-    X, Y, _ = _aliased_stream()
-    rng = np.random.default_rng(1)
-    Xs = np.vstack([3.0 + 0.1 * rng.normal(size=(150, X.shape[1])), X])
-    Ys = np.vstack([1.5 + 0.02 * rng.normal(size=(150, 1)), Y])
-    cfg = ROGERTemporal.Config(w=0.5, noise=0.3, window=len(X) + margin, consolidation=SETTINGS)
-    return ROGERTemporal(X.shape[1], 1, cfg, seed=0), Xs, Ys
-
-
-def test_a_background_job_past_the_window_splits_the_new_expert() -> None:
-    live, X, Y = _past_the_window()
-    live.update_many(X[:-20], Y[:-20])
-    old = min(live.particles_[live.best_particle()].experts, key=lambda e: e.uid)
-    bg = BackgroundConsolidation()
-    assert bg.start(live) and bg.running
-    for x, y in zip(X[-20:], Y[-20:], strict=True):
-        live.update(x, y)
-        bg.record(x, y)
-    fresh = _wait(bg, live)
-    assert fresh is not None and bg.state.done == 1 and bg.state.skipped == 0
-    assert fresh.n_seen_ == len(X) and bg.state.last["splits"] >= 1
-    experts = fresh.particles_[fresh.best_particle()].experts
-    assert len(experts) == 3 and sum(e.n for e in experts) == len(X)
-    assert any(e.lineage == old.lineage and e.n == old.n for e in experts)
 
 
 def test_the_setting_is_a_bounded_config_that_saves_and_loads(tmp_path) -> None:

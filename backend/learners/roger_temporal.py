@@ -59,8 +59,6 @@ from backend.learners.registry import register
 from backend.learners.roger import ROGER, ROGERConfig, _Particle
 from backend.learners.split_refinement import (
     SplitRefinementConfig,
-    frozen_experts,
-    refinable,
     refine_splits,
     window_holds_all,
 )
@@ -141,29 +139,6 @@ class ROGERTemporalConfig(ROGERConfig):
 
 def _lineages(p: _Particle) -> dict[int, int]:
     return {e.uid: e.lineage for e in p.experts}
-
-
-def _window_counts(
-    z: list[int], t: np.ndarray
-) -> tuple[dict[int, dict[int, float]], dict[int, int], int]:
-    """Transition counts, longest run of each lineage and the last run's length of the
-    label sequence ``z`` (-1: no label) at ticks ``t``; a gap in the ticks breaks a run."""
-    trans: dict[int, dict[int, float]] = {}
-    longest: dict[int, int] = {}
-    run = 1 if z else 0
-    for i in range(1, len(z)):
-        if t[i] != t[i - 1] + 1 or z[i - 1] < 0 or z[i] < 0:
-            run = 1
-            continue
-        row = trans.setdefault(z[i - 1], {})
-        row[z[i]] = row.get(z[i], 0.0) + 1.0
-        run = run + 1 if z[i] == z[i - 1] else 1
-        if run > longest.get(z[i], 0):
-            longest[z[i]] = run
-    for k in z:
-        if k >= 0:
-            longest.setdefault(k, 1)
-    return trans, longest, run
 
 
 @register
@@ -289,42 +264,30 @@ class ROGERTemporal(ROGER):
 
     def _recount_runs(self) -> None:
         """The transition counts and run lengths of :meth:`recount_transitions`."""
-        for p in self.particles_:
-            p.trans, p.longest, p.run = _window_counts(*self._window_sequence(p))
-
-    def _window_sequence(self, p: _Particle) -> tuple[list[int], np.ndarray]:
-        """``p``'s lineage of every window point (-1: none) and the points' ticks, in
-        arrival order."""
         valid = np.flatnonzero(self.win_t_ >= 0)
         order = valid[np.argsort(self.win_t_[valid])]
-        lin = _lineages(p)
-        return [lin.get(int(u), -1) for u in p.z[order]], self.win_t_[order]
-
-    def _shift_counts(self, p: _Particle, before: list[int], t: np.ndarray) -> None:
-        """After a batch move that relabelled only window points of ``p`` (``before``: their
-        lineages until then), move the counts those points gave to the labels they have now,
-        keeping what the points older than the window taught."""
-        after, _ = self._window_sequence(p)
-        old, _, _ = _window_counts(before, t)
-        new, window_longest, run = _window_counts(after, t)
-        trans: dict[int, dict[int, float]] = {}
-        for j in set(p.trans or {}) | set(new):
-            row = dict((p.trans or {}).get(j, {}))  # rows are shared between particles
-            for k, c in old.get(j, {}).items():
-                row[k] = row.get(k, 0.0) - c
-            for k, c in new.get(j, {}).items():
-                row[k] = row.get(k, 0.0) + c
-            row = {k: c for k, c in row.items() if c > 0.5}
-            if row:
-                trans[j] = row
-        lineage = _lineages(p)
-        frozen = {lineage[u] for u in frozen_experts(self)}
-        longest = {k: v for k, v in (p.longest or {}).items() if k in lineage.values()}
-        for k, v in window_longest.items():
-            # An expert wholly in the window is counted exactly; one with older points keeps
-            # its longest run from before.
-            longest[k] = max(longest.get(k, 1), v) if k in frozen else v
-        p.trans, p.longest, p.run = trans, longest, run
+        t = self.win_t_[order]
+        for p in self.particles_:
+            lin = _lineages(p)
+            z = [lin.get(int(u), -1) for u in p.z[order]]
+            trans: dict[int, dict[int, float]] = {}
+            longest: dict[int, int] = {}
+            run = 1 if z else 0
+            for i in range(1, len(z)):
+                if t[i] != t[i - 1] + 1 or z[i - 1] < 0 or z[i] < 0:
+                    run = 1
+                    continue
+                row = trans.setdefault(z[i - 1], {})
+                row[z[i]] = row.get(z[i], 0.0) + 1.0
+                run = run + 1 if z[i] == z[i - 1] else 1
+                if run > longest.get(z[i], 0):
+                    longest[z[i]] = run
+            for k in z:
+                if k >= 0:
+                    longest.setdefault(k, 1)
+            p.trans = trans
+            p.longest = longest
+            p.run = run
 
     def refit_switch_gate(self) -> float:
         """Refit the softmax switch gate on the window, labelled by the best particle's
@@ -350,35 +313,22 @@ class ROGERTemporal(ROGER):
         expert holds two behaviours (``consolidation``), then recount the transitions and
         refit the switch gate on the new labels (:meth:`recount_transitions`).
 
-        Once more points were learned than the window holds, only the experts wholly in
-        the window are refined (the split moves rebuild experts from all of their points);
-        the counts the older points taught are kept, and those of the relabelled window
-        points move with their labels.
-
         Returns the :class:`~backend.learners.split_refinement.SplitReport` as a dict, or
-        None when there is nothing to do: no ``consolidation`` setting, or no expert with
-        its points in the window (:meth:`consolidation_ready`)."""
+        None when there is nothing to do: no ``consolidation`` setting, nothing learned, or
+        more points learned than the window holds (the split moves rebuild experts from all
+        of their points)."""
         settings = self.config.consolidation
         if settings is None or not self.consolidation_ready():
             return None
-        if window_holds_all(self):
-            report = refine_splits(self, **settings.model_dump())
-            self.recount_transitions()
-        else:
-            p = self.particles_[self.best_particle()]
-            before, t = self._window_sequence(p)
-            report = refine_splits(self, **settings.model_dump())
-            self._shift_counts(p, before, t)
-            self.refit_switch_gate()
+        report = refine_splits(self, **settings.model_dump())
+        self.recount_transitions()
         return dataclasses.asdict(report)
 
     def consolidation_ready(self) -> bool:
-        """It has a ``consolidation`` setting and the predicting particle has an expert
-        that the split moves can rebuild: at least ``min_points`` points (the fewest a split
-        is offered to), all still in the window. Past the window that is an expert opened
-        within its span."""
-        settings = self.config.consolidation
-        return settings is not None and refinable(self, settings.min_points)
+        """It has a ``consolidation`` setting, has learned something, and its window still
+        holds every point of the predicting particle (the split moves rebuild experts from
+        all of their points; false for good once a session outgrows ``window``)."""
+        return self.config.consolidation is not None and window_holds_all(self)
 
     def gibbs_refine(
         self,

@@ -55,12 +55,8 @@ the same two experts, whose inputs and actions the 2-means proposals cannot tell
 rest of its expert. The re-alignment's Viterbi pass keeps the Markov form of the CRP prior
 (no transition counts); its path is kept only if it raises ``score`` under the prior in use.
 
-Only the highest-weight particle (the one that predicts) is refined, and only its experts whose
-points are all still in the window (the moves rebuild an expert from its points). Once a stream
-outgrows the window, the experts that hold older points are *frozen*: never offered a split,
-their window points pinned to them in the re-alignment, their score terms left out (they do not
-change). The experts opened since, wholly in the window, are refined as before
-(:func:`refinable`).
+Only the highest-weight particle (the one that predicts) is refined, and only when the window
+holds all of its points (train with ``window`` ≥ the number of training points).
 """
 
 from __future__ import annotations
@@ -97,29 +93,12 @@ class SplitRefinementConfig(BaseModel):
 
 
 def window_holds_all(learner: ROGER) -> bool:
-    """Whether the window holds every point of the predicting particle: false once more
-    points arrived than the window keeps (then only :func:`refinable` experts are refined)."""
+    """Whether the window holds every point of the predicting particle (the condition of
+    :func:`refine_splits`): false once more points arrived than the window keeps."""
     p = learner.particles_[learner.best_particle()]
     valid = learner.win_t_ >= 0
     held = sum(e.n for e in p.experts)
     return held > 0 and held == int(np.sum(p.z[valid] >= 0))
-
-
-def frozen_experts(learner: ROGER) -> set[int]:
-    """The uids of the predicting particle's experts that hold points older than the window
-    (:func:`refine_splits` cannot rebuild them, so it leaves them as they are)."""
-    p = learner.particles_[learner.best_particle()]
-    u, c = np.unique(p.z[learner.win_t_ >= 0], return_counts=True)
-    in_window = dict(zip(u.tolist(), c.tolist(), strict=True))
-    return {e.uid for e in p.experts if in_window.get(e.uid, 0) != e.n}
-
-
-def refinable(learner: ROGER, min_points: int = 2) -> bool:
-    """Whether :func:`refine_splits` has something to work on: an expert of the predicting
-    particle with at least ``min_points`` points, all of them in the window."""
-    p = learner.particles_[learner.best_particle()]
-    frozen = frozen_experts(learner)
-    return any(e.uid not in frozen and e.n >= min_points for e in p.experts)
 
 
 @dataclass(frozen=True)
@@ -397,22 +376,11 @@ def _viterbi(E: np.ndarray, log_stay: float, log_switch: np.ndarray) -> np.ndarr
     return path
 
 
-def _realign(
-    learner: ROGER, scorer: _Scorer, z: np.ndarray, stay: float, frozen: set[int]
-) -> np.ndarray:
+def _realign(learner: ROGER, scorer: _Scorer, z: np.ndarray, stay: float) -> np.ndarray:
     """Viterbi path of the stream over the current experts (Markov form of the sticky
-    prior: stay ``stay``, switch into ``j`` ∝ its runs). The points of ``frozen`` experts
-    stay with them, and no other point may join one."""
+    prior: stay ``stay``, switch into ``j`` ∝ its runs)."""
     labels = [int(u) for u in np.unique(z)]
-    free = [j for j, u in enumerate(labels) if u not in frozen]
-    E = np.full((len(z), len(labels)), -np.inf)
-    if free:
-        E[:, free] = _emissions(learner, scorer, z, [labels[j] for j in free])
-    for j, u in enumerate(labels):
-        if u in frozen:
-            pinned = z == u
-            E[pinned] = -np.inf
-            E[pinned, j] = 0.0
+    E = _emissions(learner, scorer, z, labels)
     starts = np.r_[0, np.flatnonzero(z[1:] != z[:-1]) + 1]
     runs = np.array([np.sum(z[starts] == u) for u in labels], dtype=float)
     log_switch = math.log1p(-stay) + np.log(runs / runs.sum())
@@ -420,19 +388,10 @@ def _realign(
     return np.asarray(labels, dtype=np.int64)[path]
 
 
-def _score(
-    scorer: _Scorer,
-    z: np.ndarray,
-    stay: float,
-    alpha: float,
-    beta: float | None,
-    frozen: set[int],
-) -> float:
-    """``score(z)`` without the frozen experts' terms (the same in every partition tried)."""
+def _score(scorer: _Scorer, z: np.ndarray, stay: float, alpha: float, beta: float | None) -> float:
     total = sticky_hmm_log_prior(z, stay, alpha, beta)
     for u in np.unique(z):
-        if int(u) not in frozen:
-            total += scorer.expert(np.flatnonzero(z == u))
+        total += scorer.expert(np.flatnonzero(z == u))
     return total
 
 
@@ -454,8 +413,7 @@ def refine_splits(
     Parameters
     ----------
     learner
-        A trained ROGER. Only the experts of its highest-weight particle whose points are
-        all in the window are refined (:func:`frozen_experts` are left as they are).
+        A trained ROGER whose window holds every point of its highest-weight particle.
     gate_power
         ``g`` in (0, 1]: tempering of the gate marginal in ``score`` (1 is ROGER's model).
     stay
@@ -492,8 +450,7 @@ def refine_splits(
     Raises
     ------
     ValueError
-        Bad settings, or no expert of the particle has its points in the window
-        (:func:`refinable` is false).
+        Bad settings, or the window does not hold all of the particle's points.
     """
     if not 0 < gate_power <= 1:
         raise ValueError("gate_power must be in (0, 1]")
@@ -505,12 +462,12 @@ def refine_splits(
     p = learner.particles_[learner.best_particle()]
     valid = np.flatnonzero(learner.win_t_ >= 0)
     slots = valid[np.argsort(learner.win_t_[valid])]
-    if not refinable(learner):
+    held = sum(e.n for e in p.experts)
+    if held != int(np.sum(p.z[slots] >= 0)) or held == 0:
         raise ValueError(
-            "no expert of the predicting particle has its points in the window: train ROGER "
-            "with a window that holds the points to refine"
+            f"the window holds {int(np.sum(p.z[slots] >= 0))} of the particle's {held} points: "
+            "train ROGER with window >= its training points to refine it"
         )
-    frozen = frozen_experts(learner)
     slots = slots[p.z[slots] >= 0]
     X = learner.win_X_[slots]
     Y = learner.win_Y_[slots]
@@ -523,7 +480,7 @@ def refine_splits(
 
     def split_all(z: np.ndarray) -> np.ndarray:
         prior_now = sticky_hmm_log_prior(z, stay, cfg.alpha, transition_beta)
-        queue = sorted({int(u) for u in z} - frozen, key=lambda u: -int(np.sum(z == u)))
+        queue = sorted({int(u) for u in z}, key=lambda u: -int(np.sum(z == u)))
         while queue:
             if max_splits is not None and state["splits"] >= max_splits:
                 break
@@ -562,19 +519,19 @@ def refine_splits(
                 state["splits"] += 1
         return z
 
-    score0 = _score(scorer, z, stay, cfg.alpha, transition_beta, frozen)
+    score0 = _score(scorer, z, stay, cfg.alpha, transition_beta)
     moved = 0
     for r in range(max(int(rounds), 0) + 1):
         z = split_all(z)
         if r == rounds:
             break
-        aligned = _realign(learner, scorer, z, stay, frozen)
-        if _score(scorer, aligned, stay, cfg.alpha, transition_beta, frozen) > _score(
-            scorer, z, stay, cfg.alpha, transition_beta, frozen
+        aligned = _realign(learner, scorer, z, stay)
+        if _score(scorer, aligned, stay, cfg.alpha, transition_beta) > _score(
+            scorer, z, stay, cfg.alpha, transition_beta
         ):
             moved += int(np.sum(aligned != z))
             z = aligned
-    gain = _score(scorer, z, stay, cfg.alpha, transition_beta, frozen) - score0
+    gain = _score(scorer, z, stay, cfg.alpha, transition_beta) - score0
     before = len(p.experts)
     # Rebuild every expert whose membership changed (same label, same rows: kept as is).
     rebuild = {
@@ -600,8 +557,7 @@ def _rebuild(
 ) -> None:
     """Replace the particle's experts by the refined partition (rebuilt where it changed)."""
     by_uid = {e.uid: e for e in p.experts}  # type: ignore[attr-defined]
-    # Experts with no point in the window (all older than it) are not in z: kept as they are.
-    experts: list[_Expert] = [e for e in p.experts if not np.any(z == e.uid)]  # type: ignore[attr-defined]
+    experts: list[_Expert] = []
     relabel: dict[int, int] = {}
     for u in np.unique(z):
         u = int(u)
@@ -631,9 +587,7 @@ __all__ = [
     "SplitRefinementConfig",
     "SplitReport",
     "context_halves",
-    "frozen_experts",
     "niw_log_marginal",
-    "refinable",
     "refine_splits",
     "sticky_hmm_log_prior",
     "window_holds_all",

@@ -26,7 +26,7 @@ runs beside the session, never in its ticks:
   and none is learned twice; the session never waits.
 * **Nothing to do.** A learner that cannot consolidate now
   (:meth:`~backend.learners.base.Learner.consolidation_ready` is false: the temporal ROGER
-  while none of its experts has all its points in the window) starts no job and is not
+  once the session has learned more points than its window holds) starts no job and is not
   copied; the request counts as ``skipped`` and the slot is given back at the next reply.
 * **Failures.** A job that fails or dies is counted and logged; the live learner goes on
   as it was. A backlog that outgrows :data:`MAX_BACKLOG` (a job slower than the session's
@@ -82,8 +82,8 @@ class ConsolidationState:
         Jobs swapped in, and jobs that failed or were abandoned.
     skipped : int
         Requests that started no job because the learner could not consolidate then
-        (:meth:`~backend.learners.base.Learner.consolidation_ready`: e.g. every expert
-        holds points older than the window).
+        (:meth:`~backend.learners.base.Learner.consolidation_ready`: e.g. it has learned
+        more points than its window holds).
     last : dict or None
         The last swapped-in job's report (``Learner.consolidate``), with ``replayed``: the
         updates caught up after it.

@@ -339,7 +339,7 @@ class ProcessLearner(LearnerHandle):
         if now.skipped > before.skipped == 0:  # once: it asks again every few hundred pairs
             log.info(
                 "learner process %s: consolidation skipped: the learner cannot consolidate "
-                "now (e.g. every expert holds points older than its window)",
+                "now (e.g. it has learned more points than its window holds)",
                 pid,
             )
 
