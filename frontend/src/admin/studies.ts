@@ -171,10 +171,11 @@ export async function mountStudy(root: HTMLElement, id: number): Promise<() => v
   const exportButtons = [exportButton, exportParquet, exportCsv];
   // the learners the trials saved: what they weigh, and deleting them (armed by a first click)
   const learnersInfo = el("span", { id: "trial-learners" });
-  const dropLearners = el("button", { type: "button", id: "delete-trial-learners" }, "Delete the trial learners");
+  const dropLabel = "Delete the trial learners";
+  const dropLearners = el("button", { type: "button", id: "delete-trial-learners" }, dropLabel);
   let learners: TrialLearners | null = null;
   let disarm: ReturnType<typeof setTimeout> | undefined;
-  const unarm = (): void => { delete dropLearners.dataset.armed; dropLearners.textContent = "Delete the trial learners"; };
+  const unarm = (): void => { delete dropLearners.dataset.armed; dropLearners.textContent = dropLabel; };
   const table = el("div", { id: "participants", class: "scroll" });
   const watch = el("div", { id: "participant-live" });
   const filterStatus = el("select", { id: "filter-status", "aria-label": "status" }, el("option", { value: "" }, "any status"),
