@@ -69,7 +69,8 @@ Not in Table 4.2: :mod:`bench.multimaps` (multimaps of 2–4 branches over 1–3
 shuffled and branch-coherent order ``mm{B}b{D}d_{order}``, crossing lines
 ``lines2x{D}d_{order}``, heteroscedastic unimaps ``hetero{D}d``). ROGER runs them with the
 branch-separating settings ``SEPARATING`` (its output gate, its experts' own noise, the
-mode blend; :class:`~backend.learners.roger.ROGERConfig`), on the multimaps with the
+mode blend, the most probable expert, the pooled GP;
+:class:`~backend.learners.roger.ROGERConfig`), on the multimaps with the
 hand-set kernel (as on the two 1-D multimaps above), on the unimaps with ML-II unless
 ``--hand-tuned``. Each row also reports ``own``: per ROGER seed, how many branches ended
 with an expert of their own (:func:`bench.multimaps.branches_with_own_expert`, from the
@@ -257,6 +258,8 @@ SEPARATING: dict[str, Any] = {
     "expert_noise": 2.0,
     "noise_anchors": 32,
     "blend": 2.0,
+    "choice": "mode",
+    "pooled": 3.0,
 }
 """ROGER's branch-separating settings, used on every generated set (module docstring)."""
 for _name, _gen in GENERATED.items():

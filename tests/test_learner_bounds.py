@@ -112,10 +112,14 @@ def test_out_of_range_and_non_numbers_are_refused_naming_the_field(kind: str, na
         assert name in str(err.value), (name, value, str(err.value))
 
 
-# Fields bounded by another (LWPR's var_floor < var_prior): the other at its own extreme.
+# Fields bounded by another (LWPR's var_floor < var_prior), or that need another on: the
+# other at its own extreme, or on.
 PAIRED = {
     ("lwpr", "var_floor"): lambda v: {"var_prior": 1e6 if v > 1 else 1.0},
     ("lwpr", "var_prior"): lambda v: {"var_floor": min(0.01, v / 2)},
+    # ROGER's pooled GP compares with the mode blend and the experts' noise records
+    ("roger", "pooled"): lambda v: {"expert_noise": 2.0, "blend": 2.0} if v > 0 else {},
+    ("roger_temporal", "pooled"): lambda v: {"expert_noise": 2.0, "blend": 2.0} if v > 0 else {},
 }
 
 

@@ -119,7 +119,7 @@ def calibrated_loglik(
 
 def mode_blend(
     means: np.ndarray, var: np.ndarray, prob: np.ndarray, chosen: int, c: float
-) -> tuple[np.ndarray, float]:
+) -> tuple[np.ndarray, float, int]:
     """The prediction of the mode of ROGER's predictive mixture that expert ``chosen`` is in.
 
     ``means`` ``(K, D_y)``, ``var`` ``(K,)`` and ``prob`` ``(K,)``: the candidate experts'
@@ -127,7 +127,8 @@ def mode_blend(
     when their means are within ``c`` standard deviations, ``|μ_j − μ_k|² ≤ c² D_y (v_j + v_k)``.
     Of the experts that agree with the chosen one and are at least as sure, the surest
     (``m``) anchors the mode, and the prediction is the mean of the experts that agree with
-    ``m``, weighted by ``prob / var``; its variance is ``m``'s. So the experts of one branch
+    ``m``, weighted by ``prob / var``; its variance is ``m``'s. Returns the mean, the
+    variance and ``m``. So the experts of one branch
     split over the input space blend as one GP would, an expert chosen where it has no data
     (GP prior, variance ≈ 1 + σ0²) defers to the sure expert it agrees with, and experts of
     different branches, which disagree, are never averaged.
@@ -142,8 +143,8 @@ def mode_blend(
     group = agree(m)
     w = prob[group] / var[group]
     if not np.all(np.isfinite(w)) or w.sum() <= 0:
-        return means[m].copy(), float(var[m])
-    return (w @ means[group]) / w.sum(), float(var[m])
+        return means[m].copy(), float(var[m]), m
+    return (w @ means[group]) / w.sum(), float(var[m]), m
 
 
 class ExpertNoise:
@@ -214,10 +215,46 @@ def extras_state(
         out["joint_mu"] = np.array([e.joint.mu for e in experts]).reshape(E, dim)
         out["joint_chol"] = np.array([e.joint.chol for e in experts]).reshape(E, dim, dim)
     if anchors is not None:
-        out["noise_sums"] = np.array([(e.noise.zs, e.noise.zn) for e in experts]).reshape(E, 2)
-        out["noise_kept"] = np.array([e.noise.kept for e in experts], dtype=np.int64)
-        out["noise_X"] = np.array([e.noise.X for e in experts]).reshape(E, anchors, in_dim)
-        out["noise_Z"] = np.array([e.noise.Z for e in experts]).reshape(E, anchors, 2)
+        out.update(noise_state([e.noise for e in experts], anchors, in_dim))
+    return out
+
+
+def noise_state(
+    records: list[ExpertNoise], anchors: int, in_dim: int, prefix: str = "noise"
+) -> dict[str, np.ndarray]:
+    """The arrays that save ``records`` (each with ``anchors`` anchors), named ``prefix_*``."""
+    E = len(records)
+    return {
+        f"{prefix}_sums": np.array([(r.zs, r.zn) for r in records]).reshape(E, 2),
+        f"{prefix}_kept": np.array([r.kept for r in records], dtype=np.int64),
+        f"{prefix}_X": np.array([r.X for r in records]).reshape(E, anchors, in_dim),
+        f"{prefix}_Z": np.array([r.Z for r in records]).reshape(E, anchors, 2),
+    }
+
+
+def restore_noise(
+    arrays: dict[str, np.ndarray], count: int, anchors: int, in_dim: int, prefix: str = "noise"
+) -> list[ExpertNoise]:
+    """The ``count`` records :func:`noise_state` saved; ``ValueError`` for arrays of the wrong
+    shape or bad values."""
+    sums, kept = arrays[f"{prefix}_sums"], arrays[f"{prefix}_kept"]
+    X, Z = arrays[f"{prefix}_X"], arrays[f"{prefix}_Z"]
+    if sums.shape != (count, 2) or kept.shape != (count,) or X.shape != (count, anchors, in_dim):
+        raise ValueError("noise arrays have the wrong shape")
+    if Z.shape != (count, anchors, 2) or kept.dtype.kind != "i":
+        raise ValueError("noise arrays have the wrong shape")
+    if not all(np.all(np.isfinite(a)) for a in (sums, X, Z)) or np.any(sums < 0):
+        raise ValueError("bad noise record")
+    if np.any(kept < 0) or np.any(kept > anchors) or np.any(Z < 0):
+        raise ValueError("bad noise record")
+    out = []
+    for j in range(count):
+        rec = ExpertNoise(in_dim, anchors)
+        rec.zs, rec.zn = float(sums[j, 0]), float(sums[j, 1])
+        rec.kept = int(kept[j])
+        rec.X = X[j].astype(float)
+        rec.Z = Z[j].astype(float)
+        out.append(rec)
     return out
 
 
@@ -247,22 +284,7 @@ def restore_extras(
             g.set_factor(np.tril(chol[j]).astype(float))
             e.joint = g
     if anchors is not None:
-        sums, kept = arrays["noise_sums"], arrays["noise_kept"]
-        X, Z = arrays["noise_X"], arrays["noise_Z"]
-        if sums.shape != (E, 2) or kept.shape != (E,) or X.shape != (E, anchors, in_dim):
-            raise ValueError("noise arrays have the wrong shape")
-        if Z.shape != (E, anchors, 2) or kept.dtype.kind != "i":
-            raise ValueError("noise arrays have the wrong shape")
-        if not all(np.all(np.isfinite(a)) for a in (sums, X, Z)) or np.any(sums < 0):
-            raise ValueError("bad noise record")
-        if np.any(kept < 0) or np.any(kept > anchors) or np.any(Z < 0):
-            raise ValueError("bad noise record")
-        for j, e in enumerate(experts):
-            rec = ExpertNoise(in_dim, anchors)
-            rec.zs, rec.zn = float(sums[j, 0]), float(sums[j, 1])
-            rec.kept = int(kept[j])
-            rec.X = X[j].astype(float)
-            rec.Z = Z[j].astype(float)
+        for e, rec in zip(experts, restore_noise(arrays, E, anchors, in_dim), strict=True):
             e.noise = rec
 
 
@@ -272,6 +294,8 @@ __all__ = [
     "calibrated_loglik",
     "extras_state",
     "mode_blend",
+    "noise_state",
     "restore_extras",
+    "restore_noise",
     "standardised_sq",
 ]

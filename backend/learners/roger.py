@@ -13,7 +13,10 @@ over assignments is tracked by a particle filter:
   point.
 * **Prediction** (§4.2.2). The highest-weight particle is taken; one of its experts is sampled
   with probability ∝ CRP weight × gate density of ``x`` (never averaged, which would destroy a
-  multimap); its SOGP mean is returned and its variance becomes the confidence.
+  multimap); its SOGP mean is returned and its variance becomes the confidence. Off by
+  default (issue 20, item 4): the most probable expert instead of a draw (``choice``), the
+  mode of the predictive mixture it is in (``blend``), and one GP over every point standing
+  in for that mode where the map is locally one function (``pooled``).
 * **Gibbs refinement** (§4.2.3), :meth:`ROGER.gibbs_refine`, for idle time: evicts stored
   points and lets them re-choose an expert, then rebuilds the experts that changed.
 * **Sticky CRP** (§4.4.2, eq. 6.1), off by default: the expert that took the previous point
@@ -34,10 +37,10 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
-from pydantic import Field
+from pydantic import Field, model_validator
 
 from backend.learners.base import Learner, LearnerConfig, LearnerFormatError
 from backend.learners.bounds import CONFIG, BoundedWidth
@@ -49,7 +52,9 @@ from backend.learners.output_gate import (
     calibrated_loglik,
     extras_state,
     mode_blend,
+    noise_state,
     restore_extras,
+    restore_noise,
     standardised_sq,
 )
 from backend.learners.registry import register
@@ -106,6 +111,23 @@ class ROGERConfig(LearnerConfig):
         outright; ``g < 1`` gives the output (SOGP) likelihood more say. 1 is the thesis'
         model (and the default: on the multimap scorer's data smaller values did not make the
         experts purer per subtask, docs/results.md).
+    output_gate, output_lambda0, expert_noise, noise_anchors, blend
+        The branch-separating settings (issue 20, item 4; docs/learners.md).
+    choice : "sample" or "mode"
+        Which expert of the best particle predicts: one drawn ∝ its choice probability (the
+        thesis), or the most probable one. A draw sometimes takes an expert that has a
+        sliver of probability at ``x`` and a different answer there: one such tick in a
+        hundred is a large error on a unimap that ROGER has cut into pieces.
+    pooled : float
+        ``ρ > 0``: ROGER also keeps one SOGP over every point (the *pooled* GP, with its own
+        record of standardised residuals like an expert's, ``expert_noise``), and predicts
+        with it where the map is locally one function: its mean agrees with the chosen mode's
+        (within ``blend`` standard deviations of the mode) and its residual scale near ``x``
+        is at most ``ρ`` times that of the expert anchoring the mode. On a multimap it
+        averages the branches, so its residuals hold their spread, far above an expert's;
+        where the experts only cut one function into pieces (by input, or a noisy region
+        into its upper and lower halves) its residuals are theirs, and it has every point
+        instead of a share. Needs ``expert_noise`` and ``blend``. 0 = off.
     """
 
     model_config = CONFIG  # strict, finite, each field in a safe range (learners/bounds.py)
@@ -129,6 +151,17 @@ class ROGERConfig(LearnerConfig):
     expert_noise: float = Field(0.0, ge=0, le=1e6)
     noise_anchors: int = Field(0, ge=0, le=100_000)
     blend: float = Field(0.0, ge=0, le=1e3)
+    choice: Literal["sample", "mode"] = "sample"
+    pooled: float = Field(0.0, ge=0, le=1e6)
+
+    @model_validator(mode="after")
+    def _pooled_needs_its_tests(self) -> ROGERConfig:
+        if self.pooled > 0 and not (self.expert_noise > 0 and self.blend > 0):
+            raise ValueError(
+                "pooled compares noise scales and means with the chosen mode's: "
+                "it needs expert_noise > 0 and blend > 0"
+            )
+        return self
 
 
 class _Expert:
@@ -220,6 +253,11 @@ class ROGER(Learner):
         self.output_gate_ = (
             OutputGate(self.prior_, self.out_dim, cfg.output_lambda0) if cfg.output_gate else None
         )
+        self.pooled_: SOGP | None = None
+        self.pooled_noise_: ExpertNoise | None = None
+        if cfg.pooled > 0:
+            self.pooled_ = SOGP(D, self.out_dim, self.gp_config_, seed=None)
+            self.pooled_noise_ = ExpertNoise(D, cfg.noise_anchors)
         self.rng_ = np.random.default_rng(self.seed)
         self.next_uid_ = 0
         W = int(cfg.window)
@@ -412,7 +450,16 @@ class ROGER(Learner):
             return np.concatenate([p.log_w + self._crp_log(p, p.last) for p in particles])
         return self._crp_log_all(particles, c_row, c_par, sizes)
 
+    def _learn_pooled(self, x: np.ndarray, y: np.ndarray) -> None:
+        """The pooled GP scores the point before absorbing it, as every expert does."""
+        assert self.pooled_ is not None and self.pooled_noise_ is not None
+        mean, var = self.pooled_.predict_mean_var(x)
+        self.pooled_noise_.add(x, standardised_sq(y, mean, var), self.out_dim)
+        self.pooled_.update(x, y)
+
     def _update(self, x: np.ndarray, y: np.ndarray) -> None:
+        if self.pooled_ is not None:
+            self._learn_pooled(x, y)
         self._use_cache(x)
         particles = self.particles_
         cfg = self.config
@@ -577,32 +624,66 @@ class ROGER(Learner):
         if not p.experts:
             return np.zeros(self.out_dim), 0.0
         prob = self._expert_probs(x, p)
-        # rng.choice(len(prob), p=prob) without its argument checks: the same draw.
-        cdf = prob.cumsum()
-        cdf /= cdf[-1]
-        k = int(cdf.searchsorted(self.rng_.random(), side="right"))
-        e = p.experts[k]
-        self.last_predicted_ = e.lineage
-        if self.config.blend > 0 and len(prob) > 1:
-            mean, var = self._blend(x, p, prob, k)
+        if self.config.choice == "mode":
+            k = int(np.argmax(prob))
         else:
-            mean, var = self._gp_mean_var(x, e)
+            # rng.choice(len(prob), p=prob) without its argument checks: the same draw.
+            cdf = prob.cumsum()
+            cdf /= cdf[-1]
+            k = int(cdf.searchsorted(self.rng_.random(), side="right"))
+        self.last_predicted_ = p.experts[k].lineage
+        mean, var = self._predict_from(x, p, prob, k)
         # confidence_from_variance in scalar arithmetic.
         conf = (self.prior_var_ - var) / (self.prior_var_ - self.noise_)
         return mean.copy(), min(max(conf, 0.0), 1.0)
 
-    def _blend(
+    def _predict_from(
         self, x: np.ndarray, p: _Particle, prob: np.ndarray, k: int
     ) -> tuple[np.ndarray, float]:
+        """Mean and variance once expert ``k`` of ``p`` is chosen (``prob``: every expert's
+        choice probability): its own, or its mode's (``blend``), or the pooled GP's where
+        that may stand in for the mode (``pooled``)."""
+        e = p.experts[k]
+        if self.config.blend > 0 and len(prob) > 1:
+            mean, var, anchor = self._blend(x, p, prob, k)
+        else:
+            (mean, var), anchor = self._gp_mean_var(x, e), e
+        if self.pooled_ is not None:
+            return self._pooled_or(x, mean, var, anchor)
+        return mean, var
+
+    def _blend(
+        self, x: np.ndarray, p: _Particle, prob: np.ndarray, k: int
+    ) -> tuple[np.ndarray, float, _Expert]:
         """:func:`output_gate.mode_blend` over the experts with a say at ``x`` (choice
-        probability ≥ 10⁻³ of the largest, or the chosen one)."""
+        probability ≥ 10⁻³ of the largest, or the chosen one), and the expert anchoring it."""
         cand = np.flatnonzero((prob >= 1e-3 * prob.max()) | (np.arange(len(prob)) == k))
         mv = [self._gp_mean_var(x, p.experts[j]) for j in cand]
         means = np.array([m for m, _ in mv]).reshape(len(cand), self.out_dim)
         var = np.array([v for _, v in mv])
-        return mode_blend(
+        mean, v, m = mode_blend(
             means, var, prob[cand], int(np.flatnonzero(cand == k)[0]), self.config.blend
         )
+        return mean, v, p.experts[int(cand[m])]
+
+    def _pooled_or(
+        self, x: np.ndarray, mean: np.ndarray, var: float, anchor: _Expert
+    ) -> tuple[np.ndarray, float]:
+        """The pooled GP's prediction where it may stand in for the mode (``mean``, ``var``,
+        anchored by ``anchor``; the config's ``pooled``), else the mode's."""
+        assert self.pooled_ is not None and self.pooled_noise_ is not None
+        cfg = self.config
+        g_mean, g_var = self.pooled_.predict_mean_var(x)
+        r = g_mean - mean
+        if float(r @ r) > cfg.blend * cfg.blend * self.out_dim * var:
+            return mean, var
+        a0 = cfg.expert_noise
+        zs, zn = self.pooled_noise_.at(x, self.pooled_.kernel_)
+        pooled_scale = (a0 + zs) / (a0 + zn)
+        zs, zn = self._noise_at(x, anchor)
+        if pooled_scale > cfg.pooled * (a0 + zs) / (a0 + zn):
+            return mean, var  # it averages what the experts tell apart: branches
+        return g_mean, min(var, g_var)
 
     # -- Gibbs refinement (§4.2.3) -------------------------------------------------------
     def gibbs_refine(
@@ -860,6 +941,12 @@ class ROGER(Learner):
             "last_predicted": self.last_predicted_,
             "rng": self.rng_.bit_generator.state,
         }
+        if self.pooled_ is not None and self.pooled_noise_ is not None:
+            meta_all["pooled_meta"], pooled = self.pooled_._state()
+            arrays.update({f"pooledgp_{name}": a for name, a in pooled.items()})
+            arrays.update(
+                noise_state([self.pooled_noise_], self.config.noise_anchors, self.in_dim, "pooled")
+            )
         return meta_all, arrays
 
     def _set_state(self, meta: dict[str, Any], arrays: dict[str, np.ndarray]) -> None:
@@ -936,6 +1023,14 @@ class ROGER(Learner):
             )
             for i in range(P)
         ]
+        pooled, pooled_noise = None, None
+        if self.config.pooled > 0:
+            pooled = SOGP(self.in_dim, self.out_dim, self.gp_config_, seed=None)
+            pooled._set_state(
+                meta["pooled_meta"],
+                {k[len("pooledgp_") :]: v for k, v in arrays.items() if k.startswith("pooledgp_")},
+            )
+            (pooled_noise,) = restore_noise(arrays, 1, self.config.noise_anchors, D, "pooled")
         rng = np.random.default_rng()
         rng.bit_generator.state = meta["rng"]
         next_uid = int(meta["next_uid"])
@@ -945,6 +1040,7 @@ class ROGER(Learner):
         self.win_Y_ = win_Y.astype(float)
         self.win_t_ = win_t.astype(np.int64)
         self.particles_ = particles
+        self.pooled_, self.pooled_noise_ = pooled, pooled_noise
         self.rng_ = rng
         self.next_uid_ = next_uid
         self.last_predicted_ = int(meta["last_predicted"])
@@ -957,6 +1053,8 @@ class ROGER(Learner):
         total = sum(e.nbytes() for e in self._distinct_experts())
         total += self.win_X_.nbytes + self.win_Y_.nbytes + self.win_t_.nbytes
         total += sum(p.z.nbytes for p in self.particles_)
+        if self.pooled_ is not None and self.pooled_noise_ is not None:
+            total += self.pooled_.nbytes + self.pooled_noise_.X.nbytes + self.pooled_noise_.Z.nbytes
         return int(total)
 
     def introspect(self) -> dict[str, Any]:

@@ -429,12 +429,8 @@ class ROGERTemporal(ROGER):
             if on:
                 self.belief_[e.lineage] = float(q / prob[k])
                 self.run_[e.lineage] = runs.get(e.lineage, 1) + 1 if st else 1
-        e = p.experts[k]
-        self.last_predicted_ = e.lineage
-        if self.config.blend > 0 and len(prob) > 1:
-            mean, var = self._blend(x, p, prob, k)
-        else:
-            mean, var = self._gp_mean_var(x, e)
+        self.last_predicted_ = p.experts[k].lineage
+        mean, var = self._predict_from(x, p, prob, k)
         conf = confidence_from_variance(var, self.noise_, self.prior_var_)
         return np.array(mean, dtype=float), float(conf)
 
