@@ -1,7 +1,7 @@
 """Function-learning benchmark (thesis Table 4.2 and §4.3.1): LWPR, SOGP, ROGER and an exact GP.
 
 Run ``python -m bench.functions [--json] [--quick] [--hand-tuned] [--cross-seeds K]
-[--generated]``. It
+[--generated | --generated-only]``. It
 prints a table of MSE per data set and learner, the thesis' figures beside ours, ratios
 against the exact batch GP measured in the same run (the accuracy ceiling of a unimap learner
 with the same kernel), and with ``--json`` one JSON object as the last line::
@@ -558,6 +558,11 @@ def main(argv: list[str] | None = None) -> int:
         action="store_true",
         help="also the generated multimaps and unimaps of bench.multimaps (issue 20)",
     )
+    ap.add_argument(
+        "--generated-only",
+        action="store_true",
+        help="only the generated sets (the same as naming all of them with --only)",
+    )
     ap.add_argument("--roger-seeds", type=int, help="override the per-data-set ROGER seeds")
     ap.add_argument(
         "--hand-tuned",
@@ -572,7 +577,10 @@ def main(argv: list[str] | None = None) -> int:
         help="also run Cross on data seeds 0..K-1 and report mean ± sd",
     )
     args = ap.parse_args(argv)
-    results = run(args.quick, args.only, args.roger_seeds, args.hand_tuned, args.generated)
+    if args.generated_only and (args.only or args.quick):
+        ap.error("--generated-only runs every generated set: not with --only or --quick")
+    only = list(GENERATED) if args.generated_only else args.only
+    results = run(args.quick, only, args.roger_seeds, args.hand_tuned, args.generated)
     summary = report(results, args.hand_tuned)
     if args.cross_seeds > 0:
         cs = cross_over_seeds(args.cross_seeds, args.hand_tuned)

@@ -134,6 +134,49 @@ def functions_table(result: dict[str, Any]) -> str:
     return table_rows([*header, "ROGER / SOGP"], rows)
 
 
+GENERATED_GOALS = {"multimap": 0.25, "unimap": 1.5}
+"""Issue 20 item 4's goals for ROGER / SOGP (bench.functions.MULTIMAP_RATIO, UNIMAP_RATIO)."""
+
+
+def _generated_cell(v: dict[str, Any]) -> tuple[str, bool]:
+    ratio = v["roger"] / v["sogp"] if v.get("roger") is not None and v.get("sogp") else None
+    if ratio is None:
+        return "–", False
+    if v["branches"] == 1:
+        ok = ratio <= GENERATED_GOALS["unimap"]
+        return f"{ratio:.3g}" + (" ✓" if ok else ""), ok
+    ok = ratio <= GENERATED_GOALS["multimap"] and bool(v["own"]) and min(v["own"]) == v["branches"]
+    own = "[" + ",".join(str(o) for o in v["own"]) + "]"
+    return f"{ratio:.3g}, {own}/{v['branches']}" + (" ✓" if ok else ""), ok
+
+
+def generated_table(result: dict[str, Any]) -> str:
+    """ROGER / SOGP on the generated sets: this run (ML-II for SOGP, ROGER's kernel as
+    bench.functions sets it) beside ``functions_generated_hand`` (the hand-set kernel for
+    every learner), and how many meet the goal in each."""
+    hand = load("functions_generated_hand")
+    other = hand["result"] if hand else {}
+    rows, met = [], [0, 0]
+    names = [k for k, v in result.items() if isinstance(v, dict) and "branches" in v]
+    for name in names:
+        cells = []
+        for i, res in enumerate((result, other)):
+            if name in res:
+                cell, ok = _generated_cell(res[name])
+                met[i] += ok and res[name]["branches"] > 1
+            else:
+                cell = "–"
+            cells.append(cell)
+        rows.append([f"`{name}`", *cells])
+    multimaps = sum(result[n]["branches"] > 1 for n in names)
+    header = ["set", "branch-separating", "branch-separating, hand-set kernel for all"]
+    foot = (
+        f"\n\nMultimaps meeting the goal: {met[0]} of {multimaps} (ML-II for SOGP), "
+        f"{met[1]} of {multimaps} (hand-set kernel for all)."
+    )
+    return table_rows(header, rows) + foot
+
+
 SOCCER_ROWS = ["hcc", "sogp", "roger", "lwpr", "roger_meta", "roger_meta_shared", "subtask_meta",
                "sogp_hgc", "roger_temporal", "sogp_prev_action"]  # fmt: skip
 THESIS_51 = {
@@ -408,6 +451,7 @@ RENDERERS: dict[str, Callable[[dict[str, Any]], str]] = {
     "sample_writer_pg": sample_writer_table,
     "log_growth": log_growth_table,
     "functions": functions_table,
+    "functions_generated": generated_table,
     "learners": learners_table,
     "roger_experts": roger_experts_table,
     "soccer": soccer_table,

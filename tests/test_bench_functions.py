@@ -5,8 +5,10 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pytest
 
 from bench import functions as fb
+from bench import multimaps as mm
 
 
 def test_multimap_error_is_distance_to_nearest_existing_branch():
@@ -63,6 +65,16 @@ def test_cli_prints_one_json_object_last(capsys, monkeypatch):
     assert set(summary["sqrt"]) == {"lwpr", "sogp", "roger", "gp"}
     assert summary["sqrt"]["roger"] is None and summary["sqrt_roger_experts"] is None
     assert summary["sqrt"]["lwpr"] > 0.1  # LWPR averages the two branches
+
+
+def test_generated_only_runs_every_generated_set_and_nothing_else(monkeypatch):
+    ran: list[str] = []
+    monkeypatch.setattr(fb, "run", lambda quick, only, *a: ran.extend(only) or {})
+    monkeypatch.setattr(fb, "report", lambda results, hand: {})
+    fb.main(["--generated-only"])
+    assert ran == list(mm.GENERATED)
+    with pytest.raises(SystemExit):
+        fb.main(["--generated-only", "--only", "sqrt"])
 
 
 def test_ml2_kernel_is_fitted_on_training_data_only(monkeypatch):
