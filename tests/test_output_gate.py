@@ -18,7 +18,7 @@ from backend.learners.output_gate import (
     calibrated_loglik,
     mode_blend,
 )
-from backend.learners.registry import load_learner
+from backend.learners.registry import learner_class, load_learner
 from backend.learners.roger import ROGER, ROGERConfig
 from bench import functions as fb
 from bench import multimaps as mm
@@ -147,11 +147,13 @@ def test_mode_choice_predicts_the_most_probable_expert_and_draws_nothing() -> No
         np.testing.assert_array_equal(y, m._gp_mean_var(x, p.experts[k])[0])
 
 
-def test_separating_roger_saves_and_loads_its_new_state(tmp_path: Path) -> None:
+@pytest.mark.parametrize("kind", ["roger", "roger_temporal"])
+def test_separating_roger_saves_and_loads_its_new_state(tmp_path: Path, kind: str) -> None:
     rng = np.random.default_rng(0)
     X = rng.uniform(-1, 1, (120, 2))
     Y = np.where(rng.uniform(size=(120, 1)) < 0.5, 0.7, -0.7) + 0.05 * rng.normal(size=(120, 1))
-    m = ROGER(2, 1, ROGER.Config(w=0.3, noise=0.01, **SEPARATING), seed=3)
+    klass = learner_class(kind)
+    m = klass(2, 1, klass.Config(w=0.3, noise=0.01, **SEPARATING), seed=3)
     m.update_many(X, Y)
     assert m.pooled_ is not None and m.pooled_.size > 0
     m.save(tmp_path / "r.npz")
