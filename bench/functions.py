@@ -72,10 +72,13 @@ branch-separating settings ``SEPARATING`` (its output gate, its experts' own noi
 mode blend, the most probable expert, the pooled GP;
 :class:`~backend.learners.roger.ROGERConfig`), on the multimaps with the
 hand-set kernel (as on the two 1-D multimaps above), on the unimaps with ML-II unless
-``--hand-tuned``. Each row also reports ``own``: per ROGER seed, how many branches ended
-with an expert of their own (:func:`bench.multimaps.branches_with_own_expert`, from the
-best particle's labels of the training points, which only the benchmark can check against
-the branches), and ``branches``.
+``--hand-tuned``; after training, ROGER's assignment is refined in batch (the split moves
+and re-alignment of :mod:`backend.learners.split_refinement`, under the sticky prior's
+``stay`` of ``REFINE_STAYS`` that scores best). Each row also reports ``own``: per ROGER
+seed, how many branches ended with an expert of their own
+(:func:`bench.multimaps.branches_with_own_expert`, from the best particle's labels of the
+training points, which only the benchmark can check against the branches), and
+``branches``.
 """
 
 from __future__ import annotations
@@ -99,6 +102,7 @@ from typing import Any
 import numpy as np
 
 from backend.learners.base import Learner
+from backend.learners.split_refinement import refine_splits_choosing_stay
 from bench.multimaps import GENERATED, UNIMAPS, branches_with_own_expert
 
 ALL_LEARNERS = ("lwpr", "sogp", "roger", "gp")
@@ -131,6 +135,10 @@ class Settings:
     this many seeds, the thesis' "average mean squared error". On Cross ROGER usually keeps a
     single expert (it collapses to SOGP, thesis §4.3.3), but with the ML-II kernel some seeds
     split the data between two, so Cross is averaged over 5 seeds too."""
+    refine_stays: tuple[float, ...] = ()
+    """When set, ROGER's training is followed by the batch split refinement
+    (:func:`~backend.learners.split_refinement.refine_splits_choosing_stay`): one refinement
+    per ``stay`` of the sticky prior, the best-scoring kept."""
     ml2_roger: bool = True
     """Whether ROGER's experts take the ML-II kernel (unless ``--hand-tuned``). Off on the 1-D
     multimaps: ML-II on the mixed branches explains the second branch as noise (σ0² ≈ 1 on
@@ -253,6 +261,10 @@ MULTIMAP_RATIO = 0.25
 """Issue 20's goal on the generated multimaps: ROGER's nearest-branch MSE ≤ ¼ of SOGP's."""
 UNIMAP_RATIO = 1.5
 """... and on the generated unimaps within 1.5 × SOGP's MSE."""
+REFINE_STAYS = (0.3, 0.95)
+"""The sticky prior's ``stay`` under which ROGER's assignment of a generated set is refined
+after training (the higher-scoring kept): about ``1 / B`` (no runs: points drawn i.i.d.
+across 2–4 branches) and runs of ≈ 20 points (the coherent order's are 20–60)."""
 SEPARATING: dict[str, Any] = {
     "output_gate": 1.0,
     "expert_noise": 2.0,
@@ -265,7 +277,12 @@ SEPARATING: dict[str, Any] = {
 for _name, _gen in GENERATED.items():
     DATASETS[_name] = _gen  # type: ignore[assignment]  # GeneratedSplit has Split's fields
     SETTINGS[_name] = Settings(
-        w=0.3, noise=0.01, roger=SEPARATING, roger_seeds=3, ml2_roger=_name in UNIMAPS
+        w=0.3,
+        noise=0.01,
+        roger=SEPARATING,
+        roger_seeds=3,
+        ml2_roger=_name in UNIMAPS,
+        refine_stays=REFINE_STAYS,
     )
 
 
@@ -348,6 +365,8 @@ def fit_predict(kind: str, s: Settings, X: np.ndarray, Y: np.ndarray, Xt: np.nda
     for e in range(epochs):
         order = np.arange(len(X)) if e == 0 else rng.permutation(len(X))
         m.update_many(X[order], Y[order])
+    if kind == "roger" and s.refine_stays:
+        m, _stay, _ = refine_splits_choosing_stay(m, s.refine_stays, gate_power=1.0, rounds=2)
     return m.predict_many(Xt)[0], m
 
 

@@ -13,11 +13,15 @@ from backend.learners.registry import load_learner
 from backend.learners.roger import ROGER
 from backend.learners.split_refinement import (
     _viterbi,
+    assignment_score,
     context_halves,
     niw_log_marginal,
     refine_splits,
+    refine_splits_choosing_stay,
     sticky_hmm_log_prior,
 )
+from bench import functions as fb
+from bench import multimaps as mm
 from research.hyperparams import training_settings
 from research.train_batch import (
     make_learner,
@@ -156,6 +160,32 @@ def test_refinement_saves_and_loads(tmp_path) -> None:
         assert np.allclose(loaded.expert_probabilities(x), model.expert_probabilities(x))
     experts = loaded.particles_[loaded.best_particle()].experts
     assert [e.n for e in experts] == [e.n for e in model.particles_[model.best_particle()].experts]
+
+
+@pytest.mark.parametrize(("order", "expected"), [("shuffled", 0.3), ("coherent", 0.95)])
+def test_the_refinement_picks_the_stay_the_order_of_the_points_calls_for(
+    order: str, expected: float
+) -> None:
+    """Empirical Bayes over the sticky prior: a multimap's points in runs of one branch make
+    the sticky prior win, points whose branch is drawn afresh the loose one; the learner
+    handed in is left as it was, and the one returned scores best under its own prior."""
+    (split,) = mm.GENERATED[f"mm3b1d_{order}"]()
+    X, Y = fb.UnitScaler(split.X).to_unit(split.X), fb.UnitScaler(split.Y).to_unit(split.Y)
+    model = ROGER(1, 1, ROGER.Config(w=0.3, noise=0.01, **fb.SEPARATING), seed=0)
+    model.update_many(X, Y)
+    before = _labels(model).copy()
+    stays = (0.3, 0.95)
+    best, stay, report = refine_splits_choosing_stay(model, stays, gate_power=1.0)
+    assert report.experts_after == len(best.particles_[best.best_particle()].experts)
+    assert stay == expected and best is not model
+    np.testing.assert_array_equal(_labels(model), before)
+    scores = {}
+    for s in stays:
+        c = refine_splits_choosing_stay(model, (s,), gate_power=1.0)[0]
+        scores[s] = assignment_score(c, stay=s, gate_power=1.0)
+    assert assignment_score(best, stay=stay, gate_power=1.0) == max(scores.values())
+    with pytest.raises(ValueError):
+        refine_splits_choosing_stay(model, ())
 
 
 def test_no_split_where_one_map_explains_the_data() -> None:

@@ -61,9 +61,12 @@ holds all of its points (train with ``window`` ≥ the number of training points
 
 from __future__ import annotations
 
+import copy
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from pydantic import BaseModel, Field
@@ -395,6 +398,64 @@ def _score(scorer: _Scorer, z: np.ndarray, stay: float, alpha: float, beta: floa
     return total
 
 
+def _ordered_window(learner: ROGER) -> np.ndarray:
+    """The window slots of the predicting particle's points in arrival order; ValueError
+    unless the window holds all of them."""
+    p = learner.particles_[learner.best_particle()]
+    valid = np.flatnonzero(learner.win_t_ >= 0)
+    slots = valid[np.argsort(learner.win_t_[valid])]
+    held = sum(e.n for e in p.experts)
+    if held != int(np.sum(p.z[slots] >= 0)) or held == 0:
+        raise ValueError(
+            f"the window holds {int(np.sum(p.z[slots] >= 0))} of the particle's {held} points: "
+            "train ROGER with window >= its training points to refine it"
+        )
+    return slots[p.z[slots] >= 0]
+
+
+def assignment_score(
+    learner: ROGER,
+    *,
+    stay: float,
+    gate_power: float = 0.3,
+    transition_beta: float | None = None,
+) -> float:
+    """``score`` (module docstring) of the predicting particle's assignment as it stands,
+    under the sticky prior with ``stay``."""
+    slots = _ordered_window(learner)
+    p = learner.particles_[learner.best_particle()]
+    scorer = _Scorer(learner, learner.win_X_[slots], learner.win_Y_[slots], gate_power)
+    return _score(scorer, p.z[slots], stay, learner.config.alpha, transition_beta)
+
+
+def refine_splits_choosing_stay(
+    learner: ROGER, stays: Sequence[float], **options: Any
+) -> tuple[ROGER, float, SplitReport]:
+    """:func:`refine_splits` under each ``stay`` of ``stays`` (empirical Bayes over the sticky
+    prior): a copy of ``learner`` is refined under each, and the copy whose refined
+    assignment scores highest under its own prior is returned with its ``stay`` and
+    report; ``learner`` is left as it was. Points that come in runs (a demonstrator
+    repeating a subtask) make a high ``stay`` win; points whose branch is drawn afresh each
+    time make a low one win, under which a split is not charged for chopping runs that are
+    not there. ``options`` are :func:`refine_splits`'s (not ``stay``)."""
+    if not stays:
+        raise ValueError("need at least one stay")
+    best: tuple[float, ROGER, float, SplitReport] | None = None
+    for stay in stays:
+        c = copy.deepcopy(learner)
+        report = refine_splits(c, stay=stay, **options)
+        score = assignment_score(
+            c,
+            stay=stay,
+            gate_power=options.get("gate_power", 0.3),
+            transition_beta=options.get("transition_beta"),
+        )
+        if best is None or score > best[0]:
+            best = (score, c, stay, report)
+    assert best is not None
+    return best[1], best[2], best[3]
+
+
 def refine_splits(
     learner: ROGER,
     *,
@@ -460,15 +521,7 @@ def refine_splits(
         raise ValueError("need min_part >= 1 and min_points >= 2 * min_part")
     t0 = time.perf_counter()
     p = learner.particles_[learner.best_particle()]
-    valid = np.flatnonzero(learner.win_t_ >= 0)
-    slots = valid[np.argsort(learner.win_t_[valid])]
-    held = sum(e.n for e in p.experts)
-    if held != int(np.sum(p.z[slots] >= 0)) or held == 0:
-        raise ValueError(
-            f"the window holds {int(np.sum(p.z[slots] >= 0))} of the particle's {held} points: "
-            "train ROGER with window >= its training points to refine it"
-        )
-    slots = slots[p.z[slots] >= 0]
+    slots = _ordered_window(learner)
     X = learner.win_X_[slots]
     Y = learner.win_Y_[slots]
     z = p.z[slots].copy()
