@@ -72,8 +72,8 @@ branch-separating settings ``SEPARATING`` (its output gate, its experts' own noi
 mode blend, the most probable expert, the pooled GP;
 :class:`~backend.learners.roger.ROGERConfig`), on the multimaps with the
 hand-set kernel (as on the two 1-D multimaps above), on the unimaps with ML-II unless
-``--hand-tuned``; after training, ROGER's assignment is refined in batch (the split moves
-and re-alignment of :mod:`backend.learners.split_refinement`, under the sticky prior's
+``--hand-tuned``; after training, ROGER's assignment is refined in batch (the split moves,
+re-alignment and merges of :mod:`backend.learners.split_refinement`, under the sticky prior's
 ``stay`` of ``REFINE_STAYS`` that scores best). Each row also reports ``own``: per ROGER
 seed, how many branches ended with an expert of their own
 (:func:`bench.multimaps.branches_with_own_expert`, from the best particle's labels of the
@@ -366,7 +366,9 @@ def fit_predict(kind: str, s: Settings, X: np.ndarray, Y: np.ndarray, Xt: np.nda
         order = np.arange(len(X)) if e == 0 else rng.permutation(len(X))
         m.update_many(X[order], Y[order])
     if kind == "roger" and s.refine_stays:
-        m, _stay, _ = refine_splits_choosing_stay(m, s.refine_stays, gate_power=1.0, rounds=2)
+        m, _stay, _ = refine_splits_choosing_stay(
+            m, s.refine_stays, gate_power=1.0, rounds=2, merges=True
+        )
     return m.predict_many(Xt)[0], m
 
 

@@ -100,12 +100,13 @@ def test_three_branches_over_a_2d_input_each_get_an_expert() -> None:
     assert own[0] < 3 and ratio > 0.5
 
 
-def _unimap_ratio(roger: dict, hand_tuned: bool) -> float:
+def _unimap_ratio(roger: dict, hand_tuned: bool, refine: bool = True) -> float:
     name = "hetero1d"
     (split,) = mm.GENERATED[name]()
-    res = fb.run_dataset(
-        name, [split], fb.replace(fb.SETTINGS[name], roger=roger), 1, hand_tuned=hand_tuned
-    )
+    s = fb.replace(fb.SETTINGS[name], roger=roger)
+    if not refine:
+        s = fb.replace(s, refine_stays=())
+    res = fb.run_dataset(name, [split], s, 1, hand_tuned=hand_tuned)
     return res.mse["roger"] / res.mse["sogp"]
 
 
@@ -115,10 +116,12 @@ def test_heteroscedastic_unimap_stays_near_sogp(hand_tuned: bool) -> None:
     the hand-set kernel, into the upper and lower halves of its noisy region). Choosing the
     most probable expert and letting the pooled GP stand in for a mode that is one function
     bring it within the issue's 1.5x of SOGP under either kernel; without them it is 2x
-    (ML-II) and over 10x (hand-set: a draw now and then takes a sliver expert)."""
+    (ML-II) and over 10x (hand-set: a draw now and then takes a sliver expert), online; the
+    batch refinement of bench.functions keeps it within the bound."""
     assert _unimap_ratio(SEPARATING, hand_tuned) <= fb.UNIMAP_RATIO
+    assert _unimap_ratio(SEPARATING, hand_tuned, refine=False) <= fb.UNIMAP_RATIO
     without = {k: v for k, v in SEPARATING.items() if k not in ("choice", "pooled")}
-    assert _unimap_ratio(without, hand_tuned) > fb.UNIMAP_RATIO
+    assert _unimap_ratio(without, hand_tuned, refine=False) > fb.UNIMAP_RATIO
 
 
 def test_pooled_gp_needs_the_noise_records_and_the_blend() -> None:

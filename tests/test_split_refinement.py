@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import copy
 import itertools
 import math
 
 import numpy as np
 import pytest
 
+from backend.learners import split_refinement as sr
 from backend.learners.niw import NIWGate, NIWPrior
 from backend.learners.registry import load_learner
 from backend.learners.roger import ROGER
@@ -186,6 +188,39 @@ def test_the_refinement_picks_the_stay_the_order_of_the_points_calls_for(
     assert assignment_score(best, stay=stay, gate_power=1.0) == max(scores.values())
     with pytest.raises(ValueError):
         refine_splits_choosing_stay(model, ())
+
+
+def _map_shares(model: ROGER, b: np.ndarray) -> list[float]:
+    """Per map, the share of its points held by the expert holding most of them."""
+    labels = _labels(model)
+    return [np.unique(labels[b == m], return_counts=True)[1].max() / np.sum(b == m) for m in (0, 1)]
+
+
+def test_merges_rejoin_the_halves_of_spliced_experts() -> None:
+    """Two experts that each hold half of one map and half of the other (swapped at x = 0,
+    put into the particle by hand): splits alone leave a map cut in two, splits and merges
+    give each map one expert."""
+    rng = np.random.default_rng(5)
+    n = 240
+    x = rng.uniform(-1, 1, (n, 1))
+    b = rng.integers(0, 2, n)
+    y = np.where(b == 0, 0.5, -0.5)[:, None] + 0.2 * x + 0.02 * rng.normal(size=(n, 1))
+    model = ROGER(1, 1, ROGER.Config(w=0.5, noise=0.01, window=n), seed=0)
+    model.update_many(x, y)
+    p = model.particles_[model.best_particle()]
+    slots = sr._ordered_window(model)
+    u = p.experts[0].uid
+    z = np.where((b == 0) == (x[:, 0] < 0), u, u + 1000)
+    scorer = sr._Scorer(model, model.win_X_[slots], model.win_Y_[slots], 1.0)
+    sr._rebuild(model, p, slots, z, set(np.unique(z).tolist()), scorer)
+    assert len(model.particles_[model.best_particle()].experts) == 2
+    assert max(_map_shares(model, b)) < 0.6
+    splits_only = copy.deepcopy(model)
+    refine_splits(splits_only, stay=0.5, gate_power=1.0, rounds=2)
+    assert min(_map_shares(splits_only, b)) < 0.95
+    report = refine_splits(model, stay=0.5, gate_power=1.0, rounds=2, merges=True)
+    assert report.merges >= 1
+    assert min(_map_shares(model, b)) >= 0.95
 
 
 def test_no_split_where_one_map_explains_the_data() -> None:

@@ -122,6 +122,8 @@ class SplitReport:
         Total increase of ``score`` (nats).
     seconds : float
         Wall time.
+    merges : int
+        Accepted merges (``merges=True``).
     """
 
     experts_before: int
@@ -131,6 +133,7 @@ class SplitReport:
     moved: int
     gain: float
     seconds: float
+    merges: int = 0
 
 
 def niw_log_marginal(X: np.ndarray, prior: NIWPrior) -> float:
@@ -468,6 +471,7 @@ def refine_splits(
     rounds: int = 1,
     transition_beta: float | None = None,
     context_splits: bool = False,
+    merges: bool = False,
 ) -> SplitReport:
     """Split the experts of ROGER's predicting particle where that raises ``score``.
 
@@ -500,6 +504,11 @@ def refine_splits(
     transition_beta
         ``β`` of the run prior's transition counts (:func:`sticky_hmm_log_prior`); ``None``
         (default) is the CRP over runs alone.
+    merges
+        After the rounds, merge pairs of experts while a merge raises ``score`` (the best
+        pair first), and if any merged, run the rounds again: the halves that splits cut
+        out of two *spliced* experts (each half of one branch and half of its neighbour)
+        join the halves of their own branch.
     context_splits
         Also propose, for every expert, the splits of :func:`context_halves` (its runs
         grouped by the experts before and after them).
@@ -529,7 +538,7 @@ def refine_splits(
     cap = cfg.max_experts if max_experts == -1 else max_experts
     scorer = _Scorer(learner, X, Y, gate_power)
     z0 = z.copy()
-    state = {"next": int(z.max()) + 1, "splits": 0, "proposals": 0}
+    state = {"next": int(z.max()) + 1, "splits": 0, "proposals": 0, "merges": 0}
 
     def split_all(z: np.ndarray) -> np.ndarray:
         prior_now = sticky_hmm_log_prior(z, stay, cfg.alpha, transition_beta)
@@ -572,18 +581,44 @@ def refine_splits(
                 state["splits"] += 1
         return z
 
-    score0 = _score(scorer, z, stay, cfg.alpha, transition_beta)
-    moved = 0
-    for r in range(max(int(rounds), 0) + 1):
-        z = split_all(z)
-        if r == rounds:
-            break
-        aligned = _realign(learner, scorer, z, stay)
-        if _score(scorer, aligned, stay, cfg.alpha, transition_beta) > _score(
-            scorer, z, stay, cfg.alpha, transition_beta
-        ):
-            moved += int(np.sum(aligned != z))
-            z = aligned
+    def score(z: np.ndarray) -> float:
+        return _score(scorer, z, stay, cfg.alpha, transition_beta)
+
+    def run_rounds(z: np.ndarray) -> tuple[np.ndarray, int]:
+        moved = 0
+        for r in range(max(int(rounds), 0) + 1):
+            z = split_all(z)
+            if r == rounds:
+                break
+            aligned = _realign(learner, scorer, z, stay)
+            if score(aligned) > score(z):
+                moved += int(np.sum(aligned != z))
+                z = aligned
+        return z, moved
+
+    def merge_all(z: np.ndarray) -> np.ndarray:
+        now = score(z)
+        while True:
+            labels = np.unique(z)
+            best: tuple[float, np.ndarray] | None = None
+            for i, a in enumerate(labels):
+                for b in labels[i + 1 :]:
+                    z_try = np.where(z == b, a, z)
+                    s_try = score(z_try)
+                    if s_try > now and (best is None or s_try > best[0]):
+                        best = (s_try, z_try)
+            if best is None:
+                return z
+            now, z = best
+            state["merges"] += 1
+
+    score0 = score(z)
+    z, moved = run_rounds(z)
+    if merges:
+        merged = merge_all(z)
+        if not np.array_equal(merged, z):
+            z, more = run_rounds(merged)
+            moved += more
     gain = _score(scorer, z, stay, cfg.alpha, transition_beta) - score0
     before = len(p.experts)
     # Rebuild every expert whose membership changed (same label, same rows: kept as is).
@@ -596,7 +631,14 @@ def refine_splits(
         _rebuild(learner, p, slots, z, rebuild, scorer)
     splits, proposals = state["splits"], state["proposals"]
     return SplitReport(
-        before, len(p.experts), splits, proposals, moved, gain, time.perf_counter() - t0
+        before,
+        len(p.experts),
+        splits,
+        proposals,
+        moved,
+        gain,
+        time.perf_counter() - t0,
+        state["merges"],
     )
 
 
