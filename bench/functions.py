@@ -261,6 +261,19 @@ MULTIMAP_RATIO = 0.25
 """Issue 20's goal on the generated multimaps: ROGER's nearest-branch MSE ≤ ¼ of SOGP's."""
 UNIMAP_RATIO = 1.5
 """... and on the generated unimaps within 1.5 × SOGP's MSE."""
+
+
+def meets_goal(ratio: float | None, own: list[int], branches: int) -> bool:
+    """Issue 20 item 4's goal for one generated set: ROGER / SOGP within
+    :data:`UNIMAP_RATIO` on a unimap (one branch); within :data:`MULTIMAP_RATIO` and every
+    branch an expert of its own on every ROGER seed (``own``) on a multimap."""
+    if ratio is None:
+        return False
+    if branches == 1:
+        return ratio <= UNIMAP_RATIO
+    return ratio <= MULTIMAP_RATIO and bool(own) and min(own) == branches
+
+
 REFINE_STAYS = (0.3, 0.95)
 """The sticky prior's ``stay`` under which ROGER's assignment of a generated set is refined
 after training (the higher-scoring kept): about ``1 / B`` (no runs: points drawn i.i.d.
@@ -531,11 +544,10 @@ def report(results: dict[str, Result], hand_tuned: bool = False) -> dict[str, An
         for name in generated:
             r = results[name]
             ratio = r.mse["roger"] / r.mse["sogp"] if r.mse["roger"] and r.mse["sogp"] else None
+            ok = meets_goal(ratio, r.own, r.branches)
             if name in UNIMAPS:
-                ok, goal = ratio is not None and ratio <= UNIMAP_RATIO, f"<= {UNIMAP_RATIO}"
+                goal = f"<= {UNIMAP_RATIO}"
             else:
-                ok = ratio is not None and ratio <= MULTIMAP_RATIO
-                ok = ok and bool(r.own) and min(r.own) == r.branches
                 goal = f"<= {MULTIMAP_RATIO}, every branch its own expert"
             print(
                 f"  {'ok ' if ok else 'NO '} {name:20s} ROGER/SOGP {fmt(ratio)} ({goal})"

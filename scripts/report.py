@@ -31,6 +31,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from bench.functions import meets_goal
+
 REPO = Path(__file__).resolve().parents[1]
 DATA = REPO / "docs" / "data"
 TEMPLATES = Path(__file__).resolve().parent / "report_templates"
@@ -134,18 +136,13 @@ def functions_table(result: dict[str, Any]) -> str:
     return table_rows([*header, "ROGER / SOGP"], rows)
 
 
-GENERATED_GOALS = {"multimap": 0.25, "unimap": 1.5}
-"""Issue 20 item 4's goals for ROGER / SOGP (bench.functions.MULTIMAP_RATIO, UNIMAP_RATIO)."""
-
-
 def _generated_cell(v: dict[str, Any]) -> tuple[str, bool]:
     ratio = v["roger"] / v["sogp"] if v.get("roger") is not None and v.get("sogp") else None
     if ratio is None:
         return "–", False
+    ok = meets_goal(ratio, v["own"], v["branches"])
     if v["branches"] == 1:
-        ok = ratio <= GENERATED_GOALS["unimap"]
         return f"{ratio:.3g}" + (" ✓" if ok else ""), ok
-    ok = ratio <= GENERATED_GOALS["multimap"] and bool(v["own"]) and min(v["own"]) == v["branches"]
     own = "[" + ",".join(str(o) for o in v["own"]) + "]"
     return f"{ratio:.3g}, {own}/{v['branches']}" + (" ✓" if ok else ""), ok
 

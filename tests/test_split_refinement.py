@@ -186,6 +186,7 @@ def test_the_refinement_picks_the_stay_the_order_of_the_points_calls_for(
         c = refine_splits_choosing_stay(model, (s,), gate_power=1.0)[0]
         scores[s] = assignment_score(c, stay=s, gate_power=1.0)
     assert assignment_score(best, stay=stay, gate_power=1.0) == max(scores.values())
+    assert report.score == pytest.approx(assignment_score(best, stay=stay, gate_power=1.0))
     with pytest.raises(ValueError):
         refine_splits_choosing_stay(model, ())
 

@@ -88,6 +88,13 @@ def standardised_sq(y: np.ndarray, mean: np.ndarray, var: float) -> float:
     return float(r @ r) / var
 
 
+def noise_scale(zs: float, zn: float, a0: float) -> float:
+    """``λ̂ = (a0 + zs) / (a0 + zn)``: an expert's noise scale from its ``zn`` standardised
+    squared residuals ``zs`` under an inverse-gamma prior worth ``a0`` of them
+    (:func:`calibrated_loglik`)."""
+    return (a0 + zs) / (a0 + zn)
+
+
 def calibrated_loglik(
     y: np.ndarray, mean: np.ndarray, var: float, zs: float, zn: float, a0: float
 ) -> float:
@@ -106,8 +113,7 @@ def calibrated_loglik(
     """
     d = len(y)
     nu = a0 + zn
-    lam = (a0 + zs) / nu
-    s2 = lam * var
+    s2 = noise_scale(zs, zn, a0) * var
     q = standardised_sq(y, mean, s2)
     return float(
         gammaln(0.5 * (nu + d))
@@ -294,6 +300,7 @@ __all__ = [
     "calibrated_loglik",
     "extras_state",
     "mode_blend",
+    "noise_scale",
     "noise_state",
     "restore_extras",
     "restore_noise",

@@ -52,6 +52,7 @@ from backend.learners.output_gate import (
     calibrated_loglik,
     extras_state,
     mode_blend,
+    noise_scale,
     noise_state,
     restore_extras,
     restore_noise,
@@ -383,7 +384,7 @@ class ROGER(Learner):
         """An upper bound of :meth:`_y_loglik` over ``y`` (the predictive variance ≥ σ0²)."""
         a0 = self.config.expert_noise
         zs, zn = self._noise_at(x, e)
-        lam = 1.0 if a0 <= 0 else (a0 + zs) / (a0 + zn)
+        lam = 1.0 if a0 <= 0 else noise_scale(zs, zn, a0)
         return -0.5 * self.out_dim * (_LOG_2PI + math.log(lam * self.noise_))
 
     def _output_lp(self, x: np.ndarray, y: np.ndarray, experts: list[_Expert]) -> np.ndarray:
@@ -678,10 +679,8 @@ class ROGER(Learner):
         if float(r @ r) > cfg.blend * cfg.blend * self.out_dim * var:
             return mean, var
         a0 = cfg.expert_noise
-        zs, zn = self.pooled_noise_.at(x, self.pooled_.kernel_)
-        pooled_scale = (a0 + zs) / (a0 + zn)
-        zs, zn = self._noise_at(x, anchor)
-        if pooled_scale > cfg.pooled * (a0 + zs) / (a0 + zn):
+        pooled_scale = noise_scale(*self.pooled_noise_.at(x, self.pooled_.kernel_), a0)
+        if pooled_scale > cfg.pooled * noise_scale(*self._noise_at(x, anchor), a0):
             return mean, var  # it averages what the experts tell apart: branches
         return g_mean, min(var, g_var)
 

@@ -124,6 +124,8 @@ class SplitReport:
         Wall time.
     merges : int
         Accepted merges (``merges=True``).
+    score : float
+        ``score`` of the refined assignment.
     """
 
     experts_before: int
@@ -134,6 +136,7 @@ class SplitReport:
     gain: float
     seconds: float
     merges: int = 0
+    score: float = 0.0
 
 
 def niw_log_marginal(X: np.ndarray, prior: NIWPrior) -> float:
@@ -447,14 +450,8 @@ def refine_splits_choosing_stay(
     for stay in stays:
         c = copy.deepcopy(learner)
         report = refine_splits(c, stay=stay, **options)
-        score = assignment_score(
-            c,
-            stay=stay,
-            gate_power=options.get("gate_power", 0.3),
-            transition_beta=options.get("transition_beta"),
-        )
-        if best is None or score > best[0]:
-            best = (score, c, stay, report)
+        if best is None or report.score > best[0]:
+            best = (report.score, c, stay, report)
     assert best is not None
     return best[1], best[2], best[3]
 
@@ -619,7 +616,7 @@ def refine_splits(
         if not np.array_equal(merged, z):
             z, more = run_rounds(merged)
             moved += more
-    gain = _score(scorer, z, stay, cfg.alpha, transition_beta) - score0
+    final = score(z)
     before = len(p.experts)
     # Rebuild every expert whose membership changed (same label, same rows: kept as is).
     rebuild = {
@@ -636,9 +633,10 @@ def refine_splits(
         splits,
         proposals,
         moved,
-        gain,
+        final - score0,
         time.perf_counter() - t0,
         state["merges"],
+        final,
     )
 
 
